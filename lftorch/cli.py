@@ -1,0 +1,76 @@
+"""The ``lftorch`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .translate import MODES
+
+
+def _translate(args: argparse.Namespace) -> int:
+    from . import io
+    from .frame import Frame
+    from .translate import translate
+
+    src = Frame.load(args.src) if args.src else None
+    lf, src = io.read_light_field(args.input, frame=src)
+    dst = Frame.load(args.dst)
+    out, mask = translate(lf, src, dst, mode=args.mode, return_mask=True)
+    io.write_light_field(args.output, out, dst)
+    if args.mask:
+        io.write_image(args.mask, mask)
+    print(f"{args.input} ({src.describe()}) -> {args.output} ({dst.describe()}), mode {args.mode}, "
+          f"{float(mask.mean()) * 100:.1f}% of rays with data")
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from .demo import run_demo
+
+    run_demo(args.out, full=args.full, scale=args.scale, write_mode=args.mode, progress=not args.no_progress)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="lftorch", description="Light-field frame translation: re-sample a light field onto a moved frame.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("translate", help="translate an integral image onto another frame",
+                       description="Translate an integral image IN (any OpenImageIO format) from its frame onto "
+                                   "the frame --dst; writes OUT and its frame as OUT's NAME.json.")
+    p.add_argument("input", metavar="IN", help="integral image; its frame is IN's NAME.json unless --src is given")
+    p.add_argument("--src", metavar="A.json", help="frame of IN (default: NAME.json beside IN)")
+    p.add_argument("--dst", metavar="B.json", required=True, help="frame to translate onto")
+    p.add_argument("-o", "--output", metavar="OUT", required=True, help="output image (format from the extension)")
+    p.add_argument("--mode", choices=MODES, default="bilinear", help="interpolation (default: %(default)s)")
+    p.add_argument("--mask", metavar="MASK_OUT", help="also write the validity mask (1 where a ray had data)")
+    p.set_defaults(run=_translate)
+
+    p = sub.add_parser("demo", help="the seed's Table 5.1 experiment on a built-in scene (no downloads)",
+                       description="Render a built-in scene at the seed's original frame, translate it onto the "
+                                   "seed's translated frame, compare with the ground truth rendered there "
+                                   "(MSE, PSNR per mode) and write the images.")
+    p.add_argument("--out", default="demo-out", metavar="DIR", help="where to write images (default: %(default)s)")
+    p.add_argument("--full", action="store_true",
+                   help="Table 5.1 at full size: 12000×12000 RGB in, 3000×3000 out (about 6 GB of memory)")
+    p.add_argument("--scale", type=float, default=0.5,
+                   help="scale of hogel and direction counts without --full (default: %(default)s)")
+    p.add_argument("--mode", choices=MODES, default="bilinear", help="mode whose output is written")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(run=_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.run(args)
+    except (OSError, ValueError) as exc:
+        print(f"lftorch {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,91 @@
+"""``lftorch demo``: the seed paper's Table 5.1 experiment on a built-in scene, with its ground truth.
+
+Render the built-in scene at the seed's original frame, translate that light field onto the seed's
+translated frame (Δz = 1), render the ground truth there, and report MSE/PSNR per interpolation mode
+as the seed's §5 does, writing the images and a difference image.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from . import io, metrics
+from .frame import Frame
+from .scene import Scene, demo_scene, render
+from .translate import MODES, translate
+
+__all__ = ["SEED_ORIGINAL", "SEED_TRANSLATED", "seed_frames", "run_demo", "DemoResult"]
+
+# The seed's Table 5.1; its frame at focal length 1 -> 2 is Δz = 1 (DESIGN.md §4).
+SEED_ORIGINAL = Frame(hogels=200, directions=60, fov_deg=60, size=10, z=0.0, name="seed-original")
+SEED_TRANSLATED = Frame(hogels=100, directions=30, fov_deg=30, size=6, z=1.0, name="seed-translated")
+SEED_PSNR_DB = 34.23  # the seed paper's figure for this change of frame (its own scene, rendered in Maya)
+
+
+def seed_frames(scale: float = 1.0) -> tuple[Frame, Frame]:
+    """Table 5.1's frames with hogel and direction counts scaled by ``scale`` (sizes and fov kept)."""
+    def scaled(frame: Frame) -> Frame:
+        counts = lambda pair: tuple(max(1, round(v * scale)) for v in pair)  # noqa: E731
+        return frame.replace(hogels=counts(frame.hogels), directions=counts(frame.directions))
+
+    return scaled(SEED_ORIGINAL), scaled(SEED_TRANSLATED)
+
+
+@dataclass
+class DemoResult:
+    mode: str
+    ms: float
+    mse: float
+    psnr_db: float
+
+
+def _describe_scene(scene: Scene) -> str:
+    near, far = scene.depth_range
+    return f"{len(scene.rectangles)} textured rectangles, z from {near:g} to {far:g}"
+
+
+def run_demo(out_dir: str | os.PathLike | None = "demo-out", *, full: bool = False, scale: float = 0.5,
+             write_mode: str = "bilinear", progress: bool = True, echo=print) -> list[DemoResult]:
+    """Run the demo; ``full`` is Table 5.1 at full size (12000×12000 in, 3000×3000 out).
+
+    Writes ``original.png``, ``translated.png``, ``ground_truth.png`` and ``difference.png`` (×10) to
+    ``out_dir`` (each with its frame as ``NAME.json``) unless it is ``None``; returns the figures per mode.
+    """
+    scale = 1.0 if full else scale
+    src, dst = seed_frames(scale)
+    scene = demo_scene()
+    echo(f"lftorch demo: the seed's Table 5.1 change of frame at scale {scale:g}; scene: {_describe_scene(scene)}")
+    for label, frame in (("original", src), ("translated", dst)):
+        h, w = frame.image_shape
+        echo(f"  {label:<10} {frame.describe()}, fov {frame.fov_deg[0]:g}°, size {frame.size[0]:g} -> {w}×{h} RGB")
+    lf = render(scene, src, progress=progress)
+    truth = render(scene, dst, progress=progress)
+    echo(f"\n  {'mode':<9} {'ms':>9} {'MSE':>11} {'PSNR (dB)':>10}")
+    results, written = [], None
+    batch = lf.unsqueeze(0)
+    tiny_src, tiny_dst = seed_frames(0.05)  # warm-up, so that no mode's time includes torch's start-up
+    for mode in MODES:
+        translate(torch.zeros(1, 3, *tiny_src.image_shape), tiny_src, tiny_dst, mode=mode)
+    for mode in MODES:
+        start = time.perf_counter()
+        out = translate(batch, src, dst, mode=mode)[0]
+        ms = (time.perf_counter() - start) * 1e3
+        results.append(DemoResult(mode, ms, metrics.mse(out, truth), metrics.psnr(out, truth)))
+        echo(f"  {mode:<9} {ms:9.1f} {results[-1].mse:11.3e} {results[-1].psnr_db:10.2f}")
+        if mode == write_mode:
+            written = out
+    echo(f"  seed paper (its own Maya scene, full size): PSNR {SEED_PSNR_DB} dB")
+    if out_dir is not None:
+        out_dir = Path(out_dir)
+        io.write_light_field(out_dir / "original.png", lf, src)
+        io.write_light_field(out_dir / "translated.png", written, dst)
+        io.write_light_field(out_dir / "ground_truth.png", truth, dst)
+        io.write_image(out_dir / "difference.png", metrics.difference_image(written, truth, gain=10.0))
+        echo(f"\n  wrote {out_dir}/original.png, translated.png ({write_mode}), ground_truth.png, "
+             f"difference.png (|translated - truth| × 10)")
+    return results

@@ -1,0 +1,225 @@
+"""Frame translation: re-sample a light field onto a frame moved along its normal (DESIGN.md §2).
+
+For an output pixel ``(i', j')`` of the destination frame, per axis, the source sample is::
+
+    (i, j, 1) = M_src⁻¹ · Shear(-Δz) · M_dst · (i', j', 1)
+
+an affine map built in float64 (:func:`source_coordinates`). The 4D resampling factors into an x-pass
+over the ``(hogel, direction)`` planes of the columns and a y-pass over those of the rows, each one
+``torch.nn.functional.grid_sample``; separable interpolation in both passes is exactly 4D
+nearest / multilinear / bicubic (tensor-product) interpolation.
+
+Rays whose source falls outside ``[-0.5, N-0.5] × [-0.5, A-0.5]`` carry no data: they come out 0 and the
+mask says so. Inside that band the source position is clamped to the edge samples, never blended with
+zeros, so a frame translated onto itself is the identity.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .frame import Frame
+
+__all__ = ["translate", "FrameTranslation", "source_coordinates", "MODES"]
+
+MODES = ("nearest", "bilinear", "bicubic")
+
+# Index-space slack when deciding whether a source position lies in the band: the float64 maps carry
+# rounding of ~1e-13, and a ray exactly on the band's edge must not flicker in and out.
+_BAND_SLACK = 1e-9
+# Where rays without data are sent: far enough outside [-1, 1] that zero padding returns exactly 0.
+_NO_DATA = -2.0
+
+
+def _as_dz(dz: Tensor | float | None, src: Frame, dst: Frame, batch: int, device) -> Tensor:
+    """Δz per sample as a float64 tensor ``(B,)``; checked to be finite."""
+    if dz is None:
+        return torch.full((batch,), dst.z - src.z, dtype=torch.float64, device=device)
+    dz = torch.as_tensor(dz, device=device)
+    if dz.ndim > 1 or (dz.ndim == 1 and dz.shape[0] not in (1, batch)):
+        raise ValueError(f"dz must be a scalar or a tensor of shape ({batch},) (one Δz per sample), "
+                         f"got shape {tuple(dz.shape)}")
+    if not dz.is_floating_point():
+        dz = dz.to(torch.float64)
+    if not torch.jit.is_tracing() and not bool(torch.isfinite(dz).all()):
+        raise ValueError(f"dz must be finite, got {dz.detach().cpu().tolist()}")
+    return dz.to(torch.float64).expand(batch)
+
+
+def source_coordinates(src: Frame, dst: Frame, axis: int, dz: Tensor) -> tuple[Tensor, Tensor]:
+    """Source indices ``(i, j)`` sampled by each destination pixel of one axis.
+
+    Args:
+        src, dst: the frames; ``dst`` is placed at ``src.z + dz`` (its own ``z`` is not used).
+        axis: 0 for x (columns), 1 for y (rows).
+        dz: Δz per sample, float64 ``(B,)``; gradients flow through it.
+
+    Returns:
+        ``(i, j)``, float64 tensors of shape ``(B, N', A')`` (destination hogels × directions), in the
+        source's index space.
+    """
+    to_source = torch.linalg.inv(src.affine(axis).to(dz.device)) @ _shear(dz) @ dst.affine(axis, src.z + dz)
+    n, a = dst.hogels[axis], dst.directions[axis]
+    i = torch.arange(n, dtype=torch.float64, device=dz.device).view(1, n, 1)
+    j = torch.arange(a, dtype=torch.float64, device=dz.device).view(1, 1, a)
+    rows = to_source[:, :2, :, None, None]  # (B, 2, 3, 1, 1)
+    coords = rows[:, :, 0] * i + rows[:, :, 1] * j + rows[:, :, 2]
+    return coords[:, 0], coords[:, 1]
+
+
+def _shear(dz: Tensor) -> Tensor:
+    """``(B, 3, 3)`` homogeneous shear ``x -> x - Δz·t`` that carries rays from ``z + Δz`` back to ``z``."""
+    zero, one = torch.zeros_like(dz), torch.ones_like(dz)
+    rows = [[one, -dz, zero], [zero, one, zero], [zero, zero, one]]
+    return torch.stack([torch.stack(row, dim=-1) for row in rows], dim=-2)
+
+
+def _axis_grid(
+    src: Frame, dst: Frame, axis: int, dz: Tensor, dtype: torch.dtype, mode: str
+) -> tuple[Tensor, Tensor, str]:
+    """The ``grid_sample`` grid ``(B, N', A', 2)`` of one axis, its validity ``(B, N', A')`` and the mode.
+
+    Valid source positions are clamped into ``[0, N-1] × [0, A-1]`` (the edge band repeats the edge
+    sample); invalid ones are sent to :data:`_NO_DATA`, where zero padding reads 0.
+
+    Where every source position falls on a sample (a frame onto itself, integer shifts, flips), all modes
+    agree with nearest sampling of the rounded positions, which reproduces the input bit for bit; that
+    pass then runs as ``nearest``, unless gradients must flow to Δz.
+    """
+    i, j = source_coordinates(src, dst, axis, dz)
+    n, a = src.hogels[axis], src.directions[axis]
+    valid = ((i >= -0.5 - _BAND_SLACK) & (i <= n - 0.5 + _BAND_SLACK)
+             & (j >= -0.5 - _BAND_SLACK) & (j <= a - 0.5 + _BAND_SLACK))
+    if mode != "nearest" and not dz.requires_grad and not torch.jit.is_tracing() and _on_samples(i, j):
+        i, j, mode = i.round(), j.round(), "nearest"
+    # Normalised as grid_sample(align_corners=False) reads them: index k of n -> (k + 0.5) / n * 2 - 1.
+    gi = (i.clamp(0, n - 1) + 0.5) * (2.0 / n) - 1.0
+    gj = (j.clamp(0, a - 1) + 0.5) * (2.0 / a) - 1.0
+    no_data = torch.full_like(gi, _NO_DATA)
+    grid = torch.stack([torch.where(valid, gj, no_data), torch.where(valid, gi, no_data)], dim=-1)
+    return grid.to(dtype), valid, mode
+
+
+def _on_samples(i: Tensor, j: Tensor) -> bool:
+    """Whether every position lies within :data:`_BAND_SLACK` of an integer index."""
+    return bool(((i - i.round()).abs().max() <= _BAND_SLACK) & ((j - j.round()).abs().max() <= _BAND_SLACK))
+
+
+def _resample_planes(planes: Tensor, grid: Tensor, valid: Tensor, mode: str) -> Tensor:
+    """One separable pass: ``planes (B, K, N, A)`` sampled at ``grid (B, N', A', 2)`` -> ``(B, K, N', A')``."""
+    if mode == "bicubic":
+        # Cubic taps reach one sample beyond the band; border padding repeats the edge there (never 0),
+        # so rays without data are zeroed explicitly.
+        out = F.grid_sample(planes, grid, mode=mode, padding_mode="border", align_corners=False)
+        return out * valid.unsqueeze(1).to(out.dtype)
+    return F.grid_sample(planes, grid, mode=mode, padding_mode="zeros", align_corners=False)
+
+
+def _check_lf(lf: Tensor, src: Frame) -> None:
+    if not isinstance(lf, Tensor):
+        raise TypeError(f"lf must be a torch.Tensor, got {type(lf).__name__}")
+    if lf.ndim not in (3, 4):
+        raise ValueError(f"lf must be an integral image (B, C, H, W) or (C, H, W), got shape {tuple(lf.shape)}")
+    if not lf.is_floating_point():
+        raise TypeError(f"lf must be a floating-point tensor, got {lf.dtype}")
+    if tuple(lf.shape[-2:]) != src.image_shape:
+        (nx, ny), (ax, ay) = src.hogels, src.directions
+        raise ValueError(
+            f"lf has shape {tuple(lf.shape)}, but the source {src.describe()} needs (..., {ny * ay}, {nx * ax}) "
+            f"= (hogels_y·directions_y, hogels_x·directions_x)"
+        )
+
+
+def translate(
+    lf: Tensor,
+    src: Frame,
+    dst: Frame,
+    *,
+    mode: str = "bilinear",
+    dz: Tensor | float | None = None,
+    return_mask: bool = False,
+) -> Tensor | tuple[Tensor, Tensor]:
+    """Re-sample an integral image from frame ``src`` onto frame ``dst``.
+
+    Args:
+        lf: integral image of ``src``, ``(B, C, Ny·Ay, Nx·Ax)`` or ``(C, Ny·Ay, Nx·Ax)``, any float dtype
+            (float16/bfloat16 are computed in float32 and returned in their own dtype).
+        src: the frame ``lf`` is sampled on.
+        dst: the frame to sample onto; it sits at ``dst.z`` unless ``dz`` is given.
+        mode: ``"nearest"``, ``"bilinear"`` (4D multilinear) or ``"bicubic"`` (4D tensor-product cubic).
+        dz: Δz per sample overriding ``dst.z - src.z``: a float or a tensor ``(B,)``; differentiable.
+        return_mask: also return where the output rays had data.
+
+    Returns:
+        ``out`` of shape ``(B, C, N'y·A'y, N'x·A'x)`` (no batch dimension if ``lf`` had none) and, with
+        ``return_mask``, ``mask`` of shape ``(B, 1, N'y·A'y, N'x·A'x)`` (``(1, H', W')``), 1 where the ray
+        had data and 0 where the output is 0 for lack of it.
+
+    Example:
+        >>> src = Frame(hogels=20, directions=6, fov_deg=60, size=10)
+        >>> dst = src.replace(z=1.0, hogels=10, directions=3, fov_deg=30, size=6)
+        >>> translate(torch.rand(2, 3, 120, 120), src, dst).shape
+        torch.Size([2, 3, 30, 30])
+    """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    _check_lf(lf, src)
+    unbatched = lf.ndim == 3
+    x = lf.unsqueeze(0) if unbatched else lf
+    batch, channels = x.shape[:2]
+    dzs = _as_dz(dz, src, dst, batch, x.device)
+    compute = torch.promote_types(x.dtype, torch.float32)
+    (nx, ny), (ax, ay) = src.hogels, src.directions
+    (mx, my), (bx, by) = dst.hogels, dst.directions
+
+    grid_x, valid_x, mode_x = _axis_grid(src, dst, 0, dzs, compute, mode)
+    grid_y, valid_y, mode_y = _axis_grid(src, dst, 1, dzs, compute, mode)
+    planes = x.to(compute).reshape(batch, channels * ny * ay, nx, ax)
+    planes = _resample_planes(planes, grid_x, valid_x, mode_x)  # (B, C·Ny·Ay, N'x, A'x)
+    planes = planes.view(batch, channels, ny, ay, mx, bx).permute(0, 1, 4, 5, 2, 3)
+    planes = planes.reshape(batch, channels * mx * bx, ny, ay)
+    planes = _resample_planes(planes, grid_y, valid_y, mode_y)  # (B, C·N'x·A'x, N'y, A'y)
+    out = planes.view(batch, channels, mx, bx, my, by).permute(0, 1, 4, 5, 2, 3)
+    out = out.reshape(batch, channels, my * by, mx * bx).to(lf.dtype)
+    if unbatched:
+        out = out[0]
+    if not return_mask:
+        return out
+    mask = valid_y.reshape(batch, 1, my * by, 1) & valid_x.reshape(batch, 1, 1, mx * bx)
+    mask = mask.to(lf.dtype)
+    return out, (mask[0] if unbatched else mask)
+
+
+class FrameTranslation(nn.Module):
+    """:func:`translate` as a module: ``FrameTranslation(src, dst)(lf, dz=None)``.
+
+    Args:
+        src: the frame of the input light fields.
+        dst: the frame of the output; Δz defaults to ``dst.z - src.z``.
+        mode: ``"nearest"``, ``"bilinear"`` or ``"bicubic"``.
+        return_mask: return ``(out, mask)`` instead of ``out``.
+
+    Shape:
+        - lf: ``(B, C, Ny·Ay, Nx·Ax)`` or ``(C, Ny·Ay, Nx·Ax)``; dz: ``(B,)`` (optional).
+        - out: ``(B, C, N'y·A'y, N'x·A'x)``; mask: ``(B, 1, N'y·A'y, N'x·A'x)``.
+
+    Example:
+        >>> src = Frame(hogels=20, directions=6, fov_deg=60, size=10)
+        >>> op = FrameTranslation(src, src.replace(z=0.5))
+        >>> op(torch.rand(2, 3, 120, 120), dz=torch.tensor([0.1, -0.2])).shape
+        torch.Size([2, 3, 120, 120])
+    """
+
+    def __init__(self, src: Frame, dst: Frame, mode: str = "bilinear", return_mask: bool = False):
+        super().__init__()
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        self.src, self.dst, self.mode, self.return_mask = src, dst, mode, return_mask
+
+    def forward(self, lf: Tensor, dz: Tensor | None = None) -> Tensor | tuple[Tensor, Tensor]:
+        return translate(lf, self.src, self.dst, mode=self.mode, dz=dz, return_mask=self.return_mask)
+
+    def extra_repr(self) -> str:
+        return f"src={self.src.describe()}, dst={self.dst.describe()}, mode={self.mode!r}"
