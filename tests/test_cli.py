@@ -1,0 +1,53 @@
+"""The command line: translate a file, the demo, and errors."""
+
+import subprocess
+import sys
+
+import torch
+
+from lftorch import Frame, io, translate
+from lftorch.cli import main
+
+
+def test_translate_command(tmp_path):
+    src = Frame(hogels=(6, 5), directions=(4, 3), fov_deg=40, size=(2.0, 1.6), name="in")
+    dst = src.replace(z=0.5, hogels=(5, 4), directions=(3, 3), name="out")
+    lf = torch.rand(3, *src.image_shape)
+    io.write_light_field(tmp_path / "in.exr", lf, src)
+    dst.save(tmp_path / "dst.json")
+    rc = main(["translate", str(tmp_path / "in.exr"), "--dst", str(tmp_path / "dst.json"),
+               "-o", str(tmp_path / "out.exr"), "--mode", "bicubic", "--mask", str(tmp_path / "mask.png")])
+    assert rc == 0
+    out, frame = io.read_light_field(tmp_path / "out.exr")
+    assert frame == dst
+    expected, mask = translate(lf, src, dst, mode="bicubic", return_mask=True)
+    torch.testing.assert_close(out, expected, atol=0, rtol=0)
+    assert torch.equal(io.read_image(tmp_path / "mask.png"), mask)
+
+
+def test_translate_command_errors_name_the_file(tmp_path, capsys):
+    src = Frame(hogels=2, directions=2, fov_deg=40, size=1)
+    io.write_image(tmp_path / "in.png", torch.zeros(3, 4, 5))
+    src.save(tmp_path / "in.json")
+    rc = main(["translate", str(tmp_path / "in.png"), "--dst", str(tmp_path / "in.json"), "-o", str(tmp_path / "o.png")])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "in.png: image is 4×5 pixels" in err
+    assert not (tmp_path / "o.png").exists()
+
+
+def test_demo_prints_psnr_per_mode_and_writes_images(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "lftorch", "demo", "--scale", "0.2", "--out", str(tmp_path),
+                           "--no-progress"], capture_output=True, text=True, check=True)
+    lines = {line.split()[0]: line.split() for line in proc.stdout.splitlines() if line.strip()}
+    for mode in ("nearest", "bilinear", "bicubic"):
+        assert float(lines[mode][3]) > 20  # PSNR in dB against the ground truth
+    for name in ("original", "translated", "ground_truth"):
+        lf, frame = io.read_light_field(tmp_path / f"{name}.png")
+        assert lf.shape[0] == 3
+    assert io.read_image(tmp_path / "difference.png").shape == lf.shape
+
+
+def test_help():
+    proc = subprocess.run([sys.executable, "-m", "lftorch", "translate", "--help"], capture_output=True, text=True)
+    assert proc.returncode == 0 and "--dst" in proc.stdout and "--mask" in proc.stdout

@@ -1,0 +1,90 @@
+"""OpenImageIO reading and writing: formats, scaling, atomic writes and errors that name the file."""
+
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from lftorch import Frame
+from lftorch import io
+
+
+def _image(channels=3, h=5, w=7):
+    return torch.rand(channels, h, w, generator=torch.Generator().manual_seed(0))
+
+
+@pytest.mark.parametrize("name,fmt,tolerance", [
+    ("a.png", None, 0.5 / 255), ("a.png", "uint16", 0.5 / 65535), ("a.tif", None, 0.0),
+    ("a.tif", "uint16", 0.5 / 65535), ("a.exr", None, 0.0), ("a.exr", "half", 1e-3),
+])
+def test_round_trip(tmp_path, name, fmt, tolerance):
+    image = _image()
+    io.write_image(tmp_path / name, image, format=fmt)
+    back = io.read_image(tmp_path / name)
+    assert back.shape == image.shape and back.dtype == torch.float32
+    assert float((back - image).abs().max()) <= tolerance + 1e-7
+
+
+def test_integer_files_are_scaled_to_unit_range(tmp_path):
+    import OpenImageIO as oiio
+
+    pixels = np.array([[[0], [255]], [[128], [64]]], dtype=np.uint8)
+    out = oiio.ImageOutput.create(str(tmp_path / "g.png"))
+    out.open(str(tmp_path / "g.png"), oiio.ImageSpec(2, 2, 1, "uint8"))
+    out.write_image(pixels)
+    out.close()
+    back = io.read_image(tmp_path / "g.png")
+    torch.testing.assert_close(back, torch.tensor([[[0, 255], [128, 64]]], dtype=torch.float32) / 255)
+
+
+def test_png_clips_out_of_range_values(tmp_path):
+    io.write_image(tmp_path / "c.png", torch.tensor([[[-0.5, 1.5]]]))
+    assert io.read_image(tmp_path / "c.png").flatten().tolist() == [0.0, 1.0]
+
+
+def test_errors_name_the_file(tmp_path):
+    with pytest.raises(FileNotFoundError, match=r"nothing\.png: no such image file"):
+        io.read_image(tmp_path / "nothing.png")
+    (tmp_path / "corrupt.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"garbage" * 10)
+    with pytest.raises(OSError, match=r"corrupt\.png: cannot"):
+        io.read_image(tmp_path / "corrupt.png")
+    with pytest.raises(ValueError, match=r"x\.png: write_image takes a \(C, H, W\) tensor"):
+        io.write_image(tmp_path / "x.png", torch.zeros(1, 1, 2, 2))
+    with pytest.raises(ValueError, match="unknown pixel format"):
+        io.write_image(tmp_path / "x.png", torch.zeros(1, 2, 2), format="int7")
+
+
+def test_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):
+    target = tmp_path / "keep.png"
+    io.write_image(target, torch.zeros(1, 2, 2))
+    before = target.read_bytes()
+    with pytest.raises(OSError, match=r"keep\.unknownext|keep\.png|no OpenImageIO writer"):
+        io.write_image(tmp_path / "keep.unknownext", torch.zeros(1, 2, 2))
+    with pytest.raises(RuntimeError):
+        with io.atomic_path(target) as tmp:
+            with open(tmp, "wb") as fh:
+                fh.write(b"half")
+            raise RuntimeError("interrupted")
+    assert target.read_bytes() == before
+    assert sorted(os.listdir(tmp_path)) == ["keep.png"]
+
+
+def test_written_files_get_the_usual_permissions(tmp_path):
+    umask = os.umask(0o022)
+    os.umask(umask)
+    io.write_image(tmp_path / "p.png", torch.zeros(1, 2, 2))
+    Frame(hogels=1, directions=1, fov_deg=10, size=1).save(tmp_path / "p.json")
+    for name in ("p.png", "p.json"):
+        assert (tmp_path / name).stat().st_mode & 0o777 == 0o666 & ~umask
+
+
+def test_light_field_travels_with_its_frame(tmp_path):
+    frame = Frame(hogels=(3, 2), directions=(2, 4), fov_deg=30, size=1, name="small")
+    lf = _image(h=8, w=6)
+    io.write_light_field(tmp_path / "lf.exr", lf, frame)
+    assert (tmp_path / "lf.json").is_file()
+    back, back_frame = io.read_light_field(tmp_path / "lf.exr")
+    assert back_frame == frame and torch.equal(back, lf)
+    with pytest.raises(ValueError, match=r"lf\.exr: image is 8×6 pixels, but its frame .* needs 8×8"):
+        io.read_light_field(tmp_path / "lf.exr", frame.replace(hogels=(4, 2)))

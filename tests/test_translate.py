@@ -1,0 +1,225 @@
+"""lftorch.translate against the independent reference of DESIGN.md §2 (tests/reference.py)."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import lftorch
+from lftorch import Frame, FrameTranslation, translate
+from reference import translate_map_coordinates, translate_tensor_product
+
+BASE = Frame(hogels=(9, 7), directions=(5, 6), fov_deg=(50, 35), size=(3.0, 2.2), z=0.0)
+
+# (source, destination) pairs: each names what it exercises.
+CASES = {
+    "anisotropic": (BASE, BASE.replace(z=0.7, hogels=(6, 8), directions=(7, 4))),
+    "offset-centres": (BASE.replace(center=(0.3, -0.2)),
+                       BASE.replace(z=-0.5, center=(-0.1, 0.25), size=(2.5, 1.9))),
+    "convergent": (BASE.replace(convergence=4.0), BASE.replace(z=0.6, convergence=4.0, hogels=(8, 6))),
+    "every-parameter": (
+        BASE.replace(center=(0.1, 0.05), convergence=-3.0),
+        Frame(hogels=(5, 9), directions=(4, 3), fov_deg=(25, 42), size=(1.7, 2.6), z=1.3,
+              center=(-0.2, 0.15), convergence=6.0),
+    ),
+}
+
+
+def _lf(frame, batch=1, channels=2, seed=0, dtype=torch.float32):
+    gen = torch.Generator().manual_seed(seed)
+    return torch.rand(batch, channels, *frame.image_shape, generator=gen, dtype=torch.float64).to(dtype)
+
+
+@pytest.mark.parametrize("case", CASES)
+@pytest.mark.parametrize("mode,order", [("bilinear", 1), ("nearest", 0)])
+def test_matches_map_coordinates(case, mode, order):
+    src, dst = CASES[case]
+    lf = _lf(src)
+    out, mask = translate(lf, src, dst, mode=mode, return_mask=True)
+    ref, ref_mask = translate_map_coordinates(lf[0].numpy(), src, dst, dst.z - src.z, order=order)
+    assert out.shape == (1, 2, *dst.image_shape) and out.dtype == torch.float32
+    assert np.array_equal(mask[0, 0].numpy() == 1, ref_mask)
+    assert 0.2 < ref_mask.mean() < 1.0 or case == "anisotropic"  # the band's edge is exercised
+    np.testing.assert_allclose(out[0].numpy(), ref, atol=1e-4, rtol=0)
+
+
+@pytest.mark.parametrize("case", CASES)
+@pytest.mark.parametrize("mode", ["nearest", "bilinear", "bicubic"])
+def test_matches_tensor_product_of_1d_weights(case, mode):
+    src, dst = CASES[case]
+    lf = _lf(src, channels=1, seed=1)
+    ref = translate_tensor_product(lf[0].numpy(), src, dst, dst.z - src.z, mode)
+    np.testing.assert_allclose(translate(lf, src, dst, mode=mode)[0].numpy(), ref, atol=1e-4, rtol=0)
+
+
+@pytest.mark.parametrize("mode", lftorch.translate.__globals__["MODES"])
+def test_per_sample_dz_equals_one_translation_per_sample(mode):
+    src, dst = CASES["convergent"]
+    lf = _lf(src, batch=3, seed=2)
+    dz = torch.tensor([0.4, -0.3, 1.1])
+    out, mask = FrameTranslation(src, dst, mode=mode, return_mask=True)(lf, dz=dz)
+    for b in range(3):
+        one, one_mask = translate(lf[b], src, dst.replace(z=src.z + float(dz[b])), mode=mode, return_mask=True)
+        torch.testing.assert_close(out[b], one, atol=1e-6, rtol=0)
+        assert torch.equal(mask[b], one_mask)
+
+
+@pytest.mark.parametrize("mode", ["nearest", "bilinear", "bicubic"])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.float16, torch.bfloat16])
+@pytest.mark.parametrize("frame", [BASE, CASES["every-parameter"][0]])
+def test_onto_itself_is_bit_exact(mode, dtype, frame):
+    lf = _lf(frame, batch=2, dtype=dtype)
+    out, mask = translate(lf, frame, frame, mode=mode, return_mask=True)
+    assert out.dtype == dtype and torch.equal(out, lf) and bool(mask.all())
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
+def test_half_precision_keeps_dtype_and_agrees_with_float32(dtype):
+    src, dst = CASES["every-parameter"]
+    lf = _lf(src, dtype=dtype)
+    out = translate(lf, src, dst)
+    assert out.dtype == dtype
+    expected = translate(lf.float(), src, dst)
+    torch.testing.assert_close(out.float(), expected, atol=float(torch.finfo(dtype).eps), rtol=0)
+
+
+def test_integer_shift_is_exact():
+    """A shift by whole hogels lands on samples: every mode copies them exactly."""
+    src = BASE
+    dst = BASE.replace(center=(2 * BASE.hogel_pitch[0], -BASE.hogel_pitch[1]))
+    lf = _lf(src)
+    outs = [translate(lf, src, dst, mode=m) for m in ("nearest", "bilinear", "bicubic")]
+    assert torch.equal(outs[0], outs[1]) and torch.equal(outs[0], outs[2])
+    ref, _ = translate_map_coordinates(lf[0].numpy(), src, dst, 0.0, order=0)
+    assert np.array_equal(outs[0][0].numpy(), ref.astype(np.float32))
+
+
+def test_gradients_reach_lf_and_dz():
+    src, dst = CASES["every-parameter"]
+    src = src.replace(hogels=(4, 3), directions=(3, 2))
+    dst = dst.replace(hogels=(3, 2), directions=(2, 3))
+    lf = _lf(src, batch=2, channels=1, dtype=torch.float64).requires_grad_()
+    dz = torch.tensor([0.31, -0.17], dtype=torch.float64, requires_grad=True)
+    for mode in ("bilinear", "bicubic"):
+        assert torch.autograd.gradcheck(lambda x, d: translate(x, src, dst, mode=mode, dz=d), (lf, dz))
+    assert torch.autograd.gradcheck(lambda x: translate(x, src, dst, mode="nearest", dz=dz.detach()), (lf,))
+
+
+def test_gradient_to_dz_is_the_derivative_of_the_translation():
+    """d out / d Δz against a central difference of translations at Δz ± h."""
+    src, dst = CASES["offset-centres"]
+    lf = _lf(src, dtype=torch.float64)
+    dz = torch.tensor([0.2], dtype=torch.float64, requires_grad=True)
+    weights = torch.rand(1, 2, *dst.image_shape, dtype=torch.float64, generator=torch.Generator().manual_seed(5))
+    (translate(lf, src, dst, dz=dz) * weights).sum().backward()
+    h = 1e-6
+    f = lambda d: float((translate(lf, src, dst, dz=torch.tensor([d], dtype=torch.float64)) * weights).sum())  # noqa
+    assert dz.grad.item() == pytest.approx((f(0.2 + h) - f(0.2 - h)) / (2 * h), rel=1e-5)
+
+
+def test_dz_gradient_with_dz_zero_on_same_frame():
+    """Translating a frame onto itself with a Δz that requires grad still yields d/dΔz (no exact shortcut)."""
+    lf = _lf(BASE, dtype=torch.float64)
+    dz = torch.zeros(1, dtype=torch.float64, requires_grad=True)
+    out = translate(lf, BASE, BASE, dz=dz)
+    torch.testing.assert_close(out, lf)
+    out.sum().backward()
+    assert dz.grad is not None and torch.isfinite(dz.grad).all()
+
+
+# ------------------------------------------------------------------------------------ extremes
+
+
+def _ramp(frame, batch=1):
+    """A smooth light field (a ramp over hogels plus one over directions), so that index rounding in the
+    float32 grid of very wide frames shows as tiny value errors and the comparison stays tight."""
+    (nx, ny), (ax, ay) = frame.hogels, frame.directions
+    hx = torch.arange(nx, dtype=torch.float64) / nx
+    dx = torch.arange(ax, dtype=torch.float64) / ax
+    hy = torch.arange(ny, dtype=torch.float64) / ny
+    dy = torch.arange(ay, dtype=torch.float64) / ay
+    cols = (hx[:, None] + 0.3 * dx[None, :]).reshape(-1)
+    rows = (0.5 * hy[:, None] + 0.2 * dy[None, :]).reshape(-1)
+    return (rows[:, None] + cols[None, :]).float().expand(batch, 1, -1, -1).contiguous()
+
+
+EXTREMES = {
+    "dz-1e-12": (BASE, BASE.replace(z=1e-12)),
+    "dz-1e6": (BASE, BASE.replace(z=1e6)),
+    "dz-minus-1e6": (BASE, BASE.replace(z=-1e6, directions=(5, 7))),
+    "fov-0.001": (BASE.replace(fov_deg=0.001), BASE.replace(fov_deg=0.001, z=200.0)),
+    "fov-179.9": (BASE.replace(fov_deg=179.9), BASE.replace(fov_deg=179.9, z=1e-4)),
+    "fov-179.9-to-0.001": (BASE.replace(fov_deg=179.9), BASE.replace(fov_deg=0.001, z=0.3)),
+    "one-hogel": (BASE.replace(hogels=1), BASE.replace(hogels=1, z=0.2, directions=9)),
+    "one-direction": (BASE.replace(directions=1), BASE.replace(directions=1, z=0.2, hogels=(12, 3))),
+    "one-by-one": (BASE.replace(hogels=1, directions=1), BASE.replace(hogels=3, directions=1, z=0.4)),
+    "thousands-of-hogels": (Frame(hogels=(4000, 2), directions=(3, 2), fov_deg=40, size=(100.0, 1.0)),
+                            Frame(hogels=(3500, 2), directions=(2, 2), fov_deg=30, size=(90.0, 1.0), z=2.0)),
+    "convergence-near-frame": (BASE.replace(convergence=1e-9), BASE.replace(convergence=1e-9, z=0.5)),
+}
+
+
+@pytest.mark.parametrize("case", EXTREMES)
+@pytest.mark.parametrize("mode", ["bilinear", "bicubic"])
+def test_extremes_are_finite_and_match_reference(case, mode):
+    src, dst = EXTREMES[case]
+    lf = _ramp(src)
+    out, mask = translate(lf, src, dst, mode=mode, return_mask=True)
+    assert torch.isfinite(out).all() and torch.isfinite(mask).all()
+    assert bool((out[mask.expand_as(out) == 0] == 0).all())
+    if mode == "bilinear" and lf.numel() * dst.image_shape[0] * dst.image_shape[1] < 1e9:
+        ref, ref_mask = translate_map_coordinates(lf[0].numpy(), src, dst, dst.z - src.z, order=1)
+        np.testing.assert_allclose(out[0].numpy(), ref, atol=1e-4, rtol=0)
+        assert np.array_equal(mask[0, 0].numpy() == 1, ref_mask)
+
+
+@pytest.mark.parametrize("dz", [1e-12, 1e-6, 1e3, 1e6, -1e6, 1e30])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float16, torch.bfloat16])
+def test_extreme_dz_never_gives_nan_or_inf(dz, dtype):
+    src, dst = CASES["every-parameter"]
+    lf = _lf(src, batch=2, dtype=dtype)
+    out = translate(lf, src, dst, dz=torch.tensor([dz, -dz]))
+    assert out.dtype == dtype and torch.isfinite(out).all()
+
+
+def test_tiny_dz_is_nearly_the_identity():
+    lf = _lf(BASE)
+    out = translate(lf, BASE, BASE, dz=1e-12)
+    torch.testing.assert_close(out, lf, atol=1e-6, rtol=0)
+
+
+# ------------------------------------------------------------------------------------ errors
+
+
+def test_wrong_shape_is_a_clear_error():
+    with pytest.raises(ValueError, match=r"lf has shape \(1, 2, 42, 44\).*needs \(\.\.\., 42, 45\)"):
+        translate(torch.zeros(1, 2, 42, 44), BASE, BASE)
+    with pytest.raises(ValueError, match="integral image"):
+        translate(torch.zeros(42, 45), BASE, BASE)
+    with pytest.raises(TypeError, match="floating-point"):
+        translate(torch.zeros(1, 1, 42, 45, dtype=torch.uint8), BASE, BASE)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_dz_is_a_clear_error(bad):
+    with pytest.raises(ValueError, match="dz must be finite"):
+        translate(_lf(BASE, batch=2), BASE, BASE, dz=torch.tensor([0.1, bad]))
+
+
+def test_dz_of_wrong_shape_and_bad_mode():
+    with pytest.raises(ValueError, match=r"dz must be .*shape \(2,\).*got shape \(3,\)"):
+        translate(_lf(BASE, batch=2), BASE, BASE, dz=torch.zeros(3))
+    with pytest.raises(ValueError, match="mode must be one of"):
+        translate(_lf(BASE), BASE, BASE, mode="trilinear")
+    with pytest.raises(ValueError, match="mode must be one of"):
+        FrameTranslation(BASE, BASE, mode="area")
+
+
+def test_unbatched_input_and_module():
+    src, dst = CASES["anisotropic"]
+    lf = _lf(src)
+    out, mask = translate(lf[0], src, dst, return_mask=True)
+    assert out.shape == (2, *dst.image_shape) and mask.shape == (1, *dst.image_shape)
+    torch.testing.assert_close(out, FrameTranslation(src, dst)(lf)[0], atol=0, rtol=0)
+    assert "seed" not in repr(FrameTranslation(src, dst)) and "hogels 9×7" in repr(FrameTranslation(src, dst))
