@@ -234,6 +234,17 @@ class Frame:
         rows = [[one * pitch, zero, one * x0], [kappa * pitch, one * step, t0], [zero, zero, one]]
         return torch.stack([torch.stack(row, dim=-1) for row in rows], dim=-2)
 
+    def inverse_affine(self, axis: int) -> torch.Tensor:
+        """The inverse of :meth:`affine` at :attr:`z`: ``(x, t, 1) -> (i, j, 1)``, ``(3, 3)`` float64.
+
+        Written out (``i = (x - x0) / p``, ``j = (t - t0 - κ·(x - x0)) / Δt``) rather than left to
+        ``torch.linalg.inv``, so that it is exact and exports to ONNX as plain arithmetic.
+        """
+        (pitch, _, x0), (kp, step, t0), _ = self.affine(axis).tolist()
+        kappa = kp / pitch
+        return torch.tensor([[1 / pitch, 0.0, -x0 / pitch], [-kappa / step, 1 / step, (kappa * x0 - t0) / step],
+                             [0.0, 0.0, 1.0]], dtype=torch.float64)
+
     @property
     def full_resolution_depth(self) -> tuple[float, float]:
         """``p / Δt`` per axis: how far from the frame a scene point keeps full spatial detail (§6)."""

@@ -60,7 +60,7 @@ def source_coordinates(src: Frame, dst: Frame, axis: int, dz: Tensor) -> tuple[T
         ``(i, j)``, float64 tensors of shape ``(B, N', A')`` (destination hogels × directions), in the
         source's index space.
     """
-    to_source = torch.linalg.inv(src.affine(axis).to(dz.device)) @ _shear(dz) @ dst.affine(axis, src.z + dz)
+    to_source = src.inverse_affine(axis).to(dz.device) @ _shear(dz) @ dst.affine(axis, src.z + dz)
     n, a = dst.hogels[axis], dst.directions[axis]
     i = torch.arange(n, dtype=torch.float64, device=dz.device).view(1, n, 1)
     j = torch.arange(a, dtype=torch.float64, device=dz.device).view(1, 1, a)

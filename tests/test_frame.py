@@ -121,6 +121,14 @@ def test_affine_is_the_design_formula(axis, convergence):
         np.testing.assert_allclose(xs + central * (convergence - frame.z), frame.center[axis], atol=1e-12)
 
 
+@pytest.mark.parametrize("convergence", [None, 2.5])
+def test_inverse_affine_inverts(convergence):
+    frame = Frame(hogels=(7, 5), directions=(3, 4), fov_deg=(40, 70), size=(2.0, 1.5), z=0.5,
+                  center=(0.1, -0.2), convergence=convergence)
+    for axis in (0, 1):
+        torch.testing.assert_close(frame.inverse_affine(axis) @ frame.affine(axis), torch.eye(3, dtype=torch.float64))
+
+
 def test_affine_batched_over_z_is_differentiable():
     frame = Frame(hogels=3, directions=2, fov_deg=30, size=1, convergence=2.0)
     z = torch.tensor([0.0, 0.5], dtype=torch.float64, requires_grad=True)

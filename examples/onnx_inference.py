@@ -1,0 +1,72 @@
+#!/usr/bin/env python
+"""Translate an integral image with an exported model, as a deployment would: onnxruntime, numpy and
+OpenImageIO only — no torch.
+
+    python export/export_onnx.py --src configs/demo-original.json --dst configs/demo-translated.json -o model.onnx
+    python examples/onnx_inference.py model.onnx demo-out/original.png translated.exr [--dz 1.0]
+
+The model carries its frames in its metadata; Δz defaults to dst.z − src.z.
+"""
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+import onnxruntime as ort
+import OpenImageIO as oiio
+
+
+def read_image(path: str) -> np.ndarray:
+    """(C, H, W) float32 in [0, 1] for integer files."""
+    image = oiio.ImageInput.open(path)
+    if image is None:
+        sys.exit(f"{path}: cannot open image: {oiio.geterror()}")
+    pixels = image.read_image(format="float")
+    image.close()
+    if pixels is None:
+        sys.exit(f"{path}: cannot read image")
+    pixels = pixels if pixels.ndim == 3 else pixels[:, :, None]
+    return np.ascontiguousarray(pixels.transpose(2, 0, 1), dtype=np.float32)
+
+
+def write_image(path: str, image: np.ndarray) -> None:
+    """(C, H, W) float -> file; uint8 for PNG/JPEG, float otherwise; written to a temporary, then renamed."""
+    integer = os.path.splitext(path)[1].lower() in (".png", ".jpg", ".jpeg")
+    pixels = np.ascontiguousarray(image.transpose(1, 2, 0))
+    pixels = np.round(np.clip(pixels, 0, 1) * 255).astype(np.uint8) if integer else pixels.astype(np.float32)
+    root, ext = os.path.splitext(path)
+    tmp = f"{root}.tmp{ext}"
+    out = oiio.ImageOutput.create(tmp)
+    spec = oiio.ImageSpec(pixels.shape[1], pixels.shape[0], pixels.shape[2], "uint8" if integer else "float")
+    if out is None or not out.open(tmp, spec) or not out.write_image(pixels):
+        sys.exit(f"{path}: cannot write image: {oiio.geterror()}")
+    out.close()
+    os.replace(tmp, path)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("model")
+    parser.add_argument("input", help="integral image of the model's source frame")
+    parser.add_argument("output")
+    parser.add_argument("--dz", type=float, help="Δz (default: the model's dst.z - src.z)")
+    args = parser.parse_args()
+
+    session = ort.InferenceSession(args.model, providers=["CPUExecutionProvider"])
+    meta = session.get_modelmeta().custom_metadata_map
+    src, dst = json.loads(meta["lftorch.src"]), json.loads(meta["lftorch.dst"])
+    lf = read_image(args.input)
+    expected = (src["hogels"][1] * src["directions"][1], src["hogels"][0] * src["directions"][0])
+    if lf.shape[1:] != expected:
+        sys.exit(f"{args.input}: image is {lf.shape[1]}×{lf.shape[2]}, the model's source frame needs "
+                 f"{expected[0]}×{expected[1]}")
+    dz = dst["z"] - src["z"] if args.dz is None else args.dz
+    out = session.run(["out"], {"lf": lf[None], "dz": np.array([dz], dtype=np.float32)})[0][0]
+    write_image(args.output, out)
+    print(f"{args.input} -> {args.output}: {out.shape[2]}×{out.shape[1]}, Δz = {dz:g}")
+
+
+if __name__ == "__main__":
+    main()
