@@ -25,6 +25,19 @@ def _translate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _translate_folder(args: argparse.Namespace) -> int:
+    from .folder import translate_folder
+    from .frame import Frame
+
+    report = translate_folder(args.input, args.output, Frame.load(args.dst), mode=args.mode, batch=args.batch,
+                              workers=args.workers, ext=args.ext, progress=not args.no_progress)
+    print(f"translated {len(report.translated)}, skipped {len(report.skipped)} (already done), "
+          f"failed {len(report.failed)}")
+    for path, error in report.failed.items():
+        print(f"  failed: {error}" if path in error else f"  failed: {path}: {error}", file=sys.stderr)
+    return 1 if report.failed else 0
+
+
 def _demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
@@ -47,6 +60,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=MODES, default="bilinear", help="interpolation (default: %(default)s)")
     p.add_argument("--mask", metavar="MASK_OUT", help="also write the validity mask (1 where a ray had data)")
     p.set_defaults(run=_translate)
+
+    p = sub.add_parser("translate-folder", help="translate every integral image of a folder onto one frame",
+                       description="Translate every integral image under IN_DIR (with NAME.json or a folder "
+                                   "frame.json) onto --dst, writing OUT_DIR/<same relative path> and its frame. "
+                                   "Resumable: complete outputs are skipped. A bad file is reported and skipped; "
+                                   "the exit status is 1 if any failed. Under torchrun each rank takes its shard "
+                                   "(RANK, WORLD_SIZE), e.g. torchrun --nproc-per-node 2 -m lftorch "
+                                   "translate-folder IN OUT --dst B.json.")
+    p.add_argument("input", metavar="IN_DIR")
+    p.add_argument("output", metavar="OUT_DIR")
+    p.add_argument("--dst", metavar="FRAME.json", required=True, help="frame to translate onto")
+    p.add_argument("--mode", choices=MODES, default="bilinear", help="interpolation (default: %(default)s)")
+    p.add_argument("--workers", type=int, default=2, help="DataLoader worker processes (default: %(default)s)")
+    p.add_argument("--batch", type=int, default=4, help="light fields per batch (default: %(default)s)")
+    p.add_argument("--ext", help="output file type, e.g. .exr (default: the input's)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(run=_translate_folder)
 
     p = sub.add_parser("demo", help="the seed's Table 5.1 experiment on a built-in scene (no downloads)",
                        description="Render a built-in scene at the seed's original frame, translate it onto the "

@@ -1,0 +1,55 @@
+#!/usr/bin/env python
+"""Load the HCI scene and the Lytro capture, translate them, and save a few views side by side.
+
+    python examples/real_captures.py [--data ../shared/data] [--out examples-out]
+
+HCI "antinous": the frame sits on the focus plane (7 m); it is refocused onto the depths of disparities
++1.5 and -1.5 px, keeping the centre camera's framing. Lytro: its views are translated by ±Δz of a
+quarter of the frame's depth of field. Each output row: top-left view, centre view, bottom-right view.
+"""
+
+import argparse
+from pathlib import Path
+
+import torch
+
+from lftorch import io, translate
+from lftorch.data import hci_disparity_to_depth, read_hci, read_hci_parameters, read_views
+from lftorch.layout import to_views
+
+
+def strip(lf, frame):
+    """Corner, centre and opposite-corner views side by side: (C, Ny, 3·Nx)."""
+    views = to_views(lf, frame)
+    ay, ax = frame.directions[1] - 1, frame.directions[0] - 1
+    return torch.cat([views[:, 0, 0], views[:, ay // 2, ax // 2], views[:, ay, ax]], dim=2)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data", default="../shared/data", help="folder holding hci/ and lytro/")
+    parser.add_argument("--out", default="examples-out", help="where to write the PNGs")
+    args = parser.parse_args()
+    data, out = Path(args.data), Path(args.out)
+
+    hci_dir = data / "hci" / "antinous"
+    lf, frame = read_hci(hci_dir)
+    params = read_hci_parameters(hci_dir / "parameters.cfg")
+    rows = [strip(lf, frame)]
+    for disparity in (1.5, -1.5):
+        depth = float(hci_disparity_to_depth(torch.tensor(disparity), params))
+        dst = frame.replace(z=depth, size=tuple(s * depth / frame.z for s in frame.size))
+        rows.append(strip(translate(lf, frame, dst), dst))
+    io.write_image(out / "hci_antinous.png", torch.cat(rows, dim=1))
+    print(f"wrote {out / 'hci_antinous.png'}: rows = focus plane {frame.z / 1000:g} m, disparity +1.5, -1.5")
+
+    lf, frame = read_views(data / "lytro" / "IMG_0001")
+    near, far = frame.depth_of_field
+    step = (far - near) / 4
+    rows = [strip(translate(lf, frame, frame.replace(z=frame.z + dz)), frame) for dz in (0.0, step, -step)]
+    io.write_image(out / "lytro_IMG_0001.png", torch.cat(rows, dim=1))
+    print(f"wrote {out / 'lytro_IMG_0001.png'}: rows = as captured, Δz = +{step:g}, -{step:g}")
+
+
+if __name__ == "__main__":
+    main()

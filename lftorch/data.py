@@ -1,0 +1,320 @@
+"""Light-field folders: a Dataset of integral images with JSON frames, and loaders for real captures.
+
+- :class:`LightFieldFolder`: integral images in a folder tree (any OpenImageIO format), each with its
+  frame as ``NAME.json`` beside it or one ``frame.json`` in its folder or a folder above it.
+- :func:`read_hci`: the HCI 4D Light Field Benchmark (``input_CamNNN.png`` + ``parameters.cfg``) as one
+  frame on the focus plane, in millimetres, converging on the cameras' plane.
+- :func:`read_views`: any folder of views — HCI, Stanford gantry ``out_YY_XX_<y>_<x>[_].png``, decoded
+  Lytro ``*_RR_CC.png`` — as hogels = pixels, directions = views.
+
+A camera to the right of (below) another sees each point of the frame with a smaller slope, so direction
+index runs against camera index: direction ``(ay, ax)`` is camera ``(Ay-1-row, Ax-1-col)``.
+"""
+
+from __future__ import annotations
+
+import configparser
+import math
+import os
+import re
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+from torch.utils.data import Dataset
+
+from . import io
+from .frame import Frame
+from .layout import to_integral
+
+__all__ = [
+    "LightFieldFolder", "collate_light_fields", "IMAGE_EXTENSIONS", "FOLDER_FRAME",
+    "read_hci", "hci_frame", "read_hci_parameters", "read_pfm", "hci_disparity_to_depth", "hci_depth_to_disparity",
+    "read_views", "VIEW_DEFAULTS",
+]
+
+IMAGE_EXTENSIONS = (".png", ".tif", ".tiff", ".exr", ".jpg", ".jpeg", ".hdr", ".pfm", ".bmp", ".ppm", ".dpx")
+FOLDER_FRAME = "frame.json"
+
+
+# ------------------------------------------------------------------------------------------- datasets
+
+
+def _frame_for(image: Path, root: Path) -> Path:
+    """``NAME.json`` beside the image, else the nearest ``frame.json`` from its folder up to ``root``."""
+    beside = io.frame_path(image)
+    if beside.is_file():
+        return beside
+    for folder in [image.parent, *image.parent.parents]:
+        if (folder / FOLDER_FRAME).is_file():
+            return folder / FOLDER_FRAME
+        if folder == root:
+            break
+    raise FileNotFoundError(f"{image}: no frame: neither {beside.name} beside it nor {FOLDER_FRAME} in "
+                            f"{image.parent} or a folder above it up to {root}")
+
+
+class LightFieldFolder(Dataset):
+    """Integral images under ``root`` (recursive, sorted), each with its :class:`~lftorch.Frame`.
+
+    Args:
+        root: the folder.
+        transform: applied to each ``lf`` tensor.
+        frame: use this frame for every image instead of the JSON files.
+        extensions: image file endings to take (case-insensitive).
+        files: take these files (paths under ``root``) instead of searching; e.g. to skip finished ones.
+        on_error: ``"raise"`` (default), or ``"return"`` to get ``{"path": str, "error": str}`` items for files
+            that cannot be loaded, so that one bad file does not stop a whole pass over the folder.
+
+    An item is ``{"lf": (C, H, W) float32, "frame": Frame, "path": str}``; batch them with
+    :func:`collate_light_fields` (``DataLoader(ds, collate_fn=collate_light_fields)``). Frames are resolved
+    when the dataset is made, so a missing or invalid frame fails at once, naming the file; an image that
+    cannot be read or does not fit its frame fails when loaded, naming the file.
+    """
+
+    def __init__(self, root: str | os.PathLike, transform: Callable[[Tensor], Tensor] | None = None, *,
+                 frame: Frame | None = None, extensions: Sequence[str] = IMAGE_EXTENSIONS,
+                 files: Sequence[str | os.PathLike] | None = None, on_error: str = "raise"):
+        if on_error not in ("raise", "return"):
+            raise ValueError(f"on_error must be 'raise' or 'return', got {on_error!r}")
+        self.root = Path(root)
+        self.on_error = on_error
+        if not self.root.is_dir():
+            raise FileNotFoundError(f"{self.root}: no such folder")
+        exts = tuple(e.lower() for e in extensions)
+        if files is None:
+            files = sorted(p for p in self.root.rglob("*") if p.is_file() and p.suffix.lower() in exts
+                           and not p.name.startswith("."))
+        self.files = [Path(f) for f in files]
+        self.transform = transform
+        loaded: dict[Path, Frame] = {}
+        self.frames: list[Frame | Exception] = []
+        for path in self.files:
+            if frame is not None:
+                self.frames.append(frame)
+                continue
+            try:
+                json_path = _frame_for(path, self.root)
+                if json_path not in loaded:
+                    loaded[json_path] = Frame.load(json_path)
+                self.frames.append(loaded[json_path])
+            except (OSError, ValueError) as exc:
+                if on_error == "raise":
+                    raise
+                self.frames.append(exc)
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        path, frame = self.files[index], self.frames[index]
+        try:
+            if isinstance(frame, Exception):
+                raise frame
+            lf, _ = io.read_light_field(path, frame)
+        except (OSError, ValueError) as exc:
+            if self.on_error == "raise":
+                raise
+            return {"path": str(path), "error": str(exc)}
+        if self.transform is not None:
+            lf = self.transform(lf)
+        return {"lf": lf, "frame": frame, "path": str(path)}
+
+
+def collate_light_fields(items: list[dict[str, Any]]) -> dict[str, Any]:
+    """Batch dataset items: ``lf`` stacked to ``(B, C, H, W)`` when all shapes agree (else a list), and
+    ``frame``/``path`` as lists — frames are values, not tensors. Other keys are gathered as lists."""
+    out: dict[str, Any] = {key: [item[key] for item in items] for key in items[0]}
+    tensors = out.get("lf")
+    if tensors and all(isinstance(t, Tensor) for t in tensors) and len({t.shape for t in tensors}) == 1:
+        out["lf"] = torch.stack(tensors)
+    return out
+
+
+# ------------------------------------------------------------------------------------------- HCI
+
+
+def read_hci_parameters(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
+    """``parameters.cfg`` of the HCI benchmark as ``{section: {key: value}}``, numbers as int/float."""
+    parser = configparser.ConfigParser()
+    path = os.fspath(path)
+    if not parser.read(path):
+        raise FileNotFoundError(f"{path}: no such parameters file")
+
+    def value(text: str) -> Any:
+        for kind in (int, float):
+            try:
+                return kind(text)
+            except ValueError:
+                pass
+        return text
+
+    params = {section: {k: value(v) for k, v in parser[section].items()} for section in parser.sections()}
+    for section, keys in (("intrinsics", ("focal_length_mm", "image_resolution_x_px", "image_resolution_y_px",
+                                          "sensor_size_mm")),
+                          ("extrinsics", ("num_cams_x", "num_cams_y", "baseline_mm", "focus_distance_m"))):
+        for key in keys:
+            if not isinstance(params.get(section, {}).get(key), (int, float)):
+                raise ValueError(f"{path}: [{section}] {key} is missing or not a number")
+    return params
+
+
+def hci_frame(params: dict[str, dict[str, Any]], name: str | None = None) -> Frame:
+    """The frame of an HCI capture: on the focus plane, lengths in mm.
+
+    Hogels are the pixels as the (shifted-sensor) cameras see the focus plane at distance ``F``: pitch
+    ``sensor_mm·F/(focal_mm·max(W, H))``. Directions are the cameras: neighbours ``baseline`` apart see a
+    point of the frame with slopes ``baseline/F`` apart, so ``tan(fov/2) = num_cams/2 · baseline/F``. All
+    rays of a camera meet at its centre on the cameras' plane ``z = 0``: ``convergence = 0``, ``z = F``.
+    """
+    intr, extr = params["intrinsics"], params["extrinsics"]
+    width, height = intr["image_resolution_x_px"], intr["image_resolution_y_px"]
+    focus = extr["focus_distance_m"] * 1000.0
+    pitch = intr["sensor_size_mm"] * focus / (intr["focal_length_mm"] * max(width, height))
+    cams = (extr["num_cams_x"], extr["num_cams_y"])
+    fov = tuple(2 * math.degrees(math.atan(n / 2 * extr["baseline_mm"] / focus)) for n in cams)
+    return Frame(hogels=(width, height), directions=cams, fov_deg=fov, size=(width * pitch, height * pitch),
+                 z=focus, convergence=0.0, name=name or params.get("meta", {}).get("scene"))
+
+
+def hci_disparity_to_depth(disparity: Tensor | np.ndarray, params: dict[str, dict[str, Any]]):
+    """The benchmark's conversion: ``depth_mm = β·F / (d·F·sensor_mm + β)``, ``β = baseline·focal·max(W, H)``."""
+    intr, extr = params["intrinsics"], params["extrinsics"]
+    beta = extr["baseline_mm"] * intr["focal_length_mm"] * max(intr["image_resolution_x_px"],
+                                                               intr["image_resolution_y_px"])
+    focus = extr["focus_distance_m"] * 1000.0
+    return beta * focus / (disparity * focus * intr["sensor_size_mm"] + beta)
+
+
+def hci_depth_to_disparity(depth_mm: Tensor | np.ndarray | float, params: dict[str, dict[str, Any]]):
+    """Inverse of :func:`hci_disparity_to_depth`."""
+    intr, extr = params["intrinsics"], params["extrinsics"]
+    beta = extr["baseline_mm"] * intr["focal_length_mm"] * max(intr["image_resolution_x_px"],
+                                                               intr["image_resolution_y_px"])
+    focus = extr["focus_distance_m"] * 1000.0
+    return (beta * focus / depth_mm - beta) / (focus * intr["sensor_size_mm"])
+
+
+def read_pfm(path: str | os.PathLike) -> Tensor:
+    """A PFM file as float32 ``(H, W)`` (``Pf``) or ``(3, H, W)`` (``PF``), top row first."""
+    path = os.fspath(path)
+    with open(path, "rb") as fh:
+        header = fh.readline().strip()
+        if header not in (b"Pf", b"PF"):
+            raise ValueError(f"{path}: not a PFM file (header {header[:8]!r})")
+        dims = fh.readline().split()
+        scale_line = fh.readline().strip()
+        try:
+            width, height = int(dims[0]), int(dims[1])
+            scale = float(scale_line)
+        except (ValueError, IndexError) as exc:
+            raise ValueError(f"{path}: bad PFM header: {exc}") from None
+        channels = 3 if header == b"PF" else 1
+        data = np.frombuffer(fh.read(), dtype="<f4" if scale < 0 else ">f4")
+    if data.size != width * height * channels:
+        raise ValueError(f"{path}: PFM holds {data.size} values, header says {width}×{height}×{channels}")
+    image = data.reshape(height, width, channels)[::-1].astype(np.float32)  # rows are stored bottom-up
+    image = torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1)))
+    return image[0] if channels == 1 else image
+
+
+def read_hci(folder: str | os.PathLike) -> tuple[Tensor, Frame]:
+    """An HCI benchmark scene: ``(lf (3, H·Ay, W·Ax), frame)`` from ``input_CamNNN.png`` and ``parameters.cfg``.
+
+    Translating ``frame`` by Δz refocuses to depth ``F + Δz`` (mm from the cameras' plane).
+    """
+    folder = Path(folder)
+    frame = hci_frame(read_hci_parameters(folder / "parameters.cfg"))
+    return _read_camera_grid(folder, _hci_views(folder), frame), frame
+
+
+# ------------------------------------------------------------------------------------------- views
+
+_HCI = re.compile(r"input_Cam(\d{3})\.png$", re.IGNORECASE)
+_STANFORD = re.compile(r"out_(\d+)_(\d+)_(-?[\d.]+)_(-?[\d.]+)_?\.png$", re.IGNORECASE)
+_LYTRO = re.compile(r"_(\d+)_(\d+)\.png$", re.IGNORECASE)
+
+# Frames of view folders whose capture does not say its geometry (Stanford, Lytro): lengths in pixels of the
+# views at the frame, a 10° spread of directions, parallel rays. Override any of them with keyword arguments.
+VIEW_DEFAULTS = {"fov_deg": 10.0, "z": 0.0}
+
+
+def _hci_views(folder: Path) -> dict[tuple[int, int], Path]:
+    cams = {int(m.group(1)): p for p in folder.iterdir() if (m := _HCI.search(p.name))}
+    side = math.isqrt(len(cams))
+    if not cams or side * side != len(cams) or set(cams) != set(range(side * side)):
+        raise ValueError(f"{folder}: HCI views input_Cam000.png … must form a square grid, found {len(cams)}")
+    return {divmod(k, side): p for k, p in cams.items()}
+
+
+def _grid_of(folder: Path) -> tuple[str, dict[tuple[int, int], Path]]:
+    """Which layout the folder has, and its views by (row, col) from 0."""
+    names = sorted(p for p in folder.iterdir() if p.is_file())
+    if any(_HCI.search(p.name) for p in names):
+        return "hci", _hci_views(folder)
+    stanford = {(int(m.group(1)), int(m.group(2))): p for p in names if (m := _STANFORD.search(p.name))}
+    if stanford:
+        return "stanford", stanford
+    lytro = {(int(m.group(1)) - 1, int(m.group(2)) - 1): p for p in names if (m := _LYTRO.search(p.name))}
+    if lytro:
+        return "lytro", lytro
+    raise ValueError(f"{folder}: no views found (expected input_CamNNN.png, out_YY_XX_<y>_<x>.png or *_RR_CC.png)")
+
+
+def _read_camera_grid(folder: Path, views: dict[tuple[int, int], Path], frame: Frame) -> Tensor:
+    rows = sorted({r for r, _ in views})
+    cols = sorted({c for _, c in views})
+    if len(views) != len(rows) * len(cols):
+        raise ValueError(f"{folder}: views do not fill a {len(rows)}×{len(cols)} grid ({len(views)} found)")
+    images = {}
+    for key, path in views.items():
+        images[key] = io.read_image(path)
+    shapes = {img.shape for img in images.values()}
+    if len(shapes) != 1:
+        raise ValueError(f"{folder}: views differ in shape: {sorted(shapes)}")
+    channels, height, width = shapes.pop()
+    if (width, height) != frame.hogels or (len(cols), len(rows)) != frame.directions:
+        raise ValueError(f"{folder}: {len(rows)}×{len(cols)} views of {width}×{height} pixels do not fit the "
+                         f"{frame.describe()}")
+    # direction index runs against camera index (see the module's docstring)
+    grid = torch.stack([torch.stack([images[(r, c)] for c in reversed(cols)], dim=1) for r in reversed(rows)], dim=1)
+    return to_integral(grid)  # (C, Ay, Ax, Ny, Nx) -> (C, Ny·Ay, Nx·Ax)
+
+
+def read_views(folder: str | os.PathLike, **frame_overrides: Any) -> tuple[Tensor, Frame]:
+    """A folder of views as ``(lf (C, H·Ay, W·Ax), frame)``: hogels = pixels, directions = views.
+
+    Recognises HCI (``input_CamNNN.png``; the frame from ``parameters.cfg`` when present, see :func:`read_hci`),
+    Stanford gantry (``out_YY_XX_<y>_<x>[_].png``) and decoded Lytro (``*_RR_CC.png``, 1-based row and
+    column). Where the capture does not give its geometry the frame has :data:`VIEW_DEFAULTS` and size =
+    the views' pixel counts; ``frame_overrides`` (``fov_deg=…``, ``size=…``, ``z=…``, ``convergence=…``)
+    replace any parameter.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"{folder}: no such folder")
+    kind, views = _grid_of(folder)
+    rows = len({r for r, _ in views})
+    cols = len({c for _, c in views})
+    if kind == "hci" and (folder / "parameters.cfg").is_file():
+        frame = hci_frame(read_hci_parameters(folder / "parameters.cfg"))
+    else:
+        _, height, width = _image_shape(next(iter(views.values())))
+        frame = Frame(hogels=(width, height), directions=(cols, rows), size=(float(width), float(height)),
+                      name=folder.name, **VIEW_DEFAULTS)
+    if frame_overrides:
+        frame = frame.replace(**frame_overrides)
+    return _read_camera_grid(folder, views, frame), frame
+
+
+def _image_shape(path: Path) -> tuple[int, int, int]:
+    import OpenImageIO as oiio
+
+    image = oiio.ImageInput.open(str(path))
+    if image is None:
+        raise OSError(f"{path}: cannot open image: {oiio.geterror()}")
+    spec = image.spec()
+    image.close()
+    return spec.nchannels, spec.height, spec.width
