@@ -38,6 +38,25 @@ def _translate_folder(args: argparse.Namespace) -> int:
     return 1 if report.failed else 0
 
 
+def _plan(args: argparse.Namespace) -> int:
+    from .frame import Frame
+    from .plan import frame_for_depth, pixel_count
+
+    frame = Frame.load(args.frame)
+    planned = frame_for_depth(frame, args.near, args.far)
+    before, after = pixel_count(frame), pixel_count(planned)
+    print(f"{frame.describe()} -> {planned.describe()}")
+    print(f"scene depth {args.near:g} … {args.far:g}: frame at z = {planned.z:g}, directions "
+          f"{planned.directions[0]}×{planned.directions[1]} (was {frame.directions[0]}×{frame.directions[1]})")
+    print(f"pixels per channel: {before:,} -> {after:,} ({before / after:.1f}× fewer)" if after <= before else
+          f"pixels per channel: {before:,} -> {after:,} ({after / before:.1f}× more: the frame was too sparse "
+          f"for this depth range)")
+    if args.output:
+        planned.save(args.output)
+        print(f"wrote {args.output}")
+    return 0
+
+
 def _demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
@@ -77,6 +96,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ext", help="output file type, e.g. .exr (default: the input's)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=_translate_folder)
+
+    p = sub.add_parser("plan", help="the frame that keeps a depth range at full detail with fewest directions",
+                       description="Place the frame at the middle of the scene's depth range and give it the "
+                                   "fewest directions that keep full spatial resolution there (DESIGN.md §6); "
+                                   "print the saving.")
+    p.add_argument("--frame", metavar="A.json", required=True, help="the capture's frame (hogels, size, fov kept)")
+    p.add_argument("--near", type=float, required=True, help="nearest scene depth (absolute z)")
+    p.add_argument("--far", type=float, required=True, help="farthest scene depth (absolute z)")
+    p.add_argument("-o", "--output", metavar="B.json", help="write the planned frame")
+    p.set_defaults(run=_plan)
 
     p = sub.add_parser("demo", help="the seed's Table 5.1 experiment on a built-in scene (no downloads)",
                        description="Render a built-in scene at the seed's original frame, translate it onto the "

@@ -177,9 +177,9 @@ class Frame:
         """Write the frame as JSON, atomically (a temporary file renamed over ``path``)."""
         from .io import atomic_path
 
+        lines = [f"  {json.dumps(key)}: {json.dumps(value)}" for key, value in self.to_dict().items()]
         with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as fh:
-            json.dump(self.to_dict(), fh, indent=2)
-            fh.write("\n")
+            fh.write("{\n" + ",\n".join(lines) + "\n}\n")
 
     def replace(self, **changes: Any) -> "Frame":
         """A copy with ``changes`` applied (validated like the constructor)."""

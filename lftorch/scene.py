@@ -23,7 +23,7 @@ from torch import Tensor
 
 from .frame import Frame
 
-__all__ = ["Texture", "Rectangle", "Scene", "render", "demo_scene", "random_texture"]
+__all__ = ["Texture", "Rectangle", "Scene", "render", "render_view", "shade", "demo_scene", "random_texture"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,34 +120,36 @@ class Scene:
         return (min(zs), max(zs))
 
 
-def _axis_rays(frame: Frame, axis: int, z: float) -> Tensor:
-    """Where each pixel's ray of one axis crosses the plane at ``z``: ``(N·A,)`` float64, hogel-major."""
+def _frame_rays(frame: Frame, axis: int) -> tuple[Tensor, Tensor]:
+    """Each pixel's ray of one axis, hogel-major ``(N·A,)``: its position on the frame's plane and its slope."""
     m = frame.affine(axis)
     n, a = frame.hogels[axis], frame.directions[axis]
     i = torch.arange(n, dtype=torch.float64).repeat_interleave(a)
     j = torch.arange(a, dtype=torch.float64).repeat(n)
-    x = m[0, 0] * i + m[0, 2]
-    t = m[1, 0] * i + m[1, 1] * j + m[1, 2]
-    return x + t * (z - frame.z)
+    return m[0, 0] * i + m[0, 2], m[1, 0] * i + m[1, 1] * j + m[1, 2]
 
 
-def render(scene: Scene, frame: Frame, *, rows_per_chunk: int = 1024, progress: bool = False) -> Tensor:
-    """The exact light field of ``scene`` on ``frame``, point-sampled at every pixel's ray.
+def shade(scene: Scene, rays_x: tuple[Tensor, Tensor], rays_y: tuple[Tensor, Tensor], z: float, *,
+          ahead_only: bool = False, rows_per_chunk: int = 1024, progress: bool = False) -> Tensor:
+    """The colour of every ray ``(x + tx·s, y + ty·s, z + s)`` formed from the per-axis rays.
 
     Args:
-        scene: what to render.
-        frame: where; the output is its integral image.
-        rows_per_chunk: image rows rendered at once (bounds the memory to a few of those rows in float64).
+        rays_x: ``(x, tx)``, float64 ``(W,)``: positions at ``z`` and slopes of the columns' rays.
+        rays_y: ``(y, ty)``, float64 ``(H,)``: the same for the rows.
+        z: the plane the positions are given on.
+        ahead_only: see only what lies beyond ``z`` (an eye at ``z``); otherwise the whole line counts.
+        rows_per_chunk: rows shaded at once (bounds the memory to a few of those rows in float64).
         progress: show a progress bar over the chunks.
 
     Returns:
-        ``(C, Ny·Ay, Nx·Ax)`` float32.
+        ``(C, H, W)`` float32.
     """
-    height, width = frame.image_shape
+    (x, tx), (y, ty) = rays_x, rays_y
+    height, width = y.shape[0], x.shape[0]
     out = torch.empty(scene.channels, height, width, dtype=torch.float32)
-    order = sorted(scene.rectangles, key=lambda r: r.z)  # nearest to the viewer first
-    hits_x = [_axis_rays(frame, 0, r.z) for r in order]
-    hits_y = [_axis_rays(frame, 1, r.z) for r in order]
+    order = sorted((r for r in scene.rectangles if r.z > z or not ahead_only), key=lambda r: r.z)  # nearest first
+    hits_x = [x + tx * (r.z - z) for r in order]
+    hits_y = [y + ty * (r.z - z) for r in order]
     background = torch.tensor(scene.background, dtype=torch.float64)[:, None, None]
     starts = range(0, height, rows_per_chunk)
     if progress:
@@ -171,6 +173,30 @@ def render(scene: Scene, frame: Frame, *, rows_per_chunk: int = 1024, progress: 
             covered |= inside
         out[:, start:stop] = colour
     return out
+
+
+def render(scene: Scene, frame: Frame, *, rows_per_chunk: int = 1024, progress: bool = False) -> Tensor:
+    """The exact light field of ``scene`` on ``frame``, point-sampled at every pixel's ray.
+
+    Returns:
+        ``(C, Ny·Ay, Nx·Ax)`` float32, the integral image.
+    """
+    return shade(scene, _frame_rays(frame, 0), _frame_rays(frame, 1), frame.z, rows_per_chunk=rows_per_chunk,
+                 progress=progress)
+
+
+def render_view(scene: Scene, eye: tuple[float, float, float], fov_deg: float, size: tuple[int, int]) -> Tensor:
+    """What a pinhole camera at ``eye`` looking along +z sees of ``scene``: ``(C, H, W)`` float32.
+
+    Pixel ``(r, c)`` of a ``size = (W, H)`` image has slopes ``((c+0.5)/W·2−1)·tan(h/2)`` and
+    ``((r+0.5)/H·2−1)·tan(h/2)·H/W`` (``h = fov_deg``, horizontal), the display simulator's convention
+    (:func:`lftorch.view.render`); only what lies beyond the eye is seen.
+    """
+    from .view import pinhole_slopes
+
+    sx, sy = pinhole_slopes(fov_deg, size)
+    ex, ey, ez = (float(v) for v in eye)
+    return shade(scene, (torch.full_like(sx, ex), sx), (torch.full_like(sy, ey), sy), ez, ahead_only=True)
 
 
 def demo_scene(channels: int = 3) -> Scene:

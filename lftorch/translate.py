@@ -22,7 +22,7 @@ from torch import Tensor, nn
 
 from .frame import Frame
 
-__all__ = ["translate", "FrameTranslation", "source_coordinates", "MODES"]
+__all__ = ["translate", "FrameTranslation", "source_coordinates", "sample_rays", "MODES"]
 
 MODES = ("nearest", "bilinear", "bicubic")
 
@@ -76,23 +76,20 @@ def _shear(dz: Tensor) -> Tensor:
     return torch.stack([torch.stack(row, dim=-1) for row in rows], dim=-2)
 
 
-def _axis_grid(
-    src: Frame, dst: Frame, axis: int, dz: Tensor, dtype: torch.dtype, mode: str
-) -> tuple[Tensor, Tensor, str]:
-    """The ``grid_sample`` grid ``(B, N', A', 2)`` of one axis, its validity ``(B, N', A')`` and the mode.
+def _axis_grid(i: Tensor, j: Tensor, n: int, a: int, dtype: torch.dtype, mode: str) -> tuple[Tensor, Tensor, str]:
+    """The ``grid_sample`` grid ``(B, M, K, 2)`` reading source indices ``(i, j)`` (each ``(B, M, K)``) of an
+    axis with ``n`` hogels and ``a`` directions; its validity ``(B, M, K)``; and the mode to sample it with.
 
-    Valid source positions are clamped into ``[0, N-1] × [0, A-1]`` (the edge band repeats the edge
+    Valid source positions are clamped into ``[0, n-1] × [0, a-1]`` (the edge band repeats the edge
     sample); invalid ones are sent to :data:`_NO_DATA`, where zero padding reads 0.
 
     Where every source position falls on a sample (a frame onto itself, integer shifts, flips), all modes
     agree with nearest sampling of the rounded positions, which reproduces the input bit for bit; that
-    pass then runs as ``nearest``, unless gradients must flow to Δz.
+    pass then runs as ``nearest``, unless gradients must flow to the positions.
     """
-    i, j = source_coordinates(src, dst, axis, dz)
-    n, a = src.hogels[axis], src.directions[axis]
     valid = ((i >= -0.5 - _BAND_SLACK) & (i <= n - 0.5 + _BAND_SLACK)
              & (j >= -0.5 - _BAND_SLACK) & (j <= a - 0.5 + _BAND_SLACK))
-    if mode != "nearest" and not dz.requires_grad and not torch.jit.is_tracing() and _on_samples(i, j):
+    if mode != "nearest" and not i.requires_grad and not torch.jit.is_tracing() and _on_samples(i, j):
         i, j, mode = i.round(), j.round(), "nearest"
     # Normalised as grid_sample(align_corners=False) reads them: index k of n -> (k + 0.5) / n * 2 - 1.
     gi = (i.clamp(0, n - 1) + 0.5) * (2.0 / n) - 1.0
@@ -115,6 +112,36 @@ def _resample_planes(planes: Tensor, grid: Tensor, valid: Tensor, mode: str) -> 
         out = F.grid_sample(planes, grid, mode=mode, padding_mode="border", align_corners=False)
         return out * valid.unsqueeze(1).to(out.dtype)
     return F.grid_sample(planes, grid, mode=mode, padding_mode="zeros", align_corners=False)
+
+
+def sample_rays(
+    lf: Tensor, frame: Frame, coords_x: tuple[Tensor, Tensor], coords_y: tuple[Tensor, Tensor], mode: str
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Look rays up in a light field, axis by axis: the kernel behind :func:`translate` and ``view.render``.
+
+    Args:
+        lf: integral image of ``frame``, ``(B, C, Ny·Ay, Nx·Ax)``, float32 or float64.
+        frame: its frame.
+        coords_x: source ``(i, j)`` indices along x, float64, each ``(B, Mx, Kx)``.
+        coords_y: source ``(i, j)`` indices along y, float64, each ``(B, My, Ky)``.
+        mode: ``"nearest"``, ``"bilinear"`` or ``"bicubic"``.
+
+    Returns:
+        ``out (B, C, My·Ky, Mx·Kx)`` — the sample for ``(my, ky, mx, kx)`` at row ``my·Ky + ky``, column
+        ``mx·Kx + kx`` — and the validity of each axis, ``(B, Mx, Kx)`` and ``(B, My, Ky)`` (bool).
+    """
+    batch, channels = lf.shape[:2]
+    (nx, ny), (ax, ay) = frame.hogels, frame.directions
+    (mx, kx), (my, ky) = coords_x[0].shape[1:], coords_y[0].shape[1:]
+    grid_x, valid_x, mode_x = _axis_grid(*coords_x, nx, ax, lf.dtype, mode)
+    grid_y, valid_y, mode_y = _axis_grid(*coords_y, ny, ay, lf.dtype, mode)
+    planes = lf.reshape(batch, channels * ny * ay, nx, ax)
+    planes = _resample_planes(planes, grid_x, valid_x, mode_x)  # (B, C·Ny·Ay, Mx, Kx)
+    planes = planes.view(batch, channels, ny, ay, mx, kx).permute(0, 1, 4, 5, 2, 3)
+    planes = planes.reshape(batch, channels * mx * kx, ny, ay)
+    planes = _resample_planes(planes, grid_y, valid_y, mode_y)  # (B, C·Mx·Kx, My, Ky)
+    out = planes.view(batch, channels, mx, kx, my, ky).permute(0, 1, 4, 5, 2, 3)
+    return out.reshape(batch, channels, my * ky, mx * kx), valid_x, valid_y
 
 
 def _check_lf(lf: Tensor, src: Frame) -> None:
@@ -168,28 +195,25 @@ def translate(
     _check_lf(lf, src)
     unbatched = lf.ndim == 3
     x = lf.unsqueeze(0) if unbatched else lf
-    batch, channels = x.shape[:2]
+    batch = x.shape[0]
     dzs = _as_dz(dz, src, dst, batch, x.device)
     compute = torch.promote_types(x.dtype, torch.float32)
-    (nx, ny), (ax, ay) = src.hogels, src.directions
-    (mx, my), (bx, by) = dst.hogels, dst.directions
-
-    grid_x, valid_x, mode_x = _axis_grid(src, dst, 0, dzs, compute, mode)
-    grid_y, valid_y, mode_y = _axis_grid(src, dst, 1, dzs, compute, mode)
-    planes = x.to(compute).reshape(batch, channels * ny * ay, nx, ax)
-    planes = _resample_planes(planes, grid_x, valid_x, mode_x)  # (B, C·Ny·Ay, N'x, A'x)
-    planes = planes.view(batch, channels, ny, ay, mx, bx).permute(0, 1, 4, 5, 2, 3)
-    planes = planes.reshape(batch, channels * mx * bx, ny, ay)
-    planes = _resample_planes(planes, grid_y, valid_y, mode_y)  # (B, C·N'x·A'x, N'y, A'y)
-    out = planes.view(batch, channels, mx, bx, my, by).permute(0, 1, 4, 5, 2, 3)
-    out = out.reshape(batch, channels, my * by, mx * bx).to(lf.dtype)
+    coords_x = source_coordinates(src, dst, 0, dzs)
+    coords_y = source_coordinates(src, dst, 1, dzs)
+    out, valid_x, valid_y = sample_rays(x.to(compute), src, coords_x, coords_y, mode)
+    out = out.to(lf.dtype)
     if unbatched:
         out = out[0]
     if not return_mask:
         return out
-    mask = valid_y.reshape(batch, 1, my * by, 1) & valid_x.reshape(batch, 1, 1, mx * bx)
-    mask = mask.to(lf.dtype)
+    mask = _mask(valid_x, valid_y).to(lf.dtype)
     return out, (mask[0] if unbatched else mask)
+
+
+def _mask(valid_x: Tensor, valid_y: Tensor) -> Tensor:
+    """``(B, 1, My·Ky, Mx·Kx)`` bool: a ray has data where both of its axes do."""
+    batch = valid_x.shape[0]
+    return valid_y.reshape(batch, 1, -1, 1) & valid_x.reshape(batch, 1, 1, -1)
 
 
 class FrameTranslation(nn.Module):

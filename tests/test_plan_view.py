@@ -1,0 +1,149 @@
+"""Frame planning (DESIGN.md §6) and the display simulator against the ground-truth renderer."""
+
+import math
+
+import pytest
+import torch
+
+from lftorch import Frame, translate, view
+from lftorch.cli import main
+from lftorch.demo import deep_scene, run_planning_demo
+from lftorch.metrics import psnr
+from lftorch.plan import depth_range, frame_for_depth, frame_for_depth_map, frame_for_disparity, frame_for_scene
+from lftorch.scene import demo_scene, render, render_view
+from test_data import HCI, needs_data
+
+CAPTURE = Frame(hogels=(100, 80), directions=48, fov_deg=(40, 30), size=(10, 8), z=0.0)
+
+
+def test_frame_for_depth_is_the_design_formula():
+    planned = frame_for_depth(CAPTURE, 4.0, 6.0)
+    assert planned.z == 5.0 and planned.hogels == CAPTURE.hogels and planned.size == CAPTURE.size
+    assert planned.directions == (math.ceil(2 * math.tan(math.radians(20)) / 0.1),
+                                  math.ceil(2 * math.tan(math.radians(15)) / 0.1))
+    near, far = planned.depth_of_field
+    assert near <= 4.0 and far >= 6.0  # the planned frame's depth of field covers the scene ...
+    fewer = planned.replace(directions=tuple(a - 1 for a in planned.directions))
+    assert fewer.depth_of_field[0] > 4.0  # ... and one direction fewer would not
+    assert frame_for_depth(CAPTURE, 2.0, 2.0).directions == (1, 1)
+    with pytest.raises(ValueError, match="z_near <= z_far"):
+        frame_for_depth(CAPTURE, 3.0, 1.0)
+
+
+def test_planner_on_analytic_scenes():
+    scene = deep_scene()
+    assert frame_for_scene(CAPTURE, scene) == frame_for_depth(CAPTURE, 4.0, 6.0)
+    assert frame_for_scene(CAPTURE, demo_scene()).z == pytest.approx((0.4 + 4.0) / 2)
+
+
+def test_depth_map_range_is_robust():
+    depth = torch.full((100, 100), 5.0)
+    depth[:50] = 3.0
+    depth[0, 0], depth[0, 1], depth[0, 2] = 1e6, float("nan"), float("inf")
+    assert depth_range(depth, (1, 99)) == pytest.approx((3.0, 5.0))
+    assert frame_for_depth_map(CAPTURE, depth).z == pytest.approx(4.0)
+
+
+@needs_data
+def test_planner_on_the_hci_disparity_map():
+    from lftorch.data import hci_disparity_to_depth, read_hci_parameters, read_pfm
+
+    params = read_hci_parameters(HCI / "parameters.cfg")
+    from lftorch.data import hci_frame
+
+    frame = hci_frame(params)
+    disparity = read_pfm(HCI / "gt_disp_lowres.pfm")
+    planned = frame_for_disparity(frame, disparity, params)
+    lo, hi = torch.quantile(disparity.double().flatten(), torch.tensor([0.99, 0.01], dtype=torch.float64))
+    depths = hci_disparity_to_depth(torch.stack([lo, hi]), params)  # larger disparity = nearer
+    assert planned.z == pytest.approx(float(depths.mean()))
+    span = float(depths[1] - depths[0])
+    assert planned.directions[0] == math.ceil(span * frame.slope_range[0] / frame.hogel_pitch[0] - 1e-9)
+    # In the benchmark's own units: a disparity range Δd (pixels per camera step) needs A ≈ (A_capture / 2)·Δd
+    # directions (tan(fov/2) = A_capture/2 · baseline/F); antinous spans ~6 px, more than its 9 cameras resolve.
+    delta_d = float(lo - hi)
+    assert planned.directions[0] == pytest.approx(frame.directions[0] / 2 * delta_d, rel=0.1)
+    assert planned.directions[0] > frame.directions[0]
+
+
+def test_plan_command(tmp_path, capsys):
+    CAPTURE.save(tmp_path / "a.json")
+    assert main(["plan", "--frame", str(tmp_path / "a.json"), "--near", "4", "--far", "6", "-o",
+                 str(tmp_path / "b.json")]) == 0
+    out = capsys.readouterr().out
+    before, after = 100 * 80 * 48 * 48, 100 * 80 * 8 * 6  # 8×6 directions: see the formula test above
+    assert f"{before:,} -> {after:,} ({before / after:.1f}× fewer)" in out
+    assert Frame.load(tmp_path / "b.json") == frame_for_depth(CAPTURE, 4.0, 6.0)
+
+
+# --------------------------------------------------------------------------- display simulator
+
+EYES = [(0.0, 0.0, -20.0), (1.2, -0.6, -18.0)]
+
+
+@pytest.mark.parametrize("eye", EYES)
+def test_view_of_a_rendered_light_field_matches_the_scene(eye):
+    """A dense light field of the scene, viewed, matches the scene viewed directly (up to interpolation)."""
+    scene = deep_scene()
+    frame = frame_for_scene(CAPTURE.replace(hogels=150, size=10, fov_deg=40), scene).replace(directions=16)
+    lf = render(scene, frame)
+    out, mask = view.render(lf, frame, eye, 16.0, (90, 70), return_mask=True)
+    truth = render_view(scene, eye, 16.0, (90, 70))
+    assert out.shape == (3, 70, 90) and bool(mask.all())
+    assert psnr(out, truth) > 33
+
+
+def test_view_render_matches_an_explicit_multilinear_lookup():
+    """Each view pixel's ray, mapped to indices with §2's formulas, read with 1D linear weights per index."""
+    from reference import _in_band, _weights_1d
+
+    frame = Frame(hogels=(12, 9), directions=(5, 3), fov_deg=(30, 20), size=(2.4, 1.8), z=1.0, convergence=6.0)
+    lf = torch.rand(2, 3, *frame.image_shape, dtype=torch.float64)
+    eye = (0.1, -0.05, -3.0)
+    out = view.render(lf, frame, eye, 25.0, (7, 5))
+    sx, sy = view.pinhole_slopes(25.0, (7, 5))
+    weights = []
+    for axis, slopes in ((0, sx), (1, sy)):
+        n, a, w, c = frame.hogels[axis], frame.directions[axis], frame.size[axis], frame.center[axis]
+        x = eye[axis] + slopes * (frame.z - eye[2])
+        i = ((x - c) / w + 0.5) * n - 0.5
+        kappa = -1 / (frame.convergence - frame.z)
+        j = ((slopes - kappa * (x - c)) / frame.slope_range[axis] + 1) / 2 * a - 0.5
+        wi, wj = _weights_1d(i.numpy(), n, "bilinear"), _weights_1d(j.numpy(), a, "bilinear")
+        inside = torch.from_numpy(_in_band(i.numpy(), j.numpy(), n, a)).double()[:, None]
+        weights.append(torch.from_numpy(wi[:, :, None] * wj[:, None, :]).reshape(len(slopes), n * a) * inside)
+    assert 0 < float(weights[0].sum(1).count_nonzero()) < 7  # some rays miss the light field
+    want = torch.einsum("rk,bckl,wl->bcrw", weights[1], lf, weights[0])
+    torch.testing.assert_close(out, want)
+
+
+def test_view_render_is_batched_and_differentiable():
+    frame = Frame(hogels=8, directions=4, fov_deg=30, size=2.0, z=1.0)
+    lf = torch.rand(2, 1, *frame.image_shape, dtype=torch.float64, requires_grad=True)
+    eye = torch.tensor([[0.05, 0.0, -2.0], [-0.1, 0.07, -2.5]], dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda x, e: view.render(x, frame, e, 20.0, (4, 3)), (lf, eye))
+    single = view.render(lf[1], frame, eye[1], 20.0, (4, 3))
+    torch.testing.assert_close(view.render(lf, frame, eye, 20.0, (4, 3))[1], single)
+    with pytest.raises(ValueError, match=r"eye must be \(x, y, z\)"):
+        view.render(lf, frame, torch.zeros(3, 3), 20.0, (4, 3))
+    with pytest.raises(ValueError, match="fov_deg must lie in"):
+        view.render(lf, frame, (0, 0, -1), 180.0, (4, 3))
+
+
+def test_rays_outside_the_light_field_are_zero_and_masked():
+    frame = Frame(hogels=8, directions=4, fov_deg=10, size=2.0, z=1.0)
+    lf = torch.rand(1, 3, *frame.image_shape) + 0.5
+    out, mask = view.render(lf, frame, (0.0, 0.0, -2.0), 60.0, (30, 30), return_mask=True)
+    assert 0 < float(mask.mean()) < 1 and bool((out[mask.expand_as(out) == 0] == 0).all())
+    assert bool((out[mask.expand_as(out) == 1] > 0).all())
+
+
+def test_planned_frame_beats_the_same_budget_at_the_capture_plane(tmp_path):
+    results = {r.case: r for r in run_planning_demo(tmp_path, echo=lambda *a: None)}
+    dense, planned, budget = results["dense capture"], results["planned frame"], results["same budget at capture plane"]
+    assert planned.pixels == budget.pixels and dense.pixels / planned.pixels > 20
+    mean = lambda r: sum(r.psnr_db) / len(r.psnr_db)  # noqa: E731
+    assert mean(planned) > mean(budget) + 5  # a wide margin ...
+    assert mean(planned) > mean(dense) - 1.5  # ... for nearly the dense capture's accuracy
+    assert all(p > b for p, b in zip(planned.psnr_db, budget.psnr_db))
+    assert (tmp_path / "planning_views.png").is_file()
