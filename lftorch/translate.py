@@ -16,6 +16,9 @@ zeros, so a frame translated onto itself is the identity.
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -76,9 +79,36 @@ def _shear(dz: Tensor) -> Tensor:
     return torch.stack([torch.stack(row, dim=-1) for row in rows], dim=-2)
 
 
-def _axis_grid(i: Tensor, j: Tensor, n: int, a: int, dtype: torch.dtype, mode: str) -> tuple[Tensor, Tensor, str]:
+@dataclass(frozen=True)
+class _Window:
+    """The part of one source axis a pass reads: hogels ``[i0, i1)`` and directions ``[j0, j1)``."""
+
+    i0: int
+    i1: int
+    j0: int
+    j1: int
+
+    @classmethod
+    def full(cls, n: int, a: int) -> "_Window":
+        return cls(0, n, 0, a)
+
+    @classmethod
+    def needed(cls, i: Tensor, j: Tensor, valid: Tensor, n: int, a: int, margin: int) -> "_Window":
+        """The smallest window holding every tap of the valid positions (``margin`` samples of slack)."""
+        if not bool(valid.any()):
+            return cls(0, 1, 0, 1)
+        def span(k: Tensor, size: int) -> tuple[int, int]:
+            lo = math.floor(float(k.detach()[valid].min())) - margin
+            hi = math.ceil(float(k.detach()[valid].max())) + margin + 1
+            return max(0, lo), min(size, hi)
+        return cls(*span(i, n), *span(j, a))
+
+
+def _axis_grid(i: Tensor, j: Tensor, n: int, a: int, dtype: torch.dtype, mode: str,
+               window: _Window | None) -> tuple[Tensor, Tensor, str, _Window]:
     """The ``grid_sample`` grid ``(B, M, K, 2)`` reading source indices ``(i, j)`` (each ``(B, M, K)``) of an
-    axis with ``n`` hogels and ``a`` directions; its validity ``(B, M, K)``; and the mode to sample it with.
+    axis with ``n`` hogels and ``a`` directions; its validity ``(B, M, K)``; the mode to sample it with;
+    and the window of the source it reads (the whole axis, or with ``window=None`` the part it needs).
 
     Valid source positions are clamped into ``[0, n-1] × [0, a-1]`` (the edge band repeats the edge
     sample); invalid ones are sent to :data:`_NO_DATA`, where zero padding reads 0.
@@ -90,13 +120,20 @@ def _axis_grid(i: Tensor, j: Tensor, n: int, a: int, dtype: torch.dtype, mode: s
     valid = ((i >= -0.5 - _BAND_SLACK) & (i <= n - 0.5 + _BAND_SLACK)
              & (j >= -0.5 - _BAND_SLACK) & (j <= a - 0.5 + _BAND_SLACK))
     if mode != "nearest" and not i.requires_grad and not torch.jit.is_tracing() and _on_samples(i, j):
-        i, j, mode = i.round(), j.round(), "nearest"
+        mode = "nearest"
+    if mode == "nearest":
+        # Round here, in float64 (half to even), so that the float32 grid lands on sample centres and the
+        # choice at exact ties does not depend on how the grid was normalised (full source or a window).
+        i, j = i.round(), j.round()
+    if window is None:
+        window = _Window.needed(i, j, valid, n, a, margin=2 if mode == "bicubic" else 1)
+    rows, cols = window.i1 - window.i0, window.j1 - window.j0
     # Normalised as grid_sample(align_corners=False) reads them: index k of n -> (k + 0.5) / n * 2 - 1.
-    gi = (i.clamp(0, n - 1) + 0.5) * (2.0 / n) - 1.0
-    gj = (j.clamp(0, a - 1) + 0.5) * (2.0 / a) - 1.0
+    gi = (i.clamp(0, n - 1) - window.i0 + 0.5) * (2.0 / rows) - 1.0
+    gj = (j.clamp(0, a - 1) - window.j0 + 0.5) * (2.0 / cols) - 1.0
     no_data = torch.full_like(gi, _NO_DATA)
     grid = torch.stack([torch.where(valid, gj, no_data), torch.where(valid, gi, no_data)], dim=-1)
-    return grid.to(dtype), valid, mode
+    return grid.to(dtype), valid, mode, window
 
 
 def _on_samples(i: Tensor, j: Tensor) -> bool:
@@ -115,7 +152,8 @@ def _resample_planes(planes: Tensor, grid: Tensor, valid: Tensor, mode: str) -> 
 
 
 def sample_rays(
-    lf: Tensor, frame: Frame, coords_x: tuple[Tensor, Tensor], coords_y: tuple[Tensor, Tensor], mode: str
+    lf: Tensor, frame: Frame, coords_x: tuple[Tensor, Tensor], coords_y: tuple[Tensor, Tensor], mode: str,
+    *, crop: bool = True,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Look rays up in a light field, axis by axis: the kernel behind :func:`translate` and ``view.render``.
 
@@ -125,6 +163,8 @@ def sample_rays(
         coords_x: source ``(i, j)`` indices along x, float64, each ``(B, Mx, Kx)``.
         coords_y: source ``(i, j)`` indices along y, float64, each ``(B, My, Ky)``.
         mode: ``"nearest"``, ``"bilinear"`` or ``"bicubic"``.
+        crop: read only the hogels and directions the rays need (the fast path; the y-window also cuts the
+            number of planes the x-pass resamples). ``False`` is the straightforward path over the whole source.
 
     Returns:
         ``out (B, C, My·Ky, Mx·Kx)`` — the sample for ``(my, ky, mx, kx)`` at row ``my·Ky + ky``, column
@@ -133,12 +173,17 @@ def sample_rays(
     batch, channels = lf.shape[:2]
     (nx, ny), (ax, ay) = frame.hogels, frame.directions
     (mx, kx), (my, ky) = coords_x[0].shape[1:], coords_y[0].shape[1:]
-    grid_x, valid_x, mode_x = _axis_grid(*coords_x, nx, ax, lf.dtype, mode)
-    grid_y, valid_y, mode_y = _axis_grid(*coords_y, ny, ay, lf.dtype, mode)
-    planes = lf.reshape(batch, channels * ny * ay, nx, ax)
-    planes = _resample_planes(planes, grid_x, valid_x, mode_x)  # (B, C·Ny·Ay, Mx, Kx)
-    planes = planes.view(batch, channels, ny, ay, mx, kx).permute(0, 1, 4, 5, 2, 3)
-    planes = planes.reshape(batch, channels * mx * kx, ny, ay)
+    crop = crop and not torch.jit.is_tracing()  # an exported graph keeps static shapes
+    grid_x, valid_x, mode_x, win_x = _axis_grid(*coords_x, nx, ax, lf.dtype, mode, None if crop else _Window.full(nx, ax))
+    grid_y, valid_y, mode_y, win_y = _axis_grid(*coords_y, ny, ay, lf.dtype, mode, None if crop else _Window.full(ny, ay))
+    cx, bx = win_x.i1 - win_x.i0, win_x.j1 - win_x.j0
+    cy, by = win_y.i1 - win_y.i0, win_y.j1 - win_y.j0
+    planes = lf.reshape(batch, channels, ny, ay, nx, ax)
+    if (cx, bx, cy, by) != (nx, ax, ny, ay):
+        planes = planes[:, :, win_y.i0:win_y.i1, win_y.j0:win_y.j1, win_x.i0:win_x.i1, win_x.j0:win_x.j1]
+    planes = _resample_planes(planes.reshape(batch, channels * cy * by, cx, bx), grid_x, valid_x, mode_x)
+    planes = planes.view(batch, channels, cy, by, mx, kx).permute(0, 1, 4, 5, 2, 3)
+    planes = planes.reshape(batch, channels * mx * kx, cy, by)
     planes = _resample_planes(planes, grid_y, valid_y, mode_y)  # (B, C·Mx·Kx, My, Ky)
     out = planes.view(batch, channels, mx, kx, my, ky).permute(0, 1, 4, 5, 2, 3)
     return out.reshape(batch, channels, my * ky, mx * kx), valid_x, valid_y
@@ -167,6 +212,8 @@ def translate(
     mode: str = "bilinear",
     dz: Tensor | float | None = None,
     return_mask: bool = False,
+    antialias: int = 1,
+    optimize: bool = True,
 ) -> Tensor | tuple[Tensor, Tensor]:
     """Re-sample an integral image from frame ``src`` onto frame ``dst``.
 
@@ -178,6 +225,11 @@ def translate(
         mode: ``"nearest"``, ``"bilinear"`` (4D multilinear) or ``"bicubic"`` (4D tensor-product cubic).
         dz: Δz per sample overriding ``dst.z - src.z``: a float or a tensor ``(B,)``; differentiable.
         return_mask: also return where the output rays had data.
+        antialias: supersampling factor ``k``: each output sample is the mean of ``k×k`` rays spread over its
+            hogel and its direction, per axis (``k⁴`` rays in all), among those with data — a box prefilter for
+            destinations that sample the source more coarsely. 1 (the default) point-samples.
+        optimize: read only the part of the source the output needs (``False``: the straightforward path
+            over the whole source; both agree to float32 rounding, see the tests).
 
     Returns:
         ``out`` of shape ``(B, C, N'y·A'y, N'x·A'x)`` (no batch dimension if ``lf`` had none) and, with
@@ -192,7 +244,11 @@ def translate(
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    if not isinstance(antialias, int) or antialias < 1:
+        raise ValueError(f"antialias must be an integer >= 1, got {antialias!r}")
     _check_lf(lf, src)
+    if antialias > 1:
+        return _supersampled(lf, src, dst, antialias, mode=mode, dz=dz, return_mask=return_mask, optimize=optimize)
     unbatched = lf.ndim == 3
     x = lf.unsqueeze(0) if unbatched else lf
     batch = x.shape[0]
@@ -200,7 +256,7 @@ def translate(
     compute = torch.promote_types(x.dtype, torch.float32)
     coords_x = source_coordinates(src, dst, 0, dzs)
     coords_y = source_coordinates(src, dst, 1, dzs)
-    out, valid_x, valid_y = sample_rays(x.to(compute), src, coords_x, coords_y, mode)
+    out, valid_x, valid_y = sample_rays(x.to(compute), src, coords_x, coords_y, mode, crop=optimize)
     out = out.to(lf.dtype)
     if unbatched:
         out = out[0]
@@ -208,6 +264,25 @@ def translate(
         return out
     mask = _mask(valid_x, valid_y).to(lf.dtype)
     return out, (mask[0] if unbatched else mask)
+
+
+def _supersampled(lf: Tensor, src: Frame, dst: Frame, k: int, **kwargs) -> Tensor | tuple[Tensor, Tensor]:
+    """:func:`translate` onto ``dst`` with ``k`` times the hogels and directions per axis (the sub-rays of
+    each output sample), averaged back over the sub-rays that have data."""
+    fine = dst.replace(hogels=tuple(n * k for n in dst.hogels), directions=tuple(a * k for a in dst.directions))
+    return_mask = kwargs.pop("return_mask")
+    out, mask = translate(lf, src, fine, return_mask=True, **kwargs)
+    (mx, my), (bx, by) = dst.hogels, dst.directions
+    lead = out.shape[:-2]
+    # fine row (hy·k + sy)·(A'y·k) + ay·k + ty -> (hy, sy, ay, ty); likewise the columns
+    def pool(t: Tensor) -> Tensor:
+        t = t.reshape(*lead[:-1], t.shape[-3], my, k, by, k, mx, k, bx, k)
+        t = t.to(torch.promote_types(t.dtype, torch.float32))
+        return t.sum(dim=(-7, -5, -3, -1)).reshape(*lead[:-1], t.shape[-9], my * by, mx * bx)
+    count = pool(mask)
+    out = (pool(out) / count.clamp(min=1)).to(lf.dtype)
+    mask = (count > 0).to(lf.dtype)
+    return (out, mask) if return_mask else out
 
 
 def _mask(valid_x: Tensor, valid_y: Tensor) -> Tensor:

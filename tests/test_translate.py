@@ -131,7 +131,7 @@ def test_dz_gradient_with_dz_zero_on_same_frame():
 # ------------------------------------------------------------------------------------ extremes
 
 
-def _ramp(frame, batch=1):
+def _ramp(frame, batch=1, dtype=torch.float32):
     """A smooth light field (a ramp over hogels plus one over directions), so that index rounding in the
     float32 grid of very wide frames shows as tiny value errors and the comparison stays tight."""
     (nx, ny), (ax, ay) = frame.hogels, frame.directions
@@ -141,7 +141,7 @@ def _ramp(frame, batch=1):
     dy = torch.arange(ay, dtype=torch.float64) / ay
     cols = (hx[:, None] + 0.3 * dx[None, :]).reshape(-1)
     rows = (0.5 * hy[:, None] + 0.2 * dy[None, :]).reshape(-1)
-    return (rows[:, None] + cols[None, :]).float().expand(batch, 1, -1, -1).contiguous()
+    return (rows[:, None] + cols[None, :]).to(dtype).expand(batch, 1, -1, -1).contiguous()
 
 
 EXTREMES = {
@@ -223,3 +223,54 @@ def test_unbatched_input_and_module():
     assert out.shape == (2, *dst.image_shape) and mask.shape == (1, *dst.image_shape)
     torch.testing.assert_close(out, FrameTranslation(src, dst)(lf)[0], atol=0, rtol=0)
     assert "seed" not in repr(FrameTranslation(src, dst)) and "hogels 9×7" in repr(FrameTranslation(src, dst))
+
+
+# ------------------------------------------------------------------------------------ fast paths and options
+
+
+@pytest.mark.parametrize("case", list(CASES) + ["fov-179.9-to-0.001", "thousands-of-hogels", "dz-minus-1e6"])
+@pytest.mark.parametrize("mode", ["nearest", "bilinear", "bicubic"])
+def test_cropped_fast_path_equals_the_straightforward_path(case, mode):
+    src, dst = CASES.get(case) or EXTREMES[case]
+    lf = _lf(src, batch=2, seed=4) if case in CASES else _ramp(src, batch=2)
+    dz = torch.tensor([dst.z - src.z, 0.37 * (dst.z - src.z) + 0.05])
+    fast, fast_mask = translate(lf, src, dst, mode=mode, dz=dz, return_mask=True)
+    slow, slow_mask = translate(lf, src, dst, mode=mode, dz=dz, return_mask=True, optimize=False)
+    torch.testing.assert_close(fast, slow, atol=2e-5, rtol=0)
+    assert torch.equal(fast_mask, slow_mask)
+
+
+def test_crop_reads_less_of_the_source():
+    from lftorch.demo import seed_frames
+    from lftorch.translate import _Window
+
+    src, dst = seed_frames(0.5)
+    dz = torch.tensor([1.0], dtype=torch.float64)
+    i, j = lftorch.translate.__globals__["source_coordinates"](src, dst, 0, dz)
+    valid = torch.ones_like(i, dtype=torch.bool)
+    window = _Window.needed(i, j, valid, src.hogels[0], src.directions[0], margin=1)
+    assert (window.i1 - window.i0) < 0.8 * src.hogels[0] and (window.j1 - window.j0) < 0.6 * src.directions[0]
+    assert window.i0 <= float(i.min()) - 1 and float(i.max()) + 1 <= window.i1
+
+
+def test_antialias_averages_sub_rays():
+    """A box prefilter of a function linear in the ray reproduces it (the mean of symmetric sub-rays)."""
+    frame = BASE.replace(hogels=(12, 10), directions=(6, 5))
+    lf = _ramp(frame, dtype=torch.float64)
+    out, mask = translate(lf, frame, frame, antialias=2, return_mask=True)
+    assert bool(mask.all())
+    views, ref = (to.reshape(1, 1, 10, 5, 12, 6)[:, :, 1:-1, 1:-1, 1:-1, 1:-1] for to in (out, lf))
+    torch.testing.assert_close(views, ref, atol=1e-9, rtol=0)  # interior: no clamped sub-ray
+    src, dst = CASES["every-parameter"]
+    lf = _lf(src)
+    fine = dst.replace(hogels=tuple(3 * n for n in dst.hogels), directions=tuple(3 * a for a in dst.directions))
+    sub, sub_mask = translate(lf, src, fine, return_mask=True)
+    sub = sub.reshape(1, 2, dst.hogels[1], 3, dst.directions[1], 3, dst.hogels[0], 3, dst.directions[0], 3)
+    sub_mask = sub_mask.reshape(1, 1, *sub.shape[2:])
+    count = sub_mask.sum(dim=(3, 5, 7, 9))
+    expected = (sub.sum(dim=(3, 5, 7, 9)) / count.clamp(min=1)).reshape(1, 2, *dst.image_shape)
+    got, got_mask = translate(lf, src, dst, antialias=3, return_mask=True)
+    torch.testing.assert_close(got, expected, atol=1e-6, rtol=0)
+    assert torch.equal(got_mask, (count > 0).float().reshape(1, 1, *dst.image_shape))
+    with pytest.raises(ValueError, match="antialias must be an integer >= 1"):
+        translate(lf, src, dst, antialias=0)
