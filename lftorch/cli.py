@@ -57,6 +57,13 @@ def _plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench(args: argparse.Namespace) -> int:
+    from .bench import run_bench
+
+    run_bench(args.out, quick=args.quick, progress=not args.no_progress)
+    return 0
+
+
 def _demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
@@ -106,6 +113,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--far", type=float, required=True, help="farthest scene depth (absolute z)")
     p.add_argument("-o", "--output", metavar="B.json", help="write the planned frame")
     p.set_defaults(run=_plan)
+
+    p = sub.add_parser("bench", help="measure speed, accuracy and memory side by side with peers",
+                       description="Time, PSNR/MSE against the analytic ground truth, and peak memory of lftorch's "
+                                   "modes and dtypes, onnxruntime, scipy.ndimage.map_coordinates and the seed's "
+                                   "forward mapping, on the Table 5.1 change of frame and a training batch. Writes "
+                                   "DIR/tradeoff.csv and DIR/tradeoff.png.")
+    p.add_argument("--quick", action="store_true", help="Table 5.1 at half scale (under two minutes on 2 cores)")
+    p.add_argument("--out", default="bench-out", metavar="DIR", help="where to write (default: %(default)s)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(run=_bench)
 
     p = sub.add_parser("demo", help="the seed's Table 5.1 experiment on a built-in scene (no downloads)",
                        description="Render a built-in scene at the seed's original frame, translate it onto the "

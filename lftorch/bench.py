@@ -1,0 +1,278 @@
+"""``lftorch bench``: the speed/accuracy trade, measured side by side with peers in one run.
+
+Each row is one implementation × mode × dtype on one workload, timed (median of repeats), scored against the
+analytic ground truth rendered at the destination (PSNR, MSE over the rays with data) and its peak memory
+above the process's resting size (Linux ``VmHWM``, reset before each row). Rows:
+
+- lftorch: nearest / bilinear / bicubic in float32, float16, bfloat16 and float64; bilinear with
+  ``antialias=2``; bilinear on the straightforward path (``optimize=False``);
+- onnxruntime running the exported operator (bilinear, float32, same threads as torch);
+- ``scipy.ndimage.map_coordinates`` orders 0, 1, 3 on the 4D array with the same geometry;
+- the seed paper's forward mapping (§4.3): each source pixel's colour written to its nearest destination
+  pixel, in plain numpy;
+- the memory floor: one copy of the input and one of the output (timed, not scored).
+
+Peak memory is what the process's resident size rose to above its size before the row; memory freed by an
+earlier row and reused shows as little or nothing, so it is a lower bound (see the README for a measurement
+of the full Table 5.1 case in a fresh process).
+
+Workloads: the seed's Table 5.1 change of frame (half scale with ``--quick``), and a training batch (8 light
+fields, the same frame in and out, a small Δz per sample).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from . import metrics
+from .demo import seed_frames
+from .frame import Frame
+from .scene import demo_scene, render
+from .translate import source_coordinates, translate
+
+__all__ = ["run_bench", "Row", "Workload", "workloads", "map_coordinates_translate", "forward_map_translate"]
+
+
+@dataclass
+class Row:
+    impl: str
+    mode: str
+    dtype: str
+    workload: str
+    ms: float
+    psnr_db: float
+    mse: float
+    peak_mb: float
+    pareto: bool = False
+
+
+@dataclass
+class Workload:
+    name: str
+    src: Frame
+    dst: Frame
+    lf: torch.Tensor  # (B, C, H, W) float32
+    dz: torch.Tensor  # (B,) float64
+    truth: torch.Tensor  # (B, C, H', W')
+    mask: torch.Tensor  # (B, 1, H', W')
+
+
+def workloads(quick: bool) -> list[Workload]:
+    scene = demo_scene()
+    src, dst = seed_frames(0.5 if quick else 1.0)
+    lf = render(scene, src)[None]
+    dz = torch.tensor([dst.z - src.z], dtype=torch.float64)
+    table = Workload(f"table5.1@{'0.5' if quick else '1'}", src, dst, lf, dz, render(scene, dst)[None],
+                     translate(lf[:, :1], src, dst, return_mask=True)[1])
+    frame = Frame(hogels=64, directions=9, fov_deg=30, size=4.0, z=0.0, name="training")
+    dzs = torch.linspace(-0.3, 0.3, 8, dtype=torch.float64)
+    batch = render(scene, frame)[None].expand(8, -1, -1, -1).contiguous()
+    truth = torch.stack([render(scene, frame.replace(z=float(d))) for d in dzs])
+    mask = translate(batch[:, :1], frame, frame, dz=dzs, return_mask=True)[1]
+    return [table, Workload("training-batch", frame, frame, batch, dzs, truth, mask)]
+
+
+# ------------------------------------------------------------------------------------------------ peers
+
+
+def map_coordinates_translate(lf: np.ndarray, src: Frame, dst: Frame, dz: float, order: int) -> np.ndarray:
+    """``lf (C, H, W)`` translated with ``scipy.ndimage.map_coordinates`` on the 4D ``(Ny, Ay, Nx, Ax)`` array,
+    the same geometry (source positions from :func:`source_coordinates`, edge band clamped, 0 outside)."""
+    from scipy import ndimage
+
+    (nx, ny), (ax, ay) = src.hogels, src.directions
+    d = torch.tensor([dz], dtype=torch.float64)
+    (ix, jx), (iy, jy) = (tuple(c[0].numpy() for c in source_coordinates(src, dst, axis, d)) for axis in (0, 1))
+    inside = lambda i, j, n, a: (i >= -0.5) & (i <= n - 0.5) & (j >= -0.5) & (j <= a - 0.5)  # noqa: E731
+    valid = inside(iy, jy, ny, ay)[:, :, None, None] & inside(ix, jx, nx, ax)[None, None]
+    shape = valid.shape
+    coords = np.stack([np.broadcast_to(np.clip(iy, 0, ny - 1)[:, :, None, None], shape),
+                       np.broadcast_to(np.clip(jy, 0, ay - 1)[:, :, None, None], shape),
+                       np.broadcast_to(np.clip(ix, 0, nx - 1)[None, None], shape),
+                       np.broadcast_to(np.clip(jx, 0, ax - 1)[None, None], shape)]).astype(np.float32)
+    out = [np.where(valid, ndimage.map_coordinates(plane.reshape(ny, ay, nx, ax), coords, order=order,
+                                                   mode="nearest"), 0) for plane in lf]
+    return np.stack(out).reshape(lf.shape[0], shape[0] * shape[1], shape[2] * shape[3])
+
+
+def forward_map_translate(lf: np.ndarray, src: Frame, dst: Frame, dz: float) -> np.ndarray:
+    """The seed's forward mapping: every source pixel's colour written to the destination pixel nearest to
+    its ray (last write wins; destination pixels no ray lands on stay 0)."""
+    targets = []
+    for axis in (0, 1):
+        m = src.affine(axis).numpy()
+        n, a = src.hogels[axis], src.directions[axis]
+        i, j = np.repeat(np.arange(n), a), np.tile(np.arange(a), n)
+        x, t = m[0, 0] * i + m[0, 2], m[1, 0] * i + m[1, 1] * j + m[1, 2]
+        inv = dst.replace(z=src.z + dz).inverse_affine(axis).numpy()
+        xd = x + dz * t  # where the ray crosses the destination plane
+        ti = np.rint(inv[0, 0] * xd + inv[0, 1] * t + inv[0, 2]).astype(np.int64)
+        tj = np.rint(inv[1, 0] * xd + inv[1, 1] * t + inv[1, 2]).astype(np.int64)
+        ok = (ti >= 0) & (ti < dst.hogels[axis]) & (tj >= 0) & (tj < dst.directions[axis])
+        targets.append((np.nonzero(ok)[0], (ti * dst.directions[axis] + tj)[ok]))
+    (cols, col_to), (rows, row_to) = targets
+    out = np.zeros((lf.shape[0], *dst.image_shape), dtype=lf.dtype)
+    out[:, row_to[:, None], col_to[None, :]] = lf[:, rows[:, None], cols[None, :]]
+    return out
+
+
+# ------------------------------------------------------------------------------------------------ measuring
+
+
+def _resident_mb() -> float:
+    with open("/proc/self/status") as fh:
+        return next(int(line.split()[1]) for line in fh if line.startswith("VmRSS")) / 1024
+
+
+def _peak_mb() -> float:
+    with open("/proc/self/status") as fh:
+        return next(int(line.split()[1]) for line in fh if line.startswith("VmHWM")) / 1024
+
+
+def _measure(run: Callable[[], torch.Tensor], repeats: int) -> tuple[torch.Tensor, float, float]:
+    """``(output, median ms, peak MB above the resting size)`` of ``run``."""
+    times, out = [], None
+    try:
+        with open("/proc/self/clear_refs", "w") as fh:
+            fh.write("5")  # reset VmHWM to the current size
+        resting = _resident_mb()
+    except OSError:
+        resting = math.nan
+    for _ in range(repeats):
+        del out
+        start = time.perf_counter()
+        out = run()
+        times.append((time.perf_counter() - start) * 1e3)
+    peak = _peak_mb() - resting if math.isfinite(resting) else math.nan
+    return out, float(np.median(times)), peak
+
+
+def _cases(work: Workload, quick: bool):
+    """``(impl, mode, dtype, run, repeats)`` for one workload."""
+    repeats = 3 if quick else 2
+    # the memory floor any method pays: one copy of the input, one of the output (not scored)
+    yield ("copy of the input (floor)", "-", "float32", lambda: work.lf.clone(), repeats)
+    out_shape = (*work.lf.shape[:2], *work.dst.image_shape)
+    yield ("copy of the output (floor)", "-", "float32", lambda: torch.empty(out_shape).copy_(work.truth), repeats)
+    for mode in ("nearest", "bilinear", "bicubic"):
+        for dtype in (torch.float32, torch.float16, torch.bfloat16, torch.float64):
+            lf = work.lf.to(dtype)
+            yield ("lftorch", mode, str(dtype).replace("torch.", ""),
+                   lambda lf=lf, mode=mode: translate(lf, work.src, work.dst, mode=mode, dz=work.dz), repeats)
+    yield ("lftorch antialias=2", "bilinear", "float32",
+           lambda: translate(work.lf, work.src, work.dst, dz=work.dz, antialias=2), repeats)
+    yield ("lftorch optimize=False", "bilinear", "float32",
+           lambda: translate(work.lf, work.src, work.dst, dz=work.dz, optimize=False), repeats)
+    yield ("onnxruntime", "bilinear", "float32", _onnx_runner(work), repeats)
+    numpy_lf = work.lf.numpy()
+    per_sample = lambda f: (lambda: torch.from_numpy(np.stack(  # noqa: E731
+        [f(numpy_lf[b], float(work.dz[b])) for b in range(numpy_lf.shape[0])])))
+    for order, name in ((0, "nearest"), (1, "bilinear"), (3, "spline3")):
+        yield (f"scipy map_coordinates", name, "float32",
+               per_sample(lambda x, d, order=order: map_coordinates_translate(x, work.src, work.dst, d, order)), 1)
+    yield ("seed forward mapping (numpy)", "nearest", "float32",
+           per_sample(lambda x, d: forward_map_translate(x, work.src, work.dst, d)), 1)
+
+
+def _onnx_runner(work: Workload) -> Callable[[], torch.Tensor]:
+    import onnxruntime as ort
+
+    from .export import export_onnx
+
+    path = os.path.join(tempfile.mkdtemp(prefix="lftorch-bench-"), "model.onnx")
+    export_onnx(work.src, work.dst.replace(z=work.src.z + float(work.dz[0])), path, channels=work.lf.shape[1])
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = torch.get_num_threads()
+    session = ort.InferenceSession(path, options, providers=["CPUExecutionProvider"])
+    feed = {"lf": work.lf.numpy(), "dz": work.dz.float().numpy()}
+    return lambda: torch.from_numpy(session.run(["out"], feed)[0])
+
+
+def _mark_pareto(rows: list[Row]) -> None:
+    """A row is on the front of its workload if no other row is both at least as fast and as accurate."""
+    for row in rows:
+        row.pareto = math.isfinite(row.psnr_db) and not any(o is not row and o.workload == row.workload and o.ms <= row.ms
+                             and o.psnr_db >= row.psnr_db and (o.ms < row.ms or o.psnr_db > row.psnr_db)
+                             for o in rows)
+
+
+def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, progress: bool = True,
+              echo=print) -> list[Row]:
+    """Run every row, write ``tradeoff.csv`` and ``tradeoff.png`` in ``out_dir``, return the rows."""
+    out_dir = Path(out_dir)
+    rows: list[Row] = []
+    works = workloads(quick)
+    cases = [(w, c) for w in works for c in _cases(w, quick)]
+    if progress:
+        from tqdm.auto import tqdm
+
+        cases = tqdm(cases, desc="bench", unit="row")
+    for work, (impl, mode, dtype, run, repeats) in cases:
+        out, ms, peak = _measure(run, repeats)
+        scored = out.shape == work.truth.shape and mode != "-"
+        out = out.float()
+        rows.append(Row(impl, mode, dtype, work.name, ms, metrics.psnr(out, work.truth, work.mask) if scored else
+                        math.nan, metrics.mse(out, work.truth, work.mask) if scored else math.nan, peak))
+        del out
+    _mark_pareto(rows)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    from .io import atomic_path
+
+    with atomic_path(out_dir / "tradeoff.csv") as tmp, open(tmp, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(asdict(rows[0])))
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in asdict(row).items()})
+    _plot(rows, out_dir / "tradeoff.png")
+    for work in works:
+        echo(f"\n{work.name}: input {tuple(work.lf.shape)}, output {tuple(work.truth.shape)}")
+        echo(f"  {'impl':<30} {'mode':<9} {'dtype':<9} {'ms':>10} {'PSNR dB':>8} {'MSE':>10} {'peak MB':>8}")
+        for r in (r for r in rows if r.workload == work.name):
+            echo(f"  {r.impl:<30} {r.mode:<9} {r.dtype:<9} {r.ms:10.1f} {r.psnr_db:8.2f} {r.mse:10.3e} "
+                 f"{r.peak_mb:8.0f}{'  *' if r.pareto else ''}")
+    echo(f"\n(* on the Pareto front of time vs PSNR)  wrote {out_dir / 'tradeoff.csv'} and {out_dir / 'tradeoff.png'}")
+    return rows
+
+
+def _plot(rows: list[Row], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .io import atomic_path
+
+    names = sorted({r.workload for r in rows})
+    fig, axes = plt.subplots(1, len(names), figsize=(7 * len(names), 5.5), squeeze=False)
+    for ax, name in zip(axes[0], names):
+        mine = [r for r in rows if r.workload == name]
+        for r in (r for r in mine if math.isfinite(r.psnr_db)):
+            ax.scatter(r.ms, r.psnr_db, marker="o" if r.impl.startswith("lftorch") else "s",
+                       edgecolors="red" if r.pareto else "none", s=60, linewidths=2)
+            ax.annotate(f"{r.impl.replace('lftorch', 'lf')} {r.mode} {r.dtype}", (r.ms, r.psnr_db), fontsize=6,
+                        xytext=(3, 3), textcoords="offset points")
+        front = sorted((r for r in mine if r.pareto), key=lambda r: r.ms)
+        ax.plot([r.ms for r in front], [r.psnr_db for r in front], "r--", lw=1, label="Pareto front")
+        for r in (r for r in mine if not math.isfinite(r.psnr_db)):
+            ax.axvline(r.ms, color="gray", ls=":", lw=1)
+            ax.annotate(r.impl, (r.ms, ax.get_ylim()[0]), fontsize=6, rotation=90, va="bottom")
+        ax.set_xscale("log")
+        ax.set_xlabel("time per call (ms, log)")
+        ax.set_ylabel("PSNR vs analytic ground truth (dB)")
+        ax.set_title(name)
+        ax.legend(loc="lower right")
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
+    plt.close(fig)

@@ -1,0 +1,57 @@
+"""The benchmark's peers agree with lftorch where they should, and the benchmark writes its table and plot."""
+
+import csv
+
+import numpy as np
+import torch
+
+from lftorch import Frame, translate
+from lftorch import bench
+from lftorch.scene import demo_scene, render
+
+SRC = Frame(hogels=(12, 10), directions=(5, 4), fov_deg=(40, 30), size=(4.0, 3.0), convergence=9.0)
+DST = SRC.replace(z=0.6, hogels=(9, 8), directions=(4, 5), size=(3.0, 2.5))
+
+
+def test_map_coordinates_peer_uses_the_same_geometry():
+    lf = torch.rand(2, *SRC.image_shape)
+    ours = translate(lf, SRC, DST)
+    theirs = bench.map_coordinates_translate(lf.numpy(), SRC, DST, 0.6, order=1)
+    np.testing.assert_allclose(theirs, ours.numpy(), atol=1e-4)
+
+
+def test_forward_mapping_peer():
+    lf = torch.rand(3, *SRC.image_shape).numpy()
+    assert np.array_equal(bench.forward_map_translate(lf, SRC, SRC, 0.0), lf)  # onto itself: a copy
+    moved = bench.forward_map_translate(lf, SRC, DST, 0.6)
+    assert moved.shape == (3, *DST.image_shape) and 0 < (moved != 0).mean() < 1  # written pixels and holes
+
+
+def test_pareto_front():
+    rows = [bench.Row("a", "m", "d", "w", ms, psnr, 0.0, 0.0) for ms, psnr in
+            ((1, 30), (2, 32), (3, 31), (4, 35), (5, float("nan")))]
+    bench._mark_pareto(rows)
+    assert [r.pareto for r in rows] == [True, True, False, True, False]
+
+
+def test_bench_writes_table_and_plot(tmp_path, monkeypatch):
+    scene = demo_scene()
+    src = Frame(hogels=8, directions=4, fov_deg=40, size=4.0)
+    dst = src.replace(z=0.5, hogels=6, directions=3)
+    lf = render(scene, src)[None]
+    dz = torch.tensor([0.5], dtype=torch.float64)
+    tiny = bench.Workload("tiny", src, dst, lf, dz, render(scene, dst)[None],
+                          translate(lf[:, :1], src, dst, return_mask=True)[1])
+    monkeypatch.setattr(bench, "workloads", lambda quick: [tiny])
+    lines = []
+    rows = bench.run_bench(tmp_path, quick=True, progress=False, echo=lines.append)
+    with open(tmp_path / "tradeoff.csv") as fh:
+        table = list(csv.DictReader(fh))
+    assert {"impl", "mode", "dtype", "workload", "ms", "psnr_db", "mse", "peak_mb"} <= set(table[0])
+    assert len(table) == len(rows) == 2 + 12 + 2 + 1 + 3 + 1
+    by_impl = {(r.impl, r.mode, r.dtype): r for r in rows}
+    ref = by_impl["lftorch", "bilinear", "float64"].psnr_db
+    assert abs(by_impl["scipy map_coordinates", "bilinear", "float32"].psnr_db - ref) < 0.01
+    assert abs(by_impl["onnxruntime", "bilinear", "float32"].psnr_db - ref) < 0.01
+    assert (tmp_path / "tradeoff.png").stat().st_size > 10_000
+    assert any("Pareto" in line for line in lines)
