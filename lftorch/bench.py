@@ -10,7 +10,9 @@ above the process's resting size (Linux ``VmHWM``, reset before each row). Rows:
 - ``scipy.ndimage.map_coordinates`` orders 0, 1, 3 on the 4D array with the same geometry;
 - the seed paper's forward mapping (§4.3): each source pixel's colour written to its nearest destination
   pixel, in plain numpy;
-- the memory floor: one copy of the input and one of the output (timed, not scored).
+- the memory floor: one copy of the input and one of the output (timed, not scored);
+- on the training batch, :class:`~lftorch.augment.RandomFrameTranslation` (replaying the workload's Δz) and
+  kornia's ``RandomAffine`` on the same pixels (timed, not scored), for the augmentation's relative cost.
 
 Peak memory is what the process's resident size rose to above its size before the row; memory freed by an
 earlier row and reused shows as little or nothing, so it is a lower bound (see the README for a measurement
@@ -158,12 +160,23 @@ def _measure(run: Callable[[], torch.Tensor], repeats: int) -> tuple[torch.Tenso
 
 
 def _cases(work: Workload, quick: bool):
-    """``(impl, mode, dtype, run, repeats)`` for one workload."""
+    """``(impl, mode, dtype, run, repeats)`` for one workload; a mode of ``"-"`` marks a row timed, not scored."""
     repeats = 3 if quick else 2
-    # the memory floor any method pays: one copy of the input, one of the output (not scored)
+    # the memory floor any method pays: one copy of the input, one of the output
     yield ("copy of the input (floor)", "-", "float32", lambda: work.lf.clone(), repeats)
     out_shape = (*work.lf.shape[:2], *work.dst.image_shape)
     yield ("copy of the output (floor)", "-", "float32", lambda: torch.empty(out_shape).copy_(work.truth), repeats)
+    if work.src == work.dst:  # a training batch: the augmentation, and kornia's RandomAffine on as many pixels
+        import kornia.augmentation as K
+
+        from .augment import RandomFrameTranslation
+
+        aug = RandomFrameTranslation(work.src, p=1.0)
+        params = aug.forward_parameters(work.lf.shape)
+        params["dz"] = work.dz.float()  # replay this workload's Δz, so that the row can be scored
+        yield ("augment RandomFrameTranslation", "bilinear", "float32", lambda: aug(work.lf, params=params), repeats)
+        affine = K.RandomAffine(degrees=10.0, translate=(0.1, 0.1), scale=(0.9, 1.1), p=1.0)
+        yield ("kornia RandomAffine (same pixels)", "-", "float32", lambda: affine(work.lf), repeats)
     for mode in ("nearest", "bilinear", "bicubic"):
         for dtype in (torch.float32, torch.float16, torch.bfloat16, torch.float64):
             lf = work.lf.to(dtype)

@@ -141,19 +141,41 @@ def _on_samples(i: Tensor, j: Tensor) -> bool:
     return bool(((i - i.round()).abs().max() <= _BAND_SLACK) & ((j - j.round()).abs().max() <= _BAND_SLACK))
 
 
+# Planes per grid_sample batch item on the plane-major path. torch's CPU grid_sample visits every channel of an
+# item for each output point, so thousands of (hogel, direction) planes per item, each its own block of memory,
+# thrash the cache; items of ~16 planes run 3-9× faster (measured on the Table 5.1 and training-batch passes).
+_PLANES_PER_ITEM = 16
+
+
 def _resample_planes(planes: Tensor, grid: Tensor, valid: Tensor, mode: str) -> Tensor:
-    """One separable pass: ``planes (B, K, N, A)`` sampled at ``grid (B, N', A', 2)`` -> ``(B, K, N', A')``."""
+    """One separable pass: ``planes (B·r, K, N, A)`` sampled at ``grid (B, N', A', 2)`` -> ``(B·r, K, N', A')``.
+
+    Each of the ``B`` grids serves ``r`` consecutive items (the channels of one sample). A plane-major input
+    (contiguous) is regrouped into items of :data:`_PLANES_PER_ITEM` planes; a channel-minor one (channel
+    stride 1, the strided views of :func:`_two_passes`) already reads memory in order.
+    """
+    items, count = planes.shape[:2]
+    repeat = items // grid.shape[0]
+    per_item = count
+    if planes.is_contiguous() and not torch.jit.is_tracing():  # an exported graph keeps the plain form
+        per_item = next(d for d in range(min(_PLANES_PER_ITEM, count), 0, -1) if count % d == 0)
+    groups = count // per_item
+    repeat_grid = lambda t: t.unsqueeze(1).expand(t.shape[0], repeat * groups, *t.shape[1:]).reshape(  # noqa: E731
+        items * groups, *t.shape[1:]) if repeat * groups > 1 else t
+    planes = planes.reshape(items * groups, per_item, *planes.shape[2:]) if groups > 1 else planes
     if mode == "bicubic":
         # Cubic taps reach one sample beyond the band; border padding repeats the edge there (never 0),
         # so rays without data are zeroed explicitly.
-        out = F.grid_sample(planes, grid, mode=mode, padding_mode="border", align_corners=False)
-        return out * valid.unsqueeze(1).to(out.dtype)
-    return F.grid_sample(planes, grid, mode=mode, padding_mode="zeros", align_corners=False)
+        out = F.grid_sample(planes, repeat_grid(grid), mode=mode, padding_mode="border", align_corners=False)
+        out = out * repeat_grid(valid).unsqueeze(1).to(out.dtype)
+    else:
+        out = F.grid_sample(planes, repeat_grid(grid), mode=mode, padding_mode="zeros", align_corners=False)
+    return out.reshape(items, count, *out.shape[2:])
 
 
 def sample_rays(
     lf: Tensor, frame: Frame, coords_x: tuple[Tensor, Tensor], coords_y: tuple[Tensor, Tensor], mode: str,
-    *, crop: bool = True,
+    *, crop: bool = True, order: str | None = None, memory_budget: int | None = None,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Look rays up in a light field, axis by axis: the kernel behind :func:`translate` and ``view.render``.
 
@@ -165,6 +187,9 @@ def sample_rays(
         mode: ``"nearest"``, ``"bilinear"`` or ``"bicubic"``.
         crop: read only the hogels and directions the rays need (the fast path; the y-window also cuts the
             number of planes the x-pass resamples). ``False`` is the straightforward path over the whole source.
+        order: ``"xy"`` (x-pass first) or ``"yx"``; by default the one that moves fewer elements.
+        memory_budget: elements the temporaries may take at once besides input and output (default: as many
+            as input and output together); beyond it the work runs in chunks of channels and samples.
 
     Returns:
         ``out (B, C, My·Ky, Mx·Kx)`` — the sample for ``(my, ky, mx, kx)`` at row ``my·Ky + ky``, column
@@ -173,20 +198,85 @@ def sample_rays(
     batch, channels = lf.shape[:2]
     (nx, ny), (ax, ay) = frame.hogels, frame.directions
     (mx, kx), (my, ky) = coords_x[0].shape[1:], coords_y[0].shape[1:]
-    crop = crop and not torch.jit.is_tracing()  # an exported graph keeps static shapes
-    grid_x, valid_x, mode_x, win_x = _axis_grid(*coords_x, nx, ax, lf.dtype, mode, None if crop else _Window.full(nx, ax))
-    grid_y, valid_y, mode_y, win_y = _axis_grid(*coords_y, ny, ay, lf.dtype, mode, None if crop else _Window.full(ny, ay))
-    cx, bx = win_x.i1 - win_x.i0, win_x.j1 - win_x.j0
-    cy, by = win_y.i1 - win_y.i0, win_y.j1 - win_y.j0
-    planes = lf.reshape(batch, channels, ny, ay, nx, ax)
-    if (cx, bx, cy, by) != (nx, ax, ny, ay):
-        planes = planes[:, :, win_y.i0:win_y.i1, win_y.j0:win_y.j1, win_x.i0:win_x.i1, win_x.j0:win_x.j1]
-    planes = _resample_planes(planes.reshape(batch, channels * cy * by, cx, bx), grid_x, valid_x, mode_x)
-    planes = planes.view(batch, channels, cy, by, mx, kx).permute(0, 1, 4, 5, 2, 3)
-    planes = planes.reshape(batch, channels * mx * kx, cy, by)
-    planes = _resample_planes(planes, grid_y, valid_y, mode_y)  # (B, C·Mx·Kx, My, Ky)
-    out = planes.view(batch, channels, mx, kx, my, ky).permute(0, 1, 4, 5, 2, 3)
-    return out.reshape(batch, channels, my * ky, mx * kx), valid_x, valid_y
+    static = torch.jit.is_tracing()  # an exported graph keeps one static plan
+    crop = crop and not static
+    pass_x = _axis_grid(*coords_x, nx, ax, lf.dtype, mode, None if crop else _Window.full(nx, ax))
+    pass_y = _axis_grid(*coords_y, ny, ay, lf.dtype, mode, None if crop else _Window.full(ny, ay))
+    plan = _Plan(pass_x[3], pass_y[3], (mx, kx), (my, ky), (nx, ax, ny, ay))
+    order = order or ("xy" if static else plan.cheaper_order())
+    budget = memory_budget or (lf.numel() + batch * channels * my * ky * mx * kx)
+    units = max(1, budget // plan.elements_per_plane(order))  # (sample, channel) planes per chunk
+    if static or units >= batch * channels:
+        return _two_passes(lf, plan, pass_x, pass_y, order), pass_x[1], pass_y[1]
+    out = lf.new_empty(batch, channels, my * ky, mx * kx)
+    samples, group = (max(1, units // channels), channels) if units >= channels else (1, units)
+    for b in range(0, batch, samples):
+        rows = slice(b, b + samples)
+        part_x = (pass_x[0][rows], pass_x[1][rows], pass_x[2], pass_x[3])
+        part_y = (pass_y[0][rows], pass_y[1][rows], pass_y[2], pass_y[3])
+        for c in range(0, channels, group):
+            out[rows, c:c + group] = _two_passes(lf[rows, c:c + group], plan, part_x, part_y, order)
+    return out, pass_x[1], pass_y[1]
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """Sizes of the two passes over windows ``win_x``/``win_y`` of a source ``(nx, ax, ny, ay)``."""
+
+    win_x: _Window
+    win_y: _Window
+    out_x: tuple[int, int]
+    out_y: tuple[int, int]
+    source: tuple[int, int, int, int]
+
+    def _sizes(self) -> tuple[int, int, int, int, bool]:
+        """Per (sample, channel) plane: cropped input, x-first and y-first intermediates, output; cropped?"""
+        wx, wy = self.win_x, self.win_y
+        cx, bx, cy, by = wx.i1 - wx.i0, wx.j1 - wx.j0, wy.i1 - wy.i0, wy.j1 - wy.j0
+        (mx, kx), (my, ky) = self.out_x, self.out_y
+        return (cx * bx * cy * by, cy * by * mx * kx, cx * bx * my * ky, mx * kx * my * ky,
+                (cx, bx, cy, by) != self.source)
+
+    def cheaper_order(self) -> str:
+        # Elements written and read, interpolated outputs weighted by their ~4 taps; both copy the window when
+        # cropped. x first adds permuted copies of its intermediate and of the output; y first has none.
+        source, inter_x, inter_y, out, cropped = self._sizes()
+        cost_xy = 6 * inter_x + 6 * out
+        cost_yx = 4 * inter_y + 4 * out
+        return "xy" if cost_xy < cost_yx else "yx"
+
+    def elements_per_plane(self, order: str) -> int:
+        """Temporary elements per (sample, channel) plane beyond input and output: the window's copy, the
+        intermediate, and for ``"xy"`` the permuted copies of the intermediate and of the output."""
+        source, inter_x, inter_y, out, cropped = self._sizes()
+        return source * cropped + (2 * inter_x + out if order == "xy" else inter_y)
+
+
+def _two_passes(lf: Tensor, plan: _Plan, pass_x: tuple, pass_y: tuple, order: str) -> Tensor:
+    """Both separable passes over ``lf (b, c, H, W)`` in ``order``; returns ``(b, c, My·Ky, Mx·Kx)``.
+
+    ``"yx"`` needs no copy but the window's: each pass reads a strided view whose channels are the other axis's
+    (hogel, direction) pairs, stride 1, and the second pass writes the final layout. ``"xy"`` resamples the
+    x-planes first (plane-major) and permutes the intermediate and the output.
+    """
+    b, c = lf.shape[:2]
+    nx, ax, ny, ay = plan.source
+    (mx, kx), (my, ky) = plan.out_x, plan.out_y
+    (grid_x, valid_x, mode_x, wx), (grid_y, valid_y, mode_y, wy) = pass_x, pass_y
+    cx, bx, cy, by = wx.i1 - wx.i0, wx.j1 - wx.j0, wy.i1 - wy.i0, wy.j1 - wy.j0
+    planes = lf.reshape(b, c, ny, ay, nx, ax)
+    if (cx, bx, cy, by) != plan.source:
+        planes = planes[:, :, wy.i0:wy.i1, wy.j0:wy.j1, wx.i0:wx.i1, wx.j0:wx.j1]
+    if order == "xy":
+        planes = _resample_planes(planes.reshape(b, c * cy * by, cx, bx), grid_x, valid_x, mode_x)
+        planes = planes.view(b, c, cy, by, mx, kx).permute(0, 1, 4, 5, 2, 3).reshape(b, c * mx * kx, cy, by)
+        planes = _resample_planes(planes, grid_y, valid_y, mode_y)  # (b, c·Mx·Kx, My, Ky)
+        return planes.view(b, c, mx, kx, my, ky).permute(0, 1, 4, 5, 2, 3).reshape(b, c, my * ky, mx * kx)
+    planes = planes.reshape(b * c, cy, by, cx * bx).permute(0, 3, 1, 2)  # (b·c, Cx·Bx, Cy, By), a view
+    planes = _resample_planes(planes, grid_y, valid_y, mode_y)  # (b·c, Cx·Bx, My, Ky)
+    planes = planes.view(b * c, cx, bx, my * ky).permute(0, 3, 1, 2)  # (b·c, My·Ky, Cx, Bx), a view
+    planes = _resample_planes(planes, grid_x, valid_x, mode_x)  # (b·c, My·Ky, Mx, Kx): the final layout
+    return planes.reshape(b, c, my * ky, mx * kx)
 
 
 def _check_lf(lf: Tensor, src: Frame) -> None:

@@ -48,7 +48,7 @@ def test_bench_writes_table_and_plot(tmp_path, monkeypatch):
     with open(tmp_path / "tradeoff.csv") as fh:
         table = list(csv.DictReader(fh))
     assert {"impl", "mode", "dtype", "workload", "ms", "psnr_db", "mse", "peak_mb"} <= set(table[0])
-    assert len(table) == len(rows) == 2 + 12 + 2 + 1 + 3 + 1
+    assert len(table) == len(rows) == 2 + 12 + 2 + 1 + 3 + 1  # no augmentation rows: src differs from dst
     by_impl = {(r.impl, r.mode, r.dtype): r for r in rows}
     ref = by_impl["lftorch", "bilinear", "float64"].psnr_db
     assert abs(by_impl["scipy map_coordinates", "bilinear", "float32"].psnr_db - ref) < 0.01

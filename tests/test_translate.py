@@ -8,6 +8,7 @@ import torch
 
 import lftorch
 from lftorch import Frame, FrameTranslation, translate
+from lftorch.translate import MODES, source_coordinates
 from reference import translate_map_coordinates, translate_tensor_product
 
 BASE = Frame(hogels=(9, 7), directions=(5, 6), fov_deg=(50, 35), size=(3.0, 2.2), z=0.0)
@@ -53,7 +54,7 @@ def test_matches_tensor_product_of_1d_weights(case, mode):
     np.testing.assert_allclose(translate(lf, src, dst, mode=mode)[0].numpy(), ref, atol=1e-4, rtol=0)
 
 
-@pytest.mark.parametrize("mode", lftorch.translate.__globals__["MODES"])
+@pytest.mark.parametrize("mode", MODES)
 def test_per_sample_dz_equals_one_translation_per_sample(mode):
     src, dst = CASES["convergent"]
     lf = _lf(src, batch=3, seed=2)
@@ -246,7 +247,7 @@ def test_crop_reads_less_of_the_source():
 
     src, dst = seed_frames(0.5)
     dz = torch.tensor([1.0], dtype=torch.float64)
-    i, j = lftorch.translate.__globals__["source_coordinates"](src, dst, 0, dz)
+    i, j = source_coordinates(src, dst, 0, dz)
     valid = torch.ones_like(i, dtype=torch.bool)
     window = _Window.needed(i, j, valid, src.hogels[0], src.directions[0], margin=1)
     assert (window.i1 - window.i0) < 0.8 * src.hogels[0] and (window.j1 - window.j0) < 0.6 * src.directions[0]
@@ -274,3 +275,31 @@ def test_antialias_averages_sub_rays():
     assert torch.equal(got_mask, (count > 0).float().reshape(1, 1, *dst.image_shape))
     with pytest.raises(ValueError, match="antialias must be an integer >= 1"):
         translate(lf, src, dst, antialias=0)
+
+
+@pytest.mark.parametrize("case", CASES)
+@pytest.mark.parametrize("mode", ["nearest", "bilinear", "bicubic"])
+def test_pass_order_and_chunking_do_not_change_results(case, mode):
+    from lftorch.translate import sample_rays, source_coordinates
+
+    src, dst = CASES[case]
+    lf = _lf(src, batch=3, channels=4, seed=7)
+    dz = torch.tensor([0.2, -0.4, 0.9], dtype=torch.float64)
+    coords = [source_coordinates(src, dst, axis, dz) for axis in (0, 1)]
+    xy, vx, vy = sample_rays(lf, src, *coords, mode, order="xy")
+    yx, vx2, vy2 = sample_rays(lf, src, *coords, mode, order="yx")
+    torch.testing.assert_close(xy, yx, atol=2e-5, rtol=0)
+    assert torch.equal(vx, vx2) and torch.equal(vy, vy2)
+    for budget in (1, 5000):  # one plane at a time; a few channels of one sample at a time
+        for order in ("xy", "yx"):
+            chunked = sample_rays(lf, src, *coords, mode, order=order, memory_budget=budget)[0]
+            torch.testing.assert_close(chunked, xy if order == "xy" else yx, atol=1e-6, rtol=0)
+
+
+def test_cheaper_order_follows_the_intermediate_size():
+    """Few output rows but many output columns: resampling the rows first moves far less."""
+    from lftorch.translate import _Plan, _Window
+
+    wide = _Plan(_Window.full(40, 5), _Window.full(40, 5), out_x=(400, 5), out_y=(4, 5), source=(40, 5, 40, 5))
+    tall = _Plan(_Window.full(40, 5), _Window.full(40, 5), out_x=(4, 5), out_y=(400, 5), source=(40, 5, 40, 5))
+    assert wide.cheaper_order() == "yx" and tall.cheaper_order() == "xy"
