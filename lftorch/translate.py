@@ -81,12 +81,16 @@ def _shear(dz: Tensor) -> Tensor:
 
 @dataclass(frozen=True)
 class _Window:
-    """The part of one source axis a pass reads: hogels ``[i0, i1)`` and directions ``[j0, j1)``."""
+    """The part of one source axis a pass reads: hogels ``[i0, i1)`` and directions ``[j0, j1)``.
 
-    i0: int
-    i1: int
-    j0: int
-    j1: int
+    Bounds are ints, or 0-dim int64 tensors while tracing for export, so that the exported graph crops to
+    what each call's Δz needs rather than baking one window in.
+    """
+
+    i0: int | Tensor
+    i1: int | Tensor
+    j0: int | Tensor
+    j1: int | Tensor
 
     @classmethod
     def full(cls, n: int, a: int) -> "_Window":
@@ -95,13 +99,38 @@ class _Window:
     @classmethod
     def needed(cls, i: Tensor, j: Tensor, valid: Tensor, n: int, a: int, margin: int) -> "_Window":
         """The smallest window holding every tap of the valid positions (``margin`` samples of slack)."""
+        if torch.jit.is_tracing():
+            return cls(*_traced_span(i, valid, n, margin), *_traced_span(j, valid, a, margin))
         if not bool(valid.any()):
             return cls(0, 1, 0, 1)
+
         def span(k: Tensor, size: int) -> tuple[int, int]:
             lo = math.floor(float(k.detach()[valid].min())) - margin
             hi = math.ceil(float(k.detach()[valid].max())) + margin + 1
             return max(0, lo), min(size, hi)
+
         return cls(*span(i, n), *span(j, a))
+
+    def is_full(self, n: int, a: int) -> bool:
+        return all(isinstance(v, int) for v in (self.i0, self.i1, self.j0, self.j1)) and (
+            self.i0, self.i1, self.j0, self.j1) == (0, n, 0, a)
+
+
+def _traced_span(k: Tensor, valid: Tensor, size: int, margin: int) -> tuple[Tensor, Tensor]:
+    """:meth:`_Window.needed`'s bounds of one index as graph operations (``[0, 1)`` if nothing is valid)."""
+    far = float(size + margin + 1)
+    lo = torch.where(valid, k, torch.full_like(k, far)).amin().floor() - margin
+    hi = torch.where(valid, k, torch.full_like(k, -far)).amax().ceil() + margin + 1
+    lo = lo.clamp(0, size - 1)
+    hi = torch.maximum(hi.clamp(1, size), lo + 1)
+    return lo.long(), hi.long()
+
+
+def _take(planes: Tensor, dim: int, lo: int | Tensor, hi: int | Tensor) -> Tensor:
+    """``planes`` restricted to ``[lo, hi)`` along ``dim``: a view for int bounds, a gather for traced ones."""
+    if isinstance(lo, int) and isinstance(hi, int):
+        return planes.narrow(dim, lo, hi - lo)
+    return planes.index_select(dim, torch.arange(lo, hi, device=planes.device))
 
 
 def _axis_grid(i: Tensor, j: Tensor, n: int, a: int, dtype: torch.dtype, mode: str,
@@ -127,7 +156,7 @@ def _axis_grid(i: Tensor, j: Tensor, n: int, a: int, dtype: torch.dtype, mode: s
         i, j = i.round(), j.round()
     if window is None:
         window = _Window.needed(i, j, valid, n, a, margin=2 if mode == "bicubic" else 1)
-    rows, cols = window.i1 - window.i0, window.j1 - window.j0
+    rows, cols = (v.double() if isinstance(v, Tensor) else v for v in (window.i1 - window.i0, window.j1 - window.j0))
     # Normalised as grid_sample(align_corners=False) reads them: index k of n -> (k + 0.5) / n * 2 - 1.
     gi = (i.clamp(0, n - 1) - window.i0 + 0.5) * (2.0 / rows) - 1.0
     gj = (j.clamp(0, a - 1) - window.j0 + 0.5) * (2.0 / cols) - 1.0
@@ -198,8 +227,7 @@ def sample_rays(
     batch, channels = lf.shape[:2]
     (nx, ny), (ax, ay) = frame.hogels, frame.directions
     (mx, kx), (my, ky) = coords_x[0].shape[1:], coords_y[0].shape[1:]
-    static = torch.jit.is_tracing()  # an exported graph keeps one static plan
-    crop = crop and not static
+    static = torch.jit.is_tracing()  # an exported graph keeps one plan, cropping with graph operations
     pass_x = _axis_grid(*coords_x, nx, ax, lf.dtype, mode, None if crop else _Window.full(nx, ax))
     pass_y = _axis_grid(*coords_y, ny, ay, lf.dtype, mode, None if crop else _Window.full(ny, ay))
     plan = _Plan(pass_x[3], pass_y[3], (mx, kx), (my, ky), (nx, ax, ny, ay))
@@ -234,8 +262,9 @@ class _Plan:
         wx, wy = self.win_x, self.win_y
         cx, bx, cy, by = wx.i1 - wx.i0, wx.j1 - wx.j0, wy.i1 - wy.i0, wy.j1 - wy.j0
         (mx, kx), (my, ky) = self.out_x, self.out_y
+        nx, ax, ny, ay = self.source
         return (cx * bx * cy * by, cy * by * mx * kx, cx * bx * my * ky, mx * kx * my * ky,
-                (cx, bx, cy, by) != self.source)
+                not (wx.is_full(nx, ax) and wy.is_full(ny, ay)))
 
     def cheaper_order(self) -> str:
         # Elements written and read, interpolated outputs weighted by their ~4 taps; both copy the window when
@@ -263,10 +292,12 @@ def _two_passes(lf: Tensor, plan: _Plan, pass_x: tuple, pass_y: tuple, order: st
     nx, ax, ny, ay = plan.source
     (mx, kx), (my, ky) = plan.out_x, plan.out_y
     (grid_x, valid_x, mode_x, wx), (grid_y, valid_y, mode_y, wy) = pass_x, pass_y
-    cx, bx, cy, by = wx.i1 - wx.i0, wx.j1 - wx.j0, wy.i1 - wy.i0, wy.j1 - wy.j0
     planes = lf.reshape(b, c, ny, ay, nx, ax)
-    if (cx, bx, cy, by) != plan.source:
-        planes = planes[:, :, wy.i0:wy.i1, wy.j0:wy.j1, wx.i0:wx.i1, wx.j0:wx.j1]
+    for dim, (lo, hi), full in ((2, (wy.i0, wy.i1), wy.is_full(ny, ay)), (3, (wy.j0, wy.j1), wy.is_full(ny, ay)),
+                                (4, (wx.i0, wx.i1), wx.is_full(nx, ax)), (5, (wx.j0, wx.j1), wx.is_full(nx, ax))):
+        if not full:
+            planes = _take(planes, dim, lo, hi)
+    cy, by, cx, bx = planes.shape[2:]
     if order == "xy":
         planes = _resample_planes(planes.reshape(b, c * cy * by, cx, bx), grid_x, valid_x, mode_x)
         planes = planes.view(b, c, cy, by, mx, kx).permute(0, 1, 4, 5, 2, 3).reshape(b, c * mx * kx, cy, by)
