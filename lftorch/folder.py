@@ -8,8 +8,8 @@ ones whose output is already complete, load the rest through a :class:`~torch.ut
 others finish.
 
 Sharding happens before the skip, on the full sorted list, so ranks never disagree about who owns a file
-however far each has got. ``DistributedSampler`` pads the last shard by repeating files, which a second
-rank then writes again — identical content, written atomically.
+however far each has got; the repeats ``DistributedSampler`` pads shards with are dropped, so every file
+belongs to exactly one rank.
 """
 
 from __future__ import annotations
@@ -62,9 +62,12 @@ def translate_folder(in_dir: str | os.PathLike, out_dir: str | os.PathLike, dst:
     world_size = env_world if world_size is None else world_size
     dataset = LightFieldFolder(in_dir, on_error="return")
     mine = list(DistributedSampler(dataset, num_replicas=world_size, rank=rank, shuffle=False))
+    # The sampler pads the shards to equal length by repeating files from the start; the k-th index of this
+    # rank sits at position rank + k·world_size of the padded list, past len(dataset) for a repeat.
+    mine = [index for k, index in enumerate(mine) if rank + k * world_size < len(dataset)]
     report = FolderReport()
     pending = []
-    for index in dict.fromkeys(mine):  # ordered, without the sampler's padding repeats
+    for index in mine:
         if _complete(_output_for(dataset.files[index], in_dir, out_dir, ext)):
             report.skipped.append(str(dataset.files[index]))
         else:

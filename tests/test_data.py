@@ -115,7 +115,7 @@ def test_translate_folder_under_torchrun_shards_the_work(tmp_path):
                            "--workers", "0", "--no-progress"], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     counts = sorted(int(line.split()[1].rstrip(",")) for line in proc.stdout.splitlines() if line.startswith("translated"))
-    assert counts == [2, 3]  # rank 0 takes 3 (one padding repeat skipped within its shard), rank 1 takes 2
+    assert counts == [2, 3]  # files 0, 2, 4 for rank 0; 1, 3 for rank 1 (the sampler's padding repeat dropped)
     assert len(list(out_dir.rglob("*.exr"))) == 5
 
 
@@ -229,3 +229,15 @@ def test_view_folder_errors(tmp_path):
     io.write_image(tmp_path / "x_02_02.png", torch.zeros(3, 2, 2))
     with pytest.raises(ValueError, match=r"do not fill a 2×2 grid"):
         read_views(tmp_path)
+
+
+def test_shards_partition_the_folder_exactly(tmp_path):
+    from lftorch.folder import translate_folder
+
+    src_dir = tmp_path / "in"
+    _folder(src_dir, count=5)
+    dst = SMALL.replace(z=0.1)
+    reports = [translate_folder(src_dir, tmp_path / "out", dst, rank=r, world_size=3, progress=False) for r in range(3)]
+    done = [sorted(r.translated) for r in reports]
+    assert [len(d) for d in done] == [2, 2, 1]
+    assert sorted(sum(done, [])) == sorted(str(p) for p in LightFieldFolder(src_dir).files)
