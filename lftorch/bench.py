@@ -212,11 +212,13 @@ def _onnx_runner(work: Workload) -> Callable[[], torch.Tensor]:
 
 
 def _mark_pareto(rows: list[Row]) -> None:
-    """A row is on the front of its workload if no other row is both at least as fast and as accurate."""
+    """A row is on the front of its workload if no other row is both at least as fast and as accurate
+    (PSNR compared to 0.01 dB: float64's last digits do not make a slower row a better one)."""
+    score = {id(r): round(r.psnr_db, 2) for r in rows}
     for row in rows:
-        row.pareto = math.isfinite(row.psnr_db) and not any(o is not row and o.workload == row.workload and o.ms <= row.ms
-                             and o.psnr_db >= row.psnr_db and (o.ms < row.ms or o.psnr_db > row.psnr_db)
-                             for o in rows)
+        row.pareto = math.isfinite(row.psnr_db) and not any(
+            o is not row and o.workload == row.workload and o.ms <= row.ms and score[id(o)] >= score[id(row)]
+            and (o.ms < row.ms or score[id(o)] > score[id(row)]) for o in rows)
 
 
 def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, progress: bool = True,

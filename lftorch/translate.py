@@ -17,6 +17,7 @@ zeros, so a frame translated onto itself is the identity.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import torch
@@ -99,8 +100,6 @@ class _Window:
     @classmethod
     def needed(cls, i: Tensor, j: Tensor, valid: Tensor, n: int, a: int, margin: int) -> "_Window":
         """The smallest window holding every tap of the valid positions (``margin`` samples of slack)."""
-        if torch.jit.is_tracing():
-            return cls(*_traced_span(i, valid, n, margin), *_traced_span(j, valid, a, margin))
         if not bool(valid.any()):
             return cls(0, 1, 0, 1)
 
@@ -110,6 +109,16 @@ class _Window:
             return max(0, lo), min(size, hi)
 
         return cls(*span(i, n), *span(j, a))
+
+    @classmethod
+    def traced(cls, i: Tensor, j: Tensor, valid: Tensor, n: int, a: int, margin: int) -> "_Window":
+        """:meth:`needed` as graph operations, for export; the whole axis where the traced call needs all of it
+        (cropping would only add a copy: a training batch, the same frame in and out)."""
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", torch.jit.TracerWarning)
+            if cls.needed(i, j, valid, n, a, margin).is_full(n, a):
+                return cls.full(n, a)
+        return cls(*_traced_span(i, valid, n, margin), *_traced_span(j, valid, a, margin))
 
     def is_full(self, n: int, a: int) -> bool:
         return all(isinstance(v, int) for v in (self.i0, self.i1, self.j0, self.j1)) and (
@@ -126,18 +135,19 @@ def _traced_span(k: Tensor, valid: Tensor, size: int, margin: int) -> tuple[Tens
     return lo.long(), hi.long()
 
 
-def _take(planes: Tensor, dim: int, lo: int | Tensor, hi: int | Tensor) -> Tensor:
-    """``planes`` restricted to ``[lo, hi)`` along ``dim``: a view for int bounds, a gather for traced ones."""
-    if isinstance(lo, int) and isinstance(hi, int):
-        return planes.narrow(dim, lo, hi - lo)
-    return planes.index_select(dim, torch.arange(lo, hi, device=planes.device))
+def _window_lines(window: _Window, directions: int) -> Tensor:
+    """Integral-image lines (rows or columns, ``hogel·A + direction``) inside a traced window, hogel-major."""
+    hogels = torch.arange(window.i0, window.i1, device=window.i0.device)
+    dirs = torch.arange(window.j0, window.j1, device=window.j0.device)
+    return (hogels[:, None] * directions + dirs[None, :]).reshape(-1)
 
 
 def _axis_grid(i: Tensor, j: Tensor, n: int, a: int, dtype: torch.dtype, mode: str,
-               window: _Window | None) -> tuple[Tensor, Tensor, str, _Window]:
+               window: _Window | str) -> tuple[Tensor, Tensor, str, _Window]:
     """The ``grid_sample`` grid ``(B, M, K, 2)`` reading source indices ``(i, j)`` (each ``(B, M, K)``) of an
     axis with ``n`` hogels and ``a`` directions; its validity ``(B, M, K)``; the mode to sample it with;
-    and the window of the source it reads (the whole axis, or with ``window=None`` the part it needs).
+    and the window of the source it reads: ``window`` itself, or with ``"needed"`` the part the positions
+    need (:meth:`_Window.needed`), with ``"traced"`` the same as graph operations (:meth:`_Window.traced`).
 
     Valid source positions are clamped into ``[0, n-1] × [0, a-1]`` (the edge band repeats the edge
     sample); invalid ones are sent to :data:`_NO_DATA`, where zero padding reads 0.
@@ -154,8 +164,8 @@ def _axis_grid(i: Tensor, j: Tensor, n: int, a: int, dtype: torch.dtype, mode: s
         # Round here, in float64 (half to even), so that the float32 grid lands on sample centres and the
         # choice at exact ties does not depend on how the grid was normalised (full source or a window).
         i, j = i.round(), j.round()
-    if window is None:
-        window = _Window.needed(i, j, valid, n, a, margin=2 if mode == "bicubic" else 1)
+    if window in ("needed", "traced"):
+        window = getattr(_Window, window)(i, j, valid, n, a, margin=2 if mode == "bicubic" else 1)
     rows, cols = (v.double() if isinstance(v, Tensor) else v for v in (window.i1 - window.i0, window.j1 - window.j0))
     # Normalised as grid_sample(align_corners=False) reads them: index k of n -> (k + 0.5) / n * 2 - 1.
     gi = (i.clamp(0, n - 1) - window.i0 + 0.5) * (2.0 / rows) - 1.0
@@ -209,7 +219,8 @@ def sample_rays(
     """Look rays up in a light field, axis by axis: the kernel behind :func:`translate` and ``view.render``.
 
     Args:
-        lf: integral image of ``frame``, ``(B, C, Ny·Ay, Nx·Ax)``, float32 or float64.
+        lf: integral image of ``frame``, ``(B, C, Ny·Ay, Nx·Ax)``, any float dtype: the part read is computed in
+            at least float32 and the output comes back in ``lf``'s dtype.
         frame: its frame.
         coords_x: source ``(i, j)`` indices along x, float64, each ``(B, Mx, Kx)``.
         coords_y: source ``(i, j)`` indices along y, float64, each ``(B, My, Ky)``.
@@ -228,14 +239,19 @@ def sample_rays(
     (nx, ny), (ax, ay) = frame.hogels, frame.directions
     (mx, kx), (my, ky) = coords_x[0].shape[1:], coords_y[0].shape[1:]
     static = torch.jit.is_tracing()  # an exported graph keeps one plan, cropping with graph operations
-    pass_x = _axis_grid(*coords_x, nx, ax, lf.dtype, mode, None if crop else _Window.full(nx, ax))
-    pass_y = _axis_grid(*coords_y, ny, ay, lf.dtype, mode, None if crop else _Window.full(ny, ay))
+    compute = torch.promote_types(lf.dtype, torch.float32)
+    # Exported graphs crop rows only: a window of rows is one contiguous copy and cuts the planes the x-pass
+    # resamples, while gathering columns costs onnxruntime more than it saves.
+    pass_x = _axis_grid(*coords_x, nx, ax, compute, mode,
+                        _Window.full(nx, ax) if static or not crop else "needed")
+    pass_y = _axis_grid(*coords_y, ny, ay, compute, mode,
+                        ("traced" if static else "needed") if crop else _Window.full(ny, ay))
     plan = _Plan(pass_x[3], pass_y[3], (mx, kx), (my, ky), (nx, ax, ny, ay))
     order = order or ("xy" if static else plan.cheaper_order())
     budget = memory_budget or (lf.numel() + batch * channels * my * ky * mx * kx)
     units = max(1, budget // plan.elements_per_plane(order))  # (sample, channel) planes per chunk
     if static or units >= batch * channels:
-        return _two_passes(lf, plan, pass_x, pass_y, order), pass_x[1], pass_y[1]
+        return _two_passes(lf, plan, pass_x, pass_y, order).to(lf.dtype), pass_x[1], pass_y[1]
     out = lf.new_empty(batch, channels, my * ky, mx * kx)
     samples, group = (max(1, units // channels), channels) if units >= channels else (1, units)
     for b in range(0, batch, samples):
@@ -292,12 +308,16 @@ def _two_passes(lf: Tensor, plan: _Plan, pass_x: tuple, pass_y: tuple, order: st
     nx, ax, ny, ay = plan.source
     (mx, kx), (my, ky) = plan.out_x, plan.out_y
     (grid_x, valid_x, mode_x, wx), (grid_y, valid_y, mode_y, wy) = pass_x, pass_y
-    planes = lf.reshape(b, c, ny, ay, nx, ax)
-    for dim, (lo, hi), full in ((2, (wy.i0, wy.i1), wy.is_full(ny, ay)), (3, (wy.j0, wy.j1), wy.is_full(ny, ay)),
-                                (4, (wx.i0, wx.i1), wx.is_full(nx, ax)), (5, (wx.j0, wx.j1), wx.is_full(nx, ax))):
-        if not full:
-            planes = _take(planes, dim, lo, hi)
-    cy, by, cx, bx = planes.shape[2:]
+    if isinstance(wy.i0, Tensor):  # traced: gather the window's rows (the x axis is kept whole)
+        lf = lf.index_select(2, _window_lines(wy, ay))
+        cy, by, cx, bx = wy.i1 - wy.i0, wy.j1 - wy.j0, nx, ax
+        planes = lf.reshape(b, c, cy, by, cx, bx)
+    else:
+        planes = lf.reshape(b, c, ny, ay, nx, ax)
+        if not (wx.is_full(nx, ax) and wy.is_full(ny, ay)):
+            planes = planes[:, :, wy.i0:wy.i1, wy.j0:wy.j1, wx.i0:wx.i1, wx.j0:wx.j1]
+        cy, by, cx, bx = planes.shape[2:]
+    planes = planes.to(torch.promote_types(planes.dtype, torch.float32))  # only the window is converted
     if order == "xy":
         planes = _resample_planes(planes.reshape(b, c * cy * by, cx, bx), grid_x, valid_x, mode_x)
         planes = planes.view(b, c, cy, by, mx, kx).permute(0, 1, 4, 5, 2, 3).reshape(b, c * mx * kx, cy, by)
@@ -374,11 +394,9 @@ def translate(
     x = lf.unsqueeze(0) if unbatched else lf
     batch = x.shape[0]
     dzs = _as_dz(dz, src, dst, batch, x.device)
-    compute = torch.promote_types(x.dtype, torch.float32)
     coords_x = source_coordinates(src, dst, 0, dzs)
     coords_y = source_coordinates(src, dst, 1, dzs)
-    out, valid_x, valid_y = sample_rays(x.to(compute), src, coords_x, coords_y, mode, crop=optimize)
-    out = out.to(lf.dtype)
+    out, valid_x, valid_y = sample_rays(x, src, coords_x, coords_y, mode, crop=optimize)
     if unbatched:
         out = out[0]
     if not return_mask:

@@ -75,11 +75,9 @@ def render(lf: Tensor, frame: Frame, eye, fov_deg: float, size: tuple[int, int],
         j = inverse[1, 0] * position + inverse[1, 1] * slopes + inverse[1, 2]
         coords.append((i, j))
     (ix, jx), (iy, jy) = coords
-    compute = torch.promote_types(x.dtype, torch.float32)
     # columns: one ray per column (M = 1, K = W); rows: one per row (M = H, K = 1)
-    out, valid_x, valid_y = sample_rays(x.to(compute), frame, (ix[:, None, :], jx[:, None, :]),
+    out, valid_x, valid_y = sample_rays(x, frame, (ix[:, None, :], jx[:, None, :]),
                                         (iy[:, :, None], jy[:, :, None]), mode)
-    out = out.to(lf.dtype)
     out = out[0] if unbatched else out
     if not return_mask:
         return out
