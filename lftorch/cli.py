@@ -71,6 +71,14 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_mode(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--mode", choices=MODES, default="bilinear", help="interpolation (default: %(default)s)")
+
+
+def _add_no_progress(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="lftorch", description="Light-field frame translation: re-sample a light field onto a moved frame.")
@@ -83,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--src", metavar="A.json", help="frame of IN (default: NAME.json beside IN)")
     p.add_argument("--dst", metavar="B.json", required=True, help="frame to translate onto")
     p.add_argument("-o", "--output", metavar="OUT", required=True, help="output image (format from the extension)")
-    p.add_argument("--mode", choices=MODES, default="bilinear", help="interpolation (default: %(default)s)")
+    _add_mode(p)
     p.add_argument("--mask", metavar="MASK_OUT", help="also write the validity mask (1 where a ray had data)")
     p.set_defaults(run=_translate)
 
@@ -97,11 +105,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("input", metavar="IN_DIR")
     p.add_argument("output", metavar="OUT_DIR")
     p.add_argument("--dst", metavar="FRAME.json", required=True, help="frame to translate onto")
-    p.add_argument("--mode", choices=MODES, default="bilinear", help="interpolation (default: %(default)s)")
+    _add_mode(p)
     p.add_argument("--workers", type=int, default=2, help="DataLoader worker processes (default: %(default)s)")
     p.add_argument("--batch", type=int, default=4, help="light fields per batch (default: %(default)s)")
     p.add_argument("--ext", help="output file type, e.g. .exr (default: the input's)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_no_progress(p)
     p.set_defaults(run=_translate_folder)
 
     p = sub.add_parser("plan", help="the frame that keeps a depth range at full detail with fewest directions",
@@ -121,7 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "DIR/tradeoff.csv and DIR/tradeoff.png.")
     p.add_argument("--quick", action="store_true", help="Table 5.1 at half scale (under two minutes on 2 cores)")
     p.add_argument("--out", default="bench-out", metavar="DIR", help="where to write (default: %(default)s)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_no_progress(p)
     p.set_defaults(run=_bench)
 
     p = sub.add_parser("demo", help="the seed's Table 5.1 experiment on a built-in scene (no downloads)",
@@ -134,7 +142,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scale", type=float, default=0.5,
                    help="scale of hogel and direction counts without --full (default: %(default)s)")
     p.add_argument("--mode", choices=MODES, default="bilinear", help="mode whose output is written")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    _add_no_progress(p)
     p.set_defaults(run=_demo)
     return parser
 

@@ -247,11 +247,22 @@ def sample_rays(
     pass_y = _axis_grid(*coords_y, ny, ay, compute, mode,
                         ("traced" if static else "needed") if crop else _Window.full(ny, ay))
     plan = _Plan(pass_x[3], pass_y[3], (mx, kx), (my, ky), (nx, ax, ny, ay))
-    order = order or ("xy" if static else plan.cheaper_order())
+    if static:
+        order = order or "xy"
+    else:
+        # Cropping copies the window; where it is nearly the whole source that copy costs more than it saves.
+        whole = _Plan(_Window.full(nx, ax), _Window.full(ny, ay), (mx, kx), (my, ky), (nx, ax, ny, ay))
+        orders = (order,) if order else ("xy", "yx")
+        cost, order, use_whole = min((p.cost(o), o, p is whole) for p in (plan, whole) for o in orders)
+        if use_whole and plan != whole:
+            pass_x = _axis_grid(*coords_x, nx, ax, compute, mode, whole.win_x)
+            pass_y = _axis_grid(*coords_y, ny, ay, compute, mode, whole.win_y)
+            plan = whole
     budget = memory_budget or (lf.numel() + batch * channels * my * ky * mx * kx)
     units = max(1, budget // plan.elements_per_plane(order))  # (sample, channel) planes per chunk
     if static or units >= batch * channels:
-        return _two_passes(lf, plan, pass_x, pass_y, order).to(lf.dtype), pass_x[1], pass_y[1]
+        out = _two_passes(lf, plan, pass_x, pass_y, order)
+        return (out if out.dtype == lf.dtype else out.to(lf.dtype)), pass_x[1], pass_y[1]
     out = lf.new_empty(batch, channels, my * ky, mx * kx)
     samples, group = (max(1, units // channels), channels) if units >= channels else (1, units)
     for b in range(0, batch, samples):
@@ -282,13 +293,16 @@ class _Plan:
         return (cx * bx * cy * by, cy * by * mx * kx, cx * bx * my * ky, mx * kx * my * ky,
                 not (wx.is_full(nx, ax) and wy.is_full(ny, ay)))
 
-    def cheaper_order(self) -> str:
-        # Elements written and read, interpolated outputs weighted by their ~4 taps; both copy the window when
-        # cropped. x first adds permuted copies of its intermediate and of the output; y first has none.
+    def cost(self, order: str) -> int:
+        """Elements written and read per (sample, channel) plane, interpolated outputs weighted by their ~4 taps:
+        the window's copy when cropped, both passes, and for ``"xy"`` the permuted copies of its intermediate
+        and of the output (``"yx"`` reads strided views and writes the final layout)."""
         source, inter_x, inter_y, out, cropped = self._sizes()
-        cost_xy = 6 * inter_x + 6 * out
-        cost_yx = 4 * inter_y + 4 * out
-        return "xy" if cost_xy < cost_yx else "yx"
+        copy = 2 * source if cropped else 0
+        return copy + (6 * inter_x + 6 * out if order == "xy" else 4 * inter_y + 4 * out)
+
+    def cheaper_order(self) -> str:
+        return min(("xy", "yx"), key=self.cost)
 
     def elements_per_plane(self, order: str) -> int:
         """Temporary elements per (sample, channel) plane beyond input and output: the window's copy, the
@@ -317,7 +331,9 @@ def _two_passes(lf: Tensor, plan: _Plan, pass_x: tuple, pass_y: tuple, order: st
         if not (wx.is_full(nx, ax) and wy.is_full(ny, ay)):
             planes = planes[:, :, wy.i0:wy.i1, wy.j0:wy.j1, wx.i0:wx.i1, wx.j0:wx.j1]
         cy, by, cx, bx = planes.shape[2:]
-    planes = planes.to(torch.promote_types(planes.dtype, torch.float32))  # only the window is converted
+    compute = torch.promote_types(planes.dtype, torch.float32)
+    if planes.dtype != compute:  # only the window is converted (and an exported graph gets no no-op Cast)
+        planes = planes.to(compute)
     if order == "xy":
         planes = _resample_planes(planes.reshape(b, c * cy * by, cx, bx), grid_x, valid_x, mode_x)
         planes = planes.view(b, c, cy, by, mx, kx).permute(0, 1, 4, 5, 2, 3).reshape(b, c * mx * kx, cy, by)
