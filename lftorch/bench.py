@@ -191,7 +191,7 @@ def _cases(work: Workload, quick: bool):
     per_sample = lambda f: (lambda: torch.from_numpy(np.stack(  # noqa: E731
         [f(numpy_lf[b], float(work.dz[b])) for b in range(numpy_lf.shape[0])])))
     for order, name in ((0, "nearest"), (1, "bilinear"), (3, "spline3")):
-        yield (f"scipy map_coordinates", name, "float32",
+        yield ("scipy map_coordinates", name, "float32",
                per_sample(lambda x, d, order=order: map_coordinates_translate(x, work.src, work.dst, d, order)), 1)
     yield ("seed forward mapping (numpy)", "nearest", "float32",
            per_sample(lambda x, d: forward_map_translate(x, work.src, work.dst, d)), 1)

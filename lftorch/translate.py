@@ -6,8 +6,9 @@ For an output pixel ``(i', j')`` of the destination frame, per axis, the source 
 
 an affine map built in float64 (:func:`source_coordinates`). The 4D resampling factors into an x-pass
 over the ``(hogel, direction)`` planes of the columns and a y-pass over those of the rows, each one
-``torch.nn.functional.grid_sample``; separable interpolation in both passes is exactly 4D
-nearest / multilinear / bicubic (tensor-product) interpolation.
+``torch.nn.functional.grid_sample`` (:func:`sample_rays` picks their order, the part of the source to read
+and the memory layout); separable interpolation in both passes is exactly 4D nearest / multilinear /
+bicubic (tensor-product) interpolation.
 
 Rays whose source falls outside ``[-0.5, N-0.5] × [-0.5, A-0.5]`` carry no data: they come out 0 and the
 mask says so. Inside that band the source position is clamped to the edge samples, never blended with
@@ -253,7 +254,7 @@ def sample_rays(
         # Cropping copies the window; where it is nearly the whole source that copy costs more than it saves.
         whole = _Plan(_Window.full(nx, ax), _Window.full(ny, ay), (mx, kx), (my, ky), (nx, ax, ny, ay))
         orders = (order,) if order else ("xy", "yx")
-        cost, order, use_whole = min((p.cost(o), o, p is whole) for p in (plan, whole) for o in orders)
+        _, order, use_whole = min((p.cost(o), o, p is whole) for p in (plan, whole) for o in orders)
         if use_whole and plan != whole:
             pass_x = _axis_grid(*coords_x, nx, ax, compute, mode, whole.win_x)
             pass_y = _axis_grid(*coords_y, ny, ay, compute, mode, whole.win_y)
@@ -300,9 +301,6 @@ class _Plan:
         source, inter_x, inter_y, out, cropped = self._sizes()
         copy = 2 * source if cropped else 0
         return copy + (6 * inter_x + 6 * out if order == "xy" else 4 * inter_y + 4 * out)
-
-    def cheaper_order(self) -> str:
-        return min(("xy", "yx"), key=self.cost)
 
     def elements_per_plane(self, order: str) -> int:
         """Temporary elements per (sample, channel) plane beyond input and output: the window's copy, the

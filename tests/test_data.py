@@ -1,6 +1,5 @@
 """Light-field folders and real captures (../shared/data)."""
 
-import math
 import subprocess
 import sys
 from pathlib import Path

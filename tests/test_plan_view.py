@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from lftorch import Frame, translate, view
+from lftorch import Frame, view
 from lftorch.cli import main
 from lftorch.demo import deep_scene, run_planning_demo
 from lftorch.metrics import psnr

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 import torch
 
-import lftorch
 from lftorch import Frame, FrameTranslation, translate
 from lftorch.translate import MODES, source_coordinates
 from reference import translate_map_coordinates, translate_tensor_product
@@ -302,4 +301,4 @@ def test_cheaper_order_follows_the_intermediate_size():
 
     wide = _Plan(_Window.full(40, 5), _Window.full(40, 5), out_x=(400, 5), out_y=(4, 5), source=(40, 5, 40, 5))
     tall = _Plan(_Window.full(40, 5), _Window.full(40, 5), out_x=(4, 5), out_y=(400, 5), source=(40, 5, 40, 5))
-    assert wide.cheaper_order() == "yx" and tall.cheaper_order() == "xy"
+    assert wide.cost("yx") < wide.cost("xy") and tall.cost("xy") < tall.cost("yx")
