@@ -11,7 +11,7 @@ import argparse
 import sys
 
 from lftorch import Frame
-from lftorch.export import DEFAULT_OPSET, check_against_torch, export_onnx
+from lftorch.export import DEFAULT_OPSET, check_against_torch, export_onnx, parity_tolerance
 from lftorch.translate import MODES
 
 
@@ -24,10 +24,12 @@ def main(argv=None) -> int:
     parser.add_argument("--opset", type=int, default=DEFAULT_OPSET, help="ONNX opset, >= 16 (default: %(default)s)")
     parser.add_argument("--mask", action="store_true", help="also output the validity mask")
     parser.add_argument("--channels", type=int, default=3, help="channels of the check's random input")
-    parser.add_argument("--tolerance", type=float, default=1e-5, help="max |ORT - torch| allowed")
+    parser.add_argument("--tolerance", type=float, help="max |ORT - torch| allowed (default: 1e-5, more for frames "
+                        "wider than 20 samples: float32 grid rounding, see lftorch.export.parity_tolerance)")
     args = parser.parse_args(argv)
 
     src, dst = Frame.load(args.src), Frame.load(args.dst)
+    tolerance = parity_tolerance(src) if args.tolerance is None else args.tolerance
     try:
         report = export_onnx(src, dst, args.output, mode=args.mode, opset=args.opset, mask=args.mask,
                              channels=args.channels)
@@ -35,11 +37,11 @@ def main(argv=None) -> int:
               f"{len(report.op_types)} op types ({', '.join(report.op_types)}), "
               f"largest constant {report.largest_constant_bytes} bytes")
         diff = check_against_torch(args.output, src, dst, mode=args.mode, channels=args.channels,
-                                   tolerance=args.tolerance)
+                                   tolerance=tolerance)
     except (ValueError, AssertionError) as exc:
         print(f"export_onnx: FAILED: {exc}", file=sys.stderr)
         return 1
-    print(f"onnxruntime vs torch (batch 3, Δz per sample): max |difference| = {diff:.3g} <= {args.tolerance:g}")
+    print(f"onnxruntime vs torch (batch 3, Δz per sample): max |difference| = {diff:.3g} <= {tolerance:.3g}")
     return 0
 
 

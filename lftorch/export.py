@@ -21,7 +21,8 @@ import torch
 from .frame import Frame
 from .translate import FrameTranslation
 
-__all__ = ["export_onnx", "inspect_graph", "check_against_torch", "GraphReport", "MIN_OPSET", "DEFAULT_OPSET"]
+__all__ = ["export_onnx", "inspect_graph", "check_against_torch", "parity_tolerance", "GraphReport", "MIN_OPSET",
+           "DEFAULT_OPSET"]
 
 MIN_OPSET = 16  # the first opset with GridSample
 DEFAULT_OPSET = 20
@@ -104,12 +105,25 @@ def inspect_graph(path: str | os.PathLike, mode: str) -> GraphReport:
     return GraphReport(opset, sorted({n.op_type for n in nodes}), modes, largest)
 
 
+def parity_tolerance(src: Frame) -> float:
+    """How far onnxruntime may differ from torch on input in ``[0, 1]``: 1e-5, or more for wide frames.
+
+    Both sample a float32 grid, whose normalised coordinates carry ~``n·ε₃₂`` of index rounding for an axis of
+    ``n`` samples; torch crops the source to a window and the graph does not crop columns, so the two round
+    differently, by up to ``4·ε₃₂·max(N, A)`` index units — a value difference of as much on random data.
+    Small frames (the tests') stay at 1e-5.
+    """
+    widest = max(*src.hogels, *src.directions)
+    return max(1e-5, 4 * float(torch.finfo(torch.float32).eps) * widest)
+
+
 def check_against_torch(path: str | os.PathLike, src: Frame, dst: Frame, *, mode: str = "bilinear",
-                        batch: int = 3, channels: int = 3, tolerance: float = 1e-5, threads: int | None = None,
+                        batch: int = 3, channels: int = 3, tolerance: float | None = None, threads: int | None = None,
                         seed: int = 0) -> float:
     """Run the model in onnxruntime on random input against torch; return the max |ORT − torch|.
 
-    ``batch`` should differ from the exported batch (2) and every sample gets its own Δz.
+    ``batch`` should differ from the exported batch (2) and every sample gets its own Δz. ``tolerance``
+    defaults to :func:`parity_tolerance`.
 
     Raises:
         AssertionError: the difference exceeds ``tolerance``.
@@ -127,6 +141,7 @@ def check_against_torch(path: str | os.PathLike, src: Frame, dst: Frame, *, mode
     want = FrameTranslation(src, dst, mode=mode, return_mask=len(got) == 2)(lf, dz=dz)
     want = want if isinstance(want, tuple) else (want,)
     diff = max(float(np.abs(g - w.numpy()).max()) for g, w in zip(got, want))
+    tolerance = parity_tolerance(src) if tolerance is None else tolerance
     if not diff <= tolerance:
         raise AssertionError(f"{path}: onnxruntime and torch differ by {diff:.3g} > {tolerance:g}")
     return diff

@@ -54,6 +54,14 @@ def test_mask_output(tmp_path):
     assert check_against_torch(path, SRC, DST.replace(z=1.5), batch=3) <= 1e-5
 
 
+def test_parity_tolerance_is_1e_5_for_small_frames_and_grows_with_width():
+    from lftorch.export import parity_tolerance
+
+    assert parity_tolerance(SRC) == 1e-5
+    wide = SRC.replace(hogels=200, directions=60)
+    assert parity_tolerance(wide) == pytest.approx(4 * 2**-23 * 200)
+
+
 def test_graph_checks_refuse_what_they_should(tmp_path):
     with pytest.raises(ValueError, match="opset 15 has no GridSample"):
         export_onnx(SRC, DST, tmp_path / "m.onnx", opset=15)
