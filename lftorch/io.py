@@ -129,6 +129,8 @@ def read_light_field(path: str | os.PathLike, frame: Frame | None = None) -> tup
     Returns ``(lf, frame)`` with ``lf`` of shape ``(C, Ny*Ay, Nx*Ax)``; a shape that does not fit the
     frame is an error naming both files.
     """
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{os.fspath(path)}: no such image file")
     if frame is None:
         frame = Frame.load(frame_path(path))
     lf = read_image(path)

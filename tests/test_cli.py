@@ -34,6 +34,8 @@ def test_translate_command_errors_name_the_file(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "in.png: image is 4×5 pixels" in err
     assert not (tmp_path / "o.png").exists()
+    rc = main(["translate", str(tmp_path / "missing.png"), "--dst", str(tmp_path / "in.json"), "-o", str(tmp_path / "o.png")])
+    assert rc == 2 and "missing.png: no such image file" in capsys.readouterr().err
 
 
 def test_demo_prints_psnr_per_mode_and_writes_images(tmp_path):
