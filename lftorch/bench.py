@@ -131,14 +131,10 @@ def forward_map_translate(lf: np.ndarray, src: Frame, dst: Frame, dz: float) -> 
 # ------------------------------------------------------------------------------------------------ measuring
 
 
-def _resident_mb() -> float:
+def _status_mb(key: str) -> float:
+    """A memory figure of this process from ``/proc/self/status`` (``VmRSS`` now, ``VmHWM`` the peak), MB."""
     with open("/proc/self/status") as fh:
-        return next(int(line.split()[1]) for line in fh if line.startswith("VmRSS")) / 1024
-
-
-def _peak_mb() -> float:
-    with open("/proc/self/status") as fh:
-        return next(int(line.split()[1]) for line in fh if line.startswith("VmHWM")) / 1024
+        return next(int(line.split()[1]) for line in fh if line.startswith(key)) / 1024
 
 
 def _measure(run: Callable[[], torch.Tensor], repeats: int) -> tuple[torch.Tensor, float, float]:
@@ -147,7 +143,7 @@ def _measure(run: Callable[[], torch.Tensor], repeats: int) -> tuple[torch.Tenso
     try:
         with open("/proc/self/clear_refs", "w") as fh:
             fh.write("5")  # reset VmHWM to the current size
-        resting = _resident_mb()
+        resting = _status_mb("VmRSS")
     except OSError:
         resting = math.nan
     for _ in range(repeats):
@@ -155,7 +151,7 @@ def _measure(run: Callable[[], torch.Tensor], repeats: int) -> tuple[torch.Tenso
         start = time.perf_counter()
         out = run()
         times.append((time.perf_counter() - start) * 1e3)
-    peak = _peak_mb() - resting if math.isfinite(resting) else math.nan
+    peak = _status_mb("VmHWM") - resting if math.isfinite(resting) else math.nan
     return out, float(np.median(times)), peak
 
 

@@ -179,22 +179,24 @@ def hci_frame(params: dict[str, dict[str, Any]], name: str | None = None) -> Fra
                  z=focus, convergence=0.0, name=name or params.get("meta", {}).get("scene"))
 
 
-def hci_disparity_to_depth(disparity: Tensor | np.ndarray, params: dict[str, dict[str, Any]]):
-    """The benchmark's conversion: ``depth_mm = β·F / (d·F·sensor_mm + β)``, ``β = baseline·focal·max(W, H)``."""
+def _hci_conversion(params: dict[str, dict[str, Any]]) -> tuple[float, float, float]:
+    """``(β, F, sensor_mm)`` of the benchmark's disparity ↔ depth conversion, ``β = baseline·focal·max(W, H)``."""
     intr, extr = params["intrinsics"], params["extrinsics"]
     beta = extr["baseline_mm"] * intr["focal_length_mm"] * max(intr["image_resolution_x_px"],
                                                                intr["image_resolution_y_px"])
-    focus = extr["focus_distance_m"] * 1000.0
-    return beta * focus / (disparity * focus * intr["sensor_size_mm"] + beta)
+    return beta, extr["focus_distance_m"] * 1000.0, intr["sensor_size_mm"]
+
+
+def hci_disparity_to_depth(disparity: Tensor | np.ndarray, params: dict[str, dict[str, Any]]):
+    """The benchmark's conversion: ``depth_mm = β·F / (d·F·sensor_mm + β)``, ``β = baseline·focal·max(W, H)``."""
+    beta, focus, sensor = _hci_conversion(params)
+    return beta * focus / (disparity * focus * sensor + beta)
 
 
 def hci_depth_to_disparity(depth_mm: Tensor | np.ndarray | float, params: dict[str, dict[str, Any]]):
     """Inverse of :func:`hci_disparity_to_depth`."""
-    intr, extr = params["intrinsics"], params["extrinsics"]
-    beta = extr["baseline_mm"] * intr["focal_length_mm"] * max(intr["image_resolution_x_px"],
-                                                               intr["image_resolution_y_px"])
-    focus = extr["focus_distance_m"] * 1000.0
-    return (beta * focus / depth_mm - beta) / (focus * intr["sensor_size_mm"])
+    beta, focus, sensor = _hci_conversion(params)
+    return (beta * focus / depth_mm - beta) / (focus * sensor)
 
 
 def read_pfm(path: str | os.PathLike) -> Tensor:

@@ -46,8 +46,6 @@ def _as_dz(dz: Tensor | float | None, src: Frame, dst: Frame, batch: int, device
     if dz.ndim > 1 or (dz.ndim == 1 and dz.shape[0] not in (1, batch)):
         raise ValueError(f"dz must be a scalar or a tensor of shape ({batch},) (one Δz per sample), "
                          f"got shape {tuple(dz.shape)}")
-    if not dz.is_floating_point():
-        dz = dz.to(torch.float64)
     if not torch.jit.is_tracing() and not bool(torch.isfinite(dz).all()):
         raise ValueError(f"dz must be finite, got {dz.detach().cpu().tolist()}")
     return dz.to(torch.float64).expand(batch)
