@@ -45,16 +45,19 @@ class Texture:
     def channels(self) -> int:
         return len(self.base)
 
+    def _waves(self, device=None) -> tuple[Tensor, Tensor, Tensor]:
+        """Frequencies ``(K, 2)``, phases ``(K,)`` and amplitudes ``(K, C)`` as float64 tensors."""
+        kw = dict(dtype=torch.float64, device=device)
+        return (torch.tensor(self.frequencies, **kw).reshape(-1, 2), torch.tensor(self.phases, **kw).reshape(-1),
+                torch.tensor(self.amplitudes, **kw).reshape(-1, self.channels))
+
     def factors(self, u: Tensor, v: Tensor) -> tuple[Tensor, Tensor]:
         """``(R, S)`` with ``colour[c, v_r, u_s] = base[c] + (R[c] @ S[c])[r, s]``.
 
         ``R (C, |v|, 2K)`` depends on the rows' ``v`` only and ``S (C, 2K, |u|)`` on the columns' ``u``:
         ``sin(a + b) = sin b · cos a + cos b · sin a`` splits each wave into a v-term and a u-term.
         """
-        kw = dict(dtype=torch.float64, device=u.device)
-        freq = torch.tensor(self.frequencies, **kw).reshape(-1, 2)
-        phase = torch.tensor(self.phases, **kw).reshape(-1)
-        amp = torch.tensor(self.amplitudes, **kw).reshape(-1, self.channels)  # (K, C)
+        freq, phase, amp = self._waves(u.device)
         a = 2 * math.pi * u[:, None] * freq[:, 0] + phase  # (|u|, K)
         b = 2 * math.pi * v[:, None] * freq[:, 1]  # (|v|, K)
         row_terms = torch.cat([torch.sin(b), torch.cos(b)], dim=1)  # (|v|, 2K)
@@ -64,9 +67,7 @@ class Texture:
 
     def __call__(self, u: Tensor, v: Tensor) -> Tensor:
         """The colour at points ``(u, v)`` of any one shape: ``(C, *shape)``, float64 (a direct reference)."""
-        freq = torch.tensor(self.frequencies, dtype=torch.float64).reshape(-1, 2)
-        phase = torch.tensor(self.phases, dtype=torch.float64).reshape(-1)
-        amp = torch.tensor(self.amplitudes, dtype=torch.float64).reshape(-1, self.channels)
+        freq, phase, amp = self._waves(u.device)
         waves = torch.sin(2 * math.pi * (u[..., None] * freq[:, 0] + v[..., None] * freq[:, 1]) + phase)
         return torch.tensor(self.base, dtype=torch.float64).reshape(-1, *([1] * u.ndim)) + torch.movedim(
             waves @ amp, -1, 0)
