@@ -1,16 +1,24 @@
 """The frame: where a light field's rays are sampled (shared/DESIGN.md §2).
 
-A :class:`Frame` is an immutable value. Per axis (x with columns, y with rows) it holds the hogel count
-``N``, direction count ``A``, field of view, physical width ``W`` and centre ``c``; the frame sits at
-``z`` on the plane normal and may converge on the point ``(c, convergence)``. Every per-axis pair is
-written ``(x, y)``, as in the JSON file.
+A :class:`Frame` is an immutable value. Per axis (x with columns, y with rows), hogel ``i ∈ [0, N)`` and
+direction ``j ∈ [0, A)`` carry the ray ``{(x + t·s, z + s)}`` of the general affine map::
 
-For one axis, hogel ``i`` and direction ``j`` carry the ray ``{(x(i) + t·s, z + s)}`` with::
+    x = x0 + a·i + b·j
+    t = t0 + c·i + d·j                      (Frame.affine: (i, j, 1) -> (x, t, 1))
 
-    x(i)    = c + ((i + 0.5) / N - 0.5) * W
-    t(i, j) = ((j + 0.5) / A * 2 - 1) * tan(fov / 2) + κ * (x(i) - c),   κ = -1 / (convergence - z)
+The frame stores that map by count-independent parameters, so that ``replace(hogels=…)`` re-samples the same
+field of rays more finely or coarsely. With ``i_m = (N-1)/2``, ``j_m = (A-1)/2``::
 
-so an axis is the affine map ``(i, j, 1) -> (x, t)`` returned by :meth:`Frame.affine`.
+    a = ±W/N                  size W; "flip_hogels" makes it negative
+    d = ±2·tan(fov/2)/A       fov_deg: the slope range of a hogel's fan; "flip_directions" makes it negative
+    b = -d·h                  hogel_depth h: each hogel's rays meet at z + h (0: on the frame)
+    c = -a/(z_c - z)          convergence z_c: each direction's rays meet at z_c (None: parallel, c = 0)
+    x(i_m, j_m) = center      the central ray crosses the frame at ``center``
+    t(i_m, j_m) = slope_center  … with this slope (0 for a frame aimed along its normal)
+
+Today's frames are ``b = 0``, ``c = κ·p``, ``d = Δt > 0``, ``slope_center = 0``: DESIGN.md §2 exactly. A crop
+(:meth:`Frame.crop`), a calibrated camera (:meth:`Frame.from_affine`, ``lftorch.lftoolbox``) or a frame moved
+with its cameras kept (:meth:`Frame.moved`) is the general form. Every per-axis pair is written ``(x, y)``.
 """
 
 from __future__ import annotations
@@ -20,11 +28,11 @@ import json
 import math
 import os
 from numbers import Integral, Real
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import torch
 
-__all__ = ["Frame", "FrameError"]
+__all__ = ["Frame", "FrameError", "crop_light_field"]
 
 AXES = ("x", "y")
 
@@ -55,22 +63,66 @@ def _scalar(key: str, value: Any, kind: type):
     return value
 
 
+def _flags(key: str, value: Any) -> tuple[bool, bool]:
+    """``value`` as an ``(x, y)`` pair of booleans; a single boolean stands for both axes."""
+    items = tuple(value) if isinstance(value, (list, tuple)) else (value, value)
+    if len(items) != 2 or not all(isinstance(item, bool) for item in items):
+        raise FrameError(f"key {key!r}: expected true/false or [x, y] of them, got {value!r}")
+    return items
+
+
+def _convergence(value: Any) -> float | tuple[float | None, float | None] | None:
+    """``convergence`` as stored: ``None``, one float for both axes, or a per-axis pair (``None`` = parallel)."""
+    if value is None:
+        return None
+    if not isinstance(value, (list, tuple)):
+        return _scalar("convergence", value, float)
+    if len(value) != 2:
+        raise FrameError(f"key 'convergence': expected a number, null or [x, y] of them, got {value!r}")
+    x, y = (None if v is None else _scalar("convergence", v, float) for v in value)
+    return x if x == y else (x, y)
+
+
+def _row(axis_map: Any, axis: str) -> tuple[float, float, float, float, float, float]:
+    """``(a, b, x0, c, d, t0)`` from a ``(2, 3)`` or ``(3, 3)`` per-axis map ``[[a, b, x0], [c, d, t0](, [0, 0, 1])]``."""
+    rows = axis_map.tolist() if hasattr(axis_map, "tolist") else axis_map
+    try:
+        (a, b, x0), (c, d, t0) = rows[:2]
+        values = tuple(float(v) for v in (a, b, x0, c, d, t0))
+    except (TypeError, ValueError):
+        raise FrameError(f"affine map of axis {axis}: expected [[a, b, x0], [c, d, t0]], got {axis_map!r}") from None
+    if not all(math.isfinite(v) for v in values):
+        raise FrameError(f"affine map of axis {axis}: expected finite numbers, got {rows!r}")
+    return values
+
+
 @dataclasses.dataclass(frozen=True)
 class Frame:
-    """The sampling of a light field on a plane at ``z`` (shared/DESIGN.md §2).
+    """The sampling of a light field on a plane at ``z`` (shared/DESIGN.md §2; the general map in the module doc).
 
     Args:
         hogels: hogel count ``(Nx, Ny)``; a single int for both axes.
         directions: direction count per hogel ``(Ax, Ay)``.
-        fov_deg: full field of view of a hogel in degrees ``(x, y)``, in (0, 180).
-        size: physical width and height of the frame ``(Wx, Wy)``, in the user's length unit.
+        fov_deg: full field of view of a hogel in degrees ``(x, y)``, in (0, 180): its directions span
+            ``2·tan(fov/2)`` in slope, about ``slope_center``.
+        size: physical width and height of the frame ``(Wx, Wy)``, in the user's length unit: ``N`` hogels ``W/N`` apart.
         z: position of the plane on its normal (towards the scene).
-        center: centre ``(cx, cy)`` of the frame.
-        convergence: absolute z of the point every hogel's central ray passes through; ``None``
-            for parallel hogels (a display, a lenslet light field). Must differ from ``z``.
+        center: where the central ray (central hogel, central direction) crosses the frame ``(cx, cy)``.
+        convergence: absolute z where, for each direction, the rays of all hogels meet; ``None`` for parallel
+            hogels (a display, a lenslet light field). One number, or ``[zx, zy]`` per axis (``None`` for a
+            parallel axis). Must differ from ``z``. Where ``slope_center`` is 0, the central direction's rays
+            meet at ``(center, convergence)`` (DESIGN.md §2).
         name: an optional label, used in messages.
+        slope_center: slope of the central ray ``(tx, ty)`` (0: aimed along the normal). A crop of a convergent
+            frame keeps pointing at its cameras, so its central ray is oblique.
+        hogel_depth: signed distance from the frame to where each hogel's rays meet ``(hx, hy)``; 0 (hogels on the
+            frame) for every frame but calibrated plenoptic ones (the ``b = -d·h`` term).
+        flip_hogels: per axis, whether hogel index grows towards ``-x`` (``a < 0``).
+        flip_directions: per axis, whether direction index grows towards smaller slopes (``d < 0``).
 
-    An integral image of this frame has shape ``(C, Ny*Ay, Nx*Ax)`` (:attr:`image_shape`).
+    An integral image of this frame has shape ``(C, Ny*Ay, Nx*Ax)`` (:attr:`image_shape`). Moving the frame with
+    ``replace(z=…)`` (or :meth:`moved` with ``keep="fov"``) keeps the absolute ``convergence`` and every other
+    parameter; :meth:`moved` with ``keep="convergence"`` keeps the points the directions converge on.
 
     Example:
         >>> f = Frame(hogels=200, directions=60, fov_deg=60, size=10)
@@ -78,6 +130,8 @@ class Frame:
         (12000, 12000)
         >>> f.replace(z=1.0, hogels=(100, 100)).z
         1.0
+        >>> f.crop(hogels=(10, 20, 0, 200)).hogels
+        (10, 200)
     """
 
     hogels: tuple[int, int]
@@ -86,8 +140,12 @@ class Frame:
     size: tuple[float, float]
     z: float = 0.0
     center: tuple[float, float] = (0.0, 0.0)
-    convergence: float | None = None
+    convergence: float | tuple[float | None, float | None] | None = None
     name: str | None = None
+    slope_center: tuple[float, float] = (0.0, 0.0)
+    hogel_depth: tuple[float, float] = (0.0, 0.0)
+    flip_hogels: tuple[bool, bool] = (False, False)
+    flip_directions: tuple[bool, bool] = (False, False)
 
     def __post_init__(self):
         put = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 - frozen dataclass
@@ -97,6 +155,10 @@ class Frame:
         put("size", _pair("size", self.size, float))
         put("center", _pair("center", self.center, float))
         put("z", _scalar("z", self.z, float))
+        put("slope_center", _pair("slope_center", self.slope_center, float))
+        put("hogel_depth", _pair("hogel_depth", self.hogel_depth, float))
+        put("flip_hogels", _flags("flip_hogels", self.flip_hogels))
+        put("flip_directions", _flags("flip_directions", self.flip_directions))
         for key in ("hogels", "directions"):
             if min(getattr(self, key)) < 1:
                 raise FrameError(f"key {key!r}: counts must be >= 1, got {list(getattr(self, key))}")
@@ -104,19 +166,29 @@ class Frame:
             raise FrameError(f"key 'size': must be > 0, got {list(self.size)}")
         if not all(0 < f < 180 for f in self.fov_deg):
             raise FrameError(f"key 'fov_deg': must lie in (0, 180), got {list(self.fov_deg)}")
-        if self.convergence is not None:
-            put("convergence", _scalar("convergence", self.convergence, float))
-            if self.convergence == self.z:
-                raise FrameError(
-                    f"key 'convergence': must differ from z = {self.z}, got {self.convergence}"
-                )
+        put("convergence", _convergence(self.convergence))
+        for axis, zc in enumerate(self._convergence_pair):
+            if zc is not None and zc == self.z:
+                raise FrameError(f"key 'convergence': must differ from z = {self.z}, got {self.convergence}")
+            if zc is not None and self.hogel_depth[axis] == zc - self.z:
+                raise FrameError(f"key 'hogel_depth': hogels and directions cannot meet on one plane "
+                                 f"(axis {AXES[axis]}: hogel_depth = convergence - z = {zc - self.z})")
         if self.name is not None and not isinstance(self.name, str):
             raise FrameError(f"key 'name': expected a string, got {self.name!r}")
+
+    @property
+    def _convergence_pair(self) -> tuple[float | None, float | None]:
+        zc = self.convergence
+        return zc if isinstance(zc, tuple) else (zc, zc)
 
     # ----------------------------------------------------------------------------------- JSON
 
     _REQUIRED = ("hogels", "directions", "fov_deg", "size")
-    _OPTIONAL = ("z", "center", "convergence", "name", "focal_length")
+    _OPTIONAL = ("z", "center", "convergence", "name", "focal_length",
+                 "slope_center", "hogel_depth", "flip_hogels", "flip_directions")
+    # the general form's keys and their defaults: written by to_dict only where they differ
+    _GENERAL = {"slope_center": (0.0, 0.0), "hogel_depth": (0.0, 0.0), "flip_hogels": (False, False),
+                "flip_directions": (False, False)}
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], *, source: str | None = None) -> "Frame":
@@ -145,7 +217,8 @@ class Frame:
             raise FrameError(f"{where}{exc}") from None
 
     def to_dict(self) -> dict[str, Any]:
-        """The JSON object of this frame (lists per axis, ``convergence``/``name`` only when set)."""
+        """The JSON object of this frame (lists per axis; ``convergence``, ``name`` and the general form's keys
+        only when set)."""
         out: dict[str, Any] = {
             "hogels": list(self.hogels),
             "directions": list(self.directions),
@@ -155,9 +228,12 @@ class Frame:
             "center": list(self.center),
         }
         if self.convergence is not None:
-            out["convergence"] = self.convergence
+            out["convergence"] = list(self.convergence) if isinstance(self.convergence, tuple) else self.convergence
         if self.name is not None:
             out["name"] = self.name
+        for key, default in self._GENERAL.items():
+            if getattr(self, key) != default:
+                out[key] = list(getattr(self, key))
         return out
 
     @classmethod
@@ -194,23 +270,24 @@ class Frame:
 
     @property
     def hogel_pitch(self) -> tuple[float, float]:
-        """Distance between neighbouring hogels ``W / N`` per axis ``(x, y)``."""
+        """Distance between neighbouring hogels ``W / N`` per axis ``(x, y)`` (``|a|``)."""
         return tuple(w / n for w, n in zip(self.size, self.hogels))
 
     @property
     def slope_range(self) -> tuple[float, float]:
-        """``tan(fov / 2)`` per axis: the largest slope of a parallel hogel's rays."""
+        """``tan(fov / 2)`` per axis: half the slope range of a hogel's directions."""
         return tuple(math.tan(math.radians(f) / 2) for f in self.fov_deg)
 
     @property
     def angular_step(self) -> tuple[float, float]:
-        """Slope step between neighbouring directions ``2·tan(fov/2) / A`` per axis."""
+        """Slope step between neighbouring directions ``2·tan(fov/2) / A`` per axis (``|d|``)."""
         return tuple(2 * t / a for t, a in zip(self.slope_range, self.directions))
 
     @property
-    def convergence_slope(self) -> float:
-        """``κ``: how a hogel's central slope grows with its offset from the centre (0 if parallel)."""
-        return 0.0 if self.convergence is None else -1.0 / (self.convergence - self.z)
+    def convergence_z(self) -> tuple[float | None, float | None]:
+        """Per axis, the absolute z where, for each direction index, the rays of all hogels meet (``z - a/c``);
+        ``None`` for a parallel axis."""
+        return self._convergence_pair
 
     def affine(self, axis: int, z: torch.Tensor | float | None = None) -> torch.Tensor:
         """The homogeneous map ``(i, j, 1) -> (x, t, 1)`` of ``axis`` (0 = x, 1 = y), as float64.
@@ -218,32 +295,149 @@ class Frame:
         Args:
             axis: 0 for x (columns), 1 for y (rows).
             z: where the frame sits, overriding :attr:`z`: a float, or a tensor ``(B,)`` for a batch of
-                positions (the convergence point stays where it is, so a convergent frame's slopes change
-                with ``z``). Differentiable in ``z``.
+                positions — the frame moved as ``replace(z=…)`` moves it (``keep="fov"``): positions, the
+                central hogel's slopes and the convergence plane stay, so a convergent frame's slopes change
+                with ``z``. Differentiable in ``z``.
 
         Returns:
-            ``(3, 3)`` tensor, or ``(B, 3, 3)`` when ``z`` is a tensor with a batch dimension.
+            ``(3, 3)`` tensor ``[[a, b, x0], [c, d, t0], [0, 0, 1]]``, or ``(B, 3, 3)`` when ``z`` is a tensor
+            with a batch dimension.
         """
         z = torch.as_tensor(self.z if z is None else z, dtype=torch.float64)
-        n, w, c = self.hogels[axis], self.size[axis], self.center[axis]
-        pitch, step = w / n, self.angular_step[axis]
-        x0 = c + (0.5 / n - 0.5) * w  # position of hogel 0
-        kappa = torch.zeros_like(z) if self.convergence is None else -1.0 / (self.convergence - z)
-        t0 = step / 2 - self.slope_range[axis] + kappa * (x0 - c)  # slope of hogel 0, direction 0
+        n, count = self.hogels[axis], self.directions[axis]
+        i_mid, j_mid = (n - 1) / 2, (count - 1) / 2
+        a = (-1.0 if self.flip_hogels[axis] else 1.0) * self.size[axis] / n
+        d = (-1.0 if self.flip_directions[axis] else 1.0) * self.angular_step[axis]
+        b = -d * self.hogel_depth[axis]
+        zc = self._convergence_pair[axis]
+        c = torch.zeros_like(z) if zc is None else -a / (zc - z)
+        x0 = self.center[axis] - a * i_mid - b * j_mid
+        t0 = self.slope_center[axis] - c * i_mid - d * j_mid
         zero, one = torch.zeros_like(z), torch.ones_like(z)
-        rows = [[one * pitch, zero, one * x0], [kappa * pitch, one * step, t0], [zero, zero, one]]
+        rows = [[one * a, one * b, one * x0], [c, one * d, t0], [zero, zero, one]]
         return torch.stack([torch.stack(row, dim=-1) for row in rows], dim=-2)
 
     def inverse_affine(self, axis: int) -> torch.Tensor:
         """The inverse of :meth:`affine` at :attr:`z`: ``(x, t, 1) -> (i, j, 1)``, ``(3, 3)`` float64.
 
-        Written out (``i = (x - x0) / p``, ``j = (t - t0 - κ·(x - x0)) / Δt``) rather than left to
+        The 2×2 inverse written out (``[[d, -b], [-c, a]] / (a·d - b·c)``) rather than left to
         ``torch.linalg.inv``, so that it is exact and exports to ONNX as plain arithmetic.
         """
-        (pitch, _, x0), (kp, step, t0), _ = self.affine(axis).tolist()
-        kappa = kp / pitch
-        return torch.tensor([[1 / pitch, 0.0, -x0 / pitch], [-kappa / step, 1 / step, (kappa * x0 - t0) / step],
-                             [0.0, 0.0, 1.0]], dtype=torch.float64)
+        (a, b, x0), (c, d, t0), _ = self.affine(axis).tolist()
+        det = a * d - b * c
+        ia, ib, ic, id_ = d / det, -b / det, -c / det, a / det
+        return torch.tensor([[ia, ib, -(ia * x0 + ib * t0)], [ic, id_, -(ic * x0 + id_ * t0)], [0.0, 0.0, 1.0]],
+                            dtype=torch.float64)
+
+    @classmethod
+    def from_affine(cls, affine_x: Any, affine_y: Any, *, hogels: Sequence[int], directions: Sequence[int],
+                    z: float = 0.0, name: str | None = None) -> "Frame":
+        """The frame whose :meth:`affine` maps are ``affine_x`` and ``affine_y`` at ``z``.
+
+        Args:
+            affine_x, affine_y: per axis ``[[a, b, x0], [c, d, t0]]`` (a ``(2, 3)`` or ``(3, 3)`` array-like): the
+                position ``x = x0 + a·i + b·j`` and slope ``t = t0 + c·i + d·j`` of hogel ``i``, direction ``j``.
+            hogels, directions: counts ``(Nx, Ny)``, ``(Ax, Ay)``.
+            z: where the frame sits.
+
+        Example:
+            >>> f = Frame(hogels=(7, 5), directions=3, fov_deg=40, size=2.0, convergence=3.0)
+            >>> g = Frame.from_affine(f.affine(0), f.affine(1), hogels=f.hogels, directions=f.directions)
+            >>> bool(torch.allclose(g.affine(1), f.affine(1)))
+            True
+        """
+        hogels, directions = _pair("hogels", hogels, int), _pair("directions", directions, int)
+        params: dict[str, list] = {k: [] for k in ("size", "fov_deg", "center", "slope_center", "hogel_depth",
+                                                  "convergence", "flip_hogels", "flip_directions")}
+        for axis, axis_map in enumerate((affine_x, affine_y)):
+            a, b, x0, c, d, t0 = _row(axis_map, AXES[axis])
+            if a == 0 or d == 0 or a * d - b * c == 0:
+                raise FrameError(f"affine map of axis {AXES[axis]}: degenerate (a = {a}, d = {d}, a·d - b·c = "
+                                 f"{a * d - b * c}): hogels or directions would not be distinct rays")
+            n, count = hogels[axis], directions[axis]
+            i_mid, j_mid = (n - 1) / 2, (count - 1) / 2
+            params["size"].append(abs(a) * n)
+            params["fov_deg"].append(2 * math.degrees(math.atan(abs(d) * count / 2)))
+            params["center"].append(x0 + a * i_mid + b * j_mid)
+            params["slope_center"].append(t0 + c * i_mid + d * j_mid)
+            params["hogel_depth"].append(-b / d)
+            params["convergence"].append(None if c == 0 else z - a / c)
+            params["flip_hogels"].append(a < 0)
+            params["flip_directions"].append(d < 0)
+        return cls(hogels=hogels, directions=directions, z=z, name=name, **params)
+
+    def _maps(self) -> list[list[float]]:
+        """``[a, b, x0, c, d, t0]`` of both axes at :attr:`z`, as floats."""
+        return [[v for row in self.affine(axis).tolist()[:2] for v in row] for axis in (0, 1)]
+
+    def _with_maps(self, maps: list[list[float]], *, hogels=None, directions=None, z=None) -> "Frame":
+        """A frame (this one's name) with per-axis maps ``[a, b, x0, c, d, t0]``, counts and position."""
+        return Frame.from_affine(*([m[:3], m[3:]] for m in maps), hogels=hogels or self.hogels,
+                                 directions=directions or self.directions, z=self.z if z is None else z,
+                                 name=self.name)
+
+    def crop(self, hogels: Sequence[int] | None = None, directions: Sequence[int] | None = None) -> "Frame":
+        """The exact frame of a window of this frame's samples.
+
+        Args:
+            hogels: ``(x0, x1, y0, y1)``, half-open ranges of hogel indices to keep (``None``: all).
+            directions: ``(x0, x1, y0, y1)``, half-open ranges of direction indices to keep (``None``: all).
+
+        The cropped frame's sample ``(i, j)`` is this frame's ``(i + x0, j + x0_dir)``, ray for ray: for a hogel
+        crop, the frame of ``lf[..., y0·Ay:y1·Ay, x0·Ax:x1·Ax]`` (:func:`crop_light_field` crops both).
+
+        Example:
+            >>> f = Frame(hogels=(8, 6), directions=3, fov_deg=30, size=(4.0, 3.0), convergence=-5.0)
+            >>> g = f.crop(hogels=(2, 6, 0, 6))
+            >>> g.hogels, round(g.center[0], 9), round(g.convergence_z[0], 9)
+            ((4, 6), 0.0, -5.0)
+        """
+        lo, counts = {}, {}
+        for key, window in (("hogels", hogels), ("directions", directions)):
+            total = getattr(self, key)
+            window = (0, total[0], 0, total[1]) if window is None else tuple(window)
+            if len(window) != 4 or not all(isinstance(v, Integral) and not isinstance(v, bool) for v in window):
+                raise FrameError(f"crop: {key} must be four integers (x0, x1, y0, y1), got {window!r}")
+            for axis in (0, 1):
+                start, stop = window[2 * axis], window[2 * axis + 1]
+                if not 0 <= start < stop <= total[axis]:
+                    raise FrameError(f"crop: {key} range [{start}, {stop}) along {AXES[axis]} is empty or outside "
+                                     f"[0, {total[axis]}) of the {self.describe()}")
+            lo[key] = (window[0], window[2])
+            counts[key] = (window[1] - window[0], window[3] - window[2])
+        maps = []
+        for axis, (a, b, x0, c, d, t0) in enumerate(self._maps()):
+            i0, j0 = lo["hogels"][axis], lo["directions"][axis]
+            maps.append([a, b, x0 + a * i0 + b * j0, c, d, t0 + c * i0 + d * j0])
+        return self._with_maps(maps, hogels=counts["hogels"], directions=counts["directions"])
+
+    def moved(self, dz: float, keep: str = "fov") -> "Frame":
+        """This frame moved by ``dz`` along its normal, keeping its hogels' positions (the ``x`` row of the map).
+
+        Args:
+            dz: how far to move (``z + dz``).
+            keep: ``"fov"``: each hogel keeps its field of view, and the hogels re-aim at the convergence plane,
+                which stays where it is (``replace(z=z + dz)``). ``"convergence"``: every ray keeps the point where
+                it crosses the convergence plane (the slopes scale by ``(z_c - z)/(z_c - z - dz)``): a camera
+                array's directions stay on its cameras. The two agree on a parallel axis.
+
+        Example:
+            >>> f = Frame(hogels=9, directions=5, fov_deg=20, size=3.0, z=10.0, convergence=0.0)
+            >>> round(f.moved(5.0, keep="convergence").fov_deg[0], 6) < f.fov_deg[0]
+            True
+        """
+        dz = _scalar("dz", dz, float)
+        if keep == "fov":
+            return self.replace(z=self.z + dz)
+        if keep != "convergence":
+            raise ValueError(f"keep must be 'fov' or 'convergence', got {keep!r}")
+        maps = []
+        for (a, b, x0, c, d, t0), zc in zip(self._maps(), self._convergence_pair):
+            if zc is not None and zc == self.z + dz:
+                raise FrameError(f"moved: the {self.describe()} moved by {dz} would sit on its convergence plane")
+            scale = 1.0 if zc is None else (zc - self.z) / (zc - self.z - dz)
+            maps.append([a, b, x0, c * scale, d * scale, t0 * scale])
+        return self._with_maps(maps, z=self.z + dz)
 
     @property
     def full_resolution_depth(self) -> tuple[float, float]:
@@ -261,3 +455,35 @@ class Frame:
         label = f"{self.name!r} " if self.name else ""
         (nx, ny), (ax, ay) = self.hogels, self.directions
         return f"frame {label}(hogels {nx}×{ny}, directions {ax}×{ay}, z={self.z:g})"
+
+
+def crop_light_field(lf: torch.Tensor, frame: Frame, hogels: Sequence[int] | None = None,
+                     directions: Sequence[int] | None = None) -> tuple[torch.Tensor, Frame]:
+    """Crop an integral image and its frame together: ``(lf_cropped, frame.crop(hogels, directions))``.
+
+    Args:
+        lf: integral image of ``frame``, ``(..., Ny·Ay, Nx·Ax)``.
+        frame: its frame.
+        hogels, directions: as :meth:`Frame.crop`.
+
+    Shape:
+        ``(..., Ny·Ay, Nx·Ax) -> (..., N'y·A'y, N'x·A'x)`` (a copy where directions are cropped, a view otherwise).
+
+    Example:
+        >>> f = Frame(hogels=(8, 6), directions=3, fov_deg=30, size=(4.0, 3.0))
+        >>> lf, g = crop_light_field(torch.zeros(3, 18, 24), f, hogels=(2, 6, 1, 5), directions=(0, 3, 1, 2))
+        >>> tuple(lf.shape), g.image_shape
+        ((3, 4, 12), (4, 12))
+    """
+    if tuple(lf.shape[-2:]) != frame.image_shape:
+        raise ValueError(f"lf has shape {tuple(lf.shape)}, not an integral image of the {frame.describe()} "
+                         f"(..., {frame.image_shape[0]}, {frame.image_shape[1]})")
+    cropped = frame.crop(hogels, directions)
+    (nx, ny), (ax, ay) = frame.hogels, frame.directions
+    hx0, hx1, hy0, hy1 = hogels or (0, nx, 0, ny)
+    dx0, dx1, dy0, dy1 = directions or (0, ax, 0, ay)
+    if directions is None:  # whole hogels: one rectangle of the integral image
+        return lf[..., hy0 * ay:hy1 * ay, hx0 * ax:hx1 * ax], cropped
+    lead = lf.shape[:-2]
+    samples = lf.reshape(*lead, ny, ay, nx, ax)[..., hy0:hy1, dy0:dy1, hx0:hx1, dx0:dx1]
+    return samples.reshape(*lead, *cropped.image_shape), cropped

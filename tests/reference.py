@@ -1,8 +1,8 @@
 """An independent implementation of DESIGN.md §2, written from the formulas, for the tests.
 
-It shares nothing with ``lftorch.translate``: source positions come straight from the per-axis formulas
-(no matrices), and the 4D interpolation is either ``scipy.ndimage.map_coordinates`` on the full 4D
-array or an explicit tensor product of 1D interpolation weights.
+It shares nothing with ``lftorch.translate`` or ``Frame.affine``: rays are built from the frame's parameters as
+points the rays pass through (:func:`rays_at`), not from its matrices, and the 4D interpolation is either
+``scipy.ndimage.map_coordinates`` on the full 4D array or an explicit tensor product of 1D interpolation weights.
 """
 
 from __future__ import annotations
@@ -15,29 +15,58 @@ from scipy import ndimage
 from lftorch import Frame
 
 
-def pixel_rays(frame: Frame, axis: int, z: float | None = None):
-    """``(x, t)`` of every (hogel, direction) of one axis, ``(N, A)`` arrays, from §2's formulas."""
+def rays_at(frame: Frame, axis: int, i, j, z: float | None = None):
+    """``(x, t)`` of hogel ``i``, direction ``j`` (float arrays, broadcast) of one axis, with the frame at ``z``.
+
+    Built as the frame's parameters describe it, from two families of points rather than one matrix: every ray of
+    hogel ``i`` passes through a point ``P_i`` at ``z + hogel_depth``, every ray of direction ``j`` through a point
+    ``Q_j`` on the convergence plane (or has one slope, on a parallel axis), and the central ray (central hogel and
+    direction) crosses the frame at ``center`` with slope ``slope_center``. Spacings: hogels ``W/N`` apart on the
+    frame along the central direction, directions ``2·tan(fov/2)/A`` apart in slope at the central hogel; signs
+    from ``flip_hogels`` / ``flip_directions``.
+    """
     z = frame.z if z is None else z
     n, a = frame.hogels[axis], frame.directions[axis]
-    w, c = frame.size[axis], frame.center[axis]
-    i = np.arange(n)[:, None]
-    j = np.arange(a)[None, :]
-    x = c + ((i + 0.5) / n - 0.5) * w
-    kappa = 0.0 if frame.convergence is None else -1.0 / (frame.convergence - z)
-    t = ((j + 0.5) / a * 2 - 1) * math.tan(math.radians(frame.fov_deg[axis]) / 2) + kappa * (x - c)
-    return np.broadcast_to(x, (n, a)), t
+    pitch = frame.size[axis] / n * (-1 if frame.flip_hogels[axis] else 1)
+    step = 2 * math.tan(math.radians(frame.fov_deg[axis]) / 2) / a * (-1 if frame.flip_directions[axis] else 1)
+    di, dj = np.asarray(i, float) - (n - 1) / 2, np.asarray(j, float) - (a - 1) / 2
+    h = frame.hogel_depth[axis]
+    zc = frame.convergence if not isinstance(frame.convergence, tuple) else frame.convergence[axis]
+    centre_x, centre_t = frame.center[axis], frame.slope_center[axis]
+    if zc is None:  # parallel: hogels pitch apart, directions one slope each
+        p_i = centre_x + centre_t * h + pitch * di
+        t = centre_t + step * dj
+        return p_i - t * h, t
+    s = zc - z
+    # the central direction's rays cross the frame pitch apart and meet at Q_mid; the central hogel's rays are
+    # step apart in slope and meet at P_mid
+    q_mid, p_mid = centre_x + centre_t * s, centre_x + centre_t * h
+    p_i = p_mid + pitch * (1 - h / s) * di  # the central-direction ray of hogel i meets z + h here
+    q_j = q_mid + step * (s - h) * dj  # the central-hogel ray of direction j meets z_c here
+    t = (q_j - p_i) / (s - h)
+    return p_i - t * h, t
+
+
+def pixel_rays(frame: Frame, axis: int, z: float | None = None):
+    """``(x, t)`` of every (hogel, direction) of one axis, ``(N, A)`` arrays (:func:`rays_at` on the grid)."""
+    n, a = frame.hogels[axis], frame.directions[axis]
+    x, t = rays_at(frame, axis, np.arange(n)[:, None], np.arange(a)[None, :], z)
+    return np.broadcast_to(x, (n, a)), np.broadcast_to(t, (n, a))
 
 
 def source_index(src: Frame, dst: Frame, axis: int, dz: float):
-    """Source ``(i, j)`` of each destination (hogel, direction), ``(N', A')`` arrays; ``dst`` at ``src.z + dz``."""
+    """Source ``(i, j)`` of each destination (hogel, direction), ``(N', A')`` arrays; ``dst`` at ``src.z + dz``.
+
+    The source's rays are affine in ``(i, j)``; the system is solved with ``numpy.linalg.solve`` on the map
+    :func:`rays_at` spans from three index points.
+    """
     x_dst, t = pixel_rays(dst, axis, src.z + dz)
     x = x_dst - dz * t  # the ray where it crosses the source plane
-    n, a = src.hogels[axis], src.directions[axis]
-    w, c = src.size[axis], src.center[axis]
-    i = ((x - c) / w + 0.5) * n - 0.5
-    kappa = 0.0 if src.convergence is None else -1.0 / (src.convergence - src.z)
-    j = (((t - kappa * (x - c)) / math.tan(math.radians(src.fov_deg[axis]) / 2)) + 1) / 2 * a - 0.5
-    return i, j
+    (x00, t00), (x10, t10), (x01, t01) = (rays_at(src, axis, i, j) for i, j in ((0, 0), (1, 0), (0, 1)))
+    lin = np.array([[x10 - x00, x01 - x00], [t10 - t00, t01 - t00]], dtype=float)
+    rhs = np.stack([x - x00, t - t00]).reshape(2, -1)
+    i, j = np.linalg.solve(lin, rhs)
+    return i.reshape(x.shape), j.reshape(x.shape)
 
 
 def _in_band(i, j, n, a, slack=1e-9):
@@ -108,3 +137,17 @@ def translate_tensor_product(lf: np.ndarray, src: Frame, dst: Frame, dz: float, 
     op_x = axis_operator(src, dst, 0, dz, mode)
     op_y = axis_operator(src, dst, 1, dz, mode)
     return np.stack([op_y @ plane @ op_x.T for plane in lf.astype(np.float64)])
+
+
+def random_general_frame(rng: np.random.Generator, z: float = 0.0, name: str | None = None) -> Frame:
+    """A small frame with every general term drawn at random: per-axis convergence (or a parallel axis), oblique
+    central ray, hogel depth, flipped hogel and direction indices."""
+    pairs = lambda draw: tuple(draw() for _ in range(2))  # noqa: E731
+    convergence = pairs(lambda: None if rng.random() < 0.3 else float(z + rng.choice([-1, 1]) * rng.uniform(2, 8)))
+    return Frame(hogels=pairs(lambda: int(rng.integers(4, 9))), directions=pairs(lambda: int(rng.integers(3, 6))),
+                 fov_deg=pairs(lambda: float(rng.uniform(20, 60))), size=pairs(lambda: float(rng.uniform(1, 3))),
+                 z=z, center=pairs(lambda: float(rng.uniform(-0.3, 0.3))), convergence=convergence,
+                 slope_center=pairs(lambda: float(rng.uniform(-0.2, 0.2))),
+                 hogel_depth=pairs(lambda: float(rng.uniform(-0.5, 0.5))),
+                 flip_hogels=pairs(lambda: bool(rng.random() < 0.5)),
+                 flip_directions=pairs(lambda: bool(rng.random() < 0.5)), name=name)

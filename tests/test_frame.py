@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from lftorch import Frame, FrameError
+from lftorch import Frame, FrameError, translate
 from lftorch.demo import SEED_ORIGINAL, SEED_TRANSLATED, seed_frames
-from reference import pixel_rays
+from lftorch.frame import crop_light_field
+from reference import pixel_rays, random_general_frame, rays_at, source_index
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 GOOD = {"hogels": [200, 200], "directions": [60, 60], "fov_deg": [60, 60], "size": [10, 10], "z": 0.0}
@@ -75,6 +76,12 @@ def test_frames_are_immutable_values():
     ({"z": "near"}, r"key 'z': expected a number, got 'near'"),
     ({"center": [0, None]}, r"key 'center': expected a number, got None"),
     ({"name": 3}, r"key 'name': expected a string"),
+    ({"convergence": [1.0, 2.0, 3.0]}, r"key 'convergence': expected a number, null or \[x, y\]"),
+    ({"convergence": [None, 0.0]}, r"key 'convergence': must differ from z = 0.0, got \(None, 0.0\)"),
+    ({"flip_directions": "yes"}, r"key 'flip_directions': expected true/false or \[x, y\] of them, got 'yes'"),
+    ({"slope_center": [0.1, "up"]}, r"key 'slope_center': expected a number, got 'up'"),
+    ({"convergence": 2.0, "hogel_depth": [0.0, 2.0]}, r"key 'hogel_depth': hogels and directions cannot meet on one "
+                                                       r"plane \(axis y"),
 ])
 def test_invalid_frame_files_name_key_value_and_file(tmp_path, change, pattern):
     data = {k: v for k, v in {**GOOD, **change}.items() if v is not None or k != "hogels"}
@@ -104,17 +111,23 @@ def test_constructor_and_replace_validate():
         Frame.from_dict(GOOD).replace(convergence=0.0)
 
 
+def _affine_against_reference(frame, axis):
+    """``frame.affine(axis)`` as numpy, checked ray for ray against the reference; with the reference's ``(x, t)``."""
+    x, t = pixel_rays(frame, axis)
+    i, j = np.meshgrid(np.arange(frame.hogels[axis]), np.arange(frame.directions[axis]), indexing="ij")
+    m = frame.affine(axis).numpy()
+    np.testing.assert_allclose(m[0, 0] * i + m[0, 1] * j + m[0, 2], x, atol=1e-12)
+    np.testing.assert_allclose(m[1, 0] * i + m[1, 1] * j + m[1, 2], t, atol=1e-12)
+    return m, x, t
+
+
 @pytest.mark.parametrize("axis", [0, 1])
 @pytest.mark.parametrize("convergence", [None, 2.5, -4.0])
 def test_affine_is_the_design_formula(axis, convergence):
     frame = Frame(hogels=(7, 5), directions=(3, 4), fov_deg=(40, 70), size=(2.0, 1.5), z=0.5,
                   center=(0.1, -0.2), convergence=convergence)
-    x, t = pixel_rays(frame, axis)
+    m, _, _ = _affine_against_reference(frame, axis)
     n, a = frame.hogels[axis], frame.directions[axis]
-    i, j = np.meshgrid(np.arange(n), np.arange(a), indexing="ij")
-    m = frame.affine(axis).numpy()
-    np.testing.assert_allclose(m[0, 0] * i + m[0, 1] * j + m[0, 2], x, atol=1e-12)
-    np.testing.assert_allclose(m[1, 0] * i + m[1, 1] * j + m[1, 2], t, atol=1e-12)
     if convergence is not None:  # every hogel's central ray passes through (c, convergence)
         central = m[1, 0] * np.arange(n) + m[1, 1] * (a - 1) / 2 + m[1, 2]
         xs = m[0, 0] * np.arange(n) + m[0, 2]
@@ -146,3 +159,171 @@ def test_depth_of_field_is_pitch_over_angular_step():
     assert frame.full_resolution_depth == pytest.approx((reach_x, reach_y))
     assert frame.depth_of_field == pytest.approx((1 - min(reach_x, reach_y), 1 + min(reach_x, reach_y)))
     assert frame.hogel_pitch == pytest.approx((0.05, 0.06))
+
+
+# ------------------------------------------------------------------------------------------ the general form
+
+GENERAL = Frame(hogels=(7, 5), directions=(3, 4), fov_deg=(40, 70), size=(2.0, 1.5), z=0.5, center=(0.1, -0.2),
+                convergence=(None, -3.0), slope_center=(0.05, -0.1), hogel_depth=(0.3, -0.4),
+                flip_hogels=(True, False), flip_directions=(False, True), name="general")
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_general_affine_is_the_reference_construction(seed):
+    frame = random_general_frame(np.random.default_rng(seed), z=0.3) if seed else GENERAL
+    for axis in (0, 1):
+        m, x, t = _affine_against_reference(frame, axis)
+        n, a = frame.hogels[axis], frame.directions[axis]
+        # what the parameters promise, read off the map: each hogel's rays meet at z + hogel_depth, each
+        # direction's at the convergence plane, the central ray is (center, slope_center), and the signs
+        h = frame.hogel_depth[axis]
+        np.testing.assert_allclose(np.ptp(x + t * h, axis=1), 0, atol=1e-12)
+        zc = frame.convergence_z[axis]
+        if zc is None:
+            np.testing.assert_allclose(np.ptp(t, axis=0), 0, atol=1e-12)
+        else:
+            np.testing.assert_allclose(np.ptp(x + t * (zc - frame.z), axis=0), 0, atol=1e-12)
+        mid = m[:2] @ [(n - 1) / 2, (a - 1) / 2, 1]
+        np.testing.assert_allclose(mid, [frame.center[axis], frame.slope_center[axis]], atol=1e-12)
+        assert (m[0, 0] < 0) == frame.flip_hogels[axis] and (m[1, 1] < 0) == frame.flip_directions[axis]
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_general_inverse_affine_and_from_affine_invert(seed):
+    frame = random_general_frame(np.random.default_rng(seed), z=-0.7) if seed else GENERAL
+    for axis in (0, 1):
+        torch.testing.assert_close(frame.inverse_affine(axis) @ frame.affine(axis), torch.eye(3, dtype=torch.float64),
+                                   atol=1e-13, rtol=0)
+    again = Frame.from_affine(frame.affine(0), frame.affine(1)[:2], hogels=frame.hogels, directions=frame.directions,
+                              z=frame.z, name=frame.name)
+    for axis in (0, 1):
+        torch.testing.assert_close(again.affine(axis), frame.affine(axis), atol=1e-13, rtol=0)
+    assert again.flip_hogels == frame.flip_hogels and again.flip_directions == frame.flip_directions
+    assert [zc is None for zc in again.convergence_z] == [zc is None for zc in frame.convergence_z]
+
+
+def test_general_json_round_trip_and_todays_files_unchanged(tmp_path):
+    GENERAL.save(tmp_path / "g.json")
+    assert Frame.load(tmp_path / "g.json") == GENERAL
+    data = json.loads((tmp_path / "g.json").read_text())
+    assert data["convergence"] == [None, -3.0] and data["flip_directions"] == [False, True]
+    plain = Frame.from_dict(GOOD)
+    assert set(plain.to_dict()) == {"hogels", "directions", "fov_deg", "size", "z", "center"}
+    assert Frame(hogels=3, directions=2, fov_deg=30, size=1, convergence=[4, 4]).convergence == 4.0
+
+
+def test_from_affine_refuses_degenerate_maps():
+    with pytest.raises(FrameError, match=r"affine map of axis y: degenerate"):
+        Frame.from_affine([[1, 0, 0], [0, 1, 0]], [[1, 2, 0], [0.5, 1, 0]], hogels=3, directions=2)
+    with pytest.raises(FrameError, match=r"affine map of axis x: expected \[\[a, b, x0\], \[c, d, t0\]\]"):
+        Frame.from_affine([1, 0, 0], [[1, 0, 0], [0, 1, 0]], hogels=3, directions=2)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_crop_is_the_same_rays(seed):
+    frame = random_general_frame(np.random.default_rng(seed)).replace(hogels=(9, 8), directions=(5, 4))
+    if not seed:
+        frame = frame.replace(convergence=4.0, slope_center=0.0, hogel_depth=0.0, flip_hogels=False,
+                              flip_directions=False)
+    hogels, directions = (2, 7, 1, 8), (1, 4, 0, 3)
+    cropped = frame.crop(hogels=hogels, directions=directions)
+    assert cropped.hogels == (5, 7) and cropped.directions == (3, 3)
+    for axis in (0, 1):
+        n, a = cropped.hogels[axis], cropped.directions[axis]
+        i, j = np.meshgrid(np.arange(n), np.arange(a), indexing="ij")
+        got = rays_at(cropped, axis, i, j)
+        want = rays_at(frame, axis, i + hogels[2 * axis], j + directions[2 * axis])
+        np.testing.assert_allclose(got, want, atol=1e-12)
+        zc = frame.convergence_z[axis]
+        assert (cropped.convergence_z[axis] is None) if zc is None else cropped.convergence_z[axis] == pytest.approx(zc)
+
+
+def test_crop_light_field_and_errors():
+    lf = torch.arange(2 * 8 * 5 * 6 * 4, dtype=torch.float32).reshape(2, 6 * 4, 8 * 5)
+    frame = Frame(hogels=(8, 6), directions=(5, 4), fov_deg=30, size=2.0)
+    part, cropped = crop_light_field(lf, frame, hogels=(1, 4, 2, 6))
+    assert cropped.image_shape == (16, 15) and torch.equal(part, lf[:, 8:24, 5:20])
+    part, cropped = crop_light_field(lf, frame, hogels=(1, 4, 2, 6), directions=(1, 3, 0, 4))
+    views = lf.reshape(2, 6, 4, 8, 5)[:, 2:6, :, 1:4, 1:3]
+    assert cropped.image_shape == (16, 6) and torch.equal(part, views.reshape(2, 16, 6))
+    with pytest.raises(FrameError, match=r"crop: hogels range \[3, 3\) along x is empty or outside \[0, 8\)"):
+        frame.crop(hogels=(3, 3, 0, 6))
+    with pytest.raises(FrameError, match=r"crop: directions range \[0, 5\) along y"):
+        frame.crop(directions=(0, 5, 0, 5))
+    with pytest.raises(FrameError, match=r"crop: hogels must be four integers"):
+        frame.crop(hogels=(0, 2))
+
+
+def _interior(src, dst, dz, margin):
+    """Rays of ``dst`` whose source position lies ``margin`` inside ``src``'s samples on both axes, (H', W'),
+    leaving out exact ties of nearest sampling (half-way between two samples, rounded half to even: which of the
+    two depends on the index offset, so a crop may pick the other)."""
+    inside = []
+    for axis in (0, 1):
+        i, j = source_index(src, dst, axis, dz)
+        n, a = src.hogels[axis], src.directions[axis]
+        tie = (np.abs(i % 1 - 0.5) < 1e-9) | (np.abs(j % 1 - 0.5) < 1e-9)
+        inside.append(((i >= margin) & (i <= n - 1 - margin) & (j >= margin) & (j <= a - 1 - margin) & ~tie).ravel())
+    return inside[1][:, None] & inside[0][None, :]
+
+
+@pytest.mark.parametrize("mode", ["nearest", "bilinear", "bicubic"])
+@pytest.mark.parametrize("kind", ["parallel", "convergent", "general"])
+def test_translating_a_crop_is_translating_the_whole_on_the_rays_both_see(mode, kind):
+    src = Frame(hogels=(12, 10), directions=(7, 6), fov_deg=(40, 30), size=(3.0, 2.5), center=(0.1, 0.0))
+    if kind == "convergent":
+        src = src.replace(convergence=-6.0)
+    if kind == "general":
+        src = random_general_frame(np.random.default_rng(7)).replace(hogels=(12, 10), directions=(7, 6))
+    dst = src.moved(0.4, keep="convergence").replace(hogels=(9, 8))
+    lf = torch.rand(2, *src.image_shape, generator=torch.Generator().manual_seed(0))
+    part, cropped = crop_light_field(lf, src, hogels=(3, 10, 2, 9), directions=(1, 7, 0, 5))
+    whole = translate(lf, src, dst, mode=mode)
+    out, mask = translate(part, cropped, dst, mode=mode, return_mask=True)
+    # the rays both see: the crop has data and every interpolation tap lies in the crop (nearest: all of them)
+    both = torch.from_numpy(_interior(cropped, dst, dst.z - src.z,
+                                      {"nearest": -0.5, "bilinear": 0.0, "bicubic": 1.0}[mode]))
+    assert int(both.sum()) >= 40 and bool((mask[0].bool() | ~both).all())
+    torch.testing.assert_close(out[:, both], whole[:, both], atol=2e-6, rtol=0)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_moved_keeping_convergence_keeps_every_rays_point_on_the_convergence_plane(seed):
+    frame = random_general_frame(np.random.default_rng(seed), z=1.0)
+    dz = 0.7
+    moved = frame.moved(dz, keep="convergence")
+    assert moved.z == 1.7 and moved.hogels == frame.hogels
+    for axis in (0, 1):
+        x, t = pixel_rays(frame, axis)
+        x2, t2 = pixel_rays(moved, axis)
+        np.testing.assert_allclose(x2, x, atol=1e-12)  # the hogels stay where they are on the plane
+        zc = frame.convergence_z[axis]
+        if zc is None:  # a parallel axis: both ways of moving agree
+            np.testing.assert_allclose(t2, t, atol=1e-12)
+        else:
+            assert moved.convergence_z[axis] == pytest.approx(zc)
+            np.testing.assert_allclose(x2 + t2 * (zc - moved.z), x + t * (zc - frame.z), atol=1e-12)
+    assert frame.moved(dz) == frame.moved(dz, keep="fov") == frame.replace(z=1.7)
+
+
+def test_moved_errors():
+    frame = Frame(hogels=4, directions=3, fov_deg=30, size=1.0, z=2.0, convergence=0.0)
+    with pytest.raises(ValueError, match=r"keep must be 'fov' or 'convergence', got 'cameras'"):
+        frame.moved(1.0, keep="cameras")
+    with pytest.raises(FrameError, match=r"would sit on its convergence plane"):
+        frame.moved(-2.0, keep="convergence")
+    with pytest.raises(FrameError, match=r"key 'convergence': must differ from z = 0.0"):
+        frame.moved(-2.0)
+
+
+def test_general_config_is_the_crop_it_says():
+    from lftorch.data import hci_frame, read_hci_parameters
+
+    cfg = CONFIGS.parent / ".." / "shared" / "data" / "hci" / "antinous" / "parameters.cfg"
+    if not cfg.is_file():
+        pytest.skip("../shared/data is not beside the repository")
+    shipped = Frame.load(CONFIGS / "hci-antinous-crop.json")
+    crop = hci_frame(read_hci_parameters(cfg)).crop(hogels=(256, 384, 128, 256))
+    assert shipped.hogels == crop.hogels and shipped.directions == crop.directions and shipped.z == crop.z
+    for axis in (0, 1):
+        torch.testing.assert_close(shipped.affine(axis), crop.affine(axis), atol=1e-9, rtol=1e-12)
