@@ -110,6 +110,14 @@ class _FrameChecked:
         return super().apply_transform(input, params, flags, transform)
 
 
+def _check_mirror_symmetric(name: str, frame: Frame, axis: int) -> None:
+    """A mirror about the frame's centre maps its samples onto themselves only where its central ray is
+    along the normal (``slope_center`` 0); a crop of a convergent frame, for instance, is not."""
+    if frame.slope_center[axis] != 0:
+        raise ValueError(f"{name}: the mirror image of a light field on the {frame.describe()} is not one of the "
+                         f"same frame: its central ray is oblique (slope_center {list(frame.slope_center)})")
+
+
 class RandomLightFieldHorizontalFlip(_FrameChecked, RandomHorizontalFlip):
     r"""Mirror the scene left-right: hogels ``hx -> Nx-1-hx`` and directions ``ax -> Ax-1-ax`` together.
 
@@ -123,6 +131,7 @@ class RandomLightFieldHorizontalFlip(_FrameChecked, RandomHorizontalFlip):
 
     def __init__(self, frame: Frame, p: float = 0.5, same_on_batch: bool = False, keepdim: bool = False) -> None:
         super().__init__(p=p, same_on_batch=same_on_batch, keepdim=keepdim)
+        _check_mirror_symmetric(type(self).__name__, frame, 0)
         self.frame = frame
 
 
@@ -134,14 +143,15 @@ class RandomLightFieldVerticalFlip(_FrameChecked, RandomVerticalFlip):
 
     def __init__(self, frame: Frame, p: float = 0.5, same_on_batch: bool = False, keepdim: bool = False) -> None:
         super().__init__(p=p, same_on_batch=same_on_batch, keepdim=keepdim)
+        _check_mirror_symmetric(type(self).__name__, frame, 1)
         self.frame = frame
 
 
 class RandomLightFieldTranspose(_FrameChecked, GeometricAugmentationBase2D):
     r"""Swap x and y: hogel ``(hx, hy) -> (hy, hx)`` and direction ``(ax, ay) -> (ay, ax)``.
 
-    Only for frames that are the same along both axes (hogels, directions, fov, size, centre), so that the
-    swapped light field has the same frame; the integral image is then simply transposed.
+    Only for frames that are the same along both axes (counts and affine maps: fov, size, centre, …), so that
+    the swapped light field has the same frame; the integral image is then simply transposed.
 
     Args:
         frame: the frame of the input light fields.
@@ -150,8 +160,8 @@ class RandomLightFieldTranspose(_FrameChecked, GeometricAugmentationBase2D):
 
     def __init__(self, frame: Frame, p: float = 0.5, same_on_batch: bool = False, keepdim: bool = False) -> None:
         super().__init__(p=p, same_on_batch=same_on_batch, keepdim=keepdim)
-        swapped = {k: getattr(frame, k)[::-1] for k in ("hogels", "directions", "fov_deg", "size", "center")}
-        if frame.replace(**swapped) != frame:
+        if frame.hogels[0] != frame.hogels[1] or frame.directions[0] != frame.directions[1] or not torch.equal(
+                frame.affine(0), frame.affine(1)):
             raise ValueError(f"RandomLightFieldTranspose needs a frame that is the same along x and y, got "
                              f"{frame.describe()}, fov {list(frame.fov_deg)}, size {list(frame.size)}, "
                              f"center {list(frame.center)}")
@@ -174,15 +184,16 @@ def disparity(frame: Frame, z_point: Tensor | float, axis: int = 0, z: Tensor | 
     """Disparity of a scene point at depth ``z_point`` on ``frame``: how many hogels its image moves from one
     direction to the next (``+1`` in direction index) along ``axis``.
 
-    Parallel frames: ``-Δt·(z_point - z)/p``; convergent ones scale that by ``(z_c - z)/(z_c - z_point)``.
-    ``z`` overrides the frame's position (a tensor broadcasts against ``z_point``).
+    The rays of hogel ``i``, direction ``j`` that meet the point satisfy ``(a + c·s)·i + (b + d·s)·j = const``
+    (``s = z_point - z``, the frame's affine map), so the disparity is ``-(b + d·s)/(a + c·s)``: for a parallel
+    frame ``-Δt·(z_point - z)/p``, for a convergent one that scaled by ``(z_c - z)/(z_c - z_point)``.
+    ``z`` overrides the frame's position as :meth:`Frame.affine` does (a tensor broadcasts against ``z_point``).
     """
     z_point = torch.as_tensor(z_point, dtype=torch.float64)
     z = torch.as_tensor(frame.z if z is None else z, dtype=torch.float64)
-    d = -frame.angular_step[axis] * (z_point - z) / frame.hogel_pitch[axis]
-    if frame.convergence is not None:
-        d = d * (frame.convergence - z) / (frame.convergence - z_point)
-    return d
+    m = frame.affine(axis, z)
+    s = z_point - z
+    return -(m[..., 0, 1] + m[..., 1, 1] * s) / (m[..., 0, 0] + m[..., 1, 0] * s)
 
 
 def disparity_shift(frame: Frame, dz: Tensor | float, z_point: Tensor | float | None = None) -> Tensor:
@@ -193,7 +204,7 @@ def disparity_shift(frame: Frame, dz: Tensor | float, z_point: Tensor | float | 
     (broadcast against ``dz``).
     """
     dz = torch.as_tensor(dz, dtype=torch.float64)
-    if frame.convergence is not None and z_point is None:
+    if any(zc is not None for zc in frame.convergence_z) and z_point is None:
         raise ValueError("disparity_shift: a convergent frame's disparity change depends on depth; pass z_point")
     z_point = torch.zeros(()) if z_point is None else z_point  # any depth: a parallel frame's shift is uniform
     return torch.stack([disparity(frame, z_point, axis, frame.z + dz) - disparity(frame, z_point, axis)

@@ -115,7 +115,7 @@ def forward_map_translate(lf: np.ndarray, src: Frame, dst: Frame, dz: float) -> 
         m = src.affine(axis).numpy()
         n, a = src.hogels[axis], src.directions[axis]
         i, j = np.repeat(np.arange(n), a), np.tile(np.arange(a), n)
-        x, t = m[0, 0] * i + m[0, 2], m[1, 0] * i + m[1, 1] * j + m[1, 2]
+        x, t = m[0, 0] * i + m[0, 1] * j + m[0, 2], m[1, 0] * i + m[1, 1] * j + m[1, 2]
         inv = dst.replace(z=src.z + dz).inverse_affine(axis).numpy()
         xd = x + dz * t  # where the ray crosses the destination plane
         ti = np.rint(inv[0, 0] * xd + inv[0, 1] * t + inv[0, 2]).astype(np.int64)

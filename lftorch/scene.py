@@ -126,7 +126,7 @@ def _frame_rays(frame: Frame, axis: int) -> tuple[Tensor, Tensor]:
     n, a = frame.hogels[axis], frame.directions[axis]
     i = torch.arange(n, dtype=torch.float64).repeat_interleave(a)
     j = torch.arange(a, dtype=torch.float64).repeat(n)
-    return m[0, 0] * i + m[0, 2], m[1, 0] * i + m[1, 1] * j + m[1, 2]
+    return m[0, 0] * i + m[0, 1] * j + m[0, 2], m[1, 0] * i + m[1, 1] * j + m[1, 2]
 
 
 def shade(scene: Scene, rays_x: tuple[Tensor, Tensor], rays_y: tuple[Tensor, Tensor], z: float, *,
