@@ -366,6 +366,22 @@ class Frame:
             params["flip_directions"].append(d < 0)
         return cls(hogels=hogels, directions=directions, z=z, name=name, **params)
 
+    @classmethod
+    def from_lftoolbox(cls, h: Any, hogels: Sequence[int], directions: Sequence[int], *, z: float = 0.0,
+                       name: str | None = None) -> "Frame":
+        """The frame of LFToolbox intrinsics ``H`` (5×5, 1-based ``[i, j, k, l, 1] -> [s, t, u, v, 1]``, separable),
+        lenslets ``hogels = (Nk, Nl)``, pixels per lenslet ``directions = (Ni, Nj)``; positions on the plane ``z``.
+        See :mod:`lftorch.lftoolbox` for the conventions."""
+        from .lftoolbox import frame_from_lftoolbox
+
+        return frame_from_lftoolbox(h, hogels, directions, z=z, name=name)
+
+    def to_lftoolbox(self):
+        """LFToolbox's 5×5 intrinsic matrix ``H`` of this frame (a float64 numpy array, positions on ``z = 0``)."""
+        from .lftoolbox import frame_to_lftoolbox
+
+        return frame_to_lftoolbox(self)
+
     def _maps(self) -> list[list[float]]:
         """``[a, b, x0, c, d, t0]`` of both axes at :attr:`z`, as floats."""
         return [[v for row in self.affine(axis).tolist()[:2] for v in row] for axis in (0, 1)]
