@@ -63,6 +63,18 @@ def _scalar(key: str, value: Any, kind: type):
     return value
 
 
+def read_json(path: str | os.PathLike, what: str) -> Any:
+    """The JSON value in ``path``; a :class:`FrameError` naming the file (and ``what`` it is) if it cannot be read."""
+    path = os.fspath(path)
+    try:
+        with open(path, encoding="utf-8") as fh:
+            return json.load(fh)
+    except OSError as exc:
+        raise FrameError(f"{path}: cannot read {what}: {exc.strerror or exc}") from exc
+    except json.JSONDecodeError as exc:
+        raise FrameError(f"{path}: not valid JSON: {exc}") from exc
+
+
 def _flags(key: str, value: Any) -> tuple[bool, bool]:
     """``value`` as an ``(x, y)`` pair of booleans; a single boolean stands for both axes."""
     items = tuple(value) if isinstance(value, (list, tuple)) else (value, value)
@@ -240,14 +252,7 @@ class Frame:
     def load(cls, path: str | os.PathLike) -> "Frame":
         """Read a frame JSON file; errors name the file."""
         path = os.fspath(path)
-        try:
-            with open(path, encoding="utf-8") as fh:
-                data = json.load(fh)
-        except OSError as exc:
-            raise FrameError(f"{path}: cannot read frame file: {exc.strerror or exc}") from exc
-        except json.JSONDecodeError as exc:
-            raise FrameError(f"{path}: not valid JSON: {exc}") from exc
-        return cls.from_dict(data, source=path)
+        return cls.from_dict(read_json(path, "frame file"), source=path)
 
     def save(self, path: str | os.PathLike) -> None:
         """Write the frame as JSON, atomically (a temporary file renamed over ``path``)."""

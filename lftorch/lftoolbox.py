@@ -17,14 +17,13 @@ x, hogel ``k - 1`` and direction ``i - 1`` (0-based) carry position ``s`` and sl
 
 from __future__ import annotations
 
-import json
 import os
 from typing import Any, Sequence
 
 import numpy as np
 import torch
 
-from .frame import Frame, FrameError
+from .frame import Frame, FrameError, read_json
 
 __all__ = ["frame_from_lftoolbox", "frame_to_lftoolbox", "integral_from_lftoolbox", "read_calinfo", "read_lftoolbox"]
 
@@ -113,13 +112,7 @@ def integral_from_lftoolbox(lf: np.ndarray) -> np.ndarray:
 def read_calinfo(path: str | os.PathLike) -> np.ndarray:
     """``EstCamIntrinsicsH`` of an LFToolbox calibration file (``CalInfo.json``), ``(5, 5)`` float64."""
     path = os.fspath(path)
-    try:
-        with open(path, encoding="utf-8") as fh:
-            info = json.load(fh)
-    except OSError as exc:
-        raise FrameError(f"{path}: cannot read calibration file: {exc.strerror or exc}") from exc
-    except json.JSONDecodeError as exc:
-        raise FrameError(f"{path}: not valid JSON: {exc}") from exc
+    info = read_json(path, "calibration file")
     if not isinstance(info, dict) or "EstCamIntrinsicsH" not in info:
         raise FrameError(f"{path}: no EstCamIntrinsicsH (not an LFToolbox CalInfo file)")
     try:

@@ -159,3 +159,11 @@ def test_integral_layout_matches_views():
     array = _lftoolbox_array(shape=(2, 3, 4, 5, 1))
     image = integral_from_lftoolbox(array)
     assert image.shape == (1, 4 * 2, 5 * 3) and image[0, 3 * 2 + 1, 4 * 3 + 2] == array[1, 2, 3, 4, 0]
+
+
+def test_read_calinfo_errors(tmp_path):
+    with pytest.raises(FrameError, match=r"nope\.json: cannot read calibration file"):
+        read_calinfo(tmp_path / "nope.json")
+    (tmp_path / "cal.json").write_text(json.dumps({"LensletGridModel": {}}))
+    with pytest.raises(FrameError, match=r"cal\.json: no EstCamIntrinsicsH"):
+        read_calinfo(tmp_path / "cal.json")
