@@ -27,7 +27,7 @@ from torch import Tensor, nn
 
 from .frame import Frame
 
-__all__ = ["translate", "FrameTranslation", "source_coordinates", "sample_rays", "MODES"]
+__all__ = ["translate", "FrameTranslation", "source_coordinates", "sample_rays", "MODES", "NoSourceRayWarning"]
 
 MODES = ("nearest", "bilinear", "bicubic")
 
@@ -36,6 +36,14 @@ MODES = ("nearest", "bilinear", "bicubic")
 _BAND_SLACK = 1e-9
 # Where rays without data are sent: far enough outside [-1, 1] that zero padding returns exactly 0.
 _NO_DATA = -2.0
+# Supersampling beyond 16×16 rays per axis (65536 per output sample) buys nothing a smaller factor does not.
+_MAX_ANTIALIAS = 16
+# Below this estimate a call is not checked against the available memory (no /proc read in training loops).
+_UNCHECKED_BYTES = 256 * 2**20
+
+
+class NoSourceRayWarning(UserWarning):
+    """A destination frame sees no ray of the source: its output is all zeros (the CLI makes this an error)."""
 
 
 def _as_dz(dz: Tensor | float | None, src: Frame, dst: Frame, batch: int, device) -> Tensor:
@@ -48,6 +56,9 @@ def _as_dz(dz: Tensor | float | None, src: Frame, dst: Frame, batch: int, device
                          f"got shape {tuple(dz.shape)}")
     if not torch.jit.is_tracing() and not bool(torch.isfinite(dz).all()):
         raise ValueError(f"dz must be finite, got {dz.detach().cpu().tolist()}")
+    if not torch.jit.is_tracing() and dst.convergence is not None and bool((src.z + dz == dst.convergence).any()):
+        raise ValueError(f"dz = {dz.detach().cpu().tolist()} puts {dst.describe()} on its own convergence plane "
+                         f"z = {dst.convergence:g}, where its rays are undefined")
     return dz.to(torch.float64).expand(batch)
 
 
@@ -160,9 +171,10 @@ def _axis_grid(i: Tensor, j: Tensor, n: int, a: int, dtype: torch.dtype, mode: s
     if mode != "nearest" and not i.requires_grad and not torch.jit.is_tracing() and _on_samples(i, j):
         mode = "nearest"
     if mode == "nearest":
-        # Round here, in float64 (half to even), so that the float32 grid lands on sample centres and the
-        # choice at exact ties does not depend on how the grid was normalised (full source or a window).
-        i, j = i.round(), j.round()
+        # Round here, in float64, so that the float32 grid lands on sample centres and the choice at exact ties
+        # does not depend on how the grid was normalised (full source or a window). Ties go half up, as
+        # scipy.ndimage's order 0 (floor(k + 0.5)); the slack keeps a tie computed as k.4999… a tie.
+        i, j = _round_half_up(i), _round_half_up(j)
     if window in ("needed", "traced"):
         window = getattr(_Window, window)(i, j, valid, n, a, margin=2 if mode == "bicubic" else 1)
     rows, cols = (v.double() if isinstance(v, Tensor) else v for v in (window.i1 - window.i0, window.j1 - window.j0))
@@ -174,9 +186,15 @@ def _axis_grid(i: Tensor, j: Tensor, n: int, a: int, dtype: torch.dtype, mode: s
     return grid.to(dtype), valid, mode, window
 
 
+def _round_half_up(k: Tensor) -> Tensor:
+    """``floor(k + 0.5)``, with ties within :data:`_BAND_SLACK` going up: the one tie rule of ``nearest``."""
+    return torch.floor(k + (0.5 + _BAND_SLACK))
+
+
 def _on_samples(i: Tensor, j: Tensor) -> bool:
-    """Whether every position lies within :data:`_BAND_SLACK` of an integer index."""
-    return bool(((i - i.round()).abs().max() <= _BAND_SLACK) & ((j - j.round()).abs().max() <= _BAND_SLACK))
+    """Whether every position lies within :data:`_BAND_SLACK` of an integer index (an empty batch does)."""
+    return i.numel() == 0 or bool(((i - i.round()).abs().max() <= _BAND_SLACK)
+                                  & ((j - j.round()).abs().max() <= _BAND_SLACK))
 
 
 # Planes per grid_sample batch item on the plane-major path. torch's CPU grid_sample visits every channel of an
@@ -203,9 +221,9 @@ def _resample_planes(planes: Tensor, grid: Tensor, valid: Tensor, mode: str) -> 
     planes = planes.reshape(items * groups, per_item, *planes.shape[2:]) if groups > 1 else planes
     if mode == "bicubic":
         # Cubic taps reach one sample beyond the band; border padding repeats the edge there (never 0),
-        # so rays without data are zeroed explicitly.
+        # so rays without data are zeroed explicitly, by selection: a product would turn an inf edge into NaN.
         out = F.grid_sample(planes, repeat_grid(grid), mode=mode, padding_mode="border", align_corners=False)
-        out = out * repeat_grid(valid).unsqueeze(1).to(out.dtype)
+        out = torch.where(repeat_grid(valid).unsqueeze(1), out, out.new_zeros(()))
     else:
         out = F.grid_sample(planes, repeat_grid(grid), mode=mode, padding_mode="zeros", align_corners=False)
     return out.reshape(items, count, *out.shape[2:])
@@ -245,6 +263,8 @@ def sample_rays(
                         _Window.full(nx, ax) if static or not crop else "needed")
     pass_y = _axis_grid(*coords_y, ny, ay, compute, mode,
                         ("traced" if static else "needed") if crop else _Window.full(ny, ay))
+    if lf.numel() == 0:  # B = 0 or C = 0: nothing to sample (the validity holds all the same)
+        return lf.new_zeros(batch, channels, my * ky, mx * kx), pass_x[1], pass_y[1]
     plan = _Plan(pass_x[3], pass_y[3], (mx, kx), (my, ky), (nx, ax, ny, ay))
     if static:
         order = order or "xy"
@@ -367,6 +387,7 @@ def translate(
     return_mask: bool = False,
     antialias: int = 1,
     optimize: bool = True,
+    memory_limit: int | None = None,
 ) -> Tensor | tuple[Tensor, Tensor]:
     """Re-sample an integral image from frame ``src`` onto frame ``dst``.
 
@@ -380,9 +401,15 @@ def translate(
         return_mask: also return where the output rays had data.
         antialias: supersampling factor ``k``: each output sample is the mean of ``k×k`` rays spread over its
             hogel and its direction, per axis (``k⁴`` rays in all), among those with data — a box prefilter for
-            destinations that sample the source more coarsely. 1 (the default) point-samples.
+            destinations that sample the source more coarsely. 1 (the default) point-samples; at most 16.
         optimize: read only the part of the source the output needs (``False``: the straightforward path
             over the whole source; both agree to float32 rounding, see the tests).
+        memory_limit: bytes the call may allocate (output, mask and temporaries, estimated before any work);
+            default: the memory available now (of the tensor's CUDA device, or the machine's). Above it the call
+            fails at once with a :class:`MemoryError` giving the figure in GiB; ``math.inf`` skips the check.
+
+    Warns:
+        NoSourceRayWarning: where a sample's destination sees no ray of the source (its output is all zeros).
 
     Returns:
         ``out`` of shape ``(B, C, N'y·A'y, N'x·A'x)`` (no batch dimension if ``lf`` had none) and, with
@@ -397,18 +424,28 @@ def translate(
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-    if not isinstance(antialias, int) or antialias < 1:
-        raise ValueError(f"antialias must be an integer >= 1, got {antialias!r}")
+    if isinstance(antialias, bool) or not isinstance(antialias, int) or not 1 <= antialias <= _MAX_ANTIALIAS:
+        raise ValueError(f"antialias must be an integer >= 1 and at most {_MAX_ANTIALIAS}, got {antialias!r}")
     _check_lf(lf, src)
-    if antialias > 1:
-        return _supersampled(lf, src, dst, antialias, mode=mode, dz=dz, return_mask=return_mask, optimize=optimize)
     unbatched = lf.ndim == 3
     x = lf.unsqueeze(0) if unbatched else lf
+    if memory_limit != math.inf:
+        _check_memory(x, _supersampled_frame(dst, antialias), return_mask or antialias > 1, memory_limit,
+                      f"translate onto {dst.describe()}" + (f" with antialias={antialias}" if antialias > 1 else ""))
+    if antialias > 1:  # checked above for the whole call
+        return _supersampled(lf, src, dst, antialias, mode=mode, dz=dz, return_mask=return_mask, optimize=optimize,
+                             memory_limit=math.inf)
     batch = x.shape[0]
     dzs = _as_dz(dz, src, dst, batch, x.device)
     coords_x = source_coordinates(src, dst, 0, dzs)
     coords_y = source_coordinates(src, dst, 1, dzs)
     out, valid_x, valid_y = sample_rays(x, src, coords_x, coords_y, mode, crop=optimize)
+    if batch and not torch.jit.is_tracing():
+        blind = ~(valid_x.flatten(1).any(1) & valid_y.flatten(1).any(1))
+        if bool(blind.any()):
+            warnings.warn(NoSourceRayWarning(
+                f"{dst.describe()} sees no ray of the source {src.describe()} at Δz = "
+                f"{dzs[blind].tolist()}: the output there is all zeros"), stacklevel=2)
     if unbatched:
         out = out[0]
     if not return_mask:
@@ -417,10 +454,55 @@ def translate(
     return out, (mask[0] if unbatched else mask)
 
 
+def _check_memory(lf: Tensor, dst: Frame, return_mask: bool, limit: int | None, what: str) -> None:
+    """Fail at once where translating ``lf (B, C, H, W)`` onto ``dst`` would allocate more than ``limit`` bytes
+    (default: the memory available now). The estimate counts the output, the mask, the float64 sampling
+    positions, and the temporaries :func:`sample_rays` allows itself (as many elements as input and output)."""
+    if limit is not None and not (isinstance(limit, (int, float)) and not isinstance(limit, bool) and limit > 0):
+        raise ValueError(f"memory_limit must be a positive number of bytes, got {limit!r}")
+    batch, channels = lf.shape[:2]
+    (mx, my), (kx, ky) = dst.hogels, dst.directions
+    rays = my * ky * mx * kx
+    compute = torch.empty((), dtype=torch.promote_types(lf.dtype, torch.float32)).element_size()
+    needed = (batch * channels * rays * (lf.element_size() + compute) + lf.numel() * compute
+              + batch * (mx * kx + my * ky) * 64 + (batch * rays * (1 + lf.element_size()) if return_mask else 0))
+    if limit is None and needed < _UNCHECKED_BYTES:
+        return
+    available = _available_bytes(lf.device) if limit is None else limit
+    if available is not None and needed > available:
+        gib = lambda b: f"{b / 2**30:.3g} GiB"  # noqa: E731
+        raise MemoryError(
+            f"{what} would allocate about {gib(needed)} ({batch}×{channels}×{my * ky}×{mx * kx} output samples "
+            f"and their temporaries), more than the {gib(available)} "
+            f"{'available' if limit is None else 'memory_limit'}; use a smaller destination or batch, "
+            f"or raise memory_limit (bytes)")
+
+
+def _available_bytes(device: torch.device) -> int | None:
+    """Memory free for new tensors on ``device``: the CUDA device's, else the machine's ``MemAvailable``."""
+    if device.type == "cuda":
+        return torch.cuda.mem_get_info(device)[0]
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def _supersampled_frame(dst: Frame, k: int) -> Frame:
+    """``dst`` with ``k`` times the hogels and directions per axis: the sub-rays of each output sample."""
+    if k == 1:
+        return dst
+    return dst.replace(hogels=tuple(n * k for n in dst.hogels), directions=tuple(a * k for a in dst.directions))
+
+
 def _supersampled(lf: Tensor, src: Frame, dst: Frame, k: int, **kwargs) -> Tensor | tuple[Tensor, Tensor]:
     """:func:`translate` onto ``dst`` with ``k`` times the hogels and directions per axis (the sub-rays of
     each output sample), averaged back over the sub-rays that have data."""
-    fine = dst.replace(hogels=tuple(n * k for n in dst.hogels), directions=tuple(a * k for a in dst.directions))
+    fine = _supersampled_frame(dst, k)
     return_mask = kwargs.pop("return_mask")
     out, mask = translate(lf, src, fine, return_mask=True, **kwargs)
     (mx, my), (bx, by) = dst.hogels, dst.directions
@@ -438,8 +520,7 @@ def _supersampled(lf: Tensor, src: Frame, dst: Frame, k: int, **kwargs) -> Tenso
 
 def _mask(valid_x: Tensor, valid_y: Tensor) -> Tensor:
     """``(B, 1, My·Ky, Mx·Kx)`` bool: a ray has data where both of its axes do."""
-    batch = valid_x.shape[0]
-    return valid_y.reshape(batch, 1, -1, 1) & valid_x.reshape(batch, 1, 1, -1)
+    return valid_y.flatten(1)[:, None, :, None] & valid_x.flatten(1)[:, None, None, :]
 
 
 class FrameTranslation(nn.Module):
