@@ -1,34 +1,49 @@
-"""ONNX export of :class:`~lftorch.FrameTranslation`, with the checks a deployment needs.
+"""ONNX export of frame translation, with the checks a deployment needs, in every runtime that is installed.
 
 The graph takes ``lf`` (float32 ``(B, C, H, W)``, dynamic batch) and ``dz`` (float32 ``(B,)``) and
-returns ``out`` (and ``mask``). The sampling grid is built inside the graph from ``dz`` in float64, as
-in torch, so Δz stays a runtime input. ``GridSample`` exists from opset 16; its modes are spelled
-``bilinear``/``bicubic`` up to opset 19 and ``linear``/``cubic`` from 20 — torch's exporter writes the
-spelling of the opset it targets, and :func:`inspect_graph` checks it. The frames travel in the model's
-metadata (``lftorch.src`` / ``lftorch.dst``, JSON), so a runtime without torch knows the geometry.
+returns ``out`` (and ``mask``). It is the export-only formulation of :mod:`lftorch.export_graph` (positions
+in float64 from ``dz`` inside the graph, so Δz stays a runtime input; ``sampler="grid"`` samples with
+``GridSample``, ``sampler="gather"`` with integer indices robust to reduced-precision runtimes).
+``GridSample`` exists from opset 16; its modes are spelled ``bilinear``/``bicubic`` up to opset 19 and
+``linear``/``cubic`` from 20 — torch's exporter writes the spelling of the opset it targets, and
+:func:`inspect_graph` checks it. The frames travel in the model's metadata (``lftorch.src`` / ``lftorch.dst``,
+JSON; ``lftorch.mode``, ``lftorch.sampler``), so a runtime without torch knows the geometry.
+
+Runtimes (:data:`RUNTIMES`): onnxruntime; ``reference``, the ONNX specification's own evaluator
+(``onnx.reference.ReferenceEvaluator``, slow: small frames); OpenVINO (``pip install lftorch[openvino]``)
+through :func:`compile_openvino`, which asks for float32 inference (its CPU default on CPUs with bf16 is bf16).
 """
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import warnings
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import torch
 
+from .export_graph import SAMPLERS, TranslationGraph, needs_row_window
 from .frame import Frame
-from .translate import FrameTranslation
+from .translate import MODES, FrameTranslation
 
-__all__ = ["export_onnx", "inspect_graph", "check_against_torch", "parity_tolerance", "GraphReport", "MIN_OPSET",
-           "DEFAULT_OPSET"]
+__all__ = ["export_onnx", "inspect_graph", "check_against_torch", "parity_tolerance", "compile_openvino",
+           "runtime_session", "available_runtimes", "GraphReport", "RUNTIMES", "MIN_OPSET", "DEFAULT_OPSET"]
 
 MIN_OPSET = 16  # the first opset with GridSample
 DEFAULT_OPSET = 20
 MAX_CONSTANT_BYTES = 1 << 20  # a grid or a light field baked into the graph would be far larger
+RUNTIMES = ("onnxruntime", "reference", "openvino")
+_RUNTIME_MODULES = {"onnxruntime": "onnxruntime", "reference": "onnx", "openvino": "openvino"}
 _MODE_SPELLING = {  # torch mode -> ONNX GridSample mode, (opset < 20, opset >= 20)
     "nearest": ("nearest", "nearest"), "bilinear": ("bilinear", "linear"), "bicubic": ("bicubic", "cubic")}
+# What OpenVINO needs to compute the graph as written: float32 inference (its CPU plugin otherwise runs
+# float32 models in bf16 where the CPU has it, moving GridSample's samples by whole pixels) and the accuracy
+# execution mode (no low-precision transformations of its own choosing).
+OPENVINO_CONFIG = {"INFERENCE_PRECISION_HINT": "f32", "EXECUTION_MODE_HINT": "ACCURACY"}
 
 
 @dataclass
@@ -36,112 +51,204 @@ class GraphReport:
     """What an exported graph contains."""
 
     opset: int
+    sampler: str
     op_types: list[str]
     grid_sample_modes: list[str]
     largest_constant_bytes: int
 
 
 def export_onnx(src: Frame, dst: Frame, path: str | os.PathLike, *, mode: str = "bilinear",
-                opset: int = DEFAULT_OPSET, mask: bool = False, channels: int = 3) -> GraphReport:
-    """Export ``FrameTranslation(src, dst, mode)`` to ``path`` and check its graph (:func:`inspect_graph`).
+                opset: int = DEFAULT_OPSET, mask: bool = False, channels: int = 3,
+                sampler: str = "grid") -> GraphReport:
+    """Export the translation ``src -> dst`` (Δz a runtime input, ``dst.z - src.z`` the traced one) to
+    ``path`` and check its graph (:func:`inspect_graph`); nothing is left at ``path`` if a check fails.
+
+    Args:
+        mode: ``"nearest"``, ``"bilinear"`` or ``"bicubic"``.
+        opset: ONNX opset, at least :data:`MIN_OPSET`.
+        mask: also output the validity mask.
+        channels: channels of the example input traced (the graph keeps them fixed).
+        sampler: ``"grid"`` (GridSample; fastest in onnxruntime; needs float32 inference) or ``"gather"``
+            (integer indices; no reduced-precision setting of a runtime can move a sample).
 
     Raises:
-        ValueError: the opset has no GridSample, or the graph breaks one of the checks.
+        ValueError: an unknown mode or sampler, an opset without GridSample, or a graph that breaks a check.
     """
     if opset < MIN_OPSET:
         raise ValueError(f"opset {opset} has no GridSample; use opset >= {MIN_OPSET}")
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    if sampler not in SAMPLERS:
+        raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
     from .io import atomic_path
 
-    module = FrameTranslation(src, dst, mode=mode, return_mask=mask).eval()
+    dz0 = dst.z - src.z
+    crop = sampler == "grid" and needs_row_window(src, dst, dz0, mode)
+    module = TranslationGraph(src, dst, mode=mode, return_mask=mask, sampler=sampler, crop_rows=crop).eval()
     lf = torch.rand(2, channels, *src.image_shape)
-    dz = torch.full((2,), dst.z - src.z, dtype=torch.float32)
+    dz = torch.full((2,), dz0, dtype=torch.float32)
     outputs = ["out", "mask"] if mask else ["out"]
     with atomic_path(path) as tmp, warnings.catch_warnings():
-        # The tracer warns about Python-side shape checks; they hold for every batch size.
+        # The tracer warns about Python-side shape arithmetic; it holds for every batch size.
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
         warnings.simplefilter("ignore", DeprecationWarning)
         torch.onnx.export(module, (lf, dz), tmp, input_names=["lf", "dz"], output_names=outputs,
                           dynamic_axes={name: {0: "batch"} for name in ["lf", "dz", *outputs]},
                           opset_version=opset, dynamo=False)
-        _add_metadata(tmp, src, dst, mode)
+        _add_metadata(tmp, {"lftorch.src": json.dumps(src.to_dict()), "lftorch.dst": json.dumps(dst.to_dict()),
+                            "lftorch.mode": mode, "lftorch.sampler": sampler})
         report = inspect_graph(tmp, mode)
     return report
 
 
-def _add_metadata(path: str, src: Frame, dst: Frame, mode: str) -> None:
+def _add_metadata(path: str, entries: dict[str, str]) -> None:
     import onnx
 
     model = onnx.load(path)
-    for key, value in (("lftorch.src", json.dumps(src.to_dict())), ("lftorch.dst", json.dumps(dst.to_dict())),
-                       ("lftorch.mode", mode)):
+    for key, value in entries.items():
         entry = model.metadata_props.add()
         entry.key, entry.value = key, value
     onnx.save(model, path)
 
 
-def inspect_graph(path: str | os.PathLike, mode: str) -> GraphReport:
+def _metadata(model) -> dict[str, str]:
+    return {p.key: p.value for p in model.metadata_props}
+
+
+def inspect_graph(path: str | os.PathLike, mode: str | None = None) -> GraphReport:
     """Check an exported model and say what it contains.
 
-    Checks: ``onnx.checker`` (full, so every op is one of the declared opset), the GridSample mode spelled
-    as its opset requires for ``mode``, and no constant over :data:`MAX_CONSTANT_BYTES`.
+    Checks: ``onnx.checker`` (full, so every op is one of the declared opset); the model's mode is ``mode``
+    (if given); for the grid sampler, every GridSample's mode spelled as its opset requires and its grid
+    cast to float32 from float64 as the last step (positions are never computed in float32); for the
+    gather sampler, no GridSample; no constant over :data:`MAX_CONSTANT_BYTES`.
+
+    Raises:
+        ValueError: naming ``path`` and the check that failed.
     """
     import onnx
     from onnx import numpy_helper
 
     model = onnx.load(os.fspath(path))
     onnx.checker.check_model(model, full_check=True)
+    meta = _metadata(model)
+    model_mode, sampler = meta.get("lftorch.mode"), meta.get("lftorch.sampler", "grid")
+    if mode is not None and model_mode != mode:
+        raise ValueError(f"{path}: the model's mode is {model_mode!r}, expected {mode!r}")
     opset = next(o.version for o in model.opset_import if o.domain in ("", "ai.onnx"))
     nodes = list(model.graph.node)
-    modes = [onnx.helper.get_attribute_value(a).decode() for n in nodes if n.op_type == "GridSample"
-             for a in n.attribute if a.name == "mode"]
-    expected = _MODE_SPELLING[mode][opset >= 20]
-    if not modes or any(m != expected for m in modes):
-        raise ValueError(f"{path}: GridSample modes {modes}, expected {expected!r} for mode {mode!r} at opset {opset}")
+    grid_nodes = [n for n in nodes if n.op_type == "GridSample"]
+    modes = [onnx.helper.get_attribute_value(a).decode() for n in grid_nodes for a in n.attribute if a.name == "mode"]
+    if sampler == "grid":
+        expected = _MODE_SPELLING[model_mode][opset >= 20]
+        if not modes or any(m != expected for m in modes):
+            raise ValueError(f"{path}: GridSample modes {modes}, expected {expected!r} for mode {model_mode!r} "
+                             f"at opset {opset}")
+        _check_grids_from_float64(path, model, grid_nodes)
+    elif grid_nodes:
+        raise ValueError(f"{path}: the gather sampler's graph has {len(grid_nodes)} GridSample nodes")
     tensors = list(model.graph.initializer) + [
         a.t for n in nodes if n.op_type == "Constant" for a in n.attribute if a.name == "value"]
     largest = max((numpy_helper.to_array(t).nbytes for t in tensors), default=0)
     if largest > MAX_CONSTANT_BYTES:
         raise ValueError(f"{path}: a constant of {largest} bytes is baked into the graph")
-    return GraphReport(opset, sorted({n.op_type for n in nodes}), modes, largest)
+    return GraphReport(opset, sampler, sorted({n.op_type for n in nodes}), modes, largest)
+
+
+def _check_grids_from_float64(path, model, grid_nodes) -> None:
+    import onnx
+
+    inferred = onnx.shape_inference.infer_shapes(model)
+    types = {v.name: v.type.tensor_type.elem_type
+             for v in [*inferred.graph.value_info, *inferred.graph.input, *inferred.graph.output]}
+    producer = {out: n for n in model.graph.node for out in n.output}
+    for node in grid_nodes:
+        cast = producer.get(node.input[1])
+        to = [onnx.helper.get_attribute_value(a) for a in cast.attribute if a.name == "to"] if cast else []
+        if not (cast is not None and cast.op_type == "Cast" and to == [onnx.TensorProto.FLOAT]
+                and types.get(cast.input[0]) == onnx.TensorProto.DOUBLE):
+            raise ValueError(f"{path}: GridSample {node.name}'s grid is not a float64 grid cast to float32")
 
 
 def parity_tolerance(src: Frame) -> float:
-    """How far onnxruntime may differ from torch on input in ``[0, 1]``: 1e-5, or more for wide frames.
+    """How far an exported graph may differ from torch on input in ``[0, 1]``: 1e-5, or more for wide frames.
 
-    Both sample a float32 grid, whose normalised coordinates carry ~``n·ε₃₂`` of index rounding for an axis of
-    ``n`` samples; torch crops the source to a window and the graph does not crop columns, so the two round
-    differently, by up to ``4·ε₃₂·max(N, A)`` index units — a value difference of as much on random data.
-    Small frames (the tests') stay at 1e-5.
+    torch samples a float32 grid, whose normalised coordinates carry ~``n·ε₃₂`` of index rounding for an axis
+    of ``n`` samples, normalised over the window it reads; the graph normalises over other bounds (the grid
+    sampler) or not at all (the gather sampler), so the two differ by up to ``4·ε₃₂·max(N, A)`` index
+    units — a value difference of as much on random data. Small frames (the tests') stay at 1e-5.
     """
     widest = max(*src.hogels, *src.directions)
     return max(1e-5, 4 * float(torch.finfo(torch.float32).eps) * widest)
 
 
-def check_against_torch(path: str | os.PathLike, src: Frame, dst: Frame, *, mode: str = "bilinear",
-                        batch: int = 3, channels: int = 3, tolerance: float | None = None, threads: int | None = None,
-                        seed: int = 0) -> float:
-    """Run the model in onnxruntime on random input against torch; return the max |ORT − torch|.
+def available_runtimes() -> list[str]:
+    """The :data:`RUNTIMES` whose Python package is installed."""
+    return [r for r in RUNTIMES if importlib.util.find_spec(_RUNTIME_MODULES[r]) is not None]
 
-    ``batch`` should differ from the exported batch (2) and every sample gets its own Δz. ``tolerance``
-    defaults to :func:`parity_tolerance`.
+
+def compile_openvino(path: str | os.PathLike, device: str = "CPU", **config):
+    """Compile an exported model with OpenVINO as the operator needs it; returns ``openvino.CompiledModel``.
+
+    Applies :data:`OPENVINO_CONFIG` (float32 inference precision, the accuracy execution mode) under
+    ``config``, which may override or add any OpenVINO property (``INFERENCE_NUM_THREADS=2``, …).
+
+    Example:
+        >>> compiled = compile_openvino("model.onnx")  # doctest: +SKIP
+        >>> out = compiled({"lf": lf, "dz": dz})["out"]  # doctest: +SKIP
+    """
+    import openvino as ov
+
+    core = ov.Core()
+    return core.compile_model(core.read_model(os.fspath(path)), device, {**OPENVINO_CONFIG, **config})
+
+
+def runtime_session(path: str | os.PathLike, runtime: str = "onnxruntime", *,
+                    threads: int | None = None) -> Callable[[dict[str, np.ndarray]], list[np.ndarray]]:
+    """``run(feed) -> outputs`` (in the model's output order) for the model at ``path`` in ``runtime``."""
+    path = os.fspath(path)
+    if runtime == "onnxruntime":
+        import onnxruntime as ort
+
+        options = ort.SessionOptions()
+        if threads:
+            options.intra_op_num_threads = threads
+        session = ort.InferenceSession(path, options, providers=["CPUExecutionProvider"])
+        return lambda feed: session.run(None, feed)
+    if runtime == "reference":
+        from onnx.reference import ReferenceEvaluator
+
+        evaluator = ReferenceEvaluator(path)
+        return lambda feed: evaluator.run(None, feed)
+    if runtime == "openvino":
+        compiled = compile_openvino(path, **({"INFERENCE_NUM_THREADS": threads} if threads else {}))
+        return lambda feed: [np.asarray(compiled(feed)[o]) for o in compiled.outputs]
+    raise ValueError(f"runtime must be one of {RUNTIMES}, got {runtime!r}")
+
+
+def check_against_torch(path: str | os.PathLike, src: Frame, dst: Frame, *, mode: str | None = None,
+                        batch: int = 3, channels: int = 3, tolerance: float | None = None, threads: int | None = None,
+                        seed: int = 0, runtime: str = "onnxruntime") -> float:
+    """Run the model in ``runtime`` on random input against torch's :class:`~lftorch.FrameTranslation`;
+    return the max |runtime − torch| over the outputs.
+
+    ``batch`` should differ from the exported batch (2) and every sample gets its own Δz. ``mode``
+    defaults to the model's; ``tolerance`` to :func:`parity_tolerance`.
 
     Raises:
         AssertionError: the difference exceeds ``tolerance``.
     """
-    import onnxruntime as ort
+    import onnx
 
+    mode = mode or _metadata(onnx.load(os.fspath(path), load_external_data=False))["lftorch.mode"]
     gen = torch.Generator().manual_seed(seed)
     lf = torch.rand(batch, channels, *src.image_shape, generator=gen)
-    dz = (dst.z - src.z) + 0.5 * (torch.rand(batch, generator=gen) - 0.5)
-    options = ort.SessionOptions()
-    if threads:
-        options.intra_op_num_threads = threads
-    session = ort.InferenceSession(os.fspath(path), options, providers=["CPUExecutionProvider"])
-    got = session.run(None, {"lf": lf.numpy(), "dz": dz.numpy()})
-    want = FrameTranslation(src, dst, mode=mode, return_mask=len(got) == 2)(lf, dz=dz)
+    dz = ((dst.z - src.z) + 0.5 * (torch.rand(batch, generator=gen) - 0.5)).float()
+    got = runtime_session(path, runtime, threads=threads)({"lf": lf.numpy(), "dz": dz.numpy()})
+    want = FrameTranslation(src, dst, mode=mode, return_mask=len(got) == 2)(lf, dz=dz.double())
     want = want if isinstance(want, tuple) else (want,)
     diff = max(float(np.abs(g - w.numpy()).max()) for g, w in zip(got, want))
     tolerance = parity_tolerance(src) if tolerance is None else tolerance
     if not diff <= tolerance:
-        raise AssertionError(f"{path}: onnxruntime and torch differ by {diff:.3g} > {tolerance:g}")
+        raise AssertionError(f"{path}: {runtime} and torch differ by {diff:.3g} > {tolerance:g}")
     return diff

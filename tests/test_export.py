@@ -67,8 +67,15 @@ def test_graph_checks_refuse_what_they_should(tmp_path):
         export_onnx(SRC, DST, tmp_path / "m.onnx", opset=15)
     assert not (tmp_path / "m.onnx").exists()
     export_onnx(SRC, DST, tmp_path / "m.onnx", mode="bilinear", opset=20)
-    with pytest.raises(ValueError, match="GridSample modes"):
+    with pytest.raises(ValueError, match="the model's mode is 'bilinear', expected 'bicubic'"):
         inspect_graph(tmp_path / "m.onnx", "bicubic")
+    # GridSample spelled for another opset than the model's
+    model = onnx.load(tmp_path / "m.onnx")
+    grid_sample = next(n for n in model.graph.node if n.op_type == "GridSample")
+    next(a for a in grid_sample.attribute if a.name == "mode").s = b"bilinear"
+    onnx.save(model, tmp_path / "spelled.onnx")
+    with pytest.raises(ValueError, match="GridSample modes"):
+        inspect_graph(tmp_path / "spelled.onnx")
     # a model whose graph bakes in a big constant is refused
     model = onnx.load(tmp_path / "m.onnx")
     big = onnx.numpy_helper.from_array(np.zeros(300_000, np.float32), name="big")
