@@ -95,6 +95,11 @@ def _convergence(value: Any) -> float | tuple[float | None, float | None] | None
     return x if x == y else (x, y)
 
 
+def _scaled_fov(fov_deg: float, factor: float) -> float:
+    """The field of view whose slope range is ``factor`` times that of ``fov_deg`` (degrees); exact for 1."""
+    return fov_deg if factor == 1 else 2 * math.degrees(math.atan(math.tan(math.radians(fov_deg) / 2) * factor))
+
+
 def _row(axis_map: Any, axis: str) -> tuple[float, float, float, float, float, float]:
     """``(a, b, x0, c, d, t0)`` from a ``(2, 3)`` or ``(3, 3)`` per-axis map ``[[a, b, x0], [c, d, t0](, [0, 0, 1])]``."""
     rows = axis_map.tolist() if hasattr(axis_map, "tolist") else axis_map
@@ -387,16 +392,6 @@ class Frame:
 
         return frame_to_lftoolbox(self)
 
-    def _maps(self) -> list[list[float]]:
-        """``[a, b, x0, c, d, t0]`` of both axes at :attr:`z`, as floats."""
-        return [[v for row in self.affine(axis).tolist()[:2] for v in row] for axis in (0, 1)]
-
-    def _with_maps(self, maps: list[list[float]], *, hogels=None, directions=None, z=None) -> "Frame":
-        """A frame (this one's name) with per-axis maps ``[a, b, x0, c, d, t0]``, counts and position."""
-        return Frame.from_affine(*([m[:3], m[3:]] for m in maps), hogels=hogels or self.hogels,
-                                 directions=directions or self.directions, z=self.z if z is None else z,
-                                 name=self.name)
-
     def crop(self, hogels: Sequence[int] | None = None, directions: Sequence[int] | None = None) -> "Frame":
         """The exact frame of a window of this frame's samples.
 
@@ -426,11 +421,20 @@ class Frame:
                                      f"[0, {total[axis]}) of the {self.describe()}")
             lo[key] = (window[0], window[2])
             counts[key] = (window[1] - window[0], window[3] - window[2])
-        maps = []
-        for axis, (a, b, x0, c, d, t0) in enumerate(self._maps()):
-            i0, j0 = lo["hogels"][axis], lo["directions"][axis]
-            maps.append([a, b, x0 + a * i0 + b * j0, c, d, t0 + c * i0 + d * j0])
-        return self._with_maps(maps, hogels=counts["hogels"], directions=counts["directions"])
+        # Same pitch, angular step, convergence and hogel depth; the window's central sample gives the new centre
+        # and central slope. Parameters the crop keeps stay exact (a convergence of 0 stays 0).
+        center, slope_center = [], []
+        for axis in (0, 1):
+            (a, b, x0), (c, d, t0), _ = self.affine(axis).tolist()
+            i_mid = lo["hogels"][axis] + (counts["hogels"][axis] - 1) / 2
+            j_mid = lo["directions"][axis] + (counts["directions"][axis] - 1) / 2
+            center.append(x0 + a * i_mid + b * j_mid)
+            slope_center.append(t0 + c * i_mid + d * j_mid)
+        return self.replace(
+            hogels=counts["hogels"], directions=counts["directions"], center=center, slope_center=slope_center,
+            size=[w * n / total for w, n, total in zip(self.size, counts["hogels"], self.hogels)],
+            fov_deg=[_scaled_fov(f, a / total) for f, a, total in zip(self.fov_deg, counts["directions"],
+                                                                       self.directions)])
 
     def moved(self, dz: float, keep: str = "fov") -> "Frame":
         """This frame moved by ``dz`` along its normal, keeping its hogels' positions (the ``x`` row of the map).
@@ -452,13 +456,15 @@ class Frame:
             return self.replace(z=self.z + dz)
         if keep != "convergence":
             raise ValueError(f"keep must be 'fov' or 'convergence', got {keep!r}")
-        maps = []
-        for (a, b, x0, c, d, t0), zc in zip(self._maps(), self._convergence_pair):
-            if zc is not None and zc == self.z + dz:
-                raise FrameError(f"moved: the {self.describe()} moved by {dz} would sit on its convergence plane")
-            scale = 1.0 if zc is None else (zc - self.z) / (zc - self.z - dz)
-            maps.append([a, b, x0, c * scale, d * scale, t0 * scale])
-        return self._with_maps(maps, z=self.z + dz)
+        if any(zc is not None and zc == self.z + dz for zc in self._convergence_pair):
+            raise FrameError(f"moved: the {self.describe()} moved by {dz} would sit on its convergence plane")
+        # the whole slope row scales (positions stay): the slope step d, the central slope, and b / d
+        scale = [1.0 if zc is None else (zc - self.z) / (zc - self.z - dz) for zc in self._convergence_pair]
+        return self.replace(
+            z=self.z + dz, fov_deg=[_scaled_fov(f, abs(k)) for f, k in zip(self.fov_deg, scale)],
+            slope_center=[t * k for t, k in zip(self.slope_center, scale)],
+            hogel_depth=[h / k for h, k in zip(self.hogel_depth, scale)],
+            flip_directions=[flip != (k < 0) for flip, k in zip(self.flip_directions, scale)])
 
     @property
     def full_resolution_depth(self) -> tuple[float, float]:

@@ -69,6 +69,22 @@ def source_index(src: Frame, dst: Frame, axis: int, dz: float):
     return i.reshape(x.shape), j.reshape(x.shape)
 
 
+def rays_inside(src: Frame, dst: Frame, dz: float, mode: str):
+    """Rays of ``dst`` (``(H', W')`` bool) whose every ``mode`` interpolation tap in ``src`` lies inside ``src``'s
+    samples (nearest: the whole band, bilinear: ``[0, n-1]``, bicubic: ``[1, n-2]``), where a crop and the whole
+    it was cut from must agree. Exact ties of nearest sampling (half-way between two samples, rounded half to even:
+    which of the two depends on the index offset) are left out."""
+    margin = {"nearest": -0.5, "bilinear": 0.0, "bicubic": 1.0}[mode]
+    inside = []
+    for axis in (0, 1):
+        i, j = source_index(src, dst, axis, dz)
+        n, a = src.hogels[axis], src.directions[axis]
+        tie = (np.abs(i % 1 - 0.5) < 1e-9) | (np.abs(j % 1 - 0.5) < 1e-9)
+        tie &= mode == "nearest"
+        inside.append(((i >= margin) & (i <= n - 1 - margin) & (j >= margin) & (j <= a - 1 - margin) & ~tie).ravel())
+    return inside[1][:, None] & inside[0][None, :]
+
+
 def _in_band(i, j, n, a, slack=1e-9):
     return (i >= -0.5 - slack) & (i <= n - 0.5 + slack) & (j >= -0.5 - slack) & (j <= a - 0.5 + slack)
 

@@ -12,7 +12,7 @@ import torch
 from lftorch import Frame, FrameError, translate
 from lftorch.demo import SEED_ORIGINAL, SEED_TRANSLATED, seed_frames
 from lftorch.frame import crop_light_field
-from reference import pixel_rays, random_general_frame, rays_at, source_index
+from reference import pixel_rays, random_general_frame, rays_at, rays_inside
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 GOOD = {"hogels": [200, 200], "directions": [60, 60], "fov_deg": [60, 60], "size": [10, 10], "z": 0.0}
@@ -254,19 +254,6 @@ def test_crop_light_field_and_errors():
         frame.crop(hogels=(0, 2))
 
 
-def _interior(src, dst, dz, margin):
-    """Rays of ``dst`` whose source position lies ``margin`` inside ``src``'s samples on both axes, (H', W'),
-    leaving out exact ties of nearest sampling (half-way between two samples, rounded half to even: which of the
-    two depends on the index offset, so a crop may pick the other)."""
-    inside = []
-    for axis in (0, 1):
-        i, j = source_index(src, dst, axis, dz)
-        n, a = src.hogels[axis], src.directions[axis]
-        tie = (np.abs(i % 1 - 0.5) < 1e-9) | (np.abs(j % 1 - 0.5) < 1e-9)
-        inside.append(((i >= margin) & (i <= n - 1 - margin) & (j >= margin) & (j <= a - 1 - margin) & ~tie).ravel())
-    return inside[1][:, None] & inside[0][None, :]
-
-
 @pytest.mark.parametrize("mode", ["nearest", "bilinear", "bicubic"])
 @pytest.mark.parametrize("kind", ["parallel", "convergent", "general"])
 def test_translating_a_crop_is_translating_the_whole_on_the_rays_both_see(mode, kind):
@@ -280,19 +267,17 @@ def test_translating_a_crop_is_translating_the_whole_on_the_rays_both_see(mode, 
     part, cropped = crop_light_field(lf, src, hogels=(3, 10, 2, 9), directions=(1, 7, 0, 5))
     whole = translate(lf, src, dst, mode=mode)
     out, mask = translate(part, cropped, dst, mode=mode, return_mask=True)
-    # the rays both see: the crop has data and every interpolation tap lies in the crop (nearest: all of them)
-    both = torch.from_numpy(_interior(cropped, dst, dst.z - src.z,
-                                      {"nearest": -0.5, "bilinear": 0.0, "bicubic": 1.0}[mode]))
+    both = torch.from_numpy(rays_inside(cropped, dst, dst.z - src.z, mode))
     assert int(both.sum()) >= 40 and bool((mask[0].bool() | ~both).all())
     torch.testing.assert_close(out[:, both], whole[:, both], atol=2e-6, rtol=0)
 
 
+@pytest.mark.parametrize("dz", [0.7, 9.5])  # 9.5: past some of the convergence planes (the fan flips)
 @pytest.mark.parametrize("seed", range(3))
-def test_moved_keeping_convergence_keeps_every_rays_point_on_the_convergence_plane(seed):
+def test_moved_keeping_convergence_keeps_every_rays_point_on_the_convergence_plane(seed, dz):
     frame = random_general_frame(np.random.default_rng(seed), z=1.0)
-    dz = 0.7
     moved = frame.moved(dz, keep="convergence")
-    assert moved.z == 1.7 and moved.hogels == frame.hogels
+    assert moved.z == 1.0 + dz and moved.hogels == frame.hogels and moved.convergence == frame.convergence
     for axis in (0, 1):
         x, t = pixel_rays(frame, axis)
         x2, t2 = pixel_rays(moved, axis)
@@ -303,7 +288,7 @@ def test_moved_keeping_convergence_keeps_every_rays_point_on_the_convergence_pla
         else:
             assert moved.convergence_z[axis] == pytest.approx(zc)
             np.testing.assert_allclose(x2 + t2 * (zc - moved.z), x + t * (zc - frame.z), atol=1e-12)
-    assert frame.moved(dz) == frame.moved(dz, keep="fov") == frame.replace(z=1.7)
+    assert frame.moved(dz) == frame.moved(dz, keep="fov") == frame.replace(z=1.0 + dz)
 
 
 def test_moved_errors():
