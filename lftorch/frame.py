@@ -27,6 +27,10 @@ import torch
 __all__ = ["Frame", "FrameError"]
 
 AXES = ("x", "y")
+# Sane bounds, so that a typo (1e300 hogels) fails in validation rather than in an allocator: 2^24 per axis is
+# 16 million hogels or directions; beyond 1e15 length units float64 geometry has no digits left for a pitch.
+MAX_COUNT = 2**24
+MAX_MAGNITUDE = 1e15
 
 
 class FrameError(ValueError):
@@ -52,6 +56,10 @@ def _scalar(key: str, value: Any, kind: type):
     value = kind(value)
     if not math.isfinite(value):
         raise FrameError(f"key {key!r}: expected a finite number, got {value!r}")
+    bound = MAX_COUNT if kind is int else MAX_MAGNITUDE
+    if abs(value) > bound:
+        raise FrameError(f"key {key!r}: {value:g} is beyond the supported "
+                         + (f"{bound} per axis" if kind is int else f"{bound:g} in magnitude"))
     return value
 
 
@@ -134,7 +142,10 @@ class Frame:
         missing = [k for k in cls._REQUIRED if k not in data]
         if missing:
             raise FrameError(f"{where}missing key(s) {missing}")
-        fields = {k: v for k, v in data.items() if k != "focal_length" and v is not None}
+        nulls = [k for k, v in data.items() if v is None]
+        if nulls:
+            raise FrameError(f"{where}key(s) {nulls}: null is not a value; leave an optional key out for its default")
+        fields = {k: v for k, v in data.items() if k != "focal_length"}
         if "z" not in fields and "focal_length" in data:
             fields["z"] = data["focal_length"]
         try:
