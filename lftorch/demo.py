@@ -86,10 +86,11 @@ def run_demo(out_dir: str | os.PathLike | None = "demo-out", *, full: bool = Fal
     echo(f"  seed paper (its own Maya scene, full size): PSNR {SEED_PSNR_DB} dB")
     if out_dir is not None:
         out_dir = Path(out_dir)
-        io.write_light_field(out_dir / "original.png", lf, src)
-        io.write_light_field(out_dir / "translated.png", written, dst)
-        io.write_light_field(out_dir / "ground_truth.png", truth, dst)
-        io.write_image(out_dir / "difference.png", metrics.difference_image(written, truth, gain=10.0))
+        # Pictures to look at: clipped to what a PNG holds (bicubic overshoot, the difference's gain).
+        io.write_light_field(out_dir / "original.png", lf, src, clip=True)
+        io.write_light_field(out_dir / "translated.png", written, dst, clip=True)
+        io.write_light_field(out_dir / "ground_truth.png", truth, dst, clip=True)
+        io.write_image(out_dir / "difference.png", metrics.difference_image(written, truth, gain=10.0), clip=True)
         echo(f"\n  wrote {out_dir}/original.png, translated.png ({write_mode}), ground_truth.png, "
              f"difference.png (|translated - truth| × 10)")
     if planning:
@@ -161,7 +162,7 @@ def run_planning_demo(out_dir: str | os.PathLike | None = "demo-out", *, scale: 
     if out_dir is not None:
         picture = torch.cat([truths[1], *shown, metrics.difference_image(shown[1], truths[1], 4.0),
                              metrics.difference_image(shown[2], truths[1], 4.0)], dim=2)
-        io.write_image(Path(out_dir) / "planning_views.png", picture)
+        io.write_image(Path(out_dir) / "planning_views.png", picture, clip=True)
         echo(f"  wrote {out_dir}/planning_views.png: view from {EYES[1]}: truth, dense, planned, same budget at "
              f"z = 0, |planned − truth|×4, |budget − truth|×4")
     return results

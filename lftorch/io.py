@@ -1,31 +1,56 @@
-"""Reading and writing images and light fields with OpenImageIO.
+"""Reading and writing images and light fields with OpenImageIO, so that nothing is lost or silently changed.
 
-Images are ``(C, H, W)`` float32 tensors; integer files are scaled to ``[0, 1]``. Every write is
-atomic: the data go to a temporary file beside the target, which is renamed over it only once complete,
-so a failed or interrupted write never leaves a half-written file. A light field travels as an integral
-image ``NAME.ext`` with its frame beside it as ``NAME.json`` (the seed paper's convention).
+Images are ``(C, H, W)`` float32 tensors; integer files are scaled to ``[0, 1]``. A light field travels as an
+integral image ``NAME.ext`` with its frame beside it as ``NAME.json`` (the seed paper's convention).
+
+Every write is *verified and atomic*: the data go to a temporary file beside the target,
+``.NAME.lftorch-tmp-<pid>-<hex>.ext``; OpenImageIO's error state is checked after open, write and close (its
+PNG writer reports success on a full disk and leaves the error there); the file is synced to disk and only
+then renamed over the target. On any failure the temporary file is removed, the target is left as it was,
+and the error gives the operating system's reason and the user's path. A temporary file left by a killed
+process (its pid no longer runs) is removed by :func:`remove_stale_temporaries`, which the command line
+runs on every folder it writes into.
+
+Values are never changed without a word: a pixel format that cannot hold a value (NaN, ±inf or values
+outside ``[0, 1]`` for integer formats, beyond ±65504 for ``half``) is an error unless ``clip=True``.
+:func:`output_format` picks a format that keeps the input's precision.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
+import re
+import tempfile
 import uuid
 from pathlib import Path
-from typing import Iterator
+from typing import Iterable, Iterator
 
 import numpy as np
 import torch
 
 from .frame import Frame
 
-__all__ = ["read_image", "write_image", "read_light_field", "write_light_field", "frame_path", "atomic_path"]
+__all__ = ["read_image", "write_image", "read_light_field", "write_light_field", "frame_path", "atomic_path",
+           "image_format", "output_format", "remove_stale_temporaries", "check_writable", "InputGuard",
+           "file_extension",
+           "PIXEL_FORMATS", "TEMPORARY_MARK"]
 
-_INTEGER_FORMATS = {"uint8": 255.0, "uint16": 65535.0}
-_FLOAT_FORMATS = ("half", "float")
-# Formats that store integers only; everything else defaults to 32-bit float.
-_DEFAULT_FORMAT = {".png": "uint8", ".jpg": "uint8", ".jpeg": "uint8", ".bmp": "uint8", ".ppm": "uint8",
-                   ".pgm": "uint8", ".gif": "uint8", ".webp": "uint8"}
+PIXEL_FORMATS = ("uint8", "uint16", "half", "float")
+_INTEGER_SCALE = {"uint8": 255.0, "uint16": 65535.0}
+_HALF_MAX = 65504.0
+# Pixel formats each file type stores, preferred first; types not listed store all four (TIFF, ...).
+_STORED = {".png": ("uint8", "uint16"), ".jpg": ("uint8",), ".jpeg": ("uint8",), ".bmp": ("uint8",),
+           ".ppm": ("uint8", "uint16"), ".pgm": ("uint8", "uint16"), ".gif": ("uint8",), ".webp": ("uint8",),
+           ".dpx": ("uint8", "uint16"), ".exr": ("float", "half"), ".hdr": ("float",), ".pfm": ("float",)}
+# The formats that hold every value of a format exactly (k/255 = 257k/65535; half and float are binary fractions).
+_HOLDS = {"uint8": ("uint8", "uint16", "float"), "uint16": ("uint16", "float"), "half": ("half", "float"),
+          "float": ("float",)}
+
+TEMPORARY_MARK = ".lftorch-tmp-"
+_TEMPORARY = re.compile(r"^\..*" + re.escape(TEMPORARY_MARK) + r"(\d+)-[0-9a-f]{8}(\.[^.]*)?$")
+_OLD_TEMPORARY = re.compile(r"^\..+\.[0-9a-f]{12}\.tmp(\.[^.]*)?$")  # lftorch 0.1's, which nothing removed
 
 
 def _oiio():
@@ -34,24 +59,212 @@ def _oiio():
     return oiio
 
 
+# ------------------------------------------------------------------------------------------- atomic writes
+
+
+def _temporary_path(path: Path) -> Path:
+    """``.NAME.lftorch-tmp-<pid>-<hex>.ext`` beside ``path``; the extension stays last (OpenImageIO picks the
+    format from it) and the name is valid UTF-8 even where ``path``'s is not."""
+    stem = path.stem.encode("utf-8", "backslashreplace").decode("ascii", "backslashreplace")
+    suffix = path.suffix.encode("utf-8", "backslashreplace").decode("ascii", "backslashreplace")
+    return path.with_name(f".{stem}{TEMPORARY_MARK}{os.getpid()}-{uuid.uuid4().hex[:8]}{suffix}")
+
+
+def _os_error(exc: OSError, path: Path, doing: str = "cannot write") -> OSError:
+    """``exc`` restated with the user's path and the OS reason (not a temporary name)."""
+    message = f"{os.fspath(path)}: {doing}: {exc.strerror or exc}"
+    return OSError(exc.errno, message) if exc.errno else OSError(message)
+
+
+def _create_temporary(path: Path) -> Path:
+    """Create the (empty) temporary file for ``path``, its folder too: an unwritable place fails here."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _temporary_path(path)
+    os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))  # 0o666 & ~umask, like open()
+    return tmp
+
+
+def _fsync(path: str | os.PathLike, directory: bool = False) -> None:
+    fd = os.open(path, os.O_RDONLY | (getattr(os, "O_DIRECTORY", 0) if directory else 0))
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[str]:
-    """Yield a temporary path beside ``path`` (same extension); rename it over ``path`` on success.
+    """Yield a temporary path beside ``path`` (same extension); on success sync it and rename it over ``path``.
 
-    On any exception the temporary file is removed and ``path`` is left as it was.
+    The temporary file is created (empty, with the usual permissions) before the caller writes, so that an
+    unwritable folder fails at once with the OS reason. On any exception, Ctrl-C included, it is removed and
+    ``path`` is left as it was; an ``OSError`` is restated with ``path`` and the OS reason.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # Named, not created: the writer creates it, so the file gets the usual permissions (umask), not
-    # mkstemp's 0600. The extension stays last, since OpenImageIO picks the format from it.
-    tmp = str(path.with_name(f".{path.stem}.{uuid.uuid4().hex[:12]}.tmp{path.suffix}"))
     try:
-        yield tmp
+        tmp = _create_temporary(path)
+    except OSError as exc:
+        raise _os_error(exc, path) from None
+    try:
+        yield str(tmp)
+        _fsync(tmp)
         os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and os.fspath(path) not in str(exc):
+            raise _os_error(exc, path) from None
         raise
+    with contextlib.suppress(OSError):  # the rename is durable once its folder is synced; not all systems can
+        _fsync(path.parent, directory=True)
+
+
+def remove_stale_temporaries(folder: str | os.PathLike, *, recursive: bool = False) -> list[Path]:
+    """Remove the temporary files that killed lftorch processes left in ``folder``; returns what was removed.
+
+    A temporary file is stale when the process that named it (its pid) no longer runs on this machine, so
+    files being written by a live process (another rank of the same run) are left alone.
+    """
+    removed: list[Path] = []
+    folder = Path(folder)
+    if not folder.is_dir():
+        return removed
+    for root, dirs, files in os.walk(folder) if recursive else [(folder, [], os.listdir(folder))]:
+        for name in files:
+            match = _TEMPORARY.match(name)
+            stale = bool(_OLD_TEMPORARY.match(name)) if match is None else not _running(int(match.group(1)))
+            if stale:
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(Path(root) / name)
+                    removed.append(Path(root) / name)
+    return removed
+
+
+def _running(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # it runs, as another user
+        return True
+    return True
+
+
+def check_writable(folder: str | os.PathLike) -> None:
+    """Fail now, with the OS reason, if files cannot be created in ``folder`` (made if missing): before a long run."""
+    folder = Path(folder)
+    try:
+        os.unlink(_create_temporary(folder / "write-check"))
+    except OSError as exc:
+        raise _os_error(exc, folder, "cannot write into this folder") from None
+
+
+def _identity(path: str | os.PathLike) -> tuple[str, tuple[int, int] | None]:
+    """``(resolved path, (device, inode) or None)``: what decides whether two names are the same file."""
+    resolved = os.path.realpath(path)
+    try:
+        st = os.stat(resolved)
+        return resolved, (st.st_dev, st.st_ino)
+    except OSError:
+        return resolved, None
+
+
+class InputGuard:
+    """The files a command reads, so that no output it writes ever replaces one of them (inputs are sacred).
+
+    Names are compared after resolving links, and by device and inode where the file exists (hard links).
+
+    Args:
+        inputs: ``(what it is, path)`` pairs, e.g. ``[("the input", "lf.png"), ("its frame", "lf.json")]``.
+
+    Example:
+        >>> guard = InputGuard([("the input", "lf.png"), ("its frame", "lf.json")])
+        >>> guard.claim("the output's frame", "./lf.json")
+        Traceback (most recent call last):
+        ...
+        ValueError: ./lf.json: the output's frame would overwrite its frame lf.json; choose another output name
+    """
+
+    def __init__(self, inputs: Iterable[tuple[str, str | os.PathLike]]):
+        self._inputs: dict[object, tuple[str, str]] = {}
+        self._outputs: dict[object, tuple[str, str]] = {}
+        for role, path in inputs:
+            for key in _identity(path):
+                if key is not None:
+                    self._inputs[key] = (role, os.fspath(path))
+
+    def claim(self, role: str, path: str | os.PathLike, *, shared: bool = False) -> None:
+        """Register ``path`` as an output; ``ValueError`` if it is an input, or (unless ``shared``: files every
+        output writes alike, such as one frame) an output claimed before."""
+        keys = [key for key in _identity(path) if key is not None]
+        clash = next((self._inputs[k] for k in keys if k in self._inputs), None)
+        if clash is None and not shared:
+            clash = next((self._outputs[k] for k in keys if k in self._outputs), None)
+        if clash:
+            raise ValueError(f"{os.fspath(path)}: {role} would overwrite {clash[0]} {clash[1]}; "
+                             f"choose another output name")
+        if not shared:
+            self._outputs.update({key: (role, os.fspath(path)) for key in keys})
+
+
+# ------------------------------------------------------------------------------------------- images
+
+
+@contextlib.contextmanager
+def _utf8_name(path: str | os.PathLike) -> Iterator[str]:
+    """A name OpenImageIO can take for ``path``: itself, or where it is not valid UTF-8 (OpenImageIO's Python
+    binding only takes UTF-8), a link with a clean name to it in a temporary folder."""
+    path = os.fspath(path)
+    try:
+        path.encode("utf-8")
+        yield path
+        return
+    except UnicodeEncodeError:
+        pass
+    suffix = Path(path).suffix.encode("ascii", "ignore").decode() if Path(path).suffix.isascii() else ""
+    with tempfile.TemporaryDirectory(prefix="lftorch-name-") as folder:
+        link = os.path.join(folder, "image" + suffix)
+        os.symlink(os.fsencode(os.path.abspath(path)), link)
+        yield link
+
+
+def image_format(path: str | os.PathLike) -> str:
+    """The pixel format of an image file, as one of :data:`PIXEL_FORMATS` (wider integers and doubles: float)."""
+    oiio = _oiio()
+    with _utf8_name(path) as name:
+        image = oiio.ImageInput.open(name)
+        if image is None:
+            raise OSError(f"{os.fspath(path)}: cannot open image: {oiio.geterror()}")
+        fmt = str(image.spec().format)
+        image.close()
+    return fmt if fmt in PIXEL_FORMATS else "float"
+
+
+def output_format(path: str | os.PathLike, like: str | None = None) -> str:
+    """The pixel format to write ``path`` in: ``like`` (the input's) where the file type stores it, else the
+    smallest stored format that holds its every value exactly (uint8 -> PNG uint8, uint8 or uint16 -> EXR float),
+    else the widest stored (float -> PNG uint16, whose values must then lie in [0, 1]). Without ``like``: float
+    where stored, else the type's first (PNG: uint8)."""
+    stored = _STORED.get(Path(path).suffix.lower(), ("float", "uint8", "uint16", "half"))
+    if like is None:
+        return "float" if "float" in stored else stored[0]
+    if like not in PIXEL_FORMATS:
+        raise ValueError(f"unknown pixel format {like!r}; use one of {', '.join(PIXEL_FORMATS)}")
+    holding = [f for f in PIXEL_FORMATS if f in stored and f in _HOLDS[like]]  # PIXEL_FORMATS: smallest first
+    return holding[0] if holding else max(stored, key=PIXEL_FORMATS.index)
+
+
+def file_extension(ext: str) -> str:
+    """``"exr"`` or ``".exr"`` as ``".exr"``; an extension OpenImageIO cannot write is an error."""
+    ext = ext if ext.startswith(".") else "." + ext
+    if len(ext) < 2 or any(c in ext for c in "/\\") or ext.count(".") != 1:
+        raise ValueError(f"{ext!r} is not a file extension (e.g. exr, png, tif)")
+    if _oiio().ImageOutput.create("x" + ext) is None:
+        _oiio().geterror()
+        raise ValueError(f"{ext!r}: OpenImageIO has no writer for this file type")
+    return ext
 
 
 def read_image(path: str | os.PathLike) -> torch.Tensor:
@@ -61,33 +274,70 @@ def read_image(path: str | os.PathLike) -> torch.Tensor:
         OSError: the file is missing or OpenImageIO cannot decode it; the message names the file.
     """
     oiio = _oiio()
-    path = os.fspath(path)
     if not os.path.isfile(path):
-        raise FileNotFoundError(f"{path}: no such image file")
-    image = oiio.ImageInput.open(path)
-    if image is None:
-        raise OSError(f"{path}: cannot open image: {oiio.geterror()}")
-    try:
-        pixels = image.read_image(format="float")
-        error = image.geterror()
-    finally:
-        image.close()
+        raise FileNotFoundError(f"{os.fspath(path)}: no such image file")
+    with _utf8_name(path) as name:
+        image = oiio.ImageInput.open(name)
+        if image is None:
+            raise OSError(f"{os.fspath(path)}: cannot open image: {oiio.geterror()}")
+        try:
+            pixels = image.read_image(format="float")
+            error = image.geterror()
+        finally:
+            image.close()
     if pixels is None or error:
-        raise OSError(f"{path}: cannot read image: {error or 'no pixels'}")
+        raise OSError(f"{os.fspath(path)}: cannot read image: {error or 'no pixels'}")
     pixels = np.asarray(pixels, dtype=np.float32)
     if pixels.ndim == 2:
         pixels = pixels[:, :, None]
     return torch.from_numpy(np.ascontiguousarray(pixels.transpose(2, 0, 1)))
 
 
-def write_image(path: str | os.PathLike, image: torch.Tensor, *, format: str | None = None) -> None:
-    """Write a ``(C, H, W)`` (or ``(H, W)``) tensor to ``path``, atomically.
+def _encode(path: str, image: torch.Tensor, fmt: str, clip: bool) -> np.ndarray:
+    """``image (C, H, W)`` as the ``(H, W, C)`` pixels of ``fmt``; values ``fmt`` cannot hold are an error
+    naming ``path`` unless ``clip``."""
+    pixels = image.detach().to("cpu", torch.float32).permute(1, 2, 0).numpy()
+    finite = np.isfinite(pixels)
+    if fmt in _INTEGER_SCALE:
+        scale = _INTEGER_SCALE[fmt]
+        low, high = -0.5 / scale, 1 + 0.5 / scale  # what rounds into [0, scale] anyway
+        what = "outside [0, 1]"
+    else:
+        low, high = (-_HALF_MAX, _HALF_MAX) if fmt == "half" else (-np.inf, np.inf)
+        what = "beyond ±65504"
+    bad_range = finite & ((pixels < low) | (pixels > high))
+    bad = bad_range | (~finite if fmt in _INTEGER_SCALE else False)
+    if bad.any() and not clip:
+        nan, inf = int(np.isnan(pixels).sum()), int(np.isinf(pixels).sum())
+        values = pixels[finite]
+        span = f" (min {values.min():g}, max {values.max():g})" if values.size else ""
+        counts = ", ".join(part for part in (f"{nan} NaN" if nan and fmt in _INTEGER_SCALE else "",
+                                             f"{inf} ±inf" if inf and fmt in _INTEGER_SCALE else "",
+                                             f"{int(bad_range.sum())} {what}" if bad_range.any() else "") if part)
+        raise ValueError(f"{path}: {int(bad.sum())} value(s) a {fmt} file cannot hold: {counts}{span}; "
+                         f"pass clip=True (the command line's --clip) to clip them, or write a float format")
+    if fmt in _INTEGER_SCALE:
+        pixels = np.nan_to_num(pixels, nan=0.0, posinf=1.0, neginf=0.0)
+        return np.ascontiguousarray(np.round(np.clip(pixels, 0.0, 1.0) * scale).astype(fmt))
+    if fmt == "half":
+        pixels = np.where(finite, np.clip(pixels, -_HALF_MAX, _HALF_MAX), pixels)
+    return np.ascontiguousarray(pixels.astype(np.float16 if fmt == "half" else np.float32))
+
+
+def write_image(path: str | os.PathLike, image: torch.Tensor, *, format: str | None = None,
+                clip: bool = False) -> None:
+    """Write a ``(C, H, W)`` (or ``(H, W)``) tensor to ``path``, verified and atomically (see the module).
 
     Args:
-        path: the file; its extension picks the file format (PNG, TIFF, EXR, ...).
-        image: values in ``[0, 1]`` for integer formats (clipped), any finite values for float ones.
+        path: the file; its extension picks the file type (PNG, TIFF, EXR, ...).
+        image: values in ``[0, 1]`` for integer formats, any for float ones (``half`` up to ±65504).
         format: pixel format ``"uint8"``, ``"uint16"``, ``"half"`` or ``"float"``; by default
-            ``uint8`` for formats that store only integers (PNG, JPEG, ...) and ``float`` otherwise.
+            :func:`output_format` without an input to follow (PNG: uint8, EXR/TIFF: float).
+        clip: clip values the format cannot hold (NaN to 0, then into its range) instead of refusing them.
+
+    Raises:
+        ValueError: a format the file type cannot store, or values it cannot hold (without ``clip``).
+        OSError: the file could not be written (the OS reason and ``path``); the previous file is untouched.
     """
     oiio = _oiio()
     path = os.fspath(path)
@@ -95,27 +345,62 @@ def write_image(path: str | os.PathLike, image: torch.Tensor, *, format: str | N
         image = image.unsqueeze(0)
     if image.ndim != 3:
         raise ValueError(f"{path}: write_image takes a (C, H, W) tensor, got shape {tuple(image.shape)}")
-    fmt = format or _DEFAULT_FORMAT.get(Path(path).suffix.lower(), "float")
-    if fmt not in _INTEGER_FORMATS and fmt not in _FLOAT_FORMATS:
+    fmt = format or output_format(path)
+    if fmt not in PIXEL_FORMATS:
         raise ValueError(f"{path}: unknown pixel format {fmt!r}; use uint8, uint16, half or float")
-    pixels = image.detach().to("cpu", torch.float32).permute(1, 2, 0).numpy()
-    if fmt in _INTEGER_FORMATS:
-        scale = _INTEGER_FORMATS[fmt]
-        pixels = np.round(np.clip(np.nan_to_num(pixels), 0.0, 1.0) * scale).astype(fmt)
-    else:
-        pixels = pixels.astype(np.float16 if fmt == "half" else np.float32)
-    pixels = np.ascontiguousarray(pixels)
+    stored = _STORED.get(Path(path).suffix.lower())
+    if stored and fmt not in stored:
+        raise ValueError(f"{path}: a {Path(path).suffix} file cannot store {fmt} pixels; use {' or '.join(stored)}")
+    pixels = _encode(path, image, fmt, clip)
     height, width, channels = pixels.shape
-    with atomic_path(path) as tmp:
-        out = oiio.ImageOutput.create(tmp)
+    with atomic_path(path) as tmp, _utf8_name(tmp) as name:
+        oiio.geterror()  # clear what an earlier call left, so that only this write's errors are seen below
+        out = oiio.ImageOutput.create(name)
         if out is None:
             raise OSError(f"{path}: no OpenImageIO writer for this file type: {oiio.geterror()}")
         spec = oiio.ImageSpec(width, height, channels, fmt)
-        try:
-            if not out.open(tmp, spec) or not out.write_image(pixels):
-                raise OSError(f"{path}: cannot write image: {out.geterror()}")
-        finally:
-            out.close()
+        spec.attribute("DateTime", "")  # no write time stamped in (EXR, TIFF): the same pixels give the same bytes
+        ok = out.open(name, spec) and out.write_image(pixels)
+        error = out.geterror()  # the PNG writer returns True on a full disk and leaves the error here
+        ok = out.close() and ok
+        error = error or out.geterror() or oiio.geterror()
+        # Some writers report an error after a good write (TIFF: "failed TIFFWriteCustomDirectory() of the Exif
+        # data", every time); the file is then kept only if it reads back as exactly the pixels written.
+        if not ok or (error and not _reads_back(name, pixels, fmt)):
+            raise _write_failure(path, tmp, error)
+
+
+def _reads_back(name: str, pixels: np.ndarray, fmt: str) -> bool:
+    """Whether the file ``name`` decodes to exactly ``pixels`` (``(H, W, C)`` of ``fmt``)."""
+    oiio = _oiio()
+    image = oiio.ImageInput.open(name)
+    if image is None:
+        oiio.geterror()
+        return False
+    try:
+        back = image.read_image(format=fmt)
+        error = image.geterror()
+    finally:
+        image.close()
+    if back is None or error:
+        return False
+    back = np.asarray(back).reshape(pixels.shape) if np.asarray(back).size == pixels.size else None
+    return back is not None and np.array_equal(back, pixels, equal_nan=pixels.dtype.kind == "f")
+
+
+def _write_failure(path: str, tmp: str, error: str) -> OSError:
+    """The error of a failed write: the OS reason where it can be told (a full disk), and OpenImageIO's words."""
+    detail = (error.strip().splitlines() or ["unknown error"])[0].strip()
+    with contextlib.suppress(OSError):
+        st = os.statvfs(os.path.dirname(tmp) or ".")
+        free = (st.f_bfree if os.geteuid() == 0 else st.f_bavail) * st.f_frsize
+        if free < 64 * 1024:
+            return OSError(errno.ENOSPC, f"{path}: cannot write image: {os.strerror(errno.ENOSPC)} "
+                                         f"(OpenImageIO: {detail})")
+    return OSError(f"{path}: cannot write image: {detail}")
+
+
+# ------------------------------------------------------------------------------------------- light fields
 
 
 def frame_path(image_path: str | os.PathLike) -> Path:
@@ -143,6 +428,12 @@ def read_light_field(path: str | os.PathLike, frame: Frame | None = None) -> tup
 
 
 def write_light_field(path: str | os.PathLike, lf: torch.Tensor, frame: Frame, **kwargs) -> None:
-    """Write an integral image ``(C, H, W)`` and its frame as ``NAME.json`` beside it."""
-    write_image(path, lf, **kwargs)
-    frame.save(frame_path(path))
+    """Write an integral image ``(C, H, W)`` and its frame as ``NAME.json`` beside it (``kwargs``: as
+    :func:`write_image`).
+
+    The frame is written to its temporary file first and renamed right after the image, so a failure of either
+    leaves the previous pair as it was, never a new image with an old frame.
+    """
+    with atomic_path(frame_path(path)) as frame_tmp:
+        frame.save(frame_tmp)
+        write_image(path, lf, **kwargs)

@@ -1,6 +1,7 @@
 """OpenImageIO reading and writing: formats, scaling, atomic writes and errors that name the file."""
 
 import os
+import re
 
 import numpy as np
 import pytest
@@ -38,9 +39,55 @@ def test_integer_files_are_scaled_to_unit_range(tmp_path):
     torch.testing.assert_close(back, torch.tensor([[[0, 255], [128, 64]]], dtype=torch.float32) / 255)
 
 
-def test_png_clips_out_of_range_values(tmp_path):
-    io.write_image(tmp_path / "c.png", torch.tensor([[[-0.5, 1.5]]]))
-    assert io.read_image(tmp_path / "c.png").flatten().tolist() == [0.0, 1.0]
+def test_png_refuses_out_of_range_values_unless_clipped(tmp_path):
+    """Issue #10: values a format cannot hold are an error, no longer clipped silently; clip=True clips."""
+    with pytest.raises(ValueError, match=r"c\.png: 2 value\(s\) a uint8 file cannot hold: 2 outside \[0, 1\]"):
+        io.write_image(tmp_path / "c.png", torch.tensor([[[-0.5, 1.5]]]))
+    assert not os.listdir(tmp_path)
+    io.write_image(tmp_path / "c.png", torch.tensor([[[-0.5, 1.5, 1 + 0.4 / 255]]]), clip=True)
+    assert io.read_image(tmp_path / "c.png").flatten().tolist() == [0.0, 1.0, 1.0]
+    io.write_image(tmp_path / "d.png", torch.tensor([[[-0.4 / 255, 1 + 0.4 / 255]]]))  # rounds into range anyway
+    assert io.read_image(tmp_path / "d.png").flatten().tolist() == [0.0, 1.0]
+
+
+@pytest.mark.parametrize("name,like,expected", [
+    ("a.png", None, "uint8"), ("a.exr", None, "float"), ("a.tif", None, "float"), ("a.jpg", "uint16", "uint8"),
+    ("a.png", "uint16", "uint16"), ("a.png", "half", "uint16"), ("a.png", "float", "uint16"),
+    ("a.exr", "uint8", "float"), ("a.exr", "half", "half"), ("a.tif", "half", "half"), ("a.hdr", "uint8", "float"),
+])
+def test_output_format_keeps_the_inputs_precision_where_the_type_allows(name, like, expected):
+    assert io.output_format(name, like=like) == expected
+
+
+def test_temporary_files_have_a_recognisable_name_beside_the_target(tmp_path):
+    with io.atomic_path(tmp_path / "moved.png") as tmp:
+        assert os.path.dirname(tmp) == str(tmp_path)
+        assert re.fullmatch(rf"\.moved{re.escape(io.TEMPORARY_MARK)}{os.getpid()}-[0-9a-f]{{8}}\.png",
+                            os.path.basename(tmp))
+        assert os.path.isfile(tmp)  # created first, so an unwritable folder fails before any work
+
+
+def test_file_extension_takes_both_spellings():
+    assert io.file_extension("exr") == io.file_extension(".exr") == ".exr"
+    for bad in ("", ".", "a/b", ".tar.gz"):
+        with pytest.raises(ValueError, match="is not a file extension"):
+            io.file_extension(bad)
+    with pytest.raises(ValueError, match="no writer for this file type"):
+        io.file_extension("nosuchformat")
+
+
+def test_input_guard_compares_resolved_names_and_inodes(tmp_path):
+    (tmp_path / "lf.png").write_bytes(b"x")
+    os.link(tmp_path / "lf.png", tmp_path / "hard.png")
+    guard = io.InputGuard([("the input", tmp_path / "lf.png")])
+    for alias in (tmp_path / "hard.png", tmp_path / "." / "lf.png"):
+        with pytest.raises(ValueError, match="would overwrite the input"):
+            guard.claim("the output", alias)
+    guard.claim("the output", tmp_path / "o.png")
+    guard.claim("the frame", tmp_path / "o.json", shared=True)
+    guard.claim("the frame", tmp_path / "o.json", shared=True)  # one frame for several outputs is fine
+    with pytest.raises(ValueError, match="would overwrite the output"):
+        guard.claim("the mask", tmp_path / "o.png")
 
 
 def test_errors_name_the_file(tmp_path):
