@@ -1,9 +1,17 @@
-"""The ``lftorch`` command line."""
+"""The ``lftorch`` command line.
+
+Every error is one line naming the cause and the user's path (no traceback, exit status 2); Ctrl-C and SIGTERM
+stop with a one-line summary (exit status 130), leaving no temporary file behind.
+"""
 
 from __future__ import annotations
 
 import argparse
+import os
+import re
+import signal
 import sys
+import warnings
 
 from .translate import MODES
 
@@ -11,28 +19,50 @@ from .translate import MODES
 def _translate(args: argparse.Namespace) -> int:
     from . import io
     from .frame import Frame
-    from .translate import translate
+    from .translate import NoSourceRayWarning, translate
 
+    src_file = args.src or io.frame_path(args.input)
+    guard = io.InputGuard([("the input", args.input), ("the input's frame", src_file),
+                           ("the input's frame", io.frame_path(args.input)), ("the destination frame", args.dst)])
+    guard.claim("the output", args.output)
+    guard.claim("the output's frame", io.frame_path(args.output))
+    if args.mask:
+        guard.claim("the mask", args.mask)
+    for target in (args.output, args.mask):
+        if target:
+            io.check_writable(os.path.dirname(target) or ".")
+            io.remove_stale_temporaries(os.path.dirname(target) or ".")
     src = Frame.load(args.src) if args.src else None
-    lf, src = io.read_light_field(args.input, frame=src)
     dst = Frame.load(args.dst)
-    out, mask = translate(lf, src, dst, mode=args.mode, return_mask=True)
-    io.write_light_field(args.output, out, dst)
+    lf, src = io.read_light_field(args.input, frame=src)
+    fmt = args.format or io.output_format(args.output, like=io.image_format(args.input))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", NoSourceRayWarning)
+        try:
+            out, mask = translate(lf, src, dst, mode=args.mode, return_mask=True)
+        except NoSourceRayWarning as exc:
+            raise ValueError(f"{args.input}: {exc}; nothing written") from None
+    io.write_light_field(args.output, out, dst, format=fmt, clip=args.clip)
     if args.mask:
         io.write_image(args.mask, mask)
-    print(f"{args.input} ({src.describe()}) -> {args.output} ({dst.describe()}), mode {args.mode}, "
+    print(f"{args.input} ({src.describe()}) -> {args.output} ({dst.describe()}, {fmt}), mode {args.mode}, "
           f"{float(mask.mean()) * 100:.1f}% of rays with data")
     return 0
 
 
 def _translate_folder(args: argparse.Namespace) -> int:
-    from .folder import translate_folder
+    from .folder import FolderInterrupted, translate_folder
     from .frame import Frame
 
-    report = translate_folder(args.input, args.output, Frame.load(args.dst), mode=args.mode, batch=args.batch,
-                              workers=args.workers, ext=args.ext, progress=not args.no_progress)
-    print(f"translated {len(report.translated)}, skipped {len(report.skipped)} (already done), "
-          f"failed {len(report.failed)}")
+    try:
+        report = translate_folder(args.input, args.output, Frame.load(args.dst), mode=args.mode, batch=args.batch,
+                                  workers=args.workers, ext=args.ext, format=args.format, clip=args.clip,
+                                  progress=not args.no_progress)
+    except FolderInterrupted as stop:
+        raise _Stopped(f"{stop.report.summary()}; run the same command again to resume") from None
+    print(report.summary())
+    for link in report.not_followed:
+        print(f"  not followed (a folder link back to a folder above it): {link}", file=sys.stderr)
     for path, error in report.failed.items():
         print(f"  failed: {error}" if path in error else f"  failed: {path}: {error}", file=sys.stderr)
     return 1 if report.failed else 0
@@ -58,17 +88,66 @@ def _plan(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    from . import io
     from .bench import run_bench
 
+    io.check_writable(args.out)
     run_bench(args.out, quick=args.quick, progress=not args.no_progress)
     return 0
 
 
 def _demo(args: argparse.Namespace) -> int:
+    from . import io
     from .demo import run_demo
 
+    io.check_writable(args.out)
     run_demo(args.out, full=args.full, scale=args.scale, write_mode=args.mode, progress=not args.no_progress)
     return 0
+
+
+# ------------------------------------------------------------------------------------------- parser helpers
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that takes ``-1e6`` and ``-.5`` as numbers, not as options (its own test knows only ``-1``, ``-1.5``)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+
+def _count(minimum: int):
+    """An argparse type: an integer >= ``minimum``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
+        return value
+    return parse
+
+
+def _fraction(text: str) -> float:
+    """An argparse type: a number in (0, 1]."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0 < value <= 1:
+        raise argparse.ArgumentTypeError(f"must lie in (0, 1], got {text}")
+    return value
+
+
+def _extension(text: str) -> str:
+    """An argparse type: ``exr`` or ``.exr`` -> ``.exr``."""
+    from . import io
+
+    try:
+        return io.file_extension(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _add_mode(parser: argparse.ArgumentParser) -> None:
@@ -79,36 +158,51 @@ def _add_no_progress(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
+def _add_precision(parser: argparse.ArgumentParser) -> None:
+    from .io import PIXEL_FORMATS
+
+    parser.add_argument("--format", choices=PIXEL_FORMATS,
+                        help="output pixel format (default: the input's, where the output file type stores it; "
+                             "else the nearest that holds it, e.g. float EXR -> 16-bit PNG)")
+    parser.add_argument("--clip", action="store_true",
+                        help="clip values the output format cannot hold (NaN, inf, outside [0, 1] for integer "
+                             "formats, e.g. bicubic overshoot) instead of refusing to write them")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="lftorch", description="Light-field frame translation: re-sample a light field onto a moved frame.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("translate", help="translate an integral image onto another frame",
                        description="Translate an integral image IN (any OpenImageIO format) from its frame onto "
-                                   "the frame --dst; writes OUT and its frame as OUT's NAME.json.")
+                                   "the frame --dst; writes OUT and its frame as OUT's NAME.json, verified and "
+                                   "atomically. Never writes over IN, its frame or --dst.")
     p.add_argument("input", metavar="IN", help="integral image; its frame is IN's NAME.json unless --src is given")
     p.add_argument("--src", metavar="A.json", help="frame of IN (default: NAME.json beside IN)")
     p.add_argument("--dst", metavar="B.json", required=True, help="frame to translate onto")
     p.add_argument("-o", "--output", metavar="OUT", required=True, help="output image (format from the extension)")
     _add_mode(p)
     p.add_argument("--mask", metavar="MASK_OUT", help="also write the validity mask (1 where a ray had data)")
+    _add_precision(p)
     p.set_defaults(run=_translate)
 
     p = sub.add_parser("translate-folder", help="translate every integral image of a folder onto one frame",
                        description="Translate every integral image under IN_DIR (with NAME.json or a folder "
-                                   "frame.json) onto --dst, writing OUT_DIR/<same relative path> and its frame. "
-                                   "Resumable: complete outputs are skipped. A bad file is reported and skipped; "
-                                   "the exit status is 1 if any failed. Under torchrun each rank takes its shard "
-                                   "(RANK, WORLD_SIZE), e.g. torchrun --nproc-per-node 2 -m lftorch "
-                                   "translate-folder IN OUT --dst B.json.")
+                                   "frame.json) onto --dst, writing OUT_DIR/<same relative path>, its frame and a "
+                                   "record of what made it. Resumable: outputs made with the same settings from "
+                                   "the same sources are skipped, anything else is redone. A bad file is reported "
+                                   "and skipped; the exit status is 1 if any failed. Under torchrun each rank "
+                                   "takes its shard (RANK, WORLD_SIZE), e.g. torchrun --nproc-per-node 2 -m "
+                                   "lftorch translate-folder IN OUT --dst B.json.")
     p.add_argument("input", metavar="IN_DIR")
-    p.add_argument("output", metavar="OUT_DIR")
+    p.add_argument("output", metavar="OUT_DIR", help="output folder (not IN_DIR; inside it, it is never read)")
     p.add_argument("--dst", metavar="FRAME.json", required=True, help="frame to translate onto")
     _add_mode(p)
-    p.add_argument("--workers", type=int, default=2, help="DataLoader worker processes (default: %(default)s)")
-    p.add_argument("--batch", type=int, default=4, help="light fields per batch (default: %(default)s)")
-    p.add_argument("--ext", help="output file type, e.g. .exr (default: the input's)")
+    p.add_argument("--workers", type=_count(0), default=2, help="DataLoader worker processes (default: %(default)s)")
+    p.add_argument("--batch", type=_count(1), default=4, help="light fields per batch (default: %(default)s)")
+    p.add_argument("--ext", type=_extension, help="output file type, e.g. exr or .exr (default: the input's)")
+    _add_precision(p)
     _add_no_progress(p)
     p.set_defaults(run=_translate_folder)
 
@@ -139,21 +233,51 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="demo-out", metavar="DIR", help="where to write images (default: %(default)s)")
     p.add_argument("--full", action="store_true",
                    help="Table 5.1 at full size: 12000×12000 RGB in, 3000×3000 out (about 6 GB of memory)")
-    p.add_argument("--scale", type=float, default=0.5,
-                   help="scale of hogel and direction counts without --full (default: %(default)s)")
+    p.add_argument("--scale", type=_fraction, default=0.5,
+                   help="scale of hogel and direction counts without --full, in (0, 1] (default: %(default)s)")
     p.add_argument("--mode", choices=MODES, default="bilinear", help="mode whose output is written")
     _add_no_progress(p)
     p.set_defaults(run=_demo)
     return parser
 
 
+# ------------------------------------------------------------------------------------------- running
+
+
+class _Stopped(Exception):
+    """Ctrl-C or SIGTERM, with the one line to print."""
+
+
+def _terminate(signum, _frame):
+    raise KeyboardInterrupt  # unwinds like Ctrl-C: temporary files are removed on the way out
+
+
 def main(argv: list[str] | None = None) -> int:
+    from .frame import FrameError
+
+    for stream in (sys.stdout, sys.stderr):  # a file name that is not UTF-8 is printed escaped, never a crash
+        if hasattr(stream, "reconfigure"):
+            stream.reconfigure(errors="backslashreplace")
     args = build_parser().parse_args(argv)
+    previous = signal.signal(signal.SIGTERM, _terminate) if _main_thread() else None
     try:
         return args.run(args)
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, FrameError, MemoryError) as exc:
         print(f"lftorch {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except (_Stopped, KeyboardInterrupt) as exc:
+        detail = f": {exc}" if isinstance(exc, _Stopped) else ""
+        print(f"lftorch {args.command}: interrupted{detail}", file=sys.stderr)
+        return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
 
 
 if __name__ == "__main__":

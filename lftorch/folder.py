@@ -1,11 +1,26 @@
 """Batched translation of a whole folder of light fields (``lftorch translate-folder``).
 
-One pass: discover the integral images under ``in_dir``, take this process's shard (under ``torchrun``,
-``RANK``/``WORLD_SIZE`` pick it through :class:`~torch.utils.data.distributed.DistributedSampler`), skip the
-ones whose output is already complete, load the rest through a :class:`~torch.utils.data.DataLoader`
-(``workers`` processes), translate them in batches onto ``dst`` and write each atomically as
-``out_dir/<same relative path>`` with its frame beside it. A file that fails is reported and skipped; the
-others finish.
+One pass: find the integral images under ``in_dir`` (following folder links, a link loop is reported and not
+followed), take this process's shard (under ``torchrun``, ``RANK``/``WORLD_SIZE`` pick it through
+:class:`~torch.utils.data.distributed.DistributedSampler`), skip the ones already done with these settings, load
+the rest through a :class:`~torch.utils.data.DataLoader` (``workers`` processes), translate them in batches onto
+``dst`` and write each as ``out_dir/<same relative path>`` with its frame beside it. What it guarantees:
+
+- **Nothing lost**: every write is verified and atomic (:mod:`lftorch.io`); a failed one leaves the previous
+  file as it was. Temporary files of a killed run are removed by the next run into the same folder.
+- **Inputs are sacred**: ``out_dir`` may not be ``in_dir``; an output folder inside ``in_dir`` is never read
+  from; an output, frame or record that would replace an input image or frame file (by name after resolving
+  links, or by inode) fails that file, as does an output two inputs would share (``a.png`` and ``a.exr`` with
+  ``ext=".exr"``).
+- **Honest resume**: beside each output ``NAME.ext`` a record ``NAME.ext.lftorch.json`` says what made it
+  (the source's path, size, mtime and frame; the destination frame, mode, pixel format, clipping, the lftorch
+  version; the output's size and SHA-256). An output is skipped only where its record matches this run and the
+  output still is the file written; anything else (other settings, a changed source, a truncated or edited
+  output, no record) is translated again and counted as redone.
+- **Precision**: the output's pixel format follows the input's (:func:`lftorch.io.output_format`) unless
+  ``format`` is given; values it cannot hold fail that file unless ``clip``.
+- **One bad file never stops the others**: it is reported, with its reason, and the others finish. A file whose
+  destination sees no ray of its source fails (its output would be all zeros).
 
 Sharding happens before the skip, on the full sorted list, so ranks never disagree about who owns a file
 however far each has got; the repeats ``DistributedSampler`` pads shards with are dropped, so every file
@@ -14,27 +29,58 @@ belongs to exactly one rank.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
+import signal
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Sequence
 
 import torch
-from torch.utils.data import DataLoader, Subset
+from torch.utils.data import DataLoader, Dataset
 from torch.utils.data.distributed import DistributedSampler
 
 from . import io
-from .data import LightFieldFolder
+from .data import IMAGE_EXTENSIONS, LightFieldFolder
 from .frame import Frame
-from .translate import translate
+from .translate import NoSourceRayWarning, translate
 
-__all__ = ["translate_folder", "FolderReport", "shard_from_env"]
+__all__ = ["translate_folder", "FolderReport", "FolderInterrupted", "find_light_fields", "record_path",
+           "shard_from_env", "RECORD_SUFFIX"]
+
+RECORD_SUFFIX = ".lftorch.json"
 
 
 @dataclass
 class FolderReport:
+    """What a pass did: ``translated`` (written now; ``redone`` are those that replaced an output made otherwise),
+    ``skipped`` (already done with these settings), ``failed`` (path -> reason), ``not_followed`` (folder links
+    that loop back to a folder above them)."""
+
     translated: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     failed: dict[str, str] = field(default_factory=dict)
+    redone: list[str] = field(default_factory=list)
+    not_followed: list[str] = field(default_factory=list)
+
+    def summary(self) -> str:
+        """One line: the counts."""
+        line = (f"translated {len(self.translated)}, skipped {len(self.skipped)} (already done), "
+                f"failed {len(self.failed)}")
+        if self.redone:
+            line += f"; {len(self.redone)} of the translated replaced outputs made otherwise (other settings or " \
+                    f"source, or not whole)"
+        return line
+
+
+class FolderInterrupted(KeyboardInterrupt):
+    """Ctrl-C (or SIGTERM in the command line) during :func:`translate_folder`; ``report`` is what was done."""
+
+    def __init__(self, report: FolderReport):
+        super().__init__("interrupted")
+        self.report = report
 
 
 def shard_from_env() -> tuple[int, int]:
@@ -42,62 +88,253 @@ def shard_from_env() -> tuple[int, int]:
     return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
 
 
+def record_path(output: str | os.PathLike) -> Path:
+    """The record beside an output: ``NAME.ext`` -> ``NAME.ext.lftorch.json``."""
+    output = Path(output)
+    return output.with_name(output.name + RECORD_SUFFIX)
+
+
+def find_light_fields(root: str | os.PathLike, *, skip: Sequence[str | os.PathLike] = (),
+                      extensions: Sequence[str] = IMAGE_EXTENSIONS) -> tuple[list[Path], list[Path], list[str]]:
+    """Images under ``root`` (sorted; hidden files left out), following folder links.
+
+    Args:
+        skip: folders not to enter (the output folder), compared by device and inode.
+
+    Returns:
+        ``(images, frames, loops)``: the images, the ``.json`` files seen (frames, to protect), and the folder
+        links not followed because they lead back to a folder above them.
+    """
+    exts = tuple(e.lower() for e in extensions)
+    skipped = {_inode(p) for p in skip if os.path.isdir(p)}
+    images: list[Path] = []
+    frames: list[Path] = []
+    loops: list[str] = []
+
+    def walk(folder: Path, above: frozenset) -> None:
+        try:
+            entries = sorted(os.scandir(folder), key=lambda e: e.name)
+        except OSError as exc:
+            raise OSError(exc.errno, f"{folder}: cannot list folder: {exc.strerror}") from None
+        for entry in entries:
+            path = folder / entry.name
+            if entry.is_dir():  # follows links
+                inode = _inode(path)
+                if inode in above:
+                    loops.append(f"{path} -> {os.path.realpath(path)}")
+                elif inode not in skipped:
+                    walk(path, above | {inode})
+            elif entry.is_file() and not entry.name.startswith("."):
+                if entry.name.lower().endswith(exts):
+                    images.append(path)
+                elif entry.name.lower().endswith(".json"):
+                    frames.append(path)
+
+    root = Path(root)
+    walk(root, frozenset({_inode(root)}))
+    return sorted(images), frames, loops
+
+
+def _inode(path: str | os.PathLike) -> tuple[int, int]:
+    st = os.stat(path)
+    return st.st_dev, st.st_ino
+
+
 def _output_for(path: Path, in_dir: Path, out_dir: Path, ext: str | None) -> Path:
     out = out_dir / path.relative_to(in_dir)
     return out.with_suffix(ext) if ext else out
 
 
-def _complete(out: Path) -> bool:
-    # the frame is written after the image, so both present means the output is whole
-    return out.is_file() and io.frame_path(out).is_file()
+def _record(source: Path, src: Frame, dst: Frame, mode: str, fmt: str, clip: bool) -> dict[str, Any]:
+    """What makes an output (its record without the output's own size and hash)."""
+    from . import __version__
+
+    st = os.stat(source)
+    return {"lftorch": __version__,
+            "source": {"path": os.path.realpath(source), "size": st.st_size, "mtime_ns": st.st_mtime_ns,
+                       "frame": src.to_dict()},
+            "destination": dst.to_dict(), "mode": mode, "format": fmt, "clip": clip}
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _state(target: Path, expected: dict[str, Any], dst: Frame) -> str:
+    """``"done"`` (the record matches and the output is the file written), ``"stale"`` (something is there, but
+    not that), or ``"absent"``."""
+    record_file = record_path(target)
+    if not (target.exists() or record_file.exists()):
+        return "absent"
+    try:
+        record = json.loads(record_file.read_text(encoding="utf-8"))
+        output = record.pop("output")
+        done = (record == expected and target.stat().st_size == output["size"]
+                and _sha256(target) == output["sha256"] and Frame.load(io.frame_path(target)) == dst)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        done = False
+    return "done" if done else "stale"
+
+
+def _write(target: Path, lf: torch.Tensor, dst: Frame, record: dict[str, Any]) -> None:
+    """The output, its frame, then its record (last: a record always describes a whole output)."""
+    io.write_light_field(target, lf, dst, format=record["format"], clip=record["clip"])
+    record = {**record, "output": {"size": target.stat().st_size, "sha256": _sha256(target)}}
+    with io.atomic_path(record_path(target)) as tmp, open(tmp, "w", encoding="utf-8") as fh:
+        json.dump(record, fh, indent=1)
+        fh.write("\n")
+
+
+class _Loading(Dataset):
+    """Items ``indices`` of a :class:`LightFieldFolder`; any failure to load one is an error item, never an
+    exception that stops the loader (a worker's exception would end the whole pass)."""
+
+    def __init__(self, folder: LightFieldFolder, indices: list[int]):
+        self.folder, self.indices = folder, indices
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, k: int) -> dict[str, Any]:
+        index = self.indices[k]
+        try:
+            return self.folder[index]
+        except Exception as exc:  # noqa: BLE001 - reported per file, the others go on
+            return {"path": str(self.folder.files[index]), "error": f"{type(exc).__name__}: {exc}"}
+
+
+def _quiet_worker(_: int) -> None:
+    """Loader workers leave Ctrl-C and SIGTERM (sent to the whole process group) to the main process, which
+    stops them, reports and cleans up once; a worker whose main process is gone exits by itself."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 def translate_folder(in_dir: str | os.PathLike, out_dir: str | os.PathLike, dst: Frame, *, mode: str = "bilinear",
-                     batch: int = 4, workers: int = 0, ext: str | None = None, rank: int | None = None,
-                     world_size: int | None = None, progress: bool = True) -> FolderReport:
-    """Translate every integral image under ``in_dir`` onto ``dst``; see the module's docstring."""
+                     batch: int = 4, workers: int = 0, ext: str | None = None, format: str | None = None,
+                     clip: bool = False, rank: int | None = None, world_size: int | None = None,
+                     progress: bool = True) -> FolderReport:
+    """Translate every integral image under ``in_dir`` onto ``dst``; see the module's docstring.
+
+    Args:
+        ext: output file type (``"exr"`` or ``".exr"``); default: each input's.
+        format: output pixel format (``"uint8"``, ``"uint16"``, ``"half"``, ``"float"``); default: the input's
+            where the output type stores it (:func:`lftorch.io.output_format`).
+        clip: clip values the output format cannot hold instead of failing the file.
+
+    Raises:
+        ValueError: ``out_dir`` is ``in_dir``, no images under ``in_dir``, a bad argument.
+        OSError: ``in_dir`` cannot be read or ``out_dir`` cannot be written (before any work).
+        FolderInterrupted: Ctrl-C; its ``report`` says what was done.
+    """
     in_dir, out_dir = Path(in_dir), Path(out_dir)
+    if not in_dir.is_dir():
+        raise FileNotFoundError(f"{in_dir}: no such folder")
+    if os.path.realpath(in_dir) == os.path.realpath(out_dir) or (out_dir.exists() and os.path.samefile(in_dir, out_dir)):
+        raise ValueError(f"{out_dir}: the output folder is the input folder; its outputs would replace their "
+                         f"sources. Choose another output folder")
+    if batch < 1 or workers < 0:
+        raise ValueError(f"batch must be >= 1 and workers >= 0, got batch={batch}, workers={workers}")
+    ext = io.file_extension(ext) if ext else None
     env_rank, env_world = shard_from_env()
     rank = env_rank if rank is None else rank
     world_size = env_world if world_size is None else world_size
-    dataset = LightFieldFolder(in_dir, on_error="return")
+    io.check_writable(out_dir)
+    io.remove_stale_temporaries(out_dir, recursive=True)
+    files, frame_files, loops = find_light_fields(in_dir, skip=[out_dir])
+    if not files:
+        raise ValueError(f"{in_dir}: no integral images found (looked for {', '.join(IMAGE_EXTENSIONS)})")
+    dataset = LightFieldFolder(in_dir, files=files, on_error="return")
+    guard = io.InputGuard([("the input", f) for f in files] + [("the input frame", f) for f in frame_files])
     mine = list(DistributedSampler(dataset, num_replicas=world_size, rank=rank, shuffle=False))
     # The sampler pads the shards to equal length by repeating files from the start; the k-th index of this
     # rank sits at position rank + k·world_size of the padded list, past len(dataset) for a repeat.
     mine = [index for k, index in enumerate(mine) if rank + k * world_size < len(dataset)]
-    report = FolderReport()
-    pending = []
+    report = FolderReport(not_followed=loops)
+    try:
+        _run(dataset, mine, in_dir, out_dir, dst, guard, report, mode=mode, batch=batch, workers=workers, ext=ext,
+             format=format, clip=clip, progress=progress, label=f"translate-folder [{rank}/{world_size}]"
+             if world_size > 1 else "translate-folder")
+    except KeyboardInterrupt:
+        raise FolderInterrupted(report) from None
+    return report
+
+
+def _run(dataset: LightFieldFolder, mine: list[int], in_dir: Path, out_dir: Path, dst: Frame, guard: io.InputGuard,
+         report: FolderReport, *, mode: str, batch: int, workers: int, ext: str | None, format: str | None,
+         clip: bool, progress: bool, label: str) -> None:
+    """Decide what each of ``mine`` needs, then translate and write the pending ones, filling ``report``."""
+    pending: list[int] = []
+    plans: dict[str, tuple[Path, dict[str, Any], bool]] = {}  # path -> (target, record, redo)
     for index in mine:
-        if _complete(_output_for(dataset.files[index], in_dir, out_dir, ext)):
-            report.skipped.append(str(dataset.files[index]))
+        source, src = dataset.files[index], dataset.frames[index]
+        try:
+            if isinstance(src, Exception):
+                raise src
+            target = _output_for(source, in_dir, out_dir, ext)
+            guard.claim("the output", target)
+            guard.claim("the output's frame", io.frame_path(target), shared=True)
+            guard.claim("the output's record", record_path(target))
+            fmt = format or io.output_format(target, like=io.image_format(source))
+            record = _record(source, src, dst, mode, fmt, clip)
+            state = _state(target, record, dst)
+        except Exception as exc:  # noqa: BLE001 - reported per file, the others go on
+            report.failed[str(source)] = str(exc)
+            continue
+        if state == "done":
+            report.skipped.append(str(source))
         else:
+            plans[str(source)] = (target, record, state == "stale")
             pending.append(index)
-    loader = DataLoader(Subset(dataset, pending), batch_size=batch, num_workers=workers, collate_fn=list)
+    loader = DataLoader(_Loading(dataset, pending), batch_size=batch, num_workers=workers, collate_fn=list,
+                        worker_init_fn=_quiet_worker if workers else None)
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=len(pending), desc=f"translate-folder [{rank}/{world_size}]" if world_size > 1 else
-                   "translate-folder", unit="lf")
-    for items in loader:
-        for item in items:
-            if "error" in item:
-                report.failed[item["path"]] = item["error"]
-        groups: dict[tuple, list[dict]] = {}
-        for item in items:
-            if "error" not in item:
-                groups.setdefault((item["frame"], tuple(item["lf"].shape)), []).append(item)
-        for (src, _), group in groups.items():
-            outs = translate(torch.stack([item["lf"] for item in group]), src, dst, mode=mode)
-            for item, lf in zip(group, outs):
-                target = _output_for(Path(item["path"]), in_dir, out_dir, ext)
-                try:
-                    io.write_light_field(target, lf, dst)
-                    report.translated.append(item["path"])
-                except (OSError, ValueError) as exc:
-                    report.failed[item["path"]] = str(exc)
+        bar = tqdm(total=len(pending), desc=label, unit="lf")
+    try:
+        for items in loader:
+            groups: dict[tuple, list[dict]] = {}
+            for item in items:
+                if "error" in item:
+                    report.failed[item["path"]] = item["error"]
+                else:
+                    groups.setdefault((item["frame"], tuple(item["lf"].shape)), []).append(item)
+            for (src, _), group in groups.items():
+                _translate_group(group, src, dst, mode, plans, report)
+            if bar is not None:
+                bar.update(len(items))
+    finally:
         if bar is not None:
-            bar.update(len(items))
-    if bar is not None:
-        bar.close()
-    return report
+            bar.close()
+
+
+def _translate_group(group: list[dict], src: Frame, dst: Frame, mode: str,
+                     plans: dict[str, tuple[Path, dict[str, Any], bool]], report: FolderReport) -> None:
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NoSourceRayWarning)  # told per file below
+            outs, masks = translate(torch.stack([item["lf"] for item in group]), src, dst, mode=mode,
+                                    return_mask=True)
+    except Exception as exc:  # noqa: BLE001 - reported per file, the others go on
+        report.failed.update({item["path"]: f"{item['path']}: {exc}" for item in group})
+        return
+    for item, lf, mask in zip(group, outs, masks):
+        target, record, redo = plans[item["path"]]
+        if not bool(mask.any()):
+            report.failed[item["path"]] = (f"{item['path']}: {dst.describe()} sees no ray of its {src.describe()}; "
+                                           f"the output would be all zeros, not written")
+            continue
+        try:
+            _write(target, lf, dst, record)
+        except Exception as exc:  # noqa: BLE001 - reported per file, the others go on
+            report.failed[item["path"]] = str(exc)
+            continue
+        report.translated.append(item["path"])
+        if redo:
+            report.redone.append(item["path"])

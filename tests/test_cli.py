@@ -3,6 +3,7 @@
 import subprocess
 import sys
 
+import pytest
 import torch
 
 from lftorch import Frame, io, translate
@@ -53,3 +54,27 @@ def test_demo_prints_psnr_per_mode_and_writes_images(tmp_path):
 def test_help():
     proc = subprocess.run([sys.executable, "-m", "lftorch", "translate", "--help"], capture_output=True, text=True)
     assert proc.returncode == 0 and "--dst" in proc.stdout and "--mask" in proc.stdout
+
+
+def test_parser_takes_negative_numbers_and_both_extension_spellings():
+    from lftorch.cli import build_parser
+
+    parser = build_parser()
+    args = parser.parse_args(["plan", "--frame", "a.json", "--near", "-1e6", "--far", "-.5"])
+    assert (args.near, args.far) == (-1e6, -0.5)
+    for ext in ("exr", ".exr"):
+        assert parser.parse_args(["translate-folder", "in", "out", "--dst", "b.json", "--ext", ext]).ext == ".exr"
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["translate-folder", "in", "out", "--dst", "b.json", "--batch", "0"], "--batch: must be >= 1, got 0"),
+    (["translate-folder", "in", "out", "--dst", "b.json", "--workers", "-1"], "--workers: must be >= 0, got -1"),
+    (["translate-folder", "in", "out", "--dst", "b.json", "--ext", "nosuchformat"], "no writer for this file type"),
+    (["demo", "--scale", "0"], "--scale: must lie in (0, 1], got 0"),
+    (["demo", "--scale", "nan"], "--scale: must lie in (0, 1], got nan"),
+    (["translate", "in.png", "--dst", "b.json", "-o", "o.png", "--format", "int7"], "invalid choice: 'int7'"),
+])
+def test_nonsense_arguments_are_refused_before_any_work(argv, message, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(argv)
+    assert exit_.value.code == 2 and message in capsys.readouterr().err

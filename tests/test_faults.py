@@ -1,0 +1,575 @@
+"""Fault injection (issue #10): full disks, lying writers, read-only folders, outputs onto inputs, stale resumes,
+bad names, kills. Each test states the guarantee it injects a fault against: nothing lost, nothing silently wrong.
+
+Disk-full and read-only cases mount a small tmpfs (root may; elsewhere they skip saying so, and the lying-writer
+test covers the same path without a mount).
+"""
+
+import contextlib
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import types
+from pathlib import Path
+
+import pytest
+import torch
+
+import lftorch
+from lftorch import Frame, io, translate
+from lftorch.cli import main
+from lftorch.folder import record_path
+
+SMALL = Frame(hogels=(6, 5), directions=(4, 3), fov_deg=40, size=(2.0, 1.6), name="small")
+DST = SMALL.replace(z=0.3, hogels=(5, 4), name="dst")
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _light_fields(folder: Path, count: int, *, frame=SMALL, ext=".exr", fmt=None, seed=0, prefix="lf"):
+    folder.mkdir(parents=True, exist_ok=True)
+    gen = torch.Generator().manual_seed(seed)
+    paths = []
+    for k in range(count):
+        path = folder / f"{prefix}{k:02d}{ext}"
+        io.write_light_field(path, torch.rand(3, *frame.image_shape, generator=gen), frame, format=fmt)
+        paths.append(path)
+    return paths
+
+
+def _temporaries(root: Path) -> list[Path]:
+    return [p for p in Path(root).rglob("*") if io.TEMPORARY_MARK in p.name or ".tmp" in p.name]
+
+
+def _digests(root: Path) -> dict[str, str]:
+    """Every file under ``root`` (links not followed) by relative path -> SHA-256."""
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(Path(root).rglob("*")) if p.is_file() and not p.is_symlink()}
+
+
+def _cli(*args) -> int:
+    return main([os.fspath(a) for a in args])
+
+
+@contextlib.contextmanager
+def _tmpfs(path: Path, size: str = "2m", read_only: bool = False):
+    """A small tmpfs at ``path``; skips (saying why) where mounting is not permitted."""
+    path.mkdir(parents=True, exist_ok=True)
+    proc = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
+                          capture_output=True, text=True)
+    if proc.returncode:
+        pytest.skip(f"cannot mount a tmpfs ({proc.stderr.strip() or 'not permitted'}); the lying-writer test "
+                    f"covers the failing write without one")
+    try:
+        if read_only:
+            subprocess.run(["mount", "-o", "remount,ro", str(path)], check=True)
+        yield path
+    finally:
+        subprocess.run(["umount", "-l", str(path)], check=False)
+
+
+def _fill(folder: Path, leave: int) -> None:
+    """Fill the file system of ``folder`` up to ``leave`` bytes free."""
+    st = os.statvfs(folder)
+    free = st.f_bavail * st.f_frsize
+    with open(folder / "filler", "wb") as fh:
+        fh.write(b"\0" * max(0, free - leave))
+
+
+# ------------------------------------------------------------------------------ a failed write never breaks a file
+
+
+class _LyingWriter:
+    """OpenImageIO's PNG writer on a full disk: open, write and close report success, the file is cut short, and
+    the error is only in ``geterror()``."""
+
+    def __init__(self, real):
+        self.real, self.name = real, None
+
+    def open(self, name, spec):
+        self.name = name
+        return self.real.open(name, spec)
+
+    def write_image(self, pixels):
+        return self.real.write_image(pixels)
+
+    def close(self):
+        ok = self.real.close()
+        with open(self.name, "r+b") as fh:
+            fh.truncate(os.path.getsize(self.name) // 2)
+        return ok
+
+    def geterror(self):
+        return "Write error at position 2100385, could only write 863/8192 bytes"
+
+
+def test_a_writer_that_fails_mid_write_never_replaces_the_good_file(tmp_path, monkeypatch):
+    target = tmp_path / "moved.png"
+    io.write_light_field(target, torch.rand(3, *SMALL.image_shape), SMALL)
+    before = _digests(tmp_path)
+    real = io._oiio()
+    fake = types.SimpleNamespace(**{name: getattr(real, name) for name in dir(real) if not name.startswith("__")})
+    fake.ImageOutput = types.SimpleNamespace(create=lambda name: _LyingWriter(real.ImageOutput.create(name)))
+    monkeypatch.setattr(io, "_oiio", lambda: fake)
+    with pytest.raises(OSError, match=r"moved\.png: cannot write image: Write error"):
+        io.write_light_field(target, torch.rand(3, *SMALL.image_shape), DST.replace(hogels=SMALL.hogels))
+    assert _digests(tmp_path) == before and not _temporaries(tmp_path)  # image and frame as they were
+
+
+def test_full_disk_keeps_the_previous_output(tmp_path, capsys):
+    lf = torch.rand(3, 120, 160, generator=torch.Generator().manual_seed(3))  # ~60 kB as a PNG
+    frame = Frame(hogels=(40, 30), directions=(4, 4), fov_deg=40, size=(4.0, 3.0))
+    io.write_light_field(tmp_path / "in.png", lf, frame)
+    frame.replace(z=0.2).save(tmp_path / "dst.json")
+    with _tmpfs(tmp_path / "disk", size="1m") as disk:
+        assert _cli("translate", tmp_path / "in.png", "--dst", tmp_path / "dst.json", "-o", disk / "moved.png") == 0
+        good = _digests(disk)
+        _fill(disk, leave=8 * 1024)
+        capsys.readouterr()
+        rc = _cli("translate", tmp_path / "in.png", "--dst", tmp_path / "dst.json", "-o", disk / "moved.png",
+                  "--mode", "nearest")
+        err = capsys.readouterr().err
+        assert rc == 2 and f"{disk / 'moved.png'}: cannot write image: No space left on device" in err
+        assert "Traceback" not in err and io.TEMPORARY_MARK not in err
+        (disk / "filler").unlink()
+        assert _digests(disk) == good and not _temporaries(disk)
+        io.read_light_field(disk / "moved.png")  # still whole
+
+
+def test_full_disk_folder_leaves_only_whole_outputs(tmp_path, capsys):
+    frame = Frame(hogels=(24, 24), directions=(8, 8), fov_deg=40, size=(3.0, 3.0))
+    sources = _light_fields(tmp_path / "in", 24, frame=frame, ext=".png")  # ~110 kB each: 2.6 MB in all
+    frame.save(tmp_path / "dst.json")
+    with _tmpfs(tmp_path / "disk", size="2m") as disk:
+        rc = _cli("translate-folder", tmp_path / "in", disk / "out", "--dst", tmp_path / "dst.json",
+                  "--workers", "0", "--no-progress")
+        out = capsys.readouterr()
+        assert rc == 1 and "No space left on device" in out.err
+        written = sorted((disk / "out").glob("*.png"))
+        assert 0 < len(written) < len(sources) and not _temporaries(disk)
+        for path in written:  # every file under its final name is whole: the source's pixels exactly
+            assert torch.equal(io.read_image(path), io.read_image(tmp_path / "in" / path.name))
+
+
+def test_read_only_folder_says_why_with_the_users_path(tmp_path, capsys):
+    _light_fields(tmp_path, 1)
+    DST.save(tmp_path / "dst.json")
+    with _tmpfs(tmp_path / "ro", read_only=True) as ro:
+        with pytest.raises(OSError, match=rf"{ro / 'x.png'}: cannot write: Read-only file system"):
+            io.write_image(ro / "x.png", torch.zeros(1, 2, 2))
+        assert _cli("translate", tmp_path / "lf00.exr", "--dst", tmp_path / "dst.json", "-o", ro / "o.exr") == 2
+        assert "Read-only file system" in capsys.readouterr().err
+        for command in (["bench", "--quick"], ["demo"]):  # refused before the long run
+            assert _cli(*command, "--out", ro / "results", "--no-progress") == 2
+            err = capsys.readouterr().err
+            assert f"{ro / 'results'}: cannot write" in err and "Read-only file system" in err
+
+
+# ------------------------------------------------------------------------------ no command overwrites its input
+
+
+@pytest.mark.parametrize("case", ["output is input", "output beside input shares its frame", "mask onto input",
+                                  "mask onto output", "mask onto input frame", "output onto destination frame",
+                                  "output spelled another way", "output hard link to input",
+                                  "output symlink to input", "output onto --src frame"])
+def test_translate_never_writes_over_its_inputs(tmp_path, case, capsys):
+    _light_fields(tmp_path, 1, ext=".png")
+    lf = tmp_path / "lf00.png"
+    DST.save(tmp_path / "dst.json")
+    SMALL.save(tmp_path / "src.json")
+    os.link(lf, tmp_path / "hard.png")
+    os.symlink(lf, tmp_path / "soft.png")
+    output, mask, extra = {
+        "output is input": (lf, None, []),
+        "output beside input shares its frame": (tmp_path / "lf00.exr", None, []),
+        "mask onto input": (tmp_path / "o.png", lf, []),
+        "mask onto output": (tmp_path / "o.png", tmp_path / "o.png", []),
+        "mask onto input frame": (tmp_path / "o.png", tmp_path / "lf00.json", []),
+        "output onto destination frame": (tmp_path / "dst.png", None, []),
+        "output spelled another way": (tmp_path / "sub" / ".." / "lf00.png", None, []),
+        "output hard link to input": (tmp_path / "hard.png", None, []),
+        "output symlink to input": (tmp_path / "soft.png", None, []),
+        "output onto --src frame": (tmp_path / "src.png", None, ["--src", tmp_path / "src.json"]),
+    }[case]
+    (tmp_path / "sub").mkdir()
+    before = _digests(tmp_path)
+    rc = _cli("translate", lf, "--dst", tmp_path / "dst.json", "-o", output, *(["--mask", mask] if mask else []),
+              *extra)
+    assert rc == 2 and "would overwrite" in capsys.readouterr().err
+    assert _digests(tmp_path) == before
+
+
+@pytest.mark.parametrize("spelling", ["same", "dot", "symlink"])
+def test_translate_folder_refuses_its_input_as_output(tmp_path, spelling, capsys):
+    _light_fields(tmp_path / "in", 2)
+    DST.save(tmp_path / "dst.json")
+    os.symlink(tmp_path / "in", tmp_path / "alias")
+    out = {"same": tmp_path / "in", "dot": tmp_path / "in" / ".", "symlink": tmp_path / "alias"}[spelling]
+    before = _digests(tmp_path / "in")
+    assert _cli("translate-folder", tmp_path / "in", out, "--dst", tmp_path / "dst.json", "--ext", ".exr",
+                "--workers", "0", "--no-progress") == 2
+    assert "the output folder is the input folder" in capsys.readouterr().err
+    assert _digests(tmp_path / "in") == before
+
+
+def test_output_folder_inside_the_input_is_never_read(tmp_path, capsys):
+    _light_fields(tmp_path / "in", 3)
+    DST.save(tmp_path / "dst.json")
+    args = ["translate-folder", tmp_path / "in", tmp_path / "in" / "out", "--dst", tmp_path / "dst.json",
+            "--workers", "0", "--no-progress"]
+    assert _cli(*args) == 0 and _cli(*args) == 0
+    assert "translated 0, skipped 3 (already done), failed 0" in capsys.readouterr().out
+    assert not (tmp_path / "in" / "out" / "out").exists()
+
+
+def test_an_output_that_would_land_on_an_input_fails_that_file(tmp_path, capsys):
+    """IN = OUT/raw holding raw/a.exr and raw/raw/a.exr: the latter's output OUT/raw/a.exr is the former."""
+    root = tmp_path / "out"
+    _light_fields(root / "raw", 1, prefix="a")
+    _light_fields(root / "raw" / "raw", 1, prefix="a", seed=1)
+    DST.save(tmp_path / "dst.json")
+    before = _digests(root / "raw")
+    assert _cli("translate-folder", root / "raw", root, "--dst", tmp_path / "dst.json", "--workers", "0",
+                "--no-progress") == 1
+    captured = capsys.readouterr()
+    assert "translated 1, skipped 0 (already done), failed 1" in captured.out
+    assert f"{root / 'raw' / 'a00.exr'}: the output would overwrite the input" in captured.err
+    assert _digests(root / "raw") == before
+
+
+def test_two_inputs_one_output_fail_clearly(tmp_path, capsys):
+    (tmp_path / "in").mkdir()
+    for ext, seed in ((".png", 0), (".exr", 1)):
+        io.write_light_field(tmp_path / "in" / f"a{ext}", torch.rand(3, *SMALL.image_shape,
+                                                                     generator=torch.Generator().manual_seed(seed)),
+                             SMALL)
+    DST.save(tmp_path / "dst.json")
+    assert _cli("translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json", "--ext",
+                "exr", "--workers", "0", "--no-progress") == 1
+    captured = capsys.readouterr()
+    assert "translated 1, skipped 0 (already done), failed 1" in captured.out
+    assert "the output would overwrite the output" in captured.err
+    out, _ = io.read_light_field(tmp_path / "out" / "a.exr")  # the one translated (a.exr sorts first)
+    torch.testing.assert_close(out, translate(io.read_image(tmp_path / "in" / "a.exr"), SMALL, DST), atol=0,
+                               rtol=0)
+
+
+# ------------------------------------------------------------------------------ resume skips only what is done
+
+
+def _change_destination(work):
+    DST.replace(z=0.6).save(work / "dst.json")
+
+
+def _truncate_output(work):
+    out = work / "out" / "lf01.exr"
+    out.write_bytes(out.read_bytes()[:500])
+
+
+def _edit_output(work):
+    out = work / "out" / "lf01.exr"
+    data = bytearray(out.read_bytes())
+    data[-10] ^= 0xFF
+    out.write_bytes(bytes(data))
+
+
+def _rewrite_source(work):
+    io.write_image(work / "in" / "lf01.exr", torch.rand(3, *SMALL.image_shape))
+
+
+def _edit_source_frame(work):
+    SMALL.replace(fov_deg=35).save(work / "in" / "lf01.json")
+
+
+@pytest.mark.parametrize("change,expect_redone", [
+    (_change_destination, 3), (lambda work: None, 0), (_truncate_output, 1), (_edit_output, 1),
+    (lambda work: record_path(work / "out" / "lf01.exr").unlink(), 1),
+    (lambda work: record_path(work / "out" / "lf01.exr").write_text("{ broken"), 1),
+    (lambda work: (work / "out" / "lf01.json").unlink(), 1),
+    (_rewrite_source, 1), (_edit_source_frame, 1),
+], ids=["other --dst", "nothing", "truncated output", "edited output", "no record", "corrupt record",
+        "output frame gone", "source rewritten", "source frame edited"])
+def test_resume_redoes_exactly_what_changed(tmp_path, change, expect_redone, capsys):
+    _light_fields(tmp_path / "in", 3)
+    DST.save(tmp_path / "dst.json")
+    args = ["translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json", "--workers", "0",
+            "--no-progress"]
+    assert _cli(*args) == 0
+    change(tmp_path)
+    capsys.readouterr()
+    assert _cli(*args) == 0
+    line = capsys.readouterr().out
+    assert f"translated {expect_redone}, skipped {3 - expect_redone} (already done)" in line
+    assert (f"{expect_redone} of the translated replaced outputs made otherwise" in line) == bool(expect_redone)
+    dst = Frame.load(tmp_path / "dst.json")
+    for k in range(3):  # whatever happened, every output is now right
+        lf, src = io.read_light_field(tmp_path / "in" / f"lf{k:02d}.exr")
+        out, frame = io.read_light_field(tmp_path / "out" / f"lf{k:02d}.exr")
+        assert frame == dst
+        torch.testing.assert_close(out, translate(lf, src, dst), atol=0, rtol=0)
+
+
+@pytest.mark.parametrize("flags", [["--mode", "nearest"], ["--format", "half"], ["--clip"]])
+def test_resume_with_other_settings_redoes_all(tmp_path, flags, capsys):
+    _light_fields(tmp_path / "in", 2)
+    DST.save(tmp_path / "dst.json")
+    args = ["translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json", "--workers", "0",
+            "--no-progress"]
+    assert _cli(*args) == 0 and _cli(*args, *flags) == 0
+    assert "translated 2, skipped 0 (already done)" in capsys.readouterr().out.splitlines()[-1]
+
+
+def test_resume_after_an_lftorch_upgrade_redoes_all(tmp_path, capsys, monkeypatch):
+    _light_fields(tmp_path / "in", 2)
+    DST.save(tmp_path / "dst.json")
+    args = ["translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json", "--workers", "0",
+            "--no-progress"]
+    assert _cli(*args) == 0
+    monkeypatch.setattr(lftorch, "__version__", "99.0")
+    assert _cli(*args) == 0
+    assert "translated 2, skipped 0 (already done)" in capsys.readouterr().out.splitlines()[-1]
+
+
+# ------------------------------------------------------------------------------ one bad file never stops the others
+
+
+def test_non_utf8_file_names_are_translated(tmp_path, capsys):
+    name = os.fsdecode(b"caf\xe9.exr")
+    _light_fields(tmp_path / "in", 2)
+    io.write_light_field(tmp_path / "in" / name, torch.rand(3, *SMALL.image_shape), SMALL)
+    DST.save(tmp_path / "dst.json")
+    assert _cli("translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json",
+                "--workers", "2", "--batch", "2", "--no-progress") == 0
+    assert "translated 3, skipped 0 (already done), failed 0" in capsys.readouterr().out
+    out, frame = io.read_light_field(tmp_path / "out" / name)
+    torch.testing.assert_close(out, translate(io.read_image(tmp_path / "in" / name), SMALL, DST), atol=0, rtol=0)
+    assert _cli("translate", tmp_path / "in" / name, "--dst", tmp_path / "dst.json", "-o",
+                tmp_path / os.fsdecode(b"r\xe9sultat.png"), "--clip") == 0
+    assert os.fsdecode(b"r\xe9sultat.png") in os.listdir(tmp_path)
+
+
+def test_any_exception_while_loading_fails_only_that_file(tmp_path, monkeypatch, capsys):
+    _light_fields(tmp_path / "in", 4)
+    DST.save(tmp_path / "dst.json")
+    real = io.read_image
+
+    def flaky(path):
+        if Path(path).name == "lf02.exr":
+            raise TypeError("an error no one planned for")
+        return real(path)
+
+    monkeypatch.setattr(io, "read_image", flaky)  # workers are forked: they see it too
+    assert _cli("translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json",
+                "--workers", "2", "--batch", "1", "--no-progress") == 1
+    captured = capsys.readouterr()
+    assert "translated 3, skipped 0 (already done), failed 1" in captured.out
+    assert "lf02.exr: TypeError: an error no one planned for" in captured.err
+
+
+# ------------------------------------------------------------------------------ precision
+
+
+@pytest.mark.parametrize("source_ext,source_fmt,out_ext,expect", [
+    (".png", "uint16", ".png", "uint16"), (".png", "uint8", ".png", "uint8"), (".png", "uint8", ".exr", "float"),
+    (".png", "uint16", ".exr", "float"), (".exr", "float", ".png", "uint16"), (".exr", "half", ".exr", "half"),
+    (".tif", "uint16", ".tif", "uint16"), (".exr", "float", ".tif", "float"),
+])
+def test_output_keeps_the_inputs_precision(tmp_path, source_ext, source_fmt, out_ext, expect):
+    lf = torch.rand(3, *SMALL.image_shape, generator=torch.Generator().manual_seed(5))
+    io.write_light_field(tmp_path / f"in{source_ext}", lf, SMALL, format=source_fmt)
+    SMALL.save(tmp_path / "same.json")
+    assert _cli("translate", tmp_path / f"in{source_ext}", "--dst", tmp_path / "same.json", "-o",
+                tmp_path / f"out{out_ext}", "--mode", "nearest") == 0
+    assert io.image_format(tmp_path / f"out{out_ext}") == expect
+    if (source_fmt, expect) != ("float", "uint16"):  # a frame onto itself: every value survives exactly
+        assert torch.equal(io.read_image(tmp_path / f"out{out_ext}"), io.read_image(tmp_path / f"in{source_ext}"))
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), 1.5, -0.25])
+def test_values_an_integer_format_cannot_hold_are_refused_unless_clip(tmp_path, value, capsys):
+    lf = torch.rand(3, *SMALL.image_shape)
+    lf[0, 2, 3] = value
+    io.write_light_field(tmp_path / "hdr.exr", lf, SMALL)
+    SMALL.save(tmp_path / "same.json")
+    args = ["translate", tmp_path / "hdr.exr", "--dst", tmp_path / "same.json", "--mode", "nearest"]
+    assert _cli(*args, "-o", tmp_path / "out.png") == 2
+    assert f"{tmp_path / 'out.png'}: 1 value(s) a uint16 file cannot hold" in capsys.readouterr().err
+    assert not (tmp_path / "out.png").exists() and not (tmp_path / "out.json").exists()
+    assert _cli(*args, "-o", tmp_path / "out.png", "--clip") == 0
+    clipped = io.read_image(tmp_path / "out.png")[0, 2, 3]
+    assert float(clipped) == {1.5: 1.0, -0.25: 0.0, float("inf"): 1.0}.get(value, 0.0)
+    assert _cli(*args, "-o", tmp_path / "kept.exr") == 0  # a float file holds it: kept as it is
+    kept = io.read_image(tmp_path / "kept.exr")[0, 2, 3]
+    assert (torch.isnan(kept) if value != value else kept == value)
+
+
+def test_half_output_refuses_values_beyond_its_range(tmp_path):
+    with pytest.raises(ValueError, match=r"1 value\(s\) a half file cannot hold: 1 beyond ±65504"):
+        io.write_image(tmp_path / "x.exr", torch.tensor([[[1e5, 1.0]]]), format="half")
+    io.write_image(tmp_path / "x.exr", torch.tensor([[[1e5, 1.0]]]), format="half", clip=True)
+    assert io.read_image(tmp_path / "x.exr").flatten().tolist() == [65504.0, 1.0]
+    with pytest.raises(ValueError, match=r"a \.png file cannot store float pixels; use uint8 or uint16"):
+        io.write_image(tmp_path / "x.png", torch.zeros(1, 2, 2), format="float")
+
+
+# ------------------------------------------------------------------------------ impossible and nonsense inputs
+
+
+@pytest.mark.parametrize("change,message", [
+    ({"hogels": [10**7, 10**7]}, "GiB"),
+    ({"hogels": 1e300}, "key 'hogels': 1e+300 is beyond the supported 16777216 per axis"),
+    ({"hogels": None}, "key(s) ['hogels']: null is not a value"),
+    ({"z": None}, "key(s) ['z']: null is not a value"),
+    ({"size": [1e300, 1]}, "key 'size': 1e+300 is beyond the supported 1e+15"),
+])
+def test_impossible_destinations_fail_at_once_naming_the_file(tmp_path, change, message, capsys):
+    _light_fields(tmp_path, 1)
+    (tmp_path / "bad.json").write_text(json.dumps({**DST.to_dict(), **change}))
+    assert _cli("translate", tmp_path / "lf00.exr", "--dst", tmp_path / "bad.json", "-o", tmp_path / "o.exr") == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert "GiB" in message or str(tmp_path / "bad.json") in err
+    assert not (tmp_path / "o.exr").exists()
+
+
+def test_a_destination_that_sees_nothing_is_an_error(tmp_path, capsys):
+    _light_fields(tmp_path / "in", 2)
+    DST.replace(center=(50.0, 0.0)).save(tmp_path / "away.json")
+    assert _cli("translate", tmp_path / "in" / "lf00.exr", "--dst", tmp_path / "away.json", "-o",
+                tmp_path / "o.exr") == 2
+    assert "sees no ray of the source" in capsys.readouterr().err and not (tmp_path / "o.exr").exists()
+    assert _cli("translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "away.json",
+                "--workers", "0", "--no-progress") == 1
+    captured = capsys.readouterr()
+    assert "translated 0, skipped 0 (already done), failed 2" in captured.out
+    assert "the output would be all zeros, not written" in captured.err
+    assert not list((tmp_path / "out").glob("*.exr"))
+
+
+@pytest.mark.parametrize("layout", ["empty", "only frames", "missing"])
+def test_no_input_is_an_error(tmp_path, layout, capsys):
+    folder = tmp_path / "in"
+    if layout != "missing":
+        folder.mkdir()
+    if layout == "only frames":
+        SMALL.save(folder / "frame.json")
+    DST.save(tmp_path / "dst.json")
+    assert _cli("translate-folder", folder, tmp_path / "out", "--dst", tmp_path / "dst.json", "--no-progress") == 2
+    err = capsys.readouterr().err
+    assert str(folder) in err and ("no integral images found" in err or "no such folder" in err)
+
+
+def test_folder_links_are_followed_and_loops_reported(tmp_path, capsys):
+    _light_fields(tmp_path / "elsewhere", 2)
+    _light_fields(tmp_path / "in", 1)
+    os.symlink(tmp_path / "elsewhere", tmp_path / "in" / "linked")
+    os.symlink(tmp_path / "in", tmp_path / "elsewhere" / "back")  # in/linked/back -> in: a loop
+    DST.save(tmp_path / "dst.json")
+    assert _cli("translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json",
+                "--workers", "0", "--no-progress") == 0
+    captured = capsys.readouterr()
+    assert "translated 3, skipped 0 (already done), failed 0" in captured.out
+    assert f"not followed (a folder link back to a folder above it): {tmp_path / 'in' / 'linked' / 'back'}" in \
+        captured.err
+    assert (tmp_path / "out" / "linked" / "lf01.exr").is_file()
+
+
+# ------------------------------------------------------------------------------ killed runs leave nothing behind
+
+
+def test_stale_temporaries_are_removed_and_live_ones_kept(tmp_path):
+    _light_fields(tmp_path / "in", 1)
+    DST.save(tmp_path / "dst.json")
+    (tmp_path / "out").mkdir()
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True).stdout.strip()
+    live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        names = {"dead": f".lf00{io.TEMPORARY_MARK}{dead}-0123abcd.exr", "old": ".lf00.0123456789ab.tmp.exr",
+                 "live": f".lf01{io.TEMPORARY_MARK}{live.pid}-0123abcd.exr"}
+        for name in names.values():
+            (tmp_path / "out" / name).write_bytes(b"partial")
+        assert _cli("translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json",
+                    "--workers", "0", "--no-progress") == 0
+        left = {p.name for p in _temporaries(tmp_path / "out")}
+        assert left == {names["live"]}  # another process (another rank) is still writing that one
+        (tmp_path / names["dead"]).write_bytes(b"partial")
+        assert _cli("translate", tmp_path / "in" / "lf00.exr", "--dst", tmp_path / "dst.json", "-o",
+                    tmp_path / "single.exr") == 0
+        assert not (tmp_path / names["dead"]).exists()
+    finally:
+        live.kill()
+        live.wait()
+
+
+def test_ctrl_c_prints_one_line_and_leaves_no_temporary(tmp_path, monkeypatch, capsys):
+    _light_fields(tmp_path / "in", 5)
+    DST.save(tmp_path / "dst.json")
+    real, calls = io._fsync, []
+
+    def interrupted(path, directory=False):
+        calls.extend([path] if str(path).endswith(".exr") else [])
+        if len(calls) == 3:  # inside the third output's write: its image and frame temporaries exist
+            raise KeyboardInterrupt
+        return real(path, directory)
+
+    monkeypatch.setattr(io, "_fsync", interrupted)
+    args = ["translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json", "--workers", "0",
+            "--no-progress"]
+    assert _cli(*args) == 130
+    captured = capsys.readouterr()
+    assert captured.err.count("\n") == 1 and "Traceback" not in captured.err
+    assert captured.err.startswith("lftorch translate-folder: interrupted: translated 2, skipped 0 (already done)")
+    assert "run the same command again to resume" in captured.err
+    assert not _temporaries(tmp_path / "out")
+    monkeypatch.setattr(io, "_fsync", real)
+    assert _cli(*args) == 0
+    assert "translated 3, skipped 2 (already done), failed 0" in capsys.readouterr().out
+
+
+def _start(args, env=None):
+    return subprocess.Popen([sys.executable, "-m", "lftorch", *map(os.fspath, args)], cwd=REPO, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, env=env)
+
+
+def _signal_after_first_record(proc, out: Path, sig, already: int = 0, timeout=60.0):
+    """Send ``sig`` to ``proc``'s process group once ``out`` holds more than ``already`` records."""
+    deadline = time.monotonic() + timeout
+    while len(list(out.glob("*.lftorch.json"))) <= already:
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline
+        time.sleep(0.002)
+    os.killpg(proc.pid, sig)
+    return proc.communicate(timeout=timeout)
+
+
+@pytest.mark.slow
+def test_sigkill_then_sigterm_then_resume_is_byte_identical(tmp_path, capsys):
+    frame = Frame(hogels=(24, 24), directions=(8, 8), fov_deg=40, size=(3.0, 3.0))
+    count = 40
+    _light_fields(tmp_path / "in", count, frame=frame)
+    frame.replace(z=0.2, hogels=(20, 20)).save(tmp_path / "dst.json")
+    args = ["translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json", "--workers", "2",
+            "--batch", "1", "--no-progress"]
+    assert _cli(*args[:2], tmp_path / "reference", *args[3:]) == 0
+    capsys.readouterr()
+
+    _signal_after_first_record(_start(args), tmp_path / "out", signal.SIGKILL)
+    done = len(list((tmp_path / "out").glob("*.lftorch.json")))
+    assert done < count  # killed mid-run
+
+    proc = _start(args)
+    _, err = _signal_after_first_record(proc, tmp_path / "out", signal.SIGTERM, already=done)
+    assert proc.returncode == 130 and err.count("\n") == 1 and "Traceback" not in err, err
+    assert err.startswith("lftorch translate-folder: interrupted: translated ")
+    assert not _temporaries(tmp_path / "out")
+
+    proc = _start(args)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert "failed 0" in out and "skipped 0 " not in out
+    assert _digests(tmp_path / "out") == _digests(tmp_path / "reference")  # byte for byte, records included
+    assert not _temporaries(tmp_path / "out")
