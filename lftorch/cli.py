@@ -28,10 +28,13 @@ def _translate(args: argparse.Namespace) -> int:
     guard.claim("the output's frame", io.frame_path(args.output))
     if args.mask:
         guard.claim("the mask", args.mask)
-    for target in (args.output, args.mask):
-        if target:
-            io.check_writable(os.path.dirname(target) or ".")
-            io.remove_stale_temporaries(os.path.dirname(target) or ".")
+    for target in filter(None, (args.output, args.mask)):  # before any work: a writer, a writable folder
+        try:
+            io.file_extension(os.path.splitext(target)[1])
+        except ValueError as exc:
+            raise ValueError(f"{target}: {exc}") from None
+        io.check_writable(os.path.dirname(target) or ".")
+        io.remove_stale_temporaries(os.path.dirname(target) or ".")
     src = Frame.load(args.src) if args.src else None
     dst = Frame.load(args.dst)
     lf, src = io.read_light_field(args.input, frame=src)

@@ -35,7 +35,7 @@ from .frame import Frame
 __all__ = ["read_image", "write_image", "read_light_field", "write_light_field", "frame_path", "atomic_path",
            "image_format", "output_format", "remove_stale_temporaries", "check_writable", "InputGuard",
            "file_extension",
-           "PIXEL_FORMATS", "TEMPORARY_MARK"]
+           "WriteError", "PIXEL_FORMATS", "TEMPORARY_MARK"]
 
 PIXEL_FORMATS = ("uint8", "uint16", "half", "float")
 _INTEGER_SCALE = {"uint8": 255.0, "uint16": 65535.0}
@@ -70,14 +70,30 @@ def _temporary_path(path: Path) -> Path:
     return path.with_name(f".{stem}{TEMPORARY_MARK}{os.getpid()}-{uuid.uuid4().hex[:8]}{suffix}")
 
 
-def _os_error(exc: OSError, path: Path, doing: str = "cannot write") -> OSError:
+class WriteError(OSError):
+    """A file could not be written; the message gives the user's path and the reason (``errno`` where the
+    operating system gave one). The previous file at that path is untouched."""
+
+    def __init__(self, message: str, code: int | None = None):
+        super().__init__(message)
+        self.errno = code
+
+
+def _os_error(exc: OSError, path: Path, doing: str = "cannot write") -> WriteError:
     """``exc`` restated with the user's path and the OS reason (not a temporary name)."""
-    message = f"{os.fspath(path)}: {doing}: {exc.strerror or exc}"
-    return OSError(exc.errno, message) if exc.errno else OSError(message)
+    return WriteError(f"{os.fspath(path)}: {doing}: {exc.strerror or exc}", exc.errno)
 
 
 def _create_temporary(path: Path) -> Path:
-    """Create the (empty) temporary file for ``path``, its folder too: an unwritable place fails here."""
+    """Create the (empty) temporary file for ``path``, its folder too: an unwritable place fails here, and so
+    does a target that is a folder (before anything is written, so a light field's image and frame stay a pair)."""
+    for folder in (path.parent, *path.parent.parents):
+        if folder.exists():
+            if not folder.is_dir():
+                raise NotADirectoryError(errno.ENOTDIR, f"{os.strerror(errno.ENOTDIR)} ({folder} is a file)")
+            break
+    if path.is_dir():
+        raise IsADirectoryError(errno.EISDIR, f"{os.strerror(errno.EISDIR)}")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = _temporary_path(path)
     os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))  # 0o666 & ~umask, like open()
@@ -112,7 +128,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[str]:
     except BaseException as exc:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
-        if isinstance(exc, OSError) and os.fspath(path) not in str(exc):
+        if isinstance(exc, OSError) and not isinstance(exc, WriteError):  # e.g. a JSON write onto a full disk
             raise _os_error(exc, path) from None
         raise
     with contextlib.suppress(OSError):  # the rename is durable once its folder is synced; not all systems can
@@ -261,10 +277,16 @@ def file_extension(ext: str) -> str:
     ext = ext if ext.startswith(".") else "." + ext
     if len(ext) < 2 or any(c in ext for c in "/\\") or ext.count(".") != 1:
         raise ValueError(f"{ext!r} is not a file extension (e.g. exr, png, tif)")
-    if _oiio().ImageOutput.create("x" + ext) is None:
-        _oiio().geterror()
+    if not _has_writer(ext):
         raise ValueError(f"{ext!r}: OpenImageIO has no writer for this file type")
     return ext
+
+
+def _has_writer(ext: str) -> bool:
+    oiio = _oiio()
+    found = bool(ext) and oiio.ImageOutput.create("x" + ext) is not None
+    oiio.geterror()  # a failed look-up leaves its message behind
+    return found
 
 
 def read_image(path: str | os.PathLike) -> torch.Tensor:
@@ -353,11 +375,13 @@ def write_image(path: str | os.PathLike, image: torch.Tensor, *, format: str | N
         raise ValueError(f"{path}: a {Path(path).suffix} file cannot store {fmt} pixels; use {' or '.join(stored)}")
     pixels = _encode(path, image, fmt, clip)
     height, width, channels = pixels.shape
+    if not _has_writer(Path(path).suffix):
+        raise WriteError(f"{path}: OpenImageIO has no writer for {Path(path).suffix or 'files without an extension'}")
     with atomic_path(path) as tmp, _utf8_name(tmp) as name:
         oiio.geterror()  # clear what an earlier call left, so that only this write's errors are seen below
         out = oiio.ImageOutput.create(name)
         if out is None:
-            raise OSError(f"{path}: no OpenImageIO writer for this file type: {oiio.geterror()}")
+            raise WriteError(f"{path}: cannot write image: {oiio.geterror()}")
         spec = oiio.ImageSpec(width, height, channels, fmt)
         spec.attribute("DateTime", "")  # no write time stamped in (EXR, TIFF): the same pixels give the same bytes
         ok = out.open(name, spec) and out.write_image(pixels)
@@ -388,16 +412,16 @@ def _reads_back(name: str, pixels: np.ndarray, fmt: str) -> bool:
     return back is not None and np.array_equal(back, pixels, equal_nan=pixels.dtype.kind == "f")
 
 
-def _write_failure(path: str, tmp: str, error: str) -> OSError:
+def _write_failure(path: str, tmp: str, error: str) -> WriteError:
     """The error of a failed write: the OS reason where it can be told (a full disk), and OpenImageIO's words."""
     detail = (error.strip().splitlines() or ["unknown error"])[0].strip()
     with contextlib.suppress(OSError):
         st = os.statvfs(os.path.dirname(tmp) or ".")
         free = (st.f_bfree if os.geteuid() == 0 else st.f_bavail) * st.f_frsize
         if free < 64 * 1024:
-            return OSError(errno.ENOSPC, f"{path}: cannot write image: {os.strerror(errno.ENOSPC)} "
-                                         f"(OpenImageIO: {detail})")
-    return OSError(f"{path}: cannot write image: {detail}")
+            return WriteError(f"{path}: cannot write image: {os.strerror(errno.ENOSPC)} (OpenImageIO: {detail})",
+                              errno.ENOSPC)
+    return WriteError(f"{path}: cannot write image: {detail}")
 
 
 # ------------------------------------------------------------------------------------------- light fields

@@ -202,6 +202,24 @@ def test_translate_never_writes_over_its_inputs(tmp_path, case, capsys):
     assert _digests(tmp_path) == before
 
 
+@pytest.mark.parametrize("output,mask,message", [
+    ("o.xyz", None, "o.xyz: '.xyz': OpenImageIO has no writer"),
+    ("o.png", "m.json", "m.json: '.json': OpenImageIO has no writer"),
+    ("afile/o.png", None, "afile: cannot write into this folder: Not a directory"),
+    ("frames/o.png", None, "o.json: cannot write: Is a directory"),
+])
+def test_outputs_that_cannot_be_written_are_refused_before_any_work(tmp_path, output, mask, message, capsys):
+    _light_fields(tmp_path, 1)
+    DST.save(tmp_path / "dst.json")
+    (tmp_path / "afile").write_text("a file, not a folder")
+    (tmp_path / "frames" / "o.json").mkdir(parents=True)  # where o.png's frame would go: a folder
+    before = _digests(tmp_path)
+    rc = _cli("translate", tmp_path / "lf00.exr", "--dst", tmp_path / "dst.json", "-o", tmp_path / output,
+              *(["--mask", tmp_path / mask] if mask else []))
+    assert rc == 2 and message in capsys.readouterr().err
+    assert _digests(tmp_path) == before and not _temporaries(tmp_path)
+
+
 @pytest.mark.parametrize("spelling", ["same", "dot", "symlink"])
 def test_translate_folder_refuses_its_input_as_output(tmp_path, spelling, capsys):
     _light_fields(tmp_path / "in", 2)
