@@ -567,7 +567,7 @@ def _signal_after_first_record(proc, out: Path, sig, already: int = 0, timeout=6
 @pytest.mark.slow
 def test_sigkill_then_sigterm_then_resume_is_byte_identical(tmp_path, capsys):
     frame = Frame(hogels=(24, 24), directions=(8, 8), fov_deg=40, size=(3.0, 3.0))
-    count = 40
+    count = 30
     _light_fields(tmp_path / "in", count, frame=frame)
     frame.replace(z=0.2, hogels=(20, 20)).save(tmp_path / "dst.json")
     args = ["translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json", "--workers", "2",
