@@ -5,16 +5,18 @@ OpenImageIO only — no torch.
     python export/export_onnx.py --src configs/demo-original.json --dst configs/demo-translated.json -o model.onnx
     python examples/onnx_inference.py model.onnx demo-out/original.png translated.exr [--dz 1.0]
 
-The model carries its frames in its metadata; Δz defaults to dst.z − src.z.
+The model carries its frames in its metadata; Δz defaults to dst.z − src.z and must be finite (the graph
+itself returns 0, with mask 0, for every ray of a sample whose Δz is not). examples/openvino_inference.py
+does the same with OpenVINO.
 """
 
 import argparse
 import json
+import math
 import os
 import sys
 
 import numpy as np
-import onnxruntime as ort
 import OpenImageIO as oiio
 
 
@@ -46,26 +48,42 @@ def write_image(path: str, image: np.ndarray) -> None:
     os.replace(tmp, path)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def arguments(doc: str) -> argparse.ArgumentParser:
+    """The command line both inference examples take."""
+    parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("model")
     parser.add_argument("input", help="integral image of the model's source frame")
     parser.add_argument("output")
-    parser.add_argument("--dz", type=float, help="Δz (default: the model's dst.z - src.z)")
-    args = parser.parse_args()
+    parser.add_argument("--dz", type=float, help="Δz, finite (default: the model's dst.z - src.z)")
+    return parser
 
-    session = ort.InferenceSession(args.model, providers=["CPUExecutionProvider"])
-    meta = session.get_modelmeta().custom_metadata_map
-    src, dst = json.loads(meta["lftorch.src"]), json.loads(meta["lftorch.dst"])
+
+def model_input(args: argparse.Namespace, metadata: dict[str, str]) -> dict[str, np.ndarray]:
+    """The model's inputs for ``args`` — ``lf`` (1, C, H, W) and ``dz`` (1,) — after checking them against the
+    frames in the model's ``metadata``; exits with the reason where they do not fit."""
+    if "lftorch.src" not in metadata:
+        sys.exit(f"{args.model}: no lftorch.src in the model's metadata: not exported by lftorch")
+    src, dst = json.loads(metadata["lftorch.src"]), json.loads(metadata["lftorch.dst"])
+    dz = dst["z"] - src["z"] if args.dz is None else args.dz
+    if not math.isfinite(dz):
+        sys.exit(f"--dz must be finite, got {dz} (the graph would return 0 for every ray)")
     lf = read_image(args.input)
     expected = (src["hogels"][1] * src["directions"][1], src["hogels"][0] * src["directions"][0])
     if lf.shape[1:] != expected:
         sys.exit(f"{args.input}: image is {lf.shape[1]}×{lf.shape[2]}, the model's source frame needs "
                  f"{expected[0]}×{expected[1]}")
-    dz = dst["z"] - src["z"] if args.dz is None else args.dz
-    out = session.run(["out"], {"lf": lf[None], "dz": np.array([dz], dtype=np.float32)})[0][0]
+    return {"lf": lf[None], "dz": np.array([dz], dtype=np.float32)}
+
+
+def main() -> None:
+    import onnxruntime as ort
+
+    args = arguments(__doc__).parse_args()
+    session = ort.InferenceSession(args.model, providers=["CPUExecutionProvider"])
+    feed = model_input(args, session.get_modelmeta().custom_metadata_map)
+    out = session.run(["out"], feed)[0][0]
     write_image(args.output, out)
-    print(f"{args.input} -> {args.output}: {out.shape[2]}×{out.shape[1]}, Δz = {dz:g}")
+    print(f"{args.input} -> {args.output}: {out.shape[2]}×{out.shape[1]}, Δz = {feed['dz'][0]:g}")
 
 
 if __name__ == "__main__":

@@ -1,18 +1,50 @@
 #!/usr/bin/env python
-"""Export FrameTranslation(src, dst) to ONNX, check the graph, and compare onnxruntime with torch.
+"""Export a frame translation (src -> dst) to ONNX, check the graph, and compare runtimes with torch.
 
     python export/export_onnx.py --src configs/demo-original.json --dst configs/demo-translated.json -o model.onnx
+    python export/export_onnx.py ... --check onnxruntime,reference,openvino --time
 
 Inputs ``lf`` (float32 (B, C, H, W), dynamic batch) and ``dz`` (float32 (B,)); output ``out`` (and ``mask``
-with --mask). Exits non-zero if the graph fails a check or onnxruntime disagrees with torch.
+with --mask). Each runtime named in --check that is installed runs the graph on random input (another batch
+size than the exported one, Δz per sample) against torch; "reference" is the ONNX specification's own
+evaluator (onnx.reference, slow), "openvino" compiles through lftorch.export.compile_openvino (float32).
+--time also times torch and each runtime on that input, side by side (interleaved rounds, minimum).
+Exits non-zero if the graph fails a check or a runtime disagrees with torch.
 """
 
 import argparse
 import sys
+import time
 
-from lftorch import Frame
-from lftorch.export import DEFAULT_OPSET, check_against_torch, export_onnx, parity_tolerance
+import torch
+
+from lftorch import Frame, FrameTranslation
+from lftorch.export import (DEFAULT_OPSET, RUNTIMES, available_runtimes, check_against_torch, export_onnx,
+                            parity_tolerance, runtime_session)
 from lftorch.translate import MODES
+
+
+def _runtimes(text: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in RUNTIMES]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(f"unknown runtime(s) {unknown or [text]}; choose from {','.join(RUNTIMES)}")
+    return names
+
+
+def _time_side_by_side(runs: dict, rounds: int, warm_up: bool = True) -> dict[str, float]:
+    """Minimum ms of each callable over ``rounds`` interleaved rounds (after one warm-up run each)."""
+    best = {}
+    for name, run in runs.items():
+        if warm_up:
+            run()
+        best[name] = float("inf")
+    for _ in range(rounds):
+        for name, run in runs.items():
+            start = time.perf_counter()
+            run()
+            best[name] = min(best[name], (time.perf_counter() - start) * 1e3)
+    return best
 
 
 def main(argv=None) -> int:
@@ -24,25 +56,63 @@ def main(argv=None) -> int:
     parser.add_argument("--opset", type=int, default=DEFAULT_OPSET, help="ONNX opset, >= 16 (default: %(default)s)")
     parser.add_argument("--mask", action="store_true", help="also output the validity mask")
     parser.add_argument("--channels", type=int, default=3, help="channels of the check's random input")
-    parser.add_argument("--tolerance", type=float, help="max |ORT - torch| allowed (default: 1e-5, more for frames "
-                        "wider than 20 samples: float32 grid rounding, see lftorch.export.parity_tolerance)")
+    parser.add_argument("--batch", type=int, default=3, help="batch of the check's random input (default: 3)")
+    parser.add_argument("--check", type=_runtimes, default=["onnxruntime"], metavar="R1,R2",
+                        help=f"runtimes to check against torch, of {','.join(RUNTIMES)} (default: onnxruntime)")
+    parser.add_argument("--time", action="store_true", help="time torch and each checked runtime side by side")
+    parser.add_argument("--rounds", type=int, default=5, help="rounds of --time (default: 5; reference runs once)")
+    parser.add_argument("--tolerance", type=float, help="max |runtime - torch| allowed (default: 1e-5, more for "
+                        "frames wider than 20 samples: float32 grid rounding, see lftorch.export.parity_tolerance)")
     args = parser.parse_args(argv)
 
     src, dst = Frame.load(args.src), Frame.load(args.dst)
     tolerance = parity_tolerance(src) if args.tolerance is None else args.tolerance
+    installed = available_runtimes()
     try:
         report = export_onnx(src, dst, args.output, mode=args.mode, opset=args.opset, mask=args.mask,
                              channels=args.channels)
-        print(f"wrote {args.output}: opset {report.opset}, GridSample mode {report.grid_sample_modes[0]!r}, "
-              f"{len(report.op_types)} op types ({', '.join(report.op_types)}), "
-              f"largest constant {report.largest_constant_bytes} bytes")
-        diff = check_against_torch(args.output, src, dst, mode=args.mode, channels=args.channels,
-                                   tolerance=tolerance)
-    except (ValueError, AssertionError) as exc:
+    except ValueError as exc:
         print(f"export_onnx: FAILED: {exc}", file=sys.stderr)
         return 1
-    print(f"onnxruntime vs torch (batch 3, Δz per sample): max |difference| = {diff:.3g} <= {tolerance:.3g}")
-    return 0
+    print(f"wrote {args.output}: opset {report.opset}, GridSample mode {report.grid_sample_modes[0]!r}, "
+          f"{len(report.op_types)} op types ({', '.join(report.op_types)}), "
+          f"largest constant {report.largest_constant_bytes} bytes")
+    failed = False
+    for runtime in args.check:
+        if runtime not in installed:
+            print(f"{runtime}: not installed, not checked")
+            continue
+        try:
+            diff = check_against_torch(args.output, src, dst, mode=args.mode, batch=args.batch,
+                                       channels=args.channels, tolerance=tolerance, runtime=runtime)
+        except AssertionError as exc:
+            print(f"export_onnx: FAILED: {exc}", file=sys.stderr)
+            failed = True
+            continue
+        print(f"{runtime} vs torch (batch {args.batch}, Δz per sample): max |difference| = {diff:.3g} "
+              f"<= {tolerance:.3g}")
+    if args.time and not failed:
+        _print_times(args, src, dst, [r for r in args.check if r in installed])
+    return 1 if failed else 0
+
+
+def _print_times(args, src: Frame, dst: Frame, runtimes: list[str]) -> None:
+    gen = torch.Generator().manual_seed(1)
+    lf = torch.rand(args.batch, args.channels, *src.image_shape, generator=gen)
+    dz = ((dst.z - src.z) + 0.5 * (torch.rand(args.batch, generator=gen) - 0.5)).float()
+    feed = {"lf": lf.numpy(), "dz": dz.numpy()}
+    op = FrameTranslation(src, dst, mode=args.mode, return_mask=args.mask)
+    threads = torch.get_num_threads()
+    runs = {"torch": lambda: op(lf, dz=dz)}
+    runs.update({r: (lambda run: lambda: run(feed))(runtime_session(args.output, r, threads=threads))
+                 for r in runtimes if r != "reference"})
+    times = _time_side_by_side(runs, args.rounds)
+    if "reference" in runtimes:  # orders of magnitude slower: one run, after the others
+        reference = runtime_session(args.output, "reference")
+        times.update(_time_side_by_side({"reference": lambda: reference(feed)}, 1, warm_up=False))
+    print(f"time, batch {args.batch}, {threads} threads (minimum of {args.rounds} interleaved rounds):")
+    for name, ms in times.items():
+        print(f"  {name:<12} {ms:10.1f} ms  {ms / times['torch']:6.2f}x torch")
 
 
 if __name__ == "__main__":

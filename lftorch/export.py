@@ -2,12 +2,11 @@
 
 The graph takes ``lf`` (float32 ``(B, C, H, W)``, dynamic batch) and ``dz`` (float32 ``(B,)``) and
 returns ``out`` (and ``mask``). It is the export-only formulation of :mod:`lftorch.export_graph` (positions
-in float64 from ``dz`` inside the graph, so Δz stays a runtime input; ``sampler="grid"`` samples with
-``GridSample``, ``sampler="gather"`` with integer indices robust to reduced-precision runtimes).
+in float64 from ``dz`` inside the graph, so Δz stays a runtime input; two ``GridSample`` passes).
 ``GridSample`` exists from opset 16; its modes are spelled ``bilinear``/``bicubic`` up to opset 19 and
 ``linear``/``cubic`` from 20 — torch's exporter writes the spelling of the opset it targets, and
 :func:`inspect_graph` checks it. The frames travel in the model's metadata (``lftorch.src`` / ``lftorch.dst``,
-JSON; ``lftorch.mode``, ``lftorch.sampler``), so a runtime without torch knows the geometry.
+JSON; ``lftorch.mode``), so a runtime without torch knows the geometry.
 
 Runtimes (:data:`RUNTIMES`): onnxruntime; ``reference``, the ONNX specification's own evaluator
 (``onnx.reference.ReferenceEvaluator``, slow: small frames); OpenVINO (``pip install lftorch[openvino]``)
@@ -26,7 +25,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from .export_graph import SAMPLERS, TranslationGraph, needs_row_window
+from .export_graph import TranslationGraph, needs_row_window
 from .frame import Frame
 from .translate import MODES, FrameTranslation
 
@@ -51,15 +50,13 @@ class GraphReport:
     """What an exported graph contains."""
 
     opset: int
-    sampler: str
     op_types: list[str]
     grid_sample_modes: list[str]
     largest_constant_bytes: int
 
 
 def export_onnx(src: Frame, dst: Frame, path: str | os.PathLike, *, mode: str = "bilinear",
-                opset: int = DEFAULT_OPSET, mask: bool = False, channels: int = 3,
-                sampler: str = "grid") -> GraphReport:
+                opset: int = DEFAULT_OPSET, mask: bool = False, channels: int = 3) -> GraphReport:
     """Export the translation ``src -> dst`` (Δz a runtime input, ``dst.z - src.z`` the traced one) to
     ``path`` and check its graph (:func:`inspect_graph`); nothing is left at ``path`` if a check fails.
 
@@ -68,23 +65,18 @@ def export_onnx(src: Frame, dst: Frame, path: str | os.PathLike, *, mode: str = 
         opset: ONNX opset, at least :data:`MIN_OPSET`.
         mask: also output the validity mask.
         channels: channels of the example input traced (the graph keeps them fixed).
-        sampler: ``"grid"`` (GridSample; fastest in onnxruntime; needs float32 inference) or ``"gather"``
-            (integer indices; no reduced-precision setting of a runtime can move a sample).
 
     Raises:
-        ValueError: an unknown mode or sampler, an opset without GridSample, or a graph that breaks a check.
+        ValueError: an unknown mode, an opset without GridSample, or a graph that breaks a check.
     """
     if opset < MIN_OPSET:
         raise ValueError(f"opset {opset} has no GridSample; use opset >= {MIN_OPSET}")
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-    if sampler not in SAMPLERS:
-        raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
     from .io import atomic_path
 
     dz0 = dst.z - src.z
-    crop = sampler == "grid" and needs_row_window(src, dst, dz0, mode)
-    module = TranslationGraph(src, dst, mode=mode, return_mask=mask, sampler=sampler, crop_rows=crop).eval()
+    module = TranslationGraph(src, dst, mode=mode, return_mask=mask, crop_rows=needs_row_window(src, dst, dz0, mode))
     lf = torch.rand(2, channels, *src.image_shape)
     dz = torch.full((2,), dz0, dtype=torch.float32)
     outputs = ["out", "mask"] if mask else ["out"]
@@ -96,7 +88,7 @@ def export_onnx(src: Frame, dst: Frame, path: str | os.PathLike, *, mode: str = 
                           dynamic_axes={name: {0: "batch"} for name in ["lf", "dz", *outputs]},
                           opset_version=opset, dynamo=False)
         _add_metadata(tmp, {"lftorch.src": json.dumps(src.to_dict()), "lftorch.dst": json.dumps(dst.to_dict()),
-                            "lftorch.mode": mode, "lftorch.sampler": sampler})
+                            "lftorch.mode": mode})
         report = inspect_graph(tmp, mode)
     return report
 
@@ -119,9 +111,9 @@ def inspect_graph(path: str | os.PathLike, mode: str | None = None) -> GraphRepo
     """Check an exported model and say what it contains.
 
     Checks: ``onnx.checker`` (full, so every op is one of the declared opset); the model's mode is ``mode``
-    (if given); for the grid sampler, every GridSample's mode spelled as its opset requires and its grid
-    cast to float32 from float64 as the last step (positions are never computed in float32); for the
-    gather sampler, no GridSample; no constant over :data:`MAX_CONSTANT_BYTES`.
+    (if given); every GridSample's mode spelled as its opset requires and its grid cast to float32 from
+    float64 as the last step (positions are never computed in float32); no constant over
+    :data:`MAX_CONSTANT_BYTES`.
 
     Raises:
         ValueError: naming ``path`` and the check that failed.
@@ -132,27 +124,26 @@ def inspect_graph(path: str | os.PathLike, mode: str | None = None) -> GraphRepo
     model = onnx.load(os.fspath(path))
     onnx.checker.check_model(model, full_check=True)
     meta = _metadata(model)
-    model_mode, sampler = meta.get("lftorch.mode"), meta.get("lftorch.sampler", "grid")
+    model_mode = meta.get("lftorch.mode")
     if mode is not None and model_mode != mode:
         raise ValueError(f"{path}: the model's mode is {model_mode!r}, expected {mode!r}")
     opset = next(o.version for o in model.opset_import if o.domain in ("", "ai.onnx"))
     nodes = list(model.graph.node)
     grid_nodes = [n for n in nodes if n.op_type == "GridSample"]
     modes = [onnx.helper.get_attribute_value(a).decode() for n in grid_nodes for a in n.attribute if a.name == "mode"]
-    if sampler == "grid":
-        expected = _MODE_SPELLING[model_mode][opset >= 20]
-        if not modes or any(m != expected for m in modes):
-            raise ValueError(f"{path}: GridSample modes {modes}, expected {expected!r} for mode {model_mode!r} "
-                             f"at opset {opset}")
-        _check_grids_from_float64(path, model, grid_nodes)
-    elif grid_nodes:
-        raise ValueError(f"{path}: the gather sampler's graph has {len(grid_nodes)} GridSample nodes")
+    if model_mode not in MODES:
+        raise ValueError(f"{path}: no lftorch.mode in the model's metadata (got {model_mode!r}): not an lftorch model")
+    expected = _MODE_SPELLING[model_mode][opset >= 20]
+    if len(modes) != 2 or any(m != expected for m in modes):
+        raise ValueError(f"{path}: GridSample modes {modes}, expected two {expected!r} for mode {model_mode!r} "
+                         f"at opset {opset}")
+    _check_grids_from_float64(path, model, grid_nodes)
     tensors = list(model.graph.initializer) + [
         a.t for n in nodes if n.op_type == "Constant" for a in n.attribute if a.name == "value"]
     largest = max((numpy_helper.to_array(t).nbytes for t in tensors), default=0)
     if largest > MAX_CONSTANT_BYTES:
         raise ValueError(f"{path}: a constant of {largest} bytes is baked into the graph")
-    return GraphReport(opset, sampler, sorted({n.op_type for n in nodes}), modes, largest)
+    return GraphReport(opset, sorted({n.op_type for n in nodes}), modes, largest)
 
 
 def _check_grids_from_float64(path, model, grid_nodes) -> None:
@@ -173,10 +164,10 @@ def _check_grids_from_float64(path, model, grid_nodes) -> None:
 def parity_tolerance(src: Frame) -> float:
     """How far an exported graph may differ from torch on input in ``[0, 1]``: 1e-5, or more for wide frames.
 
-    torch samples a float32 grid, whose normalised coordinates carry ~``n·ε₃₂`` of index rounding for an axis
-    of ``n`` samples, normalised over the window it reads; the graph normalises over other bounds (the grid
-    sampler) or not at all (the gather sampler), so the two differ by up to ``4·ε₃₂·max(N, A)`` index
-    units — a value difference of as much on random data. Small frames (the tests') stay at 1e-5.
+    Both sample a float32 grid, whose normalised coordinates carry ~``n·ε₃₂`` of index rounding for an axis of
+    ``n`` samples; torch normalises over the window it reads and the graph over other bounds, so the two round
+    differently, by up to ``4·ε₃₂·max(N, A)`` index units — a value difference of as much on random data.
+    Small frames (the tests') stay at 1e-5.
     """
     widest = max(*src.hogels, *src.directions)
     return max(1e-5, 4 * float(torch.finfo(torch.float32).eps) * widest)
