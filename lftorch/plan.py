@@ -1,9 +1,29 @@
 """Model only what a scene requires: depth of field and frame placement (shared/DESIGN.md §6).
 
-A frame with hogel pitch ``p = W/N`` and angular step ``Δt = 2·tan(fov/2)/A`` keeps full spatial resolution
-for scene points within ``|z_point − z| ≤ p/Δt``. A scene spanning ``[z_near, z_far]`` is therefore kept at
-full detail by a frame at the middle of the range with only ``A = ceil((z_far − z_near)·tan(fov/2)/p)``
-directions per axis; left at a capture plane far from the scene it needs many more.
+A scene point at depth ``z`` is seen by neighbouring directions of a frame at hogels a :func:`disparity` apart.
+Where that is at most one hogel the frame keeps the point at full spatial resolution (:func:`depth_of_field`);
+beyond, the point blurs over ``|disparity|`` hogels. Per axis, with the frame's affine map
+``x = x0 + a·i + b·j``, ``t = t0 + c·i + d·j`` and ``s = z − z_frame``::
+
+    disparity(z) = −(b + d·s) / (a + c·s)
+
+For a parallel frame (``a = p``, ``d = Δt``, ``b = c = 0``) that is ``−Δt·s/p``: full resolution for
+``|s| ≤ p/Δt``, linear in depth. For a frame converging on ``z_c`` (a camera array, ``c = p/(z_f − z_c)``) it is
+``−(Δt·(z_f − z_c)/p)·(1 − (z_f − z_c)/(z − z_c))``: linear in inverse depth ``1/(z − z_c)``, so the best plane
+for a depth range lies at the middle of its disparities — the middle of ``1/(z − z_c)``, not of ``z``.
+
+Three planners:
+
+- :func:`frame_for_depth` (and :func:`frame_for_depth_map`, :func:`frame_for_disparity`, :func:`frame_for_scene`
+  without a budget): the plane and the fewest directions that keep a depth range at full detail;
+- :func:`frame_for_depth_map` / :func:`frame_for_disparity` with ``directions``: the plane that loses least for
+  that budget, weighted by where the image's texture is;
+- :func:`frame_for_light_field`: from a dense light field alone, the plane (for a budget) or the fewest
+  directions (for a PSNR target) whose round trip (:mod:`lftorch.roundtrip`) loses least, searched in disparity
+  (inverse depth) from coarse to fine.
+
+Every planned frame is the capture's frame moved with its fan of directions kept on the same points (for a
+camera array: on the cameras), with fewer directions.
 """
 
 from __future__ import annotations
@@ -14,53 +34,249 @@ import torch
 from torch import Tensor
 
 from .frame import Frame
+from .roundtrip import downscale, round_trip_psnr
 from .scene import Scene
 
-__all__ = ["depth_of_field", "frame_for_depth", "depth_range", "frame_for_depth_map", "frame_for_disparity",
-           "frame_for_scene", "pixel_count"]
+__all__ = ["disparity", "plane_at_disparity", "depth_of_field", "moved_to", "frame_for_depth", "depth_range",
+           "frame_for_depth_map", "frame_for_disparity", "frame_for_scene", "frame_for_light_field",
+           "pixel_count", "shift_error", "DISPARITY_SEARCH"]
+
+# The planes frame_for_light_field searches by default: disparities of the capture, hogels per direction step.
+DISPARITY_SEARCH = (-4.0, 4.0)
+
+
+def _axis_coefficients(frame: Frame, axis: int) -> tuple[float, float, float, float]:
+    """``(a, b, c, d)`` of ``x = x0 + a·i + b·j``, ``t = t0 + c·i + d·j`` at the frame's own plane."""
+    (a, b, _), (c, d, _), _ = frame.affine(axis).tolist()
+    return a, b, c, d
+
+
+def disparity(frame: Frame, z: Tensor | float) -> tuple:
+    """Per axis ``(x, y)``: the hogels by which a point at depth ``z`` moves from one direction index to the next.
+
+    Positive in front of the frame (towards the ray origins), 0 on it; for an HCI capture's frame this is the
+    benchmark's disparity. ``z`` may be a tensor (a depth map); the result then has its shape.
+
+    Example:
+        >>> f = Frame(hogels=100, directions=10, fov_deg=20, size=10.0, z=0.0)  # pitch 0.1, Δt ≈ 0.035
+        >>> round(disparity(f, -2.0)[0], 3)
+        0.705
+    """
+    out = []
+    for axis in (0, 1):
+        a, b, c, d = _axis_coefficients(frame, axis)
+        s = z - frame.z
+        out.append(-(b + d * s) / (a + c * s))
+    return tuple(out)
+
+
+def plane_at_disparity(frame: Frame, value: float, axis: int = 0) -> float:
+    """The depth ``z`` at which :func:`disparity` of ``axis`` equals ``value`` (the inverse of :func:`disparity`)."""
+    a, b, c, d = _axis_coefficients(frame, axis)
+    denominator = d + value * c
+    if denominator == 0:
+        raise ValueError(f"no depth has disparity {value} on axis {axis} of {frame.describe()}")
+    return frame.z - (value * a + b) / denominator
+
+
+def _full_detail_offsets(a: float, b: float, c: float, d: float) -> tuple[float, float]:
+    """The interval of ``s`` around 0 where ``|b + d·s| ≤ |a + c·s|`` (``±inf`` where it is unbounded).
+
+    The boundaries are where ``b + d·s = ±(a + c·s)``; between neighbouring ones the sign of the difference does
+    not change, so the interval containing ``s = 0`` runs from the nearest boundary below to the nearest above.
+    """
+    roots = [(a - b) / (d - c) if d != c else None, -(a + b) / (d + c) if d != -c else None]
+    lo = max((r for r in roots if r is not None and r < 0), default=-math.inf)
+    hi = min((r for r in roots if r is not None and r > 0), default=math.inf)
+    return lo, hi
 
 
 def depth_of_field(frame: Frame) -> tuple[float, float]:
-    """``(z_near, z_far)``: where ``frame`` keeps full spatial resolution on both axes."""
-    return frame.depth_of_field
+    """``(z_near, z_far)``: the depths around the frame that both axes keep at full spatial resolution.
+
+    Where :func:`disparity` is at most one hogel: ``z ± p/Δt`` for a parallel frame; for a frame converging on
+    ``z_c``, symmetric in ``1/(z − z_c)`` about the frame (and ``z_far = inf`` where the cameras' whole aperture
+    is within a hogel of the frame's footprint). Checked against rendered points in the tests.
+    """
+    near, far = -math.inf, math.inf
+    for axis in (0, 1):
+        lo, hi = _full_detail_offsets(*_axis_coefficients(frame, axis))
+        near, far = max(near, frame.z + lo), min(far, frame.z + hi)
+    return near, far
+
+
+def _fan_offset(frame: Frame, axis: int) -> float | None:
+    """Where the rays of ``axis`` converge, relative to the frame (``−a/c``); ``None`` for a parallel axis."""
+    a, _, c, _ = _axis_coefficients(frame, axis)
+    return None if c == 0 else -a / c
+
+
+def moved_to(frame: Frame, z: float) -> Frame:
+    """``frame`` moved to the plane ``z`` with its fan of directions kept on the points it converges on.
+
+    For a camera array the directions stay on the cameras (the fov shrinks farther away and grows nearer); a
+    parallel frame keeps its fov. Hogels and size are kept.
+    """
+    # TODO(i12): Frame.moved(dz, keep="convergence") replaces this once the general frame lands.
+    if frame.convergence is None:
+        return frame.replace(z=z)
+    if (z - frame.convergence) * (frame.z - frame.convergence) <= 0:
+        raise ValueError(f"cannot move {frame.describe()} to z = {z:g}: its directions converge at "
+                         f"z = {frame.convergence:g}, between the two planes")
+    scale = (frame.z - frame.convergence) / (z - frame.convergence)
+    fov = tuple(2 * math.degrees(math.atan(t * scale)) for t in frame.slope_range)
+    return frame.replace(z=z, fov_deg=fov)
+
+
+def _check_range(frame: Frame, z_near: float, z_far: float) -> None:
+    if not (math.isfinite(z_near) and math.isfinite(z_far)) or z_near > z_far:
+        raise ValueError(f"need finite z_near <= z_far, got {z_near}, {z_far}")
+    for offset in (_fan_offset(frame, axis) for axis in (0, 1)):
+        if offset is not None and (z_near - frame.z - offset) * (z_far - frame.z - offset) <= 0:
+            raise ValueError(f"the depth range {z_near:g} … {z_far:g} reaches the point z = {frame.z + offset:g} "
+                             f"where the rays of {frame.describe()} converge")
+
+
+def _middle_plane(frame: Frame, z_near: float, z_far: float) -> float:
+    """The plane whose x-disparity is the mean of ``z_near``'s and ``z_far``'s.
+
+    Disparity is affine in ``z`` on a parallel axis and in ``1/(z − z_c)`` on one converging at ``z_c`` (a ratio
+    of affine functions of ``z`` with its pole at ``z_c``), so the plane is the middle in that coordinate.
+    """
+    offset = _fan_offset(frame, 0)
+    if offset is None:
+        return (z_near + z_far) / 2
+    convergence = frame.z + offset
+    return convergence + 2 / (1 / (z_near - convergence) + 1 / (z_far - convergence))
 
 
 def frame_for_depth(frame: Frame, z_near: float, z_far: float) -> Frame:
     """The frame that keeps a scene in ``[z_near, z_far]`` at full detail with the fewest directions.
 
-    Same hogels, size, fov and centre as ``frame`` (and the same convergence point, if any); ``z`` at the
-    middle of the range; per axis ``max(1, ceil((z_far − z_near)·tan(fov/2)/pitch))`` directions.
+    ``frame`` moved (:func:`moved_to`) to the plane whose disparity is the middle of the range's, with per axis
+    ``max(1, ceil(A·|disparity|))`` directions, the disparity of the range's ends on the moved ``A``-direction
+    frame. For a parallel frame: ``z`` at the middle of the range, ``ceil((z_far − z_near)·tan(fov/2)/pitch)``
+    directions; for a convergent one the middle in ``1/(z − z_c)``.
     """
-    if not (math.isfinite(z_near) and math.isfinite(z_far)) or z_near > z_far:
-        raise ValueError(f"need finite z_near <= z_far, got {z_near}, {z_far}")
-    span = z_far - z_near
+    _check_range(frame, z_near, z_far)
+    planned = moved_to(frame, _middle_plane(frame, z_near, z_far))
+    ends = [disparity(planned, z) for z in (z_near, z_far)]
     # a hair of slack so that a span that is an exact multiple of the pitch does not round up
-    directions = tuple(max(1, math.ceil(span * t / p - 1e-9)) for t, p in zip(frame.slope_range, frame.hogel_pitch))
-    return frame.replace(z=(z_near + z_far) / 2, directions=directions)
+    directions = tuple(max(1, math.ceil(a * max(abs(e[axis]) for e in ends) - 1e-9))
+                       for axis, a in enumerate(frame.directions))
+    return planned.replace(directions=directions)
 
 
 def depth_range(depth: Tensor, percentiles: tuple[float, float] = (1.0, 99.0)) -> tuple[float, float]:
     """A robust ``(z_near, z_far)`` of a depth map: the given percentiles of its finite values."""
-    values = torch.as_tensor(depth, dtype=torch.float64).flatten()
-    values = values[torch.isfinite(values)]
-    if values.numel() == 0:
-        raise ValueError("the depth map has no finite value")
+    values = _finite(depth)
     lo, hi = torch.quantile(values, torch.tensor([p / 100 for p in percentiles], dtype=torch.float64)).tolist()
     return lo, hi
 
 
-def frame_for_depth_map(frame: Frame, depth: Tensor, percentiles: tuple[float, float] = (1.0, 99.0)) -> Frame:
-    """:func:`frame_for_depth` for the robust range (:func:`depth_range`) of a depth map."""
-    return frame_for_depth(frame, *depth_range(depth, percentiles))
+def _finite(values: Tensor) -> Tensor:
+    values = torch.as_tensor(values, dtype=torch.float64).flatten()
+    values = values[torch.isfinite(values)]
+    if values.numel() == 0:
+        raise ValueError("the depth map has no finite value")
+    return values
+
+
+# Shifts (hogels) at which shift_error tabulates an image: past the last one a shifted copy no longer overlaps the
+# texture of any scene this planner is for, and the loss stays at its last value.
+_SHIFTS = torch.arange(0, 8.001, 0.25, dtype=torch.float64)
+
+
+def shift_error(image: Tensor, shifts: Tensor = _SHIFTS) -> Tensor:
+    """``(S, H, W)``: per pixel, the squared change of ``image`` (summed over channels) when shifted by each of
+    ``shifts`` hogels, averaged over a shift along x and one along y (linear interpolation, edges repeated).
+
+    What a point of that texture loses when it is blurred over a shift: it grows as the squared gradient for small
+    shifts and saturates at the texture's contrast once the shifted copy no longer overlaps it.
+    """
+    image = torch.as_tensor(image, dtype=torch.float64)
+    image = image[None] if image.ndim == 2 else image
+    if image.ndim != 3:
+        raise ValueError(f"image must be (C, H, W) or (H, W), got shape {tuple(image.shape)}")
+
+    def shifted(value: float, dim: int) -> Tensor:
+        size = image.shape[dim]
+        whole, part = math.floor(value), value - math.floor(value)
+        take = lambda k: image.index_select(dim, (torch.arange(size) + k).clamp(0, size - 1))  # noqa: E731
+        return (1 - part) * take(whole) + part * take(whole + 1)
+
+    return torch.stack([(((shifted(v, 2) - image) ** 2).sum(0) + ((shifted(v, 1) - image) ** 2).sum(0)) / 2
+                        for v in shifts.tolist()])
+
+
+def _interpolate_table(table: Tensor, shifts: Tensor, at: Tensor) -> Tensor:
+    """``table (S, P)`` tabulated at the evenly spaced ``shifts``, read at ``at (P,)`` (clamped to the last)."""
+    step = float(shifts[1] - shifts[0])
+    position = (at / step).clamp(max=len(shifts) - 1)
+    below = position.floor().long().clamp(max=len(shifts) - 2)
+    part = position - below
+    return (1 - part) * table.gather(0, below[None])[0] + part * table.gather(0, (below + 1)[None])[0]
+
+
+def _best_plane_for_budget(frame: Frame, depth: Tensor, image: Tensor, directions: tuple[int, int],
+                           percentiles: tuple[float, float], candidates: int = 241) -> Frame:
+    """The frame, moved and reduced to ``directions``, whose blur of the depth map's points loses least of the
+    image's texture (:func:`shift_error`), among ``candidates`` planes evenly spaced in disparity over the range."""
+    depth = torch.as_tensor(depth, dtype=torch.float64)
+    table = shift_error(image)
+    if table.shape[1:] != depth.shape:
+        raise ValueError(f"the image is {tuple(table.shape[1:])} pixels, the depth map {tuple(depth.shape)}")
+    keep = torch.isfinite(depth)
+    depth, table = depth[keep], table[:, keep]
+    near, far = depth_range(depth, percentiles)
+    _check_range(frame, near, far)
+    ends = [disparity(frame, z)[0] for z in (near, far)]
+    best = None
+    for value in torch.linspace(min(ends), max(ends), candidates).tolist():
+        reduced = moved_to(frame, plane_at_disparity(frame, value)).replace(directions=directions)
+        blur = torch.stack([d.abs() for d in disparity(reduced, depth)]).amax(0)
+        # a direction of the capture between two kept ones sees the point's copies up to half a step away
+        cost = float(_interpolate_table(table, _SHIFTS, blur / 2).sum())
+        if best is None or cost < best[0]:
+            best = (cost, reduced)
+    return best[1]
+
+
+def frame_for_depth_map(frame: Frame, depth: Tensor, percentiles: tuple[float, float] = (1.0, 99.0), *,
+                        directions: int | tuple[int, int] | None = None, image: Tensor | None = None) -> Frame:
+    """A frame for a scene given as a depth map ``(H, W)`` (absolute ``z`` per pixel of a view of it).
+
+    Args:
+        frame: the capture's frame.
+        depth: the depth map; non-finite values are ignored.
+        percentiles: the robust range of the depth map (:func:`depth_range`).
+        directions: a budget of directions per axis. Without it: :func:`frame_for_depth` for the robust range —
+            the fewest directions for full detail. With it: the plane where that many directions lose least of
+            ``image``'s texture: each pixel is blurred over its ``|disparity|`` on the reduced frame, and loses what
+            its neighbourhood changes under half that shift (:func:`shift_error`); the range is searched in 241
+            planes evenly spaced in disparity.
+        image: the view the depth map belongs to, ``(C, H, W)`` or ``(H, W)``; needed with ``directions``.
+    """
+    if directions is None:
+        return frame_for_depth(frame, *depth_range(depth, percentiles))
+    if image is None:
+        raise ValueError("a budget of directions needs the image the depth map belongs to (its texture says "
+                         "which depths matter)")
+    budget = (directions, directions) if isinstance(directions, int) else tuple(directions)
+    return _best_plane_for_budget(frame, depth, image, budget, percentiles)
 
 
 def frame_for_disparity(frame: Frame, disparity: Tensor, params: dict,
-                        percentiles: tuple[float, float] = (1.0, 99.0)) -> Frame:
-    """:func:`frame_for_depth_map` for an HCI benchmark disparity map (``params`` from ``parameters.cfg``)."""
+                        percentiles: tuple[float, float] = (1.0, 99.0), *,
+                        directions: int | tuple[int, int] | None = None, image: Tensor | None = None) -> Frame:
+    """:func:`frame_for_depth_map` for an HCI benchmark disparity map (``params`` from ``parameters.cfg``).
+
+    With ``directions``, pass the centre view as ``image`` so that the plane follows the scene's texture.
+    """
     from .data import hci_disparity_to_depth
 
-    return frame_for_depth_map(frame, hci_disparity_to_depth(torch.as_tensor(disparity, dtype=torch.float64),
-                                                             params), percentiles)
+    depth = hci_disparity_to_depth(torch.as_tensor(disparity, dtype=torch.float64), params)
+    return frame_for_depth_map(frame, depth, percentiles, directions=directions, image=image)
 
 
 def frame_for_scene(frame: Frame, scene: Scene) -> Frame:
@@ -71,3 +287,84 @@ def frame_for_scene(frame: Frame, scene: Scene) -> Frame:
 def pixel_count(frame: Frame) -> int:
     """Samples of one channel of ``frame``'s light field: ``Nx·Ny·Ax·Ay``."""
     return math.prod(frame.hogels) * math.prod(frame.directions)
+
+
+# ------------------------------------------------------------------------------------------ from a light field
+
+# Coarse to fine: (hogel downscale factor, candidates, step as a fraction of the searched range). The first level
+# scans the whole range on views averaged 4×4; each next one looks around the best so far with half the step.
+_SEARCH_LEVELS = ((4, 17, 1 / 16), (2, 5, 1 / 32), (1, 3, 1 / 64), (1, 3, 1 / 128))
+
+
+def _search_plane(lf: Tensor, frame: Frame, directions: tuple[int, int], search: tuple[float, float],
+                  border: int, mode: str) -> tuple[float, Frame]:
+    """``(PSNR, frame)``: the plane, in steps of the capture's disparity, whose round trip onto ``directions``
+    loses least, and its full-resolution round-trip PSNR."""
+    lo, hi = search
+    scaled: dict[int, tuple[Tensor, Frame]] = {}
+    scores: dict[tuple[int, float], float] = {}
+
+    def score(factor: int, value: float) -> float:
+        if (factor, value) not in scores:
+            if factor not in scaled:
+                scaled[factor] = downscale(lf, frame, factor)
+            small_lf, small = scaled[factor]
+            reduced = moved_to(small, plane_at_disparity(frame, value)).replace(directions=directions)
+            scores[factor, value] = round_trip_psnr(small_lf, small, reduced, border=border // factor, mode=mode)
+        return scores[factor, value]
+
+    usable = [level for level in _SEARCH_LEVELS if all(n % level[0] == 0 and n // level[0] >= 16
+                                                       for n in frame.hogels)]
+    best = (lo + hi) / 2
+    for index, (factor, count, step) in enumerate(usable):
+        step *= hi - lo
+        first = best - step * (count - 1) / 2 if index else lo
+        values = [min(hi, max(lo, first + k * step)) for k in range(count)]
+        best = max(values, key=lambda v: score(factor, v))
+    planned = moved_to(frame, plane_at_disparity(frame, best)).replace(directions=directions)
+    return score(1, best), planned
+
+
+def frame_for_light_field(lf: Tensor, frame: Frame, directions: int | tuple[int, int] | None = None,
+                          psnr: float | None = None, *, search: tuple[float, float] = DISPARITY_SEARCH,
+                          border: int | None = None, mode: str = "bilinear") -> Frame:
+    """The reduced frame that keeps most of a dense light field, found from the light field alone.
+
+    The frame is ``frame`` moved (:func:`moved_to`) to a plane and given fewer directions; its loss is measured by
+    the round trip onto it and back (:func:`lftorch.roundtrip.round_trip_psnr`, over all views, rays without data
+    not scored). Planes are searched by the capture's disparity (linear in inverse depth), coarse to fine: the
+    whole ``search`` range on views averaged 4×4, then around the best with half the step on 2×2 and full views.
+
+    Args:
+        lf: the dense light field ``(C, H, W)`` on ``frame``.
+        frame: its frame.
+        directions: a budget per axis: returns the best plane for it.
+        psnr: a target in dB over all views: returns the fewest directions (the same count on both axes, at most
+            the capture's) whose best plane reaches it. Give exactly one of ``directions`` and ``psnr``.
+        search: the disparities (hogels per direction step of ``frame``) of the nearest and farthest plane tried.
+        border: hogels cut from each side of every view before scoring; default a sixteenth of the views.
+        mode: interpolation of the round trip.
+
+    Example:
+        >>> f = Frame(hogels=32, directions=4, fov_deg=10, size=8.0, z=10.0, convergence=0.0)
+        >>> lf = torch.rand(1, *f.image_shape)
+        >>> frame_for_light_field(lf, f, directions=2).directions
+        (2, 2)
+    """
+    if (directions is None) == (psnr is None):
+        raise ValueError("give exactly one of directions (a budget) and psnr (a target in dB)")
+    if lf.ndim != 3 or tuple(lf.shape[-2:]) != frame.image_shape:
+        raise ValueError(f"lf must be an integral image (C, {frame.image_shape[0]}, {frame.image_shape[1]}) of "
+                         f"{frame.describe()}, got shape {tuple(lf.shape)}")
+    if not search[0] < search[1]:
+        raise ValueError(f"search must be (nearest, farthest) disparities with nearest < farthest, got {search}")
+    border = min(frame.hogels) // 16 if border is None else border
+    if directions is not None:
+        budget = (directions, directions) if isinstance(directions, int) else tuple(directions)
+        return _search_plane(lf, frame, budget, search, border, mode)[1]
+    for count in range(1, max(frame.directions) + 1):
+        budget = tuple(min(count, a) for a in frame.directions)
+        reached, planned = _search_plane(lf, frame, budget, search, border, mode)
+        if reached >= psnr:
+            return planned
+    return frame  # not reached: every direction at the capture's own plane gives the light field back (inf dB)

@@ -1,0 +1,90 @@
+"""What a reduced frame keeps of a dense light field: translate onto it and back, and score the difference.
+
+The dense light field is its own ground truth: a frame with fewer directions (or hogels) at another plane
+keeps what survives the round trip ``dense -> reduced -> dense``. Rays the reduced frame cannot carry back
+(no data on the way there, or on the way back) are not scored: the mask of the first translation travels
+with the light field as one more channel, and a ray counts only where both masks are whole. The score is
+PSNR over all views at once, optionally with a border of each view cut (the views' edges see past the
+reduced frame's hogels).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from .frame import Frame
+from .layout import to_integral, to_views
+from .translate import translate
+
+__all__ = ["round_trip", "round_trip_psnr", "downscale"]
+
+# A ray's composed mask is whole where every interpolation tap had data; rounding leaves it a hair below 1.
+_WHOLE = 1 - 1e-4
+
+
+def round_trip(lf: Tensor, frame: Frame, reduced: Frame, *, mode: str = "bilinear") -> tuple[Tensor, Tensor]:
+    """``lf`` on ``frame`` translated onto ``reduced`` and back.
+
+    Args:
+        lf: integral image ``(C, H, W)`` of ``frame``.
+        frame: its frame.
+        reduced: the frame to keep it on.
+        mode: interpolation both ways.
+
+    Returns:
+        ``(back (C, H, W), mask (1, H, W) bool)``: the light field as ``reduced`` gives it back, and where
+        each ray had data both ways.
+    """
+    if lf.ndim != 3:
+        raise ValueError(f"round_trip takes one integral image (C, H, W), got shape {tuple(lf.shape)}")
+    there, there_mask = translate(lf, frame, reduced, mode=mode, return_mask=True)
+    back, back_mask = translate(torch.cat([there, there_mask]), reduced, frame, mode=mode, return_mask=True)
+    return back[:-1], (back_mask > 0) & (back[-1:] >= _WHOLE)
+
+
+def round_trip_psnr(lf: Tensor, frame: Frame, reduced: Frame, *, border: int = 0, mode: str = "bilinear",
+                    peak: float = 1.0) -> float:
+    """PSNR (dB) of :func:`round_trip` against ``lf`` itself, over all views and the rays with data.
+
+    Args:
+        lf, frame, reduced, mode: as for :func:`round_trip`.
+        border: hogels cut from each side of every view before scoring.
+        peak: the signal's peak value.
+
+    Example:
+        >>> f = Frame(hogels=16, directions=4, fov_deg=20, size=4.0, z=5.0, convergence=0.0)
+        >>> lf = torch.rand(1, *f.image_shape)
+        >>> round_trip_psnr(lf, f, f) == math.inf  # onto itself and back: nothing lost
+        True
+    """
+    back, mask = round_trip(lf, frame, reduced, mode=mode)
+    cut = slice(border, -border if border else None)
+    views = lambda t: to_views(t, frame)[..., cut, cut]  # noqa: E731 - (C, Ay, Ax, Ny, Nx), border cut
+    weight = views(mask.to(lf.dtype))
+    count = float(weight.sum()) * lf.shape[0]
+    if count == 0:
+        raise ValueError(f"no ray survives the round trip onto {reduced.describe()} (border {border})")
+    err = float((((views(back) - views(lf)) ** 2) * weight).double().sum()) / count
+    return math.inf if err == 0 else 10 * math.log10(peak**2 / err)
+
+
+def downscale(lf: Tensor, frame: Frame, factor: int) -> tuple[Tensor, Frame]:
+    """Every view of ``lf`` averaged over ``factor×factor`` hogels: ``(lf', frame')`` with ``N/factor`` hogels.
+
+    The frame keeps its size, directions and position: a coarser hogel grid over the same plane (each new hogel
+    centre is the mean of the centres it averages). Hogel counts must be multiples of ``factor``, so that the
+    frame stays exact.
+    """
+    if factor == 1:
+        return lf, frame
+    (nx, ny), (ax, ay) = frame.hogels, frame.directions
+    if nx % factor or ny % factor:
+        raise ValueError(f"downscale: hogels {nx}×{ny} of {frame.describe()} are not multiples of {factor}")
+    views = to_views(lf, frame)  # (C, Ay, Ax, Ny, Nx)
+    c = views.shape[0]
+    pooled = torch.nn.functional.avg_pool2d(views.reshape(c * ay * ax, ny, nx), factor)
+    small = frame.replace(hogels=(nx // factor, ny // factor))
+    return to_integral(pooled.reshape(c, ay, ax, ny // factor, nx // factor)), small
