@@ -38,10 +38,35 @@ def _translate_folder(args: argparse.Namespace) -> int:
     return 1 if report.failed else 0
 
 
+def _read_any_light_field(path: str, frame: str | None = None):
+    """``(lf, frame)`` from an integral image (its frame ``frame`` or NAME.json beside it) or a folder of views."""
+    import os
+
+    from . import io
+    from .data import read_views
+    from .frame import Frame
+
+    if os.path.isdir(path):
+        if frame:
+            raise ValueError(f"{path}: a folder of views has its own frame; --frame is for an image file")
+        return read_views(path)
+    return io.read_light_field(path, Frame.load(frame) if frame else None)
+
+
 def _plan(args: argparse.Namespace) -> int:
+    if args.input is None:
+        return _plan_depth_range(args)
+    if args.near is not None or args.far is not None:
+        raise ValueError("give a light field (with --directions or --psnr) or --frame with --near/--far, not both")
+    return _plan_light_field(args)
+
+
+def _plan_depth_range(args: argparse.Namespace) -> int:
     from .frame import Frame
     from .plan import frame_for_depth, pixel_count
 
+    if args.frame is None or args.near is None or args.far is None:
+        raise ValueError("without a light field, plan needs --frame, --near and --far")
     frame = Frame.load(args.frame)
     planned = frame_for_depth(frame, args.near, args.far)
     before, after = pixel_count(frame), pixel_count(planned)
@@ -51,9 +76,68 @@ def _plan(args: argparse.Namespace) -> int:
     print(f"pixels per channel: {before:,} -> {after:,} ({before / after:.1f}× fewer)" if after <= before else
           f"pixels per channel: {before:,} -> {after:,} ({after / before:.1f}× more: the frame was too sparse "
           f"for this depth range)")
+    _write_planned(args, planned)
+    return 0
+
+
+def _plan_light_field(args: argparse.Namespace) -> int:
+    from .plan import disparity, frame_for_light_field, pixel_count
+    from .roundtrip import round_trip_psnr
+
+    if (args.directions is None) == (args.psnr is None):
+        raise ValueError("plan a light field for a budget (--directions N) or a target (--psnr DB), one of them")
+    lf, frame = _read_any_light_field(args.input, args.frame)
+    border = min(frame.hogels) // 16 if args.border is None else args.border
+    planned = frame_for_light_field(lf, frame, directions=args.directions, psnr=args.psnr,
+                                    search=tuple(args.search), border=border, mode=args.mode)
+    score = lambda f: round_trip_psnr(lf, frame, f, border=border, mode=args.mode)  # noqa: E731
+    rows = [("capture plane, same directions", frame.replace(directions=planned.directions))]
+    if args.psnr is not None:  # the fewest directions that reach the target without moving the frame
+        budgets = (frame.replace(directions=tuple(min(a, n) for n in frame.directions))
+                   for a in range(1, max(frame.directions) + 1))
+        rows.append(("capture plane, fewest for target", next(f for f in budgets if score(f) >= args.psnr)))
+    rows.append(("planned from the light field", planned))
+    (ax, ay), total = frame.directions, pixel_count(frame)
+    print(f"{args.input}: {frame.describe()}, {total:,} pixels per channel; round trip onto each frame and back, "
+          f"PSNR over all {ax * ay} views ({border} px border cut)")
+    print(f"  {'frame':<33} {'z':>10} {'disparity':>9} {'directions':>10} {'pixels':>12} {'saved':>7} {'PSNR (dB)':>9}")
+    for label, reduced in rows:
+        print(f"  {label:<33} {reduced.z:>10.5g} {round(disparity(frame, reduced.z)[0], 2) + 0.0:>9.2f} "
+              f"{reduced.directions[0]:>7}×{reduced.directions[1]:<2} {pixel_count(reduced):>12,} "
+              f"{total / pixel_count(reduced):>6.1f}× {score(reduced):>9.2f}")
+    _write_planned(args, planned)
+    return 0
+
+
+def _write_planned(args: argparse.Namespace, planned) -> None:
     if args.output:
         planned.save(args.output)
         print(f"wrote {args.output}")
+
+
+def _show(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    import torch
+
+    from . import io
+    from .view import sweep
+
+    lfs = [_read_any_light_field(path) for path in args.inputs]
+    first = lfs[0][1]
+    size = None if args.width is None else (args.width, max(1, round(args.width * first.size[1] / first.size[0])))
+    views = sweep(lfs, args.views, size=size, mode=args.mode)  # (eyes, light fields, C, H, W)
+    gap = torch.ones(*views.shape[:3], views.shape[3], 4)  # a white line between light fields (and eyes)
+    rows = torch.cat([views, gap], dim=-1)[..., :-4].permute(0, 2, 3, 1, 4).flatten(-2)  # (eyes, C, H, W·n)
+    if Path(args.output).suffix.lower() == ".gif":
+        frames = torch.cat([rows, rows.flip(0)[1:-1]]) if len(rows) > 2 else rows  # there and back
+        io.write_animation(args.output, frames, fps=args.fps)
+        what = f"an animation of {len(frames)} frames"
+    else:
+        sheet = torch.cat([rows, torch.ones(*rows.shape[:2], 4, rows.shape[3])], dim=-2)[..., :-4, :]
+        io.write_image(args.output, sheet.permute(1, 0, 2, 3).flatten(1, 2))
+        what = f"a sheet of {len(rows)} rows (eyes, left to right = {', '.join(args.inputs)})"
+    print(f"wrote {args.output}: {what}; {args.views} eyes across the viewing zone of {first.describe()}")
     return 0
 
 
@@ -112,15 +196,41 @@ def build_parser() -> argparse.ArgumentParser:
     _add_no_progress(p)
     p.set_defaults(run=_translate_folder)
 
-    p = sub.add_parser("plan", help="the frame that keeps a depth range at full detail with fewest directions",
-                       description="Place the frame at the middle of the scene's depth range and give it the "
-                                   "fewest directions that keep full spatial resolution there (DESIGN.md §6); "
-                                   "print the saving.")
-    p.add_argument("--frame", metavar="A.json", required=True, help="the capture's frame (hogels, size, fov kept)")
-    p.add_argument("--near", type=float, required=True, help="nearest scene depth (absolute z)")
-    p.add_argument("--far", type=float, required=True, help="farthest scene depth (absolute z)")
+    p = sub.add_parser("plan", help="the frame that keeps a scene with the fewest directions (DESIGN.md §6)",
+                       description="With a light field LF (an integral image with its frame, an HCI folder or a "
+                                   "folder of views): find the plane where a budget of directions (--directions) "
+                                   "loses least, or the fewest directions that reach a PSNR (--psnr), by the round "
+                                   "trip onto the reduced frame and back, and print it against the capture plane. "
+                                   "With --frame, --near and --far: place the frame for that depth range with the "
+                                   "fewest directions that keep it at full detail, and print the saving.")
+    p.add_argument("input", metavar="LF", nargs="?", help="the dense light field: image file or folder of views")
+    p.add_argument("--frame", metavar="A.json", help="the capture's frame (default for an image: NAME.json)")
+    p.add_argument("--directions", type=int, help="budget of directions per axis")
+    p.add_argument("--psnr", type=float, help="target round-trip PSNR in dB over all views")
+    p.add_argument("--search", type=float, nargs=2, default=(-4.0, 4.0), metavar=("NEAR", "FAR"),
+                   help="disparities of the nearest and farthest plane tried, hogels per direction step of the "
+                        "capture (default: %(default)s)")
+    p.add_argument("--border", type=int, help="hogels cut from each side of every view before scoring "
+                                              "(default: a sixteenth of the views)")
+    p.add_argument("--near", type=float, help="nearest scene depth (absolute z), with --frame and no LF")
+    p.add_argument("--far", type=float, help="farthest scene depth (absolute z), with --frame and no LF")
+    _add_mode(p)
     p.add_argument("-o", "--output", metavar="B.json", help="write the planned frame")
     p.set_defaults(run=_plan)
+
+    p = sub.add_parser("show", help="the display simulator: views of light fields swept across the viewing zone",
+                       description="Render perspective views of each light field LF (an integral image with "
+                                   "NAME.json beside it, an HCI folder or a folder of views) from eyes swept along "
+                                   "x across the first one's viewing zone (for a camera array: its cameras), side "
+                                   "by side, and write them as an animated GIF (OUT.gif) or a contact sheet "
+                                   "(any other image type: one row per eye).")
+    p.add_argument("inputs", metavar="LF", nargs="+", help="light fields, shown left to right")
+    p.add_argument("-o", "--output", metavar="OUT", required=True, help="sweep.gif, or an image for a sheet")
+    p.add_argument("--views", type=int, default=9, help="eyes across the viewing zone (default: %(default)s)")
+    p.add_argument("--width", type=int, help="width of each view in pixels (default: the first frame's hogels)")
+    p.add_argument("--fps", type=float, default=8.0, help="frames per second of a GIF (default: %(default)s)")
+    _add_mode(p)
+    p.set_defaults(run=_show)
 
     p = sub.add_parser("bench", help="measure speed, accuracy and memory side by side with peers",
                        description="Time, PSNR/MSE against the analytic ground truth, and peak memory of lftorch's "

@@ -19,7 +19,8 @@ import torch
 
 from .frame import Frame
 
-__all__ = ["read_image", "write_image", "read_light_field", "write_light_field", "frame_path", "atomic_path"]
+__all__ = ["read_image", "write_image", "write_animation", "read_light_field", "write_light_field", "frame_path",
+           "atomic_path"]
 
 _INTEGER_FORMATS = {"uint8": 255.0, "uint16": 65535.0}
 _FLOAT_FORMATS = ("half", "float")
@@ -114,6 +115,34 @@ def write_image(path: str | os.PathLike, image: torch.Tensor, *, format: str | N
         try:
             if not out.open(tmp, spec) or not out.write_image(pixels):
                 raise OSError(f"{path}: cannot write image: {out.geterror()}")
+        finally:
+            out.close()
+
+
+def write_animation(path: str | os.PathLike, frames: torch.Tensor, *, fps: float = 8.0) -> None:
+    """Write ``frames (T, C, H, W)`` (values in ``[0, 1]``) as an animation, e.g. a looping GIF, atomically."""
+    oiio = _oiio()
+    path = os.fspath(path)
+    if frames.ndim != 4 or frames.shape[0] < 1:
+        raise ValueError(f"{path}: write_animation takes frames (T, C, H, W), got shape {tuple(frames.shape)}")
+    pixels = np.round(np.clip(np.nan_to_num(frames.detach().to("cpu", torch.float32).permute(0, 2, 3, 1).numpy()),
+                              0.0, 1.0) * 255).astype(np.uint8)
+    count, height, width, channels = pixels.shape
+    spec = oiio.ImageSpec(width, height, channels, "uint8")
+    spec.attribute("FramesPerSecond", oiio.TypeRational, (round(fps * 100), 100))
+    spec.attribute("oiio:Movie", 1)
+    spec.attribute("gif:LoopCount", 0)  # loop forever
+    with atomic_path(path) as tmp:
+        out = oiio.ImageOutput.create(tmp)
+        if out is None or not out.supports("multiimage"):
+            raise OSError(f"{path}: no OpenImageIO writer of animations for this file type (try .gif)")
+        try:
+            ok = out.open(tmp, [spec] * count)
+            for index in range(count):
+                ok = ok and (index == 0 or out.open(tmp, spec, "AppendSubimage"))
+                ok = ok and out.write_image(np.ascontiguousarray(pixels[index]))
+            if not ok:
+                raise OSError(f"{path}: cannot write animation: {out.geterror()}")
         finally:
             out.close()
 

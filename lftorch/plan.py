@@ -296,11 +296,28 @@ def pixel_count(frame: Frame) -> int:
 _SEARCH_LEVELS = ((4, 17, 1 / 16), (2, 5, 1 / 32), (1, 3, 1 / 64), (1, 3, 1 / 128))
 
 
+def _reachable(frame: Frame, search: tuple[float, float]) -> tuple[float, float]:
+    """``search`` clipped to planes on the frame's side of where its x-rays converge.
+
+    There the disparity runs from that of infinity (``−d/c``) to ``±inf`` at the convergence point; the clip keeps
+    a tenth of the way to infinity's, where the moved frame's directions would be nearly parallel.
+    """
+    a, _, c, d = _axis_coefficients(frame, 0)
+    lo, hi = search
+    if c != 0:
+        infinity = -d / c
+        lo, hi = (max(lo, 0.9 * infinity), hi) if infinity < 0 else (lo, min(hi, 0.9 * infinity))
+    if not lo < hi:
+        raise ValueError(f"no plane of the search range {search} lies on the side of {frame.describe()} where its "
+                         f"rays have not yet converged (disparity of infinity {-d / c:g})")
+    return lo, hi
+
+
 def _search_plane(lf: Tensor, frame: Frame, directions: tuple[int, int], search: tuple[float, float],
                   border: int, mode: str) -> tuple[float, Frame]:
     """``(PSNR, frame)``: the plane, in steps of the capture's disparity, whose round trip onto ``directions``
     loses least, and its full-resolution round-trip PSNR."""
-    lo, hi = search
+    lo, hi = _reachable(frame, search)
     scaled: dict[int, tuple[Tensor, Frame]] = {}
     scores: dict[tuple[int, float], float] = {}
 

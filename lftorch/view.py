@@ -5,7 +5,9 @@ A pinhole at ``eye = (x, y, z)`` looks along +z. Pixel ``(r, c)`` of a ``W×H`` 
     sx = ((c + 0.5) / W · 2 − 1) · tan(h / 2)
     sy = ((r + 0.5) / H · 2 − 1) · tan(h / 2) · H / W
 
-Its ray is looked up in the light field where it crosses the frame's plane: position ``eye + s·(z_f − z_e)``,
+or, with a ``look_at`` point, those slopes plus the one from the eye to that point (a shifted sensor, as the
+cameras of an array have: the point stays at the view's centre wherever the eye is). Its ray is looked up in
+the light field where it crosses the frame's plane: position ``eye + s·(z_f − z_e)``,
 slope ``s``, mapped to hogel and direction indices by the frame's inverse affine map and interpolated
 4D-multilinearly (0 outside the light field). Like translation, the lookup is separable: columns depend only
 on the x-axis of the frame and rows only on the y-axis, so it runs on the same kernel
@@ -22,7 +24,7 @@ from torch import Tensor
 from .frame import Frame
 from .translate import MODES, _check_lf, _mask, sample_rays
 
-__all__ = ["render", "pinhole_slopes"]
+__all__ = ["render", "pinhole_slopes", "viewing_zone", "sweep"]
 
 
 def pinhole_slopes(fov_deg: float, size: tuple[int, int], device=None) -> tuple[Tensor, Tensor]:
@@ -40,7 +42,7 @@ def pinhole_slopes(fov_deg: float, size: tuple[int, int], device=None) -> tuple[
 
 
 def render(lf: Tensor, frame: Frame, eye, fov_deg: float, size: tuple[int, int], *, mode: str = "bilinear",
-           return_mask: bool = False) -> Tensor | tuple[Tensor, Tensor]:
+           return_mask: bool = False, look_at=None) -> Tensor | tuple[Tensor, Tensor]:
     """Render the view a pinhole at ``eye`` sees of a light field.
 
     Args:
@@ -51,6 +53,8 @@ def render(lf: Tensor, frame: Frame, eye, fov_deg: float, size: tuple[int, int],
         size: ``(W, H)`` of the view in pixels.
         mode: interpolation, ``"bilinear"`` (4D multilinear) by default.
         return_mask: also return where the view's rays met the light field.
+        look_at: ``(x, y, z)`` that the view's centre sees (its sensor shifted, its axis still along +z); by
+            default the view looks straight ahead.
 
     Returns:
         ``(B, C, H, W)`` (``(C, H, W)`` for an unbatched input), and the mask ``(B, 1, H, W)`` if asked.
@@ -67,6 +71,12 @@ def render(lf: Tensor, frame: Frame, eye, fov_deg: float, size: tuple[int, int],
     eye = eye.to(torch.float64).expand(batch, 3)
     sx, sy = pinhole_slopes(fov_deg, size, device=x.device)
     depth = frame.z - eye[:, 2:3]  # (B, 1): from the eye to the frame's plane
+    if look_at is not None:
+        target = torch.as_tensor(look_at, dtype=torch.float64, device=x.device)
+        if target.shape != (3,):
+            raise ValueError(f"look_at must be (x, y, z), got {look_at!r}")
+        shift = (target[:2] - eye[:, :2]) / (target[2] - eye[:, 2:3])  # (B, 2): the slope to the point
+        sx, sy = sx + shift[:, :1], sy + shift[:, 1:]
     coords = []
     for axis, slopes in ((0, sx), (1, sy)):
         position = eye[:, axis:axis + 1] + slopes * depth  # (B, K)
@@ -83,3 +93,48 @@ def render(lf: Tensor, frame: Frame, eye, fov_deg: float, size: tuple[int, int],
         return out
     mask = _mask(valid_x, valid_y).to(lf.dtype)
     return out, (mask[0] if unbatched else mask)
+
+
+def viewing_zone(frame: Frame) -> tuple[float, float]:
+    """``(z_eye, reach)``: where eyes look at ``frame`` from, and how far from its centre (along x) they may go.
+
+    For a frame converging on ``z_c`` (a camera array) the eyes are on that plane, at most where its outermost
+    directions point: ``reach = (A−1)/A · tan(fov/2) · (z − z_c)`` — the cameras. A parallel frame (a display)
+    is viewed from ``W/tan(fov/2)`` in front, where an eye at its centre sees it within half its directions'
+    spread, and with the same reach formula for that distance.
+    """
+    distance = frame.size[0] / frame.slope_range[0] if frame.convergence is None else frame.z - frame.convergence
+    reach = (frame.directions[0] - 1) / frame.directions[0] * frame.slope_range[0] * abs(distance)
+    return frame.z - distance, reach
+
+
+def sweep(lfs: list[tuple[Tensor, Frame]], count: int = 9, *, size: tuple[int, int] | None = None,
+          mode: str = "bilinear") -> Tensor:
+    """Views of several light fields from the same eyes, swept along x across the first one's viewing zone.
+
+    Args:
+        lfs: ``(lf (C, H, W), frame)`` pairs; the first one's frame sets the eyes (:func:`viewing_zone`), the
+            view (its frame filling it: the view looks at the frame's centre) and the view's size.
+        count: eyes, evenly spaced over ``[−reach, reach]`` (one eye looks from the centre).
+        size: ``(W, H)`` of each view; default the first frame's hogels.
+        mode: interpolation.
+
+    Returns:
+        ``(count, len(lfs), C, H, W)``: view ``[k, n]`` is light field ``n`` seen from eye ``k``.
+    """
+    if not lfs:
+        raise ValueError("sweep needs at least one light field")
+    if count < 1:
+        raise ValueError(f"count must be >= 1, got {count}")
+    if len({lf.shape[0] for lf, _ in lfs}) != 1:
+        raise ValueError(f"the light fields differ in channels: {[lf.shape[0] for lf, _ in lfs]}")
+    first = lfs[0][1]
+    z_eye, reach = viewing_zone(first)
+    (cx, cy), (wx, wy) = first.center, first.size
+    fov_deg = 2 * math.degrees(math.atan(wx / 2 / abs(first.z - z_eye)))
+    size = size or (first.hogels[0], max(1, round(first.hogels[0] * wy / wx)))
+    offsets = torch.linspace(-reach, reach, count, dtype=torch.float64) if count > 1 else torch.zeros(1)
+    eyes = torch.stack([cx + offsets, torch.full_like(offsets, cy), torch.full_like(offsets, z_eye)], dim=1)
+    # one eye at a time: a batch of eyes would need the light field once per eye
+    return torch.stack([torch.stack([render(lf, frame, eye, fov_deg, size, mode=mode, look_at=(cx, cy, first.z))
+                                     for lf, frame in lfs]) for eye in eyes])
