@@ -81,7 +81,8 @@ def _plan_depth_range(args: argparse.Namespace) -> int:
 
 
 def _plan_light_field(args: argparse.Namespace) -> int:
-    from .plan import disparity, frame_for_light_field, pixel_count
+    from .augment import disparity
+    from .plan import frame_for_light_field, pixel_count
     from .roundtrip import round_trip_psnr
 
     if (args.directions is None) == (args.psnr is None):
@@ -102,7 +103,7 @@ def _plan_light_field(args: argparse.Namespace) -> int:
           f"PSNR over all {ax * ay} views ({border} px border cut)")
     print(f"  {'frame':<33} {'z':>10} {'disparity':>9} {'directions':>10} {'pixels':>12} {'saved':>7} {'PSNR (dB)':>9}")
     for label, reduced in rows:
-        print(f"  {label:<33} {reduced.z:>10.5g} {round(disparity(frame, reduced.z)[0], 2) + 0.0:>9.2f} "
+        print(f"  {label:<33} {reduced.z:>10.5g} {round(float(disparity(frame, reduced.z)), 2) + 0.0:>9.2f} "
               f"{reduced.directions[0]:>7}×{reduced.directions[1]:<2} {pixel_count(reduced):>12,} "
               f"{total / pixel_count(reduced):>6.1f}× {score(reduced):>9.2f}")
     _write_planned(args, planned)

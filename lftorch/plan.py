@@ -1,6 +1,7 @@
 """Model only what a scene requires: depth of field and frame placement (shared/DESIGN.md §6).
 
-A scene point at depth ``z`` is seen by neighbouring directions of a frame at hogels a :func:`disparity` apart.
+A scene point at depth ``z`` is seen by neighbouring directions of a frame at hogels a disparity apart
+(:func:`lftorch.augment.disparity`; positive in front of the frame, the HCI benchmark's disparity on its frame).
 Where that is at most one hogel the frame keeps the point at full spatial resolution (:func:`depth_of_field`);
 beyond, the point blurs over ``|disparity|`` hogels. Per axis, with the frame's affine map
 ``x = x0 + a·i + b·j``, ``t = t0 + c·i + d·j`` and ``s = z − z_frame``::
@@ -33,11 +34,12 @@ import math
 import torch
 from torch import Tensor
 
+from .augment import disparity
 from .frame import Frame
 from .roundtrip import downscale, round_trip_psnr
 from .scene import Scene
 
-__all__ = ["disparity", "plane_at_disparity", "depth_of_field", "moved_to", "frame_for_depth", "depth_range",
+__all__ = ["plane_at_disparity", "depth_of_field", "frame_for_depth", "depth_range",
            "frame_for_depth_map", "frame_for_disparity", "frame_for_scene", "frame_for_light_field",
            "pixel_count", "shift_error", "DISPARITY_SEARCH"]
 
@@ -51,31 +53,13 @@ def _axis_coefficients(frame: Frame, axis: int) -> tuple[float, float, float, fl
     return a, b, c, d
 
 
-def disparity(frame: Frame, z: Tensor | float) -> tuple:
-    """Per axis ``(x, y)``: the hogels by which a point at depth ``z`` moves from one direction index to the next.
-
-    Positive in front of the frame (towards the ray origins), 0 on it; for an HCI capture's frame this is the
-    benchmark's disparity. ``z`` may be a tensor (a depth map); the result then has its shape.
-
-    Example:
-        >>> f = Frame(hogels=100, directions=10, fov_deg=20, size=10.0, z=0.0)  # pitch 0.1, Δt ≈ 0.035
-        >>> round(disparity(f, -2.0)[0], 3)
-        0.705
-    """
-    out = []
-    for axis in (0, 1):
-        a, b, c, d = _axis_coefficients(frame, axis)
-        s = z - frame.z
-        out.append(-(b + d * s) / (a + c * s))
-    return tuple(out)
-
-
-def plane_at_disparity(frame: Frame, value: float, axis: int = 0) -> float:
-    """The depth ``z`` at which :func:`disparity` of ``axis`` equals ``value`` (the inverse of :func:`disparity`)."""
+def plane_at_disparity(frame: Frame, value: Tensor | float, axis: int = 0) -> Tensor | float:
+    """The depth ``z`` at which the disparity (:func:`lftorch.augment.disparity`) of ``axis`` is ``value``
+    (a float, or a tensor of them)."""
     a, b, c, d = _axis_coefficients(frame, axis)
     denominator = d + value * c
-    if denominator == 0:
-        raise ValueError(f"no depth has disparity {value} on axis {axis} of {frame.describe()}")
+    if bool(torch.any(torch.as_tensor(denominator) == 0)):
+        raise ValueError(f"no depth has disparity {-d / c:g} on axis {axis} of {frame.describe()} (that of infinity)")
     return frame.z - (value * a + b) / denominator
 
 
@@ -105,35 +89,17 @@ def depth_of_field(frame: Frame) -> tuple[float, float]:
     return near, far
 
 
-def _fan_offset(frame: Frame, axis: int) -> float | None:
-    """Where the rays of ``axis`` converge, relative to the frame (``−a/c``); ``None`` for a parallel axis."""
-    a, _, c, _ = _axis_coefficients(frame, axis)
-    return None if c == 0 else -a / c
-
-
-def moved_to(frame: Frame, z: float) -> Frame:
-    """``frame`` moved to the plane ``z`` with its fan of directions kept on the points it converges on.
-
-    For a camera array the directions stay on the cameras (the fov shrinks farther away and grows nearer); a
-    parallel frame keeps its fov. Hogels and size are kept.
-    """
-    # TODO(i12): Frame.moved(dz, keep="convergence") replaces this once the general frame lands.
-    if frame.convergence is None:
-        return frame.replace(z=z)
-    if (z - frame.convergence) * (frame.z - frame.convergence) <= 0:
-        raise ValueError(f"cannot move {frame.describe()} to z = {z:g}: its directions converge at "
-                         f"z = {frame.convergence:g}, between the two planes")
-    scale = (frame.z - frame.convergence) / (z - frame.convergence)
-    fov = tuple(2 * math.degrees(math.atan(t * scale)) for t in frame.slope_range)
-    return frame.replace(z=z, fov_deg=fov)
+def _moved_to(frame: Frame, z: float) -> Frame:
+    """``frame`` moved to the plane ``z`` with its directions kept on the points they converge on (the cameras)."""
+    return frame.moved(z - frame.z, keep="convergence")
 
 
 def _check_range(frame: Frame, z_near: float, z_far: float) -> None:
     if not (math.isfinite(z_near) and math.isfinite(z_far)) or z_near > z_far:
         raise ValueError(f"need finite z_near <= z_far, got {z_near}, {z_far}")
-    for offset in (_fan_offset(frame, axis) for axis in (0, 1)):
-        if offset is not None and (z_near - frame.z - offset) * (z_far - frame.z - offset) <= 0:
-            raise ValueError(f"the depth range {z_near:g} … {z_far:g} reaches the point z = {frame.z + offset:g} "
+    for convergence in frame.convergence_z:
+        if convergence is not None and (z_near - convergence) * (z_far - convergence) <= 0:
+            raise ValueError(f"the depth range {z_near:g} … {z_far:g} reaches the plane z = {convergence:g} "
                              f"where the rays of {frame.describe()} converge")
 
 
@@ -143,10 +109,9 @@ def _middle_plane(frame: Frame, z_near: float, z_far: float) -> float:
     Disparity is affine in ``z`` on a parallel axis and in ``1/(z − z_c)`` on one converging at ``z_c`` (a ratio
     of affine functions of ``z`` with its pole at ``z_c``), so the plane is the middle in that coordinate.
     """
-    offset = _fan_offset(frame, 0)
-    if offset is None:
+    convergence = frame.convergence_z[0]
+    if convergence is None:
         return (z_near + z_far) / 2
-    convergence = frame.z + offset
     return convergence + 2 / (1 / (z_near - convergence) + 1 / (z_far - convergence))
 
 
@@ -159,11 +124,10 @@ def frame_for_depth(frame: Frame, z_near: float, z_far: float) -> Frame:
     directions; for a convergent one the middle in ``1/(z − z_c)``.
     """
     _check_range(frame, z_near, z_far)
-    planned = moved_to(frame, _middle_plane(frame, z_near, z_far))
-    ends = [disparity(planned, z) for z in (z_near, z_far)]
+    planned = _moved_to(frame, _middle_plane(frame, z_near, z_far))
     # a hair of slack so that a span that is an exact multiple of the pitch does not round up
-    directions = tuple(max(1, math.ceil(a * max(abs(e[axis]) for e in ends) - 1e-9))
-                       for axis, a in enumerate(frame.directions))
+    directions = tuple(max(1, math.ceil(a * max(abs(float(disparity(planned, z, axis))) for z in (z_near, z_far))
+                                        - 1e-9)) for axis, a in enumerate(frame.directions))
     return planned.replace(directions=directions)
 
 
@@ -219,24 +183,33 @@ def _interpolate_table(table: Tensor, shifts: Tensor, at: Tensor) -> Tensor:
 
 
 def _best_plane_for_budget(frame: Frame, depth: Tensor, image: Tensor, directions: tuple[int, int],
-                           percentiles: tuple[float, float], candidates: int = 241) -> Frame:
+                           percentiles: tuple[float, float], candidates: int = 241, bins: int = 2048) -> Frame:
     """The frame, moved and reduced to ``directions``, whose blur of the depth map's points loses least of the
-    image's texture (:func:`shift_error`), among ``candidates`` planes evenly spaced in disparity over the range."""
+    image's texture (:func:`shift_error`), among ``candidates`` planes evenly spaced in disparity over the range.
+
+    Pixels are pooled by their disparity into ``bins`` over twice the range (outliers into the end bins): a
+    pixel's loss depends on its texture and its blur, and the blur only on its disparity.
+    """
     depth = torch.as_tensor(depth, dtype=torch.float64)
     table = shift_error(image)
     if table.shape[1:] != depth.shape:
         raise ValueError(f"the image is {tuple(table.shape[1:])} pixels, the depth map {tuple(depth.shape)}")
     keep = torch.isfinite(depth)
-    depth, table = depth[keep], table[:, keep]
-    near, far = depth_range(depth, percentiles)
+    near, far = depth_range(depth[keep], percentiles)
     _check_range(frame, near, far)
-    ends = [disparity(frame, z)[0] for z in (near, far)]
+    lo, hi = sorted(float(disparity(frame, z)) for z in (near, far))
+    edge, width = lo - (hi - lo) / 2, 2 * (hi - lo) / bins
+    if width == 0:  # a flat scene: its own plane
+        return _moved_to(frame, near).replace(directions=directions)
+    index = ((disparity(frame, depth[keep]) - edge) / width).floor().long().clamp(0, bins - 1)
+    pooled = torch.zeros(len(_SHIFTS), bins, dtype=torch.float64).index_add_(1, index, table[:, keep])
+    centres = plane_at_disparity(frame, edge + (torch.arange(bins, dtype=torch.float64) + 0.5) * width)
     best = None
-    for value in torch.linspace(min(ends), max(ends), candidates).tolist():
-        reduced = moved_to(frame, plane_at_disparity(frame, value)).replace(directions=directions)
-        blur = torch.stack([d.abs() for d in disparity(reduced, depth)]).amax(0)
+    for value in torch.linspace(lo, hi, candidates).tolist():
+        reduced = _moved_to(frame, plane_at_disparity(frame, value)).replace(directions=directions)
+        blur = torch.stack([disparity(reduced, centres, axis).abs() for axis in (0, 1)]).amax(0)
         # a direction of the capture between two kept ones sees the point's copies up to half a step away
-        cost = float(_interpolate_table(table, _SHIFTS, blur / 2).sum())
+        cost = float(_interpolate_table(pooled, _SHIFTS, blur / 2).sum())
         if best is None or cost < best[0]:
             best = (cost, reduced)
     return best[1]
@@ -326,7 +299,7 @@ def _search_plane(lf: Tensor, frame: Frame, directions: tuple[int, int], search:
             if factor not in scaled:
                 scaled[factor] = downscale(lf, frame, factor)
             small_lf, small = scaled[factor]
-            reduced = moved_to(small, plane_at_disparity(frame, value)).replace(directions=directions)
+            reduced = _moved_to(small, plane_at_disparity(frame, value)).replace(directions=directions)
             scores[factor, value] = round_trip_psnr(small_lf, small, reduced, border=border // factor, mode=mode)
         return scores[factor, value]
 
@@ -338,7 +311,7 @@ def _search_plane(lf: Tensor, frame: Frame, directions: tuple[int, int], search:
         first = best - step * (count - 1) / 2 if index else lo
         values = [min(hi, max(lo, first + k * step)) for k in range(count)]
         best = max(values, key=lambda v: score(factor, v))
-    planned = moved_to(frame, plane_at_disparity(frame, best)).replace(directions=directions)
+    planned = _moved_to(frame, plane_at_disparity(frame, best)).replace(directions=directions)
     return score(1, best), planned
 
 
