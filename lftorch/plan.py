@@ -24,7 +24,8 @@ Three planners:
   (inverse depth) from coarse to fine.
 
 Every planned frame is the capture's frame moved with its fan of directions kept on the same points (for a
-camera array: on the cameras), with fewer directions.
+camera array: on the cameras) and its hogels on the same pixels (its size scaled with the distance from them),
+with fewer directions.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from torch import Tensor
 
 from .augment import disparity
 from .frame import Frame
-from .roundtrip import downscale, round_trip_psnr
+from .roundtrip import round_trip_psnr
 from .scene import Scene
 
 __all__ = ["plane_at_disparity", "depth_of_field", "frame_for_depth", "depth_range",
@@ -79,8 +80,9 @@ def depth_of_field(frame: Frame) -> tuple[float, float]:
     """``(z_near, z_far)``: the depths around the frame that both axes keep at full spatial resolution.
 
     Where :func:`disparity` is at most one hogel: ``z ± p/Δt`` for a parallel frame; for a frame converging on
-    ``z_c``, symmetric in ``1/(z − z_c)`` about the frame (and ``z_far = inf`` where the cameras' whole aperture
-    is within a hogel of the frame's footprint). Checked against rendered points in the tests.
+    ``z_c``, symmetric in ``1/(z − z_c)`` about the frame (and ``z_far = inf`` where neighbouring directions'
+    points on the convergence plane are at most a hogel apart, ``Δt·(z_f − z_c) ≤ p``: even a point at infinity
+    then stays within a hogel). Checked against rendered points in the tests.
     """
     near, far = -math.inf, math.inf
     for axis in (0, 1):
@@ -90,8 +92,12 @@ def depth_of_field(frame: Frame) -> tuple[float, float]:
 
 
 def _moved_to(frame: Frame, z: float) -> Frame:
-    """``frame`` moved to the plane ``z`` with its directions kept on the points they converge on (the cameras)."""
-    return frame.moved(z - frame.z, keep="convergence")
+    """``frame`` moved to the plane ``z``, its directions kept on the points they converge on (the cameras) and its
+    hogels on the same pixels: on a converging axis the size scales with the distance from the convergence plane,
+    so the frame covers what the capture covers (a planned frame that saw less would lose views' edges)."""
+    moved = frame.moved(z - frame.z, keep="convergence")
+    scale = [1.0 if zc is None else (z - zc) / (frame.z - zc) for zc in frame.convergence_z]
+    return moved.replace(size=tuple(w * k for w, k in zip(frame.size, scale)))
 
 
 def _check_range(frame: Frame, z_near: float, z_far: float) -> None:
@@ -264,9 +270,11 @@ def pixel_count(frame: Frame) -> int:
 
 # ------------------------------------------------------------------------------------------ from a light field
 
-# Coarse to fine: (hogel downscale factor, candidates, step as a fraction of the searched range). The first level
-# scans the whole range on views averaged 4×4; each next one looks around the best so far with half the step.
-_SEARCH_LEVELS = ((4, 17, 1 / 16), (2, 5, 1 / 32), (1, 3, 1 / 64), (1, 3, 1 / 128))
+# Coarse to fine: (candidates, step as a fraction of the searched range). The first level scans the whole range;
+# each next one looks around the best so far with a finer step. Scores are of the luminance of a quarter of the
+# views (the first half of the directions per axis: every offset from the kept directions occurs there) at full
+# resolution — views averaged over hogels would favour the capture plane, where the round trip interpolates no hogel.
+_SEARCH_LEVELS = ((9, 1 / 8), (5, 1 / 32), (3, 1 / 64), (3, 1 / 128))
 
 
 def _reachable(frame: Frame, search: tuple[float, float]) -> tuple[float, float]:
@@ -289,30 +297,27 @@ def _reachable(frame: Frame, search: tuple[float, float]) -> tuple[float, float]
 def _search_plane(lf: Tensor, frame: Frame, directions: tuple[int, int], search: tuple[float, float],
                   border: int, mode: str) -> tuple[float, Frame]:
     """``(PSNR, frame)``: the plane, in steps of the capture's disparity, whose round trip onto ``directions``
-    loses least, and its full-resolution round-trip PSNR."""
+    loses least (:data:`_SEARCH_LEVELS`), and its round-trip PSNR over all channels."""
     lo, hi = _reachable(frame, search)
-    scaled: dict[int, tuple[Tensor, Frame]] = {}
-    scores: dict[tuple[int, float], float] = {}
+    luminance = lf.mean(0, keepdim=True)
+    quarter = tuple(v for a in frame.directions for v in (0, (a + 1) // 2))
+    scores: dict[float, float] = {}
 
-    def score(factor: int, value: float) -> float:
-        if (factor, value) not in scores:
-            if factor not in scaled:
-                scaled[factor] = downscale(lf, frame, factor)
-            small_lf, small = scaled[factor]
-            reduced = _moved_to(small, plane_at_disparity(frame, value)).replace(directions=directions)
-            scores[factor, value] = round_trip_psnr(small_lf, small, reduced, border=border // factor, mode=mode)
-        return scores[factor, value]
+    def reduced(value: float) -> Frame:
+        return _moved_to(frame, plane_at_disparity(frame, value)).replace(directions=directions)
 
-    usable = [level for level in _SEARCH_LEVELS if all(n % level[0] == 0 and n // level[0] >= 16
-                                                       for n in frame.hogels)]
-    best = (lo + hi) / 2
-    for index, (factor, count, step) in enumerate(usable):
+    def score(value: float) -> float:
+        if value not in scores:
+            scores[value] = round_trip_psnr(luminance, frame, reduced(value), border=border, mode=mode, views=quarter)
+        return scores[value]
+
+    best = lo
+    for index, (count, step) in enumerate(_SEARCH_LEVELS):
         step *= hi - lo
         first = best - step * (count - 1) / 2 if index else lo
-        values = [min(hi, max(lo, first + k * step)) for k in range(count)]
-        best = max(values, key=lambda v: score(factor, v))
-    planned = _moved_to(frame, plane_at_disparity(frame, best)).replace(directions=directions)
-    return score(1, best), planned
+        best = max((min(hi, max(lo, first + k * step)) for k in range(count)), key=score)
+    planned = reduced(best)
+    return round_trip_psnr(lf, frame, planned, border=border, mode=mode), planned
 
 
 def frame_for_light_field(lf: Tensor, frame: Frame, directions: int | tuple[int, int] | None = None,
@@ -322,8 +327,9 @@ def frame_for_light_field(lf: Tensor, frame: Frame, directions: int | tuple[int,
 
     The frame is ``frame`` moved (:func:`moved_to`) to a plane and given fewer directions; its loss is measured by
     the round trip onto it and back (:func:`lftorch.roundtrip.round_trip_psnr`, over all views, rays without data
-    not scored). Planes are searched by the capture's disparity (linear in inverse depth), coarse to fine: the
-    whole ``search`` range on views averaged 4×4, then around the best with half the step on 2×2 and full views.
+    not scored). Planes are searched by the capture's disparity (linear in inverse depth), coarse to fine: 9 over
+    the whole ``search`` range, then around the best with steps of 1/32, 1/64 and 1/128 of it, each scored on the
+    luminance of a quarter of the views; the result's PSNR is that of all channels and views.
 
     Args:
         lf: the dense light field ``(C, H, W)`` on ``frame``.

@@ -15,7 +15,7 @@ import math
 import torch
 from torch import Tensor
 
-from .frame import Frame
+from .frame import Frame, crop_light_field
 from .layout import to_integral, to_views
 from .translate import translate
 
@@ -25,7 +25,8 @@ __all__ = ["round_trip", "round_trip_psnr", "downscale"]
 _WHOLE = 1 - 1e-4
 
 
-def round_trip(lf: Tensor, frame: Frame, reduced: Frame, *, mode: str = "bilinear") -> tuple[Tensor, Tensor]:
+def round_trip(lf: Tensor, frame: Frame, reduced: Frame, *, mode: str = "bilinear",
+               back_onto: Frame | None = None) -> tuple[Tensor, Tensor]:
     """``lf`` on ``frame`` translated onto ``reduced`` and back.
 
     Args:
@@ -33,26 +34,30 @@ def round_trip(lf: Tensor, frame: Frame, reduced: Frame, *, mode: str = "bilinea
         frame: its frame.
         reduced: the frame to keep it on.
         mode: interpolation both ways.
+        back_onto: the frame to come back onto, by default ``frame`` (e.g. a crop of it: :meth:`Frame.crop`).
 
     Returns:
-        ``(back (C, H, W), mask (1, H, W) bool)``: the light field as ``reduced`` gives it back, and where
+        ``(back (C, H', W'), mask (1, H', W') bool)``: the light field as ``reduced`` gives it back, and where
         each ray had data both ways.
     """
     if lf.ndim != 3:
         raise ValueError(f"round_trip takes one integral image (C, H, W), got shape {tuple(lf.shape)}")
     there, there_mask = translate(lf, frame, reduced, mode=mode, return_mask=True)
-    back, back_mask = translate(torch.cat([there, there_mask]), reduced, frame, mode=mode, return_mask=True)
+    back, back_mask = translate(torch.cat([there, there_mask]), reduced, back_onto or frame, mode=mode,
+                                return_mask=True)
     return back[:-1], (back_mask > 0) & (back[-1:] >= _WHOLE)
 
 
 def round_trip_psnr(lf: Tensor, frame: Frame, reduced: Frame, *, border: int = 0, mode: str = "bilinear",
-                    peak: float = 1.0) -> float:
+                    peak: float = 1.0, views: tuple[int, int, int, int] | None = None) -> float:
     """PSNR (dB) of :func:`round_trip` against ``lf`` itself, over all views and the rays with data.
 
     Args:
         lf, frame, reduced, mode: as for :func:`round_trip`.
         border: hogels cut from each side of every view before scoring.
         peak: the signal's peak value.
+        views: score only these views, a window ``(x0, x1, y0, y1)`` of direction indices (half-open), which
+            costs that fraction of the way back.
 
     Example:
         >>> f = Frame(hogels=16, directions=4, fov_deg=20, size=4.0, z=5.0, convergence=0.0)
@@ -60,14 +65,19 @@ def round_trip_psnr(lf: Tensor, frame: Frame, reduced: Frame, *, border: int = 0
         >>> round_trip_psnr(lf, f, f) == math.inf  # onto itself and back: nothing lost
         True
     """
-    back, mask = round_trip(lf, frame, reduced, mode=mode)
-    cut = slice(border, -border if border else None)
-    views = lambda t: to_views(t, frame)[..., cut, cut]  # noqa: E731 - (C, Ay, Ax, Ny, Nx), border cut
-    weight = views(mask.to(lf.dtype))
-    count = float(weight.sum()) * lf.shape[0]
+    (nx, ny), (ax, ay) = frame.hogels, frame.directions
+    if 2 * border >= min(nx, ny):
+        raise ValueError(f"a border of {border} hogels leaves nothing of the {nx}×{ny} views")
+    dense, onto = (lf, frame) if views is None else crop_light_field(lf, frame, directions=views)
+    back, mask = round_trip(lf, frame, reduced, mode=mode, back_onto=onto)
+    (ax, ay) = onto.directions
+    # in the integral layout, row hy·Ay + ay holds hogel row hy: the border is a band of whole hogels
+    inside = lambda n, a: ((torch.arange(n * a, device=lf.device) // a - border) % n) < n - 2 * border  # noqa: E731
+    weight = mask[0] & inside(ny, ay)[:, None] & inside(nx, ax)[None, :]
+    count = int(weight.sum()) * lf.shape[0]
     if count == 0:
         raise ValueError(f"no ray survives the round trip onto {reduced.describe()} (border {border})")
-    err = float((((views(back) - views(lf)) ** 2) * weight).double().sum()) / count
+    err = float(torch.where(weight, (back - dense).square_(), 0.0).sum(dtype=torch.float64)) / count
     return math.inf if err == 0 else 10 * math.log10(peak**2 / err)
 
 

@@ -9,7 +9,8 @@ from lftorch import Frame, view
 from lftorch.cli import main
 from lftorch.demo import deep_scene, run_planning_demo
 from lftorch.metrics import psnr
-from lftorch.plan import depth_range, frame_for_depth, frame_for_depth_map, frame_for_disparity, frame_for_scene
+from lftorch.plan import (depth_of_field, depth_range, frame_for_depth, frame_for_depth_map, frame_for_disparity,
+                          frame_for_scene)
 from lftorch.scene import demo_scene, render, render_view
 from test_data import HCI, needs_data
 
@@ -46,23 +47,31 @@ def test_depth_map_range_is_robust():
 
 @needs_data
 def test_planner_on_the_hci_disparity_map():
-    from lftorch.data import hci_disparity_to_depth, read_hci_parameters, read_pfm
+    """A camera array converges on its cameras: the planned plane is the middle of the disparity range (of inverse
+    depth), not of depth, and its directions stay on the cameras."""
+    from lftorch.augment import disparity as frame_disparity
+    from lftorch.data import hci_disparity_to_depth, hci_frame, read_hci_parameters, read_pfm
 
     params = read_hci_parameters(HCI / "parameters.cfg")
-    from lftorch.data import hci_frame
-
     frame = hci_frame(params)
     disparity = read_pfm(HCI / "gt_disp_lowres.pfm")
     planned = frame_for_disparity(frame, disparity, params)
     lo, hi = torch.quantile(disparity.double().flatten(), torch.tensor([0.99, 0.01], dtype=torch.float64))
-    depths = hci_disparity_to_depth(torch.stack([lo, hi]), params)  # larger disparity = nearer
-    assert planned.z == pytest.approx(float(depths.mean()))
-    span = float(depths[1] - depths[0])
-    assert planned.directions[0] == math.ceil(span * frame.slope_range[0] / frame.hogel_pitch[0] - 1e-9)
+    near, far = hci_disparity_to_depth(torch.stack([lo, hi]), params).tolist()  # larger disparity = nearer
+    # the frame's disparity is the benchmark's, so the plane's disparity is the middle of the map's range
+    assert float(frame_disparity(frame, near)) == pytest.approx(float(lo), abs=1e-9)
+    assert float(frame_disparity(frame, planned.z)) == pytest.approx(float(lo + hi) / 2, abs=1e-9)
+    assert planned.z < (near + far) / 2  # nearer than the middle of the depth range
+    assert float(frame_disparity(planned, near)) == pytest.approx(-float(frame_disparity(planned, far)))
+    dof = depth_of_field(planned)
+    assert dof[0] <= near and dof[1] >= far
+    assert depth_of_field(planned.replace(directions=tuple(a - 1 for a in planned.directions)))[0] > near
+    # the fan stays on the cameras: the outermost directions span the same aperture on the cameras' plane
+    aperture = lambda f: math.tan(math.radians(f.fov_deg[0]) / 2) * (f.z - f.convergence_z[0])  # noqa: E731
+    assert aperture(planned) == pytest.approx(aperture(frame))
     # In the benchmark's own units: a disparity range Δd (pixels per camera step) needs A ≈ (A_capture / 2)·Δd
-    # directions (tan(fov/2) = A_capture/2 · baseline/F); antinous spans ~6 px, more than its 9 cameras resolve.
-    delta_d = float(lo - hi)
-    assert planned.directions[0] == pytest.approx(frame.directions[0] / 2 * delta_d, rel=0.1)
+    # directions; antinous spans ~6 px, more than its 9 cameras resolve.
+    assert planned.directions[0] == pytest.approx(frame.directions[0] / 2 * float(lo - hi), rel=0.1)
     assert planned.directions[0] > frame.directions[0]
 
 
