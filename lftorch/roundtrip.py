@@ -16,10 +16,9 @@ import torch
 from torch import Tensor
 
 from .frame import Frame, crop_light_field
-from .layout import to_integral, to_views
 from .translate import translate
 
-__all__ = ["round_trip", "round_trip_psnr", "downscale"]
+__all__ = ["round_trip", "round_trip_psnr"]
 
 # A ray's composed mask is whole where every interpolation tap had data; rounding leaves it a hair below 1.
 _WHOLE = 1 - 1e-4
@@ -79,22 +78,3 @@ def round_trip_psnr(lf: Tensor, frame: Frame, reduced: Frame, *, border: int = 0
         raise ValueError(f"no ray survives the round trip onto {reduced.describe()} (border {border})")
     err = float(torch.where(weight, (back - dense).square_(), 0.0).sum(dtype=torch.float64)) / count
     return math.inf if err == 0 else 10 * math.log10(peak**2 / err)
-
-
-def downscale(lf: Tensor, frame: Frame, factor: int) -> tuple[Tensor, Frame]:
-    """Every view of ``lf`` averaged over ``factor×factor`` hogels: ``(lf', frame')`` with ``N/factor`` hogels.
-
-    The frame keeps its size, directions and position: a coarser hogel grid over the same plane (each new hogel
-    centre is the mean of the centres it averages). Hogel counts must be multiples of ``factor``, so that the
-    frame stays exact.
-    """
-    if factor == 1:
-        return lf, frame
-    (nx, ny), (ax, ay) = frame.hogels, frame.directions
-    if nx % factor or ny % factor:
-        raise ValueError(f"downscale: hogels {nx}×{ny} of {frame.describe()} are not multiples of {factor}")
-    views = to_views(lf, frame)  # (C, Ay, Ax, Ny, Nx)
-    c = views.shape[0]
-    pooled = torch.nn.functional.avg_pool2d(views.reshape(c * ay * ax, ny, nx), factor)
-    small = frame.replace(hogels=(nx // factor, ny // factor))
-    return to_integral(pooled.reshape(c, ay, ax, ny // factor, nx // factor)), small
