@@ -40,7 +40,7 @@ from .frame import Frame
 from .roundtrip import round_trip_psnr
 from .scene import Scene
 
-__all__ = ["plane_at_disparity", "depth_of_field", "frame_for_depth", "depth_range",
+__all__ = ["plane_at_disparity", "depth_of_field", "reduced_frame", "frame_for_depth", "depth_range",
            "frame_for_depth_map", "frame_for_disparity", "frame_for_scene", "frame_for_light_field",
            "pixel_count", "shift_error", "DISPARITY_SEARCH"]
 
@@ -91,13 +91,28 @@ def depth_of_field(frame: Frame) -> tuple[float, float]:
     return near, far
 
 
-def _moved_to(frame: Frame, z: float) -> Frame:
-    """``frame`` moved to the plane ``z``, its directions kept on the points they converge on (the cameras) and its
-    hogels on the same pixels: on a converging axis the size scales with the distance from the convergence plane,
-    so the frame covers what the capture covers (a planned frame that saw less would lose views' edges)."""
+def reduced_frame(frame: Frame, z: float, directions: int | tuple[int, int] | None = None) -> Frame:
+    """The frame every planner returns: ``frame`` moved to the plane ``z``, with ``directions`` (default: its own).
+
+    Its directions stay on the points they converge on (a camera array's cameras:
+    ``Frame.moved(dz, keep="convergence")``) and its hogels on the same pixels: on a converging axis the size scales
+    with the distance from the convergence plane, so the frame covers what the capture covers (one that saw less
+    would lose the views' edges).
+
+    Example:
+        >>> f = Frame(hogels=64, directions=9, fov_deg=6, size=8.0, z=10.0, convergence=0.0)
+        >>> g = reduced_frame(f, 8.0, 3)
+        >>> g.directions, g.size
+        ((3, 3), (6.4, 6.4))
+    """
+    for zc in frame.convergence_z:
+        if zc is not None and (z - zc) * (frame.z - zc) <= 0:
+            raise ValueError(f"cannot move {frame.describe()} to z = {z:g}: its rays converge at z = {zc:g}, "
+                             f"between the two planes")
     moved = frame.moved(z - frame.z, keep="convergence")
     scale = [1.0 if zc is None else (z - zc) / (frame.z - zc) for zc in frame.convergence_z]
-    return moved.replace(size=tuple(w * k for w, k in zip(frame.size, scale)))
+    moved = moved.replace(size=tuple(w * k for w, k in zip(frame.size, scale)))
+    return moved if directions is None else moved.replace(directions=directions)
 
 
 def _check_range(frame: Frame, z_near: float, z_far: float) -> None:
@@ -130,7 +145,7 @@ def frame_for_depth(frame: Frame, z_near: float, z_far: float) -> Frame:
     directions; for a convergent one the middle in ``1/(z − z_c)``.
     """
     _check_range(frame, z_near, z_far)
-    planned = _moved_to(frame, _middle_plane(frame, z_near, z_far))
+    planned = reduced_frame(frame, _middle_plane(frame, z_near, z_far))
     # a hair of slack so that a span that is an exact multiple of the pitch does not round up
     directions = tuple(max(1, math.ceil(a * max(abs(float(disparity(planned, z, axis))) for z in (z_near, z_far))
                                         - 1e-9)) for axis, a in enumerate(frame.directions))
@@ -206,13 +221,13 @@ def _best_plane_for_budget(frame: Frame, depth: Tensor, image: Tensor, direction
     lo, hi = sorted(float(disparity(frame, z)) for z in (near, far))
     edge, width = lo - (hi - lo) / 2, 2 * (hi - lo) / bins
     if width == 0:  # a flat scene: its own plane
-        return _moved_to(frame, near).replace(directions=directions)
+        return reduced_frame(frame, near, directions)
     index = ((disparity(frame, depth[keep]) - edge) / width).floor().long().clamp(0, bins - 1)
     pooled = torch.zeros(len(_SHIFTS), bins, dtype=torch.float64).index_add_(1, index, table[:, keep])
     centres = plane_at_disparity(frame, edge + (torch.arange(bins, dtype=torch.float64) + 0.5) * width)
     best = None
     for value in torch.linspace(lo, hi, candidates).tolist():
-        reduced = _moved_to(frame, plane_at_disparity(frame, value)).replace(directions=directions)
+        reduced = reduced_frame(frame, plane_at_disparity(frame, value), directions)
         blur = torch.stack([disparity(reduced, centres, axis).abs() for axis in (0, 1)]).amax(0)
         # a direction of the capture between two kept ones sees the point's copies up to half a step away
         cost = float(_interpolate_table(pooled, _SHIFTS, blur / 2).sum())
@@ -304,7 +319,7 @@ def _search_plane(lf: Tensor, frame: Frame, directions: tuple[int, int], search:
     scores: dict[float, float] = {}
 
     def reduced(value: float) -> Frame:
-        return _moved_to(frame, plane_at_disparity(frame, value)).replace(directions=directions)
+        return reduced_frame(frame, plane_at_disparity(frame, value), directions)
 
     def score(value: float) -> float:
         if value not in scores:

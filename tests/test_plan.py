@@ -9,7 +9,7 @@ import torch
 from lftorch import Frame
 from lftorch.augment import disparity
 from lftorch.plan import (depth_of_field, frame_for_depth, frame_for_depth_map, frame_for_light_field,
-                          plane_at_disparity)
+                          plane_at_disparity, reduced_frame)
 from lftorch.roundtrip import round_trip_psnr
 from lftorch.scene import Rectangle, Scene, random_texture, render
 from reference import random_general_frame, rays_at
@@ -146,7 +146,6 @@ def test_light_field_planner_meets_a_target_with_the_fewest_directions():
     assert round_trip_psnr(lf, ARRAY, planned, border=4) >= target
     count = planned.directions[0]
     assert 1 < count < ARRAY.directions[0]
-    sweep = [plane_at_disparity(ARRAY, v) for v in np.linspace(-4, 4, 25)]
-    fewer = max(round_trip_psnr(lf, ARRAY, ARRAY.moved(z - ARRAY.z, keep="convergence").replace(
-        directions=count - 1), border=4) for z in sweep)
+    sweep = [plane_at_disparity(ARRAY, v) for v in np.linspace(-2, 4, 13)]  # -2.29: the disparity of infinity
+    fewer = max(round_trip_psnr(lf, ARRAY, reduced_frame(ARRAY, z, count - 1), border=4) for z in sweep)
     assert fewer < target
