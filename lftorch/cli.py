@@ -128,15 +128,16 @@ def _show(args: argparse.Namespace) -> int:
     first = lfs[0][1]
     size = None if args.width is None else (args.width, max(1, round(args.width * first.size[1] / first.size[0])))
     views = sweep(lfs, args.views, size=size, mode=args.mode)  # (eyes, light fields, C, H, W)
-    gap = torch.ones(*views.shape[:3], views.shape[3], 4)  # a white line between light fields (and eyes)
-    rows = torch.cat([views, gap], dim=-1)[..., :-4].permute(0, 2, 3, 1, 4).flatten(-2)  # (eyes, C, H, W·n)
+    eyes, count, channels, height, width = views.shape
+    gap = torch.ones(eyes, count, channels, height, 4)  # a white line between light fields (and eyes)
+    rows = torch.cat([views, gap], dim=-1).permute(0, 2, 3, 1, 4).reshape(eyes, channels, height, -1)[..., :-4]
     if Path(args.output).suffix.lower() == ".gif":
         frames = torch.cat([rows, rows.flip(0)[1:-1]]) if len(rows) > 2 else rows  # there and back
         io.write_animation(args.output, frames, fps=args.fps)
         what = f"an animation of {len(frames)} frames"
     else:
-        sheet = torch.cat([rows, torch.ones(*rows.shape[:2], 4, rows.shape[3])], dim=-2)[..., :-4, :]
-        io.write_image(args.output, sheet.permute(1, 0, 2, 3).flatten(1, 2))
+        sheet = torch.cat([rows, torch.ones(eyes, channels, 4, rows.shape[-1])], dim=-2).permute(1, 0, 2, 3)
+        io.write_image(args.output, sheet.reshape(channels, -1, rows.shape[-1])[:, :-4])
         what = f"a sheet of {len(rows)} rows (eyes, left to right = {', '.join(args.inputs)})"
     print(f"wrote {args.output}: {what}; {args.views} eyes across the viewing zone of {first.describe()}")
     return 0

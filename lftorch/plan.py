@@ -330,7 +330,10 @@ def _search_plane(lf: Tensor, frame: Frame, directions: tuple[int, int], search:
     for index, (count, step) in enumerate(_SEARCH_LEVELS):
         step *= hi - lo
         first = best - step * (count - 1) / 2 if index else lo
-        best = max((min(hi, max(lo, first + k * step)) for k in range(count)), key=score)
+        values = [min(hi, max(lo, first + k * step)) for k in range(count)]
+        if index == 0 and lo <= 0 <= hi:
+            values.append(0.0)  # the capture's own plane: planning never does worse than not planning
+        best = max(values, key=score)
     planned = reduced(best)
     return round_trip_psnr(lf, frame, planned, border=border, mode=mode), planned
 
@@ -343,7 +346,7 @@ def frame_for_light_field(lf: Tensor, frame: Frame, directions: int | tuple[int,
     The frame is ``frame`` moved (:func:`moved_to`) to a plane and given fewer directions; its loss is measured by
     the round trip onto it and back (:func:`lftorch.roundtrip.round_trip_psnr`, over all views, rays without data
     not scored). Planes are searched by the capture's disparity (linear in inverse depth), coarse to fine: 9 over
-    the whole ``search`` range, then around the best with steps of 1/32, 1/64 and 1/128 of it, each scored on the
+    the whole ``search`` range and the capture's own plane, then around the best with steps of 1/32, 1/64 and 1/128 of it, each scored on the
     luminance of a quarter of the views; the result's PSNR is that of all channels and views.
 
     Args:

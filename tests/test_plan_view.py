@@ -5,12 +5,13 @@ import math
 import pytest
 import torch
 
-from lftorch import Frame, view
+from lftorch import Frame, io, translate, view
 from lftorch.cli import main
 from lftorch.demo import deep_scene, run_planning_demo
 from lftorch.metrics import psnr
+from lftorch.layout import to_views
 from lftorch.plan import (depth_of_field, depth_range, frame_for_depth, frame_for_depth_map, frame_for_disparity,
-                          frame_for_scene)
+                          frame_for_light_field, frame_for_scene, reduced_frame)
 from lftorch.scene import demo_scene, render, render_view
 from test_data import HCI, needs_data
 
@@ -156,3 +157,61 @@ def test_planned_frame_beats_the_same_budget_at_the_capture_plane(tmp_path):
     assert mean(planned) > mean(dense) - 1.5  # ... for nearly the dense capture's accuracy
     assert all(p > b for p, b in zip(planned.psnr_db, budget.psnr_db))
     assert (tmp_path / "planning_views.png").is_file()
+
+
+def test_sweep_from_the_cameras_gives_back_their_views():
+    """Eyes on a camera array's cameras, looking at its frame, see exactly the cameras' images."""
+    frame = Frame(hogels=(12, 10), directions=(5, 3), fov_deg=(8, 6), size=(2.4, 2.0), z=10.0, convergence=0.0)
+    lf = torch.rand(3, *frame.image_shape, dtype=torch.float64)
+    views = view.sweep([(lf, frame), (lf * 0.5, frame)], count=5)
+    assert views.shape == (5, 2, 3, 10, 12)
+    cameras = to_views(lf, frame)  # (C, Ay, Ax, Ny, Nx); direction index runs against the eye's x
+    for k in range(5):
+        torch.testing.assert_close(views[k, 0], cameras[:, 1, 4 - k])
+    torch.testing.assert_close(views[:, 1], views[:, 0] * 0.5)
+    with pytest.raises(ValueError, match="differ in channels"):
+        view.sweep([(lf, frame), (lf[:1], frame)])
+
+
+def test_show_command(tmp_path, capsys):
+    import OpenImageIO as oiio
+
+    frame = Frame(hogels=(12, 10), directions=(5, 3), fov_deg=(8, 6), size=(2.4, 2.0), z=10.0, convergence=0.0)
+    lf = torch.rand(3, *frame.image_shape)
+    planned = reduced_frame(frame, 9.0, 3)
+    io.write_light_field(tmp_path / "dense.png", lf, frame)
+    io.write_light_field(tmp_path / "planned.png", translate(lf, frame, planned), planned)
+    inputs = [str(tmp_path / "dense.png"), str(tmp_path / "planned.png")]
+    assert main(["show", *inputs, "-o", str(tmp_path / "sweep.gif"), "--views", "3"]) == 0
+    gif = oiio.ImageInput.open(str(tmp_path / "sweep.gif"))
+    frames = 0
+    while gif.seek_subimage(frames, 0):
+        assert (gif.spec().width, gif.spec().height) == (2 * 12 + 4, 10)  # two views and a 4 px line
+        frames += 1
+    gif.close()
+    assert frames == 4  # three eyes, and back through the middle one
+    assert main(["show", *inputs, "-o", str(tmp_path / "sheet.png"), "--views", "3"]) == 0
+    sheet = io.read_image(tmp_path / "sheet.png")
+    assert sheet.shape == (3, 3 * 10 + 2 * 4, 2 * 12 + 4)
+    views = view.sweep([io.read_light_field(path) for path in inputs], count=3)
+    torch.testing.assert_close(sheet[:, 14:24, 16:28], views[1, 1], atol=0.5 / 255, rtol=0)  # middle eye, planned
+    assert "3 eyes across the viewing zone" in capsys.readouterr().out
+
+
+def test_plan_command_on_a_light_field(tmp_path, capsys):
+    from test_plan import ARRAY, _card_and_wall
+
+    io.write_light_field(tmp_path / "scene.exr", render(_card_and_wall(), ARRAY), ARRAY)
+    lf, frame = io.read_light_field(tmp_path / "scene.exr")
+    path = str(tmp_path / "scene.exr")
+    assert main(["plan", path, "--directions", "2", "--border", "4", "-o", str(tmp_path / "planned.json")]) == 0
+    rows = {line[2:35].strip(): float(line.split()[-1]) for line in capsys.readouterr().out.splitlines()
+            if line.startswith("  ") and line.split()[-1][0].isdigit()}
+    assert set(rows) == {"capture plane, same directions", "planned from the light field"}
+    assert rows["planned from the light field"] >= rows["capture plane, same directions"]
+    assert Frame.load(tmp_path / "planned.json") == frame_for_light_field(lf, frame, directions=2, border=4)
+    assert main(["plan", path, "--psnr", "34", "--border", "4"]) == 0
+    out = capsys.readouterr().out
+    assert "capture plane, fewest for target" in out
+    assert main(["plan", path]) == 2
+    assert "--directions N" in capsys.readouterr().err
