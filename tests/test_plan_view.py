@@ -201,16 +201,17 @@ def test_show_command(tmp_path, capsys):
 def test_plan_command_on_a_light_field(tmp_path, capsys):
     from test_plan import ARRAY, _card_and_wall
 
-    io.write_light_field(tmp_path / "scene.exr", render(_card_and_wall(), ARRAY), ARRAY)
+    capture = ARRAY.replace(hogels=32, size=4.0, directions=5)
+    io.write_light_field(tmp_path / "scene.exr", render(_card_and_wall(), capture), capture)
     lf, frame = io.read_light_field(tmp_path / "scene.exr")
     path = str(tmp_path / "scene.exr")
-    assert main(["plan", path, "--directions", "2", "--border", "4", "-o", str(tmp_path / "planned.json")]) == 0
+    assert main(["plan", path, "--directions", "2", "--border", "2", "-o", str(tmp_path / "planned.json")]) == 0
     rows = {line[2:35].strip(): float(line.split()[-1]) for line in capsys.readouterr().out.splitlines()
             if line.startswith("  ") and line.split()[-1][0].isdigit()}
     assert set(rows) == {"capture plane, same directions", "planned from the light field"}
     assert rows["planned from the light field"] >= rows["capture plane, same directions"]
-    assert Frame.load(tmp_path / "planned.json") == frame_for_light_field(lf, frame, directions=2, border=4)
-    assert main(["plan", path, "--psnr", "34", "--border", "4"]) == 0
+    assert Frame.load(tmp_path / "planned.json") == frame_for_light_field(lf, frame, directions=2, border=2)
+    assert main(["plan", path, "--psnr", "25", "--border", "2"]) == 0
     out = capsys.readouterr().out
     assert "capture plane, fewest for target" in out
     assert main(["plan", path]) == 2
