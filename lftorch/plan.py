@@ -79,7 +79,7 @@ def _full_detail_offsets(a: float, b: float, c: float, d: float) -> tuple[float,
 def depth_of_field(frame: Frame) -> tuple[float, float]:
     """``(z_near, z_far)``: the depths around the frame that both axes keep at full spatial resolution.
 
-    Where :func:`disparity` is at most one hogel: ``z ± p/Δt`` for a parallel frame; for a frame converging on
+    Where the disparity is at most one hogel: ``z ± p/Δt`` for a parallel frame; for a frame converging on
     ``z_c``, symmetric in ``1/(z − z_c)`` about the frame (and ``z_far = inf`` where neighbouring directions'
     points on the convergence plane are at most a hogel apart, ``Δt·(z_f − z_c) ≤ p``: even a point at infinity
     then stays within a hogel). Checked against rendered points in the tests.
@@ -139,7 +139,7 @@ def _middle_plane(frame: Frame, z_near: float, z_far: float) -> float:
 def frame_for_depth(frame: Frame, z_near: float, z_far: float) -> Frame:
     """The frame that keeps a scene in ``[z_near, z_far]`` at full detail with the fewest directions.
 
-    ``frame`` moved (:func:`moved_to`) to the plane whose disparity is the middle of the range's, with per axis
+    ``frame`` moved (:func:`reduced_frame`) to the plane whose disparity is the middle of the range's, with per axis
     ``max(1, ceil(A·|disparity|))`` directions, the disparity of the range's ends on the moved ``A``-direction
     frame. For a parallel frame: ``z`` at the middle of the range, ``ceil((z_far − z_near)·tan(fov/2)/pitch)``
     directions; for a convergent one the middle in ``1/(z − z_c)``.
@@ -323,7 +323,8 @@ def _search_plane(lf: Tensor, frame: Frame, directions: tuple[int, int], search:
 
     def score(value: float) -> float:
         if value not in scores:
-            scores[value] = round_trip_psnr(luminance, frame, reduced(value), border=border, mode=mode, views=quarter)
+            scores[value] = round_trip_psnr(luminance, frame, reduced(value), border=border, mode=mode,
+                                            views=quarter)
         return scores[value]
 
     best = lo
@@ -343,11 +344,12 @@ def frame_for_light_field(lf: Tensor, frame: Frame, directions: int | tuple[int,
                           border: int | None = None, mode: str = "bilinear") -> Frame:
     """The reduced frame that keeps most of a dense light field, found from the light field alone.
 
-    The frame is ``frame`` moved (:func:`moved_to`) to a plane and given fewer directions; its loss is measured by
+    The frame is ``frame`` moved to a plane with fewer directions (:func:`reduced_frame`); its loss is measured by
     the round trip onto it and back (:func:`lftorch.roundtrip.round_trip_psnr`, over all views, rays without data
     not scored). Planes are searched by the capture's disparity (linear in inverse depth), coarse to fine: 9 over
-    the whole ``search`` range and the capture's own plane, then around the best with steps of 1/32, 1/64 and 1/128 of it, each scored on the
-    luminance of a quarter of the views; the result's PSNR is that of all channels and views.
+    the whole ``search`` range and the capture's own plane, then around the best with steps of 1/32, 1/64 and
+    1/128 of it, each scored on the luminance of a quarter of the views; the result's PSNR is that of all channels
+    and views.
 
     Args:
         lf: the dense light field ``(C, H, W)`` on ``frame``.

@@ -99,13 +99,14 @@ def viewing_zone(frame: Frame) -> tuple[float, float]:
     """``(z_eye, reach)``: where eyes look at ``frame`` from, and how far from its centre (along x) they may go.
 
     For a frame converging on ``z_c`` (a camera array) the eyes are on that plane, at most where its outermost
-    directions point: ``reach = (A−1)/A · tan(fov/2) · (z − z_c)`` — the cameras. A parallel frame (a display)
-    is viewed from ``W/tan(fov/2)`` in front, where an eye at its centre sees it within half its directions'
-    spread, and with the same reach formula for that distance.
+    directions point: ``reach = (A−1)/A · tan(fov/2) · (z − z_c)`` — the cameras, each of which sees the whole
+    frame. A parallel frame (a display) is viewed from ``V = W/tan(fov/2)`` in front, and an eye sees all of it
+    within ``reach = (A−1)/A · tan(fov/2) · V − W/2`` of its centre.
     """
-    distance = frame.size[0] / frame.slope_range[0] if frame.convergence is None else frame.z - frame.convergence
+    zc = frame.convergence_z[0]
+    distance = frame.size[0] / frame.slope_range[0] if zc is None else frame.z - zc
     reach = (frame.directions[0] - 1) / frame.directions[0] * frame.slope_range[0] * abs(distance)
-    return frame.z - distance, reach
+    return frame.z - distance, reach if zc is not None else max(0.0, reach - frame.size[0] / 2)
 
 
 def sweep(lfs: list[tuple[Tensor, Frame]], count: int = 9, *, size: tuple[int, int] | None = None,

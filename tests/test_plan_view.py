@@ -216,3 +216,15 @@ def test_plan_command_on_a_light_field(tmp_path, capsys):
     assert "capture plane, fewest for target" in out
     assert main(["plan", path]) == 2
     assert "--directions N" in capsys.readouterr().err
+
+
+def test_every_eye_of_a_parallel_frame_sweep_sees_all_of_it():
+    frame = Frame(hogels=16, directions=6, fov_deg=20, size=4.0, z=1.0)
+    z_eye, reach = view.viewing_zone(frame)
+    fov = 2 * math.degrees(math.atan(frame.size[0] / 2 / (frame.z - z_eye)))  # the frame fills the view
+    lf = torch.rand(1, *frame.image_shape)
+    seen = lambda x: float(view.render(lf, frame, (x, 0.0, z_eye), fov, (16, 16), return_mask=True,  # noqa: E731
+                                       look_at=(0.0, 0.0, frame.z))[1].mean())
+    assert seen(-reach) == seen(0.0) == seen(reach) == 1.0
+    band = frame.slope_range[0] * (frame.z - z_eye) - frame.size[0] / 2  # past it the outer rays have no data
+    assert reach < band and seen(1.1 * band) < 1.0
