@@ -99,5 +99,5 @@ def test_issue_13_figures_on_the_full_capture():
     from_disparity = frame_for_disparity(frame, gt, params, directions=3, image=to_views(lf, frame)[:, 4, 4])
     assert round_trip_psnr(lf, frame, from_disparity, border=32) > best - 1.5
     planned = frame_for_light_field(lf, frame, psnr=33.0, border=32)
-    fewer = planned.directions[0] - 1
-    assert fewer == 0 or max(_sweep(lf, frame, fewer, planes, 32)) < 33.0  # a sweep needs at least as many
+    fewer = planned.directions[0] - 1  # a sweep needs at least as many (13 planes: 1×1 stays ~3 dB short)
+    assert fewer == 0 or max(_sweep(lf, frame, fewer, np.linspace(-3, 3, 13), 32)) < 33.0
