@@ -32,7 +32,7 @@ import torch
 
 from .frame import Frame
 
-__all__ = ["read_image", "write_image", "read_light_field", "write_light_field", "frame_path", "atomic_path",
+__all__ = ["read_image", "write_image", "write_animation", "read_light_field", "write_light_field", "frame_path", "atomic_path",
            "image_format", "output_format", "remove_stale_temporaries", "check_writable", "InputGuard",
            "file_extension",
            "WriteError", "PIXEL_FORMATS", "TEMPORARY_MARK"]
@@ -425,6 +425,35 @@ def _write_failure(path: str, tmp: str, error: str) -> WriteError:
 
 
 # ------------------------------------------------------------------------------------------- light fields
+
+
+def write_animation(path: str | os.PathLike, frames: torch.Tensor, *, fps: float = 8.0) -> None:
+    """Write ``frames (T, C, H, W)`` as an 8-bit animation (a looping GIF), verified and atomic like
+    :func:`write_image`. Values are clipped to ``[0, 1]``: an animation is a picture to look at, not data."""
+    oiio = _oiio()
+    path = os.fspath(path)
+    if frames.ndim != 4 or frames.shape[0] < 1:
+        raise ValueError(f"{path}: write_animation takes frames (T, C, H, W), got shape {tuple(frames.shape)}")
+    pixels = np.stack([_encode(path, frame, "uint8", True) for frame in frames])
+    count, height, width, channels = pixels.shape
+    spec = oiio.ImageSpec(width, height, channels, "uint8")
+    spec.attribute("FramesPerSecond", oiio.TypeRational, (round(fps * 100), 100))
+    spec.attribute("oiio:Movie", 1)
+    spec.attribute("gif:LoopCount", 0)  # loop forever
+    with atomic_path(path) as tmp, _utf8_name(tmp) as name:
+        oiio.geterror()
+        out = oiio.ImageOutput.create(name)
+        if out is None or not out.supports("multiimage"):
+            raise WriteError(f"{path}: OpenImageIO has no writer of animations for this file type (try .gif)")
+        ok = out.open(name, [spec] * count)
+        for index in range(count):
+            ok = ok and (index == 0 or out.open(name, spec, "AppendSubimage"))
+            ok = ok and out.write_image(np.ascontiguousarray(pixels[index]))
+        error = out.geterror()  # as in write_image: a writer may return True and leave the error here
+        ok = out.close() and ok
+        error = error or out.geterror() or oiio.geterror()
+        if not ok or error:
+            raise _write_failure(path, tmp, error)
 
 
 def frame_path(image_path: str | os.PathLike) -> Path:

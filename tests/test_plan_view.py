@@ -5,11 +5,13 @@ import math
 import pytest
 import torch
 
-from lftorch import Frame, view
+from lftorch import Frame, io, translate, view
 from lftorch.cli import main
 from lftorch.demo import deep_scene, run_planning_demo
 from lftorch.metrics import psnr
-from lftorch.plan import depth_range, frame_for_depth, frame_for_depth_map, frame_for_disparity, frame_for_scene
+from lftorch.layout import to_views
+from lftorch.plan import (depth_of_field, depth_range, frame_for_depth, frame_for_depth_map, frame_for_disparity,
+                          frame_for_light_field, frame_for_scene, reduced_frame)
 from lftorch.scene import demo_scene, render, render_view
 from test_data import HCI, needs_data
 
@@ -46,23 +48,31 @@ def test_depth_map_range_is_robust():
 
 @needs_data
 def test_planner_on_the_hci_disparity_map():
-    from lftorch.data import hci_disparity_to_depth, read_hci_parameters, read_pfm
+    """A camera array converges on its cameras: the planned plane is the middle of the disparity range (of inverse
+    depth), not of depth, and its directions stay on the cameras."""
+    from lftorch.augment import disparity as frame_disparity
+    from lftorch.data import hci_disparity_to_depth, hci_frame, read_hci_parameters, read_pfm
 
     params = read_hci_parameters(HCI / "parameters.cfg")
-    from lftorch.data import hci_frame
-
     frame = hci_frame(params)
     disparity = read_pfm(HCI / "gt_disp_lowres.pfm")
     planned = frame_for_disparity(frame, disparity, params)
     lo, hi = torch.quantile(disparity.double().flatten(), torch.tensor([0.99, 0.01], dtype=torch.float64))
-    depths = hci_disparity_to_depth(torch.stack([lo, hi]), params)  # larger disparity = nearer
-    assert planned.z == pytest.approx(float(depths.mean()))
-    span = float(depths[1] - depths[0])
-    assert planned.directions[0] == math.ceil(span * frame.slope_range[0] / frame.hogel_pitch[0] - 1e-9)
+    near, far = hci_disparity_to_depth(torch.stack([lo, hi]), params).tolist()  # larger disparity = nearer
+    # the frame's disparity is the benchmark's, so the plane's disparity is the middle of the map's range
+    assert float(frame_disparity(frame, near)) == pytest.approx(float(lo), abs=1e-9)
+    assert float(frame_disparity(frame, planned.z)) == pytest.approx(float(lo + hi) / 2, abs=1e-9)
+    assert planned.z < (near + far) / 2  # nearer than the middle of the depth range
+    assert float(frame_disparity(planned, near)) == pytest.approx(-float(frame_disparity(planned, far)))
+    dof = depth_of_field(planned)
+    assert dof[0] <= near and dof[1] >= far
+    assert depth_of_field(planned.replace(directions=tuple(a - 1 for a in planned.directions)))[0] > near
+    # the fan stays on the cameras: the outermost directions span the same aperture on the cameras' plane
+    aperture = lambda f: math.tan(math.radians(f.fov_deg[0]) / 2) * (f.z - f.convergence_z[0])  # noqa: E731
+    assert aperture(planned) == pytest.approx(aperture(frame))
     # In the benchmark's own units: a disparity range Δd (pixels per camera step) needs A ≈ (A_capture / 2)·Δd
-    # directions (tan(fov/2) = A_capture/2 · baseline/F); antinous spans ~6 px, more than its 9 cameras resolve.
-    delta_d = float(lo - hi)
-    assert planned.directions[0] == pytest.approx(frame.directions[0] / 2 * delta_d, rel=0.1)
+    # directions; antinous spans ~6 px, more than its 9 cameras resolve.
+    assert planned.directions[0] == pytest.approx(frame.directions[0] / 2 * float(lo - hi), rel=0.1)
     assert planned.directions[0] > frame.directions[0]
 
 
@@ -147,3 +157,74 @@ def test_planned_frame_beats_the_same_budget_at_the_capture_plane(tmp_path):
     assert mean(planned) > mean(dense) - 1.5  # ... for nearly the dense capture's accuracy
     assert all(p > b for p, b in zip(planned.psnr_db, budget.psnr_db))
     assert (tmp_path / "planning_views.png").is_file()
+
+
+def test_sweep_from_the_cameras_gives_back_their_views():
+    """Eyes on a camera array's cameras, looking at its frame, see exactly the cameras' images."""
+    frame = Frame(hogels=(12, 10), directions=(5, 3), fov_deg=(8, 6), size=(2.4, 2.0), z=10.0, convergence=0.0)
+    lf = torch.rand(3, *frame.image_shape, dtype=torch.float64)
+    views = view.sweep([(lf, frame), (lf * 0.5, frame)], count=5)
+    assert views.shape == (5, 2, 3, 10, 12)
+    cameras = to_views(lf, frame)  # (C, Ay, Ax, Ny, Nx); direction index runs against the eye's x
+    for k in range(5):
+        torch.testing.assert_close(views[k, 0], cameras[:, 1, 4 - k])
+    torch.testing.assert_close(views[:, 1], views[:, 0] * 0.5)
+    with pytest.raises(ValueError, match="differ in channels"):
+        view.sweep([(lf, frame), (lf[:1], frame)])
+
+
+def test_show_command(tmp_path, capsys):
+    import OpenImageIO as oiio
+
+    frame = Frame(hogels=(12, 10), directions=(5, 3), fov_deg=(8, 6), size=(2.4, 2.0), z=10.0, convergence=0.0)
+    lf = torch.rand(3, *frame.image_shape)
+    planned = reduced_frame(frame, 9.0, 3)
+    io.write_light_field(tmp_path / "dense.png", lf, frame)
+    io.write_light_field(tmp_path / "planned.png", translate(lf, frame, planned), planned)
+    inputs = [str(tmp_path / "dense.png"), str(tmp_path / "planned.png")]
+    assert main(["show", *inputs, "-o", str(tmp_path / "sweep.gif"), "--views", "3"]) == 0
+    gif = oiio.ImageInput.open(str(tmp_path / "sweep.gif"))
+    frames = 0
+    while gif.seek_subimage(frames, 0):
+        assert (gif.spec().width, gif.spec().height) == (2 * 12 + 4, 10)  # two views and a 4 px line
+        frames += 1
+    gif.close()
+    assert frames == 4  # three eyes, and back through the middle one
+    assert main(["show", *inputs, "-o", str(tmp_path / "sheet.png"), "--views", "3"]) == 0
+    sheet = io.read_image(tmp_path / "sheet.png")
+    assert sheet.shape == (3, 3 * 10 + 2 * 4, 2 * 12 + 4)
+    views = view.sweep([io.read_light_field(path) for path in inputs], count=3)
+    torch.testing.assert_close(sheet[:, 14:24, 16:28], views[1, 1], atol=0.5 / 255, rtol=0)  # middle eye, planned
+    assert "3 eyes across the viewing zone" in capsys.readouterr().out
+
+
+def test_plan_command_on_a_light_field(tmp_path, capsys):
+    from test_plan import ARRAY, _card_and_wall
+
+    capture = ARRAY.replace(hogels=32, size=4.0, directions=5)
+    io.write_light_field(tmp_path / "scene.exr", render(_card_and_wall(), capture), capture)
+    lf, frame = io.read_light_field(tmp_path / "scene.exr")
+    path = str(tmp_path / "scene.exr")
+    assert main(["plan", path, "--directions", "2", "--border", "2", "-o", str(tmp_path / "planned.json")]) == 0
+    rows = {line[2:35].strip(): float(line.split()[-1]) for line in capsys.readouterr().out.splitlines()
+            if line.startswith("  ") and line.split()[-1][0].isdigit()}
+    assert set(rows) == {"capture plane, same directions", "planned from the light field"}
+    assert rows["planned from the light field"] >= rows["capture plane, same directions"]
+    assert Frame.load(tmp_path / "planned.json") == frame_for_light_field(lf, frame, directions=2, border=2)
+    assert main(["plan", path, "--psnr", "25", "--border", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "capture plane, fewest for target" in out
+    assert main(["plan", path]) == 2
+    assert "--directions N" in capsys.readouterr().err
+
+
+def test_every_eye_of_a_parallel_frame_sweep_sees_all_of_it():
+    frame = Frame(hogels=16, directions=6, fov_deg=20, size=4.0, z=1.0)
+    z_eye, reach = view.viewing_zone(frame)
+    fov = 2 * math.degrees(math.atan(frame.size[0] / 2 / (frame.z - z_eye)))  # the frame fills the view
+    lf = torch.rand(1, *frame.image_shape)
+    seen = lambda x: float(view.render(lf, frame, (x, 0.0, z_eye), fov, (16, 16), return_mask=True,  # noqa: E731
+                                       look_at=(0.0, 0.0, frame.z))[1].mean())
+    assert seen(-reach) == seen(0.0) == seen(reach) == 1.0
+    band = frame.slope_range[0] * (frame.z - z_eye) - frame.size[0] / 2  # past it the outer rays have no data
+    assert reach < band and seen(1.1 * band) < 1.0
