@@ -14,13 +14,12 @@ Exits non-zero if the graph fails a check or a runtime disagrees with torch.
 
 import argparse
 import sys
-import time
 
 import torch
 
 from lftorch import Frame, FrameTranslation
 from lftorch.export import (DEFAULT_OPSET, RUNTIMES, available_runtimes, check_against_torch, export_onnx,
-                            parity_tolerance, runtime_session)
+                            parity_tolerance, runtime_session, time_side_by_side)
 from lftorch.translate import MODES
 
 
@@ -30,21 +29,6 @@ def _runtimes(text: str) -> list[str]:
     if unknown or not names:
         raise argparse.ArgumentTypeError(f"unknown runtime(s) {unknown or [text]}; choose from {','.join(RUNTIMES)}")
     return names
-
-
-def _time_side_by_side(runs: dict, rounds: int, warm_up: bool = True) -> dict[str, float]:
-    """Minimum ms of each callable over ``rounds`` interleaved rounds (after one warm-up run each)."""
-    best = {}
-    for name, run in runs.items():
-        if warm_up:
-            run()
-        best[name] = float("inf")
-    for _ in range(rounds):
-        for name, run in runs.items():
-            start = time.perf_counter()
-            run()
-            best[name] = min(best[name], (time.perf_counter() - start) * 1e3)
-    return best
 
 
 def main(argv=None) -> int:
@@ -77,7 +61,7 @@ def main(argv=None) -> int:
     print(f"wrote {args.output}: opset {report.opset}, GridSample mode {report.grid_sample_modes[0]!r}, "
           f"{len(report.op_types)} op types ({', '.join(report.op_types)}), "
           f"largest constant {report.largest_constant_bytes} bytes")
-    failed = False
+    failed, runtimes_unchecked = False, []
     for runtime in args.check:
         if runtime not in installed:
             print(f"{runtime}: not installed, not checked")
@@ -89,10 +73,14 @@ def main(argv=None) -> int:
             print(f"export_onnx: FAILED: {exc}", file=sys.stderr)
             failed = True
             continue
+        except ValueError as exc:  # the runtime cannot run this model (the reference evaluator below opset 20)
+            print(f"{runtime}: not checked: {exc}")
+            runtimes_unchecked.append(runtime)
+            continue
         print(f"{runtime} vs torch (batch {args.batch}, Δz per sample): max |difference| = {diff:.3g} "
               f"<= {tolerance:.3g}")
     if args.time and not failed:
-        _print_times(args, src, dst, [r for r in args.check if r in installed])
+        _print_times(args, src, dst, [r for r in args.check if r in installed and r not in runtimes_unchecked])
     return 1 if failed else 0
 
 
@@ -106,10 +94,10 @@ def _print_times(args, src: Frame, dst: Frame, runtimes: list[str]) -> None:
     runs = {"torch": lambda: op(lf, dz=dz)}
     runs.update({r: (lambda run: lambda: run(feed))(runtime_session(args.output, r, threads=threads))
                  for r in runtimes if r != "reference"})
-    times = _time_side_by_side(runs, args.rounds)
+    times = time_side_by_side(runs, args.rounds)
     if "reference" in runtimes:  # orders of magnitude slower: one run, after the others
         reference = runtime_session(args.output, "reference")
-        times.update(_time_side_by_side({"reference": lambda: reference(feed)}, 1, warm_up=False))
+        times.update(time_side_by_side({"reference": lambda: reference(feed)}, 1, warm_up=False))
     print(f"time, batch {args.batch}, {threads} threads (minimum of {args.rounds} interleaved rounds):")
     for name, ms in times.items():
         print(f"  {name:<12} {ms:10.1f} ms  {ms / times['torch']:6.2f}x torch")

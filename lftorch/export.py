@@ -18,6 +18,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import time
 import warnings
 from dataclasses import dataclass
 from typing import Callable
@@ -30,7 +31,7 @@ from .frame import Frame
 from .translate import MODES, FrameTranslation
 
 __all__ = ["export_onnx", "inspect_graph", "check_against_torch", "parity_tolerance", "compile_openvino",
-           "runtime_session", "available_runtimes", "GraphReport", "RUNTIMES", "MIN_OPSET", "DEFAULT_OPSET"]
+           "runtime_session", "available_runtimes", "time_side_by_side", "GraphReport", "RUNTIMES", "MIN_OPSET", "DEFAULT_OPSET"]
 
 MIN_OPSET = 16  # the first opset with GridSample
 DEFAULT_OPSET = 20
@@ -196,7 +197,11 @@ def compile_openvino(path: str | os.PathLike, device: str = "CPU", **config):
 
 def runtime_session(path: str | os.PathLike, runtime: str = "onnxruntime", *,
                     threads: int | None = None) -> Callable[[dict[str, np.ndarray]], list[np.ndarray]]:
-    """``run(feed) -> outputs`` (in the model's output order) for the model at ``path`` in ``runtime``."""
+    """``run(feed) -> outputs`` (in the model's output order) for the model at ``path`` in ``runtime``.
+
+    Raises:
+        ValueError: an unknown runtime, or a model the runtime cannot run (the reference evaluator: opset < 20).
+    """
     path = os.fspath(path)
     if runtime == "onnxruntime":
         import onnxruntime as ort
@@ -207,14 +212,36 @@ def runtime_session(path: str | os.PathLike, runtime: str = "onnxruntime", *,
         session = ort.InferenceSession(path, options, providers=["CPUExecutionProvider"])
         return lambda feed: session.run(None, feed)
     if runtime == "reference":
+        import onnx
         from onnx.reference import ReferenceEvaluator
 
-        evaluator = ReferenceEvaluator(path)
+        model = onnx.load(path)
+        opset = next(o.version for o in model.opset_import if o.domain in ("", "ai.onnx"))
+        if opset < 20:  # onnx 1.23's GridSample knows linear/cubic only, not bilinear/bicubic of opsets 16-19
+            raise ValueError(f"{path}: the ONNX reference evaluator runs GridSample of opset 20 and later only; "
+                             f"this model is opset {opset} (export with opset 20 to check it there)")
+        evaluator = ReferenceEvaluator(model)
         return lambda feed: evaluator.run(None, feed)
     if runtime == "openvino":
         compiled = compile_openvino(path, **({"INFERENCE_NUM_THREADS": threads} if threads else {}))
         return lambda feed: [np.asarray(compiled(feed)[o]) for o in compiled.outputs]
     raise ValueError(f"runtime must be one of {RUNTIMES}, got {runtime!r}")
+
+
+def time_side_by_side(runs: dict[str, Callable[[], object]], rounds: int, warm_up: bool = True) -> dict[str, float]:
+    """Minimum milliseconds of each callable over ``rounds`` interleaved rounds (after one warm-up run each):
+    on a shared machine, ratios of such minima are what can be compared."""
+    best = {}
+    for name, run in runs.items():
+        if warm_up:
+            run()
+        best[name] = float("inf")
+    for _ in range(rounds):
+        for name, run in runs.items():
+            start = time.perf_counter()
+            run()
+            best[name] = min(best[name], (time.perf_counter() - start) * 1e3)
+    return best
 
 
 def check_against_torch(path: str | os.PathLike, src: Frame, dst: Frame, *, mode: str | None = None,

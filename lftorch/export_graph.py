@@ -33,8 +33,9 @@ __all__ = ["TranslationGraph", "needs_row_window"]
 # Index-space slack of the band test and of nearest's ties, in units of float32's ε times the axis's largest
 # index: a ray on the band's edge, or a tie (k.5, common: a half-sample shift, an odd count of directions
 # onto an even one) must not flicker in a runtime that computes the graph's float64 in float32, as OpenVINO's
-# CPU plugin does (its positions then carry a few ulp of error; torch's float64 ones carry ~1e-13).
-_SLACK_ULPS = 16
+# CPU plugin does. The float32 chain's position error measures 1.05 such units on the demo frames, Table 5.1
+# and the training batch (Δz from -1.5 to 1.5); torch's float64 positions carry ~1e-13.
+_SLACK_ULPS = 4
 _NO_DATA = -2.0  # a grid position outside [-1, 1], where GridSample's zero padding reads exactly 0
 
 

@@ -1,6 +1,8 @@
-"""ONNX export: graph contents, parity with torch in onnxruntime, and torch-free inference."""
+"""ONNX export: graph contents, agreement with torch and with the §2 reference in every runtime (onnxruntime,
+the ONNX reference evaluator, OpenVINO where installed), rays without data, ties, and torch-free inference."""
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -9,103 +11,245 @@ import numpy as np
 import onnx
 import pytest
 import torch
+from scipy import ndimage
 
 from lftorch import Frame, FrameTranslation, io
-from lftorch.export import check_against_torch, export_onnx, inspect_graph
+from lftorch.export import (OPENVINO_CONFIG, RUNTIMES, check_against_torch, compile_openvino, export_onnx,
+                            inspect_graph, parity_tolerance, runtime_session)
+from lftorch.translate import MODES
+from reference import translate_tensor_product
 
 ROOT = Path(__file__).resolve().parents[1]
 SRC = Frame(hogels=(9, 7), directions=(5, 6), fov_deg=(50, 35), size=(3.0, 2.2), center=(0.1, 0.0), convergence=5.0)
 DST = SRC.replace(z=0.7, hogels=(6, 8), directions=(7, 4), size=(2.5, 2.0))
 SPELLING = {("bilinear", 17): "bilinear", ("bicubic", 17): "bicubic", ("bilinear", 20): "linear",
             ("bicubic", 20): "cubic", ("nearest", 17): "nearest", ("nearest", 20): "nearest"}
+_MODULES = {"onnxruntime": "onnxruntime", "reference": "onnx.reference", "openvino": "openvino"}
+
+
+def _runtime(name: str) -> str:
+    """``name``, after skipping the test (visibly, with -ra) where its runtime is not installed."""
+    pytest.importorskip(_MODULES[name])
+    return name
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    """One exported model per (mode, opset), with the mask output."""
+    root = tmp_path_factory.mktemp("models")
+    paths = {}
+    for mode in MODES:
+        for opset in (17, 20):
+            paths[mode, opset] = root / f"{mode}-{opset}.onnx"
+            export_onnx(SRC, DST, paths[mode, opset], mode=mode, opset=opset, mask=True)
+    return paths
 
 
 @pytest.mark.parametrize("opset", [17, 20])
-@pytest.mark.parametrize("mode", ["nearest", "bilinear", "bicubic"])
-def test_export_runs_in_onnxruntime_like_torch(tmp_path, mode, opset):
-    path = tmp_path / "m.onnx"
-    report = export_onnx(SRC, DST, path, mode=mode, opset=opset)
+@pytest.mark.parametrize("mode", MODES)
+def test_graph_contents(models, mode, opset):
+    report = inspect_graph(models[mode, opset], mode)
     assert report.opset == opset and report.grid_sample_modes == [SPELLING[mode, opset]] * 2
     assert report.largest_constant_bytes < 4096
-    model = onnx.load(path)
-    assert [i.name for i in model.graph.input] == ["lf", "dz"] and [o.name for o in model.graph.output] == ["out"]
-    assert model.graph.input[0].type.tensor_type.shape.dim[0].dim_param == "batch"
-    for batch in (1, 3, 5):  # exported with batch 2
-        assert check_against_torch(path, SRC, DST, mode=mode, batch=batch, seed=batch) <= 1e-5
+    model = onnx.load(models[mode, opset])
+    assert [i.name for i in model.graph.input] == ["lf", "dz"]
+    assert [o.name for o in model.graph.output] == ["out", "mask"]
+    assert all(v.type.tensor_type.shape.dim[0].dim_param == "batch" for v in [*model.graph.input, *model.graph.output])
 
 
-def test_dz_is_a_runtime_input(tmp_path):
-    import onnxruntime as ort
+@pytest.mark.parametrize("mode,opset,runtime", [
+    (mode, opset, runtime) for mode in MODES for opset in (17, 20) for runtime in RUNTIMES
+    if opset >= 20 or runtime != "reference"])  # the reference evaluator runs opset-20 GridSample only (below)
+def test_every_runtime_agrees_with_torch(models, mode, opset, runtime):
+    runtime = _runtime(runtime)
+    for batch in (1, 3, 5) if runtime == "onnxruntime" else (1,):  # exported with batch 2; reference is slow
+        assert check_against_torch(models[mode, opset], SRC, DST, batch=batch, seed=batch, runtime=runtime) <= 1e-5
 
-    path = tmp_path / "m.onnx"
-    export_onnx(SRC, DST, path)
-    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+
+@pytest.mark.parametrize("runtime", RUNTIMES)
+@pytest.mark.parametrize("mode", ["bilinear", "bicubic"])
+def test_every_runtime_agrees_with_the_float64_reference(models, mode, runtime):
+    """Against tests/reference.py (per-axis formulas, tensor product of 1D weights, float64), not torch."""
+    run = runtime_session(models[mode, 20], _runtime(runtime))
+    lf = torch.rand(1, 3, *SRC.image_shape, generator=torch.Generator().manual_seed(3))
+    out, mask = run({"lf": lf.numpy(), "dz": np.array([1.5], np.float32)})
+    np.testing.assert_allclose(out[0], translate_tensor_product(lf[0].numpy(), SRC, DST, 1.5, mode), atol=1e-5)
+    assert 0 < mask.mean() < 1  # the case has rays without data
+
+
+def test_dz_is_a_runtime_input(models):
+    run = runtime_session(models["bilinear", 20])
     lf = torch.rand(2, 3, *SRC.image_shape)
-    outs = [session.run(None, {"lf": lf.numpy(), "dz": np.array([d, d], np.float32)})[0] for d in (0.7, -0.4)]
+    outs = [run({"lf": lf.numpy(), "dz": np.array([d, d], np.float32)})[0] for d in (0.7, -0.4)]
     assert np.abs(outs[0] - outs[1]).max() > 0.1
     expected = FrameTranslation(SRC, DST)(lf, dz=torch.tensor([-0.4, -0.4]))
     np.testing.assert_allclose(outs[1], expected.numpy(), atol=1e-5)
 
 
-def test_mask_output(tmp_path):
-    path = tmp_path / "m.onnx"
-    export_onnx(SRC, DST.replace(z=1.5), path, mask=True)
-    assert [o.name for o in onnx.load(path).graph.output] == ["out", "mask"]
-    assert check_against_torch(path, SRC, DST.replace(z=1.5), batch=3) <= 1e-5
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")  # numpy, on the NaN positions
+@pytest.mark.parametrize("mode,runtime", [(mode, runtime) for mode in MODES for runtime in RUNTIMES
+                                          if mode == "nearest" or runtime != "reference"])  # positions: any mode
+def test_non_finite_dz_gives_zero_and_mask_zero_for_its_sample_only(models, mode, runtime):
+    run = runtime_session(models[mode, 20], _runtime(runtime))
+    lf = torch.rand(4, 3, *SRC.image_shape, generator=torch.Generator().manual_seed(4))
+    out, mask = run({"lf": lf.numpy(), "dz": np.array([math.nan, 0.5, math.inf, -math.inf], np.float32)})
+    assert not np.any(out[[0, 2, 3]]) and not np.any(mask[[0, 2, 3]])
+    want = FrameTranslation(SRC, DST, mode=mode)(lf[1:2], dz=torch.tensor([0.5]))
+    np.testing.assert_allclose(out[1:2], want.numpy(), atol=1e-5)
+
+
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")  # numpy, on inf · 0 in the taps
+@pytest.mark.parametrize("runtime", RUNTIMES)
+@pytest.mark.parametrize("mode", MODES)
+def test_inf_in_the_source_never_reaches_rays_without_data(tmp_path, mode, runtime):
+    src = Frame(hogels=(6, 4), directions=(3, 3), fov_deg=40, size=(6.0, 4.0))
+    dst = src.replace(center=(2.3, 0.0))  # the right part of the destination sees nothing
+    export_onnx(src, dst, tmp_path / "m.onnx", mode=mode, mask=True, channels=1)
+    lf = torch.rand(1, 1, *src.image_shape, generator=torch.Generator().manual_seed(1))
+    lf[..., -1] = math.inf  # the source's right edge, which the cubic taps of rays without data read
+    out, mask = runtime_session(tmp_path / "m.onnx", _runtime(runtime))({"lf": lf.numpy(),
+                                                                         "dz": np.zeros(1, np.float32)})
+    assert 0 < mask.mean() < 1
+    assert np.all(out[mask == 0] == 0)  # no NaN (inf · 0), no inf
+    assert np.all(np.isfinite(out[..., :3]))  # destination hogel 0: its cubic taps (hogels 1-4) are finite
+
+
+# One row of hogels with one direction each along x (pitch 1): hogel index = position.
+ROW = Frame(hogels=(10, 1), directions=(1, 1), fov_deg=40, size=(10, 1))
+
+
+@pytest.mark.parametrize("runtime", RUNTIMES)
+@pytest.mark.parametrize("src,dst,positions", [
+    (ROW, ROW.replace(center=(0.5, 0.0)), np.arange(10) + 0.5),  # a half-hogel shift: every position a tie
+    (Frame(hogels=1, directions=(12, 1), fov_deg=(40, 20), size=1),  # 12 -> 6 directions: each output a tie
+     Frame(hogels=1, directions=(6, 1), fov_deg=(40, 20), size=1), 2 * np.arange(6) + 0.5),
+], ids=["half-hogel-shift", "direction-decimation"])
+def test_nearest_rounds_ties_half_up_like_scipy_in_every_runtime(tmp_path, src, dst, positions, runtime):
+    export_onnx(src, dst, tmp_path / "m.onnx", mode="nearest", channels=1)
+    lf = np.arange(float(src.image_shape[1]), dtype=np.float32).reshape(1, 1, 1, -1)
+    out = runtime_session(tmp_path / "m.onnx", _runtime(runtime))({"lf": lf, "dz": np.zeros(1, np.float32)})[0]
+    scipy_order_0 = ndimage.map_coordinates(lf[0, 0, 0], [positions], order=0, mode="nearest")
+    assert out[0, 0, 0].tolist() == scipy_order_0.tolist() == np.floor(positions + 0.5).clip(max=lf.size - 1).tolist()
+
+
+def test_compile_openvino_asks_for_float32_and_takes_overrides(models):
+    pytest.importorskip("openvino")
+    compiled = compile_openvino(models["bilinear", 20], INFERENCE_NUM_THREADS=1)
+    assert str(compiled.get_property("INFERENCE_PRECISION_HINT")) in ("<Type: 'float32'>", "f32", "float32")
+    assert str(compiled.get_property("EXECUTION_MODE_HINT")).endswith("ACCURACY")
+    assert compiled.get_property("INFERENCE_NUM_THREADS") == 1
 
 
 def test_parity_tolerance_is_1e_5_for_small_frames_and_grows_with_width():
-    from lftorch.export import parity_tolerance
-
     assert parity_tolerance(SRC) == 1e-5
     wide = SRC.replace(hogels=200, directions=60)
     assert parity_tolerance(wide) == pytest.approx(4 * 2**-23 * 200)
 
 
-def test_graph_checks_refuse_what_they_should(tmp_path):
+def test_graph_checks_refuse_what_they_should(tmp_path, models):
     with pytest.raises(ValueError, match="opset 15 has no GridSample"):
         export_onnx(SRC, DST, tmp_path / "m.onnx", opset=15)
+    with pytest.raises(ValueError, match="mode must be one of"):
+        export_onnx(SRC, DST, tmp_path / "m.onnx", mode="linear")
     assert not (tmp_path / "m.onnx").exists()
-    export_onnx(SRC, DST, tmp_path / "m.onnx", mode="bilinear", opset=20)
+    path = models["bilinear", 20]
     with pytest.raises(ValueError, match="the model's mode is 'bilinear', expected 'bicubic'"):
-        inspect_graph(tmp_path / "m.onnx", "bicubic")
-    # GridSample spelled for another opset than the model's
-    model = onnx.load(tmp_path / "m.onnx")
-    grid_sample = next(n for n in model.graph.node if n.op_type == "GridSample")
-    next(a for a in grid_sample.attribute if a.name == "mode").s = b"bilinear"
-    onnx.save(model, tmp_path / "spelled.onnx")
+        inspect_graph(path, "bicubic")
+
+    def tampered(name, change):
+        model = onnx.load(path)
+        change(model)
+        onnx.save(model, tmp_path / name)
+        return tmp_path / name
+
+    def respell(model):  # GridSample spelled for another opset than the model's
+        grid_sample = next(n for n in model.graph.node if n.op_type == "GridSample")
+        next(a for a in grid_sample.attribute if a.name == "mode").s = b"bilinear"
+
     with pytest.raises(ValueError, match="GridSample modes"):
-        inspect_graph(tmp_path / "spelled.onnx")
-    # a model whose graph bakes in a big constant is refused
-    model = onnx.load(tmp_path / "m.onnx")
-    big = onnx.numpy_helper.from_array(np.zeros(300_000, np.float32), name="big")
-    model.graph.initializer.append(big)
-    onnx.save(model, tmp_path / "big.onnx")
+        inspect_graph(tampered("spelled.onnx", respell))
+
+    def float32_grid(model):  # the grid's positions computed in float32 up to the cast
+        grid_sample = next(n for n in model.graph.node if n.op_type == "GridSample")
+        nodes = list(model.graph.node)
+        at, cast = next((k, n) for k, n in enumerate(nodes) if grid_sample.input[1] in n.output)
+        nodes.insert(at, onnx.helper.make_node("Cast", [cast.input[0]], ["early"], to=onnx.TensorProto.FLOAT))
+        cast.input[0] = "early"
+        del model.graph.node[:]
+        model.graph.node.extend(nodes)
+
+    with pytest.raises(ValueError, match="not a float64 grid cast to float32"):
+        inspect_graph(tampered("float32.onnx", float32_grid))
+
+    def drop_metadata(model):
+        del model.metadata_props[:]
+
+    with pytest.raises(ValueError, match="not an lftorch model"):
+        inspect_graph(tampered("foreign.onnx", drop_metadata))
+
+    def big_constant(model):  # a model whose graph bakes in a big constant is refused
+        model.graph.initializer.append(onnx.numpy_helper.from_array(np.zeros(300_000, np.float32), name="big"))
+
     with pytest.raises(ValueError, match="constant of 1200000 bytes"):
-        inspect_graph(tmp_path / "big.onnx", "bilinear")
+        inspect_graph(tampered("big.onnx", big_constant))
 
 
-def test_export_script(tmp_path):
+def test_export_script_checks_each_runtime_and_times_them(tmp_path):
     SRC.save(tmp_path / "src.json")
     DST.save(tmp_path / "dst.json")
-    proc = subprocess.run([sys.executable, str(ROOT / "export" / "export_onnx.py"), "--src", str(tmp_path / "src.json"),
-                           "--dst", str(tmp_path / "dst.json"), "-o", str(tmp_path / "m.onnx"), "--mode", "bicubic",
-                           "--opset", "18"], capture_output=True, text=True)
+    script = [sys.executable, str(ROOT / "export" / "export_onnx.py"), "--src", str(tmp_path / "src.json"),
+              "--dst", str(tmp_path / "dst.json"), "-o", str(tmp_path / "m.onnx")]
+    proc = subprocess.run([*script, "--mode", "nearest", "--check", ",".join(RUNTIMES), "--time", "--rounds", "1"],
+                          capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
-    assert "opset 18, GridSample mode 'bicubic'" in proc.stdout and "max |difference|" in proc.stdout
+    assert "opset 20, GridSample mode 'nearest'" in proc.stdout
+    for runtime in RUNTIMES:
+        installed = f"{runtime} vs torch (batch 3, Δz per sample): max |difference|" in proc.stdout
+        assert installed != (f"{runtime}: not installed, not checked" in proc.stdout)
+        assert installed == (f"  {runtime:<12}" in proc.stdout)  # timed beside torch
+    assert "  torch " in proc.stdout
     meta = {p.key: p.value for p in onnx.load(tmp_path / "m.onnx").metadata_props}
     assert Frame.from_dict(json.loads(meta["lftorch.dst"])) == DST
+    # opset 18 spells GridSample for its opset; a runtime that disagrees fails the script; one that cannot run
+    # the model says so
+    proc = subprocess.run([*script, "--mode", "bicubic", "--opset", "18", "--check", "onnxruntime,reference",
+                           "--tolerance", "0"], capture_output=True, text=True)
+    assert proc.returncode == 1 and "onnxruntime and torch differ by" in proc.stderr
+    assert "opset 18, GridSample mode 'bicubic'" in proc.stdout
+    assert "reference: not checked: " in proc.stdout and "opset 20 and later only" in proc.stdout
+    bad = subprocess.run([*script, "--check", "onnxruntime,tensorrt"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "unknown runtime(s) ['tensorrt']" in bad.stderr
 
 
-def test_inference_example_needs_no_torch(tmp_path):
-    export_onnx(SRC, DST, tmp_path / "m.onnx")
+# Runs a script as `python SCRIPT ...` does (its folder first on sys.path), with torch made unimportable.
+_NO_TORCH = "import os, sys, runpy; sys.modules['torch'] = None; sys.argv = sys.argv[1:]; " \
+            "sys.path.insert(0, os.path.dirname(sys.argv[0])); runpy.run_path(sys.argv[0], run_name='__main__')"
+
+
+@pytest.mark.parametrize("example,runtime", [("onnx_inference.py", "onnxruntime"),
+                                             ("openvino_inference.py", "openvino")])
+def test_inference_examples_need_no_torch_and_refuse_non_finite_dz(tmp_path, models, example, runtime):
+    _runtime(runtime)
     lf = torch.rand(3, *SRC.image_shape)
     io.write_image(tmp_path / "in.exr", lf)
-    blocker = ("import sys, runpy; sys.modules['torch'] = None; sys.argv = sys.argv[1:]; "
-               "runpy.run_path(sys.argv[0], run_name='__main__')")
-    proc = subprocess.run([sys.executable, "-c", blocker, str(ROOT / "examples" / "onnx_inference.py"),
-                           str(tmp_path / "m.onnx"), str(tmp_path / "in.exr"), str(tmp_path / "out.exr"),
-                           "--dz", "0.3"], capture_output=True, text=True)
+    run = lambda *args: subprocess.run([sys.executable, "-c", _NO_TORCH, str(ROOT / "examples" / example),  # noqa: E731
+                                        str(models["bicubic", 20]), str(tmp_path / "in.exr"), *args],
+                                       capture_output=True, text=True)
+    proc = run(str(tmp_path / "out.exr"), "--dz", "0.3")
     assert proc.returncode == 0, proc.stderr
-    expected = FrameTranslation(SRC, DST)(lf, dz=torch.tensor([0.3]))
+    expected = FrameTranslation(SRC, DST, mode="bicubic")(lf, dz=torch.tensor([0.3]))
     np.testing.assert_allclose(io.read_image(tmp_path / "out.exr").numpy(), expected.numpy(), atol=1e-5)
+    for dz in ("nan", "inf"):
+        proc = run(str(tmp_path / f"{dz}.exr"), "--dz", dz)
+        assert proc.returncode == 1 and "--dz must be finite" in proc.stderr
+        assert not (tmp_path / f"{dz}.exr").exists()
+
+
+def test_openvino_example_compiles_as_compile_openvino_does():
+    sys.path.insert(0, str(ROOT / "examples"))
+    try:
+        pytest.importorskip("openvino")
+        import openvino_inference
+    finally:
+        sys.path.remove(str(ROOT / "examples"))
+    assert openvino_inference.FLOAT32 == OPENVINO_CONFIG
