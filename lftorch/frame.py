@@ -71,15 +71,34 @@ def _scalar(key: str, value: Any, kind: type):
     return value
 
 
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """A JSON object's members; a key given twice is an error (``json`` would silently keep the last)."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise ValueError(f"key {key!r} is given twice")
+        out[key] = value
+    return out
+
+
 def read_json(path: str | os.PathLike, what: str) -> Any:
-    """The JSON value in ``path``; a :class:`FrameError` naming the file (and ``what`` it is) if it cannot be read."""
+    """The JSON value in ``path``; a :class:`FrameError` naming the file (and ``what`` it is) if it cannot be read.
+
+    A UTF-8 byte-order mark (editors on Windows write one) is allowed; a key given twice in one object, a file
+    that is not UTF-8 text (an image given as a frame) and nesting too deep to read are errors naming the file.
+    """
     path = os.fspath(path)
     try:
-        with open(path, encoding="utf-8") as fh:
-            return json.load(fh)
+        with open(path, encoding="utf-8-sig") as fh:
+            return json.load(fh, object_pairs_hook=_unique_keys)
     except OSError as exc:
         raise FrameError(f"{path}: cannot read {what}: {exc.strerror or exc}") from exc
-    except json.JSONDecodeError as exc:
+    except UnicodeDecodeError as exc:
+        raise FrameError(f"{path}: cannot read {what}: not UTF-8 text (byte {exc.start}: "
+                         f"{exc.object[exc.start:exc.start + 1]!r}); is it a JSON file?") from None
+    except RecursionError:
+        raise FrameError(f"{path}: cannot read {what}: nested too deeply") from None
+    except ValueError as exc:  # json.JSONDecodeError, or a key given twice
         raise FrameError(f"{path}: not valid JSON: {exc}") from exc
 
 

@@ -312,3 +312,21 @@ def test_general_config_is_the_crop_it_says():
     assert shipped.hogels == crop.hogels and shipped.directions == crop.directions and shipped.z == crop.z
     for axis in (0, 1):
         torch.testing.assert_close(shipped.affine(axis), crop.affine(axis), atol=1e-9, rtol=1e-12)
+
+
+def test_frame_files_that_json_would_misread_name_the_file(tmp_path):
+    """A key given twice (json keeps the last, silently), an image given as a frame (a bare UnicodeDecodeError
+    without the file), nesting too deep (a RecursionError traceback): each a FrameError naming the file."""
+    cases = {"twice.json": (b'{"hogels": [200, 200], "directions": 60, "fov_deg": 60, "size": 10, "hogels": 2}',
+                            r"twice\.json: not valid JSON: key 'hogels' is given twice"),
+             "image.json": (b"\x89PNG\r\n\x1a\n", r"image\.json: cannot read frame file: not UTF-8 text"),
+             "deep.json": (b"[" * 100_000 + b"]" * 100_000, r"deep\.json: cannot read frame file: nested too deeply")}
+    for name, (content, pattern) in cases.items():
+        (tmp_path / name).write_bytes(content)
+        with pytest.raises(FrameError, match=pattern):
+            Frame.load(tmp_path / name)
+
+
+def test_a_byte_order_mark_is_allowed(tmp_path):
+    (tmp_path / "bom.json").write_bytes(b"\xef\xbb\xbf" + json.dumps(GOOD).encode())
+    assert Frame.load(tmp_path / "bom.json") == Frame.from_dict(GOOD)
