@@ -27,6 +27,7 @@ import dataclasses
 import json
 import math
 import os
+import sys
 from numbers import Integral, Real
 from typing import Any, Mapping, Sequence
 
@@ -219,6 +220,34 @@ class Frame:
                                  f"(axis {AXES[axis]}: hogel_depth = convergence - z = {zc - self.z})")
         if self.name is not None and not isinstance(self.name, str):
             raise FrameError(f"key 'name': expected a string, got {self.name!r}")
+        self._check_distinct_samples()
+
+    def _check_distinct_samples(self) -> None:
+        """Refuse a frame whose samples float64 cannot tell apart: a ray ``(x, t)`` rounded to float64 must map back
+        to its sample ``(i, j)`` within 1/1000 of an index. Magnitudes each valid on their own can break this
+        together — a subnormal size or fov (no pitch or step left), a convergence plane 1e-300 from the frame
+        (slopes beyond any ray), a centre of 1e15 for a pitch of 1.7 (positions rounded to 0.125) — and translate
+        would then return wrong samples without a word."""
+        for axis in (0, 1):
+            try:
+                (a, b, x0), (c, d, t0), _ = self.affine(axis).tolist()
+                (ia, ib, i0), (ja, jb, j0), _ = self.inverse_affine(axis).tolist()
+            except ZeroDivisionError:
+                off = math.inf
+            else:
+                corners = [(i, j) for i in (0, self.hogels[axis] - 1) for j in (0, self.directions[axis] - 1)]
+                rays = [(x0 + a * i + b * j, t0 + c * i + d * j) for i, j in corners]
+                # how far a sample can be off: the round trip, plus what rounding x and t to float64 moves it
+                x_ulp, t_ulp = (max(abs(r[k]) for r in rays) * sys.float_info.epsilon for k in (0, 1))
+                errors = [max(abs(i0 + ia * x + ib * t - i), abs(j0 + ja * x + jb * t - j))
+                          for (i, j), (x, t) in zip(corners, rays)]
+                errors.append(max(abs(ia) * x_ulp + abs(ib) * t_ulp, abs(ja) * x_ulp + abs(jb) * t_ulp))
+                off = max(errors) if all(math.isfinite(e) for e in errors) else math.inf
+            if off > 1e-3:
+                raise FrameError(
+                    f"the {self.describe()} is numerically degenerate along {AXES[axis]}: float64 cannot tell its "
+                    f"samples apart (a sample may land {off:g} indices off); is a size, fov_deg or distance to the "
+                    f"convergence plane too small, or a centre or slope too large for its pitch?")
 
     @property
     def _convergence_pair(self) -> tuple[float | None, float | None]:
@@ -490,11 +519,15 @@ class Frame:
             raise FrameError(f"moved: the {self.describe()} moved by {dz} would sit on its convergence plane")
         # the whole slope row scales (positions stay): the slope step d, the central slope, and b / d
         scale = [1.0 if zc is None else (zc - self.z) / (zc - self.z - dz) for zc in self._convergence_pair]
-        return self.replace(
-            z=self.z + dz, fov_deg=[_scaled_fov(f, abs(k)) for f, k in zip(self.fov_deg, scale)],
-            slope_center=[t * k for t, k in zip(self.slope_center, scale)],
-            hogel_depth=[h / k for h, k in zip(self.hogel_depth, scale)],
-            flip_directions=[flip != (k < 0) for flip, k in zip(self.flip_directions, scale)])
+        try:
+            return self.replace(
+                z=self.z + dz, fov_deg=[_scaled_fov(f, abs(k)) for f, k in zip(self.fov_deg, scale)],
+                slope_center=[t * k for t, k in zip(self.slope_center, scale)],
+                hogel_depth=[h / k for h, k in zip(self.hogel_depth, scale)],
+                flip_directions=[flip != (k < 0) for flip, k in zip(self.flip_directions, scale)])
+        except FrameError as exc:  # the slopes grow as 1/distance to the plane: a fov of 180 degrees, or overflow
+            raise FrameError(f"moved: the {self.describe()} moved by {dz:g} would sit too close to its convergence "
+                             f"plane (z = {self.convergence_z}) for its slopes to be represented ({exc})") from None
 
     @property
     def full_resolution_depth(self) -> tuple[float, float]:
@@ -537,8 +570,8 @@ def crop_light_field(lf: torch.Tensor, frame: Frame, hogels: Sequence[int] | Non
                          f"(..., {frame.image_shape[0]}, {frame.image_shape[1]})")
     cropped = frame.crop(hogels, directions)
     (nx, ny), (ax, ay) = frame.hogels, frame.directions
-    hx0, hx1, hy0, hy1 = hogels or (0, nx, 0, ny)
-    dx0, dx1, dy0, dy1 = directions or (0, ax, 0, ay)
+    hx0, hx1, hy0, hy1 = (0, nx, 0, ny) if hogels is None else hogels
+    dx0, dx1, dy0, dy1 = (0, ax, 0, ay) if directions is None else directions
     if directions is None:  # whole hogels: one rectangle of the integral image
         return lf[..., hy0 * ay:hy1 * ay, hx0 * ax:hx1 * ax], cropped
     lead = lf.shape[:-2]

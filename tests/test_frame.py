@@ -330,3 +330,33 @@ def test_frame_files_that_json_would_misread_name_the_file(tmp_path):
 def test_a_byte_order_mark_is_allowed(tmp_path):
     (tmp_path / "bom.json").write_bytes(b"\xef\xbb\xbf" + json.dumps(GOOD).encode())
     assert Frame.load(tmp_path / "bom.json") == Frame.from_dict(GOOD)
+
+
+@pytest.mark.parametrize("change", [{"size": 5e-324}, {"size": 1e-310}, {"fov_deg": 5e-324}, {"convergence": 1e-300},
+                                    {"convergence": 5e-324}, {"center": [1e15, 0.0]}, {"slope_center": [0.0, 1e15]}])
+def test_frames_float64_cannot_tell_apart_are_refused(change):
+    """Each value is valid alone, but together their samples collapse: translating such a frame onto itself used to
+    raise ZeroDivisionError, return NaN, or keep 17 % of an identity translation (a silent wrong result)."""
+    with pytest.raises(FrameError, match=r"numerically degenerate along [xy]: float64 cannot tell its samples apart"):
+        Frame.from_dict({**GOOD, "hogels": [6, 5], "directions": [4, 3], **change})
+
+
+def test_tiny_but_distinct_frames_still_translate_onto_themselves():
+    frame = Frame.from_dict({**GOOD, "hogels": [6, 5], "directions": [4, 3], "size": 1e-150, "fov_deg": 1e-150})
+    lf = torch.rand(2, 3, *frame.image_shape, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(translate(lf, frame, frame), lf, atol=1e-6, rtol=0)
+
+
+def test_moved_too_close_to_the_convergence_plane_says_so():
+    frame = Frame(hogels=6, directions=4, fov_deg=170, size=2.0, convergence=5.0)
+    with pytest.raises(FrameError, match=r"moved: .* moved by 5 would sit too close to its convergence plane"):
+        frame.moved(5.0 - 8.9e-16, keep="convergence")  # its slopes would need a fov of 180 degrees
+
+
+def test_crop_light_field_takes_windows_as_arrays():
+    frame = Frame(hogels=(8, 6), directions=3, fov_deg=30, size=(4.0, 3.0))
+    lf = torch.arange(3 * 18 * 24, dtype=torch.float32).reshape(3, 18, 24)
+    window = np.array([2, 6, 1, 5])
+    part, cropped = crop_light_field(lf, frame, hogels=window, directions=np.array([0, 3, 1, 2]))
+    expected, same = crop_light_field(lf, frame, hogels=(2, 6, 1, 5), directions=(0, 3, 1, 2))
+    assert torch.equal(part, expected) and cropped == same
