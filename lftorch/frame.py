@@ -141,6 +141,14 @@ def _row(axis_map: Any, axis: str) -> tuple[float, float, float, float, float, f
     return values
 
 
+def _inverse_map(a: float, b: float, x0: float, c: float, d: float, t0: float) -> tuple[float, ...]:
+    """``(ia, ib, i0, ja, jb, j0)``: the inverse ``i = i0 + ia·x + ib·t``, ``j = j0 + ja·x + jb·t`` of
+    ``x = x0 + a·i + b·j``, ``t = t0 + c·i + d·j``; ``ZeroDivisionError`` where ``a·d - b·c`` is 0."""
+    det = a * d - b * c
+    ia, ib, ja, jb = d / det, -b / det, -c / det, a / det
+    return ia, ib, -(ia * x0 + ib * t0), ja, jb, -(ja * x0 + jb * t0)
+
+
 @dataclasses.dataclass(frozen=True)
 class Frame:
     """The sampling of a light field on a plane at ``z`` (shared/DESIGN.md §2; the general map in the module doc).
@@ -229,9 +237,9 @@ class Frame:
         (slopes beyond any ray), a centre of 1e15 for a pitch of 1.7 (positions rounded to 0.125) — and translate
         would then return wrong samples without a word."""
         for axis in (0, 1):
+            a, b, x0, c, d, t0 = self._axis_map(axis, self.z)
             try:
-                (a, b, x0), (c, d, t0), _ = self.affine(axis).tolist()
-                (ia, ib, i0), (ja, jb, j0), _ = self.inverse_affine(axis).tolist()
+                ia, ib, i0, ja, jb, j0 = _inverse_map(a, b, x0, c, d, t0)
             except ZeroDivisionError:
                 off = math.inf
             else:
@@ -373,18 +381,27 @@ class Frame:
             with a batch dimension.
         """
         z = torch.as_tensor(self.z if z is None else z, dtype=torch.float64)
+        a, b, x0, c, d, t0 = self._axis_map(axis, z)
+        zero, one = torch.zeros_like(z), torch.ones_like(z)
+        rows = [[one * a, one * b, one * x0], [c, one * d, t0], [zero, zero, one]]
+        return torch.stack([torch.stack(row, dim=-1) for row in rows], dim=-2)
+
+    def _axis_map(self, axis: int, z: torch.Tensor | float) -> tuple:
+        """``(a, b, x0, c, d, t0)`` of :meth:`affine` with the frame at ``z``: floats, except ``c`` and ``t0`` where
+        ``z`` is a tensor (the same float64 arithmetic either way)."""
         n, count = self.hogels[axis], self.directions[axis]
         i_mid, j_mid = (n - 1) / 2, (count - 1) / 2
         a = (-1.0 if self.flip_hogels[axis] else 1.0) * self.size[axis] / n
         d = (-1.0 if self.flip_directions[axis] else 1.0) * self.angular_step[axis]
         b = -d * self.hogel_depth[axis]
         zc = self._convergence_pair[axis]
-        c = torch.zeros_like(z) if zc is None else -a / (zc - z)
+        if zc is None:
+            c = torch.zeros_like(z) if isinstance(z, torch.Tensor) else 0.0
+        else:
+            c = -a / (zc - z)
         x0 = self.center[axis] - a * i_mid - b * j_mid
         t0 = self.slope_center[axis] - c * i_mid - d * j_mid
-        zero, one = torch.zeros_like(z), torch.ones_like(z)
-        rows = [[one * a, one * b, one * x0], [c, one * d, t0], [zero, zero, one]]
-        return torch.stack([torch.stack(row, dim=-1) for row in rows], dim=-2)
+        return a, b, x0, c, d, t0
 
     def inverse_affine(self, axis: int) -> torch.Tensor:
         """The inverse of :meth:`affine` at :attr:`z`: ``(x, t, 1) -> (i, j, 1)``, ``(3, 3)`` float64.
@@ -392,11 +409,8 @@ class Frame:
         The 2×2 inverse written out (``[[d, -b], [-c, a]] / (a·d - b·c)``) rather than left to
         ``torch.linalg.inv``, so that it is exact and exports to ONNX as plain arithmetic.
         """
-        (a, b, x0), (c, d, t0), _ = self.affine(axis).tolist()
-        det = a * d - b * c
-        ia, ib, ic, id_ = d / det, -b / det, -c / det, a / det
-        return torch.tensor([[ia, ib, -(ia * x0 + ib * t0)], [ic, id_, -(ic * x0 + id_ * t0)], [0.0, 0.0, 1.0]],
-                            dtype=torch.float64)
+        ia, ib, i0, ja, jb, j0 = _inverse_map(*self._axis_map(axis, self.z))
+        return torch.tensor([[ia, ib, i0], [ja, jb, j0], [0.0, 0.0, 1.0]], dtype=torch.float64)
 
     @classmethod
     def from_affine(cls, affine_x: Any, affine_y: Any, *, hogels: Sequence[int], directions: Sequence[int],
