@@ -17,6 +17,7 @@ x, hogel ``k - 1`` and direction ``i - 1`` (0-based) carry position ``s`` and sl
 
 from __future__ import annotations
 
+import contextlib
 import os
 from typing import Any, Sequence
 
@@ -76,6 +77,19 @@ def frame_from_lftoolbox(h: Any, hogels: Sequence[int], directions: Sequence[int
         ((30, 20), (9, 9), True)
     """
     h = _check_h(h)
+    try:
+        return Frame.from_affine(*_maps_on(h, z), hogels=hogels, directions=directions, z=z, name=name)
+    except FrameError as exc:
+        hint = ""
+        with contextlib.suppress(FrameError):  # the plane's fault only (a position that does not change with the
+            # hogel, a = 0), not the intrinsics' (a zero slope step or determinant, counts) if another plane holds them
+            Frame.from_affine(*_maps_on(h, z + 1.0), hogels=hogels, directions=directions, z=z + 1.0)
+            hint = f"; another plane holds them (z={z + 1.0:g}, for one)"
+        raise FrameError(f"LFToolbox intrinsics on the plane z = {z}: {exc}{hint}") from None
+
+
+def _maps_on(h: np.ndarray, z: float) -> list[list[list[float]]]:
+    """The per-axis maps ``[[a, b, x0], [c, d, t0]]`` of ``H`` for 0-based indices, positions on the plane ``z``."""
     maps = []
     for pos, slope, dcol, hcol in _AXIS_ENTRIES:
         # 1-based (j + 1, k + 1): the constant term absorbs one step of each index
@@ -83,11 +97,7 @@ def frame_from_lftoolbox(h: Any, hogels: Sequence[int], directions: Sequence[int
         x0, t0 = h[pos, 4] + a + b, h[slope, 4] + c + d
         # positions on the plane z: x + z·t
         maps.append([[a + z * c, b + z * d, x0 + z * t0], [c, d, t0]])
-    try:
-        return Frame.from_affine(*maps, hogels=hogels, directions=directions, z=z, name=name)
-    except FrameError as exc:
-        raise FrameError(f"LFToolbox intrinsics on the plane z = {z}: {exc}; another plane (z=…) may hold "
-                         f"them") from None
+    return maps
 
 
 def frame_to_lftoolbox(frame: Frame) -> np.ndarray:
@@ -132,12 +142,15 @@ def _matlab_v73(path: str) -> dict[str, Any]:
         return data.T if "MATLAB_class" in dataset.attrs else data
 
     out: dict[str, Any] = {}
-    with h5py.File(path, "r") as fh:
-        if isinstance(fh.get("LF"), h5py.Dataset):
-            out["LF"] = array(fh["LF"])
-        rect = fh.get("RectOptions")
-        if isinstance(rect, h5py.Group) and isinstance(rect.get("RectCamIntrinsicsH"), h5py.Dataset):
-            out["RectOptions"] = {"RectCamIntrinsicsH": array(rect["RectCamIntrinsicsH"])}
+    try:
+        with h5py.File(path, "r") as fh:
+            if isinstance(fh.get("LF"), h5py.Dataset):
+                out["LF"] = array(fh["LF"])
+            rect = fh.get("RectOptions")
+            if isinstance(rect, h5py.Group) and isinstance(rect.get("RectCamIntrinsicsH"), h5py.Dataset):
+                out["RectOptions"] = {"RectCamIntrinsicsH": array(rect["RectCamIntrinsicsH"])}
+    except (OSError, ValueError, KeyError, TypeError) as exc:  # truncated or corrupt: h5py's words, no file name
+        raise FrameError(f"{path}: not a readable HDF5 (MATLAB v7.3) file: {exc}") from None
     return out
 
 
@@ -146,8 +159,9 @@ def _matlab_v7(path: str) -> dict[str, Any]:
 
     try:
         return io.loadmat(path, simplify_cells=True, variable_names=["LF", "RectOptions"])
-    except (io.matlab.MatReadError, ValueError, TypeError, OSError, NotImplementedError) as exc:
-        raise FrameError(f"{path}: not a readable MATLAB file: {exc}") from None
+    except Exception as exc:  # noqa: BLE001 - a truncated or corrupt file fails anywhere in scipy's reader
+        # (IndexError, zlib.error, ...); the file is what is wrong, whatever the reader tripped on
+        raise FrameError(f"{path}: not a readable MATLAB file: {exc or type(exc).__name__}") from None
 
 
 def read_lftoolbox(path: str | os.PathLike, h: Any = None, *, name: str | None = None) -> tuple[torch.Tensor, Frame]:

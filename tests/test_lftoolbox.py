@@ -167,3 +167,41 @@ def test_read_calinfo_errors(tmp_path):
     (tmp_path / "cal.json").write_text(json.dumps({"LensletGridModel": {}}))
     with pytest.raises(FrameError, match=r"cal\.json: no EstCamIntrinsicsH"):
         read_calinfo(tmp_path / "cal.json")
+
+
+def test_another_plane_is_suggested_only_where_it_holds_the_intrinsics():
+    h = _random_h(5)
+    h[0, 2] = 0.0  # s does not change with k on z = 0; on z = 1 it does (by H[2, 2])
+    with pytest.raises(FrameError, match=r"z = 0.0: .*degenerate.*; another plane holds them \(z=1, for one\)"):
+        Frame.from_lftoolbox(h, hogels=(9, 8), directions=(5, 5))
+    assert Frame.from_lftoolbox(h, hogels=(9, 8), directions=(5, 5), z=1.0).hogels == (9, 8)
+    h[2, 0] = 0.0  # no slope step between directions: no plane helps, and the message says none
+    with pytest.raises(FrameError, match=r"degenerate") as info:
+        Frame.from_lftoolbox(h, hogels=(9, 8), directions=(5, 5))
+    assert "another plane" not in str(info.value)
+
+
+@pytest.mark.parametrize("kind", ["v7", "v7-compressed", "v7.3"])
+@pytest.mark.parametrize("damage", ["truncated", "corrupted"])
+def test_truncated_or_corrupt_files_name_the_file(tmp_path, kind, damage):
+    """scipy and h5py fail on damaged files with IndexError, zlib.error or OSError, none naming the file."""
+    array, h = _lftoolbox_array(shape=(5, 5, 8, 9, 3)), _random_h(6)
+    path = tmp_path / f"lf-{kind}.mat"
+    if kind == "v7.3":
+        with h5py.File(path, "w") as fh:
+            fh.create_dataset("LF", data=array.T, compression="gzip", chunks=(1, 1, 2, 5, 5))
+            fh.create_group("RectOptions")["RectCamIntrinsicsH"] = h
+    else:
+        scipy.io.savemat(path, {"LF": array, "RectOptions": {"RectCamIntrinsicsH": h}},
+                         do_compression=kind == "v7-compressed")
+    data = bytearray(path.read_bytes())
+    if damage == "truncated":
+        data = data[:len(data) // 100]
+    else:
+        data[len(data) // 2:len(data) // 2 + 200] = bytes(range(200))
+    path.write_bytes(bytes(data))
+    if damage == "corrupted" and kind == "v7":  # no checksum in an uncompressed v7 file: it reads, garbage and all
+        assert read_lftoolbox(path)[0].shape == (3, 40, 45)
+        return
+    with pytest.raises(FrameError, match=rf"lf-{kind}\.mat: not a readable (MATLAB|HDF5)"):
+        read_lftoolbox(path)
