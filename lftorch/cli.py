@@ -37,6 +37,7 @@ def _translate(args: argparse.Namespace) -> int:
         io.remove_stale_temporaries(os.path.dirname(target) or ".")
     src = Frame.load(args.src) if args.src else None
     dst = Frame.load(args.dst)
+    io.check_shared_frame(args.output, dst)
     lf, src = io.read_light_field(args.input, frame=src)
     fmt = args.format or io.output_format(args.output, like=io.image_format(args.input))
     with warnings.catch_warnings():

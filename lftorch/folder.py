@@ -270,15 +270,17 @@ def _run(dataset: LightFieldFolder, mine: list[int], in_dir: Path, out_dir: Path
     """Decide what each of ``mine`` needs, then translate and write the pending ones, filling ``report``."""
     pending: list[int] = []
     plans: dict[str, tuple[Path, dict[str, Any], bool]] = {}  # path -> (target, record, redo)
+    targets = [_output_for(source, in_dir, out_dir, ext) for source in dataset.files]  # every rank's
     for index in mine:
         source, src = dataset.files[index], dataset.frames[index]
         try:
             if isinstance(src, Exception):
                 raise src
-            target = _output_for(source, in_dir, out_dir, ext)
+            target = targets[index]
             guard.claim("the output", target)
             guard.claim("the output's frame", io.frame_path(target), shared=True)
             guard.claim("the output's record", record_path(target))
+            io.check_shared_frame(target, dst, also_written=targets)
             fmt = format or io.output_format(target, like=io.image_format(source))
             record = _record(source, src, dst, mode, fmt, clip)
             state = _state(target, record, dst)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import glob
 import os
 import re
 import tempfile
@@ -34,7 +35,7 @@ from .frame import Frame
 
 __all__ = ["read_image", "write_image", "read_light_field", "write_light_field", "frame_path", "atomic_path",
            "image_format", "output_format", "remove_stale_temporaries", "check_writable", "InputGuard",
-           "file_extension",
+           "file_extension", "check_shared_frame",
            "WriteError", "PIXEL_FORMATS", "TEMPORARY_MARK"]
 
 PIXEL_FORMATS = ("uint8", "uint16", "half", "float")
@@ -430,6 +431,38 @@ def _write_failure(path: str, tmp: str, error: str) -> WriteError:
 def frame_path(image_path: str | os.PathLike) -> Path:
     """The frame file that travels beside an image: ``NAME.ext`` -> ``NAME.json``."""
     return Path(image_path).with_suffix(".json")
+
+
+def check_shared_frame(path: str | os.PathLike, frame: Frame, *, also_written: Iterable[str | os.PathLike] = ()) -> None:
+    """Refuse to write ``frame`` as the frame file of ``path`` where that file also is the frame of another image
+    beside it (``NAME.exr`` beside ``NAME.png``) and holds another frame: that image would silently change frame.
+
+    Args:
+        also_written: images this run writes with ``frame`` too (they may share it).
+
+    Raises:
+        ValueError: naming the frame file, the other image and both frames.
+    """
+    from .data import IMAGE_EXTENSIONS
+    from .frame import FrameError
+
+    target = frame_path(path)
+    if not target.is_file():
+        return
+    try:
+        current = Frame.load(target)
+    except FrameError:  # not a frame any image could use: nothing is lost by replacing it
+        return
+    if current == frame:
+        return
+    others = [other for other in sorted(target.parent.glob(glob.escape(target.stem) + ".*"))
+              if other.suffix.lower() in IMAGE_EXTENSIONS and frame_path(other) == target and other.is_file()]
+    ours = {os.path.realpath(p) for p in (path, *also_written)} if others else set()
+    for other in others:
+        if os.path.realpath(other) not in ours:
+            raise ValueError(f"{target}: is also the frame of {other} ({current.describe()}); writing the "
+                             f"{frame.describe()} there would change that image's frame. Choose another output "
+                             f"name or move {other.name} away")
 
 
 def read_light_field(path: str | os.PathLike, frame: Frame | None = None) -> tuple[torch.Tensor, Frame]:

@@ -220,6 +220,43 @@ def test_outputs_that_cannot_be_written_are_refused_before_any_work(tmp_path, ou
     assert _digests(tmp_path) == before and not _temporaries(tmp_path)
 
 
+def test_an_output_never_changes_the_frame_of_another_image_beside_it(tmp_path, capsys):
+    """o.png's frame is o.json, which is also o.exr's: writing another frame there would re-frame o.exr silently."""
+    _light_fields(tmp_path, 1, ext=".png")
+    DST.save(tmp_path / "dst.json")
+    DST.replace(z=-0.3, name="other").save(tmp_path / "other.json")
+    lf, out = tmp_path / "lf00.png", tmp_path / "out"
+    assert _cli("translate", lf, "--dst", tmp_path / "dst.json", "-o", out / "o.exr") == 0
+    before = _digests(out)
+    assert _cli("translate", lf, "--dst", tmp_path / "other.json", "-o", out / "o.png") == 2
+    assert f"{out / 'o.json'}: is also the frame of {out / 'o.exr'}" in capsys.readouterr().err
+    assert _digests(out) == before and io.read_light_field(out / "o.exr")[1] == DST
+    # the same frame may be shared, and an image may replace itself with another frame
+    assert _cli("translate", lf, "--dst", tmp_path / "dst.json", "-o", out / "o.png") == 0
+    (out / "o.png").unlink()
+    assert _cli("translate", lf, "--dst", tmp_path / "other.json", "-o", out / "o.exr") == 0
+
+
+def test_a_folder_rerun_never_changes_the_frame_of_an_earlier_output_beside_it(tmp_path, capsys):
+    """A rerun with --ext and another --dst into the same folder: out/lf00.exr beside out/lf00.png (first run)."""
+    _light_fields(tmp_path / "in", 2, ext=".png")
+    DST.save(tmp_path / "dst.json")
+    DST.replace(z=-0.3, name="other").save(tmp_path / "other.json")
+    run = ["translate-folder", tmp_path / "in", tmp_path / "out", "--workers", "0", "--no-progress"]
+    assert _cli(*run, "--dst", tmp_path / "dst.json") == 0
+    before = _digests(tmp_path / "out")
+    assert _cli(*run, "--dst", tmp_path / "other.json", "--ext", "exr") == 1
+    assert "failed 2" in capsys.readouterr().out
+    assert _digests(tmp_path / "out") == before
+    # outputs this run writes together (from in/lf00.png and in/lf00.exr) share their new frame
+    _light_fields(tmp_path / "in", 1, ext=".exr")
+    capsys.readouterr()
+    run[2] = tmp_path / "out2"
+    assert _cli(*run, "--dst", tmp_path / "dst.json") == 0 and _cli(*run, "--dst", tmp_path / "other.json") == 0
+    assert "translated 3, skipped 0 (already done), failed 0" in capsys.readouterr().out.splitlines()[-1]
+    assert all(io.read_light_field(tmp_path / "out2" / f"lf00.{e}")[1].name == "other" for e in ("png", "exr"))
+
+
 @pytest.mark.parametrize("spelling", ["same", "dot", "symlink"])
 def test_translate_folder_refuses_its_input_as_output(tmp_path, spelling, capsys):
     _light_fields(tmp_path / "in", 2)
