@@ -299,6 +299,11 @@ def read_image(path: str | os.PathLike) -> torch.Tensor:
     oiio = _oiio()
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{os.fspath(path)}: no such image file")
+    if _is_pfm(path):  # OpenImageIO's PFM reader returns the rows bottom-up (its writer stores them as the format says)
+        from .data import read_pfm
+
+        image = read_pfm(path)
+        return image.unsqueeze(0) if image.ndim == 2 else image
     with _utf8_name(path) as name:
         image = oiio.ImageInput.open(name)
         if image is None:
@@ -314,6 +319,13 @@ def read_image(path: str | os.PathLike) -> torch.Tensor:
     if pixels.ndim == 2:
         pixels = pixels[:, :, None]
     return torch.from_numpy(np.ascontiguousarray(pixels.transpose(2, 0, 1)))
+
+
+def _is_pfm(path: str | os.PathLike) -> bool:
+    """Whether ``path`` holds a PFM image (its magic ``PF``/``Pf`` and a line break), whatever its name."""
+    with open(path, "rb") as fh:
+        magic = fh.read(3)
+    return magic[:2] in (b"PF", b"Pf") and magic[2:].isspace()
 
 
 def _encode(path: str, image: torch.Tensor, fmt: str, clip: bool) -> np.ndarray:

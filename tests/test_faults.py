@@ -628,3 +628,19 @@ def test_sigkill_then_sigterm_then_resume_is_byte_identical(tmp_path, capsys):
     assert "failed 0" in out and "skipped 0 " not in out
     assert _digests(tmp_path / "out") == _digests(tmp_path / "reference")  # byte for byte, records included
     assert not _temporaries(tmp_path / "out")
+
+
+# ------------------------------------------------------------------------------ formats that change values
+
+
+@pytest.mark.parametrize("channels", [1, 3])
+def test_pfm_reads_top_row_first(tmp_path, channels):
+    """PFM stores rows bottom-up; OpenImageIO's reader returned them so (an upside-down light field, silently)."""
+    image = torch.rand(channels, 5, 7, generator=torch.Generator().manual_seed(channels))
+    pixels = image.permute(1, 2, 0).numpy()[::-1].astype("<f4")  # the bytes as the format says, written by hand
+    (tmp_path / "hand.pfm").write_bytes(b"PF\n" if channels == 3 else b"Pf\n")
+    with open(tmp_path / "hand.pfm", "ab") as fh:
+        fh.write(b"7 5\n-1.0\n" + pixels.tobytes())
+    torch.testing.assert_close(io.read_image(tmp_path / "hand.pfm"), image, atol=0, rtol=0)
+    io.write_image(tmp_path / "ours.pfm", image)
+    torch.testing.assert_close(io.read_image(tmp_path / "ours.pfm"), image, atol=0, rtol=0)
