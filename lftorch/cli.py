@@ -33,6 +33,7 @@ def _translate(args: argparse.Namespace) -> int:
             io.file_extension(os.path.splitext(target)[1])
         except ValueError as exc:
             raise ValueError(f"{target}: {exc}") from None
+        io.check_lossless(target, args.lossy)
         io.check_writable(os.path.dirname(target) or ".")
         io.remove_stale_temporaries(os.path.dirname(target) or ".")
     src = Frame.load(args.src) if args.src else None
@@ -46,9 +47,9 @@ def _translate(args: argparse.Namespace) -> int:
             out, mask = translate(lf, src, dst, mode=args.mode, return_mask=True)
         except NoSourceRayWarning as exc:
             raise ValueError(f"{args.input}: {exc}; nothing written") from None
-    io.write_light_field(args.output, out, dst, format=fmt, clip=args.clip)
+    io.write_light_field(args.output, out, dst, format=fmt, clip=args.clip, lossy=args.lossy)
     if args.mask:
-        io.write_image(args.mask, mask)
+        io.write_image(args.mask, mask, lossy=args.lossy)
     print(f"{args.input} ({src.describe()}) -> {args.output} ({dst.describe()}, {fmt}), mode {args.mode}, "
           f"{float(mask.mean()) * 100:.1f}% of rays with data")
     return 0
@@ -61,7 +62,7 @@ def _translate_folder(args: argparse.Namespace) -> int:
     try:
         report = translate_folder(args.input, args.output, Frame.load(args.dst), mode=args.mode, batch=args.batch,
                                   workers=args.workers, ext=args.ext, format=args.format, clip=args.clip,
-                                  progress=not args.no_progress)
+                                  lossy=args.lossy, progress=not args.no_progress)
     except FolderInterrupted as stop:
         raise _Stopped(f"{stop.report.summary()}; run the same command again to resume") from None
     print(report.summary())
@@ -171,6 +172,9 @@ def _add_precision(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--clip", action="store_true",
                         help="clip values the output format cannot hold (NaN, inf, outside [0, 1] for integer "
                              "formats, e.g. bicubic overshoot) instead of refusing to write them")
+    parser.add_argument("--lossy", action="store_true",
+                        help="allow output file types that change the values written (JPEG, WebP, GIF, Radiance "
+                             "HDR), which are refused otherwise")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -180,9 +180,9 @@ def _state(target: Path, expected: dict[str, Any], dst: Frame) -> str:
     return "done" if done else "stale"
 
 
-def _write(target: Path, lf: torch.Tensor, dst: Frame, record: dict[str, Any]) -> None:
+def _write(target: Path, lf: torch.Tensor, dst: Frame, record: dict[str, Any], lossy: bool) -> None:
     """The output, its frame, then its record (last: a record always describes a whole output)."""
-    io.write_light_field(target, lf, dst, format=record["format"], clip=record["clip"])
+    io.write_light_field(target, lf, dst, format=record["format"], clip=record["clip"], lossy=lossy)
     record = {**record, "output": {"size": target.stat().st_size, "sha256": _sha256(target)}}
     with io.atomic_path(record_path(target)) as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump(record, fh, indent=1)
@@ -216,7 +216,8 @@ def _quiet_worker(_: int) -> None:
 
 def translate_folder(in_dir: str | os.PathLike, out_dir: str | os.PathLike, dst: Frame, *, mode: str = "bilinear",
                      batch: int = 4, workers: int = 0, ext: str | None = None, format: str | None = None,
-                     clip: bool = False, rank: int | None = None, world_size: int | None = None,
+                     clip: bool = False, lossy: bool = False, rank: int | None = None,
+                     world_size: int | None = None,
                      progress: bool = True) -> FolderReport:
     """Translate every integral image under ``in_dir`` onto ``dst``; see the module's docstring.
 
@@ -225,6 +226,8 @@ def translate_folder(in_dir: str | os.PathLike, out_dir: str | os.PathLike, dst:
         format: output pixel format (``"uint8"``, ``"uint16"``, ``"half"``, ``"float"``); default: the input's
             where the output type stores it (:func:`lftorch.io.output_format`).
         clip: clip values the output format cannot hold instead of failing the file.
+        lossy: allow output file types that change the values (:data:`lftorch.io.LOSSY`; JPEG, ...), which
+            otherwise fail their files.
 
     Raises:
         ValueError: ``out_dir`` is ``in_dir``, no images under ``in_dir``, a bad argument.
@@ -240,6 +243,8 @@ def translate_folder(in_dir: str | os.PathLike, out_dir: str | os.PathLike, dst:
     if batch < 1 or workers < 0:
         raise ValueError(f"batch must be >= 1 and workers >= 0, got batch={batch}, workers={workers}")
     ext = io.file_extension(ext) if ext else None
+    if ext:
+        io.check_lossless(out_dir / f"*{ext}", lossy)
     env_rank, env_world = shard_from_env()
     rank = env_rank if rank is None else rank
     world_size = env_world if world_size is None else world_size
@@ -257,7 +262,7 @@ def translate_folder(in_dir: str | os.PathLike, out_dir: str | os.PathLike, dst:
     report = FolderReport(not_followed=loops)
     try:
         _run(dataset, mine, in_dir, out_dir, dst, guard, report, mode=mode, batch=batch, workers=workers, ext=ext,
-             format=format, clip=clip, progress=progress, label=f"translate-folder [{rank}/{world_size}]"
+             format=format, clip=clip, lossy=lossy, progress=progress, label=f"translate-folder [{rank}/{world_size}]"
              if world_size > 1 else "translate-folder")
     except KeyboardInterrupt:
         raise FolderInterrupted(report) from None
@@ -266,7 +271,7 @@ def translate_folder(in_dir: str | os.PathLike, out_dir: str | os.PathLike, dst:
 
 def _run(dataset: LightFieldFolder, mine: list[int], in_dir: Path, out_dir: Path, dst: Frame, guard: io.InputGuard,
          report: FolderReport, *, mode: str, batch: int, workers: int, ext: str | None, format: str | None,
-         clip: bool, progress: bool, label: str) -> None:
+         clip: bool, lossy: bool, progress: bool, label: str) -> None:
     """Decide what each of ``mine`` needs, then translate and write the pending ones, filling ``report``."""
     pending: list[int] = []
     plans: dict[str, tuple[Path, dict[str, Any], bool]] = {}  # path -> (target, record, redo)
@@ -281,6 +286,7 @@ def _run(dataset: LightFieldFolder, mine: list[int], in_dir: Path, out_dir: Path
             guard.claim("the output's frame", io.frame_path(target), shared=True)
             guard.claim("the output's record", record_path(target))
             io.check_shared_frame(target, dst, also_written=targets)
+            io.check_lossless(target, lossy)
             fmt = format or io.output_format(target, like=io.image_format(source))
             record = _record(source, src, dst, mode, fmt, clip)
             state = _state(target, record, dst)
@@ -308,7 +314,7 @@ def _run(dataset: LightFieldFolder, mine: list[int], in_dir: Path, out_dir: Path
                 else:
                     groups.setdefault((item["frame"], tuple(item["lf"].shape)), []).append(item)
             for (src, _), group in groups.items():
-                _translate_group(group, src, dst, mode, plans, report)
+                _translate_group(group, src, dst, mode, plans, report, lossy)
             if bar is not None:
                 bar.update(len(items))
     finally:
@@ -317,7 +323,7 @@ def _run(dataset: LightFieldFolder, mine: list[int], in_dir: Path, out_dir: Path
 
 
 def _translate_group(group: list[dict], src: Frame, dst: Frame, mode: str,
-                     plans: dict[str, tuple[Path, dict[str, Any], bool]], report: FolderReport) -> None:
+                     plans: dict[str, tuple[Path, dict[str, Any], bool]], report: FolderReport, lossy: bool) -> None:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", NoSourceRayWarning)  # told per file below
@@ -333,7 +339,7 @@ def _translate_group(group: list[dict], src: Frame, dst: Frame, mode: str,
                                            f"the output would be all zeros, not written")
             continue
         try:
-            _write(target, lf, dst, record)
+            _write(target, lf, dst, record, lossy)
         except Exception as exc:  # noqa: BLE001 - reported per file, the others go on
             report.failed[item["path"]] = str(exc)
             continue

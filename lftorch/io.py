@@ -35,7 +35,7 @@ from .frame import Frame
 
 __all__ = ["read_image", "write_image", "read_light_field", "write_light_field", "frame_path", "atomic_path",
            "image_format", "output_format", "remove_stale_temporaries", "check_writable", "InputGuard",
-           "file_extension", "check_shared_frame",
+           "file_extension", "check_shared_frame", "check_lossless", "LOSSY",
            "WriteError", "PIXEL_FORMATS", "TEMPORARY_MARK"]
 
 PIXEL_FORMATS = ("uint8", "uint16", "half", "float")
@@ -49,6 +49,10 @@ _STORED = {".png": ("uint8", "uint16"), ".jpg": ("uint8",), ".jpeg": ("uint8",),
 _HOLDS = {"uint8": ("uint8", "uint16", "float"), "uint16": ("uint16", "float"), "half": ("half", "float"),
           "float": ("float",)}
 
+# File types whose encoding changes values beyond the pixel format's rounding: lossy codecs (JPEG, WebP: up to 0.77
+# off on a noisy integral image), a 256-colour palette (GIF, which also adds an alpha channel), Radiance's shared
+# exponent (8 bits of mantissa, negative values written as 0). Written only when the caller says so (lossy=True).
+LOSSY = (".jpg", ".jpeg", ".webp", ".gif", ".hdr")
 TEMPORARY_MARK = ".lftorch-tmp-"
 _TEMPORARY = re.compile(r"^\..*" + re.escape(TEMPORARY_MARK) + r"(\d+)-[0-9a-f]{8}(\.[^.]*)?$")
 _OLD_TEMPORARY = re.compile(r"^\..+\.[0-9a-f]{12}\.tmp(\.[^.]*)?$")  # lftorch 0.1's, which nothing removed
@@ -283,6 +287,15 @@ def file_extension(ext: str) -> str:
     return ext
 
 
+def check_lossless(path: str | os.PathLike, lossy: bool = False) -> None:
+    """``ValueError`` where ``path``'s file type (:data:`LOSSY`) would change the values written, unless ``lossy``."""
+    ext = Path(path).suffix.lower()
+    if ext in LOSSY and not lossy:
+        raise ValueError(f"{os.fspath(path)}: a {ext} file does not keep the values written (lossy compression, a "
+                         f"palette or a shared exponent); write .png, .tif or .exr, or pass lossy=True (the "
+                         f"command line's --lossy) to accept the change")
+
+
 def _has_writer(ext: str) -> bool:
     oiio = _oiio()
     found = bool(ext) and oiio.ImageOutput.create("x" + ext) is not None
@@ -360,7 +373,7 @@ def _encode(path: str, image: torch.Tensor, fmt: str, clip: bool) -> np.ndarray:
 
 
 def write_image(path: str | os.PathLike, image: torch.Tensor, *, format: str | None = None,
-                clip: bool = False) -> None:
+                clip: bool = False, lossy: bool = False) -> None:
     """Write a ``(C, H, W)`` (or ``(H, W)``) tensor to ``path``, verified and atomically (see the module).
 
     Args:
@@ -369,9 +382,11 @@ def write_image(path: str | os.PathLike, image: torch.Tensor, *, format: str | N
         format: pixel format ``"uint8"``, ``"uint16"``, ``"half"`` or ``"float"``; by default
             :func:`output_format` without an input to follow (PNG: uint8, EXR/TIFF: float).
         clip: clip values the format cannot hold (NaN to 0, then into its range) instead of refusing them.
+        lossy: allow a file type that changes the values written (:data:`LOSSY`: JPEG, WebP, GIF, Radiance HDR).
 
     Raises:
-        ValueError: a format the file type cannot store, or values it cannot hold (without ``clip``).
+        ValueError: a format the file type cannot store, values it cannot hold (without ``clip``), a lossy file
+            type (without ``lossy``).
         OSError: the file could not be written (the OS reason and ``path``); the previous file is untouched.
     """
     oiio = _oiio()
@@ -380,6 +395,7 @@ def write_image(path: str | os.PathLike, image: torch.Tensor, *, format: str | N
         image = image.unsqueeze(0)
     if image.ndim != 3:
         raise ValueError(f"{path}: write_image takes a (C, H, W) tensor, got shape {tuple(image.shape)}")
+    check_lossless(path, lossy)
     fmt = format or output_format(path)
     if fmt not in PIXEL_FORMATS:
         raise ValueError(f"{path}: unknown pixel format {fmt!r}; use uint8, uint16, half or float")

@@ -644,3 +644,23 @@ def test_pfm_reads_top_row_first(tmp_path, channels):
     torch.testing.assert_close(io.read_image(tmp_path / "hand.pfm"), image, atol=0, rtol=0)
     io.write_image(tmp_path / "ours.pfm", image)
     torch.testing.assert_close(io.read_image(tmp_path / "ours.pfm"), image, atol=0, rtol=0)
+
+
+@pytest.mark.parametrize("ext", [".jpg", ".webp", ".gif", ".hdr"])
+def test_file_types_that_change_values_are_written_only_when_asked(tmp_path, ext, capsys):
+    """JPEG and WebP moved values of a noisy light field by up to 0.77, GIF by 0.15 (and added a channel), Radiance
+    HDR wrote -1 as 0; all without a word. Refused unless --lossy; with it, written."""
+    _light_fields(tmp_path, 2, ext=".png")
+    DST.save(tmp_path / "dst.json")
+    before = _digests(tmp_path)
+    assert _cli("translate", tmp_path / "lf00.png", "--dst", tmp_path / "dst.json", "-o", tmp_path / f"o{ext}") == 2
+    assert f"o{ext}: a {ext} file does not keep the values written" in capsys.readouterr().err
+    folder = ["translate-folder", tmp_path, tmp_path / "out", "--dst", tmp_path / "dst.json", "--ext", ext,
+              "--workers", "0", "--no-progress"]
+    assert _cli(*folder) == 2 and "does not keep the values written" in capsys.readouterr().err
+    assert _digests(tmp_path) == before and not (tmp_path / "out").exists()
+    with pytest.raises(ValueError, match="does not keep the values written"):
+        io.write_image(tmp_path / f"x{ext}", torch.rand(3, 4, 5))
+    assert _cli("translate", tmp_path / "lf00.png", "--dst", tmp_path / "dst.json", "-o", tmp_path / f"o{ext}",
+                "--lossy") == 0
+    assert _cli(*folder, "--lossy") == 0 and (tmp_path / "out" / f"lf01{ext}").is_file()
