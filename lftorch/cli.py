@@ -74,9 +74,12 @@ def _translate_folder(args: argparse.Namespace) -> int:
 
 
 def _plan(args: argparse.Namespace) -> int:
+    from . import io
     from .frame import Frame
     from .plan import frame_for_depth, pixel_count
 
+    if args.output:
+        io.InputGuard([("the input frame", args.frame)]).claim("the planned frame", args.output)
     frame = Frame.load(args.frame)
     planned = frame_for_depth(frame, args.near, args.far)
     before, after = pixel_count(frame), pixel_count(planned)

@@ -96,7 +96,8 @@ def record_path(output: str | os.PathLike) -> Path:
 
 def find_light_fields(root: str | os.PathLike, *, skip: Sequence[str | os.PathLike] = (),
                       extensions: Sequence[str] = IMAGE_EXTENSIONS) -> tuple[list[Path], list[Path], list[str]]:
-    """Images under ``root`` (sorted; hidden files left out), following folder links.
+    """Images under ``root`` (sorted; hidden files left out), following folder links. A link to nothing is kept,
+    so that it fails, reported, rather than vanish from the count.
 
     Args:
         skip: folders not to enter (the output folder), compared by device and inode.
@@ -124,7 +125,7 @@ def find_light_fields(root: str | os.PathLike, *, skip: Sequence[str | os.PathLi
                     loops.append(f"{path} -> {os.path.realpath(path)}")
                 elif inode not in skipped:
                     walk(path, above | {inode})
-            elif entry.is_file() and not entry.name.startswith("."):
+            elif not entry.name.startswith(".") and (entry.is_file() or entry.is_symlink()):  # a broken link fails
                 if entry.name.lower().endswith(exts):
                     images.append(path)
                 elif entry.name.lower().endswith(".json"):
@@ -236,6 +237,8 @@ def translate_folder(in_dir: str | os.PathLike, out_dir: str | os.PathLike, dst:
     """
     in_dir, out_dir = Path(in_dir), Path(out_dir)
     if not in_dir.is_dir():
+        if in_dir.exists():
+            raise NotADirectoryError(f"{in_dir}: not a folder (translate takes one light field)")
         raise FileNotFoundError(f"{in_dir}: no such folder")
     if os.path.realpath(in_dir) == os.path.realpath(out_dir) or (out_dir.exists() and os.path.samefile(in_dir, out_dir)):
         raise ValueError(f"{out_dir}: the output folder is the input folder; its outputs would replace their "
@@ -279,6 +282,8 @@ def _run(dataset: LightFieldFolder, mine: list[int], in_dir: Path, out_dir: Path
     for index in mine:
         source, src = dataset.files[index], dataset.frames[index]
         try:
+            if not source.exists():
+                raise FileNotFoundError(f"{source}: a link to nothing ({os.readlink(source)})")
             if isinstance(src, Exception):
                 raise src
             target = targets[index]

@@ -664,3 +664,26 @@ def test_file_types_that_change_values_are_written_only_when_asked(tmp_path, ext
     assert _cli("translate", tmp_path / "lf00.png", "--dst", tmp_path / "dst.json", "-o", tmp_path / f"o{ext}",
                 "--lossy") == 0
     assert _cli(*folder, "--lossy") == 0 and (tmp_path / "out" / f"lf01{ext}").is_file()
+
+
+def test_a_link_to_nothing_is_reported_not_left_out(tmp_path, capsys):
+    _light_fields(tmp_path / "in", 1)
+    os.symlink(tmp_path / "gone.exr", tmp_path / "in" / "lf01.exr")
+    DST.save(tmp_path / "dst.json")
+    assert _cli("translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json",
+                "--workers", "0", "--no-progress") == 1
+    captured = capsys.readouterr()
+    assert "translated 1, skipped 0 (already done), failed 1" in captured.out
+    assert f"{tmp_path / 'in' / 'lf01.exr'}: a link to nothing ({tmp_path / 'gone.exr'})" in captured.err
+
+
+def test_folder_and_plan_name_wrong_inputs_and_never_overwrite_theirs(tmp_path, capsys):
+    _light_fields(tmp_path, 1)
+    DST.save(tmp_path / "dst.json")
+    assert _cli("translate-folder", tmp_path / "lf00.exr", tmp_path / "out", "--dst", tmp_path / "dst.json") == 2
+    assert "lf00.exr: not a folder (translate takes one light field)" in capsys.readouterr().err
+    before = _digests(tmp_path)
+    assert _cli("plan", "--frame", tmp_path / "lf00.json", "--near", "1", "--far", "2",
+                "-o", tmp_path / "." / "lf00.json") == 2  # was: the light field's frame replaced by the plan
+    assert "the planned frame would overwrite the input frame" in capsys.readouterr().err
+    assert _digests(tmp_path) == before
