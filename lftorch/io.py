@@ -257,7 +257,7 @@ def image_format(path: str | os.PathLike) -> str:
     with _utf8_name(path) as name:
         image = oiio.ImageInput.open(name)
         if image is None:
-            raise OSError(f"{os.fspath(path)}: cannot open image: {oiio.geterror()}")
+            raise OSError(f"{os.fspath(path)}: cannot open image: {_one_line(oiio.geterror())}")
         fmt = str(image.spec().format)
         image.close()
     return fmt if fmt in PIXEL_FORMATS else "float"
@@ -279,6 +279,8 @@ def output_format(path: str | os.PathLike, like: str | None = None) -> str:
 
 def file_extension(ext: str) -> str:
     """``"exr"`` or ``".exr"`` as ``".exr"``; an extension OpenImageIO cannot write is an error."""
+    if ext in ("", "."):
+        raise ValueError(f"{ext!r} is not a file extension: the name has none (add one: .exr, .png, .tif, ...)")
     ext = ext if ext.startswith(".") else "." + ext
     if len(ext) < 2 or any(c in ext for c in "/\\") or ext.count(".") != 1:
         raise ValueError(f"{ext!r} is not a file extension (e.g. exr, png, tif)")
@@ -303,6 +305,18 @@ def _has_writer(ext: str) -> bool:
     return found
 
 
+def _check_image_file(path: str | os.PathLike) -> None:
+    if os.path.isdir(path):
+        raise IsADirectoryError(f"{os.fspath(path)}: a folder, not an image file")
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{os.fspath(path)}: no such image file")
+
+
+def _one_line(message: str) -> str:
+    """OpenImageIO's (and libpng's) multi-line messages as one line, for one-line errors."""
+    return "; ".join(line.strip() for line in message.strip().splitlines() if line.strip())
+
+
 def read_image(path: str | os.PathLike) -> torch.Tensor:
     """Read an image file as a ``(C, H, W)`` float32 tensor (integer formats scaled to ``[0, 1]``).
 
@@ -310,8 +324,7 @@ def read_image(path: str | os.PathLike) -> torch.Tensor:
         OSError: the file is missing or OpenImageIO cannot decode it; the message names the file.
     """
     oiio = _oiio()
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"{os.fspath(path)}: no such image file")
+    _check_image_file(path)
     if _is_pfm(path):  # OpenImageIO's PFM reader returns the rows bottom-up (its writer stores them as the format says)
         from .data import read_pfm
 
@@ -320,14 +333,14 @@ def read_image(path: str | os.PathLike) -> torch.Tensor:
     with _utf8_name(path) as name:
         image = oiio.ImageInput.open(name)
         if image is None:
-            raise OSError(f"{os.fspath(path)}: cannot open image: {oiio.geterror()}")
+            raise OSError(f"{os.fspath(path)}: cannot open image: {_one_line(oiio.geterror())}")
         try:
             pixels = image.read_image(format="float")
             error = image.geterror()
         finally:
             image.close()
     if pixels is None or error:
-        raise OSError(f"{os.fspath(path)}: cannot read image: {error or 'no pixels'}")
+        raise OSError(f"{os.fspath(path)}: cannot read image: {_one_line(error) or 'no pixels'}")
     pixels = np.asarray(pixels, dtype=np.float32)
     if pixels.ndim == 2:
         pixels = pixels[:, :, None]
@@ -499,8 +512,7 @@ def read_light_field(path: str | os.PathLike, frame: Frame | None = None) -> tup
     Returns ``(lf, frame)`` with ``lf`` of shape ``(C, Ny*Ay, Nx*Ax)``; a shape that does not fit the
     frame is an error naming both files.
     """
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"{os.fspath(path)}: no such image file")
+    _check_image_file(path)
     if frame is None:
         frame = Frame.load(frame_path(path))
     lf = read_image(path)

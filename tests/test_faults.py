@@ -687,3 +687,21 @@ def test_folder_and_plan_name_wrong_inputs_and_never_overwrite_theirs(tmp_path, 
                 "-o", tmp_path / "." / "lf00.json") == 2  # was: the light field's frame replaced by the plan
     assert "the planned frame would overwrite the input frame" in capsys.readouterr().err
     assert _digests(tmp_path) == before
+
+
+@pytest.mark.parametrize("case,message", [
+    ("output without extension", "o: '' is not a file extension: the name has none"),  # was: "'.' is not a file ..."
+    ("input is a folder", "a folder, not an image file"),  # was: "no such image file"
+    ("truncated input", "cannot read image: "),  # was: three lines of libpng's
+])
+def test_cli_errors_say_what_is_wrong_in_one_line(tmp_path, case, message, capsys):
+    _light_fields(tmp_path, 1, ext=".png")
+    DST.save(tmp_path / "dst.json")
+    (tmp_path / "folder.png").mkdir()
+    (tmp_path / "cut.png").write_bytes((tmp_path / "lf00.png").read_bytes()[:300])
+    SMALL.save(tmp_path / "cut.json")
+    source, output = {"output without extension": ("lf00.png", "o"), "input is a folder": ("folder.png", "o.png"),
+                      "truncated input": ("cut.png", "o.png")}[case]
+    assert _cli("translate", tmp_path / source, "--dst", tmp_path / "dst.json", "-o", tmp_path / output) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1, err
