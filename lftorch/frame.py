@@ -533,15 +533,26 @@ class Frame:
             raise FrameError(f"moved: the {self.describe()} moved by {dz} would sit on its convergence plane")
         # the whole slope row scales (positions stay): the slope step d, the central slope, and b / d
         scale = [1.0 if zc is None else (zc - self.z) / (zc - self.z - dz) for zc in self._convergence_pair]
+        too_close = (f"moved: the {self.describe()} moved by {dz!r} would sit too close to its convergence plane "
+                     f"(z = {self.convergence_z}) for its slopes to be represented")
         try:
-            return self.replace(
+            moved = self.replace(
                 z=self.z + dz, fov_deg=[_scaled_fov(f, abs(k)) for f, k in zip(self.fov_deg, scale)],
                 slope_center=[t * k for t, k in zip(self.slope_center, scale)],
                 hogel_depth=[h / k for h, k in zip(self.hogel_depth, scale)],
                 flip_directions=[flip != (k < 0) for flip, k in zip(self.flip_directions, scale)])
         except FrameError as exc:  # the slopes grow as 1/distance to the plane: a fov of 180 degrees, or overflow
-            raise FrameError(f"moved: the {self.describe()} moved by {dz:g} would sit too close to its convergence "
-                             f"plane (z = {self.convergence_z}) for its slopes to be represented ({exc})") from None
+            raise FrameError(f"{too_close} ({exc})") from None
+        # The slope step goes through tan(fov/2), which loses digits as the fov nears 180 degrees: where the rays
+        # would miss their points on the convergence plane by 1/1000 of a hogel, the move is refused.
+        for axis, (zc, k) in enumerate(zip(self._convergence_pair, scale)):
+            if zc is not None:
+                a, _, _, _, d, _ = self._axis_map(axis, self.z)
+                miss = (abs(moved._axis_map(axis, moved.z)[4] - d * k) * (self.directions[axis] - 1) / 2
+                        * abs(zc - moved.z) / abs(a))
+                if not miss <= 1e-3:
+                    raise FrameError(f"{too_close} (its rays would miss their points on it by {miss:g} hogels)")
+        return moved
 
     @property
     def full_resolution_depth(self) -> tuple[float, float]:

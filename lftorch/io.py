@@ -474,7 +474,8 @@ def frame_path(image_path: str | os.PathLike) -> Path:
     return Path(image_path).with_suffix(".json")
 
 
-def check_shared_frame(path: str | os.PathLike, frame: Frame, *, also_written: Iterable[str | os.PathLike] = ()) -> None:
+def check_shared_frame(path: str | os.PathLike, frame: Frame, *,
+                       also_written: Iterable[str | os.PathLike] = ()) -> None:
     """Refuse to write ``frame`` as the frame file of ``path`` where that file also is the frame of another image
     beside it (``NAME.exr`` beside ``NAME.png``) and holds another frame: that image would silently change frame.
 

@@ -349,8 +349,23 @@ def test_tiny_but_distinct_frames_still_translate_onto_themselves():
 
 def test_moved_too_close_to_the_convergence_plane_says_so():
     frame = Frame(hogels=6, directions=4, fov_deg=170, size=2.0, convergence=5.0)
-    with pytest.raises(FrameError, match=r"moved: .* moved by 5 would sit too close to its convergence plane"):
+    with pytest.raises(FrameError, match=r"moved: .* moved by [0-9.]+ would sit too close to its convergence plane"):
         frame.moved(5.0 - 8.9e-16, keep="convergence")  # its slopes would need a fov of 180 degrees
+    # Nearer than about 1e-13, tan(fov/2) has too few digits left: the rays would miss their points on the
+    # convergence plane by over 1/1000 of a hogel (measured 0.0017 at 1e-13, 0.017 at 1e-14), silently.
+    frame = frame.replace(fov_deg=40)
+    for gap in (1e-13, -1e-13, 1e-14):
+        with pytest.raises(FrameError, match=r"too close .*its rays would miss their points on it by [0-9.e-]+ hogels"):
+            frame.moved(5.0 - gap, keep="convergence")
+    near = frame.moved(5.0 - 1e-9, keep="convergence")  # still within 1/1000 of a hogel, and allowed
+    for axis in (0, 1):
+        (a, b, x0), (c, d, t0), _ = frame.affine(axis).tolist()
+        (a2, b2, x2), (c2, d2, t2), _ = near.affine(axis).tolist()
+        for i in (0, frame.hogels[axis] - 1):
+            for j in (0, frame.directions[axis] - 1):
+                on_plane = x0 + a * i + b * j + (t0 + c * i + d * j) * (5.0 - frame.z)
+                on_plane_near = x2 + a2 * i + b2 * j + (t2 + c2 * i + d2 * j) * (5.0 - near.z)
+                assert abs(on_plane_near - on_plane) < 1e-3 * a
 
 
 def test_crop_light_field_takes_windows_as_arrays():
