@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import glob
 import os
 import re
 import tempfile
@@ -497,8 +496,9 @@ def check_shared_frame(path: str | os.PathLike, frame: Frame, *,
         return
     if current == frame:
         return
-    others = [other for other in sorted(target.parent.glob(glob.escape(target.stem) + ".*"))
-              if other.suffix.lower() in IMAGE_EXTENSIONS and frame_path(other) == target and other.is_file()]
+    # NAME.ext for each image type, in lower and upper case (a stat each, not a listing of the folder per output)
+    others = [other for other in sorted({target.with_suffix(e) for ext in IMAGE_EXTENSIONS for e in (ext, ext.upper())})
+              if other.is_file()]
     ours = {os.path.realpath(p) for p in (path, *also_written)} if others else set()
     for other in others:
         if os.path.realpath(other) not in ours:
