@@ -173,10 +173,13 @@ def _running(pid: int) -> bool:
 
 
 def check_writable(folder: str | os.PathLike) -> None:
-    """Fail now, with the OS reason, if files cannot be created in ``folder`` (made if missing): before a long run."""
+    """Fail now, with the OS reason, if files cannot be created in ``folder``: before a long run. A missing folder
+    is tried in its nearest existing parent (where it would be made) and not made yet, so that a run that fails
+    later leaves no empty folders behind."""
     folder = Path(folder)
+    place = next((p for p in (folder, *folder.parents) if os.path.lexists(p)), Path("."))
     try:
-        os.unlink(_create_temporary(folder / "write-check"))
+        os.unlink(_create_temporary((place if place.is_dir() else folder) / "write-check"))
     except OSError as exc:
         raise _os_error(exc, folder, "cannot write into this folder") from None
 

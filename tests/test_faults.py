@@ -705,3 +705,15 @@ def test_cli_errors_say_what_is_wrong_in_one_line(tmp_path, case, message, capsy
     assert _cli("translate", tmp_path / source, "--dst", tmp_path / "dst.json", "-o", tmp_path / output) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1, err
+
+
+def test_a_run_that_fails_leaves_no_empty_output_folders(tmp_path, capsys):
+    """The writability check made the output's folders before the run failed (a missing input, no images)."""
+    DST.save(tmp_path / "dst.json")
+    (tmp_path / "empty").mkdir()
+    assert _cli("translate", tmp_path / "missing.png", "--dst", tmp_path / "dst.json",
+                "-o", tmp_path / "new" / "deeper" / "o.png") == 2
+    assert _cli("translate-folder", tmp_path / "empty", tmp_path / "newout" / "deeper", "--dst",
+                tmp_path / "dst.json", "--no-progress") == 2
+    assert "no such image file" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dst.json", "empty"]
