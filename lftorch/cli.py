@@ -33,10 +33,12 @@ def _translate(args: argparse.Namespace) -> int:
             io.file_extension(os.path.splitext(target)[1])
         except ValueError as exc:
             raise ValueError(f"{target}: {exc}") from None
+        io.check_lossless(target, args.lossy)
         io.check_writable(os.path.dirname(target) or ".")
         io.remove_stale_temporaries(os.path.dirname(target) or ".")
     src = Frame.load(args.src) if args.src else None
     dst = Frame.load(args.dst)
+    io.check_shared_frame(args.output, dst)
     lf, src = io.read_light_field(args.input, frame=src)
     fmt = args.format or io.output_format(args.output, like=io.image_format(args.input))
     with warnings.catch_warnings():
@@ -45,9 +47,9 @@ def _translate(args: argparse.Namespace) -> int:
             out, mask = translate(lf, src, dst, mode=args.mode, return_mask=True)
         except NoSourceRayWarning as exc:
             raise ValueError(f"{args.input}: {exc}; nothing written") from None
-    io.write_light_field(args.output, out, dst, format=fmt, clip=args.clip)
+    io.write_light_field(args.output, out, dst, format=fmt, clip=args.clip, lossy=args.lossy)
     if args.mask:
-        io.write_image(args.mask, mask)
+        io.write_image(args.mask, mask, lossy=args.lossy)
     print(f"{args.input} ({src.describe()}) -> {args.output} ({dst.describe()}, {fmt}), mode {args.mode}, "
           f"{float(mask.mean()) * 100:.1f}% of rays with data")
     return 0
@@ -60,7 +62,7 @@ def _translate_folder(args: argparse.Namespace) -> int:
     try:
         report = translate_folder(args.input, args.output, Frame.load(args.dst), mode=args.mode, batch=args.batch,
                                   workers=args.workers, ext=args.ext, format=args.format, clip=args.clip,
-                                  progress=not args.no_progress)
+                                  lossy=args.lossy, progress=not args.no_progress)
     except FolderInterrupted as stop:
         raise _Stopped(f"{stop.report.summary()}; run the same command again to resume") from None
     print(report.summary())
@@ -87,11 +89,31 @@ def _read_any_light_field(path: str, frame: str | None = None):
 
 
 def _plan(args: argparse.Namespace) -> int:
+    _guard_planned(args)
     if args.input is None:
         return _plan_depth_range(args)
     if args.near is not None or args.far is not None:
         raise ValueError("give a light field (with --directions or --psnr) or --frame with --near/--far, not both")
     return _plan_light_field(args)
+
+
+def _guard_planned(args: argparse.Namespace) -> None:
+    """Refuse, before any work, a ``-o`` that would replace what ``plan`` reads: its frame, its light field, the
+    light field's frame, or a file of its folder."""
+    from pathlib import Path
+
+    from . import io
+
+    if not args.output:
+        return
+    inputs = [("the input frame", args.frame)] if args.frame else []
+    if args.input is not None:
+        source = Path(args.input)
+        if source.is_dir():
+            inputs += [("a file of the input folder", p) for p in source.iterdir() if p.is_file()]
+        else:
+            inputs += [("the input", source), ("the input's frame", io.frame_path(source))]
+    io.InputGuard(inputs).claim("the planned frame", args.output)
 
 
 def _plan_depth_range(args: argparse.Namespace) -> int:
@@ -256,6 +278,9 @@ def _add_precision(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--clip", action="store_true",
                         help="clip values the output format cannot hold (NaN, inf, outside [0, 1] for integer "
                              "formats, e.g. bicubic overshoot) instead of refusing to write them")
+    parser.add_argument("--lossy", action="store_true",
+                        help="allow output file types that change the values written (JPEG, WebP, GIF, Radiance "
+                             "HDR), which are refused otherwise")
 
 
 def build_parser() -> argparse.ArgumentParser:

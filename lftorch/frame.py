@@ -27,6 +27,7 @@ import dataclasses
 import json
 import math
 import os
+import sys
 from numbers import Integral, Real
 from typing import Any, Mapping, Sequence
 
@@ -71,15 +72,34 @@ def _scalar(key: str, value: Any, kind: type):
     return value
 
 
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """A JSON object's members; a key given twice is an error (``json`` would silently keep the last)."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise ValueError(f"key {key!r} is given twice")
+        out[key] = value
+    return out
+
+
 def read_json(path: str | os.PathLike, what: str) -> Any:
-    """The JSON value in ``path``; a :class:`FrameError` naming the file (and ``what`` it is) if it cannot be read."""
+    """The JSON value in ``path``; a :class:`FrameError` naming the file (and ``what`` it is) if it cannot be read.
+
+    A UTF-8 byte-order mark (editors on Windows write one) is allowed; a key given twice in one object, a file
+    that is not UTF-8 text (an image given as a frame) and nesting too deep to read are errors naming the file.
+    """
     path = os.fspath(path)
     try:
-        with open(path, encoding="utf-8") as fh:
-            return json.load(fh)
+        with open(path, encoding="utf-8-sig") as fh:
+            return json.load(fh, object_pairs_hook=_unique_keys)
     except OSError as exc:
         raise FrameError(f"{path}: cannot read {what}: {exc.strerror or exc}") from exc
-    except json.JSONDecodeError as exc:
+    except UnicodeDecodeError as exc:
+        raise FrameError(f"{path}: cannot read {what}: not UTF-8 text (byte {exc.start}: "
+                         f"{exc.object[exc.start:exc.start + 1]!r}); is it a JSON file?") from None
+    except RecursionError:
+        raise FrameError(f"{path}: cannot read {what}: nested too deeply") from None
+    except ValueError as exc:  # json.JSONDecodeError, or a key given twice
         raise FrameError(f"{path}: not valid JSON: {exc}") from exc
 
 
@@ -119,6 +139,14 @@ def _row(axis_map: Any, axis: str) -> tuple[float, float, float, float, float, f
     if not all(math.isfinite(v) for v in values):
         raise FrameError(f"affine map of axis {axis}: expected finite numbers, got {rows!r}")
     return values
+
+
+def _inverse_map(a: float, b: float, x0: float, c: float, d: float, t0: float) -> tuple[float, ...]:
+    """``(ia, ib, i0, ja, jb, j0)``: the inverse ``i = i0 + ia·x + ib·t``, ``j = j0 + ja·x + jb·t`` of
+    ``x = x0 + a·i + b·j``, ``t = t0 + c·i + d·j``; ``ZeroDivisionError`` where ``a·d - b·c`` is 0."""
+    det = a * d - b * c
+    ia, ib, ja, jb = d / det, -b / det, -c / det, a / det
+    return ia, ib, -(ia * x0 + ib * t0), ja, jb, -(ja * x0 + jb * t0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -200,6 +228,34 @@ class Frame:
                                  f"(axis {AXES[axis]}: hogel_depth = convergence - z = {zc - self.z})")
         if self.name is not None and not isinstance(self.name, str):
             raise FrameError(f"key 'name': expected a string, got {self.name!r}")
+        self._check_distinct_samples()
+
+    def _check_distinct_samples(self) -> None:
+        """Refuse a frame whose samples float64 cannot tell apart: a ray ``(x, t)`` rounded to float64 must map back
+        to its sample ``(i, j)`` within 1/1000 of an index. Magnitudes each valid on their own can break this
+        together — a subnormal size or fov (no pitch or step left), a convergence plane 1e-300 from the frame
+        (slopes beyond any ray), a centre of 1e15 for a pitch of 1.7 (positions rounded to 0.125) — and translate
+        would then return wrong samples without a word."""
+        for axis in (0, 1):
+            a, b, x0, c, d, t0 = self._axis_map(axis, self.z)
+            try:
+                ia, ib, i0, ja, jb, j0 = _inverse_map(a, b, x0, c, d, t0)
+            except ZeroDivisionError:
+                off = math.inf
+            else:
+                corners = [(i, j) for i in (0, self.hogels[axis] - 1) for j in (0, self.directions[axis] - 1)]
+                rays = [(x0 + a * i + b * j, t0 + c * i + d * j) for i, j in corners]
+                # how far a sample can be off: the round trip, plus what rounding x and t to float64 moves it
+                x_ulp, t_ulp = (max(abs(r[k]) for r in rays) * sys.float_info.epsilon for k in (0, 1))
+                errors = [max(abs(i0 + ia * x + ib * t - i), abs(j0 + ja * x + jb * t - j))
+                          for (i, j), (x, t) in zip(corners, rays)]
+                errors.append(max(abs(ia) * x_ulp + abs(ib) * t_ulp, abs(ja) * x_ulp + abs(jb) * t_ulp))
+                off = max(errors) if all(math.isfinite(e) for e in errors) else math.inf
+            if off > 1e-3:
+                raise FrameError(
+                    f"the {self.describe()} is numerically degenerate along {AXES[axis]}: float64 cannot tell its "
+                    f"samples apart (a sample may land {off:g} indices off); is a size, fov_deg or distance to the "
+                    f"convergence plane too small, or a centre or slope too large for its pitch?")
 
     @property
     def _convergence_pair(self) -> tuple[float | None, float | None]:
@@ -325,18 +381,27 @@ class Frame:
             with a batch dimension.
         """
         z = torch.as_tensor(self.z if z is None else z, dtype=torch.float64)
+        a, b, x0, c, d, t0 = self._axis_map(axis, z)
+        zero, one = torch.zeros_like(z), torch.ones_like(z)
+        rows = [[one * a, one * b, one * x0], [c, one * d, t0], [zero, zero, one]]
+        return torch.stack([torch.stack(row, dim=-1) for row in rows], dim=-2)
+
+    def _axis_map(self, axis: int, z: torch.Tensor | float) -> tuple:
+        """``(a, b, x0, c, d, t0)`` of :meth:`affine` with the frame at ``z``: floats, except ``c`` and ``t0`` where
+        ``z`` is a tensor (the same float64 arithmetic either way)."""
         n, count = self.hogels[axis], self.directions[axis]
         i_mid, j_mid = (n - 1) / 2, (count - 1) / 2
         a = (-1.0 if self.flip_hogels[axis] else 1.0) * self.size[axis] / n
         d = (-1.0 if self.flip_directions[axis] else 1.0) * self.angular_step[axis]
         b = -d * self.hogel_depth[axis]
         zc = self._convergence_pair[axis]
-        c = torch.zeros_like(z) if zc is None else -a / (zc - z)
+        if zc is None:
+            c = torch.zeros_like(z) if isinstance(z, torch.Tensor) else 0.0
+        else:
+            c = -a / (zc - z)
         x0 = self.center[axis] - a * i_mid - b * j_mid
         t0 = self.slope_center[axis] - c * i_mid - d * j_mid
-        zero, one = torch.zeros_like(z), torch.ones_like(z)
-        rows = [[one * a, one * b, one * x0], [c, one * d, t0], [zero, zero, one]]
-        return torch.stack([torch.stack(row, dim=-1) for row in rows], dim=-2)
+        return a, b, x0, c, d, t0
 
     def inverse_affine(self, axis: int) -> torch.Tensor:
         """The inverse of :meth:`affine` at :attr:`z`: ``(x, t, 1) -> (i, j, 1)``, ``(3, 3)`` float64.
@@ -344,11 +409,8 @@ class Frame:
         The 2×2 inverse written out (``[[d, -b], [-c, a]] / (a·d - b·c)``) rather than left to
         ``torch.linalg.inv``, so that it is exact and exports to ONNX as plain arithmetic.
         """
-        (a, b, x0), (c, d, t0), _ = self.affine(axis).tolist()
-        det = a * d - b * c
-        ia, ib, ic, id_ = d / det, -b / det, -c / det, a / det
-        return torch.tensor([[ia, ib, -(ia * x0 + ib * t0)], [ic, id_, -(ic * x0 + id_ * t0)], [0.0, 0.0, 1.0]],
-                            dtype=torch.float64)
+        ia, ib, i0, ja, jb, j0 = _inverse_map(*self._axis_map(axis, self.z))
+        return torch.tensor([[ia, ib, i0], [ja, jb, j0], [0.0, 0.0, 1.0]], dtype=torch.float64)
 
     @classmethod
     def from_affine(cls, affine_x: Any, affine_y: Any, *, hogels: Sequence[int], directions: Sequence[int],
@@ -471,11 +533,26 @@ class Frame:
             raise FrameError(f"moved: the {self.describe()} moved by {dz} would sit on its convergence plane")
         # the whole slope row scales (positions stay): the slope step d, the central slope, and b / d
         scale = [1.0 if zc is None else (zc - self.z) / (zc - self.z - dz) for zc in self._convergence_pair]
-        return self.replace(
-            z=self.z + dz, fov_deg=[_scaled_fov(f, abs(k)) for f, k in zip(self.fov_deg, scale)],
-            slope_center=[t * k for t, k in zip(self.slope_center, scale)],
-            hogel_depth=[h / k for h, k in zip(self.hogel_depth, scale)],
-            flip_directions=[flip != (k < 0) for flip, k in zip(self.flip_directions, scale)])
+        too_close = (f"moved: the {self.describe()} moved by {dz!r} would sit too close to its convergence plane "
+                     f"(z = {self.convergence_z}) for its slopes to be represented")
+        try:
+            moved = self.replace(
+                z=self.z + dz, fov_deg=[_scaled_fov(f, abs(k)) for f, k in zip(self.fov_deg, scale)],
+                slope_center=[t * k for t, k in zip(self.slope_center, scale)],
+                hogel_depth=[h / k for h, k in zip(self.hogel_depth, scale)],
+                flip_directions=[flip != (k < 0) for flip, k in zip(self.flip_directions, scale)])
+        except FrameError as exc:  # the slopes grow as 1/distance to the plane: a fov of 180 degrees, or overflow
+            raise FrameError(f"{too_close} ({exc})") from None
+        # The slope step goes through tan(fov/2), which loses digits as the fov nears 180 degrees: where the rays
+        # would miss their points on the convergence plane by 1/1000 of a hogel, the move is refused.
+        for axis, (zc, k) in enumerate(zip(self._convergence_pair, scale)):
+            if zc is not None:
+                a, _, _, _, d, _ = self._axis_map(axis, self.z)
+                miss = (abs(moved._axis_map(axis, moved.z)[4] - d * k) * (self.directions[axis] - 1) / 2
+                        * abs(zc - moved.z) / abs(a))
+                if not miss <= 1e-3:
+                    raise FrameError(f"{too_close} (its rays would miss their points on it by {miss:g} hogels)")
+        return moved
 
     @property
     def full_resolution_depth(self) -> tuple[float, float]:
@@ -518,8 +595,8 @@ def crop_light_field(lf: torch.Tensor, frame: Frame, hogels: Sequence[int] | Non
                          f"(..., {frame.image_shape[0]}, {frame.image_shape[1]})")
     cropped = frame.crop(hogels, directions)
     (nx, ny), (ax, ay) = frame.hogels, frame.directions
-    hx0, hx1, hy0, hy1 = hogels or (0, nx, 0, ny)
-    dx0, dx1, dy0, dy1 = directions or (0, ax, 0, ay)
+    hx0, hx1, hy0, hy1 = (0, nx, 0, ny) if hogels is None else hogels
+    dx0, dx1, dy0, dy1 = (0, ax, 0, ay) if directions is None else directions
     if directions is None:  # whole hogels: one rectangle of the integral image
         return lf[..., hy0 * ay:hy1 * ay, hx0 * ax:hx1 * ax], cropped
     lead = lf.shape[:-2]

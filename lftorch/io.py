@@ -34,7 +34,7 @@ from .frame import Frame
 
 __all__ = ["read_image", "write_image", "write_animation", "read_light_field", "write_light_field", "frame_path", "atomic_path",
            "image_format", "output_format", "remove_stale_temporaries", "check_writable", "InputGuard",
-           "file_extension",
+           "file_extension", "check_shared_frame", "check_lossless", "LOSSY",
            "WriteError", "PIXEL_FORMATS", "TEMPORARY_MARK"]
 
 PIXEL_FORMATS = ("uint8", "uint16", "half", "float")
@@ -48,6 +48,10 @@ _STORED = {".png": ("uint8", "uint16"), ".jpg": ("uint8",), ".jpeg": ("uint8",),
 _HOLDS = {"uint8": ("uint8", "uint16", "float"), "uint16": ("uint16", "float"), "half": ("half", "float"),
           "float": ("float",)}
 
+# File types whose encoding changes values beyond the pixel format's rounding: lossy codecs (JPEG, WebP: up to 0.77
+# off on a noisy integral image), a 256-colour palette (GIF, which also adds an alpha channel), Radiance's shared
+# exponent (8 bits of mantissa, negative values written as 0). Written only when the caller says so (lossy=True).
+LOSSY = (".jpg", ".jpeg", ".webp", ".gif", ".hdr")
 TEMPORARY_MARK = ".lftorch-tmp-"
 _TEMPORARY = re.compile(r"^\..*" + re.escape(TEMPORARY_MARK) + r"(\d+)-[0-9a-f]{8}(\.[^.]*)?$")
 _OLD_TEMPORARY = re.compile(r"^\..+\.[0-9a-f]{12}\.tmp(\.[^.]*)?$")  # lftorch 0.1's, which nothing removed
@@ -169,10 +173,13 @@ def _running(pid: int) -> bool:
 
 
 def check_writable(folder: str | os.PathLike) -> None:
-    """Fail now, with the OS reason, if files cannot be created in ``folder`` (made if missing): before a long run."""
+    """Fail now, with the OS reason, if files cannot be created in ``folder``: before a long run. A missing folder
+    is tried in its nearest existing parent (where it would be made) and not made yet, so that a run that fails
+    later leaves no empty folders behind."""
     folder = Path(folder)
+    place = next((p for p in (folder, *folder.parents) if os.path.lexists(p)), Path("."))
     try:
-        os.unlink(_create_temporary(folder / "write-check"))
+        os.unlink(_create_temporary((place if place.is_dir() else folder) / "write-check"))
     except OSError as exc:
         raise _os_error(exc, folder, "cannot write into this folder") from None
 
@@ -252,7 +259,7 @@ def image_format(path: str | os.PathLike) -> str:
     with _utf8_name(path) as name:
         image = oiio.ImageInput.open(name)
         if image is None:
-            raise OSError(f"{os.fspath(path)}: cannot open image: {oiio.geterror()}")
+            raise OSError(f"{os.fspath(path)}: cannot open image: {_one_line(oiio.geterror())}")
         fmt = str(image.spec().format)
         image.close()
     return fmt if fmt in PIXEL_FORMATS else "float"
@@ -274,12 +281,23 @@ def output_format(path: str | os.PathLike, like: str | None = None) -> str:
 
 def file_extension(ext: str) -> str:
     """``"exr"`` or ``".exr"`` as ``".exr"``; an extension OpenImageIO cannot write is an error."""
+    if ext in ("", "."):
+        raise ValueError(f"{ext!r} is not a file extension: the name has none (add one: .exr, .png, .tif, ...)")
     ext = ext if ext.startswith(".") else "." + ext
     if len(ext) < 2 or any(c in ext for c in "/\\") or ext.count(".") != 1:
         raise ValueError(f"{ext!r} is not a file extension (e.g. exr, png, tif)")
     if not _has_writer(ext):
         raise ValueError(f"{ext!r}: OpenImageIO has no writer for this file type")
     return ext
+
+
+def check_lossless(path: str | os.PathLike, lossy: bool = False) -> None:
+    """``ValueError`` where ``path``'s file type (:data:`LOSSY`) would change the values written, unless ``lossy``."""
+    ext = Path(path).suffix.lower()
+    if ext in LOSSY and not lossy:
+        raise ValueError(f"{os.fspath(path)}: a {ext} file does not keep the values written (lossy compression, a "
+                         f"palette or a shared exponent); write .png, .tif or .exr, or pass lossy=True (the "
+                         f"command line's --lossy) to accept the change")
 
 
 def _has_writer(ext: str) -> bool:
@@ -289,6 +307,18 @@ def _has_writer(ext: str) -> bool:
     return found
 
 
+def _check_image_file(path: str | os.PathLike) -> None:
+    if os.path.isdir(path):
+        raise IsADirectoryError(f"{os.fspath(path)}: a folder, not an image file")
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{os.fspath(path)}: no such image file")
+
+
+def _one_line(message: str) -> str:
+    """OpenImageIO's (and libpng's) multi-line messages as one line, for one-line errors."""
+    return "; ".join(line.strip() for line in message.strip().splitlines() if line.strip())
+
+
 def read_image(path: str | os.PathLike) -> torch.Tensor:
     """Read an image file as a ``(C, H, W)`` float32 tensor (integer formats scaled to ``[0, 1]``).
 
@@ -296,23 +326,34 @@ def read_image(path: str | os.PathLike) -> torch.Tensor:
         OSError: the file is missing or OpenImageIO cannot decode it; the message names the file.
     """
     oiio = _oiio()
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"{os.fspath(path)}: no such image file")
+    _check_image_file(path)
+    if _is_pfm(path):  # OpenImageIO's PFM reader returns the rows bottom-up (its writer stores them as the format says)
+        from .data import read_pfm
+
+        image = read_pfm(path)
+        return image.unsqueeze(0) if image.ndim == 2 else image
     with _utf8_name(path) as name:
         image = oiio.ImageInput.open(name)
         if image is None:
-            raise OSError(f"{os.fspath(path)}: cannot open image: {oiio.geterror()}")
+            raise OSError(f"{os.fspath(path)}: cannot open image: {_one_line(oiio.geterror())}")
         try:
             pixels = image.read_image(format="float")
             error = image.geterror()
         finally:
             image.close()
     if pixels is None or error:
-        raise OSError(f"{os.fspath(path)}: cannot read image: {error or 'no pixels'}")
+        raise OSError(f"{os.fspath(path)}: cannot read image: {_one_line(error) or 'no pixels'}")
     pixels = np.asarray(pixels, dtype=np.float32)
     if pixels.ndim == 2:
         pixels = pixels[:, :, None]
     return torch.from_numpy(np.ascontiguousarray(pixels.transpose(2, 0, 1)))
+
+
+def _is_pfm(path: str | os.PathLike) -> bool:
+    """Whether ``path`` holds a PFM image (its magic ``PF``/``Pf`` and a line break), whatever its name."""
+    with open(path, "rb") as fh:
+        magic = fh.read(3)
+    return magic[:2] in (b"PF", b"Pf") and magic[2:].isspace()
 
 
 def _encode(path: str, image: torch.Tensor, fmt: str, clip: bool) -> np.ndarray:
@@ -347,7 +388,7 @@ def _encode(path: str, image: torch.Tensor, fmt: str, clip: bool) -> np.ndarray:
 
 
 def write_image(path: str | os.PathLike, image: torch.Tensor, *, format: str | None = None,
-                clip: bool = False) -> None:
+                clip: bool = False, lossy: bool = False) -> None:
     """Write a ``(C, H, W)`` (or ``(H, W)``) tensor to ``path``, verified and atomically (see the module).
 
     Args:
@@ -356,9 +397,11 @@ def write_image(path: str | os.PathLike, image: torch.Tensor, *, format: str | N
         format: pixel format ``"uint8"``, ``"uint16"``, ``"half"`` or ``"float"``; by default
             :func:`output_format` without an input to follow (PNG: uint8, EXR/TIFF: float).
         clip: clip values the format cannot hold (NaN to 0, then into its range) instead of refusing them.
+        lossy: allow a file type that changes the values written (:data:`LOSSY`: JPEG, WebP, GIF, Radiance HDR).
 
     Raises:
-        ValueError: a format the file type cannot store, or values it cannot hold (without ``clip``).
+        ValueError: a format the file type cannot store, values it cannot hold (without ``clip``), a lossy file
+            type (without ``lossy``).
         OSError: the file could not be written (the OS reason and ``path``); the previous file is untouched.
     """
     oiio = _oiio()
@@ -367,6 +410,7 @@ def write_image(path: str | os.PathLike, image: torch.Tensor, *, format: str | N
         image = image.unsqueeze(0)
     if image.ndim != 3:
         raise ValueError(f"{path}: write_image takes a (C, H, W) tensor, got shape {tuple(image.shape)}")
+    check_lossless(path, lossy)
     fmt = format or output_format(path)
     if fmt not in PIXEL_FORMATS:
         raise ValueError(f"{path}: unknown pixel format {fmt!r}; use uint8, uint16, half or float")
@@ -461,14 +505,47 @@ def frame_path(image_path: str | os.PathLike) -> Path:
     return Path(image_path).with_suffix(".json")
 
 
+def check_shared_frame(path: str | os.PathLike, frame: Frame, *,
+                       also_written: Iterable[str | os.PathLike] = ()) -> None:
+    """Refuse to write ``frame`` as the frame file of ``path`` where that file also is the frame of another image
+    beside it (``NAME.exr`` beside ``NAME.png``) and holds another frame: that image would silently change frame.
+
+    Args:
+        also_written: images this run writes with ``frame`` too (they may share it).
+
+    Raises:
+        ValueError: naming the frame file, the other image and both frames.
+    """
+    from .data import IMAGE_EXTENSIONS
+    from .frame import FrameError
+
+    target = frame_path(path)
+    if not target.is_file():
+        return
+    try:
+        current = Frame.load(target)
+    except FrameError:  # not a frame any image could use: nothing is lost by replacing it
+        return
+    if current == frame:
+        return
+    # NAME.ext for each image type, in lower and upper case (a stat each, not a listing of the folder per output)
+    others = [other for other in sorted({target.with_suffix(e) for ext in IMAGE_EXTENSIONS for e in (ext, ext.upper())})
+              if other.is_file()]
+    ours = {os.path.realpath(p) for p in (path, *also_written)} if others else set()
+    for other in others:
+        if os.path.realpath(other) not in ours:
+            raise ValueError(f"{target}: is also the frame of {other} ({current.describe()}); writing the "
+                             f"{frame.describe()} there would change that image's frame. Choose another output "
+                             f"name or move {other.name} away")
+
+
 def read_light_field(path: str | os.PathLike, frame: Frame | None = None) -> tuple[torch.Tensor, Frame]:
     """Read an integral image and its frame (``NAME.json`` beside it unless ``frame`` is given).
 
     Returns ``(lf, frame)`` with ``lf`` of shape ``(C, Ny*Ay, Nx*Ax)``; a shape that does not fit the
     frame is an error naming both files.
     """
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"{os.fspath(path)}: no such image file")
+    _check_image_file(path)
     if frame is None:
         frame = Frame.load(frame_path(path))
     lf = read_image(path)

@@ -220,6 +220,43 @@ def test_outputs_that_cannot_be_written_are_refused_before_any_work(tmp_path, ou
     assert _digests(tmp_path) == before and not _temporaries(tmp_path)
 
 
+def test_an_output_never_changes_the_frame_of_another_image_beside_it(tmp_path, capsys):
+    """o.png's frame is o.json, which is also o.exr's: writing another frame there would re-frame o.exr silently."""
+    _light_fields(tmp_path, 1, ext=".png")
+    DST.save(tmp_path / "dst.json")
+    DST.replace(z=-0.3, name="other").save(tmp_path / "other.json")
+    lf, out = tmp_path / "lf00.png", tmp_path / "out"
+    assert _cli("translate", lf, "--dst", tmp_path / "dst.json", "-o", out / "o.exr") == 0
+    before = _digests(out)
+    assert _cli("translate", lf, "--dst", tmp_path / "other.json", "-o", out / "o.png") == 2
+    assert f"{out / 'o.json'}: is also the frame of {out / 'o.exr'}" in capsys.readouterr().err
+    assert _digests(out) == before and io.read_light_field(out / "o.exr")[1] == DST
+    # the same frame may be shared, and an image may replace itself with another frame
+    assert _cli("translate", lf, "--dst", tmp_path / "dst.json", "-o", out / "o.png") == 0
+    (out / "o.png").unlink()
+    assert _cli("translate", lf, "--dst", tmp_path / "other.json", "-o", out / "o.exr") == 0
+
+
+def test_a_folder_rerun_never_changes_the_frame_of_an_earlier_output_beside_it(tmp_path, capsys):
+    """A rerun with --ext and another --dst into the same folder: out/lf00.exr beside out/lf00.png (first run)."""
+    _light_fields(tmp_path / "in", 2, ext=".png")
+    DST.save(tmp_path / "dst.json")
+    DST.replace(z=-0.3, name="other").save(tmp_path / "other.json")
+    run = ["translate-folder", tmp_path / "in", tmp_path / "out", "--workers", "0", "--no-progress"]
+    assert _cli(*run, "--dst", tmp_path / "dst.json") == 0
+    before = _digests(tmp_path / "out")
+    assert _cli(*run, "--dst", tmp_path / "other.json", "--ext", "exr") == 1
+    assert "failed 2" in capsys.readouterr().out
+    assert _digests(tmp_path / "out") == before
+    # outputs this run writes together (from in/lf00.png and in/lf00.exr) share their new frame
+    _light_fields(tmp_path / "in", 1, ext=".exr")
+    capsys.readouterr()
+    run[2] = tmp_path / "out2"
+    assert _cli(*run, "--dst", tmp_path / "dst.json") == 0 and _cli(*run, "--dst", tmp_path / "other.json") == 0
+    assert "translated 3, skipped 0 (already done), failed 0" in capsys.readouterr().out.splitlines()[-1]
+    assert all(io.read_light_field(tmp_path / "out2" / f"lf00.{e}")[1].name == "other" for e in ("png", "exr"))
+
+
 @pytest.mark.parametrize("spelling", ["same", "dot", "symlink"])
 def test_translate_folder_refuses_its_input_as_output(tmp_path, spelling, capsys):
     _light_fields(tmp_path / "in", 2)
@@ -591,3 +628,92 @@ def test_sigkill_then_sigterm_then_resume_is_byte_identical(tmp_path, capsys):
     assert "failed 0" in out and "skipped 0 " not in out
     assert _digests(tmp_path / "out") == _digests(tmp_path / "reference")  # byte for byte, records included
     assert not _temporaries(tmp_path / "out")
+
+
+# ------------------------------------------------------------------------------ formats that change values
+
+
+@pytest.mark.parametrize("channels", [1, 3])
+def test_pfm_reads_top_row_first(tmp_path, channels):
+    """PFM stores rows bottom-up; OpenImageIO's reader returned them so (an upside-down light field, silently)."""
+    image = torch.rand(channels, 5, 7, generator=torch.Generator().manual_seed(channels))
+    pixels = image.permute(1, 2, 0).numpy()[::-1].astype("<f4")  # the bytes as the format says, written by hand
+    (tmp_path / "hand.pfm").write_bytes(b"PF\n" if channels == 3 else b"Pf\n")
+    with open(tmp_path / "hand.pfm", "ab") as fh:
+        fh.write(b"7 5\n-1.0\n" + pixels.tobytes())
+    torch.testing.assert_close(io.read_image(tmp_path / "hand.pfm"), image, atol=0, rtol=0)
+    io.write_image(tmp_path / "ours.pfm", image)
+    torch.testing.assert_close(io.read_image(tmp_path / "ours.pfm"), image, atol=0, rtol=0)
+
+
+@pytest.mark.parametrize("ext", [".jpg", ".webp", ".gif", ".hdr"])
+def test_file_types_that_change_values_are_written_only_when_asked(tmp_path, ext, capsys):
+    """JPEG and WebP moved values of a noisy light field by up to 0.77, GIF by 0.15 (and added a channel), Radiance
+    HDR wrote -1 as 0; all without a word. Refused unless --lossy; with it, written."""
+    _light_fields(tmp_path, 2, ext=".png")
+    DST.save(tmp_path / "dst.json")
+    before = _digests(tmp_path)
+    assert _cli("translate", tmp_path / "lf00.png", "--dst", tmp_path / "dst.json", "-o", tmp_path / f"o{ext}") == 2
+    assert f"o{ext}: a {ext} file does not keep the values written" in capsys.readouterr().err
+    folder = ["translate-folder", tmp_path, tmp_path / "out", "--dst", tmp_path / "dst.json", "--ext", ext,
+              "--workers", "0", "--no-progress"]
+    assert _cli(*folder) == 2 and "does not keep the values written" in capsys.readouterr().err
+    assert _digests(tmp_path) == before and not (tmp_path / "out").exists()
+    with pytest.raises(ValueError, match="does not keep the values written"):
+        io.write_image(tmp_path / f"x{ext}", torch.rand(3, 4, 5))
+    assert _cli("translate", tmp_path / "lf00.png", "--dst", tmp_path / "dst.json", "-o", tmp_path / f"o{ext}",
+                "--lossy") == 0
+    assert _cli(*folder, "--lossy") == 0 and (tmp_path / "out" / f"lf01{ext}").is_file()
+
+
+def test_a_link_to_nothing_is_reported_not_left_out(tmp_path, capsys):
+    _light_fields(tmp_path / "in", 1)
+    os.symlink(tmp_path / "gone.exr", tmp_path / "in" / "lf01.exr")
+    DST.save(tmp_path / "dst.json")
+    assert _cli("translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json",
+                "--workers", "0", "--no-progress") == 1
+    captured = capsys.readouterr()
+    assert "translated 1, skipped 0 (already done), failed 1" in captured.out
+    assert f"{tmp_path / 'in' / 'lf01.exr'}: a link to nothing ({tmp_path / 'gone.exr'})" in captured.err
+
+
+def test_folder_and_plan_name_wrong_inputs_and_never_overwrite_theirs(tmp_path, capsys):
+    _light_fields(tmp_path, 1)
+    DST.save(tmp_path / "dst.json")
+    assert _cli("translate-folder", tmp_path / "lf00.exr", tmp_path / "out", "--dst", tmp_path / "dst.json") == 2
+    assert "lf00.exr: not a folder (translate takes one light field)" in capsys.readouterr().err
+    before = _digests(tmp_path)
+    assert _cli("plan", "--frame", tmp_path / "lf00.json", "--near", "1", "--far", "2",
+                "-o", tmp_path / "." / "lf00.json") == 2  # was: the light field's frame replaced by the plan
+    assert "the planned frame would overwrite the input frame" in capsys.readouterr().err
+    assert _digests(tmp_path) == before
+
+
+@pytest.mark.parametrize("case,message", [
+    ("output without extension", "o: '' is not a file extension: the name has none"),  # was: "'.' is not a file ..."
+    ("input is a folder", "a folder, not an image file"),  # was: "no such image file"
+    ("truncated input", "cannot read image: "),  # was: three lines of libpng's
+])
+def test_cli_errors_say_what_is_wrong_in_one_line(tmp_path, case, message, capsys):
+    _light_fields(tmp_path, 1, ext=".png")
+    DST.save(tmp_path / "dst.json")
+    (tmp_path / "folder.png").mkdir()
+    (tmp_path / "cut.png").write_bytes((tmp_path / "lf00.png").read_bytes()[:300])
+    SMALL.save(tmp_path / "cut.json")
+    source, output = {"output without extension": ("lf00.png", "o"), "input is a folder": ("folder.png", "o.png"),
+                      "truncated input": ("cut.png", "o.png")}[case]
+    assert _cli("translate", tmp_path / source, "--dst", tmp_path / "dst.json", "-o", tmp_path / output) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1, err
+
+
+def test_a_run_that_fails_leaves_no_empty_output_folders(tmp_path, capsys):
+    """The writability check made the output's folders before the run failed (a missing input, no images)."""
+    DST.save(tmp_path / "dst.json")
+    (tmp_path / "empty").mkdir()
+    assert _cli("translate", tmp_path / "missing.png", "--dst", tmp_path / "dst.json",
+                "-o", tmp_path / "new" / "deeper" / "o.png") == 2
+    assert _cli("translate-folder", tmp_path / "empty", tmp_path / "newout" / "deeper", "--dst",
+                tmp_path / "dst.json", "--no-progress") == 2
+    assert "no such image file" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dst.json", "empty"]

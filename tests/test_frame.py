@@ -312,3 +312,66 @@ def test_general_config_is_the_crop_it_says():
     assert shipped.hogels == crop.hogels and shipped.directions == crop.directions and shipped.z == crop.z
     for axis in (0, 1):
         torch.testing.assert_close(shipped.affine(axis), crop.affine(axis), atol=1e-9, rtol=1e-12)
+
+
+def test_frame_files_that_json_would_misread_name_the_file(tmp_path):
+    """A key given twice (json keeps the last, silently), an image given as a frame (a bare UnicodeDecodeError
+    without the file), nesting too deep (a RecursionError traceback): each a FrameError naming the file."""
+    cases = {"twice.json": (b'{"hogels": [200, 200], "directions": 60, "fov_deg": 60, "size": 10, "hogels": 2}',
+                            r"twice\.json: not valid JSON: key 'hogels' is given twice"),
+             "image.json": (b"\x89PNG\r\n\x1a\n", r"image\.json: cannot read frame file: not UTF-8 text"),
+             "deep.json": (b"[" * 100_000 + b"]" * 100_000, r"deep\.json: cannot read frame file: nested too deeply")}
+    for name, (content, pattern) in cases.items():
+        (tmp_path / name).write_bytes(content)
+        with pytest.raises(FrameError, match=pattern):
+            Frame.load(tmp_path / name)
+
+
+def test_a_byte_order_mark_is_allowed(tmp_path):
+    (tmp_path / "bom.json").write_bytes(b"\xef\xbb\xbf" + json.dumps(GOOD).encode())
+    assert Frame.load(tmp_path / "bom.json") == Frame.from_dict(GOOD)
+
+
+@pytest.mark.parametrize("change", [{"size": 5e-324}, {"size": 1e-310}, {"fov_deg": 5e-324}, {"convergence": 1e-300},
+                                    {"convergence": 5e-324}, {"center": [1e15, 0.0]}, {"slope_center": [0.0, 1e15]}])
+def test_frames_float64_cannot_tell_apart_are_refused(change):
+    """Each value is valid alone, but together their samples collapse: translating such a frame onto itself used to
+    raise ZeroDivisionError, return NaN, or keep 17 % of an identity translation (a silent wrong result)."""
+    with pytest.raises(FrameError, match=r"numerically degenerate along [xy]: float64 cannot tell its samples apart"):
+        Frame.from_dict({**GOOD, "hogels": [6, 5], "directions": [4, 3], **change})
+
+
+def test_tiny_but_distinct_frames_still_translate_onto_themselves():
+    frame = Frame.from_dict({**GOOD, "hogels": [6, 5], "directions": [4, 3], "size": 1e-150, "fov_deg": 1e-150})
+    lf = torch.rand(2, 3, *frame.image_shape, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(translate(lf, frame, frame), lf, atol=1e-6, rtol=0)
+
+
+def test_moved_too_close_to_the_convergence_plane_says_so():
+    frame = Frame(hogels=6, directions=4, fov_deg=170, size=2.0, convergence=5.0)
+    with pytest.raises(FrameError, match=r"moved: .* moved by [0-9.]+ would sit too close to its convergence plane"):
+        frame.moved(5.0 - 8.9e-16, keep="convergence")  # its slopes would need a fov of 180 degrees
+    # Nearer than about 1e-13, tan(fov/2) has too few digits left: the rays would miss their points on the
+    # convergence plane by over 1/1000 of a hogel (measured 0.0017 at 1e-13, 0.017 at 1e-14), silently.
+    frame = frame.replace(fov_deg=40)
+    for gap in (1e-13, -1e-13, 1e-14):
+        with pytest.raises(FrameError, match=r"too close .*its rays would miss their points on it by [0-9.e-]+ hogels"):
+            frame.moved(5.0 - gap, keep="convergence")
+    near = frame.moved(5.0 - 1e-9, keep="convergence")  # still within 1/1000 of a hogel, and allowed
+    for axis in (0, 1):
+        (a, b, x0), (c, d, t0), _ = frame.affine(axis).tolist()
+        (a2, b2, x2), (c2, d2, t2), _ = near.affine(axis).tolist()
+        for i in (0, frame.hogels[axis] - 1):
+            for j in (0, frame.directions[axis] - 1):
+                on_plane = x0 + a * i + b * j + (t0 + c * i + d * j) * (5.0 - frame.z)
+                on_plane_near = x2 + a2 * i + b2 * j + (t2 + c2 * i + d2 * j) * (5.0 - near.z)
+                assert abs(on_plane_near - on_plane) < 1e-3 * a
+
+
+def test_crop_light_field_takes_windows_as_arrays():
+    frame = Frame(hogels=(8, 6), directions=3, fov_deg=30, size=(4.0, 3.0))
+    lf = torch.arange(3 * 18 * 24, dtype=torch.float32).reshape(3, 18, 24)
+    window = np.array([2, 6, 1, 5])
+    part, cropped = crop_light_field(lf, frame, hogels=window, directions=np.array([0, 3, 1, 2]))
+    expected, same = crop_light_field(lf, frame, hogels=(2, 6, 1, 5), directions=(0, 3, 1, 2))
+    assert torch.equal(part, expected) and cropped == same
