@@ -1,13 +1,29 @@
-"""Accuracy measures of the seed paper's §5: MSE, PSNR and a difference image, optionally masked."""
+"""Accuracy measures: the seed paper's (MSE, PSNR, a difference image) and the light-field benchmarks'.
+
+- :func:`mse`, :func:`psnr`, :func:`difference_image`: whole images, optionally masked (the seed's §5).
+- :func:`light_field_psnr_ssim`: light-field super-resolution's convention (BasicLFSR, DistgSSR, the NTIRE LF
+  challenge): PSNR and SSIM of every view on the Y channel, averaged over the views of each scene.
+- :func:`bad_pixels`, :func:`disparity_mse_x100`: the HCI 4D light-field benchmark's BadPix(τ) and MSE×100 of a
+  disparity map, both over the map less a 15-pixel border.
+
+PSNR, SSIM and the bad-pixel count are kornia's (:mod:`kornia.metrics`).
+"""
 
 from __future__ import annotations
 
 import math
 
+import kornia.metrics
 import torch
 from torch import Tensor
 
-__all__ = ["mse", "psnr", "difference_image"]
+from .frame import Frame
+from .layout import to_views
+
+__all__ = ["mse", "psnr", "difference_image", "luma", "light_field_psnr_ssim", "bad_pixels", "disparity_mse_x100",
+           "HCI_BORDER"]
+
+HCI_BORDER = 15  # pixels the HCI benchmark leaves out on every side of a disparity map
 
 
 def _check(a: Tensor, b: Tensor) -> None:
@@ -38,3 +54,108 @@ def difference_image(a: Tensor, b: Tensor, gain: float = 1.0) -> Tensor:
     """``|a - b| · gain`` clipped to ``[0, 1]``, for viewing (same shape as the inputs)."""
     _check(a, b)
     return ((a.float() - b.float()).abs() * gain).clamp(0, 1)
+
+
+# ------------------------------------------------------------------------------------ super-resolution
+
+
+def luma(image: Tensor) -> Tensor:
+    """The Y channel ``(..., 1, H, W)`` of RGB ``(..., 3, H, W)`` in [0, 1], as MATLAB's ``rgb2ycbcr`` (BT.601,
+    studio range: ``(16 + 65.481 R + 128.553 G + 24.966 B) / 255``), which the LF super-resolution codes score on.
+    One channel is taken as Y already."""
+    if image.shape[-3] == 1:
+        return image
+    if image.shape[-3] != 3:
+        raise ValueError(f"luma: expected 1 or 3 channels (..., C, H, W), got shape {tuple(image.shape)}")
+    weights = image.new_tensor([65.481, 128.553, 24.966]).reshape(3, 1, 1)
+    return (16.0 + (image * weights).sum(-3, keepdim=True)) / 255.0
+
+
+def light_field_psnr_ssim(pred: Tensor, target: Tensor, frame: Frame, *, border: int = 0) -> tuple[Tensor, Tensor]:
+    """PSNR (dB) and SSIM of every view on the Y channel, averaged over the views of each light field.
+
+    The LF super-resolution convention (BasicLFSR's ``cal_metrics``): views compared one by one, RGB reduced to
+    :func:`luma`, values in [0, 1] (peak 1); SSIM as Wang et al. (11×11 Gaussian window, σ = 1.5, averaged
+    where the window fits: kornia's ``padding="valid"``; scikit-image matches it with ``gaussian_weights=True,
+    use_sample_covariance=False``). Report a dataset as the mean of its scenes.
+
+    Args:
+        pred, target: integral images of ``frame``, ``(B, C, H, W)`` or ``(C, H, W)``, C = 1 or 3.
+        frame: their frame.
+        border: pixels of each view left out on every side (some papers crop a few).
+
+    Returns:
+        ``(psnr, ssim)``, each ``(B,)`` (0-dim without a batch dimension), float64.
+    """
+    _check(pred, target)
+    views = [to_views(x if x.ndim == 4 else x[None], frame).double() for x in (pred, target)]
+    (ax, ay), (nx, ny) = frame.directions, frame.hogels
+    if 2 * border >= min(nx, ny):
+        raise ValueError(f"border {border} leaves nothing of {nx}×{ny}-pixel views")
+    batch = views[0].shape[0]
+    # (B, C, Ay, Ax, Ny, Nx) -> one image per view (B·Ay·Ax, C, Ny, Nx), then Y
+    p, t = (luma(v.permute(0, 2, 3, 1, 4, 5).reshape(batch * ay * ax, -1, ny, nx)) for v in views)
+    if border:
+        p, t = p[..., border:-border, border:-border], t[..., border:-border, border:-border]
+    view_psnr = torch.stack([kornia.metrics.psnr(p[k], t[k], 1.0) for k in range(p.shape[0])])
+    view_ssim = kornia.metrics.ssim(p, t, 11, max_val=1.0, padding="valid").mean(dim=(1, 2, 3))
+    out = tuple(m.reshape(batch, ay * ax).mean(1) for m in (view_psnr, view_ssim))
+    return out if pred.ndim == 4 else (out[0][0], out[1][0])
+
+
+# ------------------------------------------------------------------------------------ disparity (HCI)
+
+
+def _disparity_pixels(pred: Tensor, gt: Tensor, border: int, mask: Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
+    """Maps ``(B, 1, H, W)`` or ``(H, W)`` as ``(B, h, w)`` float64 with the border cut, and the mask to score."""
+    _check(pred, gt)
+    if pred.ndim not in (2, 4) or (pred.ndim == 4 and pred.shape[1] != 1):
+        raise ValueError(f"disparity maps are (B, 1, H, W) or (H, W), got shape {tuple(pred.shape)}")
+    shape = pred.shape
+    pred, gt = (x.reshape(-1, *shape[-2:]).double() for x in (pred, gt))
+    valid = torch.ones_like(pred, dtype=torch.bool) if mask is None else torch.broadcast_to(
+        mask.reshape(-1, *mask.shape[-2:]) > 0, pred.shape)
+    if 2 * border >= min(shape[-2:]):
+        raise ValueError(f"border {border} leaves nothing of a {shape[-1]}×{shape[-2]} map")
+    cut = (slice(None), slice(border, shape[-2] - border), slice(border, shape[-1] - border))
+    return pred[cut], gt[cut], valid[cut]
+
+
+def _per_map(values: Tensor, like: Tensor) -> Tensor:
+    return values if like.ndim == 4 else values[0]
+
+
+def bad_pixels(pred: Tensor, gt: Tensor, threshold: float = 0.07, *, border: int = HCI_BORDER,
+               mask: Tensor | None = None) -> Tensor:
+    """BadPix(τ) of the HCI benchmark: the percentage of pixels whose disparity error exceeds ``threshold``.
+
+    Args:
+        pred, gt: disparity maps ``(B, 1, H, W)`` or ``(H, W)``.
+        threshold: τ, in disparity units (0.07 for BadPix(0.07); also reported: 0.03, 0.01).
+        border: pixels left out on every side (the benchmark's 15).
+        mask: optional ``(B, 1, H, W)``/``(H, W)``, nonzero where to score (e.g. the valid mask of a label).
+
+    Returns:
+        percentages ``(B,)`` (0-dim for an ``(H, W)`` map), float64.
+
+    Example:
+        >>> gt = torch.zeros(1, 1, 40, 40)
+        >>> float(bad_pixels(gt + 0.1, gt)), float(bad_pixels(gt + 0.05, gt))
+        (100.0, 0.0)
+    """
+    p, g, valid = _disparity_pixels(pred, gt, border, mask)
+    scores = [100 * kornia.metrics.mean_bad_pixel_error(p[b], g[b], threshold, valid_mask=valid[b])
+              for b in range(p.shape[0])]
+    return _per_map(torch.stack(scores), pred)
+
+
+def disparity_mse_x100(pred: Tensor, gt: Tensor, *, border: int = HCI_BORDER, mask: Tensor | None = None) -> Tensor:
+    """MSE×100 of the HCI benchmark: 100 × the mean squared disparity error, over the map less ``border``.
+
+    Arguments and result as :func:`bad_pixels`.
+    """
+    p, g, valid = _disparity_pixels(pred, gt, border, mask)
+    if not bool(valid.flatten(1).any(1).all()):
+        raise ValueError("disparity_mse_x100: the mask selects no pixel of a map")
+    err = torch.where(valid, (p - g) ** 2, 0.0)
+    return _per_map(100 * err.flatten(1).sum(1) / valid.flatten(1).sum(1), pred)
