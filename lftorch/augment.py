@@ -88,7 +88,7 @@ def disparity_shift(frame: Frame, dz: Tensor | float, z_point: Tensor | float | 
     finds it from the disparity itself.
     """
     dz = torch.as_tensor(dz, dtype=torch.float64)
-    if frame.convergence is not None and z_point is None:
+    if any(zc is not None for zc in frame.convergence_z) and z_point is None:
         raise ValueError("disparity_shift: a convergent frame's disparity change depends on depth; pass z_point "
                          "or use translated_disparity")
     z_point = torch.zeros(()) if z_point is None else z_point  # any depth: a parallel frame's shift is uniform
@@ -96,33 +96,43 @@ def disparity_shift(frame: Frame, dz: Tensor | float, z_point: Tensor | float | 
                         for axis in (0, 1)], dim=-1)
 
 
-def translated_disparity(frame: Frame, disparity: Tensor, dz: Tensor | float, axis: int = 0) -> Tensor:
-    """The disparity on ``frame`` moved by ``dz`` of the points that have ``disparity`` on ``frame``.
+def translated_disparity(src: Frame, disparity: Tensor, dst: Frame | Sequence[Frame], axis: int = 0) -> Tensor:
+    """The disparity on ``dst`` (``src`` moved, e.g. ``src.moved(dz, keep=…)``) of the points that have
+    ``disparity`` on ``src``.
 
-    Exact for parallel and convergent frames: the point's depth follows from its disparity
-    (``s = -(b + D·a)/(D·c + d)``, see :func:`disparity`) and the moved frame's map gives the new one. Written as
-    one ratio of terms linear in ``D``, it stays finite for points at infinity.
+    Exact for parallel and convergent frames: the point's depth follows from its disparity (``s = -(b + D·a) /
+    (D·c + d)`` with ``src``'s map, see :func:`disparity`) and ``dst``'s map gives the new one. Written as one
+    ratio of terms linear in ``D``, it stays finite for points at infinity.
 
     Args:
-        frame: the frame the disparities are measured on.
-        disparity: any shape ``(B, ...)`` (or without a batch dimension when ``dz`` is a number).
-        dz: a number, or ``(B,)`` per sample.
+        src: the frame the disparities are measured on.
+        disparity: ``(B, ...)`` (any shape for a single ``dst``).
+        dst: the frame to measure on, or one per sample.
         axis: the axis the disparities are measured along.
 
     Returns:
-        the moved disparities, float64, shaped as ``disparity``.
+        the disparities on ``dst``, float64, shaped as ``disparity``.
+
+    Example:
+        >>> f = Frame(hogels=8, directions=5, fov_deg=20, size=1.0)            # parallel: a uniform shift
+        >>> d = translated_disparity(f, torch.tensor([0.0, 1.0]), f.replace(z=0.5))
+        >>> torch.allclose(d - torch.tensor([0.0, 1.0]), disparity_shift(f, 0.5)[0])
+        True
     """
     d = disparity.double()
-    dz = torch.as_tensor(dz, dtype=torch.float64, device=d.device)
-    old = frame.affine(axis).to(d.device)
-    new = frame.affine(axis, frame.z + dz).to(d.device)
-    if dz.ndim:
-        dz = dz.reshape(-1, *([1] * (d.ndim - 1)))
-        new = new.reshape(*dz.shape, 3, 3)
-    a, b, c, e = old[0, 0], old[0, 1], old[1, 0], old[1, 1]
+    dsts = [dst] if isinstance(dst, Frame) else list(dst)
+    new = torch.stack([f.affine(axis) for f in dsts]).to(d.device)  # (B, 3, 3)
+    dz = torch.tensor([f.z - src.z for f in dsts], dtype=torch.float64, device=d.device)
+    if not isinstance(dst, Frame):
+        if len(dsts) != d.shape[0]:
+            raise ValueError(f"translated_disparity: {len(dsts)} frames for a batch of {d.shape[0]}")
+        new, dz = new.reshape(-1, *([1] * (d.ndim - 1)), 3, 3), dz.reshape(-1, *([1] * (d.ndim - 1)))
+    else:
+        new, dz = new[0], dz[0]
+    a, b, c, e = src.affine(axis).to(d.device)[:2, :2].reshape(4)
     na, nb, nc, ne = new[..., 0, 0], new[..., 0, 1], new[..., 1, 0], new[..., 1, 1]
-    num, den = -(b + d * a), d * c + e  # the point's distance from the old frame is num / den
-    moved = num - dz * den  # ... and from the moved one, times den
+    num, den = -(b + d * a), d * c + e  # the point's distance from src is num / den ...
+    moved = num - dz * den  # ... and from dst, times den
     return -(nb * den + ne * moved) / (na * den + nc * moved)
 
 
@@ -155,22 +165,18 @@ def _transposed(frame: Frame) -> Frame:
 
 
 def _mirrored(frame: Frame, axis: int) -> Frame:
-    """The frame of the light field mirrored along ``axis`` (hogels and directions reversed together)."""
-    del axis  # a Frame is symmetric about its centre on both axes: the mirror maps it onto itself
-    return frame
+    """The frame of the light field mirrored along ``axis`` (hogels and directions reversed together), the scene
+    mirrored about the frame's ``center``: sample ``(i, j)`` takes the mirror of ray ``(N-1-i, A-1-j)``, which keeps
+    the map's linear part and position row and negates the central slope. A frame aimed along its normal maps
+    onto itself; a crop of a convergent one (an oblique central ray) onto its mirror twin."""
+    slope = list(frame.slope_center)
+    slope[axis] = -slope[axis]
+    return frame if slope[axis] == frame.slope_center[axis] else frame.replace(slope_center=tuple(slope))
 
 
 def _crop_frame(frame: Frame, x0: int, y0: int, hogels: Tuple[int, int]) -> Frame:
     """The exact frame of hogels ``[x0, x0 + w) × [y0, y0 + h)`` of ``frame``, all directions kept."""
-    if hasattr(frame, "crop"):
-        return frame.crop(hogels=(x0, x0 + hogels[0], y0, y0 + hogels[1]))
-    # TEMPORARY until branch i12's Frame.crop is merged: parallel frames only
-    if frame.convergence is not None:
-        raise NotImplementedError("crops of convergent frames need Frame.crop")
-    pitch = frame.hogel_pitch
-    start = (x0, y0)
-    center = tuple(c + (s + h / 2 - n / 2) * p for c, s, h, n, p in zip(frame.center, start, hogels, frame.hogels, pitch))
-    return frame.replace(hogels=hogels, size=tuple(h * p for h, p in zip(hogels, pitch)), center=center)
+    return frame.crop(hogels=(x0, x0 + hogels[0], y0, y0 + hogels[1]))
 
 
 class _Labelled:
@@ -192,19 +198,22 @@ class _Labelled:
 
 
 class RandomFrameTranslation(_Labelled, AugmentationBase2D):
-    r"""Translate each light field of a batch by its own random Δz, keeping its frame.
+    r"""Translate each light field of a batch by its own random Δz.
 
-    The output is the light field the same frame would have recorded at ``frame.z + Δz`` (DESIGN.md §2; a
-    convergent frame keeps its convergence point, so a camera array's directions stay on its cameras): every
-    disparity changes by :func:`translated_disparity` of that Δz; rays the moved frame sees but the original did not
-    are 0. Masks (``data_keys=["input", "mask"]``) move with nearest sampling; an all-ones mask comes out as the
-    validity mask. The Δz per sample is ``aug._params["dz"]``, 0 for the samples ``p`` left alone.
+    The output is the light field the frame moved to ``frame.z + Δz`` records (DESIGN.md §2): with ``keep="fov"``
+    (the default) the moved frame is ``frame.replace(z=frame.z + Δz)``; with ``keep="convergence"`` it is
+    ``frame.moved(Δz, keep="convergence")``, whose directions still end on a camera array's cameras — the
+    continuous form of the refocusing augmentations (each camera's image shifted), with no interpolation between
+    cameras. The two agree on parallel frames. Every disparity changes by the amount for its depth
+    (:func:`translated_disparity`); rays the moved frame sees but the original did not are 0. Masks
+    (``data_keys=["input", "mask"]``) move with nearest sampling; an all-ones mask comes out as the validity
+    mask. The Δz per sample is ``aug._params["dz"]``, 0 for the samples ``p`` left alone.
 
-    In :class:`LightFieldAugmentation` the disparity map is re-sampled onto the moved hogels: the centre view of
-    the moved frame sees along lines the original's centre view saw too (a convergent frame's centre view is a
-    pinhole camera that stays put; a parallel one's looks straight ahead), so each moved hogel takes the label
-    of the point the original saw there (``label_mode``, nearest by default, so that no label mixes depths at
-    an occlusion), corrected for the move; hogels whose line leaves the original frame are masked out.
+    In :class:`LightFieldAugmentation` the disparity map is re-sampled onto the moved hogels: each centre-view
+    ray of the moved frame is a centre-view ray of the original (a camera array's centre view is a pinhole camera
+    that stays put; a parallel frame's looks straight ahead), so each moved hogel takes the label of the point
+    the original saw along it (``label_mode``, nearest by default, so that no label mixes depths at an
+    occlusion), corrected for the move; hogels whose ray leaves the original frame are masked out.
 
     Args:
         frame: the frame of the input light fields.
@@ -213,6 +222,7 @@ class RandomFrameTranslation(_Labelled, AugmentationBase2D):
         same_on_batch: one Δz for the whole batch.
         keepdim: keep a ``(C, H, W)`` input's shape.
         mode: ``"nearest"``, ``"bilinear"`` or ``"bicubic"`` for the light field.
+        keep: ``"fov"`` or ``"convergence"``: how a convergent frame moves (:meth:`Frame.moved`).
         label_mode: ``"nearest"`` or ``"bilinear"`` for the disparity map.
 
     Shape:
@@ -234,18 +244,20 @@ class RandomFrameTranslation(_Labelled, AugmentationBase2D):
     """
 
     def __init__(self, frame: Frame, dz: Tuple[float, float] = (-1.0, 1.0), p: float = 0.5,
-                 same_on_batch: bool = False, keepdim: bool = False, mode: str = "bilinear",
+                 same_on_batch: bool = False, keepdim: bool = False, mode: str = "bilinear", keep: str = "fov",
                  label_mode: str = "nearest") -> None:
         super().__init__(p=p, same_on_batch=same_on_batch, keepdim=keepdim)
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        if keep not in ("fov", "convergence"):
+            raise ValueError(f"keep must be 'fov' or 'convergence', got {keep!r}")
         if label_mode not in ("nearest", "bilinear"):
             raise ValueError(f"label_mode must be 'nearest' or 'bilinear', got {label_mode!r}")
         lo, hi = dz
         if not lo <= hi:
             raise ValueError(f"dz must be a range (lo, hi) with lo <= hi, got {dz}")
         self._param_generator = rg.PlainUniformGenerator(((float(lo), float(hi)), "dz", None, None))
-        self.flags = {"frame": frame, "mode": mode, "label_mode": label_mode}
+        self.flags = {"frame": frame, "mode": mode, "keep": keep, "label_mode": label_mode}
         self.frame = frame
 
     def forward_parameters(self, batch_shape: Tuple[int, ...]) -> Dict[str, Tensor]:
@@ -253,13 +265,23 @@ class RandomFrameTranslation(_Labelled, AugmentationBase2D):
         params["dz"] = torch.where(_applied(params), params["dz"], torch.zeros_like(params["dz"]))
         return params
 
-    def _translate(self, input: Tensor, params: Dict[str, Tensor], frame: Frame, mode: str) -> Tensor:
+    def _moved(self, frame: Frame, dz: float) -> Frame:
+        """The frame a sample of ``frame`` translated by ``dz`` lies on."""
+        if dz == 0:
+            return frame
+        return frame.replace(z=frame.z + dz) if self.flags["keep"] == "fov" else frame.moved(dz, keep="convergence")
+
+    def _translate(self, input: Tensor, dz: Tensor, frame: Frame, mode: str) -> Tensor:
         _check_shape(type(self).__name__, input, frame)
-        return translate(input, frame, frame, mode=mode, dz=params["dz"].to(input.device))
+        dz = dz.to(input.device)
+        if self.flags["keep"] == "fov" or all(zc is None for zc in frame.convergence_z):
+            return translate(input, frame, frame, mode=mode, dz=dz)  # one batched call: dst = frame at z + dz
+        return torch.cat([translate(input[b:b + 1], frame, self._moved(frame, float(dz[b])), mode=mode, dz=dz[b:b + 1])
+                          for b in range(input.shape[0])])
 
     def apply_transform(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
                         transform: Optional[Tensor] = None) -> Tensor:
-        return self._translate(input, params, flags["frame"], flags["mode"])
+        return self._translate(input, params["dz"], flags["frame"], flags["mode"])
 
     def apply_non_transform_mask(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
                                  transform: Optional[Tensor] = None) -> Tensor:
@@ -267,40 +289,45 @@ class RandomFrameTranslation(_Labelled, AugmentationBase2D):
 
     def apply_transform_mask(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
                              transform: Optional[Tensor] = None) -> Tensor:
-        return self._translate(input, params, flags["frame"], "nearest")
+        return self._translate(input, params["dz"], flags["frame"], "nearest")
 
     def apply_batch(self, batch: _Batch, params: Dict[str, Tensor]) -> _Batch:
         dz = params["dz"].to(torch.float64)
+        moved = [self._moved(f, d) for f, d in zip(batch.frames, dz.tolist())]
         out = replace(batch, lf=batch.lf.clone(), valid=batch.valid.clone(), mask=batch.mask.clone(),
-                      disparity=None if batch.disparity is None else batch.disparity.clone())
+                      disparity=None if batch.disparity is None else batch.disparity.clone(), frames=moved)
         for frame in dict.fromkeys(batch.frames):  # samples of one frame translate together
-            idx = torch.tensor([k for k, f in enumerate(batch.frames) if f == frame])
-            sub = {"dz": dz[idx]}
-            out.lf[idx] = self._translate(batch.lf[idx], sub, frame, self.flags["mode"])
-            out.valid[idx] = self._translate(batch.valid[idx], sub, frame, "nearest")
-            disp = None if batch.disparity is None else batch.disparity[idx]
-            disp, mask = _translated_maps(frame, dz[idx], disp, batch.mask[idx], self.flags["label_mode"])
-            out.mask[idx] = mask
+            idx = [k for k, f in enumerate(batch.frames) if f == frame]
+            out.lf[idx] = self._translate(batch.lf[idx], dz[idx], frame, self.flags["mode"])
+            out.valid[idx] = self._translate(batch.valid[idx], dz[idx], frame, "nearest")
+            disp, out.mask[idx] = _translated_maps(frame, [moved[k] for k in idx], dz[idx],
+                                                   None if batch.disparity is None else batch.disparity[idx],
+                                                   batch.mask[idx], self.flags["label_mode"])
             if disp is not None:
                 out.disparity[idx] = disp
-        out.frames = [f.replace(z=f.z + float(d)) for f, d in zip(batch.frames, dz.tolist())]
         return out
 
 
-def _centre_view_sources(frame: Frame, dz: Tensor, axis: int) -> Tensor:
-    """``(B, N)``: the (fractional) hogel of ``frame`` whose centre-view ray each centre-view hogel of ``frame``
-    moved by ``dz`` sees along (the source map is affine in the direction index: the centre of an even count is
-    the mean of its two middle directions)."""
-    i, _ = source_coordinates(frame, frame, axis, dz)
-    a = frame.directions[axis]
-    return i[..., a // 2] if a % 2 else (i[..., a // 2 - 1] + i[..., a // 2]) / 2
+def _centre_view_sources(src: Frame, dst: Frame, dz: Tensor, axis: int) -> Tensor:
+    """``(N,)``: the (fractional) hogel of ``src`` whose centre-view ray each centre-view hogel of ``dst``
+    (``src`` moved by ``dz``) sees along. The source map is affine in the direction index, so an even count's
+    centre is the mean of its two middle directions."""
+    i, j = (v[0] for v in source_coordinates(src, dst, axis, dz.reshape(1)))
+    a = dst.directions[axis]
+    centre = (lambda v: v[:, a // 2]) if a % 2 else (lambda v: (v[:, a // 2 - 1] + v[:, a // 2]) / 2)
+    if not torch.allclose(centre(j), torch.full_like(centre(j), (src.directions[axis] - 1) / 2), atol=1e-6):
+        raise ValueError(f"RandomFrameTranslation: the centre view of the {dst.describe()} is not one of the "
+                         f"{src.describe()} (an oblique frame moved keeping its fov): its disparity map cannot "
+                         f"be re-sampled; use keep='convergence'")
+    return centre(i)
 
 
-def _translated_maps(frame: Frame, dz: Tensor, disp: Optional[Tensor], mask: Tensor,
+def _translated_maps(src: Frame, dsts: List[Frame], dz: Tensor, disp: Optional[Tensor], mask: Tensor,
                      label_mode: str) -> Tuple[Optional[Tensor], Tensor]:
-    """Disparity map and mask ``(B, 1, Ny, Nx)`` of light fields of ``frame`` translated by ``dz (B,)``."""
-    (nx, ny), batch = frame.hogels, dz.shape[0]
-    ix, iy = (_centre_view_sources(frame, dz, axis).to(mask.device) for axis in (0, 1))
+    """Disparity map and mask ``(B, 1, Ny, Nx)`` of light fields of ``src`` translated onto ``dsts`` by ``dz``."""
+    (nx, ny), batch = src.hogels, dz.shape[0]
+    ix, iy = (torch.stack([_centre_view_sources(src, f, d, axis) for f, d in zip(dsts, dz)]).to(mask.device)
+              for axis in (0, 1))
     inside = (((iy >= -0.5) & (iy <= ny - 0.5))[:, :, None] & ((ix >= -0.5) & (ix <= nx - 0.5))[:, None, :])
     # grid_sample(align_corners=False) reads index k of n at (k + 0.5) / n * 2 - 1
     gx = ((ix + 0.5) * (2.0 / nx) - 1)[:, None, :].expand(batch, ny, nx)
@@ -313,7 +340,7 @@ def _translated_maps(frame: Frame, dz: Tensor, disp: Optional[Tensor], mask: Ten
     new_mask = (sample(mask, "nearest") * inside[:, None]).to(mask.dtype)
     if disp is None:
         return None, new_mask
-    moved = translated_disparity(frame, sample(disp, label_mode), dz)
+    moved = translated_disparity(src, sample(disp, label_mode), dsts)
     return torch.where(inside[:, None], moved, 0.0).to(disp.dtype), new_mask
 
 
@@ -321,11 +348,23 @@ def _translated_maps(frame: Frame, dz: Tensor, disp: Optional[Tensor], mask: Ten
 
 
 class _FrameChecked:
-    """Mixin: refuse inputs that are not integral images of ``self.frame``."""
+    """Mixin of the kornia path, where no frame comes back: refuse inputs that are not integral images of
+    ``self.frame``, and a frame the augmentation would not map onto itself (``_image_frame``)."""
+
+    def _image_frame(self, frame: Frame) -> Frame:
+        raise NotImplementedError
+
+    def _check_input(self, input: Tensor) -> None:
+        name = type(self).__name__
+        _check_shape(name, input, self.frame)
+        if self._image_frame(self.frame) != self.frame:
+            raise ValueError(f"{name}: the {self.frame.describe()} does not map onto itself (its central ray is "
+                             f"oblique, or its axes differ), so the result is a light field of another frame; "
+                             f"LightFieldAugmentation returns each sample's frame")
 
     def apply_transform(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
                         transform: Optional[Tensor] = None) -> Tensor:
-        _check_shape(type(self).__name__, input, self.frame)
+        self._check_input(input)
         return super().apply_transform(input, params, flags, transform)
 
 
@@ -334,13 +373,15 @@ class _Flip(_Labelled, _FrameChecked):
 
     _dim: int
 
+    def _image_frame(self, frame: Frame) -> Frame:
+        return _mirrored(frame, 0 if self._dim == -1 else 1)
+
     def apply_batch(self, batch: _Batch, params: Dict[str, Tensor]) -> _Batch:
         applied = _applied(params)
         _check_shape(type(self).__name__, batch.lf, self.frame)
         flip = lambda t: None if t is None else _where(applied, t.flip(self._dim), t)  # noqa: E731
-        axis = 0 if self._dim == -1 else 1
         return _Batch(flip(batch.lf), flip(batch.valid), flip(batch.disparity), flip(batch.mask),
-                      [_mirrored(f, axis) if a else f for f, a in zip(batch.frames, applied.tolist())])
+                      [self._image_frame(f) if a else f for f, a in zip(batch.frames, applied.tolist())])
 
 
 class RandomLightFieldHorizontalFlip(_Flip, RandomHorizontalFlip):
@@ -350,7 +391,8 @@ class RandomLightFieldHorizontalFlip(_Flip, RandomHorizontalFlip):
     step keeps its sign).
 
     Args:
-        frame: the frame of the input light fields (mirrored about its centre, so it maps onto itself).
+        frame: the frame of the input light fields, mirrored about its centre; in a kornia pipeline one that maps
+            onto itself (aimed along its normal: not a crop of a convergent frame).
         p, same_on_batch, keepdim: as :class:`kornia.augmentation.RandomHorizontalFlip`.
 
     Shape:
@@ -378,7 +420,10 @@ class RandomLightFieldVerticalFlip(_Flip, RandomVerticalFlip):
 
 
 def _check_square(name: str, frame: Frame) -> None:
-    if _transposed(frame) != frame:
+    """Swapping x and y needs equal counts, and equal disparities along x and y (the map's linear parts)."""
+    (ax, bx, cx, dx), (ay, by, cy, dy) = (frame.affine(axis)[:2, :2].reshape(4).tolist() for axis in (0, 1))
+    if frame.hogels[0] != frame.hogels[1] or frame.directions[0] != frame.directions[1] or not all(
+            abs(u - v) <= 1e-12 * max(abs(u), abs(v)) for u, v in zip((ax, bx, cx, dx), (ay, by, cy, dy))):
         raise ValueError(f"{name} needs a frame that is the same along x and y, got {frame.describe()}, "
                          f"fov {list(frame.fov_deg)}, size {list(frame.size)}, center {list(frame.center)}")
 
@@ -386,8 +431,9 @@ def _check_square(name: str, frame: Frame) -> None:
 class RandomLightFieldTranspose(_Labelled, _FrameChecked, GeometricAugmentationBase2D):
     r"""Swap x and y: hogel ``(hx, hy) -> (hy, hx)`` and direction ``(ax, ay) -> (ay, ax)``.
 
-    Only for frames that are the same along both axes (hogels, directions, fov, size, centre), so that the
-    swapped light field has the same frame; the integral image and the maps are then simply transposed.
+    Only for frames that are the same along both axes (counts and the affine maps' linear parts: pitch, fov,
+    convergence), so that disparities along x and y agree; the integral image and the maps are then simply
+    transposed. In a kornia pipeline the frame must map onto itself (the same position along x and y too).
 
     Args:
         frame: the frame of the input light fields.
@@ -403,8 +449,12 @@ class RandomLightFieldTranspose(_Labelled, _FrameChecked, GeometricAugmentationB
         swap = torch.tensor([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], device=input.device, dtype=input.dtype)
         return swap.expand(input.shape[0], 3, 3)
 
+    def _image_frame(self, frame: Frame) -> Frame:
+        return _transposed(frame)
+
     def apply_transform(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
                         transform: Optional[Tensor] = None) -> Tensor:
+        self._check_input(input)
         return input.transpose(-2, -1)
 
     def inverse_transform(self, input: Tensor, flags: Dict[str, Any], transform: Optional[Tensor] = None,
@@ -471,8 +521,12 @@ class RandomLightFieldRot90(_Labelled, _FrameChecked, AugmentationBase2D):
         params["k"] = torch.where(_applied(params), params["k"], torch.zeros_like(params["k"]))
         return params
 
+    def _image_frame(self, frame: Frame) -> Frame:
+        return _rot90_frame(frame, 1)
+
     def apply_transform(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
                         transform: Optional[Tensor] = None) -> Tensor:
+        self._check_input(input)
         return _rot90(input, params["k"])
 
     def apply_transform_mask(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
