@@ -193,6 +193,10 @@ class _Labelled:
         """The frame (up to its position) of what this augmentation returns: the input frame of the next one."""
         return self.frame
 
+    def apply_non_transform_mask(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
+                                 transform: Optional[Tensor] = None) -> Tensor:
+        return input  # kornia's mask path: skipped samples keep their masks
+
 
 # ------------------------------------------------------------------------------------------- translation
 
@@ -283,10 +287,6 @@ class RandomFrameTranslation(_Labelled, AugmentationBase2D):
                         transform: Optional[Tensor] = None) -> Tensor:
         return self._translate(input, params["dz"], flags["frame"], flags["mode"])
 
-    def apply_non_transform_mask(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
-                                 transform: Optional[Tensor] = None) -> Tensor:
-        return input
-
     def apply_transform_mask(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
                              transform: Optional[Tensor] = None) -> Tensor:
         return self._translate(input, params["dz"], flags["frame"], "nearest")
@@ -296,8 +296,10 @@ class RandomFrameTranslation(_Labelled, AugmentationBase2D):
         moved = [self._moved(f, d) for f, d in zip(batch.frames, dz.tolist())]
         out = replace(batch, lf=batch.lf.clone(), valid=batch.valid.clone(), mask=batch.mask.clone(),
                       disparity=None if batch.disparity is None else batch.disparity.clone(), frames=moved)
-        for frame in dict.fromkeys(batch.frames):  # samples of one frame translate together
-            idx = [k for k, f in enumerate(batch.frames) if f == frame]
+        for frame in dict.fromkeys(batch.frames):  # samples of one frame translate together; dz = 0 stay as they are
+            idx = [k for k, f in enumerate(batch.frames) if f == frame and dz[k] != 0]
+            if not idx:
+                continue
             out.lf[idx] = self._translate(batch.lf[idx], dz[idx], frame, self.flags["mode"])
             out.valid[idx] = self._translate(batch.valid[idx], dz[idx], frame, "nearest")
             disp, out.mask[idx] = _translated_maps(frame, [moved[k] for k in idx], dz[idx],

@@ -5,6 +5,8 @@
   challenge): PSNR and SSIM of every view on the Y channel, averaged over the views of each scene.
 - :func:`bad_pixels`, :func:`disparity_mse_x100`: the HCI 4D light-field benchmark's BadPix(τ) and MSE×100 of a
   disparity map, both over the map less a 15-pixel border.
+- :func:`photo_consistency`: how well a disparity map explains a light field (every view warped onto the centre
+  view by it), a label check that needs no ground truth.
 
 PSNR, SSIM and the bad-pixel count are kornia's (:mod:`kornia.metrics`).
 """
@@ -15,13 +17,14 @@ import math
 
 import kornia.metrics
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 from .frame import Frame
 from .layout import to_views
 
 __all__ = ["mse", "psnr", "difference_image", "luma", "light_field_psnr_ssim", "bad_pixels", "disparity_mse_x100",
-           "HCI_BORDER"]
+           "photo_consistency", "HCI_BORDER"]
 
 HCI_BORDER = 15  # pixels the HCI benchmark leaves out on every side of a disparity map
 
@@ -159,3 +162,67 @@ def disparity_mse_x100(pred: Tensor, gt: Tensor, *, border: int = HCI_BORDER, ma
         raise ValueError("disparity_mse_x100: the mask selects no pixel of a map")
     err = torch.where(valid, (p - g) ** 2, 0.0)
     return _per_map(100 * err.flatten(1).sum(1) / valid.flatten(1).sum(1), pred)
+
+
+# ------------------------------------------------------------------------------------ photo-consistency
+
+
+def photo_consistency(lf: Tensor, disparity: Tensor, frame: Frame, *, mask: Tensor | None = None,
+                      valid: Tensor | None = None) -> Tensor:
+    """Mean absolute difference between the centre view and every other view warped onto it by ``disparity``.
+
+    A centre-view hogel ``h`` with disparity ``D`` (hogels per +1 direction index along x, lftorch's and HCI's
+    convention) sees a point that direction ``j`` images at ``h + D·(j - j_c)``; each view is read there
+    (bilinear) and compared with the centre view. Along y the point's disparity follows from its depth (equal
+    to ``D`` on frames that are the same along both axes). Right labels give the floor set by noise, occlusions
+    and interpolation; wrong ones misalign every textured pixel.
+
+    Args:
+        lf: integral images ``(B, C, Ny·Ay, Nx·Ax)`` of ``frame``; ``Ax`` and ``Ay`` odd (a centre view).
+        disparity: the centre view's ``(B, 1, Ny, Nx)``.
+        frame: the frame of ``lf``.
+        mask: ``(B, 1, Ny, Nx)``, nonzero where ``disparity`` is valid.
+        valid: ``(B, 1, Ny·Ay, Nx·Ax)``, nonzero where a ray of ``lf`` has data (``LightFieldAugmentation``'s
+            ``valid``).
+
+    Returns:
+        ``(B,)`` float64: the mean over channels, views other than the centre and the hogels where the warped
+        sample lies inside its view, has data and has a valid label.
+    """
+    (ax, ay), (nx, ny) = frame.directions, frame.hogels
+    if ax % 2 == 0 or ay % 2 == 0:
+        raise ValueError(f"photo_consistency needs a centre view: odd direction counts, got {ax}×{ay}")
+    batch = lf.shape[0]
+    if disparity.shape != (batch, 1, ny, nx):
+        raise ValueError(f"photo_consistency: disparity must be (B, 1, Ny, Nx) = ({batch}, 1, {ny}, {nx}), "
+                         f"got shape {tuple(disparity.shape)}")
+    views = to_views(lf, frame).double()  # (B, C, Ay, Ax, Ny, Nx)
+    has_data = to_views(torch.ones_like(lf[:, :1]) if valid is None else valid, frame).double()
+    (a, b, c, d), (a_y, b_y, c_y, d_y) = (frame.affine(axis)[:2, :2].reshape(4).tolist() for axis in (0, 1))
+    dx = disparity.double()[:, 0]
+    s = -(b + dx * a) / (dx * c + d)  # each point's distance from the frame
+    dy = -(b_y + d_y * s) / (a_y + c_y * s)
+    jy = torch.arange(ay, dtype=torch.float64).view(ay, 1, 1, 1) - (ay - 1) / 2
+    jx = torch.arange(ax, dtype=torch.float64).view(1, ax, 1, 1) - (ax - 1) / 2
+    hx = torch.arange(nx, dtype=torch.float64) + dx[:, None, None] * jx  # (B, 1, Ax, Ny, Nx)
+    hy = torch.arange(ny, dtype=torch.float64).view(ny, 1) + dy[:, None, None] * jy  # (B, Ay, 1, Ny, Nx)
+    hx, hy = torch.broadcast_tensors(hx, hy)  # (B, Ay, Ax, Ny, Nx)
+    inside = (hx >= -0.5) & (hx <= nx - 0.5) & (hy >= -0.5) & (hy <= ny - 0.5)
+    grid = torch.stack([(hx + 0.5) * (2.0 / nx) - 1, (hy + 0.5) * (2.0 / ny) - 1], dim=-1).reshape(-1, ny, nx, 2)
+
+    def warp(v: Tensor, mode: str) -> Tensor:  # (B, C, Ay, Ax, Ny, Nx) read at (hx, hy), view by view
+        flat = v.permute(0, 2, 3, 1, 4, 5).reshape(-1, v.shape[1], ny, nx)
+        out = F.grid_sample(flat, grid, mode=mode, padding_mode="border", align_corners=False)
+        return out.reshape(batch, ay, ax, v.shape[1], ny, nx)
+
+    centre = views[:, :, ay // 2, ax // 2]  # (B, C, Ny, Nx)
+    err = (warp(views, "bilinear") - centre[:, None, None]).abs().mean(3)  # (B, Ay, Ax, Ny, Nx)
+    centre_has_data = (has_data[:, 0, ay // 2, ax // 2] > 0)[:, None, None]
+    weight = inside & (warp(has_data, "nearest")[:, :, :, 0] > 0) & centre_has_data
+    if mask is not None:
+        weight &= (mask[:, 0] > 0)[:, None, None]
+    weight[:, ay // 2, ax // 2] = False
+    total = weight.flatten(1).sum(1)
+    if not bool((total > 0).all()):
+        raise ValueError("photo_consistency: no hogel of a sample has a valid warped sample")
+    return (err * weight).flatten(1).sum(1) / total

@@ -179,3 +179,248 @@ def test_flips_compose_with_translation_in_a_pipeline():
     expected = translate(lf.flip(-1), FRAME, FRAME.replace(z=0.4))
     torch.testing.assert_close(seq(lf), expected, atol=1e-6, rtol=0)
     assert not math.isnan(float(seq(lf).sum()))
+
+
+# --------------------------------------------------------------------------- labels that follow the geometry
+
+from pathlib import Path  # noqa: E402
+
+from lftorch.augment import (LightFieldAugmentation, RandomLightFieldCrop, RandomLightFieldRot90,  # noqa: E402
+                             RandomLightFieldScale, translated_disparity)
+from lftorch.metrics import photo_consistency  # noqa: E402
+
+PAR = Frame(hogels=12, directions=5, fov_deg=30, size=2.0)
+CONV = Frame(hogels=12, directions=5, fov_deg=30, size=2.0, z=1.0, convergence=-4.0)
+WALLED = Scene((Rectangle(0.6, (0.35, -0.2), (0.8, 0.9), random_texture(3, 2.0)),
+                Rectangle(1.8, (-0.3, 0.25), (1.2, 1.0), random_texture(4, 1.5)),
+                Rectangle(3.0, (0.0, 0.0), (math.inf, math.inf), random_texture(5, 1.0))))
+
+
+def _labels(scene: Scene, frame: Frame):
+    """Ray-traced centre-view disparity ``(1, Ny, Nx)`` and mask (1 where a rectangle is hit) of ``scene``."""
+    rays = []
+    for axis in (0, 1):
+        (a, b, x0), (c, d, t0), _ = frame.affine(axis).tolist()
+        i = torch.arange(frame.hogels[axis], dtype=torch.float64)
+        jc = (frame.directions[axis] - 1) / 2
+        rays.append((x0 + a * i + b * jc, t0 + c * i + d * jc))
+    (x, tx), (y, ty) = rays
+    disp = torch.zeros(frame.hogels[1], frame.hogels[0], dtype=torch.float64)
+    hit = torch.zeros_like(disp, dtype=torch.bool)
+    for r in sorted(scene.rectangles, key=lambda r: r.z):  # the nearest rectangle a ray meets wins
+        s = r.z - frame.z
+        inside = (((y + ty * s) - r.center[1]).abs() <= r.size[1] / 2)[:, None] & (
+            ((x + tx * s) - r.center[0]).abs() <= r.size[0] / 2)[None, :]
+        fresh = inside & ~hit
+        disp[fresh] = float(disparity(frame, r.z, 0))
+        hit |= inside
+    return disp[None].float(), hit[None].float()
+
+
+def _scene_batch(scene, frame, batch=1):
+    lf = render(scene, frame)[None].expand(batch, -1, -1, -1).contiguous()
+    disp, mask = _labels(scene, frame)
+    return lf, disp[None].expand(batch, -1, -1, -1).contiguous(), mask[None].expand(batch, -1, -1, -1).contiguous()
+
+
+def _mirror(scene: Scene, axis: int, about: float = 0.0) -> Scene:
+    """The scene mirrored about the plane ``x = about`` (``axis`` 0) or ``y = about`` (``axis`` 1)."""
+    def flip(pair, centre=False):
+        out = list(pair)
+        out[axis] = 2 * about - out[axis] if centre else -out[axis]
+        return tuple(out)
+    return Scene(tuple(Rectangle(r.z, flip(r.center, centre=True), r.size, Texture(
+        r.texture.base, tuple(flip(f) for f in r.texture.frequencies), r.texture.phases, r.texture.amplitudes))
+        for r in scene.rectangles), scene.background)
+
+
+def _rotate(scene: Scene, about: float = 0.0) -> Scene:
+    """The scene turned as ``torch.rot90`` turns an integral image of a frame centred on ``(c, about)``: swapped,
+    then mirrored about ``y = about`` (the swapped frame's centre)."""
+    return _mirror(_swap_xy(scene), 1, about)
+
+
+def _assert_labels(out, scene, frame, b=0, agree=1.0):
+    """``out``'s sample ``b`` is the light field and labels of ``scene`` on ``frame`` (``agree``: the fraction of
+    labelled hogels that must match exactly; nearest re-sampling may pick the neighbour at an occlusion edge)."""
+    disp, mask = _labels(scene, frame)
+    torch.testing.assert_close(out["lf"][b], render(scene, frame), atol=2e-5, rtol=0)
+    labelled = out["mask"][b] > 0
+    assert bool((mask[labelled] > 0).all())
+    same = (out["disparity"][b] - disp).abs() < 1e-5
+    assert float(same[labelled].float().mean()) >= agree
+
+
+@pytest.mark.parametrize("frame", [PAR, CONV])
+def test_flips_transpose_and_rot90_move_labels_like_the_moved_scene(frame):
+    lf, disp, mask = _scene_batch(WALLED, frame)
+    cases = [(RandomLightFieldHorizontalFlip(frame, p=1.0), _mirror(WALLED, 0)),
+             (RandomLightFieldVerticalFlip(frame, p=1.0), _mirror(WALLED, 1)),
+             (RandomLightFieldTranspose(frame, p=1.0), _swap_xy(WALLED))]
+    cases += [(RandomLightFieldRot90(frame, times=(k, k), p=1.0), scene) for k, scene in
+              ((1, _rotate(WALLED)), (2, _rotate(_rotate(WALLED))), (3, _rotate(_rotate(_rotate(WALLED)))))]
+    for op, moved_scene in cases:
+        out = LightFieldAugmentation(op)(lf, disparity=disp, mask=mask)
+        _assert_labels(out, moved_scene, frame)
+        assert out["frame"] == [frame] and bool((out["mask"] == _labels(moved_scene, frame)[1]).all())
+
+
+@pytest.mark.parametrize("frame, keep", [(PAR, "fov"), (CONV, "fov"), (CONV, "convergence")])
+def test_translation_corrects_and_resamples_the_disparity(frame, keep):
+    lf, disp, mask = _scene_batch(WALLED, frame, batch=3)
+    dz = torch.tensor([0.3, -0.25, 0.0])
+    op = RandomFrameTranslation(frame, p=1.0, keep=keep)
+    aug = LightFieldAugmentation(op)
+    out = aug(lf, disparity=disp, mask=mask, params=[{**op.forward_parameters(lf.shape), "dz": dz}])
+    for b in range(3):
+        moved = out["frame"][b]
+        assert moved.z == pytest.approx(frame.z + float(dz[b]))
+        expected = frame.replace(z=frame.z + float(dz[b])) if keep == "fov" else frame.moved(float(dz[b]), keep=keep)
+        assert moved == (frame if dz[b] == 0 else expected)
+        torch.testing.assert_close(out["lf"][b], translate(lf[b], frame, moved, dz=float(dz[b])), atol=1e-6, rtol=0)
+        true_disp, true_mask = _labels(WALLED, moved)
+        labelled = out["mask"][b] > 0
+        assert float(labelled.float().mean()) > 0.9
+        same = (out["disparity"][b] - true_disp).abs() < 1e-5
+        assert float(same[labelled].float().mean()) >= (1.0 if frame is PAR else 0.95)
+    assert torch.equal(out["disparity"][2], disp[2]) and torch.equal(out["lf"][2], lf[2])
+
+
+def test_translated_disparity_is_the_disparity_of_the_same_depth():
+    z_points = torch.tensor([-2.0, 0.5, 1.7, 40.0], dtype=torch.float64)
+    for frame in (PAR, CONV, CONV.crop(hogels=(1, 9, 3, 12))):
+        for dst in (frame.replace(z=frame.z + 0.4), frame.moved(-0.3, keep="convergence")):
+            for axis in (0, 1):
+                got = translated_disparity(frame, disparity(frame, z_points, axis), dst, axis)
+                torch.testing.assert_close(got, disparity(dst, z_points, axis), atol=1e-12, rtol=1e-12)
+    at_infinity = translated_disparity(CONV, disparity(CONV, torch.tensor(1e30), 0), CONV.replace(z=2.0))
+    assert math.isfinite(float(at_infinity))
+
+
+def test_crop_then_flip_and_rot90_give_each_sample_its_exact_frame():
+    lf, disp, mask = _scene_batch(WALLED, CONV, batch=6)
+    crop = RandomLightFieldCrop(CONV, hogels=(7, 7))
+    torch.manual_seed(5)
+    aug = LightFieldAugmentation(crop, RandomLightFieldHorizontalFlip(crop.output_frame, p=0.5),
+                                 RandomLightFieldRot90(crop.output_frame, p=0.5))
+    out = aug(lf, disparity=disp, mask=mask)
+    crops, flips, turns = aug.params
+    assert out["lf"].shape == (6, 3, 35, 35) and len({(int(x), int(y)) for x, y in zip(crops["x0"], crops["y0"])}) > 1
+    assert 0 < int((flips["batch_prob"] > 0.5).sum()) < 6 and len(set(turns["k"].tolist())) > 1
+    for b in range(6):
+        x0, y0 = int(crops["x0"][b]), int(crops["y0"][b])
+        scene, (cx, cy) = WALLED, CONV.crop(hogels=(x0, x0 + 7, y0, y0 + 7)).center
+        if flips["batch_prob"][b] > 0.5:
+            scene = _mirror(scene, 0, cx)
+        for _ in range(int(turns["k"][b])):
+            scene, (cx, cy) = _rotate(scene, cx), (cy, cx)
+        assert out["frame"][b].center == pytest.approx((cx, cy))
+        _assert_labels(out, scene, out["frame"][b], b)
+    window = CONV.crop(hogels=(0, 7, 0, 7))
+    with pytest.raises(ValueError, match="does not map onto itself"):  # a kornia pipeline gets no frame back
+        RandomLightFieldHorizontalFlip(window, p=1.0)(torch.rand(1, 3, *window.image_shape))
+
+
+def test_scale_averages_hogels_and_divides_the_disparity():
+    frame = Frame(hogels=(12, 9), directions=(3, 2), fov_deg=20, size=(2.4, 1.8), z=0.5, convergence=-3.0)
+    lf = torch.rand(6, 2, *frame.image_shape, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    wall = Scene((Rectangle(2.0, (0.0, 0.0), (math.inf, math.inf), random_texture(1, 1.0)),))
+    disp, mask = _labels(wall, frame)
+    torch.manual_seed(0)
+    aug = LightFieldAugmentation(RandomLightFieldScale(frame, hogels=(4, 3), factors=(1, 2, 3)))
+    out = aug(lf, disparity=disp[None].expand(6, -1, -1, -1).double(), mask=mask[None].expand(6, -1, -1, -1))
+    assert out["lf"].shape == (6, 2, 6, 12) and out["lf"].dtype == torch.float64
+    assert set(aug.params[0]["factor"].tolist()) == {1, 2, 3}
+    (ax, ay) = frame.directions
+    for b in range(6):
+        k, x0, y0 = (int(aug.params[0][key][b]) for key in ("factor", "x0", "y0"))
+        expected = torch.zeros(2, 6, 12, dtype=torch.float64)  # the mean of k×k hogels, direction by direction
+        for hy in range(3):
+            for hx in range(4):
+                for v in range(k):
+                    for u in range(k):
+                        row, col = (y0 + hy * k + v) * ay, (x0 + hx * k + u) * ax
+                        expected[:, hy * ay:(hy + 1) * ay, hx * ax:(hx + 1) * ax] += lf[b, :, row:row + ay,
+                                                                                        col:col + ax] / k**2
+        torch.testing.assert_close(out["lf"][b], expected, atol=1e-12, rtol=0)
+        scaled = out["frame"][b]
+        assert scaled.hogels == (4, 3) and scaled.hogel_pitch == pytest.approx((0.2 * k, 0.2 * k))
+        # a wall's disparity on the scaled frame is the scaled labels, and its light field there matches
+        assert torch.allclose(out["disparity"][b], disparity(scaled, 2.0, 0).expand(1, 3, 4), atol=1e-12)
+        assert out["disparity"][b].dtype == torch.float64 and bool((out["mask"][b] == 1).all())
+    with pytest.raises(ValueError, match="does not fit"):
+        RandomLightFieldScale(frame, hogels=(5, 3), factors=(3,))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_skipped_samples_are_untouched_and_report_identity_params(dtype):
+    lf, disp, mask = _scene_batch(WALLED, CONV, batch=12)
+    lf, disp = lf.to(dtype), disp.to(dtype)
+    torch.manual_seed(4)
+    ops = (RandomLightFieldHorizontalFlip(CONV, p=0.5), RandomLightFieldRot90(CONV, p=0.5),
+           RandomLightFieldTranspose(CONV, p=0.5), RandomFrameTranslation(CONV, dz=(0.1, 0.3), p=0.5))
+    for op in ops:
+        aug = LightFieldAugmentation(op)
+        out = aug(lf, disparity=disp, mask=mask)
+        applied = aug.params[0]["batch_prob"] > 0.5
+        assert 0 < int(applied.sum()) < 12
+        for b in range(12):
+            unchanged = all(torch.equal(out[key][b], value[b]) for key, value in (("lf", lf), ("disparity", disp),
+                                                                                  ("mask", mask)))
+            assert unchanged != bool(applied[b])
+            assert applied[b] or out["frame"][b] == CONV
+        for key, identity in (("dz", 0.0), ("k", 0)):
+            if key in aug.params[0]:
+                assert bool((aug.params[0][key][~applied] == identity).all())
+                assert bool((aug.params[0][key][applied] != identity).all())
+        assert out["lf"].dtype == dtype and out["disparity"].dtype == dtype and out["mask"].dtype == mask.dtype
+    # the kornia path reports the same identities: the README's label recipe then holds for every sample
+    aug = RandomFrameTranslation(CONV, dz=(0.1, 0.3), p=0.5)
+    aug(lf)
+    assert bool((aug._params["dz"][aug._params["batch_prob"] <= 0.5] == 0).all())
+
+
+def test_every_op_runs_in_kornia_sequential_and_replays():
+    frame = PAR
+    lf = _lf(frame, batch=4)
+    ones = torch.ones(4, 1, *frame.image_shape)
+    torch.manual_seed(2)
+    crop = RandomLightFieldCrop(frame, hogels=(10, 10))
+    seq = K.AugmentationSequential(RandomLightFieldHorizontalFlip(frame), RandomLightFieldVerticalFlip(frame),
+                                   RandomLightFieldTranspose(frame), RandomLightFieldRot90(frame),
+                                   RandomFrameTranslation(frame, dz=(-0.3, 0.3)), crop,
+                                   RandomLightFieldScale(crop.output_frame, hogels=(5, 5), factors=(1, 2)),
+                                   data_keys=["input", "mask"])
+    out, valid = seq(lf, ones)
+    assert out.shape == (4, 3, 25, 25) and valid.shape == (4, 1, 25, 25)
+    again, valid_again = seq(lf, ones, params=seq._params)
+    assert torch.equal(again, out) and torch.equal(valid_again, valid)
+    # the same parameters through LightFieldAugmentation give the same light field
+    labelled = LightFieldAugmentation(*seq.children())
+    replay = labelled(lf, params=[p.data for p in seq._params])
+    torch.testing.assert_close(replay["lf"], out, atol=1e-6, rtol=0)
+    assert torch.equal(replay["valid"], valid)
+
+
+HCI = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "hci" / "antinous"
+
+
+@pytest.mark.skipif(not HCI.is_dir(), reason="../shared/data is not beside the repository")
+def test_augmented_hci_labels_stay_photo_consistent():
+    from lftorch.data import read_hci, read_pfm
+
+    lf, frame = read_hci(HCI)
+    gt = read_pfm(HCI / "gt_disp_lowres.pfm")[None, None]
+    scale = RandomLightFieldScale(frame, hogels=(64, 64), factors=(2, 3))
+    small = scale.output_frame
+    aug = LightFieldAugmentation(scale, RandomLightFieldHorizontalFlip(small), RandomLightFieldVerticalFlip(small),
+                                 RandomLightFieldRot90(small), RandomLightFieldTranspose(small),
+                                 RandomFrameTranslation(small, dz=(-400.0, 400.0), p=1.0, keep="convergence"))
+    torch.manual_seed(0)
+    out = aug(lf[None].expand(4, -1, -1, -1), disparity=gt.expand(4, -1, -1, -1))
+    moved_by = aug.params[-1]["dz"]
+    assert float(moved_by.abs().min()) > 20  # every sample's labels really moved
+    assert not torch.allclose(out["disparity"].mean((1, 2, 3)), gt.mean() / aug.params[0]["factor"])
+    right = photo_consistency(out["lf"], out["disparity"], out["frame"][0], mask=out["mask"], valid=out["valid"])
+    off = photo_consistency(out["lf"], out["disparity"] + 0.5, out["frame"][0], mask=out["mask"], valid=out["valid"])
+    assert bool((right < 0.8 * off).all()), (right, off)
