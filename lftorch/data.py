@@ -2,13 +2,23 @@
 
 - :class:`LightFieldFolder`: integral images in a folder tree (any OpenImageIO format), each with its
   frame as ``NAME.json`` beside it or one ``frame.json`` in its folder or a folder above it.
+- :class:`HCIDataset`: labelled HCI scenes: light field, centre-view disparity and its valid mask.
 - :func:`read_hci`: the HCI 4D Light Field Benchmark (``input_CamNNN.png`` + ``parameters.cfg``) as one
   frame on the focus plane, in millimetres, converging on the cameras' plane.
-- :func:`read_views`: any folder of views — HCI, Stanford gantry ``out_YY_XX_<y>_<x>[_].png``, decoded
-  Lytro ``*_RR_CC.png`` — as hogels = pixels, directions = views.
+- :func:`read_views`: any folder of views — HCI, Stanford gantry ``out_YY_XX_<y>_<x>[_].png``, plenopticam
+  ``RR_CC.png``, decoded Lytro ``*_RR_CC.png`` — as hogels = pixels, directions = views.
+- :func:`read_pfm`, :func:`write_pfm`: PFM disparity maps (HCI's format).
 
-A camera to the right of (below) another sees each point of the frame with a smaller slope, so direction
-index runs against camera index: direction ``(ay, ax)`` is camera ``(Ay-1-row, Ax-1-col)``.
+**Camera order.** A camera to the right of (below) another sees each point of the frame with a smaller slope,
+so in lftorch's *direction* order the direction index runs against the camera index: direction ``(ay, ax)`` is
+camera ``(Ay-1-row, Ax-1-col)``. :func:`read_hci` and :func:`read_views` take ``order="direction"`` (the default)
+or ``order="camera"`` (direction index = camera index, as training codes index views; the frame then has
+``flip_directions``, so every lftorch operation still reads it exactly). A disparity is hogels per +1 index:
+HCI's ground truth is the disparity in direction order, and its negative in camera order.
+``lftorch.layout`` converts views and mosaics between the two orders.
+
+Items of :class:`LightFieldFolder` and :class:`HCIDataset` batch with torch's default ``DataLoader`` collate:
+importing this module registers :class:`~lftorch.Frame` with it (frames come out as lists).
 """
 
 from __future__ import annotations
@@ -24,19 +34,28 @@ import numpy as np
 import torch
 from torch import Tensor
 from torch.utils.data import Dataset
+from torch.utils.data._utils.collate import default_collate_fn_map
 
 from . import io
 from .frame import Frame
-from .layout import to_integral
+from .layout import ORDERS, to_integral
 
 __all__ = [
-    "LightFieldFolder", "collate_light_fields", "IMAGE_EXTENSIONS", "FOLDER_FRAME",
-    "read_hci", "hci_frame", "read_hci_parameters", "read_pfm", "hci_disparity_to_depth", "hci_depth_to_disparity",
-    "read_views", "VIEW_DEFAULTS",
+    "LightFieldFolder", "HCIDataset", "collate_light_fields", "IMAGE_EXTENSIONS", "FOLDER_FRAME",
+    "read_hci", "hci_frame", "read_hci_parameters", "read_pfm", "write_pfm", "hci_disparity_to_depth",
+    "hci_depth_to_disparity", "read_views", "VIEW_DEFAULTS",
 ]
 
 IMAGE_EXTENSIONS = (".png", ".tif", ".tiff", ".exr", ".jpg", ".jpeg", ".hdr", ".pfm", ".bmp", ".ppm", ".dpx")
 FOLDER_FRAME = "frame.json"
+
+
+def _collate_frames(batch: Sequence[Frame], *, collate_fn_map: dict | None = None) -> list[Frame]:
+    """A batch of frames is the list of them: a frame is a value, not a tensor."""
+    return list(batch)
+
+
+default_collate_fn_map[Frame] = _collate_frames
 
 
 # ------------------------------------------------------------------------------------------- datasets
@@ -68,8 +87,9 @@ class LightFieldFolder(Dataset):
         on_error: ``"raise"`` (default), or ``"return"`` to get ``{"path": str, "error": str}`` items for files
             that cannot be loaded, so that one bad file does not stop a whole pass over the folder.
 
-    An item is ``{"lf": (C, H, W) float32, "frame": Frame, "path": str}``; batch them with
-    :func:`collate_light_fields` (``DataLoader(ds, collate_fn=collate_light_fields)``). Frames are resolved
+    An item is ``{"lf": (C, H, W) float32, "frame": Frame, "path": str}``; the default ``DataLoader`` collate
+    batches them (``lf`` stacked, ``frame`` and ``path`` as lists), and :func:`collate_light_fields` also batches
+    light fields of different shapes and ``on_error="return"`` items. Frames are resolved
     when the dataset is made, so a missing or invalid frame fails at once, naming the file; an image that
     cannot be read or does not fit its frame fails when loaded, naming the file.
     """
@@ -222,14 +242,91 @@ def read_pfm(path: str | os.PathLike) -> Tensor:
     return image[0] if channels == 1 else image
 
 
-def read_hci(folder: str | os.PathLike) -> tuple[Tensor, Frame]:
+def write_pfm(path: str | os.PathLike, image: Tensor | np.ndarray) -> None:
+    """Write ``(H, W)``/``(1, H, W)`` (``Pf``) or ``(3, H, W)`` (``PF``) as a little-endian float32 PFM, rows
+    bottom-up as the format stores them (:func:`read_pfm` reads it back exactly); atomically."""
+    array = image.detach().cpu().numpy() if isinstance(image, Tensor) else np.asarray(image)
+    if array.ndim == 3 and array.shape[0] == 1:
+        array = array[0]
+    if not (array.ndim == 2 or (array.ndim == 3 and array.shape[0] == 3)):
+        raise ValueError(f"{os.fspath(path)}: a PFM holds (H, W), (1, H, W) or (3, H, W), got shape {array.shape}")
+    header = b"Pf" if array.ndim == 2 else b"PF"
+    pixels = array if array.ndim == 2 else array.transpose(1, 2, 0)  # (H, W[, 3]), channels interleaved
+    height, width = pixels.shape[:2]
+    with io.atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        fh.write(header + f"\n{width} {height}\n-1.0\n".encode())
+        fh.write(np.ascontiguousarray(pixels[::-1], dtype="<f4").tobytes())
+
+
+def read_hci(folder: str | os.PathLike, *, order: str = "direction") -> tuple[Tensor, Frame]:
     """An HCI benchmark scene: ``(lf (3, H·Ay, W·Ax), frame)`` from ``input_CamNNN.png`` and ``parameters.cfg``.
 
     Translating ``frame`` by Δz refocuses to depth ``F + Δz`` (mm from the cameras' plane).
+
+    Args:
+        folder: the scene's folder.
+        order: ``"direction"`` (lftorch's: direction ``(ay, ax)`` is camera ``(8-row, 8-col)`` of HCI's 9×9, and
+            the ground-truth disparity is lftorch's disparity of this frame) or ``"camera"`` (direction index =
+            camera index, ``input_Cam000`` first, as training codes index views; the frame has ``flip_directions``
+            and lftorch's disparity on it is minus HCI's). See the module docstring.
     """
     folder = Path(folder)
-    frame = hci_frame(read_hci_parameters(folder / "parameters.cfg"))
-    return _read_camera_grid(folder, _hci_views(folder), frame), frame
+    frame = _in_order(hci_frame(read_hci_parameters(folder / "parameters.cfg")), order)
+    return _read_camera_grid(folder, _hci_views(folder), frame, order), frame
+
+
+def _in_order(frame: Frame, order: str) -> Frame:
+    """The frame of a view folder read in ``order``: camera order reverses the direction index."""
+    if order not in ORDERS:
+        raise ValueError(f"order must be one of {ORDERS}, got {order!r}")
+    return frame if order == "direction" else frame.replace(flip_directions=(True, True))
+
+
+class HCIDataset(Dataset):
+    """Labelled HCI scenes: every folder under ``root`` (or ``root`` itself) with ``parameters.cfg`` and
+    ``input_CamNNN.png`` views, read in direction order (:func:`read_hci`).
+
+    An item is ``{"lf": (3, H·9, W·9) float32, "disparity": (1, H, W) float32, "mask": (1, H, W) float32,
+    "frame": Frame, "path": str}``: the centre view's ground-truth disparity (``gt_disp_lowres.pfm``, HCI's
+    convention, which is lftorch's on this frame), and ``mask`` 1 where it is given and finite. A scene without
+    ground truth (the benchmark's test scenes) has ``disparity`` 0 and ``mask`` 0, so that any batch collates.
+    Items batch with the default ``DataLoader`` collate and feed :class:`lftorch.augment.LightFieldAugmentation`
+    as they are (``aug(batch["lf"], disparity=batch["disparity"], mask=batch["mask"])``).
+
+    Args:
+        root: a scene folder, or a folder of them (searched recursively, sorted).
+        transform: applied to each item (a dict), e.g. a crop to keep memory down.
+    """
+
+    GROUND_TRUTH = "gt_disp_lowres.pfm"
+
+    def __init__(self, root: str | os.PathLike, transform: Callable[[dict[str, Any]], dict[str, Any]] | None = None):
+        root = Path(root)
+        if not root.is_dir():
+            raise FileNotFoundError(f"{root}: no such folder")
+        candidates = [root, *sorted(p for p in root.rglob("*") if p.is_dir())]
+        self.scenes = [p for p in candidates if (p / "parameters.cfg").is_file() and (p / "input_Cam000.png").is_file()]
+        if not self.scenes:
+            raise FileNotFoundError(f"{root}: no HCI scene (a folder with parameters.cfg and input_Cam000.png)")
+        self.transform = transform
+
+    def __len__(self) -> int:
+        return len(self.scenes)
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        folder = self.scenes[index]
+        lf, frame = read_hci(folder)
+        shape = (1, frame.hogels[1], frame.hogels[0])
+        disparity, mask = torch.zeros(shape), torch.zeros(shape)
+        if (folder / self.GROUND_TRUTH).is_file():
+            gt = read_pfm(folder / self.GROUND_TRUTH)
+            if tuple(gt.shape) != shape[1:]:
+                raise ValueError(f"{folder / self.GROUND_TRUTH}: disparity of {gt.shape[1]}×{gt.shape[0]} pixels "
+                                 f"for views of {shape[2]}×{shape[1]}")
+            mask = torch.isfinite(gt)[None].float()
+            disparity = torch.where(mask > 0, gt[None], 0.0)
+        item = {"lf": lf, "disparity": disparity, "mask": mask, "frame": frame, "path": str(folder)}
+        return item if self.transform is None else self.transform(item)
 
 
 # ------------------------------------------------------------------------------------------- views
@@ -237,6 +334,7 @@ def read_hci(folder: str | os.PathLike) -> tuple[Tensor, Frame]:
 _HCI = re.compile(r"input_Cam(\d{3})\.png$", re.IGNORECASE)
 _STANFORD = re.compile(r"out_(\d+)_(\d+)_(-?[\d.]+)_(-?[\d.]+)_?\.png$", re.IGNORECASE)
 _LYTRO = re.compile(r"_(\d+)_(\d+)\.png$", re.IGNORECASE)
+_PLENOPTICAM = re.compile(r"(\d+)_(\d+)\.(png|tiff?)", re.IGNORECASE)  # the whole name: 0-based row_col
 
 # Frames of view folders whose capture does not say its geometry (Stanford, Lytro): lengths in pixels of the
 # views at the frame, a 10° spread of directions, parallel rays. Override any of them with keyword arguments.
@@ -259,13 +357,17 @@ def _grid_of(folder: Path) -> tuple[str, dict[tuple[int, int], Path]]:
     stanford = {(int(m.group(1)), int(m.group(2))): p for p in names if (m := _STANFORD.search(p.name))}
     if stanford:
         return "stanford", stanford
+    plenopticam = {(int(m.group(1)), int(m.group(2))): p for p in names if (m := _PLENOPTICAM.fullmatch(p.name))}
+    if plenopticam:
+        return "plenopticam", plenopticam
     lytro = {(int(m.group(1)) - 1, int(m.group(2)) - 1): p for p in names if (m := _LYTRO.search(p.name))}
     if lytro:
         return "lytro", lytro
-    raise ValueError(f"{folder}: no views found (expected input_CamNNN.png, out_YY_XX_<y>_<x>.png or *_RR_CC.png)")
+    raise ValueError(f"{folder}: no views found (expected input_CamNNN.png, out_YY_XX_<y>_<x>.png, RR_CC.png or "
+                     f"*_RR_CC.png)")
 
 
-def _read_camera_grid(folder: Path, views: dict[tuple[int, int], Path], frame: Frame) -> Tensor:
+def _read_camera_grid(folder: Path, views: dict[tuple[int, int], Path], frame: Frame, order: str) -> Tensor:
     rows = sorted({r for r, _ in views})
     cols = sorted({c for _, c in views})
     if len(views) != len(rows) * len(cols):
@@ -280,19 +382,23 @@ def _read_camera_grid(folder: Path, views: dict[tuple[int, int], Path], frame: F
     if (width, height) != frame.hogels or (len(cols), len(rows)) != frame.directions:
         raise ValueError(f"{folder}: {len(rows)}×{len(cols)} views of {width}×{height} pixels do not fit the "
                          f"{frame.describe()}")
-    # direction index runs against camera index (see the module's docstring)
-    grid = torch.stack([torch.stack([images[(r, c)] for c in reversed(cols)], dim=1) for r in reversed(rows)], dim=1)
-    return to_integral(grid)  # (C, Ay, Ax, Ny, Nx) -> (C, Ny·Ay, Nx·Ax)
+    grid = torch.stack([torch.stack([images[(r, c)] for c in cols], dim=1) for r in rows], dim=1)  # camera order
+    # in direction order the index runs against the cameras' (see the module's docstring); in camera order it is theirs
+    return to_integral(grid, order="camera" if order == "direction" else "direction")
 
 
-def read_views(folder: str | os.PathLike, **frame_overrides: Any) -> tuple[Tensor, Frame]:
+def read_views(folder: str | os.PathLike, *, order: str = "direction", **frame_overrides: Any) -> tuple[Tensor, Frame]:
     """A folder of views as ``(lf (C, H·Ay, W·Ax), frame)``: hogels = pixels, directions = views.
 
     Recognises HCI (``input_CamNNN.png``; the frame from ``parameters.cfg`` when present, see :func:`read_hci`),
-    Stanford gantry (``out_YY_XX_<y>_<x>[_].png``) and decoded Lytro (``*_RR_CC.png``, 1-based row and
-    column). Where the capture does not give its geometry the frame has :data:`VIEW_DEFAULTS` and size =
-    the views' pixel counts; ``frame_overrides`` (``fov_deg=…``, ``size=…``, ``z=…``, ``convergence=…``)
-    replace any parameter.
+    Stanford gantry (``out_YY_XX_<y>_<x>[_].png``), plenopticam (``RR_CC.png`` or ``.tiff``, 0-based row and
+    column, e.g. ``00_00.png``) and decoded Lytro (``*_RR_CC.png``, 1-based row and column). Where the capture
+    does not give its geometry the frame has :data:`VIEW_DEFAULTS` and size = the views' pixel counts;
+    ``frame_overrides`` (``fov_deg=…``, ``size=…``, ``z=…``, ``convergence=…``) replace any parameter.
+
+    ``order``: ``"direction"`` (default; direction ``(ay, ax)`` is camera ``(Ay-1-row, Ax-1-col)``) or
+    ``"camera"`` (direction index = the files' row and column; the frame has ``flip_directions``), see the
+    module docstring.
     """
     folder = Path(folder)
     if not folder.is_dir():
@@ -308,7 +414,8 @@ def read_views(folder: str | os.PathLike, **frame_overrides: Any) -> tuple[Tenso
                       name=folder.name, **VIEW_DEFAULTS)
     if frame_overrides:
         frame = frame.replace(**frame_overrides)
-    return _read_camera_grid(folder, views, frame), frame
+    frame = _in_order(frame, order)
+    return _read_camera_grid(folder, views, frame, order), frame
 
 
 def _image_shape(path: Path) -> tuple[int, int, int]:
