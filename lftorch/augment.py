@@ -275,13 +275,14 @@ class RandomFrameTranslation(_Labelled, AugmentationBase2D):
             return frame
         return frame.replace(z=frame.z + dz) if self.flags["keep"] == "fov" else frame.moved(dz, keep="convergence")
 
-    def _translate(self, input: Tensor, dz: Tensor, frame: Frame, mode: str) -> Tensor:
+    def _translate(self, input: Tensor, dz: Tensor, frame: Frame, mode: str, return_mask: bool = False):
         _check_shape(type(self).__name__, input, frame)
         dz = dz.to(input.device)
-        if self.flags["keep"] == "fov" or all(zc is None for zc in frame.convergence_z):
-            return translate(input, frame, frame, mode=mode, dz=dz)  # one batched call: dst = frame at z + dz
-        return torch.cat([translate(input[b:b + 1], frame, self._moved(frame, float(dz[b])), mode=mode, dz=dz[b:b + 1])
-                          for b in range(input.shape[0])])
+        if self.flags["keep"] == "fov" or all(zc is None for zc in frame.convergence_z):  # dst = frame at z + dz
+            return translate(input, frame, frame, mode=mode, dz=dz, return_mask=return_mask)
+        outs = [translate(input[b:b + 1], frame, self._moved(frame, float(dz[b])), mode=mode, dz=dz[b:b + 1],
+                          return_mask=return_mask) for b in range(input.shape[0])]
+        return tuple(map(torch.cat, zip(*outs))) if return_mask else torch.cat(outs)
 
     def apply_transform(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
                         transform: Optional[Tensor] = None) -> Tensor:
@@ -300,8 +301,9 @@ class RandomFrameTranslation(_Labelled, AugmentationBase2D):
             idx = [k for k, f in enumerate(batch.frames) if f == frame and dz[k] != 0]
             if not idx:
                 continue
-            out.lf[idx] = self._translate(batch.lf[idx], dz[idx], frame, self.flags["mode"])
-            out.valid[idx] = self._translate(batch.valid[idx], dz[idx], frame, "nearest")
+            out.lf[idx], has_data = self._translate(batch.lf[idx], dz[idx], frame, self.flags["mode"], True)
+            valid = batch.valid[idx]
+            out.valid[idx] = has_data if bool((valid == 1).all()) else self._translate(valid, dz[idx], frame, "nearest")
             disp, out.mask[idx] = _translated_maps(frame, [moved[k] for k in idx], dz[idx],
                                                    None if batch.disparity is None else batch.disparity[idx],
                                                    batch.mask[idx], self.flags["label_mode"])
@@ -729,13 +731,14 @@ class LightFieldAugmentation(nn.Module):
         _check_shape("LightFieldAugmentation", lf, self.frame)
         batch_size = lf.shape[0]
         if mask is None:
-            mask = lf.new_ones(batch_size, 1, self.frame.hogels[1], self.frame.hogels[0])
+            mask = lf.new_ones(1, 1, self.frame.hogels[1], self.frame.hogels[0]).expand(batch_size, -1, -1, -1)
         for name, value in (("disparity", disparity), ("mask", mask)):
             if value is not None:
                 self._check_map(name, value, batch_size)
         if params is not None and len(params) != len(self.ops):
             raise ValueError(f"LightFieldAugmentation: params holds {len(params)} entries for {len(self.ops)} ops")
-        batch = _Batch(lf, lf.new_ones(batch_size, 1, *lf.shape[-2:]), disparity, mask, [self.frame] * batch_size)
+        valid = lf.new_ones(1, 1, *lf.shape[-2:]).expand(batch_size, -1, -1, -1)  # no memory until an op writes it
+        batch = _Batch(lf, valid, disparity, mask, [self.frame] * batch_size)
         used = []
         for k, op in enumerate(self.ops):
             p = op.forward_parameters(batch.lf.shape) if params is None else params[k]

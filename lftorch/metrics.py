@@ -169,60 +169,72 @@ def disparity_mse_x100(pred: Tensor, gt: Tensor, *, border: int = HCI_BORDER, ma
 
 def photo_consistency(lf: Tensor, disparity: Tensor, frame: Frame, *, mask: Tensor | None = None,
                       valid: Tensor | None = None) -> Tensor:
-    """Mean absolute difference between the centre view and every other view warped onto it by ``disparity``.
+    """Mean absolute difference between the centre view and every other view warped onto it by a disparity map.
 
     A centre-view hogel ``h`` with disparity ``D`` (hogels per +1 direction index along x, lftorch's and HCI's
     convention) sees a point that direction ``j`` images at ``h + D·(j - j_c)``; each view is read there
     (bilinear) and compared with the centre view. Along y the point's disparity follows from its depth (equal
     to ``D`` on frames that are the same along both axes). Right labels give the floor set by noise, occlusions
-    and interpolation; wrong ones misalign every textured pixel.
+    and interpolation; wrong ones misalign every textured pixel. Several maps per sample (``K``, e.g. the labels
+    and the labels off by 0.5) are scored on the same hogels: those where every map's warped samples lie inside
+    their views and have data, so that the errors compare.
 
     Args:
         lf: integral images ``(B, C, Ny·Ay, Nx·Ax)`` of ``frame``; ``Ax`` and ``Ay`` odd (a centre view).
-        disparity: the centre view's ``(B, 1, Ny, Nx)``.
+        disparity: ``K`` centre-view maps per sample, ``(B, K, Ny, Nx)``.
         frame: the frame of ``lf``.
-        mask: ``(B, 1, Ny, Nx)``, nonzero where ``disparity`` is valid.
+        mask: ``(B, 1, Ny, Nx)``, nonzero where the maps are valid.
         valid: ``(B, 1, Ny·Ay, Nx·Ax)``, nonzero where a ray of ``lf`` has data (``LightFieldAugmentation``'s
             ``valid``).
 
     Returns:
-        ``(B,)`` float64: the mean over channels, views other than the centre and the hogels where the warped
-        sample lies inside its view, has data and has a valid label.
+        ``(B, K)`` float64: the mean over channels, the views other than the centre and the scored hogels.
     """
     (ax, ay), (nx, ny) = frame.directions, frame.hogels
     if ax % 2 == 0 or ay % 2 == 0:
         raise ValueError(f"photo_consistency needs a centre view: odd direction counts, got {ax}×{ay}")
     batch = lf.shape[0]
-    if disparity.shape != (batch, 1, ny, nx):
-        raise ValueError(f"photo_consistency: disparity must be (B, 1, Ny, Nx) = ({batch}, 1, {ny}, {nx}), "
+    if disparity.ndim != 4 or disparity.shape[0] != batch or tuple(disparity.shape[2:]) != (ny, nx):
+        raise ValueError(f"photo_consistency: disparity must be (B, K, Ny, Nx) = ({batch}, K, {ny}, {nx}), "
                          f"got shape {tuple(disparity.shape)}")
     views = to_views(lf, frame).double()  # (B, C, Ay, Ax, Ny, Nx)
     has_data = to_views(torch.ones_like(lf[:, :1]) if valid is None else valid, frame).double()
+    centre = views[:, :, ay // 2, ax // 2]  # (B, C, Ny, Nx)
+    weight = (has_data[:, 0, ay // 2, ax // 2] > 0)[:, None, None]  # (B, 1, 1, Ny, Nx), narrowed below
+    if mask is not None:
+        weight = weight & (mask[:, 0] > 0)[:, None, None]
+    errors = []
+    for k in range(disparity.shape[1]):
+        err, inside = _warped_error(views, has_data, centre, disparity[:, k].double(), frame)
+        errors.append(err)
+        weight = weight & inside
+    weight = weight.clone()
+    weight[:, ay // 2, ax // 2] = False
+    total = weight.flatten(1).sum(1)
+    if not bool((total > 0).all()):
+        raise ValueError("photo_consistency: no hogel of a sample has valid warped samples for every map")
+    return torch.stack([(err * weight).flatten(1).sum(1) / total for err in errors], dim=1)
+
+
+def _warped_error(views: Tensor, has_data: Tensor, centre: Tensor, dx: Tensor, frame: Frame) -> tuple[Tensor, Tensor]:
+    """|view warped by the x-disparity ``dx (B, Ny, Nx)`` - centre view|, mean over channels, and where the
+    warped sample is inside its view with data: both ``(B, Ay, Ax, Ny, Nx)``."""
+    batch, channels, ay, ax, ny, nx = views.shape
     (a, b, c, d), (a_y, b_y, c_y, d_y) = (frame.affine(axis)[:2, :2].reshape(4).tolist() for axis in (0, 1))
-    dx = disparity.double()[:, 0]
     s = -(b + dx * a) / (dx * c + d)  # each point's distance from the frame
     dy = -(b_y + d_y * s) / (a_y + c_y * s)
     jy = torch.arange(ay, dtype=torch.float64).view(ay, 1, 1, 1) - (ay - 1) / 2
     jx = torch.arange(ax, dtype=torch.float64).view(1, ax, 1, 1) - (ax - 1) / 2
     hx = torch.arange(nx, dtype=torch.float64) + dx[:, None, None] * jx  # (B, 1, Ax, Ny, Nx)
     hy = torch.arange(ny, dtype=torch.float64).view(ny, 1) + dy[:, None, None] * jy  # (B, Ay, 1, Ny, Nx)
-    hx, hy = torch.broadcast_tensors(hx, hy)  # (B, Ay, Ax, Ny, Nx)
+    hx, hy = torch.broadcast_tensors(hx, hy)
     inside = (hx >= -0.5) & (hx <= nx - 0.5) & (hy >= -0.5) & (hy <= ny - 0.5)
     grid = torch.stack([(hx + 0.5) * (2.0 / nx) - 1, (hy + 0.5) * (2.0 / ny) - 1], dim=-1).reshape(-1, ny, nx, 2)
 
-    def warp(v: Tensor, mode: str) -> Tensor:  # (B, C, Ay, Ax, Ny, Nx) read at (hx, hy), view by view
+    def warp(v: Tensor, mode: str) -> Tensor:  # (B, C', Ay, Ax, Ny, Nx) read at (hx, hy), view by view
         flat = v.permute(0, 2, 3, 1, 4, 5).reshape(-1, v.shape[1], ny, nx)
         out = F.grid_sample(flat, grid, mode=mode, padding_mode="border", align_corners=False)
         return out.reshape(batch, ay, ax, v.shape[1], ny, nx)
 
-    centre = views[:, :, ay // 2, ax // 2]  # (B, C, Ny, Nx)
-    err = (warp(views, "bilinear") - centre[:, None, None]).abs().mean(3)  # (B, Ay, Ax, Ny, Nx)
-    centre_has_data = (has_data[:, 0, ay // 2, ax // 2] > 0)[:, None, None]
-    weight = inside & (warp(has_data, "nearest")[:, :, :, 0] > 0) & centre_has_data
-    if mask is not None:
-        weight &= (mask[:, 0] > 0)[:, None, None]
-    weight[:, ay // 2, ax // 2] = False
-    total = weight.flatten(1).sum(1)
-    if not bool((total > 0).all()):
-        raise ValueError("photo_consistency: no hogel of a sample has a valid warped sample")
-    return (err * weight).flatten(1).sum(1) / total
+    err = (warp(views, "bilinear") - centre[:, None, None]).abs().mean(3)
+    return err, inside & (warp(has_data, "nearest")[:, :, :, 0] > 0)

@@ -421,6 +421,9 @@ def test_augmented_hci_labels_stay_photo_consistent():
     moved_by = aug.params[-1]["dz"]
     assert float(moved_by.abs().min()) > 20  # every sample's labels really moved
     assert not torch.allclose(out["disparity"].mean((1, 2, 3)), gt.mean() / aug.params[0]["factor"])
-    right = photo_consistency(out["lf"], out["disparity"], out["frame"][0], mask=out["mask"], valid=out["valid"])
-    off = photo_consistency(out["lf"], out["disparity"] + 0.5, out["frame"][0], mask=out["mask"], valid=out["valid"])
-    assert bool((right < 0.8 * off).all()), (right, off)
+    for b, frame in enumerate(out["frame"]):  # each sample its own frame: the scale factor sets its pitch
+        labels = out["disparity"][b:b + 1]
+        maps = torch.cat([labels, labels + 0.5, labels - 0.5], 1)
+        right, off, off_below = photo_consistency(out["lf"][b:b + 1], maps, frame, mask=out["mask"][b:b + 1],
+                                                  valid=out["valid"][b:b + 1])[0]
+        assert right < 0.8 * min(off, off_below), (b, right, off, off_below)

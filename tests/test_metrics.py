@@ -11,7 +11,7 @@ from scipy import ndimage
 
 from lftorch import Frame
 from lftorch.data import read_pfm
-from lftorch.metrics import bad_pixels, disparity_mse_x100, light_field_psnr_ssim, luma
+from lftorch.metrics import bad_pixels, disparity_mse_x100, light_field_psnr_ssim, luma, photo_consistency
 
 HCI = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "hci" / "antinous"
 needs_data = pytest.mark.skipif(not HCI.is_dir(), reason="../shared/data is not beside the repository")
@@ -93,3 +93,21 @@ def test_disparity_metric_errors():
         bad_pixels(torch.zeros(20, 20), torch.zeros(20, 20))
     with pytest.raises(ValueError, match="selects no pixel"):
         disparity_mse_x100(torch.zeros(40, 40), torch.zeros(40, 40), mask=torch.zeros(40, 40))
+
+
+@pytest.mark.parametrize("convergence", [None, -6.0])
+def test_photo_consistency_of_a_plane_at_a_known_disparity(convergence):
+    from lftorch.augment import disparity
+    from lftorch.scene import Rectangle, Scene, random_texture, render
+
+    frame = Frame(hogels=24, directions=5, fov_deg=20, size=3.0, convergence=convergence)
+    # the depth whose disparity is exactly one hogel per direction step: every warp lands on samples
+    z = float(torch.linspace(-3.0, -0.5, 20001, dtype=torch.float64)[
+        (disparity(frame, torch.linspace(-3.0, -0.5, 20001, dtype=torch.float64), 0) - 1).abs().argmin()])
+    d = float(disparity(frame, z, 0))
+    lf = render(Scene((Rectangle(z, (0.0, 0.0), (math.inf, math.inf), random_texture(2, 2.0)),)), frame)[None]
+    maps = torch.full((1, 3, 24, 24), d) + torch.tensor([0.0, 0.5, -0.5]).view(1, 3, 1, 1)
+    errors = photo_consistency(lf, maps, frame)[0]
+    assert abs(d - 1) < 1e-3 and float(errors[0]) < 2e-3 and float(errors[0]) < 0.2 * float(errors[1:].min())
+    with pytest.raises(ValueError, match="odd direction counts"):
+        photo_consistency(torch.rand(1, 3, 96, 96), torch.zeros(1, 1, 24, 24), frame.replace(directions=4))
