@@ -63,6 +63,18 @@ def _scalar(key: str, value: Any, kind: type):
     return value
 
 
+def read_json(path: str | os.PathLike, what: str) -> Any:
+    """The JSON value in ``path``; a :class:`FrameError` naming the file (and ``what`` it is) if it cannot be read."""
+    path = os.fspath(path)
+    try:
+        with open(path, encoding="utf-8") as fh:
+            return json.load(fh)
+    except OSError as exc:
+        raise FrameError(f"{path}: cannot read {what}: {exc.strerror or exc}") from exc
+    except json.JSONDecodeError as exc:
+        raise FrameError(f"{path}: not valid JSON: {exc}") from exc
+
+
 def _flags(key: str, value: Any) -> tuple[bool, bool]:
     """``value`` as an ``(x, y)`` pair of booleans; a single boolean stands for both axes."""
     items = tuple(value) if isinstance(value, (list, tuple)) else (value, value)
@@ -81,6 +93,11 @@ def _convergence(value: Any) -> float | tuple[float | None, float | None] | None
         raise FrameError(f"key 'convergence': expected a number, null or [x, y] of them, got {value!r}")
     x, y = (None if v is None else _scalar("convergence", v, float) for v in value)
     return x if x == y else (x, y)
+
+
+def _scaled_fov(fov_deg: float, factor: float) -> float:
+    """The field of view whose slope range is ``factor`` times that of ``fov_deg`` (degrees); exact for 1."""
+    return fov_deg if factor == 1 else 2 * math.degrees(math.atan(math.tan(math.radians(fov_deg) / 2) * factor))
 
 
 def _row(axis_map: Any, axis: str) -> tuple[float, float, float, float, float, float]:
@@ -240,14 +257,7 @@ class Frame:
     def load(cls, path: str | os.PathLike) -> "Frame":
         """Read a frame JSON file; errors name the file."""
         path = os.fspath(path)
-        try:
-            with open(path, encoding="utf-8") as fh:
-                data = json.load(fh)
-        except OSError as exc:
-            raise FrameError(f"{path}: cannot read frame file: {exc.strerror or exc}") from exc
-        except json.JSONDecodeError as exc:
-            raise FrameError(f"{path}: not valid JSON: {exc}") from exc
-        return cls.from_dict(data, source=path)
+        return cls.from_dict(read_json(path, "frame file"), source=path)
 
     def save(self, path: str | os.PathLike) -> None:
         """Write the frame as JSON, atomically (a temporary file renamed over ``path``)."""
@@ -366,15 +376,21 @@ class Frame:
             params["flip_directions"].append(d < 0)
         return cls(hogels=hogels, directions=directions, z=z, name=name, **params)
 
-    def _maps(self) -> list[list[float]]:
-        """``[a, b, x0, c, d, t0]`` of both axes at :attr:`z`, as floats."""
-        return [[v for row in self.affine(axis).tolist()[:2] for v in row] for axis in (0, 1)]
+    @classmethod
+    def from_lftoolbox(cls, h: Any, hogels: Sequence[int], directions: Sequence[int], *, z: float = 0.0,
+                       name: str | None = None) -> "Frame":
+        """The frame of LFToolbox intrinsics ``H`` (5×5, 1-based ``[i, j, k, l, 1] -> [s, t, u, v, 1]``, separable),
+        lenslets ``hogels = (Nk, Nl)``, pixels per lenslet ``directions = (Ni, Nj)``; positions on the plane ``z``.
+        See :mod:`lftorch.lftoolbox` for the conventions."""
+        from .lftoolbox import frame_from_lftoolbox
 
-    def _with_maps(self, maps: list[list[float]], *, hogels=None, directions=None, z=None) -> "Frame":
-        """A frame (this one's name) with per-axis maps ``[a, b, x0, c, d, t0]``, counts and position."""
-        return Frame.from_affine(*([m[:3], m[3:]] for m in maps), hogels=hogels or self.hogels,
-                                 directions=directions or self.directions, z=self.z if z is None else z,
-                                 name=self.name)
+        return frame_from_lftoolbox(h, hogels, directions, z=z, name=name)
+
+    def to_lftoolbox(self):
+        """LFToolbox's 5×5 intrinsic matrix ``H`` of this frame (a float64 numpy array, positions on ``z = 0``)."""
+        from .lftoolbox import frame_to_lftoolbox
+
+        return frame_to_lftoolbox(self)
 
     def crop(self, hogels: Sequence[int] | None = None, directions: Sequence[int] | None = None) -> "Frame":
         """The exact frame of a window of this frame's samples.
@@ -405,11 +421,20 @@ class Frame:
                                      f"[0, {total[axis]}) of the {self.describe()}")
             lo[key] = (window[0], window[2])
             counts[key] = (window[1] - window[0], window[3] - window[2])
-        maps = []
-        for axis, (a, b, x0, c, d, t0) in enumerate(self._maps()):
-            i0, j0 = lo["hogels"][axis], lo["directions"][axis]
-            maps.append([a, b, x0 + a * i0 + b * j0, c, d, t0 + c * i0 + d * j0])
-        return self._with_maps(maps, hogels=counts["hogels"], directions=counts["directions"])
+        # Same pitch, angular step, convergence and hogel depth; the window's central sample gives the new centre
+        # and central slope. Parameters the crop keeps stay exact (a convergence of 0 stays 0).
+        center, slope_center = [], []
+        for axis in (0, 1):
+            (a, b, x0), (c, d, t0), _ = self.affine(axis).tolist()
+            i_mid = lo["hogels"][axis] + (counts["hogels"][axis] - 1) / 2
+            j_mid = lo["directions"][axis] + (counts["directions"][axis] - 1) / 2
+            center.append(x0 + a * i_mid + b * j_mid)
+            slope_center.append(t0 + c * i_mid + d * j_mid)
+        return self.replace(
+            hogels=counts["hogels"], directions=counts["directions"], center=center, slope_center=slope_center,
+            size=[w * n / total for w, n, total in zip(self.size, counts["hogels"], self.hogels)],
+            fov_deg=[_scaled_fov(f, a / total) for f, a, total in zip(self.fov_deg, counts["directions"],
+                                                                       self.directions)])
 
     def moved(self, dz: float, keep: str = "fov") -> "Frame":
         """This frame moved by ``dz`` along its normal, keeping its hogels' positions (the ``x`` row of the map).
@@ -431,13 +456,15 @@ class Frame:
             return self.replace(z=self.z + dz)
         if keep != "convergence":
             raise ValueError(f"keep must be 'fov' or 'convergence', got {keep!r}")
-        maps = []
-        for (a, b, x0, c, d, t0), zc in zip(self._maps(), self._convergence_pair):
-            if zc is not None and zc == self.z + dz:
-                raise FrameError(f"moved: the {self.describe()} moved by {dz} would sit on its convergence plane")
-            scale = 1.0 if zc is None else (zc - self.z) / (zc - self.z - dz)
-            maps.append([a, b, x0, c * scale, d * scale, t0 * scale])
-        return self._with_maps(maps, z=self.z + dz)
+        if any(zc is not None and zc == self.z + dz for zc in self._convergence_pair):
+            raise FrameError(f"moved: the {self.describe()} moved by {dz} would sit on its convergence plane")
+        # the whole slope row scales (positions stay): the slope step d, the central slope, and b / d
+        scale = [1.0 if zc is None else (zc - self.z) / (zc - self.z - dz) for zc in self._convergence_pair]
+        return self.replace(
+            z=self.z + dz, fov_deg=[_scaled_fov(f, abs(k)) for f, k in zip(self.fov_deg, scale)],
+            slope_center=[t * k for t, k in zip(self.slope_center, scale)],
+            hogel_depth=[h / k for h, k in zip(self.hogel_depth, scale)],
+            flip_directions=[flip != (k < 0) for flip, k in zip(self.flip_directions, scale)])
 
     @property
     def full_resolution_depth(self) -> tuple[float, float]:
