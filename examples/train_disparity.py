@@ -9,8 +9,8 @@ refocus, disparity corrected for each depth). The network (a plane sweep over ca
 on its cost volume) predicts the centre view's disparity from the grey views; the loss is the masked L1 error.
 
 Before training it checks the labels: for ``--check`` augmented samples, every view warped onto the centre view
-by the augmented disparity must match it better than with that disparity off by 0.5 (the photo-consistency ratio,
-right labels / labels + 0.5, below 1 for every sample). After training it scores the network on the whole,
+by the augmented disparity must match it better than with that disparity off by 0.5 either way (the
+photo-consistency ratio, right labels / the better of labels ± 0.5, below 1 for every sample). After training it scores the network on the whole,
 un-augmented scene with the HCI metrics (BadPix(0.07), MSE×100, 15-pixel border) — the training scene itself, as
 no other scene with ground truth is shipped, so this shows the pipeline runs end to end, not generalisation.
 
@@ -106,16 +106,17 @@ def batch_of(aug: LightFieldAugmentation, item: dict, size: int) -> dict:
 
 
 def check_labels(aug: LightFieldAugmentation, item: dict, count: int, batch: int = 10) -> torch.Tensor:
-    """Photo-consistency ratio (augmented labels / labels + 0.5) of ``count`` augmented samples, one by one (each
-    sample has its own frame: a scale factor changes its pitch)."""
+    """Photo-consistency ratio of ``count`` augmented samples: the error with the augmented labels over the error
+    with the labels off by 0.5 (the better of +0.5 and -0.5), scored on the hogels all three can warp. One sample
+    at a time: each has its own frame (a scale factor changes its pitch)."""
     ratios = []
     for first in range(0, count, batch):
         out = batch_of(aug, item, min(batch, count - first))
         for b, frame in enumerate(out["frame"]):
             labels = out["disparity"][b:b + 1]
-            right, off = photo_consistency(out["lf"][b:b + 1], torch.cat([labels, labels + 0.5], 1), frame,
-                                           mask=out["mask"][b:b + 1], valid=out["valid"][b:b + 1])[0]
-            ratios.append(float(right / off))
+            right, above, below = photo_consistency(out["lf"][b:b + 1], torch.cat([labels, labels + 0.5, labels - 0.5], 1),
+                                                    frame, mask=out["mask"][b:b + 1], valid=out["valid"][b:b + 1])[0]
+            ratios.append(float(right / min(above, below)))
     return torch.tensor(ratios)
 
 
@@ -135,12 +136,12 @@ def main() -> None:
     aug = augmentation(frame)
 
     ratios = check_labels(aug, item, args.check)
-    print(f"photo-consistency ratio (augmented labels / labels + 0.5) over {len(ratios)} augmented samples: "
+    print(f"photo-consistency ratio (augmented labels / labels off by 0.5) over {len(ratios)} augmented samples: "
           f"mean {float(ratios.mean()):.3f}, worst {float(ratios.max()):.3f}, best {float(ratios.min()):.3f} "
           f"({int((ratios < 1).sum())}/{len(ratios)} below 1)")
 
     net = SweepNet(torch.linspace(-4.5, 4.5, 19))
-    optimiser = torch.optim.Adam(net.parameters(), lr=1e-3)
+    optimiser = torch.optim.Adam(net.parameters(), lr=3e-4)
     held_out = batch_of(aug, item, 8)  # a fixed set of augmented samples, to see the loss without batch noise
 
     def held_out_loss() -> float:

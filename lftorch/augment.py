@@ -174,11 +174,6 @@ def _mirrored(frame: Frame, axis: int) -> Frame:
     return frame if slope[axis] == frame.slope_center[axis] else frame.replace(slope_center=tuple(slope))
 
 
-def _crop_frame(frame: Frame, x0: int, y0: int, hogels: Tuple[int, int]) -> Frame:
-    """The exact frame of hogels ``[x0, x0 + w) × [y0, y0 + h)`` of ``frame``, all directions kept."""
-    return frame.crop(hogels=(x0, x0 + hogels[0], y0, y0 + hogels[1]))
-
-
 class _Labelled:
     """Mixin of the augmentations :class:`LightFieldAugmentation` chains: ``self.frame`` is the frame of the
     input, ``apply_batch`` moves a :class:`_Batch` with the parameters ``forward_parameters`` drew."""
@@ -579,8 +574,8 @@ class _Window(_Labelled, AugmentationBase2D):
 
     def _frame_of(self, frame: Frame, x0: int, y0: int, factor: int) -> Frame:
         w, h = self.hogels
-        window = _crop_frame(frame, x0, y0, (factor * w, factor * h))
-        return window if factor == 1 else window.replace(hogels=(w, h))
+        window = frame.crop(hogels=(x0, x0 + factor * w, y0, y0 + factor * h))  # exact, all directions kept
+        return window if factor == 1 else window.replace(hogels=(w, h))  # the same field, k times coarser
 
     def _cut(self, t: Tensor, params: Dict[str, Tensor], per_hogel: Tuple[int, int], pool: str) -> Tensor:
         """Sample ``b`` of ``t`` (``per_hogel = (Ax, Ay)`` pixels per hogel) cut to its window and pooled."""

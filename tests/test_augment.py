@@ -427,3 +427,32 @@ def test_augmented_hci_labels_stay_photo_consistent():
         right, off, off_below = photo_consistency(out["lf"][b:b + 1], maps, frame, mask=out["mask"][b:b + 1],
                                                   valid=out["valid"][b:b + 1])[0]
         assert right < 0.8 * min(off, off_below), (b, right, off, off_below)
+
+
+def test_a_basiclfsr_file_reads_through_lftoolbox_into_the_pipeline(tmp_path):
+    import h5py
+
+    from lftorch.lftoolbox import frame_to_lftoolbox, read_lftoolbox
+
+    lf = render(WALLED, CONV)
+    # BasicLFSR's .mat (MATLAB v7.3 = HDF5): LF(u, v, h, w, c), angular first, column-major on disk, no calibration
+    views = to_views(lf, CONV)  # (C, Ay, Ax, Ny, Nx)
+    with h5py.File(tmp_path / "scene.mat", "w") as fh:
+        fh.create_dataset("LF", data=views.permute(1, 2, 3, 4, 0).double().numpy().T).attrs["MATLAB_class"] = "double"
+    read, frame = read_lftoolbox(tmp_path / "scene.mat", h=frame_to_lftoolbox(CONV))
+    assert frame.hogels == CONV.hogels and frame.directions == CONV.directions
+    shear = torch.tensor([[1.0, CONV.z - frame.z, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    for axis in (0, 1):  # the same rays, parameterised on z = 0: x on CONV's plane is x + (CONV.z - 0)·t
+        torch.testing.assert_close(shear @ frame.affine(axis), CONV.affine(axis), atol=1e-12, rtol=0)
+    torch.testing.assert_close(read, lf, atol=1e-7, rtol=0)
+    disp, mask = _labels(WALLED, frame)
+    crop = RandomLightFieldCrop(frame, hogels=(8, 8))
+    torch.manual_seed(1)
+    aug = LightFieldAugmentation(crop, RandomLightFieldHorizontalFlip(crop.output_frame, p=1.0),
+                                 RandomLightFieldRot90(crop.output_frame, times=(1, 1), p=1.0))
+    out = aug(read[None].expand(2, -1, -1, -1), disparity=disp[None].expand(2, -1, -1, -1),
+              mask=mask[None].expand(2, -1, -1, -1))
+    for b in range(2):
+        x0, y0 = int(aug.params[0]["x0"][b]), int(aug.params[0]["y0"][b])
+        cx, cy = frame.crop(hogels=(x0, x0 + 8, y0, y0 + 8)).center
+        _assert_labels(out, _rotate(_mirror(WALLED, 0, cx), cx), out["frame"][b], b)
