@@ -170,8 +170,21 @@ def _mirrored(frame: Frame, axis: int) -> Frame:
     the map's linear part and position row and negates the central slope. A frame aimed along its normal maps
     onto itself; a crop of a convergent one (an oblique central ray) onto its mirror twin."""
     slope = list(frame.slope_center)
+    if abs(slope[axis]) <= 1e-12 * frame.angular_step[axis]:  # aimed along the normal, up to rounding
+        return frame
     slope[axis] = -slope[axis]
-    return frame if slope[axis] == frame.slope_center[axis] else frame.replace(slope_center=tuple(slope))
+    return frame.replace(slope_center=tuple(slope))
+
+
+def _same_rays(f: Frame, g: Frame) -> bool:
+    """Whether two frames sample the same rays in the same order, up to float64 rounding."""
+    if (f.hogels, f.directions, f.z) != (g.hogels, g.directions, g.z):
+        return False
+    for axis in (0, 1):
+        m, n = f.affine(axis), g.affine(axis)
+        if not torch.allclose(m, n, rtol=1e-12, atol=1e-12 * float(m.abs().max())):
+            return False
+    return True
 
 
 class _Labelled:
@@ -347,19 +360,21 @@ def _translated_maps(src: Frame, dsts: List[Frame], dz: Tensor, disp: Optional[T
 
 
 class _FrameChecked:
-    """Mixin of the kornia path, where no frame comes back: refuse inputs that are not integral images of
-    ``self.frame``, and a frame the augmentation would not map onto itself (``_image_frame``)."""
+    """Mixin of the mirrors and turns: their ``frame`` must map onto itself (``_image_frame``), since a kornia
+    pipeline gets no frame back; inputs must be integral images of it. (In :class:`LightFieldAugmentation` each
+    sample's own frame, a crop's for instance, is mirrored or turned with it.)"""
 
     def _image_frame(self, frame: Frame) -> Frame:
         raise NotImplementedError
 
+    def _check_frame(self, frame: Frame) -> None:
+        if not _same_rays(self._image_frame(frame), frame):
+            raise ValueError(f"{type(self).__name__}: the image of a light field on the {frame.describe()} is not "
+                             f"one of the same frame: its central ray is oblique (slope_center "
+                             f"{list(frame.slope_center)}) or its axes differ in position")
+
     def _check_input(self, input: Tensor) -> None:
-        name = type(self).__name__
-        _check_shape(name, input, self.frame)
-        if self._image_frame(self.frame) != self.frame:
-            raise ValueError(f"{name}: the {self.frame.describe()} does not map onto itself (its central ray is "
-                             f"oblique, or its axes differ), so the result is a light field of another frame; "
-                             f"LightFieldAugmentation returns each sample's frame")
+        _check_shape(type(self).__name__, input, self.frame)
 
     def apply_transform(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
                         transform: Optional[Tensor] = None) -> Tensor:
@@ -390,8 +405,8 @@ class RandomLightFieldHorizontalFlip(_Flip, RandomHorizontalFlip):
     step keeps its sign).
 
     Args:
-        frame: the frame of the input light fields, mirrored about its centre; in a kornia pipeline one that maps
-            onto itself (aimed along its normal: not a crop of a convergent frame).
+        frame: the frame of the input light fields, mirrored about its centre onto itself (aimed along its
+            normal: not an off-centre crop of a convergent frame; after a crop, the crop's ``output_frame``).
         p, same_on_batch, keepdim: as :class:`kornia.augmentation.RandomHorizontalFlip`.
 
     Shape:
@@ -402,6 +417,7 @@ class RandomLightFieldHorizontalFlip(_Flip, RandomHorizontalFlip):
 
     def __init__(self, frame: Frame, p: float = 0.5, same_on_batch: bool = False, keepdim: bool = False) -> None:
         super().__init__(p=p, same_on_batch=same_on_batch, keepdim=keepdim)
+        self._check_frame(frame)
         self.frame = frame
 
 
@@ -415,14 +431,13 @@ class RandomLightFieldVerticalFlip(_Flip, RandomVerticalFlip):
 
     def __init__(self, frame: Frame, p: float = 0.5, same_on_batch: bool = False, keepdim: bool = False) -> None:
         super().__init__(p=p, same_on_batch=same_on_batch, keepdim=keepdim)
+        self._check_frame(frame)
         self.frame = frame
 
 
 def _check_square(name: str, frame: Frame) -> None:
-    """Swapping x and y needs equal counts, and equal disparities along x and y (the map's linear parts)."""
-    (ax, bx, cx, dx), (ay, by, cy, dy) = (frame.affine(axis)[:2, :2].reshape(4).tolist() for axis in (0, 1))
-    if frame.hogels[0] != frame.hogels[1] or frame.directions[0] != frame.directions[1] or not all(
-            abs(u - v) <= 1e-12 * max(abs(u), abs(v)) for u, v in zip((ax, bx, cx, dx), (ay, by, cy, dy))):
+    """Swapping x and y needs a frame that is the same along both (counts and maps), so that it maps onto itself."""
+    if not _same_rays(_transposed(frame), frame):
         raise ValueError(f"{name} needs a frame that is the same along x and y, got {frame.describe()}, "
                          f"fov {list(frame.fov_deg)}, size {list(frame.size)}, center {list(frame.center)}")
 
@@ -430,9 +445,9 @@ def _check_square(name: str, frame: Frame) -> None:
 class RandomLightFieldTranspose(_Labelled, _FrameChecked, GeometricAugmentationBase2D):
     r"""Swap x and y: hogel ``(hx, hy) -> (hy, hx)`` and direction ``(ax, ay) -> (ay, ax)``.
 
-    Only for frames that are the same along both axes (counts and the affine maps' linear parts: pitch, fov,
-    convergence), so that disparities along x and y agree; the integral image and the maps are then simply
-    transposed. In a kornia pipeline the frame must map onto itself (the same position along x and y too).
+    Only for frames that are the same along both axes (counts, pitch, fov, convergence, centre, …), so that the
+    swapped light field has the same frame and disparities along x and y agree; the integral image and the maps
+    are then simply transposed.
 
     Args:
         frame: the frame of the input light fields.
@@ -506,6 +521,7 @@ class RandomLightFieldRot90(_Labelled, _FrameChecked, AugmentationBase2D):
                  keepdim: bool = False) -> None:
         super().__init__(p=p, same_on_batch=same_on_batch, keepdim=keepdim)
         _check_square("RandomLightFieldRot90", frame)
+        self._check_frame(frame)
         if not 0 <= times[0] <= times[1] <= 3:
             raise ValueError(f"times must be a range (lo, hi) within 0..3, got {times}")
         self.frame, self.times = frame, (int(times[0]), int(times[1]))
@@ -562,7 +578,11 @@ class _Window(_Labelled, AugmentationBase2D):
 
     @property
     def output_frame(self) -> Frame:
-        return self._frame_of(self.frame, 0, 0, self.factors[0])
+        """A frame of what this returns, centred where the input frame is (so that mirrors and turns accept it):
+        the window's counts and pitch (of the first factor). Each sample's exact frame differs in position only and
+        comes back from :class:`LightFieldAugmentation`."""
+        (w, h), k, pitch = self.hogels, self.factors[0], self.frame.hogel_pitch
+        return self.frame.replace(hogels=(w, h), size=(k * w * pitch[0], k * h * pitch[1]))
 
     def generate_parameters(self, batch_shape: Tuple[int, ...]) -> Dict[str, Tensor]:
         count = 1 if self.same_on_batch else batch_shape[0]

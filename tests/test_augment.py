@@ -316,9 +316,9 @@ def test_crop_then_flip_and_rot90_give_each_sample_its_exact_frame():
             scene, (cx, cy) = _rotate(scene, cx), (cy, cx)
         assert out["frame"][b].center == pytest.approx((cx, cy))
         _assert_labels(out, scene, out["frame"][b], b)
-    window = CONV.crop(hogels=(0, 7, 0, 7))
-    with pytest.raises(ValueError, match="does not map onto itself"):  # a kornia pipeline gets no frame back
-        RandomLightFieldHorizontalFlip(window, p=1.0)(torch.rand(1, 3, *window.image_shape))
+    assert crop.output_frame.slope_center == (0.0, 0.0) and crop.output_frame.hogels == (7, 7)
+    with pytest.raises(ValueError, match="oblique"):  # a kornia pipeline gets no frame back
+        RandomLightFieldHorizontalFlip(CONV.crop(hogels=(0, 7, 0, 7)))
 
 
 def test_scale_averages_hogels_and_divides_the_disparity():
