@@ -10,11 +10,12 @@ on its cost volume) predicts the centre view's disparity from the grey views; th
 
 Before training it checks the labels: for ``--check`` augmented samples, every view warped onto the centre view
 by the augmented disparity must match it better than with that disparity off by 0.5 either way (the
-photo-consistency ratio, right labels / the better of labels ± 0.5, below 1 for every sample). After training it scores the network on the whole,
+photo-consistency ratio, right labels / the better of labels ± 0.5, below 1 for every sample). It reports the
+masked L1 on a fixed set of augmented samples before and after training, and scores the network on the whole,
 un-augmented scene with the HCI metrics (BadPix(0.07), MSE×100, 15-pixel border) — the training scene itself, as
 no other scene with ground truth is shipped, so this shows the pipeline runs end to end, not generalisation.
 
-    python examples/train_disparity.py [--steps 30] [--batch 4] [--check 100] [--data ../shared/data]
+    python examples/train_disparity.py [--steps 30] [--batch 4] [--check 100] [--no-score] [--data ../shared/data]
 """
 
 import argparse
@@ -40,8 +41,8 @@ def augmentation(frame, patch: int = PATCH) -> LightFieldAugmentation:
     """Scale + crop, flips, transpose, quarter turns, then a translation keeping the cameras."""
     scale = RandomLightFieldScale(frame, hogels=(patch, patch), factors=(1, 2, 3))
     small = scale.output_frame
-    per_mm = float(translated_disparity(frame, torch.zeros(()), frame.moved(1.0, keep="convergence")))
-    reach = REFOCUS / abs(per_mm)
+    per_unit = float(translated_disparity(frame, torch.zeros(()), frame.moved(1.0, keep="convergence")))
+    reach = REFOCUS / abs(per_unit)  # Δz (mm for HCI) moving the focus plane's disparity by REFOCUS
     return LightFieldAugmentation(
         scale, RandomLightFieldHorizontalFlip(small), RandomLightFieldVerticalFlip(small),
         RandomLightFieldTranspose(small), RandomLightFieldRot90(small),
@@ -114,8 +115,9 @@ def check_labels(aug: LightFieldAugmentation, item: dict, count: int, batch: int
         out = batch_of(aug, item, min(batch, count - first))
         for b, frame in enumerate(out["frame"]):
             labels = out["disparity"][b:b + 1]
-            right, above, below = photo_consistency(out["lf"][b:b + 1], torch.cat([labels, labels + 0.5, labels - 0.5], 1),
-                                                    frame, mask=out["mask"][b:b + 1], valid=out["valid"][b:b + 1])[0]
+            maps = torch.cat([labels, labels + 0.5, labels - 0.5], 1)
+            right, above, below = photo_consistency(out["lf"][b:b + 1], maps, frame, mask=out["mask"][b:b + 1],
+                                                    valid=out["valid"][b:b + 1])[0]
             ratios.append(float(right / min(above, below)))
     return torch.tensor(ratios)
 
@@ -127,6 +129,8 @@ def main() -> None:
     parser.add_argument("--check", type=int, default=100, help="augmented samples whose labels are checked")
     parser.add_argument("--data", default="../shared/data")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--score", action=argparse.BooleanOptionalAction, default=True,
+                        help="score the trained network on the whole scene (HCI metrics; about 15 s)")
     args = parser.parse_args()
     torch.manual_seed(args.seed)
     start = time.perf_counter()
@@ -167,11 +171,13 @@ def main() -> None:
           f"augmented samples: {before:.4f} before training, {held_out_loss():.4f} after (labels lie "
           f"{float((labels - labels.median()).abs().mean()):.4f} from their median on average)")
 
-    with torch.no_grad():
-        prediction = net(grey_views(item["lf"][None], frame))  # the whole 512×512 scene at once
-    gt = item["disparity"][None]
-    print(f"on the whole training scene: BadPix(0.07) {float(bad_pixels(prediction, gt)):.1f}%, "
-          f"MSE×100 {float(disparity_mse_x100(prediction, gt)):.2f}; took {time.perf_counter() - start:.0f} s")
+    if args.score:
+        with torch.no_grad():
+            prediction = net(grey_views(item["lf"][None], frame))  # the whole 512×512 scene at once
+        gt = item["disparity"][None]
+        print(f"on the whole training scene: BadPix(0.07) {float(bad_pixels(prediction, gt)):.1f}%, "
+              f"MSE×100 {float(disparity_mse_x100(prediction, gt)):.2f}")
+    print(f"took {time.perf_counter() - start:.0f} s")
 
 
 if __name__ == "__main__":

@@ -38,7 +38,6 @@ from kornia.augmentation import random_generator as rg
 from torch import Tensor, nn
 
 from .frame import Frame
-from .layout import to_integral, to_views
 from .translate import MODES, source_coordinates, translate
 
 __all__ = [

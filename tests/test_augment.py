@@ -456,3 +456,20 @@ def test_a_basiclfsr_file_reads_through_lftoolbox_into_the_pipeline(tmp_path):
         x0, y0 = int(aug.params[0]["x0"][b]), int(aug.params[0]["y0"][b])
         cx, cy = frame.crop(hogels=(x0, x0 + 8, y0, y0 + 8)).center
         _assert_labels(out, _rotate(_mirror(WALLED, 0, cx), cx), out["frame"][b], b)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not HCI.is_dir(), reason="../shared/data is not beside the repository")
+def test_training_example_runs_and_its_labels_are_photo_consistent():
+    import re
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.run([sys.executable, "examples/train_disparity.py", "--steps", "3", "--batch", "2", "--check", "2",
+                           "--no-score"], cwd=root, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    ratio = re.search(r"over 2 augmented samples: mean ([\d.]+), worst ([\d.]+)", proc.stdout)
+    assert ratio and float(ratio.group(2)) < 1.0, proc.stdout
+    held_out = re.search(r"fixed augmented samples: ([\d.]+) before training, ([\d.]+) after", proc.stdout)
+    assert held_out and all(math.isfinite(float(v)) for v in held_out.groups()), proc.stdout

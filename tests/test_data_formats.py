@@ -11,7 +11,7 @@ from torch.utils.data import DataLoader
 from lftorch import Frame, io, translate
 from lftorch.data import HCIDataset, LightFieldFolder, read_hci, read_pfm, read_views, write_pfm
 from lftorch.frame import crop_light_field
-from lftorch.layout import to_integral, to_views
+from lftorch.layout import to_views
 
 HCI = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "hci" / "antinous"
 needs_data = pytest.mark.skipif(not HCI.is_dir(), reason="../shared/data is not beside the repository")
