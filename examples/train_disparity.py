@@ -35,6 +35,7 @@ from lftorch.metrics import bad_pixels, disparity_mse_x100, photo_consistency
 
 PATCH = 32  # hogels per side of a training sample
 REFOCUS = 1.0  # largest disparity change of the translation, hogels per view at full resolution
+BORDER = 6  # hogels of a patch the loss leaves out
 
 
 def augmentation(frame, patch: int = PATCH) -> LightFieldAugmentation:
@@ -94,10 +95,12 @@ class SweepNet(nn.Module):
         return (weights * self.candidates.view(1, -1, 1, 1)).sum(1, keepdim=True)
 
 
-def masked_l1(prediction: torch.Tensor, batch: dict) -> torch.Tensor:
-    """Mean absolute disparity error where the augmented labels are valid."""
-    weight = batch["mask"]
-    return ((prediction - batch["disparity"]).abs() * weight).sum() / weight.sum().clamp(min=1)
+def masked_l1(prediction: torch.Tensor, batch: dict, border: int = BORDER) -> torch.Tensor:
+    """Mean absolute disparity error where the augmented labels are valid, ``border`` hogels in from the edges
+    (there the outer views of a patch look outside it, so no network can know the disparity)."""
+    inner = (..., slice(border, -border or None), slice(border, -border or None))
+    weight = batch["mask"][inner]
+    return ((prediction[inner] - batch["disparity"][inner]).abs() * weight).sum() / weight.sum().clamp(min=1)
 
 
 def batch_of(aug: LightFieldAugmentation, item: dict, size: int) -> dict:
@@ -145,8 +148,9 @@ def main() -> None:
           f"({int((ratios < 1).sum())}/{len(ratios)} below 1)")
 
     net = SweepNet(torch.linspace(-4.5, 4.5, 19))
-    optimiser = torch.optim.Adam(net.parameters(), lr=3e-4)
-    held_out = batch_of(aug, item, 8)  # a fixed set of augmented samples, to see the loss without batch noise
+    optimiser = torch.optim.Adam([{"params": net.refine.parameters(), "lr": 3e-4},
+                                  {"params": [net.sharpness], "lr": 0.3}])
+    held_out = batch_of(aug, item, 16)  # a fixed set of augmented samples, to see the loss without batch noise
 
     def held_out_loss() -> float:
         with torch.no_grad():
@@ -167,7 +171,7 @@ def main() -> None:
     window = max(1, min(10, len(losses) // 4))
     first, last = sum(losses[:window]) / window, sum(losses[-window:]) / window
     labels = item["disparity"][item["mask"] > 0]
-    print(f"\nmasked L1, mean of the first {window} steps: {first:.4f}; of the last {window}: {last:.4f}; on 8 fixed "
+    print(f"\nmasked L1, mean of the first {window} steps: {first:.4f}; of the last {window}: {last:.4f}; on 16 fixed "
           f"augmented samples: {before:.4f} before training, {held_out_loss():.4f} after (labels lie "
           f"{float((labels - labels.median()).abs().mean()):.4f} from their median on average)")
 
