@@ -473,3 +473,25 @@ def test_training_example_runs_and_its_labels_are_photo_consistent():
     assert ratio and float(ratio.group(2)) < 1.0, proc.stdout
     held_out = re.search(r"fixed augmented samples: ([\d.]+) before training, ([\d.]+) after", proc.stdout)
     assert held_out and all(math.isfinite(float(v)) for v in held_out.groups()), proc.stdout
+
+
+def test_pipeline_checks_name_what_is_wrong():
+    lf, disp, mask = _scene_batch(WALLED, CONV, batch=2)
+    crop = RandomLightFieldCrop(CONV, hogels=(7, 7))
+    with pytest.raises(ValueError, match=r"op 1 \(RandomLightFieldHorizontalFlip\) takes the frame .*12×12.* op 0 "
+                                         r"returns the frame .*7×7"):
+        LightFieldAugmentation(crop, RandomLightFieldHorizontalFlip(CONV))
+    with pytest.raises(TypeError, match="not a light-field augmentation"):
+        LightFieldAugmentation(K.RandomHorizontalFlip())
+    aug = LightFieldAugmentation(RandomLightFieldHorizontalFlip(CONV))
+    with pytest.raises(ValueError, match=r"disparity must be \(B, 1, Ny, Nx\) = \(2, 1, 12, 12\).*\(2, 12, 12\)"):
+        aug(lf, disparity=disp[:, 0])
+    with pytest.raises(ValueError, match="not an integral image"):
+        aug(lf[..., :-1])
+    # a crop of a camera array moved keeping its fov sees its centre view from elsewhere: its labels cannot follow
+    moving = LightFieldAugmentation(crop, RandomFrameTranslation(crop.output_frame, dz=(0.3, 0.3), p=1.0))
+    with pytest.raises(ValueError, match="keep='convergence'"):
+        moving(lf, disparity=disp)
+    out = LightFieldAugmentation(crop, RandomFrameTranslation(crop.output_frame, dz=(0.3, 0.3), p=1.0,
+                                                              keep="convergence"))(lf, disparity=disp)
+    assert out["disparity"].shape == (2, 1, 7, 7)
