@@ -24,11 +24,13 @@ def main() -> None:
     args = parser.parse_args()
     core = ov.Core()
     model = core.read_model(args.model)
+    # OpenVINO keeps an ONNX model's metadata_props under rt_info["framework"]
     framework = model.get_rt_info()["framework"] if model.has_rt_info(["framework"]) else {}
     feed = model_input(args, {key: value.astype(str) for key, value in framework.items()})
     out = core.compile_model(model, args.device, FLOAT32)(feed)["out"][0]
     write_image(args.output, out)
-    print(f"{args.input} -> {args.output}: {out.shape[2]}×{out.shape[1]}, Δz = {feed['dz'][0]:g}, OpenVINO {args.device}")
+    print(f"{args.input} -> {args.output}: {out.shape[2]}×{out.shape[1]}, Δz = {feed['dz'][0]:g}, "
+          f"OpenVINO on {args.device}")
 
 
 if __name__ == "__main__":

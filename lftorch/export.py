@@ -31,7 +31,8 @@ from .frame import Frame
 from .translate import MODES, FrameTranslation
 
 __all__ = ["export_onnx", "inspect_graph", "check_against_torch", "parity_tolerance", "compile_openvino",
-           "runtime_session", "available_runtimes", "time_side_by_side", "GraphReport", "RUNTIMES", "MIN_OPSET", "DEFAULT_OPSET"]
+           "runtime_session", "available_runtimes", "time_side_by_side", "GraphReport", "RUNTIMES", "OPENVINO_CONFIG",
+           "MIN_OPSET", "DEFAULT_OPSET"]
 
 MIN_OPSET = 16  # the first opset with GridSample
 DEFAULT_OPSET = 20
@@ -183,11 +184,8 @@ def compile_openvino(path: str | os.PathLike, device: str = "CPU", **config):
     """Compile an exported model with OpenVINO as the operator needs it; returns ``openvino.CompiledModel``.
 
     Applies :data:`OPENVINO_CONFIG` (float32 inference precision, the accuracy execution mode) under
-    ``config``, which may override or add any OpenVINO property (``INFERENCE_NUM_THREADS=2``, …).
-
-    Example:
-        >>> compiled = compile_openvino("model.onnx")  # doctest: +SKIP
-        >>> out = compiled({"lf": lf, "dz": dz})["out"]  # doctest: +SKIP
+    ``config``, which may override or add any OpenVINO property (``INFERENCE_NUM_THREADS=2``, …). Run it as
+    ``compiled({"lf": lf, "dz": dz})["out"]`` with numpy arrays (the README has a complete example).
     """
     import openvino as ov
 
