@@ -2,7 +2,8 @@
 
 The graph takes ``lf`` (float32 ``(B, C, H, W)``, dynamic batch) and ``dz`` (float32 ``(B,)``) and
 returns ``out`` (and ``mask``). It is the export-only formulation of :mod:`lftorch.export_graph` (positions
-in float64 from ``dz`` inside the graph, so Δz stays a runtime input; two ``GridSample`` passes).
+in float64 from ``dz`` inside the graph, so Δz stays a runtime input; two ``GridSample`` passes, or for
+nearest a ``Gather`` and a ``GatherElements`` by int64 index).
 ``GridSample`` exists from opset 16; its modes are spelled ``bilinear``/``bicubic`` up to opset 19 and
 ``linear``/``cubic`` from 20 — torch's exporter writes the spelling of the opset it targets, and
 :func:`inspect_graph` checks it. The frames travel in the model's metadata (``lftorch.src`` / ``lftorch.dst``,
@@ -78,7 +79,8 @@ def export_onnx(src: Frame, dst: Frame, path: str | os.PathLike, *, mode: str = 
     from .io import atomic_path
 
     dz0 = dst.z - src.z
-    module = TranslationGraph(src, dst, mode=mode, return_mask=mask, crop_rows=needs_row_window(src, dst, dz0, mode))
+    crop_rows = mode != "nearest" and needs_row_window(src, dst, dz0, mode)  # nearest gathers only the rows it reads
+    module = TranslationGraph(src, dst, mode=mode, return_mask=mask, crop_rows=crop_rows)
     lf = torch.rand(2, channels, *src.image_shape)
     dz = torch.full((2,), dz0, dtype=torch.float32)
     outputs = ["out", "mask"] if mask else ["out"]
@@ -113,9 +115,9 @@ def inspect_graph(path: str | os.PathLike, mode: str | None = None) -> GraphRepo
     """Check an exported model and say what it contains.
 
     Checks: ``onnx.checker`` (full, so every op is one of the declared opset); the model's mode is ``mode``
-    (if given); every GridSample's mode spelled as its opset requires and its grid cast to float32 from
-    float64 as the last step (positions are never computed in float32); no constant over
-    :data:`MAX_CONSTANT_BYTES`.
+    (if given); positions never computed in float32: every GridSample's grid cast to float32 from float64
+    as the last step, its mode spelled as its opset requires (two of them; none for nearest, whose indices
+    are cast to int64 from float64); no constant over :data:`MAX_CONSTANT_BYTES`.
 
     Raises:
         ValueError: naming ``path`` and the check that failed.
@@ -135,11 +137,11 @@ def inspect_graph(path: str | os.PathLike, mode: str | None = None) -> GraphRepo
     modes = [onnx.helper.get_attribute_value(a).decode() for n in grid_nodes for a in n.attribute if a.name == "mode"]
     if model_mode not in MODES:
         raise ValueError(f"{path}: no lftorch.mode in the model's metadata (got {model_mode!r}): not an lftorch model")
-    expected = _MODE_SPELLING[model_mode][opset >= 20]
-    if len(modes) != 2 or any(m != expected for m in modes):
-        raise ValueError(f"{path}: GridSample modes {modes}, expected two {expected!r} for mode {model_mode!r} "
+    expected = [] if model_mode == "nearest" else [_MODE_SPELLING[model_mode][opset >= 20]] * 2
+    if modes != expected:
+        raise ValueError(f"{path}: GridSample modes {modes}, expected {expected} for mode {model_mode!r} "
                          f"at opset {opset}")
-    _check_grids_from_float64(path, model, grid_nodes)
+    _check_positions_float64(path, model, grid_nodes)
     tensors = list(model.graph.initializer) + [
         a.t for n in nodes if n.op_type == "Constant" for a in n.attribute if a.name == "value"]
     largest = max((numpy_helper.to_array(t).nbytes for t in tensors), default=0)
@@ -148,19 +150,25 @@ def inspect_graph(path: str | os.PathLike, mode: str | None = None) -> GraphRepo
     return GraphReport(opset, sorted({n.op_type for n in nodes}), modes, largest)
 
 
-def _check_grids_from_float64(path, model, grid_nodes) -> None:
+def _check_positions_float64(path, model, grid_nodes) -> None:
+    """Every GridSample grid is a float64 grid cast to float32; every float cast to int64 is float64."""
     import onnx
 
     inferred = onnx.shape_inference.infer_shapes(model)
     types = {v.name: v.type.tensor_type.elem_type
              for v in [*inferred.graph.value_info, *inferred.graph.input, *inferred.graph.output]}
     producer = {out: n for n in model.graph.node for out in n.output}
+    cast_to = lambda node: [onnx.helper.get_attribute_value(a) for a in node.attribute if a.name == "to"]  # noqa: E731
     for node in grid_nodes:
         cast = producer.get(node.input[1])
-        to = [onnx.helper.get_attribute_value(a) for a in cast.attribute if a.name == "to"] if cast else []
-        if not (cast is not None and cast.op_type == "Cast" and to == [onnx.TensorProto.FLOAT]
+        if not (cast is not None and cast.op_type == "Cast" and cast_to(cast) == [onnx.TensorProto.FLOAT]
                 and types.get(cast.input[0]) == onnx.TensorProto.DOUBLE):
             raise ValueError(f"{path}: GridSample {node.name}'s grid is not a float64 grid cast to float32")
+    floats = (onnx.TensorProto.FLOAT, onnx.TensorProto.FLOAT16, onnx.TensorProto.BFLOAT16)
+    for node in model.graph.node:
+        if node.op_type == "Cast" and cast_to(node) == [onnx.TensorProto.INT64] and types.get(node.input[0]) in floats:
+            raise ValueError(f"{path}: {node.name} casts a {onnx.TensorProto.DataType.Name(types[node.input[0]])} "
+                             f"position to an index")
 
 
 def parity_tolerance(src: Frame) -> float:

@@ -2,12 +2,17 @@
 
 It shares the geometry with the torch kernel (:func:`~lftorch.translate.source_coordinates`, the frames'
 affine maps) and nothing else, so either can change without the other. Per axis, the source position of
-every destination (hogel, direction) is computed from the ``dz`` input in float64; the 4D resampling is a
-column pass and a row pass, each one ``GridSample`` over the (hogel, direction) planes of its axis, as in
-DESIGN.md §2: the edge band clamped to the edge sample, rays without data 0 (selected, never multiplied, so
-an ``inf`` in the source stays out of them), nearest rounding half up. The grid is normalised in float64
-and cast to float32 as the last step before sampling. The row pass reads only the rows each call's ``dz``
-needs (ReduceMin/Max, Range, Gather), where the exported call needs less than the whole source.
+every destination (hogel, direction) is computed from the ``dz`` input in float64, as in DESIGN.md §2: the
+edge band clamped to the edge sample, rays without data 0 (selected, never multiplied, so an ``inf`` in the
+source stays out of them), nearest rounding half up.
+
+- bilinear, bicubic: a column pass and a row pass, each one ``GridSample`` over the (hogel, direction)
+  planes of its axis, its grid normalised in float64 and cast to float32 as the last step before sampling.
+  The row pass reads only the rows each call's ``dz`` needs (ReduceMin/Max, Range, Gather), where the
+  exported call needs less than the whole source.
+- nearest: the rounded positions become int64 line indices (an integral-image row or column,
+  ``hogel·A + direction``); a ``Gather`` of the rows, then a ``GatherElements`` of the columns — exact
+  copies, and in onnxruntime 1.8–3.9× faster than nearest ``GridSample`` with its transposes.
 
 A non-finite ``dz`` puts no position in the band: every ray comes out 0 with mask 0.
 
@@ -78,11 +83,9 @@ def needs_row_window(src: Frame, dst: Frame, dz: float, mode: str) -> bool:
     return [(int(lo), int(hi)) for lo, hi in spans] != [(0, src.hogels[1]), (0, src.directions[1])]
 
 
-def _grid(i: Tensor, j: Tensor, valid: Tensor, origin: tuple, size: tuple, mode: str, slack: float) -> Tensor:
+def _grid(i: Tensor, j: Tensor, valid: Tensor, origin: tuple, size: tuple) -> Tensor:
     """The float32 GridSample grid ``(B, M, K, 2)`` reading positions ``(i, j)`` of a ``size`` plane whose
     first sample is ``origin``, normalised in float64 (``align_corners=False``: sample k -> (k + 0.5)/n·2 - 1)."""
-    if mode == "nearest":
-        i, j = _round_half_up(i, slack), _round_half_up(j, slack)
     gi = (i - origin[0] + 0.5) * (2.0 / size[0]) - 1.0
     gj = (j - origin[1] + 0.5) * (2.0 / size[1]) - 1.0
     no_data = torch.full_like(gi, _NO_DATA)
@@ -92,7 +95,7 @@ def _grid(i: Tensor, j: Tensor, valid: Tensor, origin: tuple, size: tuple, mode:
 
 def _grid_pass(planes: Tensor, grid: Tensor, valid: Tensor, mode: str) -> Tensor:
     """``planes (B, P, N, A)`` sampled at ``grid (B, M, K, 2)`` -> ``(B, P, M, K)``; 0 where not ``valid``."""
-    if mode != "bicubic":
+    if mode == "bilinear":
         return torch.nn.functional.grid_sample(planes, grid, mode=mode, padding_mode="zeros", align_corners=False)
     # Cubic taps reach beyond the band; border padding repeats the edge there, so rays without data are
     # zeroed by selection (a product would turn an inf in the source into NaN).
@@ -121,8 +124,35 @@ class TranslationGraph(nn.Module):
         self.src, self.dst, self.mode, self.return_mask, self.crop_rows = src, dst, mode, return_mask, crop_rows
 
     def forward(self, lf: Tensor, dz: Tensor) -> Tensor | tuple[Tensor, Tensor]:
-        """Column pass over the (row hogel, row direction, channel) planes, then the row pass."""
         dz = dz.to(torch.float64)
+        out, valid_x, valid_y = (self._gather if self.mode == "nearest" else self._grid_sample)(lf, dz)
+        if not self.return_mask:
+            return out
+        b = out.shape[0]
+        mask = valid_y.reshape(b, 1, -1, 1) & valid_x.reshape(b, 1, 1, -1)
+        return out, mask.to(out.dtype)
+
+    def _gather(self, lf: Tensor, dz: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Nearest: the rows each output row reads, then the columns each output column reads, by index."""
+        b, c, h, w = lf.shape
+        (cols, valid_x), (rows, valid_y) = (self._lines(axis, dz) for axis in (0, 1))
+        # One Gather over every (sample, channel, row): sample s, channel ch, row r is row (s·C + ch)·H + r.
+        sample = (torch.ones_like(rows[:, :1]).cumsum(0) - 1) * (c * h)  # (B, 1)
+        rows = rows[:, None, :] + sample[:, None, :] + torch.arange(c).view(1, c, 1) * h  # (B, C, H')
+        out = lf.reshape(-1, w).index_select(0, rows.reshape(-1)).reshape(b, c, -1, w)
+        out = torch.gather(out, 3, cols[:, None, None, :].expand(b, c, out.shape[2], cols.shape[1]))
+        mask = valid_y[:, None, :, None] & valid_x[:, None, None, :]
+        return torch.where(mask, out, torch.zeros_like(out[:1, :1, :1, :1])), valid_x, valid_y
+
+    def _lines(self, axis: int, dz: Tensor) -> tuple[Tensor, Tensor]:
+        """Nearest's source line (int64 ``(B, M·K)``) of each destination line of ``axis``, and its validity."""
+        i, j, valid = _positions(self.src, self.dst, axis, dz)
+        slack = _slack(self.src, axis)
+        lines = _round_half_up(i, slack) * self.src.directions[axis] + _round_half_up(j, slack)
+        return lines.long().reshape(i.shape[0], -1), valid.reshape(i.shape[0], -1)
+
+    def _grid_sample(self, lf: Tensor, dz: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Column pass over the (row hogel, row direction, channel) planes, then the row pass."""
         (nx, ny), (ax, ay) = self.src.hogels, self.src.directions
         (mx, my), (kx, ky) = self.dst.hogels, self.dst.directions
         b, c = lf.shape[:2]
@@ -135,8 +165,8 @@ class TranslationGraph(nn.Module):
             rows, origin_y, size_y = (i1 - i0, j1 - j0), (i0, j0), ((i1 - i0).double(), (j1 - j0).double())
         else:
             rows, origin_y, size_y = (ny, ay), (0, 0), (ny, ay)
-        grid_x = _grid(ix, jx, valid_x, (0, 0), (nx, ax), self.mode, _slack(self.src, 0))
-        grid_y = _grid(iy, jy, valid_y, origin_y, size_y, self.mode, _slack(self.src, 1))
+        grid_x = _grid(ix, jx, valid_x, (0, 0), (nx, ax))
+        grid_y = _grid(iy, jy, valid_y, origin_y, size_y)
         lines = rows[0] * rows[1]
         planes = _grid_pass(lf.reshape(b, c * lines, nx, ax), grid_x, valid_x, self.mode)  # (b, c·R, Mx, Kx)
         # Swap (row line, output column) as a 3D transpose (a rank-6 permute of the same data is slower in
@@ -144,7 +174,4 @@ class TranslationGraph(nn.Module):
         planes = planes.reshape(b * c, lines, mx * kx).transpose(1, 2).reshape(b, c * mx * kx, rows[0], rows[1])
         planes = _grid_pass(planes, grid_y, valid_y, self.mode)  # (b, c·Mx·Kx, My, Ky)
         out = planes.reshape(b * c, mx * kx, my * ky).transpose(1, 2).reshape(b, c, my * ky, mx * kx)
-        if not self.return_mask:
-            return out
-        mask = valid_y.reshape(b, 1, -1, 1) & valid_x.reshape(b, 1, 1, -1)
-        return out, mask.to(out.dtype)
+        return out, valid_x, valid_y

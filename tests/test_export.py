@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SRC = Frame(hogels=(9, 7), directions=(5, 6), fov_deg=(50, 35), size=(3.0, 2.2), center=(0.1, 0.0), convergence=5.0)
 DST = SRC.replace(z=0.7, hogels=(6, 8), directions=(7, 4), size=(2.5, 2.0))
 SPELLING = {("bilinear", 17): "bilinear", ("bicubic", 17): "bicubic", ("bilinear", 20): "linear",
-            ("bicubic", 20): "cubic", ("nearest", 17): "nearest", ("nearest", 20): "nearest"}
+            ("bicubic", 20): "cubic"}
 _MODULES = {"onnxruntime": "onnxruntime", "reference": "onnx.reference", "openvino": "openvino"}
 
 
@@ -49,7 +49,11 @@ def models(tmp_path_factory):
 @pytest.mark.parametrize("mode", MODES)
 def test_graph_contents(models, mode, opset):
     report = inspect_graph(models[mode, opset], mode)
-    assert report.opset == opset and report.grid_sample_modes == [SPELLING[mode, opset]] * 2
+    assert report.opset == opset
+    if mode == "nearest":  # copies by int64 index
+        assert report.grid_sample_modes == [] and {"Gather", "GatherElements"} <= set(report.op_types)
+    else:
+        assert report.grid_sample_modes == [SPELLING[mode, opset]] * 2
     assert report.largest_constant_bytes < 4096
     model = onnx.load(models[mode, opset])
     assert [i.name for i in model.graph.input] == ["lf", "dz"]
@@ -156,8 +160,8 @@ def test_graph_checks_refuse_what_they_should(tmp_path, models):
     with pytest.raises(ValueError, match="the model's mode is 'bilinear', expected 'bicubic'"):
         inspect_graph(path, "bicubic")
 
-    def tampered(name, change):
-        model = onnx.load(path)
+    def tampered(name, change, source=path):
+        model = onnx.load(source)
         change(model)
         onnx.save(model, tmp_path / name)
         return tmp_path / name
@@ -169,17 +173,27 @@ def test_graph_checks_refuse_what_they_should(tmp_path, models):
     with pytest.raises(ValueError, match="GridSample modes"):
         inspect_graph(tampered("spelled.onnx", respell))
 
-    def float32_grid(model):  # the grid's positions computed in float32 up to the cast
-        grid_sample = next(n for n in model.graph.node if n.op_type == "GridSample")
+    def float32_before(model, cast):  # the positions cast by ``cast`` computed in float32 up to it
         nodes = list(model.graph.node)
-        at, cast = next((k, n) for k, n in enumerate(nodes) if grid_sample.input[1] in n.output)
-        nodes.insert(at, onnx.helper.make_node("Cast", [cast.input[0]], ["early"], to=onnx.TensorProto.FLOAT))
+        nodes.insert(nodes.index(cast), onnx.helper.make_node("Cast", [cast.input[0]], ["early"],
+                                                              to=onnx.TensorProto.FLOAT))
         cast.input[0] = "early"
         del model.graph.node[:]
         model.graph.node.extend(nodes)
 
+    def float32_grid(model):
+        grid_sample = next(n for n in model.graph.node if n.op_type == "GridSample")
+        float32_before(model, next(n for n in model.graph.node if grid_sample.input[1] in n.output))
+
     with pytest.raises(ValueError, match="not a float64 grid cast to float32"):
         inspect_graph(tampered("float32.onnx", float32_grid))
+
+    def float32_index(model):
+        to_int64 = [n for n in model.graph.node if n.op_type == "Cast" and n.attribute[0].i == onnx.TensorProto.INT64]
+        float32_before(model, to_int64[-1])
+
+    with pytest.raises(ValueError, match="casts a FLOAT position to an index"):
+        inspect_graph(tampered("index.onnx", float32_index, models["nearest", 20]))
 
     def drop_metadata(model):
         del model.metadata_props[:]
@@ -202,7 +216,7 @@ def test_export_script_checks_each_runtime_and_times_them(tmp_path):
     proc = subprocess.run([*script, "--mode", "nearest", "--check", ",".join(RUNTIMES), "--time", "--rounds", "1"],
                           capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
-    assert "opset 20, GridSample mode 'nearest'" in proc.stdout
+    assert "opset 20, Gather by index" in proc.stdout
     for runtime in RUNTIMES:
         installed = f"{runtime} vs torch (batch 3, Δz per sample): max |difference|" in proc.stdout
         assert installed != (f"{runtime}: not installed, not checked" in proc.stdout)
