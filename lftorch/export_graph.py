@@ -66,10 +66,10 @@ def _round_half_up(k: Tensor, slack: float) -> Tensor:
 
 def _span(k: Tensor, valid: Tensor, size: int, margin: int) -> tuple[Tensor, Tensor]:
     """Bounds ``[lo, hi)`` (int64 0-dim) of the samples the valid positions ``k`` read (``[0, 1)`` if none)."""
-    lo = torch.where(valid, k, torch.full_like(k, size)).amin().floor() - margin
-    hi = torch.where(valid, k, torch.full_like(k, -1.0)).amax().ceil() + margin + 1
+    lo = torch.where(valid, k, torch.full_like(k, size)).amin().floor().long() - margin
+    hi = torch.where(valid, k, torch.full_like(k, -1.0)).amax().ceil().long() + margin + 1
     lo = lo.clamp(0, size - 1)
-    return lo.long(), torch.maximum(hi.clamp(1, size), lo + 1).long()
+    return lo, torch.maximum(hi.clamp(1, size), lo + 1)
 
 
 def _margin(mode: str) -> int:

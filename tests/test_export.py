@@ -16,6 +16,7 @@ from scipy import ndimage
 from lftorch import Frame, FrameTranslation, io
 from lftorch.export import (OPENVINO_CONFIG, RUNTIMES, check_against_torch, compile_openvino, export_onnx,
                             inspect_graph, parity_tolerance, runtime_session)
+from lftorch.export_graph import needs_row_window
 from lftorch.translate import MODES
 from reference import translate_tensor_product
 
@@ -79,6 +80,17 @@ def test_every_runtime_agrees_with_the_float64_reference(models, mode, runtime):
     out, mask = run({"lf": lf.numpy(), "dz": np.array([1.5], np.float32)})
     np.testing.assert_allclose(out[0], translate_tensor_product(lf[0].numpy(), SRC, DST, 1.5, mode), atol=1e-5)
     assert 0 < mask.mean() < 1  # the case has rays without data
+
+
+@pytest.mark.parametrize("mode", ["bilinear", "bicubic"])
+def test_a_narrow_destination_reads_only_its_rows_in_graph(tmp_path, mode):
+    src = Frame(hogels=(8, 12), directions=(4, 6), fov_deg=40, size=(3.0, 4.0))
+    dst = src.replace(z=0.3, hogels=(6, 5), directions=(3, 3), size=(2.0, 1.5), fov_deg=(30, 15))
+    assert needs_row_window(src, dst, 0.3, mode)
+    report = export_onnx(src, dst, tmp_path / "m.onnx", mode=mode)  # its checks: indices from float64 included
+    assert {"ReduceMin", "ReduceMax", "Range"} <= set(report.op_types)  # the window follows each call's dz
+    for runtime in ("onnxruntime", "openvino"):
+        assert check_against_torch(tmp_path / "m.onnx", src, dst, batch=3, runtime=_runtime(runtime)) <= 1e-5
 
 
 def test_dz_is_a_runtime_input(models):
