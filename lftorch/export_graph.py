@@ -11,8 +11,8 @@ source stays out of them), nearest rounding half up.
   The row pass reads only the rows each call's ``dz`` needs (ReduceMin/Max, Range, Gather), where the
   exported call needs less than the whole source.
 - nearest: the rounded positions become int64 line indices (an integral-image row or column,
-  ``hogel·A + direction``); a ``Gather`` of the rows, then a ``GatherElements`` of the columns — exact
-  copies, and in onnxruntime 1.8–3.9× faster than nearest ``GridSample`` with its transposes.
+  ``hogel·A + direction``); a ``Gather`` of the rows, then a ``Gather`` of the columns — exact copies,
+  and in onnxruntime 1.8–3.9× faster than nearest ``GridSample`` with its transposes.
 
 A non-finite ``dz`` puts no position in the band: every ray comes out 0 with mask 0.
 
@@ -140,7 +140,11 @@ class TranslationGraph(nn.Module):
         sample = (torch.ones_like(rows[:, :1]).cumsum(0) - 1) * (c * h)  # (B, 1)
         rows = rows[:, None, :] + sample[:, None, :] + torch.arange(c).view(1, c, 1) * h  # (B, C, H')
         out = lf.reshape(-1, w).index_select(0, rows.reshape(-1)).reshape(b, c, -1, w)
-        out = torch.gather(out, 3, cols[:, None, None, :].expand(b, c, out.shape[2], cols.shape[1]))
+        # The columns as one Gather over the flattened rows (GatherElements would do, but onnx's reference
+        # evaluator implements it with numpy.choose, which takes at most 64 columns).
+        starts = (torch.ones_like(rows).reshape(-1).cumsum(0) - 1).reshape(*rows.shape, 1) * w  # (B, C, H', 1)
+        index = (starts + cols[:, None, None, :]).reshape(-1)  # (B·C·H'·W'): row start + column
+        out = out.reshape(-1).index_select(0, index).reshape(b, c, -1, cols.shape[1])
         mask = valid_y[:, None, :, None] & valid_x[:, None, None, :]
         return torch.where(mask, out, torch.zeros_like(out[:1, :1, :1, :1])), valid_x, valid_y
 

@@ -52,7 +52,7 @@ def test_graph_contents(models, mode, opset):
     report = inspect_graph(models[mode, opset], mode)
     assert report.opset == opset
     if mode == "nearest":  # copies by int64 index
-        assert report.grid_sample_modes == [] and {"Gather", "GatherElements"} <= set(report.op_types)
+        assert report.grid_sample_modes == [] and "Gather" in report.op_types
     else:
         assert report.grid_sample_modes == [SPELLING[mode, opset]] * 2
     assert report.largest_constant_bytes < 4096
