@@ -12,7 +12,7 @@ source stays out of them), nearest rounding half up.
   exported call needs less than the whole source.
 - nearest: the rounded positions become int64 line indices (an integral-image row or column,
   ``hogel·A + direction``); a ``Gather`` of the rows, then a ``Gather`` of the columns — exact copies,
-  and in onnxruntime 1.8–3.9× faster than nearest ``GridSample`` with its transposes.
+  and in onnxruntime 1.3–1.8× faster than nearest ``GridSample`` with its transposes (side by side).
 
 A non-finite ``dz`` puts no position in the band: every ray comes out 0 with mask 0.
 
