@@ -556,14 +556,17 @@ class Frame:
 
     @property
     def full_resolution_depth(self) -> tuple[float, float]:
-        """``p / Δt`` per axis: how far from the frame a scene point keeps full spatial detail (§6)."""
+        """``p / Δt`` per axis: how far from a *parallel* frame a scene point keeps full spatial detail (§6);
+        :attr:`depth_of_field` holds for every frame."""
         return tuple(p / s for p, s in zip(self.hogel_pitch, self.angular_step))
 
     @property
     def depth_of_field(self) -> tuple[float, float]:
-        """``(z_near, z_far)`` within which both axes keep full spatial resolution (DESIGN.md §6)."""
-        reach = min(self.full_resolution_depth)
-        return (self.z - reach, self.z + reach)
+        """``(z_near, z_far)`` within which both axes keep full spatial resolution (DESIGN.md §6): ``z ± p/Δt`` for
+        a parallel frame, symmetric in inverse depth for a convergent one (:func:`lftorch.plan.depth_of_field`)."""
+        from .plan import depth_of_field
+
+        return depth_of_field(self)
 
     def describe(self) -> str:
         """One line for messages: name, counts and position."""
