@@ -4,11 +4,18 @@ For an output pixel ``(i', j')`` of the destination frame, per axis, the source 
 
     (i, j, 1) = M_src⁻¹ · Shear(-Δz) · M_dst · (i', j', 1)
 
-an affine map built in float64 (:func:`source_coordinates`). The 4D resampling factors into an x-pass
-over the ``(hogel, direction)`` planes of the columns and a y-pass over those of the rows, each one
-``torch.nn.functional.grid_sample`` (:func:`sample_rays` picks their order, the part of the source to read
-and the memory layout); separable interpolation in both passes is exactly 4D nearest / multilinear /
-bicubic (tensor-product) interpolation.
+an affine map built in float64 (:func:`source_coordinates`). Separable interpolation over the
+``(hogel, direction)`` planes of the columns and of the rows is exactly 4D nearest / multilinear / bicubic
+(tensor-product) interpolation.
+
+A call runs in two steps:
+
+1. **plan** (:func:`plan_translation`, :func:`plan_sampling`): from the frames and Δz, the source positions of
+   both axes and what the chosen kernel needs — the fused kernel's tables of taps, or the ``grid_sample``
+   path's grids, windows and pass order. A plan is a value; :class:`FrameTranslation` keeps the plans of its
+   frames and reuses them while Δz stays the same.
+2. **run** (:func:`run_plan`) on a kernel of :mod:`lftorch.kernels`: ``"fused"`` (C++, both passes in one sweep,
+   no gradients) wherever no gradient is needed and it is built, else ``"grid_sample"`` (differentiable).
 
 Rays whose source falls outside ``[-0.5, N-0.5] × [-0.5, A-0.5]`` carry no data: they come out 0 and the
 mask says so. Inside that band the source position is clamped to the edge samples, never blended with
@@ -17,49 +24,30 @@ zeros, so a frame translated onto itself is the identity.
 
 from __future__ import annotations
 
+import collections
 import math
 import warnings
 from dataclasses import dataclass
+from typing import Callable
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
+from .checks import (MODES, check_antialias, check_dz, check_light_field, check_memory, check_mode, check_out,
+                     values_visible)
 from .frame import Frame
+from .kernels import fused
+from .kernels.grid import GridPlan, plan_grid, run_grid
 
-__all__ = ["translate", "FrameTranslation", "source_coordinates", "sample_rays", "MODES", "NoSourceRayWarning"]
+__all__ = ["translate", "FrameTranslation", "source_coordinates", "sample_rays", "MODES", "NoSourceRayWarning",
+           "SamplingPlan", "plan_translation", "plan_sampling", "run_plan", "choose_kernel", "check_light_field",
+           "ray_mask", "KERNELS"]
 
-MODES = ("nearest", "bilinear", "bicubic")
-
-# Index-space slack when deciding whether a source position lies in the band: the float64 maps carry
-# rounding of ~1e-13, and a ray exactly on the band's edge must not flicker in and out.
-_BAND_SLACK = 1e-9
-# Where rays without data are sent: far enough outside [-1, 1] that zero padding returns exactly 0.
-_NO_DATA = -2.0
-# Supersampling beyond 16×16 rays per axis (65536 per output sample) buys nothing a smaller factor does not.
-_MAX_ANTIALIAS = 16
-# Below this estimate a call is not checked against the available memory (no /proc read in training loops).
-_UNCHECKED_BYTES = 256 * 2**20
+KERNELS = ("fused", "grid_sample")
 
 
 class NoSourceRayWarning(UserWarning):
     """A destination frame sees no ray of the source: its output is all zeros (the CLI makes this an error)."""
-
-
-def _as_dz(dz: Tensor | float | None, src: Frame, dst: Frame, batch: int, device) -> Tensor:
-    """Δz per sample as a float64 tensor ``(B,)``; checked to be finite."""
-    if dz is None:
-        return torch.full((batch,), dst.z - src.z, dtype=torch.float64, device=device)
-    dz = torch.as_tensor(dz, device=device)
-    if dz.ndim > 1 or (dz.ndim == 1 and dz.shape[0] not in (1, batch)):
-        raise ValueError(f"dz must be a scalar or a tensor of shape ({batch},) (one Δz per sample), "
-                         f"got shape {tuple(dz.shape)}")
-    if not torch.jit.is_tracing() and not bool(torch.isfinite(dz).all()):
-        raise ValueError(f"dz must be finite, got {dz.detach().cpu().tolist()}")
-    if not torch.jit.is_tracing() and dst.convergence is not None and bool((src.z + dz == dst.convergence).any()):
-        raise ValueError(f"dz = {dz.detach().cpu().tolist()} puts {dst.describe()} on its own convergence plane "
-                         f"z = {dst.convergence:g}, where its rays are undefined")
-    return dz.to(torch.float64).expand(batch)
 
 
 def source_coordinates(src: Frame, dst: Frame, axis: int, dz: Tensor) -> tuple[Tensor, Tensor]:
@@ -74,13 +62,19 @@ def source_coordinates(src: Frame, dst: Frame, axis: int, dz: Tensor) -> tuple[T
         ``(i, j)``, float64 tensors of shape ``(B, N', A')`` (destination hogels × directions), in the
         source's index space.
     """
-    to_source = src.inverse_affine(axis).to(dz.device) @ _shear(dz) @ dst.affine(axis, src.z + dz)
+    to_source = _inverse_affine(src, axis).to(dz.device) @ _shear(dz) @ dst.affine(axis, src.z + dz)
     n, a = dst.hogels[axis], dst.directions[axis]
     i = torch.arange(n, dtype=torch.float64, device=dz.device).view(1, n, 1)
     j = torch.arange(a, dtype=torch.float64, device=dz.device).view(1, 1, a)
     rows = to_source[:, :2, :, None, None]  # (B, 2, 3, 1, 1)
     coords = rows[:, :, 0] * i + rows[:, :, 1] * j + rows[:, :, 2]
     return coords[:, 0], coords[:, 1]
+
+
+def _inverse_affine(frame: Frame, axis: int) -> Tensor:
+    """:meth:`Frame.inverse_affine`; inside ``torch.compile``, which cannot trace its host arithmetic, the same
+    matrix inverted by graph operations (equal to float64 rounding)."""
+    return torch.linalg.inv(frame.affine(axis)) if torch.compiler.is_compiling() else frame.inverse_affine(axis)
 
 
 def _shear(dz: Tensor) -> Tensor:
@@ -91,290 +85,153 @@ def _shear(dz: Tensor) -> Tensor:
 
 
 @dataclass(frozen=True)
-class _Window:
-    """The part of one source axis a pass reads: hogels ``[i0, i1)`` and directions ``[j0, j1)``.
+class SamplingPlan:
+    """How a call samples a source of ``hogels`` × ``directions`` (``(x, y)`` pairs): built by
+    :func:`plan_sampling`, run by :func:`run_plan`.
 
-    Bounds are ints, or 0-dim int64 tensors while tracing for export, so that the exported graph crops to
-    what each call's Δz needs rather than baking one window in.
+    ``batch`` is the number of samples the plan holds positions for: the input's batch, or 1 where every sample
+    has the same Δz (the plan then serves any batch size). ``dz`` is that Δz where the plan comes from
+    :func:`plan_translation` (for messages). Exactly one of ``tables`` (the fused kernel's, built eagerly),
+    ``positions`` (the fused kernel inside ``torch.compile``, which builds its tables in the op) and ``grid``
+    (the ``grid_sample`` path) is set.
     """
 
-    i0: int | Tensor
-    i1: int | Tensor
-    j0: int | Tensor
-    j1: int | Tensor
+    kernel: str
+    mode: str
+    hogels: tuple[int, int]
+    directions: tuple[int, int]
+    out_shape: tuple[int, int]  # (My·Ky, Mx·Kx)
+    batch: int
+    valid_x: Tensor  # (batch, Mx, Kx) bool
+    valid_y: Tensor  # (batch, My, Ky) bool
+    tables: fused.FusedTables | None = None
+    positions: tuple[Tensor, Tensor, Tensor, Tensor] | None = None
+    grid: GridPlan | None = None
+    dz: Tensor | None = None
 
-    @classmethod
-    def full(cls, n: int, a: int) -> "_Window":
-        return cls(0, n, 0, a)
-
-    @classmethod
-    def needed(cls, i: Tensor, j: Tensor, valid: Tensor, n: int, a: int, margin: int) -> "_Window":
-        """The smallest window holding every tap of the valid positions (``margin`` samples of slack)."""
-        if not bool(valid.any()):
-            return cls(0, 1, 0, 1)
-
-        def span(k: Tensor, size: int) -> tuple[int, int]:
-            lo = math.floor(float(k.detach()[valid].min())) - margin
-            hi = math.ceil(float(k.detach()[valid].max())) + margin + 1
-            return max(0, lo), min(size, hi)
-
-        return cls(*span(i, n), *span(j, a))
-
-    @classmethod
-    def traced(cls, i: Tensor, j: Tensor, valid: Tensor, n: int, a: int, margin: int) -> "_Window":
-        """:meth:`needed` as graph operations, for export; the whole axis where the traced call needs all of it
-        (cropping would only add a copy: a training batch, the same frame in and out)."""
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", torch.jit.TracerWarning)
-            if cls.needed(i, j, valid, n, a, margin).is_full(n, a):
-                return cls.full(n, a)
-        return cls(*_traced_span(i, valid, n, margin), *_traced_span(j, valid, a, margin))
-
-    def is_full(self, n: int, a: int) -> bool:
-        return all(isinstance(v, int) for v in (self.i0, self.i1, self.j0, self.j1)) and (
-            self.i0, self.i1, self.j0, self.j1) == (0, n, 0, a)
+    def blind(self) -> Tensor:
+        """``(batch,)`` bool: samples whose output sees no source ray at all."""
+        return ~(self.valid_x.flatten(1).any(1) & self.valid_y.flatten(1).any(1))
 
 
-def _traced_span(k: Tensor, valid: Tensor, size: int, margin: int) -> tuple[Tensor, Tensor]:
-    """:meth:`_Window.needed`'s bounds of one index as graph operations (``[0, 1)`` if nothing is valid)."""
-    far = float(size + margin + 1)
-    lo = torch.where(valid, k, torch.full_like(k, far)).amin().floor() - margin
-    hi = torch.where(valid, k, torch.full_like(k, -far)).amax().ceil() + margin + 1
-    lo = lo.clamp(0, size - 1)
-    hi = torch.maximum(hi.clamp(1, size), lo + 1)
-    return lo.long(), hi.long()
+def choose_kernel(lf: Tensor, *positions: Tensor, kernel: str | None = None) -> str:
+    """The kernel for sampling ``lf`` at ``positions``: ``kernel`` if given (``"fused"`` only where it can run),
+    else ``"fused"`` wherever no gradient must flow and it is built for ``lf``'s device and dtype, else
+    ``"grid_sample"``."""
+    if kernel is not None and kernel not in KERNELS:
+        raise ValueError(f"kernel must be one of {KERNELS}, got {kernel!r}")
+    needs_grad = torch.is_grad_enabled() and any(t.requires_grad for t in (lf, *positions))
+    can_fuse = (not needs_grad and lf.device.type == "cpu" and lf.dtype in fused.DTYPES
+                and not torch.jit.is_tracing() and fused.available())
+    if kernel == "fused" and not can_fuse:
+        raise ValueError(f"the fused kernel cannot run here ({lf.dtype} on {lf.device}"
+                         f"{', gradients needed' if needs_grad else ''}, or not built); use kernel='grid_sample'")
+    return kernel or ("fused" if can_fuse else "grid_sample")
 
 
-def _window_lines(window: _Window, directions: int) -> Tensor:
-    """Integral-image lines (rows or columns, ``hogel·A + direction``) inside a traced window, hogel-major."""
-    hogels = torch.arange(window.i0, window.i1, device=window.i0.device)
-    dirs = torch.arange(window.j0, window.j1, device=window.j0.device)
-    return (hogels[:, None] * directions + dirs[None, :]).reshape(-1)
+def plan_sampling(hogels: tuple[int, int], directions: tuple[int, int], coords_x: tuple[Tensor, Tensor],
+                  coords_y: tuple[Tensor, Tensor], mode: str, *, kernel: str, dtype: torch.dtype, crop: bool = True,
+                  order: str | None = None, dz: Tensor | None = None) -> SamplingPlan:
+    """Plan sampling a source of ``hogels``/``directions`` at the source positions of both axes.
 
-
-def _axis_grid(i: Tensor, j: Tensor, n: int, a: int, dtype: torch.dtype, mode: str,
-               window: _Window | str) -> tuple[Tensor, Tensor, str, _Window]:
-    """The ``grid_sample`` grid ``(B, M, K, 2)`` reading source indices ``(i, j)`` (each ``(B, M, K)``) of an
-    axis with ``n`` hogels and ``a`` directions; its validity ``(B, M, K)``; the mode to sample it with;
-    and the window of the source it reads: ``window`` itself, or with ``"needed"`` the part the positions
-    need (:meth:`_Window.needed`), with ``"traced"`` the same as graph operations (:meth:`_Window.traced`).
-
-    Valid source positions are clamped into ``[0, n-1] × [0, a-1]`` (the edge band repeats the edge
-    sample); invalid ones are sent to :data:`_NO_DATA`, where zero padding reads 0.
-
-    Where every source position falls on a sample (a frame onto itself, integer shifts, flips), all modes
-    agree with nearest sampling of the rounded positions, which reproduces the input bit for bit; that
-    pass then runs as ``nearest``, unless gradients must flow to the positions.
+    Args:
+        hogels, directions: the source frame's ``(x, y)`` counts.
+        coords_x, coords_y: source ``(i, j)`` indices of each axis, float64 ``(B, M, K)``.
+        mode: ``"nearest"``, ``"bilinear"`` or ``"bicubic"``.
+        kernel: ``"fused"`` or ``"grid_sample"`` (:func:`choose_kernel`).
+        dtype: the light field's dtype.
+        crop, order: the ``grid_sample`` path's window and pass order (see :func:`sample_rays`).
+        dz: the Δz the positions come from, kept for messages.
     """
-    valid = ((i >= -0.5 - _BAND_SLACK) & (i <= n - 0.5 + _BAND_SLACK)
-             & (j >= -0.5 - _BAND_SLACK) & (j <= a - 0.5 + _BAND_SLACK))
-    if mode != "nearest" and not i.requires_grad and not torch.jit.is_tracing() and _on_samples(i, j):
-        mode = "nearest"
-    if mode == "nearest":
-        # Round here, in float64, so that the float32 grid lands on sample centres and the choice at exact ties
-        # does not depend on how the grid was normalised (full source or a window). Ties go half up, as
-        # scipy.ndimage's order 0 (floor(k + 0.5)); the slack keeps a tie computed as k.4999… a tie.
-        i, j = _round_half_up(i), _round_half_up(j)
-    if window in ("needed", "traced"):
-        window = getattr(_Window, window)(i, j, valid, n, a, margin=2 if mode == "bicubic" else 1)
-    rows, cols = (v.double() if isinstance(v, Tensor) else v for v in (window.i1 - window.i0, window.j1 - window.j0))
-    # Normalised as grid_sample(align_corners=False) reads them: index k of n -> (k + 0.5) / n * 2 - 1.
-    gi = (i.clamp(0, n - 1) - window.i0 + 0.5) * (2.0 / rows) - 1.0
-    gj = (j.clamp(0, a - 1) - window.j0 + 0.5) * (2.0 / cols) - 1.0
-    no_data = torch.full_like(gi, _NO_DATA)
-    grid = torch.stack([torch.where(valid, gj, no_data), torch.where(valid, gi, no_data)], dim=-1)
-    return grid.to(dtype), valid, mode, window
+    (mx, kx), (my, ky) = coords_x[0].shape[1:], coords_y[0].shape[1:]
+    common = dict(mode=mode, hogels=tuple(hogels), directions=tuple(directions), out_shape=(my * ky, mx * kx),
+                  batch=coords_x[0].shape[0], dz=dz)
+    if kernel == "fused":
+        if not values_visible():  # torch.compile: the tables' sizes depend on the positions' values
+            from .kernels.taps import in_band
+
+            return SamplingPlan("fused", **common, valid_x=in_band(*coords_x, hogels[0], directions[0]),
+                                valid_y=in_band(*coords_y, hogels[1], directions[1]),
+                                positions=(*coords_x, *coords_y))
+        tables = fused.build_tables(coords_x, coords_y, hogels, directions, mode, dtype)
+        return SamplingPlan("fused", **common, valid_x=tables.valid_x, valid_y=tables.valid_y, tables=tables)
+    compute = torch.promote_types(dtype, torch.float32)
+    grid = plan_grid(hogels, directions, coords_x, coords_y, mode, compute, crop=crop, order=order)
+    return SamplingPlan("grid_sample", **common, valid_x=grid.pass_x[1], valid_y=grid.pass_y[1], grid=grid)
 
 
-def _round_half_up(k: Tensor) -> Tensor:
-    """``floor(k + 0.5)``, with ties within :data:`_BAND_SLACK` going up: the one tie rule of ``nearest``."""
-    return torch.floor(k + (0.5 + _BAND_SLACK))
+def plan_translation(src: Frame, dst: Frame, dz: Tensor, mode: str, *, kernel: str, dtype: torch.dtype,
+                     crop: bool = True) -> SamplingPlan:
+    """The plan of translating ``src`` onto ``dst`` placed at ``src.z + dz`` (float64 ``(B,)``): a pure function of
+    the frames and Δz. Where every sample has the same Δz (and it needs no gradient), the plan holds it once and
+    serves any batch size."""
+    if values_visible() and not (torch.is_grad_enabled() and dz.requires_grad) and dz.device.type == "cpu" \
+            and dz.numel() > 1 and bool((dz == dz[0]).all()):
+        dz = dz[:1]
+    coords = [source_coordinates(src, dst, axis, dz) for axis in (0, 1)]
+    return plan_sampling(src.hogels, src.directions, *coords, mode, kernel=kernel, dtype=dtype, crop=crop, dz=dz)
 
 
-def _on_samples(i: Tensor, j: Tensor) -> bool:
-    """Whether every position lies within :data:`_BAND_SLACK` of an integer index (an empty batch does)."""
-    return i.numel() == 0 or bool(((i - i.round()).abs().max() <= _BAND_SLACK)
-                                  & ((j - j.round()).abs().max() <= _BAND_SLACK))
-
-
-# Planes per grid_sample batch item on the plane-major path. torch's CPU grid_sample visits every channel of an
-# item for each output point, so thousands of (hogel, direction) planes per item, each its own block of memory,
-# thrash the cache; items of ~16 planes run 3-9× faster (measured on the Table 5.1 and training-batch passes).
-_PLANES_PER_ITEM = 16
-
-
-def _resample_planes(planes: Tensor, grid: Tensor, valid: Tensor, mode: str) -> Tensor:
-    """One separable pass: ``planes (B·r, K, N, A)`` sampled at ``grid (B, N', A', 2)`` -> ``(B·r, K, N', A')``.
-
-    Each of the ``B`` grids serves ``r`` consecutive items (the channels of one sample). A plane-major input
-    (contiguous) is regrouped into items of :data:`_PLANES_PER_ITEM` planes; a channel-minor one (channel
-    stride 1, the strided views of :func:`_two_passes`) already reads memory in order.
-    """
-    items, count = planes.shape[:2]
-    repeat = items // grid.shape[0]
-    per_item = count
-    if planes.is_contiguous() and not torch.jit.is_tracing():  # an exported graph keeps the plain form
-        per_item = next(d for d in range(min(_PLANES_PER_ITEM, count), 0, -1) if count % d == 0)
-    groups = count // per_item
-    repeat_grid = lambda t: t.unsqueeze(1).expand(t.shape[0], repeat * groups, *t.shape[1:]).reshape(  # noqa: E731
-        items * groups, *t.shape[1:]) if repeat * groups > 1 else t
-    planes = planes.reshape(items * groups, per_item, *planes.shape[2:]) if groups > 1 else planes
-    if mode == "bicubic":
-        # Cubic taps reach one sample beyond the band; border padding repeats the edge there (never 0),
-        # so rays without data are zeroed explicitly, by selection: a product would turn an inf edge into NaN.
-        out = F.grid_sample(planes, repeat_grid(grid), mode=mode, padding_mode="border", align_corners=False)
-        out = torch.where(repeat_grid(valid).unsqueeze(1), out, out.new_zeros(()))
+def run_plan(lf: Tensor, plan: SamplingPlan, *, out: Tensor | None = None,
+             memory_budget: int | None = None) -> Tensor:
+    """Sample ``lf (B, C, H, W)`` as ``plan`` says; returns ``(B, C, My·Ky, Mx·Kx)`` in ``lf``'s dtype, written into
+    ``out`` where given (the fused kernel writes it directly). ``memory_budget``: see :func:`sample_rays`."""
+    batch, channels = lf.shape[:2]
+    if plan.batch not in (1, batch):
+        raise ValueError(f"a plan for a batch of {plan.batch} cannot sample a batch of {batch}")
+    if lf.numel() == 0:  # B = 0 or C = 0: nothing to sample
+        result = lf.new_zeros(batch, channels, *plan.out_shape)
+    elif plan.tables is not None:
+        dense = lf if lf.stride(-1) == 1 else lf.contiguous()  # the kernel reads rows as dense runs
+        if out is not None and out.stride(-1) == 1:
+            return fused.run(dense, plan.tables, out)
+        result = fused.run(dense, plan.tables, lf.new_empty(batch, channels, *plan.out_shape))
+    elif plan.positions is not None:
+        result = fused.fused_sample(lf, *plan.positions, list(plan.hogels), list(plan.directions), plan.mode)
     else:
-        out = F.grid_sample(planes, repeat_grid(grid), mode=mode, padding_mode="zeros", align_corners=False)
-    return out.reshape(items, count, *out.shape[2:])
+        result = run_grid(lf, plan.grid, memory_budget)
+    return result if out is None else out.copy_(result)
 
 
 def sample_rays(
     lf: Tensor, frame: Frame, coords_x: tuple[Tensor, Tensor], coords_y: tuple[Tensor, Tensor], mode: str,
-    *, crop: bool = True, order: str | None = None, memory_budget: int | None = None,
+    *, crop: bool = True, order: str | None = None, memory_budget: int | None = None, kernel: str | None = None,
+    out: Tensor | None = None,
 ) -> tuple[Tensor, Tensor, Tensor]:
-    """Look rays up in a light field, axis by axis: the kernel behind :func:`translate` and ``view.render``.
+    """Look rays up in a light field, axis by axis: :func:`plan_sampling` and :func:`run_plan` in one call, behind
+    :func:`translate` and ``view.render``.
 
     Args:
-        lf: integral image of ``frame``, ``(B, C, Ny·Ay, Nx·Ax)``, any float dtype: the part read is computed in
-            at least float32 and the output comes back in ``lf``'s dtype.
+        lf: integral image of ``frame``, ``(B, C, Ny·Ay, Nx·Ax)``, any float dtype: computed in at least float32
+            and returned in ``lf``'s dtype.
         frame: its frame.
         coords_x: source ``(i, j)`` indices along x, float64, each ``(B, Mx, Kx)``.
         coords_y: source ``(i, j)`` indices along y, float64, each ``(B, My, Ky)``.
         mode: ``"nearest"``, ``"bilinear"`` or ``"bicubic"``.
-        crop: read only the hogels and directions the rays need (the fast path; the y-window also cuts the
-            number of planes the x-pass resamples). ``False`` is the straightforward path over the whole source.
-        order: ``"xy"`` (x-pass first) or ``"yx"``; by default the one that moves fewer elements.
-        memory_budget: elements the temporaries may take at once besides input and output (default: as many
-            as input and output together); beyond it the work runs in chunks of channels and samples.
+        crop: on the ``grid_sample`` path, read only the hogels and directions the rays need (the y-window also
+            cuts the planes the x-pass resamples). ``False`` is the straightforward path over the whole source.
+        order: on the ``grid_sample`` path, ``"xy"`` (x-pass first) or ``"yx"``; by default the one that moves
+            fewer elements.
+        memory_budget: on the ``grid_sample`` path, elements the temporaries may take at once besides input and
+            output (default: as many as input and output together); beyond it the work runs in chunks.
+        kernel: ``"fused"`` or ``"grid_sample"``; by default :func:`choose_kernel`'s choice.
+        out: a tensor ``(B, C, My·Ky, Mx·Kx)`` of ``lf``'s dtype to write the result into.
 
     Returns:
         ``out (B, C, My·Ky, Mx·Kx)`` — the sample for ``(my, ky, mx, kx)`` at row ``my·Ky + ky``, column
         ``mx·Kx + kx`` — and the validity of each axis, ``(B, Mx, Kx)`` and ``(B, My, Ky)`` (bool).
     """
-    batch, channels = lf.shape[:2]
-    (nx, ny), (ax, ay) = frame.hogels, frame.directions
-    (mx, kx), (my, ky) = coords_x[0].shape[1:], coords_y[0].shape[1:]
-    static = torch.jit.is_tracing()  # an exported graph keeps one plan, cropping with graph operations
-    compute = torch.promote_types(lf.dtype, torch.float32)
-    # Exported graphs crop rows only: a window of rows is one contiguous copy and cuts the planes the x-pass
-    # resamples, while gathering columns costs onnxruntime more than it saves.
-    pass_x = _axis_grid(*coords_x, nx, ax, compute, mode,
-                        _Window.full(nx, ax) if static or not crop else "needed")
-    pass_y = _axis_grid(*coords_y, ny, ay, compute, mode,
-                        ("traced" if static else "needed") if crop else _Window.full(ny, ay))
-    if lf.numel() == 0:  # B = 0 or C = 0: nothing to sample (the validity holds all the same)
-        return lf.new_zeros(batch, channels, my * ky, mx * kx), pass_x[1], pass_y[1]
-    plan = _Plan(pass_x[3], pass_y[3], (mx, kx), (my, ky), (nx, ax, ny, ay))
-    if static:
-        order = order or "xy"
-    else:
-        # Cropping copies the window; where it is nearly the whole source that copy costs more than it saves.
-        whole = _Plan(_Window.full(nx, ax), _Window.full(ny, ay), (mx, kx), (my, ky), (nx, ax, ny, ay))
-        orders = (order,) if order else ("xy", "yx")
-        _, order, use_whole = min((p.cost(o), o, p is whole) for p in (plan, whole) for o in orders)
-        if use_whole and plan != whole:
-            pass_x = _axis_grid(*coords_x, nx, ax, compute, mode, whole.win_x)
-            pass_y = _axis_grid(*coords_y, ny, ay, compute, mode, whole.win_y)
-            plan = whole
-    budget = memory_budget or (lf.numel() + batch * channels * my * ky * mx * kx)
-    units = max(1, budget // plan.elements_per_plane(order))  # (sample, channel) planes per chunk
-    if static or units >= batch * channels:
-        out = _two_passes(lf, plan, pass_x, pass_y, order)
-        return (out if out.dtype == lf.dtype else out.to(lf.dtype)), pass_x[1], pass_y[1]
-    out = lf.new_empty(batch, channels, my * ky, mx * kx)
-    samples, group = (max(1, units // channels), channels) if units >= channels else (1, units)
-    for b in range(0, batch, samples):
-        rows = slice(b, b + samples)
-        part_x = (pass_x[0][rows], pass_x[1][rows], pass_x[2], pass_x[3])
-        part_y = (pass_y[0][rows], pass_y[1][rows], pass_y[2], pass_y[3])
-        for c in range(0, channels, group):
-            out[rows, c:c + group] = _two_passes(lf[rows, c:c + group], plan, part_x, part_y, order)
-    return out, pass_x[1], pass_y[1]
+    kernel = choose_kernel(lf, *coords_x, *coords_y, kernel=kernel)
+    plan = plan_sampling(frame.hogels, frame.directions, coords_x, coords_y, mode, kernel=kernel, dtype=lf.dtype,
+                         crop=crop, order=order)
+    return run_plan(lf, plan, out=out, memory_budget=memory_budget), plan.valid_x, plan.valid_y
 
 
-@dataclass(frozen=True)
-class _Plan:
-    """Sizes of the two passes over windows ``win_x``/``win_y`` of a source ``(nx, ax, ny, ay)``."""
-
-    win_x: _Window
-    win_y: _Window
-    out_x: tuple[int, int]
-    out_y: tuple[int, int]
-    source: tuple[int, int, int, int]
-
-    def _sizes(self) -> tuple[int, int, int, int, bool]:
-        """Per (sample, channel) plane: cropped input, x-first and y-first intermediates, output; cropped?"""
-        wx, wy = self.win_x, self.win_y
-        cx, bx, cy, by = wx.i1 - wx.i0, wx.j1 - wx.j0, wy.i1 - wy.i0, wy.j1 - wy.j0
-        (mx, kx), (my, ky) = self.out_x, self.out_y
-        nx, ax, ny, ay = self.source
-        return (cx * bx * cy * by, cy * by * mx * kx, cx * bx * my * ky, mx * kx * my * ky,
-                not (wx.is_full(nx, ax) and wy.is_full(ny, ay)))
-
-    def cost(self, order: str) -> int:
-        """Elements written and read per (sample, channel) plane, interpolated outputs weighted by their ~4 taps:
-        the window's copy when cropped, both passes, and for ``"xy"`` the permuted copies of its intermediate
-        and of the output (``"yx"`` reads strided views and writes the final layout)."""
-        source, inter_x, inter_y, out, cropped = self._sizes()
-        copy = 2 * source if cropped else 0
-        return copy + (6 * inter_x + 6 * out if order == "xy" else 4 * inter_y + 4 * out)
-
-    def elements_per_plane(self, order: str) -> int:
-        """Temporary elements per (sample, channel) plane beyond input and output: the window's copy, the
-        intermediate, and for ``"xy"`` the permuted copies of the intermediate and of the output."""
-        source, inter_x, inter_y, out, cropped = self._sizes()
-        return source * cropped + (2 * inter_x + out if order == "xy" else inter_y)
-
-
-def _two_passes(lf: Tensor, plan: _Plan, pass_x: tuple, pass_y: tuple, order: str) -> Tensor:
-    """Both separable passes over ``lf (b, c, H, W)`` in ``order``; returns ``(b, c, My·Ky, Mx·Kx)``.
-
-    ``"yx"`` needs no copy but the window's: each pass reads a strided view whose channels are the other axis's
-    (hogel, direction) pairs, stride 1, and the second pass writes the final layout. ``"xy"`` resamples the
-    x-planes first (plane-major) and permutes the intermediate and the output.
-    """
-    b, c = lf.shape[:2]
-    nx, ax, ny, ay = plan.source
-    (mx, kx), (my, ky) = plan.out_x, plan.out_y
-    (grid_x, valid_x, mode_x, wx), (grid_y, valid_y, mode_y, wy) = pass_x, pass_y
-    if isinstance(wy.i0, Tensor):  # traced: gather the window's rows (the x axis is kept whole)
-        lf = lf.index_select(2, _window_lines(wy, ay))
-        cy, by, cx, bx = wy.i1 - wy.i0, wy.j1 - wy.j0, nx, ax
-        planes = lf.reshape(b, c, cy, by, cx, bx)
-    else:
-        planes = lf.reshape(b, c, ny, ay, nx, ax)
-        if not (wx.is_full(nx, ax) and wy.is_full(ny, ay)):
-            planes = planes[:, :, wy.i0:wy.i1, wy.j0:wy.j1, wx.i0:wx.i1, wx.j0:wx.j1]
-        cy, by, cx, bx = planes.shape[2:]
-    compute = torch.promote_types(planes.dtype, torch.float32)
-    if planes.dtype != compute:  # only the window is converted (and an exported graph gets no no-op Cast)
-        planes = planes.to(compute)
-    if order == "xy":
-        planes = _resample_planes(planes.reshape(b, c * cy * by, cx, bx), grid_x, valid_x, mode_x)
-        planes = planes.view(b, c, cy, by, mx, kx).permute(0, 1, 4, 5, 2, 3).reshape(b, c * mx * kx, cy, by)
-        planes = _resample_planes(planes, grid_y, valid_y, mode_y)  # (b, c·Mx·Kx, My, Ky)
-        return planes.view(b, c, mx, kx, my, ky).permute(0, 1, 4, 5, 2, 3).reshape(b, c, my * ky, mx * kx)
-    planes = planes.reshape(b * c, cy, by, cx * bx).permute(0, 3, 1, 2)  # (b·c, Cx·Bx, Cy, By), a view
-    planes = _resample_planes(planes, grid_y, valid_y, mode_y)  # (b·c, Cx·Bx, My, Ky)
-    planes = planes.view(b * c, cx, bx, my * ky).permute(0, 3, 1, 2)  # (b·c, My·Ky, Cx, Bx), a view
-    planes = _resample_planes(planes, grid_x, valid_x, mode_x)  # (b·c, My·Ky, Mx, Kx): the final layout
-    return planes.reshape(b, c, my * ky, mx * kx)
-
-
-def _check_lf(lf: Tensor, src: Frame) -> None:
-    if not isinstance(lf, Tensor):
-        raise TypeError(f"lf must be a torch.Tensor, got {type(lf).__name__}")
-    if lf.ndim not in (3, 4):
-        raise ValueError(f"lf must be an integral image (B, C, H, W) or (C, H, W), got shape {tuple(lf.shape)}")
-    if not lf.is_floating_point():
-        raise TypeError(f"lf must be a floating-point tensor, got {lf.dtype}")
-    if tuple(lf.shape[-2:]) != src.image_shape:
-        (nx, ny), (ax, ay) = src.hogels, src.directions
-        raise ValueError(
-            f"lf has shape {tuple(lf.shape)}, but the source {src.describe()} needs (..., {ny * ay}, {nx * ax}) "
-            f"= (hogels_y·directions_y, hogels_x·directions_x)"
-        )
+def ray_mask(valid_x: Tensor, valid_y: Tensor, batch: int | None = None) -> Tensor:
+    """``(B, 1, My·Ky, Mx·Kx)`` bool from the validity of each axis (``(B, Mx, Kx)``, ``(B, My, Ky)``, or a batch of
+    1 expanded to ``batch``): a ray has data where both of its axes do."""
+    mask = valid_y.flatten(1)[:, None, :, None] & valid_x.flatten(1)[:, None, None, :]
+    return mask if batch is None or mask.shape[0] == batch else mask.expand(batch, -1, -1, -1).contiguous()
 
 
 def translate(
@@ -388,6 +245,8 @@ def translate(
     antialias: int = 1,
     optimize: bool = True,
     memory_limit: int | None = None,
+    out: Tensor | None = None,
+    kernel: str | None = None,
 ) -> Tensor | tuple[Tensor, Tensor]:
     """Re-sample an integral image from frame ``src`` onto frame ``dst``.
 
@@ -402,11 +261,14 @@ def translate(
         antialias: supersampling factor ``k``: each output sample is the mean of ``k×k`` rays spread over its
             hogel and its direction, per axis (``k⁴`` rays in all), among those with data — a box prefilter for
             destinations that sample the source more coarsely. 1 (the default) point-samples; at most 16.
-        optimize: read only the part of the source the output needs (``False``: the straightforward path
-            over the whole source; both agree to float32 rounding, see the tests).
+        optimize: on the ``grid_sample`` path, read only the part of the source the output needs (``False``: the
+            straightforward path over the whole source; both agree to float32 rounding, see the tests).
         memory_limit: bytes the call may allocate (output, mask and temporaries, estimated before any work);
             default: the memory available now (of the tensor's CUDA device, or the machine's). Above it the call
             fails at once with a :class:`MemoryError` giving the figure in GiB; ``math.inf`` skips the check.
+        out: a tensor of the output's shape and ``lf``'s dtype to write into (no fresh output; not with autograd).
+        kernel: ``"fused"`` or ``"grid_sample"``; by default the fused kernel wherever no gradient is needed
+            (:func:`choose_kernel`). Both give the same results to float32 rounding.
 
     Warns:
         NoSourceRayWarning: where a sample's destination sees no ray of the source (its output is all zeros).
@@ -422,74 +284,49 @@ def translate(
         >>> translate(torch.rand(2, 3, 120, 120), src, dst).shape
         torch.Size([2, 3, 30, 30])
     """
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-    if isinstance(antialias, bool) or not isinstance(antialias, int) or not 1 <= antialias <= _MAX_ANTIALIAS:
-        raise ValueError(f"antialias must be an integer >= 1 and at most {_MAX_ANTIALIAS}, got {antialias!r}")
-    _check_lf(lf, src)
+    return _translate(lf, src, dst, plan_translation, mode=mode, dz=dz, return_mask=return_mask,
+                      antialias=antialias, optimize=optimize, memory_limit=memory_limit, out=out, kernel=kernel)
+
+
+def _translate(lf: Tensor, src: Frame, dst: Frame, planner: Callable[..., SamplingPlan], *, mode: str,
+               dz: Tensor | float | None, return_mask: bool, antialias: int, optimize: bool,
+               memory_limit: int | None, out: Tensor | None, kernel: str | None) -> Tensor | tuple[Tensor, Tensor]:
+    """:func:`translate`, with the plan made by ``planner`` (:func:`plan_translation`'s signature): the function
+    plans afresh, :class:`FrameTranslation` reuses its plans."""
+    check_mode(mode)
+    check_antialias(antialias)
+    check_light_field(lf, src)
     unbatched = lf.ndim == 3
     x = lf.unsqueeze(0) if unbatched else lf
-    if memory_limit != math.inf:
-        _check_memory(x, _supersampled_frame(dst, antialias), return_mask or antialias > 1, memory_limit,
-                      f"translate onto {dst.describe()}" + (f" with antialias={antialias}" if antialias > 1 else ""))
-    if antialias > 1:  # checked above for the whole call
-        return _supersampled(lf, src, dst, antialias, mode=mode, dz=dz, return_mask=return_mask, optimize=optimize,
-                             memory_limit=math.inf)
     batch = x.shape[0]
-    dzs = _as_dz(dz, src, dst, batch, x.device)
-    coords_x = source_coordinates(src, dst, 0, dzs)
-    coords_y = source_coordinates(src, dst, 1, dzs)
-    out, valid_x, valid_y = sample_rays(x, src, coords_x, coords_y, mode, crop=optimize)
-    if batch and not torch.jit.is_tracing():
-        blind = ~(valid_x.flatten(1).any(1) & valid_y.flatten(1).any(1))
-        if bool(blind.any()):
-            warnings.warn(NoSourceRayWarning(
-                f"{dst.describe()} sees no ray of the source {src.describe()} at Δz = "
-                f"{dzs[blind].tolist()}: the output there is all zeros"), stacklevel=2)
+    if out is not None:
+        check_out(out, lf, (*lf.shape[:-2], *dst.image_shape))
+        out = out.unsqueeze(0) if unbatched else out
+    dzs = check_dz(dz, src, dst, batch, x.device)
+    kernel = choose_kernel(x, dzs, kernel=kernel)
+    if memory_limit != math.inf and values_visible():  # a compiled graph would only bake in one answer
+        fine = _supersampled_frame(dst, antialias)
+        # the fused kernel's temporaries are a row per thread and its tables: a few elements per output line
+        small = batch * 64 * sum(h * a for h, a in zip(fine.hogels, fine.directions)) if kernel == "fused" else None
+        check_memory(x, fine, return_mask or antialias > 1, memory_limit,
+                     f"translate onto {dst.describe()}" + (f" with antialias={antialias}" if antialias > 1 else ""),
+                     temporaries=small)
+    if antialias > 1:  # checked above for the whole call
+        image, mask = _supersampled(x, src, dst, antialias, mode=mode, dz=dz, optimize=optimize, kernel=kernel)
+        image = image if out is None else out.copy_(image)
+    else:
+        plan = planner(src, dst, dzs, mode, kernel=kernel, dtype=x.dtype, crop=optimize)
+        image = run_plan(x, plan, out=out)
+        if batch and values_visible():
+            blind = plan.blind()
+            if bool(blind.any()):
+                warnings.warn(NoSourceRayWarning(
+                    f"{dst.describe()} sees no ray of the source {src.describe()} at Δz = "
+                    f"{plan.dz[blind].tolist()}: the output there is all zeros"), stacklevel=3)
+        mask = ray_mask(plan.valid_x, plan.valid_y, batch).to(lf.dtype) if return_mask else None
     if unbatched:
-        out = out[0]
-    if not return_mask:
-        return out
-    mask = _mask(valid_x, valid_y).to(lf.dtype)
-    return out, (mask[0] if unbatched else mask)
-
-
-def _check_memory(lf: Tensor, dst: Frame, return_mask: bool, limit: int | None, what: str) -> None:
-    """Fail at once where translating ``lf (B, C, H, W)`` onto ``dst`` would allocate more than ``limit`` bytes
-    (default: the memory available now). The estimate counts the output, the mask, the float64 sampling
-    positions, and the temporaries :func:`sample_rays` allows itself (as many elements as input and output)."""
-    if limit is not None and not (isinstance(limit, (int, float)) and not isinstance(limit, bool) and limit > 0):
-        raise ValueError(f"memory_limit must be a positive number of bytes, got {limit!r}")
-    batch, channels = lf.shape[:2]
-    (mx, my), (kx, ky) = dst.hogels, dst.directions
-    rays = my * ky * mx * kx
-    compute = torch.empty((), dtype=torch.promote_types(lf.dtype, torch.float32)).element_size()
-    needed = (batch * channels * rays * (lf.element_size() + compute) + lf.numel() * compute
-              + batch * (mx * kx + my * ky) * 64 + (batch * rays * (1 + lf.element_size()) if return_mask else 0))
-    if limit is None and needed < _UNCHECKED_BYTES:
-        return
-    available = _available_bytes(lf.device) if limit is None else limit
-    if available is not None and needed > available:
-        gib = lambda b: f"{b / 2**30:.3g} GiB"  # noqa: E731
-        raise MemoryError(
-            f"{what} would allocate about {gib(needed)} ({batch}×{channels}×{my * ky}×{mx * kx} output samples "
-            f"and their temporaries), more than the {gib(available)} "
-            f"{'available' if limit is None else 'memory_limit'}; use a smaller destination or batch, "
-            f"or raise memory_limit (bytes)")
-
-
-def _available_bytes(device: torch.device) -> int | None:
-    """Memory free for new tensors on ``device``: the CUDA device's, else the machine's ``MemAvailable``."""
-    if device.type == "cuda":
-        return torch.cuda.mem_get_info(device)[0]
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return None
+        image, mask = image[0], (None if mask is None else mask[0])
+    return (image, mask) if return_mask else image
 
 
 def _supersampled_frame(dst: Frame, k: int) -> Frame:
@@ -499,12 +336,11 @@ def _supersampled_frame(dst: Frame, k: int) -> Frame:
     return dst.replace(hogels=tuple(n * k for n in dst.hogels), directions=tuple(a * k for a in dst.directions))
 
 
-def _supersampled(lf: Tensor, src: Frame, dst: Frame, k: int, **kwargs) -> Tensor | tuple[Tensor, Tensor]:
+def _supersampled(lf: Tensor, src: Frame, dst: Frame, k: int, **kwargs) -> tuple[Tensor, Tensor]:
     """:func:`translate` onto ``dst`` with ``k`` times the hogels and directions per axis (the sub-rays of
-    each output sample), averaged back over the sub-rays that have data."""
+    each output sample), averaged back over the sub-rays that have data; returns ``(out, mask)``."""
     fine = _supersampled_frame(dst, k)
-    return_mask = kwargs.pop("return_mask")
-    out, mask = translate(lf, src, fine, return_mask=True, **kwargs)
+    out, mask = translate(lf, src, fine, return_mask=True, memory_limit=math.inf, **kwargs)
     (mx, my), (bx, by) = dst.hogels, dst.directions
     lead = out.shape[:-2]
     # fine row (hy·k + sy)·(A'y·k) + ay·k + ty -> (hy, sy, ay, ty); likewise the columns
@@ -514,17 +350,15 @@ def _supersampled(lf: Tensor, src: Frame, dst: Frame, k: int, **kwargs) -> Tenso
         return t.sum(dim=(-7, -5, -3, -1)).reshape(*lead[:-1], t.shape[-9], my * by, mx * bx)
     count = pool(mask)
     out = (pool(out) / count.clamp(min=1)).to(lf.dtype)
-    mask = (count > 0).to(lf.dtype)
-    return (out, mask) if return_mask else out
-
-
-def _mask(valid_x: Tensor, valid_y: Tensor) -> Tensor:
-    """``(B, 1, My·Ky, Mx·Kx)`` bool: a ray has data where both of its axes do."""
-    return valid_y.flatten(1)[:, None, :, None] & valid_x.flatten(1)[:, None, None, :]
+    return out, (count > 0).to(lf.dtype)
 
 
 class FrameTranslation(nn.Module):
     """:func:`translate` as a module: ``FrameTranslation(src, dst)(lf, dz=None)``.
+
+    The module keeps the plans of its frames (the fused kernel's tables, or the ``grid_sample`` grids) and
+    reuses them while Δz stays the same: the default ``dst.z - src.z`` (one plan for every batch size), or
+    the values of a ``dz`` tensor on the CPU. Plans are not kept where ``dz`` needs a gradient.
 
     Args:
         src: the frame of the input light fields.
@@ -541,16 +375,38 @@ class FrameTranslation(nn.Module):
         >>> op = FrameTranslation(src, src.replace(z=0.5))
         >>> op(torch.rand(2, 3, 120, 120), dz=torch.tensor([0.1, -0.2])).shape
         torch.Size([2, 3, 120, 120])
+        >>> buffer = torch.empty(2, 3, 120, 120)
+        >>> op(torch.rand(2, 3, 120, 120), out=buffer) is buffer  # no fresh output, the plan kept
+        True
     """
+
+    # Plans kept per module: a few alternating Δz (say, a validation and a training setting) stay cached.
+    PLANS_KEPT = 4
 
     def __init__(self, src: Frame, dst: Frame, mode: str = "bilinear", return_mask: bool = False):
         super().__init__()
-        if mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        check_mode(mode)
         self.src, self.dst, self.mode, self.return_mask = src, dst, mode, return_mask
+        self._plans: collections.OrderedDict = collections.OrderedDict()
 
-    def forward(self, lf: Tensor, dz: Tensor | None = None) -> Tensor | tuple[Tensor, Tensor]:
-        return translate(lf, self.src, self.dst, mode=self.mode, dz=dz, return_mask=self.return_mask)
+    def forward(self, lf: Tensor, dz: Tensor | None = None, out: Tensor | None = None) -> Tensor | tuple[Tensor, Tensor]:
+        return _translate(lf, self.src, self.dst, self.plan, mode=self.mode, dz=dz, return_mask=self.return_mask,
+                          antialias=1, optimize=True, memory_limit=None, out=out, kernel=None)
+
+    def plan(self, src: Frame, dst: Frame, dz: Tensor, mode: str, *, kernel: str, dtype: torch.dtype,
+             crop: bool = True) -> SamplingPlan:
+        """:func:`plan_translation`, kept for the next call with the same frames, Δz values, mode, kernel and dtype."""
+        if not values_visible() or dz.device.type != "cpu" or (torch.is_grad_enabled() and dz.requires_grad):
+            return plan_translation(src, dst, dz, mode, kernel=kernel, dtype=dtype, crop=crop)
+        values = dz[:1] if bool((dz == dz[:1]).all()) else dz  # one Δz for all: one plan for every batch size
+        key = (src, dst, mode, kernel, dtype, crop, values.numpy().tobytes())
+        if key in self._plans:
+            self._plans.move_to_end(key)
+            return self._plans[key]
+        plan = self._plans[key] = plan_translation(src, dst, dz, mode, kernel=kernel, dtype=dtype, crop=crop)
+        while len(self._plans) > self.PLANS_KEPT:
+            self._plans.popitem(last=False)
+        return plan
 
     def extra_repr(self) -> str:
         return f"src={self.src.describe()}, dst={self.dst.describe()}, mode={self.mode!r}"

@@ -20,7 +20,7 @@ import torch
 from torch import Tensor
 
 from .frame import Frame
-from .translate import MODES, _check_lf, _mask, sample_rays
+from .translate import MODES, check_light_field as _check_lf, ray_mask as _mask, sample_rays
 
 __all__ = ["render", "pinhole_slopes"]
 

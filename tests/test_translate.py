@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from lftorch import Frame, FrameTranslation, translate
-from lftorch.translate import MODES, source_coordinates
+from lftorch.translate import KERNELS, MODES, source_coordinates
 from reference import translate_map_coordinates, translate_tensor_product
 
 BASE = Frame(hogels=(9, 7), directions=(5, 6), fov_deg=(50, 35), size=(3.0, 2.2), z=0.0)
@@ -31,12 +31,13 @@ def _lf(frame, batch=1, channels=2, seed=0, dtype=torch.float32):
     return torch.rand(batch, channels, *frame.image_shape, generator=gen, dtype=torch.float64).to(dtype)
 
 
+@pytest.mark.parametrize("kernel", KERNELS)
 @pytest.mark.parametrize("case", CASES)
 @pytest.mark.parametrize("mode,order", [("bilinear", 1), ("nearest", 0)])
-def test_matches_map_coordinates(case, mode, order):
+def test_matches_map_coordinates(case, mode, order, kernel):
     src, dst = CASES[case]
     lf = _lf(src)
-    out, mask = translate(lf, src, dst, mode=mode, return_mask=True)
+    out, mask = translate(lf, src, dst, mode=mode, return_mask=True, kernel=kernel)
     ref, ref_mask = translate_map_coordinates(lf[0].numpy(), src, dst, dst.z - src.z, order=order)
     assert out.shape == (1, 2, *dst.image_shape) and out.dtype == torch.float32
     assert np.array_equal(mask[0, 0].numpy() == 1, ref_mask)
@@ -44,13 +45,14 @@ def test_matches_map_coordinates(case, mode, order):
     np.testing.assert_allclose(out[0].numpy(), ref, atol=1e-4, rtol=0)
 
 
+@pytest.mark.parametrize("kernel", KERNELS)
 @pytest.mark.parametrize("case", CASES)
 @pytest.mark.parametrize("mode", ["nearest", "bilinear", "bicubic"])
-def test_matches_tensor_product_of_1d_weights(case, mode):
+def test_matches_tensor_product_of_1d_weights(case, mode, kernel):
     src, dst = CASES[case]
     lf = _lf(src, channels=1, seed=1)
     ref = translate_tensor_product(lf[0].numpy(), src, dst, dst.z - src.z, mode)
-    np.testing.assert_allclose(translate(lf, src, dst, mode=mode)[0].numpy(), ref, atol=1e-4, rtol=0)
+    np.testing.assert_allclose(translate(lf, src, dst, mode=mode, kernel=kernel)[0].numpy(), ref, atol=1e-4, rtol=0)
 
 
 @pytest.mark.parametrize("mode", MODES)
@@ -65,12 +67,13 @@ def test_per_sample_dz_equals_one_translation_per_sample(mode):
         assert torch.equal(mask[b], one_mask)
 
 
+@pytest.mark.parametrize("kernel", KERNELS)
 @pytest.mark.parametrize("mode", ["nearest", "bilinear", "bicubic"])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.float16, torch.bfloat16])
 @pytest.mark.parametrize("frame", [BASE, CASES["every-parameter"][0]])
-def test_onto_itself_is_bit_exact(mode, dtype, frame):
+def test_onto_itself_is_bit_exact(mode, dtype, frame, kernel):
     lf = _lf(frame, batch=2, dtype=dtype)
-    out, mask = translate(lf, frame, frame, mode=mode, return_mask=True)
+    out, mask = translate(lf, frame, frame, mode=mode, return_mask=True, kernel=kernel)
     assert out.dtype == dtype and torch.equal(out, lf) and bool(mask.all())
 
 
@@ -160,12 +163,13 @@ EXTREMES = {
 }
 
 
+@pytest.mark.parametrize("kernel", KERNELS)
 @pytest.mark.parametrize("case", EXTREMES)
 @pytest.mark.parametrize("mode", ["bilinear", "bicubic"])
-def test_extremes_are_finite_and_match_reference(case, mode):
+def test_extremes_are_finite_and_match_reference(case, mode, kernel):
     src, dst = EXTREMES[case]
     lf = _ramp(src)
-    out, mask = translate(lf, src, dst, mode=mode, return_mask=True)
+    out, mask = translate(lf, src, dst, mode=mode, return_mask=True, kernel=kernel)
     assert torch.isfinite(out).all() and torch.isfinite(mask).all()
     assert bool((out[mask.expand_as(out) == 0] == 0).all())
     if mode == "bilinear" and lf.numel() * dst.image_shape[0] * dst.image_shape[1] < 1e9:
@@ -234,21 +238,21 @@ def test_cropped_fast_path_equals_the_straightforward_path(case, mode):
     src, dst = CASES.get(case) or EXTREMES[case]
     lf = _lf(src, batch=2, seed=4) if case in CASES else _ramp(src, batch=2)
     dz = torch.tensor([dst.z - src.z, 0.37 * (dst.z - src.z) + 0.05])
-    fast, fast_mask = translate(lf, src, dst, mode=mode, dz=dz, return_mask=True)
-    slow, slow_mask = translate(lf, src, dst, mode=mode, dz=dz, return_mask=True, optimize=False)
+    fast, fast_mask = translate(lf, src, dst, mode=mode, dz=dz, return_mask=True, kernel="grid_sample")
+    slow, slow_mask = translate(lf, src, dst, mode=mode, dz=dz, return_mask=True, optimize=False, kernel="grid_sample")
     torch.testing.assert_close(fast, slow, atol=2e-5, rtol=0)
     assert torch.equal(fast_mask, slow_mask)
 
 
 def test_crop_reads_less_of_the_source():
     from lftorch.demo import seed_frames
-    from lftorch.translate import _Window
+    from lftorch.kernels.grid import Window
 
     src, dst = seed_frames(0.5)
     dz = torch.tensor([1.0], dtype=torch.float64)
     i, j = source_coordinates(src, dst, 0, dz)
     valid = torch.ones_like(i, dtype=torch.bool)
-    window = _Window.needed(i, j, valid, src.hogels[0], src.directions[0], margin=1)
+    window = Window.needed(i, j, valid, src.hogels[0], src.directions[0], margin=1)
     assert (window.i1 - window.i0) < 0.8 * src.hogels[0] and (window.j1 - window.j0) < 0.6 * src.directions[0]
     assert window.i0 <= float(i.min()) - 1 and float(i.max()) + 1 <= window.i1
 
@@ -285,20 +289,20 @@ def test_pass_order_and_chunking_do_not_change_results(case, mode):
     lf = _lf(src, batch=3, channels=4, seed=7)
     dz = torch.tensor([0.2, -0.4, 0.9], dtype=torch.float64)
     coords = [source_coordinates(src, dst, axis, dz) for axis in (0, 1)]
-    xy, vx, vy = sample_rays(lf, src, *coords, mode, order="xy")
-    yx, vx2, vy2 = sample_rays(lf, src, *coords, mode, order="yx")
+    xy, vx, vy = sample_rays(lf, src, *coords, mode, order="xy", kernel="grid_sample")
+    yx, vx2, vy2 = sample_rays(lf, src, *coords, mode, order="yx", kernel="grid_sample")
     torch.testing.assert_close(xy, yx, atol=2e-5, rtol=0)
     assert torch.equal(vx, vx2) and torch.equal(vy, vy2)
     for budget in (1, 5000):  # one plane at a time; a few channels of one sample at a time
         for order in ("xy", "yx"):
-            chunked = sample_rays(lf, src, *coords, mode, order=order, memory_budget=budget)[0]
+            chunked = sample_rays(lf, src, *coords, mode, order=order, memory_budget=budget, kernel="grid_sample")[0]
             torch.testing.assert_close(chunked, xy if order == "xy" else yx, atol=1e-6, rtol=0)
 
 
 def test_cheaper_order_follows_the_intermediate_size():
     """Few output rows but many output columns: resampling the rows first moves far less."""
-    from lftorch.translate import _Plan, _Window
+    from lftorch.kernels.grid import PassSizes, Window
 
-    wide = _Plan(_Window.full(40, 5), _Window.full(40, 5), out_x=(400, 5), out_y=(4, 5), source=(40, 5, 40, 5))
-    tall = _Plan(_Window.full(40, 5), _Window.full(40, 5), out_x=(4, 5), out_y=(400, 5), source=(40, 5, 40, 5))
+    wide = PassSizes(Window.full(40, 5), Window.full(40, 5), out_x=(400, 5), out_y=(4, 5), source=(40, 5, 40, 5))
+    tall = PassSizes(Window.full(40, 5), Window.full(40, 5), out_x=(4, 5), out_y=(400, 5), source=(40, 5, 40, 5))
     assert wide.cost("yx") < wide.cost("xy") and tall.cost("xy") < tall.cost("yx")

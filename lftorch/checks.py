@@ -1,0 +1,123 @@
+"""Input checks of the translation functions, in one place: each raises an error that says what it got.
+
+Checks that need a tensor's values (``dz`` finite, off a convergence plane) read them back to the host; they are
+skipped inside ``torch.compile`` and ONNX tracing, where the graph must not depend on values.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from .frame import Frame
+
+__all__ = ["MODES", "MAX_ANTIALIAS", "check_mode", "check_antialias", "check_light_field", "check_dz", "check_out",
+           "check_memory", "values_visible"]
+
+MODES = ("nearest", "bilinear", "bicubic")
+# Supersampling beyond 16×16 rays per axis (65536 per output sample) buys nothing a smaller factor does not.
+MAX_ANTIALIAS = 16
+# Below this estimate a call is not checked against the available memory (no /proc read in training loops).
+_UNCHECKED_BYTES = 256 * 2**20
+
+
+def values_visible() -> bool:
+    """Whether tensor values may be read back here: not while ``torch.compile`` or the ONNX tracer builds a graph."""
+    return not (torch.jit.is_tracing() or torch.compiler.is_compiling())
+
+
+def check_mode(mode: str) -> None:
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+
+
+def check_antialias(antialias: int) -> None:
+    if isinstance(antialias, bool) or not isinstance(antialias, int) or not 1 <= antialias <= MAX_ANTIALIAS:
+        raise ValueError(f"antialias must be an integer >= 1 and at most {MAX_ANTIALIAS}, got {antialias!r}")
+
+
+def check_light_field(lf: Tensor, frame: Frame) -> None:
+    """``lf`` is a floating-point integral image of ``frame``: ``(B, C, Ny·Ay, Nx·Ax)`` or ``(C, Ny·Ay, Nx·Ax)``."""
+    if not isinstance(lf, Tensor):
+        raise TypeError(f"lf must be a torch.Tensor, got {type(lf).__name__}")
+    if lf.ndim not in (3, 4):
+        raise ValueError(f"lf must be an integral image (B, C, H, W) or (C, H, W), got shape {tuple(lf.shape)}")
+    if not lf.is_floating_point():
+        raise TypeError(f"lf must be a floating-point tensor, got {lf.dtype}")
+    if tuple(lf.shape[-2:]) != frame.image_shape:
+        (nx, ny), (ax, ay) = frame.hogels, frame.directions
+        raise ValueError(
+            f"lf has shape {tuple(lf.shape)}, but the source {frame.describe()} needs (..., {ny * ay}, {nx * ax}) "
+            f"= (hogels_y·directions_y, hogels_x·directions_x)"
+        )
+
+
+def check_dz(dz: Tensor | float | None, src: Frame, dst: Frame, batch: int, device) -> Tensor:
+    """Δz per sample as a float64 tensor ``(B,)`` (``dst.z - src.z`` where ``dz`` is None); finite, and not
+    putting ``dst`` on its own convergence plane."""
+    if dz is None:
+        return torch.full((batch,), dst.z - src.z, dtype=torch.float64, device=device)
+    dz = torch.as_tensor(dz, device=device)
+    if dz.ndim > 1 or (dz.ndim == 1 and dz.shape[0] not in (1, batch)):
+        raise ValueError(f"dz must be a scalar or a tensor of shape ({batch},) (one Δz per sample), "
+                         f"got shape {tuple(dz.shape)}")
+    if values_visible() and not bool(torch.isfinite(dz).all()):
+        raise ValueError(f"dz must be finite, got {dz.detach().cpu().tolist()}")
+    if values_visible() and dst.convergence is not None and bool((src.z + dz == dst.convergence).any()):
+        raise ValueError(f"dz = {dz.detach().cpu().tolist()} puts {dst.describe()} on its own convergence plane "
+                         f"z = {dst.convergence:g}, where its rays are undefined")
+    return dz.to(torch.float64).expand(batch)
+
+
+def check_out(out: Tensor, lf: Tensor, shape: tuple[int, ...]) -> None:
+    """``out`` can take a result of ``shape`` computed from ``lf``: that shape, ``lf``'s dtype and device."""
+    if not isinstance(out, Tensor):
+        raise TypeError(f"out must be a torch.Tensor, got {type(out).__name__}")
+    if tuple(out.shape) != tuple(shape) or out.dtype != lf.dtype or out.device != lf.device:
+        raise ValueError(f"out must be a {lf.dtype} tensor of shape {tuple(shape)} on {lf.device}, got "
+                         f"{out.dtype} of shape {tuple(out.shape)} on {out.device}")
+    if torch.is_grad_enabled() and (lf.requires_grad or out.requires_grad):
+        raise RuntimeError("out= does not take part in autograd (as torch's own out= arguments); "
+                           "leave it out where gradients must flow")
+
+
+def check_memory(lf: Tensor, dst: Frame, return_mask: bool, limit: int | None, what: str,
+                 temporaries: int | None = None) -> None:
+    """Fail at once where translating ``lf (B, C, H, W)`` onto ``dst`` would allocate more than ``limit`` bytes
+    (default: the memory available now). The estimate counts the output, the mask, the float64 sampling
+    positions, and ``temporaries`` elements of the compute dtype (default: as many as input and output, what
+    the ``grid_sample`` path allows itself)."""
+    if limit is not None and not (isinstance(limit, (int, float)) and not isinstance(limit, bool) and limit > 0):
+        raise ValueError(f"memory_limit must be a positive number of bytes, got {limit!r}")
+    batch, channels = lf.shape[:2]
+    (mx, my), (kx, ky) = dst.hogels, dst.directions
+    rays = my * ky * mx * kx
+    compute = torch.empty((), dtype=torch.promote_types(lf.dtype, torch.float32)).element_size()
+    temporaries = batch * channels * rays + lf.numel() if temporaries is None else temporaries
+    needed = (batch * channels * rays * lf.element_size() + temporaries * compute
+              + batch * (mx * kx + my * ky) * 64 + (batch * rays * (1 + lf.element_size()) if return_mask else 0))
+    if limit is None and needed < _UNCHECKED_BYTES:
+        return
+    available = _available_bytes(lf.device) if limit is None else limit
+    if available is not None and needed > available:
+        gib = lambda b: f"{b / 2**30:.3g} GiB"  # noqa: E731
+        raise MemoryError(
+            f"{what} would allocate about {gib(needed)} ({batch}×{channels}×{my * ky}×{mx * kx} output samples "
+            f"and their temporaries), more than the {gib(available)} "
+            f"{'available' if limit is None else 'memory_limit'}; use a smaller destination or batch, "
+            f"or raise memory_limit (bytes)")
+
+
+def _available_bytes(device: torch.device) -> int | None:
+    """Memory free for new tensors on ``device``: the CUDA device's, else the machine's ``MemAvailable``."""
+    if device.type == "cuda":
+        return torch.cuda.mem_get_info(device)[0]
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+

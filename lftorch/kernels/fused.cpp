@@ -1,0 +1,245 @@
+// The fused separable translation kernel: both passes of DESIGN.md §2 in one sweep over the output rows.
+//
+// For every output row (sample b, channel c, row r) the kernel
+//   1. sums the source rows that row needs, each times its weight (the row taps of r), over the source
+//      columns the sample needs (its column segments) into a small buffer that stays in L1/L2, and
+//   2. writes the output row from that buffer: output column k is the sum over t < T of
+//      column_weight[t][k] · buffer[column_index[t][k]] (T column taps, padded with weight 0 on a zero slot).
+// The tables come from lftorch/kernels/fused.py, which computes them in float64 from the sampling positions;
+// this file only moves data. Rows without taps (rays without data) are written as zeros.
+//
+// Plain C++17 with a C ABI (called through ctypes), no torch headers, so that it compiles in about a second.
+// Threads: the output rows are split into one contiguous block per thread (std::thread).
+
+#include <algorithm>
+#include <cstdint>
+#include <cstring>
+#include <type_traits>
+#include <thread>
+#include <vector>
+#ifdef __AVX512F__
+#include <immintrin.h>
+#endif
+
+namespace {
+
+struct BFloat16 {
+    uint16_t bits;
+};
+
+// Loads as the accumulation type, stores with round-to-nearest-even (as torch's conversions).
+inline float load(float v) { return v; }
+inline double load(double v) { return v; }
+inline float load(_Float16 v) { return static_cast<float>(v); }
+inline float load(BFloat16 v) {
+    uint32_t u = static_cast<uint32_t>(v.bits) << 16;
+    float f;
+    std::memcpy(&f, &u, sizeof f);
+    return f;
+}
+
+template <typename T, typename Acc>
+inline T store(Acc v) { return static_cast<T>(v); }
+
+template <>
+inline BFloat16 store<BFloat16, float>(float v) {
+    uint32_t u;
+    std::memcpy(&u, &v, sizeof u);
+    if ((u & 0x7fffffffu) > 0x7f800000u) return BFloat16{static_cast<uint16_t>((u >> 16) | 0x40)};  // NaN stays NaN
+    u += 0x7fffu + ((u >> 16) & 1u);
+    return BFloat16{static_cast<uint16_t>(u >> 16)};
+}
+
+template <typename T> struct AccOf { using type = float; };
+template <> struct AccOf<double> { using type = double; };
+
+// The tables of one call (see fused.py, FusedTables). All indices are int32, weights are Acc.
+template <typename Acc>
+struct Tables {
+    const int32_t* row_ptr;     // (B, R+1): row taps of output row r of sample b are [row_ptr[b][r], row_ptr[b][r+1])
+    const int32_t* row_index;   // source row of each row tap
+    const Acc* row_weight;      // its weight
+    const int32_t* seg_ptr;     // (B+1): column segments of sample b are [seg_ptr[b], seg_ptr[b+1])
+    const int32_t* seg_start;   // first source column of a segment
+    const int32_t* seg_length;  // its length; a sample's segments lie one after another in the buffer
+    int64_t taps;               // T, column taps per output column
+    const int32_t* col_index;   // (B, T, K): buffer position of each column tap (the zero slot for padding)
+    const Acc* col_weight;      // (B, T, K)
+    int64_t batch;              // B of the tables: the input's batch, or 1 where every sample shares them
+};
+
+// Step 1 for up to four source rows at once: dst = (accumulate ? dst : 0) + sum of w[t]·row[t], one pass.
+template <int N, typename Acc, typename T>
+void sum_rows(Acc* dst, const T* const* row, const Acc* w, int64_t length, bool accumulate) {
+    for (int64_t k = 0; k < length; ++k) {
+        Acc v = accumulate ? dst[k] : Acc(0);
+        for (int t = 0; t < N; ++t) v += w[t] * load(row[t][k]);
+        dst[k] = v;
+    }
+}
+
+// Step 2 for T known at compile time (1 to 4): one pass with gathers.
+template <int T, typename Acc, typename Out>
+void write_row_fixed(const Acc* buf, const int32_t* index, const Acc* weight, int64_t cols, Out* out) {
+    int64_t k = 0;
+#ifdef __AVX512F__
+    if constexpr (std::is_same_v<Acc, float> && std::is_same_v<Out, float>) {  // explicit 16-wide gathers
+        for (; k + 16 <= cols; k += 16) {
+            __m512 v = _mm512_mul_ps(_mm512_loadu_ps(weight + k),
+                                     _mm512_i32gather_ps(_mm512_loadu_si512(index + k), buf, 4));
+            for (int t = 1; t < T; ++t)
+                v = _mm512_fmadd_ps(_mm512_loadu_ps(weight + t * cols + k),
+                                    _mm512_i32gather_ps(_mm512_loadu_si512(index + t * cols + k), buf, 4), v);
+            _mm512_storeu_ps(out + k, v);
+        }
+    }
+#endif
+    for (; k < cols; ++k) {
+        Acc v = weight[k] * buf[index[k]];
+        for (int t = 1; t < T; ++t) v += weight[t * cols + k] * buf[index[t * cols + k]];
+        out[k] = store<Out>(v);
+    }
+}
+
+// Step 2 for any T: accumulate tap by tap in a scratch row.
+template <typename Acc, typename Out>
+void write_row_any(const Acc* buf, const int32_t* index, const Acc* weight, int64_t taps, int64_t cols,
+                   Acc* scratch, Out* out) {
+    for (int64_t k = 0; k < cols; ++k) scratch[k] = weight[k] * buf[index[k]];
+    for (int64_t t = 1; t < taps; ++t) {
+        const int32_t* ti = index + t * cols;
+        const Acc* tw = weight + t * cols;
+        for (int64_t k = 0; k < cols; ++k) scratch[k] += tw[k] * buf[ti[k]];
+    }
+    for (int64_t k = 0; k < cols; ++k) out[k] = store<Out>(scratch[k]);
+}
+
+// A finished row written to memory past the caches (non-temporal stores): an output far larger than the
+// caches is not read back soon, and streaming it saves reading every line before writing it.
+template <typename T>
+void stream_row(T* out, const T* row, int64_t cols) {
+    int64_t k = 0;
+#ifdef __AVX512F__
+    if constexpr (sizeof(T) == 4) {
+        for (; k < cols && reinterpret_cast<uintptr_t>(out + k) % 64 != 0; ++k) out[k] = row[k];
+        for (; k + 16 <= cols; k += 16)
+            _mm512_stream_si512(reinterpret_cast<__m512i*>(out + k), _mm512_loadu_si512(row + k));
+    }
+#endif
+    std::memcpy(out + k, row + k, (cols - k) * sizeof(T));
+}
+
+template <typename T>
+struct Job {
+    const T* src;
+    int64_t batch, channels, src_stride_b, src_stride_c, src_stride_h;  // strides in elements; columns are dense
+    T* out;
+    int64_t out_rows, out_cols, out_stride_b, out_stride_c, out_stride_h;
+    int64_t buffer_length;  // the longest sample's segments, plus the zero slot
+    bool stream;            // write the output with non-temporal stores
+};
+
+template <typename T>
+void run_rows(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int64_t first, int64_t last) {
+    using Acc = typename AccOf<T>::type;
+    std::vector<Acc> buf(job.buffer_length + 1), scratch(tab.taps > 4 ? job.out_cols : 0);
+    std::vector<T> finished(job.stream ? job.out_cols : 0);
+    const int64_t rows = job.out_rows, cols = job.out_cols;
+    for (int64_t item = first; item < last; ++item) {
+        const int64_t r = item % rows, bc = item / rows, c = bc % job.channels, b = bc / job.channels;
+        T* out = job.out + b * job.out_stride_b + c * job.out_stride_c + r * job.out_stride_h;
+        const int64_t tb = tab.batch == 1 ? 0 : b;  // the sample's tables
+        const int32_t tap0 = tab.row_ptr[tb * (rows + 1) + r], tap1 = tab.row_ptr[tb * (rows + 1) + r + 1];
+        if (tap0 == tap1) {  // no ray of this row has data
+            std::fill(out, out + cols, store<T>(Acc(0)));
+            continue;
+        }
+        // 1. the weighted sum of the row's source rows over the sample's segments, four rows per pass
+        const T* plane = job.src + b * job.src_stride_b + c * job.src_stride_c;
+        Acc* dst = buf.data();
+        for (int32_t s = tab.seg_ptr[tb]; s < tab.seg_ptr[tb + 1]; ++s) {
+            const int64_t start = tab.seg_start[s], length = tab.seg_length[s];
+            for (int32_t t = tap0; t < tap1; t += 4) {
+                const T* row[4];
+                const int n = static_cast<int>(std::min<int32_t>(4, tap1 - t));
+                for (int u = 0; u < n; ++u) row[u] = plane + tab.row_index[t + u] * job.src_stride_h + start;
+                const Acc* w = tab.row_weight + t;
+                switch (n) {
+                    case 1: sum_rows<1>(dst, row, w, length, t > tap0); break;
+                    case 2: sum_rows<2>(dst, row, w, length, t > tap0); break;
+                    case 3: sum_rows<3>(dst, row, w, length, t > tap0); break;
+                    default: sum_rows<4>(dst, row, w, length, t > tap0);
+                }
+            }
+            dst += length;
+        }
+        *dst = Acc(0);  // the zero slot that padded column taps read
+        // 2. the output row from the buffer (through a scratch row where it is streamed)
+        const int32_t* index = tab.col_index + tb * tab.taps * cols;
+        const Acc* weight = tab.col_weight + tb * tab.taps * cols;
+        T* target = job.stream ? finished.data() : out;
+        switch (tab.taps) {
+            case 1: write_row_fixed<1>(buf.data(), index, weight, cols, target); break;
+            case 2: write_row_fixed<2>(buf.data(), index, weight, cols, target); break;
+            case 3: write_row_fixed<3>(buf.data(), index, weight, cols, target); break;
+            case 4: write_row_fixed<4>(buf.data(), index, weight, cols, target); break;
+            default: write_row_any(buf.data(), index, weight, tab.taps, cols, scratch.data(), target);
+        }
+        if (job.stream) stream_row(out, target, cols);
+    }
+#ifdef __AVX512F__
+    if (job.stream) _mm_sfence();  // this thread's streamed rows are in memory before it is joined
+#endif
+}
+
+template <typename T>
+void run(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int threads) {
+    const int64_t items = job.batch * job.channels * job.out_rows;
+    // a thread costs ~50 µs to start: give each at least ~64k output samples
+    const int64_t useful = std::max<int64_t>(1, items * job.out_cols / 65536);
+    const int64_t n = std::max<int64_t>(1, std::min<int64_t>({threads, useful, items}));
+    std::vector<std::thread> pool;
+    for (int64_t t = 1; t < n; ++t)
+        pool.emplace_back([&, t] { run_rows(job, tab, items * t / n, items * (t + 1) / n); });
+    run_rows(job, tab, 0, items / n);
+    for (auto& th : pool) th.join();
+}
+
+template <typename T>
+int entry(const void* src, const int64_t* src_shape, const int64_t* src_strides, void* out,
+          const int64_t* out_shape, const int64_t* out_strides, int64_t buffer_length, const int32_t* row_ptr,
+          const int32_t* row_index, const void* row_weight, const int32_t* seg_ptr, const int32_t* seg_start,
+          const int32_t* seg_length, int64_t taps, const int32_t* col_index, const void* col_weight, int64_t table_batch,
+          int stream, int threads) {
+    using Acc = typename AccOf<T>::type;
+    if (src_strides[3] != 1 || out_strides[3] != 1) return 1;
+    Job<T> job{static_cast<const T*>(src), src_shape[0], src_shape[1], src_strides[0], src_strides[1],
+               src_strides[2], static_cast<T*>(out), out_shape[2], out_shape[3], out_strides[0], out_strides[1],
+               out_strides[2], buffer_length, stream != 0};
+    Tables<Acc> tab{row_ptr, row_index, static_cast<const Acc*>(row_weight), seg_ptr, seg_start, seg_length, taps,
+                    col_index, static_cast<const Acc*>(col_weight), table_batch};
+    run(job, tab, threads);
+    return 0;
+}
+
+}  // namespace
+
+extern "C" {
+
+// dtype: 0 float32, 1 float64, 2 float16, 3 bfloat16. Shapes and strides are (B, C, H, W), in elements.
+// Returns 0 on success, 1 for a layout the kernel does not take (columns not dense), 2 for an unknown dtype.
+int lftorch_fused_translate(int dtype, const void* src, const int64_t* src_shape, const int64_t* src_strides,
+                            void* out, const int64_t* out_shape, const int64_t* out_strides, int64_t buffer_length,
+                            const int32_t* row_ptr, const int32_t* row_index, const void* row_weight,
+                            const int32_t* seg_ptr, const int32_t* seg_start, const int32_t* seg_length,
+                            int64_t taps, const int32_t* col_index, const void* col_weight, int64_t table_batch,
+                            int stream, int threads) {
+    // one instance per element type, in the order of the dtype codes
+    static const decltype(&entry<float>) by_dtype[] = {entry<float>, entry<double>, entry<_Float16>, entry<BFloat16>};
+    if (dtype < 0 || dtype > 3) return 2;
+    return by_dtype[dtype](src, src_shape, src_strides, out, out_shape, out_strides, buffer_length, row_ptr, row_index,
+                           row_weight, seg_ptr, seg_start, seg_length, taps, col_index, col_weight, table_batch, stream,
+                           threads);
+}
+
+}  // extern "C"
