@@ -1,16 +1,22 @@
 """``lftorch bench``: the speed/accuracy trade, measured side by side with peers in one run.
 
-Each row is one implementation × mode × dtype on one workload, timed (median of repeats), scored against the
+Each row is one implementation × mode × dtype on one workload, timed (the best of several calls), scored against the
 analytic ground truth rendered at the destination (PSNR, MSE over the rays with data) and its peak memory
-above the process's resting size (Linux ``VmHWM``, reset before each row). Rows:
+above the process's resting size (Linux ``VmHWM``, reset before each row), and set against the workload's
+**floor**: the bytes a translation must move — every source line with a non-zero tap read once over the
+columns it is needed in, the output written once — at this machine's read and write bandwidth, measured in the
+same run on buffers of the workload's own sizes (:func:`memory_floor`). ``x floor`` is a row's time over it.
+Rows:
 
-- lftorch: nearest / bilinear / bicubic in float32, float16, bfloat16 and float64; bilinear with
-  ``antialias=2``; bilinear on the straightforward path (``optimize=False``);
+- lftorch: nearest / bilinear / bicubic in float32, float16, bfloat16 and float64 (the default kernel: the
+  fused one where it is built); bilinear float32 on 1 thread; bilinear with ``out=`` and a kept
+  :class:`~lftorch.FrameTranslation` (its plan reused, no fresh output); bilinear on the ``grid_sample``
+  kernel, and on its straightforward path (``optimize=False``); bilinear with ``antialias=2``;
 - onnxruntime running the exported operator (bilinear, float32, same threads as torch);
 - ``scipy.ndimage.map_coordinates`` orders 0, 1, 3 on the 4D array with the same geometry;
 - the seed paper's forward mapping (§4.3): each source pixel's colour written to its nearest destination
   pixel, in plain numpy;
-- the memory floor: one copy of the input and one of the output (timed, not scored);
+- for scale: one copy of the input and one of the output into fresh memory (timed, not scored);
 - on the training batch, :class:`~lftorch.augment.RandomFrameTranslation` (replaying the workload's Δz) and
   kornia's ``RandomAffine`` on the same pixels (timed, not scored), for the augmentation's relative cost.
 
@@ -18,8 +24,8 @@ Peak memory is what the process's resident size rose to above its size before th
 earlier row and reused shows as little or nothing, so it is a lower bound (see the README for a measurement
 of the full Table 5.1 case in a fresh process).
 
-Workloads: the seed's Table 5.1 change of frame (half scale with ``--quick``), and a training batch (8 light
-fields, the same frame in and out, a small Δz per sample).
+Workloads: the seed's Table 5.1 change of frame (full and half scale; half only with ``--quick``), a training
+batch (8 light fields, the same frame in and out, a small Δz per sample) and a larger batch (8×1152², one Δz).
 """
 
 from __future__ import annotations
@@ -40,9 +46,11 @@ from . import metrics
 from .demo import seed_frames
 from .frame import Frame
 from .scene import demo_scene, render
-from .translate import source_coordinates, translate
+from .kernels.taps import axis_taps
+from .translate import FrameTranslation, source_coordinates, translate
 
-__all__ = ["run_bench", "Row", "Workload", "workloads", "map_coordinates_translate", "forward_map_translate"]
+__all__ = ["run_bench", "Row", "Workload", "workloads", "map_coordinates_translate", "forward_map_translate",
+           "Floor", "memory_floor"]
 
 
 @dataclass
@@ -55,6 +63,9 @@ class Row:
     psnr_db: float
     mse: float
     peak_mb: float
+    threads: int = 0
+    floor_ms: float = math.nan
+    x_floor: float = math.nan  # ms / floor_ms
     pareto: bool = False
 
 
@@ -71,17 +82,25 @@ class Workload:
 
 def workloads(quick: bool) -> list[Workload]:
     scene = demo_scene()
-    src, dst = seed_frames(0.5 if quick else 1.0)
-    lf = render(scene, src)[None]
-    dz = torch.tensor([dst.z - src.z], dtype=torch.float64)
-    table = Workload(f"table5.1@{'0.5' if quick else '1'}", src, dst, lf, dz, render(scene, dst)[None],
-                     translate(lf[:, :1], src, dst, return_mask=True)[1])
-    frame = Frame(hogels=64, directions=9, fov_deg=30, size=4.0, z=0.0, name="training")
-    dzs = torch.linspace(-0.3, 0.3, 8, dtype=torch.float64)
-    batch = render(scene, frame)[None].expand(8, -1, -1, -1).contiguous()
-    truth = torch.stack([render(scene, frame.replace(z=float(d))) for d in dzs])
-    mask = translate(batch[:, :1], frame, frame, dz=dzs, return_mask=True)[1]
-    return [table, Workload("training-batch", frame, frame, batch, dzs, truth, mask)]
+    works = []
+    for scale in (0.5,) if quick else (1.0, 0.5):
+        src, dst = seed_frames(scale)
+        lf = render(scene, src)[None]
+        dz = torch.tensor([dst.z - src.z], dtype=torch.float64)
+        works.append(Workload(f"table5.1@{scale:g}", src, dst, lf, dz, render(scene, dst)[None],
+                              translate(lf[:, :1], src, dst, return_mask=True)[1]))
+    batches = [("training-batch", Frame(hogels=64, directions=9, fov_deg=30, size=4.0, name="training"),
+                torch.linspace(-0.3, 0.3, 8, dtype=torch.float64))]
+    if not quick:  # the same frame at twice the hogels, a narrower fan, one Δz for the batch
+        batches.append(("batch-8x1152", Frame(hogels=128, directions=9, fov_deg=20, size=8.0, name="batch-1152"),
+                        torch.full((8,), 0.4, dtype=torch.float64)))
+    for name, frame, dzs in batches:
+        batch = render(scene, frame)[None].expand(8, -1, -1, -1).contiguous()
+        truths = {float(d): render(scene, frame.replace(z=float(d))) for d in dzs.unique()}
+        truth = torch.stack([truths[float(d)] for d in dzs])
+        mask = translate(batch[:, :1], frame, frame, dz=dzs, return_mask=True)[1]
+        works.append(Workload(name, frame, frame, batch, dzs, truth, mask))
+    return works
 
 
 # ------------------------------------------------------------------------------------------------ peers
@@ -128,6 +147,49 @@ def forward_map_translate(lf: np.ndarray, src: Frame, dst: Frame, dz: float) -> 
     return out
 
 
+# ------------------------------------------------------------------------------------------------ the floor
+
+
+@dataclass
+class Floor:
+    """What a workload must move and how fast this machine moves it, measured now."""
+
+    read_bytes: int  # source lines with a non-zero tap, over the columns they are needed in, once
+    write_bytes: int  # the output, once
+    read_gbs: float  # GB/s reading a buffer the size of the input (a sum over it)
+    write_gbs: float  # GB/s writing a buffer the size of the output (already mapped)
+
+    @property
+    def ms(self) -> float:
+        return (self.read_bytes / self.read_gbs + self.write_bytes / self.write_gbs) / 1e6
+
+
+def _needed_lines(coords: tuple[torch.Tensor, torch.Tensor], hogels: int, directions: int) -> list[int]:
+    """Per sample, how many source lines (rows or columns) bilinear interpolation gives a non-zero weight."""
+    line, weight, _ = axis_taps(*(c.numpy() for c in coords), hogels, directions, "bilinear")
+    return [np.unique(line[b][weight[b] != 0]).size for b in range(line.shape[0])]
+
+
+def memory_floor(work: Workload, repeats: int = 5) -> Floor:
+    """The workload's floor: its needed bytes (:class:`Floor`) and the read and write bandwidth of buffers of its
+    sizes, the best of ``repeats`` (so cache effects a workload of that size enjoys count in its favour)."""
+    (cols, rows) = (_needed_lines(source_coordinates(work.src, work.dst, axis, work.dz), work.src.hogels[axis],
+                                  work.src.directions[axis]) for axis in (0, 1))
+    item = work.lf.element_size()
+    read = sum(r * c for r, c in zip(rows, cols)) * work.lf.shape[1] * item
+    out = torch.empty(*work.lf.shape[:2], *work.dst.image_shape, dtype=work.lf.dtype)
+    out.fill_(0.0)  # mapped before it is timed
+    best = lambda run: min(_timed(run) for _ in range(repeats))  # noqa: E731
+    read_s, write_s = best(lambda: work.lf.sum()), best(lambda: out.fill_(1.0))
+    return Floor(read, out.numel() * item, work.lf.numel() * item / read_s / 1e9, out.numel() * item / write_s / 1e9)
+
+
+def _timed(run: Callable[[], object]) -> float:
+    start = time.perf_counter()
+    run()
+    return time.perf_counter() - start
+
+
 # ------------------------------------------------------------------------------------------------ measuring
 
 
@@ -138,7 +200,8 @@ def _status_mb(key: str) -> float:
 
 
 def _measure(run: Callable[[], torch.Tensor], repeats: int) -> tuple[torch.Tensor, float, float]:
-    """``(output, median ms, peak MB above the resting size)`` of ``run``."""
+    """``(output, best ms, peak MB above the resting size)`` of ``run``: the best of ``repeats`` calls, or of more
+    (up to 15) while they take under a second in all — the least disturbed call on a shared machine."""
     times, out = [], None
     try:
         with open("/proc/self/clear_refs", "w") as fh:
@@ -146,22 +209,23 @@ def _measure(run: Callable[[], torch.Tensor], repeats: int) -> tuple[torch.Tenso
         resting = _status_mb("VmRSS")
     except OSError:
         resting = math.nan
-    for _ in range(repeats):
+    while len(times) < repeats or (sum(times) < 1e3 and len(times) < 15):
         del out
         start = time.perf_counter()
         out = run()
         times.append((time.perf_counter() - start) * 1e3)
     peak = _status_mb("VmHWM") - resting if math.isfinite(resting) else math.nan
-    return out, float(np.median(times)), peak
+    return out, min(times), peak
 
 
 def _cases(work: Workload, quick: bool):
-    """``(impl, mode, dtype, run, repeats)`` for one workload; a mode of ``"-"`` marks a row timed, not scored."""
+    """``(impl, mode, dtype, run, repeats[, threads])`` for one workload; a mode of ``"-"`` marks a row timed, not
+    scored; without ``threads`` a row runs on torch's thread count."""
     repeats = 3 if quick else 2
-    # the memory floor any method pays: one copy of the input, one of the output
-    yield ("copy of the input (floor)", "-", "float32", lambda: work.lf.clone(), repeats)
+    # what a copy of the input and one of the output into fresh memory cost, for scale
+    yield ("copy of the input", "-", "float32", lambda: work.lf.clone(), repeats)
     out_shape = (*work.lf.shape[:2], *work.dst.image_shape)
-    yield ("copy of the output (floor)", "-", "float32", lambda: torch.empty(out_shape).copy_(work.truth), repeats)
+    yield ("copy of the output", "-", "float32", lambda: torch.empty(out_shape).copy_(work.truth), repeats)
     if work.src == work.dst:  # a training batch: the augmentation, and kornia's RandomAffine on as many pixels
         import kornia.augmentation as K
 
@@ -178,10 +242,17 @@ def _cases(work: Workload, quick: bool):
             lf = work.lf.to(dtype)
             yield ("lftorch", mode, str(dtype).replace("torch.", ""),
                    lambda lf=lf, mode=mode: translate(lf, work.src, work.dst, mode=mode, dz=work.dz), repeats)
+    drop_in = lambda: translate(work.lf, work.src, work.dst, dz=work.dz)  # noqa: E731
+    yield ("lftorch", "bilinear", "float32", drop_in, repeats, 1)
+    kept, buffer = FrameTranslation(work.src, work.dst), torch.empty(out_shape)
+    yield ("lftorch out= + kept FrameTranslation", "bilinear", "float32", lambda: kept(work.lf, work.dz, buffer),
+           repeats)
+    yield ("lftorch kernel=grid_sample", "bilinear", "float32",
+           lambda: translate(work.lf, work.src, work.dst, dz=work.dz, kernel="grid_sample"), repeats)
+    yield ("lftorch grid_sample optimize=False", "bilinear", "float32",
+           lambda: translate(work.lf, work.src, work.dst, dz=work.dz, optimize=False, kernel="grid_sample"), repeats)
     yield ("lftorch antialias=2", "bilinear", "float32",
            lambda: translate(work.lf, work.src, work.dst, dz=work.dz, antialias=2), repeats)
-    yield ("lftorch optimize=False", "bilinear", "float32",
-           lambda: translate(work.lf, work.src, work.dst, dz=work.dz, optimize=False), repeats)
     yield ("onnxruntime", "bilinear", "float32", _onnx_runner(work), repeats)
     numpy_lf = work.lf.numpy()
     per_sample = lambda f: (lambda: torch.from_numpy(np.stack(  # noqa: E731
@@ -223,17 +294,25 @@ def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, 
     out_dir = Path(out_dir)
     rows: list[Row] = []
     works = workloads(quick)
-    cases = [(w, c) for w in works for c in _cases(w, quick)]
+    cases = ((w, c) for w in works for c in _cases(w, quick))  # lazily: one workload's dtype copies at a time
     if progress:
         from tqdm.auto import tqdm
 
         cases = tqdm(cases, desc="bench", unit="row")
-    for work, (impl, mode, dtype, run, repeats) in cases:
-        out, ms, peak = _measure(run, repeats)
+    floors = {work.name: memory_floor(work) for work in works}
+    default_threads = torch.get_num_threads()
+    for work, (impl, mode, dtype, run, repeats, *threads) in cases:
+        torch.set_num_threads(threads[0] if threads else default_threads)
+        try:
+            out, ms, peak = _measure(run, repeats)
+        finally:
+            torch.set_num_threads(default_threads)
         scored = out.shape == work.truth.shape and mode != "-"
         out = out.float()
+        floor = floors[work.name].ms
         rows.append(Row(impl, mode, dtype, work.name, ms, metrics.psnr(out, work.truth, work.mask) if scored else
-                        math.nan, metrics.mse(out, work.truth, work.mask) if scored else math.nan, peak))
+                        math.nan, metrics.mse(out, work.truth, work.mask) if scored else math.nan, peak,
+                        threads[0] if threads else default_threads, floor, ms / floor))
         del out
     _mark_pareto(rows)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -246,11 +325,15 @@ def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, 
             writer.writerow({k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in asdict(row).items()})
     _plot(rows, out_dir / "tradeoff.png")
     for work in works:
-        echo(f"\n{work.name}: input {tuple(work.lf.shape)}, output {tuple(work.truth.shape)}")
-        echo(f"  {'impl':<30} {'mode':<9} {'dtype':<9} {'ms':>10} {'PSNR dB':>8} {'MSE':>10} {'peak MB':>8}")
+        f = floors[work.name]
+        echo(f"\n{work.name}: input {tuple(work.lf.shape)}, output {tuple(work.truth.shape)}; floor {f.ms:.2f} ms = "
+             f"{f.read_bytes / 1e6:.0f} MB needed read at {f.read_gbs:.1f} GB/s + {f.write_bytes / 1e6:.0f} MB "
+             f"written at {f.write_gbs:.1f} GB/s")
+        echo(f"  {'impl':<38} {'mode':<9} {'dtype':<9} {'thr':>3} {'ms':>10} {'x floor':>8} {'PSNR dB':>8} "
+             f"{'MSE':>10} {'peak MB':>8}")
         for r in (r for r in rows if r.workload == work.name):
-            echo(f"  {r.impl:<30} {r.mode:<9} {r.dtype:<9} {r.ms:10.1f} {r.psnr_db:8.2f} {r.mse:10.3e} "
-                 f"{r.peak_mb:8.0f}{'  *' if r.pareto else ''}")
+            echo(f"  {r.impl:<38} {r.mode:<9} {r.dtype:<9} {r.threads:>3} {r.ms:10.1f} {r.x_floor:8.1f} "
+                 f"{r.psnr_db:8.2f} {r.mse:10.3e} {r.peak_mb:8.0f}{'  *' if r.pareto else ''}")
     echo(f"\n(* on the Pareto front of time vs PSNR)  wrote {out_dir / 'tradeoff.csv'} and {out_dir / 'tradeoff.png'}")
     return rows
 

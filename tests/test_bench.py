@@ -27,6 +27,17 @@ def test_forward_mapping_peer():
     assert moved.shape == (3, *DST.image_shape) and 0 < (moved != 0).mean() < 1  # written pixels and holes
 
 
+def test_memory_floor_counts_the_lines_with_a_non_zero_tap():
+    """Onto itself every source line is needed once; a destination seeing half the source needs about half."""
+    lf = torch.rand(2, 3, *SRC.image_shape)
+    same = bench.Workload("same", SRC, SRC, lf, torch.zeros(2, dtype=torch.float64), lf, lf[:, :1])
+    floor = bench.memory_floor(same, repeats=1)
+    assert floor.read_bytes == floor.write_bytes == lf.numel() * 4 and floor.ms > 0
+    half = SRC.replace(hogels=(6, 10), size=(2.0, 3.0), center=(-1.0, 0.0))  # the left half of the hogels
+    part = bench.Workload("half", SRC, half, lf, torch.zeros(2, dtype=torch.float64), lf, lf[:, :1])
+    assert bench.memory_floor(part, repeats=1).read_bytes == lf.numel() * 4 // 2
+
+
 def test_pareto_front():
     rows = [bench.Row("a", "m", "d", "w", ms, psnr, 0.0, 0.0) for ms, psnr in
             ((1, 30), (2, 32), (3, 31), (4, 35), (5, float("nan")))]
@@ -48,7 +59,10 @@ def test_bench_writes_table_and_plot(tmp_path, monkeypatch):
     with open(tmp_path / "tradeoff.csv") as fh:
         table = list(csv.DictReader(fh))
     assert {"impl", "mode", "dtype", "workload", "ms", "psnr_db", "mse", "peak_mb"} <= set(table[0])
-    assert len(table) == len(rows) == 2 + 12 + 2 + 1 + 3 + 1  # no augmentation rows: src differs from dst
+    assert len(table) == len(rows) == 2 + 12 + 5 + 1 + 3 + 1  # no augmentation rows: src differs from dst
+    assert {"threads", "floor_ms", "x_floor"} <= set(table[0])
+    assert all(r.floor_ms > 0 and r.x_floor == r.ms / r.floor_ms for r in rows)
+    assert {r.threads for r in rows} == {1, torch.get_num_threads()} or torch.get_num_threads() == 1
     by_impl = {(r.impl, r.mode, r.dtype): r for r in rows}
     ref = by_impl["lftorch", "bilinear", "float64"].psnr_db
     assert abs(by_impl["scipy map_coordinates", "bilinear", "float32"].psnr_db - ref) < 0.01

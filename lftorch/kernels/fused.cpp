@@ -68,14 +68,23 @@ struct Tables {
     int64_t batch;              // B of the tables: the input's batch, or 1 where every sample shares them
 };
 
-// Step 1 for up to four source rows at once: dst = (accumulate ? dst : 0) + sum of w[t]·row[t], one pass.
+// Step 1 for up to four source rows at once, over all of a sample's column runs (segments):
+// buf = (accumulate ? buf : 0) + sum of w[t]·row[t], one pass per run, the runs one after another in buf.
 template <int N, typename Acc, typename T>
-void sum_rows(Acc* dst, const T* const* row, const Acc* w, int64_t length, bool accumulate) {
-    for (int64_t k = 0; k < length; ++k) {
-        Acc v = accumulate ? dst[k] : Acc(0);
-        for (int t = 0; t < N; ++t) v += w[t] * load(row[t][k]);
-        dst[k] = v;
+Acc* sum_rows(Acc* buf, const T* const* row, const Acc* w, const int32_t* seg_start, const int32_t* seg_length,
+              int32_t segments, bool accumulate) {
+    for (int32_t s = 0; s < segments; ++s) {
+        const T* r[N];
+        for (int t = 0; t < N; ++t) r[t] = row[t] + seg_start[s];
+        const int64_t length = seg_length[s];
+        for (int64_t k = 0; k < length; ++k) {
+            Acc v = accumulate ? buf[k] : Acc(0);
+            for (int t = 0; t < N; ++t) v += w[t] * load(r[t][k]);
+            buf[k] = v;
+        }
+        buf += length;
     }
+    return buf;
 }
 
 // Step 2 for T known at compile time (1 to 4): one pass with gathers.
@@ -154,26 +163,25 @@ void run_rows(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int
             std::fill(out, out + cols, store<T>(Acc(0)));
             continue;
         }
-        // 1. the weighted sum of the row's source rows over the sample's segments, four rows per pass
+        // 1. the weighted sum of the row's source rows over the sample's column runs, four rows per pass
         const T* plane = job.src + b * job.src_stride_b + c * job.src_stride_c;
-        Acc* dst = buf.data();
-        for (int32_t s = tab.seg_ptr[tb]; s < tab.seg_ptr[tb + 1]; ++s) {
-            const int64_t start = tab.seg_start[s], length = tab.seg_length[s];
-            for (int32_t t = tap0; t < tap1; t += 4) {
-                const T* row[4];
-                const int n = static_cast<int>(std::min<int32_t>(4, tap1 - t));
-                for (int u = 0; u < n; ++u) row[u] = plane + tab.row_index[t + u] * job.src_stride_h + start;
-                const Acc* w = tab.row_weight + t;
-                switch (n) {
-                    case 1: sum_rows<1>(dst, row, w, length, t > tap0); break;
-                    case 2: sum_rows<2>(dst, row, w, length, t > tap0); break;
-                    case 3: sum_rows<3>(dst, row, w, length, t > tap0); break;
-                    default: sum_rows<4>(dst, row, w, length, t > tap0);
-                }
+        const int32_t first_seg = tab.seg_ptr[tb], segments = tab.seg_ptr[tb + 1] - first_seg;
+        const int32_t *seg_start = tab.seg_start + first_seg, *seg_length = tab.seg_length + first_seg;
+        Acc* end = buf.data();
+        for (int32_t t = tap0; t < tap1; t += 4) {
+            const T* row[4];
+            const int n = static_cast<int>(std::min<int32_t>(4, tap1 - t));
+            for (int u = 0; u < n; ++u) row[u] = plane + tab.row_index[t + u] * job.src_stride_h;
+            const Acc* w = tab.row_weight + t;
+            const bool more = t > tap0;
+            switch (n) {
+                case 1: end = sum_rows<1>(buf.data(), row, w, seg_start, seg_length, segments, more); break;
+                case 2: end = sum_rows<2>(buf.data(), row, w, seg_start, seg_length, segments, more); break;
+                case 3: end = sum_rows<3>(buf.data(), row, w, seg_start, seg_length, segments, more); break;
+                default: end = sum_rows<4>(buf.data(), row, w, seg_start, seg_length, segments, more);
             }
-            dst += length;
         }
-        *dst = Acc(0);  // the zero slot that padded column taps read
+        *end = Acc(0);  // the zero slot that padded column taps read
         // 2. the output row from the buffer (through a scratch row where it is streamed)
         const int32_t* index = tab.col_index + tb * tab.taps * cols;
         const Acc* weight = tab.col_weight + tb * tab.taps * cols;

@@ -13,6 +13,7 @@ from __future__ import annotations
 import ctypes
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -36,21 +37,22 @@ _STREAM_BYTES = 64 * 2**20
 
 @dataclass(frozen=True)
 class FusedTables:
-    """What the fused kernel needs for one call, built by :func:`build_tables` (all int32 indices).
+    """What the fused kernel needs for one call, built by :func:`build_tables`: numpy arrays (int32 indices, weights
+    in the accumulation dtype) handed to the kernel as they are, and the validity of each axis as tensors.
 
     ``batch`` is the input's batch size, or 1 where every sample shares one Δz (and so one set of tables).
     """
 
     batch: int
-    row_ptr: Tensor  # (batch, R+1): row taps of output row r are row_index/row_weight[row_ptr[r]:row_ptr[r+1]]
-    row_index: Tensor  # source row of each row tap
-    row_weight: Tensor
-    seg_ptr: Tensor  # (batch+1,): the column runs of sample b are seg_*[seg_ptr[b]:seg_ptr[b+1]]
-    seg_start: Tensor  # first source column of a run; a sample's runs lie one after another in the buffer
-    seg_length: Tensor
+    row_ptr: np.ndarray  # (batch, R+1): row taps of output row r are row_index/row_weight[row_ptr[r]:row_ptr[r+1]]
+    row_index: np.ndarray  # source row of each row tap
+    row_weight: np.ndarray
+    seg_ptr: np.ndarray  # (batch+1,): the column runs of sample b are seg_*[seg_ptr[b]:seg_ptr[b+1]]
+    seg_start: np.ndarray  # first source column of a run; a sample's runs lie one after another in the buffer
+    seg_length: np.ndarray
     buffer_length: int  # the longest sample's runs: the buffer each thread keeps (plus a zero slot)
-    col_index: Tensor  # (batch, T, K): buffer position of each column tap (the zero slot where unused)
-    col_weight: Tensor  # (batch, T, K)
+    col_index: np.ndarray  # (batch, T, K): buffer position of each column tap (the zero slot where unused)
+    col_weight: np.ndarray  # (batch, T, K)
     valid_x: Tensor  # (batch, Mx, Kx) bool: which output columns have data
     valid_y: Tensor  # (batch, My, Ky)
 
@@ -75,15 +77,16 @@ def _library():
     return lib
 
 
-def _row_taps(line: Tensor, weight: Tensor, dtype: torch.dtype) -> tuple[Tensor, Tensor, Tensor]:
+def _row_taps(line: np.ndarray, weight: np.ndarray, dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Row taps ``(B, R, T)`` as compressed rows: ``row_ptr (B, R+1)`` into the non-zero taps, row-major."""
     used = weight != 0
     counts = used.sum(-1)
-    ends = counts.flatten().cumsum(0).view_as(counts)
-    return torch.cat([ends[:, :1] - counts[:, :1], ends], 1).int(), line[used].int(), weight[used].to(dtype)
+    ends = counts.reshape(-1).cumsum().reshape(counts.shape)
+    row_ptr = np.concatenate([ends[:, :1] - counts[:, :1], ends], axis=1)
+    return row_ptr.astype(np.int32), line[used].astype(np.int32), weight[used].astype(dtype)
 
 
-def _column_taps(line: Tensor, weight: Tensor, width: int, dtype: torch.dtype):
+def _column_taps(line: np.ndarray, weight: np.ndarray, width: int, dtype):
     """Column taps ``(B, K, T)`` -> the runs of needed source columns and the taps as buffer positions.
 
     Returns ``seg_ptr, seg_start, seg_length, buffer_length, col_index (B, T', K), col_weight (B, T', K)``, with
@@ -91,30 +94,34 @@ def _column_taps(line: Tensor, weight: Tensor, width: int, dtype: torch.dtype):
     """
     batch = line.shape[0]
     used = weight != 0
-    taps = max(1, int(used.sum(-1).max())) if used.numel() else 1
-    first = torch.argsort((~used).to(torch.int8), dim=-1, stable=True)[..., :taps]  # non-zero taps first
-    line, weight, used = (t.gather(-1, first) for t in (line, weight, used))
-    key = line + torch.arange(batch, device=line.device).view(-1, 1, 1) * width  # sample-major column keys
-    needed = torch.unique(key[used])  # sorted
-    starts = torch.ones_like(needed, dtype=torch.bool)
-    starts[1:] = (needed[1:] - needed[:-1] > _GAP) | (needed[1:] // width != needed[:-1] // width)
-    first_of_run = starts.nonzero().squeeze(1)
-    last_of_run = torch.cat([first_of_run[1:] - 1, first_of_run.new_full((min(1, needed.numel()),), needed.numel() - 1)])
+    rank = used.cumsum(-1) - 1  # where each non-zero tap goes among its column's
+    taps = max(1, int(rank[..., -1].max()) + 1) if used.size else 1
+    b, k, t = np.nonzero(used)
+    key = line[b, k, t] + b * width  # sample-major column keys of the non-zero taps
+    mark = np.zeros(batch * width, dtype=bool)
+    mark[key] = True
+    needed = np.flatnonzero(mark)  # sorted
+    starts = np.ones(needed.shape, dtype=bool)
+    starts[1:] = (np.diff(needed) > _GAP) | (needed[1:] // width != needed[:-1] // width)
+    first_of_run = np.flatnonzero(starts)
+    last_of_run = np.append(first_of_run[1:] - 1, needed.size - 1)[:first_of_run.size]
     seg_first = needed[first_of_run]
     seg_length = needed[last_of_run] - seg_first + 1
-    seg_sample = seg_first // width
-    seg_ptr = torch.zeros(batch + 1, dtype=torch.int64, device=line.device)
-    seg_ptr[1:] = torch.bincount(seg_sample, minlength=batch).cumsum(0)
-    through = seg_length.cumsum(0)  # buffer end of each run, counted over all samples
-    sample_base = torch.cat([through.new_zeros(1), through])[seg_ptr[:-1]]  # buffer start of each sample
-    sample_length = torch.cat([through.new_zeros(1), through])[seg_ptr[1:]] - sample_base
-    seg_offset = through - seg_length - sample_base[seg_sample]
-    run = (torch.searchsorted(seg_first, key, right=True) - 1).clamp(min=0)
-    position = seg_offset[run] + key - seg_first[run] if needed.numel() else key * 0
-    position = torch.where(used, position, sample_length.view(-1, 1, 1))  # unused taps read the zero slot
+    seg_ptr = np.zeros(batch + 1, dtype=np.int64)
+    seg_ptr[1:] = np.bincount(seg_first // width, minlength=batch).cumsum()
+    through = np.concatenate([[0], seg_length.cumsum()])  # buffer start of each run, counted over all samples
+    sample_base = through[seg_ptr[:-1]]
+    sample_length = through[seg_ptr[1:]] - sample_base
+    seg_offset = through[:-1] - np.repeat(sample_base, np.diff(seg_ptr))  # within its sample's buffer
+    run = np.searchsorted(seg_first, key, side="right") - 1
+    # (B, T', K): unused taps read the zero slot past the sample's runs, with weight 0
+    position = np.repeat(sample_length.astype(np.int32).reshape(-1, 1, 1), taps, 1).repeat(line.shape[1], 2)
+    position[b, rank[b, k, t], k] = seg_offset[run] + key - seg_first[run]
+    col_weight = np.zeros((batch, taps, line.shape[1]), dtype=dtype)
+    col_weight[b, rank[b, k, t], k] = weight[b, k, t]
     buffer_length = int(sample_length.max()) if batch else 0
-    return (seg_ptr.int(), (seg_first % width).int(), seg_length.int(), buffer_length,
-            position.transpose(1, 2).int().contiguous(), weight.transpose(1, 2).to(dtype).contiguous())
+    return (seg_ptr.astype(np.int32), (seg_first % width).astype(np.int32), seg_length.astype(np.int32),
+            buffer_length, position, col_weight)
 
 
 def build_tables(coords_x: tuple[Tensor, Tensor], coords_y: tuple[Tensor, Tensor], hogels: tuple[int, int],
@@ -127,12 +134,14 @@ def build_tables(coords_x: tuple[Tensor, Tensor], coords_y: tuple[Tensor, Tensor
         mode: ``"nearest"``, ``"bilinear"`` or ``"bicubic"``.
         dtype: the light field's dtype (weights are float64 for float64, float32 otherwise).
     """
-    acc = torch.float64 if dtype == torch.float64 else torch.float32
-    line_x, weight_x, valid_x = axis_taps(*coords_x, hogels[0], directions[0], mode)
-    line_y, weight_y, valid_y = axis_taps(*coords_y, hogels[1], directions[1], mode)
+    acc = np.float64 if dtype == torch.float64 else np.float32
+    as_numpy = lambda t: t.detach().cpu().numpy()  # noqa: E731
+    line_x, weight_x, valid_x = axis_taps(*map(as_numpy, coords_x), hogels[0], directions[0], mode)
+    line_y, weight_y, valid_y = axis_taps(*map(as_numpy, coords_y), hogels[1], directions[1], mode)
     row_ptr, row_index, row_weight = _row_taps(line_y, weight_y, acc)
     columns = _column_taps(line_x, weight_x, hogels[0] * directions[0], acc)
-    return FusedTables(line_x.shape[0], row_ptr, row_index, row_weight, *columns, valid_x, valid_y)
+    return FusedTables(line_x.shape[0], row_ptr, row_index, row_weight, *columns, torch.from_numpy(valid_x),
+                       torch.from_numpy(valid_y))
 
 
 def run(lf: Tensor, tables: FusedTables, out: Tensor, *, stream: bool | None = None) -> Tensor:
@@ -149,7 +158,7 @@ def run(lf: Tensor, tables: FusedTables, out: Tensor, *, stream: bool | None = N
         raise ValueError(f"tables for a batch of {tables.batch} cannot sample a batch of {lf.shape[0]}")
     shape = lambda t: (ctypes.c_int64 * 4)(*t.shape)  # noqa: E731
     strides = lambda t: (ctypes.c_int64 * 4)(*t.stride())  # noqa: E731
-    ptr = lambda t: ctypes.c_void_p(t.data_ptr())  # noqa: E731
+    ptr = lambda t: ctypes.c_void_p(t.data_ptr() if isinstance(t, Tensor) else t.ctypes.data)  # noqa: E731
     status = lib.lftorch_fused_translate(
         DTYPES[lf.dtype], ptr(lf), shape(lf), strides(lf), ptr(out), shape(out), strides(out), tables.buffer_length,
         ptr(tables.row_ptr), ptr(tables.row_index), ptr(tables.row_weight), ptr(tables.seg_ptr),

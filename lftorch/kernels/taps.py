@@ -3,12 +3,15 @@
 An axis of a frame has ``n`` hogels and ``a`` directions; an integral-image line (a row or a column) is
 ``hogel·a + direction``. A source position ``(i, j)`` has data inside the band ``[-0.5, n-0.5] × [-0.5, a-0.5]``
 (DESIGN.md §2); there it is clamped into ``[0, n-1] × [0, a-1]``, so the edge band repeats the edge sample.
+
+:func:`in_band` and :func:`round_half_up` take torch tensors (the ``grid_sample`` path) or numpy arrays;
+:func:`axis_taps` works in numpy: the tables it feeds are small, and numpy runs their many little steps on
+one thread without torch's per-op and thread-pool overhead.
 """
 
 from __future__ import annotations
 
-import torch
-from torch import Tensor
+import numpy as np
 
 __all__ = ["BAND_SLACK", "in_band", "round_half_up", "axis_taps", "TAPS_PER_AXIS"]
 
@@ -20,45 +23,44 @@ BAND_SLACK = 1e-9
 TAPS_PER_AXIS = {"nearest": 1, "bilinear": 2, "bicubic": 4}
 
 
-def in_band(i: Tensor, j: Tensor, n: int, a: int) -> Tensor:
-    """Where the source position ``(i, j)`` has data (bool, the shape of ``i``)."""
+def in_band(i, j, n: int, a: int):
+    """Where the source position ``(i, j)`` has data (bool, the shape and kind of ``i``)."""
     return ((i >= -0.5 - BAND_SLACK) & (i <= n - 0.5 + BAND_SLACK)
             & (j >= -0.5 - BAND_SLACK) & (j <= a - 0.5 + BAND_SLACK))
 
 
-def round_half_up(k: Tensor) -> Tensor:
+def round_half_up(k):
     """``floor(k + 0.5)``, with ties within :data:`BAND_SLACK` going up: the one tie rule of ``nearest``
     (scipy.ndimage's order 0)."""
-    return torch.floor(k + (0.5 + BAND_SLACK))
+    return (k + (0.5 + BAND_SLACK)).floor() if hasattr(k, "floor") else np.floor(k + (0.5 + BAND_SLACK))
 
 
-def _cubic(t: Tensor, a: float = -0.75) -> Tensor:
+def _cubic(t: np.ndarray, a: float = -0.75) -> np.ndarray:
     """Keys' cubic convolution weight at distance ``|t|`` (``a = -0.75``, as torch's bicubic)."""
-    t = t.abs()
+    t = np.abs(t)
     near = ((a + 2) * t - (a + 3)) * t * t + 1
     far = ((a * t - 5 * a) * t + 8 * a) * t - 4 * a
-    return torch.where(t <= 1, near, torch.where(t < 2, far, torch.zeros_like(t)))
+    return np.where(t <= 1, near, np.where(t < 2, far, 0.0))
 
 
-def _taps_1d(k: Tensor, size: int, mode: str) -> tuple[Tensor, Tensor]:
+def _taps_1d(k: np.ndarray, size: int, mode: str) -> tuple[np.ndarray, np.ndarray]:
     """Indices and weights ``(..., taps)`` interpolating positions ``k`` (already clamped into ``[0, size-1]``)."""
     if mode == "nearest":
-        return round_half_up(k).clamp(max=size - 1).unsqueeze(-1), torch.ones_like(k).unsqueeze(-1)
+        return np.minimum(round_half_up(k), size - 1)[..., None], np.ones_like(k)[..., None]
     # a position within the slack of a sample is that sample: its weights are exactly 0 and 1
-    near = torch.round(k)
-    k = torch.where((k - near).abs() <= BAND_SLACK, near, k)
-    base = torch.floor(k)
+    near = np.round(k)
+    k = np.where(np.abs(k - near) <= BAND_SLACK, near, k)
+    base = np.floor(k)[..., None]
     if mode == "bilinear":
-        frac = (k - base).unsqueeze(-1)
-        offsets = torch.arange(2, dtype=k.dtype, device=k.device)
-        weights = torch.cat([1 - frac, frac], dim=-1)
+        frac = k[..., None] - base
+        offsets, weights = np.arange(2.0), np.concatenate([1 - frac, frac], axis=-1)
     else:
-        offsets = torch.arange(-1, 3, dtype=k.dtype, device=k.device)
-        weights = _cubic(k.unsqueeze(-1) - (base.unsqueeze(-1) + offsets))
-    return (base.unsqueeze(-1) + offsets).clamp(0, size - 1), weights
+        offsets = np.arange(-1.0, 3.0)
+        weights = _cubic(k[..., None] - (base + offsets))
+    return np.clip(base + offsets, 0, size - 1), weights
 
 
-def axis_taps(i: Tensor, j: Tensor, n: int, a: int, mode: str) -> tuple[Tensor, Tensor, Tensor]:
+def axis_taps(i: np.ndarray, j: np.ndarray, n: int, a: int, mode: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The source lines and weights that interpolate the positions ``(i, j)`` of one axis.
 
     Args:
@@ -71,11 +73,10 @@ def axis_taps(i: Tensor, j: Tensor, n: int, a: int, mode: str) -> tuple[Tensor, 
         no data; a clamped edge may repeat a line) and ``valid (B, M, K)`` bool; ``T`` is 1, 4 or 16.
     """
     valid = in_band(i, j, n, a)
-    ii, wi = _taps_1d(i.clamp(0, n - 1), n, mode)
-    jj, wj = _taps_1d(j.clamp(0, a - 1), a, mode)
+    ii, wi = _taps_1d(np.clip(i, 0, n - 1), n, mode)
+    jj, wj = _taps_1d(np.clip(j, 0, a - 1), a, mode)
     shape = (i.shape[0], i.shape[1] * i.shape[2], TAPS_PER_AXIS[mode] ** 2)
-    line = (ii.unsqueeze(-1) * a + jj.unsqueeze(-2)).long().reshape(shape)
-    weight = (wi.unsqueeze(-1) * wj.unsqueeze(-2)).reshape(shape)
-    weight = torch.where(valid.reshape(*shape[:2], 1), weight, torch.zeros((), dtype=weight.dtype))
+    line = (ii[..., :, None] * a + jj[..., None, :]).astype(np.int64).reshape(shape)
+    weight = (wi[..., :, None] * wj[..., None, :]).reshape(shape)
+    weight[~valid.reshape(shape[:2])] = 0.0
     return line, weight, valid
-
