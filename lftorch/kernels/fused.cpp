@@ -12,6 +12,7 @@
 // Threads: the output rows are split into one contiguous block per thread (std::thread).
 
 #include <algorithm>
+#include <sys/mman.h>
 #include <cstdint>
 #include <cstring>
 #include <type_traits>
@@ -200,6 +201,17 @@ void run_rows(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int
 #endif
 }
 
+// Ask for transparent huge pages under the output (where the kernel allows them on request): a fresh output is
+// mapped on its first write, and 2 MiB pages take 512× fewer page faults than 4 KiB ones. Harmless where the
+// pages already exist (a reused out=) or the kernel declines.
+void advise_huge_pages(void* data, int64_t bytes) {
+    const uintptr_t huge = 2u << 20, begin = (reinterpret_cast<uintptr_t>(data) + huge - 1) & ~(huge - 1),
+                    end = (reinterpret_cast<uintptr_t>(data) + bytes) & ~(huge - 1);
+#ifdef MADV_HUGEPAGE
+    if (end > begin) madvise(reinterpret_cast<void*>(begin), end - begin, MADV_HUGEPAGE);
+#endif
+}
+
 template <typename T>
 void run(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int threads) {
     const int64_t items = job.batch * job.channels * job.out_rows;
@@ -226,6 +238,7 @@ int entry(const void* src, const int64_t* src_shape, const int64_t* src_strides,
                out_strides[2], buffer_length, stream != 0};
     Tables<Acc> tab{row_ptr, row_index, static_cast<const Acc*>(row_weight), seg_ptr, seg_start, seg_length, taps,
                     col_index, static_cast<const Acc*>(col_weight), table_batch};
+    advise_huge_pages(out, out_shape[0] * out_strides[0] * static_cast<int64_t>(sizeof(T)));
     run(job, tab, threads);
     return 0;
 }

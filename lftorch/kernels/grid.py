@@ -6,13 +6,12 @@ part of the source each pass reads (a window) and the pass order that moves fewe
 them, in chunks of samples and channels where the temporaries would exceed a budget.
 
 Inside ``torch.compile`` the plan reads nothing back from tensors: the whole source, the order from the shapes.
-While tracing for ONNX export the row window is computed with graph operations.
+(The ONNX export builds its own graph, :mod:`lftorch.export_graph`.)
 """
 
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass
 
 import torch
@@ -30,16 +29,12 @@ _NO_DATA = -2.0
 
 @dataclass(frozen=True)
 class Window:
-    """The part of one source axis a pass reads: hogels ``[i0, i1)`` and directions ``[j0, j1)``.
+    """The part of one source axis a pass reads: hogels ``[i0, i1)`` and directions ``[j0, j1)``."""
 
-    Bounds are ints, or 0-dim int64 tensors while tracing for export, so that the exported graph crops to
-    what each call's Δz needs rather than baking one window in.
-    """
-
-    i0: int | Tensor
-    i1: int | Tensor
-    j0: int | Tensor
-    j1: int | Tensor
+    i0: int
+    i1: int
+    j0: int
+    j1: int
 
     @classmethod
     def full(cls, n: int, a: int) -> "Window":
@@ -58,36 +53,8 @@ class Window:
 
         return cls(*span(i, n), *span(j, a))
 
-    @classmethod
-    def traced(cls, i: Tensor, j: Tensor, valid: Tensor, n: int, a: int, margin: int) -> "Window":
-        """:meth:`needed` as graph operations, for export; the whole axis where the traced call needs all of it
-        (cropping would only add a copy: a training batch, the same frame in and out)."""
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", torch.jit.TracerWarning)
-            if cls.needed(i, j, valid, n, a, margin).is_full(n, a):
-                return cls.full(n, a)
-        return cls(*_traced_span(i, valid, n, margin), *_traced_span(j, valid, a, margin))
-
     def is_full(self, n: int, a: int) -> bool:
-        return all(isinstance(v, int) for v in (self.i0, self.i1, self.j0, self.j1)) and (
-            self.i0, self.i1, self.j0, self.j1) == (0, n, 0, a)
-
-
-def _traced_span(k: Tensor, valid: Tensor, size: int, margin: int) -> tuple[Tensor, Tensor]:
-    """:meth:`Window.needed`'s bounds of one index as graph operations (``[0, 1)`` if nothing is valid)."""
-    far = float(size + margin + 1)
-    lo = torch.where(valid, k, torch.full_like(k, far)).amin().floor() - margin
-    hi = torch.where(valid, k, torch.full_like(k, -far)).amax().ceil() + margin + 1
-    lo = lo.clamp(0, size - 1)
-    hi = torch.maximum(hi.clamp(1, size), lo + 1)
-    return lo.long(), hi.long()
-
-
-def _window_lines(window: Window, directions: int) -> Tensor:
-    """Integral-image lines (rows or columns, ``hogel·A + direction``) inside a traced window, hogel-major."""
-    hogels = torch.arange(window.i0, window.i1, device=window.i0.device)
-    dirs = torch.arange(window.j0, window.j1, device=window.j0.device)
-    return (hogels[:, None] * directions + dirs[None, :]).reshape(-1)
+        return (self.i0, self.i1, self.j0, self.j1) == (0, n, 0, a)
 
 
 def _axis_grid(i: Tensor, j: Tensor, n: int, a: int, dtype: torch.dtype, mode: str,
@@ -95,7 +62,7 @@ def _axis_grid(i: Tensor, j: Tensor, n: int, a: int, dtype: torch.dtype, mode: s
     """The ``grid_sample`` grid ``(B, M, K, 2)`` reading source indices ``(i, j)`` (each ``(B, M, K)``) of an
     axis with ``n`` hogels and ``a`` directions; its validity ``(B, M, K)``; the mode to sample it with;
     and the window of the source it reads: ``window`` itself, or with ``"needed"`` the part the positions
-    need (:meth:`Window.needed`), with ``"traced"`` the same as graph operations (:meth:`Window.traced`).
+    need (:meth:`Window.needed`).
 
     Valid source positions are clamped into ``[0, n-1] × [0, a-1]`` (the edge band repeats the edge
     sample); invalid ones are sent to :data:`_NO_DATA`, where zero padding reads 0.
@@ -112,9 +79,9 @@ def _axis_grid(i: Tensor, j: Tensor, n: int, a: int, dtype: torch.dtype, mode: s
         # does not depend on how the grid was normalised (full source or a window). Ties go half up, as
         # scipy.ndimage's order 0 (floor(k + 0.5)); the slack keeps a tie computed as k.4999… a tie.
         i, j = round_half_up(i), round_half_up(j)
-    if window in ("needed", "traced"):
-        window = getattr(Window, window)(i, j, valid, n, a, margin=2 if mode == "bicubic" else 1)
-    rows, cols = (v.double() if isinstance(v, Tensor) else v for v in (window.i1 - window.i0, window.j1 - window.j0))
+    if window == "needed":
+        window = Window.needed(i, j, valid, n, a, margin=2 if mode == "bicubic" else 1)
+    rows, cols = window.i1 - window.i0, window.j1 - window.j0
     # Normalised as grid_sample(align_corners=False) reads them: index k of n -> (k + 0.5) / n * 2 - 1.
     gi = (i.clamp(0, n - 1) - window.i0 + 0.5) * (2.0 / rows) - 1.0
     gj = (j.clamp(0, a - 1) - window.j0 + 0.5) * (2.0 / cols) - 1.0
@@ -145,7 +112,7 @@ def _resample_planes(planes: Tensor, grid: Tensor, valid: Tensor, mode: str) -> 
     items, count = planes.shape[:2]
     repeat = items // grid.shape[0]
     per_item = count
-    if planes.is_contiguous() and not torch.jit.is_tracing():  # an exported graph keeps the plain form
+    if planes.is_contiguous():
         per_item = next(d for d in range(min(_PLANES_PER_ITEM, count), 0, -1) if count % d == 0)
     groups = count // per_item
     repeat_grid = lambda t: t.unsqueeze(1).expand(t.shape[0], repeat * groups, *t.shape[1:]).reshape(  # noqa: E731
@@ -206,17 +173,12 @@ def _two_passes(lf: Tensor, plan: PassSizes, pass_x: tuple, pass_y: tuple, order
     nx, ax, ny, ay = plan.source
     (mx, kx), (my, ky) = plan.out_x, plan.out_y
     (grid_x, valid_x, mode_x, wx), (grid_y, valid_y, mode_y, wy) = pass_x, pass_y
-    if isinstance(wy.i0, Tensor):  # traced: gather the window's rows (the x axis is kept whole)
-        lf = lf.index_select(2, _window_lines(wy, ay))
-        cy, by, cx, bx = wy.i1 - wy.i0, wy.j1 - wy.j0, nx, ax
-        planes = lf.reshape(b, c, cy, by, cx, bx)
-    else:
-        planes = lf.reshape(b, c, ny, ay, nx, ax)
-        if not (wx.is_full(nx, ax) and wy.is_full(ny, ay)):
-            planes = planes[:, :, wy.i0:wy.i1, wy.j0:wy.j1, wx.i0:wx.i1, wx.j0:wx.j1]
-        cy, by, cx, bx = planes.shape[2:]
+    planes = lf.reshape(b, c, ny, ay, nx, ax)
+    if not (wx.is_full(nx, ax) and wy.is_full(ny, ay)):
+        planes = planes[:, :, wy.i0:wy.i1, wy.j0:wy.j1, wx.i0:wx.i1, wx.j0:wx.j1]
+    cy, by, cx, bx = planes.shape[2:]
     compute = torch.promote_types(planes.dtype, torch.float32)
-    if planes.dtype != compute:  # only the window is converted (and an exported graph gets no no-op Cast)
+    if planes.dtype != compute:  # only the window is converted
         planes = planes.to(compute)
     if order == "xy":
         planes = _resample_planes(planes.reshape(b, c * cy * by, cx, bx), grid_x, valid_x, mode_x)
@@ -238,7 +200,6 @@ class GridPlan:
     pass_y: tuple
     sizes: PassSizes
     order: str
-    static: bool  # traced for export: one graph, no chunking
 
 
 def plan_grid(hogels: tuple[int, int], directions: tuple[int, int], coords_x: tuple[Tensor, Tensor],
@@ -249,16 +210,10 @@ def plan_grid(hogels: tuple[int, int], directions: tuple[int, int], coords_x: tu
     ``crop`` and ``order``. Inside ``torch.compile`` ``crop`` is ignored: the window needs the positions' values."""
     (nx, ny), (ax, ay) = hogels, directions
     (mx, kx), (my, ky) = coords_x[0].shape[1:], coords_y[0].shape[1:]
-    static = torch.jit.is_tracing()  # an exported graph keeps one plan, cropping with graph operations
-    crop = crop and (static or values_visible())
-    # Exported graphs crop rows only: a window of rows is one contiguous copy and cuts the planes the x-pass
-    # resamples, while gathering columns costs onnxruntime more than it saves.
-    pass_x = _axis_grid(*coords_x, nx, ax, dtype, mode, Window.full(nx, ax) if static or not crop else "needed")
-    pass_y = _axis_grid(*coords_y, ny, ay, dtype, mode,
-                        ("traced" if static else "needed") if crop else Window.full(ny, ay))
+    crop = crop and values_visible()
+    pass_x = _axis_grid(*coords_x, nx, ax, dtype, mode, "needed" if crop else Window.full(nx, ax))
+    pass_y = _axis_grid(*coords_y, ny, ay, dtype, mode, "needed" if crop else Window.full(ny, ay))
     sizes = PassSizes(pass_x[3], pass_y[3], (mx, kx), (my, ky), (nx, ax, ny, ay))
-    if static:
-        return GridPlan(pass_x, pass_y, sizes, order or "xy", static)
     # Cropping copies the window; where it is nearly the whole source that copy costs more than it saves.
     whole = PassSizes(Window.full(nx, ax), Window.full(ny, ay), (mx, kx), (my, ky), (nx, ax, ny, ay))
     orders = (order,) if order else ("xy", "yx")
@@ -272,7 +227,7 @@ def plan_grid(hogels: tuple[int, int], directions: tuple[int, int], coords_x: tu
         pass_x = _axis_grid(*coords_x, nx, ax, dtype, mode, whole.win_x)
         pass_y = _axis_grid(*coords_y, ny, ay, dtype, mode, whole.win_y)
         sizes = whole
-    return GridPlan(pass_x, pass_y, sizes, order, static)
+    return GridPlan(pass_x, pass_y, sizes, order)
 
 
 def run_grid(lf: Tensor, plan: GridPlan, memory_budget: int | None = None) -> Tensor:
@@ -288,7 +243,7 @@ def run_grid(lf: Tensor, plan: GridPlan, memory_budget: int | None = None) -> Te
     pass_x, pass_y, order = plan.pass_x, plan.pass_y, plan.order
     budget = memory_budget or (lf.numel() + batch * channels * my * ky * mx * kx)
     units = max(1, budget // plan.sizes.elements_per_plane(order))  # (sample, channel) planes per chunk
-    if plan.static or units >= batch * channels:
+    if units >= batch * channels:
         out = _two_passes(lf, plan.sizes, pass_x, pass_y, order)
         return out if out.dtype == lf.dtype else out.to(lf.dtype)
     out = lf.new_empty(batch, channels, my * ky, mx * kx)
