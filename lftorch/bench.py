@@ -50,7 +50,7 @@ from .kernels.taps import axis_taps
 from .translate import FrameTranslation, source_coordinates, translate
 
 __all__ = ["run_bench", "Row", "Workload", "workloads", "map_coordinates_translate", "forward_map_translate",
-           "Floor", "memory_floor"]
+           "Floor", "memory_floor", "fresh_process_peak"]
 
 
 @dataclass
@@ -184,6 +184,34 @@ def memory_floor(work: Workload, repeats: int = 5) -> Floor:
     return Floor(read, out.numel() * item, work.lf.numel() * item / read_s / 1e9, out.numel() * item / write_s / 1e9)
 
 
+def fresh_process_peak(scale: float = 1.0, mode: str = "bilinear") -> dict:
+    """Peak memory of translating Table 5.1 (RGB, ``scale`` as :func:`~lftorch.demo.seed_frames`) in a fresh
+    Python process: the rise of its peak resident size (``VmHWM``) over its size before the input was made, next
+    to the input's and the output's bytes. Returns ``{"peak_mb", "input_mb", "output_mb", "ratio"}``."""
+    import json
+    import subprocess
+    import sys
+
+    code = f"""
+import json, torch
+from lftorch import translate
+from lftorch.bench import _status_mb
+from lftorch.demo import seed_frames
+src, dst = seed_frames({scale!r})
+tiny_src, tiny_dst = seed_frames(0.05)  # load the kernel and torch's lazy parts before the count starts
+translate(torch.rand(1, 3, *tiny_src.image_shape), tiny_src, tiny_dst, mode={mode!r})
+start = _status_mb("VmRSS")
+lf = torch.rand(1, 3, *src.image_shape)
+out = translate(lf, src, dst, mode={mode!r})
+print(json.dumps({{"peak_mb": _status_mb("VmHWM") - start, "input_mb": lf.nbytes / 2**20,
+                  "output_mb": out.nbytes / 2**20}}))
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    result["ratio"] = result["peak_mb"] / (result["input_mb"] + result["output_mb"])
+    return result
+
+
 def _timed(run: Callable[[], object]) -> float:
     start = time.perf_counter()
     run()
@@ -293,6 +321,8 @@ def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, 
     """Run every row, write ``tradeoff.csv`` and ``tradeoff.png`` in ``out_dir``, return the rows."""
     out_dir = Path(out_dir)
     rows: list[Row] = []
+    # before this process holds the workloads: the full Table 5.1 in a process of its own
+    fresh = None if quick else fresh_process_peak(1.0)
     works = workloads(quick)
     cases = ((w, c) for w in works for c in _cases(w, quick))  # lazily: one workload's dtype copies at a time
     if progress:
@@ -334,8 +364,27 @@ def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, 
         for r in (r for r in rows if r.workload == work.name):
             echo(f"  {r.impl:<38} {r.mode:<9} {r.dtype:<9} {r.threads:>3} {r.ms:10.1f} {r.x_floor:8.1f} "
                  f"{r.psnr_db:8.2f} {r.mse:10.3e} {r.peak_mb:8.0f}{'  *' if r.pareto else ''}")
+        echo(_summary(work, [r for r in rows if r.workload == work.name], default_threads))
+    if fresh is not None:
+        echo(f"\nA fresh process translating the full Table 5.1 (bilinear) peaks at {fresh['ratio']:.3f}× input + output "
+             f"({fresh['peak_mb']:.0f} MB above its start for {fresh['input_mb']:.0f} + {fresh['output_mb']:.0f} MB).")
     echo(f"\n(* on the Pareto front of time vs PSNR)  wrote {out_dir / 'tradeoff.csv'} and {out_dir / 'tradeoff.png'}")
     return rows
+
+
+def _summary(work: Workload, rows: list[Row], threads: int) -> str:
+    """One workload's bilinear float32 figures against the floor and scipy, and the two kernels' agreement."""
+    def ms(impl: str, count: int = threads) -> Row | None:
+        return next((r for r in rows if r.impl == impl and r.mode == "bilinear" and r.dtype == "float32"
+                     and r.threads == count), None)
+
+    drop_in, one, kept, scipy = (ms("lftorch"), ms("lftorch", 1), ms("lftorch out= + kept FrameTranslation"),
+                                 ms("scipy map_coordinates"))
+    gap = float((translate(work.lf, work.src, work.dst, dz=work.dz, kernel="fused")
+                 - translate(work.lf, work.src, work.dst, dz=work.dz, kernel="grid_sample")).abs().max())
+    return (f"  bilinear float32: drop-in {drop_in.x_floor:.2f}× the floor, out= + kept module {kept.x_floor:.2f}×; "
+            f"{one.ms:.1f} ms on 1 thread, {drop_in.ms:.1f} ms on {threads}; {scipy.ms / drop_in.ms:.0f}× faster than "
+            f"map_coordinates order 1; fused vs grid_sample max |Δ| {gap:.1e}")
 
 
 def _plot(rows: list[Row], path: Path) -> None:

@@ -149,6 +149,14 @@ def test_a_kernel_that_fails_to_compile_falls_back(monkeypatch, tmp_path):
     build.load.cache_clear()
 
 
+def test_no_temporary_beyond_a_row_block():
+    """A fresh process translating Table 5.1 at half its size (103 MB in) peaks at input + output, within 5 %."""
+    from lftorch.bench import fresh_process_peak
+
+    peak = fresh_process_peak(0.5)
+    assert peak["input_mb"] > 100 and peak["ratio"] < 1.05, peak
+
+
 @pytest.mark.slow
 def test_compiled_module_has_no_graph_breaks_and_no_recompiles_per_batch():
     import torch._dynamo

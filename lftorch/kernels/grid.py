@@ -5,7 +5,8 @@ The 4D resampling runs as two separable passes, each one ``torch.nn.functional.g
 part of the source each pass reads (a window) and the pass order that moves fewer elements; :func:`run_grid` runs
 them, in chunks of samples and channels where the temporaries would exceed a budget.
 
-Inside ``torch.compile`` the plan reads nothing back from tensors: the whole source, the order from the shapes.
+Inside ``torch.compile`` and on a GPU the plan reads nothing back from tensors (no graph break, no device
+synchronisation): the whole source, the order from the shapes.
 (The ONNX export builds its own graph, :mod:`lftorch.export_graph`.)
 """
 
@@ -72,7 +73,7 @@ def _axis_grid(i: Tensor, j: Tensor, n: int, a: int, dtype: torch.dtype, mode: s
     pass then runs as ``nearest``, unless gradients must flow to the positions.
     """
     valid = in_band(i, j, n, a)
-    if mode != "nearest" and not i.requires_grad and values_visible() and _on_samples(i, j):
+    if mode != "nearest" and not i.requires_grad and _host_values(i) and _on_samples(i, j):
         mode = "nearest"
     if mode == "nearest":
         # Round here, in float64, so that the float32 grid lands on sample centres and the choice at exact ties
@@ -88,6 +89,12 @@ def _axis_grid(i: Tensor, j: Tensor, n: int, a: int, dtype: torch.dtype, mode: s
     no_data = torch.full_like(gi, _NO_DATA)
     grid = torch.stack([torch.where(valid, gj, no_data), torch.where(valid, gi, no_data)], dim=-1)
     return grid.to(dtype), valid, mode, window
+
+
+def _host_values(positions: Tensor) -> bool:
+    """Whether decisions may read ``positions``' values: on the CPU (no device synchronisation) and outside
+    ``torch.compile``. Elsewhere the plan is the one that reads nothing back: the whole source, no shortcut."""
+    return positions.device.type == "cpu" and values_visible()
 
 
 def _on_samples(i: Tensor, j: Tensor) -> bool:
@@ -210,7 +217,7 @@ def plan_grid(hogels: tuple[int, int], directions: tuple[int, int], coords_x: tu
     ``crop`` and ``order``. Inside ``torch.compile`` ``crop`` is ignored: the window needs the positions' values."""
     (nx, ny), (ax, ay) = hogels, directions
     (mx, kx), (my, ky) = coords_x[0].shape[1:], coords_y[0].shape[1:]
-    crop = crop and values_visible()
+    crop = crop and _host_values(coords_x[0])
     pass_x = _axis_grid(*coords_x, nx, ax, dtype, mode, "needed" if crop else Window.full(nx, ax))
     pass_y = _axis_grid(*coords_y, ny, ay, dtype, mode, "needed" if crop else Window.full(ny, ay))
     sizes = PassSizes(pass_x[3], pass_y[3], (mx, kx), (my, ky), (nx, ax, ny, ay))
