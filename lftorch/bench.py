@@ -5,7 +5,8 @@ analytic ground truth rendered at the destination (PSNR, MSE over the rays with 
 above the process's resting size (Linux ``VmHWM``, reset before each row), and set against the workload's
 **floor**: the bytes a translation must move — every source line with a non-zero tap read once over the
 columns it is needed in, the output written once — at this machine's read and write bandwidth, measured in the
-same run on buffers of the workload's own sizes (:func:`memory_floor`). ``x floor`` is a row's time over it.
+same run (:func:`bandwidth`: 256 MB, far beyond the caches; :func:`memory_floor`). ``x floor`` is a row's time
+over it; a workload whose data stay in the caches can beat it.
 Rows:
 
 - lftorch: nearest / bilinear / bicubic in float32, float16, bfloat16 and float64 (the default kernel: the
@@ -152,16 +153,28 @@ def forward_map_translate(lf: np.ndarray, src: Frame, dst: Frame, dz: float) -> 
 
 @dataclass
 class Floor:
-    """What a workload must move and how fast this machine moves it, measured now."""
+    """What a workload must move and how fast this machine moves it (:func:`bandwidth`)."""
 
     read_bytes: int  # source lines with a non-zero tap, over the columns they are needed in, once
     write_bytes: int  # the output, once
-    read_gbs: float  # GB/s reading a buffer the size of the input (a sum over it)
-    write_gbs: float  # GB/s writing a buffer the size of the output (already mapped)
+    read_gbs: float
+    write_gbs: float
 
     @property
     def ms(self) -> float:
         return (self.read_bytes / self.read_gbs + self.write_bytes / self.write_gbs) / 1e6
+
+
+def bandwidth(megabytes: int = 256, rounds: int = 12) -> tuple[float, float]:
+    """This machine's memory bandwidth now, GB/s ``(read, write)``: a sum over a buffer far larger than the
+    caches, and a fill of one (already mapped), with torch's threads; the best of ``rounds`` interleaved rounds,
+    the least disturbed on a shared machine."""
+    buf = torch.empty(megabytes * 2**20 // 4)
+    buf.fill_(0.0)
+    read = write = math.inf
+    for _ in range(rounds):
+        read, write = min(read, _timed(buf.sum)), min(write, _timed(lambda: buf.fill_(1.0)))
+    return buf.nbytes / read / 1e9, buf.nbytes / write / 1e9
 
 
 def _needed_lines(coords: tuple[torch.Tensor, torch.Tensor], hogels: int, directions: int) -> list[int]:
@@ -170,18 +183,13 @@ def _needed_lines(coords: tuple[torch.Tensor, torch.Tensor], hogels: int, direct
     return [np.unique(line[b][weight[b] != 0]).size for b in range(line.shape[0])]
 
 
-def memory_floor(work: Workload, repeats: int = 5) -> Floor:
-    """The workload's floor: its needed bytes (:class:`Floor`) and the read and write bandwidth of buffers of its
-    sizes, the best of ``repeats`` (so cache effects a workload of that size enjoys count in its favour)."""
+def memory_floor(work: Workload, rates: tuple[float, float]) -> Floor:
+    """The workload's floor: its needed bytes moved at ``rates`` (GB/s read, write; :func:`bandwidth`)."""
     (cols, rows) = (_needed_lines(source_coordinates(work.src, work.dst, axis, work.dz), work.src.hogels[axis],
                                   work.src.directions[axis]) for axis in (0, 1))
     item = work.lf.element_size()
     read = sum(r * c for r, c in zip(rows, cols)) * work.lf.shape[1] * item
-    out = torch.empty(*work.lf.shape[:2], *work.dst.image_shape, dtype=work.lf.dtype)
-    out.fill_(0.0)  # mapped before it is timed
-    best = lambda run: min(_timed(run) for _ in range(repeats))  # noqa: E731
-    read_s, write_s = best(lambda: work.lf.sum()), best(lambda: out.fill_(1.0))
-    return Floor(read, out.numel() * item, work.lf.numel() * item / read_s / 1e9, out.numel() * item / write_s / 1e9)
+    return Floor(read, work.lf.shape[0] * work.lf.shape[1] * math.prod(work.dst.image_shape) * item, *rates)
 
 
 def fresh_process_peak(scale: float = 1.0, mode: str = "bilinear") -> dict:
@@ -329,7 +337,8 @@ def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, 
         from tqdm.auto import tqdm
 
         cases = tqdm(cases, desc="bench", unit="row")
-    floors = {work.name: memory_floor(work) for work in works}
+    rates = bandwidth()
+    floors = {work.name: memory_floor(work, rates) for work in works}
     default_threads = torch.get_num_threads()
     for work, (impl, mode, dtype, run, repeats, *threads) in cases:
         torch.set_num_threads(threads[0] if threads else default_threads)

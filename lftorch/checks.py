@@ -76,6 +76,8 @@ def check_out(out: Tensor, lf: Tensor, shape: tuple[int, ...]) -> None:
     if tuple(out.shape) != tuple(shape) or out.dtype != lf.dtype or out.device != lf.device:
         raise ValueError(f"out must be a {lf.dtype} tensor of shape {tuple(shape)} on {lf.device}, got "
                          f"{out.dtype} of shape {tuple(out.shape)} on {out.device}")
+    if out.untyped_storage().data_ptr() == lf.untyped_storage().data_ptr():
+        raise ValueError("out must not share memory with lf: the output is written while the input is still read")
     if torch.is_grad_enabled() and (lf.requires_grad or out.requires_grad):
         raise RuntimeError("out= does not take part in autograd (as torch's own out= arguments); "
                            "leave it out where gradients must flow")

@@ -3,6 +3,7 @@
 import csv
 
 import numpy as np
+import pytest
 import torch
 
 from lftorch import Frame, translate
@@ -31,11 +32,14 @@ def test_memory_floor_counts_the_lines_with_a_non_zero_tap():
     """Onto itself every source line is needed once; a destination seeing half the source needs about half."""
     lf = torch.rand(2, 3, *SRC.image_shape)
     same = bench.Workload("same", SRC, SRC, lf, torch.zeros(2, dtype=torch.float64), lf, lf[:, :1])
-    floor = bench.memory_floor(same, repeats=1)
-    assert floor.read_bytes == floor.write_bytes == lf.numel() * 4 and floor.ms > 0
+    floor = bench.memory_floor(same, (10.0, 20.0))
+    assert floor.read_bytes == floor.write_bytes == lf.numel() * 4
+    assert floor.ms == pytest.approx(lf.numel() * 4 * (1 / 10 + 1 / 20) / 1e6)  # ms: bytes / (GB/s) = ns
     half = SRC.replace(hogels=(6, 10), size=(2.0, 3.0), center=(-1.0, 0.0))  # the left half of the hogels
     part = bench.Workload("half", SRC, half, lf, torch.zeros(2, dtype=torch.float64), lf, lf[:, :1])
-    assert bench.memory_floor(part, repeats=1).read_bytes == lf.numel() * 4 // 2
+    assert bench.memory_floor(part, (10.0, 20.0)).read_bytes == lf.numel() * 4 // 2
+    read, write = bench.bandwidth(megabytes=8, rounds=2)
+    assert read > 0.1 and write > 0.1  # GB/s: measured, and in a plausible unit
 
 
 def test_pareto_front():

@@ -85,6 +85,8 @@ def test_out_is_checked():
         translate(lf, src, dst, out=torch.empty(1, 2, 32, 41))
     with pytest.raises(ValueError, match="out must be a torch.float32"):
         translate(lf, src, dst, out=torch.empty(1, 2, 32, 42, dtype=torch.float64))
+    with pytest.raises(ValueError, match="must not share memory"):
+        translate(dst_lf := _lf(dst), dst, dst.replace(z=0.3), out=dst_lf)  # in place would read what it wrote
     with pytest.raises(RuntimeError, match="autograd"):
         translate(lf.requires_grad_(), src, dst, out=torch.empty(1, 2, 32, 42))
 

@@ -12,6 +12,7 @@
 // Threads: the output rows are split into one contiguous block per thread (std::thread).
 
 #include <algorithm>
+#include <atomic>
 #include <sys/mman.h>
 #include <cstdint>
 #include <cstring>
@@ -218,10 +219,17 @@ void run(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int thre
     // a thread costs ~50 µs to start: give each at least ~64k output samples
     const int64_t useful = std::max<int64_t>(1, items * job.out_cols / 65536);
     const int64_t n = std::max<int64_t>(1, std::min<int64_t>({threads, useful, items}));
+    // Rows are handed out in blocks from a shared counter rather than split in equal parts up front: on a
+    // machine shared with other work, a thread that is not scheduled leaves its rows to the others.
+    const int64_t block = std::max<int64_t>(1, std::min<int64_t>(64, items / (8 * n)));
+    std::atomic<int64_t> next{0};
+    auto work = [&] {
+        for (int64_t first; (first = next.fetch_add(block)) < items;)
+            run_rows(job, tab, first, std::min(items, first + block));
+    };
     std::vector<std::thread> pool;
-    for (int64_t t = 1; t < n; ++t)
-        pool.emplace_back([&, t] { run_rows(job, tab, items * t / n, items * (t + 1) / n); });
-    run_rows(job, tab, 0, items / n);
+    for (int64_t t = 1; t < n; ++t) pool.emplace_back(work);
+    work();
     for (auto& th : pool) th.join();
 }
 
