@@ -51,7 +51,7 @@ from .kernels.taps import axis_taps
 from .translate import FrameTranslation, source_coordinates, translate
 
 __all__ = ["run_bench", "Row", "Workload", "workloads", "map_coordinates_translate", "forward_map_translate",
-           "Floor", "memory_floor", "fresh_process_peak"]
+           "Floor", "memory_floor", "bandwidth", "fresh_process_peak", "kernel_against_floor"]
 
 
 @dataclass
@@ -373,7 +373,7 @@ def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, 
         for r in (r for r in rows if r.workload == work.name):
             echo(f"  {r.impl:<38} {r.mode:<9} {r.dtype:<9} {r.threads:>3} {r.ms:10.1f} {r.x_floor:8.1f} "
                  f"{r.psnr_db:8.2f} {r.mse:10.3e} {r.peak_mb:8.0f}{'  *' if r.pareto else ''}")
-        echo(_summary(work, [r for r in rows if r.workload == work.name], default_threads))
+    kernel_against_floor(works, rounds=3 if quick else 7, echo=echo)
     if fresh is not None:
         echo(f"\nA fresh process translating the full Table 5.1 (bilinear) peaks at {fresh['ratio']:.3f}× input + output "
              f"({fresh['peak_mb']:.0f} MB above its start for {fresh['input_mb']:.0f} + {fresh['output_mb']:.0f} MB).")
@@ -381,19 +381,51 @@ def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, 
     return rows
 
 
-def _summary(work: Workload, rows: list[Row], threads: int) -> str:
-    """One workload's bilinear float32 figures against the floor and scipy, and the two kernels' agreement."""
-    def ms(impl: str, count: int = threads) -> Row | None:
-        return next((r for r in rows if r.impl == impl and r.mode == "bilinear" and r.dtype == "float32"
-                     and r.threads == count), None)
+def kernel_against_floor(works: list[Workload], rounds: int = 7, echo=print) -> list[dict]:
+    """Bilinear float32 on each workload against its floor, in interleaved rounds (the minimum of each): the
+    bandwidth, the drop-in call on all threads and on one, ``out=`` with a kept :class:`FrameTranslation`, the
+    ``grid_sample`` kernel, and (first 2 rounds) ``map_coordinates`` order 1; plus the kernels' agreement."""
+    threads = torch.get_num_threads()
+    best: dict[tuple[str, str], float] = {}
+    rates = [0.0, 0.0]
 
-    drop_in, one, kept, scipy = (ms("lftorch"), ms("lftorch", 1), ms("lftorch out= + kept FrameTranslation"),
-                                 ms("scipy map_coordinates"))
-    gap = float((translate(work.lf, work.src, work.dst, dz=work.dz, kernel="fused")
-                 - translate(work.lf, work.src, work.dst, dz=work.dz, kernel="grid_sample")).abs().max())
-    return (f"  bilinear float32: drop-in {drop_in.x_floor:.2f}× the floor, out= + kept module {kept.x_floor:.2f}×; "
-            f"{one.ms:.1f} ms on 1 thread, {drop_in.ms:.1f} ms on {threads}; {scipy.ms / drop_in.ms:.0f}× faster than "
-            f"map_coordinates order 1; fused vs grid_sample max |Δ| {gap:.1e}")
+    def keep(key: tuple[str, str], run: Callable[[], object], count: int = threads) -> None:
+        torch.set_num_threads(count)
+        try:
+            best[key] = min(best.get(key, math.inf), _timed(run) * 1e3)
+        finally:
+            torch.set_num_threads(threads)
+
+    kept = {w.name: (FrameTranslation(w.src, w.dst), torch.empty(*w.lf.shape[:2], *w.dst.image_shape)) for w in works}
+    for round_ in range(rounds):
+        read, write = bandwidth(rounds=1)
+        rates = [max(rates[0], read), max(rates[1], write)]
+        for w in works:
+            drop_in = lambda w=w: translate(w.lf, w.src, w.dst, dz=w.dz)  # noqa: E731
+            keep((w.name, "drop-in"), drop_in)
+            keep((w.name, "1 thread"), drop_in, 1)
+            keep((w.name, "kept"), lambda w=w: kept[w.name][0](w.lf, w.dz, kept[w.name][1]))
+            keep((w.name, "grid_sample"), lambda w=w: translate(w.lf, w.src, w.dst, dz=w.dz, kernel="grid_sample"))
+            if round_ < 2:
+                keep((w.name, "scipy"), lambda w=w: [map_coordinates_translate(w.lf[b].numpy(), w.src, w.dst,
+                                                                               float(w.dz[b]), 1)
+                                                     for b in range(w.lf.shape[0])])
+    echo(f"\nbilinear float32 against the floor, best of {rounds} interleaved rounds ({threads} threads unless "
+         f"said; bandwidth {rates[0]:.1f} GB/s read, {rates[1]:.1f} GB/s write):")
+    echo(f"  {'workload':<16} {'floor ms':>9} {'drop-in':>9} {'x':>5} {'1 thread':>9} {'out=+kept':>10} {'x':>5} "
+         f"{'grid_sample':>12} {'scipy o1':>9} {'speed-up':>9} {'max |Δ|':>8}")
+    summary = []
+    for w in works:
+        floor = memory_floor(w, tuple(rates)).ms
+        get = lambda label, w=w: best[w.name, label]  # noqa: E731
+        gap = float((translate(w.lf, w.src, w.dst, dz=w.dz, kernel="fused")
+                     - translate(w.lf, w.src, w.dst, dz=w.dz, kernel="grid_sample")).abs().max())
+        summary.append(dict(workload=w.name, floor_ms=floor, drop_in_ms=get("drop-in"), one_thread_ms=get("1 thread"),
+                            kept_ms=get("kept"), grid_sample_ms=get("grid_sample"), scipy_ms=get("scipy"), gap=gap))
+        echo(f"  {w.name:<16} {floor:9.2f} {get('drop-in'):9.2f} {get('drop-in') / floor:5.2f} {get('1 thread'):9.2f} "
+             f"{get('kept'):10.2f} {get('kept') / floor:5.2f} {get('grid_sample'):12.1f} {get('scipy'):9.0f} "
+             f"{get('scipy') / get('drop-in'):8.0f}× {gap:8.1e}")
+    return summary
 
 
 def _plot(rows: list[Row], path: Path) -> None:

@@ -73,3 +73,6 @@ def test_bench_writes_table_and_plot(tmp_path, monkeypatch):
     assert abs(by_impl["onnxruntime", "bilinear", "float32"].psnr_db - ref) < 0.01
     assert (tmp_path / "tradeoff.png").stat().st_size > 10_000
     assert any("Pareto" in line for line in lines)
+    assert any("against the floor, best of 3 interleaved rounds" in line for line in lines)
+    summary = bench.kernel_against_floor([tiny], rounds=1, echo=lambda line: None)[0]
+    assert summary["gap"] < 1e-5 and summary["floor_ms"] > 0 and summary["kept_ms"] > 0
