@@ -21,7 +21,7 @@ import torch
 from lftorch import Frame, FrameTranslation
 from lftorch.export import (DEFAULT_OPSET, RUNTIMES, available_runtimes, check_against_torch, export_onnx,
                             parity_tolerance, runtime_session)
-from lftorch.translate import MODES
+from lftorch.translation import MODES
 
 
 def _runtimes(text: str) -> list[str]:

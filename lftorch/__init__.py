@@ -1,7 +1,7 @@
 """lftorch: light-field frame translation in PyTorch (see shared/DESIGN.md)."""
 
 from .frame import Frame, FrameError
-from .translate import FrameTranslation, translate
+from .translation import FrameTranslation, translate
 
 __all__ = ["Frame", "FrameError", "FrameTranslation", "translate"]
 __version__ = "0.1.0"

@@ -21,7 +21,7 @@ from kornia.augmentation import random_generator as rg
 from torch import Tensor
 
 from .frame import Frame
-from .translate import MODES, translate
+from .translation import MODES, translate
 
 __all__ = [
     "RandomFrameTranslation",

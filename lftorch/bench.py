@@ -48,7 +48,7 @@ from .demo import seed_frames
 from .frame import Frame
 from .scene import demo_scene, render
 from .kernels.taps import axis_taps
-from .translate import FrameTranslation, source_coordinates, translate
+from .translation import FrameTranslation, source_coordinates, translate
 
 __all__ = ["run_bench", "Row", "Workload", "workloads", "map_coordinates_translate", "forward_map_translate",
            "Floor", "memory_floor", "bandwidth", "fresh_process_peak", "kernel_against_floor"]

@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .translate import MODES
+from .translation import MODES
 
 
 def _translate(args: argparse.Namespace) -> int:
     from . import io
     from .frame import Frame
-    from .translate import translate
+    from .translation import translate
 
     src = Frame.load(args.src) if args.src else None
     lf, src = io.read_light_field(args.input, frame=src)

@@ -18,7 +18,7 @@ import torch
 from . import io, metrics
 from .frame import Frame
 from .scene import Scene, demo_scene, render
-from .translate import MODES, translate
+from .translation import MODES, translate
 
 __all__ = ["SEED_ORIGINAL", "SEED_TRANSLATED", "seed_frames", "run_demo", "DemoResult", "run_planning_demo",
            "deep_scene", "PlanningResult"]

@@ -27,7 +27,7 @@ import torch
 
 from .export_graph import TranslationGraph, needs_row_window
 from .frame import Frame
-from .translate import MODES, FrameTranslation
+from .translation import MODES, FrameTranslation
 
 __all__ = ["export_onnx", "inspect_graph", "check_against_torch", "parity_tolerance", "compile_openvino",
            "runtime_session", "available_runtimes", "GraphReport", "RUNTIMES", "MIN_OPSET", "DEFAULT_OPSET"]

@@ -1,6 +1,6 @@
 """The export-only formulation of frame translation: the computation :mod:`lftorch.export` writes to ONNX.
 
-It shares the geometry with the torch kernel (:func:`~lftorch.translate.source_coordinates`, the frames'
+It shares the geometry with the torch kernel (:func:`~lftorch.translation.source_coordinates`, the frames'
 affine maps) and nothing else, so either can change without the other. Per axis, the source position of
 every destination (hogel, direction) is computed from the ``dz`` input in float64; the 4D resampling is a
 column pass and a row pass, each one ``GridSample`` over the (hogel, direction) planes of its axis, as in
@@ -26,7 +26,7 @@ import torch
 from torch import Tensor, nn
 
 from .frame import Frame
-from .translate import source_coordinates
+from .translation import source_coordinates
 
 __all__ = ["TranslationGraph", "needs_row_window"]
 

@@ -25,7 +25,7 @@ from torch.utils.data.distributed import DistributedSampler
 from . import io
 from .data import LightFieldFolder
 from .frame import Frame
-from .translate import translate
+from .translation import translate
 
 __all__ = ["translate_folder", "FolderReport", "shard_from_env"]
 

@@ -9,7 +9,7 @@ Its ray is looked up in the light field where it crosses the frame's plane: posi
 slope ``s``, mapped to hogel and direction indices by the frame's inverse affine map and interpolated
 4D-multilinearly (0 outside the light field). Like translation, the lookup is separable: columns depend only
 on the x-axis of the frame and rows only on the y-axis, so it runs on the same kernel
-(:func:`lftorch.translate.sample_rays`).
+(:func:`lftorch.translation.sample_rays`).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import torch
 from torch import Tensor
 
 from .frame import Frame
-from .translate import MODES, check_light_field as _check_lf, ray_mask as _mask, sample_rays
+from .translation import MODES, check_light_field as _check_lf, ray_mask as _mask, sample_rays
 
 __all__ = ["render", "pinhole_slopes"]
 

@@ -1,6 +1,6 @@
 """An independent implementation of DESIGN.md §2, written from the formulas, for the tests.
 
-It shares nothing with ``lftorch.translate``: source positions come straight from the per-axis formulas
+It shares nothing with ``lftorch.translation``: source positions come straight from the per-axis formulas
 (no matrices), and the 4D interpolation is either ``scipy.ndimage.map_coordinates`` on the full 4D
 array or an explicit tensor product of 1D interpolation weights.
 """

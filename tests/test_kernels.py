@@ -11,7 +11,7 @@ import torch
 
 from lftorch import Frame, FrameTranslation, translate
 from lftorch.kernels import build, fused
-from lftorch.translate import KERNELS, MODES
+from lftorch.translation import KERNELS, MODES
 from test_translate import CASES, EXTREMES, _lf, _ramp
 
 
@@ -34,7 +34,7 @@ def test_fused_is_the_default_without_gradients_and_grid_sample_with_them():
     plan = FrameTranslation(src, dst).plan(src, dst, torch.tensor([1.3], dtype=torch.float64), "bilinear",
                                            kernel="fused", dtype=lf.dtype)
     assert plan.kernel == "fused" and plan.tables is not None
-    from lftorch.translate import choose_kernel
+    from lftorch.translation import choose_kernel
 
     assert choose_kernel(lf) == "fused"
     assert choose_kernel(lf.requires_grad_()) == "grid_sample"

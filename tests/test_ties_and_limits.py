@@ -9,7 +9,7 @@ import torch
 from scipy import ndimage
 
 from lftorch import Frame, translate
-from lftorch.translate import MODES, NoSourceRayWarning
+from lftorch.translation import MODES, NoSourceRayWarning
 
 # One row of hogels with one direction each along x (pitch 1): hogel index = position.
 ROW = Frame(hogels=(10, 1), directions=(1, 1), fov_deg=40, size=(10, 1))

@@ -1,4 +1,4 @@
-"""lftorch.translate against the independent reference of DESIGN.md §2 (tests/reference.py)."""
+"""lftorch.translation against the independent reference of DESIGN.md §2 (tests/reference.py)."""
 
 import math
 
@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from lftorch import Frame, FrameTranslation, translate
-from lftorch.translate import KERNELS, MODES, source_coordinates
+from lftorch.translation import KERNELS, MODES, source_coordinates
 from reference import translate_map_coordinates, translate_tensor_product
 
 BASE = Frame(hogels=(9, 7), directions=(5, 6), fov_deg=(50, 35), size=(3.0, 2.2), z=0.0)
@@ -283,7 +283,7 @@ def test_antialias_averages_sub_rays():
 @pytest.mark.parametrize("case", CASES)
 @pytest.mark.parametrize("mode", ["nearest", "bilinear", "bicubic"])
 def test_pass_order_and_chunking_do_not_change_results(case, mode):
-    from lftorch.translate import sample_rays, source_coordinates
+    from lftorch.translation import sample_rays, source_coordinates
 
     src, dst = CASES[case]
     lf = _lf(src, batch=3, channels=4, seed=7)
@@ -306,3 +306,12 @@ def test_cheaper_order_follows_the_intermediate_size():
     wide = PassSizes(Window.full(40, 5), Window.full(40, 5), out_x=(400, 5), out_y=(4, 5), source=(40, 5, 40, 5))
     tall = PassSizes(Window.full(40, 5), Window.full(40, 5), out_x=(4, 5), out_y=(400, 5), source=(40, 5, 40, 5))
     assert wide.cost("yx") < wide.cost("xy") and tall.cost("xy") < tall.cost("yx")
+
+
+def test_the_module_is_not_named_after_the_function():
+    import inspect
+
+    import lftorch
+    import lftorch.translation as T
+
+    assert inspect.ismodule(T) and T.translate is lftorch.translate and inspect.isfunction(lftorch.translate)
