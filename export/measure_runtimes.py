@@ -24,7 +24,7 @@ import torch
 from lftorch import Frame, FrameTranslation
 from lftorch.demo import seed_frames
 from lftorch.export import available_runtimes, export_onnx, runtime_session, time_side_by_side
-from lftorch.translate import MODES
+from lftorch.translation import MODES
 
 
 def workloads() -> dict:

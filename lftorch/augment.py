@@ -38,7 +38,7 @@ from kornia.augmentation import random_generator as rg
 from torch import Tensor, nn
 
 from .frame import Frame
-from .translate import MODES, source_coordinates, translate
+from .translation import MODES, source_coordinates, translate
 
 __all__ = [
     "LightFieldAugmentation",

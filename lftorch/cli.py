@@ -13,13 +13,13 @@ import signal
 import sys
 import warnings
 
-from .translate import MODES
+from .translation import MODES
 
 
 def _translate(args: argparse.Namespace) -> int:
     from . import io
     from .frame import Frame
-    from .translate import NoSourceRayWarning, translate
+    from .translation import NoSourceRayWarning, translate
 
     src_file = args.src or io.frame_path(args.input)
     guard = io.InputGuard([("the input", args.input), ("the input's frame", src_file),

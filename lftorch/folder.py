@@ -45,7 +45,7 @@ from torch.utils.data.distributed import DistributedSampler
 from . import io
 from .data import IMAGE_EXTENSIONS, LightFieldFolder
 from .frame import Frame
-from .translate import NoSourceRayWarning, translate
+from .translation import NoSourceRayWarning, translate
 
 __all__ = ["translate_folder", "FolderReport", "FolderInterrupted", "find_light_fields", "record_path",
            "shard_from_env", "RECORD_SUFFIX"]

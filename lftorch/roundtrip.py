@@ -16,7 +16,7 @@ import torch
 from torch import Tensor
 
 from .frame import Frame, crop_light_field
-from .translate import translate
+from .translation import translate
 
 __all__ = ["round_trip", "round_trip_psnr"]
 

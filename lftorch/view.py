@@ -11,7 +11,7 @@ the light field where it crosses the frame's plane: position ``eye + s·(z_f −
 slope ``s``, mapped to hogel and direction indices by the frame's inverse affine map and interpolated
 4D-multilinearly (0 outside the light field). Like translation, the lookup is separable: columns depend only
 on the x-axis of the frame and rows only on the y-axis, so it runs on the same kernel
-(:func:`lftorch.translate.sample_rays`).
+(:func:`lftorch.translation.sample_rays`).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import torch
 from torch import Tensor
 
 from .frame import Frame
-from .translate import MODES, _check_lf, _mask, sample_rays
+from .translation import MODES, check_light_field, ray_mask, sample_rays
 
 __all__ = ["render", "pinhole_slopes", "viewing_zone", "sweep"]
 
@@ -61,7 +61,7 @@ def render(lf: Tensor, frame: Frame, eye, fov_deg: float, size: tuple[int, int],
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-    _check_lf(lf, frame)
+    check_light_field(lf, frame)
     unbatched = lf.ndim == 3
     x = lf.unsqueeze(0) if unbatched else lf
     batch = x.shape[0]
@@ -91,7 +91,7 @@ def render(lf: Tensor, frame: Frame, eye, fov_deg: float, size: tuple[int, int],
     out = out[0] if unbatched else out
     if not return_mask:
         return out
-    mask = _mask(valid_x, valid_y).to(lf.dtype)
+    mask = ray_mask(valid_x, valid_y).to(lf.dtype)
     return out, (mask[0] if unbatched else mask)
 
 

@@ -1,6 +1,6 @@
 """An independent implementation of DESIGN.md §2, written from the formulas, for the tests.
 
-It shares nothing with ``lftorch.translate`` or ``Frame.affine``: rays are built from the frame's parameters as
+It shares nothing with ``lftorch.translation`` or ``Frame.affine``: rays are built from the frame's parameters as
 points the rays pass through (:func:`rays_at`), not from its matrices, and the 4D interpolation is either
 ``scipy.ndimage.map_coordinates`` on the full 4D array or an explicit tensor product of 1D interpolation weights.
 """

@@ -17,7 +17,7 @@ from lftorch import Frame, FrameTranslation, io
 from lftorch.export import (OPENVINO_CONFIG, RUNTIMES, check_against_torch, compile_openvino, export_onnx,
                             inspect_graph, parity_tolerance, runtime_session)
 from lftorch.export_graph import needs_row_window
-from lftorch.translate import MODES
+from lftorch.translation import MODES
 from reference import translate_tensor_product
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,0 +1,186 @@
+"""The fused kernel (``fused.cpp``): both separable passes in one sweep over the output rows, without gradients.
+
+Per output row it sums the few source rows with a non-zero weight over the source columns the sample needs
+into a buffer that stays in cache, then writes the row from that buffer with a small per-column table of
+indices and weights. So it reads each needed source line about once, writes the output once and allocates
+nothing larger than a row. :func:`build_tables` turns the sampling positions of both axes into those tables
+(float64 positions, zero weights dropped); :func:`run` calls the kernel. The ``grid_sample`` path
+(:mod:`lftorch.kernels.grid`) gives the same results to float32 rounding and is the differentiable one.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from .build import load
+from .taps import axis_taps
+
+__all__ = ["FusedTables", "build_tables", "run", "available", "fused_sample", "DTYPES"]
+
+# Element types the kernel reads and writes, by the code fused.cpp knows them by. float16/bfloat16 are
+# accumulated in float32, as on the grid_sample path.
+DTYPES = {torch.float32: 0, torch.float64: 1, torch.float16: 2, torch.bfloat16: 3}
+
+# Needed source columns closer than this are read as one run: a few unused columns (at most a cache line
+# of float32) cost less than starting another run.
+_GAP = 16
+
+# Outputs at least this large are written with non-temporal stores: far larger than the caches, they would
+# only evict the source rows still to be read, and streaming saves reading each line before writing it.
+_STREAM_BYTES = 64 * 2**20
+
+
+@dataclass(frozen=True)
+class FusedTables:
+    """What the fused kernel needs for one call, built by :func:`build_tables`: numpy arrays (int32 indices, weights
+    in the accumulation dtype) handed to the kernel as they are, and the validity of each axis as tensors.
+
+    ``batch`` is the input's batch size, or 1 where every sample shares one Δz (and so one set of tables).
+    """
+
+    batch: int
+    row_ptr: np.ndarray  # (batch, R+1): row taps of output row r are row_index/row_weight[row_ptr[r]:row_ptr[r+1]]
+    row_index: np.ndarray  # source row of each row tap
+    row_weight: np.ndarray
+    seg_ptr: np.ndarray  # (batch+1,): the column runs of sample b are seg_*[seg_ptr[b]:seg_ptr[b+1]]
+    seg_start: np.ndarray  # first source column of a run; a sample's runs lie one after another in the buffer
+    seg_length: np.ndarray
+    buffer_length: int  # the longest sample's runs: the buffer each thread keeps (plus a zero slot)
+    col_index: np.ndarray  # (batch, T, K): buffer position of each column tap (the zero slot where unused)
+    col_weight: np.ndarray  # (batch, T, K)
+    valid_x: Tensor  # (batch, Mx, Kx) bool: which output columns have data
+    valid_y: Tensor  # (batch, My, Ky)
+
+    @property
+    def taps(self) -> int:
+        return self.col_index.shape[1]
+
+
+@torch.compiler.assume_constant_result
+def available() -> bool:
+    """Whether the C++ kernel is built (or can be); warns once where it cannot."""
+    return _library() is not None
+
+
+def _library():
+    lib = load("fused")
+    if lib is not None and not getattr(lib, "_lftorch_ready", False):
+        p, i64, i32 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
+        lib.lftorch_fused_translate.argtypes = [i32, p, p, p, p, p, p, i64, p, p, p, p, p, p, i64, p, p, i64, i32, i32]
+        lib.lftorch_fused_translate.restype = i32
+        lib._lftorch_ready = True
+    return lib
+
+
+def _row_taps(line: np.ndarray, weight: np.ndarray, dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Row taps ``(B, R, T)`` as compressed rows: ``row_ptr (B, R+1)`` into the non-zero taps, row-major."""
+    used = weight != 0
+    counts = used.sum(-1)
+    ends = counts.reshape(-1).cumsum().reshape(counts.shape)
+    row_ptr = np.concatenate([ends[:, :1] - counts[:, :1], ends], axis=1)
+    return row_ptr.astype(np.int32), line[used].astype(np.int32), weight[used].astype(dtype)
+
+
+def _column_taps(line: np.ndarray, weight: np.ndarray, width: int, dtype):
+    """Column taps ``(B, K, T)`` -> the runs of needed source columns and the taps as buffer positions.
+
+    Returns ``seg_ptr, seg_start, seg_length, buffer_length, col_index (B, T', K), col_weight (B, T', K)``, with
+    ``T'`` the most non-zero taps of any column (unused taps padded with weight 0 on the zero slot).
+    """
+    batch = line.shape[0]
+    used = weight != 0
+    rank = used.cumsum(-1) - 1  # where each non-zero tap goes among its column's
+    taps = max(1, int(rank[..., -1].max()) + 1) if used.size else 1
+    b, k, t = np.nonzero(used)
+    key = line[b, k, t] + b * width  # sample-major column keys of the non-zero taps
+    mark = np.zeros(batch * width, dtype=bool)
+    mark[key] = True
+    needed = np.flatnonzero(mark)  # sorted
+    starts = np.ones(needed.shape, dtype=bool)
+    starts[1:] = (np.diff(needed) > _GAP) | (needed[1:] // width != needed[:-1] // width)
+    first_of_run = np.flatnonzero(starts)
+    last_of_run = np.append(first_of_run[1:] - 1, needed.size - 1)[:first_of_run.size]
+    seg_first = needed[first_of_run]
+    seg_length = needed[last_of_run] - seg_first + 1
+    seg_ptr = np.zeros(batch + 1, dtype=np.int64)
+    seg_ptr[1:] = np.bincount(seg_first // width, minlength=batch).cumsum()
+    through = np.concatenate([[0], seg_length.cumsum()])  # buffer start of each run, counted over all samples
+    sample_base = through[seg_ptr[:-1]]
+    sample_length = through[seg_ptr[1:]] - sample_base
+    seg_offset = through[:-1] - np.repeat(sample_base, np.diff(seg_ptr))  # within its sample's buffer
+    run = np.searchsorted(seg_first, key, side="right") - 1
+    # (B, T', K): unused taps read the zero slot past the sample's runs, with weight 0
+    position = np.repeat(sample_length.astype(np.int32).reshape(-1, 1, 1), taps, 1).repeat(line.shape[1], 2)
+    position[b, rank[b, k, t], k] = seg_offset[run] + key - seg_first[run]
+    col_weight = np.zeros((batch, taps, line.shape[1]), dtype=dtype)
+    col_weight[b, rank[b, k, t], k] = weight[b, k, t]
+    buffer_length = int(sample_length.max()) if batch else 0
+    return (seg_ptr.astype(np.int32), (seg_first % width).astype(np.int32), seg_length.astype(np.int32),
+            buffer_length, position, col_weight)
+
+
+def build_tables(coords_x: tuple[Tensor, Tensor], coords_y: tuple[Tensor, Tensor], hogels: tuple[int, int],
+                 directions: tuple[int, int], mode: str, dtype: torch.dtype) -> FusedTables:
+    """The fused kernel's tables for sampling a source of ``hogels``/``directions`` at the given positions.
+
+    Args:
+        coords_x, coords_y: source ``(i, j)`` indices of each axis, float64 ``(B, M, K)`` (:func:`source_coordinates`).
+        hogels, directions: the source frame's ``(x, y)`` counts.
+        mode: ``"nearest"``, ``"bilinear"`` or ``"bicubic"``.
+        dtype: the light field's dtype (weights are float64 for float64, float32 otherwise).
+    """
+    acc = np.float64 if dtype == torch.float64 else np.float32
+    as_numpy = lambda t: t.detach().cpu().numpy()  # noqa: E731
+    line_x, weight_x, valid_x = axis_taps(*map(as_numpy, coords_x), hogels[0], directions[0], mode)
+    line_y, weight_y, valid_y = axis_taps(*map(as_numpy, coords_y), hogels[1], directions[1], mode)
+    row_ptr, row_index, row_weight = _row_taps(line_y, weight_y, acc)
+    columns = _column_taps(line_x, weight_x, hogels[0] * directions[0], acc)
+    return FusedTables(line_x.shape[0], row_ptr, row_index, row_weight, *columns, torch.from_numpy(valid_x),
+                       torch.from_numpy(valid_y))
+
+
+def run(lf: Tensor, tables: FusedTables, out: Tensor, *, stream: bool | None = None) -> Tensor:
+    """Sample ``lf (B, C, H, W)`` with ``tables`` into ``out (B, C, R, K)`` (same dtype and device, CPU); returns
+    ``out``. Both must have dense rows (column stride 1); any other strides are fine. ``stream``: write ``out``
+    past the caches (default: where it is larger than :data:`_STREAM_BYTES`)."""
+    lib = _library()
+    if lib is None:
+        raise RuntimeError("lftorch's fused kernel is unavailable; use the grid_sample path")
+    if lf.dtype != out.dtype or lf.dtype not in DTYPES or lf.device.type != "cpu" or out.device.type != "cpu":
+        raise ValueError(f"the fused kernel takes CPU tensors of one of {list(DTYPES)}, got {lf.dtype} on "
+                         f"{lf.device} into {out.dtype} on {out.device}")
+    if tables.batch not in (1, lf.shape[0]):
+        raise ValueError(f"tables for a batch of {tables.batch} cannot sample a batch of {lf.shape[0]}")
+    shape = lambda t: (ctypes.c_int64 * 4)(*t.shape)  # noqa: E731
+    strides = lambda t: (ctypes.c_int64 * 4)(*t.stride())  # noqa: E731
+    ptr = lambda t: ctypes.c_void_p(t.data_ptr() if isinstance(t, Tensor) else t.ctypes.data)  # noqa: E731
+    status = lib.lftorch_fused_translate(
+        DTYPES[lf.dtype], ptr(lf), shape(lf), strides(lf), ptr(out), shape(out), strides(out), tables.buffer_length,
+        ptr(tables.row_ptr), ptr(tables.row_index), ptr(tables.row_weight), ptr(tables.seg_ptr),
+        ptr(tables.seg_start), ptr(tables.seg_length), tables.taps, ptr(tables.col_index), ptr(tables.col_weight),
+        tables.batch, int(out.numel() * out.element_size() >= _STREAM_BYTES if stream is None else stream),
+        torch.get_num_threads())
+    if status != 0:
+        raise ValueError(f"the fused kernel refused its arguments (status {status}): rows must be dense, "
+                         f"got strides {lf.stride()} and {out.stride()}")
+    return out
+
+
+@torch.library.custom_op("lftorch::fused_sample", mutates_args=())
+def fused_sample(lf: Tensor, ix: Tensor, jx: Tensor, iy: Tensor, jy: Tensor, hogels: list[int],
+                 directions: list[int], mode: str) -> Tensor:
+    """:func:`build_tables` and :func:`run` as one operator, for ``torch.compile``: the tables' sizes depend on
+    the positions' values, so they are built inside the op, where the graph does not see them."""
+    tables = build_tables((ix, jx), (iy, jy), tuple(hogels), tuple(directions), mode, lf.dtype)
+    out = lf.new_empty(lf.shape[0], lf.shape[1], iy.shape[1] * iy.shape[2], ix.shape[1] * ix.shape[2])
+    return run(lf if lf.stride(-1) == 1 else lf.contiguous(), tables, out)
+
+
+@fused_sample.register_fake
+def _(lf, ix, jx, iy, jy, hogels, directions, mode):
+    return lf.new_empty(lf.shape[0], lf.shape[1], iy.shape[1] * iy.shape[2], ix.shape[1] * ix.shape[2])

@@ -1,0 +1,82 @@
+"""Sampling positions of one axis -> the taps that interpolate them: the rules both kernels share.
+
+An axis of a frame has ``n`` hogels and ``a`` directions; an integral-image line (a row or a column) is
+``hogel·a + direction``. A source position ``(i, j)`` has data inside the band ``[-0.5, n-0.5] × [-0.5, a-0.5]``
+(DESIGN.md §2); there it is clamped into ``[0, n-1] × [0, a-1]``, so the edge band repeats the edge sample.
+
+:func:`in_band` and :func:`round_half_up` take torch tensors (the ``grid_sample`` path) or numpy arrays;
+:func:`axis_taps` works in numpy: the tables it feeds are small, and numpy runs their many little steps on
+one thread without torch's per-op and thread-pool overhead.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["BAND_SLACK", "in_band", "round_half_up", "axis_taps", "TAPS_PER_AXIS"]
+
+# Index-space slack when deciding whether a source position lies in the band or on a sample: the float64 maps
+# carry rounding of ~1e-13, and a ray exactly on the band's edge (or a sample) must not flicker.
+BAND_SLACK = 1e-9
+
+# Taps per 1D position: nearest 1, linear 2, Keys cubic 4 (the axis's 2D taps are their products).
+TAPS_PER_AXIS = {"nearest": 1, "bilinear": 2, "bicubic": 4}
+
+
+def in_band(i, j, n: int, a: int):
+    """Where the source position ``(i, j)`` has data (bool, the shape and kind of ``i``)."""
+    return ((i >= -0.5 - BAND_SLACK) & (i <= n - 0.5 + BAND_SLACK)
+            & (j >= -0.5 - BAND_SLACK) & (j <= a - 0.5 + BAND_SLACK))
+
+
+def round_half_up(k):
+    """``floor(k + 0.5)``, with ties within :data:`BAND_SLACK` going up: the one tie rule of ``nearest``
+    (scipy.ndimage's order 0)."""
+    return (k + (0.5 + BAND_SLACK)).floor() if hasattr(k, "floor") else np.floor(k + (0.5 + BAND_SLACK))
+
+
+def _cubic(t: np.ndarray, a: float = -0.75) -> np.ndarray:
+    """Keys' cubic convolution weight at distance ``|t|`` (``a = -0.75``, as torch's bicubic)."""
+    t = np.abs(t)
+    near = ((a + 2) * t - (a + 3)) * t * t + 1
+    far = ((a * t - 5 * a) * t + 8 * a) * t - 4 * a
+    return np.where(t <= 1, near, np.where(t < 2, far, 0.0))
+
+
+def _taps_1d(k: np.ndarray, size: int, mode: str) -> tuple[np.ndarray, np.ndarray]:
+    """Indices and weights ``(..., taps)`` interpolating positions ``k`` (already clamped into ``[0, size-1]``)."""
+    if mode == "nearest":
+        return np.minimum(round_half_up(k), size - 1)[..., None], np.ones_like(k)[..., None]
+    # a position within the slack of a sample is that sample: its weights are exactly 0 and 1
+    near = np.round(k)
+    k = np.where(np.abs(k - near) <= BAND_SLACK, near, k)
+    base = np.floor(k)[..., None]
+    if mode == "bilinear":
+        frac = k[..., None] - base
+        offsets, weights = np.arange(2.0), np.concatenate([1 - frac, frac], axis=-1)
+    else:
+        offsets = np.arange(-1.0, 3.0)
+        weights = _cubic(k[..., None] - (base + offsets))
+    return np.clip(base + offsets, 0, size - 1), weights
+
+
+def axis_taps(i: np.ndarray, j: np.ndarray, n: int, a: int, mode: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The source lines and weights that interpolate the positions ``(i, j)`` of one axis.
+
+    Args:
+        i, j: source hogel and direction indices, float64 ``(B, M, K)``.
+        n, a: the source axis's hogels and directions.
+        mode: ``"nearest"``, ``"bilinear"`` or ``"bicubic"``.
+
+    Returns:
+        ``line (B, M·K, T)`` int64 (``hogel·a + direction``), ``weight (B, M·K, T)`` float64 (0 where the ray has
+        no data; a clamped edge may repeat a line) and ``valid (B, M, K)`` bool; ``T`` is 1, 4 or 16.
+    """
+    valid = in_band(i, j, n, a)
+    ii, wi = _taps_1d(np.clip(i, 0, n - 1), n, mode)
+    jj, wj = _taps_1d(np.clip(j, 0, a - 1), a, mode)
+    shape = (i.shape[0], i.shape[1] * i.shape[2], TAPS_PER_AXIS[mode] ** 2)
+    line = (ii[..., :, None] * a + jj[..., None, :]).astype(np.int64).reshape(shape)
+    weight = (wi[..., :, None] * wj[..., None, :]).reshape(shape)
+    weight[~valid.reshape(shape[:2])] = 0.0
+    return line, weight, valid
