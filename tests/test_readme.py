@@ -1,9 +1,12 @@
-"""README.md runs as written: every ```python block in order, from the repository root, in one namespace; every
-file a ```sh block names in the repository or ../shared exists."""
+"""README.md runs as written: every code block is ```python or ```sh; in a fresh copy of the repository (its
+tracked files, ../shared beside it) every ```python block runs in order in one namespace, then every ```sh block
+in order as one bash script (from the Quick start only ``lftorch demo``: the rest installs the package and runs
+this suite); every file a ```sh block names in the repository or ../shared exists."""
 
 import os
 import re
 import shlex
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -12,32 +15,86 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text(encoding="utf-8")
-BLOCK = re.compile(r"^```(\w+)\n(.*?)^```$", re.MULTILINE | re.DOTALL)
-# arguments that name shipped or shared files (outputs and placeholders such as in/ or moved.exr are not checked)
+BLOCK = re.compile(r"^```(\w*)\n(.*?)^```$", re.MULTILINE | re.DOTALL)
+SECTION = re.compile(r"^## (.+)$", re.MULTILINE)
+# arguments that name shipped or shared files (outputs, and inputs an earlier block writes under demo-out/, are
+# not checked here: the slow test runs them)
 SHIPPED = re.compile(r"^(\.\./shared/|configs/|examples/|export/|docs/|lftorch/|tests/)\S*[^/]$")
+# Quick start commands not run: installing the package (the test runs in its environment) and the test suite
+NOT_RUN = ("pip install ", "python -m pytest")
 
 
-def _blocks(language: str) -> list[str]:
-    return [code for lang, code in BLOCK.findall(README) if lang == language]
+def _blocks(language: str | None = None) -> list[tuple[str, str, str]]:
+    """``(section, language, code)`` of every fenced block, in order (``language`` '' for a bare fence)."""
+    found = []
+    for match in BLOCK.finditer(README):
+        headings = SECTION.findall(README, 0, match.start())
+        if language is None or match.group(1) == language:
+            found.append((headings[-1] if headings else "", match.group(1), match.group(2)))
+    return found
 
 
-def test_readme_has_blocks_of_both_kinds():
+def _sh_script() -> str:
+    """Every ```sh block as one bash script: one command a line (``a && b`` split, so that ``set -e`` stops at
+    ``a``), the Quick start's installs and test run left out."""
+    lines = ["set -e -o pipefail",
+             "trap 'echo \"README command failed (exit status $?): $BASH_COMMAND\" >&2' ERR"]
+    for k, (section, _, code) in enumerate(_blocks("sh")):
+        lines.append(f"# --- README sh block {k} ({section})")
+        for line in code.splitlines():
+            commands = line.split(" && ")
+            lines += [c for c in commands if not (section == "Quick start" and c.startswith(NOT_RUN))]
+    return "\n".join(lines) + "\n"
+
+
+def _fresh_copy(tmp_path: Path) -> Path:
+    """The working tree's tracked files copied to ``tmp_path/repo``, with ``tmp_path/shared`` linking to
+    ``../shared``: what a fresh clone sees, so that running the README never writes into the working tree."""
+    listed = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, capture_output=True, check=True).stdout
+    copy = tmp_path / "repo"
+    for name in filter(None, listed.decode("utf-8", "surrogateescape").split("\0")):
+        source = ROOT / name
+        if not os.path.lexists(source):  # deleted in the working tree, not yet committed
+            continue
+        (copy / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(source, copy / name, follow_symlinks=False)
+    (tmp_path / "shared").symlink_to((ROOT.parent / "shared").resolve(), target_is_directory=True)
+    return copy
+
+
+def test_readme_blocks_are_python_or_sh():
     assert len(_blocks("python")) >= 3 and len(_blocks("sh")) >= 3
+    others = [(section, language) for section, language, _ in _blocks() if language not in ("python", "sh")]
+    assert not others, f"README blocks that no test runs (section, language): {others}"
+
+
+def test_sh_script_keeps_only_lftorch_demo_from_the_quick_start():
+    quick = [code for section, _, code in _blocks("sh") if section == "Quick start"]
+    assert len(quick) == 1 and "lftorch demo" in quick[0]
+    script = _sh_script()
+    assert "\nlftorch demo\n" in script and "pip install" not in script and "pytest" not in script
 
 
 @pytest.mark.slow
-def test_python_blocks_run_in_order_from_the_root(tmp_path):
-    script = tmp_path / "readme_blocks.py"
-    parts = [f"# --- README python block {k}\n{code}" for k, code in enumerate(_blocks("python"))]
-    script.write_text("\n".join(parts), encoding="utf-8")
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.run([sys.executable, str(script)], cwd=ROOT, capture_output=True, text=True, timeout=900, env=env)
-    assert proc.returncode == 0, proc.stderr[-4000:]
+def test_readme_blocks_run_in_order_in_a_fresh_copy(tmp_path):
+    copy = _fresh_copy(tmp_path)
+    env = {**os.environ, "PYTHONPATH": str(copy),  # the copy's lftorch, not the editable install's
+           "PATH": os.pathsep.join([os.path.dirname(sys.executable), os.environ.get("PATH", "")])}
+    python = tmp_path / "readme_blocks.py"
+    python.write_text("\n".join(f"# --- README python block {k} ({section})\n{code}"
+                                for k, (section, _, code) in enumerate(_blocks("python"))), encoding="utf-8")
+    proc = subprocess.run([sys.executable, str(python)], cwd=copy, env=env, capture_output=True, text=True,
+                          timeout=900)
+    assert proc.returncode == 0, f"README python blocks failed:\n{proc.stderr[-4000:]}"
+    sh = tmp_path / "readme_blocks.sh"
+    sh.write_text(_sh_script(), encoding="utf-8")
+    proc = subprocess.run(["bash", str(sh)], cwd=copy, env=env, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, f"README sh blocks failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}"
 
 
 def test_sh_blocks_name_files_that_exist():
     named = []
-    for code in _blocks("sh"):
+    for _, _, code in _blocks("sh"):
         for line in code.splitlines():
             words = shlex.split(line.split("  #")[0].replace(" && ", " "), comments=True)
             named += [w for w in words if SHIPPED.match(w)]
