@@ -33,6 +33,7 @@ import hashlib
 import json
 import os
 import signal
+import sys
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -210,9 +211,26 @@ class _Loading(Dataset):
 
 def _quiet_worker(_: int) -> None:
     """Loader workers leave Ctrl-C and SIGTERM (sent to the whole process group) to the main process, which
-    stops them, reports and cleans up once; a worker whose main process is gone exits by itself."""
+    stops them, reports and cleans up once; a worker whose main process is gone exits by itself.
+
+    A worker hands its tensors over by file descriptor from multiprocessing's resource-sharer thread; when the main
+    process stops mid-handover that thread reports the broken connection with a traceback after the main process's
+    one-line summary. Only that report is silenced: any other exception is reported as before."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    report = sys.excepthook
+
+    def hook(kind, value, trace):
+        if not (issubclass(kind, (OSError, EOFError)) and _raised_in_resource_sharer(trace)):
+            report(kind, value, trace)
+
+    sys.excepthook = hook
+
+
+def _raised_in_resource_sharer(trace) -> bool:
+    """Whether a traceback's outermost frame is multiprocessing's resource-sharer loop."""
+    return trace is not None and trace.tb_frame.f_code.co_filename.endswith(os.path.join("multiprocessing",
+                                                                                          "resource_sharer.py"))
 
 
 def translate_folder(in_dir: str | os.PathLike, out_dir: str | os.PathLike, dst: Frame, *, mode: str = "bilinear",

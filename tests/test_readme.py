@@ -95,7 +95,7 @@ def test_readme_blocks_run_in_order_in_a_fresh_copy(tmp_path):
 def test_sh_blocks_name_files_that_exist():
     named = []
     for _, _, code in _blocks("sh"):
-        for line in code.splitlines():
+        for line in code.replace("\\\n", " ").splitlines():  # continuation lines are one command
             words = shlex.split(line.split("  #")[0].replace(" && ", " "), comments=True)
             named += [w for w in words if SHIPPED.match(w)]
     assert named, "no shipped file named in the sh blocks"
