@@ -31,6 +31,7 @@ import torch
 from torch import Tensor, nn
 
 from .frame import Frame
+from .kernels.taps import in_band, round_half_up
 from .translation import source_coordinates
 
 __all__ = ["TranslationGraph", "needs_row_window"]
@@ -53,15 +54,10 @@ def _positions(src: Frame, dst: Frame, axis: int, dz: Tensor) -> tuple[Tensor, T
     data; positions of rays without data (NaN ones among them) are replaced by 0."""
     i, j = source_coordinates(src, dst, axis, dz)
     n, a, slack = src.hogels[axis], src.directions[axis], _slack(src, axis)
-    valid = (i >= -0.5 - slack) & (i <= n - 0.5 + slack) & (j >= -0.5 - slack) & (j <= a - 0.5 + slack)
+    valid = in_band(i, j, n, a, slack)
     zero = torch.zeros_like(i)
     i, j = (torch.where(valid, k, zero).clamp(0, size - 1) for k, size in ((i, n), (j, a)))
     return i, j, valid
-
-
-def _round_half_up(k: Tensor, slack: float) -> Tensor:
-    """``floor(k + 0.5)``, a tie computed as k.4999… within ``slack`` going up too: the one tie rule of nearest."""
-    return torch.floor(k + (0.5 + slack))
 
 
 def _span(k: Tensor, valid: Tensor, size: int, margin: int) -> tuple[Tensor, Tensor]:
@@ -152,7 +148,7 @@ class TranslationGraph(nn.Module):
         """Nearest's source line (int64 ``(B, M·K)``) of each destination line of ``axis``, and its validity."""
         i, j, valid = _positions(self.src, self.dst, axis, dz)
         slack = _slack(self.src, axis)
-        lines = _round_half_up(i, slack) * self.src.directions[axis] + _round_half_up(j, slack)
+        lines = round_half_up(i, slack) * self.src.directions[axis] + round_half_up(j, slack)
         return lines.long().reshape(i.shape[0], -1), valid.reshape(i.shape[0], -1)
 
     def _grid_sample(self, lf: Tensor, dz: Tensor) -> tuple[Tensor, Tensor, Tensor]:

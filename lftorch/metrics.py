@@ -23,7 +23,7 @@ from torch import Tensor
 from .frame import Frame
 from .layout import to_views
 
-__all__ = ["mse", "psnr", "difference_image", "luma", "light_field_psnr_ssim", "bad_pixels", "disparity_mse_x100",
+__all__ = ["mse", "psnr", "psnr_of_mse", "difference_image", "luma", "light_field_psnr_ssim", "bad_pixels", "disparity_mse_x100",
            "photo_consistency", "HCI_BORDER"]
 
 HCI_BORDER = 15  # pixels the HCI benchmark leaves out on every side of a disparity map
@@ -49,7 +49,11 @@ def mse(a: Tensor, b: Tensor, mask: Tensor | None = None) -> float:
 
 def psnr(a: Tensor, b: Tensor, mask: Tensor | None = None, peak: float = 1.0) -> float:
     """Peak signal-to-noise ratio in dB, ``10·log10(peak² / MSE)`` (``inf`` for identical images)."""
-    err = mse(a, b, mask)
+    return psnr_of_mse(mse(a, b, mask), peak)
+
+
+def psnr_of_mse(err: float, peak: float = 1.0) -> float:
+    """``10·log10(peak² / err)`` in dB for a mean squared error ``err`` (``inf`` where it is 0)."""
     return math.inf if err == 0 else 10 * math.log10(peak**2 / err)
 
 

@@ -16,6 +16,7 @@ import torch
 from torch import Tensor
 
 from .frame import Frame, crop_light_field
+from .metrics import psnr_of_mse
 from .translation import translate
 
 __all__ = ["round_trip", "round_trip_psnr"]
@@ -77,4 +78,4 @@ def round_trip_psnr(lf: Tensor, frame: Frame, reduced: Frame, *, border: int = 0
     if count == 0:
         raise ValueError(f"no ray survives the round trip onto {reduced.describe()} (border {border})")
     err = float(torch.where(weight, (back - dense).square_(), 0.0).sum(dtype=torch.float64)) / count
-    return math.inf if err == 0 else 10 * math.log10(peak**2 / err)
+    return psnr_of_mse(err, peak)

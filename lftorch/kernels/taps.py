@@ -23,16 +23,16 @@ BAND_SLACK = 1e-9
 TAPS_PER_AXIS = {"nearest": 1, "bilinear": 2, "bicubic": 4}
 
 
-def in_band(i, j, n: int, a: int):
-    """Where the source position ``(i, j)`` has data (bool, the shape and kind of ``i``)."""
-    return ((i >= -0.5 - BAND_SLACK) & (i <= n - 0.5 + BAND_SLACK)
-            & (j >= -0.5 - BAND_SLACK) & (j <= a - 0.5 + BAND_SLACK))
+def in_band(i, j, n: int, a: int, slack: float = BAND_SLACK):
+    """Where the source position ``(i, j)`` has data (bool, the shape and kind of ``i``). ``slack``: how far past
+    the band's edge a position still counts (the exported graph widens it for float32 runtimes)."""
+    return (i >= -0.5 - slack) & (i <= n - 0.5 + slack) & (j >= -0.5 - slack) & (j <= a - 0.5 + slack)
 
 
-def round_half_up(k):
-    """``floor(k + 0.5)``, with ties within :data:`BAND_SLACK` going up: the one tie rule of ``nearest``
+def round_half_up(k, slack: float = BAND_SLACK):
+    """``floor(k + 0.5)``, with ties within ``slack`` going up: the one tie rule of ``nearest``
     (scipy.ndimage's order 0)."""
-    return (k + (0.5 + BAND_SLACK)).floor() if hasattr(k, "floor") else np.floor(k + (0.5 + BAND_SLACK))
+    return (k + (0.5 + slack)).floor() if hasattr(k, "floor") else np.floor(k + (0.5 + slack))
 
 
 def _cubic(t: np.ndarray, a: float = -0.75) -> np.ndarray:
