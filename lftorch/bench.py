@@ -3,10 +3,14 @@
 Each row is one implementation × mode × dtype on one workload, timed (the best of several calls), scored against the
 analytic ground truth rendered at the destination (PSNR, MSE over the rays with data) and its peak memory
 above the process's resting size (Linux ``VmHWM``, reset before each row), and set against the workload's
-**floor**: the bytes a translation must move — every source line with a non-zero tap read once over the
-columns it is needed in, the output written once — at this machine's read and write bandwidth, measured in the
-same run (:func:`bandwidth`: 256 MB, far beyond the caches; :func:`memory_floor`). ``x floor`` is a row's time
-over it; a workload whose data stay in the caches can beat it.
+**floor**: what a translation must move — every source line with a non-zero tap read once over the columns it
+is needed in, the output written once. It is the larger of two measures taken in the same run: those bytes at
+this machine's read and write bandwidth (:func:`bandwidth`: 256 MB, a sum and a fill), and the **read probe**
+(:func:`read_probe`: reading exactly those source values once, timed) plus the output at the write bandwidth. The
+probe is the honest one where the needed columns lie in many short runs: the hardware fetches whole cache lines
+and its prefetchers run ahead into the gaps, so reading 28 % of each row's columns (Table 5.1) costs about what
+reading the whole rows does. ``x floor`` is a row's time over it (:func:`memory_floor`); a workload whose data stay
+in the caches can beat it.
 Rows:
 
 - lftorch: nearest / bilinear / bicubic in float32, float16, bfloat16 and float64 (the default kernel: the
@@ -153,16 +157,24 @@ def forward_map_translate(lf: np.ndarray, src: Frame, dst: Frame, dz: float) -> 
 
 @dataclass
 class Floor:
-    """What a workload must move and how fast this machine moves it (:func:`bandwidth`)."""
+    """What a workload must move and how fast this machine moves it: the larger of the needed bytes at the streaming
+    bandwidth (:func:`bandwidth`) and the read probe's time (:func:`read_probe`) plus the output at the write
+    bandwidth."""
 
     read_bytes: int  # source lines with a non-zero tap, over the columns they are needed in, once
     write_bytes: int  # the output, once
     read_gbs: float
     write_gbs: float
+    probe_ms: float = 0.0  # reading exactly those values once, timed (0: not measured)
+
+    @property
+    def stream_ms(self) -> float:
+        """The needed bytes at the streaming bandwidths: as if every unneeded line in between were free to skip."""
+        return (self.read_bytes / self.read_gbs + self.write_bytes / self.write_gbs) / 1e6
 
     @property
     def ms(self) -> float:
-        return (self.read_bytes / self.read_gbs + self.write_bytes / self.write_gbs) / 1e6
+        return max(self.stream_ms, self.probe_ms + self.write_bytes / self.write_gbs / 1e6)
 
 
 def bandwidth(megabytes: int = 256, rounds: int = 12) -> tuple[float, float]:
@@ -177,19 +189,60 @@ def bandwidth(megabytes: int = 256, rounds: int = 12) -> tuple[float, float]:
     return buf.nbytes / read / 1e9, buf.nbytes / write / 1e9
 
 
-def _needed_lines(coords: tuple[torch.Tensor, torch.Tensor], hogels: int, directions: int) -> list[int]:
-    """Per sample, how many source lines (rows or columns) bilinear interpolation gives a non-zero weight."""
+def _needed(coords: tuple[torch.Tensor, torch.Tensor], hogels: int, directions: int) -> list[np.ndarray]:
+    """Per sample, the source lines (rows or columns, sorted) that bilinear interpolation gives a non-zero weight."""
     line, weight, _ = axis_taps(*(c.numpy() for c in coords), hogels, directions, "bilinear")
-    return [np.unique(line[b][weight[b] != 0]).size for b in range(line.shape[0])]
+    return [np.unique(line[b][weight[b] != 0]) for b in range(line.shape[0])]
 
 
-def memory_floor(work: Workload, rates: tuple[float, float]) -> Floor:
-    """The workload's floor: its needed bytes moved at ``rates`` (GB/s read, write; :func:`bandwidth`)."""
-    (cols, rows) = (_needed_lines(source_coordinates(work.src, work.dst, axis, work.dz), work.src.hogels[axis],
-                                  work.src.directions[axis]) for axis in (0, 1))
+def _needed_lines(work: Workload) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """``(columns, rows)``: per sample, the source columns and rows the workload's bilinear translation reads."""
+    return tuple(_needed(source_coordinates(work.src, work.dst, axis, work.dz), work.src.hogels[axis],
+                         work.src.directions[axis]) for axis in (0, 1))
+
+
+def memory_floor(work: Workload, rates: tuple[float, float], probe_ms: float = 0.0) -> Floor:
+    """The workload's floor: its needed bytes moved at ``rates`` (GB/s read, write; :func:`bandwidth`), or, where
+    longer, ``probe_ms`` (:func:`read_probe`) and the output written at the write rate."""
+    cols, rows = _needed_lines(work)
     item = work.lf.element_size()
-    read = sum(r * c for r, c in zip(rows, cols)) * work.lf.shape[1] * item
-    return Floor(read, work.lf.shape[0] * work.lf.shape[1] * math.prod(work.dst.image_shape) * item, *rates)
+    read = sum(r.size * c.size for r, c in zip(rows, cols)) * work.lf.shape[1] * item
+    return Floor(read, work.lf.shape[0] * work.lf.shape[1] * math.prod(work.dst.image_shape) * item, *rates, probe_ms)
+
+
+def read_probe(work: Workload) -> Callable[[], float] | None:
+    """A call that reads, once each, exactly the source values the workload's bilinear translation needs (each
+    needed row over its runs of needed columns, on torch's threads; ``lftorch/kernels/probe.cpp``), or ``None``
+    where the C++ probe cannot be built."""
+    import ctypes
+
+    from .kernels.build import load
+
+    lib = load("probe")
+    if lib is None or work.lf.dtype != torch.float32 or work.lf.stride(-1) != 1:
+        return None
+    cols, rows = _needed_lines(work)
+    starts, lengths = [], []
+    for c in cols:  # runs of consecutive needed columns
+        breaks = np.flatnonzero(np.diff(c) != 1) + 1
+        starts.append(c[np.r_[0, breaks]] if c.size else c)
+        lengths.append(np.diff(np.r_[0, breaks, c.size]) if c.size else c)
+    row_ptr = np.r_[0, np.cumsum([r.size for r in rows])].astype(np.int64)
+    seg_ptr = np.r_[0, np.cumsum([s.size for s in starts])].astype(np.int64)
+    arrays = [np.concatenate(rows).astype(np.int32), np.concatenate(starts).astype(np.int32),
+              np.concatenate(lengths).astype(np.int32), row_ptr, seg_ptr]
+    strides = (ctypes.c_int64 * 4)(*work.lf.stride())
+    p = ctypes.c_void_p
+    lib.lftorch_read_runs.argtypes = [p, p, ctypes.c_int64, ctypes.c_int64, p, p, p, p, p, ctypes.c_int]
+    lib.lftorch_read_runs.restype = ctypes.c_double
+    lf = work.lf
+
+    def run() -> float:  # the arrays live as long as this closure
+        rows_, starts_, lengths_, rp, sp = (p(a.ctypes.data) for a in arrays)
+        return lib.lftorch_read_runs(p(lf.data_ptr()), strides, lf.shape[0], lf.shape[1], rp, rows_, sp, starts_,
+                                     lengths_, torch.get_num_threads())
+
+    return run
 
 
 def fresh_process_peak(scale: float = 1.0, mode: str = "bilinear") -> dict:
@@ -338,7 +391,9 @@ def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, 
 
         cases = tqdm(cases, desc="bench", unit="row")
     rates = bandwidth()
-    floors = {work.name: memory_floor(work, rates) for work in works}
+    probes = {work.name: read_probe(work) for work in works}
+    floors = {work.name: memory_floor(work, rates, min(_timed(probes[work.name]) for _ in range(5)) * 1e3
+                                      if probes[work.name] else 0.0) for work in works}
     default_threads = torch.get_num_threads()
     for work, (impl, mode, dtype, run, repeats, *threads) in cases:
         torch.set_num_threads(threads[0] if threads else default_threads)
@@ -365,9 +420,10 @@ def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, 
     _plot(rows, out_dir / "tradeoff.png")
     for work in works:
         f = floors[work.name]
-        echo(f"\n{work.name}: input {tuple(work.lf.shape)}, output {tuple(work.truth.shape)}; floor {f.ms:.2f} ms = "
-             f"{f.read_bytes / 1e6:.0f} MB needed read at {f.read_gbs:.1f} GB/s + {f.write_bytes / 1e6:.0f} MB "
-             f"written at {f.write_gbs:.1f} GB/s")
+        echo(f"\n{work.name}: input {tuple(work.lf.shape)}, output {tuple(work.truth.shape)}; floor {f.ms:.2f} ms, the "
+             f"larger of {f.read_bytes / 1e6:.0f} MB needed read at {f.read_gbs:.1f} GB/s + {f.write_bytes / 1e6:.0f} MB "
+             f"written at {f.write_gbs:.1f} GB/s ({f.stream_ms:.2f} ms) and the read probe ({f.probe_ms:.2f} ms) + "
+             f"the output written")
         echo(f"  {'impl':<38} {'mode':<9} {'dtype':<9} {'thr':>3} {'ms':>10} {'x floor':>8} {'PSNR dB':>8} "
              f"{'MSE':>10} {'peak MB':>8}")
         for r in (r for r in rows if r.workload == work.name):
@@ -383,13 +439,16 @@ def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, 
 
 def kernel_against_floor(works: list[Workload], rounds: int = 7, echo=print) -> list[dict]:
     """Bilinear float32 on each workload against its floor, in interleaved rounds (the minimum of each): the
-    bandwidth, the drop-in call on all threads and on one, ``out=`` with a kept :class:`FrameTranslation`, the
-    ``grid_sample`` kernel, and (first 2 rounds) ``map_coordinates`` order 1; plus the kernels' agreement."""
+    bandwidth, the read probe (:func:`read_probe`, next to the calls it bounds), the drop-in call on all threads
+    and on one, ``out=`` with a kept :class:`FrameTranslation`, the ``grid_sample`` kernel, and (first 2 rounds)
+    ``map_coordinates`` order 1; plus the kernels' agreement."""
     threads = torch.get_num_threads()
     best: dict[tuple[str, str], float] = {}
     rates = [0.0, 0.0]
 
-    def keep(key: tuple[str, str], run: Callable[[], object], count: int = threads) -> None:
+    def keep(key: tuple[str, str], run: Callable[[], object] | None, count: int = threads) -> None:
+        if run is None:
+            return
         torch.set_num_threads(count)
         try:
             best[key] = min(best.get(key, math.inf), _timed(run) * 1e3)
@@ -397,13 +456,16 @@ def kernel_against_floor(works: list[Workload], rounds: int = 7, echo=print) -> 
             torch.set_num_threads(threads)
 
     kept = {w.name: (FrameTranslation(w.src, w.dst), torch.empty(*w.lf.shape[:2], *w.dst.image_shape)) for w in works}
+    probes = {w.name: read_probe(w) for w in works}
     for round_ in range(rounds):
         read, write = bandwidth(rounds=1)
         rates = [max(rates[0], read), max(rates[1], write)]
         for w in works:
             drop_in = lambda w=w: translate(w.lf, w.src, w.dst, dz=w.dz)  # noqa: E731
+            keep((w.name, "probe"), probes[w.name])  # in the cache state the drop-in call meets
             keep((w.name, "drop-in"), drop_in)
             keep((w.name, "1 thread"), drop_in, 1)
+            keep((w.name, "probe"), probes[w.name])  # and in the one the kept module meets
             keep((w.name, "kept"), lambda w=w: kept[w.name][0](w.lf, w.dz, kept[w.name][1]))
             keep((w.name, "grid_sample"), lambda w=w: translate(w.lf, w.src, w.dst, dz=w.dz, kernel="grid_sample"))
             if round_ < 2:
@@ -411,20 +473,22 @@ def kernel_against_floor(works: list[Workload], rounds: int = 7, echo=print) -> 
                                                                                float(w.dz[b]), 1)
                                                      for b in range(w.lf.shape[0])])
     echo(f"\nbilinear float32 against the floor, best of {rounds} interleaved rounds ({threads} threads unless "
-         f"said; bandwidth {rates[0]:.1f} GB/s read, {rates[1]:.1f} GB/s write):")
-    echo(f"  {'workload':<16} {'floor ms':>9} {'drop-in':>9} {'x':>5} {'1 thread':>9} {'out=+kept':>10} {'x':>5} "
-         f"{'grid_sample':>12} {'scipy o1':>9} {'speed-up':>9} {'max |Δ|':>8}")
+         f"said; bandwidth {rates[0]:.1f} GB/s read, {rates[1]:.1f} GB/s write; floor = the larger of the needed "
+         f"bytes at that bandwidth and the read probe + the output written):")
+    echo(f"  {'workload':<16} {'bytes ms':>9} {'probe ms':>9} {'floor ms':>9} {'drop-in':>9} {'x':>5} {'1 thread':>9} "
+         f"{'out=+kept':>10} {'x':>5} {'grid_sample':>12} {'scipy o1':>9} {'speed-up':>9} {'max |Δ|':>8}")
     summary = []
     for w in works:
-        floor = memory_floor(w, tuple(rates)).ms
+        floor = memory_floor(w, tuple(rates), best.get((w.name, "probe"), 0.0))
         get = lambda label, w=w: best[w.name, label]  # noqa: E731
         gap = float((translate(w.lf, w.src, w.dst, dz=w.dz, kernel="fused")
                      - translate(w.lf, w.src, w.dst, dz=w.dz, kernel="grid_sample")).abs().max())
-        summary.append(dict(workload=w.name, floor_ms=floor, drop_in_ms=get("drop-in"), one_thread_ms=get("1 thread"),
+        summary.append(dict(workload=w.name, stream_floor_ms=floor.stream_ms, probe_ms=floor.probe_ms,
+                            floor_ms=floor.ms, drop_in_ms=get("drop-in"), one_thread_ms=get("1 thread"),
                             kept_ms=get("kept"), grid_sample_ms=get("grid_sample"), scipy_ms=get("scipy"), gap=gap))
-        echo(f"  {w.name:<16} {floor:9.2f} {get('drop-in'):9.2f} {get('drop-in') / floor:5.2f} {get('1 thread'):9.2f} "
-             f"{get('kept'):10.2f} {get('kept') / floor:5.2f} {get('grid_sample'):12.1f} {get('scipy'):9.0f} "
-             f"{get('scipy') / get('drop-in'):8.0f}× {gap:8.1e}")
+        echo(f"  {w.name:<16} {floor.stream_ms:9.2f} {floor.probe_ms:9.2f} {floor.ms:9.2f} {get('drop-in'):9.2f} "
+             f"{get('drop-in') / floor.ms:5.2f} {get('1 thread'):9.2f} {get('kept'):10.2f} {get('kept') / floor.ms:5.2f} "
+             f"{get('grid_sample'):12.1f} {get('scipy'):9.0f} {get('scipy') / get('drop-in'):8.0f}× {gap:8.1e}")
     return summary
 
 

@@ -167,3 +167,53 @@ def random_general_frame(rng: np.random.Generator, z: float = 0.0, name: str | N
                  hogel_depth=pairs(lambda: float(rng.uniform(-0.5, 0.5))),
                  flip_hogels=pairs(lambda: bool(rng.random() < 0.5)),
                  flip_directions=pairs(lambda: bool(rng.random() < 0.5)), name=name)
+
+
+# ---------------------------------------------------------------------------------------- the fused kernel's tables
+
+
+def fused_tables(coords_x, coords_y, hogels, directions, mode: str, gap: int, dtype=np.float32) -> dict:
+    """The fused kernel's tables (``lftorch.kernels.fused.FusedTables``) built in numpy from ``axis_taps``'s taps,
+    as the array formulation the C++ builder (``tables.cpp``) replaced: the reference it is compared with."""
+    from lftorch.kernels.taps import axis_taps
+
+    line_x, weight_x, valid_x = axis_taps(*(c.numpy() for c in coords_x), hogels[0], directions[0], mode)
+    line_y, weight_y, valid_y = axis_taps(*(c.numpy() for c in coords_y), hogels[1], directions[1], mode)
+    # rows: the non-zero taps of each output row as compressed rows over the batch
+    used = weight_y != 0
+    counts = used.sum(-1)
+    ends = counts.reshape(-1).cumsum().reshape(counts.shape)
+    tables = dict(row_ptr=np.concatenate([ends[:, :1] - counts[:, :1], ends], axis=1).astype(np.int32),
+                  row_index=line_y[used].astype(np.int32), row_weight=weight_y[used].astype(dtype),
+                  valid_x=valid_x, valid_y=valid_y)
+    # columns: runs of needed columns per sample (closer than `gap` merged), taps as buffer positions
+    width, batch = hogels[0] * directions[0], line_x.shape[0]
+    used = weight_x != 0
+    rank = used.cumsum(-1) - 1
+    taps = max(1, int(rank[..., -1].max()) + 1) if used.size else 1
+    b, k, t = np.nonzero(used)
+    key = line_x[b, k, t] + b * width
+    mark = np.zeros(batch * width, dtype=bool)
+    mark[key] = True
+    needed = np.flatnonzero(mark)
+    starts = np.ones(needed.shape, dtype=bool)
+    starts[1:] = (np.diff(needed) > gap) | (needed[1:] // width != needed[:-1] // width)
+    first_of_run = np.flatnonzero(starts)
+    last_of_run = np.append(first_of_run[1:] - 1, needed.size - 1)[:first_of_run.size]
+    seg_first = needed[first_of_run]
+    seg_length = needed[last_of_run] - seg_first + 1
+    seg_ptr = np.zeros(batch + 1, dtype=np.int64)
+    seg_ptr[1:] = np.bincount(seg_first // width, minlength=batch).cumsum()
+    through = np.concatenate([[0], seg_length.cumsum()])
+    sample_base = through[seg_ptr[:-1]]
+    sample_length = through[seg_ptr[1:]] - sample_base
+    seg_offset = through[:-1] - np.repeat(sample_base, np.diff(seg_ptr))
+    run = np.searchsorted(seg_first, key, side="right") - 1
+    position = np.repeat(sample_length.astype(np.int32).reshape(-1, 1, 1), taps, 1).repeat(line_x.shape[1], 2)
+    position[b, rank[b, k, t], k] = seg_offset[run] + key - seg_first[run]
+    col_weight = np.zeros((batch, taps, line_x.shape[1]), dtype=dtype)
+    col_weight[b, rank[b, k, t], k] = weight_x[b, k, t]
+    tables.update(seg_ptr=seg_ptr.astype(np.int32), seg_start=(seg_first % width).astype(np.int32),
+                  seg_length=seg_length.astype(np.int32), buffer_length=int(sample_length.max()) if batch else 0,
+                  col_index=position, col_weight=col_weight)
+    return tables

@@ -42,6 +42,23 @@ def test_memory_floor_counts_the_lines_with_a_non_zero_tap():
     assert read > 0.1 and write > 0.1  # GB/s: measured, and in a plausible unit
 
 
+def test_read_probe_reads_exactly_the_needed_values():
+    """The probe's sum is that of the source values on a needed row and a needed column of their sample (numpy,
+    from the floor's own line counts); the floor is the larger of its two measures."""
+    lf = torch.rand(2, 3, *SRC.image_shape)
+    half = SRC.replace(hogels=(6, 10), size=(2.0, 3.0), center=(-1.0, 0.0))
+    dz = torch.tensor([0.0, 0.4], dtype=torch.float64)
+    work = bench.Workload("half", SRC, half, lf, dz, lf, lf[:, :1])
+    cols, rows = bench._needed_lines(work)
+    assert 0 < sum(c.size for c in cols) < 2 * SRC.image_shape[1]  # a part of the columns, in runs
+    expected = sum(float(lf[b][:, r][:, :, c].double().sum()) for b, (r, c) in enumerate(zip(rows, cols)))
+    probe = bench.read_probe(work)
+    assert probe() == pytest.approx(expected, rel=1e-5)
+    floor = bench.memory_floor(work, (10.0, 20.0), probe_ms=1e3)
+    assert floor.ms == pytest.approx(1e3 + floor.write_bytes / 20.0 / 1e6) and floor.ms > floor.stream_ms
+    assert bench.memory_floor(work, (10.0, 20.0), probe_ms=0.0).ms == floor.stream_ms
+
+
 def test_pareto_front():
     rows = [bench.Row("a", "m", "d", "w", ms, psnr, 0.0, 0.0) for ms, psnr in
             ((1, 30), (2, 32), (3, 31), (4, 35), (5, float("nan")))]

@@ -4,14 +4,18 @@ The fused kernel and the grid_sample path are each checked against the independe
 test_translate.py; here they are checked against each other on the same random sweeps, to 1e-5.
 """
 
+import math
 import warnings
 
+import numpy as np
 import pytest
 import torch
 
+import reference
+
 from lftorch import Frame, FrameTranslation, translate
 from lftorch.kernels import build, fused
-from lftorch.translation import KERNELS, MODES
+from lftorch.translation import KERNELS, MODES, source_coordinates
 from test_translate import CASES, EXTREMES, _lf, _ramp
 
 
@@ -26,6 +30,28 @@ def test_fused_and_grid_sample_agree(case, mode, dtype):
     theirs, their_mask = translate(lf, src, dst, mode=mode, dz=dz, return_mask=True, kernel="grid_sample")
     torch.testing.assert_close(ours, theirs, atol=1e-5 if dtype == torch.float32 else 1e-12, rtol=0)
     assert torch.equal(our_mask, their_mask) and 0 < our_mask.mean() <= 1
+
+
+@pytest.mark.parametrize("case", list(CASES) + ["thousands-of-hogels", "fov-179.9-to-0.001", "one-by-one"])
+@pytest.mark.parametrize("mode", MODES)
+def test_tables_are_those_of_the_array_formulation(case, mode):
+    """tables.cpp against the numpy formulation of the same rules (tests/reference.py): equal indices, runs and
+    counts and weights (both cast from the same float64 products); NaN positions and an empty batch too."""
+    src, dst = CASES.get(case) or EXTREMES[case]
+    dz = torch.tensor([dst.z - src.z, 0.3 * (dst.z - src.z) - 0.2, 0.45, math.nan], dtype=torch.float64)
+    for batch in (dz, dz[:0]):
+        coords = [source_coordinates(src, dst, axis, batch) for axis in (0, 1)]
+        for dtype, np_dtype in ((torch.float32, np.float32), (torch.float64, np.float64)):
+            ours = fused.build_tables(*coords, src.hogels, src.directions, mode, dtype)
+            with np.errstate(invalid="ignore"):  # numpy casts the NaN positions' unused lines
+                theirs = reference.fused_tables(*coords, src.hogels, src.directions, mode, fused._GAP, np_dtype)
+            for name, expected in theirs.items():
+                got = getattr(ours, name)
+                got = got.numpy() if isinstance(got, torch.Tensor) else got
+                if name.endswith("weight"):
+                    np.testing.assert_array_max_ulp(got, expected, maxulp=0)
+                else:
+                    np.testing.assert_array_equal(got, expected, err_msg=name)
 
 
 def test_fused_is_the_default_without_gradients_and_grid_sample_with_them():

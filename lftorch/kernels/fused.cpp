@@ -89,6 +89,25 @@ Acc* sum_rows(Acc* buf, const T* const* row, const Acc* w, const int32_t* seg_st
     return buf;
 }
 
+#ifdef __AVX512F__
+// The values of taps t and t+1 for 16 output columns. Where every column's tap t+1 reads the buffer element right
+// after its tap t (bilinear's two directions of one hogel, in one run of columns), one 64-bit gather of 8 pairs per
+// half fetches both taps, half the elements of two 32-bit gathers; otherwise two 32-bit gathers. Either way the
+// same elements, so the same sums.
+inline void gather_pair(const float* buf, __m512i first, __m512i second, __m512& a, __m512& b) {
+    if (_mm512_cmpneq_epi32_mask(second, _mm512_add_epi32(first, _mm512_set1_epi32(1))) == 0) {
+        const __m512 lo = _mm512_castpd_ps(_mm512_i32gather_pd(_mm512_castsi512_si256(first), buf, 4));
+        const __m512 hi = _mm512_castpd_ps(_mm512_i32gather_pd(_mm512_extracti64x4_epi64(first, 1), buf, 4));
+        const __m512i even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+        a = _mm512_permutex2var_ps(lo, even, hi);
+        b = _mm512_permutex2var_ps(lo, _mm512_add_epi32(even, _mm512_set1_epi32(1)), hi);
+    } else {
+        a = _mm512_i32gather_ps(first, buf, 4);
+        b = _mm512_i32gather_ps(second, buf, 4);
+    }
+}
+#endif
+
 // Step 2 for T known at compile time (1 to 4): one pass with gathers.
 template <int T, typename Acc, typename Out>
 void write_row_fixed(const Acc* buf, const int32_t* index, const Acc* weight, int64_t cols, Out* out) {
@@ -96,11 +115,14 @@ void write_row_fixed(const Acc* buf, const int32_t* index, const Acc* weight, in
 #ifdef __AVX512F__
     if constexpr (std::is_same_v<Acc, float> && std::is_same_v<Out, float>) {  // explicit 16-wide gathers
         for (; k + 16 <= cols; k += 16) {
-            __m512 v = _mm512_mul_ps(_mm512_loadu_ps(weight + k),
-                                     _mm512_i32gather_ps(_mm512_loadu_si512(index + k), buf, 4));
-            for (int t = 1; t < T; ++t)
-                v = _mm512_fmadd_ps(_mm512_loadu_ps(weight + t * cols + k),
-                                    _mm512_i32gather_ps(_mm512_loadu_si512(index + t * cols + k), buf, 4), v);
+            __m512 tap[T];
+            for (int t = 0; t + 1 < T; t += 2)
+                gather_pair(buf, _mm512_loadu_si512(index + t * cols + k), _mm512_loadu_si512(index + (t + 1) * cols + k),
+                            tap[t], tap[t + 1]);
+            if constexpr (T % 2 == 1)
+                tap[T - 1] = _mm512_i32gather_ps(_mm512_loadu_si512(index + (T - 1) * cols + k), buf, 4);
+            __m512 v = _mm512_mul_ps(_mm512_loadu_ps(weight + k), tap[0]);
+            for (int t = 1; t < T; ++t) v = _mm512_fmadd_ps(_mm512_loadu_ps(weight + t * cols + k), tap[t], v);
             _mm512_storeu_ps(out + k, v);
         }
     }

@@ -4,7 +4,7 @@ Per output row it sums the few source rows with a non-zero weight over the sourc
 into a buffer that stays in cache, then writes the row from that buffer with a small per-column table of
 indices and weights. So it reads each needed source line about once, writes the output once and allocates
 nothing larger than a row. :func:`build_tables` turns the sampling positions of both axes into those tables
-(float64 positions, zero weights dropped); :func:`run` calls the kernel. The ``grid_sample`` path
+(``tables.cpp``: float64 positions, zero weights dropped); :func:`run` calls the kernel. The ``grid_sample`` path
 (:mod:`lftorch.kernels.grid`) gives the same results to float32 rounding and is the differentiable one.
 """
 
@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 from .build import load
-from .taps import axis_taps
+from .taps import TAPS_PER_AXIS
 
 __all__ = ["FusedTables", "build_tables", "run", "available", "fused_sample", "DTYPES"]
 
@@ -63,8 +63,8 @@ class FusedTables:
 
 @torch.compiler.assume_constant_result
 def available() -> bool:
-    """Whether the C++ kernel is built (or can be); warns once where it cannot."""
-    return _library() is not None
+    """Whether the C++ kernel and its table builder are built (or can be); warns once where they cannot."""
+    return _library() is not None and _tables_library() is not None
 
 
 def _library():
@@ -77,56 +77,24 @@ def _library():
     return lib
 
 
-def _row_taps(line: np.ndarray, weight: np.ndarray, dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Row taps ``(B, R, T)`` as compressed rows: ``row_ptr (B, R+1)`` into the non-zero taps, row-major."""
-    used = weight != 0
-    counts = used.sum(-1)
-    ends = counts.reshape(-1).cumsum().reshape(counts.shape)
-    row_ptr = np.concatenate([ends[:, :1] - counts[:, :1], ends], axis=1)
-    return row_ptr.astype(np.int32), line[used].astype(np.int32), weight[used].astype(dtype)
+def _tables_library():
+    lib = load("tables")
+    if lib is not None and not getattr(lib, "_lftorch_ready", False):
+        p, i64, i32 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
+        lib.lftorch_build_tables.argtypes = [p, p, p, p, i64, i64, i64, i64, i64, i64, i64, i32, i32, i64,
+                                             p, p, p, p, p, p, p, p, p, p, p]
+        lib.lftorch_build_tables.restype = None
+        lib._lftorch_ready = True
+    return lib
 
 
-def _column_taps(line: np.ndarray, weight: np.ndarray, width: int, dtype):
-    """Column taps ``(B, K, T)`` -> the runs of needed source columns and the taps as buffer positions.
-
-    Returns ``seg_ptr, seg_start, seg_length, buffer_length, col_index (B, T', K), col_weight (B, T', K)``, with
-    ``T'`` the most non-zero taps of any column (unused taps padded with weight 0 on the zero slot).
-    """
-    batch = line.shape[0]
-    used = weight != 0
-    rank = used.cumsum(-1) - 1  # where each non-zero tap goes among its column's
-    taps = max(1, int(rank[..., -1].max()) + 1) if used.size else 1
-    b, k, t = np.nonzero(used)
-    key = line[b, k, t] + b * width  # sample-major column keys of the non-zero taps
-    mark = np.zeros(batch * width, dtype=bool)
-    mark[key] = True
-    needed = np.flatnonzero(mark)  # sorted
-    starts = np.ones(needed.shape, dtype=bool)
-    starts[1:] = (np.diff(needed) > _GAP) | (needed[1:] // width != needed[:-1] // width)
-    first_of_run = np.flatnonzero(starts)
-    last_of_run = np.append(first_of_run[1:] - 1, needed.size - 1)[:first_of_run.size]
-    seg_first = needed[first_of_run]
-    seg_length = needed[last_of_run] - seg_first + 1
-    seg_ptr = np.zeros(batch + 1, dtype=np.int64)
-    seg_ptr[1:] = np.bincount(seg_first // width, minlength=batch).cumsum()
-    through = np.concatenate([[0], seg_length.cumsum()])  # buffer start of each run, counted over all samples
-    sample_base = through[seg_ptr[:-1]]
-    sample_length = through[seg_ptr[1:]] - sample_base
-    seg_offset = through[:-1] - np.repeat(sample_base, np.diff(seg_ptr))  # within its sample's buffer
-    run = np.searchsorted(seg_first, key, side="right") - 1
-    # (B, T', K): unused taps read the zero slot past the sample's runs, with weight 0
-    position = np.repeat(sample_length.astype(np.int32).reshape(-1, 1, 1), taps, 1).repeat(line.shape[1], 2)
-    position[b, rank[b, k, t], k] = seg_offset[run] + key - seg_first[run]
-    col_weight = np.zeros((batch, taps, line.shape[1]), dtype=dtype)
-    col_weight[b, rank[b, k, t], k] = weight[b, k, t]
-    buffer_length = int(sample_length.max()) if batch else 0
-    return (seg_ptr.astype(np.int32), (seg_first % width).astype(np.int32), seg_length.astype(np.int32),
-            buffer_length, position, col_weight)
+_MODES = {"nearest": 0, "bilinear": 1, "bicubic": 2}
 
 
 def build_tables(coords_x: tuple[Tensor, Tensor], coords_y: tuple[Tensor, Tensor], hogels: tuple[int, int],
                  directions: tuple[int, int], mode: str, dtype: torch.dtype) -> FusedTables:
-    """The fused kernel's tables for sampling a source of ``hogels``/``directions`` at the given positions.
+    """The fused kernel's tables for sampling a source of ``hogels``/``directions`` at the given positions, built
+    by ``tables.cpp`` with the rules of :func:`~lftorch.kernels.taps.axis_taps` (the tests compare the two).
 
     Args:
         coords_x, coords_y: source ``(i, j)`` indices of each axis, float64 ``(B, M, K)`` (:func:`source_coordinates`).
@@ -134,14 +102,32 @@ def build_tables(coords_x: tuple[Tensor, Tensor], coords_y: tuple[Tensor, Tensor
         mode: ``"nearest"``, ``"bilinear"`` or ``"bicubic"``.
         dtype: the light field's dtype (weights are float64 for float64, float32 otherwise).
     """
+    lib = _tables_library()
+    if lib is None:
+        raise RuntimeError("lftorch's table builder is unavailable; use the grid_sample path")
     acc = np.float64 if dtype == torch.float64 else np.float32
-    as_numpy = lambda t: t.detach().cpu().numpy()  # noqa: E731
-    line_x, weight_x, valid_x = axis_taps(*map(as_numpy, coords_x), hogels[0], directions[0], mode)
-    line_y, weight_y, valid_y = axis_taps(*map(as_numpy, coords_y), hogels[1], directions[1], mode)
-    row_ptr, row_index, row_weight = _row_taps(line_y, weight_y, acc)
-    columns = _column_taps(line_x, weight_x, hogels[0] * directions[0], acc)
-    return FusedTables(line_x.shape[0], row_ptr, row_index, row_weight, *columns, torch.from_numpy(valid_x),
-                       torch.from_numpy(valid_y))
+    ix, jx, iy, jy = (np.ascontiguousarray(t.detach().cpu().numpy(), dtype=np.float64) for t in (*coords_x, *coords_y))
+    batch, cols, rows = ix.shape[0], ix.shape[1] * ix.shape[2], iy.shape[1] * iy.shape[2]
+    taps, width = TAPS_PER_AXIS[mode] ** 2, hogels[0] * directions[0]
+    # sized for the worst case; the counts say how much was written
+    row_ptr, row_index, row_weight = (np.empty((batch, rows + 1), np.int32), np.empty(batch * rows * taps, np.int32),
+                                      np.empty(batch * rows * taps, acc))
+    seg_ptr, seg_start, seg_length = (np.empty(batch + 1, np.int32), np.empty(batch * width, np.int32),
+                                      np.empty(batch * width, np.int32))
+    col_index, col_weight = np.empty(batch * taps * cols, np.int32), np.empty(batch * taps * cols, acc)
+    valid_x, valid_y = np.empty(ix.shape, np.uint8), np.empty(iy.shape, np.uint8)
+    counts = np.zeros(4, np.int64)
+    ptr = lambda a: ctypes.c_void_p(a.ctypes.data)  # noqa: E731
+    lib.lftorch_build_tables(ptr(ix), ptr(jx), ptr(iy), ptr(jy), batch, cols, rows, hogels[0], directions[0],
+                             hogels[1], directions[1], _MODES[mode], int(acc is np.float64), _GAP,
+                             *map(ptr, (row_ptr, row_index, row_weight, seg_ptr, seg_start, seg_length, col_index,
+                                        col_weight, valid_x, valid_y, counts)))
+    row_taps, segments, most, longest = (int(c) for c in counts)
+    used = batch * most * cols
+    return FusedTables(batch, row_ptr, row_index[:row_taps], row_weight[:row_taps], seg_ptr, seg_start[:segments],
+                       seg_length[:segments], longest, col_index[:used].reshape(batch, most, cols),
+                       col_weight[:used].reshape(batch, most, cols), torch.from_numpy(valid_x.view(bool)),
+                       torch.from_numpy(valid_y.view(bool)))
 
 
 def run(lf: Tensor, tables: FusedTables, out: Tensor, *, stream: bool | None = None) -> Tensor:

@@ -1,0 +1,192 @@
+// The fused kernel's tables (lftorch/kernels/fused.py, FusedTables) from the sampling positions of both axes.
+//
+// The rules are those of lftorch/kernels/taps.py (axis_taps), step for step and in the same float64 arithmetic,
+// so that the tables are the ones the numpy formulation gives (tests/test_kernels.py compares them):
+//   - a position (i, j) has data inside the band [-0.5, n-0.5] x [-0.5, a-0.5] (slack BAND_SLACK), and is
+//     clamped into [0, n-1] x [0, a-1] there;
+//   - nearest: floor(k + 0.5) (ties up); bilinear, bicubic: a position within BAND_SLACK of a sample is that
+//     sample, then the 2 or 4 taps of each 1D index (clamped to the axis), Keys' cubic with a = -0.75;
+//   - an integral-image line is hogel·a + direction; a 2D tap's weight is the product of its 1D weights, 0
+//     where the ray has no data.
+// Then, as fused.py's _row_taps / _column_taps did: the row taps with a non-zero weight as compressed rows;
+// per sample the runs of needed source columns (closer than `gap` merged), and each output column's non-zero
+// taps as buffer positions, padded to the most any column has with weight 0 on the sample's zero slot.
+//
+// Built and loaded like fused.cpp (build.py); one thread: the tables are small next to the light field.
+
+// The arithmetic must be numpy's: no fused multiply-adds, which round once where numpy rounds twice (a cubic
+// weight near |t| = 2 is a difference of nearly equal terms, and would change in its last 16 bits).
+#if defined(__clang__)
+#pragma clang fp contract(off)
+#elif defined(__GNUC__)
+#pragma GCC optimize("fp-contract=off")
+#endif
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <vector>
+
+namespace {
+
+constexpr double kBandSlack = 1e-9;  // taps.py's BAND_SLACK
+
+struct AxisTaps {  // the 2D taps of every position of one axis, (B, L, T) row-major, as axis_taps returns them
+    int64_t taps = 0;
+    std::vector<int32_t> line;
+    std::vector<double> weight;
+};
+
+inline bool in_band(double i, double j, int64_t n, int64_t a) {
+    return i >= -0.5 - kBandSlack && i <= n - 0.5 + kBandSlack && j >= -0.5 - kBandSlack && j <= a - 0.5 + kBandSlack;
+}
+
+inline double clamp(double k, int64_t size) {  // np.clip(k, 0, size - 1)
+    return k < 0 ? 0.0 : (k > size - 1 ? double(size - 1) : k);
+}
+
+inline double cubic(double t) {  // taps.py's _cubic, a = -0.75, in its order of operations
+    const double a = -0.75;
+    t = std::fabs(t);
+    if (t <= 1) return ((a + 2) * t - (a + 3)) * t * t + 1;
+    if (t < 2) return ((a * t - 5 * a) * t + 8 * a) * t - 4 * a;
+    return 0.0;
+}
+
+// The 1D taps of a clamped position k on an axis of `size` samples (taps.py's _taps_1d); mode 0/1/2.
+inline int taps_1d(double k, int64_t size, int mode, int64_t* index, double* weight) {
+    if (mode == 0) {
+        index[0] = std::min<int64_t>(static_cast<int64_t>(std::floor(k + (0.5 + kBandSlack))), size - 1);
+        weight[0] = 1.0;
+        return 1;
+    }
+    const double near = std::nearbyint(k);
+    if (std::fabs(k - near) <= kBandSlack) k = near;
+    const double base = std::floor(k);
+    const int count = mode == 1 ? 2 : 4;
+    for (int o = 0; o < count; ++o) {
+        const double offset = mode == 1 ? o : o - 1.0;
+        const double at = base + offset;
+        index[o] = static_cast<int64_t>(at < 0 ? 0.0 : (at > size - 1 ? double(size - 1) : at));
+        weight[o] = mode == 1 ? (o == 0 ? 1 - (k - base) : k - base) : cubic(k - at);
+    }
+    return count;
+}
+
+AxisTaps axis_taps(const double* i, const double* j, int64_t positions, int64_t n, int64_t a, int mode,
+                   uint8_t* valid) {
+    const int per = mode == 0 ? 1 : (mode == 1 ? 2 : 4);
+    AxisTaps out;
+    out.taps = per * per;
+    out.line.assign(positions * out.taps, 0);
+    out.weight.assign(positions * out.taps, 0.0);
+    int64_t ii[4], jj[4];
+    double wi[4], wj[4];
+    for (int64_t p = 0; p < positions; ++p) {
+        valid[p] = in_band(i[p], j[p], n, a);
+        if (!valid[p]) continue;  // weights stay 0 (NaN positions among them)
+        taps_1d(clamp(i[p], n), n, mode, ii, wi);
+        taps_1d(clamp(j[p], a), a, mode, jj, wj);
+        for (int u = 0; u < per; ++u)
+            for (int v = 0; v < per; ++v) {
+                out.line[p * out.taps + u * per + v] = static_cast<int32_t>(ii[u] * a + jj[v]);
+                out.weight[p * out.taps + u * per + v] = wi[u] * wj[v];
+            }
+    }
+    return out;
+}
+
+template <typename Acc>
+void fill(const AxisTaps& x, const AxisTaps& y, int64_t batch, int64_t cols, int64_t rows, int64_t width,
+          int64_t gap, int32_t* row_ptr, int32_t* row_index, Acc* row_weight, int32_t* seg_ptr, int32_t* seg_start,
+          int32_t* seg_length, int32_t* col_index, Acc* col_weight, int64_t* counts) {
+    // rows: the non-zero taps of each output row, in order, as compressed rows over the whole batch
+    int32_t taps = 0;
+    for (int64_t b = 0; b < batch; ++b)
+        for (int64_t r = 0; r < rows; ++r) {
+            row_ptr[b * (rows + 1) + r] = taps;
+            for (int64_t t = 0; t < y.taps; ++t) {
+                const int64_t at = (b * rows + r) * y.taps + t;
+                if (y.weight[at] != 0) {
+                    row_index[taps] = y.line[at];
+                    row_weight[taps++] = static_cast<Acc>(y.weight[at]);
+                }
+            }
+            row_ptr[b * (rows + 1) + r + 1] = taps;
+        }
+    // columns: the most non-zero taps of any output column, then per sample its runs and buffer positions
+    int64_t most = 1;
+    for (int64_t c = 0; c < batch * cols; ++c) {
+        int64_t used = 0;
+        for (int64_t t = 0; t < x.taps; ++t) used += x.weight[c * x.taps + t] != 0;
+        most = std::max(most, used);
+    }
+    std::vector<uint8_t> needed(width);
+    std::vector<int32_t> position(width);  // buffer position of each source column inside a run
+    int32_t segments = 0, longest = 0;
+    seg_ptr[0] = 0;
+    for (int64_t b = 0; b < batch; ++b) {
+        std::fill(needed.begin(), needed.end(), 0);
+        for (int64_t c = b * cols * x.taps; c < (b + 1) * cols * x.taps; ++c)
+            if (x.weight[c] != 0) needed[x.line[c]] = 1;
+        int32_t length = 0;  // of this sample's runs, one after another in the buffer
+        for (int64_t k = 0, last = -1; k < width; ++k) {
+            if (!needed[k]) continue;
+            if (last < 0 || k - last > gap) {  // a new run
+                seg_start[segments] = static_cast<int32_t>(k);
+                seg_length[segments++] = 0;
+            } else {  // the run grows over the gap's unneeded columns
+                for (int64_t g = last + 1; g < k; ++g) position[g] = length++;
+                seg_length[segments - 1] += static_cast<int32_t>(k - last - 1);
+            }
+            position[k] = length++;
+            ++seg_length[segments - 1];
+            last = k;
+        }
+        seg_ptr[b + 1] = segments;
+        longest = std::max(longest, length);
+        for (int64_t k = 0; k < cols; ++k) {
+            int64_t rank = 0;
+            for (int64_t t = 0; t < x.taps; ++t) {
+                const int64_t at = (b * cols + k) * x.taps + t;
+                if (x.weight[at] == 0) continue;
+                col_index[(b * most + rank) * cols + k] = position[x.line[at]];
+                col_weight[(b * most + rank++) * cols + k] = static_cast<Acc>(x.weight[at]);
+            }
+            for (; rank < most; ++rank) {  // padding: the zero slot past the sample's runs, weight 0
+                col_index[(b * most + rank) * cols + k] = length;
+                col_weight[(b * most + rank) * cols + k] = Acc(0);
+            }
+        }
+    }
+    counts[0] = taps;
+    counts[1] = segments;
+    counts[2] = most;
+    counts[3] = longest;
+}
+
+}  // namespace
+
+extern "C" {
+
+// Positions: float64 (B, Mx·Kx) for the x axis (ix, jx) and (B, My·Ky) for y (iy, jy), contiguous. mode: 0 nearest,
+// 1 bilinear, 2 bicubic; double_weights: weights in float64 (else float32). Outputs, sized by the caller for the
+// worst case: row_ptr (B, R+1), row_index/row_weight (B·R·T), seg_ptr (B+1), seg_start/seg_length (B·width),
+// col_index/col_weight (B·T·K, written as (B, T', K)), valid_x (B·K), valid_y (B·R); counts = [row taps,
+// segments, T', buffer length].
+void lftorch_build_tables(const double* ix, const double* jx, const double* iy, const double* jy, int64_t batch,
+                          int64_t cols, int64_t rows, int64_t nx, int64_t ax, int64_t ny, int64_t ay, int mode,
+                          int double_weights, int64_t gap, int32_t* row_ptr, int32_t* row_index, void* row_weight,
+                          int32_t* seg_ptr, int32_t* seg_start, int32_t* seg_length, int32_t* col_index,
+                          void* col_weight, uint8_t* valid_x, uint8_t* valid_y, int64_t* counts) {
+    const AxisTaps x = axis_taps(ix, jx, batch * cols, nx, ax, mode, valid_x);
+    const AxisTaps y = axis_taps(iy, jy, batch * rows, ny, ay, mode, valid_y);
+    if (double_weights)
+        fill(x, y, batch, cols, rows, nx * ax, gap, row_ptr, row_index, static_cast<double*>(row_weight), seg_ptr,
+             seg_start, seg_length, col_index, static_cast<double*>(col_weight), counts);
+    else
+        fill(x, y, batch, cols, rows, nx * ax, gap, row_ptr, row_index, static_cast<float*>(row_weight), seg_ptr,
+             seg_start, seg_length, col_index, static_cast<float*>(col_weight), counts);
+}
+
+}  // extern "C"
