@@ -131,21 +131,27 @@ def choose_kernel(lf: Tensor, *positions: Tensor, kernel: str | None = None) -> 
 
 def plan_sampling(hogels: tuple[int, int], directions: tuple[int, int], coords_x: tuple[Tensor, Tensor],
                   coords_y: tuple[Tensor, Tensor], mode: str, *, kernel: str, dtype: torch.dtype, crop: bool = True,
-                  order: str | None = None, dz: Tensor | None = None) -> SamplingPlan:
+                  order: str | None = None, dz: Tensor | None = None, antialias: int = 1) -> SamplingPlan:
     """Plan sampling a source of ``hogels``/``directions`` at the source positions of both axes.
 
     Args:
         hogels, directions: the source frame's ``(x, y)`` counts.
-        coords_x, coords_y: source ``(i, j)`` indices of each axis, float64 ``(B, M, K)``.
+        coords_x, coords_y: source ``(i, j)`` indices of each axis, float64 ``(B, M, K)`` (``(B, M·k, K·k)``, the
+            sub-rays of each output sample, with ``antialias=k``).
         mode: ``"nearest"``, ``"bilinear"`` or ``"bicubic"``.
         kernel: ``"fused"`` or ``"grid_sample"`` (:func:`choose_kernel`).
         dtype: the light field's dtype.
         crop, order: the ``grid_sample`` path's window and pass order (see :func:`sample_rays`).
         dz: the Δz the positions come from, kept for messages.
+        antialias: ``k``: each output sample the mean of its sub-rays with data, folded into the fused kernel's
+            tables (the fused kernel only, outside ``torch.compile``).
     """
-    (mx, kx), (my, ky) = coords_x[0].shape[1:], coords_y[0].shape[1:]
+    (mx, kx), (my, ky) = (s // antialias for s in coords_x[0].shape[1:]), (s // antialias for s in coords_y[0].shape[1:])
     common = dict(mode=mode, hogels=tuple(hogels), directions=tuple(directions), out_shape=(my * ky, mx * kx),
                   batch=coords_x[0].shape[0], dz=dz)
+    if antialias > 1 and not (kernel == "fused" and values_visible()):
+        raise ValueError("antialias > 1 is planned on the fused kernel outside torch.compile only (translate pools "
+                         "the sub-rays of a finer frame elsewhere)")
     if kernel == "fused":
         if not values_visible():  # torch.compile: the tables' sizes depend on the positions' values
             from .kernels.taps import in_band
@@ -153,7 +159,7 @@ def plan_sampling(hogels: tuple[int, int], directions: tuple[int, int], coords_x
             return SamplingPlan("fused", **common, valid_x=in_band(*coords_x, hogels[0], directions[0]),
                                 valid_y=in_band(*coords_y, hogels[1], directions[1]),
                                 positions=(*coords_x, *coords_y))
-        tables = fused.build_tables(coords_x, coords_y, hogels, directions, mode, dtype)
+        tables = fused.build_tables(coords_x, coords_y, hogels, directions, mode, dtype, antialias)
         return SamplingPlan("fused", **common, valid_x=tables.valid_x, valid_y=tables.valid_y, tables=tables)
     compute = torch.promote_types(dtype, torch.float32)
     grid = plan_grid(hogels, directions, coords_x, coords_y, mode, compute, crop=crop, order=order)
@@ -161,15 +167,17 @@ def plan_sampling(hogels: tuple[int, int], directions: tuple[int, int], coords_x
 
 
 def plan_translation(src: Frame, dst: Frame, dz: Tensor, mode: str, *, kernel: str, dtype: torch.dtype,
-                     crop: bool = True) -> SamplingPlan:
+                     crop: bool = True, antialias: int = 1) -> SamplingPlan:
     """The plan of translating ``src`` onto ``dst`` placed at ``src.z + dz`` (float64 ``(B,)``): a pure function of
     the frames and Δz. Where every sample has the same Δz (and it needs no gradient), the plan holds it once and
-    serves any batch size."""
+    serves any batch size. ``antialias``: see :func:`plan_sampling` (the fused kernel only)."""
     if values_visible() and not (torch.is_grad_enabled() and dz.requires_grad) and dz.device.type == "cpu" \
             and dz.numel() > 1 and bool((dz == dz[0]).all()):
         dz = dz[:1]
-    coords = [source_coordinates(src, dst, axis, dz) for axis in (0, 1)]
-    return plan_sampling(src.hogels, src.directions, *coords, mode, kernel=kernel, dtype=dtype, crop=crop, dz=dz)
+    fine = _supersampled_frame(dst, antialias)
+    coords = [source_coordinates(src, fine, axis, dz) for axis in (0, 1)]
+    return plan_sampling(src.hogels, src.directions, *coords, mode, kernel=kernel, dtype=dtype, crop=crop, dz=dz,
+                         antialias=antialias)
 
 
 def run_plan(lf: Tensor, plan: SamplingPlan, *, out: Tensor | None = None,
@@ -304,18 +312,21 @@ def _translate(lf: Tensor, src: Frame, dst: Frame, planner: Callable[..., Sampli
         out = out.unsqueeze(0) if unbatched else out
     dzs = check_dz(dz, src, dst, batch, x.device)
     kernel = choose_kernel(x, dzs, kernel=kernel)
+    # The fused kernel folds antialiasing into its tables; elsewhere the sub-rays are sampled and pooled.
+    pooled = antialias > 1 and not (kernel == "fused" and values_visible())
     if memory_limit != math.inf and values_visible():  # a compiled graph would only bake in one answer
         fine = _supersampled_frame(dst, antialias)
         # the fused kernel's temporaries are a row per thread and its tables: a few elements per output line
         small = batch * 64 * sum(h * a for h, a in zip(fine.hogels, fine.directions)) if kernel == "fused" else None
-        check_memory(x, fine, return_mask or antialias > 1, memory_limit,
+        check_memory(x, fine if pooled else dst, return_mask or pooled, memory_limit,
                      f"translate onto {dst.describe()}" + (f" with antialias={antialias}" if antialias > 1 else ""),
                      temporaries=small)
-    if antialias > 1:  # checked above for the whole call
+    if pooled:  # checked above for the whole call
         image, mask = _supersampled(x, src, dst, antialias, mode=mode, dz=dz, optimize=optimize, kernel=kernel)
         image = image if out is None else out.copy_(image)
     else:
-        plan = planner(src, dst, dzs, mode, kernel=kernel, dtype=x.dtype, crop=optimize)
+        plan = (planner(src, dst, dzs, mode, kernel=kernel, dtype=x.dtype, crop=optimize) if antialias == 1 else
+                plan_translation(src, dst, dzs, mode, kernel=kernel, dtype=x.dtype, antialias=antialias))
         image = run_plan(x, plan, out=out)
         if batch and values_visible():
             blind = plan.blind()

@@ -172,13 +172,26 @@ def random_general_frame(rng: np.random.Generator, z: float = 0.0, name: str | N
 # ---------------------------------------------------------------------------------------- the fused kernel's tables
 
 
-def fused_tables(coords_x, coords_y, hogels, directions, mode: str, gap: int, dtype=np.float32) -> dict:
+def _mean_of_sub_rays(line, weight, valid, k: int):
+    """Taps of the ``(B, M·k, K·k)`` fine positions -> those of the ``(B, M, K)`` outputs, each the mean of its
+    ``k×k`` sub-rays with data: their taps one after another (sub-hogel, sub-direction, tap)."""
+    b, (m, d), t = valid.shape[0], (s // k for s in valid.shape[1:]), line.shape[-1]
+    regroup = lambda a: a.reshape(b, m, k, d, k, t).transpose(0, 1, 3, 2, 4, 5).reshape(b, m * d, k * k * t)  # noqa
+    count = valid.reshape(b, m, k, d, k).sum(axis=(2, 4))
+    return regroup(line), regroup(weight) / np.maximum(count, 1).reshape(b, m * d, 1), count > 0
+
+
+def fused_tables(coords_x, coords_y, hogels, directions, mode: str, gap: int, dtype=np.float32,
+                 antialias: int = 1) -> dict:
     """The fused kernel's tables (``lftorch.kernels.fused.FusedTables``) built in numpy from ``axis_taps``'s taps,
     as the array formulation the C++ builder (``tables.cpp``) replaced: the reference it is compared with."""
     from lftorch.kernels.taps import axis_taps
 
     line_x, weight_x, valid_x = axis_taps(*(c.numpy() for c in coords_x), hogels[0], directions[0], mode)
     line_y, weight_y, valid_y = axis_taps(*(c.numpy() for c in coords_y), hogels[1], directions[1], mode)
+    if antialias > 1:
+        line_x, weight_x, valid_x = _mean_of_sub_rays(line_x, weight_x, valid_x, antialias)
+        line_y, weight_y, valid_y = _mean_of_sub_rays(line_y, weight_y, valid_y, antialias)
     # rows: the non-zero taps of each output row as compressed rows over the batch
     used = weight_y != 0
     counts = used.sum(-1)

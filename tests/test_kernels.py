@@ -34,17 +34,22 @@ def test_fused_and_grid_sample_agree(case, mode, dtype):
 
 @pytest.mark.parametrize("case", list(CASES) + ["thousands-of-hogels", "fov-179.9-to-0.001", "one-by-one"])
 @pytest.mark.parametrize("mode", MODES)
-def test_tables_are_those_of_the_array_formulation(case, mode):
+@pytest.mark.parametrize("antialias", [1, 2])
+def test_tables_are_those_of_the_array_formulation(case, mode, antialias):
     """tables.cpp against the numpy formulation of the same rules (tests/reference.py): equal indices, runs and
-    counts and weights (both cast from the same float64 products); NaN positions and an empty batch too."""
+    counts and weights (both from the same float64 arithmetic); NaN positions, an empty batch, and the means of
+    sub-rays of antialias too."""
     src, dst = CASES.get(case) or EXTREMES[case]
+    fine = dst.replace(hogels=tuple(antialias * n for n in dst.hogels),
+                       directions=tuple(antialias * a for a in dst.directions))
     dz = torch.tensor([dst.z - src.z, 0.3 * (dst.z - src.z) - 0.2, 0.45, math.nan], dtype=torch.float64)
     for batch in (dz, dz[:0]):
-        coords = [source_coordinates(src, dst, axis, batch) for axis in (0, 1)]
+        coords = [source_coordinates(src, fine, axis, batch) for axis in (0, 1)]
         for dtype, np_dtype in ((torch.float32, np.float32), (torch.float64, np.float64)):
-            ours = fused.build_tables(*coords, src.hogels, src.directions, mode, dtype)
+            ours = fused.build_tables(*coords, src.hogels, src.directions, mode, dtype, antialias)
             with np.errstate(invalid="ignore"):  # numpy casts the NaN positions' unused lines
-                theirs = reference.fused_tables(*coords, src.hogels, src.directions, mode, fused._GAP, np_dtype)
+                theirs = reference.fused_tables(*coords, src.hogels, src.directions, mode, fused._GAP, np_dtype,
+                                                antialias)
             for name, expected in theirs.items():
                 got = getattr(ours, name)
                 got = got.numpy() if isinstance(got, torch.Tensor) else got
@@ -52,6 +57,22 @@ def test_tables_are_those_of_the_array_formulation(case, mode):
                     np.testing.assert_array_max_ulp(got, expected, maxulp=0)
                 else:
                     np.testing.assert_array_equal(got, expected, err_msg=name)
+
+
+@pytest.mark.parametrize("case", CASES)
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("antialias", [2, 3])
+def test_antialias_in_the_taps_agrees_with_pooled_sub_rays(case, mode, antialias):
+    """The fused kernel's antialias (the sub-rays' mean folded into its taps) against the grid_sample path's (the
+    sub-rays sampled on a finer frame, then pooled over those with data)."""
+    src, dst = CASES[case]
+    lf = _lf(src, batch=2, channels=2, seed=5)
+    dz = torch.tensor([dst.z - src.z, 0.45], dtype=torch.float64)
+    ours, our_mask = translate(lf, src, dst, mode=mode, dz=dz, antialias=antialias, return_mask=True, kernel="fused")
+    theirs, their_mask = translate(lf, src, dst, mode=mode, dz=dz, antialias=antialias, return_mask=True,
+                                   kernel="grid_sample")
+    torch.testing.assert_close(ours, theirs, atol=1e-5, rtol=0)
+    assert torch.equal(our_mask, their_mask) and 0 < our_mask.mean() <= 1
 
 
 def test_fused_is_the_default_without_gradients_and_grid_sample_with_them():

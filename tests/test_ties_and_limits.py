@@ -104,8 +104,12 @@ def test_impossible_sizes_fail_at_once_with_the_figure():
     with pytest.raises(MemoryError, match=r"more than the 9.31e-07 GiB memory_limit"):
         translate(torch.rand(1, 3, *ROW.image_shape), ROW, dst, memory_limit=1000)
     assert translate(torch.rand(1, 3, *ROW.image_shape), ROW, dst, memory_limit=10**7).shape == (1, 3, 100, 100)
-    with pytest.raises(MemoryError, match="with antialias=16"):
-        translate(torch.rand(1, 3, *ROW.image_shape), ROW, ROW.replace(hogels=(400, 400)), antialias=16)
+    with pytest.raises(MemoryError, match="with antialias=16"):  # the grid_sample path pools a 16²-times finer output
+        translate(torch.rand(1, 3, *ROW.image_shape), ROW, ROW.replace(hogels=(400, 400)), antialias=16,
+                  kernel="grid_sample")
+    # the fused kernel folds the sub-rays into its taps: the same call needs no finer output
+    assert translate(torch.rand(1, 3, *ROW.image_shape), ROW, ROW.replace(hogels=(400, 400)), antialias=16,
+                     memory_limit=2**27).shape == (1, 3, 400, 400)
 
 
 @pytest.mark.parametrize("bad", [0, 17, 1000, 2.0, True, -1])

@@ -81,7 +81,7 @@ def _tables_library():
     lib = load("tables")
     if lib is not None and not getattr(lib, "_lftorch_ready", False):
         p, i64, i32 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
-        lib.lftorch_build_tables.argtypes = [p, p, p, p, i64, i64, i64, i64, i64, i64, i64, i32, i32, i64,
+        lib.lftorch_build_tables.argtypes = [p, p, p, p, i64, i64, i64, i64, i64, i64, i64, i64, i64, i64, i32, i32, i64,
                                              p, p, p, p, p, p, p, p, p, p, p]
         lib.lftorch_build_tables.restype = None
         lib._lftorch_ready = True
@@ -92,33 +92,39 @@ _MODES = {"nearest": 0, "bilinear": 1, "bicubic": 2}
 
 
 def build_tables(coords_x: tuple[Tensor, Tensor], coords_y: tuple[Tensor, Tensor], hogels: tuple[int, int],
-                 directions: tuple[int, int], mode: str, dtype: torch.dtype) -> FusedTables:
+                 directions: tuple[int, int], mode: str, dtype: torch.dtype, antialias: int = 1) -> FusedTables:
     """The fused kernel's tables for sampling a source of ``hogels``/``directions`` at the given positions, built
     by ``tables.cpp`` with the rules of :func:`~lftorch.kernels.taps.axis_taps` (the tests compare the two).
 
     Args:
-        coords_x, coords_y: source ``(i, j)`` indices of each axis, float64 ``(B, M, K)`` (:func:`source_coordinates`).
+        coords_x, coords_y: source ``(i, j)`` indices of each axis, float64 ``(B, M·k, K·k)`` for an output of
+            ``M`` hogels × ``K`` directions (:func:`source_coordinates` on the frame with ``k`` times the hogels and
+            directions).
         hogels, directions: the source frame's ``(x, y)`` counts.
         mode: ``"nearest"``, ``"bilinear"`` or ``"bicubic"``.
         dtype: the light field's dtype (weights are float64 for float64, float32 otherwise).
+        antialias: ``k``: each output sample is the mean of its ``k×k`` sub-rays per axis that have data (as
+            :func:`~lftorch.translate`'s ``antialias``), folded into the taps.
     """
     lib = _tables_library()
     if lib is None:
         raise RuntimeError("lftorch's table builder is unavailable; use the grid_sample path")
     acc = np.float64 if dtype == torch.float64 else np.float32
     ix, jx, iy, jy = (np.ascontiguousarray(t.detach().cpu().numpy(), dtype=np.float64) for t in (*coords_x, *coords_y))
-    batch, cols, rows = ix.shape[0], ix.shape[1] * ix.shape[2], iy.shape[1] * iy.shape[2]
-    taps, width = TAPS_PER_AXIS[mode] ** 2, hogels[0] * directions[0]
+    k = antialias
+    batch, (mx, kx), (my, ky) = ix.shape[0], (s // k for s in ix.shape[1:]), (s // k for s in iy.shape[1:])
+    cols, rows = mx * kx, my * ky
+    taps, width = k * k * TAPS_PER_AXIS[mode] ** 2, hogels[0] * directions[0]
     # sized for the worst case; the counts say how much was written
     row_ptr, row_index, row_weight = (np.empty((batch, rows + 1), np.int32), np.empty(batch * rows * taps, np.int32),
                                       np.empty(batch * rows * taps, acc))
     seg_ptr, seg_start, seg_length = (np.empty(batch + 1, np.int32), np.empty(batch * width, np.int32),
                                       np.empty(batch * width, np.int32))
     col_index, col_weight = np.empty(batch * taps * cols, np.int32), np.empty(batch * taps * cols, acc)
-    valid_x, valid_y = np.empty(ix.shape, np.uint8), np.empty(iy.shape, np.uint8)
+    valid_x, valid_y = np.empty((batch, mx, kx), np.uint8), np.empty((batch, my, ky), np.uint8)
     counts = np.zeros(4, np.int64)
     ptr = lambda a: ctypes.c_void_p(a.ctypes.data)  # noqa: E731
-    lib.lftorch_build_tables(ptr(ix), ptr(jx), ptr(iy), ptr(jy), batch, cols, rows, hogels[0], directions[0],
+    lib.lftorch_build_tables(ptr(ix), ptr(jx), ptr(iy), ptr(jy), batch, mx, kx, my, ky, k, hogels[0], directions[0],
                              hogels[1], directions[1], _MODES[mode], int(acc is np.float64), _GAP,
                              *map(ptr, (row_ptr, row_index, row_weight, seg_ptr, seg_start, seg_length, col_index,
                                         col_weight, valid_x, valid_y, counts)))

@@ -96,6 +96,46 @@ AxisTaps axis_taps(const double* i, const double* j, int64_t positions, int64_t 
     return out;
 }
 
+// Antialiasing (translate's antialias=k): each output position (hogel m, direction d) is the mean of the k×k
+// sub-rays (m·k + s, d·k + t) of the fine positions with data. Its taps are theirs, one after another (s, t, tap),
+// each weight divided by how many of them have data; it has data if any has. As the sub-rays' validity is a
+// product of the two axes', the mean over all k⁴ sub-rays of an output sample is the product of the two axes'
+// means: translate(..., antialias=k) in one sampling, with no k²-times larger output to pool.
+AxisTaps merge_subrays(const AxisTaps& fine, const uint8_t* fine_valid, int64_t batch, int64_t hogels,
+                       int64_t directions, int64_t k, uint8_t* valid) {
+    AxisTaps out;
+    out.taps = k * k * fine.taps;
+    const int64_t positions = batch * hogels * directions;
+    out.line.assign(positions * out.taps, 0);
+    out.weight.assign(positions * out.taps, 0.0);
+    for (int64_t p = 0; p < positions; ++p) {
+        const int64_t d = p % directions, m = (p / directions) % hogels, b = p / (directions * hogels);
+        auto sub = [&](int64_t s, int64_t t) { return ((b * hogels + m) * k + s) * (directions * k) + d * k + t; };
+        int64_t count = 0;
+        for (int64_t s = 0; s < k; ++s)
+            for (int64_t t = 0; t < k; ++t) count += fine_valid[sub(s, t)];
+        valid[p] = count > 0;
+        if (!count) continue;
+        int64_t slot = p * out.taps;
+        for (int64_t s = 0; s < k; ++s)
+            for (int64_t t = 0; t < k; ++t)
+                for (int64_t u = 0; u < fine.taps; ++u, ++slot) {
+                    out.line[slot] = fine.line[sub(s, t) * fine.taps + u];
+                    out.weight[slot] = fine.weight[sub(s, t) * fine.taps + u] / double(count);
+                }
+    }
+    return out;
+}
+
+// The taps of one axis's output positions: (B, hogels·k, directions·k) positions i, j, merged by k where k > 1.
+AxisTaps output_taps(const double* i, const double* j, int64_t batch, int64_t hogels, int64_t directions, int64_t k,
+                     int64_t n, int64_t a, int mode, uint8_t* valid) {
+    if (k == 1) return axis_taps(i, j, batch * hogels * directions, n, a, mode, valid);
+    std::vector<uint8_t> fine_valid(batch * hogels * directions * k * k);
+    const AxisTaps fine = axis_taps(i, j, fine_valid.size(), n, a, mode, fine_valid.data());
+    return merge_subrays(fine, fine_valid.data(), batch, hogels, directions, k, valid);
+}
+
 template <typename Acc>
 void fill(const AxisTaps& x, const AxisTaps& y, int64_t batch, int64_t cols, int64_t rows, int64_t width,
           int64_t gap, int32_t* row_ptr, int32_t* row_index, Acc* row_weight, int32_t* seg_ptr, int32_t* seg_start,
@@ -169,18 +209,21 @@ void fill(const AxisTaps& x, const AxisTaps& y, int64_t batch, int64_t cols, int
 
 extern "C" {
 
-// Positions: float64 (B, Mx·Kx) for the x axis (ix, jx) and (B, My·Ky) for y (iy, jy), contiguous. mode: 0 nearest,
+// Positions: float64 (B, Mx·k, Kx·k) for the x axis (ix, jx) and (B, My·k, Ky·k) for y (iy, jy), contiguous, for an
+// output of Mx hogels × Kx directions (x) and My × Ky (y); k: antialias (1: point samples). mode: 0 nearest,
 // 1 bilinear, 2 bicubic; double_weights: weights in float64 (else float32). Outputs, sized by the caller for the
-// worst case: row_ptr (B, R+1), row_index/row_weight (B·R·T), seg_ptr (B+1), seg_start/seg_length (B·width),
-// col_index/col_weight (B·T·K, written as (B, T', K)), valid_x (B·K), valid_y (B·R); counts = [row taps,
-// segments, T', buffer length].
+// worst case (T = k²·taps per position): row_ptr (B, R+1), row_index/row_weight (B·R·T), seg_ptr (B+1),
+// seg_start/seg_length (B·width), col_index/col_weight (B·T·K, written as (B, T', K)), valid_x (B·K), valid_y
+// (B·R); counts = [row taps, segments, T', buffer length].
 void lftorch_build_tables(const double* ix, const double* jx, const double* iy, const double* jy, int64_t batch,
-                          int64_t cols, int64_t rows, int64_t nx, int64_t ax, int64_t ny, int64_t ay, int mode,
-                          int double_weights, int64_t gap, int32_t* row_ptr, int32_t* row_index, void* row_weight,
-                          int32_t* seg_ptr, int32_t* seg_start, int32_t* seg_length, int32_t* col_index,
-                          void* col_weight, uint8_t* valid_x, uint8_t* valid_y, int64_t* counts) {
-    const AxisTaps x = axis_taps(ix, jx, batch * cols, nx, ax, mode, valid_x);
-    const AxisTaps y = axis_taps(iy, jy, batch * rows, ny, ay, mode, valid_y);
+                          int64_t mx, int64_t kx, int64_t my, int64_t ky, int64_t k, int64_t nx, int64_t ax,
+                          int64_t ny, int64_t ay, int mode, int double_weights, int64_t gap, int32_t* row_ptr,
+                          int32_t* row_index, void* row_weight, int32_t* seg_ptr, int32_t* seg_start,
+                          int32_t* seg_length, int32_t* col_index, void* col_weight, uint8_t* valid_x,
+                          uint8_t* valid_y, int64_t* counts) {
+    const AxisTaps x = output_taps(ix, jx, batch, mx, kx, k, nx, ax, mode, valid_x);
+    const AxisTaps y = output_taps(iy, jy, batch, my, ky, k, ny, ay, mode, valid_y);
+    const int64_t cols = mx * kx, rows = my * ky;
     if (double_weights)
         fill(x, y, batch, cols, rows, nx * ax, gap, row_ptr, row_index, static_cast<double*>(row_weight), seg_ptr,
              seg_start, seg_length, col_index, static_cast<double*>(col_weight), counts);

@@ -4,9 +4,10 @@ An axis of a frame has ``n`` hogels and ``a`` directions; an integral-image line
 ``hogel·a + direction``. A source position ``(i, j)`` has data inside the band ``[-0.5, n-0.5] × [-0.5, a-0.5]``
 (DESIGN.md §2); there it is clamped into ``[0, n-1] × [0, a-1]``, so the edge band repeats the edge sample.
 
-:func:`in_band` and :func:`round_half_up` take torch tensors (the ``grid_sample`` path) or numpy arrays;
-:func:`axis_taps` works in numpy: the tables it feeds are small, and numpy runs their many little steps on
-one thread without torch's per-op and thread-pool overhead.
+:func:`in_band` and :func:`round_half_up` take torch tensors (the ``grid_sample`` path) or numpy arrays.
+:func:`axis_taps` is the rules in numpy, whole arrays at a time: the fused kernel's table builder
+(``tables.cpp``) follows it step for step, in the same float64 arithmetic (the tests compare the two tables),
+and ``lftorch bench`` counts the lines a workload needs with it.
 """
 
 from __future__ import annotations
