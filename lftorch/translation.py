@@ -268,7 +268,9 @@ def translate(
         return_mask: also return where the output rays had data.
         antialias: supersampling factor ``k``: each output sample is the mean of ``k×k`` rays spread over its
             hogel and its direction, per axis (``k⁴`` rays in all), among those with data — a box prefilter for
-            destinations that sample the source more coarsely. 1 (the default) point-samples; at most 16.
+            destinations that sample the source more coarsely. 1 (the default) point-samples; at most 16. The
+            fused kernel folds the mean into its taps (``k²`` times the taps per line); the ``grid_sample`` path
+            samples the sub-rays on a ``k``-times finer frame and pools them.
         optimize: on the ``grid_sample`` path, read only the part of the source the output needs (``False``: the
             straightforward path over the whole source; both agree to float32 rounding, see the tests).
         memory_limit: bytes the call may allocate (output, mask and temporaries, estimated before any work);
