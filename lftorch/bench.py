@@ -379,7 +379,8 @@ def _mark_pareto(rows: list[Row]) -> None:
 
 def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, progress: bool = True,
               echo=print) -> list[Row]:
-    """Run every row, write ``tradeoff.csv`` and ``tradeoff.png`` in ``out_dir``, return the rows."""
+    """Run every row, write ``tradeoff.csv``, ``tradeoff.png`` and ``floor.csv`` (:func:`kernel_against_floor`'s
+    summary) in ``out_dir``, return the rows."""
     out_dir = Path(out_dir)
     rows: list[Row] = []
     # before this process holds the workloads: the full Table 5.1 in a process of its own
@@ -410,13 +411,7 @@ def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, 
         del out
     _mark_pareto(rows)
     out_dir.mkdir(parents=True, exist_ok=True)
-    from .io import atomic_path
-
-    with atomic_path(out_dir / "tradeoff.csv") as tmp, open(tmp, "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(asdict(rows[0])))
-        writer.writeheader()
-        for row in rows:
-            writer.writerow({k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in asdict(row).items()})
+    _write_csv(out_dir / "tradeoff.csv", [asdict(row) for row in rows])
     _plot(rows, out_dir / "tradeoff.png")
     for work in works:
         f = floors[work.name]
@@ -429,12 +424,24 @@ def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, 
         for r in (r for r in rows if r.workload == work.name):
             echo(f"  {r.impl:<38} {r.mode:<9} {r.dtype:<9} {r.threads:>3} {r.ms:10.1f} {r.x_floor:8.1f} "
                  f"{r.psnr_db:8.2f} {r.mse:10.3e} {r.peak_mb:8.0f}{'  *' if r.pareto else ''}")
-    kernel_against_floor(works, rounds=3 if quick else 7, echo=echo)
+    _write_csv(out_dir / "floor.csv", kernel_against_floor(works, rounds=3 if quick else 7, echo=echo))
     if fresh is not None:
         echo(f"\nA fresh process translating the full Table 5.1 (bilinear) peaks at {fresh['ratio']:.3f}× input + output "
              f"({fresh['peak_mb']:.0f} MB above its start for {fresh['input_mb']:.0f} + {fresh['output_mb']:.0f} MB).")
-    echo(f"\n(* on the Pareto front of time vs PSNR)  wrote {out_dir / 'tradeoff.csv'} and {out_dir / 'tradeoff.png'}")
+    echo(f"\n(* on the Pareto front of time vs PSNR)  wrote {out_dir / 'tradeoff.csv'}, {out_dir / 'tradeoff.png'} and "
+         f"{out_dir / 'floor.csv'}")
     return rows
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    """``rows`` (dicts with the same keys) as a CSV file, floats to 4 significant digits, written atomically."""
+    from .io import atomic_path
+
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in row.items()})
 
 
 def kernel_against_floor(works: list[Workload], rounds: int = 7, echo=print) -> list[dict]:

@@ -359,8 +359,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="measure speed, accuracy and memory side by side with peers",
                        description="Time, PSNR/MSE against the analytic ground truth, and peak memory of lftorch's "
                                    "modes and dtypes, onnxruntime, scipy.ndimage.map_coordinates and the seed's "
-                                   "forward mapping, on the Table 5.1 change of frame and a training batch. Writes "
-                                   "DIR/tradeoff.csv and DIR/tradeoff.png.")
+                                   "forward mapping, on the Table 5.1 change of frame and a training batch; and "
+                                   "bilinear against the machine's floor (the needed bytes at the measured "
+                                   "bandwidth, or a read probe of exactly the needed values, whichever is longer). "
+                                   "Writes DIR/tradeoff.csv, DIR/tradeoff.png and DIR/floor.csv.")
     p.add_argument("--quick", action="store_true", help="Table 5.1 at half scale (under two minutes on 2 cores)")
     p.add_argument("--out", default="bench-out", metavar="DIR", help="where to write (default: %(default)s)")
     _add_no_progress(p)

@@ -89,6 +89,9 @@ def test_bench_writes_table_and_plot(tmp_path, monkeypatch):
     assert abs(by_impl["scipy map_coordinates", "bilinear", "float32"].psnr_db - ref) < 0.01
     assert abs(by_impl["onnxruntime", "bilinear", "float32"].psnr_db - ref) < 0.01
     assert (tmp_path / "tradeoff.png").stat().st_size > 10_000
+    with open(tmp_path / "floor.csv") as fh:
+        floor = list(csv.DictReader(fh))
+    assert [r["workload"] for r in floor] == ["tiny"] and float(floor[0]["floor_ms"]) > 0
     assert any("Pareto" in line for line in lines)
     assert any("against the floor, best of 3 interleaved rounds" in line for line in lines)
     summary = bench.kernel_against_floor([tiny], rounds=1, echo=lambda line: None)[0]
