@@ -210,10 +210,11 @@ def memory_floor(work: Workload, rates: tuple[float, float], probe_ms: float = 0
     return Floor(read, work.lf.shape[0] * work.lf.shape[1] * math.prod(work.dst.image_shape) * item, *rates, probe_ms)
 
 
-def read_probe(work: Workload) -> Callable[[], float] | None:
+def read_probe(work: Workload, whole_rows: bool = False) -> Callable[[], float] | None:
     """A call that reads, once each, exactly the source values the workload's bilinear translation needs (each
     needed row over its runs of needed columns, on torch's threads; ``lftorch/kernels/probe.cpp``), or ``None``
-    where the C++ probe cannot be built."""
+    where the C++ probe cannot be built. ``whole_rows``: read the needed rows whole instead — more bytes, in one
+    run per row, which can be faster; the floor takes the faster of the two."""
     import ctypes
 
     from .kernels.build import load
@@ -222,6 +223,8 @@ def read_probe(work: Workload) -> Callable[[], float] | None:
     if lib is None or work.lf.dtype != torch.float32 or work.lf.stride(-1) != 1:
         return None
     cols, rows = _needed_lines(work)
+    if whole_rows:
+        cols = [np.arange(work.lf.shape[-1]) if c.size else c for c in cols]
     starts, lengths = [], []
     for c in cols:  # runs of consecutive needed columns
         breaks = np.flatnonzero(np.diff(c) != 1) + 1
@@ -392,9 +395,9 @@ def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, 
 
         cases = tqdm(cases, desc="bench", unit="row")
     rates = bandwidth()
-    probes = {work.name: read_probe(work) for work in works}
-    floors = {work.name: memory_floor(work, rates, min(_timed(probes[work.name]) for _ in range(5)) * 1e3
-                                      if probes[work.name] else 0.0) for work in works}
+    probes = {work.name: [p for p in (read_probe(work), read_probe(work, whole_rows=True)) if p] for work in works}
+    floors = {work.name: memory_floor(work, rates, min((_timed(p) for p in probes[work.name] for _ in range(5)),
+                                                       default=0.0) * 1e3) for work in works}
     default_threads = torch.get_num_threads()
     for work, (impl, mode, dtype, run, repeats, *threads) in cases:
         torch.set_num_threads(threads[0] if threads else default_threads)
@@ -448,31 +451,35 @@ def kernel_against_floor(works: list[Workload], rounds: int = 7, echo=print) -> 
     """Bilinear float32 on each workload against its floor, in interleaved rounds (the minimum of each): the
     bandwidth, the read probe (:func:`read_probe`, next to the calls it bounds), the drop-in call on all threads
     and on one, ``out=`` with a kept :class:`FrameTranslation`, the ``grid_sample`` kernel, and (first 2 rounds)
-    ``map_coordinates`` order 1; plus the kernels' agreement."""
+    ``map_coordinates`` order 1; plus the kernels' agreement.
+
+    Each is called twice in a row and the faster call kept: the steady state of a loop, not the first call after
+    another workload's has left the caches (and the interpreter's code) cold; the same for every row, the probe
+    and the peers included."""
     threads = torch.get_num_threads()
     best: dict[tuple[str, str], float] = {}
     rates = [0.0, 0.0]
 
-    def keep(key: tuple[str, str], run: Callable[[], object] | None, count: int = threads) -> None:
-        if run is None:
-            return
+    def keep(key: tuple[str, str], run: Callable[[], object], count: int = threads) -> None:
         torch.set_num_threads(count)
         try:
-            best[key] = min(best.get(key, math.inf), _timed(run) * 1e3)
+            best[key] = min(best.get(key, math.inf), *(_timed(run) * 1e3 for _ in range(2)))
         finally:
             torch.set_num_threads(threads)
 
     kept = {w.name: (FrameTranslation(w.src, w.dst), torch.empty(*w.lf.shape[:2], *w.dst.image_shape)) for w in works}
-    probes = {w.name: read_probe(w) for w in works}
+    probes = {w.name: [p for p in (read_probe(w), read_probe(w, whole_rows=True)) if p] for w in works}
     for round_ in range(rounds):
         read, write = bandwidth(rounds=1)
         rates = [max(rates[0], read), max(rates[1], write)]
         for w in works:
             drop_in = lambda w=w: translate(w.lf, w.src, w.dst, dz=w.dz)  # noqa: E731
-            keep((w.name, "probe"), probes[w.name])  # in the cache state the drop-in call meets
+            for probe in probes[w.name]:  # in the cache state the drop-in call meets
+                keep((w.name, "probe"), probe)
             keep((w.name, "drop-in"), drop_in)
             keep((w.name, "1 thread"), drop_in, 1)
-            keep((w.name, "probe"), probes[w.name])  # and in the one the kept module meets
+            for probe in probes[w.name]:  # and in the one the kept module meets
+                keep((w.name, "probe"), probe)
             keep((w.name, "kept"), lambda w=w: kept[w.name][0](w.lf, w.dz, kept[w.name][1]))
             keep((w.name, "grid_sample"), lambda w=w: translate(w.lf, w.src, w.dst, dz=w.dz, kernel="grid_sample"))
             if round_ < 2:
@@ -482,8 +489,9 @@ def kernel_against_floor(works: list[Workload], rounds: int = 7, echo=print) -> 
     echo(f"\nbilinear float32 against the floor, best of {rounds} interleaved rounds ({threads} threads unless "
          f"said; bandwidth {rates[0]:.1f} GB/s read, {rates[1]:.1f} GB/s write; floor = the larger of the needed "
          f"bytes at that bandwidth and the read probe + the output written):")
-    echo(f"  {'workload':<16} {'bytes ms':>9} {'probe ms':>9} {'floor ms':>9} {'drop-in':>9} {'x':>5} {'1 thread':>9} "
-         f"{'out=+kept':>10} {'x':>5} {'grid_sample':>12} {'scipy o1':>9} {'speed-up':>9} {'max |Δ|':>8}")
+    echo(f"  {'workload':<16} {'bytes ms':>9} {'probe ms':>9} {'floor ms':>9} {'drop-in':>9} {'x':>5} {'x bytes':>7} "
+         f"{'1 thread':>9} {'out=+kept':>10} {'x':>5} {'x bytes':>7} {'grid_sample':>12} {'scipy o1':>9} "
+         f"{'speed-up':>9} {'max |Δ|':>8}")
     summary = []
     for w in works:
         floor = memory_floor(w, tuple(rates), best.get((w.name, "probe"), 0.0))
@@ -494,7 +502,8 @@ def kernel_against_floor(works: list[Workload], rounds: int = 7, echo=print) -> 
                             floor_ms=floor.ms, drop_in_ms=get("drop-in"), one_thread_ms=get("1 thread"),
                             kept_ms=get("kept"), grid_sample_ms=get("grid_sample"), scipy_ms=get("scipy"), gap=gap))
         echo(f"  {w.name:<16} {floor.stream_ms:9.2f} {floor.probe_ms:9.2f} {floor.ms:9.2f} {get('drop-in'):9.2f} "
-             f"{get('drop-in') / floor.ms:5.2f} {get('1 thread'):9.2f} {get('kept'):10.2f} {get('kept') / floor.ms:5.2f} "
+             f"{get('drop-in') / floor.ms:5.2f} {get('drop-in') / floor.stream_ms:7.2f} {get('1 thread'):9.2f} "
+             f"{get('kept'):10.2f} {get('kept') / floor.ms:5.2f} {get('kept') / floor.stream_ms:7.2f} "
              f"{get('grid_sample'):12.1f} {get('scipy'):9.0f} {get('scipy') / get('drop-in'):8.0f}× {gap:8.1e}")
     return summary
 

@@ -38,6 +38,7 @@ from .checks import (MODES, check_antialias, check_dz, check_light_field, check_
 from .frame import Frame
 from .kernels import fused
 from .kernels.grid import GridPlan, plan_grid, run_grid
+from .kernels.taps import TAPS_PER_AXIS
 
 __all__ = ["translate", "FrameTranslation", "source_coordinates", "sample_rays", "MODES", "NoSourceRayWarning",
            "SamplingPlan", "plan_translation", "plan_sampling", "run_plan", "choose_kernel", "check_light_field",
@@ -318,8 +319,12 @@ def _translate(lf: Tensor, src: Frame, dst: Frame, planner: Callable[..., Sampli
     pooled = antialias > 1 and not (kernel == "fused" and values_visible())
     if memory_limit != math.inf and values_visible():  # a compiled graph would only bake in one answer
         fine = _supersampled_frame(dst, antialias)
-        # the fused kernel's temporaries are a row per thread and its tables: a few elements per output line
-        small = batch * 64 * sum(h * a for h, a in zip(fine.hogels, fine.directions)) if kernel == "fused" else None
+        # The fused kernel's temporaries are a row per thread and its tables: per line of the fine frame (k² per
+        # output line with antialias=k) its positions and taps, an index and a weight each, held about three
+        # times over while the builder merges sub-rays; in elements of 4 bytes.
+        taps = TAPS_PER_AXIS[mode] ** 2
+        small = (batch * sum(h * a for h, a in zip(fine.hogels, fine.directions)) * (9 * taps + 8)
+                 if kernel == "fused" else None)
         check_memory(x, fine if pooled else dst, return_mask or pooled, memory_limit,
                      f"translate onto {dst.describe()}" + (f" with antialias={antialias}" if antialias > 1 else ""),
                      temporaries=small)
@@ -327,6 +332,7 @@ def _translate(lf: Tensor, src: Frame, dst: Frame, planner: Callable[..., Sampli
         image, mask = _supersampled(x, src, dst, antialias, mode=mode, dz=dz, optimize=optimize, kernel=kernel)
         image = image if out is None else out.copy_(image)
     else:
+        # (FrameTranslation, the planner that keeps plans, has no antialias: an antialiased call plans afresh)
         plan = (planner(src, dst, dzs, mode, kernel=kernel, dtype=x.dtype, crop=optimize) if antialias == 1 else
                 plan_translation(src, dst, dzs, mode, kernel=kernel, dtype=x.dtype, antialias=antialias))
         image = run_plan(x, plan, out=out)

@@ -115,6 +115,10 @@ def build_tables(coords_x: tuple[Tensor, Tensor], coords_y: tuple[Tensor, Tensor
     batch, (mx, kx), (my, ky) = ix.shape[0], (s // k for s in ix.shape[1:]), (s // k for s in iy.shape[1:])
     cols, rows = mx * kx, my * ky
     taps, width = k * k * TAPS_PER_AXIS[mode] ** 2, hogels[0] * directions[0]
+    if batch * taps * max(rows, cols) >= 2**31:  # the tables' offsets are int32
+        raise ValueError(f"the fused kernel's tables would hold {batch * taps * max(rows, cols)} taps per axis "
+                         f"({batch} samples × {max(rows, cols)} lines × {taps} taps), more than its int32 offsets "
+                         f"reach; use kernel='grid_sample', a smaller batch or a smaller antialias")
     # sized for the worst case; the counts say how much was written
     row_ptr, row_index, row_weight = (np.empty((batch, rows + 1), np.int32), np.empty(batch * rows * taps, np.int32),
                                       np.empty(batch * rows * taps, acc))

@@ -8,7 +8,7 @@
 //     sample, then the 2 or 4 taps of each 1D index (clamped to the axis), Keys' cubic with a = -0.75;
 //   - an integral-image line is hogel·a + direction; a 2D tap's weight is the product of its 1D weights, 0
 //     where the ray has no data.
-// Then, as fused.py's _row_taps / _column_taps did: the row taps with a non-zero weight as compressed rows;
+// Then (the numpy formulation is tests/reference.py's fused_tables): the row taps with a non-zero weight as compressed rows;
 // per sample the runs of needed source columns (closer than `gap` merged), and each output column's non-zero
 // taps as buffer positions, padded to the most any column has with weight 0 on the sample's zero slot.
 //
