@@ -6,11 +6,12 @@ above the process's resting size (Linux ``VmHWM``, reset before each row), and s
 **floor**: what a translation must move — every source line with a non-zero tap read once over the columns it
 is needed in, the output written once. It is the larger of two measures taken in the same run: those bytes at
 this machine's read and write bandwidth (:func:`bandwidth`: 256 MB, a sum and a fill), and the **read probe**
-(:func:`read_probe`: reading exactly those source values once, timed) plus the output at the write bandwidth. The
-probe is the honest one where the needed columns lie in many short runs: the hardware fetches whole cache lines
-and its prefetchers run ahead into the gaps, so reading 28 % of each row's columns (Table 5.1) costs about what
-reading the whole rows does. ``x floor`` is a row's time over it (:func:`memory_floor`); a workload whose data stay
-in the caches can beat it.
+(:func:`read_probe`: reading exactly those source values once, or the needed rows whole if that is faster, timed)
+plus the output at the write bandwidth. The probe is the one that binds where the needed columns lie in many short
+runs: the hardware fetches whole cache lines and its prefetchers run ahead into the gaps, so reading the 28 % of
+each row's columns Table 5.1 needs, in 132 runs per row, costs about three quarters of reading the whole rows.
+``x floor`` is a row's time over it (:func:`memory_floor`), and the summary gives each ratio against the bytes at
+bandwidth too; a workload whose data stay in the caches can beat either.
 Rows:
 
 - lftorch: nearest / bilinear / bicubic in float32, float16, bfloat16 and float64 (the default kernel: the

@@ -172,13 +172,32 @@ def random_general_frame(rng: np.random.Generator, z: float = 0.0, name: str | N
 # ---------------------------------------------------------------------------------------- the fused kernel's tables
 
 
+def _merge_equal_lines(line, weight):
+    """Per row of ``(P, n)`` taps: the distinct lines with a non-zero tap, ascending, each weight the sum of that
+    line's taps in their order; padded with line 0, weight 0."""
+    none = np.iinfo(np.int64).max
+    key = np.where(weight != 0, line, none)
+    order = np.argsort(key, axis=-1, kind="stable")
+    key, weight = np.take_along_axis(key, order, -1), np.take_along_axis(weight, order, -1)
+    lines, weights = np.zeros_like(line), np.zeros_like(weight)
+    slot, previous, rows = np.full(len(line), -1), np.full(len(line), -1), np.arange(len(line))
+    for t in range(line.shape[1]):  # column by column, so that each sum runs in the taps' order
+        real = key[:, t] != none
+        slot = slot + (real & (key[:, t] != previous))
+        lines[rows[real], slot[real]] = key[real, t]
+        weights[rows[real], slot[real]] += weight[real, t]
+        previous = np.where(real, key[:, t], previous)
+    return lines, weights
+
+
 def _mean_of_sub_rays(line, weight, valid, k: int):
     """Taps of the ``(B, M·k, K·k)`` fine positions -> those of the ``(B, M, K)`` outputs, each the mean of its
-    ``k×k`` sub-rays with data: their taps one after another (sub-hogel, sub-direction, tap)."""
+    ``k×k`` sub-rays with data: their taps (sub-hogel, sub-direction, tap), the taps of one line merged."""
     b, (m, d), t = valid.shape[0], (s // k for s in valid.shape[1:]), line.shape[-1]
-    regroup = lambda a: a.reshape(b, m, k, d, k, t).transpose(0, 1, 3, 2, 4, 5).reshape(b, m * d, k * k * t)  # noqa
+    regroup = lambda a: a.reshape(b, m, k, d, k, t).transpose(0, 1, 3, 2, 4, 5).reshape(b * m * d, k * k * t)  # noqa
     count = valid.reshape(b, m, k, d, k).sum(axis=(2, 4))
-    return regroup(line), regroup(weight) / np.maximum(count, 1).reshape(b, m * d, 1), count > 0
+    lines, weights = _merge_equal_lines(regroup(line), regroup(weight) / np.maximum(count, 1).reshape(-1, 1))
+    return lines.reshape(b, m * d, k * k * t), weights.reshape(b, m * d, k * k * t), count > 0
 
 
 def fused_tables(coords_x, coords_y, hogels, directions, mode: str, gap: int, dtype=np.float32,

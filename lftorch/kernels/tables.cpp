@@ -25,6 +25,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <utility>
 #include <vector>
 
 namespace {
@@ -97,8 +98,10 @@ AxisTaps axis_taps(const double* i, const double* j, int64_t positions, int64_t 
 }
 
 // Antialiasing (translate's antialias=k): each output position (hogel m, direction d) is the mean of the k×k
-// sub-rays (m·k + s, d·k + t) of the fine positions with data. Its taps are theirs, one after another (s, t, tap),
-// each weight divided by how many of them have data; it has data if any has. As the sub-rays' validity is a
+// sub-rays (m·k + s, d·k + t) of the fine positions with data. Its taps are theirs, each weight divided by how many
+// of them have data, with the taps of one line merged: the distinct lines in ascending order, each weight the sum
+// of that line's taps in their order (s, t, tap) — neighbouring sub-rays share most lines, and every tap left is
+// a row the kernel sums or a gather it makes. The position has data if any sub-ray has. As the sub-rays' validity is a
 // product of the two axes', the mean over all k⁴ sub-rays of an output sample is the product of the two axes'
 // means: translate(..., antialias=k) in one sampling, with no k²-times larger output to pool.
 AxisTaps merge_subrays(const AxisTaps& fine, const uint8_t* fine_valid, int64_t batch, int64_t hogels,
@@ -108,6 +111,7 @@ AxisTaps merge_subrays(const AxisTaps& fine, const uint8_t* fine_valid, int64_t 
     const int64_t positions = batch * hogels * directions;
     out.line.assign(positions * out.taps, 0);
     out.weight.assign(positions * out.taps, 0.0);
+    std::vector<std::pair<int32_t, double>> taps;  // one position's (line, weight), before merging
     for (int64_t p = 0; p < positions; ++p) {
         const int64_t d = p % directions, m = (p / directions) % hogels, b = p / (directions * hogels);
         auto sub = [&](int64_t s, int64_t t) { return ((b * hogels + m) * k + s) * (directions * k) + d * k + t; };
@@ -116,13 +120,19 @@ AxisTaps merge_subrays(const AxisTaps& fine, const uint8_t* fine_valid, int64_t 
             for (int64_t t = 0; t < k; ++t) count += fine_valid[sub(s, t)];
         valid[p] = count > 0;
         if (!count) continue;
-        int64_t slot = p * out.taps;
+        taps.clear();
         for (int64_t s = 0; s < k; ++s)
             for (int64_t t = 0; t < k; ++t)
-                for (int64_t u = 0; u < fine.taps; ++u, ++slot) {
-                    out.line[slot] = fine.line[sub(s, t) * fine.taps + u];
-                    out.weight[slot] = fine.weight[sub(s, t) * fine.taps + u] / double(count);
+                for (int64_t u = 0; u < fine.taps; ++u) {
+                    const double w = fine.weight[sub(s, t) * fine.taps + u];
+                    if (w != 0) taps.emplace_back(fine.line[sub(s, t) * fine.taps + u], w / double(count));
                 }
+        std::stable_sort(taps.begin(), taps.end(), [](const auto& x, const auto& y) { return x.first < y.first; });
+        int64_t slot = p * out.taps - 1;
+        for (size_t e = 0; e < taps.size(); ++e) {
+            if (e == 0 || taps[e].first != taps[e - 1].first) out.line[++slot] = taps[e].first;
+            out.weight[slot] += taps[e].second;
+        }
     }
     return out;
 }
