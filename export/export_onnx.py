@@ -20,6 +20,7 @@ import torch
 from lftorch import Frame, FrameTranslation
 from lftorch.export import (DEFAULT_OPSET, RUNTIMES, available_runtimes, check_against_torch, export_onnx,
                             parity_tolerance, runtime_session, time_side_by_side)
+from lftorch.export_graph import FORMULATIONS
 from lftorch.translation import MODES
 
 
@@ -38,6 +39,8 @@ def main(argv=None) -> int:
     parser.add_argument("-o", "--output", required=True, metavar="MODEL.onnx")
     parser.add_argument("--mode", choices=MODES, default="bilinear")
     parser.add_argument("--opset", type=int, default=DEFAULT_OPSET, help="ONNX opset, >= 16 (default: %(default)s)")
+    parser.add_argument("--formulation", choices=FORMULATIONS, help="how bilinear/bicubic sample (default: "
+                        "gather for bicubic, grid_sample for bilinear; see lftorch.export_graph)")
     parser.add_argument("--mask", action="store_true", help="also output the validity mask")
     parser.add_argument("--channels", type=int, default=3, help="channels of the check's random input")
     parser.add_argument("--batch", type=int, default=3, help="batch of the check's random input (default: 3)")
@@ -54,7 +57,7 @@ def main(argv=None) -> int:
     installed = available_runtimes()
     try:
         report = export_onnx(src, dst, args.output, mode=args.mode, opset=args.opset, mask=args.mask,
-                             channels=args.channels)
+                             channels=args.channels, formulation=args.formulation)
     except ValueError as exc:
         print(f"export_onnx: FAILED: {exc}", file=sys.stderr)
         return 1

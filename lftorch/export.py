@@ -27,13 +27,13 @@ from typing import Callable
 import numpy as np
 import torch
 
-from .export_graph import TranslationGraph, needs_row_window
+from .export_graph import FORMULATIONS, TranslationGraph, needs_row_window
 from .frame import Frame
 from .translation import MODES, FrameTranslation
 
 __all__ = ["export_onnx", "inspect_graph", "check_against_torch", "parity_tolerance", "compile_openvino",
            "runtime_session", "available_runtimes", "time_side_by_side", "GraphReport", "RUNTIMES", "OPENVINO_CONFIG",
-           "MIN_OPSET", "DEFAULT_OPSET"]
+           "MIN_OPSET", "DEFAULT_OPSET", "DEFAULT_FORMULATION"]
 
 MIN_OPSET = 16  # the first opset with GridSample
 DEFAULT_OPSET = 20
@@ -45,6 +45,8 @@ _MODE_SPELLING = {  # torch mode -> ONNX GridSample mode, (opset < 20, opset >= 
 # What OpenVINO needs to compute the graph as written: float32 inference (its CPU plugin otherwise runs
 # float32 models in bf16 where the CPU has it, moving GridSample's samples by whole pixels) and the accuracy
 # execution mode (no low-precision transformations of its own choosing).
+# How each mode samples by default (export_onnx's formulation=): see DEFAULT_FORMULATION's measurement below.
+DEFAULT_FORMULATION = {"nearest": "gather", "bilinear": "grid_sample", "bicubic": "gather"}
 OPENVINO_CONFIG = {"INFERENCE_PRECISION_HINT": "f32", "EXECUTION_MODE_HINT": "ACCURACY"}
 
 
@@ -59,7 +61,8 @@ class GraphReport:
 
 
 def export_onnx(src: Frame, dst: Frame, path: str | os.PathLike, *, mode: str = "bilinear",
-                opset: int = DEFAULT_OPSET, mask: bool = False, channels: int = 3) -> GraphReport:
+                opset: int = DEFAULT_OPSET, mask: bool = False, channels: int = 3,
+                formulation: str | None = None) -> GraphReport:
     """Export the translation ``src -> dst`` (Δz a runtime input, ``dst.z - src.z`` the traced one) to
     ``path`` and check its graph (:func:`inspect_graph`); nothing is left at ``path`` if a check fails.
 
@@ -68,6 +71,8 @@ def export_onnx(src: Frame, dst: Frame, path: str | os.PathLike, *, mode: str = 
         opset: ONNX opset, at least :data:`MIN_OPSET`.
         mask: also output the validity mask.
         channels: channels of the example input traced (the graph keeps them fixed).
+        formulation: how bilinear/bicubic sample, ``"grid_sample"`` or ``"gather"``
+            (:data:`~lftorch.export_graph.FORMULATIONS`); default :data:`DEFAULT_FORMULATION` of the mode.
 
     Raises:
         ValueError: an unknown mode, an opset without GridSample, or a graph that breaks a check.
@@ -79,8 +84,13 @@ def export_onnx(src: Frame, dst: Frame, path: str | os.PathLike, *, mode: str = 
     from .io import atomic_path
 
     dz0 = dst.z - src.z
-    crop_rows = mode != "nearest" and needs_row_window(src, dst, dz0, mode)  # nearest gathers only the rows it reads
-    module = TranslationGraph(src, dst, mode=mode, return_mask=mask, crop_rows=crop_rows)
+    formulation = formulation or DEFAULT_FORMULATION[mode]
+    if formulation not in FORMULATIONS:
+        raise ValueError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
+    formulation = "gather" if mode == "nearest" else formulation
+    # the gather formulation reads only the rows it needs
+    crop_rows = formulation == "grid_sample" and needs_row_window(src, dst, dz0, mode)
+    module = TranslationGraph(src, dst, mode=mode, return_mask=mask, crop_rows=crop_rows, formulation=formulation)
     lf = torch.rand(2, channels, *src.image_shape)
     dz = torch.full((2,), dz0, dtype=torch.float32)
     outputs = ["out", "mask"] if mask else ["out"]
@@ -92,7 +102,7 @@ def export_onnx(src: Frame, dst: Frame, path: str | os.PathLike, *, mode: str = 
                           dynamic_axes={name: {0: "batch"} for name in ["lf", "dz", *outputs]},
                           opset_version=opset, dynamo=False)
         _add_metadata(tmp, {"lftorch.src": json.dumps(src.to_dict()), "lftorch.dst": json.dumps(dst.to_dict()),
-                            "lftorch.mode": mode})
+                            "lftorch.mode": mode, "lftorch.formulation": formulation})
         report = inspect_graph(tmp, mode)
     return report
 
@@ -137,7 +147,8 @@ def inspect_graph(path: str | os.PathLike, mode: str | None = None) -> GraphRepo
     modes = [onnx.helper.get_attribute_value(a).decode() for n in grid_nodes for a in n.attribute if a.name == "mode"]
     if model_mode not in MODES:
         raise ValueError(f"{path}: no lftorch.mode in the model's metadata (got {model_mode!r}): not an lftorch model")
-    expected = [] if model_mode == "nearest" else [_MODE_SPELLING[model_mode][opset >= 20]] * 2
+    gathers = meta.get("lftorch.formulation", "gather" if model_mode == "nearest" else "grid_sample") == "gather"
+    expected = [] if gathers else [_MODE_SPELLING[model_mode][opset >= 20]] * 2
     if modes != expected:
         raise ValueError(f"{path}: GridSample modes {modes}, expected {expected} for mode {model_mode!r} "
                          f"at opset {opset}")
@@ -223,7 +234,8 @@ def runtime_session(path: str | os.PathLike, runtime: str = "onnxruntime", *,
 
         model = onnx.load(path)
         opset = next(o.version for o in model.opset_import if o.domain in ("", "ai.onnx"))
-        if opset < 20:  # onnx 1.23's GridSample knows linear/cubic only, not bilinear/bicubic of opsets 16-19
+        # onnx 1.23's GridSample knows linear/cubic only, not bilinear/bicubic of opsets 16-19
+        if opset < 20 and any(n.op_type == "GridSample" for n in model.graph.node):
             raise ValueError(f"{path}: the ONNX reference evaluator runs GridSample of opset 20 and later only; "
                              f"this model is opset {opset} (export with opset 20 to check it there)")
         evaluator = ReferenceEvaluator(model)

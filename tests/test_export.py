@@ -14,9 +14,9 @@ import torch
 from scipy import ndimage
 
 from lftorch import Frame, FrameTranslation, io
-from lftorch.export import (OPENVINO_CONFIG, RUNTIMES, check_against_torch, compile_openvino, export_onnx,
-                            inspect_graph, parity_tolerance, runtime_session)
-from lftorch.export_graph import needs_row_window
+from lftorch.export import (DEFAULT_FORMULATION, OPENVINO_CONFIG, RUNTIMES, check_against_torch, compile_openvino,
+                            export_onnx, inspect_graph, parity_tolerance, runtime_session)
+from lftorch.export_graph import FORMULATIONS, needs_row_window
 from lftorch.translation import MODES
 from reference import translate_tensor_product
 
@@ -34,25 +34,38 @@ def _runtime(name: str) -> str:
     return name
 
 
+# (mode, formulation) of every graph export_onnx writes; nearest always gathers
+VARIANTS = [("nearest", "gather")] + [(mode, f) for mode in ("bilinear", "bicubic") for f in FORMULATIONS]
+
+
+def _slow_in_reference(formulation: str, runtime: str) -> bool:
+    """The reference evaluator's GridSample is per-pixel Python: only the small default case runs there."""
+    return runtime == "reference" and formulation == "grid_sample"
+
+
 @pytest.fixture(scope="module")
 def models(tmp_path_factory):
-    """One exported model per (mode, opset), with the mask output."""
+    """One exported model per (mode, formulation, opset), with the mask output; (mode, opset): the default."""
     root = tmp_path_factory.mktemp("models")
     paths = {}
-    for mode in MODES:
+    for mode, formulation in VARIANTS:
         for opset in (17, 20):
-            paths[mode, opset] = root / f"{mode}-{opset}.onnx"
-            export_onnx(SRC, DST, paths[mode, opset], mode=mode, opset=opset, mask=True)
+            paths[mode, formulation, opset] = root / f"{mode}-{formulation}-{opset}.onnx"
+            export_onnx(SRC, DST, paths[mode, formulation, opset], mode=mode, opset=opset, mask=True,
+                        formulation=formulation)
+            if formulation == DEFAULT_FORMULATION[mode]:
+                paths[mode, opset] = paths[mode, formulation, opset]
     return paths
 
 
 @pytest.mark.parametrize("opset", [17, 20])
-@pytest.mark.parametrize("mode", MODES)
-def test_graph_contents(models, mode, opset):
-    report = inspect_graph(models[mode, opset], mode)
+@pytest.mark.parametrize("mode,formulation", VARIANTS)
+def test_graph_contents(models, mode, formulation, opset):
+    report = inspect_graph(models[mode, formulation, opset], mode)
     assert report.opset == opset
-    if mode == "nearest":  # copies by int64 index
+    if formulation == "gather":  # by int64 index; weighted sums as MatMul
         assert report.grid_sample_modes == [] and "Gather" in report.op_types
+        assert ("MatMul" in report.op_types) == (mode != "nearest")
     else:
         assert report.grid_sample_modes == [SPELLING[mode, opset]] * 2
     assert report.largest_constant_bytes < 4096
@@ -62,20 +75,22 @@ def test_graph_contents(models, mode, opset):
     assert all(v.type.tensor_type.shape.dim[0].dim_param == "batch" for v in [*model.graph.input, *model.graph.output])
 
 
-@pytest.mark.parametrize("mode,opset,runtime", [
-    (mode, opset, runtime) for mode in MODES for opset in (17, 20) for runtime in RUNTIMES
-    if opset >= 20 or runtime != "reference"])  # the reference evaluator runs opset-20 GridSample only (below)
-def test_every_runtime_agrees_with_torch(models, mode, opset, runtime):
+@pytest.mark.parametrize("mode,formulation,opset,runtime", [
+    (mode, formulation, opset, runtime) for mode, formulation in VARIANTS for opset in (17, 20) for runtime in RUNTIMES
+    # the reference evaluator runs GridSample of opset 20 only (below)
+    if opset >= 20 or runtime != "reference" or formulation == "gather"])
+def test_every_runtime_agrees_with_torch(models, mode, formulation, opset, runtime):
     runtime = _runtime(runtime)
     for batch in (1, 3, 5) if runtime == "onnxruntime" else (1,):  # exported with batch 2; reference is slow
-        assert check_against_torch(models[mode, opset], SRC, DST, batch=batch, seed=batch, runtime=runtime) <= 1e-5
+        assert check_against_torch(models[mode, formulation, opset], SRC, DST, batch=batch, seed=batch,
+                                   runtime=runtime) <= 1e-5
 
 
 @pytest.mark.parametrize("runtime", RUNTIMES)
-@pytest.mark.parametrize("mode", ["bilinear", "bicubic"])
-def test_every_runtime_agrees_with_the_float64_reference(models, mode, runtime):
+@pytest.mark.parametrize("mode,formulation", VARIANTS[1:])
+def test_every_runtime_agrees_with_the_float64_reference(models, mode, formulation, runtime):
     """Against tests/reference.py (per-axis formulas, tensor product of 1D weights, float64), not torch."""
-    run = runtime_session(models[mode, 20], _runtime(runtime))
+    run = runtime_session(models[mode, formulation, 20], _runtime(runtime))
     lf = torch.rand(1, 3, *SRC.image_shape, generator=torch.Generator().manual_seed(3))
     out, mask = run({"lf": lf.numpy(), "dz": np.array([1.5], np.float32)})
     np.testing.assert_allclose(out[0], translate_tensor_product(lf[0].numpy(), SRC, DST, 1.5, mode), atol=1e-5)
@@ -87,7 +102,8 @@ def test_a_narrow_destination_reads_only_its_rows_in_graph(tmp_path, mode):
     src = Frame(hogels=(8, 12), directions=(4, 6), fov_deg=40, size=(3.0, 4.0))
     dst = src.replace(z=0.3, hogels=(6, 5), directions=(3, 3), size=(2.0, 1.5), fov_deg=(30, 15))
     assert needs_row_window(src, dst, 0.3, mode)
-    report = export_onnx(src, dst, tmp_path / "m.onnx", mode=mode)  # its checks: indices from float64 included
+    # its checks: indices from float64 included
+    report = export_onnx(src, dst, tmp_path / "m.onnx", mode=mode, formulation="grid_sample")
     assert {"ReduceMin", "ReduceMax", "Range"} <= set(report.op_types)  # the window follows each call's dz
     for runtime in ("onnxruntime", "openvino"):
         assert check_against_torch(tmp_path / "m.onnx", src, dst, batch=3, runtime=_runtime(runtime)) <= 1e-5
@@ -103,10 +119,10 @@ def test_dz_is_a_runtime_input(models):
 
 
 @pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")  # numpy, on the NaN positions
-@pytest.mark.parametrize("mode,runtime", [(mode, runtime) for mode in MODES for runtime in RUNTIMES
-                                          if mode == "nearest" or runtime != "reference"])  # positions: any mode
-def test_non_finite_dz_gives_zero_and_mask_zero_for_its_sample_only(models, mode, runtime):
-    run = runtime_session(models[mode, 20], _runtime(runtime))
+@pytest.mark.parametrize("mode,formulation,runtime", [(*variant, runtime) for variant in VARIANTS for runtime in RUNTIMES
+                                                      if not _slow_in_reference(variant[1], runtime)])
+def test_non_finite_dz_gives_zero_and_mask_zero_for_its_sample_only(models, mode, formulation, runtime):
+    run = runtime_session(models[mode, formulation, 20], _runtime(runtime))
     lf = torch.rand(4, 3, *SRC.image_shape, generator=torch.Generator().manual_seed(4))
     out, mask = run({"lf": lf.numpy(), "dz": np.array([math.nan, 0.5, math.inf, -math.inf], np.float32)})
     assert not np.any(out[[0, 2, 3]]) and not np.any(mask[[0, 2, 3]])
@@ -116,11 +132,11 @@ def test_non_finite_dz_gives_zero_and_mask_zero_for_its_sample_only(models, mode
 
 @pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")  # numpy, on inf · 0 in the taps
 @pytest.mark.parametrize("runtime", RUNTIMES)
-@pytest.mark.parametrize("mode", MODES)
-def test_inf_in_the_source_never_reaches_rays_without_data(tmp_path, mode, runtime):
+@pytest.mark.parametrize("mode,formulation", VARIANTS)
+def test_inf_in_the_source_never_reaches_rays_without_data(tmp_path, mode, formulation, runtime):
     src = Frame(hogels=(6, 4), directions=(3, 3), fov_deg=40, size=(6.0, 4.0))
     dst = src.replace(center=(2.3, 0.0))  # the right part of the destination sees nothing
-    export_onnx(src, dst, tmp_path / "m.onnx", mode=mode, mask=True, channels=1)
+    export_onnx(src, dst, tmp_path / "m.onnx", mode=mode, mask=True, channels=1, formulation=formulation)
     lf = torch.rand(1, 1, *src.image_shape, generator=torch.Generator().manual_seed(1))
     lf[..., -1] = math.inf  # the source's right edge, which the cubic taps of rays without data read
     out, mask = runtime_session(tmp_path / "m.onnx", _runtime(runtime))({"lf": lf.numpy(),
@@ -238,8 +254,8 @@ def test_export_script_checks_each_runtime_and_times_them(tmp_path):
     assert Frame.from_dict(json.loads(meta["lftorch.dst"])) == DST
     # opset 18 spells GridSample for its opset; a runtime that disagrees fails the script; one that cannot run
     # the model says so
-    proc = subprocess.run([*script, "--mode", "bicubic", "--opset", "18", "--check", "onnxruntime,reference",
-                           "--tolerance", "0"], capture_output=True, text=True)
+    proc = subprocess.run([*script, "--mode", "bicubic", "--formulation", "grid_sample", "--opset", "18",
+                           "--check", "onnxruntime,reference", "--tolerance", "0"], capture_output=True, text=True)
     assert proc.returncode == 1 and "onnxruntime and torch differ by" in proc.stderr
     assert "opset 18, GridSample mode 'bicubic'" in proc.stdout
     assert "reference: not checked: " in proc.stdout and "opset 20 and later only" in proc.stdout
