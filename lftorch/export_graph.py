@@ -14,9 +14,9 @@ Two formulations of bilinear and bicubic (:data:`FORMULATIONS`; nearest always g
   ``hogel·A + direction``: 1, 4 or 16 per destination line) and their weights, computed in the graph from the
   positions' fractions; the rows of all taps in one ``Gather``, summed by weight, then the columns. Nearest's
   one tap is an exact copy (in onnxruntime 1.3–1.8× faster than nearest ``GridSample`` with its transposes).
-  Weights from small numbers agree with torch to ~4e-7 in every runtime that computes in float32 or better,
-  and the ONNX reference evaluator runs it as vectorised numpy (seconds, where its per-pixel ``GridSample``
-  takes an hour on the demo frames).
+  Weights from small numbers: it agrees with torch to 2e-6 or better in every runtime that computes in float32
+  or better (4e-7 with float64), and the ONNX reference evaluator runs it as vectorised numpy (seconds, where
+  its per-pixel ``GridSample`` takes half an hour to hours on the demo frames).
 - ``"grid_sample"``: a column pass and a row pass, each one ``GridSample`` over the (hogel, direction) planes
   of its axis, its grid normalised in float64 and cast to float32 as the last step before sampling; the row
   pass reads only the rows each call's ``dz`` needs (ReduceMin/Max, Range, Gather), where the exported call
@@ -62,12 +62,13 @@ def _slack(src: Frame, axis: int) -> float:
 class _AxisMap:
     """One axis's source positions as functions of Δz, split so that a float32 runtime keeps them exact.
 
-    Position (hogel ``i``, direction ``j``) of destination ray ``(m, k)``: ``whole + (frac + Σₜ basisₜ(Δz)·slopeₜ)``
-    with ``whole`` an integer, ``frac`` in ``[0, 1)`` and the sum the change from the traced Δz₀ — all small
-    numbers but the integer, so that a runtime computing the graph's float64 in float32 (OpenVINO's CPU plugin)
-    rounds a position by float32's ε times its *fraction*, not times the index (1e-7 against 1e-5 on an axis
-    of 100). The basis is ``Δz - Δz₀``, and where the destination's slopes change with its ``z`` (a convergent
-    axis: ``c(z) = M_dst(z)[1, 0]``) also ``c - c₀`` and ``Δz·c - Δz₀·c₀``: per axis the position is
+    Position (hogel ``i``, direction ``j``) of destination ray ``(m, k)``:
+    ``whole + (frac + Σₜ basisₜ(Δz)·slopeₜ)``, with ``whole`` an integer, ``frac`` in ``[0, 1)`` and the sum the
+    change from the traced Δz₀ — all small numbers but the integer, so that a runtime computing the graph's
+    float64 in float32 (OpenVINO's CPU plugin) rounds a position by float32's ε times its *fraction*, not times
+    the index (1e-7 against 1e-5 on an axis of 100). The basis is ``Δz - Δz₀``, and where the destination's
+    slopes change with its ``z`` (a convergent axis: ``c(z) = M_dst(z)[1, 0]``) also ``c - c₀`` and
+    ``Δz·c - Δz₀·c₀``: per axis the position is
     ``M_src⁻¹·(x, t) - Δz·M_src⁻¹[:, 0]·t`` with ``x`` fixed and ``t`` affine in ``c``. :meth:`fit` takes the
     slopes from :func:`~lftorch.translation.source_coordinates` at a few Δz (least squares, float64) and checks
     the fit.
@@ -76,7 +77,7 @@ class _AxisMap:
     dst: Frame
     axis: int
     src_z: float
-    convergent: bool
+    c0: float | None  # the destination's c at Δz₀ where it changes with z (a convergent axis), else None
     whole: Tensor  # (2, M, K) float64 integers: (i, j) rounded down, at Δz₀
     frac: Tensor  # (2, M, K) float64 in [0, 1)
     slopes: Tensor  # (T, 2, M, K) float64
@@ -84,42 +85,43 @@ class _AxisMap:
     @classmethod
     def fit(cls, src: Frame, dst: Frame, axis: int) -> "_AxisMap":
         positions = lambda dz: torch.stack(source_coordinates(src, dst, axis, dz), 1)  # noqa: E731  (B, 2, M, K)
-        dz0 = torch.tensor([dst.z - src.z], dtype=torch.float64)
-        probe = cls(dst, axis, src.z, False, *[torch.empty(0)] * 3)
-        c0 = float(probe.slope_gradient(dz0))
+        dz0 = dst.z - src.z
+        c0 = float(_slope_gradient(dst, axis, torch.tensor(dst.z, dtype=torch.float64)))
         # Δz around Δz₀, at most a quarter of the way to the destination's convergence plane (-a/c from it)
         scale = 1.0 if c0 == 0 else min(1.0, 0.25 * abs(float(dst.affine(axis)[0, 0]) / c0))
         dz = dz0 + scale * torch.tensor([-1.0, -0.5, 0.5, 0.75, 1.0], dtype=torch.float64)
-        base = positions(dz0)[0]
+        convergent = bool((_slope_gradient(dst, axis, src.z + dz) != c0).any())
+        base = positions(torch.tensor([dz0], dtype=torch.float64))[0]
         whole = base.floor()
-        probe = cls(dst, axis, src.z, bool((probe.slope_gradient(dz) != c0).any()), whole, base - whole,
-                    torch.empty(0))
+        terms = _basis(dst, axis, src.z, c0 if convergent else None, dz)
         change = positions(dz) - base
-        slopes = torch.linalg.lstsq(probe.basis(dz), change.reshape(len(dz), -1)).solution
-        fitted = cls(dst, axis, src.z, probe.convergent, whole, base - whole, slopes.reshape(-1, *base.shape))
+        slopes = torch.linalg.lstsq(terms, change.reshape(len(dz), -1)).solution.reshape(-1, *base.shape)
+        fitted = cls(dst, axis, src.z, c0 if convergent else None, whole, base - whole, slopes)
         residual = float((fitted.part(dz) - fitted.frac - change).abs().max())
         if not residual <= 1e-9 * (1 + float(base.abs().max())):  # a frame whose map left that form
             raise ValueError(f"axis {axis} of {src.name!r} -> {dst.name!r}: source positions are not in the span of "
                              f"(1, Δz, c, Δz·c) (residual {residual:.3g}); the export cannot split them")
         return fitted
 
-    def slope_gradient(self, dz: Tensor) -> Tensor:
-        """``c`` of the destination placed at ``src.z + dz``: ``(B,)`` float64."""
-        return self.dst.affine(self.axis, self.src_z + dz)[..., 1, 0]
-
-    def basis(self, dz: Tensor) -> Tensor:
-        """``(B, T)`` float64: the basis terms at Δz ``(B,)``."""
-        dz0 = self.dst.z - self.src_z
-        terms = [dz - dz0]
-        if self.convergent:
-            c, c0 = self.slope_gradient(dz), float(self.slope_gradient(torch.tensor(dz0, dtype=torch.float64)))
-            terms += [c - c0, dz * c - dz0 * c0]
-        return torch.stack(terms, 1)
-
     def part(self, dz: Tensor) -> Tensor:
         """``(B, 2, M, K)`` float64: position - :attr:`whole` at Δz ``(B,)``."""
-        terms = self.basis(dz)
+        terms = _basis(self.dst, self.axis, self.src_z, self.c0, dz)
         return self.frac + sum(terms[:, t, None, None, None] * self.slopes[t] for t in range(len(self.slopes)))
+
+
+def _slope_gradient(dst: Frame, axis: int, z: Tensor) -> Tensor:
+    """``c`` (slope per hogel) of ``dst``'s ``axis`` placed at ``z`` (float64, any shape)."""
+    return dst.affine(axis, z)[..., 1, 0]
+
+
+def _basis(dst: Frame, axis: int, src_z: float, c0: float | None, dz: Tensor) -> Tensor:
+    """``(B, T)`` float64: :class:`_AxisMap`'s basis terms at Δz ``(B,)``; ``c0`` None: ``Δz - Δz₀`` only."""
+    dz0 = dst.z - src_z
+    terms = [dz - dz0]
+    if c0 is not None:
+        c = _slope_gradient(dst, axis, src_z + dz)
+        terms += [c - c0, dz * c - dz0 * c0]
+    return torch.stack(terms, 1)
 
 
 def _positions(src: Frame, axis_map: _AxisMap, dz: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -152,8 +154,9 @@ def needs_row_window(src: Frame, dst: Frame, dz: float, mode: str) -> bool:
     """Whether the rows Δz ``dz`` reads are fewer than the whole source (then the graph crops rows)."""
     whole, part, valid = _positions(src, _AxisMap.fit(src, dst, 1), torch.tensor([dz], dtype=torch.float64))
     position = whole + part
-    spans = [_span(position[:, k], valid, size, _margin(mode)) for k, size in enumerate((src.hogels[1], src.directions[1]))]
-    return [(int(lo), int(hi)) for lo, hi in spans] != [(0, src.hogels[1]), (0, src.directions[1])]
+    sizes = (src.hogels[1], src.directions[1])
+    spans = [_span(position[:, k], valid, size, _margin(mode)) for k, size in enumerate(sizes)]
+    return [(int(lo), int(hi)) for lo, hi in spans] != [(0, size) for size in sizes]
 
 
 def _grid(whole: Tensor, part: Tensor, valid: Tensor, origin: Tensor, size: Tensor) -> Tensor:
@@ -211,18 +214,20 @@ def _sample_index(like: Tensor) -> Tensor:
 
 
 def _gather_lines(lines2d: Tensor, lines: Tensor, weights: Tensor | None) -> Tensor:
-    """Rows of ``lines2d (B, L, D)`` for each sample: ``(B, Q, D)`` = Σₜ ``weights[b, q, t]·lines2d[b, lines[b, q, t]]``
-    (``lines (B, Q, T)``; ``weights`` None: one tap, copied). One ``Gather`` of all taps over the flattened rows
-    (sample b's row l is row ``b·L + l``), then the weighted sum as a batched ``MatMul`` ``(1, T) @ (T, D)``: in
-    onnxruntime 1.9× faster than a Gather, Mul and Add per tap (bicubic, demo frames), for a ``(B, Q, T, D)``
-    temporary."""
+    """Rows of ``lines2d (B, L, D)`` for each sample:
+    ``(B, Q, D)`` = Σₜ ``weights[b, q, t]·lines2d[b, lines[b, q, t]]`` (``lines (B, Q, T)``; ``weights`` None:
+    one tap, copied). One ``Gather`` of all taps over the flattened rows (sample b's row l is row ``b·L + l``),
+    then ``Mul`` and ``ReduceSum`` over the taps, through a ``(B, Q, T, D)`` temporary (bicubic on the demo
+    frames: 0.43 GB). Not a batched ``MatMul`` ``(1, T) @ (T, D)``, though onnxruntime runs that 1.5–1.8× faster
+    (bicubic, demo frames and training batch): OpenVINO's CPU defaults run MatMul in bf16 (measured: 0.05 off),
+    elementwise ops and reductions in float32."""
     b, count, width = lines2d.shape
     flat, start = lines2d.reshape(-1, width), _sample_index(lines) * count
     q, t = lines.shape[1:]
     taps = flat.index_select(0, (lines + start[:, :, None]).reshape(-1)).reshape(b, q, t, width)
     if weights is None:
         return taps.reshape(b, q, width)
-    return (weights.unsqueeze(2) @ taps).reshape(b, q, width)
+    return (weights.unsqueeze(3) * taps).sum(2)
 
 
 FORMULATIONS = ("grid_sample", "gather")

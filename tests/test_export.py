@@ -63,9 +63,9 @@ def models(tmp_path_factory):
 def test_graph_contents(models, mode, formulation, opset):
     report = inspect_graph(models[mode, formulation, opset], mode)
     assert report.opset == opset
-    if formulation == "gather":  # by int64 index; weighted sums as MatMul
-        assert report.grid_sample_modes == [] and "Gather" in report.op_types
-        assert ("MatMul" in report.op_types) == (mode != "nearest")
+    if formulation == "gather":  # by int64 index; weighted sums elementwise (OpenVINO runs MatMul in bf16)
+        assert report.grid_sample_modes == [] and "Gather" in report.op_types and "MatMul" not in report.op_types
+        assert ("ReduceSum" in report.op_types) == (mode != "nearest")
     else:
         assert report.grid_sample_modes == [SPELLING[mode, opset]] * 2
     assert report.largest_constant_bytes < 4096
@@ -119,7 +119,8 @@ def test_dz_is_a_runtime_input(models):
 
 
 @pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")  # numpy, on the NaN positions
-@pytest.mark.parametrize("mode,formulation,runtime", [(*variant, runtime) for variant in VARIANTS for runtime in RUNTIMES
+@pytest.mark.parametrize("mode,formulation,runtime", [(*variant, runtime) for variant in VARIANTS
+                                                      for runtime in RUNTIMES
                                                       if not _slow_in_reference(variant[1], runtime)])
 def test_non_finite_dz_gives_zero_and_mask_zero_for_its_sample_only(models, mode, formulation, runtime):
     run = runtime_session(models[mode, formulation, 20], _runtime(runtime))
@@ -170,6 +171,19 @@ def test_compile_openvino_asks_for_float32_and_takes_overrides(models):
     assert str(compiled.get_property("INFERENCE_PRECISION_HINT")) in ("<Type: 'float32'>", "f32", "float32")
     assert str(compiled.get_property("EXECUTION_MODE_HINT")).endswith("ACCURACY")
     assert compiled.get_property("INFERENCE_NUM_THREADS") == 1
+
+
+@pytest.mark.parametrize("mode,formulation", VARIANTS)
+def test_openvino_with_its_defaults_agrees_too(models, mode, formulation):
+    """The graph's own precision: OpenVINO compiled without compile_openvino's settings (bf16 where the CPU has it)
+    agrees with torch as well — positions are integers plus small float64 parts, the weighted sums elementwise."""
+    ov = pytest.importorskip("openvino")
+    compiled = ov.Core().compile_model(str(models[mode, formulation, 20]), "CPU")
+    lf = torch.rand(2, 3, *SRC.image_shape, generator=torch.Generator().manual_seed(5))
+    dz = torch.tensor([0.45, 0.9])
+    got = compiled({"lf": lf.numpy(), "dz": dz.numpy()})["out"]
+    want = FrameTranslation(SRC, DST, mode=mode)(lf, dz=dz.double())
+    np.testing.assert_allclose(got, want.numpy(), atol=1e-5)
 
 
 def test_parity_tolerance_is_1e_5_for_small_frames_and_grows_with_width():
