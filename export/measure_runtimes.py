@@ -65,7 +65,7 @@ def main(argv=None) -> int:
             for mode in args.modes.split(","):
                 for formulation in ("gather",) if mode == "nearest" else FORMULATIONS:
                     star = "*" if DEFAULT_FORMULATION[mode] == formulation else ""
-                    case = (tmp, src, dst, lf, dz, mode, formulation)
+                    case = (os.path.join(tmp, key), src, dst, lf, dz, mode, formulation)
                     rows.append([name, mode, formulation + star,
                                  *_timed_cells(*case, installed, args.threads, args.rounds)])
                     print(" | ".join(rows[-1]), file=sys.stderr, flush=True)  # progress
@@ -88,7 +88,9 @@ def main(argv=None) -> int:
 
 
 def _export(tmp, src, dst, dz, mode, formulation, channels=3) -> str:
-    """The graph of ``mode``/``formulation`` (traced at the first sample's Δz) under ``tmp``; its path."""
+    """The graph of ``mode``/``formulation`` (traced at the first sample's Δz) in the workload's folder ``tmp``; its
+    path."""
+    os.makedirs(tmp, exist_ok=True)
     path = os.path.join(tmp, f"{mode}-{formulation}-{channels}.onnx")
     if not os.path.exists(path):
         export_onnx(src, dst.replace(z=src.z + float(dz[0])), path, mode=mode, formulation=formulation,

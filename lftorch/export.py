@@ -125,7 +125,7 @@ def inspect_graph(path: str | os.PathLike, mode: str | None = None) -> GraphRepo
     """Check an exported model and say what it contains.
 
     Checks: ``onnx.checker`` (full, so every op is one of the declared opset); the model's mode is ``mode``
-    (if given); positions never computed in float32: every GridSample's grid cast to float32 from float64
+    (if given); no ``MatMul`` (OpenVINO's CPU plugin runs it in bf16 by default, whatever the model says); positions never computed in float32: every GridSample's grid cast to float32 from float64
     as the last step, its mode spelled as its opset requires (two of them; none for nearest, whose indices
     are cast to int64 from float64); no constant over :data:`MAX_CONSTANT_BYTES`.
 
@@ -152,6 +152,8 @@ def inspect_graph(path: str | os.PathLike, mode: str | None = None) -> GraphRepo
     if modes != expected:
         raise ValueError(f"{path}: GridSample modes {modes}, expected {expected} for mode {model_mode!r} "
                          f"at opset {opset}")
+    if any(n.op_type == "MatMul" for n in nodes):  # OpenVINO's CPU defaults run MatMul in bf16, 0.05-1 off
+        raise ValueError(f"{path}: the graph has a MatMul, which a runtime may compute in reduced precision")
     _check_positions_float64(path, model, grid_nodes)
     tensors = list(model.graph.initializer) + [
         a.t for n in nodes if n.op_type == "Constant" for a in n.attribute if a.name == "value"]

@@ -63,8 +63,8 @@ def models(tmp_path_factory):
 def test_graph_contents(models, mode, formulation, opset):
     report = inspect_graph(models[mode, formulation, opset], mode)
     assert report.opset == opset
-    if formulation == "gather":  # by int64 index; weighted sums elementwise (OpenVINO runs MatMul in bf16)
-        assert report.grid_sample_modes == [] and "Gather" in report.op_types and "MatMul" not in report.op_types
+    if formulation == "gather":  # by int64 index; weighted sums elementwise (inspect_graph refuses a MatMul)
+        assert report.grid_sample_modes == [] and "Gather" in report.op_types
         assert ("ReduceSum" in report.op_types) == (mode != "nearest")
     else:
         assert report.grid_sample_modes == [SPELLING[mode, opset]] * 2
@@ -236,6 +236,13 @@ def test_graph_checks_refuse_what_they_should(tmp_path, models):
 
     with pytest.raises(ValueError, match="casts a FLOAT position to an index"):
         inspect_graph(tampered("index.onnx", float32_index, models["nearest", 20]))
+
+    def matmul(model):  # a product that a runtime may run in bf16 (OpenVINO's CPU defaults do)
+        node = next(n for n in model.graph.node if n.op_type == "Mul")
+        model.graph.node.append(onnx.helper.make_node("MatMul", [node.output[0], node.output[0]], ["squared"]))
+
+    with pytest.raises(ValueError, match="the graph has a MatMul"):
+        inspect_graph(tampered("matmul.onnx", matmul))
 
     def drop_metadata(model):
         del model.metadata_props[:]
