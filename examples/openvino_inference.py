@@ -5,9 +5,9 @@ no torch (``pip install lftorch[openvino]``, or ``pip install openvino`` where l
     python export/export_onnx.py --src configs/demo-original.json --dst configs/demo-translated.json -o model.onnx
     python examples/openvino_inference.py model.onnx demo-out/original.png translated.exr [--dz 1.0] [--device CPU]
 
-The model is compiled for float32 inference: OpenVINO's CPU plugin otherwise runs float32 models in bf16
-where the CPU has it, and bf16 sample positions are off by whole pixels (lftorch.export.compile_openvino
-does the same). The frames come from the model's metadata, as in examples/onnx_inference.py.
+The model is compiled for float32 inference, as lftorch.export.compile_openvino does: OpenVINO's CPU plugin
+otherwise runs some ops (MatMul among them) in bf16 where the CPU has it. lftorch's graphs have none of
+those and agree with torch under OpenVINO's defaults too, but float32 is what their checks assume. The frames come from the model's metadata, as in examples/onnx_inference.py.
 """
 
 import openvino as ov

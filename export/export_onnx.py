@@ -7,7 +7,8 @@
 Inputs ``lf`` (float32 (B, C, H, W), dynamic batch) and ``dz`` (float32 (B,)); output ``out`` (and ``mask``
 with --mask). Each runtime named in --check that is installed runs the graph on random input (another batch
 size than the exported one, Δz per sample) against torch; "reference" is the ONNX specification's own
-evaluator (onnx.reference, slow), "openvino" compiles through lftorch.export.compile_openvino (float32).
+evaluator (onnx.reference: seconds on gather graphs, slow on GridSample), "openvino" compiles through
+lftorch.export.compile_openvino (float32).
 --time also times torch and each runtime on that input, side by side (interleaved rounds, minimum).
 Exits non-zero if the graph fails a check or a runtime disagrees with torch.
 """

@@ -2,15 +2,17 @@
 
 The graph takes ``lf`` (float32 ``(B, C, H, W)``, dynamic batch) and ``dz`` (float32 ``(B,)``) and
 returns ``out`` (and ``mask``). It is the export-only formulation of :mod:`lftorch.export_graph` (positions
-in float64 from ``dz`` inside the graph, so Δz stays a runtime input; two ``GridSample`` passes, or for
-nearest a ``Gather`` and a ``GatherElements`` by int64 index).
+from ``dz`` inside the graph, an exact integer plus a small float64 part, so Δz stays a runtime input; per
+axis a ``Gather`` of the taps' lines by int64 index, weighted, or two ``GridSample`` passes: see
+:data:`DEFAULT_FORMULATION`).
 ``GridSample`` exists from opset 16; its modes are spelled ``bilinear``/``bicubic`` up to opset 19 and
 ``linear``/``cubic`` from 20 — torch's exporter writes the spelling of the opset it targets, and
 :func:`inspect_graph` checks it. The frames travel in the model's metadata (``lftorch.src`` / ``lftorch.dst``,
 JSON; ``lftorch.mode``), so a runtime without torch knows the geometry.
 
 Runtimes (:data:`RUNTIMES`): onnxruntime; ``reference``, the ONNX specification's own evaluator
-(``onnx.reference.ReferenceEvaluator``, slow: small frames); OpenVINO (``pip install lftorch[openvino]``)
+(``onnx.reference.ReferenceEvaluator``: seconds on the gather graphs, its per-pixel GridSample half an hour
+and more on the demo frames); OpenVINO (``pip install lftorch[openvino]``)
 through :func:`compile_openvino`, which asks for float32 inference (its CPU default on CPUs with bf16 is bf16).
 """
 
@@ -29,11 +31,12 @@ import torch
 
 from .export_graph import FORMULATIONS, TranslationGraph, needs_row_window
 from .frame import Frame
+from .kernels.taps import TAPS_PER_AXIS
 from .translation import MODES, FrameTranslation
 
 __all__ = ["export_onnx", "inspect_graph", "check_against_torch", "parity_tolerance", "compile_openvino",
            "runtime_session", "available_runtimes", "time_side_by_side", "GraphReport", "RUNTIMES", "OPENVINO_CONFIG",
-           "MIN_OPSET", "DEFAULT_OPSET", "DEFAULT_FORMULATION"]
+           "MIN_OPSET", "DEFAULT_OPSET", "DEFAULT_FORMULATION", "GATHER_TEMPORARY_BYTES", "default_formulation"]
 
 MIN_OPSET = 16  # the first opset with GridSample
 DEFAULT_OPSET = 20
@@ -42,11 +45,19 @@ RUNTIMES = ("onnxruntime", "reference", "openvino")
 _RUNTIME_MODULES = {"onnxruntime": "onnxruntime", "reference": "onnx", "openvino": "openvino"}
 _MODE_SPELLING = {  # torch mode -> ONNX GridSample mode, (opset < 20, opset >= 20)
     "nearest": ("nearest", "nearest"), "bilinear": ("bilinear", "linear"), "bicubic": ("bicubic", "cubic")}
-# What OpenVINO needs to compute the graph as written: float32 inference (its CPU plugin otherwise runs
-# float32 models in bf16 where the CPU has it, moving GridSample's samples by whole pixels) and the accuracy
-# execution mode (no low-precision transformations of its own choosing).
-# How each mode samples by default (export_onnx's formulation=): see DEFAULT_FORMULATION's measurement below.
+# How each mode samples by default (export_onnx's formulation=; lftorch.export_graph describes both), where the
+# gather's temporary fits GATHER_TEMPORARY_BYTES (default_formulation). Measured
+# side by side (export/measure_runtimes.py, demo frames / training batch, 1 thread): bicubic gathers (20× closer
+# to torch than GridSample's ~1e-5; 1.3× / 0.7× GridSample's onnxruntime time, 4.2× / 2.2× in OpenVINO, whose
+# bicubic GridSample is fast; seconds instead of over an hour in the ONNX reference evaluator); bilinear keeps
+# GridSample (6e-6, where gathering costs 2.2-3.0× in onnxruntime); nearest always gathers (exact copies).
 DEFAULT_FORMULATION = {"nearest": "gather", "bilinear": "grid_sample", "bicubic": "gather"}
+# The most a gather graph's row pass may hold per sample, all taps before their sum: bicubic on the demo frames
+# needs 0.43 GB, at Table 5.1's full size 6.9 GB (where the default falls back to GridSample).
+GATHER_TEMPORARY_BYTES = 1 << 30
+# What OpenVINO needs to compute the graph as written: float32 inference (its CPU plugin otherwise runs MatMul,
+# among other ops, in bf16 where the CPU has it; lftorch's graphs have no MatMul, inspect_graph checks, and agree
+# under the defaults too) and the accuracy execution mode (no low-precision transformations of its own choosing).
 OPENVINO_CONFIG = {"INFERENCE_PRECISION_HINT": "f32", "EXECUTION_MODE_HINT": "ACCURACY"}
 
 
@@ -72,7 +83,7 @@ def export_onnx(src: Frame, dst: Frame, path: str | os.PathLike, *, mode: str = 
         mask: also output the validity mask.
         channels: channels of the example input traced (the graph keeps them fixed).
         formulation: how bilinear/bicubic sample, ``"grid_sample"`` or ``"gather"``
-            (:data:`~lftorch.export_graph.FORMULATIONS`); default :data:`DEFAULT_FORMULATION` of the mode.
+            (:data:`~lftorch.export_graph.FORMULATIONS`); default :func:`default_formulation`.
 
     Raises:
         ValueError: an unknown mode, an opset without GridSample, or a graph that breaks a check.
@@ -84,7 +95,7 @@ def export_onnx(src: Frame, dst: Frame, path: str | os.PathLike, *, mode: str = 
     from .io import atomic_path
 
     dz0 = dst.z - src.z
-    formulation = formulation or DEFAULT_FORMULATION[mode]
+    formulation = formulation or default_formulation(src, dst, mode, channels)
     if formulation not in FORMULATIONS:
         raise ValueError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
     formulation = "gather" if mode == "nearest" else formulation
@@ -107,6 +118,17 @@ def export_onnx(src: Frame, dst: Frame, path: str | os.PathLike, *, mode: str = 
     return report
 
 
+def default_formulation(src: Frame, dst: Frame, mode: str, channels: int = 3) -> str:
+    """:data:`DEFAULT_FORMULATION` of ``mode``, except ``"grid_sample"`` where a weighted gather's row pass would
+    hold more than :data:`GATHER_TEMPORARY_BYTES` per sample (float32 ``C × rows out × taps × columns in``)."""
+    formulation = DEFAULT_FORMULATION[mode]
+    taps = TAPS_PER_AXIS[mode] ** 2
+    if formulation == "gather" and taps > 1 and \
+            4 * channels * dst.image_shape[0] * taps * src.image_shape[1] > GATHER_TEMPORARY_BYTES:
+        return "grid_sample"
+    return formulation
+
+
 def _add_metadata(path: str, entries: dict[str, str]) -> None:
     import onnx
 
@@ -125,7 +147,8 @@ def inspect_graph(path: str | os.PathLike, mode: str | None = None) -> GraphRepo
     """Check an exported model and say what it contains.
 
     Checks: ``onnx.checker`` (full, so every op is one of the declared opset); the model's mode is ``mode``
-    (if given); no ``MatMul`` (OpenVINO's CPU plugin runs it in bf16 by default, whatever the model says); positions never computed in float32: every GridSample's grid cast to float32 from float64
+    (if given); no ``MatMul`` (OpenVINO's CPU plugin runs it in bf16 by default, whatever the model says);
+    positions never computed in float32: every GridSample's grid cast to float32 from float64
     as the last step, its mode spelled as its opset requires (two of them; none for nearest, whose indices
     are cast to int64 from float64); no constant over :data:`MAX_CONSTANT_BYTES`.
 

@@ -7,7 +7,9 @@ import torch
 import lftorch.export_graph as export_graph
 from lftorch import Frame, FrameTranslation
 from lftorch.demo import seed_frames
-from lftorch.export import DEFAULT_FORMULATION, available_runtimes, check_against_torch, export_onnx
+import lftorch.export as export
+from lftorch.export import (DEFAULT_FORMULATION, available_runtimes, check_against_torch, default_formulation,
+                            export_onnx, inspect_graph)
 from lftorch.export_graph import FORMULATIONS, _AxisMap
 from lftorch.translation import MODES, source_coordinates
 from reference import random_general_frame
@@ -62,6 +64,17 @@ def test_a_wide_axis_agrees_in_every_runtime(tmp_path, mode, formulation):
             assert diff <= 3e-6
 
 
+def test_a_gather_too_large_for_its_temporary_falls_back_to_grid_sample(tmp_path, monkeypatch):
+    src, dst = seed_frames(0.5)
+    assert default_formulation(src, dst, "bicubic") == "gather"  # 3 × 750 rows × 16 taps × 3000 columns: 0.43 GB
+    assert default_formulation(*seed_frames(1.0), "bicubic") == "grid_sample"  # 6.9 GB
+    small_src, small_dst = seed_frames(0.1)  # 120² -> 30²
+    monkeypatch.setattr(export, "GATHER_TEMPORARY_BYTES", 4 * 3 * 30 * 16 * 120 - 1)  # one byte short
+    assert [default_formulation(small_src, small_dst, m) for m in MODES] == ["gather", "grid_sample", "grid_sample"]
+    export_onnx(small_src, small_dst, tmp_path / "m.onnx", mode="bicubic")
+    assert inspect_graph(tmp_path / "m.onnx").grid_sample_modes == ["cubic"] * 2
+
+
 @pytest.mark.slow
 def test_the_demo_frames_agree_to_1e_5_in_every_runtime(tmp_path):
     """Table 5.1 at half scale (3000² -> 750², Δz 1), each mode's default graph: onnxruntime and OpenVINO
@@ -74,6 +87,7 @@ def test_the_demo_frames_agree_to_1e_5_in_every_runtime(tmp_path):
 
     for mode in MODES:
         formulation = DEFAULT_FORMULATION[mode]
+        assert default_formulation(src, dst, mode) == formulation
         export_onnx(src, dst, tmp_path / f"{mode}.onnx", mode=mode)
         want = FrameTranslation(src, dst, mode=mode)(lf, dz=torch.ones(1, dtype=torch.float64)).numpy()
         runtimes = _float32_runtimes() + (["reference"] if formulation == "gather" and "reference" in
