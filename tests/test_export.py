@@ -39,7 +39,7 @@ VARIANTS = [("nearest", "gather")] + [(mode, f) for mode in ("bilinear", "bicubi
 
 
 def _slow_in_reference(formulation: str, runtime: str) -> bool:
-    """The reference evaluator's GridSample is per-pixel Python: only the small default case runs there."""
+    """Whether a case would run GridSample in the reference evaluator, whose GridSample is per-pixel Python."""
     return runtime == "reference" and formulation == "grid_sample"
 
 
