@@ -62,7 +62,8 @@ def main(argv=None) -> int:
     except ValueError as exc:
         print(f"export_onnx: FAILED: {exc}", file=sys.stderr)
         return 1
-    sampling = f"GridSample mode {report.grid_sample_modes[0]!r}" if report.grid_sample_modes else "Gather by index"
+    sampling = (f"GridSample mode {report.grid_sample_modes[0]!r}" if report.grid_sample_modes
+                else "Gather by index" if args.mode == "nearest" else "Gather of weighted taps by index")
     print(f"wrote {args.output}: opset {report.opset}, {sampling}, "
           f"{len(report.op_types)} op types ({', '.join(report.op_types)}), "
           f"largest constant {report.largest_constant_bytes} bytes")
