@@ -7,7 +7,8 @@
 Inputs ``lf`` (float32 (B, C, H, W), dynamic batch) and ``dz`` (float32 (B,)); output ``out`` (and ``mask``
 with --mask). Each runtime named in --check that is installed runs the graph on random input (another batch
 size than the exported one, Δz per sample) against torch; "reference" is the ONNX specification's own
-evaluator (onnx.reference, slow), "openvino" compiles through lftorch.export.compile_openvino (float32).
+evaluator (onnx.reference: seconds on gather graphs, slow on GridSample), "openvino" compiles through
+lftorch.export.compile_openvino (float32).
 --time also times torch and each runtime on that input, side by side (interleaved rounds, minimum).
 Exits non-zero if the graph fails a check or a runtime disagrees with torch.
 """
@@ -20,6 +21,7 @@ import torch
 from lftorch import Frame, FrameTranslation
 from lftorch.export import (DEFAULT_OPSET, RUNTIMES, available_runtimes, check_against_torch, export_onnx,
                             parity_tolerance, runtime_session, time_side_by_side)
+from lftorch.export_graph import FORMULATIONS
 from lftorch.translation import MODES
 
 
@@ -38,6 +40,8 @@ def main(argv=None) -> int:
     parser.add_argument("-o", "--output", required=True, metavar="MODEL.onnx")
     parser.add_argument("--mode", choices=MODES, default="bilinear")
     parser.add_argument("--opset", type=int, default=DEFAULT_OPSET, help="ONNX opset, >= 16 (default: %(default)s)")
+    parser.add_argument("--formulation", choices=FORMULATIONS, help="how bilinear/bicubic sample (default: "
+                        "gather for bicubic, grid_sample for bilinear; see lftorch.export_graph)")
     parser.add_argument("--mask", action="store_true", help="also output the validity mask")
     parser.add_argument("--channels", type=int, default=3, help="channels of the check's random input")
     parser.add_argument("--batch", type=int, default=3, help="batch of the check's random input (default: 3)")
@@ -54,11 +58,12 @@ def main(argv=None) -> int:
     installed = available_runtimes()
     try:
         report = export_onnx(src, dst, args.output, mode=args.mode, opset=args.opset, mask=args.mask,
-                             channels=args.channels)
+                             channels=args.channels, formulation=args.formulation)
     except ValueError as exc:
         print(f"export_onnx: FAILED: {exc}", file=sys.stderr)
         return 1
-    sampling = f"GridSample mode {report.grid_sample_modes[0]!r}" if report.grid_sample_modes else "Gather by index"
+    sampling = (f"GridSample mode {report.grid_sample_modes[0]!r}" if report.grid_sample_modes
+                else "Gather by index" if args.mode == "nearest" else "Gather of weighted taps by index")
     print(f"wrote {args.output}: opset {report.opset}, {sampling}, "
           f"{len(report.op_types)} op types ({', '.join(report.op_types)}), "
           f"largest constant {report.largest_constant_bytes} bytes")
