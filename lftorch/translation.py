@@ -194,7 +194,7 @@ def run_plan(lf: Tensor, plan: SamplingPlan, *, out: Tensor | None = None,
         dense = lf if lf.stride(-1) == 1 else lf.contiguous()  # the kernel reads rows as dense runs
         if out is not None and out.stride(-1) == 1:
             return fused.run(dense, plan.tables, out)
-        result = fused.run(dense, plan.tables, lf.new_empty(batch, channels, *plan.out_shape))
+        result = fused.run(dense, plan.tables, lf.new_empty(batch, channels, *plan.out_shape), fresh=True)
     elif plan.positions is not None:
         result = fused.fused_sample(lf, *plan.positions, list(plan.hogels), list(plan.directions), plan.mode)
     else:

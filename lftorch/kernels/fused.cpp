@@ -170,6 +170,7 @@ struct Job {
     int64_t out_rows, out_cols, out_stride_b, out_stride_c, out_stride_h;
     int64_t buffer_length;  // the longest sample's segments, plus the zero slot
     bool stream;            // write the output with non-temporal stores
+    bool fresh;             // the output was just allocated: its pages are mapped on first write
 };
 
 template <typename T>
@@ -224,9 +225,8 @@ void run_rows(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int
 #endif
 }
 
-// Ask for transparent huge pages under the output (where the kernel allows them on request): a fresh output is
-// mapped on its first write, and 2 MiB pages take 512× fewer page faults than 4 KiB ones. Harmless where the
-// pages already exist (a reused out=) or the kernel declines.
+// Ask for transparent huge pages under a fresh output (where the kernel allows them on request): it is mapped on
+// its first write, and 2 MiB pages take 512× fewer page faults than 4 KiB ones. Harmless where the kernel declines.
 void advise_huge_pages(void* data, int64_t bytes) {
     const uintptr_t huge = 2u << 20, begin = (reinterpret_cast<uintptr_t>(data) + huge - 1) & ~(huge - 1),
                     end = (reinterpret_cast<uintptr_t>(data) + bytes) & ~(huge - 1);
@@ -234,6 +234,23 @@ void advise_huge_pages(void* data, int64_t bytes) {
     if (end > begin) madvise(reinterpret_cast<void*>(begin), end - begin, MADV_HUGEPAGE);
 #endif
 }
+
+// Map this thread's share of the output before any row is written: the operating system zeroes each page of a
+// fresh output as it maps it, and threads that write neighbouring rows fault on the same (huge) page, each waiting
+// for the other's zeroing; with each thread mapping its own contiguous share first, all of them zero at once.
+// MADV_POPULATE_WRITE (Linux 5.14+) maps the pages as a write would, without changing their contents; where it is
+// missing or refused, the pages are mapped as they are written, as before. Cheap where they are mapped already.
+void populate_share(void* data, int64_t bytes, int64_t share, int64_t shares) {
+#ifdef MADV_POPULATE_WRITE
+    const uintptr_t page = 4096, start = reinterpret_cast<uintptr_t>(data);
+    const uintptr_t begin = (start + bytes * share / shares) & ~(page - 1);
+    const uintptr_t end = share + 1 == shares ? start + bytes : (start + bytes * (share + 1) / shares) & ~(page - 1);
+    if (end > begin) madvise(reinterpret_cast<void*>(begin), end - begin, MADV_POPULATE_WRITE);
+#endif
+}
+
+// Outputs from this size on are mapped up front by all threads (populate_share).
+constexpr int64_t kPopulateBytes = 8 << 20;
 
 template <typename T>
 void run(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int threads) {
@@ -245,13 +262,24 @@ void run(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int thre
     // machine shared with other work, a thread that is not scheduled leaves its rows to the others.
     const int64_t block = std::max<int64_t>(1, std::min<int64_t>(64, items / (8 * n)));
     std::atomic<int64_t> next{0};
-    auto work = [&] {
+    const int64_t bytes = job.batch * job.out_stride_b * static_cast<int64_t>(sizeof(T));
+    // A fresh output: mapped up front on all threads where it is large (in 4 KiB pages, which this measured
+    // faster than huge pages: the kernel compacts memory to find each huge page), else in huge pages as written.
+    const bool populate = job.fresh && n > 1 && bytes >= kPopulateBytes;
+    if (job.fresh && !populate) advise_huge_pages(job.out, bytes);
+    std::atomic<int64_t> mapped{0};
+    auto work = [&](int64_t id) {
+        if (populate) {  // every share mapped before rows are written anywhere
+            populate_share(job.out, bytes, id, n);
+            mapped.fetch_add(1);
+            while (mapped.load() < n) std::this_thread::yield();
+        }
         for (int64_t first; (first = next.fetch_add(block)) < items;)
             run_rows(job, tab, first, std::min(items, first + block));
     };
     std::vector<std::thread> pool;
-    for (int64_t t = 1; t < n; ++t) pool.emplace_back(work);
-    work();
+    for (int64_t t = 1; t < n; ++t) pool.emplace_back(work, t);
+    work(0);
     for (auto& th : pool) th.join();
 }
 
@@ -260,15 +288,14 @@ int entry(const void* src, const int64_t* src_shape, const int64_t* src_strides,
           const int64_t* out_shape, const int64_t* out_strides, int64_t buffer_length, const int32_t* row_ptr,
           const int32_t* row_index, const void* row_weight, const int32_t* seg_ptr, const int32_t* seg_start,
           const int32_t* seg_length, int64_t taps, const int32_t* col_index, const void* col_weight, int64_t table_batch,
-          int stream, int threads) {
+          int stream, int fresh, int threads) {
     using Acc = typename AccOf<T>::type;
     if (src_strides[3] != 1 || out_strides[3] != 1) return 1;
     Job<T> job{static_cast<const T*>(src), src_shape[0], src_shape[1], src_strides[0], src_strides[1],
                src_strides[2], static_cast<T*>(out), out_shape[2], out_shape[3], out_strides[0], out_strides[1],
-               out_strides[2], buffer_length, stream != 0};
+               out_strides[2], buffer_length, stream != 0, fresh != 0};
     Tables<Acc> tab{row_ptr, row_index, static_cast<const Acc*>(row_weight), seg_ptr, seg_start, seg_length, taps,
                     col_index, static_cast<const Acc*>(col_weight), table_batch};
-    advise_huge_pages(out, out_shape[0] * out_strides[0] * static_cast<int64_t>(sizeof(T)));
     run(job, tab, threads);
     return 0;
 }
@@ -278,19 +305,20 @@ int entry(const void* src, const int64_t* src_shape, const int64_t* src_strides,
 extern "C" {
 
 // dtype: 0 float32, 1 float64, 2 float16, 3 bfloat16. Shapes and strides are (B, C, H, W), in elements.
+// fresh: `out` was just allocated (its pages are mapped as it is written).
 // Returns 0 on success, 1 for a layout the kernel does not take (columns not dense), 2 for an unknown dtype.
 int lftorch_fused_translate(int dtype, const void* src, const int64_t* src_shape, const int64_t* src_strides,
                             void* out, const int64_t* out_shape, const int64_t* out_strides, int64_t buffer_length,
                             const int32_t* row_ptr, const int32_t* row_index, const void* row_weight,
                             const int32_t* seg_ptr, const int32_t* seg_start, const int32_t* seg_length,
                             int64_t taps, const int32_t* col_index, const void* col_weight, int64_t table_batch,
-                            int stream, int threads) {
+                            int stream, int fresh, int threads) {
     // one instance per element type, in the order of the dtype codes
     static const decltype(&entry<float>) by_dtype[] = {entry<float>, entry<double>, entry<_Float16>, entry<BFloat16>};
     if (dtype < 0 || dtype > 3) return 2;
     return by_dtype[dtype](src, src_shape, src_strides, out, out_shape, out_strides, buffer_length, row_ptr, row_index,
                            row_weight, seg_ptr, seg_start, seg_length, taps, col_index, col_weight, table_batch, stream,
-                           threads);
+                           fresh, threads);
 }
 
 }  // extern "C"

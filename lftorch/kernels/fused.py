@@ -71,7 +71,7 @@ def _library():
     lib = load("fused")
     if lib is not None and not getattr(lib, "_lftorch_ready", False):
         p, i64, i32 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
-        lib.lftorch_fused_translate.argtypes = [i32, p, p, p, p, p, p, i64, p, p, p, p, p, p, i64, p, p, i64, i32, i32]
+        lib.lftorch_fused_translate.argtypes = [i32, p, p, p, p, p, p, i64, p, p, p, p, p, p, i64, p, p, i64, i32, i32, i32]
         lib.lftorch_fused_translate.restype = i32
         lib._lftorch_ready = True
     return lib
@@ -140,10 +140,11 @@ def build_tables(coords_x: tuple[Tensor, Tensor], coords_y: tuple[Tensor, Tensor
                        torch.from_numpy(valid_y.view(bool)))
 
 
-def run(lf: Tensor, tables: FusedTables, out: Tensor, *, stream: bool | None = None) -> Tensor:
+def run(lf: Tensor, tables: FusedTables, out: Tensor, *, stream: bool | None = None, fresh: bool = False) -> Tensor:
     """Sample ``lf (B, C, H, W)`` with ``tables`` into ``out (B, C, R, K)`` (same dtype and device, CPU); returns
     ``out``. Both must have dense rows (column stride 1); any other strides are fine. ``stream``: write ``out``
-    past the caches (default: where it is larger than :data:`_STREAM_BYTES`)."""
+    past the caches (default: where it is larger than :data:`_STREAM_BYTES`). ``fresh``: ``out`` was just allocated
+    (untouched memory: the kernel maps its pages on all threads at once, or asks for huge pages)."""
     lib = _library()
     if lib is None:
         raise RuntimeError("lftorch's fused kernel is unavailable; use the grid_sample path")
@@ -159,7 +160,7 @@ def run(lf: Tensor, tables: FusedTables, out: Tensor, *, stream: bool | None = N
         DTYPES[lf.dtype], ptr(lf), shape(lf), strides(lf), ptr(out), shape(out), strides(out), tables.buffer_length,
         ptr(tables.row_ptr), ptr(tables.row_index), ptr(tables.row_weight), ptr(tables.seg_ptr),
         ptr(tables.seg_start), ptr(tables.seg_length), tables.taps, ptr(tables.col_index), ptr(tables.col_weight),
-        tables.batch, int(out.numel() * out.element_size() >= _STREAM_BYTES if stream is None else stream),
+        tables.batch, int(out.numel() * out.element_size() >= _STREAM_BYTES if stream is None else stream), int(fresh),
         torch.get_num_threads())
     if status != 0:
         raise ValueError(f"the fused kernel refused its arguments (status {status}): rows must be dense, "
@@ -174,7 +175,7 @@ def fused_sample(lf: Tensor, ix: Tensor, jx: Tensor, iy: Tensor, jy: Tensor, hog
     the positions' values, so they are built inside the op, where the graph does not see them."""
     tables = build_tables((ix, jx), (iy, jy), tuple(hogels), tuple(directions), mode, lf.dtype)
     out = lf.new_empty(lf.shape[0], lf.shape[1], iy.shape[1] * iy.shape[2], ix.shape[1] * ix.shape[2])
-    return run(lf if lf.stride(-1) == 1 else lf.contiguous(), tables, out)
+    return run(lf if lf.stride(-1) == 1 else lf.contiguous(), tables, out, fresh=True)
 
 
 @fused_sample.register_fake
