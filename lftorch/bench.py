@@ -9,7 +9,7 @@ this machine's read and write bandwidth (:func:`bandwidth`: 256 MB, a sum and a 
 (:func:`read_probe`: reading exactly those source values once, or the needed rows whole if that is faster, timed)
 plus the output at the write bandwidth. The probe is the one that binds where the needed columns lie in many short
 runs: the hardware fetches whole cache lines and its prefetchers run ahead into the gaps, so reading the 28 % of
-each row's columns Table 5.1 needs, in 132 runs per row, costs about three quarters of reading the whole rows.
+each row's columns Table 5.1 needs, in 132 runs per row, costs about 85 % of reading the whole rows.
 ``x floor`` is a row's time over it (:func:`memory_floor`), and the summary gives each ratio against the bytes at
 bandwidth too; a workload whose data stay in the caches can beat either.
 Rows:
