@@ -37,6 +37,7 @@ batch (8 light fields, the same frame in and out, a small Δz per sample) and a 
 from __future__ import annotations
 
 import csv
+import ctypes
 import math
 import os
 import tempfile
@@ -216,11 +217,7 @@ def read_probe(work: Workload, whole_rows: bool = False) -> Callable[[], float] 
     needed row over its runs of needed columns, on torch's threads; ``lftorch/kernels/probe.cpp``), or ``None``
     where the C++ probe cannot be built. ``whole_rows``: read the needed rows whole instead — more bytes, in one
     run per row, which can be faster; the floor takes the faster of the two."""
-    import ctypes
-
-    from .kernels.build import load
-
-    lib = load("probe")
+    lib = _probe_library()
     if lib is None or work.lf.dtype != torch.float32 or work.lf.stride(-1) != 1:
         return None
     cols, rows = _needed_lines(work)
@@ -237,8 +234,6 @@ def read_probe(work: Workload, whole_rows: bool = False) -> Callable[[], float] 
               np.concatenate(lengths).astype(np.int32), row_ptr, seg_ptr]
     strides = (ctypes.c_int64 * 4)(*work.lf.stride())
     p = ctypes.c_void_p
-    lib.lftorch_read_runs.argtypes = [p, p, ctypes.c_int64, ctypes.c_int64, p, p, p, p, p, ctypes.c_int]
-    lib.lftorch_read_runs.restype = ctypes.c_double
     lf = work.lf
 
     def run() -> float:  # the arrays live as long as this closure
@@ -247,6 +242,23 @@ def read_probe(work: Workload, whole_rows: bool = False) -> Callable[[], float] 
                                      lengths_, torch.get_num_threads())
 
     return run
+
+
+def _probe_library():
+    from .kernels.build import load
+
+    lib = load("probe")
+    if lib is not None and not getattr(lib, "_lftorch_ready", False):
+        p, i64 = ctypes.c_void_p, ctypes.c_int64
+        lib.lftorch_read_runs.argtypes = [p, p, i64, i64, p, p, p, p, p, ctypes.c_int]
+        lib.lftorch_read_runs.restype = ctypes.c_double
+        lib._lftorch_ready = True
+    return lib
+
+
+def _probes(work: Workload) -> list[Callable[[], float]]:
+    """The read probes of ``work`` that can run: over the needed runs, and over the needed rows whole."""
+    return [p for p in (read_probe(work), read_probe(work, whole_rows=True)) if p is not None]
 
 
 def fresh_process_peak(scale: float = 1.0, mode: str = "bilinear") -> dict:
@@ -396,7 +408,7 @@ def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, 
 
         cases = tqdm(cases, desc="bench", unit="row")
     rates = bandwidth()
-    probes = {work.name: [p for p in (read_probe(work), read_probe(work, whole_rows=True)) if p] for work in works}
+    probes = {work.name: _probes(work) for work in works}
     floors = {work.name: memory_floor(work, rates, min((_timed(p) for p in probes[work.name] for _ in range(5)),
                                                        default=0.0) * 1e3) for work in works}
     default_threads = torch.get_num_threads()
@@ -469,7 +481,7 @@ def kernel_against_floor(works: list[Workload], rounds: int = 7, echo=print) -> 
             torch.set_num_threads(threads)
 
     kept = {w.name: (FrameTranslation(w.src, w.dst), torch.empty(*w.lf.shape[:2], *w.dst.image_shape)) for w in works}
-    probes = {w.name: [p for p in (read_probe(w), read_probe(w, whole_rows=True)) if p] for w in works}
+    probes = {w.name: _probes(w) for w in works}
     for round_ in range(rounds):
         read, write = bandwidth(rounds=1)
         rates = [max(rates[0], read), max(rates[1], write)]

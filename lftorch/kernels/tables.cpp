@@ -54,29 +54,28 @@ inline double cubic(double t) {  // taps.py's _cubic, a = -0.75, in its order of
     return 0.0;
 }
 
+inline int taps_per_axis(int mode) { return mode == 0 ? 1 : (mode == 1 ? 2 : 4); }  // taps.py's TAPS_PER_AXIS
+
 // The 1D taps of a clamped position k on an axis of `size` samples (taps.py's _taps_1d); mode 0/1/2.
-inline int taps_1d(double k, int64_t size, int mode, int64_t* index, double* weight) {
+inline void taps_1d(double k, int64_t size, int mode, int64_t* index, double* weight) {
     if (mode == 0) {
         index[0] = std::min<int64_t>(static_cast<int64_t>(std::floor(k + (0.5 + kBandSlack))), size - 1);
         weight[0] = 1.0;
-        return 1;
+        return;
     }
     const double near = std::nearbyint(k);
     if (std::fabs(k - near) <= kBandSlack) k = near;
     const double base = std::floor(k);
-    const int count = mode == 1 ? 2 : 4;
-    for (int o = 0; o < count; ++o) {
-        const double offset = mode == 1 ? o : o - 1.0;
-        const double at = base + offset;
-        index[o] = static_cast<int64_t>(at < 0 ? 0.0 : (at > size - 1 ? double(size - 1) : at));
+    for (int o = 0; o < taps_per_axis(mode); ++o) {
+        const double at = base + (mode == 1 ? o : o - 1.0);
+        index[o] = static_cast<int64_t>(clamp(at, size));
         weight[o] = mode == 1 ? (o == 0 ? 1 - (k - base) : k - base) : cubic(k - at);
     }
-    return count;
 }
 
 AxisTaps axis_taps(const double* i, const double* j, int64_t positions, int64_t n, int64_t a, int mode,
                    uint8_t* valid) {
-    const int per = mode == 0 ? 1 : (mode == 1 ? 2 : 4);
+    const int per = taps_per_axis(mode);
     AxisTaps out;
     out.taps = per * per;
     out.line.assign(positions * out.taps, 0);
