@@ -2,18 +2,23 @@
 
 - :func:`mse`, :func:`psnr`, :func:`difference_image`: whole images, optionally masked (the seed's §5).
 - :func:`light_field_psnr_ssim`: light-field super-resolution's convention (BasicLFSR, DistgSSR, the NTIRE LF
-  challenge): PSNR and SSIM of every view on the Y channel, averaged over the views of each scene.
-- :func:`bad_pixels`, :func:`disparity_mse_x100`: the HCI 4D light-field benchmark's BadPix(τ) and MSE×100 of a
-  disparity map, both over the map less a 15-pixel border.
+  challenge): PSNR and SSIM of every view on the Y channel, averaged over the views of each scene; SSIM as BasicLFSR
+  computes it or as scikit-image's Wang et al. formula (``convention=``).
+- :func:`bad_pixels`, :func:`disparity_mse_x100`, :func:`disparity_quantile_x100`: the HCI 4D light-field
+  benchmark's BadPix(τ), MSE×100 and Q25 of a disparity map over the map less a 15-pixel border, as its evaluation
+  toolkit computes them (non-finite values, float32 ties); :func:`evaluate_hci` prints its table for a scene.
 - :func:`photo_consistency`: how well a disparity map explains a light field (every view warped onto the centre
   view by it), a label check that needs no ground truth.
 
-PSNR, SSIM and the bad-pixel count are kornia's (:mod:`kornia.metrics`).
+PSNR is kornia's (:mod:`kornia.metrics`); SSIM and the HCI scores are written out here, since the peers' own
+formulas (range, variances, the toolkit's NaN and float32 rules) differ from kornia's in ways that show in a table.
 """
 
 from __future__ import annotations
 
 import math
+import os
+from pathlib import Path
 
 import kornia.metrics
 import torch
@@ -23,7 +28,8 @@ from torch import Tensor
 from .frame import Frame
 from .layout import to_views
 
-__all__ = ["mse", "psnr", "psnr_of_mse", "difference_image", "luma", "light_field_psnr_ssim", "bad_pixels", "disparity_mse_x100",
+__all__ = ["mse", "psnr", "psnr_of_mse", "difference_image", "luma", "light_field_psnr_ssim", "gaussian_ssim",
+           "bad_pixels", "disparity_mse_x100", "disparity_quantile_x100", "hci_general_metrics", "evaluate_hci",
            "photo_consistency", "HCI_BORDER"]
 
 HCI_BORDER = 15  # pixels the HCI benchmark leaves out on every side of a disparity map
@@ -78,48 +84,98 @@ def luma(image: Tensor) -> Tensor:
     return (16.0 + (image * weights).sum(-3, keepdim=True)) / 255.0
 
 
-def light_field_psnr_ssim(pred: Tensor, target: Tensor, frame: Frame, *, border: int = 0) -> tuple[Tensor, Tensor]:
+SSIM_CONVENTIONS = ("basiclfsr", "skimage")
+
+
+def light_field_psnr_ssim(pred: Tensor, target: Tensor, frame: Frame, *, convention: str = "basiclfsr",
+                          border: int = 0) -> tuple[Tensor, Tensor]:
     """PSNR (dB) and SSIM of every view on the Y channel, averaged over the views of each light field.
 
-    The LF super-resolution convention (BasicLFSR's ``cal_metrics``): views compared one by one, RGB reduced to
-    :func:`luma`, values in [0, 1] (peak 1); SSIM as Wang et al. (11×11 Gaussian window, σ = 1.5, averaged
-    where the window fits: kornia's ``padding="valid"``; scikit-image matches it with ``gaussian_weights=True,
-    use_sample_covariance=False``). Report a dataset as the mean of its scenes.
+    The LF super-resolution protocol (BasicLFSR's ``cal_metrics``, DistgSSR, the NTIRE LF challenge): views compared
+    one by one, RGB reduced to :func:`luma`, values in [0, 1], PSNR with peak 1. SSIM is Wang et al.'s (11×11
+    Gaussian window, σ = 1.5, ``K1 = 0.01``, ``K2 = 0.03``, averaged over the pixels where the window fits) in one of
+    two conventions, which differ in what they take for the dynamic range and the variances:
+
+    - ``"basiclfsr"`` (default): what BasicLFSR's ``utils.cal_metrics`` computes as its repository runs it,
+      ``skimage.metrics.structural_similarity(label, out, gaussian_weights=True)`` on float32 views. Given no
+      ``data_range``, scikit-image up to 0.19 took the float dtype's range, −1..1, so the range is **2**; and its
+      default ``use_sample_covariance=True`` scales the variances by 121/120. The tables of BasicLFSR's README and
+      of the papers benchmarked with it (DistgSSR, LFT, EPIT, the NTIRE 2023 LF-SR challenge) are in this
+      convention. (scikit-image ≥ 0.20 refuses that call; with it, pass ``data_range=2``.)
+    - ``"skimage"``: the range the data have (1) and population variances — ``structural_similarity(...,
+      gaussian_weights=True, use_sample_covariance=False, data_range=1)``, the formula of Wang et al. 2004 and of
+      ``kornia.metrics.ssim``. Lower than ``"basiclfsr"`` on the same images (0.9851 against 0.9944 on a ×2
+      reconstruction of HCI scenes), so the two never compare.
 
     Args:
         pred, target: integral images of ``frame``, ``(B, C, H, W)`` or ``(C, H, W)``, C = 1 or 3.
         frame: their frame.
+        convention: ``"basiclfsr"`` or ``"skimage"``, as above.
         border: pixels of each view left out on every side (some papers crop a few).
 
     Returns:
         ``(psnr, ssim)``, each ``(B,)`` (0-dim without a batch dimension), float64.
     """
+    if convention not in SSIM_CONVENTIONS:
+        raise ValueError(f"light_field_psnr_ssim: convention must be one of {SSIM_CONVENTIONS}, got {convention!r}")
     _check(pred, target)
     views = [to_views(x if x.ndim == 4 else x[None], frame).double() for x in (pred, target)]
     (ax, ay), (nx, ny) = frame.directions, frame.hogels
-    if 2 * border >= min(nx, ny):
-        raise ValueError(f"border {border} leaves nothing of {nx}×{ny}-pixel views")
+    if min(nx, ny) - 2 * border < _SSIM_TAPS:
+        raise ValueError(f"border {border} leaves less than the {_SSIM_TAPS}×{_SSIM_TAPS} SSIM window of "
+                         f"{nx}×{ny}-pixel views")
     batch = views[0].shape[0]
     # (B, C, Ay, Ax, Ny, Nx) -> one image per view (B·Ay·Ax, C, Ny, Nx), then Y
     p, t = (luma(v.permute(0, 2, 3, 1, 4, 5).reshape(batch * ay * ax, -1, ny, nx)) for v in views)
     if border:
         p, t = p[..., border:-border, border:-border], t[..., border:-border, border:-border]
     view_psnr = torch.stack([kornia.metrics.psnr(p[k], t[k], 1.0) for k in range(p.shape[0])])
-    view_ssim = kornia.metrics.ssim(p, t, 11, max_val=1.0, padding="valid").mean(dim=(1, 2, 3))
+    basiclfsr = convention == "basiclfsr"
+    view_ssim = gaussian_ssim(p, t, data_range=2.0 if basiclfsr else 1.0, sample_covariance=basiclfsr)
     out = tuple(m.reshape(batch, ay * ax).mean(1) for m in (view_psnr, view_ssim))
     return out if pred.ndim == 4 else (out[0][0], out[1][0])
+
+
+_SSIM_TAPS, _SSIM_SIGMA = 11, 1.5  # scikit-image's gaussian_weights window: 2·int(3.5σ + 0.5) + 1 taps
+
+
+def gaussian_ssim(a: Tensor, b: Tensor, *, data_range: float, sample_covariance: bool) -> Tensor:
+    """Mean SSIM of image pairs ``(N, 1, H, W)`` -> ``(N,)``, as scikit-image's ``structural_similarity`` with
+    ``gaussian_weights=True`` (11-tap Gaussian, σ = 1.5; the mean over the pixels at least 5 from every edge, which
+    no padding reaches). ``sample_covariance`` scales the variances by 121/120, as its default does."""
+    radius = _SSIM_TAPS // 2
+    x = torch.arange(-radius, radius + 1, dtype=torch.float64)
+    g = torch.exp(-0.5 * (x / _SSIM_SIGMA) ** 2)
+    g = (g / g.sum()).to(a.dtype)
+
+    def blur(v: Tensor) -> Tensor:  # separable, valid
+        return F.conv2d(F.conv2d(v, g.view(1, 1, 1, -1)), g.view(1, 1, -1, 1))
+
+    norm = _SSIM_TAPS**2 / (_SSIM_TAPS**2 - 1) if sample_covariance else 1.0
+    ma, mb = blur(a), blur(b)
+    va, vb, cov = (norm * (blur(u * w) - mu * mw) for u, w, mu, mw in ((a, a, ma, ma), (b, b, mb, mb), (a, b, ma, mb)))
+    c1, c2 = (0.01 * data_range) ** 2, (0.03 * data_range) ** 2
+    s = (2 * ma * mb + c1) * (2 * cov + c2) / ((ma**2 + mb**2 + c1) * (va + vb + c2))
+    return s.mean(dim=(1, 2, 3))
 
 
 # ------------------------------------------------------------------------------------ disparity (HCI)
 
 
-def _disparity_pixels(pred: Tensor, gt: Tensor, border: int, mask: Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
-    """Maps ``(B, 1, H, W)`` or ``(H, W)`` as ``(B, h, w)`` float64 with the border cut, and the mask to score."""
+PRECISIONS = {"float64": torch.float64, "float32": torch.float32}
+
+
+def _disparity_pixels(pred: Tensor, gt: Tensor, border: int, mask: Tensor | None,
+                      precision: str) -> tuple[Tensor, Tensor, Tensor]:
+    """Maps ``(B, 1, H, W)`` or ``(H, W)`` as ``(B, h, w)`` in ``precision`` with the border cut, and the pixels to
+    score (inside the border and, given a mask, where it is nonzero)."""
     _check(pred, gt)
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {tuple(PRECISIONS)}, got {precision!r}")
     if pred.ndim not in (2, 4) or (pred.ndim == 4 and pred.shape[1] != 1):
         raise ValueError(f"disparity maps are (B, 1, H, W) or (H, W), got shape {tuple(pred.shape)}")
     shape = pred.shape
-    pred, gt = (x.reshape(-1, *shape[-2:]).double() for x in (pred, gt))
+    pred, gt = (x.reshape(-1, *shape[-2:]).to(PRECISIONS[precision]) for x in (pred, gt))
     valid = torch.ones_like(pred, dtype=torch.bool) if mask is None else torch.broadcast_to(
         mask.reshape(-1, *mask.shape[-2:]) > 0, pred.shape)
     if 2 * border >= min(shape[-2:]):
@@ -132,15 +188,31 @@ def _per_map(values: Tensor, like: Tensor) -> Tensor:
     return values if like.ndim == 4 else values[0]
 
 
+def _scored(valid: Tensor, what: str) -> Tensor:
+    """The pixel count of each map ``(B,)``; an error naming ``what`` where a map has none."""
+    count = valid.flatten(1).sum(1)
+    if not bool((count > 0).all()):
+        raise ValueError(f"{what}: no pixel of a map is left to score (mask, border, non-finite values)")
+    return count
+
+
 def bad_pixels(pred: Tensor, gt: Tensor, threshold: float = 0.07, *, border: int = HCI_BORDER,
-               mask: Tensor | None = None) -> Tensor:
+               mask: Tensor | None = None, precision: str = "float64") -> Tensor:
     """BadPix(τ) of the HCI benchmark: the percentage of pixels whose disparity error exceeds ``threshold``.
+
+    As the HCI 4D evaluation toolkit (``toolkit.metrics.BadPix``): a pixel is bad where ``|pred - gt| > τ``; a
+    non-finite error (NaN in either map) is *not* bad but still counted, so a NaN estimate scores as a good one
+    (pass ``mask=pred.isfinite()`` to leave such pixels out instead, which the toolkit does not do).
 
     Args:
         pred, gt: disparity maps ``(B, 1, H, W)`` or ``(H, W)``.
         threshold: τ, in disparity units (0.07 for BadPix(0.07); also reported: 0.03, 0.01).
         border: pixels left out on every side (the benchmark's 15).
         mask: optional ``(B, 1, H, W)``/``(H, W)``, nonzero where to score (e.g. the valid mask of a label).
+        precision: ``"float64"`` (default: the error of the maps as given) or ``"float32"``: the toolkit's
+            arithmetic on its float32 PFM maps — the difference rounded to float32 and compared with τ rounded to
+            float32 — which decides errors at a tie with τ exactly as it does (an estimate 0.07 off everywhere scores
+            differently in the two).
 
     Returns:
         percentages ``(B,)`` (0-dim for an ``(H, W)`` map), float64.
@@ -150,22 +222,91 @@ def bad_pixels(pred: Tensor, gt: Tensor, threshold: float = 0.07, *, border: int
         >>> float(bad_pixels(gt + 0.1, gt)), float(bad_pixels(gt + 0.05, gt))
         (100.0, 0.0)
     """
-    p, g, valid = _disparity_pixels(pred, gt, border, mask)
-    scores = [100 * kornia.metrics.mean_bad_pixel_error(p[b], g[b], threshold, valid_mask=valid[b])
-              for b in range(p.shape[0])]
-    return _per_map(torch.stack(scores), pred)
+    p, g, valid = _disparity_pixels(pred, gt, border, mask, precision)
+    bad = (p - g).abs() > torch.tensor(threshold, dtype=p.dtype)
+    count = _scored(valid, "bad_pixels")
+    return _per_map(100 * (bad & valid).flatten(1).sum(1).double() / count, pred)
 
 
-def disparity_mse_x100(pred: Tensor, gt: Tensor, *, border: int = HCI_BORDER, mask: Tensor | None = None) -> Tensor:
+def disparity_mse_x100(pred: Tensor, gt: Tensor, *, border: int = HCI_BORDER, mask: Tensor | None = None,
+                       precision: str = "float64") -> Tensor:
     """MSE×100 of the HCI benchmark: 100 × the mean squared disparity error, over the map less ``border``.
 
-    Arguments and result as :func:`bad_pixels`.
+    As the toolkit (``toolkit.metrics.MSE``), pixels where either map is not finite are left out. Arguments and
+    result as :func:`bad_pixels` (``"float32"``: the squared errors in float32, summed in float64).
     """
-    p, g, valid = _disparity_pixels(pred, gt, border, mask)
-    if not bool(valid.flatten(1).any(1).all()):
-        raise ValueError("disparity_mse_x100: the mask selects no pixel of a map")
-    err = torch.where(valid, (p - g) ** 2, 0.0)
-    return _per_map(100 * err.flatten(1).sum(1) / valid.flatten(1).sum(1), pred)
+    p, g, valid = _disparity_pixels(pred, gt, border, mask, precision)
+    valid = valid & p.isfinite() & g.isfinite()
+    count = _scored(valid, "disparity_mse_x100")
+    err = torch.where(valid, (p - g) ** 2, 0.0).double()
+    return _per_map(100 * err.flatten(1).sum(1) / count, pred)
+
+
+def disparity_quantile_x100(pred: Tensor, gt: Tensor, percentage: float = 25.0, *, border: int = HCI_BORDER,
+                            mask: Tensor | None = None, precision: str = "float64") -> Tensor:
+    """Q25 (``Q<percentage>``) of the HCI benchmark: 100 × the absolute disparity error below which ``percentage``
+    % of the pixels lie, the toolkit's ``toolkit.metrics.Quantile``: the scored errors sorted, the one at index
+    ``int(n · percentage / 100)``; non-finite errors left out. Arguments and result as :func:`bad_pixels`."""
+    if not 0 <= percentage < 100:
+        raise ValueError(f"disparity_quantile_x100: percentage must be in [0, 100), got {percentage}")
+    p, g, valid = _disparity_pixels(pred, gt, border, mask, precision)
+    diffs = (p - g).abs() * 100
+    valid = valid & diffs.isfinite()
+    _scored(valid, "disparity_quantile_x100")
+    scores = [diffs[b][valid[b]].sort().values[int(int(valid[b].sum()) * percentage / 100.0)]
+              for b in range(p.shape[0])]
+    return _per_map(torch.stack(scores).double(), pred)
+
+
+def hci_general_metrics(pred: Tensor, gt: Tensor, *, precision: str = "float32") -> dict[str, float]:
+    """The HCI toolkit's general metrics of one ``(H, W)`` map, in its order and names: MSE, BadPix(0.01),
+    BadPix(0.03), BadPix(0.07), Q25 (``toolkit.utils.misc.get_general_metrics``), on the low-resolution scale
+    (15-pixel border); float32 arithmetic as the toolkit's by default."""
+    if pred.ndim != 2:
+        raise ValueError(f"hci_general_metrics: one (H, W) map, got shape {tuple(pred.shape)}")
+    scores = {"MSE": disparity_mse_x100(pred, gt, precision=precision)}
+    for tau in (0.01, 0.03, 0.07):
+        scores[f"BadPix({tau:.2f})"] = bad_pixels(pred, gt, tau, precision=precision)
+    scores["Q25"] = disparity_quantile_x100(pred, gt, 25, precision=precision)
+    return {name: float(value) for name, value in scores.items()}
+
+
+def evaluate_hci(estimate: Tensor | str | os.PathLike, scene_folder: str | os.PathLike, *,
+                 precision: str = "float32", show: bool = True) -> dict[str, float]:
+    """Score a disparity estimate of an HCI scene against its ``gt_disp_lowres.pfm`` as the evaluation toolkit's
+    general metrics (:func:`hci_general_metrics`), and print them as one row of its table.
+
+    Args:
+        estimate: the centre view's disparity ``(H, W)``, or the path of a PFM file holding it (the toolkit's
+            submission format, ``disp_maps/<scene>.pfm``).
+        scene_folder: the scene's folder of the benchmark (with ``gt_disp_lowres.pfm``).
+        precision: as :func:`bad_pixels`; ``"float32"``, the toolkit's.
+        show: print the table (header and the scene's row).
+
+    Returns:
+        ``{"MSE": …, "BadPix(0.01)": …, "BadPix(0.03)": …, "BadPix(0.07)": …, "Q25": …}``.
+    """
+    from .data import read_pfm
+
+    folder = Path(scene_folder)
+    truth = folder / "gt_disp_lowres.pfm"
+    if not truth.is_file():
+        raise FileNotFoundError(f"{truth}: no ground truth (is {folder} an HCI scene with public disparity?)")
+    gt = read_pfm(truth)
+    if not isinstance(estimate, Tensor):
+        estimate = read_pfm(estimate)
+    if tuple(estimate.shape) != tuple(gt.shape):
+        raise ValueError(f"evaluate_hci: the estimate is {tuple(estimate.shape)}, {truth} is {tuple(gt.shape)}")
+    scores = hci_general_metrics(estimate, gt, precision=precision)
+    if show:
+        print(f"{'scene':<14}" + "".join(f"{name:>14}" for name in scores))
+        print(f"{folder.name:<14}" + "".join(f"{_format(name, v):>14}" for name, v in scores.items()))
+    return scores
+
+
+def _format(name: str, score: float) -> str:
+    """The toolkit's ``format_score``: two decimals, a percent sign after BadPix and Q25."""
+    return f"{score:.2f}" + ("" if name == "MSE" else "%")
 
 
 # ------------------------------------------------------------------------------------ photo-consistency

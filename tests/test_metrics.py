@@ -11,7 +11,8 @@ from scipy import ndimage
 
 from lftorch import Frame
 from lftorch.data import read_pfm
-from lftorch.metrics import bad_pixels, disparity_mse_x100, light_field_psnr_ssim, luma, photo_consistency
+from lftorch.metrics import (bad_pixels, disparity_mse_x100, disparity_quantile_x100, evaluate_hci, light_field_psnr_ssim,
+                             luma, photo_consistency)
 
 HCI = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "hci" / "antinous"
 needs_data = pytest.mark.skipif(not HCI.is_dir(), reason="../shared/data is not beside the repository")
@@ -40,7 +41,7 @@ def test_light_field_psnr_ssim_per_view_on_y_averaged_per_scene():
     target = torch.rand(2, 3, *FRAME.image_shape, generator=gen, dtype=torch.float64)
     pred = (target + 0.05 * torch.randn(target.shape, generator=gen, dtype=torch.float64)).clamp(0, 1)
     pred[1] = target[1] + 0.01 * torch.randn(target[1].shape, generator=gen, dtype=torch.float64)
-    got_psnr, got_ssim = light_field_psnr_ssim(pred, target, FRAME)
+    got_psnr, got_ssim = light_field_psnr_ssim(pred, target, FRAME, convention="skimage")
     for b in range(2):
         psnrs, ssims = [], []
         for ay in range(2):
@@ -91,8 +92,16 @@ def test_disparity_metric_errors():
         bad_pixels(torch.zeros(1, 1, 40, 40), torch.zeros(1, 1, 40, 41))
     with pytest.raises(ValueError, match="border 15 leaves nothing"):
         bad_pixels(torch.zeros(20, 20), torch.zeros(20, 20))
-    with pytest.raises(ValueError, match="selects no pixel"):
+    with pytest.raises(ValueError, match="no pixel of a map is left"):
         disparity_mse_x100(torch.zeros(40, 40), torch.zeros(40, 40), mask=torch.zeros(40, 40))
+    with pytest.raises(ValueError, match="no pixel of a map is left"):
+        disparity_quantile_x100(torch.full((40, 40), math.nan), torch.zeros(40, 40))
+    with pytest.raises(ValueError, match="precision must be one of"):
+        bad_pixels(torch.zeros(40, 40), torch.zeros(40, 40), precision="half")
+    with pytest.raises(ValueError, match="percentage must be in"):
+        disparity_quantile_x100(torch.zeros(40, 40), torch.zeros(40, 40), 100)
+    with pytest.raises(ValueError, match="convention must be one of"):
+        light_field_psnr_ssim(torch.zeros(1, 72, 72), torch.zeros(1, 72, 72), FRAME, convention="matlab")
 
 
 @pytest.mark.parametrize("convergence", [None, -6.0])
@@ -111,3 +120,101 @@ def test_photo_consistency_of_a_plane_at_a_known_disparity(convergence):
     assert abs(d - 1) < 1e-3 and float(errors[0]) < 2e-3 and float(errors[0]) < 0.2 * float(errors[1:].min())
     with pytest.raises(ValueError, match="odd direction counts"):
         photo_consistency(torch.rand(1, 3, 96, 96), torch.zeros(1, 1, 24, 24), frame.replace(directions=4))
+
+
+# --------------------------------------------------------------------------- the peers' own computations
+
+
+def _basiclfsr_cal_metrics(label_sai: np.ndarray, out_sai: np.ndarray, ang: int) -> tuple[float, float]:
+    """BasicLFSR's ``utils.cal_metrics`` for the SR task, step by step: (U·h, V·w) float32 Y mosaics, every view
+    scored with scikit-image as it calls it (``structural_similarity(label, out, gaussian_weights=True)``, whose
+    range scikit-image ≤ 0.19 inferred as 2 for floats: here given explicitly), then the mean of the positive
+    scores."""
+    metrics = pytest.importorskip("skimage.metrics")
+    h, w = label_sai.shape[0] // ang, label_sai.shape[1] // ang
+    label, out = (x.reshape(ang, h, ang, w) for x in (label_sai, out_sai))
+    psnr, ssim = np.zeros((ang, ang), "float32"), np.zeros((ang, ang), "float32")
+    for u in range(ang):
+        for v in range(ang):
+            psnr[u, v] = metrics.peak_signal_noise_ratio(label[u, :, v, :], out[u, :, v, :])
+            ssim[u, v] = metrics.structural_similarity(label[u, :, v, :], out[u, :, v, :], gaussian_weights=True,
+                                                       data_range=2.0)
+    return psnr.sum() / np.sum(psnr > 0), ssim.sum() / np.sum(ssim > 0)
+
+
+@needs_data
+def test_basiclfsr_convention_is_cal_metrics_on_a_real_scene():
+    from lftorch.data import read_hci
+    from lftorch.frame import crop_light_field
+    from lftorch.layout import to_mosaic
+
+    # the central 5×5 views, as BasicLFSR takes them, 160×160 pixels of each
+    lf, frame = crop_light_field(*read_hci(HCI), hogels=(176, 336, 176, 336), directions=(2, 7, 2, 7))
+    target = luma(lf)  # the Y channel BasicLFSR's data carry
+    # a stand-in reconstruction: the integral image blurred, so SSIM sits where published tables do
+    pred = torch.from_numpy(ndimage.gaussian_filter(target.numpy(), (0, 1.2, 1.2))).clamp(0, 1)
+    got_psnr, got_ssim = light_field_psnr_ssim(pred, target, frame)
+    mosaic = [to_mosaic(x, frame, order="camera")[0].numpy().astype("float32") for x in (target, pred)]
+    ref_psnr, ref_ssim = _basiclfsr_cal_metrics(mosaic[0], mosaic[1], 5)
+    assert float(got_psnr) == pytest.approx(float(ref_psnr), abs=1e-4)
+    assert float(got_ssim) == pytest.approx(float(ref_ssim), abs=1e-4)
+    other = float(light_field_psnr_ssim(pred, target, frame, convention="skimage")[1])
+    assert other < float(got_ssim) - 0.005  # the two conventions are far apart: a table says which
+
+
+def _toolkit_general(algo: np.ndarray, gt: np.ndarray) -> dict[str, float]:
+    """The HCI toolkit's general metrics (toolkit/metrics/general_metrics.py) on float32 maps, re-typed from
+    their published definition: boundary mask of 15 pixels, BadPix over the whole mask, MSE and Q25 over finite
+    pixels, Q25 the sorted error at int(n·25/100)."""
+    mask = np.zeros(gt.shape, bool)
+    mask[15:-15, 15:-15] = True
+    with np.errstate(invalid="ignore"):
+        out = {}
+        valid = mask & np.isfinite(algo) & np.isfinite(gt)
+        out["MSE"] = float(np.average(np.square(gt - algo)[valid]) * 100)
+        for tau in (0.01, 0.03, 0.07):
+            bad = np.abs(algo - gt) > tau
+            out[f"BadPix({tau:.2f})"] = 100 * np.sum(bad[mask]) / float(np.sum(mask))
+        diffs = np.abs(algo - gt) * 100
+        sel = mask & np.isfinite(diffs) & np.isfinite(algo)
+        ranked = np.sort(diffs[sel])
+        out["Q25"] = float(ranked[int(np.size(ranked) * 25 / 100.0)])
+    return out
+
+
+@needs_data
+def test_hci_general_metrics_match_the_toolkit_with_ties_and_nans(capsys):
+    gt = read_pfm(HCI / "gt_disp_lowres.pfm")
+    gen = torch.Generator().manual_seed(3)
+    tie = (gt + 0.07).float()  # every error within a rounding of τ = 0.07: the float32 rule decides
+    noisy = gt + 0.05 * torch.randn(gt.shape, generator=gen)
+    noisy[torch.rand(gt.shape, generator=gen) < 0.02] = math.nan  # an estimator's holes
+    noisy[100, 100] = math.inf
+    for est in (tie, noisy.float()):
+        want = _toolkit_general(est.numpy(), gt.numpy())
+        got = evaluate_hci(est, HCI)
+        for name in ("BadPix(0.01)", "BadPix(0.03)", "BadPix(0.07)"):
+            assert got[name] == want[name], name  # the same count of the same pixels
+        assert got["Q25"] == want["Q25"]  # the same float32 value picked
+        assert got["MSE"] == pytest.approx(want["MSE"], rel=1e-5)
+    assert math.isfinite(got["MSE"])  # NaN estimates are left out of MSE, not propagated
+    # at the tie, float64 arithmetic decides otherwise than the toolkit's float32
+    assert float(bad_pixels(tie, gt)) != _toolkit_general(tie.numpy(), gt.numpy())["BadPix(0.07)"]
+    table = capsys.readouterr().out.splitlines()
+    assert table[0].split() == ["scene", "MSE", "BadPix(0.01)", "BadPix(0.03)", "BadPix(0.07)", "Q25"]
+    assert table[-1].split()[0] == "antinous" and table[-1].split()[-1].endswith("%")
+
+
+def test_evaluate_hci_reads_a_submission_pfm_and_names_bad_inputs(tmp_path):
+    from lftorch.data import write_pfm
+
+    gt = torch.linspace(-1, 1, 64 * 48).reshape(48, 64)
+    write_pfm(tmp_path / "gt_disp_lowres.pfm", gt)
+    write_pfm(tmp_path / "est.pfm", gt + 0.02)
+    scores = evaluate_hci(tmp_path / "est.pfm", tmp_path, show=False)
+    assert scores["BadPix(0.01)"] == 100.0 and scores["BadPix(0.03)"] == 0.0
+    assert scores["MSE"] == pytest.approx(100 * 0.02**2, rel=1e-4) and scores["Q25"] == pytest.approx(2.0, rel=1e-4)
+    with pytest.raises(ValueError, match=r"the estimate is \(48, 63\)"):
+        evaluate_hci(gt[:, :63], tmp_path)
+    with pytest.raises(FileNotFoundError, match="gt_disp_lowres.pfm"):
+        evaluate_hci(gt, tmp_path / "nowhere")
