@@ -427,3 +427,9 @@ def _image_shape(path: Path) -> tuple[int, int, int]:
     spec = image.spec()
     image.close()
     return spec.nchannels, spec.height, spec.width
+
+
+# BasicLFSR's .h5 patch files: their own module (lftorch.basiclfsr), found here beside the other datasets
+from .basiclfsr import BasicLFSRPatches  # noqa: E402
+
+__all__ += ["BasicLFSRPatches"]
