@@ -449,21 +449,106 @@ class Frame:
             params["flip_directions"].append(d < 0)
         return cls(hogels=hogels, directions=directions, z=z, name=name, **params)
 
+    # LFToolbox (D. G. Dansereau's Light Field Toolbox) intrinsics: a 5×5 H maps 1-based [i, j, k, l, 1] to rays
+    # [s, t, u, v, 1] in metres on the plane z = 0; lenslets k, l are hogels, pixels i, j directions. Per axis,
+    # H's (position row, slope row, direction column, hogel column); lftorch.lftoolbox has the files.
+    _LFTOOLBOX_ENTRIES = ((0, 2, 0, 2), (1, 3, 1, 3))
+    LFTOOLBOX_UNITS = {"m": 1.0, "mm": 1000.0}  # the frame's length unit, per metre (H is in metres)
+
     @classmethod
-    def from_lftoolbox(cls, h: Any, hogels: Sequence[int], directions: Sequence[int], *, z: float = 0.0,
-                       name: str | None = None) -> "Frame":
-        """The frame of LFToolbox intrinsics ``H`` (5×5, 1-based ``[i, j, k, l, 1] -> [s, t, u, v, 1]``, separable),
-        lenslets ``hogels = (Nk, Nl)``, pixels per lenslet ``directions = (Ni, Nj)``; positions on the plane ``z``.
-        See :mod:`lftorch.lftoolbox` for the conventions."""
-        from .lftoolbox import frame_from_lftoolbox
+    def from_lftoolbox(cls, h: Any, hogels: Sequence[int], directions: Sequence[int], *, z: float | None = None,
+                       units: str = "m", name: str | None = None) -> "Frame":
+        """The frame of LFToolbox intrinsics ``H`` (5×5, 1-based ``[i, j, k, l, 1] -> [s, t, u, v, 1]``, metres,
+        separable), lenslets ``hogels = (Nk, Nl)``, pixels per lenslet ``directions = (Ni, Nj)``.
 
-        return frame_from_lftoolbox(h, hogels, directions, z=z, name=name)
+        Args:
+            h: the intrinsic matrix.
+            hogels, directions: the counts.
+            z: the plane the frame is put on, in ``units`` (the rays are the same on every plane). By default
+                ``z = 0`` (H's own plane) where H is a frame there, and otherwise the plane where each hogel's rays
+                meet (``b + z·d = 0``, the same on both axes): a camera array's natural H (``s, t`` on the cameras'
+                plane, ``H[0, 2] = H[1, 3] = 0``) lands on the plane its cameras converge on, its focal plane.
+            units: the frame's length unit, ``"m"`` (LFToolbox's) or ``"mm"`` (HCI's): positions scale, slopes do not.
+            name: the frame's label.
 
-    def to_lftoolbox(self):
-        """LFToolbox's 5×5 intrinsic matrix ``H`` of this frame (a float64 numpy array, positions on ``z = 0``)."""
-        from .lftoolbox import frame_to_lftoolbox
+        See :mod:`lftorch.lftoolbox` for the conventions and the files.
+        """
+        h = cls._lftoolbox_h(h) * cls._lftoolbox_scale(units)
+        if z is None:
+            z = cls._lftoolbox_plane(h)
+        maps = []
+        for pos, slope, dcol, hcol in cls._LFTOOLBOX_ENTRIES:
+            a, b, c, d = h[pos][hcol], h[pos][dcol], h[slope][hcol], h[slope][dcol]
+            x0, t0 = h[pos][4] + a + b, h[slope][4] + c + d  # 1-based (j + 1, k + 1): one step of each absorbed
+            maps.append([[a + z * c, b + z * d, x0 + z * t0], [c, d, t0]])  # positions on the plane z: x + z·t
+        try:
+            return cls.from_affine(*maps, hogels=hogels, directions=directions, z=z, name=name)
+        except FrameError as exc:
+            raise FrameError(f"LFToolbox intrinsics on the plane z = {z:g}: {exc}") from None
 
-        return frame_to_lftoolbox(self)
+    @classmethod
+    def _lftoolbox_plane(cls, h) -> float:
+        """``z = 0`` where the positions on it change with the hogel, else the one plane where each hogel's rays meet.
+
+        On a camera array's own plane a hogel (pixel) index moves no position, up to rounding (``|a| ≤ 1e-9·|b|``,
+        ``b`` the step between cameras): there the frame would be degenerate or, from a rounded H, nonsense."""
+        if all(abs(h[pos][hcol]) > 1e-9 * abs(h[pos][dcol]) for pos, _, dcol, hcol in cls._LFTOOLBOX_ENTRIES):
+            return 0.0
+        planes = [-h[pos][dcol] / h[slope][dcol] for pos, slope, dcol, _ in cls._LFTOOLBOX_ENTRIES
+                  if h[slope][dcol] != 0]
+        if len(planes) == 2 and math.isclose(planes[0], planes[1], rel_tol=1e-9, abs_tol=1e-12):
+            return planes[0]
+        meet = ", ".join(f"{axis}: z = {p:g}" for axis, p in zip(AXES, planes)) if len(planes) == 2 else \
+            "no slope step between directions on an axis"
+        raise FrameError(f"LFToolbox intrinsics: on z = 0 the positions do not change with the hogel (H[0, 2] = "
+                         f"{h[0][2]:g}, H[1, 3] = {h[1][3]:g}: a camera array's own plane), and no one plane holds "
+                         f"each hogel's rays ({meet}): pass z=")
+
+    @classmethod
+    def _lftoolbox_scale(cls, units: str) -> list[list[float]]:
+        """Per-entry factors from H's metres to ``units``: the position rows scale, slopes are unitless."""
+        if units not in cls.LFTOOLBOX_UNITS:
+            raise FrameError(f"LFToolbox: units must be one of {tuple(cls.LFTOOLBOX_UNITS)}, got {units!r}")
+        f = cls.LFTOOLBOX_UNITS[units]
+        return [[f] * 5, [f] * 5, [1.0] * 5, [1.0] * 5, [1.0] * 5]
+
+    @staticmethod
+    def _lftoolbox_h(h: Any):
+        """``H`` as a float64 ``(5, 5)`` numpy array; refuses non-finite values, a last row other than
+        ``[0, 0, 0, 0, 1]`` and cross terms between the axes, naming the entry."""
+        import numpy as np
+
+        try:
+            h = np.asarray(h, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise FrameError(f"LFToolbox intrinsics: expected a 5×5 matrix of numbers, got {h!r}") from None
+        if h.shape != (5, 5):
+            raise FrameError(f"LFToolbox intrinsics: expected a 5×5 matrix, got shape {h.shape}")
+        if not np.isfinite(h).all():
+            raise FrameError("LFToolbox intrinsics: H has non-finite entries")
+        if not np.array_equal(h[4], [0, 0, 0, 0, 1]):
+            raise FrameError(f"LFToolbox intrinsics: the last row of H must be [0, 0, 0, 0, 1], got {h[4].tolist()}")
+        for row in range(4):
+            for col in range(4):
+                if h[row, col] != 0 and (row % 2) != (col % 2):  # s, u from i, k; t, v from j, l
+                    raise FrameError(
+                        f"LFToolbox intrinsics: H[{row}, {col}] = {h[row, col]:g} couples {'stuv'[row]} with index "
+                        f"{'ijkl'[col]} (the other axis): only separable intrinsics are a frame")
+        return h
+
+    def to_lftoolbox(self, units: str = "m"):
+        """LFToolbox's 5×5 intrinsic matrix ``H`` of this frame: 1-based ``[i, j, k, l, 1] -> [s, t, u, v, 1]``,
+        positions on the plane ``z = 0`` in metres, from a frame whose lengths are in ``units`` (``"m"``, ``"mm"``);
+        a float64 numpy array."""
+        import numpy as np
+
+        h = np.eye(5)
+        for axis, (pos, slope, dcol, hcol) in enumerate(self._LFTOOLBOX_ENTRIES):
+            (a, b, x0), (c, d, t0), _ = self.affine(axis).tolist()
+            a, b, x0 = a - self.z * c, b - self.z * d, x0 - self.z * t0  # positions on z = 0
+            h[pos, hcol], h[pos, dcol], h[pos, 4] = a, b, x0 - a - b
+            h[slope, hcol], h[slope, dcol], h[slope, 4] = c, d, t0 - c - d
+        return h / np.asarray(self._lftoolbox_scale(units))
 
     def crop(self, hogels: Sequence[int] | None = None, directions: Sequence[int] | None = None) -> "Frame":
         """The exact frame of a window of this frame's samples.

@@ -13,60 +13,41 @@ In a :class:`~lftorch.Frame` the lenslets are the hogels and the pixels under a 
 x, hogel ``k - 1`` and direction ``i - 1`` (0-based) carry position ``s`` and slope ``u``; along y, ``l - 1`` and
 ``j - 1`` carry ``t`` and ``v``. The integral image of ``LF`` is therefore ``lf[c, l·Nj + j, k·Ni + i]``
 (0-based, :func:`integral_from_lftoolbox`). Only separable ``H`` — no entry mixing the axes — is a frame.
+
+A camera array in the same layout (``i, j`` the camera, ``k, l`` the pixel) has ``s, t`` on the cameras' plane,
+where a pixel index moves no position; its frame is put where each pixel's rays meet, its focal plane
+(:meth:`Frame.from_lftoolbox`'s default there). H is in metres; frames in millimetres (HCI's) convert with
+``units="mm"``. :func:`write_lftoolbox` writes what :func:`read_lftoolbox` and LFToolbox read.
 """
 
 from __future__ import annotations
 
-import contextlib
 import os
+import time
 from typing import Any, Sequence
 
 import numpy as np
 import torch
 
+from . import io
 from .frame import Frame, FrameError, read_json
+from .layout import ORDERS
 
-__all__ = ["frame_from_lftoolbox", "frame_to_lftoolbox", "integral_from_lftoolbox", "read_calinfo", "read_lftoolbox"]
+__all__ = ["frame_from_lftoolbox", "frame_to_lftoolbox", "integral_from_lftoolbox", "lftoolbox_from_integral",
+           "read_calinfo", "read_lftoolbox", "write_lftoolbox"]
 
-# Per axis, the rows and columns of H: (position row, slope row, direction column, hogel column), 0-based.
-_AXIS_ENTRIES = ((0, 2, 0, 2), (1, 3, 1, 3))
-_NAMES = "ijkl"
-_RAYS = "stuv"
-
-
-def _check_h(h: Any) -> np.ndarray:
-    """``H`` as a float64 ``(5, 5)`` array; refuses non-finite values, a last row other than ``[0, 0, 0, 0, 1]``
-    and cross terms between the axes, naming the entry."""
-    try:
-        h = np.asarray(h, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise FrameError(f"LFToolbox intrinsics: expected a 5×5 matrix of numbers, got {h!r}") from None
-    if h.shape != (5, 5):
-        raise FrameError(f"LFToolbox intrinsics: expected a 5×5 matrix, got shape {h.shape}")
-    if not np.isfinite(h).all():
-        raise FrameError("LFToolbox intrinsics: H has non-finite entries")
-    if not np.array_equal(h[4], [0, 0, 0, 0, 1]):
-        raise FrameError(f"LFToolbox intrinsics: the last row of H must be [0, 0, 0, 0, 1], got {h[4].tolist()}")
-    for row in range(4):
-        for col in range(4):
-            if h[row, col] != 0 and (row % 2) != (col % 2):  # s, u from i, k; t, v from j, l
-                raise FrameError(
-                    f"LFToolbox intrinsics: H[{row}, {col}] = {h[row, col]:g} couples {_RAYS[row]} with index "
-                    f"{_NAMES[col]} (the other axis): only separable intrinsics are a frame")
-    return h
-
-
-def frame_from_lftoolbox(h: Any, hogels: Sequence[int], directions: Sequence[int], *, z: float = 0.0,
-                         name: str | None = None) -> Frame:
-    """The frame of a light field with LFToolbox intrinsics ``H`` (:meth:`Frame.from_lftoolbox`).
+def frame_from_lftoolbox(h: Any, hogels: Sequence[int], directions: Sequence[int], *, z: float | None = None,
+                         units: str = "m", name: str | None = None) -> Frame:
+    """The frame of a light field with LFToolbox intrinsics ``H``: :meth:`Frame.from_lftoolbox`.
 
     Args:
         h: 5×5 intrinsic matrix (``EstCamIntrinsicsH`` of a ``CalInfo.json``, ``RectCamIntrinsicsH`` of a
             rectified light field); separable.
         hogels: lenslet counts ``(Nk, Nl)``.
         directions: pixels per lenslet ``(Ni, Nj)``.
-        z: the plane the frame's positions are given on (LFToolbox's ``s, t`` lie on ``z = 0``); the rays are
-            the same whatever ``z``, only their parameterisation moves.
+        z: the plane the frame's positions are given on (default: ``z = 0``, LFToolbox's ``s, t`` plane, where H is
+            a frame there, else the plane where each hogel's rays meet: a camera array's focal plane).
+        units: the frame's length unit, ``"m"`` or ``"mm"``.
         name: the frame's label.
 
     Example:
@@ -76,40 +57,12 @@ def frame_from_lftoolbox(h: Any, hogels: Sequence[int], directions: Sequence[int
         >>> f.hogels, f.directions, bool(np.abs(frame_to_lftoolbox(f) - h).max() < 1e-15)
         ((30, 20), (9, 9), True)
     """
-    h = _check_h(h)
-    try:
-        return Frame.from_affine(*_maps_on(h, z), hogels=hogels, directions=directions, z=z, name=name)
-    except FrameError as exc:
-        hint = ""
-        with contextlib.suppress(FrameError):  # the plane's fault only (a position that does not change with the
-            # hogel, a = 0), not the intrinsics' (a zero slope step or determinant, counts) if another plane holds them
-            Frame.from_affine(*_maps_on(h, z + 1.0), hogels=hogels, directions=directions, z=z + 1.0)
-            hint = f"; another plane holds them (z={z + 1.0:g}, for one)"
-        raise FrameError(f"LFToolbox intrinsics on the plane z = {z}: {exc}{hint}") from None
+    return Frame.from_lftoolbox(h, hogels, directions, z=z, units=units, name=name)
 
 
-def _maps_on(h: np.ndarray, z: float) -> list[list[list[float]]]:
-    """The per-axis maps ``[[a, b, x0], [c, d, t0]]`` of ``H`` for 0-based indices, positions on the plane ``z``."""
-    maps = []
-    for pos, slope, dcol, hcol in _AXIS_ENTRIES:
-        # 1-based (j + 1, k + 1): the constant term absorbs one step of each index
-        a, b, c, d = h[pos, hcol], h[pos, dcol], h[slope, hcol], h[slope, dcol]
-        x0, t0 = h[pos, 4] + a + b, h[slope, 4] + c + d
-        # positions on the plane z: x + z·t
-        maps.append([[a + z * c, b + z * d, x0 + z * t0], [c, d, t0]])
-    return maps
-
-
-def frame_to_lftoolbox(frame: Frame) -> np.ndarray:
-    """LFToolbox's 5×5 intrinsic matrix ``H`` of ``frame`` (:meth:`Frame.to_lftoolbox`): 1-based ``[i, j, k, l, 1]``
-    to ``[s, t, u, v, 1]``, positions on the plane ``z = 0``, float64."""
-    h = np.eye(5)
-    for axis, (pos, slope, dcol, hcol) in enumerate(_AXIS_ENTRIES):
-        (a, b, x0), (c, d, t0), _ = frame.affine(axis).tolist()
-        a, b, x0 = a - frame.z * c, b - frame.z * d, x0 - frame.z * t0  # positions on z = 0
-        h[pos, hcol], h[pos, dcol], h[pos, 4] = a, b, x0 - a - b
-        h[slope, hcol], h[slope, dcol], h[slope, 4] = c, d, t0 - c - d
-    return h
+def frame_to_lftoolbox(frame: Frame, units: str = "m") -> np.ndarray:
+    """LFToolbox's 5×5 intrinsic matrix ``H`` of ``frame`` (lengths in ``units``): :meth:`Frame.to_lftoolbox`."""
+    return frame.to_lftoolbox(units)
 
 
 def integral_from_lftoolbox(lf: np.ndarray) -> np.ndarray:
@@ -119,6 +72,12 @@ def integral_from_lftoolbox(lf: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(lf.transpose(4, 2, 0, 3, 1)).reshape(channels, nl * nj, nk * ni)
 
 
+def lftoolbox_from_integral(image: np.ndarray, ni: int, nj: int) -> np.ndarray:
+    """Inverse of :func:`integral_from_lftoolbox`: ``(C, Nl·Nj, Nk·Ni)`` -> ``(Nj, Ni, Nl, Nk, C)``."""
+    channels, rows, cols = image.shape
+    return np.ascontiguousarray(image.reshape(channels, rows // nj, nj, cols // ni, ni).transpose(2, 4, 1, 3, 0))
+
+
 def read_calinfo(path: str | os.PathLike) -> np.ndarray:
     """``EstCamIntrinsicsH`` of an LFToolbox calibration file (``CalInfo.json``), ``(5, 5)`` float64."""
     path = os.fspath(path)
@@ -126,7 +85,7 @@ def read_calinfo(path: str | os.PathLike) -> np.ndarray:
     if not isinstance(info, dict) or "EstCamIntrinsicsH" not in info:
         raise FrameError(f"{path}: no EstCamIntrinsicsH (not an LFToolbox CalInfo file)")
     try:
-        return _check_h(info["EstCamIntrinsicsH"])
+        return Frame._lftoolbox_h(info["EstCamIntrinsicsH"])
     except FrameError as exc:
         raise FrameError(f"{path}: {exc}") from None
 
@@ -164,7 +123,22 @@ def _matlab_v7(path: str) -> dict[str, Any]:
         raise FrameError(f"{path}: not a readable MATLAB file: {exc or type(exc).__name__}") from None
 
 
-def read_lftoolbox(path: str | os.PathLike, h: Any = None, *, name: str | None = None) -> tuple[torch.Tensor, Frame]:
+def _reversed_directions(h: np.ndarray, ni: int, nj: int) -> np.ndarray:
+    """``H`` for the direction indices reversed, ``i -> Ni + 1 - i`` and ``j -> Nj + 1 - j`` (1-based)."""
+    h = np.array(h, dtype=np.float64)
+    for col, n in ((0, ni), (1, nj)):
+        h[:4, 4] += h[:4, col] * (n + 1)
+        h[:4, col] = -h[:4, col]
+    return h
+
+
+def _check_order(order: str) -> None:
+    if order not in ORDERS:
+        raise ValueError(f"LFToolbox: order must be one of {ORDERS}, got {order!r}")
+
+
+def read_lftoolbox(path: str | os.PathLike, h: Any = None, *, z: float | None = None, units: str = "m",
+                   order: str = "direction", weight: bool = False, name: str | None = None):
     """Read a light field saved by LFToolbox (or any ``.mat`` with an ``LF`` array in its order, such as BasicLFSR's).
 
     Args:
@@ -173,12 +147,19 @@ def read_lftoolbox(path: str | os.PathLike, h: Any = None, *, name: str | None =
         h: the intrinsics, overriding the file's: a 5×5 matrix (for an unrectified decode, its calibration's
             ``EstCamIntrinsicsH``, :func:`read_calinfo`). By default ``RectOptions.RectCamIntrinsicsH`` of a
             rectified light field; a file without it (``LFMetadata`` only locates the calibration) needs ``h``.
+        z: the plane to put the frame on, in ``units`` (default as :meth:`Frame.from_lftoolbox`: ``z = 0``, or a
+            camera array's focal plane).
+        units: the frame's length unit, ``"m"`` (LFToolbox's) or ``"mm"``.
+        order: ``"direction"`` (the file's indices as they are) or ``"camera"``: the file's ``i, j`` reversed, as
+            :func:`write_lftoolbox` writes with ``order="camera"`` (the same rays either way).
+        weight: also return LFToolbox's weight channel (the last of 2 or 4 channels), ``(1, Nl·Nj, Nk·Ni)`` or
+            ``None`` where the file has none.
         name: the frame's label (default: the file's stem).
 
     Returns:
-        ``(lf, frame)``: the integral image ``(C, Nl·Nj, Nk·Ni)`` float32 (integers scaled by their type's maximum;
-        a 4-channel array's weight channel dropped, as LFToolbox's own displays do) and its frame
-        (:func:`frame_from_lftoolbox`, positions on ``z = 0``, metres).
+        ``(lf, frame)`` (``(lf, frame, weight)`` with ``weight=True``): the integral image ``(C, Nl·Nj, Nk·Ni)``
+        float32 (integers scaled by their type's maximum; a weight channel dropped from it, as LFToolbox's own
+        displays do) and its frame (:func:`frame_from_lftoolbox`).
 
     Example:
         >>> import tempfile, scipy.io
@@ -192,6 +173,7 @@ def read_lftoolbox(path: str | os.PathLike, h: Any = None, *, name: str | None =
         ((3, 40, 45), (9, 8), (5, 5))
     """
     path = os.fspath(path)
+    _check_order(order)
     if not os.path.isfile(path):
         raise FrameError(f"{path}: no such file")
     import h5py
@@ -211,14 +193,86 @@ def read_lftoolbox(path: str | os.PathLike, h: Any = None, *, name: str | None =
     if h is None:
         raise FrameError(f"{path}: no RectOptions.RectCamIntrinsicsH (an unrectified decode?): pass the "
                          f"intrinsics as h=, e.g. read_calinfo('CalInfo.json')")
-    if lf.shape[4] == 4:
-        lf = lf[..., :3]
+    nj, ni, nl, nk, channels = lf.shape
+    if order == "camera":
+        lf, h = lf[::-1, ::-1], _reversed_directions(np.asarray(h, dtype=np.float64), ni, nj)
     scale = float(np.iinfo(lf.dtype).max) if lf.dtype.kind in "ui" else 1.0
     image = torch.from_numpy(integral_from_lftoolbox(lf).astype(np.float32) / np.float32(scale))
-    nj, ni, nl, nk = lf.shape[:4]
+    weights = image[-1:] if channels in (2, 4) else None
+    if weights is not None:
+        image = image[:-1]
     try:
-        frame = frame_from_lftoolbox(h, hogels=(nk, nl), directions=(ni, nj),
+        frame = frame_from_lftoolbox(h, hogels=(nk, nl), directions=(ni, nj), z=z, units=units,
                                      name=name or os.path.splitext(os.path.basename(path))[0])
     except FrameError as exc:
         raise FrameError(f"{path}: {exc}") from None
-    return image, frame
+    return (image, frame, weights) if weight else (image, frame)
+
+
+_V73_HEADER = "MATLAB 7.3 MAT-file, Platform: lftorch, Created on: {}, HDF5 schema 1.00 ."
+
+
+def write_lftoolbox(path: str | os.PathLike, lf: torch.Tensor, frame: Frame, *, units: str = "m",
+                    order: str = "direction", weight: torch.Tensor | None = None, dtype: str = "float32",
+                    version: str = "v7") -> None:
+    """Save an integral image as LFToolbox saves a rectified light field: ``LF`` and ``RectOptions.RectCamIntrinsicsH``.
+
+    Args:
+        path: the ``.mat`` file, written atomically (a failed write leaves the old file).
+        lf: integral image ``(C, Nl·Nj, Nk·Ni)`` of ``frame``, C = 1 or 3, values in [0, 1].
+        frame: its frame (lenslets are hogels: :meth:`Frame.to_lftoolbox`).
+        units: the frame's length unit, ``"m"`` or ``"mm"`` (HCI's); ``H`` is written in metres, LFToolbox's.
+        order: ``"direction"`` (lftorch's direction index is the file's ``i, j``) or ``"camera"``: reversed, so that
+            a camera array's first camera (HCI's ``input_Cam000``) is ``i = j = 1``; ``H`` says which either way.
+        weight: LFToolbox's optional weight channel ``(1, Nl·Nj, Nk·Ni)`` or ``(Nl·Nj, Nk·Ni)`` in [0, 1], stored
+            after the colours (``LFFiltShiftSum`` normalises by it).
+        dtype: ``"float32"`` (MATLAB single) or ``"uint16"`` (LFToolbox's decodes; values × 65535, rounded).
+        version: ``"v7"`` (``scipy.io.savemat``) or ``"v7.3"`` (HDF5, as MATLAB's ``save -v7.3``).
+    """
+    _check_order(order)
+    if version not in ("v7", "v7.3"):
+        raise ValueError(f"write_lftoolbox: version must be 'v7' or 'v7.3', got {version!r}")
+    if dtype not in ("float32", "uint16"):
+        raise ValueError(f"write_lftoolbox: dtype must be 'float32' or 'uint16', got {dtype!r}")
+    if lf.ndim != 3 or lf.shape[0] not in (1, 3) or tuple(lf.shape[1:]) != frame.image_shape:
+        raise ValueError(f"write_lftoolbox: lf must be (1 or 3, {frame.image_shape[0]}, {frame.image_shape[1]}) for "
+                         f"the {frame.describe()}, got shape {tuple(lf.shape)}")
+    image = lf.detach().cpu().float()
+    if weight is not None:
+        weight = weight.detach().cpu().float()
+        weight = weight[None] if weight.ndim == 2 else weight
+        if tuple(weight.shape) != (1, *frame.image_shape):
+            raise ValueError(f"write_lftoolbox: weight must be (1, {frame.image_shape[0]}, {frame.image_shape[1]}), "
+                             f"got shape {tuple(weight.shape)}")
+        image = torch.cat([image, weight])
+    (ni, nj) = frame.directions
+    h = frame.to_lftoolbox(units)
+    array = lftoolbox_from_integral(image.numpy(), ni, nj)
+    if order == "camera":
+        array, h = np.ascontiguousarray(array[::-1, ::-1]), _reversed_directions(h, ni, nj)
+    if dtype == "uint16":
+        array = np.round(np.clip(array, 0, 1) * 65535).astype(np.uint16)
+    with io.atomic_path(path) as tmp:
+        if version == "v7":
+            from scipy import io as scipy_io
+
+            scipy_io.savemat(tmp, {"LF": array, "RectOptions": {"RectCamIntrinsicsH": h}}, appendmat=False,
+                             do_compression=True)
+        else:
+            _write_v73(tmp, array, h)
+
+
+def _write_v73(path: str, array: np.ndarray, h: np.ndarray) -> None:
+    """MATLAB's v7.3 layout: HDF5 behind a 512-byte MAT header, arrays column-major (stored transposed) and marked
+    with their ``MATLAB_class``, a struct as a group."""
+    import h5py
+
+    with h5py.File(path, "w", userblock_size=512) as fh:
+        fh.create_dataset("LF", data=array.T, compression="gzip").attrs["MATLAB_class"] = np.bytes_(
+            "single" if array.dtype == np.float32 else "uint16")
+        rect = fh.create_group("RectOptions")
+        rect.attrs["MATLAB_class"] = np.bytes_("struct")
+        rect.create_dataset("RectCamIntrinsicsH", data=h.T).attrs["MATLAB_class"] = np.bytes_("double")
+    header = _V73_HEADER.format(time.strftime("%a %b %d %H:%M:%S %Y")).encode().ljust(116)
+    with open(path, "r+b") as fh:  # text, subsystem offset, version 0x0200, endian indicator "IM"
+        fh.write(header[:116] + b"\0" * 8 + b"\x00\x02" + b"IM")

@@ -1,6 +1,8 @@
 """LFToolbox intrinsics and saved light fields (lftorch.lftoolbox) against H applied to indices in numpy."""
 
 import json
+import shutil
+import subprocess
 from pathlib import Path
 
 import h5py
@@ -10,10 +12,12 @@ import scipy.io
 import torch
 
 from lftorch import Frame, FrameError
-from lftorch.lftoolbox import integral_from_lftoolbox, read_calinfo, read_lftoolbox
+from lftorch.lftoolbox import integral_from_lftoolbox, read_calinfo, read_lftoolbox, write_lftoolbox
 
 CALINFO = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "lytro" / "IMG_0001" / "CalInfo.json"
 needs_calinfo = pytest.mark.skipif(not CALINFO.is_file(), reason="../shared/data is not beside the repository")
+HCI = CALINFO.parents[2] / "hci" / "antinous"
+needs_hci = pytest.mark.skipif(not HCI.is_dir(), reason="../shared/data is not beside the repository")
 
 
 def _random_h(seed):
@@ -91,8 +95,12 @@ def test_malformed_h_is_refused():
     h[4, 0] = 0.5
     with pytest.raises(FrameError, match=r"the last row of H must be \[0, 0, 0, 0, 1\]"):
         Frame.from_lftoolbox(h, hogels=4, directions=3)
-    with pytest.raises(FrameError, match=r"on the plane z = 0.0: affine map of axis x: degenerate"):
+    with pytest.raises(FrameError, match=r"on the plane z = 0: affine map of axis x: degenerate"):
+        Frame.from_lftoolbox(np.diag([4e-4, 4e-4, 2e-3, 2e-3, 1.0]), hogels=4, directions=3, z=0.0)
+    with pytest.raises(FrameError, match=r"no one plane holds each hogel's rays \(no slope step .*pass z="):
         Frame.from_lftoolbox(np.diag([4e-4, 4e-4, 2e-3, 2e-3, 1.0]), hogels=4, directions=3)
+    with pytest.raises(FrameError, match=r"units must be one of \('m', 'mm'\), got 'cm'"):
+        Frame.from_lftoolbox(_random_h(1), hogels=4, directions=3, units="cm")
 
 
 def _lftoolbox_array(shape=(3, 4, 5, 6, 4), seed=0):
@@ -169,16 +177,89 @@ def test_read_calinfo_errors(tmp_path):
         read_calinfo(tmp_path / "cal.json")
 
 
-def test_another_plane_is_suggested_only_where_it_holds_the_intrinsics():
-    h = _random_h(5)
-    h[0, 2] = 0.0  # s does not change with k on z = 0; on z = 1 it does (by H[2, 2])
-    with pytest.raises(FrameError, match=r"z = 0.0: .*degenerate.*; another plane holds them \(z=1, for one\)"):
-        Frame.from_lftoolbox(h, hogels=(9, 8), directions=(5, 5))
-    assert Frame.from_lftoolbox(h, hogels=(9, 8), directions=(5, 5), z=1.0).hogels == (9, 8)
-    h[2, 0] = 0.0  # no slope step between directions: no plane helps, and the message says none
-    with pytest.raises(FrameError, match=r"degenerate") as info:
-        Frame.from_lftoolbox(h, hogels=(9, 8), directions=(5, 5))
-    assert "another plane" not in str(info.value)
+def _camera_array_h(baseline=0.1, pitch=7e-4, shift=1.4e-2, cams=9, pixels=64):
+    """A camera array's natural H, written from its optics: camera i at s = baseline·(i - centre) on z = 0 (so
+    H[0, 2] = 0: a pixel index moves no position), pixel k's slope pitch·(k - centre) less the sensor shift that
+    aims camera i at the focal plane z_f = baseline / shift."""
+    h = np.eye(5)
+    for pos, slope, cam, pix in ((0, 2, 0, 2), (1, 3, 1, 3)):
+        h[pos, cam], h[pos, 4] = baseline, -baseline * (cams + 1) / 2
+        h[slope, pix], h[slope, cam] = pitch, -shift
+        h[slope, 4] = -pitch * (pixels + 1) / 2 + shift * (cams + 1) / 2
+    return h
+
+
+def test_camera_array_h_lands_on_its_focal_plane():
+    h = _camera_array_h()
+    frame = Frame.from_lftoolbox(h, hogels=(64, 64), directions=(9, 9))
+    assert frame.z == pytest.approx(0.1 / 1.4e-2, rel=1e-12)  # where every camera's pixel k sees the same point
+    assert frame.hogel_depth == pytest.approx((0, 0), abs=1e-12) and frame.convergence_z == pytest.approx((0, 0))
+    assert np.abs(frame.to_lftoolbox() - h).max() < 1e-15
+    # millimetres: positions ×1000, slopes as they were, the same rays
+    in_mm = Frame.from_lftoolbox(h, hogels=(64, 64), directions=(9, 9), units="mm")
+    assert in_mm.z == pytest.approx(1000 * frame.z) and in_mm.size == pytest.approx(tuple(1000 * w for w in frame.size))
+    assert in_mm.fov_deg == pytest.approx(frame.fov_deg) and np.abs(in_mm.to_lftoolbox("mm") - h).max() < 1e-15
+    h[1, 1] = 0.12  # the axes' focal planes differ: no one plane, and the message says where each is
+    with pytest.raises(FrameError, match=r"x: z = 7.14286, y: z = 8.57143\): pass z="):
+        Frame.from_lftoolbox(h, hogels=(64, 64), directions=(9, 9))
+    assert Frame.from_lftoolbox(h, hogels=(64, 64), directions=(9, 9), z=8.0).z == 8.0
+
+
+@pytest.fixture(scope="module")
+def hci_crop():
+    from lftorch.data import read_hci
+    from lftorch.frame import crop_light_field
+
+    return crop_light_field(*read_hci(HCI), hogels=(200, 264, 300, 348))
+
+
+@needs_hci
+@pytest.mark.parametrize("version", ["v7", "v7.3"])
+@pytest.mark.parametrize("order", ["direction", "camera"])
+def test_an_hci_scene_written_in_mm_reads_back_identically(tmp_path, hci_crop, version, order):
+    lf, frame = hci_crop
+    weight = torch.rand(1, *frame.image_shape)
+    path = tmp_path / "antinous.mat"
+    write_lftoolbox(path, lf, frame, units="mm", order=order, weight=weight, version=version)
+    back, got, w = read_lftoolbox(path, units="mm", order=order, weight=True)
+    assert torch.equal(back, lf) and torch.equal(w, weight)
+    assert got.z == pytest.approx(frame.z, rel=1e-12)
+    for axis in (0, 1):
+        assert torch.allclose(got.affine(axis), frame.affine(axis), rtol=1e-12, atol=1e-12)
+    # in metres, as LFToolbox reads it: 1000× smaller positions, the same slopes
+    in_m = read_lftoolbox(path, order=order)[1]
+    assert in_m.z == pytest.approx(frame.z / 1000, rel=1e-12) and in_m.fov_deg == pytest.approx(frame.fov_deg)
+    # camera order: the file's first camera (i = j = 1) is HCI's input_Cam000, whose position s is the smallest
+    h = read_lftoolbox(path, order="direction", h=None)[1].to_lftoolbox()
+    if order == "camera":
+        assert h[0, 0] > 0 and h[1, 1] > 0
+    else:
+        assert h[0, 0] < 0 and h[1, 1] < 0
+
+
+def test_write_is_the_layout_read_expects_and_uint16_rounds(tmp_path):
+    frame = Frame(hogels=(6, 5), directions=(3, 4), fov_deg=20, size=2.0)
+    lf = torch.rand(3, *frame.image_shape)
+    write_lftoolbox(tmp_path / "a.mat", lf, frame, dtype="uint16")
+    raw = scipy.io.loadmat(tmp_path / "a.mat")["LF"]
+    assert raw.shape == (4, 3, 5, 6, 3) and raw.dtype == np.uint16  # (Nj, Ni, Nl, Nk, C)
+    assert raw[2, 1, 3, 4, 0] == round(float(lf[0, 3 * 4 + 2, 4 * 3 + 1]) * 65535)
+    back, got = read_lftoolbox(tmp_path / "a.mat")
+    assert (back - lf).abs().max() <= 0.5 / 65535 + 1e-7 and got.hogels == frame.hogels
+
+
+def test_write_errors_leave_the_old_file(tmp_path):
+    frame = Frame(hogels=(6, 5), directions=(3, 4), fov_deg=20, size=2.0)
+    lf = torch.rand(3, *frame.image_shape)
+    path = tmp_path / "keep.mat"
+    write_lftoolbox(path, lf, frame)
+    before = path.read_bytes()
+    for kwargs, match in (({"lf": lf[:, :-1]}, "lf must be"), ({"weight": torch.rand(3, 20, 18)}, "weight must be"),
+                          ({"order": "views"}, "order must be"), ({"version": "v6"}, "version must be"),
+                          ({"dtype": "uint8"}, "dtype must be"), ({"units": "cm"}, "units must be")):
+        with pytest.raises((ValueError, FrameError), match=match):
+            write_lftoolbox(path, **{"lf": lf, "frame": frame, **kwargs})
+    assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["keep.mat"]
 
 
 @pytest.mark.parametrize("kind", ["v7", "v7-compressed", "v7.3"])
@@ -205,3 +286,31 @@ def test_truncated_or_corrupt_files_name_the_file(tmp_path, kind, damage):
         return
     with pytest.raises(FrameError, match=rf"lf-{kind}\.mat: not a readable (MATLAB|HDF5)"):
         read_lftoolbox(path)
+
+
+@pytest.mark.skipif(shutil.which("octave-cli") is None, reason="octave-cli is not installed")
+def test_octave_reads_a_written_file_as_lftoolbox_does(tmp_path):
+    """Octave loads the file with MATLAB's `load`: LF(j, i, l, k, c) and H * [i; j; k; l; 1] (1-based) must be the
+    integral pixel and the frame's ray of the same sample."""
+    h = _camera_array_h(pixels=6, cams=3)
+    frame = Frame.from_lftoolbox(h, hogels=(6, 5), directions=(3, 4))
+    lf = torch.rand(3, *frame.image_shape)
+    weight = torch.rand(1, *frame.image_shape)
+    write_lftoolbox(tmp_path / "lf.mat", lf, frame, weight=weight)
+    samples = [(1, 1, 1, 1, 1), (3, 4, 6, 5, 2), (2, 3, 4, 2, 4)]  # (i, j, k, l, c), 1-based
+    script = "load('lf.mat'); H = RectOptions.RectCamIntrinsicsH; out = [];" + "".join(
+        f" out(end+1, :) = [double(LF({j}, {i}, {l}, {k}, {c})), (H * [{i}; {j}; {k}; {l}; 1])'];"
+        for i, j, k, l, c in samples) + " save('-v7', 'out.mat', 'out');"
+    run = subprocess.run(["octave-cli", "--no-gui", "--eval", script], cwd=tmp_path, capture_output=True, text=True,
+                         timeout=120)
+    assert run.returncode == 0, run.stderr
+    out = scipy.io.loadmat(tmp_path / "out.mat")["out"]
+    image = torch.cat([lf, weight])
+    for (i, j, k, l, c), row in zip(samples, out):
+        assert row[0] == pytest.approx(float(image[c - 1, (l - 1) * 4 + (j - 1), (k - 1) * 3 + (i - 1)]), abs=1e-7)
+        # the frame's ray of hogel (k-1, l-1), direction (i-1, j-1), positions moved from its plane onto z = 0
+        (ax, bx, x0), (cx, dx, t0x), _ = frame.affine(0).tolist()
+        (ay, by, y0), (cy, dy, t0y), _ = frame.affine(1).tolist()
+        tx, ty = t0x + cx * (k - 1) + dx * (i - 1), t0y + cy * (l - 1) + dy * (j - 1)
+        x, y = x0 + ax * (k - 1) + bx * (i - 1) - frame.z * tx, y0 + ay * (l - 1) + by * (j - 1) - frame.z * ty
+        assert row[1:5] == pytest.approx([x, y, tx, ty], abs=1e-12)
