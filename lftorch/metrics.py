@@ -104,8 +104,8 @@ def light_field_psnr_ssim(pred: Tensor, target: Tensor, frame: Frame, *, convent
       convention. (scikit-image ≥ 0.20 refuses that call; with it, pass ``data_range=2``.)
     - ``"skimage"``: the range the data have (1) and population variances — ``structural_similarity(...,
       gaussian_weights=True, use_sample_covariance=False, data_range=1)``, the formula of Wang et al. 2004 and of
-      ``kornia.metrics.ssim``. Lower than ``"basiclfsr"`` on the same images (0.9851 against 0.9944 on a ×2
-      reconstruction of HCI scenes), so the two never compare.
+      ``kornia.metrics.ssim``. Lower than ``"basiclfsr"`` on the same images (bicubic ×2 of HCI antinous's central
+      5×5 views: 0.9851 against 0.9944; ×4: 0.9577 against 0.9823), so the two never compare.
 
     Args:
         pred, target: integral images of ``frame``, ``(B, C, H, W)`` or ``(C, H, W)``, C = 1 or 3.
