@@ -1,6 +1,7 @@
 """LFToolbox intrinsics and saved light fields (lftorch.lftoolbox) against H applied to indices in numpy."""
 
 import json
+import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -314,3 +315,46 @@ def test_octave_reads_a_written_file_as_lftoolbox_does(tmp_path):
         tx, ty = t0x + cx * (k - 1) + dx * (i - 1), t0y + cy * (l - 1) + dy * (j - 1)
         x, y = x0 + ax * (k - 1) + bx * (i - 1) - frame.z * tx, y0 + ay * (l - 1) + by * (j - 1) - frame.z * ty
         assert row[1:5] == pytest.approx([x, y, tx, ty], abs=1e-12)
+
+
+def _lftoolbox_dir():
+    """A checkout of LFToolbox (github.com/doda42/LFToolbox) named by $LFTOOLBOX, with LFFiltShiftSum.m in it."""
+    folder = Path(os.environ.get("LFTOOLBOX", "/nonexistent"))
+    return folder if (folder / "LFFiltShiftSum.m").is_file() else None
+
+
+@pytest.mark.skipif(shutil.which("octave-cli") is None or _lftoolbox_dir() is None,
+                    reason="needs octave-cli and an LFToolbox checkout named by $LFTOOLBOX")
+def test_lffiltshiftsum_of_a_written_file_is_lftorchs_translate_and_mean(tmp_path):
+    """LFToolbox's LFFiltShiftSum (its own code, in Octave) refocuses the file by shifting view (j, i) by
+    slope·N/(N-1)·(index - centre) samples and taking the weight-normalised sum; lftorch's is translate onto
+    z + Δz (per direction step a shift of -Δz·Δt/p hogels) and the same weighted mean over directions. Octave 7 has
+    no griddedInterpolant nor sum(x, [1 2], 'omitnan'): tests/octave has stand-ins (interpn; clamped queries, for
+    'nearest' extrapolation)."""
+    from lftorch import translate
+    from lftorch.layout import to_views
+
+    frame = Frame(hogels=(13, 11), directions=5, fov_deg=20, size=(2.6, 2.2))
+    gen = torch.Generator().manual_seed(7)
+    lf, weight = torch.rand(3, *frame.image_shape, generator=gen), 0.5 + torch.rand(1, *frame.image_shape, generator=gen)
+    write_lftoolbox(tmp_path / "lf.mat", lf, frame, weight=weight)
+    slope = 0.3
+    tool = _lftoolbox_dir()
+    probe = subprocess.run(["octave-cli", "--eval", "disp(exist('griddedInterpolant'))"], capture_output=True,
+                           text=True, timeout=120)
+    shims = f"addpath('{Path(__file__).parent / 'octave'}');" if probe.stdout.split()[:1] == ["0"] else ""
+    script = (f"{shims} addpath('{tool}'); addpath('{tool / 'SupportFunctions'}'); load('lf.mat');"
+              f" img = double(LFFiltShiftSum(LF, {slope})); save('-v7', 'out.mat', 'img');")
+    run = subprocess.run(["octave-cli", "--no-gui", "--eval", script], cwd=tmp_path, capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stderr
+    img = scipy.io.loadmat(tmp_path / "out.mat")["img"]  # (Nl, Nk, C + weight)
+    # lftorch: per direction step LFFiltShiftSum reads slope·5/4 samples further on; translate reads -Δz·Δt/p
+    dz = -slope * 5 / 4 * frame.hogel_pitch[0] / frame.angular_step[0]
+    dst = frame.replace(z=frame.z + dz)
+    moved, mask = translate(torch.cat([lf * weight, weight])[None].double(), frame, dst, return_mask=True)
+    views, valid = to_views(moved[0], dst), to_views(mask[0].double(), dst)
+    refocus = (views[:3].sum((1, 2)) / views[3:].sum((1, 2))).permute(1, 2, 0).numpy()
+    inside = (valid[0] > 0).all(0).all(0).numpy()  # hogels every view's shifted sample lies inside of
+    assert inside.sum() > 0.3 * inside.size
+    np.testing.assert_allclose(img[..., :3][inside], refocus[inside], atol=2e-6, rtol=0)
