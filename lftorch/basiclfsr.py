@@ -40,11 +40,12 @@ def nominal_frame(hogels: tuple[int, int], angular: int) -> Frame:
                  size=tuple(float(n) for n in hogels))
 
 
-def _angular_from_path(path: Path) -> int | None:
+def _folder_info(path: Path) -> tuple[int, int] | None:
+    """``(A, scale)`` of the nearest ``SR_<A>x<A>_<scale>x`` folder above ``path``."""
     for part in reversed(path.parts):
         match = _FOLDER.match(part)
         if match and match.group(1) == match.group(2):
-            return int(match.group(1))
+            return int(match.group(1)), int(match.group(3))
     return None
 
 
@@ -77,7 +78,7 @@ class BasicLFSRPatches(Dataset):
         self.angular = angular
         self.augment = augment
         for path in self.files:  # fail at once, not in a worker, for a folder BasicLFSR did not name
-            if angular is None and _angular_from_path(path.resolve()) is None:
+            if angular is None and _folder_info(path.resolve()) is None:
                 raise ValueError(f"{path}: no SR_<A>x<A>_<scale>x folder above it to tell the angular resolution; "
                                  f"pass angular=")
 
@@ -86,7 +87,8 @@ class BasicLFSRPatches(Dataset):
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         path = self.files[index]
-        ang = self.angular or _angular_from_path(path.resolve())
+        named = _folder_info(path.resolve())
+        ang = self.angular or named[0]
         lr, hr = _read_pair(path)
         (rows, cols), (big_rows, big_cols) = lr.shape, hr.shape
         if rows % ang or cols % ang or big_rows % ang or big_cols % ang:
@@ -94,6 +96,8 @@ class BasicLFSRPatches(Dataset):
         scale = big_rows // rows
         if scale < 1 or (big_rows, big_cols) != (rows * scale, cols * scale):
             raise ValueError(f"{path}: Hr_SAI_y {hr.shape} is not an integer multiple of Lr_SAI_y {lr.shape}")
+        if named is not None and scale != named[1]:
+            raise ValueError(f"{path}: Hr_SAI_y {hr.shape} is {scale}× Lr_SAI_y {lr.shape}, its folder says {named[1]}×")
         frames = [nominal_frame((c // ang, r // ang), ang) for r, c in (lr.shape, hr.shape)]
         images = [from_mosaic(torch.from_numpy(x)[None], f, order="camera") for x, f in zip((lr, hr), frames)]
         if self.augment:

@@ -18,6 +18,7 @@ torch's ``interpolate(mode="bicubic", antialias=True)`` differs (``a = -0.75``, 
 from __future__ import annotations
 
 import math
+from numbers import Integral, Real
 from typing import Sequence
 
 import torch
@@ -26,7 +27,7 @@ from torch import Tensor
 from .frame import Frame
 from .layout import to_integral, to_views
 
-__all__ = ["imresize", "resize_weights", "imresize_light_field"]
+__all__ = ["imresize", "resize_taps", "imresize_light_field"]
 
 
 def _cubic(x: Tensor) -> Tensor:
@@ -37,8 +38,9 @@ def _cubic(x: Tensor) -> Tensor:
     return near + far
 
 
-def resize_weights(n_in: int, n_out: int, scale: float, *, antialias: bool = True) -> Tensor:
-    """The ``(n_out, n_in)`` float64 matrix of MATLAB's bicubic ``imresize`` along one axis (the module docstring)."""
+def resize_taps(n_in: int, n_out: int, scale: float, *, antialias: bool = True) -> tuple[Tensor, Tensor]:
+    """MATLAB's bicubic ``imresize`` along one axis (the module docstring): for each output sample the input indices
+    (0-based, mirrored into ``[0, n_in)``) and weights it sums, both ``(n_out, taps)``, float64 weights."""
     shrink = scale < 1 and antialias
     width = 4.0 / scale if shrink else 4.0
     x = torch.arange(1, n_out + 1, dtype=torch.float64)
@@ -49,7 +51,13 @@ def resize_weights(n_in: int, n_out: int, scale: float, *, antialias: bool = Tru
     weights = scale * _cubic(scale * d) if shrink else _cubic(d)
     weights = weights / weights.sum(1, keepdim=True)
     k = (taps.long() - 1) % (2 * n_in)  # mirrored, edge repeated: [1 … n, n … 1], periodically
-    index = torch.where(k < n_in, k, 2 * n_in - 1 - k)
+    return torch.where(k < n_in, k, 2 * n_in - 1 - k), weights
+
+
+def _resize_matrix(n_in: int, n_out: int, scale: float, antialias: bool) -> Tensor:
+    """The taps as a dense ``(n_out, n_in)`` matrix: one matmul per axis, far faster than gathering the taps and
+    smaller than their gathered copy of the image (``n_out · n_in`` against ``image size · taps``)."""
+    index, weights = resize_taps(n_in, n_out, scale, antialias=antialias)
     return torch.zeros(n_out, n_in, dtype=torch.float64).scatter_add_(1, index, weights)
 
 
@@ -79,17 +87,20 @@ def imresize(image: Tensor, scale: float | None = None, *, size: Sequence[int] |
         raise ValueError("imresize: give one of scale= and size=")
     if not (image.is_floating_point() or image.dtype == torch.uint8):
         raise ValueError(f"imresize: expected a floating-point or uint8 image, got {image.dtype}")
-    n_in = image.shape[-2:]
+    n_in = tuple(image.shape[-2:])
+    if min(n_in) < 1:
+        raise ValueError(f"imresize: an empty image, shape {tuple(image.shape)}")
     if scale is not None:
-        if not (isinstance(scale, (int, float)) and math.isfinite(scale) and scale > 0):
+        if not (isinstance(scale, Real) and not isinstance(scale, bool) and math.isfinite(scale) and scale > 0):
             raise ValueError(f"imresize: scale must be a positive number, got {scale!r}")
         n_out, scales = tuple(math.ceil(scale * n) for n in n_in), (float(scale),) * 2
     else:
         n_out = tuple(size)
-        if len(n_out) != 2 or not all(isinstance(n, int) and n > 0 for n in n_out):
+        if len(n_out) != 2 or not all(isinstance(n, Integral) and not isinstance(n, bool) and n > 0 for n in n_out):
             raise ValueError(f"imresize: size must be two positive integers (rows, cols), got {size!r}")
+        n_out = tuple(int(n) for n in n_out)
         scales = tuple(o / n for o, n in zip(n_out, n_in))
-    rows, cols = (resize_weights(a, b, s, antialias=antialias) for a, b, s in zip(n_in, n_out, scales))
+    rows, cols = (_resize_matrix(a, b, s, antialias) for a, b, s in zip(n_in, n_out, scales))
     out = rows @ image.double() @ cols.T
     if image.dtype == torch.uint8:
         return out.round().clamp(0, 255).to(torch.uint8)

@@ -251,6 +251,8 @@ def write_lftoolbox(path: str | os.PathLike, lf: torch.Tensor, frame: Frame, *, 
     if order == "camera":
         array, h = np.ascontiguousarray(array[::-1, ::-1]), _reversed_directions(h, ni, nj)
     if dtype == "uint16":
+        if not np.isfinite(array).all():
+            raise ValueError("write_lftoolbox: uint16 cannot hold the light field's non-finite values (write float32)")
         array = np.round(np.clip(array, 0, 1) * 65535).astype(np.uint16)
     with io.atomic_path(path) as tmp:
         if version == "v7":

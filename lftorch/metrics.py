@@ -21,6 +21,7 @@ import os
 from pathlib import Path
 
 import kornia.metrics
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor
@@ -271,13 +272,13 @@ def hci_general_metrics(pred: Tensor, gt: Tensor, *, precision: str = "float32")
     return {name: float(value) for name, value in scores.items()}
 
 
-def evaluate_hci(estimate: Tensor | str | os.PathLike, scene_folder: str | os.PathLike, *,
+def evaluate_hci(estimate: Tensor | np.ndarray | str | os.PathLike, scene_folder: str | os.PathLike, *,
                  precision: str = "float32", show: bool = True) -> dict[str, float]:
     """Score a disparity estimate of an HCI scene against its ``gt_disp_lowres.pfm`` as the evaluation toolkit's
     general metrics (:func:`hci_general_metrics`), and print them as one row of its table.
 
     Args:
-        estimate: the centre view's disparity ``(H, W)``, or the path of a PFM file holding it (the toolkit's
+        estimate: the centre view's disparity ``(H, W)`` (a tensor or array), or the path of a PFM file holding it (the toolkit's
             submission format, ``disp_maps/<scene>.pfm``).
         scene_folder: the scene's folder of the benchmark (with ``gt_disp_lowres.pfm``).
         precision: as :func:`bad_pixels`; ``"float32"``, the toolkit's.
@@ -293,8 +294,7 @@ def evaluate_hci(estimate: Tensor | str | os.PathLike, scene_folder: str | os.Pa
     if not truth.is_file():
         raise FileNotFoundError(f"{truth}: no ground truth (is {folder} an HCI scene with public disparity?)")
     gt = read_pfm(truth)
-    if not isinstance(estimate, Tensor):
-        estimate = read_pfm(estimate)
+    estimate = read_pfm(estimate) if isinstance(estimate, (str, os.PathLike)) else torch.as_tensor(estimate)
     if tuple(estimate.shape) != tuple(gt.shape):
         raise ValueError(f"evaluate_hci: the estimate is {tuple(estimate.shape)}, {truth} is {tuple(gt.shape)}")
     scores = hci_general_metrics(estimate, gt, precision=precision)

@@ -90,6 +90,10 @@ def test_patch_file_errors_name_the_file(tmp_path):
         hf.create_dataset("Hr_SAI_y", data=np.zeros((12, 13), "f4"))
     with pytest.raises(ValueError, match=r"do not divide into 3×3 views"):
         BasicLFSRPatches(tmp_path / "plain", angular=3)[0]
+    wrong = tmp_path / "SR_3x3_4x" / "b.h5"  # a ×2 pair under a ×4 folder
+    _write_patch(wrong, np.random.default_rng(2).random((ANG, ANG, PATCH, PATCH)))
+    with pytest.raises(ValueError, match=r"b.h5: .* is 2× Lr_SAI_y .*, its folder says 4×"):
+        BasicLFSRPatches(wrong)[0]
     (tmp_path / "plain" / "a.h5").write_bytes(b"not hdf5")
     with pytest.raises(ValueError, match="a.h5: not a readable HDF5 file"):
         BasicLFSRPatches(tmp_path / "plain", angular=3)[0]

@@ -257,7 +257,8 @@ def test_write_errors_leave_the_old_file(tmp_path):
     before = path.read_bytes()
     for kwargs, match in (({"lf": lf[:, :-1]}, "lf must be"), ({"weight": torch.rand(3, 20, 18)}, "weight must be"),
                           ({"order": "views"}, "order must be"), ({"version": "v6"}, "version must be"),
-                          ({"dtype": "uint8"}, "dtype must be"), ({"units": "cm"}, "units must be")):
+                          ({"dtype": "uint8"}, "dtype must be"), ({"units": "cm"}, "units must be"),
+                          ({"lf": lf.masked_fill(lf > 0.9, float("nan")), "dtype": "uint16"}, "non-finite")):
         with pytest.raises((ValueError, FrameError), match=match):
             write_lftoolbox(path, **{"lf": lf, "frame": frame, **kwargs})
     assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["keep.mat"]
