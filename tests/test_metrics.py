@@ -2,6 +2,7 @@
 indices) and HCI's BadPix / MSE×100 on the ground-truth disparity of ../shared/data/hci/antinous."""
 
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -218,3 +219,40 @@ def test_evaluate_hci_reads_a_submission_pfm_and_names_bad_inputs(tmp_path):
         evaluate_hci(gt[:, :63], tmp_path)
     with pytest.raises(FileNotFoundError, match="gt_disp_lowres.pfm"):
         evaluate_hci(gt, tmp_path / "nowhere")
+
+
+def _toolkit_source():
+    """The source/ folder of an HCI evaluation-toolkit checkout named by $HCI_TOOLKIT."""
+    folder = Path(os.environ.get("HCI_TOOLKIT", "/nonexistent")) / "source"
+    return folder if (folder / "toolkit" / "metrics" / "general_metrics.py").is_file() else None
+
+
+@needs_data
+@pytest.mark.skipif(_toolkit_source() is None, reason="needs a checkout of lightfield-analysis/evaluation-toolkit "
+                                                      "named by $HCI_TOOLKIT")
+def test_hci_general_metrics_are_the_toolkits_own(monkeypatch):
+    """The toolkit's own MSE / BadPix / Quantile classes on a tie-and-NaN estimate of antinous."""
+    pytest.importorskip("matplotlib")
+    monkeypatch.syspath_prepend(str(_toolkit_source()))
+    from toolkit.metrics.general_metrics import MSE, BadPix, Quantile
+
+    from lftorch.metrics import hci_general_metrics
+
+    gt = read_pfm(HCI / "gt_disp_lowres.pfm").numpy()
+
+    class Scene:  # what the metrics ask of a scene: its low-resolution boundary mask
+        def get_boundary_mask(self, ignore_boundary=True):
+            mask = np.zeros(gt.shape, bool)
+            mask[15:-15, 15:-15] = True
+            return mask
+
+    rng = np.random.default_rng(0)
+    noise = (0.05 * rng.standard_normal(gt.shape)).astype(np.float32)
+    est = np.where(rng.random(gt.shape) < 0.3, gt + noise, gt + np.float32(0.07)).astype(np.float32)  # ties, noise
+    est[rng.random(gt.shape) < 0.02] = np.nan  # and holes
+    got = hci_general_metrics(torch.from_numpy(est), torch.from_numpy(gt))
+    metrics = {"MSE": MSE(), "BadPix(0.01)": BadPix(0.01), "BadPix(0.03)": BadPix(0.03), "BadPix(0.07)": BadPix(0.07),
+               "Q25": Quantile(25)}
+    for name, metric in metrics.items():
+        want = float(metric.get_score(est, gt, Scene()))
+        assert got[name] == (pytest.approx(want, rel=1e-6) if name == "MSE" else want), name
