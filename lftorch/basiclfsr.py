@@ -92,12 +92,14 @@ class BasicLFSRPatches(Dataset):
         lr, hr = _read_pair(path)
         (rows, cols), (big_rows, big_cols) = lr.shape, hr.shape
         if rows % ang or cols % ang or big_rows % ang or big_cols % ang:
-            raise ValueError(f"{path}: Lr_SAI_y {lr.shape} and Hr_SAI_y {hr.shape} do not divide into {ang}×{ang} views")
+            raise ValueError(f"{path}: Lr_SAI_y {lr.shape} and Hr_SAI_y {hr.shape} do not divide into "
+                             f"{ang}×{ang} views")
         scale = big_rows // rows
         if scale < 1 or (big_rows, big_cols) != (rows * scale, cols * scale):
             raise ValueError(f"{path}: Hr_SAI_y {hr.shape} is not an integer multiple of Lr_SAI_y {lr.shape}")
         if named is not None and scale != named[1]:
-            raise ValueError(f"{path}: Hr_SAI_y {hr.shape} is {scale}× Lr_SAI_y {lr.shape}, its folder says {named[1]}×")
+            raise ValueError(f"{path}: Hr_SAI_y {hr.shape} is {scale}× Lr_SAI_y {lr.shape}, its folder says "
+                             f"{named[1]}×")
         frames = [nominal_frame((c // ang, r // ang), ang) for r, c in (lr.shape, hr.shape)]
         images = [from_mosaic(torch.from_numpy(x)[None], f, order="camera") for x, f in zip((lr, hr), frames)]
         if self.augment:

@@ -278,8 +278,8 @@ def evaluate_hci(estimate: Tensor | np.ndarray | str | os.PathLike, scene_folder
     general metrics (:func:`hci_general_metrics`), and print them as one row of its table.
 
     Args:
-        estimate: the centre view's disparity ``(H, W)`` (a tensor or array), or the path of a PFM file holding it (the toolkit's
-            submission format, ``disp_maps/<scene>.pfm``).
+        estimate: the centre view's disparity ``(H, W)`` (a tensor or array), or the path of a PFM file holding it
+            (the toolkit's submission format, ``disp_maps/<scene>.pfm``).
         scene_folder: the scene's folder of the benchmark (with ``gt_disp_lowres.pfm``).
         precision: as :func:`bad_pixels`; ``"float32"``, the toolkit's.
         show: print the table (header and the scene's row).

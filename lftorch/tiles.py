@@ -64,8 +64,8 @@ def divide(lf: Tensor, frame: Frame, *, patch: int, stride: int) -> Tensor:
 
     Returns:
         tiles ``(B, Ty, Tx, C, patch·Ay, patch·Ax)`` (no ``B`` without one), ``(Ty, Tx)`` = :func:`tile_counts`;
-        tile ``(ty, tx)`` holds hogels ``ty·stride - m … ty·stride - m + patch - 1`` (``m`` the margin) along y, mirrored
-        where outside the frame, and likewise along x.
+        tile ``(ty, tx)`` holds hogels ``ty·stride - m … ty·stride - m + patch - 1`` (``m`` the margin) along y,
+        mirrored where outside the frame, and likewise along x.
 
     Example:
         >>> f = Frame(hogels=(10, 7), directions=3, fov_deg=20, size=1.0)

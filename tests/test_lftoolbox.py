@@ -337,7 +337,8 @@ def test_lffiltshiftsum_of_a_written_file_is_lftorchs_translate_and_mean(tmp_pat
 
     frame = Frame(hogels=(13, 11), directions=5, fov_deg=20, size=(2.6, 2.2))
     gen = torch.Generator().manual_seed(7)
-    lf, weight = torch.rand(3, *frame.image_shape, generator=gen), 0.5 + torch.rand(1, *frame.image_shape, generator=gen)
+    lf = torch.rand(3, *frame.image_shape, generator=gen)
+    weight = 0.5 + torch.rand(1, *frame.image_shape, generator=gen)
     write_lftoolbox(tmp_path / "lf.mat", lf, frame, weight=weight)
     slope = 0.3
     tool = _lftoolbox_dir()

@@ -12,8 +12,8 @@ from scipy import ndimage
 
 from lftorch import Frame
 from lftorch.data import read_pfm
-from lftorch.metrics import (bad_pixels, disparity_mse_x100, disparity_quantile_x100, evaluate_hci, light_field_psnr_ssim,
-                             luma, photo_consistency)
+from lftorch.metrics import (bad_pixels, disparity_mse_x100, disparity_quantile_x100, evaluate_hci,
+                             light_field_psnr_ssim, luma, photo_consistency)
 
 HCI = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "hci" / "antinous"
 needs_data = pytest.mark.skipif(not HCI.is_dir(), reason="../shared/data is not beside the repository")
