@@ -34,8 +34,10 @@ ties take a slack (:func:`_slack`) so that they do not flicker there.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -43,7 +45,7 @@ from .frame import Frame
 from .kernels.taps import in_band, round_half_up
 from .translation import source_coordinates
 
-__all__ = ["TranslationGraph", "needs_row_window", "FORMULATIONS"]
+__all__ = ["TranslationGraph", "row_window", "FORMULATIONS", "STEPS"]
 
 # Index-space slack of the band test and of nearest's ties, in units of float32's ε times the axis's largest
 # index: a ray on the band's edge, or a tie (k.5, common: a half-sample shift, an odd count of directions
@@ -138,25 +140,36 @@ def _positions(src: Frame, axis_map: _AxisMap, dz: Tensor) -> tuple[Tensor, Tens
     return whole, torch.minimum(torch.maximum(part, -whole), sizes - 1 - whole), valid
 
 
-def _span(k: Tensor, valid: Tensor, size: int, margin: int) -> tuple[Tensor, Tensor]:
-    """Bounds ``[lo, hi)`` (int64 0-dim) of the samples the valid positions ``k`` read (``[0, 1)`` if none)."""
-    lo = torch.where(valid, k, torch.full_like(k, size)).amin().floor().long() - margin
-    hi = torch.where(valid, k, torch.full_like(k, -1.0)).amax().ceil().long() + margin + 1
-    lo = lo.clamp(0, size - 1)
-    return lo, torch.maximum(hi.clamp(1, size), lo + 1)
+def _span(k: Tensor, valid: Tensor, size: int, margin: int) -> tuple[int, int]:
+    """Bounds ``[lo, hi)`` of the samples the valid positions ``k`` read, ``margin`` either side (``[0, 1)`` if
+    none)."""
+    if not bool(valid.any()):
+        return 0, 1
+    k = k.expand_as(valid)[valid]
+    lo = max(0, min(size - 1, math.floor(float(k.min())) - margin))
+    return lo, max(lo + 1, min(size, math.ceil(float(k.max())) + margin + 1))
 
 
 def _margin(mode: str) -> int:
     return 2 if mode == "bicubic" else 1
 
 
-def needs_row_window(src: Frame, dst: Frame, dz: float, mode: str) -> bool:
-    """Whether the rows Δz ``dz`` reads are fewer than the whole source (then the graph crops rows)."""
-    whole, part, valid = _positions(src, _AxisMap.fit(src, dst, 1), torch.tensor([dz], dtype=torch.float64))
+# Δz at which row_window evaluates the positions over a range (with both ends): a parallel axis's positions are
+# affine in Δz, so its ends bound it; a convergent axis's are smooth and monotone between such samples, and
+# the window's margin of a sample covers what lies between them.
+_RANGE_SAMPLES = 257
+
+
+def row_window(src: Frame, dst: Frame, dz_range: tuple[float, float], mode: str) -> tuple[tuple[int, int], ...] | None:
+    """The source rows every Δz in ``dz_range`` reads, as ``((hogel lo, hi), (direction lo, hi))`` (half-open);
+    None where that is every row (the graph then reads them all)."""
+    lo, hi = dz_range
+    dz = torch.linspace(lo, hi, _RANGE_SAMPLES, dtype=torch.float64) if hi > lo else torch.tensor([lo], dtype=torch.float64)
+    whole, part, valid = _positions(src, _AxisMap.fit(src, dst, 1), dz)
     position = whole + part
     sizes = (src.hogels[1], src.directions[1])
-    spans = [_span(position[:, k], valid, size, _margin(mode)) for k, size in enumerate(sizes)]
-    return [(int(lo), int(hi)) for lo, hi in spans] != [(0, size) for size in sizes]
+    spans = tuple(_span(position[:, k], valid, size, _margin(mode)) for k, size in enumerate(sizes))
+    return None if spans == tuple((0, size) for size in sizes) else spans
 
 
 def _grid(whole: Tensor, part: Tensor, valid: Tensor, origin: Tensor, size: Tensor) -> Tensor:
@@ -227,10 +240,37 @@ def _gather_lines(lines2d: Tensor, lines: Tensor, weights: Tensor | None) -> Ten
     taps = flat.index_select(0, (lines + start[:, :, None]).reshape(-1)).reshape(b, q, t, width)
     if weights is None:
         return taps.reshape(b, q, width)
-    return (weights.unsqueeze(3) * taps).sum(2)
+    # float16 lines are weighted and summed in float32 (the weights' type): summed in float16, bicubic's 16 taps
+    # drift 4e-3 in tract
+    return (weights.unsqueeze(3) * taps.to(weights.dtype)).sum(2).to(lines2d.dtype)
 
 
 FORMULATIONS = ("grid_sample", "gather")
+
+# The graph's steps, in order, each a submodule of TranslationGraph: the exported nodes are named after them
+# (``/row_taps/Gather``), so a reader of the graph (Netron, onnx.helper.printable_graph) sees where each is.
+STEPS = ("dz_per_sample", "positions_x", "positions_y", "column_taps", "row_taps", "row_window", "grid_x", "grid_y",
+         "row_pass", "column_pass", "mask", "no_data", "dz_range_check")
+
+
+class _Step(nn.Module):
+    """One named step of the graph: calls ``fn``; exists so that the exporter names its nodes ``/<name>/…``."""
+
+    def __init__(self, fn):
+        super().__init__()
+        self.fn = fn
+
+    def forward(self, *args):
+        return self.fn(*args)
+
+
+def _dz_per_sample(lf: Tensor, dz: Tensor) -> Tensor:
+    """``dz`` as float64 ``(B,)`` for ``lf (B, …)``, or an error in every runtime where its count is not ``B``: the
+    sum of a ``Concat`` of ``dz (n, 1)`` with zeros ``(B, 1)``, which no runtime concatenates unless ``n == B`` (a
+    ``Reshape`` to ``lf``'s batch would do in the specification, but OpenVINO drops a rank-1 to rank-1 Reshape
+    as a no-op and ran on with ``n`` samples). No broadcast of a single Δz: a caller repeats it."""
+    zeros = torch.zeros_like(lf[:, :1, 0, 0], dtype=torch.float64)  # (B, 1), from lf's shape only
+    return torch.cat([dz.to(torch.float64).reshape(-1, 1), zeros], 1).sum(1)
 
 
 class TranslationGraph(nn.Module):
@@ -241,84 +281,150 @@ class TranslationGraph(nn.Module):
         src, dst: the frames; Δz is the ``dz`` input.
         mode: ``"nearest"``, ``"bilinear"`` or ``"bicubic"``.
         return_mask: also return the validity mask.
-        crop_rows: read only the rows each call needs (see :func:`needs_row_window`; ``grid_sample`` only: the
-            ``gather`` formulation reads only its rows anyway).
         formulation: how bilinear and bicubic sample, of :data:`FORMULATIONS` (nearest always gathers).
+        dz_range: ``(lo, hi)``: the ``grid_sample`` formulation reads only the source rows Δz in that range needs
+            (:func:`row_window`, fixed when the graph is built, so every shape is known at load time); a sample
+            whose Δz is outside it comes out NaN (``out`` only; the mask is the geometry's). None: every row, any
+            Δz. The ``gather`` formulation reads only its rows whatever Δz is and ignores it.
 
     Shape:
-        - lf: ``(B, C, Ny·Ay, Nx·Ax)`` float32; dz: ``(B,)``.
-        - out: ``(B, C, N'y·A'y, N'x·A'x)``; mask: ``(B, 1, N'y·A'y, N'x·A'x)``.
+        - lf: ``(B, C, Ny·Ay, Nx·Ax)`` float32 or float16 (``gather`` only: ``GridSample`` would need a float16
+          grid, whose positions would be off by up to a sample); dz: ``(B,)``, float32.
+        - out: ``(B, C, N'y·A'y, N'x·A'x)`` of ``lf``'s dtype; mask: ``(B, 1, N'y·A'y, N'x·A'x)``.
     """
 
     def __init__(self, src: Frame, dst: Frame, mode: str = "bilinear", return_mask: bool = False,
-                 crop_rows: bool = False, formulation: str = "grid_sample"):
+                 formulation: str = "grid_sample", dz_range: tuple[float, float] | None = None):
         super().__init__()
         if formulation not in FORMULATIONS:
             raise ValueError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
-        self.src, self.dst, self.mode, self.return_mask, self.crop_rows = src, dst, mode, return_mask, crop_rows
+        self.src, self.dst, self.mode, self.return_mask = src, dst, mode, return_mask
         self.formulation = "gather" if mode == "nearest" else formulation
         self.maps = [_AxisMap.fit(src, dst, axis) for axis in (0, 1)]  # constants of the graph
+        dz_range = None if dz_range is None else _float32_bounds(dz_range)
+        window = None if dz_range is None or self.formulation == "gather" else row_window(src, dst, dz_range, mode)
+        self.window, self.dz_range = window, None if window is None else dz_range
+        steps = {"dz_per_sample": _dz_per_sample, "mask": _mask,
+                 "positions_x": lambda dz: _positions(src, self.maps[0], dz),
+                 "positions_y": lambda dz: _positions(src, self.maps[1], dz),
+                 "column_taps": lambda *positions: self._taps(0, *positions),
+                 "row_taps": lambda *positions: self._taps(1, *positions),
+                 "row_window": self._row_window, "dz_range_check": self._dz_range_check,
+                 "grid_x": lambda w, p, v: _grid(w, p, v, torch.zeros(2, dtype=torch.float64),
+                                                 torch.tensor(_plane(src, 0), dtype=torch.float64)),
+                 "grid_y": self._grid_y, "row_pass": self._row_pass, "column_pass": self._column_pass,
+                 "no_data": lambda out, mask: torch.where(mask, out, torch.zeros_like(out[:1, :1, :1, :1]))}
+        for name in STEPS:
+            setattr(self, name, _Step(steps[name]))
 
     def forward(self, lf: Tensor, dz: Tensor) -> Tensor | tuple[Tensor, Tensor]:
-        dz = dz.to(torch.float64)
-        out, valid_x, valid_y = (self._gather if self.formulation == "gather" else self._grid_sample)(lf, dz)
-        if not self.return_mask:
-            return out
-        b = out.shape[0]
-        mask = valid_y.reshape(b, 1, -1, 1) & valid_x.reshape(b, 1, 1, -1)
-        return out, mask.to(out.dtype)
+        dz = self.dz_per_sample(lf, dz)
+        (*taps_x, valid_x), (*taps_y, valid_y) = self.positions_x(dz), self.positions_y(dz)
+        if self.formulation == "gather":
+            out = self.row_pass(lf, *self.row_taps(*taps_y, valid_y))
+            out = self.column_pass(out, *self.column_taps(*taps_x, valid_x))
+        else:
+            out = self.column_pass(self.row_window(lf), self.grid_x(*taps_x, valid_x), valid_x)
+            out = self.row_pass(out, self.grid_y(*taps_y, valid_y), valid_y)
+        mask = self.mask(valid_x, valid_y) if self.return_mask or self.formulation == "gather" else None
+        if self.formulation == "gather":  # rays without data 0, selected (an inf in the source stays out)
+            out = self.no_data(out, mask)
+        if self.dz_range is not None:
+            out = self.dz_range_check(out, dz)
+        return (out, mask.to(out.dtype)) if self.return_mask else out
 
-    def _gather(self, lf: Tensor, dz: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """The rows each output row reads, weighted, then the columns each output column reads (nearest: one
-        tap, an exact copy; in onnxruntime 1.3–1.8× faster than nearest ``GridSample`` with its transposes)."""
-        b, c, h, w = lf.shape
-        (cols, weights_x, valid_x), (rows, weights_y, valid_y) = (self._taps(axis, dz) for axis in (0, 1))
-        # rows: every (channel, row) of a sample is one line of the sample's (C·H, W)
-        channel_rows = (rows[:, None] + (torch.arange(c) * h).view(1, c, 1, 1)).reshape(b, -1, rows.shape[2])
-        weights_y = None if weights_y is None else weights_y.repeat(1, c, 1)
-        out = _gather_lines(lf.reshape(b, c * h, w), channel_rows, weights_y)  # (B, C·H', W)
-        # columns: as lines of the transposed (W, C·H')
-        out = _gather_lines(out.transpose(1, 2), cols, weights_x).transpose(1, 2)  # (B, C·H', W')
-        out = out.reshape(b, c, -1, cols.shape[1])
-        mask = valid_y.reshape(b, 1, -1, 1) & valid_x.reshape(b, 1, 1, -1)
-        return torch.where(mask, out, torch.zeros_like(out[:1, :1, :1, :1])), valid_x, valid_y
+    # the gather formulation: the rows each output row reads, weighted, then the columns each output column reads
+    # (nearest: one tap, an exact copy; in onnxruntime 1.3–1.8× faster than nearest GridSample with its transposes)
 
-    def _taps(self, axis: int, dz: Tensor) -> tuple[Tensor, Tensor | None, Tensor]:
-        """Source lines ``(B, M·K, T)`` and weights (None for nearest's one tap) of ``axis``, and its validity."""
-        whole, part, valid = _positions(self.src, self.maps[axis], dz)
+    def _taps(self, axis: int, whole: Tensor, part: Tensor, valid: Tensor) -> tuple[Tensor, Tensor | None]:
+        """Source lines ``(B, M·K, T)`` and weights (None for nearest's one tap) of ``axis``."""
         sizes = (self.src.hogels[axis], self.src.directions[axis])
         if self.mode != "nearest":
-            return (*_axis_taps(whole, part, sizes, self.mode), valid)
+            return _axis_taps(whole, part, sizes, self.mode)
         index = whole + round_half_up(part, _slack(self.src, axis))  # (B, 2, M, K), exact integers
-        lines = (index[:, 0] * sizes[1] + index[:, 1]).long().reshape(part.shape[0], -1, 1)
-        return lines, None, valid
+        return (index[:, 0] * sizes[1] + index[:, 1]).long().reshape(part.shape[0], -1, 1), None
 
-    def _grid_sample(self, lf: Tensor, dz: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """Column pass over the (row hogel, row direction, channel) planes, then the row pass."""
-        (nx, ny), (ax, ay) = self.src.hogels, self.src.directions
-        (mx, my), (kx, ky) = self.dst.hogels, self.dst.directions
+    def _row_pass(self, data: Tensor, *taps) -> Tensor:
+        """Gather: ``lf (B, C, H, W)`` -> ``(B, C·H', W)``, every (channel, row) of a sample one line of its
+        ``(C·H, W)``. GridSample: the column pass's planes ``(B, C·M'x·A'x, Ry, Ay)`` -> ``(B, C, H', W')``."""
+        if self.formulation != "gather":
+            return self._grid_rows(data, *taps)
+        rows, weights = taps
+        b, c, h, w = data.shape
+        channel_rows = (rows[:, None] + (torch.arange(c) * h).view(1, c, 1, 1)).reshape(b, -1, rows.shape[2])
+        weights = None if weights is None else weights.repeat(1, c, 1)
+        return _gather_lines(data.reshape(b, c * h, w), channel_rows, weights)
+
+    def _column_pass(self, data: Tensor, *taps) -> Tensor:
+        """Gather: ``(B, C·H', W)`` -> ``(B, C, H', W')``, as lines of the transposed ``(W, C·H')``. GridSample:
+        the rows read ``(B, C, Ry·Ay, W)`` -> planes ``(B, C·M'x·A'x, Ry, Ay)`` for the row pass."""
+        if self.formulation != "gather":
+            return self._grid_columns(data, *taps)
+        cols, weights = taps
+        out = _gather_lines(data.transpose(1, 2), cols, weights).transpose(1, 2)  # (B, C·H', W')
+        return out.reshape(data.shape[0], -1, self.dst.image_shape[0], cols.shape[1])
+
+    # the grid_sample formulation: a column pass over the (row hogel, row direction, channel) planes, then the rows
+
+    def _rows(self) -> tuple[tuple[int, int], tuple[int, int]]:
+        """The (hogel, direction) bounds ``[lo, hi)`` of the source rows the GridSample formulation reads."""
+        return self.window or ((0, self.src.hogels[1]), (0, self.src.directions[1]))
+
+    def _row_window(self, lf: Tensor) -> Tensor:
+        """``lf``'s rows of :attr:`window` (one ``Gather`` by a constant index), or ``lf``."""
+        if self.window is None:
+            return lf
+        (i0, i1), (j0, j1) = self.window
+        index = (torch.arange(i0, i1)[:, None] * self.src.directions[1] + torch.arange(j0, j1)[None, :]).reshape(-1)
+        return lf.index_select(2, index)
+
+    def _grid_y(self, whole: Tensor, part: Tensor, valid: Tensor) -> Tensor:
+        (i0, i1), (j0, j1) = self._rows()
+        return _grid(whole, part, valid, torch.tensor([i0, j0], dtype=torch.float64),
+                     torch.tensor([i1 - i0, j1 - j0], dtype=torch.float64))
+
+    def _grid_columns(self, lf: Tensor, grid_x: Tensor, valid_x: Tensor) -> Tensor:
+        hogels, directions = (hi - lo for lo, hi in self._rows())
         b, c = lf.shape[:2]
-        whole_x, part_x, valid_x = _positions(self.src, self.maps[0], dz)
-        whole_y, part_y, valid_y = _positions(self.src, self.maps[1], dz)
-        if self.crop_rows:
-            position = whole_y + part_y
-            (i0, i1), (j0, j1) = (_span(position[:, k], valid_y, size, _margin(self.mode))
-                                  for k, size in enumerate((ny, ay)))
-            hogels, dirs = torch.arange(i0, i1), torch.arange(j0, j1)
-            lf = lf.index_select(2, (hogels[:, None] * ay + dirs[None, :]).reshape(-1))
-            rows = (i1 - i0, j1 - j0)
-            origin_y, size_y = torch.stack([i0, j0]).double(), torch.stack(rows).double()
-        else:
-            rows = (ny, ay)
-            origin_y, size_y = torch.zeros(2, dtype=torch.float64), torch.tensor(rows, dtype=torch.float64)
-        grid_x = _grid(whole_x, part_x, valid_x, torch.zeros(2, dtype=torch.float64),
-                       torch.tensor((nx, ax), dtype=torch.float64))
-        grid_y = _grid(whole_y, part_y, valid_y, origin_y, size_y)
-        lines = rows[0] * rows[1]
-        planes = _grid_pass(lf.reshape(b, c * lines, nx, ax), grid_x, valid_x, self.mode)  # (b, c·R, Mx, Kx)
+        planes = _grid_pass(lf.reshape(b, c * hogels * directions, *_plane(self.src, 0)), grid_x, valid_x, self.mode)
         # Swap (row line, output column) as a 3D transpose (a rank-6 permute of the same data is slower in
-        # onnxruntime).
-        planes = planes.reshape(b * c, lines, mx * kx).transpose(1, 2).reshape(b, c * mx * kx, rows[0], rows[1])
-        planes = _grid_pass(planes, grid_y, valid_y, self.mode)  # (b, c·Mx·Kx, My, Ky)
-        out = planes.reshape(b * c, mx * kx, my * ky).transpose(1, 2).reshape(b, c, my * ky, mx * kx)
-        return out, valid_x, valid_y
+        # onnxruntime): (B, C·R, M'x, A'x) -> (B, C·M'x·A'x, Ry, Ay)
+        out_columns = self.dst.image_shape[1]
+        planes = planes.reshape(b * c, hogels * directions, out_columns).transpose(1, 2)
+        return planes.reshape(b, c * out_columns, hogels, directions)
+
+    def _grid_rows(self, planes: Tensor, grid_y: Tensor, valid_y: Tensor) -> Tensor:
+        (out_rows, out_columns), b = self.dst.image_shape, planes.shape[0]
+        planes = _grid_pass(planes, grid_y, valid_y, self.mode)  # (B, C·W', M'y, A'y)
+        planes = planes.reshape(-1, out_columns, out_rows).transpose(1, 2)
+        return planes.reshape(b, -1, out_rows, out_columns)
+
+    def _dz_range_check(self, out: Tensor, dz: Tensor) -> Tensor:
+        """``out`` with every sample whose Δz is outside :attr:`dz_range` NaN (the rows it needs were not read)."""
+        lo, hi = self.dz_range
+        inside = (dz >= lo) & (dz <= hi)
+        return torch.where(inside.view(-1, 1, 1, 1), out, torch.full_like(out[:1, :1, :1, :1], math.nan))
+
+
+def _float32_bounds(dz_range: tuple[float, float]) -> tuple[float, float]:
+    """``dz_range`` widened to float32 numbers: ``dz`` reaches the graph as float32, and a bound such as 0.7
+    (float32 0.69999998) must stay inside its own range."""
+    lo, hi = (float(v) for v in dz_range)
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+        raise ValueError(f"dz_range must be finite (lo, hi) with lo <= hi, got {dz_range!r}")
+    lo32, hi32 = np.float32(lo), np.float32(hi)
+    lo32 = lo32 if float(lo32) <= lo else np.nextafter(lo32, np.float32(-np.inf))  # float(): NumPy 2 would
+    # compare a Python float as float32
+    hi32 = hi32 if float(hi32) >= hi else np.nextafter(hi32, np.float32(np.inf))
+    return float(lo32), float(hi32)
+
+
+def _plane(frame: Frame, axis: int) -> tuple[int, int]:
+    """(hogels, directions) of ``frame``'s ``axis``: the (hogel, direction) plane a GridSample pass samples."""
+    return frame.hogels[axis], frame.directions[axis]
+
+
+def _mask(valid_x: Tensor, valid_y: Tensor) -> Tensor:
+    """Where the rays have data, ``(B, 1, H', W')`` bool, from each axis's validity ``(B, M, K)``."""
+    b = valid_x.shape[0]
+    return valid_y.reshape(b, 1, -1, 1) & valid_x.reshape(b, 1, 1, -1)

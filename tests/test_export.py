@@ -14,9 +14,9 @@ import torch
 from scipy import ndimage
 
 from lftorch import Frame, FrameTranslation, io
-from lftorch.export import (DEFAULT_FORMULATION, OPENVINO_CONFIG, RUNTIMES, check_against_torch, compile_openvino,
+from lftorch.export import (DEFAULT_FORMULATION, GRAPH_VERSION, OPENVINO_CONFIG, RUNTIMES, check_against_torch, compile_openvino,
                             export_onnx, inspect_graph, parity_tolerance, runtime_session)
-from lftorch.export_graph import FORMULATIONS, needs_row_window
+from lftorch.export_graph import FORMULATIONS, STEPS, row_window
 from lftorch.translation import MODES
 from reference import translate_tensor_product
 
@@ -25,7 +25,7 @@ SRC = Frame(hogels=(9, 7), directions=(5, 6), fov_deg=(50, 35), size=(3.0, 2.2),
 DST = SRC.replace(z=0.7, hogels=(6, 8), directions=(7, 4), size=(2.5, 2.0))
 SPELLING = {("bilinear", 17): "bilinear", ("bicubic", 17): "bicubic", ("bilinear", 20): "linear",
             ("bicubic", 20): "cubic"}
-_MODULES = {"onnxruntime": "onnxruntime", "reference": "onnx.reference", "openvino": "openvino"}
+_MODULES = {"onnxruntime": "onnxruntime", "reference": "onnx.reference", "openvino": "openvino", "tract": "tract"}
 
 
 def _runtime(name: str) -> str:
@@ -65,14 +65,26 @@ def test_graph_contents(models, mode, formulation, opset):
     assert report.opset == opset
     if formulation == "gather":  # by int64 index; weighted sums elementwise (inspect_graph refuses a MatMul)
         assert report.grid_sample_modes == [] and "Gather" in report.op_types
-        assert ("ReduceSum" in report.op_types) == (mode != "nearest")
+        weighted = [n for n in onnx.load(models[mode, formulation, opset]).graph.node
+                    if n.op_type == "ReduceSum" and n.name.startswith(("/row_pass/", "/column_pass/"))]
+        assert len(weighted) == (0 if mode == "nearest" else 2)
     else:
         assert report.grid_sample_modes == [SPELLING[mode, opset]] * 2
     assert report.largest_constant_bytes < 4096
-    model = onnx.load(models[mode, opset])
+    model = onnx.load(models[mode, formulation, opset])
     assert [i.name for i in model.graph.input] == ["lf", "dz"]
     assert [o.name for o in model.graph.output] == ["out", "mask"]
     assert all(v.type.tensor_type.shape.dim[0].dim_param == "batch" for v in [*model.graph.input, *model.graph.output])
+    # readable: declared output dims, named steps, a doc_string, the version, no Constant nodes (initializers)
+    dims = [[d.dim_value for d in o.type.tensor_type.shape.dim[1:]] for o in model.graph.output]
+    assert dims == [[3, *DST.image_shape], [1, *DST.image_shape]]
+    steps = {n.name.split("/")[1] for n in model.graph.node if n.name.count("/") > 1}
+    assert {"dz_per_sample", "positions_x", "positions_y", "row_pass", "column_pass"} <= steps <= set(STEPS)
+    named = sum(n.name.split("/")[1] in STEPS for n in model.graph.node if n.name.count("/") > 1)
+    assert named >= 0.95 * len(model.graph.node)
+    assert not any(n.op_type == "Constant" for n in model.graph.node)
+    assert mode in model.doc_string and "9x7 hogels" in model.doc_string and f"{DST.image_shape[1]})" in model.doc_string
+    assert model.model_version == GRAPH_VERSION and model.producer_name == "lftorch"
 
 
 @pytest.mark.parametrize("mode,formulation,opset,runtime", [
@@ -98,15 +110,52 @@ def test_every_runtime_agrees_with_the_float64_reference(models, mode, formulati
 
 
 @pytest.mark.parametrize("mode", ["bilinear", "bicubic"])
-def test_a_narrow_destination_reads_only_its_rows_in_graph(tmp_path, mode):
+def test_a_dz_range_reads_only_its_rows_with_every_shape_static(tmp_path, mode):
     src = Frame(hogels=(8, 12), directions=(4, 6), fov_deg=40, size=(3.0, 4.0))
     dst = src.replace(z=0.3, hogels=(6, 5), directions=(3, 3), size=(2.0, 1.5), fov_deg=(30, 15))
-    assert needs_row_window(src, dst, 0.3, mode)
-    # its checks: indices from float64 included
-    report = export_onnx(src, dst, tmp_path / "m.onnx", mode=mode, formulation="grid_sample")
-    assert {"ReduceMin", "ReduceMax", "Range"} <= set(report.op_types)  # the window follows each call's dz
-    for runtime in ("onnxruntime", "openvino"):
+    window = row_window(src, dst, (0.1, 0.5), mode)
+    assert window is not None and window[0][1] - window[0][0] < 12  # fewer hogel rows than the source's
+    assert row_window(src, dst, (0.1, 0.5), mode) != row_window(src, dst, (0.1, 3.0), mode)
+    report = export_onnx(src, dst, tmp_path / "m.onnx", mode=mode, formulation="grid_sample", dz_range=(0.1, 0.5))
+    assert not {"ReduceMin", "ReduceMax", "Range"} & set(report.op_types)  # nothing computed from the data
+    meta = {p.key: p.value for p in onnx.load(tmp_path / "m.onnx").metadata_props}
+    assert json.loads(meta["lftorch.dz_range"]) == pytest.approx([0.1, 0.5])
+    for runtime in RUNTIMES:
+        if runtime == "reference":  # its GridSample is per-pixel Python; the bounds are what is checked here
+            continue
         assert check_against_torch(tmp_path / "m.onnx", src, dst, batch=3, runtime=_runtime(runtime)) <= 1e-5
+        run = runtime_session(tmp_path / "m.onnx", runtime)
+        lf = torch.rand(3, 3, *src.image_shape, generator=torch.Generator().manual_seed(2))
+        dz = np.array([0.1, 0.5, 0.6], np.float32)  # both bounds inside (as float32), 0.6 outside: NaN
+        out = run({"lf": lf.numpy(), "dz": dz})[0]
+        want = FrameTranslation(src, dst, mode=mode)(lf[:2], dz=torch.from_numpy(dz[:2]).double())
+        np.testing.assert_allclose(out[:2], want.numpy(), atol=1e-5)
+        assert np.isnan(out[2]).all()
+    with pytest.raises(ValueError, match="dz_range must be finite"):
+        export_onnx(src, dst, tmp_path / "bad.onnx", dz_range=(0.5, 0.1))
+    assert not (tmp_path / "bad.onnx").exists()
+
+
+@pytest.mark.parametrize("mode,formulation", VARIANTS)
+def test_every_default_graph_has_only_static_shapes_but_the_batch(models, mode, formulation):
+    """What engines that fix shapes at load need (tract refused the data-dependent row window): every Reshape's,
+    Expand's and Range's shape input computed from shapes and constants only, never from lf's or dz's values."""
+    model = onnx.load(models[mode, formulation, 20])
+    producer = {out: n for n in model.graph.node for out in n.output}
+    constants = {i.name for i in model.graph.initializer}
+
+    known = {"lf": True, "dz": True}
+
+    def from_data(name):  # whether a value depends on an input's values (Shape reads none)
+        if name not in known:
+            node = producer.get(name)
+            known[name] = not (name in constants or node is None or node.op_type == "Shape") and \
+                any(from_data(i) for i in node.input if i)
+        return known[name]
+
+    shape_input = {"Reshape": [1], "Expand": [1], "ConstantOfShape": [0], "Range": [0, 1, 2], "Slice": [1, 2]}
+    shape_inputs = [n.input[k] for n in model.graph.node for k in shape_input.get(n.op_type, ())]
+    assert shape_inputs and not any(from_data(name) for name in shape_inputs)
 
 
 def test_dz_is_a_runtime_input(models):

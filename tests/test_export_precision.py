@@ -71,27 +71,34 @@ def test_a_gather_too_large_for_its_temporary_falls_back_to_grid_sample(tmp_path
     small_src, small_dst = seed_frames(0.1)  # 120² -> 30²
     monkeypatch.setattr(export, "GATHER_TEMPORARY_BYTES", 4 * 3 * 30 * 16 * 120 - 1)  # one byte short
     assert [default_formulation(small_src, small_dst, m) for m in MODES] == ["gather", "grid_sample", "grid_sample"]
+    assert default_formulation(small_src, small_dst, "bilinear", dz_range=(0, 1)) == "grid_sample"
     export_onnx(small_src, small_dst, tmp_path / "m.onnx", mode="bicubic")
     assert inspect_graph(tmp_path / "m.onnx").grid_sample_modes == ["cubic"] * 2
 
 
 @pytest.mark.slow
 def test_the_demo_frames_agree_to_1e_5_in_every_runtime(tmp_path):
-    """Table 5.1 at half scale (3000² -> 750², Δz 1), each mode's default graph: onnxruntime and OpenVINO
-    (compile_openvino) on the whole input, the reference evaluator on the gather graphs (its GridSample takes
-    ~30 min here; export/measure_runtimes.py --reference all runs it)."""
+    """Table 5.1 at half scale (3000² -> 750², Δz 1), each mode's default graph and bilinear's row-window graph
+    (dz_range): onnxruntime, OpenVINO (compile_openvino, default threads and one) and tract on the whole input,
+    the reference evaluator on the gather graphs (its GridSample takes ~30 min here; export/measure_runtimes.py
+    --reference all runs it); the float16 graphs to 2e-3."""
     src, dst = seed_frames(0.5)
     lf = torch.rand(1, 3, *src.image_shape, generator=torch.Generator().manual_seed(0))
-    feed = {"lf": lf.numpy(), "dz": np.ones(1, np.float32)}
     from lftorch.export import runtime_session
 
-    for mode in MODES:
-        formulation = DEFAULT_FORMULATION[mode]
-        assert default_formulation(src, dst, mode) == formulation
-        export_onnx(src, dst, tmp_path / f"{mode}.onnx", mode=mode)
+    cases = [(mode, {}) for mode in MODES] + [("bilinear", {"dz_range": (0.5, 1.5)})] + \
+        [(mode, {"precision": "float16"}) for mode in MODES]
+    for mode, options in cases:
+        formulation = default_formulation(src, dst, mode, dz_range=options.get("dz_range"))
+        assert formulation == ("grid_sample" if "dz_range" in options else DEFAULT_FORMULATION[mode])
+        path = tmp_path / f"{mode}-{len(options)}-{options.get('precision')}.onnx"
+        export_onnx(src, dst, path, mode=mode, **options)
+        half = options.get("precision") == "float16"
+        feed = {"lf": (lf.half() if half else lf).numpy(), "dz": np.ones(1, np.float32)}
         want = FrameTranslation(src, dst, mode=mode)(lf, dz=torch.ones(1, dtype=torch.float64)).numpy()
-        runtimes = _float32_runtimes() + (["reference"] if formulation == "gather" and "reference" in
-                                          available_runtimes() else [])
+        runtimes = [r for r in ("onnxruntime", "openvino", "tract") if r in available_runtimes()] + \
+            (["reference"] if formulation == "gather" and "reference" in available_runtimes() else [])
         for runtime in runtimes:
-            got = runtime_session(tmp_path / f"{mode}.onnx", runtime)(feed)[0]
-            assert np.abs(got - want).max() <= 1e-5, (mode, runtime)
+            for threads in (None, 1) if runtime == "openvino" else (None,):
+                got = runtime_session(path, runtime, threads=threads)(feed)[0].astype(np.float32)
+                assert np.abs(got - want).max() <= (2e-3 if half else 1e-5), (mode, options, runtime, threads)
