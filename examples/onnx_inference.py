@@ -6,8 +6,9 @@ OpenImageIO only — no torch.
     python examples/onnx_inference.py model.onnx demo-out/original.png translated.exr [--dz 1.0]
 
 The model carries its frames in its metadata; Δz defaults to dst.z − src.z and must be finite (the graph
-itself returns 0, with mask 0, for every ray of a sample whose Δz is not). examples/openvino_inference.py
-does the same with OpenVINO.
+itself returns 0, with mask 0, for every ray of a sample whose Δz is not) and inside the model's
+lftorch.dz_range where it has one (exported with dz_range=). A float16 model gets float16 input.
+examples/openvino_inference.py does the same with OpenVINO, examples/onnx_inference.mjs in JavaScript.
 """
 
 import argparse
@@ -67,12 +68,26 @@ def model_input(args: argparse.Namespace, metadata: dict[str, str]) -> dict[str,
     dz = dst["z"] - src["z"] if args.dz is None else args.dz
     if not math.isfinite(dz):
         sys.exit(f"--dz must be finite, got {dz} (the graph would return 0 for every ray)")
+    if "lftorch.dz_range" in metadata:  # a graph that reads only the source rows of its Δz range
+        lo, hi = json.loads(metadata["lftorch.dz_range"])
+        if not lo <= dz <= hi:
+            sys.exit(f"--dz {dz} is outside the model's dz_range [{lo:g}, {hi:g}]: it reads only the rows that range "
+                     f"needs (its output would be NaN)")
     lf = read_image(args.input)
     expected = (src["hogels"][1] * src["directions"][1], src["hogels"][0] * src["directions"][0])
     if lf.shape[1:] != expected:
         sys.exit(f"{args.input}: image is {lf.shape[1]}×{lf.shape[2]}, the model's source frame needs "
                  f"{expected[0]}×{expected[1]}")
-    return {"lf": lf[None], "dz": np.array([dz], dtype=np.float32)}
+    dtype = np.float16 if metadata.get("lftorch.precision") == "float16" else np.float32
+    return checked_feed({"lf": lf[None].astype(dtype), "dz": np.array([dz], dtype=np.float32)})
+
+
+def checked_feed(feed: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``feed`` after checking that it has one Δz per light field (the graph checks it too, but OpenVINO run with
+    one thread returns a stale or empty result from a failed check instead of an error)."""
+    if feed["dz"].shape != feed["lf"].shape[:1]:
+        sys.exit(f"dz has shape {feed['dz'].shape} for a batch of {feed['lf'].shape[0]} light fields (one Δz each)")
+    return feed
 
 
 def main() -> None:

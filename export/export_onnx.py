@@ -2,13 +2,16 @@
 """Export a frame translation (src -> dst) to ONNX, check the graph, and compare runtimes with torch.
 
     python export/export_onnx.py --src configs/demo-original.json --dst configs/demo-translated.json -o model.onnx
-    python export/export_onnx.py ... --check onnxruntime,reference,openvino --time
+    python export/export_onnx.py ... --check onnxruntime,reference,openvino,tract --time
+    python export/export_onnx.py ... --dz-range 0.5,1.5      # bilinear reads only the rows that range needs
+    python export/export_onnx.py ... --precision float16
 
-Inputs ``lf`` (float32 (B, C, H, W), dynamic batch) and ``dz`` (float32 (B,)); output ``out`` (and ``mask``
-with --mask). Each runtime named in --check that is installed runs the graph on random input (another batch
-size than the exported one, Δz per sample) against torch; "reference" is the ONNX specification's own
-evaluator (onnx.reference: seconds on gather graphs, slow on GridSample), "openvino" compiles through
-lftorch.export.compile_openvino (float32).
+Inputs ``lf`` (float32 (B, C, H, W), dynamic batch; float16 with --precision float16) and ``dz`` (float32
+(B,), one per sample: another count is an error); output ``out`` (and ``mask`` with --mask). Each runtime named
+in --check that is installed runs the graph on random input (another batch size than the exported one, Δz per
+sample, within --dz-range) against torch; "reference" is the ONNX specification's own evaluator (onnx.reference:
+seconds on gather graphs, slow on GridSample), "openvino" compiles through lftorch.export.compile_openvino
+(float32), "tract" is the Rust engine (PyPI tract), which needs every shape but the batch known at load.
 --time also times torch and each runtime on that input, side by side (interleaved rounds, minimum).
 Exits non-zero if the graph fails a check or a runtime disagrees with torch.
 """
@@ -19,7 +22,7 @@ import sys
 import torch
 
 from lftorch import Frame, FrameTranslation
-from lftorch.export import (DEFAULT_OPSET, RUNTIMES, available_runtimes, check_against_torch, export_onnx,
+from lftorch.export import (DEFAULT_OPSET, PRECISIONS, RUNTIMES, available_runtimes, check_against_torch, export_onnx,
                             parity_tolerance, runtime_session, time_side_by_side)
 from lftorch.export_graph import FORMULATIONS
 from lftorch.translation import MODES
@@ -33,6 +36,14 @@ def _runtimes(text: str) -> list[str]:
     return names
 
 
+def _dz_range(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--dz-range takes LO,HI (two numbers), got {text!r}") from None
+    return lo, hi
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--src", required=True, metavar="SRC.json", help="frame of the input light fields")
@@ -43,6 +54,11 @@ def main(argv=None) -> int:
     parser.add_argument("--formulation", choices=FORMULATIONS, help="how bilinear/bicubic sample (default: "
                         "gather for bicubic, grid_sample for bilinear; see lftorch.export_graph)")
     parser.add_argument("--mask", action="store_true", help="also output the validity mask")
+    parser.add_argument("--precision", choices=PRECISIONS, default="float32",
+                        help="float16: lf, out and the taps in float16 (gather; agrees to 2e-3)")
+    parser.add_argument("--dz-range", type=_dz_range, metavar="LO,HI",
+                        help="the Δz the model will get: bilinear then reads only the source rows that range needs "
+                             "(GridSample; a Δz outside it gives NaN); default: every row, any Δz")
     parser.add_argument("--channels", type=int, default=3, help="channels of the check's random input")
     parser.add_argument("--batch", type=int, default=3, help="batch of the check's random input (default: 3)")
     parser.add_argument("--check", type=_runtimes, default=["onnxruntime"], metavar="R1,R2",
@@ -54,11 +70,12 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     src, dst = Frame.load(args.src), Frame.load(args.dst)
-    tolerance = parity_tolerance(src) if args.tolerance is None else args.tolerance
+    tolerance = parity_tolerance(src, args.precision) if args.tolerance is None else args.tolerance
     installed = available_runtimes()
     try:
         report = export_onnx(src, dst, args.output, mode=args.mode, opset=args.opset, mask=args.mask,
-                             channels=args.channels, formulation=args.formulation)
+                             channels=args.channels, formulation=args.formulation, precision=args.precision,
+                             dz_range=args.dz_range)
     except ValueError as exc:
         print(f"export_onnx: FAILED: {exc}", file=sys.stderr)
         return 1
@@ -93,8 +110,9 @@ def main(argv=None) -> int:
 def _print_times(args, src: Frame, dst: Frame, runtimes: list[str]) -> None:
     gen = torch.Generator().manual_seed(1)
     lf = torch.rand(args.batch, args.channels, *src.image_shape, generator=gen)
-    dz = ((dst.z - src.z) + 0.5 * (torch.rand(args.batch, generator=gen) - 0.5)).float()
-    feed = {"lf": lf.numpy(), "dz": dz.numpy()}
+    lo, hi = args.dz_range or (dst.z - src.z - 0.25, dst.z - src.z + 0.25)
+    dz = (lo + (hi - lo) * torch.rand(args.batch, generator=gen)).float()
+    feed = {"lf": (lf.half() if args.precision == "float16" else lf).numpy(), "dz": dz.numpy()}
     op = FrameTranslation(src, dst, mode=args.mode, return_mask=args.mask)
     threads = torch.get_num_threads()
     runs = {"torch": lambda: op(lf, dz=dz)}

@@ -1,40 +1,46 @@
 #!/usr/bin/env python
-"""Agreement with torch and time of the exported graphs in every installed runtime, side by side, in one run.
+"""Agreement with torch, time and load time of the exported graphs in every installed runtime, side by side.
 
-    python export/measure_runtimes.py [--modes nearest,bilinear,bicubic] [--rounds 5] [--threads N]
-                                      [--reference none|fast|all] [--workloads demo,training]
+    taskset -c 1 python export/measure_runtimes.py [--modes nearest,bilinear,bicubic] [--rounds 5]
+        [--workloads demo,training] [--graphs default,window,float16,grid_sample] [--reference none|fast]
 
-Workloads: the demo frames (configs/demo-*.json, which are Table 5.1 at half scale: 3000² -> 750², batch 1,
-Δz 1) and the benchmark's training batch (8 × 576², the same frame in and out, Δz from -0.3 to 0.3; see
-lftorch.bench.workloads), on random input in [0, 1] (the hardest case for agreement: neighbouring samples
-differ by up to 1). One row per mode and formulation (lftorch.export_graph; the default one marked *).
-Columns: torch (FrameTranslation) ms; per runtime the max |runtime - torch| over the output and ms (minimum of
-interleaved rounds, so that the ratios hold on a shared machine); OpenVINO compiled through
-lftorch.export.compile_openvino (float32) and, for comparison, with its defaults (bf16 where the CPU has it).
-The ONNX reference evaluator runs once per graph after all timings, timed alone: ``fast`` (default) on the
-gather graphs only (the whole input, seconds); ``all`` also on the demo frames' bilinear GridSample graph, on
-the first channel (its GridSample is per-pixel Python: ~30 min); the bicubic GridSample graph (over an hour
-there) and GridSample on the training batch are never run there.
+One thread everywhere: torch (FrameTranslation, its fused kernel), onnxruntime, OpenVINO (compile_openvino:
+float32; with one thread and with its default threads), tract, onnxruntime-node and onnxruntime-web's wasm build
+(examples/onnx_inference.mjs, where node and examples/node_modules are installed), the ONNX reference evaluator
+(``fast``: gather graphs only, run once, after everything else).
+Workloads: the demo frames (configs/demo-*.json, Table 5.1 at half scale: 3000² -> 750², batch 1, Δz 1) and the
+benchmark's training batch (8 × 576², the same frame in and out, Δz from -0.3 to 0.3), random input in [0, 1].
+Graphs: ``default`` (export_onnx's default formulation), ``window`` (bilinear with dz_range = the workload's Δz
+± 0.5: GridSample over the rows that range needs), ``float16`` (precision="float16"), ``grid_sample`` (bilinear
+and bicubic GridSample over every row, for comparison).
+Times: the minimum of ``--rounds`` interleaved rounds of torch and the Python runtimes; node runs its rounds in
+its own process (minimum too), with torch timed again beside it, so each ratio is to torch in the same minutes.
+Load: seconds from the file to a session ready to run (tract and OpenVINO optimise or compile then).
+The table goes to stdout (markdown), progress to stderr; say which CPU and what load when you quote it.
 """
 
 import argparse
+import json
 import os
+import platform
+import shutil
+import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from lftorch import Frame, FrameTranslation
 from lftorch.demo import seed_frames
-from lftorch.export import DEFAULT_FORMULATION, available_runtimes, export_onnx, runtime_session, time_side_by_side
-from lftorch.export_graph import FORMULATIONS
+from lftorch.export import available_runtimes, default_formulation, export_onnx, runtime_session, time_side_by_side
 from lftorch.translation import MODES
 
-COLUMNS = ["workload", "mode", "formulation", "torch ms", "onnxruntime: max diff, ms (×torch)",
-           "OpenVINO f32: max diff, ms (×torch)", "OpenVINO defaults: max diff",
-           "ONNX reference: max diff, s"]
+ROOT = Path(__file__).resolve().parents[1]
+COLUMNS = ["workload", "mode", "graph", "runtime", "max diff", "ms", "× torch", "load s"]
+GRAPHS = ("default", "window", "float16", "grid_sample")
 
 
 def workloads() -> dict:
@@ -44,94 +50,114 @@ def workloads() -> dict:
             "training": ("training batch 8×576²", training, training, torch.linspace(-0.3, 0.3, 8))}
 
 
+def _options(graph: str, mode: str, dz: torch.Tensor) -> dict | None:
+    """export_onnx's options for ``graph`` of ``mode``, or None where that graph is not one of the mode's."""
+    if graph == "default":
+        return {}
+    if graph == "window":
+        return {"dz_range": (float(dz.min()) - 0.5, float(dz.max()) + 0.5)} if mode == "bilinear" else None
+    if graph == "float16":
+        return {"precision": "float16"}
+    return {"formulation": "grid_sample"} if mode != "nearest" else None
+
+
+def _node_cells(path, lf, dz, want, threads, rounds, backend) -> tuple[float, float, float]:
+    """(max diff, ms, load s) of examples/onnx_inference.mjs on ``lf`` with ``backend``."""
+    with tempfile.TemporaryDirectory() as tmp:
+        lf.numpy().astype("<f4").tofile(os.path.join(tmp, "in.f32"))
+        proc = subprocess.run(["node", str(ROOT / "examples" / "onnx_inference.mjs"), str(path),
+                               os.path.join(tmp, "in.f32"), os.path.join(tmp, "out.f32"), "--dz", ",".join(
+                                   f"{v:.9g}" for v in dz.tolist()), "--backend", backend, "--threads", str(threads),
+                               "--time", str(rounds)], capture_output=True, text=True)
+        if proc.returncode:
+            raise RuntimeError(proc.stderr)
+        summary = json.loads(proc.stdout.strip().splitlines()[-1])
+        got = np.fromfile(os.path.join(tmp, "out.f32"), "<f4").reshape(want.shape)
+    return float(np.abs(got - want).max()), summary["run_ms"], summary["load_ms"] / 1e3
+
+
+def measure(key, mode, graph, path, src, dst, lf, dz, runtimes, js, threads, rounds) -> list[list[str]]:
+    """The rows of one graph: torch, then each runtime."""
+    half = "float16" in graph
+    feed = {"lf": (lf.half() if half else lf).numpy(), "dz": dz.float().numpy()}
+    op = FrameTranslation(src, dst, mode=mode)
+    want = op(lf, dz=dz.double()).numpy()
+    sessions, loads = {}, {}
+    for runtime in runtimes:
+        for thread_count in (threads, None) if runtime == "openvino" else (threads,):
+            name = runtime if thread_count else f"{runtime} (default threads)"
+            start = time.perf_counter()
+            sessions[name] = runtime_session(path, runtime, threads=thread_count)
+            loads[name] = time.perf_counter() - start
+    runs = {"torch": lambda: op(lf, dz=dz)}
+    runs.update({name: (lambda run: lambda: run(feed))(run) for name, run in sessions.items()})
+    times = time_side_by_side(runs, rounds)
+    cells = {name: (float(np.abs(run(feed)[0].astype(np.float32) - want).max()), times[name], loads[name])
+             for name, run in sessions.items()}
+    if js and not half:
+        for backend in ("node", "web"):
+            cells[f"onnxruntime-{backend}"] = _node_cells(path, lf, dz, want, threads, rounds, backend)
+        times["torch"] = min(times["torch"], time_side_by_side({"torch": runs["torch"]}, rounds)["torch"])
+    rows = [[key, mode, graph, "torch (fused kernel)", "0", f"{times['torch']:.1f}", "1.00", "-"]]
+    for name, (diff, ms, load) in cells.items():
+        rows.append([key, mode, graph, name, f"{diff:.2g}", f"{ms:.1f}", f"{ms / times['torch']:.2f}", f"{load:.2f}"])
+    return rows
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--modes", default=",".join(MODES))
     parser.add_argument("--workloads", default="demo,training")
+    parser.add_argument("--graphs", default="default,window,float16")
     parser.add_argument("--rounds", type=int, default=5)
-    parser.add_argument("--threads", type=int, default=torch.get_num_threads(),
-                        help="threads of torch and of each runtime (default: torch's, %(default)s)")
-    parser.add_argument("--reference", choices=("none", "fast", "all"), default="fast")
+    parser.add_argument("--threads", type=int, default=1, help="threads of torch and of each runtime (default: 1)")
+    parser.add_argument("--reference", choices=("none", "fast"), default="fast")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     installed = available_runtimes()
-    print(f"runtimes installed: {', '.join(installed)}; {args.threads} threads; random input; "
-          f"times: minimum of {args.rounds} interleaved rounds; * = export_onnx's default formulation\n")
+    runtimes = [r for r in ("onnxruntime", "openvino", "tract") if r in installed]
+    js = shutil.which("node") is not None and (ROOT / "examples" / "node_modules" / "onnxruntime-node").is_dir()
+    print(f"CPU: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, load average "
+          f"{os.getloadavg()[0]:.2f} at the start; runtimes: {', '.join(runtimes + (['node', 'web'] if js else []))}; "
+          f"{args.threads} thread(s); minimum of {args.rounds} rounds\n")
     rows, references = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for key in args.workloads.split(","):
-            name, src, dst, dz = workloads()[key]
+            _, src, dst, dz = workloads()[key]
             lf = torch.rand(len(dz), 3, *src.image_shape, generator=torch.Generator().manual_seed(0))
             for mode in args.modes.split(","):
-                for formulation in ("gather",) if mode == "nearest" else FORMULATIONS:
-                    star = "*" if DEFAULT_FORMULATION[mode] == formulation else ""
-                    case = (os.path.join(tmp, key), src, dst, lf, dz, mode, formulation)
-                    rows.append([name, mode, formulation + star,
-                                 *_timed_cells(*case, installed, args.threads, args.rounds)])
-                    print(" | ".join(rows[-1]), file=sys.stderr, flush=True)  # progress
-                    wanted = args.reference == "all" or (args.reference == "fast" and formulation == "gather")
-                    if "reference" not in installed:
-                        rows[-1].append("not installed")
-                    elif wanted and (formulation == "gather" or (key == "demo" and mode == "bilinear")):
-                        references.append((rows[-1], case))
-                    else:
-                        rows[-1].append("not run")
-        # The reference evaluator after every timing, so that its long runs leave the timed rounds alone.
-        for row, case in references:
-            row.append(_reference_cell(*case))
-            print(" | ".join(row), file=sys.stderr, flush=True)
+                for graph in args.graphs.split(","):
+                    options = _options(graph, mode, dz)
+                    if options is None:
+                        continue
+                    path = os.path.join(tmp, f"{key}-{mode}-{graph}.onnx")
+                    traced = dst.replace(z=src.z + float(dz[0]))
+                    export_onnx(src, traced, path, mode=mode, **options)
+                    formulation = default_formulation(src, traced, mode, dz_range=options.get("dz_range")) \
+                        if "formulation" not in options and graph != "float16" else options.get("formulation", "gather")
+                    label = f"{graph} ({formulation})"
+                    measured = measure(key, mode, label, path, src, dst, lf, dz, runtimes, js, args.threads,
+                                       args.rounds)
+                    rows += measured
+                    for row in measured:  # progress
+                        print(" | ".join(row), file=sys.stderr, flush=True)
+                    if args.reference == "fast" and formulation == "gather" and "reference" in installed:
+                        references.append((key, mode, label, path, src, dst, lf, dz))
+        for key, mode, label, path, src, dst, lf, dz in references:  # after every timing: long single runs
+            start = time.perf_counter()
+            run = runtime_session(path, "reference")
+            load = time.perf_counter() - start
+            start = time.perf_counter()
+            got = run({"lf": (lf.half() if "float16" in label else lf).numpy(), "dz": dz.float().numpy()})[0]
+            seconds = time.perf_counter() - start
+            want = FrameTranslation(src, dst, mode=mode)(lf, dz=dz.double()).numpy()
+            rows.append([key, mode, label, "ONNX reference", f"{np.abs(got.astype(np.float32) - want).max():.2g}",
+                         f"{seconds * 1e3:.0f}", "(once)", f"{load:.2f}"])
     print("| " + " | ".join(COLUMNS) + " |")
     print("|" + "---|" * len(COLUMNS))
     for row in rows:
         print("| " + " | ".join(row) + " |")
     return 0
-
-
-def _export(tmp, src, dst, dz, mode, formulation, channels=3) -> str:
-    """The graph of ``mode``/``formulation`` (traced at the first sample's Δz) in the workload's folder ``tmp``; its
-    path."""
-    os.makedirs(tmp, exist_ok=True)
-    path = os.path.join(tmp, f"{mode}-{formulation}-{channels}.onnx")
-    if not os.path.exists(path):
-        export_onnx(src, dst.replace(z=src.z + float(dz[0])), path, mode=mode, formulation=formulation,
-                    channels=channels)
-    return path
-
-
-def _timed_cells(tmp, src, dst, lf, dz, mode, formulation, installed, threads, rounds) -> list[str]:
-    """torch ms; onnxruntime's and OpenVINO's (compile_openvino) agreement and ms; OpenVINO defaults' agreement."""
-    path = _export(tmp, src, dst, dz, mode, formulation)
-    feed = {"lf": lf.numpy(), "dz": dz.float().numpy()}
-    op = FrameTranslation(src, dst, mode=mode)
-    want = op(lf, dz=dz.double()).numpy()
-    runs = {"torch": lambda: op(lf, dz=dz)}
-    sessions = {r: runtime_session(path, r, threads=threads) for r in ("onnxruntime", "openvino") if r in installed}
-    runs.update({r: (lambda run: lambda: run(feed))(run) for r, run in sessions.items()})
-    times = time_side_by_side(runs, rounds)
-    timed = {r: f"{float(np.abs(run(feed)[0] - want).max()):.2g}, {times[r]:.1f} ({times[r] / times['torch']:.2f}×)"
-             for r, run in sessions.items()}
-    cells = [f"{times['torch']:.1f}", timed.get("onnxruntime", "not installed"), timed.get("openvino", "not installed")]
-    if "openvino" in installed:
-        import openvino as ov
-
-        defaults = ov.Core().compile_model(path, "CPU")  # no configuration: bf16 where the CPU has it
-        cells.append(f"{float(np.abs(defaults(feed)['out'] - want).max()):.2g}")
-    else:
-        cells.append("not installed")
-    return cells
-
-
-def _reference_cell(tmp, src, dst, lf, dz, mode, formulation) -> str:
-    """The reference evaluator's agreement and seconds: on the whole input, or (GridSample graphs, per-pixel Python
-    there) on the first channel of the first sample."""
-    if formulation == "grid_sample":
-        lf, dz = lf[:1, :1], dz[:1]
-    run = runtime_session(_export(tmp, src, dst, dz, mode, formulation, channels=lf.shape[1]), "reference")
-    want = FrameTranslation(src, dst, mode=mode)(lf, dz=dz.double()).numpy()
-    start = time.perf_counter()
-    got = run({"lf": lf.numpy(), "dz": dz.float().numpy()})[0]
-    seconds = time.perf_counter() - start
-    return f"{float(np.abs(got - want).max()):.2g}, {seconds:.1f}" + (" (1 channel)" if lf.shape[1] == 1 else "")
 
 
 if __name__ == "__main__":

@@ -1,19 +1,23 @@
 """ONNX export of frame translation, with the checks a deployment needs, in every runtime that is installed.
 
-The graph takes ``lf`` (float32 ``(B, C, H, W)``, dynamic batch) and ``dz`` (float32 ``(B,)``) and
-returns ``out`` (and ``mask``). It is the export-only formulation of :mod:`lftorch.export_graph` (positions
-from ``dz`` inside the graph, an exact integer plus a small float64 part, so Δz stays a runtime input; per
-axis a ``Gather`` of the taps' lines by int64 index, weighted, or two ``GridSample`` passes: see
-:data:`DEFAULT_FORMULATION`).
+The graph takes ``lf`` (float32 or float16 ``(B, C, H, W)``, dynamic batch) and ``dz`` (float32 ``(B,)``, one per
+sample: another count is an error) and returns ``out`` (and ``mask``), every dim but the batch declared. It is the
+export-only formulation of :mod:`lftorch.export_graph` (positions from ``dz`` inside the graph, an exact integer
+plus a small float64 part, so Δz stays a runtime input; per axis a ``Gather`` of the taps' lines by int64 index,
+weighted, or two ``GridSample`` passes: see :data:`DEFAULT_FORMULATION`), with every shape but the batch fixed
+at export, so that engines that need shapes at load time (tract) run it.
 ``GridSample`` exists from opset 16; its modes are spelled ``bilinear``/``bicubic`` up to opset 19 and
 ``linear``/``cubic`` from 20 — torch's exporter writes the spelling of the opset it targets, and
 :func:`inspect_graph` checks it. The frames travel in the model's metadata (``lftorch.src`` / ``lftorch.dst``,
-JSON; ``lftorch.mode``), so a runtime without torch knows the geometry.
+JSON; ``lftorch.mode``, ``lftorch.formulation``, ``lftorch.precision``, ``lftorch.dz_range`` where it has one),
+so a runtime without torch knows the geometry; the model's ``doc_string`` says the same in words.
 
 Runtimes (:data:`RUNTIMES`): onnxruntime; ``reference``, the ONNX specification's own evaluator
 (``onnx.reference.ReferenceEvaluator``: seconds on the gather graphs, its per-pixel GridSample half an hour
-and more on the demo frames); OpenVINO (``pip install lftorch[openvino]``)
-through :func:`compile_openvino`, which asks for float32 inference (its CPU default on CPUs with bf16 is bf16).
+and more on the demo frames); OpenVINO (``pip install lftorch[openvino]``) through :func:`compile_openvino`,
+which asks for float32 inference (its CPU default on CPUs with bf16 is bf16) and checks each call's inputs
+(:func:`check_feed`); tract (PyPI ``tract``, one thread). JavaScript (onnxruntime-node, onnxruntime-web):
+``examples/onnx_inference.mjs``.
 """
 
 from __future__ import annotations

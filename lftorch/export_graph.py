@@ -18,10 +18,15 @@ Two formulations of bilinear and bicubic (:data:`FORMULATIONS`; nearest always g
   or better (4e-7 with float64), and the ONNX reference evaluator runs it as vectorised numpy (seconds, where
   its per-pixel ``GridSample`` takes half an hour to hours on the demo frames).
 - ``"grid_sample"``: a column pass and a row pass, each one ``GridSample`` over the (hogel, direction) planes
-  of its axis, its grid normalised in float64 and cast to float32 as the last step before sampling; the row
-  pass reads only the rows each call's ``dz`` needs (ReduceMin/Max, Range, Gather), where the exported call
-  needs less than the whole source. ``GridSample`` unnormalises the float32 grid in float32, so it agrees
-  with torch to ~``n·ε₃₂`` on an axis of ``n`` samples (6e-6 bilinear, 9e-6 bicubic on the demo frames).
+  of its axis, its grid normalised in float64 and cast to float32 as the last step before sampling; given a
+  ``dz_range``, the column pass reads only the source rows that range needs (:func:`row_window`, a ``Gather``
+  by a constant index), and a sample whose Δz is outside it comes out NaN. ``GridSample`` unnormalises the
+  float32 grid in float32, so it agrees with torch to ~``n·ε₃₂`` on an axis of ``n`` samples (6e-6 bilinear,
+  9e-6 bicubic on the demo frames with the window; 1.3e-5 bilinear over every row in OpenVINO).
+
+Every shape is fixed when the graph is built but the batch (engines such as tract need them at load time):
+nothing is sized from ``lf``'s or ``dz``'s values. The first step (``dz_per_sample``) ties ``dz``'s count to
+``lf``'s batch. The nodes are named after :data:`STEPS` (``/row_taps/Gather``), each a submodule.
 
 A non-finite ``dz`` puts no position in the band: every ray comes out 0 with mask 0.
 

@@ -247,7 +247,7 @@ def test_graph_checks_refuse_what_they_should(tmp_path, models):
     with pytest.raises(ValueError, match="mode must be one of"):
         export_onnx(SRC, DST, tmp_path / "m.onnx", mode="linear")
     assert not (tmp_path / "m.onnx").exists()
-    path = models["bilinear", 20]
+    path = models["bilinear", "grid_sample", 20]
     with pytest.raises(ValueError, match="the model's mode is 'bilinear', expected 'bicubic'"):
         inspect_graph(path, "bicubic")
 

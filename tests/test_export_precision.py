@@ -70,7 +70,7 @@ def test_a_gather_too_large_for_its_temporary_falls_back_to_grid_sample(tmp_path
     assert default_formulation(*seed_frames(1.0), "bicubic") == "grid_sample"  # 6.9 GB
     small_src, small_dst = seed_frames(0.1)  # 120² -> 30²
     monkeypatch.setattr(export, "GATHER_TEMPORARY_BYTES", 4 * 3 * 30 * 16 * 120 - 1)  # one byte short
-    assert [default_formulation(small_src, small_dst, m) for m in MODES] == ["gather", "grid_sample", "grid_sample"]
+    assert [default_formulation(small_src, small_dst, m) for m in MODES] == ["gather", "gather", "grid_sample"]
     assert default_formulation(small_src, small_dst, "bilinear", dz_range=(0, 1)) == "grid_sample"
     export_onnx(small_src, small_dst, tmp_path / "m.onnx", mode="bicubic")
     assert inspect_graph(tmp_path / "m.onnx").grid_sample_modes == ["cubic"] * 2
