@@ -90,7 +90,8 @@ export function dzPerSample(values, batch, fallback, range) {
     throw new Error(`--dz has ${values.length} values for a batch of ${batch} light fields (give 1 or ${batch})`);
   const dz = values.length === 1 ? new Array(batch).fill(values[0]) : values;
   for (const value of dz) {
-    if (!Number.isFinite(value)) throw new Error(`--dz must be finite, got ${value} (the graph would return 0 for every ray)`);
+    if (!Number.isFinite(value))
+      throw new Error(`--dz must be finite, got ${value} (the graph would return 0 for every ray)`);
     if (range && !(value >= range[0] && value <= range[1]))
       throw new Error(`--dz ${value} is outside the model's dz_range [${range}]: it reads only the rows that range `
                       + "needs (its output would be NaN)");
@@ -104,7 +105,8 @@ async function main() {
   if (args.backend === "web") ort.env.wasm.numThreads = args.threads;  // its threads are workers; 1: none
   const bytes = readFileSync(args.model);
   const metadata = onnxMetadata(bytes);
-  if (!("lftorch.src" in metadata)) fail(`${args.model}: no lftorch.src in the model's metadata: not exported by lftorch`);
+  if (!("lftorch.src" in metadata))
+    fail(`${args.model}: no lftorch.src in the model's metadata: not exported by lftorch`);
   const src = JSON.parse(metadata["lftorch.src"]), dst = JSON.parse(metadata["lftorch.dst"]);
   const range = metadata["lftorch.dz_range"] ? JSON.parse(metadata["lftorch.dz_range"]) : null;
   if ((metadata["lftorch.precision"] ?? "float32") !== "float32")

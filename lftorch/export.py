@@ -130,6 +130,10 @@ def export_onnx(src: Frame, dst: Frame, path: str | os.PathLike, *, mode: str = 
     if formulation not in FORMULATIONS:
         raise ValueError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
     formulation = "gather" if mode == "nearest" else formulation
+    if precision == "float16" and _gather_temporary_bytes(src, dst, mode, channels, 2) > GATHER_TEMPORARY_BYTES:
+        raise ValueError(f"precision='float16' gathers, and {mode}'s row pass would hold "
+                         f"{_gather_temporary_bytes(src, dst, mode, channels, 2) / 2**30:.1f} GiB per sample (more "
+                         f"than GATHER_TEMPORARY_BYTES, {GATHER_TEMPORARY_BYTES / 2**30:g} GiB): export float32")
     module = TranslationGraph(src, dst, mode=mode, return_mask=mask, formulation=formulation, dz_range=dz_range)
     dtype = torch.float16 if precision == "float16" else torch.float32
     lf = torch.rand(2, channels, *src.image_shape).to(dtype)
@@ -158,11 +162,15 @@ def default_formulation(src: Frame, dst: Frame, mode: str, channels: int = 3,
     except ``"grid_sample"`` where a weighted gather's row pass would hold more than :data:`GATHER_TEMPORARY_BYTES`
     per sample (float32 ``C × rows out × taps × columns in``)."""
     formulation = BILINEAR_WITH_DZ_RANGE if mode == "bilinear" and dz_range is not None else DEFAULT_FORMULATION[mode]
-    taps = TAPS_PER_AXIS[mode] ** 2
-    if formulation == "gather" and taps > 1 and \
-            4 * channels * dst.image_shape[0] * taps * src.image_shape[1] > GATHER_TEMPORARY_BYTES:
+    if formulation == "gather" and _gather_temporary_bytes(src, dst, mode, channels, 4) > GATHER_TEMPORARY_BYTES:
         return "grid_sample"
     return formulation
+
+
+def _gather_temporary_bytes(src: Frame, dst: Frame, mode: str, channels: int, item: int) -> int:
+    """Bytes of a gather graph's row pass per sample, all taps before their sum (nearest's one tap: none extra)."""
+    taps = TAPS_PER_AXIS[mode] ** 2
+    return 0 if taps == 1 else item * channels * dst.image_shape[0] * taps * src.image_shape[1]
 
 
 def _finish_model(path: str, module: TranslationGraph, channels: int, metadata: dict[str, str]) -> None:

@@ -150,7 +150,7 @@ def _span(k: Tensor, valid: Tensor, size: int, margin: int) -> tuple[int, int]:
     none)."""
     if not bool(valid.any()):
         return 0, 1
-    k = k.expand_as(valid)[valid]
+    k = k[valid]
     lo = max(0, min(size - 1, math.floor(float(k.min())) - margin))
     return lo, max(lo + 1, min(size, math.ceil(float(k.max())) + margin + 1))
 
@@ -169,7 +169,7 @@ def row_window(src: Frame, dst: Frame, dz_range: tuple[float, float], mode: str)
     """The source rows every Δz in ``dz_range`` reads, as ``((hogel lo, hi), (direction lo, hi))`` (half-open);
     None where that is every row (the graph then reads them all)."""
     lo, hi = dz_range
-    dz = torch.linspace(lo, hi, _RANGE_SAMPLES, dtype=torch.float64) if hi > lo else torch.tensor([lo], dtype=torch.float64)
+    dz = torch.linspace(lo, hi, _RANGE_SAMPLES if hi > lo else 1, dtype=torch.float64)
     whole, part, valid = _positions(src, _AxisMap.fit(src, dst, 1), dz)
     position = whole + part
     sizes = (src.hogels[1], src.directions[1])
@@ -270,10 +270,12 @@ class _Step(nn.Module):
 
 
 def _dz_per_sample(lf: Tensor, dz: Tensor) -> Tensor:
-    """``dz`` as float64 ``(B,)`` for ``lf (B, …)``, or an error in every runtime where its count is not ``B``: the
-    sum of a ``Concat`` of ``dz (n, 1)`` with zeros ``(B, 1)``, which no runtime concatenates unless ``n == B`` (a
-    ``Reshape`` to ``lf``'s batch would do in the specification, but OpenVINO drops a rank-1 to rank-1 Reshape
-    as a no-op and ran on with ``n`` samples). No broadcast of a single Δz: a caller repeats it."""
+    """``dz`` as float64 ``(B,)`` for ``lf (B, …)``, or an error where its count is not ``B``: the sum of a
+    ``Concat`` of ``dz (n, 1)`` with zeros ``(B, 1)``, which onnxruntime, the reference evaluator, tract and
+    OpenVINO refuse unless ``n == B`` (a ``Reshape`` to ``lf``'s batch would do in the specification, but
+    OpenVINO drops a rank-1 to rank-1 Reshape as a no-op and ran on with ``n`` samples). OpenVINO with one
+    thread runs on past any failed shape check: :func:`lftorch.export.compile_openvino` checks its inputs first.
+    No broadcast of a single Δz: a caller repeats it."""
     zeros = torch.zeros_like(lf[:, :1, 0, 0], dtype=torch.float64)  # (B, 1), from lf's shape only
     return torch.cat([dz.to(torch.float64).reshape(-1, 1), zeros], 1).sum(1)
 
@@ -414,7 +416,10 @@ class TranslationGraph(nn.Module):
 def _float32_bounds(dz_range: tuple[float, float]) -> tuple[float, float]:
     """``dz_range`` widened to float32 numbers: ``dz`` reaches the graph as float32, and a bound such as 0.7
     (float32 0.69999998) must stay inside its own range."""
-    lo, hi = (float(v) for v in dz_range)
+    try:
+        lo, hi = (float(v) for v in dz_range)
+    except (TypeError, ValueError):
+        raise ValueError(f"dz_range must be two numbers (lo, hi), got {dz_range!r}") from None
     if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
         raise ValueError(f"dz_range must be finite (lo, hi) with lo <= hi, got {dz_range!r}")
     lo32, hi32 = np.float32(lo), np.float32(hi)

@@ -14,7 +14,8 @@ import torch
 from scipy import ndimage
 
 from lftorch import Frame, FrameTranslation, io
-from lftorch.export import (DEFAULT_FORMULATION, GRAPH_VERSION, OPENVINO_CONFIG, RUNTIMES, check_against_torch, compile_openvino,
+from lftorch.export import (DEFAULT_FORMULATION, GRAPH_VERSION, OPENVINO_CONFIG, RUNTIMES, check_against_torch,
+                            compile_openvino,
                             export_onnx, inspect_graph, parity_tolerance, runtime_session)
 from lftorch.export_graph import FORMULATIONS, STEPS, row_window
 from lftorch.translation import MODES
@@ -83,7 +84,8 @@ def test_graph_contents(models, mode, formulation, opset):
     named = sum(n.name.split("/")[1] in STEPS for n in model.graph.node if n.name.count("/") > 1)
     assert named >= 0.95 * len(model.graph.node)
     assert not any(n.op_type == "Constant" for n in model.graph.node)
-    assert mode in model.doc_string and "9x7 hogels" in model.doc_string and f"{DST.image_shape[1]})" in model.doc_string
+    assert mode in model.doc_string and "9x7 hogels" in model.doc_string
+    assert f"out (batch, 3, {DST.image_shape[0]}, {DST.image_shape[1]})" in model.doc_string
     assert model.model_version == GRAPH_VERSION and model.producer_name == "lftorch"
 
 
@@ -131,8 +133,10 @@ def test_a_dz_range_reads_only_its_rows_with_every_shape_static(tmp_path, mode):
         want = FrameTranslation(src, dst, mode=mode)(lf[:2], dz=torch.from_numpy(dz[:2]).double())
         np.testing.assert_allclose(out[:2], want.numpy(), atol=1e-5)
         assert np.isnan(out[2]).all()
-    with pytest.raises(ValueError, match="dz_range must be finite"):
-        export_onnx(src, dst, tmp_path / "bad.onnx", dz_range=(0.5, 0.1))
+    for bad, message in [((0.5, 0.1), "dz_range must be finite"), ((0.1, math.inf), "dz_range must be finite"),
+                         ((0.1,), "dz_range must be two numbers"), ("ab", "dz_range must be two numbers")]:
+        with pytest.raises(ValueError, match=message):
+            export_onnx(src, dst, tmp_path / "bad.onnx", dz_range=bad)
     assert not (tmp_path / "bad.onnx").exists()
 
 

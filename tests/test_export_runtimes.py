@@ -13,7 +13,8 @@ import pytest
 import torch
 
 from lftorch import Frame, FrameTranslation
-from lftorch.export import (FLOAT16_TOLERANCE, RUNTIMES, available_runtimes, check_against_torch, compile_openvino, export_onnx,
+from lftorch.export import (FLOAT16_TOLERANCE, RUNTIMES, available_runtimes, check_against_torch, compile_openvino,
+                            export_onnx,
                             inspect_graph, runtime_session)
 from lftorch.translation import MODES
 
@@ -80,7 +81,7 @@ def test_compile_openvino_checks_each_input_and_keeps_the_compiled_model(graphs)
     lf = np.random.rand(2, 3, *SRC.image_shape).astype(np.float32)
     with pytest.raises(ValueError, match=r"missing input\(s\) \['dz'\]"):
         compiled({"lf": lf})
-    with pytest.raises(ValueError, match=r"input 'lf' has shape \(2, 1, 42, 45\), the model takes \('batch', 3, 42, 45\)"):
+    with pytest.raises(ValueError, match=r"'lf' has shape \(2, 1, 42, 45\), the model takes \('batch', 3, 42, 45\)"):
         compiled({"lf": lf[:, :1], "dz": np.zeros(2, np.float32)})
     assert [o.get_any_name() for o in compiled.outputs] == ["out", "mask"]  # the compiled model's own attributes
     assert compiled({"lf": lf, "dz": np.zeros(2, np.float32)})["out"].shape == (2, 3, *DST.image_shape)
@@ -110,6 +111,10 @@ def test_float16_refuses_the_grid_sample_formulation(tmp_path):
         export_onnx(SRC, DST, tmp_path / "m.onnx", precision="float16", formulation="grid_sample")
     with pytest.raises(ValueError, match="precision must be one of"):
         export_onnx(SRC, DST, tmp_path / "m.onnx", precision="bfloat16")
+    from lftorch.demo import seed_frames
+
+    with pytest.raises(ValueError, match="bicubic's row pass would hold 3.2 GiB per sample"):  # Table 5.1
+        export_onnx(*seed_frames(1.0), tmp_path / "m.onnx", mode="bicubic", precision="float16")
     assert not (tmp_path / "m.onnx").exists()
 
 
@@ -127,8 +132,9 @@ def _node_example(*args):
 
 
 @needs_js
-@pytest.mark.parametrize("backend", ["node", "web"])
-@pytest.mark.parametrize("name", ["nearest", "bilinear", "bicubic", "bilinear-window"])
+@pytest.mark.parametrize("name,backend", [(name, "node") for name in ("nearest", "bilinear", "bicubic",
+                                                                       "bilinear-window")]
+                         + [("bicubic", "web")])  # web: seconds to compile its wasm, so one graph
 def test_the_javascript_example_agrees_with_torch(tmp_path, graphs, name, backend):
     src, dst, mode, _ = GRAPHS[name]
     lf = torch.rand(3, 3, *src.image_shape, generator=torch.Generator().manual_seed(7))
