@@ -196,14 +196,14 @@ def _finish_model(path: str, module: TranslationGraph, channels: int, metadata: 
         f"{src.name or 'src'} {src.hogels[0]}x{src.hogels[1]} hogels of {src.directions[0]}x{src.directions[1]} "
         f"directions -> {dst.name or 'dst'} {dst.hogels[0]}x{dst.hogels[1]} of "
         f"{dst.directions[0]}x{dst.directions[1]}. Inputs: lf (batch, {channels}, {src.image_shape[0]}, "
-        f"{src.image_shape[1]}) integral images, dz (batch,) float32 Δz per sample (default {dst.z - src.z:g}); "
+        f"{src.image_shape[1]}) integral images, dz (batch,) float32 Δz per sample (traced at {dst.z - src.z:g}); "
         f"output out (batch, {channels}, {dst.image_shape[0]}, {dst.image_shape[1]})"
         f"{', mask (batch, 1, H, W): 1 where the ray had data' if module.return_mask else ''}{window}. "
         f"The frames are in metadata_props lftorch.src / lftorch.dst (JSON).")
     model.producer_name, model.producer_version, model.model_version = "lftorch", __version__, GRAPH_VERSION
-    for output, rows in zip(graph.output, (channels, 1)):
+    for output, planes in zip(graph.output, (channels, 1)):  # out, mask
         dims = output.type.tensor_type.shape.dim
-        for dim, value in zip(dims[1:], (rows, *dst.image_shape)):
+        for dim, value in zip(dims[1:], (planes, *dst.image_shape)):
             dim.ClearField("dim_param")
             dim.dim_value = value
     constants = [n for n in graph.node if n.op_type == "Constant" and n.attribute[0].name == "value"]
