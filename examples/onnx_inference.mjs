@@ -104,7 +104,8 @@ async function main() {
   const ort = await import(args.backend === "web" ? "onnxruntime-web" : "onnxruntime-node");
   if (args.backend === "web") ort.env.wasm.numThreads = args.threads;  // its threads are workers; 1: none
   const bytes = readFileSync(args.model);
-  const metadata = onnxMetadata(bytes);
+  let metadata;
+  try { metadata = onnxMetadata(bytes); } catch (error) { fail(`${args.model}: ${error.message}`); }
   if (!("lftorch.src" in metadata))
     fail(`${args.model}: no lftorch.src in the model's metadata: not exported by lftorch`);
   const src = JSON.parse(metadata["lftorch.src"]), dst = JSON.parse(metadata["lftorch.dst"]);

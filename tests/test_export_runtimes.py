@@ -165,6 +165,9 @@ def test_the_javascript_example_refuses_what_the_graph_cannot_answer(tmp_path, g
     for model, args, message in cases:
         proc = _node_example(model, tmp_path / ("narrow.f32" if "window" in model.name else "in.f32"), out, *args)
         assert proc.returncode == 1 and message in proc.stderr, (args, proc.stderr)
+    (tmp_path / "text.onnx").write_text("not a model")
+    proc = _node_example(tmp_path / "text.onnx", tmp_path / "in.f32", out)
+    assert proc.returncode == 1 and "text.onnx: " in proc.stderr and "not an ONNX model" in proc.stderr
     (tmp_path / "short.f32").write_bytes(lf.tobytes()[:-4])
     proc = _node_example(graphs["bilinear"], tmp_path / "short.f32", out)
     assert proc.returncode == 1 and "is not a whole number of float32 (3, 42, 45)" in proc.stderr
@@ -186,3 +189,21 @@ def test_the_graph_itself_refuses_a_dz_count_in_onnxruntime_node(graphs):
     proc = subprocess.run([_NODE, "-e", script, str(graphs["nearest"])], capture_output=True, text=True,
                           cwd=ROOT / "examples", timeout=120)
     assert proc.stdout.startswith("error: ") and "dz_per_sample" in proc.stdout, proc.stdout + proc.stderr
+
+
+def test_the_python_examples_refuse_a_dz_outside_the_models_range(tmp_path, graphs):
+    import sys
+
+    from lftorch import io
+
+    io.write_image(tmp_path / "in.exr", torch.rand(3, *NARROW_SRC.image_shape))
+    for example in ("onnx_inference.py", "openvino_inference.py"):
+        if example.startswith("openvino"):
+            pytest.importorskip("openvino")
+        run = lambda dz: subprocess.run([sys.executable, str(ROOT / "examples" / example),  # noqa: E731
+                                         str(graphs["bilinear-window"]), str(tmp_path / "in.exr"),
+                                         str(tmp_path / f"{dz}.exr"), "--dz", dz], capture_output=True, text=True)
+        proc = run("0.6")
+        assert proc.returncode == 1 and "outside the model's dz_range [0.1, 0.5]" in proc.stderr, proc.stderr
+        assert not (tmp_path / "0.6.exr").exists()
+        assert run("0.5").returncode == 0 and (tmp_path / "0.5.exr").exists()
