@@ -175,19 +175,19 @@ def test_the_javascript_example_refuses_what_the_graph_cannot_answer(tmp_path, g
 
 
 @needs_js
-def test_the_graph_itself_refuses_a_dz_count_in_onnxruntime_node(graphs):
-    """Without the example's check: onnxruntime-node runs the graph's own (its first node on dz)."""
-    script = """
-    const ort = require("onnxruntime-node");
-    (async () => {
-      const s = await ort.InferenceSession.create(process.argv[1]);
-      const lf = new ort.Tensor("float32", new Float32Array(3 * 3 * 42 * 45), [3, 3, 42, 45]);
-      const dz = new ort.Tensor("float32", new Float32Array(2), [2]);
-      try { await s.run({ lf, dz }); console.log("no error"); } catch (e) { console.log("error: " + e.message); }
-    })();
+@pytest.mark.parametrize("package", ["onnxruntime-node", "onnxruntime-web"])
+def test_the_graph_itself_refuses_a_dz_count_in_javascript(graphs, package):
+    """Without the example's check: onnxruntime-node and -web run the graph's own (its first node on dz)."""
+    script = f"""
+    import * as ort from "{package}";
+    if (ort.env.wasm) ort.env.wasm.numThreads = 1;
+    const s = await ort.InferenceSession.create(process.argv[1]);
+    const lf = new ort.Tensor("float32", new Float32Array(3 * 3 * 42 * 45), [3, 3, 42, 45]);
+    const dz = new ort.Tensor("float32", new Float32Array(2), [2]);
+    try {{ await s.run({{ lf, dz }}); console.log("no error"); }} catch (e) {{ console.log("error: " + e.message); }}
     """
-    proc = subprocess.run([_NODE, "-e", script, str(graphs["nearest"])], capture_output=True, text=True,
-                          cwd=ROOT / "examples", timeout=120)
+    proc = subprocess.run([_NODE, "--input-type=module", "-e", script, str(graphs["nearest"])], capture_output=True,
+                          text=True, cwd=ROOT / "examples", timeout=120)
     assert proc.stdout.startswith("error: ") and "dz_per_sample" in proc.stdout, proc.stdout + proc.stderr
 
 
