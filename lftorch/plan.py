@@ -35,7 +35,7 @@ import math
 import torch
 from torch import Tensor
 
-from .augment import disparity
+from .disparity import disparity
 from .frame import Frame
 from .roundtrip import round_trip_psnr
 from .scene import Scene
