@@ -321,13 +321,14 @@ def test_crop_then_flip_and_rot90_give_each_sample_its_exact_frame():
         RandomLightFieldHorizontalFlip(CONV.crop(hogels=(0, 7, 0, 7)))
 
 
-def test_scale_averages_hogels_and_divides_the_disparity():
+@pytest.mark.parametrize("method", ["area", "subsample"])
+def test_scale_averages_or_subsamples_hogels_and_divides_the_disparity(method):
     frame = Frame(hogels=(12, 9), directions=(3, 2), fov_deg=20, size=(2.4, 1.8), z=0.5, convergence=-3.0)
     lf = torch.rand(6, 2, *frame.image_shape, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
     wall = Scene((Rectangle(2.0, (0.0, 0.0), (math.inf, math.inf), random_texture(1, 1.0)),))
     disp, mask = _labels(wall, frame)
     torch.manual_seed(0)
-    aug = LightFieldAugmentation(RandomLightFieldScale(frame, hogels=(4, 3), factors=(1, 2, 3)))
+    aug = LightFieldAugmentation(RandomLightFieldScale(frame, hogels=(4, 3), factors=(1, 2, 3), method=method))
     out = aug(lf, disparity=disp[None].expand(6, -1, -1, -1).double(), mask=mask[None].expand(6, -1, -1, -1))
     assert out["lf"].shape == (6, 2, 6, 12) and out["lf"].dtype == torch.float64
     assert set(aug.params[0]["factor"].tolist()) == {1, 2, 3}
@@ -335,13 +336,14 @@ def test_scale_averages_hogels_and_divides_the_disparity():
     for b in range(6):
         k, x0, y0 = (int(aug.params[0][key][b]) for key in ("factor", "x0", "y0"))
         expected = torch.zeros(2, 6, 12, dtype=torch.float64)  # the mean of k×k hogels, direction by direction
+        taps = range(k) if method == "area" else range(1)  # or the first of them: EPINET's [::k]
         for hy in range(3):
             for hx in range(4):
-                for v in range(k):
-                    for u in range(k):
+                for v in taps:
+                    for u in taps:
                         row, col = (y0 + hy * k + v) * ay, (x0 + hx * k + u) * ax
                         expected[:, hy * ay:(hy + 1) * ay, hx * ax:(hx + 1) * ax] += lf[b, :, row:row + ay,
-                                                                                        col:col + ax] / k**2
+                                                                                        col:col + ax] / len(taps)**2
         torch.testing.assert_close(out["lf"][b], expected, atol=1e-12, rtol=0)
         scaled = out["frame"][b]
         assert scaled.hogels == (4, 3) and scaled.hogel_pitch == pytest.approx((0.2 * k, 0.2 * k))
@@ -481,7 +483,7 @@ def test_pipeline_checks_name_what_is_wrong():
     with pytest.raises(ValueError, match=r"op 1 \(RandomLightFieldHorizontalFlip\) takes the frame .*12×12.* op 0 "
                                          r"returns the frame .*7×7"):
         LightFieldAugmentation(crop, RandomLightFieldHorizontalFlip(CONV))
-    with pytest.raises(TypeError, match="not a light-field augmentation"):
+    with pytest.raises(TypeError, match="neither a light-field augmentation"):
         LightFieldAugmentation(K.RandomHorizontalFlip())
     aug = LightFieldAugmentation(RandomLightFieldHorizontalFlip(CONV))
     with pytest.raises(ValueError, match=r"disparity must be \(B, 1, Ny, Nx\) = \(2, 1, 12, 12\).*\(2, 12, 12\)"):
