@@ -38,7 +38,7 @@ from torch.utils.data._utils.collate import default_collate_fn_map
 
 from . import io
 from .frame import Frame
-from .layout import ORDERS, to_integral
+from .layout import ORDERS, frame_order, to_integral
 
 __all__ = [
     "LightFieldFolder", "HCIDataset", "collate_light_fields", "IMAGE_EXTENSIONS", "FOLDER_FRAME",
@@ -284,11 +284,12 @@ def _in_order(frame: Frame, order: str) -> Frame:
 
 class HCIDataset(Dataset):
     """Labelled HCI scenes: every folder under ``root`` (or ``root`` itself) with ``parameters.cfg`` and
-    ``input_CamNNN.png`` views, read in direction order (:func:`read_hci`).
+    ``input_CamNNN.png`` views, read in ``order`` (:func:`read_hci`).
 
     An item is ``{"lf": (3, H·9, W·9) float32, "disparity": (1, H, W) float32, "mask": (1, H, W) float32,
-    "frame": Frame, "path": str}``: the centre view's ground-truth disparity (``gt_disp_lowres.pfm``, HCI's
-    convention, which is lftorch's on this frame), and ``mask`` 1 where it is given and finite. A scene without
+    "frame": Frame, "path": str}``: the centre view's ground-truth disparity (``gt_disp_lowres.pfm``) as lftorch's
+    disparity on the item's frame — HCI's values in direction order, their negatives in camera order, where the
+    index runs the other way — and ``mask`` 1 where it is given and finite. A scene without
     ground truth (the benchmark's test scenes) has ``disparity`` 0 and ``mask`` 0, so that any batch collates.
     Items batch with the default ``DataLoader`` collate and feed :class:`lftorch.augment.LightFieldAugmentation`
     as they are (``aug(batch["lf"], disparity=batch["disparity"], mask=batch["mask"])``).
@@ -296,11 +297,17 @@ class HCIDataset(Dataset):
     Args:
         root: a scene folder, or a folder of them (searched recursively, sorted).
         transform: applied to each item (a dict), e.g. a crop to keep memory down.
+        order: ``"direction"`` (the default) or ``"camera"`` (views indexed as the files are, as training codes
+            index them); the frame carries it (``flip_directions``), so layout functions never apply it twice.
     """
 
     GROUND_TRUTH = "gt_disp_lowres.pfm"
 
-    def __init__(self, root: str | os.PathLike, transform: Callable[[dict[str, Any]], dict[str, Any]] | None = None):
+    def __init__(self, root: str | os.PathLike, transform: Callable[[dict[str, Any]], dict[str, Any]] | None = None,
+                 *, order: str = "direction"):
+        if order not in ORDERS:
+            raise ValueError(f"order must be one of {ORDERS}, got {order!r}")
+        self.order = order
         root = Path(root)
         if not root.is_dir():
             raise FileNotFoundError(f"{root}: no such folder")
@@ -315,7 +322,7 @@ class HCIDataset(Dataset):
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         folder = self.scenes[index]
-        lf, frame = read_hci(folder)
+        lf, frame = read_hci(folder, order=self.order)
         shape = (1, frame.hogels[1], frame.hogels[0])
         disparity, mask = torch.zeros(shape), torch.zeros(shape)
         if (folder / self.GROUND_TRUTH).is_file():
@@ -324,7 +331,8 @@ class HCIDataset(Dataset):
                 raise ValueError(f"{folder / self.GROUND_TRUTH}: disparity of {gt.shape[1]}×{gt.shape[0]} pixels "
                                  f"for views of {shape[2]}×{shape[1]}")
             mask = torch.isfinite(gt)[None].float()
-            disparity = torch.where(mask > 0, gt[None], 0.0)
+            sign = 1.0 if frame_order(frame)[0] == "direction" else -1.0  # hogels per +1 index: the index's sense
+            disparity = torch.where(mask > 0, sign * gt[None], 0.0)
         item = {"lf": lf, "disparity": disparity, "mask": mask, "frame": frame, "path": str(folder)}
         return item if self.transform is None else self.transform(item)
 
@@ -368,6 +376,8 @@ def _grid_of(folder: Path) -> tuple[str, dict[tuple[int, int], Path]]:
 
 
 def _read_camera_grid(folder: Path, views: dict[tuple[int, int], Path], frame: Frame, order: str) -> Tensor:
+    if frame_order(frame) != (order, order):  # the frame carries the order; the two must say the same
+        raise ValueError(f"{folder}: the frame's direction order {frame_order(frame)} is not the {order!r} order asked")
     rows = sorted({r for r, _ in views})
     cols = sorted({c for _, c in views})
     if len(views) != len(rows) * len(cols):
@@ -383,8 +393,8 @@ def _read_camera_grid(folder: Path, views: dict[tuple[int, int], Path], frame: F
         raise ValueError(f"{folder}: {len(rows)}×{len(cols)} views of {width}×{height} pixels do not fit the "
                          f"{frame.describe()}")
     grid = torch.stack([torch.stack([images[(r, c)] for c in cols], dim=1) for r in rows], dim=1)  # camera order
-    # in direction order the index runs against the cameras' (see the module's docstring); in camera order it is theirs
-    return to_integral(grid, order="camera" if order == "direction" else "direction")
+    # laid out in the frame's order (its flip_directions): reversed where it runs against the cameras'
+    return to_integral(grid, order="camera", frame=frame)
 
 
 def read_views(folder: str | os.PathLike, *, order: str = "direction", **frame_overrides: Any) -> tuple[Tensor, Frame]:
