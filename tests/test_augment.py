@@ -497,3 +497,237 @@ def test_pipeline_checks_name_what_is_wrong():
     out = LightFieldAugmentation(crop, RandomFrameTranslation(crop.output_frame, dz=(0.3, 0.3), p=1.0,
                                                               keep="convergence"))(lf, disparity=disp)
     assert out["disparity"].shape == (2, 1, 7, 7)
+
+
+# --------------------------------------------------------------------------- the batched pipeline (issue 19)
+
+from lftorch.augment import (AngularStride, RandomAngularCrop, RandomGreyMix, RandomRefocus,  # noqa: E402
+                             RandomLightFieldTranspose as _Transpose)
+from lftorch.augment import functional as FN  # noqa: E402
+from lftorch.augment import maps  # noqa: E402
+
+
+def _random_map(batch, hogels=(12, 12), directions=(5, 5), seed=0, boxed=False):
+    """A composed map: scale (subsample or area, k per sample) then mirrors, a transpose and quarter turns."""
+    g = torch.Generator().manual_seed(seed)
+    k = torch.randint(1, 4, (batch,), generator=g)
+    size = (3, 3)
+    x0 = (torch.rand(batch, generator=g) * (hogels[0] - k * size[0] + 1)).long()
+    y0 = (torch.rand(batch, generator=g) * (hogels[1] - k * size[1] + 1)).long()
+    index = maps.IndexMap.identity(batch, hogels, directions).then(
+        FN.window_step(batch, hogels, directions, size, x0, y0, k, "area" if boxed else "subsample"))
+    index = index.then(FN.d4_step(batch, size, directions, torch.rand(batch, generator=g) > 0.5,
+                                  torch.rand(batch, 2, generator=g) > 0.5))
+    return index.then(FN.rot90_step(batch, size, directions, torch.randint(0, 4, (batch,), generator=g))), k, x0, y0
+
+
+@pytest.mark.parametrize("dtype, boxed", [(torch.uint8, False), (torch.float16, False), (torch.float32, False),
+                                          (torch.float64, False), (torch.float32, True), (torch.float64, True)])
+def test_gather_kernel_agrees_with_the_straightforward_path(dtype, boxed):
+    """Copies of any element size, box filters of float32/float64 (others take the torch path by design)."""
+    index = _random_map(5, boxed=boxed)[0]
+    source = (torch.rand(1, 3, 60, 60) * 200).to(dtype).expand(5, -1, -1, -1)  # an expanded batch: stride 0
+    fast = maps.gather(source, index)
+    assert maps._library() is not None, "the C++ gather kernel was not built"
+    stride_b, stride_c, stride_y, stride_x = source.stride()
+    axis_stride = torch.tensor([stride_x, stride_y])
+    (sc, col, col_w), (sr, row, row_w) = (index._axis(a, True) for a in (0, 1))
+    slow = maps._gather_torch(source, torch.arange(5) * stride_b, stride_c, row * axis_stride[sr][:, None, None],
+                              row_w, col * axis_stride[sc][:, None, None], col_w, boxed)
+    assert fast.dtype == dtype and fast.shape == (5, 3, 15, 15)
+    torch.testing.assert_close(fast, slow, atol=1e-6 if boxed else 0, rtol=1e-6 if boxed else 0)
+
+
+def test_a_composed_map_is_each_op_done_in_turn_with_torch():
+    """The one-pass map of scale + mirrors + transpose + turns equals slicing, flipping and turning each sample
+    with plain torch, op by op (the straightforward reference)."""
+    frame = Frame(hogels=12, directions=5, fov_deg=20, size=2.0)
+    lf = torch.rand(6, 2, 60, 60, generator=torch.Generator().manual_seed(3))
+    disp = torch.rand(6, 1, 12, 12, generator=torch.Generator().manual_seed(4))
+    scale = RandomLightFieldScale(frame, hogels=(3, 3), factors=(1, 2, 3))
+    small = scale.output_frame
+    torch.manual_seed(7)
+    ops = (scale, RandomLightFieldHorizontalFlip(small), RandomLightFieldVerticalFlip(small), _Transpose(small),
+           RandomLightFieldRot90(small))
+    aug = LightFieldAugmentation(*ops)
+    out = aug(lf, disparity=disp)
+    sc, hf, vf, tr, rot = aug.params
+    for b in range(6):
+        k, x0, y0 = (int(sc[key][b]) for key in ("factor", "x0", "y0"))
+        views = lf[b].reshape(2, 12, 5, 12, 5)[:, y0:y0 + 3 * k:k, :, x0:x0 + 3 * k:k].reshape(2, 15, 15)
+        label = disp[b, :, y0:y0 + 3 * k:k, x0:x0 + 3 * k:k] / k
+        for params, act in ((hf, lambda t: t.flip(-1)), (vf, lambda t: t.flip(-2)), (tr, lambda t: t.transpose(-2, -1))):
+            if params["batch_prob"][b] > 0.5:
+                views, label = act(views), act(label)
+        n = int(rot["k"][b])
+        views, label = torch.rot90(views, n, (-2, -1)), torch.rot90(label, n, (-2, -1))
+        assert torch.equal(out["lf"][b], views), b
+        torch.testing.assert_close(out["disparity"][b], label, atol=1e-7, rtol=0)
+    assert len({int(v) for v in sc["factor"]}) > 1 and len(set(rot["k"].tolist())) > 1
+
+
+@pytest.mark.parametrize("cls, kwargs", [
+    (RandomFrameTranslation, {}), (RandomRefocus, {}), (RandomLightFieldHorizontalFlip, {}),
+    (RandomLightFieldVerticalFlip, {}), (RandomLightFieldTranspose, {}), (RandomLightFieldRot90, {})])
+@pytest.mark.parametrize("p", [1.5, -0.1, float("nan")])
+def test_p_outside_zero_one_is_refused_naming_p(cls, kwargs, p):
+    with pytest.raises(ValueError, match=rf"{cls.__name__}: p must be a probability in \[0, 1\]"):
+        cls(PAR, p=p, **kwargs)
+
+
+def test_params_of_another_batch_size_are_refused():
+    lf4, disp4, mask4 = _scene_batch(WALLED, PAR, batch=4)
+    ops = (RandomLightFieldScale(PAR, hogels=(6, 6), factors=(1, 2)),)
+    aug = LightFieldAugmentation(*ops, RandomLightFieldHorizontalFlip(ops[0].output_frame),
+                                 RandomRefocus(ops[0].output_frame, p=1.0))
+    aug(lf4, disparity=disp4)
+    with pytest.raises(ValueError, match=r"params\['.*'\] holds 4 values for a batch of 2"):
+        aug(lf4[:2], disparity=disp4[:2], params=aug.params)
+    for op in (RandomFrameTranslation(PAR, p=1.0), RandomLightFieldRot90(PAR, p=1.0), RandomRefocus(PAR, p=1.0)):
+        op(lf4)
+        with pytest.raises(ValueError, match="holds 4 values for a batch of 2"):
+            op(lf4[:2], params=op._params)
+
+
+def test_integer_labels_are_translated_to_float_never_truncated():
+    lf, _, mask = _scene_batch(WALLED, PAR, batch=2)
+    labels = torch.full((2, 1, 12, 12), 2, dtype=torch.int64)
+    dz = torch.tensor([-0.08, 0.05], dtype=torch.float64)
+    op = RandomFrameTranslation(PAR, p=1.0)
+    out = LightFieldAugmentation(op)(lf, disparity=labels, mask=mask,
+                                     params=[{**op.forward_parameters(lf.shape), "dz": dz}])
+    expected = 2 + disparity_shift(PAR, dz)[:, 0]  # a parallel frame's shift is uniform
+    assert out["disparity"].dtype == torch.float32
+    assert 1.9 < float(expected[0]) < 2 and float(expected[1]) > 2  # 1.98…: an int would truncate it to 1
+    inside = out["mask"] > 0
+    for b in range(2):
+        got = out["disparity"][b][inside[b]]
+        torch.testing.assert_close(got, torch.full_like(got, float(expected[b])), atol=1e-6, rtol=0)
+    scaled = LightFieldAugmentation(RandomLightFieldScale(PAR, hogels=(4, 4), factors=(3,)))(lf, disparity=labels)
+    assert scaled["disparity"].dtype == torch.float32 and torch.allclose(scaled["disparity"], torch.tensor(2 / 3))
+
+
+@pytest.mark.parametrize("frame", [PAR, CONV])
+def test_subsample_scale_angular_crop_and_stride_give_the_labels_of_the_scene_on_each_frame(frame):
+    lf, disp, mask = _scene_batch(WALLED, frame, batch=3)
+    scale = RandomLightFieldScale(frame, hogels=(4, 4), factors=(1, 2, 3))
+    torch.manual_seed(2)
+    for ops in ((scale,), (RandomAngularCrop(frame, directions=(3, 3)),), (AngularStride(frame, stride=(2, 2)),),
+                (scale, RandomAngularCrop(scale.output_frame, directions=(3, 3)))):
+        aug = LightFieldAugmentation(*ops)
+        out = aug(lf, disparity=disp, mask=mask)
+        for b in range(3):  # every sample is the scene rendered on its own frame, and its labels the ray-traced ones
+            _assert_labels(out, WALLED, out["frame"][b], b)
+            assert bool((out["mask"][b] == _labels(WALLED, out["frame"][b])[1]).all())
+    assert set(LightFieldAugmentation(scale)(lf).get("frame")[b].directions for b in range(3)) == {(5, 5)}
+
+
+def test_area_scale_takes_each_label_from_one_hogel_of_its_block():
+    lf, disp, mask = _scene_batch(WALLED, PAR, batch=6)
+    torch.manual_seed(1)
+    aug = LightFieldAugmentation(RandomLightFieldScale(PAR, hogels=(4, 4), factors=(2, 3), method="area"))
+    out = aug(lf, disparity=disp, mask=mask)
+    for b in range(6):
+        k, x0, y0 = (int(aug.params[0][key][b]) for key in ("factor", "x0", "y0"))
+        picked = disp[b, :, y0 + k // 2:y0 + 4 * k:k, x0 + k // 2:x0 + 4 * k:k] / k  # the block's hogel k // 2
+        torch.testing.assert_close(out["disparity"][b], picked, atol=1e-7, rtol=0)
+        depths = {round(float(disparity(PAR, r.z, 0)) / k, 5) for r in WALLED.rectangles}
+        assert {round(v, 5) for v in out["disparity"][b].flatten().tolist()} <= depths | {0.0}  # no mix of depths
+        frame = out["frame"][b]
+        assert frame.hogel_pitch == pytest.approx((k * PAR.hogel_pitch[0],) * 2)
+
+
+@pytest.mark.parametrize("frame", [PAR, CONV])
+def test_refocus_shifts_each_view_and_adds_the_shift_to_every_disparity(frame):
+    lf, disp, mask = _scene_batch(WALLED, frame, batch=3)
+    shift = torch.tensor([1.0, -1.0, 0.0], dtype=torch.float64)  # whole hogels: the shifted rays are samples
+    op = RandomRefocus(frame, p=1.0)
+    out = LightFieldAugmentation(op)(lf, disparity=disp, mask=mask,
+                                     params=[{**op.forward_parameters(lf.shape), "shift": shift}])
+    for b in range(3):
+        moved = out["frame"][b]
+        true_disp, true_mask = _labels(WALLED, moved)
+        valid = out["valid"][b] > 0
+        assert 0.5 < float(valid.float().mean()) <= 1.0
+        torch.testing.assert_close(out["lf"][b] * valid, render(WALLED, moved) * valid, atol=2e-5, rtol=0)
+        torch.testing.assert_close(out["disparity"][b], disp[b] + shift[b].float(), atol=1e-6, rtol=0)
+        labelled = true_mask > 0
+        torch.testing.assert_close(out["disparity"][b][labelled], true_disp[labelled], atol=1e-5, rtol=0)
+    assert torch.equal(out["lf"][2], lf[2]) and out["frame"][2] == frame
+
+
+def test_photometric_ops_treat_every_view_of_a_sample_alike_and_leave_labels():
+    frame = Frame(hogels=8, directions=3, fov_deg=20, size=1.0)
+    image = torch.rand(4, 3, 8, 8, generator=torch.Generator().manual_seed(0))
+    views = image[:, :, None, None].expand(-1, -1, 3, 3, -1, -1)  # every view the same image
+    lf = to_integral(views.contiguous())
+    disp = torch.rand(4, 1, 8, 8)
+    torch.manual_seed(0)
+    for op in (K.ColorJitter(0.3, 0.3, 0.3, 0.1, p=1.0), K.RandomGamma((0.8, 1.2), p=1.0),
+               K.RandomGaussianBlur(3, (0.5, 1.5), p=1.0), RandomGreyMix()):
+        aug = LightFieldAugmentation(RandomLightFieldHorizontalFlip(frame, p=0.5), op)
+        out = aug(lf, disparity=disp)
+        got = to_views(out["lf"], frame)
+        assert bool((got == got[:, :, :1, :1]).all()), type(op).__name__  # the same parameters for all views
+        assert not torch.allclose(got[:, :1, 0, 0], views[:, :1, 0, 0].flip(-1))  # and they did something
+        flipped = aug.params[0]["batch_prob"] > 0.5
+        assert torch.equal(out["disparity"], torch.where(flipped[:, None, None, None], disp.flip(-1), disp))
+        again = aug(lf, disparity=disp, params=aug.params)
+        torch.testing.assert_close(again["lf"], out["lf"], atol=1e-6, rtol=0)
+    assert out["lf"].shape == (4, 1, 24, 24)  # the grey mix: one channel
+
+
+def test_frames_are_computed_when_read_and_compare_as_lists():
+    lf = _lf(PAR, batch=3)
+    out = LightFieldAugmentation(RandomLightFieldCrop(PAR, hogels=(5, 5)))(lf)
+    frames = out["frame"]
+    assert isinstance(frames, FN.Frames) and not frames._done
+    assert frames == list(frames) and len(frames) == 3 and frames[-1] is frames[2]
+    assert frames[0].hogels == (5, 5)
+
+
+def test_angular_ops_refuse_what_would_misplace_labels():
+    lf, disp, _ = _scene_batch(WALLED, PAR, batch=2)
+    with pytest.raises(ValueError, match="moves the centre view"):
+        LightFieldAugmentation(RandomAngularCrop(PAR, directions=(3, 3), centred=False))(lf, disparity=disp)
+    assert LightFieldAugmentation(RandomAngularCrop(PAR, directions=(3, 3), centred=False))(lf)["lf"].shape == (
+        2, 3, 36, 36)
+    with pytest.raises(ValueError, match="cannot be centred"):
+        RandomAngularCrop(PAR, directions=(4, 4))
+    with pytest.raises(ValueError, match="divide A - 1"):
+        AngularStride(PAR, stride=(3, 3))
+    with pytest.raises(ValueError, match="method must be one of"):
+        RandomLightFieldScale(PAR, hogels=(4, 4), method="bilinear")
+
+
+@pytest.fixture(scope="module")
+def antinous():
+    from lftorch.data import read_hci, read_pfm
+
+    lf, frame = read_hci(HCI)
+    return lf, frame, read_pfm(HCI / "gt_disp_lowres.pfm")[None, None]
+
+
+@pytest.mark.skipif(not HCI.is_dir(), reason="../shared/data is not beside the repository")
+@pytest.mark.parametrize("method, angular", [("subsample", "crop"), ("area", "stride")])
+def test_new_ops_keep_hci_labels_photo_consistent(antinous, method, angular):
+    """Scale (either method), angular crop or stride, refocus: every view warped onto the centre view by the
+    augmented labels matches it better than by labels off by ±0.5."""
+    lf, frame, gt = antinous
+    scale = RandomLightFieldScale(frame, hogels=(48, 48), factors=(1, 2, 3), method=method)
+    small = scale.output_frame
+    views = RandomAngularCrop(small, directions=(7, 7)) if angular == "crop" else AngularStride(small, stride=(2, 2))
+    fewer = views.output_frame
+    aug = LightFieldAugmentation(scale, RandomLightFieldHorizontalFlip(small), RandomLightFieldRot90(small), views,
+                                 RandomRefocus(fewer, shift=(-0.8, 0.8), p=1.0))
+    torch.manual_seed(3)
+    out = aug(lf[None].expand(4, -1, -1, -1), disparity=gt.expand(4, -1, -1, -1))
+    assert float(aug.params[-1]["shift"].abs().min()) > 0 and len(set(aug.params[0]["factor"].tolist())) > 1
+    for b, f in enumerate(out["frame"]):
+        assert f.directions == fewer.directions
+        labels = out["disparity"][b:b + 1]
+        step = 2 if angular == "stride" else 1  # off by half a step of the original views
+        maps_ = torch.cat([labels, labels + 0.5 * step, labels - 0.5 * step], 1)
+        right, off, off_below = photo_consistency(out["lf"][b:b + 1], maps_, f, mask=out["mask"][b:b + 1],
+                                                  valid=out["valid"][b:b + 1])[0]
+        assert right < 0.8 * min(off, off_below), (b, right, off, off_below)
