@@ -25,6 +25,8 @@ Rows:
 - for scale: one copy of the input and one of the output into fresh memory (timed, not scored);
 - on the training batch, :class:`~lftorch.augment.RandomFrameTranslation` (replaying the workload's Δz) and
   kornia's ``RandomAffine`` on the same pixels (timed, not scored), for the augmentation's relative cost.
+- the augmentation row (:mod:`lftorch.bench_augment`, ``augment.csv``): samples/s of the batched augmentation
+  pipeline against plain numpy doing the same ops, with and without refocus, on HCI antinous patches.
 
 Peak memory is what the process's resident size rose to above its size before the row; memory freed by an
 earlier row and reused shows as little or nothing, so it is a lower bound (see the README for a measurement
@@ -441,6 +443,9 @@ def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, 
             echo(f"  {r.impl:<38} {r.mode:<9} {r.dtype:<9} {r.threads:>3} {r.ms:10.1f} {r.x_floor:8.1f} "
                  f"{r.psnr_db:8.2f} {r.mse:10.3e} {r.peak_mb:8.0f}{'  *' if r.pareto else ''}")
     _write_csv(out_dir / "floor.csv", kernel_against_floor(works, rounds=3 if quick else 7, echo=echo))
+    from .bench_augment import augment_rows  # the augmentation row: lftorch's pipeline against plain numpy
+
+    _write_csv(out_dir / "augment.csv", augment_rows(rounds=3 if quick else 7, echo=echo))
     if fresh is not None:
         echo(f"\nA fresh process translating the full Table 5.1 (bilinear) peaks at {fresh['ratio']:.3f}× input + output "
              f"({fresh['peak_mb']:.0f} MB above its start for {fresh['input_mb']:.0f} + {fresh['output_mb']:.0f} MB).")

@@ -731,3 +731,35 @@ def test_new_ops_keep_hci_labels_photo_consistent(antinous, method, angular):
         right, off, off_below = photo_consistency(out["lf"][b:b + 1], maps_, f, mask=out["mask"][b:b + 1],
                                                   valid=out["valid"][b:b + 1])[0]
         assert right < 0.8 * min(off, off_below), (b, right, off, off_below)
+
+
+def test_the_benchmarks_numpy_peer_does_the_same_ops_as_the_pipeline():
+    """``lftorch bench``'s augmentation row compares like with like: on the same draws, numpy's batch and labels
+    are lftorch's (exactly without refocus; with it, inside the border that rays shift in from)."""
+    import numpy as np
+
+    from lftorch import bench_augment as BA
+
+    frame = Frame(hogels=100, directions=9, fov_deg=2.0, size=100.0, z=10.0, convergence=0.0)
+    g = torch.Generator().manual_seed(0)
+    work = BA.AugmentWorkload("test", torch.rand(3, *frame.image_shape, generator=g), frame,
+                              torch.rand(1, 100, 100, generator=g))
+    draws = BA._draw(np.random.default_rng(1), frame.hogels)
+    k, x0, y0, hf, vf, tr, turns, shift = (torch.tensor([d[i] for d in draws]) for i in range(8))
+    for refocus in (False, True):
+        want, want_labels = BA.numpy_augment(work.lf.numpy(), work.disparity.numpy(), frame, draws, refocus)
+        module = BA.augment_pipeline(frame, refocus)
+        prob = lambda on: on.float()  # noqa: E731  (batch_prob > 0.5: applied)
+        params = [{"batch_prob": torch.ones(16), "factor": k, "x0": x0, "y0": y0}, {"batch_prob": prob(hf)},
+                  {"batch_prob": prob(vf)}, {"batch_prob": prob(tr)}, {"batch_prob": torch.ones(16), "k": turns}]
+        if refocus:
+            params.append({"batch_prob": torch.ones(16), "shift": shift.double()})
+        out = module(work.lf[None].expand(16, -1, -1, -1), disparity=work.disparity[None].expand(16, -1, -1, -1),
+                     params=params)
+        got = out["lf"].numpy()
+        if refocus:  # 5 hogels in from each edge no ray has shifted in from outside
+            inner = (slice(None), slice(None), slice(5 * 9, 27 * 9), slice(5 * 9, 27 * 9))
+            np.testing.assert_allclose(got[inner], want[inner], atol=1e-5, rtol=0)
+        else:
+            np.testing.assert_array_equal(got, want)
+        np.testing.assert_allclose(out["disparity"].numpy(), want_labels, atol=1e-6, rtol=0)

@@ -48,33 +48,53 @@ void runs_of(const int64_t* cols, int64_t n, std::vector<Run>& runs) {
     }
 }
 
+// Copies plane by plane (one sample's channel), in the order that reads the source in runs: along the output's rows
+// where its columns come in runs (a window, a mirror), along its columns where its rows do (a transposed sample:
+// source rows become output columns, read in runs and written down the column, whose cache lines the next column
+// reuses). Elements one by one only where neither has runs.
 template <typename E>
-void copy_rows(const Job& job, int64_t first, int64_t last) {
+void copy_planes(const Job& job, int64_t first, int64_t last) {
     const E* src = reinterpret_cast<const E*>(job.src);
     E* out = reinterpret_cast<E*>(job.out);
-    std::vector<Run> runs;
-    int64_t loaded = -1;  // the sample whose runs are in runs
-    for (int64_t item = first; item < last; ++item) {
-        const int64_t r = item % job.rows, bc = item / job.rows, c = bc % job.channels, b = bc / job.channels;
+    std::vector<Run> col_runs, row_runs;
+    int64_t loaded = -1;  // the sample whose runs are loaded
+    for (int64_t plane = first; plane < last; ++plane) {
+        const int64_t c = plane % job.channels, b = plane / job.channels;
+        const int64_t* rows = job.row_offset + b * job.rows;
+        const int64_t* cols = job.col_offset + b * job.cols;
         if (b != loaded) {
-            runs_of(job.col_offset + b * job.cols, job.cols, runs);
+            runs_of(cols, job.cols, col_runs);
+            runs_of(rows, job.rows, row_runs);
             loaded = b;
         }
-        const E* line = src + job.base[b] + c * job.channel_stride + job.row_offset[b * job.rows + r];
-        E* dst = out + item * job.cols;
-        if (4 * static_cast<int64_t>(runs.size()) > job.cols) {  // short runs (a transposed sample): element by element
-            const int64_t* cols = job.col_offset + b * job.cols;
-            for (int64_t q = 0; q < job.cols; ++q) dst[q] = line[cols[q]];
-            continue;
-        }
-        for (const Run& run : runs) {
-            const E* from = line + run.start;
-            if (run.step == 1) {
-                std::memcpy(dst, from, run.length * sizeof(E));
-            } else {
-                for (int64_t i = 0; i < run.length; ++i) dst[i] = from[-i];
+        const E* from = src + job.base[b] + c * job.channel_stride;
+        E* dst = out + plane * job.rows * job.cols;
+        if (4 * static_cast<int64_t>(col_runs.size()) <= job.cols) {
+            for (int64_t r = 0; r < job.rows; ++r) {
+                const E* line = from + rows[r];
+                E* to = dst + r * job.cols;
+                for (const Run& run : col_runs) {
+                    if (run.step == 1) {  // short runs (a hogel's directions): a loop the compiler vectorises
+                        const E* in = line + run.start;
+                        for (int64_t i = 0; i < run.length; ++i) to[i] = in[i];
+                    } else {
+                        for (int64_t i = 0; i < run.length; ++i) to[i] = line[run.start - i];
+                    }
+                    to += run.length;
+                }
             }
-            dst += run.length;
+        } else if (4 * static_cast<int64_t>(row_runs.size()) <= job.rows) {
+            for (int64_t q = 0; q < job.cols; ++q) {
+                const E* line = from + cols[q];
+                E* to = dst + q;
+                for (const Run& run : row_runs) {
+                    const E* in = line + run.start;
+                    for (int64_t i = 0; i < run.length; ++i, to += job.cols) *to = in[run.step * i];
+                }
+            }
+        } else {
+            for (int64_t r = 0; r < job.rows; ++r)
+                for (int64_t q = 0; q < job.cols; ++q) dst[r * job.cols + q] = from[rows[r] + cols[q]];
         }
     }
 }
@@ -111,10 +131,11 @@ void weigh_rows(const Job& job, int64_t first, int64_t last) {
 }
 
 template <typename F>
-void parallel(const Job& job, int threads, F body) {
-    const int64_t items = job.batch * job.channels * job.rows;
+void parallel(const Job& job, int threads, F body, bool planes) {
+    // items: output rows (b, c, r), or whole planes (b, c)
+    const int64_t items = job.batch * job.channels * (planes ? 1 : job.rows);
     // a thread costs ~50 µs to start: give each at least ~64k output samples
-    const int64_t useful = std::max<int64_t>(1, items * job.cols / 65536);
+    const int64_t useful = std::max<int64_t>(1, job.batch * job.channels * job.rows * job.cols / 65536);
     const int64_t n = std::max<int64_t>(1, std::min<int64_t>({threads, useful, items}));
     std::vector<std::thread> pool;
     for (int64_t t = 1; t < n; ++t) pool.emplace_back(body, job, items * t / n, items * (t + 1) / n);
@@ -138,16 +159,16 @@ int lftorch_gather(int kind, int element_size, const void* src, void* out, int64
     if (kind == 0) {
         if (row_taps != 1 || col_taps != 1) return 1;
         switch (element_size) {
-            case 1: parallel(job, threads, copy_rows<uint8_t>); return 0;
-            case 2: parallel(job, threads, copy_rows<uint16_t>); return 0;
-            case 4: parallel(job, threads, copy_rows<uint32_t>); return 0;
-            case 8: parallel(job, threads, copy_rows<uint64_t>); return 0;
+            case 1: parallel(job, threads, copy_planes<uint8_t>, true); return 0;
+            case 2: parallel(job, threads, copy_planes<uint16_t>, true); return 0;
+            case 4: parallel(job, threads, copy_planes<uint32_t>, true); return 0;
+            case 8: parallel(job, threads, copy_planes<uint64_t>, true); return 0;
             default: return 1;
         }
     }
     if (row_weight == nullptr || col_weight == nullptr) return 1;
-    if (kind == 1 && element_size == 4) { parallel(job, threads, weigh_rows<float>); return 0; }
-    if (kind == 2 && element_size == 8) { parallel(job, threads, weigh_rows<double>); return 0; }
+    if (kind == 1 && element_size == 4) { parallel(job, threads, weigh_rows<float>, false); return 0; }
+    if (kind == 2 && element_size == 8) { parallel(job, threads, weigh_rows<double>, false); return 0; }
     return 1;
 }
 
