@@ -3,9 +3,10 @@
 
 Data: the HCI scene "antinous" (9×9 cameras, 512×512 pixels, ground-truth disparity), read by
 :class:`lftorch.data.HCIDataset`. Each training sample goes through :class:`lftorch.augment.LightFieldAugmentation`:
-EPINET's scale step (a random window of k·32 × k·32 hogels averaged to 32×32, k ∈ {1, 2, 3}, disparity / k),
-mirror flips, transpose, quarter turns and a random frame translation that keeps the cameras (a continuous
-refocus, disparity corrected for each depth). The network (a plane sweep over candidate disparities and a small CNN
+EPINET's scale step (a random window of k·32 × k·32 hogels, every k-th kept, k ∈ {1, 2, 3}, disparity / k),
+mirror flips, transpose, quarter turns (composed into one gather for the batch) and a random frame translation
+that keeps the cameras (each camera's image shifted and zoomed, disparity corrected for each depth: the exact
+label geometry; ``lftorch.augment.RandomRefocus`` is the faster pure shift). The network (a plane sweep over candidate disparities and a small CNN
 on its cost volume) predicts the centre view's disparity from the grey views; the loss is the masked L1 error.
 
 Before training it checks the labels: for ``--check`` augmented samples, every view warped onto the centre view

@@ -168,14 +168,14 @@ class Frames(Sequence):
 # ------------------------------------------------------------------------------------------- steps
 
 
-def _per_sample(value: Number, batch: int, dtype=torch.int64) -> Tensor:
+def _per_sample(value: Number, batch: int, dtype=torch.int64, name: str = "a per-sample parameter") -> Tensor:
+    """``value`` as a tensor ``(batch,)``: a number for every sample, or one value per sample."""
     t = torch.as_tensor(value).to(dtype)
-    return t.expand(batch).clone() if t.ndim == 0 else t.reshape(-1).clone()
-
-
-def _check_batch(name: str, value: Tensor, batch: int, what: str) -> None:
-    if value.shape[0] != batch:
-        raise ValueError(f"{name}: {what} holds {value.shape[0]} values for a batch of {batch}")
+    if t.ndim == 0:
+        return t.expand(batch).clone()
+    if t.numel() != batch:
+        raise ValueError(f"{name} holds {t.numel()} values ({tuple(t.shape)}) for a batch of {batch}")
+    return t.reshape(-1).clone()
 
 
 def d4_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int], swap: Tensor,
@@ -285,7 +285,7 @@ def _apply(name: str, lf: Tensor, frame: Frame, disparity: Optional[Tensor], mas
 
 
 def _flags(value: Union[bool, Tensor], batch: int) -> Tensor:
-    return _per_sample(value, batch, torch.bool)
+    return _per_sample(value, batch, torch.bool, "applied")
 
 
 def hflip(lf: Tensor, frame: Frame, disparity: Optional[Tensor] = None, mask: Optional[Tensor] = None,
@@ -334,7 +334,7 @@ def rot90(lf: Tensor, frame: Frame, disparity: Optional[Tensor] = None, mask: Op
           k: Number = 1) -> Augmented:
     """Turn each sample by ``k[b]`` quarter turns (``torch.rot90`` of the integral image, counter-clockwise),
     hogels and directions together; labels turn with it. Frames with the same counts on both axes."""
-    ks = _per_sample(k, lf.shape[0])
+    ks = _per_sample(k, lf.shape[0], name="k")
     step = rot90_step(lf.shape[0], frame.hogels, frame.directions, ks)
     return _apply("rot90", lf, frame, disparity, mask, step, rot90_ops(ks.tolist()))
 
@@ -357,8 +357,8 @@ def scale(lf: Tensor, frame: Frame, disparity: Optional[Tensor] = None, mask: Op
     the labels.
     """
     batch = lf.shape[0]
-    ks = _per_sample(k, batch)
-    x0s, y0s = _per_sample(x0, batch), _per_sample(y0, batch)
+    ks = _per_sample(k, batch, name="k")
+    x0s, y0s = _per_sample(x0, batch, name="x0"), _per_sample(y0, batch, name="y0")
     step = window_step(batch, frame.hogels, frame.directions, size, x0s, y0s, ks, method)
     ops = [("window", int(a), int(b), int(n), size[0], size[1], method) for a, b, n in
            zip(x0s.tolist(), y0s.tolist(), ks.tolist())]
@@ -406,7 +406,7 @@ def _views(name: str, lf: Tensor, frame: Frame, disparity: Optional[Tensor], mas
            size: Tuple[int, int], stride: Tuple[int, int], j0x, j0y) -> Augmented:
     batch = lf.shape[0]
     j0x, j0y = angular_window(frame.directions, size, stride, j0x, j0y, name)
-    jx, jy = _per_sample(j0x, batch), _per_sample(j0y, batch)
+    jx, jy = _per_sample(j0x, batch, name="j0x"), _per_sample(j0y, batch, name="j0y")
     if disparity is not None:
         for axis, j0 in ((0, jx), (1, jy)):
             centre = (frame.directions[axis] - 1 - stride[axis] * (size[axis] - 1)) / 2
@@ -447,7 +447,7 @@ def refocus(lf: Tensor, frame: Union[Frame, Sequence[Frame]], disparity: Optiona
     frames = Frames(frame, lf.shape[0]) if isinstance(frame, Frame) else frame
     first = frames[0] if isinstance(frames, Frames) else frame
     _check_batch_inputs("refocus", lf, first, disparity, mask)
-    shifts = _per_sample(shift, lf.shape[0], torch.float64)
+    shifts = _per_sample(shift, lf.shape[0], torch.float64, "shift")
     proxy = proxy_frame(first.hogels, first.directions)
     out, valid = translation.translate(lf, proxy, proxy, mode=mode, dz=shifts.to(lf.device), return_mask=True)
     disp = None if disparity is None else float_labels(disparity) + shifts.to(
@@ -479,7 +479,7 @@ def translate(lf: Tensor, frame: Union[Frame, Sequence[Frame]], disparity: Optio
     """
     batch = lf.shape[0]
     frames = Frames(frame, batch) if isinstance(frame, Frame) else frame
-    dz = _per_sample(dz, batch, torch.float64)
+    dz = _per_sample(dz, batch, torch.float64, "dz")
     if isinstance(frame, Frame):
         _check_batch_inputs("translate", lf, frame, disparity, mask)
     moved = [f if d == 0 else _after(f, ("moved", d, keep)) for f, d in zip(frames, dz.tolist())]
