@@ -529,11 +529,8 @@ def test_gather_kernel_agrees_with_the_straightforward_path(dtype, boxed):
     source = (torch.rand(1, 3, 60, 60) * 200).to(dtype).expand(5, -1, -1, -1)  # an expanded batch: stride 0
     fast = maps.gather(source, index)
     assert maps._library() is not None, "the C++ gather kernel was not built"
-    stride_b, stride_c, stride_y, stride_x = source.stride()
-    axis_stride = torch.tensor([stride_x, stride_y])
-    (sc, col, col_w), (sr, row, row_w) = (index._axis(a, True) for a in (0, 1))
-    slow = maps._gather_torch(source, torch.arange(5) * stride_b, stride_c, row * axis_stride[sr][:, None, None],
-                              row_w, col * axis_stride[sc][:, None, None], col_w, boxed)
+    slow = maps._gather_torch(source, *maps._offsets(source, index)[:1], source.stride(1),
+                              *maps._offsets(source, index)[1:], boxed)
     assert fast.dtype == dtype and fast.shape == (5, 3, 15, 15)
     torch.testing.assert_close(fast, slow, atol=1e-6 if boxed else 0, rtol=1e-6 if boxed else 0)
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 import functools
 from typing import Any, Iterable, List, NamedTuple, Optional, Sequence, Tuple, Union
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor
@@ -178,78 +179,83 @@ def _per_sample(value: Number, batch: int, dtype=torch.int64, name: str = "a per
     return t.reshape(-1).clone()
 
 
-def d4_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int], swap: Tensor,
-            reverse: Tensor) -> Step:
+def _np(value: Union[Tensor, Any], batch: int, dtype=np.int64, name: str = "a per-sample parameter") -> np.ndarray:
+    """A per-sample parameter (tensor, array or number) as a numpy array ``(batch,)``."""
+    return _per_sample(value, batch, name=name).numpy().astype(dtype) if not isinstance(value, np.ndarray) else \
+        np.broadcast_to(value.astype(dtype).reshape(-1), (batch,)).copy()
+
+
+def d4_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int], swap, reverse) -> Step:
     """A mirror / transpose / quarter turn per sample: output axis ``α`` reads axis ``α ^ swap`` of the previous
     output, reversed (hogels and directions together) where ``reverse[b, α]``. Swaps need equal counts on x and y."""
-    swap, reverse = swap.bool().reshape(batch), reverse.bool().reshape(batch, 2)
-    if bool(swap.any()) and (hogels[0] != hogels[1] or directions[0] != directions[1]):
+    swap = np.asarray(swap, dtype=bool).reshape(batch)
+    reverse = np.asarray(reverse, dtype=bool).reshape(batch, 2)
+    if swap.any() and (hogels[0] != hogels[1] or directions[0] != directions[1]):
         raise ValueError(f"swapping x and y needs as many hogels and directions on both, got hogels {hogels}, "
                          f"directions {directions}")
-    n = torch.tensor(hogels, dtype=torch.int64)[None].expand(batch, 2)
-    a = torch.tensor(directions, dtype=torch.int64)[None].expand(batch, 2)
-    rev = reverse.long()
-    zeros = torch.zeros(batch, 2, dtype=torch.int64)
+    n = np.asarray(hogels, dtype=np.int64)[None]
+    a = np.asarray(directions, dtype=np.int64)[None]
+    rev = reverse.astype(np.int64)
+    zeros = np.zeros((batch, 2), dtype=np.int64)
     return Step(tuple(hogels), tuple(directions), swap, rev * (n - 1), 1 - 2 * rev, rev * (a - 1), 1 - 2 * rev,
-                zeros[..., None], torch.ones(batch, 2, 1, dtype=torch.float64), zeros)
+                zeros[..., None], np.ones((batch, 2, 1)), zeros)
 
 
 # quarter turns of torch.rot90 (counter-clockwise, dims (-2, -1)): out[r, q] = in[q, W-1-r] for k = 1
-_ROT_SWAP = torch.tensor([False, True, False, True])
-_ROT_REVERSE = torch.tensor([[False, False], [False, True], [True, True], [True, False]])  # per output (x, y)
+_ROT_SWAP = np.array([False, True, False, True])
+_ROT_REVERSE = np.array([[False, False], [False, True], [True, True], [True, False]])  # per output (x, y)
 
 
-def rot90_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int], k: Tensor) -> Step:
+def rot90_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int], k) -> Step:
     """``k[b]`` quarter turns of sample ``b`` (``torch.rot90`` of the integral image)."""
-    k = _per_sample(k, batch) % 4
+    k = _np(k, batch, name="k") % 4
     return d4_step(batch, hogels, directions, _ROT_SWAP[k], _ROT_REVERSE[k])
 
 
 def window_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int], size: Tuple[int, int],
-                x0: Number, y0: Number, k: Number = 1, method: str = "subsample") -> Step:
+                x0, y0, k=1, method: str = "subsample") -> Step:
     """Hogels ``x0 + k·i``, ``y0 + k·i`` (``"subsample"``) or the mean of hogels ``x0 + k·i … x0 + k·i + k - 1``
     (``"area"``, per axis), ``size = (w, h)`` of them; labels from hogel ``x0 + k·i (+ k // 2 for "area")``."""
     if method not in SCALE_METHODS:
         raise ValueError(f"method must be one of {SCALE_METHODS}, got {method!r}")
-    x0, y0, k = (_per_sample(v, batch) for v in (x0, y0, k))
+    x0, y0, k = _np(x0, batch, name="x0"), _np(y0, batch, name="y0"), _np(k, batch, name="k")
     w, h = size
-    if bool((k < 1).any()) or w < 1 or h < 1:
+    if (k < 1).any() or w < 1 or h < 1:
         raise ValueError(f"window: size {size} and factors {k.tolist()} must be positive")
-    start = torch.stack([x0, y0], 1)
-    end = start + k[:, None] * torch.tensor([w, h])
-    if bool((start < 0).any()) or bool((end > torch.tensor(hogels)).any()):
-        bad = int(((start < 0).any(1) | (end > torch.tensor(hogels)).any(1)).nonzero()[0, 0])
+    start = np.stack([x0, y0], 1)
+    end = start + k[:, None] * np.asarray([w, h])
+    outside = (start < 0).any(1) | (end > np.asarray(hogels)).any(1)
+    if outside.any():
+        bad = int(np.flatnonzero(outside)[0])
         raise ValueError(f"window: sample {bad}'s window of {int(k[bad])}×{w}×{h} hogels at ({int(x0[bad])}, "
                          f"{int(y0[bad])}) does not fit the {hogels[0]}×{hogels[1]} hogels")
-    kk = k[:, None].expand(batch, 2)
+    kk = np.repeat(k[:, None], 2, 1)
     if method == "subsample" or int(k.max()) == 1:
-        taps, weights, label = torch.zeros(batch, 2, 1, dtype=torch.int64), torch.ones(batch, 2, 1,
-                                                                                         dtype=torch.float64), 0 * kk
+        taps, weights, label = np.zeros((batch, 2, 1), dtype=np.int64), np.ones((batch, 2, 1)), 0 * kk
     else:  # k taps per axis of weight 1/k, padded to the batch's largest k with weight 0
-        t = torch.arange(int(k.max()), dtype=torch.int64)
+        t = np.arange(int(k.max()), dtype=np.int64)
         used = t[None, None, :] < kk[..., None]
-        taps = torch.where(used, t, 0)
-        weights = torch.where(used, 1.0 / kk[..., None].double(), 0.0)
+        taps = np.where(used, t, 0)
+        weights = np.where(used, 1.0 / kk[..., None], 0.0)
         label = kk // 2
-    ones, zeros = torch.ones(batch, 2, dtype=torch.int64), torch.zeros(batch, 2, dtype=torch.int64)
-    return Step((w, h), tuple(directions), torch.zeros(batch, dtype=torch.bool), start, kk.clone(), zeros, ones,
-                taps, weights, label)
+    ones, zeros = np.ones((batch, 2), dtype=np.int64), np.zeros((batch, 2), dtype=np.int64)
+    return Step((w, h), tuple(directions), np.zeros(batch, dtype=bool), start, kk, zeros, ones, taps, weights, label)
 
 
 def views_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int], size: Tuple[int, int],
-               j0x: Number, j0y: Number, stride: Tuple[int, int] = (1, 1)) -> Step:
+               j0x, j0y, stride: Tuple[int, int] = (1, 1)) -> Step:
     """Directions ``j0 + m·j`` per axis, ``size = (ax, ay)`` of them (``m`` = ``stride``)."""
-    j0 = torch.stack([_per_sample(j0x, batch), _per_sample(j0y, batch)], 1)
-    m = torch.tensor(stride, dtype=torch.int64)[None].expand(batch, 2)
+    j0 = np.stack([_np(j0x, batch, name="j0x"), _np(j0y, batch, name="j0y")], 1)
+    m = np.repeat(np.asarray(stride, dtype=np.int64)[None], batch, 0)
     if min(size) < 1 or min(stride) < 1:
         raise ValueError(f"angular window: size {size} and stride {stride} must be positive")
-    last = j0 + m * (torch.tensor(size) - 1)
-    if bool((j0 < 0).any()) or bool((last >= torch.tensor(directions)).any()):
+    last = j0 + m * (np.asarray(size) - 1)
+    if (j0 < 0).any() or (last >= np.asarray(directions)).any():
         raise ValueError(f"angular window: {size[0]}×{size[1]} directions from {j0[0].tolist()} in steps of "
                          f"{tuple(stride)} do not fit the {directions[0]}×{directions[1]} directions")
-    zeros, ones = torch.zeros(batch, 2, dtype=torch.int64), torch.ones(batch, 2, dtype=torch.int64)
-    return Step(tuple(hogels), tuple(size), torch.zeros(batch, dtype=torch.bool), zeros, ones, j0, m.clone(),
-                zeros[..., None], torch.ones(batch, 2, 1, dtype=torch.float64), zeros)
+    zeros, ones = np.zeros((batch, 2), dtype=np.int64), np.ones((batch, 2), dtype=np.int64)
+    return Step(tuple(hogels), tuple(size), np.zeros(batch, dtype=bool), zeros, ones, j0, m, zeros[..., None],
+                np.ones((batch, 2, 1)), zeros)
 
 
 # ------------------------------------------------------------------------------------------- applying steps

@@ -21,6 +21,7 @@ import ctypes
 from dataclasses import dataclass
 from typing import Optional, Tuple
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -34,26 +35,27 @@ class Step:
     """One re-indexing of the previous output, per sample: output axis ``α`` reads previous axis ``α ^ swap`` at
     hogel ``p0 + p1·i + taps`` and direction ``q0 + q1·j``; labels at hogel ``p0 + p1·i + label``.
 
-    ``hogels``, ``directions``: the counts it outputs, ``(x, y)``. Tensors ``(B,)`` (``swap``), ``(B, 2)`` or
-    ``(B, 2, T)`` (``taps``, ``weights``: offsets in previous hogels and their weights; ``T = 1`` for pure
+    ``hogels``, ``directions``: the counts it outputs, ``(x, y)``. numpy arrays (a map is a few hundred integers,
+    which numpy composes faster than torch dispatches): ``(B,)`` bool (``swap``), ``(B, 2)`` int64, or
+    ``(B, 2, T)`` (``taps``: offsets in previous hogels, int64, and their float64 ``weights``; ``T = 1`` for pure
     re-indexing)."""
 
     hogels: Pair
     directions: Pair
-    swap: Tensor
-    p0: Tensor
-    p1: Tensor
-    q0: Tensor
-    q1: Tensor
-    taps: Tensor
-    weights: Tensor
-    label: Tensor
+    swap: np.ndarray
+    p0: np.ndarray
+    p1: np.ndarray
+    q0: np.ndarray
+    q1: np.ndarray
+    taps: np.ndarray
+    weights: np.ndarray
+    label: np.ndarray
 
     @staticmethod
     def identity(batch: int, hogels: Pair, directions: Pair) -> "Step":
-        zeros = torch.zeros(batch, 2, dtype=torch.int64)
-        return Step(tuple(hogels), tuple(directions), torch.zeros(batch, dtype=torch.bool), zeros, zeros + 1,
-                    zeros, zeros + 1, zeros[..., None], torch.ones(batch, 2, 1, dtype=torch.float64), zeros)
+        zeros = np.zeros((batch, 2), dtype=np.int64)
+        return Step(tuple(hogels), tuple(directions), np.zeros(batch, dtype=bool), zeros, zeros + 1, zeros,
+                    zeros + 1, zeros[..., None], np.ones((batch, 2, 1)), zeros)
 
 
 @dataclass(frozen=True)
@@ -94,46 +96,57 @@ class IndexMap:
         if step.swap.shape[0] != self.batch:
             raise ValueError(f"a step for a batch of {step.swap.shape[0]} cannot follow a map of {self.batch}")
         # step's output axis α reads this map's output axis α ^ swap: pick this map's terms of that axis
-        axis = torch.stack([step.swap.long(), 1 - step.swap.long()], dim=1)  # (B, 2)
-        pick = lambda t: t.gather(1, axis if t.ndim == 2 else axis[..., None].expand(-1, -1, t.shape[-1]))  # noqa
-        h0, h1, d0, d1, label = (pick(t) for t in (m.p0, m.p1, m.q0, m.q1, m.label))
-        taps, weights = pick(m.taps), pick(m.weights)
+        axis = np.stack([step.swap, ~step.swap], axis=1).astype(np.int64)  # (B, 2)
+        h0, h1, d0, d1, label = (np.take_along_axis(t, axis, 1) for t in (m.p0, m.p1, m.q0, m.q1, m.label))
+        taps, weights = (np.take_along_axis(t, axis[..., None], 1) for t in (m.taps, m.weights))
         # every (old tap, new tap) pair is a tap of the composition: offsets add, weights multiply
-        new_taps = (taps[..., :, None] + h1[..., None, None] * step.taps[..., None, :]).flatten(-2)
-        new_weights = (weights[..., :, None] * step.weights[..., None, :]).flatten(-2)
+        batch = self.batch
+        new_taps = (taps[..., :, None] + h1[..., None, None] * step.taps[..., None, :]).reshape(batch, 2, -1)
+        new_weights = (weights[..., :, None] * step.weights[..., None, :]).reshape(batch, 2, -1)
         composed = Step(step.hogels, step.directions, m.swap ^ step.swap, h0 + h1 * step.p0, h1 * step.p1,
                         d0 + d1 * step.q0, d1 * step.q1, new_taps, new_weights, label + h1 * step.label)
         return IndexMap(self.source_hogels, self.source_directions, composed)
 
-    def _axis(self, axis: int, per_direction: bool) -> Tuple[Tensor, Tensor, Tensor]:
+    def _axis(self, axis: int, per_direction: bool) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(source axis (B,), source pixel index (B, n, T), weight (B, n, T))`` of output axis ``axis``: pixels
         ``i·A + j`` of the integral image (``per_direction``), or hogels ``i`` of a label map (its one tap)."""
         m = self.step
-        source = (m.swap.long() ^ axis)  # (B,)
-        i = torch.arange(m.hogels[axis], dtype=torch.int64)
+        source = m.swap.astype(np.int64) ^ axis  # (B,)
+        i = np.arange(m.hogels[axis], dtype=np.int64)
+        hogel = (m.p0[:, axis, None] + m.p1[:, axis, None] * i)[:, :, None]  # (B, N, 1)
         if not per_direction:
-            return source, (m.p0[:, axis, None] + m.p1[:, axis, None] * i)[..., None] + m.label[:, axis, None, None], \
-                torch.ones(1, 1, 1, dtype=torch.float64).expand(self.batch, m.hogels[axis], 1)
-        j = torch.arange(m.directions[axis], dtype=torch.int64)
-        hogel = (m.p0[:, axis, None, None] + m.p1[:, axis, None, None] * i[:, None])[..., None] \
-            + m.taps[:, axis, None, None, :]  # (B, N, 1, T)
+            pixel = hogel + m.label[:, axis, None, None]
+            self._check_range(axis, source, pixel[..., None], np.zeros((1, 1, 1, 1), dtype=np.int64), False)
+            return source, pixel, np.ones(pixel.shape)
+        j = np.arange(m.directions[axis], dtype=np.int64)
+        hogel = hogel[:, :, :, None] + m.taps[:, axis, None, None, :]  # (B, N, 1, T)
         direction = (m.q0[:, axis, None] + m.q1[:, axis, None] * j)[:, None, :, None]  # (B, 1, A, 1)
-        count = torch.tensor(self.source_directions, dtype=torch.int64)[source][:, None, None, None]
-        pixel = (hogel * count + direction).flatten(1, 2)  # (B, N·A, T)
-        weight = m.weights[:, axis, None, :].expand(-1, pixel.shape[1], -1)
-        self._check_range(axis, source, hogel, direction)
+        self._check_range(axis, source, hogel, direction, True)
+        count = np.asarray(self.source_directions, dtype=np.int64)[source][:, None, None, None]
+        pixel = (hogel * count + direction).reshape(self.batch, -1, hogel.shape[-1])  # (B, N·A, T)
+        weight = np.broadcast_to(m.weights[:, axis, None, :], pixel.shape)
         return source, pixel, weight
 
-    def _check_range(self, axis: int, source: Tensor, hogel: Tensor, direction: Tensor) -> None:
+    def _check_range(self, axis: int, source: np.ndarray, hogel: np.ndarray, direction: np.ndarray,
+                     tapped: bool) -> None:
         """Every index inside the source: a map built from checked steps always is; this guards the kernel."""
-        hogels = torch.tensor(self.source_hogels)[source]
-        directions = torch.tensor(self.source_directions)[source]
-        used = self.step.weights[:, axis] != 0
-        h = torch.where(used[:, None, None, :], hogel, 0)
-        if bool((h < 0).any() | (h >= hogels[:, None, None, None]).any() | (direction < 0).any()
-                | (direction >= directions[:, None, None, None]).any()):
+        hogels = np.asarray(self.source_hogels)[source][:, None, None, None]
+        directions = np.asarray(self.source_directions)[source][:, None, None, None]
+        if tapped:
+            hogel = np.where(self.step.weights[:, axis, None, None, :] != 0, hogel, 0)
+        if (hogel < 0).any() or (hogel >= hogels).any() or (direction < 0).any() or (direction >= directions).any():
             raise ValueError(f"index map reads outside the source ({self.source_hogels} hogels, "
                              f"{self.source_directions} directions) along output axis {axis}")
+
+
+def _offsets(t: Tensor, index: IndexMap, per_direction: bool = True):
+    """``(base (B,), row offsets (B, R, Tr), row weights, column offsets (B, Q, Tc), column weights)`` of ``index``
+    on ``t``, in elements of ``t``'s storage from its first element (numpy, int64 and float64)."""
+    stride_b, stride_c, stride_y, stride_x = t.stride()
+    axis_stride = np.asarray([stride_x, stride_y], dtype=np.int64)
+    (src_c, col, col_w), (src_r, row, row_w) = (index._axis(a, per_direction) for a in (0, 1))
+    return (np.arange(index.batch, dtype=np.int64) * stride_b, row * axis_stride[src_r][:, None, None], row_w,
+            col * axis_stride[src_c][:, None, None], col_w)
 
 
 def gather(t: Tensor, index: IndexMap, per_direction: bool = True) -> Tensor:
@@ -145,37 +158,33 @@ def gather(t: Tensor, index: IndexMap, per_direction: bool = True) -> Tensor:
     shape = (ny * ay, nx * ax) if per_direction else (ny, nx)
     if t.ndim != 4 or t.shape[0] != index.batch or tuple(t.shape[-2:]) != shape:
         raise ValueError(f"gather: expected ({index.batch}, C, {shape[0]}, {shape[1]}), got {tuple(t.shape)}")
-    stride_b, stride_c, stride_y, stride_x = t.stride()
-    axis_stride = torch.tensor([stride_x, stride_y], dtype=torch.int64)
-    (src_c, col, col_w), (src_r, row, row_w) = (index._axis(a, per_direction) for a in (0, 1))
-    col = col * axis_stride[src_c][:, None, None]
-    row = row * axis_stride[src_r][:, None, None]
-    base = torch.arange(index.batch, dtype=torch.int64) * stride_b
+    base, row, row_w, col, col_w = _offsets(t, index, per_direction)
     weighted = per_direction and index.boxed
     lib = _library()
     if lib is not None and t.device.type == "cpu" and not (t.requires_grad and torch.is_grad_enabled()):
         kind = (1 if t.dtype == torch.float32 else 2 if t.dtype == torch.float64 else -1) if weighted else 0
         if kind >= 0 and not t.dtype.is_complex:
             out = torch.empty(t.shape[0], t.shape[1], row.shape[1], col.shape[1], dtype=t.dtype)
-            arrays = [a.contiguous() for a in (base, row, row_w, col, col_w)]
-            ptr = lambda a: ctypes.c_void_p(a.data_ptr())  # noqa: E731
-            status = lib.lftorch_gather(kind, t.element_size(), ptr(t), ptr(out), out.shape[0], out.shape[1],
-                                        out.shape[2], out.shape[3], ptr(arrays[0]), stride_c,
-                                        ptr(arrays[1]), ptr(arrays[2]) if weighted else None, row.shape[2],
-                                        ptr(arrays[3]), ptr(arrays[4]) if weighted else None, col.shape[2],
-                                        torch.get_num_threads())
+            arrays = [np.ascontiguousarray(a) for a in (base, row, row_w, col, col_w)]
+            ptr = lambda a: ctypes.c_void_p(a.ctypes.data)  # noqa: E731
+            status = lib.lftorch_gather(kind, t.element_size(), ctypes.c_void_p(t.data_ptr()),
+                                        ctypes.c_void_p(out.data_ptr()), out.shape[0], out.shape[1], out.shape[2],
+                                        out.shape[3], ptr(arrays[0]), t.stride(1), ptr(arrays[1]),
+                                        ptr(arrays[2]) if weighted else None, row.shape[2], ptr(arrays[3]),
+                                        ptr(arrays[4]) if weighted else None, col.shape[2], torch.get_num_threads())
             if status == 0:
                 return out
-    return _gather_torch(t, base, stride_c, row, row_w, col, col_w, weighted)
+    return _gather_torch(t, base, t.stride(1), row, row_w, col, col_w, weighted)
 
 
-def _gather_torch(t: Tensor, base: Tensor, stride_c: int, row: Tensor, row_w: Tensor, col: Tensor, col_w: Tensor,
-                  weighted: bool) -> Tensor:
+def _gather_torch(t: Tensor, base: np.ndarray, stride_c: int, row: np.ndarray, row_w: np.ndarray, col: np.ndarray,
+                  col_w: np.ndarray, weighted: bool) -> Tensor:
     """The straightforward path: every tap pair's elements by ``torch.take`` over the storage ``t`` spans, summed
     with their weights (differentiable)."""
     device = t.device
     span = 1 + sum((n - 1) * s for n, s in zip(t.shape, t.stride()))
     flat = t.as_strided((span,), (1,))
+    base, row, row_w, col, col_w = (torch.from_numpy(np.ascontiguousarray(a)) for a in (base, row, row_w, col, col_w))
     channel = torch.arange(t.shape[1], dtype=torch.int64) * stride_c
     lead = (base[:, None] + channel[None, :])[:, :, None, None]  # (B, C, 1, 1)
     out = None

@@ -48,15 +48,34 @@ void runs_of(const int64_t* cols, int64_t n, std::vector<Run>& runs) {
     }
 }
 
-// Copies plane by plane (one sample's channel), in the order that reads the source in runs: along the output's rows
-// where its columns come in runs (a window, a mirror), along its columns where its rows do (a transposed sample:
-// source rows become output columns, read in runs and written down the column, whose cache lines the next column
-// reuses). Elements one by one only where neither has runs.
+// Copies plane by plane (one sample's channel): row by row, run by run, where the output's columns come in runs of
+// the source (a window, a mirror); else (a transposed sample, whose columns are source rows) in blocks of 16
+// columns, so that each source line read serves 16 output rows and each row is written 16 elements at a time.
+// Runs of one row, forwards or backwards, into `to`; `to` is fresh output, never the source (hence restrict, which
+// lets the compiler vectorise both loops).
+template <typename E>
+inline void copy_runs(const E* __restrict__ line, E* __restrict__ to, const std::vector<Run>& runs) {
+    for (const Run& run : runs) {
+        const int64_t n = run.length;
+        if (run.step == 1) {
+            const E* __restrict__ in = line + run.start;
+            for (int64_t i = 0; i < n; ++i) to[i] = in[i];
+        } else {  // backwards (a mirror), or a single element
+            const E* __restrict__ in = line + run.start - (n - 1);
+            for (int64_t i = 0; i < n; ++i) to[i] = in[n - 1 - i];
+        }
+        to += n;
+    }
+}
+
+// Copies plane by plane (one sample's channel): row by row, run by run, where the output's columns come in runs of
+// the source (a window, a mirror); else (a transposed sample, whose columns are source rows) in blocks of 16
+// columns, so that each source line read serves 16 output rows and each row is written 16 elements at a time.
 template <typename E>
 void copy_planes(const Job& job, int64_t first, int64_t last) {
     const E* src = reinterpret_cast<const E*>(job.src);
     E* out = reinterpret_cast<E*>(job.out);
-    std::vector<Run> col_runs, row_runs;
+    std::vector<Run> col_runs;
     int64_t loaded = -1;  // the sample whose runs are loaded
     for (int64_t plane = first; plane < last; ++plane) {
         const int64_t c = plane % job.channels, b = plane / job.channels;
@@ -64,37 +83,22 @@ void copy_planes(const Job& job, int64_t first, int64_t last) {
         const int64_t* cols = job.col_offset + b * job.cols;
         if (b != loaded) {
             runs_of(cols, job.cols, col_runs);
-            runs_of(rows, job.rows, row_runs);
             loaded = b;
         }
         const E* from = src + job.base[b] + c * job.channel_stride;
         E* dst = out + plane * job.rows * job.cols;
         if (4 * static_cast<int64_t>(col_runs.size()) <= job.cols) {
-            for (int64_t r = 0; r < job.rows; ++r) {
-                const E* line = from + rows[r];
-                E* to = dst + r * job.cols;
-                for (const Run& run : col_runs) {
-                    if (run.step == 1) {  // short runs (a hogel's directions): a loop the compiler vectorises
-                        const E* in = line + run.start;
-                        for (int64_t i = 0; i < run.length; ++i) to[i] = in[i];
-                    } else {
-                        for (int64_t i = 0; i < run.length; ++i) to[i] = line[run.start - i];
-                    }
-                    to += run.length;
+            for (int64_t r = 0; r < job.rows; ++r) copy_runs(from + rows[r], dst + r * job.cols, col_runs);
+        } else {  // a transposed sample: blocks of columns, each a source row read along r, written 16 wide
+            constexpr int64_t block = 16;
+            for (int64_t q0 = 0; q0 < job.cols; q0 += block) {
+                const int64_t q1 = std::min(job.cols, q0 + block);
+                for (int64_t r = 0; r < job.rows; ++r) {
+                    const E* line = from + rows[r];
+                    E* __restrict__ to = dst + r * job.cols;
+                    for (int64_t q = q0; q < q1; ++q) to[q] = line[cols[q]];
                 }
             }
-        } else if (4 * static_cast<int64_t>(row_runs.size()) <= job.rows) {
-            for (int64_t q = 0; q < job.cols; ++q) {
-                const E* line = from + cols[q];
-                E* to = dst + q;
-                for (const Run& run : row_runs) {
-                    const E* in = line + run.start;
-                    for (int64_t i = 0; i < run.length; ++i, to += job.cols) *to = in[run.step * i];
-                }
-            }
-        } else {
-            for (int64_t r = 0; r < job.rows; ++r)
-                for (int64_t q = 0; q < job.cols; ++q) dst[r * job.cols + q] = from[rows[r] + cols[q]];
         }
     }
 }
