@@ -443,9 +443,10 @@ def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, 
             echo(f"  {r.impl:<38} {r.mode:<9} {r.dtype:<9} {r.threads:>3} {r.ms:10.1f} {r.x_floor:8.1f} "
                  f"{r.psnr_db:8.2f} {r.mse:10.3e} {r.peak_mb:8.0f}{'  *' if r.pareto else ''}")
     _write_csv(out_dir / "floor.csv", kernel_against_floor(works, rounds=3 if quick else 7, echo=echo))
-    from .bench_augment import augment_rows  # the augmentation row: lftorch's pipeline against plain numpy
+    from .bench_augment import augment_rows, augment_workload  # the augmentation row: lftorch against numpy
 
-    _write_csv(out_dir / "augment.csv", augment_rows(rounds=3 if quick else 7, echo=echo))
+    _write_csv(out_dir / "augment.csv", augment_rows(augment_workload(None if quick else "../shared/data"),  # quick:
+                                                     rounds=2 if quick else 7, echo=echo))       # no PNGs read
     if fresh is not None:
         echo(f"\nA fresh process translating the full Table 5.1 (bilinear) peaks at {fresh['ratio']:.3f}× input + output "
              f"({fresh['peak_mb']:.0f} MB above its start for {fresh['input_mb']:.0f} + {fresh['output_mb']:.0f} MB).")

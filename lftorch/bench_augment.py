@@ -44,17 +44,19 @@ class AugmentWorkload:
     disparity: torch.Tensor  # (1, Ny, Nx) float32
 
 
-def augment_workload(data: str | os.PathLike = "../shared/data") -> AugmentWorkload:
-    """HCI antinous from ``data`` where it is, else a random light field of its size on its frame."""
-    folder = Path(data) / "hci" / "antinous"
-    if (folder / "parameters.cfg").is_file():
+def augment_workload(data: str | os.PathLike | None = "../shared/data") -> AugmentWorkload:
+    """HCI antinous from ``data`` where it is, else (or with ``data=None``) a random light field of its size on its
+    frame (the speed of re-indexing does not depend on the content)."""
+    folder = Path(data if data is not None else ".") / "hci" / "antinous"
+    if data is not None and (folder / "parameters.cfg").is_file():
         from .data import read_hci, read_pfm
 
         lf, frame = read_hci(folder)
         return AugmentWorkload(f"HCI antinous ({folder})", lf, frame, read_pfm(folder / "gt_disp_lowres.pfm")[None])
     frame = Frame(hogels=512, directions=9, fov_deg=2.0, size=2449.0, z=7000.0, convergence=0.0, name="synthetic")
     g = torch.Generator().manual_seed(0)
-    return AugmentWorkload(f"synthetic (random light field of antinous' size; {folder} not found)",
+    why = "not asked for" if data is None else f"{folder} not found"
+    return AugmentWorkload(f"synthetic (a random light field of antinous' size; HCI {why})",
                            torch.rand(3, *frame.image_shape, generator=g), frame,
                            torch.rand(1, 512, 512, generator=g) * 4 - 2)
 

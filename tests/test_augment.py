@@ -760,3 +760,18 @@ def test_the_benchmarks_numpy_peer_does_the_same_ops_as_the_pipeline():
         else:
             np.testing.assert_array_equal(got, want)
         np.testing.assert_allclose(out["disparity"].numpy(), want_labels, atol=1e-6, rtol=0)
+
+
+def test_the_augmentation_row_reports_both_pipelines_side_by_side():
+    from lftorch import bench_augment as BA
+
+    frame = Frame(hogels=100, directions=9, fov_deg=2.0, size=100.0, z=10.0, convergence=0.0)
+    work = BA.AugmentWorkload("small test scene", torch.rand(3, *frame.image_shape), frame, torch.rand(1, 100, 100))
+    lines = []
+    rows = BA.augment_rows(work, rounds=1, echo=lines.append)
+    assert [r["pipeline"] for r in rows] == ["without refocus", "with refocus"]
+    for r in rows:
+        assert r["numpy_samples_per_s"] > 0 and r["lftorch_samples_per_s"] > 0
+        assert r["ratio"] == pytest.approx(r["lftorch_samples_per_s"] / r["numpy_samples_per_s"])
+    assert any("small test scene" in line and "load average" in line for line in lines)
+    assert BA.augment_workload(None).source.startswith("synthetic")
