@@ -317,8 +317,8 @@ class RandomRefocus(_Labelled, AugmentationBase2D):
         >>> frame = Frame(hogels=8, directions=3, fov_deg=20, size=1.0)
         >>> aug = RandomRefocus(frame, shift=(1.0, 1.0), p=1.0)
         >>> lf = torch.rand(2, 1, 24, 24)
-        >>> out = aug(lf)   # view j moved by j - 1 whole hogels: hogel 3 of view 0 is hogel 4 of the input
-        >>> bool(out[0, 0, 0, 3 * 3] == lf[0, 0, 0, 4 * 3])
+        >>> out = aug(lf)   # view j moved by j - 1 whole hogels on each axis: view (0, 0) reads one hogel on
+        >>> bool(out[0, 0, 0 * 3, 3 * 3] == lf[0, 0, 1 * 3, 4 * 3])   # hogel (3, 0) of it is the input's (4, 1)
         True
     """
 
