@@ -849,7 +849,8 @@ class LightFieldAugmentation(nn.Module):
     Args:
         *ops: the augmentations of this module, in order: those of :mod:`lftorch.augment`, and any kornia
             intensity augmentation (``ColorJitter``, ``RandomGamma``, ``RandomGrayscale``, noise, …), applied with
-            the same parameters to every view of a sample, labels untouched. The first light-field op's ``frame``
+            the same parameters to every view of a sample, labels untouched, to what the ops before it return:
+            put it after the crop or scale, or it works on (and allocates) the whole capture for every sample. The first light-field op's ``frame``
             is the frame of the input, and each one's ``frame`` must have the hogel and direction counts of what
             the previous returns (``op.output_frame``; a crop or scale changes them).
 
