@@ -775,3 +775,14 @@ def test_the_augmentation_row_reports_both_pipelines_side_by_side():
         assert r["ratio"] == pytest.approx(r["lftorch_samples_per_s"] / r["numpy_samples_per_s"])
     assert any("small test scene" in line and "load average" in line for line in lines)
     assert BA.augment_workload(None).source.startswith("synthetic")
+
+
+def test_a_map_reading_outside_the_source_is_refused_before_the_kernel_runs():
+    index = maps.IndexMap.identity(2, (4, 4), (3, 3))
+    bad = FN.window_step(2, (4, 4), (3, 3), (2, 2), 0, 0)
+    bad = maps.Step(bad.hogels, bad.directions, bad.swap, bad.p0 + 3, bad.p1, bad.q0, bad.q1, bad.taps, bad.weights,
+                    bad.label)  # hogels 3 and 4 of 4: one past the edge
+    with pytest.raises(ValueError, match="reads outside the source"):
+        maps.gather(torch.rand(2, 1, 12, 12), index.then(bad))
+    with pytest.raises(ValueError, match=r"gather: expected \(2, C, 12, 12\)"):
+        maps.gather(torch.rand(3, 1, 12, 12), index)
