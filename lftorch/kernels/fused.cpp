@@ -11,28 +11,67 @@
 // Plain C++17 with a C ABI (called through ctypes), no torch headers, so that it compiles in about a second.
 // Threads: the output rows are split into one contiguous block per thread (std::thread).
 
+// Vector paths: build.py compiles this file once per path with that path's flags (none, -mavx2 -mfma, or the
+// AVX-512 set) and loads the one the CPU runs; each path is an #if block below, beside the plain C++ that every
+// path falls back to. All builds use -ffp-contract=off and the explicit code multiplies, then adds, so every path
+// gives the scalar code's results bit for bit (tests/test_kernels.py compares them).
+//
+// Errors never cross the C ABI: the entry point catches every C++ exception and returns a status with a message.
+
 #include <algorithm>
 #include <atomic>
+#include <cmath>
+#include <exception>
+#include <new>
 #include <sys/mman.h>
 #include <cstdint>
+#include <cstdio>
 #include <cstring>
 #include <type_traits>
 #include <thread>
 #include <vector>
-#ifdef __AVX512F__
+#if defined(__AVX2__) || defined(__AVX512F__)
 #include <immintrin.h>
+#endif
+
+#if defined(__AVX512F__)
+#define LFTORCH_PATH "avx512"
+#elif defined(__AVX2__)
+#define LFTORCH_PATH "avx2"
+#else
+#define LFTORCH_PATH "scalar"
 #endif
 
 namespace {
 
+// The 16-bit types as their bits, converted by hand: every compiler and target takes them (_Float16 is not
+// supported on x86-64 before GCC 12 and clang 15 without AVX-512 FP16).
 struct BFloat16 {
+    uint16_t bits;
+};
+struct Half {
     uint16_t bits;
 };
 
 // Loads as the accumulation type, stores with round-to-nearest-even (as torch's conversions).
 inline float load(float v) { return v; }
 inline double load(double v) { return v; }
-inline float load(_Float16 v) { return static_cast<float>(v); }
+inline float load(Half v) {  // exact: every float16 is a float32
+    const uint32_t sign = (v.bits & 0x8000u) << 16, exponent = (v.bits >> 10) & 0x1fu, mantissa = v.bits & 0x3ffu;
+    uint32_t u;
+    if (exponent == 0x1fu) {
+        u = sign | 0x7f800000u | (mantissa << 13);  // inf, NaN
+    } else if (exponent != 0) {
+        u = sign | ((exponent + 112u) << 23) | (mantissa << 13);  // rebias 15 -> 127
+    } else {  // zero and subnormals: mantissa · 2^-24, exact in float
+        const float f = static_cast<float>(mantissa) * 5.9604644775390625e-8f;
+        std::memcpy(&u, &f, sizeof u);
+        u |= sign;
+    }
+    float f;
+    std::memcpy(&f, &u, sizeof f);
+    return f;
+}
 inline float load(BFloat16 v) {
     uint32_t u = static_cast<uint32_t>(v.bits) << 16;
     float f;
@@ -50,6 +89,24 @@ inline BFloat16 store<BFloat16, float>(float v) {
     if ((u & 0x7fffffffu) > 0x7f800000u) return BFloat16{static_cast<uint16_t>((u >> 16) | 0x40)};  // NaN stays NaN
     u += 0x7fffu + ((u >> 16) & 1u);
     return BFloat16{static_cast<uint16_t>(u >> 16)};
+}
+
+template <>
+inline Half store<Half, float>(float v) {
+    uint32_t u;
+    std::memcpy(&u, &v, sizeof u);
+    const uint16_t sign = static_cast<uint16_t>((u >> 16) & 0x8000u);
+    u &= 0x7fffffffu;
+    if (u > 0x7f800000u) return Half{static_cast<uint16_t>(sign | 0x7e00u)};  // NaN (torch's quiet NaN)
+    if (u >= 0x477ff000u) return Half{static_cast<uint16_t>(sign | 0x7c00u)};  // from 65520 on: inf
+    if (u >= 0x38800000u) {  // a normal float16 (from 2^-14): rebias 127 -> 15, round the 13 dropped bits to even
+        u -= 0x38000000u;
+        u += 0xfffu + ((u >> 13) & 1u);
+        return Half{static_cast<uint16_t>(sign | (u >> 13))};
+    }
+    float f;  // a subnormal (or zero): the multiple of 2^-24 nearest, ties to even (the default rounding mode)
+    std::memcpy(&f, &u, sizeof f);
+    return Half{static_cast<uint16_t>(sign | static_cast<uint32_t>(std::nearbyint(f * 16777216.0f)))};
 }
 
 template <typename T> struct AccOf { using type = float; };
@@ -89,30 +146,69 @@ Acc* sum_rows(Acc* buf, const T* const* row, const Acc* w, const int32_t* seg_st
     return buf;
 }
 
-#ifdef __AVX512F__
+#if defined(__AVX512F__)
+inline __m512 gather16(const float* buf, __m512i index) {
+    return _mm512_mask_i32gather_ps(_mm512_setzero_ps(), 0xffff, index, buf, 4);
+}
+
 // The values of taps t and t+1 for 16 output columns. Where every column's tap t+1 reads the buffer element right
 // after its tap t (bilinear's two directions of one hogel, in one run of columns), one 64-bit gather of 8 pairs per
 // half fetches both taps, half the elements of two 32-bit gathers; otherwise two 32-bit gathers. Either way the
 // same elements, so the same sums.
 inline void gather_pair(const float* buf, __m512i first, __m512i second, __m512& a, __m512& b) {
     if (_mm512_cmpneq_epi32_mask(second, _mm512_add_epi32(first, _mm512_set1_epi32(1))) == 0) {
-        const __m512 lo = _mm512_castpd_ps(_mm512_i32gather_pd(_mm512_castsi512_si256(first), buf, 4));
-        const __m512 hi = _mm512_castpd_ps(_mm512_i32gather_pd(_mm512_extracti64x4_epi64(first, 1), buf, 4));
+        // (the masked forms: GCC 12's plain ones read an undefined register and warn under -Wall)
+        const __m512d none = _mm512_setzero_pd();
+        const __m512 lo = _mm512_castpd_ps(_mm512_mask_i32gather_pd(
+            none, 0xff, _mm512_maskz_extracti64x4_epi64(0xff, first, 0), buf, 4));
+        const __m512 hi = _mm512_castpd_ps(_mm512_mask_i32gather_pd(
+            none, 0xff, _mm512_maskz_extracti64x4_epi64(0xff, first, 1), buf, 4));
         const __m512i even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
         a = _mm512_permutex2var_ps(lo, even, hi);
         b = _mm512_permutex2var_ps(lo, _mm512_add_epi32(even, _mm512_set1_epi32(1)), hi);
     } else {
-        a = _mm512_i32gather_ps(first, buf, 4);
-        b = _mm512_i32gather_ps(second, buf, 4);
+        a = gather16(buf, first);
+        b = gather16(buf, second);
     }
+}
+#elif defined(__AVX2__)
+// The 8 columns of a block read buffer positions close together (neighbouring output directions sample
+// neighbouring source directions), so a tap's 8 values come from a window of 16 buffer elements at the block's
+// lowest position: two loads and two permutes, where Zen 2's 8-element gather costs several times more. A lane on
+// the zero slot (a padded tap) reads 0 as it would from the slot; a tap reaching outside the window is gathered.
+struct Window8 {
+    __m256i base;
+    __m256 lo, hi;  // buffer[base, base + 8) and [base + 8, base + 16)
+};
+
+inline Window8 window8(const float* buf, __m256i first) {  // at the least position of the block's first tap
+    __m256i m = _mm256_min_epi32(first, _mm256_permute2x128_si256(first, first, 1));
+    m = _mm256_min_epi32(m, _mm256_shuffle_epi32(m, _MM_SHUFFLE(1, 0, 3, 2)));
+    m = _mm256_min_epi32(m, _mm256_shuffle_epi32(m, _MM_SHUFFLE(2, 3, 0, 1)));
+    const float* at = buf + _mm256_cvtsi256_si32(m);
+    return {m, _mm256_loadu_ps(at), _mm256_loadu_ps(at + 8)};
+}
+
+inline __m256 tap8(const float* buf, const Window8& w, __m256i index, __m256i zero_slot) {
+    const __m256i rel = _mm256_sub_epi32(index, w.base), last = _mm256_set1_epi32(15);
+    const __m256i pad = _mm256_cmpeq_epi32(index, zero_slot);
+    const __m256i inside = _mm256_cmpeq_epi32(_mm256_max_epu32(rel, last), last);  // 0 <= rel < 16, unsigned
+    if (_mm256_movemask_epi8(_mm256_or_si256(inside, pad)) != -1) return _mm256_i32gather_ps(buf, index, 4);
+    const __m256 v = _mm256_blendv_ps(_mm256_permutevar8x32_ps(w.lo, rel), _mm256_permutevar8x32_ps(w.hi, rel),
+                                      _mm256_castsi256_ps(_mm256_slli_epi32(rel, 28)));  // bit 3 of rel: which half
+    return _mm256_andnot_ps(_mm256_castsi256_ps(pad), v);
 }
 #endif
 
-// Step 2 for T known at compile time (1 to 4): one pass with gathers.
+// Buffer elements past the zero slot that the vector code may load (and not use).
+constexpr int64_t kBufferSlack = 16;
+
+// Step 2 for T known at compile time (1 to 4): one pass, vectorised on the AVX2 and AVX-512 paths. `zero` is the
+// zero slot's position. Products are summed in the scalar loop's order, multiply then add.
 template <int T, typename Acc, typename Out>
-void write_row_fixed(const Acc* buf, const int32_t* index, const Acc* weight, int64_t cols, Out* out) {
+void write_row_fixed(const Acc* buf, const int32_t* index, const Acc* weight, int64_t cols, int32_t zero, Out* out) {
     int64_t k = 0;
-#ifdef __AVX512F__
+#if defined(__AVX512F__)
     if constexpr (std::is_same_v<Acc, float> && std::is_same_v<Out, float>) {  // explicit 16-wide gathers
         for (; k + 16 <= cols; k += 16) {
             __m512 tap[T];
@@ -120,13 +216,28 @@ void write_row_fixed(const Acc* buf, const int32_t* index, const Acc* weight, in
                 gather_pair(buf, _mm512_loadu_si512(index + t * cols + k), _mm512_loadu_si512(index + (t + 1) * cols + k),
                             tap[t], tap[t + 1]);
             if constexpr (T % 2 == 1)
-                tap[T - 1] = _mm512_i32gather_ps(_mm512_loadu_si512(index + (T - 1) * cols + k), buf, 4);
+                tap[T - 1] = gather16(buf, _mm512_loadu_si512(index + (T - 1) * cols + k));
             __m512 v = _mm512_mul_ps(_mm512_loadu_ps(weight + k), tap[0]);
-            for (int t = 1; t < T; ++t) v = _mm512_fmadd_ps(_mm512_loadu_ps(weight + t * cols + k), tap[t], v);
+            for (int t = 1; t < T; ++t) v = _mm512_add_ps(v, _mm512_mul_ps(_mm512_loadu_ps(weight + t * cols + k), tap[t]));
             _mm512_storeu_ps(out + k, v);
         }
     }
+#elif defined(__AVX2__)
+    if constexpr (std::is_same_v<Acc, float> && std::is_same_v<Out, float>) {
+        const __m256i zero_slot = _mm256_set1_epi32(zero);
+        for (; k + 8 <= cols; k += 8) {
+            const __m256i first = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(index + k));
+            const Window8 w = window8(buf, first);
+            __m256 v = _mm256_mul_ps(_mm256_loadu_ps(weight + k), tap8(buf, w, first, zero_slot));
+            for (int t = 1; t < T; ++t) {
+                const __m256i at = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(index + t * cols + k));
+                v = _mm256_add_ps(v, _mm256_mul_ps(_mm256_loadu_ps(weight + t * cols + k), tap8(buf, w, at, zero_slot)));
+            }
+            _mm256_storeu_ps(out + k, v);
+        }
+    }
 #endif
+    (void)zero;
     for (; k < cols; ++k) {
         Acc v = weight[k] * buf[index[k]];
         for (int t = 1; t < T; ++t) v += weight[t * cols + k] * buf[index[t * cols + k]];
@@ -147,17 +258,17 @@ void write_row_any(const Acc* buf, const int32_t* index, const Acc* weight, int6
     for (int64_t k = 0; k < cols; ++k) out[k] = store<Out>(scratch[k]);
 }
 
-// A finished row written to memory past the caches (non-temporal stores): an output far larger than the
-// caches is not read back soon, and streaming it saves reading every line before writing it.
+// A finished row written to memory past the caches (non-temporal stores, on the vector paths): an output far larger
+// than the caches is not read back soon, and streaming it saves reading every line before writing it.
 template <typename T>
 void stream_row(T* out, const T* row, int64_t cols) {
     int64_t k = 0;
-#ifdef __AVX512F__
-    if constexpr (sizeof(T) == 4) {
-        for (; k < cols && reinterpret_cast<uintptr_t>(out + k) % 64 != 0; ++k) out[k] = row[k];
-        for (; k + 16 <= cols; k += 16)
-            _mm512_stream_si512(reinterpret_cast<__m512i*>(out + k), _mm512_loadu_si512(row + k));
-    }
+#if defined(__AVX2__)
+    constexpr int64_t per = 32 / sizeof(T);
+    for (; k < cols && reinterpret_cast<uintptr_t>(out + k) % 32 != 0; ++k) out[k] = row[k];
+    for (; k + per <= cols; k += per)
+        _mm256_stream_si256(reinterpret_cast<__m256i*>(out + k),
+                            _mm256_loadu_si256(reinterpret_cast<const __m256i*>(row + k)));
 #endif
     std::memcpy(out + k, row + k, (cols - k) * sizeof(T));
 }
@@ -176,7 +287,7 @@ struct Job {
 template <typename T>
 void run_rows(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int64_t first, int64_t last) {
     using Acc = typename AccOf<T>::type;
-    std::vector<Acc> buf(job.buffer_length + 1), scratch(tab.taps > 4 ? job.out_cols : 0);
+    std::vector<Acc> buf(job.buffer_length + 1 + kBufferSlack), scratch(tab.taps > 4 ? job.out_cols : 0);
     std::vector<T> finished(job.stream ? job.out_cols : 0);
     const int64_t rows = job.out_rows, cols = job.out_cols;
     for (int64_t item = first; item < last; ++item) {
@@ -207,20 +318,21 @@ void run_rows(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int
             }
         }
         *end = Acc(0);  // the zero slot that padded column taps read
+        const int32_t zero = static_cast<int32_t>(end - buf.data());
         // 2. the output row from the buffer (through a scratch row where it is streamed)
         const int32_t* index = tab.col_index + tb * tab.taps * cols;
         const Acc* weight = tab.col_weight + tb * tab.taps * cols;
         T* target = job.stream ? finished.data() : out;
         switch (tab.taps) {
-            case 1: write_row_fixed<1>(buf.data(), index, weight, cols, target); break;
-            case 2: write_row_fixed<2>(buf.data(), index, weight, cols, target); break;
-            case 3: write_row_fixed<3>(buf.data(), index, weight, cols, target); break;
-            case 4: write_row_fixed<4>(buf.data(), index, weight, cols, target); break;
+            case 1: write_row_fixed<1>(buf.data(), index, weight, cols, zero, target); break;
+            case 2: write_row_fixed<2>(buf.data(), index, weight, cols, zero, target); break;
+            case 3: write_row_fixed<3>(buf.data(), index, weight, cols, zero, target); break;
+            case 4: write_row_fixed<4>(buf.data(), index, weight, cols, zero, target); break;
             default: write_row_any(buf.data(), index, weight, tab.taps, cols, scratch.data(), target);
         }
         if (job.stream) stream_row(out, target, cols);
     }
-#ifdef __AVX512F__
+#if defined(__AVX2__)
     if (job.stream) _mm_sfence();  // this thread's streamed rows are in memory before it is joined
 #endif
 }
@@ -283,42 +395,71 @@ void run(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int thre
     for (auto& th : pool) th.join();
 }
 
+// One call's arguments, as lftorch/kernels/fused.py's _FusedCall builds them (one struct, not two dozen positional
+// arguments, so that a swapped argument cannot pass silently; `size` catches a Python side out of step with this).
+struct FusedCall {
+    int64_t size;  // sizeof(FusedCall) as the caller laid it out
+    int32_t dtype;  // 0 float32, 1 float64, 2 float16, 3 bfloat16
+    int32_t stream, fresh, threads;
+    const void* src;
+    int64_t src_shape[4], src_strides[4];  // (B, C, H, W), in elements
+    void* out;
+    int64_t out_shape[4], out_strides[4];
+    int64_t buffer_length;
+    const int32_t* row_ptr;
+    const int32_t* row_index;
+    const void* row_weight;
+    const int32_t* seg_ptr;
+    const int32_t* seg_start;
+    const int32_t* seg_length;
+    int64_t taps;
+    const int32_t* col_index;
+    const void* col_weight;
+    int64_t table_batch;
+};
+
 template <typename T>
-int entry(const void* src, const int64_t* src_shape, const int64_t* src_strides, void* out,
-          const int64_t* out_shape, const int64_t* out_strides, int64_t buffer_length, const int32_t* row_ptr,
-          const int32_t* row_index, const void* row_weight, const int32_t* seg_ptr, const int32_t* seg_start,
-          const int32_t* seg_length, int64_t taps, const int32_t* col_index, const void* col_weight, int64_t table_batch,
-          int stream, int fresh, int threads) {
+void entry(const FusedCall& call) {
     using Acc = typename AccOf<T>::type;
-    if (src_strides[3] != 1 || out_strides[3] != 1) return 1;
-    Job<T> job{static_cast<const T*>(src), src_shape[0], src_shape[1], src_strides[0], src_strides[1],
-               src_strides[2], static_cast<T*>(out), out_shape[2], out_shape[3], out_strides[0], out_strides[1],
-               out_strides[2], buffer_length, stream != 0, fresh != 0};
-    Tables<Acc> tab{row_ptr, row_index, static_cast<const Acc*>(row_weight), seg_ptr, seg_start, seg_length, taps,
-                    col_index, static_cast<const Acc*>(col_weight), table_batch};
-    run(job, tab, threads);
-    return 0;
+    Job<T> job{static_cast<const T*>(call.src), call.src_shape[0], call.src_shape[1], call.src_strides[0],
+               call.src_strides[1], call.src_strides[2], static_cast<T*>(call.out), call.out_shape[2],
+               call.out_shape[3], call.out_strides[0], call.out_strides[1], call.out_strides[2], call.buffer_length,
+               call.stream != 0, call.fresh != 0};
+    Tables<Acc> tab{call.row_ptr, call.row_index, static_cast<const Acc*>(call.row_weight), call.seg_ptr,
+                    call.seg_start, call.seg_length, call.taps, call.col_index,
+                    static_cast<const Acc*>(call.col_weight), call.table_batch};
+    run(job, tab, call.threads);
 }
 
 }  // namespace
 
 extern "C" {
 
-// dtype: 0 float32, 1 float64, 2 float16, 3 bfloat16. Shapes and strides are (B, C, H, W), in elements.
-// fresh: `out` was just allocated (its pages are mapped as it is written).
-// Returns 0 on success, 1 for a layout the kernel does not take (columns not dense), 2 for an unknown dtype.
-int lftorch_fused_translate(int dtype, const void* src, const int64_t* src_shape, const int64_t* src_strides,
-                            void* out, const int64_t* out_shape, const int64_t* out_strides, int64_t buffer_length,
-                            const int32_t* row_ptr, const int32_t* row_index, const void* row_weight,
-                            const int32_t* seg_ptr, const int32_t* seg_start, const int32_t* seg_length,
-                            int64_t taps, const int32_t* col_index, const void* col_weight, int64_t table_batch,
-                            int stream, int fresh, int threads) {
+// The vector path this library was built for: "scalar", "avx2" or "avx512".
+const char* lftorch_vector_path() { return LFTORCH_PATH; }
+
+// Runs one call. Returns 0 on success; 1 columns not dense; 2 unknown dtype; 3 out of memory; 4 another C++ error;
+// 5 a FusedCall of another size. On 3 and 4 `message` (of `message_size` bytes) says what failed.
+// The caller (fused.py's run) has checked the shapes and tables against each other.
+int lftorch_fused_translate(const FusedCall* call, char* message, int64_t message_size) {
+    if (call->size != static_cast<int64_t>(sizeof(FusedCall))) return 5;
+    if (call->src_strides[3] != 1 || call->out_strides[3] != 1) return 1;
     // one instance per element type, in the order of the dtype codes
-    static const decltype(&entry<float>) by_dtype[] = {entry<float>, entry<double>, entry<_Float16>, entry<BFloat16>};
-    if (dtype < 0 || dtype > 3) return 2;
-    return by_dtype[dtype](src, src_shape, src_strides, out, out_shape, out_strides, buffer_length, row_ptr, row_index,
-                           row_weight, seg_ptr, seg_start, seg_length, taps, col_index, col_weight, table_batch, stream,
-                           fresh, threads);
+    static const decltype(&entry<float>) by_dtype[] = {entry<float>, entry<double>, entry<Half>, entry<BFloat16>};
+    if (call->dtype < 0 || call->dtype > 3) return 2;
+    try {
+        by_dtype[call->dtype](*call);
+        return 0;
+    } catch (const std::bad_alloc&) {
+        std::snprintf(message, message_size, "out of memory for the kernel's row buffers");
+        return 3;
+    } catch (const std::exception& error) {  // std::system_error where a thread cannot start, among others
+        std::snprintf(message, message_size, "%s", error.what());
+        return 4;
+    } catch (...) {
+        std::snprintf(message, message_size, "unknown C++ exception");
+        return 4;
+    }
 }
 
 }  // extern "C"

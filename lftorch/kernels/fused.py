@@ -17,10 +17,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ..checks import has_internal_overlap
 from .build import load
-from .taps import TAPS_PER_AXIS
+from .taps import BAND_SLACK, CUBIC_A, TAPS_PER_AXIS
 
-__all__ = ["FusedTables", "build_tables", "run", "available", "fused_sample", "DTYPES"]
+__all__ = ["FusedTables", "build_tables", "run", "available", "fused_sample", "DTYPES", "vector_path"]
 
 # Element types the kernel reads and writes, by the code fused.cpp knows them by. float16/bfloat16 are
 # accumulated in float32, as on the grid_sample path.
@@ -44,6 +45,8 @@ class FusedTables:
     """
 
     batch: int
+    source_shape: tuple[int, int]  # (H, W) of the light field the tables read
+    out_shape: tuple[int, int]  # (R, K) of the output they write
     row_ptr: np.ndarray  # (batch, R+1): row taps of output row r are row_index/row_weight[row_ptr[r]:row_ptr[r+1]]
     row_index: np.ndarray  # source row of each row tap
     row_weight: np.ndarray
@@ -61,18 +64,81 @@ class FusedTables:
         return self.col_index.shape[1]
 
 
-@torch.compiler.assume_constant_result
 def available() -> bool:
     """Whether the C++ kernel and its table builder are built (or can be); warns once where they cannot."""
     return _library() is not None and _tables_library() is not None
 
 
+# torch.compile takes available()'s result as a constant (no graph break in choose_kernel). This is what
+# torch.compiler.assume_constant_result does, set here without importing torch._dynamo at import time (1.2 s of
+# CPU); tests/test_kernels.py checks that the decorator still sets exactly this.
+available._dynamo_marked_constant = True
+
+
+def vector_path() -> str | None:
+    """The vector path of the fused kernel that runs here (``"avx512"``, ``"avx2"``, ``"scalar"``), or ``None``."""
+    lib = _library()
+    return None if lib is None else lib.lftorch_vector_path().decode()
+
+
+class _FusedCall(ctypes.Structure):
+    """fused.cpp's FusedCall, field for field."""
+
+    _fields_ = [("size", ctypes.c_int64), ("dtype", ctypes.c_int32), ("stream", ctypes.c_int32),
+                ("fresh", ctypes.c_int32), ("threads", ctypes.c_int32), ("src", ctypes.c_void_p),
+                ("src_shape", ctypes.c_int64 * 4), ("src_strides", ctypes.c_int64 * 4), ("out", ctypes.c_void_p),
+                ("out_shape", ctypes.c_int64 * 4), ("out_strides", ctypes.c_int64 * 4),
+                ("buffer_length", ctypes.c_int64), ("row_ptr", ctypes.c_void_p), ("row_index", ctypes.c_void_p),
+                ("row_weight", ctypes.c_void_p), ("seg_ptr", ctypes.c_void_p), ("seg_start", ctypes.c_void_p),
+                ("seg_length", ctypes.c_void_p), ("taps", ctypes.c_int64), ("col_index", ctypes.c_void_p),
+                ("col_weight", ctypes.c_void_p), ("table_batch", ctypes.c_int64)]
+
+
+class _Rules(ctypes.Structure):
+    """tables.cpp's Rules: taps.py's constants, the one definition of them."""
+
+    _fields_ = [("band_slack", ctypes.c_double), ("cubic_a", ctypes.c_double),
+                ("taps_per_axis", ctypes.c_int64 * 3)]
+
+
+class _TablesCall(ctypes.Structure):
+    """tables.cpp's TablesCall, field for field."""
+
+    _fields_ = [("size", ctypes.c_int64), *((n, ctypes.c_void_p) for n in ("ix", "jx", "iy", "jy")),
+                *((n, ctypes.c_int64) for n in ("batch", "mx", "kx", "my", "ky", "k", "nx", "ax", "ny", "ay")),
+                ("mode", ctypes.c_int32), ("double_weights", ctypes.c_int32), ("gap", ctypes.c_int64),
+                ("rules", _Rules),
+                *((n, ctypes.c_void_p) for n in ("row_ptr", "row_index", "row_weight", "seg_ptr", "seg_start",
+                                                 "seg_length", "col_index", "col_weight", "valid_x", "valid_y",
+                                                 "counts"))]
+
+
+_MESSAGE_BYTES = 512
+
+
+def _call(function, call: ctypes.Structure, what: str) -> int:
+    """Run a kernel entry point on ``call``; its C++ errors come back as Python ones (never an abort)."""
+    call.size = ctypes.sizeof(call)
+    message = ctypes.create_string_buffer(_MESSAGE_BYTES)
+    status = function(ctypes.byref(call), message, _MESSAGE_BYTES)
+    reason = message.value.decode(errors="replace")
+    if status == 3:
+        raise MemoryError(f"{what}: {reason}")
+    if status == 4:
+        raise RuntimeError(f"{what} failed: {reason}")
+    if status == 5:
+        raise RuntimeError(f"{what}: the compiled library does not match lftorch/kernels/fused.py (rebuild it: "
+                           f"remove {load.__module__} cache files)")
+    return status
+
+
 def _library():
     lib = load("fused")
     if lib is not None and not getattr(lib, "_lftorch_ready", False):
-        p, i64, i32 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
-        lib.lftorch_fused_translate.argtypes = [i32, p, p, p, p, p, p, i64, p, p, p, p, p, p, i64, p, p, i64, i32, i32, i32]
-        lib.lftorch_fused_translate.restype = i32
+        lib.lftorch_fused_translate.argtypes = [ctypes.POINTER(_FusedCall), ctypes.c_char_p, ctypes.c_int64]
+        lib.lftorch_fused_translate.restype = ctypes.c_int
+        lib.lftorch_vector_path.argtypes = []
+        lib.lftorch_vector_path.restype = ctypes.c_char_p
         lib._lftorch_ready = True
     return lib
 
@@ -80,10 +146,8 @@ def _library():
 def _tables_library():
     lib = load("tables")
     if lib is not None and not getattr(lib, "_lftorch_ready", False):
-        p, i64, i32 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
-        lib.lftorch_build_tables.argtypes = [p, p, p, p, i64, i64, i64, i64, i64, i64, i64, i64, i64, i64, i32, i32, i64,
-                                             p, p, p, p, p, p, p, p, p, p, p]
-        lib.lftorch_build_tables.restype = None
+        lib.lftorch_build_tables.argtypes = [ctypes.POINTER(_TablesCall), ctypes.c_char_p, ctypes.c_int64]
+        lib.lftorch_build_tables.restype = ctypes.c_int
         lib._lftorch_ready = True
     return lib
 
@@ -109,6 +173,18 @@ def build_tables(coords_x: tuple[Tensor, Tensor], coords_y: tuple[Tensor, Tensor
     lib = _tables_library()
     if lib is None:
         raise RuntimeError("lftorch's table builder is unavailable; use the grid_sample path")
+    if mode not in _MODES:
+        raise ValueError(f"mode must be one of {list(_MODES)}, got {mode!r}")
+    if isinstance(antialias, bool) or not isinstance(antialias, int) or antialias < 1:
+        raise ValueError(f"antialias must be an integer >= 1, got {antialias!r}")
+    counts = [*hogels, *directions]
+    if len(counts) != 4 or any(isinstance(c, bool) or not isinstance(c, int) or c < 1 for c in counts):
+        raise ValueError(f"hogels and directions must be (x, y) pairs of positive integers, got {hogels}, {directions}")
+    shapes = [tuple(t.shape) for t in (*coords_x, *coords_y)]
+    if (any(len(s) != 3 for s in shapes) or shapes[0] != shapes[1] or shapes[2] != shapes[3]
+            or shapes[0][0] != shapes[2][0] or any(d % antialias for s in shapes for d in s[1:])):
+        raise ValueError(f"the positions must be (i, j) pairs of one shape per axis, (B, M·k, K·k) with the same B on "
+                         f"both axes and k = antialias = {antialias}; got shapes {shapes}")
     acc = np.float64 if dtype == torch.float64 else np.float32
     ix, jx, iy, jy = (np.ascontiguousarray(t.detach().cpu().numpy(), dtype=np.float64) for t in (*coords_x, *coords_y))
     k = antialias
@@ -127,14 +203,16 @@ def build_tables(coords_x: tuple[Tensor, Tensor], coords_y: tuple[Tensor, Tensor
     col_index, col_weight = np.empty(batch * taps * cols, np.int32), np.empty(batch * taps * cols, acc)
     valid_x, valid_y = np.empty((batch, mx, kx), np.uint8), np.empty((batch, my, ky), np.uint8)
     counts = np.zeros(4, np.int64)
-    ptr = lambda a: ctypes.c_void_p(a.ctypes.data)  # noqa: E731
-    lib.lftorch_build_tables(ptr(ix), ptr(jx), ptr(iy), ptr(jy), batch, mx, kx, my, ky, k, hogels[0], directions[0],
-                             hogels[1], directions[1], _MODES[mode], int(acc is np.float64), _GAP,
-                             *map(ptr, (row_ptr, row_index, row_weight, seg_ptr, seg_start, seg_length, col_index,
-                                        col_weight, valid_x, valid_y, counts)))
+    ptr = lambda a: a.ctypes.data  # noqa: E731
+    rules = _Rules(BAND_SLACK, CUBIC_A, (ctypes.c_int64 * 3)(*(TAPS_PER_AXIS[m] for m in _MODES)))
+    call = _TablesCall(0, *map(ptr, (ix, jx, iy, jy)), batch, mx, kx, my, ky, k, hogels[0], directions[0],
+                       hogels[1], directions[1], _MODES[mode], int(acc is np.float64), _GAP, rules,
+                       *map(ptr, (row_ptr, row_index, row_weight, seg_ptr, seg_start, seg_length, col_index,
+                                  col_weight, valid_x, valid_y, counts)))
+    _call(lib.lftorch_build_tables, call, "lftorch's table builder")
     row_taps, segments, most, longest = (int(c) for c in counts)
     used = batch * most * cols
-    return FusedTables(batch, row_ptr, row_index[:row_taps], row_weight[:row_taps], seg_ptr, seg_start[:segments],
+    return FusedTables(batch, (hogels[1] * directions[1], width), (rows, cols), row_ptr, row_index[:row_taps], row_weight[:row_taps], seg_ptr, seg_start[:segments],
                        seg_length[:segments], longest, col_index[:used].reshape(batch, most, cols),
                        col_weight[:used].reshape(batch, most, cols), torch.from_numpy(valid_x.view(bool)),
                        torch.from_numpy(valid_y.view(bool)))
@@ -144,27 +222,52 @@ def run(lf: Tensor, tables: FusedTables, out: Tensor, *, stream: bool | None = N
     """Sample ``lf (B, C, H, W)`` with ``tables`` into ``out (B, C, R, K)`` (same dtype and device, CPU); returns
     ``out``. Both must have dense rows (column stride 1); any other strides are fine. ``stream``: write ``out``
     past the caches (default: where it is larger than :data:`_STREAM_BYTES`). ``fresh``: ``out`` was just allocated
-    (untouched memory: the kernel maps its pages on all threads at once, or asks for huge pages)."""
+    (untouched memory: the kernel maps its pages on all threads at once, or asks for huge pages).
+
+    Everything the C++ code will touch is checked first: shapes against the tables, dtypes, devices, dense rows, an
+    ``out`` without self-overlap and not sharing memory with ``lf``.
+    """
     lib = _library()
     if lib is None:
         raise RuntimeError("lftorch's fused kernel is unavailable; use the grid_sample path")
+    if not isinstance(lf, Tensor) or not isinstance(out, Tensor) or not isinstance(tables, FusedTables):
+        raise TypeError(f"run takes (Tensor, FusedTables, Tensor), got ({type(lf).__name__}, "
+                        f"{type(tables).__name__}, {type(out).__name__})")
     if lf.dtype != out.dtype or lf.dtype not in DTYPES or lf.device.type != "cpu" or out.device.type != "cpu":
         raise ValueError(f"the fused kernel takes CPU tensors of one of {list(DTYPES)}, got {lf.dtype} on "
                          f"{lf.device} into {out.dtype} on {out.device}")
+    acc = np.float64 if lf.dtype == torch.float64 else np.float32
+    if tables.row_weight.dtype != acc:
+        raise ValueError(f"these tables were built for {tables.row_weight.dtype} weights, not for a {lf.dtype} "
+                         f"light field")
+    if lf.ndim != 4 or tuple(lf.shape[2:]) != tables.source_shape:
+        raise ValueError(f"the tables read a light field (B, C, {tables.source_shape[0]}, {tables.source_shape[1]}), "
+                         f"got shape {tuple(lf.shape)}")
     if tables.batch not in (1, lf.shape[0]):
         raise ValueError(f"tables for a batch of {tables.batch} cannot sample a batch of {lf.shape[0]}")
-    shape = lambda t: (ctypes.c_int64 * 4)(*t.shape)  # noqa: E731
-    strides = lambda t: (ctypes.c_int64 * 4)(*t.stride())  # noqa: E731
-    ptr = lambda t: ctypes.c_void_p(t.data_ptr() if isinstance(t, Tensor) else t.ctypes.data)  # noqa: E731
-    status = lib.lftorch_fused_translate(
-        DTYPES[lf.dtype], ptr(lf), shape(lf), strides(lf), ptr(out), shape(out), strides(out), tables.buffer_length,
-        ptr(tables.row_ptr), ptr(tables.row_index), ptr(tables.row_weight), ptr(tables.seg_ptr),
-        ptr(tables.seg_start), ptr(tables.seg_length), tables.taps, ptr(tables.col_index), ptr(tables.col_weight),
-        tables.batch, int(out.numel() * out.element_size() >= _STREAM_BYTES if stream is None else stream), int(fresh),
-        torch.get_num_threads())
+    if tuple(out.shape) != (*lf.shape[:2], *tables.out_shape):
+        raise ValueError(f"out must have shape {(*lf.shape[:2], *tables.out_shape)}, got {tuple(out.shape)}")
+    if lf.stride(-1) != 1 or out.stride(-1) != 1:
+        raise ValueError(f"the fused kernel needs dense rows (column stride 1), got strides {lf.stride()} and "
+                         f"{out.stride()}")
+    if has_internal_overlap(out):
+        raise ValueError(f"out has elements that share memory (strides {out.stride()} for shape "
+                         f"{tuple(out.shape)}, as an expanded view): the threads would race on them")
+    if out.numel() and lf.numel() and out.untyped_storage().data_ptr() == lf.untyped_storage().data_ptr():
+        raise ValueError("out must not share memory with lf: the output is written while the input is still read")
+    if out.numel() == 0:
+        return out
+    ptr = lambda t: t.data_ptr() if isinstance(t, Tensor) else t.ctypes.data  # noqa: E731
+    four = lambda v: (ctypes.c_int64 * 4)(*v)  # noqa: E731
+    call = _FusedCall(0, DTYPES[lf.dtype], int(out.numel() * out.element_size() >= _STREAM_BYTES
+                                               if stream is None else stream), int(fresh), torch.get_num_threads(),
+                      ptr(lf), four(lf.shape), four(lf.stride()), ptr(out), four(out.shape), four(out.stride()),
+                      tables.buffer_length, *map(ptr, (tables.row_ptr, tables.row_index, tables.row_weight,
+                                                       tables.seg_ptr, tables.seg_start, tables.seg_length)),
+                      tables.taps, ptr(tables.col_index), ptr(tables.col_weight), tables.batch)
+    status = _call(lib.lftorch_fused_translate, call, "lftorch's fused kernel")
     if status != 0:
-        raise ValueError(f"the fused kernel refused its arguments (status {status}): rows must be dense, "
-                         f"got strides {lf.stride()} and {out.stride()}")
+        raise ValueError(f"the fused kernel refused its arguments (status {status})")
     return out
 
 

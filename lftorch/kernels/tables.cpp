@@ -1,7 +1,8 @@
 // The fused kernel's tables (lftorch/kernels/fused.py, FusedTables) from the sampling positions of both axes.
 //
 // The rules are those of lftorch/kernels/taps.py (axis_taps), step for step and in the same float64 arithmetic,
-// so that the tables are the ones the numpy formulation gives (tests/test_kernels.py compares them):
+// so that the tables are the ones the numpy formulation gives (tests/test_kernels.py compares them). Their
+// constants (the slack, Keys' a, the taps per mode) are not written here: every call brings taps.py's in its Rules.
 //   - a position (i, j) has data inside the band [-0.5, n-0.5] x [-0.5, a-0.5] (slack BAND_SLACK), and is
 //     clamped into [0, n-1] x [0, a-1] there;
 //   - nearest: floor(k + 0.5) (ties up); bilinear, bicubic: a position within BAND_SLACK of a sample is that
@@ -25,12 +26,20 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstdio>
+#include <exception>
+#include <new>
 #include <utility>
 #include <vector>
 
 namespace {
 
-constexpr double kBandSlack = 1e-9;  // taps.py's BAND_SLACK
+// The interpolation rules' constants, from taps.py (fused.py's _Rules): the one definition.
+struct Rules {
+    double band_slack;        // BAND_SLACK
+    double cubic_a;           // CUBIC_A
+    int64_t taps_per_axis[3];  // TAPS_PER_AXIS of nearest, bilinear, bicubic
+};
 
 struct AxisTaps {  // the 2D taps of every position of one axis, (B, L, T) row-major, as axis_taps returns them
     int64_t taps = 0;
@@ -38,44 +47,41 @@ struct AxisTaps {  // the 2D taps of every position of one axis, (B, L, T) row-m
     std::vector<double> weight;
 };
 
-inline bool in_band(double i, double j, int64_t n, int64_t a) {
-    return i >= -0.5 - kBandSlack && i <= n - 0.5 + kBandSlack && j >= -0.5 - kBandSlack && j <= a - 0.5 + kBandSlack;
+inline bool in_band(double i, double j, int64_t n, int64_t a, double slack) {
+    return i >= -0.5 - slack && i <= n - 0.5 + slack && j >= -0.5 - slack && j <= a - 0.5 + slack;
 }
 
 inline double clamp(double k, int64_t size) {  // np.clip(k, 0, size - 1)
     return k < 0 ? 0.0 : (k > size - 1 ? double(size - 1) : k);
 }
 
-inline double cubic(double t) {  // taps.py's _cubic, a = -0.75, in its order of operations
-    const double a = -0.75;
+inline double cubic(double t, double a) {  // taps.py's cubic, in its order of operations
     t = std::fabs(t);
     if (t <= 1) return ((a + 2) * t - (a + 3)) * t * t + 1;
     if (t < 2) return ((a * t - 5 * a) * t + 8 * a) * t - 4 * a;
     return 0.0;
 }
 
-inline int taps_per_axis(int mode) { return mode == 0 ? 1 : (mode == 1 ? 2 : 4); }  // taps.py's TAPS_PER_AXIS
-
 // The 1D taps of a clamped position k on an axis of `size` samples (taps.py's _taps_1d); mode 0/1/2.
-inline void taps_1d(double k, int64_t size, int mode, int64_t* index, double* weight) {
+inline void taps_1d(double k, int64_t size, int mode, const Rules& rules, int64_t* index, double* weight) {
     if (mode == 0) {
-        index[0] = std::min<int64_t>(static_cast<int64_t>(std::floor(k + (0.5 + kBandSlack))), size - 1);
+        index[0] = std::min<int64_t>(static_cast<int64_t>(std::floor(k + (0.5 + rules.band_slack))), size - 1);
         weight[0] = 1.0;
         return;
     }
     const double near = std::nearbyint(k);
-    if (std::fabs(k - near) <= kBandSlack) k = near;
+    if (std::fabs(k - near) <= rules.band_slack) k = near;
     const double base = std::floor(k);
-    for (int o = 0; o < taps_per_axis(mode); ++o) {
+    for (int o = 0; o < rules.taps_per_axis[mode]; ++o) {
         const double at = base + (mode == 1 ? o : o - 1.0);
         index[o] = static_cast<int64_t>(clamp(at, size));
-        weight[o] = mode == 1 ? (o == 0 ? 1 - (k - base) : k - base) : cubic(k - at);
+        weight[o] = mode == 1 ? (o == 0 ? 1 - (k - base) : k - base) : cubic(k - at, rules.cubic_a);
     }
 }
 
 AxisTaps axis_taps(const double* i, const double* j, int64_t positions, int64_t n, int64_t a, int mode,
-                   uint8_t* valid) {
-    const int per = taps_per_axis(mode);
+                   const Rules& rules, uint8_t* valid) {
+    const int64_t per = rules.taps_per_axis[mode];
     AxisTaps out;
     out.taps = per * per;
     out.line.assign(positions * out.taps, 0);
@@ -83,12 +89,12 @@ AxisTaps axis_taps(const double* i, const double* j, int64_t positions, int64_t 
     int64_t ii[4], jj[4];
     double wi[4], wj[4];
     for (int64_t p = 0; p < positions; ++p) {
-        valid[p] = in_band(i[p], j[p], n, a);
+        valid[p] = in_band(i[p], j[p], n, a, rules.band_slack);
         if (!valid[p]) continue;  // weights stay 0 (NaN positions among them)
-        taps_1d(clamp(i[p], n), n, mode, ii, wi);
-        taps_1d(clamp(j[p], a), a, mode, jj, wj);
-        for (int u = 0; u < per; ++u)
-            for (int v = 0; v < per; ++v) {
+        taps_1d(clamp(i[p], n), n, mode, rules, ii, wi);
+        taps_1d(clamp(j[p], a), a, mode, rules, jj, wj);
+        for (int64_t u = 0; u < per; ++u)
+            for (int64_t v = 0; v < per; ++v) {
                 out.line[p * out.taps + u * per + v] = static_cast<int32_t>(ii[u] * a + jj[v]);
                 out.weight[p * out.taps + u * per + v] = wi[u] * wj[v];
             }
@@ -138,10 +144,10 @@ AxisTaps merge_subrays(const AxisTaps& fine, const uint8_t* fine_valid, int64_t 
 
 // The taps of one axis's output positions: (B, hogels·k, directions·k) positions i, j, merged by k where k > 1.
 AxisTaps output_taps(const double* i, const double* j, int64_t batch, int64_t hogels, int64_t directions, int64_t k,
-                     int64_t n, int64_t a, int mode, uint8_t* valid) {
-    if (k == 1) return axis_taps(i, j, batch * hogels * directions, n, a, mode, valid);
+                     int64_t n, int64_t a, int mode, const Rules& rules, uint8_t* valid) {
+    if (k == 1) return axis_taps(i, j, batch * hogels * directions, n, a, mode, rules, valid);
     std::vector<uint8_t> fine_valid(batch * hogels * directions * k * k);
-    const AxisTaps fine = axis_taps(i, j, fine_valid.size(), n, a, mode, fine_valid.data());
+    const AxisTaps fine = axis_taps(i, j, fine_valid.size(), n, a, mode, rules, fine_valid.data());
     return merge_subrays(fine, fine_valid.data(), batch, hogels, directions, k, valid);
 }
 
@@ -214,6 +220,34 @@ void fill(const AxisTaps& x, const AxisTaps& y, int64_t batch, int64_t cols, int
     counts[3] = longest;
 }
 
+// One call's arguments, as fused.py's _TablesCall lays them out (one struct, not 28 positional arguments).
+struct TablesCall {
+    int64_t size;  // sizeof(TablesCall) as the caller laid it out
+    const double *ix, *jx, *iy, *jy;
+    int64_t batch, mx, kx, my, ky, k, nx, ax, ny, ay;
+    int32_t mode, double_weights;
+    int64_t gap;
+    Rules rules;
+    int32_t *row_ptr, *row_index;
+    void* row_weight;
+    int32_t *seg_ptr, *seg_start, *seg_length, *col_index;
+    void* col_weight;
+    uint8_t *valid_x, *valid_y;
+    int64_t* counts;
+};
+
+void build(const TablesCall& c) {
+    const AxisTaps x = output_taps(c.ix, c.jx, c.batch, c.mx, c.kx, c.k, c.nx, c.ax, c.mode, c.rules, c.valid_x);
+    const AxisTaps y = output_taps(c.iy, c.jy, c.batch, c.my, c.ky, c.k, c.ny, c.ay, c.mode, c.rules, c.valid_y);
+    const int64_t cols = c.mx * c.kx, rows = c.my * c.ky;
+    if (c.double_weights)
+        fill(x, y, c.batch, cols, rows, c.nx * c.ax, c.gap, c.row_ptr, c.row_index, static_cast<double*>(c.row_weight),
+             c.seg_ptr, c.seg_start, c.seg_length, c.col_index, static_cast<double*>(c.col_weight), c.counts);
+    else
+        fill(x, y, c.batch, cols, rows, c.nx * c.ax, c.gap, c.row_ptr, c.row_index, static_cast<float*>(c.row_weight),
+             c.seg_ptr, c.seg_start, c.seg_length, c.col_index, static_cast<float*>(c.col_weight), c.counts);
+}
+
 }  // namespace
 
 extern "C" {
@@ -224,21 +258,22 @@ extern "C" {
 // worst case (T = k²·taps per position): row_ptr (B, R+1), row_index/row_weight (B·R·T), seg_ptr (B+1),
 // seg_start/seg_length (B·width), col_index/col_weight (B·T·K, written as (B, T', K)), valid_x (B·K), valid_y
 // (B·R); counts = [row taps, segments, T', buffer length].
-void lftorch_build_tables(const double* ix, const double* jx, const double* iy, const double* jy, int64_t batch,
-                          int64_t mx, int64_t kx, int64_t my, int64_t ky, int64_t k, int64_t nx, int64_t ax,
-                          int64_t ny, int64_t ay, int mode, int double_weights, int64_t gap, int32_t* row_ptr,
-                          int32_t* row_index, void* row_weight, int32_t* seg_ptr, int32_t* seg_start,
-                          int32_t* seg_length, int32_t* col_index, void* col_weight, uint8_t* valid_x,
-                          uint8_t* valid_y, int64_t* counts) {
-    const AxisTaps x = output_taps(ix, jx, batch, mx, kx, k, nx, ax, mode, valid_x);
-    const AxisTaps y = output_taps(iy, jy, batch, my, ky, k, ny, ay, mode, valid_y);
-    const int64_t cols = mx * kx, rows = my * ky;
-    if (double_weights)
-        fill(x, y, batch, cols, rows, nx * ax, gap, row_ptr, row_index, static_cast<double*>(row_weight), seg_ptr,
-             seg_start, seg_length, col_index, static_cast<double*>(col_weight), counts);
-    else
-        fill(x, y, batch, cols, rows, nx * ax, gap, row_ptr, row_index, static_cast<float*>(row_weight), seg_ptr,
-             seg_start, seg_length, col_index, static_cast<float*>(col_weight), counts);
+// Returns 0 on success, 3 out of memory, 4 another C++ error (`message` says which), 5 a TablesCall of another size.
+int lftorch_build_tables(const TablesCall* call, char* message, int64_t message_size) {
+    if (call->size != static_cast<int64_t>(sizeof(TablesCall))) return 5;
+    try {
+        build(*call);
+        return 0;
+    } catch (const std::bad_alloc&) {
+        std::snprintf(message, message_size, "out of memory for the tables' temporaries");
+        return 3;
+    } catch (const std::exception& error) {
+        std::snprintf(message, message_size, "%s", error.what());
+        return 4;
+    } catch (...) {
+        std::snprintf(message, message_size, "unknown C++ exception");
+        return 4;
+    }
 }
 
 }  // extern "C"

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["BAND_SLACK", "in_band", "round_half_up", "axis_taps", "TAPS_PER_AXIS"]
+__all__ = ["BAND_SLACK", "CUBIC_A", "in_band", "round_half_up", "cubic", "tap_offsets", "axis_taps", "TAPS_PER_AXIS"]
 
 # Index-space slack when deciding whether a source position lies in the band or on a sample: the float64 maps
 # carry rounding of ~1e-13, and a ray exactly on the band's edge (or a sample) must not flicker.
@@ -22,6 +22,9 @@ BAND_SLACK = 1e-9
 
 # Taps per 1D position: nearest 1, linear 2, Keys cubic 4 (the axis's 2D taps are their products).
 TAPS_PER_AXIS = {"nearest": 1, "bilinear": 2, "bicubic": 4}
+
+# Keys' cubic convolution parameter: -0.75, as torch's bicubic (grid_sample, interpolate) and OpenCV.
+CUBIC_A = -0.75
 
 
 def in_band(i, j, n: int, a: int, slack: float = BAND_SLACK):
@@ -36,12 +39,20 @@ def round_half_up(k, slack: float = BAND_SLACK):
     return (k + (0.5 + slack)).floor() if hasattr(k, "floor") else np.floor(k + (0.5 + slack))
 
 
-def _cubic(t: np.ndarray, a: float = -0.75) -> np.ndarray:
-    """Keys' cubic convolution weight at distance ``|t|`` (``a = -0.75``, as torch's bicubic)."""
-    t = np.abs(t)
+def tap_offsets(mode: str) -> tuple[int, ...]:
+    """The taps of a 1D position ``k`` as offsets from ``floor(k)`` (nearest: from ``round_half_up(k)``)."""
+    return {"nearest": (0,), "bilinear": (0, 1), "bicubic": (-1, 0, 1, 2)}[mode]
+
+
+def cubic(t, a: float = CUBIC_A):
+    """Keys' cubic convolution weight at distance ``|t|`` (numpy arrays or torch tensors), in the order of
+    operations tables.cpp follows."""
+    t = abs(t)
     near = ((a + 2) * t - (a + 3)) * t * t + 1
     far = ((a * t - 5 * a) * t + 8 * a) * t - 4 * a
-    return np.where(t <= 1, near, np.where(t < 2, far, 0.0))
+    if isinstance(t, np.ndarray) or np.isscalar(t):
+        return np.where(t <= 1, near, np.where(t < 2, far, 0.0))
+    return near.where(t <= 1, far.where(t < 2, far.new_zeros(())))
 
 
 def _taps_1d(k: np.ndarray, size: int, mode: str) -> tuple[np.ndarray, np.ndarray]:
@@ -52,12 +63,12 @@ def _taps_1d(k: np.ndarray, size: int, mode: str) -> tuple[np.ndarray, np.ndarra
     near = np.round(k)
     k = np.where(np.abs(k - near) <= BAND_SLACK, near, k)
     base = np.floor(k)[..., None]
+    offsets = np.array(tap_offsets(mode), dtype=np.float64)
     if mode == "bilinear":
         frac = k[..., None] - base
-        offsets, weights = np.arange(2.0), np.concatenate([1 - frac, frac], axis=-1)
+        weights = np.concatenate([1 - frac, frac], axis=-1)
     else:
-        offsets = np.arange(-1.0, 3.0)
-        weights = _cubic(k[..., None] - (base + offsets))
+        weights = cubic(k[..., None] - (base + offsets))
     return np.clip(base + offsets, 0, size - 1), weights
 
 
