@@ -12,7 +12,7 @@ from torch import Tensor
 from .frame import Frame
 
 __all__ = ["MODES", "MAX_ANTIALIAS", "check_mode", "check_antialias", "check_light_field", "check_dz", "check_out",
-           "check_memory", "values_visible"]
+           "check_memory", "values_visible", "has_internal_overlap"]
 
 MODES = ("nearest", "bilinear", "bicubic")
 # Supersampling beyond 16×16 rays per axis (65536 per output sample) buys nothing a smaller factor does not.
@@ -53,11 +53,26 @@ def check_light_field(lf: Tensor, frame: Frame) -> None:
 
 
 def check_dz(dz: Tensor | float | None, src: Frame, dst: Frame, batch: int, device) -> Tensor:
-    """Δz per sample as a float64 tensor ``(B,)`` (``dst.z - src.z`` where ``dz`` is None); finite, and not
-    putting ``dst`` on its own convergence plane."""
+    """Δz per sample as a float64 tensor ``(B,)`` of its own (``dst.z - src.z`` where ``dz`` is None); finite, and
+    not putting ``dst`` on its own convergence plane.
+
+    A Python or numpy number (or sequence) becomes float64 as it is, never rounded through float32; a tensor of any
+    real dtype is promoted to float64, which is exact for float16, bfloat16 and float32 (gradients flow through the
+    promotion). A bool, a complex or a non-numeric ``dz`` is refused. The result never shares memory with ``dz``: a
+    plan kept with it does not change when the caller's tensor does."""
     if dz is None:
         return torch.full((batch,), dst.z - src.z, dtype=torch.float64, device=device)
-    dz = torch.as_tensor(dz, device=device)
+    if isinstance(dz, bool) or (isinstance(dz, Tensor) and dz.dtype == torch.bool):
+        raise TypeError(f"dz must be a real number or a tensor of them, got the bool {dz!r}")
+    if isinstance(dz, Tensor):
+        if dz.is_complex():
+            raise TypeError(f"dz must be real, got a {dz.dtype} tensor")
+        dz = dz.to(device=device, dtype=torch.float64, copy=True)
+    else:
+        try:
+            dz = torch.tensor(dz, dtype=torch.float64, device=device)
+        except (TypeError, ValueError, RuntimeError) as exc:
+            raise TypeError(f"dz must be a real number or a tensor of them, got {type(dz).__name__} {dz!r}") from exc
     if dz.ndim > 1 or (dz.ndim == 1 and dz.shape[0] not in (1, batch)):
         raise ValueError(f"dz must be a scalar or a tensor of shape ({batch},) (one Δz per sample), "
                          f"got shape {tuple(dz.shape)}")
@@ -67,7 +82,18 @@ def check_dz(dz: Tensor | float | None, src: Frame, dst: Frame, batch: int, devi
         if values_visible() and bool((src.z + dz == plane).any()):
             raise ValueError(f"dz = {dz.detach().cpu().tolist()} puts {dst.describe()} on its own convergence plane "
                              f"z = {plane:g}, where its rays are undefined")
-    return dz.to(torch.float64).expand(batch)
+    return dz.expand(batch)
+
+
+def has_internal_overlap(t: Tensor) -> bool:
+    """Whether two elements of ``t`` may share memory, as in a broadcast (``expand``) view. The test is sufficient
+    for safety: each dimension's stride, in increasing order, must pass beyond the extent of those below it."""
+    extent = 1
+    for stride, size in sorted((abs(d), s) for s, d in zip(t.shape, t.stride()) if s > 1):
+        if stride < extent:
+            return True
+        extent += stride * (size - 1)
+    return False
 
 
 def check_out(out: Tensor, lf: Tensor, shape: tuple[int, ...]) -> None:
@@ -77,6 +103,9 @@ def check_out(out: Tensor, lf: Tensor, shape: tuple[int, ...]) -> None:
     if tuple(out.shape) != tuple(shape) or out.dtype != lf.dtype or out.device != lf.device:
         raise ValueError(f"out must be a {lf.dtype} tensor of shape {tuple(shape)} on {lf.device}, got "
                          f"{out.dtype} of shape {tuple(out.shape)} on {out.device}")
+    if has_internal_overlap(out):
+        raise ValueError(f"out has elements that share memory (strides {out.stride()} for shape {tuple(out.shape)}, "
+                         f"as an expanded view), which a result cannot be written into")
     if out.untyped_storage().data_ptr() == lf.untyped_storage().data_ptr():
         raise ValueError("out must not share memory with lf: the output is written while the input is still read")
     if torch.is_grad_enabled() and (lf.requires_grad or out.requires_grad):
@@ -112,15 +141,50 @@ def check_memory(lf: Tensor, dst: Frame, return_mask: bool, limit: int | None, w
 
 
 def _available_bytes(device: torch.device) -> int | None:
-    """Memory free for new tensors on ``device``: the CUDA device's, else the machine's ``MemAvailable``."""
+    """Memory free for new tensors on ``device``: the CUDA device's, else the machine's ``MemAvailable``, or less
+    where this process's control group (cgroup v2 ``memory.max``, v1 ``memory.limit_in_bytes``) allows less."""
     if device.type == "cuda":
         return torch.cuda.mem_get_info(device)[0]
+    available = None
     try:
         with open("/proc/meminfo") as fh:
             for line in fh:
                 if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
+                    available = int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
         pass
-    return None
+    room = _cgroup_room()
+    if room is not None:
+        available = room if available is None else min(available, room)
+    return available
 
+
+def _cgroup_room(root: str = "/sys/fs/cgroup", proc: str = "/proc/self/cgroup") -> int | None:
+    """Bytes this process's memory cgroup (and every cgroup above it) still allows: limit minus usage, the least
+    over the hierarchy; ``None`` where no limit is set or none can be read."""
+    try:
+        with open(proc) as fh:
+            entries = [line.rstrip("\n").split(":", 2) for line in fh]
+    except OSError:
+        return None
+    rooms = []
+    for _, controllers, path in (e for e in entries if len(e) == 3):
+        if controllers == "":  # v2: memory.max / memory.current along the path
+            names, base = ("memory.max", "memory.current"), root
+        elif "memory" in controllers.split(","):  # v1
+            names, base = ("memory.limit_in_bytes", "memory.usage_in_bytes"), f"{root}/memory"
+        else:
+            continue
+        parts = [p for p in path.split("/") if p]
+        for depth in range(len(parts), -1, -1):
+            folder = "/".join([base, *parts[:depth]])
+            try:
+                with open(f"{folder}/{names[0]}") as fh:
+                    limit = fh.read().strip()
+                with open(f"{folder}/{names[1]}") as fh:
+                    usage = int(fh.read().strip())
+            except (OSError, ValueError):
+                continue
+            if limit != "max" and int(limit) < 2**60:  # v1 writes "no limit" as a huge number
+                rooms.append(max(0, int(limit) - usage))
+    return min(rooms) if rooms else None

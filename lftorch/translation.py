@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import collections
 import math
+import threading
 import warnings
 from dataclasses import dataclass
 from typing import Callable
@@ -184,8 +185,22 @@ def plan_translation(src: Frame, dst: Frame, dz: Tensor, mode: str, *, kernel: s
 def run_plan(lf: Tensor, plan: SamplingPlan, *, out: Tensor | None = None,
              memory_budget: int | None = None) -> Tensor:
     """Sample ``lf (B, C, H, W)`` as ``plan`` says; returns ``(B, C, My·Ky, Mx·Kx)`` in ``lf``'s dtype, written into
-    ``out`` where given (the fused kernel writes it directly). ``memory_budget``: see :func:`sample_rays`."""
+    ``out`` where given (the fused kernel writes it directly). ``memory_budget``: see :func:`sample_rays`.
+
+    ``lf`` and ``out`` are checked against the plan before any kernel touches them: a clear error, never a read
+    or a write out of bounds."""
+    if not isinstance(plan, SamplingPlan):
+        raise TypeError(f"plan must be a SamplingPlan, got {type(plan).__name__}")
+    if not isinstance(lf, Tensor) or lf.ndim != 4 or not lf.is_floating_point():
+        raise ValueError(f"lf must be a floating-point tensor (B, C, H, W), got "
+                         f"{tuple(lf.shape) if isinstance(lf, Tensor) else type(lf).__name__}")
+    (nx, ny), (ax, ay) = plan.hogels, plan.directions
+    if tuple(lf.shape[-2:]) != (ny * ay, nx * ax):
+        raise ValueError(f"the plan samples a source of {plan.hogels} hogels × {plan.directions} directions, "
+                         f"(B, C, {ny * ay}, {nx * ax}); got lf of shape {tuple(lf.shape)}")
     batch, channels = lf.shape[:2]
+    if out is not None:
+        check_out(out, lf, (batch, channels, *plan.out_shape))
     if plan.batch not in (1, batch):
         raise ValueError(f"a plan for a batch of {plan.batch} cannot sample a batch of {batch}")
     if lf.numel() == 0:  # B = 0 or C = 0: nothing to sample
@@ -230,6 +245,14 @@ def sample_rays(
         ``out (B, C, My·Ky, Mx·Kx)`` — the sample for ``(my, ky, mx, kx)`` at row ``my·Ky + ky``, column
         ``mx·Kx + kx`` — and the validity of each axis, ``(B, Mx, Kx)`` and ``(B, My, Ky)`` (bool).
     """
+    check_light_field(lf, frame)
+    if lf.ndim != 4:
+        raise ValueError(f"lf must be (B, C, H, W), got shape {tuple(lf.shape)}")
+    shapes = [tuple(t.shape) if isinstance(t, Tensor) else None for t in (*coords_x, *coords_y)]
+    if (None in shapes or any(len(s) != 3 for s in shapes) or shapes[0] != shapes[1] or shapes[2] != shapes[3]
+            or shapes[0][0] != shapes[2][0] or shapes[0][0] not in (1, lf.shape[0])):
+        raise ValueError(f"coords_x and coords_y must be (i, j) tensor pairs (B, M, K) of one shape per axis, with B "
+                         f"the light field's {lf.shape[0]} (or 1); got shapes {shapes}")
     kernel = choose_kernel(lf, *coords_x, *coords_y, kernel=kernel)
     plan = plan_sampling(frame.hogels, frame.directions, coords_x, coords_y, mode, kernel=kernel, dtype=lf.dtype,
                          crop=crop, order=order)
@@ -407,6 +430,17 @@ class FrameTranslation(nn.Module):
         check_mode(mode)
         self.src, self.dst, self.mode, self.return_mask = src, dst, mode, return_mask
         self._plans: collections.OrderedDict = collections.OrderedDict()
+        self._plans_lock = threading.Lock()  # one module may serve several threads (DataLoader threads, servers)
+
+    def __getstate__(self) -> dict:  # pickled or copied without its lock and its plans (rebuilt on first use)
+        state = self.__dict__.copy()
+        state.pop("_plans_lock", None)
+        state["_plans"] = collections.OrderedDict()
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        super().__setstate__(state)
+        self._plans_lock = threading.Lock()
 
     def forward(self, lf: Tensor, dz: Tensor | None = None, out: Tensor | None = None) -> Tensor | tuple[Tensor, Tensor]:
         return _translate(lf, self.src, self.dst, self.plan, mode=self.mode, dz=dz, return_mask=self.return_mask,
@@ -419,12 +453,19 @@ class FrameTranslation(nn.Module):
             return plan_translation(src, dst, dz, mode, kernel=kernel, dtype=dtype, crop=crop)
         values = dz[:1] if bool((dz == dz[:1]).all()) else dz  # one Δz for all: one plan for every batch size
         key = (src, dst, mode, kernel, dtype, crop, values.numpy().tobytes())
-        if key in self._plans:
+        with self._plans_lock:
+            plan = self._plans.get(key)
+            if plan is not None:
+                self._plans.move_to_end(key)
+                return plan
+        # planned outside the lock (threads planning the same Δz at once each get a correct plan); on a copy of
+        # Δz, so that the kept plan never sees the caller change its tensor
+        plan = plan_translation(src, dst, dz.clone(), mode, kernel=kernel, dtype=dtype, crop=crop)
+        with self._plans_lock:
+            self._plans[key] = plan
             self._plans.move_to_end(key)
-            return self._plans[key]
-        plan = self._plans[key] = plan_translation(src, dst, dz, mode, kernel=kernel, dtype=dtype, crop=crop)
-        while len(self._plans) > self.PLANS_KEPT:
-            self._plans.popitem(last=False)
+            while len(self._plans) > self.PLANS_KEPT:
+                self._plans.popitem(last=False)
         return plan
 
     def extra_repr(self) -> str:
