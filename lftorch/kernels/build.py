@@ -130,10 +130,11 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
-def _remove_stale(directory: Path, stem: str) -> None:
-    """Remove this library's temporaries that a killed build left behind (an hour old or more), where ours."""
+def _remove_stale(directory: Path, name: str) -> None:
+    """Remove the temporaries of library ``name`` (any version) that a killed build left behind: an hour old or
+    more, and ours."""
     now = time.time()
-    for tmp in directory.glob(f".{stem}-*.tmp"):
+    for tmp in directory.glob(f".{name}-*.tmp"):
         try:
             info = tmp.lstat()
             if info.st_uid == os.getuid() and now - info.st_mtime > _STALE_SECONDS:
@@ -172,7 +173,7 @@ def _compile(source: Path, compiler: str, flags: tuple[str, ...], target: Path, 
     """Compile ``source`` into the shared library ``target`` atomically: a temporary file, synced, renamed over it;
     then its sidecar. A build that takes over 2 s says so on stderr."""
     target.parent.mkdir(parents=True, exist_ok=True)
-    _remove_stale(target.parent, target.stem)
+    _remove_stale(target.parent, target.name.split("-")[0])
     fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}-", suffix=".tmp", dir=target.parent)
     os.close(fd)
     started = time.monotonic()

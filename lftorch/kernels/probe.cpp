@@ -4,7 +4,8 @@
 // that on the hardware as it is (cache lines, prefetchers and TLB included), where bytes over a streaming
 // bandwidth assume every unneeded line in between is free to skip.
 //
-// Plain C++17 with a C ABI, built like fused.cpp (lftorch/kernels/build.py), float32 only.
+// Plain C++17 with a C ABI, built like fused.cpp (lftorch/kernels/build.py, one library per vector path; the
+// AVX2 path is the plain loop below, which the compiler vectorises), float32 only.
 
 #include <algorithm>
 #include <atomic>
@@ -29,7 +30,13 @@ struct Sum {
         for (; k + 16 <= n; k += 16) acc = _mm512_add_ps(acc, _mm512_loadu_ps(p + k));
         if (k < n) acc = _mm512_add_ps(acc, _mm512_maskz_loadu_ps(static_cast<__mmask16>((1u << (n - k)) - 1), p + k));
     }
-    double total() const { return _mm512_reduce_add_ps(acc); }
+    double total() const {  // (not _mm512_reduce_add_ps: GCC 12's reads an undefined register and warns)
+        float lane[16];
+        _mm512_storeu_ps(lane, acc);
+        double t = 0;
+        for (float v : lane) t += v;
+        return t;
+    }
 };
 #else
 struct Sum {  // 16 independent lanes, which compilers vectorise without reassociating floats

@@ -1,0 +1,194 @@
+"""The fused kernel on every compiler and vector path this machine has, and its cache's safety.
+
+- every C++ compiler installed (CI installs g++-11 and clang, tests/../.ci/run) builds the three sources without a
+  warning and, built into an empty cache, gives the grid_sample path's results;
+- every vector path this CPU runs equals the scalar code bit for bit (modes, dtypes, streamed or not, strided,
+  batches with their own tables);
+- the cache: files 0644 with a checksum, a damaged library rebuilt and never loaded, stale temporaries removed,
+  a file owned by another user never loaded, a line on stderr for a slow first build.
+"""
+
+import os
+import shutil
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from lftorch import translate
+from lftorch.kernels import build, fused
+from lftorch.translation import MODES
+from test_translate import CASES, _lf
+
+SOURCES = [Path(build.__file__).with_name(f"{name}.cpp") for name in ("fused", "tables", "probe")]
+# each installed compiler once (c++ is usually g++ under another name)
+COMPILERS = list({os.path.realpath(shutil.which(c)): c for c in ("clang++", "g++-11", "g++", "c++")
+                  if shutil.which(c)}.values())
+# what CI must have (.ci/run installs them): a missing one fails there rather than passing quietly
+REQUIRED = ("g++-11", "clang++") if os.environ.get("CI") else ()
+
+
+@pytest.fixture
+def fresh_kernels(monkeypatch, tmp_path):
+    """Builds go to an empty cache; the loaded libraries are forgotten before and after."""
+    monkeypatch.setenv("LFTORCH_CACHE", str(tmp_path / "cache"))
+    build.load.cache_clear()
+    yield tmp_path / "cache"
+    build.load.cache_clear()
+
+
+@pytest.mark.parametrize("compiler", list(dict.fromkeys(COMPILERS + list(REQUIRED))))
+def test_every_compiler_builds_warning_free_and_agrees_with_grid_sample(compiler, fresh_kernels, monkeypatch,
+                                                                        tmp_path):
+    assert shutil.which(compiler), f"{compiler} is not installed (CI installs it in .ci/run)"
+    best = build.runnable_paths()[0]
+    # the strictest flags on the widest path this compiler can target (AVX-512 compiles anywhere on x86-64)
+    widest = "avx512" if build.runnable_paths() != ["scalar"] else "scalar"
+    for source in SOURCES:
+        proc = subprocess.run([compiler, *build._FLAGS, *build.PATHS[widest][1], "-Wall", "-Wextra",
+                               str(source), "-o", str(tmp_path / "check.so")], capture_output=True, text=True)
+        assert proc.returncode == 0 and not proc.stderr.strip(), f"{compiler} on {source.name}:\n{proc.stderr}"
+    monkeypatch.setenv("CXX", compiler)
+    src, dst = CASES["every-parameter"]
+    lf = _lf(src, batch=2, channels=3, seed=1)
+    dz = torch.tensor([dst.z - src.z, -0.35], dtype=torch.float64)
+    assert fused.available() and fused.vector_path() == best
+    assert sorted(p.name.split("-")[1] for p in fresh_kernels.glob("*.so")) == [best, best]  # fused, tables
+    for mode in MODES:
+        ours = translate(lf, src, dst, mode=mode, dz=dz, kernel="fused")
+        torch.testing.assert_close(ours, translate(lf, src, dst, mode=mode, dz=dz, kernel="grid_sample"),
+                                   atol=1e-5, rtol=0)
+
+
+def test_the_best_path_this_cpu_runs_is_the_one_used():
+    flags = build._cpu_flags()
+    expected = ("avx512" if {"avx512f", "avx512bw", "avx512vl", "avx512dq"} <= flags else
+                "avx2" if {"avx2", "fma", "f16c"} <= flags else "scalar")
+    if os.uname().machine not in ("x86_64", "AMD64"):
+        expected = "scalar"
+    assert build.runnable_paths()[0] == expected and fused.vector_path() == expected
+    assert "-march=native" not in " ".join(f for _, flags in build.PATHS.values() for f in flags) + " ".join(
+        build._FLAGS)
+
+
+def _outputs(monkeypatch, path: str) -> list[torch.Tensor]:
+    """The fused kernel's outputs on ``path`` over modes, dtypes, streamed and strided outputs, a batch of Δz."""
+    monkeypatch.setenv("LFTORCH_VECTOR_PATH", path)
+    build.load.cache_clear()
+    assert fused.vector_path() == path
+    outs = []
+    for case in ("anisotropic", "convergent", "every-parameter", "offset-centres"):
+        src, dst = CASES[case]
+        dz = torch.tensor([dst.z - src.z, 0.4, -0.25], dtype=torch.float64)
+        lf = _lf(src, batch=3, channels=2, seed=7)
+        lf[0, 0, 0, :3] = torch.tensor([float("inf"), float("nan"), -0.0])  # specials travel the same way
+        for mode in MODES:
+            for dtype in (torch.float32, torch.float64, torch.float16, torch.bfloat16):
+                x = lf.to(dtype)
+                plan = fused.build_tables(*[_coords(src, dst, axis, dz) for axis in (0, 1)], src.hogels,
+                                          src.directions, mode, dtype)
+                for stream in (False, True):
+                    out = torch.empty(3, 2, dst.image_shape[0], dst.image_shape[1] + 5, dtype=dtype)[..., 2:-3]
+                    outs.append(fused.run(x, plan, out, stream=stream).clone())
+        outs.append(translate(lf, src, dst, dz=dz, antialias=2))
+    return outs
+
+
+def _coords(src, dst, axis, dz):
+    from lftorch.translation import source_coordinates
+
+    return source_coordinates(src, dst, axis, dz)
+
+
+def test_every_vector_path_equals_the_scalar_code_bit_for_bit(monkeypatch):
+    paths = build.runnable_paths()
+    try:
+        scalar = _outputs(monkeypatch, "scalar")
+        for path in paths[:-1]:
+            for ours, theirs in zip(_outputs(monkeypatch, path), scalar):
+                assert torch.equal(ours.view(torch.uint8) if ours.element_size() == 1 else ours, theirs) or \
+                    torch.equal(torch.isnan(ours), torch.isnan(theirs)) and torch.equal(
+                        ours.nan_to_num(0.0, 1.0, -1.0), theirs.nan_to_num(0.0, 1.0, -1.0)), path
+    finally:
+        monkeypatch.delenv("LFTORCH_VECTOR_PATH")
+        build.load.cache_clear()
+    assert len(paths) > 1 or paths == ["scalar"]
+
+
+def test_a_path_the_cpu_lacks_or_an_unknown_one_is_refused(monkeypatch):
+    monkeypatch.setenv("LFTORCH_VECTOR_PATH", "sse9")
+    with pytest.raises(ValueError, match="LFTORCH_VECTOR_PATH must be one of"):
+        build.vector_path()
+    missing = [p for p in build.PATHS if p not in build.runnable_paths()]
+    if missing:  # (an AVX-512 machine runs them all)
+        monkeypatch.setenv("LFTORCH_VECTOR_PATH", missing[0])
+        with pytest.raises(ValueError, match="lacks"):
+            build.vector_path()
+
+
+TINY = 'extern "C" int lftorch_answer() { return 42; }\n'
+
+
+@pytest.fixture
+def tiny(monkeypatch, tmp_path, fresh_kernels):
+    """A one-line library built by build.py's machinery (fast to compile on a busy machine): the cache's directory."""
+    (tmp_path / "tiny.cpp").write_text(TINY)
+    monkeypatch.setattr(build, "__file__", str(tmp_path / "build.py"))
+    return fresh_kernels
+
+
+def test_cache_files_are_readable_checksummed_and_a_damaged_one_is_rebuilt(tiny, tmp_path):
+    # in processes of their own: a library this process had mapped would crash it when truncated under it
+    code = (f"from lftorch.kernels import build; build.__file__ = {str(tmp_path / 'build.py')!r}; "
+            f"assert build.load('tiny').lftorch_answer() == 42")
+    run = lambda: subprocess.run([os.sys.executable, "-c", code], capture_output=True, text=True,  # noqa: E731
+                                 env={**os.environ, "LFTORCH_CACHE": str(tiny)})
+    assert run().returncode == 0
+    library = next(tiny.glob("tiny-*.so"))
+    assert library.stat().st_mode & 0o777 == 0o644 and build._sidecar(library).stat().st_mode & 0o777 == 0o644
+    size = library.stat().st_size
+    with open(library, "r+b") as fh:  # truncated, as by a full disk or a killed copy: loading it would SIGBUS
+        fh.truncate(size // 2)
+    proc = run()
+    assert proc.returncode == 0, proc.stderr  # a crash would be -7 (SIGBUS)
+    assert library.stat().st_size == size and build._intact(library)
+    build._sidecar(library).write_text("12 0000\n")  # a checksum that does not match: rebuilt, not loaded
+    assert not build._intact(library)
+    assert build.load("tiny").lftorch_answer() == 42 and build._intact(library)
+
+
+def test_stale_temporaries_are_removed_and_fresh_ones_kept(tiny):
+    tiny.mkdir(parents=True)
+    stem = f"tiny-{build.vector_path()}"
+    stale, recent = tiny / f".{stem}-x-abc.tmp", tiny / f".{stem}-x-def.tmp"
+    for path in (stale, recent):
+        path.write_bytes(b"half a library")
+    old = time.time() - 2 * build._STALE_SECONDS
+    os.utime(stale, (old, old))
+    build._remove_stale(tiny, "tiny")
+    assert not stale.exists() and recent.exists()
+    os.utime(recent, (old, old))
+    assert build.load("tiny") is not None  # a build sweeps its own name's leftovers
+    assert [p.name for p in tiny.iterdir() if p.name.endswith(".tmp")] == []
+
+
+@pytest.mark.skipif(os.getuid() != 0, reason="giving a file to another user needs root")
+def test_a_library_owned_by_another_user_is_never_loaded(tiny):
+    assert build.load("tiny") is not None
+    library = next(tiny.glob("tiny-*.so"))
+    os.chown(library, 65534, 65534)  # nobody's
+    build.load.cache_clear()
+    lib = build.load("tiny")
+    assert lib is not None and lib._name != str(library) and lib._name.endswith(f"-u{os.getuid()}.so")
+    assert library.stat().st_uid == 65534  # left alone
+
+
+def test_a_slow_first_build_says_so(tiny, monkeypatch, capfd):
+    monkeypatch.setattr(build, "_PROGRESS_SECONDS", 0.0)
+    assert build.load("tiny") is not None
+    err = capfd.readouterr().err
+    assert "building the fast kernel, once" in err and "built in" in err
+    build.load.cache_clear()
+    assert build.load("tiny") is not None and "building" not in capfd.readouterr().err  # cached: silent
