@@ -65,29 +65,44 @@ def plane_at_disparity(frame: Frame, value: Tensor | float, axis: int = 0) -> Te
 
 
 def _full_detail_offsets(a: float, b: float, c: float, d: float) -> tuple[float, float]:
-    """The interval of ``s`` around 0 where ``|b + d·s| ≤ |a + c·s|`` (``±inf`` where it is unbounded).
+    """The interval of ``s`` where ``|b + d·s| ≤ |a + c·s|`` (``|disparity| ≤ 1``) around ``s0 = −b/d``, the depth of
+    zero disparity (``±inf`` where it is unbounded).
 
-    The boundaries are where ``b + d·s = ±(a + c·s)``; between neighbouring ones the sign of the difference does
-    not change, so the interval containing ``s = 0`` runs from the nearest boundary below to the nearest above.
+    The disparity ``−(b + d·s)/(a + c·s)`` is monotone between its pole (``s = −a/c``, the convergence plane) and
+    either infinity, and 0 at ``s0``; so the depths at full detail next to ``s0`` run from the nearest boundary
+    below it to the nearest above, the boundaries being where ``b + d·s = ±(a + c·s)`` (the pole lies beyond one
+    of them). Centred on ``s0``, not on the frame: a calibrated frame (a plenoptic camera's, whose plane is not
+    where its lenslets focus) may see its own plane with a disparity of many hogels.
     """
+    if d == 0:
+        raise ValueError("a frame whose directions do not change its rays' slopes has no depth of field")
+    centre = -b / d
     roots = [(a - b) / (d - c) if d != c else None, -(a + b) / (d + c) if d != -c else None]
-    lo = max((r for r in roots if r is not None and r < 0), default=-math.inf)
-    hi = min((r for r in roots if r is not None and r > 0), default=math.inf)
+    lo = max((r for r in roots if r is not None and r < centre), default=-math.inf)
+    hi = min((r for r in roots if r is not None and r > centre), default=math.inf)
     return lo, hi
 
 
 def depth_of_field(frame: Frame) -> tuple[float, float]:
-    """``(z_near, z_far)``: the depths around the frame that both axes keep at full spatial resolution.
+    """``(z_near, z_far)``: the depths that both axes keep at full spatial resolution (``|disparity| ≤ 1`` hogel),
+    around the depth each axis sees with zero disparity.
 
-    Where the disparity is at most one hogel: ``z ± p/Δt`` for a parallel frame; for a frame converging on
-    ``z_c``, symmetric in ``1/(z − z_c)`` about the frame (and ``z_far = inf`` where neighbouring directions'
-    points on the convergence plane are at most a hogel apart, ``Δt·(z_f − z_c) ≤ p``: even a point at infinity
-    then stays within a hogel). Checked against rendered points in the tests.
+    ``z ± p/Δt`` for a parallel frame; for a frame converging on ``z_c``, symmetric in ``1/(z − z_c)`` about the
+    frame (and ``z_far = inf`` where neighbouring directions' points on the convergence plane are at most a hogel
+    apart, ``Δt·(z_f − z_c) ≤ p``: even a point at infinity then stays within a hogel). A general (calibrated)
+    frame's range need not contain its own plane. Checked against the disparity of points in the tests.
+
+    Raises:
+        ValueError: where no depth keeps both axes at full detail (their ranges do not meet).
     """
-    near, far = -math.inf, math.inf
+    near, far, ranges = -math.inf, math.inf, []
     for axis in (0, 1):
         lo, hi = _full_detail_offsets(*_axis_coefficients(frame, axis))
+        ranges.append((frame.z + lo, frame.z + hi))
         near, far = max(near, frame.z + lo), min(far, frame.z + hi)
+    if near > far:
+        raise ValueError(f"no depth keeps both axes of {frame.describe()} at full detail: x has {ranges[0]}, "
+                         f"y has {ranges[1]}")
     return near, far
 
 

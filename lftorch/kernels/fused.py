@@ -63,6 +63,42 @@ class FusedTables:
     def taps(self) -> int:
         return self.col_index.shape[1]
 
+    def __post_init__(self):
+        """Every index the kernel will follow is checked once, here: tables made or changed by hand cannot make it
+        read or write out of bounds."""
+        (height, width), (rows, cols), b = self.source_shape, self.out_shape, self.batch
+        ints = (self.row_ptr, self.row_index, self.seg_ptr, self.seg_start, self.seg_length, self.col_index)
+        if any(not isinstance(a, np.ndarray) or a.dtype != np.int32 or not a.flags.c_contiguous for a in ints) or any(
+                not isinstance(a, np.ndarray) or a.dtype not in (np.float32, np.float64) or not a.flags.c_contiguous
+                or a.dtype != self.row_weight.dtype for a in (self.row_weight, self.col_weight)):
+            raise ValueError("the tables' indices must be contiguous int32 arrays and their weights contiguous float32 "
+                             "or float64 arrays of one dtype")
+        taps = self.row_index.size
+        if (self.row_ptr.shape != (b, rows + 1) or self.row_weight.shape != (taps,)
+                or (self.row_ptr.size and (self.row_ptr.min() < 0 or self.row_ptr.max() > taps
+                                          or (np.diff(self.row_ptr, axis=1) < 0).any()))):
+            raise ValueError(f"the tables' row pointers must be ({b}, {rows + 1}), ascending within [0, {taps}]")
+        if taps and (self.row_index.min() < 0 or self.row_index.max() >= height):
+            raise ValueError(f"the tables' row taps read source rows {self.row_index.min()}..{self.row_index.max()}, "
+                             f"outside the source's {height}")
+        segments = self.seg_start.size
+        if (self.seg_ptr.shape != (b + 1,) or self.seg_length.shape != (segments,) or self.seg_ptr[0] != 0
+                or self.seg_ptr[-1] != segments or (np.diff(self.seg_ptr) < 0).any()):
+            raise ValueError(f"the tables' column runs must be indexed by ({b + 1},) ascending pointers")
+        ends = self.seg_start.astype(np.int64) + self.seg_length
+        lengths = np.add.reduceat(self.seg_length.astype(np.int64), self.seg_ptr[:-1]) if segments else np.zeros(b)
+        lengths[self.seg_ptr[:-1] == self.seg_ptr[1:]] = 0  # (reduceat's value for a sample without runs)
+        if segments and (self.seg_start.min() < 0 or self.seg_length.min() < 0 or ends.max() > width
+                         or lengths.max() > self.buffer_length):
+            raise ValueError(f"the tables' column runs must lie in the source's {width} columns and fit the buffer "
+                             f"of {self.buffer_length}")
+        if (self.col_index.ndim != 3 or self.col_index.shape[::2] != (b, cols)
+                or self.col_weight.shape != self.col_index.shape):
+            raise ValueError(f"the tables' column taps must be ({b}, T, {cols}), indices and weights alike")
+        if self.col_index.size and (self.col_index.min() < 0 or self.col_index.max() > self.buffer_length):
+            raise ValueError(f"the tables' column taps read buffer positions up to {self.col_index.max()}, past the "
+                             f"buffer of {self.buffer_length} (and its zero slot)")
+
 
 def available() -> bool:
     """Whether the C++ kernel and its table builder are built (or can be); warns once where they cannot."""
