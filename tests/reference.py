@@ -13,6 +13,7 @@ import numpy as np
 from scipy import ndimage
 
 from lftorch import Frame
+from lftorch.kernels.taps import BAND_SLACK, CUBIC_A  # the one definition of the rules' constants
 
 
 def rays_at(frame: Frame, axis: int, i, j, z: float | None = None):
@@ -85,7 +86,7 @@ def rays_inside(src: Frame, dst: Frame, dz: float, mode: str):
     return inside[1][:, None] & inside[0][None, :]
 
 
-def _in_band(i, j, n, a, slack=1e-9):
+def _in_band(i, j, n, a, slack=BAND_SLACK):
     return (i >= -0.5 - slack) & (i <= n - 0.5 + slack) & (j >= -0.5 - slack) & (j <= a - 0.5 + slack)
 
 
@@ -113,8 +114,8 @@ def translate_map_coordinates(lf: np.ndarray, src: Frame, dst: Frame, dz: float,
     return np.stack(out), valid.reshape(my * by, mx * bx)
 
 
-def _cubic(t, a=-0.75):
-    """Keys' cubic convolution kernel (``a = -0.75``, as PyTorch's bicubic)."""
+def _cubic(t, a=CUBIC_A):
+    """Keys' cubic convolution kernel (``a = CUBIC_A = -0.75``, as PyTorch's bicubic), written out on its own."""
     t = np.abs(t)
     return np.where(t <= 1, ((a + 2) * t - (a + 3)) * t * t + 1,
                     np.where(t < 2, ((a * t - 5 * a) * t + 8 * a) * t - 4 * a, 0.0))
