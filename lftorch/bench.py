@@ -57,7 +57,8 @@ from .kernels.taps import axis_taps
 from .translation import FrameTranslation, source_coordinates, translate
 
 __all__ = ["run_bench", "Row", "Workload", "workloads", "map_coordinates_translate", "forward_map_translate",
-           "Floor", "memory_floor", "bandwidth", "fresh_process_peak", "kernel_against_floor"]
+           "Floor", "memory_floor", "bandwidth", "fresh_process_peak", "kernel_against_floor", "separable_taps",
+           "separable_gather", "kernel_against_compiled_gather"]
 
 
 @dataclass
@@ -154,25 +155,107 @@ def forward_map_translate(lf: np.ndarray, src: Frame, dst: Frame, dz: float) -> 
     return out
 
 
+def separable_taps(work: Workload, mode: str) -> tuple[torch.Tensor, ...]:
+    """The taps of ``work``'s translation per axis, from :func:`~lftorch.kernels.taps.axis_taps` (the rules every
+    kernel takes): ``(rows, row_weights, cols, col_weights)``, each ``(B', L, T)`` (``B'`` 1 where one Δz serves
+    the batch), indices int64 and weights float32."""
+    dz = work.dz[:1] if bool((work.dz == work.dz[0]).all()) else work.dz
+    taps = []
+    for axis in (1, 0):
+        i, j = source_coordinates(work.src, work.dst, axis, dz)
+        line, weight, _ = axis_taps(i.numpy(), j.numpy(), work.src.hogels[axis], work.src.directions[axis], mode)
+        taps += [torch.from_numpy(line), torch.from_numpy(weight).float()]
+    return tuple(taps)
+
+
+def separable_gather(lf: torch.Tensor, rows: torch.Tensor, row_weights: torch.Tensor, cols: torch.Tensor,
+                     col_weights: torch.Tensor) -> torch.Tensor:
+    """A pure-torch peer of the fused kernel over the same taps (:func:`separable_taps`): gather the rows' taps and
+    sum them by weight, then the columns'. ``lf (B, C, H, W)`` -> ``(B, C, R, K)``. The bench runs it under
+    ``torch.compile``, which fuses each gather with its weighted sum."""
+    b, c, h, w = lf.shape
+    (tb, r, t), (_, k, u) = rows.shape, cols.shape
+    if tb == 1:
+        y = (lf.index_select(2, rows.reshape(-1)).view(b, c, r, t, w) * row_weights.view(1, 1, r, t, 1)).sum(3)
+        return (y.index_select(3, cols.reshape(-1)).view(b, c, r, k, u) * col_weights.view(1, 1, 1, k, u)).sum(4)
+    index = rows.reshape(b, 1, r * t, 1).expand(b, c, r * t, w)
+    y = (lf.gather(2, index).view(b, c, r, t, w) * row_weights.view(b, 1, r, t, 1)).sum(3)
+    index = cols.reshape(b, 1, 1, k * u).expand(b, c, r, k * u)
+    return (y.gather(3, index).view(b, c, r, k, u) * col_weights.view(b, 1, 1, k, u)).sum(4)
+
+
+def kernel_against_compiled_gather(works: list[Workload], rounds: int = 5, echo=print) -> list[dict]:
+    """Every mode, float32, on each workload: the fused kernel drop-in and with ``out=`` and a kept module, against
+    :func:`separable_gather` compiled by ``torch.compile`` over the same taps (tables built beforehand, as the kept
+    module's), in interleaved rounds (the best of each); and their agreement."""
+    threads = torch.get_num_threads()
+    summary = []
+    echo(f"\nthe fused kernel ({_path_label()}) against a compiled pure-torch separable gather over the same taps, "
+         f"float32, best of {rounds} interleaved rounds, {threads} threads:")
+    echo(f"  {'workload':<16} {'mode':<9} {'drop-in':>9} {'out=+kept':>10} {'compiled':>9} {'compiled/kept':>14} "
+         f"{'max |Δ|':>8}")
+    for w in works:
+        for mode in ("nearest", "bilinear", "bicubic"):
+            taps = separable_taps(w, mode)
+            gather = torch.compile(separable_gather, dynamic=False)
+            kept, buffer = FrameTranslation(w.src, w.dst, mode=mode), torch.empty(*w.lf.shape[:2], *w.dst.image_shape)
+            with torch.no_grad():
+                gap = float((gather(w.lf, *taps) - translate(w.lf, w.src, w.dst, mode=mode, dz=w.dz)).abs().max())
+                runs = {"drop-in": lambda: translate(w.lf, w.src, w.dst, mode=mode, dz=w.dz),
+                        "kept": lambda: kept(w.lf, w.dz, buffer), "compiled": lambda: gather(w.lf, *taps)}
+                best = {label: math.inf for label in runs}
+                for _ in range(rounds):
+                    for label, run in runs.items():
+                        best[label] = min(best[label], *(_timed(run) * 1e3 for _ in range(2)))
+            summary.append(dict(workload=w.name, mode=mode, drop_in_ms=best["drop-in"], kept_ms=best["kept"],
+                                compiled_gather_ms=best["compiled"], gap=gap, path=_path_label()))
+            echo(f"  {w.name:<16} {mode:<9} {best['drop-in']:9.2f} {best['kept']:10.2f} {best['compiled']:9.2f} "
+                 f"{best['compiled'] / best['kept']:13.2f}× {gap:8.1e}")
+    return summary
+
+
+def _load() -> str:
+    """The 1-minute load average over the CPU count: how busy the machine was (figures are ratios in one run)."""
+    try:
+        return f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs"
+    except OSError:
+        return "unknown"
+
+
+def _path_label() -> str:
+    """Which fused kernel ran, for every figure: its vector path and this CPU's model name."""
+    from .kernels import fused
+
+    model = "unknown CPU"
+    try:
+        with open("/proc/cpuinfo") as fh:
+            model = next((line.partition(":")[2].strip() for line in fh if line.startswith("model name")), model)
+    except OSError:
+        pass
+    return f"{fused.vector_path() or 'no fused kernel: grid_sample'} path on {model}"
+
+
 # ------------------------------------------------------------------------------------------------ the floor
 
 
 @dataclass
 class Floor:
-    """What a workload must move and how fast this machine moves it: the larger of the needed bytes at the streaming
-    bandwidth (:func:`bandwidth`) and the read probe's time (:func:`read_probe`) plus the output at the write
-    bandwidth."""
+    """What a workload must move and how fast this machine moves it: the larger of the needed cache lines at the
+    streaming bandwidth (:func:`bandwidth`) and the read probe's time (:func:`read_probe`), plus the output at the
+    write bandwidth into touched memory."""
 
-    read_bytes: int  # source lines with a non-zero tap, over the columns they are needed in, once
+    read_bytes: int  # source values on a line with a non-zero tap, over the columns they are needed in, once
     write_bytes: int  # the output, once
     read_gbs: float
     write_gbs: float
     probe_ms: float = 0.0  # reading exactly those values once, timed (0: not measured)
+    line_bytes: int = 0  # the 64-byte cache lines holding those values (what the hardware fetches), in bytes
 
     @property
     def stream_ms(self) -> float:
-        """The needed bytes at the streaming bandwidths: as if every unneeded line in between were free to skip."""
-        return (self.read_bytes / self.read_gbs + self.write_bytes / self.write_gbs) / 1e6
+        """The needed cache lines at the streaming read bandwidth, plus the output at the write bandwidth: as if
+        every unneeded line in between were free to skip."""
+        return (max(self.line_bytes, self.read_bytes) / self.read_gbs + self.write_bytes / self.write_gbs) / 1e6
 
     @property
     def ms(self) -> float:
@@ -203,13 +286,32 @@ def _needed_lines(work: Workload) -> tuple[list[np.ndarray], list[np.ndarray]]:
                          work.src.directions[axis]) for axis in (0, 1))
 
 
+CACHE_LINE = 64
+
+
+def _line_bytes(work: Workload, cols: list[np.ndarray], rows: list[np.ndarray]) -> int:
+    """The bytes of the cache lines holding each needed value of ``work.lf`` (per sample its needed rows × the
+    64-byte lines their needed columns touch at the rows' actual addresses), each line once."""
+    lf, item, total = work.lf, work.lf.element_size(), 0
+    for b, (r, c) in enumerate(zip(rows, cols)):
+        if not (r.size and c.size):
+            continue
+        for channel in range(lf.shape[1]):
+            starts = lf.data_ptr() + (b * lf.stride(0) + channel * lf.stride(1) + r.astype(np.int64) * lf.stride(2)) * item
+            offsets, counts = np.unique(starts % CACHE_LINE, return_counts=True)
+            total += sum(int(n) * np.unique((o + c.astype(np.int64) * item) // CACHE_LINE).size
+                         for o, n in zip(offsets, counts))
+    return total * CACHE_LINE
+
+
 def memory_floor(work: Workload, rates: tuple[float, float], probe_ms: float = 0.0) -> Floor:
-    """The workload's floor: its needed bytes moved at ``rates`` (GB/s read, write; :func:`bandwidth`), or, where
-    longer, ``probe_ms`` (:func:`read_probe`) and the output written at the write rate."""
+    """The workload's floor: its needed cache lines read at ``rates`` (GB/s read, write; :func:`bandwidth`) and its
+    output written, or, where longer, ``probe_ms`` (:func:`read_probe`) and the output written at the write rate."""
     cols, rows = _needed_lines(work)
     item = work.lf.element_size()
     read = sum(r.size * c.size for r, c in zip(rows, cols)) * work.lf.shape[1] * item
-    return Floor(read, work.lf.shape[0] * work.lf.shape[1] * math.prod(work.dst.image_shape) * item, *rates, probe_ms)
+    return Floor(read, work.lf.shape[0] * work.lf.shape[1] * math.prod(work.dst.image_shape) * item, *rates, probe_ms,
+                 _line_bytes(work, cols, rows))
 
 
 def read_probe(work: Workload, whole_rows: bool = False) -> Callable[[], float] | None:
@@ -432,7 +534,8 @@ def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, 
     for work in works:
         f = floors[work.name]
         echo(f"\n{work.name}: input {tuple(work.lf.shape)}, output {tuple(work.truth.shape)}; floor {f.ms:.2f} ms, the "
-             f"larger of {f.read_bytes / 1e6:.0f} MB needed read at {f.read_gbs:.1f} GB/s + {f.write_bytes / 1e6:.0f} MB "
+             f"larger of {f.line_bytes / 1e6:.0f} MB of cache lines ({f.read_bytes / 1e6:.0f} MB of values) needed read "
+             f"at {f.read_gbs:.1f} GB/s + {f.write_bytes / 1e6:.0f} MB "
              f"written at {f.write_gbs:.1f} GB/s ({f.stream_ms:.2f} ms) and the read probe ({f.probe_ms:.2f} ms) + "
              f"the output written")
         echo(f"  {'impl':<38} {'mode':<9} {'dtype':<9} {'thr':>3} {'ms':>10} {'x floor':>8} {'PSNR dB':>8} "
@@ -441,11 +544,13 @@ def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, 
             echo(f"  {r.impl:<38} {r.mode:<9} {r.dtype:<9} {r.threads:>3} {r.ms:10.1f} {r.x_floor:8.1f} "
                  f"{r.psnr_db:8.2f} {r.mse:10.3e} {r.peak_mb:8.0f}{'  *' if r.pareto else ''}")
     _write_csv(out_dir / "floor.csv", kernel_against_floor(works, rounds=3 if quick else 7, echo=echo))
+    _write_csv(out_dir / "compiled_gather.csv", kernel_against_compiled_gather(works, rounds=3 if quick else 5,
+                                                                               echo=echo))
     if fresh is not None:
         echo(f"\nA fresh process translating the full Table 5.1 (bilinear) peaks at {fresh['ratio']:.3f}× input + output "
              f"({fresh['peak_mb']:.0f} MB above its start for {fresh['input_mb']:.0f} + {fresh['output_mb']:.0f} MB).")
-    echo(f"\n(* on the Pareto front of time vs PSNR)  wrote {out_dir / 'tradeoff.csv'}, {out_dir / 'tradeoff.png'} and "
-         f"{out_dir / 'floor.csv'}")
+    echo(f"\n(* on the Pareto front of time vs PSNR)  wrote {out_dir / 'tradeoff.csv'}, {out_dir / 'tradeoff.png'}, "
+         f"{out_dir / 'floor.csv'} and {out_dir / 'compiled_gather.csv'}")
     return rows
 
 
@@ -499,9 +604,9 @@ def kernel_against_floor(works: list[Workload], rounds: int = 7, echo=print) -> 
                 keep((w.name, "scipy"), lambda w=w: [map_coordinates_translate(w.lf[b].numpy(), w.src, w.dst,
                                                                                float(w.dz[b]), 1)
                                                      for b in range(w.lf.shape[0])])
-    echo(f"\nbilinear float32 against the floor, best of {rounds} interleaved rounds ({threads} threads unless "
-         f"said; bandwidth {rates[0]:.1f} GB/s read, {rates[1]:.1f} GB/s write; floor = the larger of the needed "
-         f"bytes at that bandwidth and the read probe + the output written):")
+    echo(f"\nbilinear float32 against the floor ({_path_label()}; load average {_load()}), best of {rounds} "
+         f"interleaved rounds ({threads} threads unless said; bandwidth {rates[0]:.1f} GB/s read, {rates[1]:.1f} GB/s write; floor = the larger of the needed "
+         f"cache lines at that bandwidth and the read probe + the output written):")
     echo(f"  {'workload':<16} {'bytes ms':>9} {'probe ms':>9} {'floor ms':>9} {'drop-in':>9} {'x':>5} {'x bytes':>7} "
          f"{'1 thread':>9} {'out=+kept':>10} {'x':>5} {'x bytes':>7} {'grid_sample':>12} {'scipy o1':>9} "
          f"{'speed-up':>9} {'max |Δ|':>8}")
@@ -513,7 +618,8 @@ def kernel_against_floor(works: list[Workload], rounds: int = 7, echo=print) -> 
                      - translate(w.lf, w.src, w.dst, dz=w.dz, kernel="grid_sample")).abs().max())
         summary.append(dict(workload=w.name, stream_floor_ms=floor.stream_ms, probe_ms=floor.probe_ms,
                             floor_ms=floor.ms, drop_in_ms=get("drop-in"), one_thread_ms=get("1 thread"),
-                            kept_ms=get("kept"), grid_sample_ms=get("grid_sample"), scipy_ms=get("scipy"), gap=gap))
+                            kept_ms=get("kept"), grid_sample_ms=get("grid_sample"), scipy_ms=get("scipy"), gap=gap,
+                            line_mb=floor.line_bytes / 1e6, path=_path_label()))
         echo(f"  {w.name:<16} {floor.stream_ms:9.2f} {floor.probe_ms:9.2f} {floor.ms:9.2f} {get('drop-in'):9.2f} "
              f"{get('drop-in') / floor.ms:5.2f} {get('drop-in') / floor.stream_ms:7.2f} {get('1 thread'):9.2f} "
              f"{get('kept'):10.2f} {get('kept') / floor.ms:5.2f} {get('kept') / floor.stream_ms:7.2f} "

@@ -34,7 +34,11 @@ def test_memory_floor_counts_the_lines_with_a_non_zero_tap():
     same = bench.Workload("same", SRC, SRC, lf, torch.zeros(2, dtype=torch.float64), lf, lf[:, :1])
     floor = bench.memory_floor(same, (10.0, 20.0))
     assert floor.read_bytes == floor.write_bytes == lf.numel() * 4
-    assert floor.ms == pytest.approx(lf.numel() * 4 * (1 / 10 + 1 / 20) / 1e6)  # ms: bytes / (GB/s) = ns
+    # in cache lines: every row whole, each row's first and last lines counted where they are (per row)
+    starts = lf.data_ptr() + 4 * np.arange(lf.numel() // lf.shape[-1]) * lf.shape[-1]
+    lines = ((starts + 4 * lf.shape[-1] - 1) // 64 - starts // 64 + 1).sum()
+    assert floor.line_bytes == 64 * lines >= floor.read_bytes
+    assert floor.ms == pytest.approx((64 * lines / 10 + lf.numel() * 4 / 20) / 1e6)  # ms: bytes / (GB/s) = ns
     half = SRC.replace(hogels=(6, 10), size=(2.0, 3.0), center=(-1.0, 0.0))  # the left half of the hogels
     part = bench.Workload("half", SRC, half, lf, torch.zeros(2, dtype=torch.float64), lf, lf[:, :1])
     assert bench.memory_floor(part, (10.0, 20.0)).read_bytes == lf.numel() * 4 // 2
