@@ -175,13 +175,14 @@ def separable_gather(lf: torch.Tensor, rows: torch.Tensor, row_weights: torch.Te
     ``torch.compile``, which fuses each gather with its weighted sum."""
     b, c, h, w = lf.shape
     (tb, r, t), (_, k, u) = rows.shape, cols.shape
+    # one weighted gather per tap, summed: compiled, each pass is one loop with indirect loads, nothing materialised
     if tb == 1:
-        y = (lf.index_select(2, rows.reshape(-1)).view(b, c, r, t, w) * row_weights.view(1, 1, r, t, 1)).sum(3)
-        return (y.index_select(3, cols.reshape(-1)).view(b, c, r, k, u) * col_weights.view(1, 1, 1, k, u)).sum(4)
-    index = rows.reshape(b, 1, r * t, 1).expand(b, c, r * t, w)
-    y = (lf.gather(2, index).view(b, c, r, t, w) * row_weights.view(b, 1, r, t, 1)).sum(3)
-    index = cols.reshape(b, 1, 1, k * u).expand(b, c, r, k * u)
-    return (y.gather(3, index).view(b, c, r, k, u) * col_weights.view(b, 1, 1, k, u)).sum(4)
+        y = sum(lf.index_select(2, rows[0, :, s]) * row_weights[0, :, s].view(r, 1) for s in range(t))
+        return sum(y.index_select(3, cols[0, :, s]) * col_weights[0, :, s] for s in range(u))
+    y = sum(lf.gather(2, rows[:, None, :, s, None].expand(b, c, r, w)) * row_weights[:, None, :, s, None]
+            for s in range(t))
+    return sum(y.gather(3, cols[:, None, None, :, s].expand(b, c, r, k)) * col_weights[:, None, None, :, s]
+               for s in range(u))
 
 
 def kernel_against_compiled_gather(works: list[Workload], rounds: int = 5, echo=print) -> list[dict]:

@@ -172,41 +172,44 @@ inline void gather_pair(const float* buf, __m512i first, __m512i second, __m512&
     }
 }
 #elif defined(__AVX2__)
-// The 8 columns of a block read buffer positions close together (neighbouring output directions sample
-// neighbouring source directions), so a tap's 8 values come from a window of 16 buffer elements at the block's
-// lowest position: two loads and two permutes, where Zen 2's 8-element gather costs several times more. A lane on
-// the zero slot (a padded tap) reads 0 as it would from the slot; a tap reaching outside the window is gathered.
-struct Window8 {
-    __m256i base;
-    __m256 lo, hi;  // buffer[base, base + 8) and [base + 8, base + 16)
-};
-
-inline Window8 window8(const float* buf, __m256i first) {  // at the least position of the block's first tap
-    __m256i m = _mm256_min_epi32(first, _mm256_permute2x128_si256(first, first, 1));
-    m = _mm256_min_epi32(m, _mm256_shuffle_epi32(m, _MM_SHUFFLE(1, 0, 3, 2)));
-    m = _mm256_min_epi32(m, _mm256_shuffle_epi32(m, _MM_SHUFFLE(2, 3, 0, 1)));
-    const float* at = buf + _mm256_cvtsi256_si32(m);
-    return {m, _mm256_loadu_ps(at), _mm256_loadu_ps(at + 8)};
+// (the masked gathers: GCC 12's plain ones read an undefined register and warn under -Wall)
+inline __m256 gather8(const float* buf, __m256i index) {
+    const __m256 all = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
+    return _mm256_mask_i32gather_ps(_mm256_setzero_ps(), buf, index, all, 4);
 }
 
-inline __m256 tap8(const float* buf, const Window8& w, __m256i index, __m256i zero_slot) {
-    const __m256i rel = _mm256_sub_epi32(index, w.base), last = _mm256_set1_epi32(15);
-    const __m256i pad = _mm256_cmpeq_epi32(index, zero_slot);
-    const __m256i inside = _mm256_cmpeq_epi32(_mm256_max_epu32(rel, last), last);  // 0 <= rel < 16, unsigned
-    if (_mm256_movemask_epi8(_mm256_or_si256(inside, pad)) != -1) return _mm256_i32gather_ps(buf, index, 4);
-    const __m256 v = _mm256_blendv_ps(_mm256_permutevar8x32_ps(w.lo, rel), _mm256_permutevar8x32_ps(w.hi, rel),
-                                      _mm256_castsi256_ps(_mm256_slli_epi32(rel, 28)));  // bit 3 of rel: which half
-    return _mm256_andnot_ps(_mm256_castsi256_ps(pad), v);
+inline __m256d gather4_pairs(const float* buf, __m128i index) {
+    const __m256d all = _mm256_castsi256_pd(_mm256_set1_epi32(-1));
+    return _mm256_mask_i32gather_pd(_mm256_setzero_pd(), reinterpret_cast<const double*>(buf), index, all, 4);
+}
+
+// The AVX2 form of gather_pair, for 8 output columns: where tap t+1 reads the element after tap t in every column,
+// two 64-bit gathers of 4 pairs fetch both taps (8 elements where two 32-bit gathers fetch 16: Zen 2's gathers
+// cost per element), deinterleaved; otherwise two 32-bit gathers. The same elements either way.
+inline void gather_pair8(const float* buf, __m256i first, __m256i second, __m256& a, __m256& b) {
+    const __m256i next = _mm256_add_epi32(first, _mm256_set1_epi32(1));
+    if (_mm256_movemask_epi8(_mm256_cmpeq_epi32(second, next)) == -1) {
+        const __m256 lo = _mm256_castpd_ps(gather4_pairs(buf, _mm256_castsi256_si128(first)));
+        const __m256 hi = _mm256_castpd_ps(gather4_pairs(buf, _mm256_extracti128_si256(first, 1)));
+        // per 128-bit lane [t0 t1 | t4 t5] and [t2 t3 | t6 t7]; the 64-bit permute puts them in order
+        a = _mm256_castpd_ps(_mm256_permute4x64_pd(_mm256_castps_pd(_mm256_shuffle_ps(lo, hi, _MM_SHUFFLE(2, 0, 2, 0))),
+                                                   _MM_SHUFFLE(3, 1, 2, 0)));
+        b = _mm256_castpd_ps(_mm256_permute4x64_pd(_mm256_castps_pd(_mm256_shuffle_ps(lo, hi, _MM_SHUFFLE(3, 1, 3, 1))),
+                                                   _MM_SHUFFLE(3, 1, 2, 0)));
+    } else {
+        a = gather8(buf, first);
+        b = gather8(buf, second);
+    }
 }
 #endif
 
-// Buffer elements past the zero slot that the vector code may load (and not use).
+// Buffer elements past the zero slot that the vector code may load (a pair gather's second element) and not use.
 constexpr int64_t kBufferSlack = 16;
 
-// Step 2 for T known at compile time (1 to 4): one pass, vectorised on the AVX2 and AVX-512 paths. `zero` is the
-// zero slot's position. Products are summed in the scalar loop's order, multiply then add.
+// Step 2 for T known at compile time (1 to 4): one pass, vectorised on the AVX2 and AVX-512 paths. Products are
+// summed in the scalar loop's order, multiply then add.
 template <int T, typename Acc, typename Out>
-void write_row_fixed(const Acc* buf, const int32_t* index, const Acc* weight, int64_t cols, int32_t zero, Out* out) {
+void write_row_fixed(const Acc* buf, const int32_t* index, const Acc* weight, int64_t cols, Out* out) {
     int64_t k = 0;
 #if defined(__AVX512F__)
     if constexpr (std::is_same_v<Acc, float> && std::is_same_v<Out, float>) {  // explicit 16-wide gathers
@@ -223,21 +226,18 @@ void write_row_fixed(const Acc* buf, const int32_t* index, const Acc* weight, in
         }
     }
 #elif defined(__AVX2__)
-    if constexpr (std::is_same_v<Acc, float> && std::is_same_v<Out, float>) {
-        const __m256i zero_slot = _mm256_set1_epi32(zero);
+    if constexpr (std::is_same_v<Acc, float> && std::is_same_v<Out, float>) {  // explicit 8-wide gathers
+        auto at = [&](int t) { return _mm256_loadu_si256(reinterpret_cast<const __m256i*>(index + t * cols + k)); };
         for (; k + 8 <= cols; k += 8) {
-            const __m256i first = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(index + k));
-            const Window8 w = window8(buf, first);
-            __m256 v = _mm256_mul_ps(_mm256_loadu_ps(weight + k), tap8(buf, w, first, zero_slot));
-            for (int t = 1; t < T; ++t) {
-                const __m256i at = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(index + t * cols + k));
-                v = _mm256_add_ps(v, _mm256_mul_ps(_mm256_loadu_ps(weight + t * cols + k), tap8(buf, w, at, zero_slot)));
-            }
+            __m256 tap[T];
+            for (int t = 0; t + 1 < T; t += 2) gather_pair8(buf, at(t), at(t + 1), tap[t], tap[t + 1]);
+            if constexpr (T % 2 == 1) tap[T - 1] = gather8(buf, at(T - 1));
+            __m256 v = _mm256_mul_ps(_mm256_loadu_ps(weight + k), tap[0]);
+            for (int t = 1; t < T; ++t) v = _mm256_add_ps(v, _mm256_mul_ps(_mm256_loadu_ps(weight + t * cols + k), tap[t]));
             _mm256_storeu_ps(out + k, v);
         }
     }
 #endif
-    (void)zero;
     for (; k < cols; ++k) {
         Acc v = weight[k] * buf[index[k]];
         for (int t = 1; t < T; ++t) v += weight[t * cols + k] * buf[index[t * cols + k]];
@@ -318,16 +318,15 @@ void run_rows(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int
             }
         }
         *end = Acc(0);  // the zero slot that padded column taps read
-        const int32_t zero = static_cast<int32_t>(end - buf.data());
         // 2. the output row from the buffer (through a scratch row where it is streamed)
         const int32_t* index = tab.col_index + tb * tab.taps * cols;
         const Acc* weight = tab.col_weight + tb * tab.taps * cols;
         T* target = job.stream ? finished.data() : out;
         switch (tab.taps) {
-            case 1: write_row_fixed<1>(buf.data(), index, weight, cols, zero, target); break;
-            case 2: write_row_fixed<2>(buf.data(), index, weight, cols, zero, target); break;
-            case 3: write_row_fixed<3>(buf.data(), index, weight, cols, zero, target); break;
-            case 4: write_row_fixed<4>(buf.data(), index, weight, cols, zero, target); break;
+            case 1: write_row_fixed<1>(buf.data(), index, weight, cols, target); break;
+            case 2: write_row_fixed<2>(buf.data(), index, weight, cols, target); break;
+            case 3: write_row_fixed<3>(buf.data(), index, weight, cols, target); break;
+            case 4: write_row_fixed<4>(buf.data(), index, weight, cols, target); break;
             default: write_row_any(buf.data(), index, weight, tab.taps, cols, scratch.data(), target);
         }
         if (job.stream) stream_row(out, target, cols);

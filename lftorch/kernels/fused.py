@@ -86,8 +86,8 @@ class FusedTables:
                 or self.seg_ptr[-1] != segments or (np.diff(self.seg_ptr) < 0).any()):
             raise ValueError(f"the tables' column runs must be indexed by ({b + 1},) ascending pointers")
         ends = self.seg_start.astype(np.int64) + self.seg_length
-        lengths = np.add.reduceat(self.seg_length.astype(np.int64), self.seg_ptr[:-1]) if segments else np.zeros(b)
-        lengths[self.seg_ptr[:-1] == self.seg_ptr[1:]] = 0  # (reduceat's value for a sample without runs)
+        total = np.r_[0, np.cumsum(self.seg_length, dtype=np.int64)]
+        lengths = total[self.seg_ptr[1:]] - total[self.seg_ptr[:-1]]  # each sample's runs, one after another
         if segments and (self.seg_start.min() < 0 or self.seg_length.min() < 0 or ends.max() > width
                          or lengths.max() > self.buffer_length):
             raise ValueError(f"the tables' column runs must lie in the source's {width} columns and fit the buffer "
