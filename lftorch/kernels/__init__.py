@@ -5,6 +5,10 @@
   gradient is needed. Its tables (which source rows and columns each output line reads, with which weights)
   come from ``tables.cpp``, which follows :mod:`.taps`'s rules step for step.
 - :mod:`.grid`: two ``torch.nn.functional.grid_sample`` passes; differentiable, any device, the fallback.
-- :mod:`.taps`: the rules both share (the band with data, the tie rule of ``nearest``, interpolation taps).
+- :mod:`.taps`: the one definition of the interpolation rules (the band with data, the tie rule of ``nearest``,
+  the taps per mode and their offsets, Keys' cubic and its ``a``): ``tables.cpp`` receives its constants with every
+  call, the ``grid_sample`` path, the ONNX graph, the bench's peer and the tests' reference import them.
+- :mod:`.build`: compiles the C++ sources once per compiler and vector path (scalar, AVX2, AVX-512; the CPU picks)
+  into a verified cache.
 - ``probe.cpp``: not a kernel; ``lftorch bench``'s read probe (the floor's time to read the needed values once).
 """

@@ -4,7 +4,9 @@ An axis of a frame has ``n`` hogels and ``a`` directions; an integral-image line
 ``hogel·a + direction``. A source position ``(i, j)`` has data inside the band ``[-0.5, n-0.5] × [-0.5, a-0.5]``
 (DESIGN.md §2); there it is clamped into ``[0, n-1] × [0, a-1]``, so the edge band repeats the edge sample.
 
-:func:`in_band` and :func:`round_half_up` take torch tensors (the ``grid_sample`` path) or numpy arrays.
+:func:`in_band`, :func:`round_half_up` and :func:`cubic` take torch tensors (the ``grid_sample`` path, the ONNX
+graph) or numpy arrays; :data:`BAND_SLACK`, :data:`CUBIC_A` and :data:`TAPS_PER_AXIS` travel to ``tables.cpp`` in
+each call's argument struct, so that C++ holds no copy of them.
 :func:`axis_taps` is the rules in numpy, whole arrays at a time: the fused kernel's table builder
 (``tables.cpp``) follows it step for step, in the same float64 arithmetic (the tests compare the two tables),
 and ``lftorch bench`` counts the lines a workload needs with it.
