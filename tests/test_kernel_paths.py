@@ -192,3 +192,20 @@ def test_a_slow_first_build_says_so(tiny, monkeypatch, capfd):
     assert "building the fast kernel, once" in err and "built in" in err
     build.load.cache_clear()
     assert build.load("tiny") is not None and "building" not in capfd.readouterr().err  # cached: silent
+
+
+def test_the_rules_are_one_definition_for_numpy_and_torch():
+    """taps.cubic (the one Keys kernel) gives the same weights on numpy arrays (tables.cpp's formulation) and
+    torch tensors (for the graph builders), and sums to 1 over its 4 taps; the constants are those tables.cpp gets."""
+    import numpy as np
+
+    from lftorch.kernels import taps
+
+    frac = np.linspace(0, 1, 101)
+    offsets = np.array(taps.tap_offsets("bicubic"), dtype=np.float64)
+    weights = taps.cubic(frac[:, None] - offsets)
+    np.testing.assert_allclose(weights.sum(1), 1.0, atol=1e-12)
+    assert torch.equal(taps.cubic(torch.from_numpy(frac[:, None] - offsets)), torch.from_numpy(weights))
+    assert len(taps.tap_offsets("bilinear")) == taps.TAPS_PER_AXIS["bilinear"] and taps.CUBIC_A == -0.75
+    # tables.cpp indexes the taps per axis it receives by mode code: the codes follow taps.py's modes
+    assert [m for m, code in sorted(fused._MODES.items(), key=lambda kv: kv[1])] == list(taps.TAPS_PER_AXIS)
