@@ -545,13 +545,13 @@ def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, 
             echo(f"  {r.impl:<38} {r.mode:<9} {r.dtype:<9} {r.threads:>3} {r.ms:10.1f} {r.x_floor:8.1f} "
                  f"{r.psnr_db:8.2f} {r.mse:10.3e} {r.peak_mb:8.0f}{'  *' if r.pareto else ''}")
     _write_csv(out_dir / "floor.csv", kernel_against_floor(works, rounds=3 if quick else 7, echo=echo))
-    _write_csv(out_dir / "compiled_gather.csv", kernel_against_compiled_gather(works, rounds=3 if quick else 5,
-                                                                               echo=echo))
+    if not quick:  # (torch.compile takes minutes for the 12 graphs)
+        _write_csv(out_dir / "compiled_gather.csv", kernel_against_compiled_gather(works, echo=echo))
     if fresh is not None:
         echo(f"\nA fresh process translating the full Table 5.1 (bilinear) peaks at {fresh['ratio']:.3f}× input + output "
              f"({fresh['peak_mb']:.0f} MB above its start for {fresh['input_mb']:.0f} + {fresh['output_mb']:.0f} MB).")
     echo(f"\n(* on the Pareto front of time vs PSNR)  wrote {out_dir / 'tradeoff.csv'}, {out_dir / 'tradeoff.png'}, "
-         f"{out_dir / 'floor.csv'} and {out_dir / 'compiled_gather.csv'}")
+         f"{out_dir / 'floor.csv'}" + ("" if quick else f" and {out_dir / 'compiled_gather.csv'}"))
     return rows
 
 
@@ -605,8 +605,8 @@ def kernel_against_floor(works: list[Workload], rounds: int = 7, echo=print) -> 
                 keep((w.name, "scipy"), lambda w=w: [map_coordinates_translate(w.lf[b].numpy(), w.src, w.dst,
                                                                                float(w.dz[b]), 1)
                                                      for b in range(w.lf.shape[0])])
-    echo(f"\nbilinear float32 against the floor ({_path_label()}; load average {_load()}), best of {rounds} "
-         f"interleaved rounds ({threads} threads unless said; bandwidth {rates[0]:.1f} GB/s read, {rates[1]:.1f} GB/s write; floor = the larger of the needed "
+    echo(f"\nbilinear float32 against the floor, best of {rounds} interleaved rounds ({_path_label()}; load average "
+         f"{_load()}; {threads} threads unless said; bandwidth {rates[0]:.1f} GB/s read, {rates[1]:.1f} GB/s write; floor = the larger of the needed "
          f"cache lines at that bandwidth and the read probe + the output written):")
     echo(f"  {'workload':<16} {'bytes ms':>9} {'probe ms':>9} {'floor ms':>9} {'drop-in':>9} {'x':>5} {'x bytes':>7} "
          f"{'1 thread':>9} {'out=+kept':>10} {'x':>5} {'x bytes':>7} {'grid_sample':>12} {'scipy o1':>9} "

@@ -207,5 +207,8 @@ def test_the_rules_are_one_definition_for_numpy_and_torch():
     np.testing.assert_allclose(weights.sum(1), 1.0, atol=1e-12)
     assert torch.equal(taps.cubic(torch.from_numpy(frac[:, None] - offsets)), torch.from_numpy(weights))
     assert len(taps.tap_offsets("bilinear")) == taps.TAPS_PER_AXIS["bilinear"] and taps.CUBIC_A == -0.75
+    pieces = np.stack([taps.keys_far(frac + 1), taps.keys_near(frac), taps.keys_near(1 - frac),
+                       taps.keys_far(2 - frac)], -1)  # the branch-free form a graph may use
+    assert np.array_equal(pieces, weights)
     # tables.cpp indexes the taps per axis it receives by mode code: the codes follow taps.py's modes
     assert [m for m, code in sorted(fused._MODES.items(), key=lambda kv: kv[1])] == list(taps.TAPS_PER_AXIS)

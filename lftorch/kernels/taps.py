@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["BAND_SLACK", "CUBIC_A", "in_band", "round_half_up", "cubic", "tap_offsets", "axis_taps", "TAPS_PER_AXIS"]
+__all__ = ["BAND_SLACK", "CUBIC_A", "in_band", "round_half_up", "cubic", "keys_near", "keys_far", "tap_offsets",
+           "axis_taps", "TAPS_PER_AXIS"]
 
 # Index-space slack when deciding whether a source position lies in the band or on a sample: the float64 maps
 # carry rounding of ~1e-13, and a ray exactly on the band's edge (or a sample) must not flicker.
@@ -46,12 +47,22 @@ def tap_offsets(mode: str) -> tuple[int, ...]:
     return {"nearest": (0,), "bilinear": (0, 1), "bicubic": (-1, 0, 1, 2)}[mode]
 
 
+def keys_near(t, a: float = CUBIC_A):
+    """Keys' cubic weight for ``|t| <= 1`` (``t`` there already non-negative), any array or tensor type."""
+    return ((a + 2) * t - (a + 3)) * t * t + 1
+
+
+def keys_far(t, a: float = CUBIC_A):
+    """Keys' cubic weight for ``1 < |t| < 2`` (``t`` there already non-negative)."""
+    return ((a * t - 5 * a) * t + 8 * a) * t - 4 * a
+
+
 def cubic(t, a: float = CUBIC_A):
     """Keys' cubic convolution weight at distance ``|t|`` (numpy arrays or torch tensors), in the order of
-    operations tables.cpp follows."""
+    operations tables.cpp follows. A graph that knows which piece each tap lies on (the 4 taps of a fraction ``f``
+    are at ``f+1, f, 1-f, 2-f``) may call :func:`keys_near` / :func:`keys_far` directly."""
     t = abs(t)
-    near = ((a + 2) * t - (a + 3)) * t * t + 1
-    far = ((a * t - 5 * a) * t + 8 * a) * t - 4 * a
+    near, far = keys_near(t, a), keys_far(t, a)
     if isinstance(t, np.ndarray) or np.isscalar(t):
         return np.where(t <= 1, near, np.where(t < 2, far, 0.0))
     return near.where(t <= 1, far.where(t < 2, far.new_zeros(())))
