@@ -81,6 +81,11 @@ def test_fused_run_and_tables_check_what_the_cpp_code_reads():
         fused.run(lf[..., 1:, :].contiguous(), tables, out)
     with pytest.raises(ValueError, match="out must have shape"):
         fused.run(lf, tables, out[..., 1:].contiguous())
+    shared = torch.empty(lf.numel() + out.numel())
+    inside = shared[lf.numel() // 2:][:out.numel()].view(out.shape)  # out's memory inside lf's
+    with pytest.raises(ValueError, match="must not share memory with lf"):
+        fused.run(shared[:lf.numel()].view(lf.shape), tables, inside)
+    assert torch.equal(fused.run(lf, tables, shared[lf.numel():].view(out.shape)), translate(lf, src, dst))
     with pytest.raises(ValueError, match="built for float32 weights"):
         fused.run(lf.double(), tables, out.double())
     with pytest.raises(ValueError, match="the positions must be"):

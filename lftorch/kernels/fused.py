@@ -86,7 +86,7 @@ class FusedTables:
                 or self.seg_ptr[-1] != segments or (np.diff(self.seg_ptr) < 0).any()):
             raise ValueError(f"the tables' column runs must be indexed by ({b + 1},) ascending pointers")
         ends = self.seg_start.astype(np.int64) + self.seg_length
-        total = np.r_[0, np.cumsum(self.seg_length, dtype=np.int64)]
+        total = np.concatenate(([0], np.cumsum(self.seg_length, dtype=np.int64)))
         lengths = total[self.seg_ptr[1:]] - total[self.seg_ptr[:-1]]  # each sample's runs, one after another
         if segments and (self.seg_start.min() < 0 or self.seg_length.min() < 0 or ends.max() > width
                          or lengths.max() > self.buffer_length):
@@ -254,6 +254,14 @@ def build_tables(coords_x: tuple[Tensor, Tensor], coords_y: tuple[Tensor, Tensor
                        torch.from_numpy(valid_y.view(bool)))
 
 
+def _span(t: Tensor) -> tuple[int, int] | None:
+    """The bytes ``[first, end)`` that ``t``'s elements lie in, or ``None`` when it has none."""
+    if t.numel() == 0:
+        return None
+    last = sum((n - 1) * abs(d) for n, d in zip(t.shape, t.stride()))
+    return t.data_ptr(), t.data_ptr() + (last + 1) * t.element_size()
+
+
 def run(lf: Tensor, tables: FusedTables, out: Tensor, *, stream: bool | None = None, fresh: bool = False) -> Tensor:
     """Sample ``lf (B, C, H, W)`` with ``tables`` into ``out (B, C, R, K)`` (same dtype and device, CPU); returns
     ``out``. Both must have dense rows (column stride 1); any other strides are fine. ``stream``: write ``out``
@@ -289,7 +297,7 @@ def run(lf: Tensor, tables: FusedTables, out: Tensor, *, stream: bool | None = N
     if has_internal_overlap(out):
         raise ValueError(f"out has elements that share memory (strides {out.stride()} for shape "
                          f"{tuple(out.shape)}, as an expanded view): the threads would race on them")
-    if out.numel() and lf.numel() and out.untyped_storage().data_ptr() == lf.untyped_storage().data_ptr():
+    if _span(out) and _span(lf) and _span(out)[0] < _span(lf)[1] and _span(lf)[0] < _span(out)[1]:
         raise ValueError("out must not share memory with lf: the output is written while the input is still read")
     if out.numel() == 0:
         return out
