@@ -27,9 +27,11 @@ __all__ = ["FusedTables", "build_tables", "run", "available", "fused_sample", "D
 # accumulated in float32, as on the grid_sample path.
 DTYPES = {torch.float32: 0, torch.float64: 1, torch.float16: 2, torch.bfloat16: 3}
 
-# Needed source columns closer than this are read as one run: a few unused columns (at most a cache line
-# of float32) cost less than starting another run.
-_GAP = 16
+# Needed source columns closer than this are read as one run: a few unused columns (up to two cache lines of
+# float32) cost less than starting another run, and the longer runs stream for the prefetchers. Table 5.1 half
+# (runs of ~8 needed columns ~22 apart), thread CPU time per call on 1 thread, AVX2 EPYC, side by side: 16 ->
+# 32 took nearest from 2.97 to 2.42 ms and bilinear from 5.45 to 4.97 ms (bicubic, training batch: the same).
+_GAP = 32
 
 # Outputs at least this large are written with non-temporal stores: far larger than the caches, they would
 # only evict the source rows still to be read, and streaming saves reading each line before writing it.
