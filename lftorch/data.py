@@ -7,7 +7,7 @@
   frame on the focus plane, in millimetres, converging on the cameras' plane.
 - :func:`read_views`: any folder of views — HCI, Stanford gantry ``out_YY_XX_<y>_<x>[_].png``, plenopticam
   ``RR_CC.png``, decoded Lytro ``*_RR_CC.png`` — as hogels = pixels, directions = views.
-- :func:`read_pfm`, :func:`write_pfm`: PFM disparity maps (HCI's format).
+- :func:`read_pfm`, :func:`write_pfm`: PFM disparity maps (HCI's format), from :mod:`lftorch.io`.
 
 **Camera order.** A camera to the right of (below) another sees each point of the frame with a smaller slope,
 so in lftorch's *direction* order the direction index runs against the camera index: direction ``(ay, ax)`` is
@@ -38,6 +38,7 @@ from torch.utils.data._utils.collate import default_collate_fn_map
 
 from . import io
 from .frame import Frame
+from .io import IMAGE_EXTENSIONS, read_pfm, write_pfm  # noqa: F401 - formats live in io; named here for HCI users
 from .layout import ORDERS, to_integral
 
 __all__ = [
@@ -46,7 +47,6 @@ __all__ = [
     "hci_depth_to_disparity", "read_views", "VIEW_DEFAULTS",
 ]
 
-IMAGE_EXTENSIONS = (".png", ".tif", ".tiff", ".exr", ".jpg", ".jpeg", ".hdr", ".pfm", ".bmp", ".ppm", ".dpx")
 FOLDER_FRAME = "frame.json"
 
 
@@ -217,45 +217,6 @@ def hci_depth_to_disparity(depth_mm: Tensor | np.ndarray | float, params: dict[s
     """Inverse of :func:`hci_disparity_to_depth`."""
     beta, focus, sensor = _hci_conversion(params)
     return (beta * focus / depth_mm - beta) / (focus * sensor)
-
-
-def read_pfm(path: str | os.PathLike) -> Tensor:
-    """A PFM file as float32 ``(H, W)`` (``Pf``) or ``(3, H, W)`` (``PF``), top row first."""
-    path = os.fspath(path)
-    with open(path, "rb") as fh:
-        header = fh.readline().strip()
-        if header not in (b"Pf", b"PF"):
-            raise ValueError(f"{path}: not a PFM file (header {header[:8]!r})")
-        dims = fh.readline().split()
-        scale_line = fh.readline().strip()
-        try:
-            width, height = int(dims[0]), int(dims[1])
-            scale = float(scale_line)
-        except (ValueError, IndexError) as exc:
-            raise ValueError(f"{path}: bad PFM header: {exc}") from None
-        channels = 3 if header == b"PF" else 1
-        data = np.frombuffer(fh.read(), dtype="<f4" if scale < 0 else ">f4")
-    if data.size != width * height * channels:
-        raise ValueError(f"{path}: PFM holds {data.size} values, header says {width}×{height}×{channels}")
-    image = data.reshape(height, width, channels)[::-1].astype(np.float32)  # rows are stored bottom-up
-    image = torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1)))
-    return image[0] if channels == 1 else image
-
-
-def write_pfm(path: str | os.PathLike, image: Tensor | np.ndarray) -> None:
-    """Write ``(H, W)``/``(1, H, W)`` (``Pf``) or ``(3, H, W)`` (``PF``) as a little-endian float32 PFM, rows
-    bottom-up as the format stores them (:func:`read_pfm` reads it back exactly); atomically."""
-    array = image.detach().cpu().numpy() if isinstance(image, Tensor) else np.asarray(image)
-    if array.ndim == 3 and array.shape[0] == 1:
-        array = array[0]
-    if not (array.ndim == 2 or (array.ndim == 3 and array.shape[0] == 3)):
-        raise ValueError(f"{os.fspath(path)}: a PFM holds (H, W), (1, H, W) or (3, H, W), got shape {array.shape}")
-    header = b"Pf" if array.ndim == 2 else b"PF"
-    pixels = array if array.ndim == 2 else array.transpose(1, 2, 0)  # (H, W[, 3]), channels interleaved
-    height, width = pixels.shape[:2]
-    with io.atomic_path(path) as tmp, open(tmp, "wb") as fh:
-        fh.write(header + f"\n{width} {height}\n-1.0\n".encode())
-        fh.write(np.ascontiguousarray(pixels[::-1], dtype="<f4").tobytes())
 
 
 def read_hci(folder: str | os.PathLike, *, order: str = "direction") -> tuple[Tensor, Frame]:

@@ -155,7 +155,8 @@ def _record(source: Path, src: Frame, dst: Frame, mode: str, fmt: str, clip: boo
     return {"lftorch": __version__,
             "source": {"path": os.path.realpath(source), "size": st.st_size, "mtime_ns": st.st_mtime_ns,
                        "frame": src.to_dict()},
-            "destination": dst.to_dict(), "mode": mode, "format": fmt, "clip": clip}
+            "destination": dst.to_dict(), "mode": mode, "format": fmt, "clip": clip,
+            "channels": list(io.channel_names(source))}
 
 
 def _sha256(path: Path) -> str:
@@ -182,9 +183,11 @@ def _state(target: Path, expected: dict[str, Any], dst: Frame) -> str:
     return "done" if done else "stale"
 
 
-def _write(target: Path, lf: torch.Tensor, dst: Frame, record: dict[str, Any], lossy: bool) -> None:
+def _write(target: Path, lf: torch.Tensor, dst: Frame, record: dict[str, Any], lossy: bool,
+           also_written: Sequence[Path]) -> None:
     """The output, its frame, then its record (last: a record always describes a whole output)."""
-    io.write_light_field(target, lf, dst, format=record["format"], clip=record["clip"], lossy=lossy)
+    io.write_light_field(target, lf, dst, format=record["format"], clip=record["clip"], lossy=lossy,
+                         channels=record["channels"], also_written=also_written)
     record = {**record, "output": {"size": target.stat().st_size, "sha256": _sha256(target)}}
     with io.atomic_path(record_path(target)) as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump(record, fh, indent=1)
@@ -337,7 +340,7 @@ def _run(dataset: LightFieldFolder, mine: list[int], in_dir: Path, out_dir: Path
                 else:
                     groups.setdefault((item["frame"], tuple(item["lf"].shape)), []).append(item)
             for (src, _), group in groups.items():
-                _translate_group(group, src, dst, mode, plans, report, lossy)
+                _translate_group(group, src, dst, mode, plans, report, lossy, targets)
             if bar is not None:
                 bar.update(len(items))
     finally:
@@ -346,7 +349,8 @@ def _run(dataset: LightFieldFolder, mine: list[int], in_dir: Path, out_dir: Path
 
 
 def _translate_group(group: list[dict], src: Frame, dst: Frame, mode: str,
-                     plans: dict[str, tuple[Path, dict[str, Any], bool]], report: FolderReport, lossy: bool) -> None:
+                     plans: dict[str, tuple[Path, dict[str, Any], bool]], report: FolderReport, lossy: bool,
+                     targets: Sequence[Path]) -> None:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", NoSourceRayWarning)  # told per file below
@@ -362,7 +366,7 @@ def _translate_group(group: list[dict], src: Frame, dst: Frame, mode: str,
                                            f"the output would be all zeros, not written")
             continue
         try:
-            _write(target, lf, dst, record, lossy)
+            _write(target, lf, dst, record, lossy, targets)
         except Exception as exc:  # noqa: BLE001 - reported per file, the others go on
             report.failed[item["path"]] = str(exc)
             continue

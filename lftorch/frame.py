@@ -328,7 +328,7 @@ class Frame:
 
     def save(self, path: str | os.PathLike) -> None:
         """Write the frame as JSON, atomically (a temporary file renamed over ``path``)."""
-        from .io import atomic_path
+        from .atomic import atomic_path
 
         lines = [f"  {json.dumps(key)}: {json.dumps(value)}" for key, value in self.to_dict().items()]
         with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as fh:

@@ -1,19 +1,20 @@
-"""Reading and writing images and light fields with OpenImageIO, so that nothing is lost or silently changed.
+"""Reading and writing images, light fields and PFM maps, so that nothing is lost or silently changed.
 
 Images are ``(C, H, W)`` float32 tensors; integer files are scaled to ``[0, 1]``. A light field travels as an
 integral image ``NAME.ext`` with its frame beside it as ``NAME.json`` (the seed paper's convention).
 
-Every write is *verified and atomic*: the data go to a temporary file beside the target,
-``.NAME.lftorch-tmp-<pid>-<hex>.ext``; OpenImageIO's error state is checked after open, write and close (its
-PNG writer reports success on a full disk and leaves the error there); the file is synced to disk and only
-then renamed over the target. On any failure the temporary file is removed, the target is left as it was,
-and the error gives the operating system's reason and the user's path. A temporary file left by a killed
-process (its pid no longer runs) is removed by :func:`remove_stale_temporaries`, which the command line
-runs on every folder it writes into.
+Every write is *guarded, verified and atomic* (:mod:`lftorch.atomic`): a read-only target or a folder is refused;
+the data go to a temporary file beside the target, ``.NAME.lftorch-tmp-<pid>-<hex>.ext``; OpenImageIO's error
+state is checked after open, write and close, and the file is read back and compared with the pixels written
+(its PNG, EXR and PPM writers report success on a full disk, leaving an empty or cut file); the file is synced
+and only then renamed over the target. On any failure the temporary file is removed, the target is left as it
+was, and the error gives the user's path and the operating system's reason. A frame is never written where it
+is the frame of another image holding another frame (:func:`check_shared_frame`).
 
 Values are never changed without a word: a pixel format that cannot hold a value (NaN, ±inf or values
-outside ``[0, 1]`` for integer formats, beyond ±65504 for ``half``) is an error unless ``clip=True``.
-:func:`output_format` picks a format that keeps the input's precision.
+outside ``[0, 1]`` for integer formats, beyond ±65504 for ``half``) is an error unless ``clip=True``;
+:func:`output_format` picks a format that keeps the input's precision and refuses one that drops bits;
+channel names (an EXR's ``R, G, B, Z``) are kept, or refused where the file type cannot store them.
 """
 
 from __future__ import annotations
@@ -21,25 +22,29 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
-import re
 import tempfile
-import uuid
 from pathlib import Path
-from typing import Iterable, Iterator
+from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 import torch
 
-from .frame import Frame
+from .atomic import TEMPORARY_MARK, WriteError, atomic_path, check_target, check_writable, remove_stale_temporaries
+from .atomic import user_message
+from .frame import Frame, FrameError
 
-__all__ = ["read_image", "write_image", "write_animation", "read_light_field", "write_light_field", "frame_path", "atomic_path",
-           "image_format", "output_format", "remove_stale_temporaries", "check_writable", "InputGuard",
-           "file_extension", "check_shared_frame", "check_lossless", "LOSSY",
-           "WriteError", "PIXEL_FORMATS", "TEMPORARY_MARK"]
+__all__ = ["read_image", "write_image", "write_animation", "read_light_field", "write_light_field", "write_frame",
+           "frame_path", "atomic_path", "image_format", "channel_names", "output_format", "remove_stale_temporaries",
+           "check_writable", "check_target", "InputGuard", "file_extension", "check_shared_frame", "check_lossless",
+           "read_pfm", "write_pfm", "LOSSY", "IMAGE_EXTENSIONS", "WriteError", "PIXEL_FORMATS", "TEMPORARY_MARK"]
+
+# The file types read as integral images (LightFieldFolder, translate-folder) and looked for beside a frame file.
+IMAGE_EXTENSIONS = (".png", ".tif", ".tiff", ".exr", ".jpg", ".jpeg", ".hdr", ".pfm", ".bmp", ".ppm", ".dpx")
 
 PIXEL_FORMATS = ("uint8", "uint16", "half", "float")
 _INTEGER_SCALE = {"uint8": 255.0, "uint16": 65535.0}
 _HALF_MAX = 65504.0
+_BITS = {"uint8": 8, "uint16": 16, "half": 16, "float": 32}  # bits per value: what a smaller format loses
 # Pixel formats each file type stores, preferred first; types not listed store all four (TIFF, ...).
 _STORED = {".png": ("uint8", "uint16"), ".jpg": ("uint8",), ".jpeg": ("uint8",), ".bmp": ("uint8",),
            ".ppm": ("uint8", "uint16"), ".pgm": ("uint8", "uint16"), ".gif": ("uint8",), ".webp": ("uint8",),
@@ -52,9 +57,6 @@ _HOLDS = {"uint8": ("uint8", "uint16", "float"), "uint16": ("uint16", "float"), 
 # off on a noisy integral image), a 256-colour palette (GIF, which also adds an alpha channel), Radiance's shared
 # exponent (8 bits of mantissa, negative values written as 0). Written only when the caller says so (lossy=True).
 LOSSY = (".jpg", ".jpeg", ".webp", ".gif", ".hdr")
-TEMPORARY_MARK = ".lftorch-tmp-"
-_TEMPORARY = re.compile(r"^\..*" + re.escape(TEMPORARY_MARK) + r"(\d+)-[0-9a-f]{8}(\.[^.]*)?$")
-_OLD_TEMPORARY = re.compile(r"^\..+\.[0-9a-f]{12}\.tmp(\.[^.]*)?$")  # lftorch 0.1's, which nothing removed
 
 
 def _oiio():
@@ -63,125 +65,7 @@ def _oiio():
     return oiio
 
 
-# ------------------------------------------------------------------------------------------- atomic writes
-
-
-def _temporary_path(path: Path) -> Path:
-    """``.NAME.lftorch-tmp-<pid>-<hex>.ext`` beside ``path``; the extension stays last (OpenImageIO picks the
-    format from it) and the name is valid UTF-8 even where ``path``'s is not."""
-    stem = path.stem.encode("utf-8", "backslashreplace").decode("ascii", "backslashreplace")
-    suffix = path.suffix.encode("utf-8", "backslashreplace").decode("ascii", "backslashreplace")
-    return path.with_name(f".{stem}{TEMPORARY_MARK}{os.getpid()}-{uuid.uuid4().hex[:8]}{suffix}")
-
-
-class WriteError(OSError):
-    """A file could not be written; the message gives the user's path and the reason (``errno`` where the
-    operating system gave one). The previous file at that path is untouched."""
-
-    def __init__(self, message: str, code: int | None = None):
-        super().__init__(message)
-        self.errno = code
-
-
-def _os_error(exc: OSError, path: Path, doing: str = "cannot write") -> WriteError:
-    """``exc`` restated with the user's path and the OS reason (not a temporary name)."""
-    return WriteError(f"{os.fspath(path)}: {doing}: {exc.strerror or exc}", exc.errno)
-
-
-def _create_temporary(path: Path) -> Path:
-    """Create the (empty) temporary file for ``path``, its folder too: an unwritable place fails here, and so
-    does a target that is a folder (before anything is written, so a light field's image and frame stay a pair)."""
-    for folder in (path.parent, *path.parent.parents):
-        if folder.exists():
-            if not folder.is_dir():
-                raise NotADirectoryError(errno.ENOTDIR, f"{os.strerror(errno.ENOTDIR)} ({folder} is a file)")
-            break
-    if path.is_dir():
-        raise IsADirectoryError(errno.EISDIR, f"{os.strerror(errno.EISDIR)}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _temporary_path(path)
-    os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))  # 0o666 & ~umask, like open()
-    return tmp
-
-
-def _fsync(path: str | os.PathLike, directory: bool = False) -> None:
-    fd = os.open(path, os.O_RDONLY | (getattr(os, "O_DIRECTORY", 0) if directory else 0))
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-@contextlib.contextmanager
-def atomic_path(path: str | os.PathLike) -> Iterator[str]:
-    """Yield a temporary path beside ``path`` (same extension); on success sync it and rename it over ``path``.
-
-    The temporary file is created (empty, with the usual permissions) before the caller writes, so that an
-    unwritable folder fails at once with the OS reason. On any exception, Ctrl-C included, it is removed and
-    ``path`` is left as it was; an ``OSError`` is restated with ``path`` and the OS reason.
-    """
-    path = Path(path)
-    try:
-        tmp = _create_temporary(path)
-    except OSError as exc:
-        raise _os_error(exc, path) from None
-    try:
-        yield str(tmp)
-        _fsync(tmp)
-        os.replace(tmp, path)
-    except BaseException as exc:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        if isinstance(exc, OSError) and not isinstance(exc, WriteError):  # e.g. a JSON write onto a full disk
-            raise _os_error(exc, path) from None
-        raise
-    with contextlib.suppress(OSError):  # the rename is durable once its folder is synced; not all systems can
-        _fsync(path.parent, directory=True)
-
-
-def remove_stale_temporaries(folder: str | os.PathLike, *, recursive: bool = False) -> list[Path]:
-    """Remove the temporary files that killed lftorch processes left in ``folder``; returns what was removed.
-
-    A temporary file is stale when the process that named it (its pid) no longer runs on this machine, so
-    files being written by a live process (another rank of the same run) are left alone.
-    """
-    removed: list[Path] = []
-    folder = Path(folder)
-    if not folder.is_dir():
-        return removed
-    for root, dirs, files in os.walk(folder) if recursive else [(folder, [], os.listdir(folder))]:
-        for name in files:
-            match = _TEMPORARY.match(name)
-            stale = bool(_OLD_TEMPORARY.match(name)) if match is None else not _running(int(match.group(1)))
-            if stale:
-                with contextlib.suppress(FileNotFoundError):
-                    os.unlink(Path(root) / name)
-                    removed.append(Path(root) / name)
-    return removed
-
-
-def _running(pid: int) -> bool:
-    if pid == os.getpid():
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # it runs, as another user
-        return True
-    return True
-
-
-def check_writable(folder: str | os.PathLike) -> None:
-    """Fail now, with the OS reason, if files cannot be created in ``folder``: before a long run. A missing folder
-    is tried in its nearest existing parent (where it would be made) and not made yet, so that a run that fails
-    later leaves no empty folders behind."""
-    folder = Path(folder)
-    place = next((p for p in (folder, *folder.parents) if os.path.lexists(p)), Path("."))
-    try:
-        os.unlink(_create_temporary((place if place.is_dir() else folder) / "write-check"))
-    except OSError as exc:
-        raise _os_error(exc, folder, "cannot write into this folder") from None
+# ------------------------------------------------------------------------------------------- guards
 
 
 def _identity(path: str | os.PathLike) -> tuple[str, tuple[int, int] | None]:
@@ -253,30 +137,54 @@ def _utf8_name(path: str | os.PathLike) -> Iterator[str]:
         yield link
 
 
-def image_format(path: str | os.PathLike) -> str:
-    """The pixel format of an image file, as one of :data:`PIXEL_FORMATS` (wider integers and doubles: float)."""
+def _header(path: str | os.PathLike):
+    """OpenImageIO's spec of an image file (its header only); errors name the file."""
     oiio = _oiio()
     with _utf8_name(path) as name:
         image = oiio.ImageInput.open(name)
         if image is None:
             raise OSError(f"{os.fspath(path)}: cannot open image: {_one_line(oiio.geterror())}")
-        fmt = str(image.spec().format)
+        spec = image.spec()
         image.close()
+    return spec
+
+
+def image_format(path: str | os.PathLike) -> str:
+    """The pixel format of an image file, as one of :data:`PIXEL_FORMATS` (wider integers and doubles: float)."""
+    fmt = str(_header(path).format)
     return fmt if fmt in PIXEL_FORMATS else "float"
+
+
+def channel_names(path: str | os.PathLike) -> tuple[str, ...]:
+    """The channel names of an image file, as OpenImageIO reports them (``("R", "G", "B")``, an EXR's own)."""
+    return tuple(_header(path).channelnames)
 
 
 def output_format(path: str | os.PathLike, like: str | None = None) -> str:
     """The pixel format to write ``path`` in: ``like`` (the input's) where the file type stores it, else the
     smallest stored format that holds its every value exactly (uint8 -> PNG uint8, uint8 or uint16 -> EXR float),
-    else the widest stored (float -> PNG uint16, whose values must then lie in [0, 1]). Without ``like``: float
-    where stored, else the type's first (PNG: uint8)."""
+    else uint16 for a float input (float -> PNG uint16, whose values must then lie in [0, 1]). Without ``like``:
+    float where stored, else the type's first (PNG: uint8).
+
+    Raises:
+        ValueError: the file type stores fewer bits than the input's (uint16 or float into an 8-bit type such as
+            BMP): name a format to accept the loss (``format=``, the command line's ``--format``).
+    """
     stored = _STORED.get(Path(path).suffix.lower(), ("float", "uint8", "uint16", "half"))
     if like is None:
         return "float" if "float" in stored else stored[0]
     if like not in PIXEL_FORMATS:
         raise ValueError(f"unknown pixel format {like!r}; use one of {', '.join(PIXEL_FORMATS)}")
     holding = [f for f in PIXEL_FORMATS if f in stored and f in _HOLDS[like]]  # PIXEL_FORMATS: smallest first
-    return holding[0] if holding else max(stored, key=PIXEL_FORMATS.index)
+    if holding:
+        return holding[0]
+    widest = max(stored, key=PIXEL_FORMATS.index)
+    if _BITS[widest] < min(_BITS[like], _BITS["uint16"]):
+        raise ValueError(f"{os.fspath(path)}: a {Path(path).suffix} file stores at most {widest} pixels and the "
+                         f"input is {like}: {min(_BITS[like], 16) - _BITS[widest]} or more bits per value would be "
+                         f"lost; write .png, .tif or .exr, or name the format (format={widest!r}, the command "
+                         f"line's --format {widest}) to accept the loss")
+    return widest
 
 
 def file_extension(ext: str) -> str:
@@ -327,9 +235,7 @@ def read_image(path: str | os.PathLike) -> torch.Tensor:
     """
     oiio = _oiio()
     _check_image_file(path)
-    if _is_pfm(path):  # OpenImageIO's PFM reader returns the rows bottom-up (its writer stores them as the format says)
-        from .data import read_pfm
-
+    if _is_pfm(path):  # OpenImageIO's PFM reader returns the rows bottom-up and ignores the scale
         image = read_pfm(path)
         return image.unsqueeze(0) if image.ndim == 2 else image
     with _utf8_name(path) as name:
@@ -388,20 +294,21 @@ def _encode(path: str, image: torch.Tensor, fmt: str, clip: bool) -> np.ndarray:
 
 
 def write_image(path: str | os.PathLike, image: torch.Tensor, *, format: str | None = None,
-                clip: bool = False, lossy: bool = False) -> None:
-    """Write a ``(C, H, W)`` (or ``(H, W)``) tensor to ``path``, verified and atomically (see the module).
+                clip: bool = False, lossy: bool = False, channels: Sequence[str] | None = None) -> None:
+    """Write a ``(C, H, W)`` (or ``(H, W)``) tensor to ``path``, guarded, verified and atomically (see the module).
 
     Args:
-        path: the file; its extension picks the file type (PNG, TIFF, EXR, ...).
+        path: the file; its extension picks the file type (PNG, TIFF, EXR, PFM, ...).
         image: values in ``[0, 1]`` for integer formats, any for float ones (``half`` up to ±65504).
         format: pixel format ``"uint8"``, ``"uint16"``, ``"half"`` or ``"float"``; by default
             :func:`output_format` without an input to follow (PNG: uint8, EXR/TIFF: float).
         clip: clip values the format cannot hold (NaN to 0, then into its range) instead of refusing them.
         lossy: allow a file type that changes the values written (:data:`LOSSY`: JPEG, WebP, GIF, Radiance HDR).
+        channels: the channel names to keep (e.g. :func:`channel_names` of the input); default: the file type's.
 
     Raises:
         ValueError: a format the file type cannot store, values it cannot hold (without ``clip``), a lossy file
-            type (without ``lossy``).
+            type (without ``lossy``), channel names it cannot keep (a PNG's fourth channel is always alpha).
         OSError: the file could not be written (the OS reason and ``path``); the previous file is untouched.
     """
     oiio = _oiio()
@@ -410,6 +317,8 @@ def write_image(path: str | os.PathLike, image: torch.Tensor, *, format: str | N
         image = image.unsqueeze(0)
     if image.ndim != 3:
         raise ValueError(f"{path}: write_image takes a (C, H, W) tensor, got shape {tuple(image.shape)}")
+    if channels is not None and len(channels) != image.shape[0]:
+        raise ValueError(f"{path}: {len(channels)} channel names {tuple(channels)} for {image.shape[0]} channels")
     check_lossless(path, lossy)
     fmt = format or output_format(path)
     if fmt not in PIXEL_FORMATS:
@@ -418,42 +327,63 @@ def write_image(path: str | os.PathLike, image: torch.Tensor, *, format: str | N
     if stored and fmt not in stored:
         raise ValueError(f"{path}: a {Path(path).suffix} file cannot store {fmt} pixels; use {' or '.join(stored)}")
     pixels = _encode(path, image, fmt, clip)
-    height, width, channels = pixels.shape
+    if Path(path).suffix.lower() == ".pfm":  # OpenImageIO's PFM reader flips the rows: ours writes and checks it
+        if channels is not None and tuple(channels) != _DEFAULT_NAMES.get(len(channels)):
+            raise ValueError(f"{path}: a .pfm file cannot keep the channel names {', '.join(channels)}; write .exr")
+        write_pfm(path, image.detach().to("cpu", torch.float32))
+        return
+    height, width, count = pixels.shape
     if not _has_writer(Path(path).suffix):
         raise WriteError(f"{path}: OpenImageIO has no writer for {Path(path).suffix or 'files without an extension'}")
     with atomic_path(path) as tmp, _utf8_name(tmp) as name:
         oiio.geterror()  # clear what an earlier call left, so that only this write's errors are seen below
         out = oiio.ImageOutput.create(name)
         if out is None:
-            raise WriteError(f"{path}: cannot write image: {oiio.geterror()}")
-        spec = oiio.ImageSpec(width, height, channels, fmt)
+            raise WriteError(f"{path}: cannot write image: {user_message(oiio.geterror(), tmp, path)}")
+        spec = oiio.ImageSpec(width, height, count, fmt)
+        if channels is not None:
+            spec.channelnames = tuple(channels)
         spec.attribute("DateTime", "")  # no write time stamped in (EXR, TIFF): the same pixels give the same bytes
         ok = out.open(name, spec) and out.write_image(pixels)
         error = out.geterror()  # the PNG writer returns True on a full disk and leaves the error here
         ok = out.close() and ok
-        error = error or out.geterror() or oiio.geterror()
-        # Some writers report an error after a good write (TIFF: "failed TIFFWriteCustomDirectory() of the Exif
-        # data", every time); the file is then kept only if it reads back as exactly the pixels written.
-        if not ok or (error and not _reads_back(name, pixels, fmt)):
-            raise _write_failure(path, tmp, error)
+        error = user_message(error or out.geterror() or oiio.geterror(), tmp, path)
+        # Writers report success on a full disk (PNG, EXR, PPM: an empty or cut file, sometimes no error at all),
+        # and some report an error after a good write (TIFF: "failed TIFFWriteCustomDirectory() of the Exif data",
+        # every time): a file is kept only if it reads back as exactly the pixels written.
+        back = _read_back(name, pixels, fmt, exact=Path(path).suffix.lower() not in LOSSY) if ok else "not written"
+        if back is not None:
+            raise _write_failure(path, tmp, error or back)
+        if channels is not None and (kept := channel_names(name)) != tuple(channels):
+            raise ValueError(f"{path}: a {Path(path).suffix} file cannot keep the channel names "
+                             f"{', '.join(channels)} (it stores {', '.join(kept)}); write .exr, which keeps them")
 
 
-def _reads_back(name: str, pixels: np.ndarray, fmt: str) -> bool:
-    """Whether the file ``name`` decodes to exactly ``pixels`` (``(H, W, C)`` of ``fmt``)."""
+# What a file type without channel names calls 1 to 4 channels.
+_DEFAULT_NAMES = {1: ("Y",), 2: ("Y", "A"), 3: ("R", "G", "B"), 4: ("R", "G", "B", "A")}
+
+
+def _read_back(name: str, pixels: np.ndarray, fmt: str, exact: bool = True) -> str | None:
+    """``None`` where the file ``name`` decodes to exactly ``pixels`` (``(H, W, C)`` of ``fmt``; to their shape
+    only unless ``exact``: a lossy type), else what differs."""
     oiio = _oiio()
     image = oiio.ImageInput.open(name)
     if image is None:
         oiio.geterror()
-        return False
+        return f"the written file does not open ({os.path.getsize(name)} bytes)"
     try:
         back = image.read_image(format=fmt)
         error = image.geterror()
     finally:
         image.close()
+    oiio.geterror()
     if back is None or error:
-        return False
-    back = np.asarray(back).reshape(pixels.shape) if np.asarray(back).size == pixels.size else None
-    return back is not None and np.array_equal(back, pixels, equal_nan=pixels.dtype.kind == "f")
+        return f"the written file does not read back ({os.path.getsize(name)} bytes)"
+    back = np.asarray(back)
+    if back.shape[:2] != pixels.shape[:2] or (exact and (back.size != pixels.size or not np.array_equal(
+            back.reshape(pixels.shape), pixels, equal_nan=pixels.dtype.kind == "f"))):
+        return "the written file reads back as other pixels"
+    return None
 
 
 def _write_failure(path: str, tmp: str, error: str) -> WriteError:
@@ -466,6 +396,74 @@ def _write_failure(path: str, tmp: str, error: str) -> WriteError:
             return WriteError(f"{path}: cannot write image: {os.strerror(errno.ENOSPC)} (OpenImageIO: {detail})",
                               errno.ENOSPC)
     return WriteError(f"{path}: cannot write image: {detail}")
+
+
+# ------------------------------------------------------------------------------------------- PFM
+
+
+def read_pfm(path: str | os.PathLike) -> torch.Tensor:
+    """A PFM file as float32 ``(H, W)`` (``Pf``) or ``(3, H, W)`` (``PF``), top row first, values times the
+    magnitude of the header's scale (its sign gives the byte order), as the HCI benchmark's own reader does.
+
+    Raises:
+        ValueError: not a PFM, a bad header (a scale of 0 or not finite), a file cut short; naming the file.
+    """
+    path = os.fspath(path)
+    with open(path, "rb") as fh:
+        header = fh.readline().strip()
+        if header not in (b"Pf", b"PF"):
+            raise ValueError(f"{path}: not a PFM file (header {header[:8]!r})")
+        dims, scale_line = _pfm_line(fh), _pfm_line(fh)
+        try:
+            width, height = (int(v) for v in dims.split())
+            scale = float(scale_line)
+        except ValueError:
+            raise ValueError(f"{path}: bad PFM header: size {dims[:40]!r}, scale {scale_line[:40]!r} (expected "
+                             f"'W H' and a non-zero number)") from None
+        if width < 1 or height < 1 or scale == 0 or not np.isfinite(scale):
+            raise ValueError(f"{path}: bad PFM header: size {width}×{height}, scale {scale:g} (a positive size and "
+                             f"a finite, non-zero scale)")
+        channels = 3 if header == b"PF" else 1
+        raw = fh.read()
+    expected = width * height * channels * 4
+    if len(raw) != expected:
+        raise ValueError(f"{path}: PFM holds {len(raw)} bytes of pixels, its header ({width}×{height}×{channels} "
+                         f"float32) says {expected}: the file is cut short or has trailing data")
+    data = np.frombuffer(raw, dtype="<f4" if scale < 0 else ">f4").astype(np.float32)
+    if abs(scale) != 1.0:
+        data = data * np.float32(abs(scale))
+    image = data.reshape(height, width, channels)[::-1]  # rows are stored bottom-up
+    image = torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1)))
+    return image[0] if channels == 1 else image
+
+
+def _pfm_line(fh) -> str:
+    """The next header line that is not a comment (``#``), as text."""
+    line = fh.readline()
+    while line.startswith(b"#"):
+        line = fh.readline()
+    return line.decode("ascii", "replace").strip()
+
+
+def write_pfm(path: str | os.PathLike, image: torch.Tensor | np.ndarray) -> None:
+    """Write ``(H, W)``/``(1, H, W)`` (``Pf``) or ``(3, H, W)`` (``PF``) as a little-endian float32 PFM with scale
+    ``-1`` (:func:`read_pfm` reads it back exactly), rows bottom-up as the format stores them; guarded and atomic,
+    its size checked before the rename."""
+    array = image.detach().cpu().numpy() if isinstance(image, torch.Tensor) else np.asarray(image)
+    if array.ndim == 3 and array.shape[0] == 1:
+        array = array[0]
+    if not (array.ndim == 2 or (array.ndim == 3 and array.shape[0] == 3)) or 0 in array.shape:
+        raise ValueError(f"{os.fspath(path)}: a PFM holds (H, W), (1, H, W) or (3, H, W), got shape {array.shape}")
+    header = b"Pf" if array.ndim == 2 else b"PF"
+    pixels = array if array.ndim == 2 else array.transpose(1, 2, 0)  # (H, W[, 3]), channels interleaved
+    height, width = pixels.shape[:2]
+    head = header + f"\n{width} {height}\n-1.0\n".encode()
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            fh.write(head)
+            fh.write(np.ascontiguousarray(pixels[::-1], dtype="<f4").tobytes())
+        if os.path.getsize(tmp) != len(head) + pixels.size * 4:
+            raise WriteError(f"{os.fspath(path)}: cannot write image: the file was cut short", errno.EIO)
 
 
 # ------------------------------------------------------------------------------------------- light fields
@@ -495,9 +493,22 @@ def write_animation(path: str | os.PathLike, frames: torch.Tensor, *, fps: float
             ok = ok and out.write_image(np.ascontiguousarray(pixels[index]))
         error = out.geterror()  # as in write_image: a writer may return True and leave the error here
         ok = out.close() and ok
-        error = error or out.geterror() or oiio.geterror()
-        if not ok or error:
+        error = user_message(error or out.geterror() or oiio.geterror(), tmp, path)
+        if not ok or error or (error := _frames_back(name, count)):  # a palette changes values: count, not compare
             raise _write_failure(path, tmp, error)
+
+
+def _frames_back(name: str, count: int) -> str:
+    """``""`` where the animation ``name`` decodes to ``count`` frames, else what is wrong."""
+    oiio = _oiio()
+    image = oiio.ImageInput.open(name)
+    found = 0
+    if image is not None:
+        while image.seek_subimage(found, 0) and image.read_image(format="uint8") is not None:
+            found += 1
+        image.close()
+    oiio.geterror()
+    return "" if found == count else f"the written file holds {found} of {count} frames"
 
 
 def frame_path(image_path: str | os.PathLike) -> Path:
@@ -516,9 +527,6 @@ def check_shared_frame(path: str | os.PathLike, frame: Frame, *,
     Raises:
         ValueError: naming the frame file, the other image and both frames.
     """
-    from .data import IMAGE_EXTENSIONS
-    from .frame import FrameError
-
     target = frame_path(path)
     if not target.is_file():
         return
@@ -557,13 +565,23 @@ def read_light_field(path: str | os.PathLike, frame: Frame | None = None) -> tup
     return lf, frame
 
 
-def write_light_field(path: str | os.PathLike, lf: torch.Tensor, frame: Frame, **kwargs) -> None:
+def write_light_field(path: str | os.PathLike, lf: torch.Tensor, frame: Frame, *,
+                      also_written: Iterable[str | os.PathLike] = (), **kwargs) -> None:
     """Write an integral image ``(C, H, W)`` and its frame as ``NAME.json`` beside it (``kwargs``: as
-    :func:`write_image`).
+    :func:`write_image`), refusing a ``NAME.json`` that is the frame of another image (:func:`check_shared_frame`;
+    ``also_written``: images written with ``frame`` too).
 
     The frame is written to its temporary file first and renamed right after the image, so a failure of either
     leaves the previous pair as it was, never a new image with an old frame.
     """
+    check_shared_frame(path, frame, also_written=also_written)
     with atomic_path(frame_path(path)) as frame_tmp:
         frame.save(frame_tmp)
         write_image(path, lf, **kwargs)
+
+
+def write_frame(path: str | os.PathLike, frame: Frame) -> None:
+    """Save ``frame`` as the JSON file ``path``, guarded and atomic: never where ``path`` is the frame of an image
+    beside it (``b.json`` of ``b.png``) holding another frame, which would change that image's frame."""
+    check_shared_frame(path, frame)
+    frame.save(path)

@@ -20,7 +20,7 @@ import pytest
 import torch
 
 import lftorch
-from lftorch import Frame, io, translate
+from lftorch import Frame, atomic, io, translate
 from lftorch.cli import main
 from lftorch.folder import record_path
 
@@ -543,14 +543,18 @@ def test_stale_temporaries_are_removed_and_live_ones_kept(tmp_path):
                           text=True).stdout.strip()
     live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     try:
-        names = {"dead": f".lf00{io.TEMPORARY_MARK}{dead}-0123abcd.exr", "old": ".lf00.0123456789ab.tmp.exr",
-                 "live": f".lf01{io.TEMPORARY_MARK}{live.pid}-0123abcd.exr"}
+        names = {"dead": f".lf00{io.TEMPORARY_MARK}{dead}-0123abcd.exr",
+                 "live": f".lf01{io.TEMPORARY_MARK}{live.pid}-0123abcd.exr",
+                 # a user's own files that look like temporaries but carry no lftorch mark (was: deleted)
+                 "user": ".notes.0123456789ab.tmp", "user2": ".lf00.0123456789ab.tmp.exr",
+                 "deep": f"sub/.x{io.TEMPORARY_MARK.rstrip('-')}-{dead}.exr"}
         for name in names.values():
+            (tmp_path / "out" / name).parent.mkdir(exist_ok=True)
             (tmp_path / "out" / name).write_bytes(b"partial")
         assert _cli("translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json",
                     "--workers", "0", "--no-progress") == 0
-        left = {p.name for p in _temporaries(tmp_path / "out")}
-        assert left == {names["live"]}  # another process (another rank) is still writing that one
+        left = {str(p.relative_to(tmp_path / "out")) for p in _temporaries(tmp_path / "out") if p.is_file()}
+        assert left == {names[k] for k in ("live", "user", "user2", "deep")}  # a live rank's, and the user's
         (tmp_path / names["dead"]).write_bytes(b"partial")
         assert _cli("translate", tmp_path / "in" / "lf00.exr", "--dst", tmp_path / "dst.json", "-o",
                     tmp_path / "single.exr") == 0
@@ -563,7 +567,7 @@ def test_stale_temporaries_are_removed_and_live_ones_kept(tmp_path):
 def test_ctrl_c_prints_one_line_and_leaves_no_temporary(tmp_path, monkeypatch, capsys):
     _light_fields(tmp_path / "in", 5)
     DST.save(tmp_path / "dst.json")
-    real, calls = io._fsync, []
+    real, calls = atomic._fsync, []
 
     def interrupted(path, directory=False):
         calls.extend([path] if str(path).endswith(".exr") else [])
@@ -571,7 +575,7 @@ def test_ctrl_c_prints_one_line_and_leaves_no_temporary(tmp_path, monkeypatch, c
             raise KeyboardInterrupt
         return real(path, directory)
 
-    monkeypatch.setattr(io, "_fsync", interrupted)
+    monkeypatch.setattr(atomic, "_fsync", interrupted)
     args = ["translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json", "--workers", "0",
             "--no-progress"]
     assert _cli(*args) == 130
@@ -580,7 +584,7 @@ def test_ctrl_c_prints_one_line_and_leaves_no_temporary(tmp_path, monkeypatch, c
     assert captured.err.startswith("lftorch translate-folder: interrupted: translated 2, skipped 0 (already done)")
     assert "run the same command again to resume" in captured.err
     assert not _temporaries(tmp_path / "out")
-    monkeypatch.setattr(io, "_fsync", real)
+    monkeypatch.setattr(atomic, "_fsync", real)
     assert _cli(*args) == 0
     assert "translated 3, skipped 2 (already done), failed 0" in capsys.readouterr().out
 

@@ -51,12 +51,19 @@ def test_png_refuses_out_of_range_values_unless_clipped(tmp_path):
 
 
 @pytest.mark.parametrize("name,like,expected", [
-    ("a.png", None, "uint8"), ("a.exr", None, "float"), ("a.tif", None, "float"), ("a.jpg", "uint16", "uint8"),
+    ("a.png", None, "uint8"), ("a.exr", None, "float"), ("a.tif", None, "float"), ("a.bmp", "uint8", "uint8"),
     ("a.png", "uint16", "uint16"), ("a.png", "half", "uint16"), ("a.png", "float", "uint16"),
     ("a.exr", "uint8", "float"), ("a.exr", "half", "half"), ("a.tif", "half", "half"), ("a.hdr", "uint8", "float"),
 ])
 def test_output_format_keeps_the_inputs_precision_where_the_type_allows(name, like, expected):
     assert io.output_format(name, like=like) == expected
+
+
+@pytest.mark.parametrize("name,like", [("a.bmp", "uint16"), ("a.bmp", "float"), ("a.jpg", "half"), ("a.gif", "uint16")])
+def test_output_format_refuses_to_drop_bits(name, like):
+    """Was: 16-bit or float input into .bmp written 8-bit, exit 0."""
+    with pytest.raises(ValueError, match=rf"{name}: a \.\w+ file stores at most uint8 pixels and the input is {like}"):
+        io.output_format(name, like=like)
 
 
 def test_temporary_files_have_a_recognisable_name_beside_the_target(tmp_path):
