@@ -351,10 +351,11 @@ def write_image(path: str | os.PathLike, image: torch.Tensor, *, format: str | N
         # Writers report success on a full disk (PNG, EXR, PPM: an empty or cut file, sometimes no error at all),
         # and some report an error after a good write (TIFF: "failed TIFFWriteCustomDirectory() of the Exif data",
         # every time): a file is kept only if it reads back as exactly the pixels written.
-        back = _read_back(name, pixels, fmt, exact=Path(path).suffix.lower() not in LOSSY) if ok else "not written"
+        exact = Path(path).suffix.lower() not in LOSSY  # lossy=True accepts changed values (and GIF's alpha)
+        back = _read_back(name, pixels, fmt, exact=exact) if ok else "not written"
         if back is not None:
             raise _write_failure(path, tmp, error or back)
-        if channels is not None and (kept := channel_names(name)) != tuple(channels):
+        if exact and channels is not None and (kept := channel_names(name)) != tuple(channels):
             raise ValueError(f"{path}: a {Path(path).suffix} file cannot keep the channel names "
                              f"{', '.join(channels)} (it stores {', '.join(kept)}); write .exr, which keeps them")
 
