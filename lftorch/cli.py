@@ -7,6 +7,7 @@ stop with a one-line summary (exit status 130), leaving no temporary file behind
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import re
 import signal
@@ -41,13 +42,14 @@ def _translate(args: argparse.Namespace) -> int:
     io.check_shared_frame(args.output, dst)
     lf, src = io.read_light_field(args.input, frame=src)
     fmt = args.format or io.output_format(args.output, like=io.image_format(args.input))
+    channels = io.channel_names(args.input)
     with warnings.catch_warnings():
         warnings.simplefilter("error", NoSourceRayWarning)
         try:
             out, mask = translate(lf, src, dst, mode=args.mode, return_mask=True)
         except NoSourceRayWarning as exc:
             raise ValueError(f"{args.input}: {exc}; nothing written") from None
-    io.write_light_field(args.output, out, dst, format=fmt, clip=args.clip, lossy=args.lossy)
+    io.write_light_field(args.output, out, dst, format=fmt, clip=args.clip, lossy=args.lossy, channels=channels)
     if args.mask:
         io.write_image(args.mask, mask, lossy=args.lossy)
     print(f"{args.input} ({src.describe()}) -> {args.output} ({dst.describe()}, {fmt}), mode {args.mode}, "
@@ -62,10 +64,13 @@ def _translate_folder(args: argparse.Namespace) -> int:
     try:
         report = translate_folder(args.input, args.output, Frame.load(args.dst), mode=args.mode, batch=args.batch,
                                   workers=args.workers, ext=args.ext, format=args.format, clip=args.clip,
-                                  lossy=args.lossy, progress=not args.no_progress)
+                                  lossy=args.lossy, progress=not args.no_progress, wait=args.wait)
     except FolderInterrupted as stop:
         raise _Stopped(f"{stop.report.summary()}; run the same command again to resume") from None
     print(report.summary())
+    if report.left_out:
+        print(f"  left out {len(report.left_out)} image(s) with a record beside them (outputs of an earlier run), "
+              f"e.g. {report.left_out[0]}", file=sys.stderr)
     for link in report.not_followed:
         print(f"  not followed (a folder link back to a folder above it): {link}", file=sys.stderr)
     for path, error in report.failed.items():
@@ -89,6 +94,8 @@ def _read_any_light_field(path: str, frame: str | None = None):
 
 
 def _plan(args: argparse.Namespace) -> int:
+    if args.psnr is not None and not (math.isfinite(args.psnr) and args.psnr > 0):
+        raise ValueError(f"--psnr: a target in dB must be a finite number > 0, got {args.psnr}")
     _guard_planned(args)
     if args.input is None:
         return _plan_depth_range(args)
@@ -108,12 +115,21 @@ def _guard_planned(args: argparse.Namespace) -> None:
         return
     inputs = [("the input frame", args.frame)] if args.frame else []
     if args.input is not None:
-        source = Path(args.input)
-        if source.is_dir():
-            inputs += [("a file of the input folder", p) for p in source.iterdir() if p.is_file()]
-        else:
-            inputs += [("the input", source), ("the input's frame", io.frame_path(source))]
+        inputs += _input_files(args.input)
     io.InputGuard(inputs).claim("the planned frame", args.output)
+    io.check_target(args.output)
+
+
+def _input_files(path: str) -> list[tuple[str, object]]:
+    """What reading the light field ``path`` reads: an image and its frame, or every file of a folder of views."""
+    from pathlib import Path
+
+    from . import io
+
+    source = Path(path)
+    if source.is_dir():
+        return [("a file of the input folder", p) for p in source.iterdir() if p.is_file()]
+    return [("the input", source), ("the input's frame", io.frame_path(source))]
 
 
 def _plan_depth_range(args: argparse.Namespace) -> int:
@@ -143,21 +159,29 @@ def _plan_light_field(args: argparse.Namespace) -> int:
     if (args.directions is None) == (args.psnr is None):
         raise ValueError("plan a light field for a budget (--directions N) or a target (--psnr DB), one of them")
     lf, frame = _read_any_light_field(args.input, args.frame)
+    if args.directions is not None and args.directions > min(frame.directions):
+        raise ValueError(f"--directions {args.directions}: the capture {args.input} has {frame.directions[0]}×"
+                         f"{frame.directions[1]} directions; a budget is at most {min(frame.directions)}")
     border = min(frame.hogels) // 16 if args.border is None else args.border
+    if 2 * border >= min(frame.hogels):
+        raise ValueError(f"--border {border}: cutting {border} hogels from each side leaves nothing of the "
+                         f"{frame.hogels[0]}×{frame.hogels[1]} hogels of {args.input}")
+    _status(f"planning {args.input}: round trips onto reduced frames and back, searched coarse to fine ...")
     planned = frame_for_light_field(lf, frame, directions=args.directions, psnr=args.psnr,
                                     search=tuple(args.search), border=border, mode=args.mode)
     score = lambda f: round_trip_psnr(lf, frame, f, border=border, mode=args.mode)  # noqa: E731
     rows = [("capture plane, same directions", frame.replace(directions=planned.directions))]
     if args.psnr is not None:  # the fewest directions that reach the target without moving the frame
-        budgets = (frame.replace(directions=tuple(min(a, n) for n in frame.directions))
-                   for a in range(1, max(frame.directions) + 1))
-        rows.append(("capture plane, fewest for target", next(f for f in budgets if score(f) >= args.psnr)))
+        budgets = [frame.replace(directions=tuple(min(a, n) for n in frame.directions))
+                   for a in range(1, max(frame.directions) + 1)]
+        reached = next((f for f in _progress(budgets, "capture plane budgets", args) if score(f) >= args.psnr), None)
+        rows.append(("capture plane, fewest for target", reached or frame))  # the capture itself, if none
     rows.append(("planned from the light field", planned))
     (ax, ay), total = frame.directions, pixel_count(frame)
     print(f"{args.input}: {frame.describe()}, {total:,} pixels per channel; round trip onto each frame and back, "
           f"PSNR over all {ax * ay} views ({border} px border cut)")
     print(f"  {'frame':<33} {'z':>10} {'disparity':>9} {'directions':>10} {'pixels':>12} {'saved':>7} {'PSNR (dB)':>9}")
-    for label, reduced in rows:
+    for label, reduced in _progress(rows, "scoring the rows", args):
         print(f"  {label:<33} {reduced.z:>10.5g} {round(float(disparity(frame, reduced.z)), 2) + 0.0:>9.2f} "
               f"{reduced.directions[0]:>7}×{reduced.directions[1]:<2} {pixel_count(reduced):>12,} "
               f"{total / pixel_count(reduced):>6.1f}× {score(reduced):>9.2f}")
@@ -166,9 +190,25 @@ def _plan_light_field(args: argparse.Namespace) -> int:
 
 
 def _write_planned(args: argparse.Namespace, planned) -> None:
+    from . import io
+
     if args.output:
-        planned.save(args.output)
+        io.write_frame(args.output, planned)
         print(f"wrote {args.output}")
+
+
+def _status(line: str) -> None:
+    """One line on stderr before a long step that has no steps to count."""
+    print(line, file=sys.stderr, flush=True)
+
+
+def _progress(items, label: str, args: argparse.Namespace):
+    """``items`` with a progress bar on stderr (none with --no-progress)."""
+    if getattr(args, "no_progress", False):
+        return items
+    from tqdm.auto import tqdm
+
+    return tqdm(items, desc=label, leave=False)
 
 
 def _show(args: argparse.Namespace) -> int:
@@ -179,20 +219,28 @@ def _show(args: argparse.Namespace) -> int:
     from . import io
     from .view import sweep
 
-    lfs = [_read_any_light_field(path) for path in args.inputs]
+    guard = io.InputGuard([entry for path in args.inputs for entry in _input_files(path)])
+    guard.claim("the output", args.output)
+    target = "animation" if Path(args.output).suffix.lower() == ".gif" else "sheet"
+    if target == "sheet":
+        io.file_extension(Path(args.output).suffix)
+        io.check_lossless(args.output, args.lossy)
+    io.check_target(args.output)
+    io.check_writable(Path(args.output).parent)
+    lfs = [_read_any_light_field(path) for path in _progress(args.inputs, "reading", args)]
     first = lfs[0][1]
     size = None if args.width is None else (args.width, max(1, round(args.width * first.size[1] / first.size[0])))
-    views = sweep(lfs, args.views, size=size, mode=args.mode)  # (eyes, light fields, C, H, W)
+    views = sweep(lfs, args.views, size=size, mode=args.mode, progress=not args.no_progress)  # (eyes, lfs, C, H, W)
     eyes, count, channels, height, width = views.shape
     gap = torch.ones(eyes, count, channels, height, 4)  # a white line between light fields (and eyes)
     rows = torch.cat([views, gap], dim=-1).permute(0, 2, 3, 1, 4).reshape(eyes, channels, height, -1)[..., :-4]
-    if Path(args.output).suffix.lower() == ".gif":
+    if target == "animation":
         frames = torch.cat([rows, rows.flip(0)[1:-1]]) if len(rows) > 2 else rows  # there and back
         io.write_animation(args.output, frames, fps=args.fps)
         what = f"an animation of {len(frames)} frames"
     else:
         sheet = torch.cat([rows, torch.ones(eyes, channels, 4, rows.shape[-1])], dim=-2).permute(1, 0, 2, 3)
-        io.write_image(args.output, sheet.reshape(channels, -1, rows.shape[-1])[:, :-4])
+        io.write_image(args.output, sheet.reshape(channels, -1, rows.shape[-1])[:, :-4], lossy=args.lossy)
         what = f"a sheet of {len(rows)} rows (eyes, left to right = {', '.join(args.inputs)})"
     print(f"wrote {args.output}: {what}; {args.views} eyes across the viewing zone of {first.describe()}")
     return 0
@@ -251,6 +299,28 @@ def _fraction(text: str) -> float:
     return value
 
 
+def _positive(text: str) -> float:
+    """An argparse type: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+
+
+def _finite(text: str) -> float:
+    """An argparse type: a finite number."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
+    return value
+
+
 def _extension(text: str) -> str:
     """An argparse type: ``exr`` or ``.exr`` -> ``.exr``."""
     from . import io
@@ -284,8 +354,11 @@ def _add_precision(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     parser = _Parser(
         prog="lftorch", description="Light-field frame translation: re-sample a light field onto a moved frame.")
+    parser.add_argument("--version", action="version", version=f"lftorch {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("translate", help="translate an integral image onto another frame",
@@ -309,7 +382,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "and skipped; the exit status is 1 if any failed. Under torchrun each rank "
                                    "takes its shard (RANK, WORLD_SIZE), e.g. torchrun --nproc-per-node 2 -m "
                                    "lftorch translate-folder IN OUT --dst B.json.")
-    p.add_argument("input", metavar="IN_DIR")
+    p.add_argument("input", metavar="IN_DIR", help="folder of integral images, searched recursively (outputs of "
+                                                   "earlier runs, with a record beside them, are left out)")
     p.add_argument("output", metavar="OUT_DIR", help="output folder (not IN_DIR; inside it, it is never read)")
     p.add_argument("--dst", metavar="FRAME.json", required=True, help="frame to translate onto")
     _add_mode(p)
@@ -317,10 +391,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch", type=_count(1), default=4, help="light fields per batch (default: %(default)s)")
     p.add_argument("--ext", type=_extension, help="output file type, e.g. exr or .exr (default: the input's)")
     _add_precision(p)
+    p.add_argument("--wait", action="store_true",
+                   help="if another run is writing OUT_DIR, wait for it to finish (default: stop with an error)")
     _add_no_progress(p)
     p.set_defaults(run=_translate_folder)
 
-    p = sub.add_parser("plan", help="the frame that keeps a scene with the fewest directions (DESIGN.md §6)",
+    p = sub.add_parser("plan", help="the frame that keeps a scene with the fewest directions (depth of field: README, "
+                                     "'Model only what the scene requires')",
                        description="With a light field LF (an integral image with its frame, an HCI folder or a "
                                    "folder of views): find the plane where a budget of directions (--directions) "
                                    "loses least, or the fewest directions that reach a PSNR (--psnr), by the round "
@@ -329,17 +406,19 @@ def build_parser() -> argparse.ArgumentParser:
                                    "fewest directions that keep it at full detail, and print the saving.")
     p.add_argument("input", metavar="LF", nargs="?", help="the dense light field: image file or folder of views")
     p.add_argument("--frame", metavar="A.json", help="the capture's frame (default for an image: NAME.json)")
-    p.add_argument("--directions", type=int, help="budget of directions per axis")
-    p.add_argument("--psnr", type=float, help="target round-trip PSNR in dB over all views")
-    p.add_argument("--search", type=float, nargs=2, default=(-4.0, 4.0), metavar=("NEAR", "FAR"),
+    p.add_argument("--directions", type=_count(1), help="budget of directions per axis (at most the capture's)")
+    p.add_argument("--psnr", type=float, help="target round-trip PSNR in dB over all views (finite, > 0)")
+    p.add_argument("--search", type=_finite, nargs=2, default=(-4.0, 4.0), metavar=("NEAR", "FAR"),
                    help="disparities of the nearest and farthest plane tried, hogels per direction step of the "
                         "capture (default: %(default)s)")
-    p.add_argument("--border", type=int, help="hogels cut from each side of every view before scoring "
-                                              "(default: a sixteenth of the views)")
-    p.add_argument("--near", type=float, help="nearest scene depth (absolute z), with --frame and no LF")
-    p.add_argument("--far", type=float, help="farthest scene depth (absolute z), with --frame and no LF")
+    p.add_argument("--border", type=_count(0), help="hogels cut from each side of every view before scoring, >= 0 "
+                                                    "(default: a sixteenth of the views)")
+    p.add_argument("--near", type=_finite, help="nearest scene depth (absolute z), with --frame and no LF")
+    p.add_argument("--far", type=_finite, help="farthest scene depth (absolute z), with --frame and no LF")
     _add_mode(p)
-    p.add_argument("-o", "--output", metavar="B.json", help="write the planned frame")
+    p.add_argument("-o", "--output", metavar="B.json", help="write the planned frame (never over an input, or over "
+                                                          "the frame of an image beside it)")
+    _add_no_progress(p)
     p.set_defaults(run=_plan)
 
     p = sub.add_parser("show", help="the display simulator: views of light fields swept across the viewing zone",
@@ -350,10 +429,13 @@ def build_parser() -> argparse.ArgumentParser:
                                    "(any other image type: one row per eye).")
     p.add_argument("inputs", metavar="LF", nargs="+", help="light fields, shown left to right")
     p.add_argument("-o", "--output", metavar="OUT", required=True, help="sweep.gif, or an image for a sheet")
-    p.add_argument("--views", type=int, default=9, help="eyes across the viewing zone (default: %(default)s)")
-    p.add_argument("--width", type=int, help="width of each view in pixels (default: the first frame's hogels)")
-    p.add_argument("--fps", type=float, default=8.0, help="frames per second of a GIF (default: %(default)s)")
+    p.add_argument("--views", type=_count(1), default=9, help="eyes across the viewing zone (default: %(default)s)")
+    p.add_argument("--width", type=_count(1), help="width of each view in pixels (default: the first frame's hogels)")
+    p.add_argument("--fps", type=_positive, default=8.0, help="frames per second of a GIF (default: %(default)s)")
     _add_mode(p)
+    p.add_argument("--lossy", action="store_true", help="allow a sheet in a file type that changes the values "
+                                                      "written (JPEG, WebP), refused otherwise")
+    _add_no_progress(p)
     p.set_defaults(run=_show)
 
     p = sub.add_parser("bench", help="measure speed, accuracy and memory side by side with peers",

@@ -8,8 +8,11 @@ the rest through a :class:`~torch.utils.data.DataLoader` (``workers`` processes)
 
 - **Nothing lost**: every write is verified and atomic (:mod:`lftorch.io`); a failed one leaves the previous
   file as it was. Temporary files of a killed run are removed by the next run into the same folder.
+- **One run per output folder**: while a run writes ``out_dir`` it holds a lock there (:func:`folder_lock`,
+  ``out_dir/.lftorch-lock``); a second run into it stops saying so, or waits (``wait``); the ranks of one
+  torchrun launch share it.
 - **Inputs are sacred**: ``out_dir`` may not be ``in_dir``; an output folder inside ``in_dir`` is never read
-  from; an output, frame or record that would replace an input image or frame file (by name after resolving
+  from, nor is any image under ``in_dir`` with a record beside it (an earlier run's output); an output, frame or record that would replace an input image or frame file (by name after resolving
   links, or by inode) fails that file, as does an output two inputs would share (``a.png`` and ``a.exr`` with
   ``ext=".exr"``).
 - **Honest resume**: beside each output ``NAME.ext`` a record ``NAME.ext.lftorch.json`` says what made it
@@ -34,22 +37,25 @@ import json
 import os
 import signal
 import sys
+import time
 import warnings
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 import torch
 from torch.utils.data import DataLoader, Dataset
 from torch.utils.data.distributed import DistributedSampler
 
 from . import io
-from .data import IMAGE_EXTENSIONS, LightFieldFolder
+from .data import LightFieldFolder
+from .io import IMAGE_EXTENSIONS
 from .frame import Frame
 from .translation import NoSourceRayWarning, translate
 
 __all__ = ["translate_folder", "FolderReport", "FolderInterrupted", "find_light_fields", "record_path",
-           "shard_from_env", "RECORD_SUFFIX"]
+           "shard_from_env", "folder_lock", "RECORD_SUFFIX", "LOCK_NAME"]
 
 RECORD_SUFFIX = ".lftorch.json"
 
@@ -58,13 +64,15 @@ RECORD_SUFFIX = ".lftorch.json"
 class FolderReport:
     """What a pass did: ``translated`` (written now; ``redone`` are those that replaced an output made otherwise),
     ``skipped`` (already done with these settings), ``failed`` (path -> reason), ``not_followed`` (folder links
-    that loop back to a folder above them)."""
+    that loop back to a folder above them), ``left_out`` (images under the input folder with a record beside
+    them: outputs of an earlier run, never taken as inputs)."""
 
     translated: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     failed: dict[str, str] = field(default_factory=dict)
     redone: list[str] = field(default_factory=list)
     not_followed: list[str] = field(default_factory=list)
+    left_out: list[str] = field(default_factory=list)
 
     def summary(self) -> str:
         """One line: the counts."""
@@ -85,8 +93,82 @@ class FolderInterrupted(KeyboardInterrupt):
 
 
 def shard_from_env() -> tuple[int, int]:
-    """``(rank, world_size)`` as ``torchrun`` sets them (``(0, 1)`` outside it)."""
-    return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
+    """``(rank, world_size)`` as ``torchrun`` sets them (``(0, 1)`` outside it).
+
+    Raises:
+        ValueError: ``RANK`` or ``WORLD_SIZE`` is not an integer, ``WORLD_SIZE < 1`` or ``RANK`` outside
+            ``[0, WORLD_SIZE)``; naming the variable and its value.
+    """
+    values = {}
+    for name, default in (("RANK", "0"), ("WORLD_SIZE", "1")):
+        text = os.environ.get(name, default)
+        try:
+            values[name] = int(text)
+        except ValueError:
+            raise ValueError(f"the environment variable {name}={text!r} is not an integer (torchrun sets it; "
+                             f"unset it to run as one process)") from None
+    rank, world = values["RANK"], values["WORLD_SIZE"]
+    if world < 1 or not 0 <= rank < world:
+        raise ValueError(f"the environment variables RANK={rank}, WORLD_SIZE={world}: need WORLD_SIZE >= 1 and "
+                         f"0 <= RANK < WORLD_SIZE")
+    return rank, world
+
+
+LOCK_NAME = ".lftorch-lock"
+
+
+def _run_key(world_size: int) -> str:
+    """Who may share an output folder: the ranks of one torchrun launch (its run id), else this process alone."""
+    run = os.environ.get("TORCHELASTIC_RUN_ID") if world_size > 1 else None
+    return f"torchrun {run} x{world_size}" if run else f"pid {os.getpid()} on {os.uname().nodename}"
+
+
+@contextmanager
+def folder_lock(out_dir: Path, key: str, *, wait: bool = False, poll: float = 0.5) -> Iterator[None]:
+    """Hold ``out_dir`` for this run while it writes: another run into the same folder stops with an error (or,
+    with ``wait``, waits until it is free); the ranks of one torchrun launch (the same ``key``) share it.
+
+    An advisory ``flock`` on ``out_dir/.lftorch-lock``, held shared by every process of the run (the operating
+    system drops it when a process dies, killed or not); which run holds it is written inside. A second file
+    ``.lftorch-lock`` + ``-mutex`` serialises the check, so two runs starting together cannot both take it.
+
+    Raises:
+        BlockingIOError: the folder is in use by another run (and not ``wait``); the message names it and the
+            run holding it.
+    """
+    import fcntl
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    holder = os.open(out_dir / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o666)
+    told = False
+    try:
+        while True:
+            mutex = os.open(out_dir / (LOCK_NAME + "-mutex"), os.O_RDWR | os.O_CREAT, 0o666)
+            try:
+                fcntl.flock(mutex, fcntl.LOCK_EX)
+                try:
+                    fcntl.flock(holder, fcntl.LOCK_EX | fcntl.LOCK_NB)  # nobody holds it: it is ours
+                    os.ftruncate(holder, 0)
+                    os.pwrite(holder, key.encode(), 0)
+                    fcntl.flock(holder, fcntl.LOCK_SH)
+                    break
+                except BlockingIOError:
+                    owner = os.pread(holder, 4096, 0).decode(errors="replace")
+                    if owner == key:  # another rank of this run
+                        fcntl.flock(holder, fcntl.LOCK_SH)
+                        break
+            finally:
+                os.close(mutex)
+            if not wait:
+                raise BlockingIOError(f"{out_dir}: in use by another translate-folder run ({owner}); wait for it "
+                                      f"to finish, or pass --wait (wait=True) to start when it has")
+            if not told:
+                print(f"{out_dir}: in use by another run ({owner}); waiting for it to finish", file=sys.stderr)
+                told = True
+            time.sleep(poll)
+        yield
+    finally:
+        os.close(holder)  # releases the lock
 
 
 def record_path(output: str | os.PathLike) -> Path:
@@ -96,7 +178,8 @@ def record_path(output: str | os.PathLike) -> Path:
 
 
 def find_light_fields(root: str | os.PathLike, *, skip: Sequence[str | os.PathLike] = (),
-                      extensions: Sequence[str] = IMAGE_EXTENSIONS) -> tuple[list[Path], list[Path], list[str]]:
+                      extensions: Sequence[str] = IMAGE_EXTENSIONS
+                      ) -> tuple[list[Path], list[Path], list[str], list[Path]]:
     """Images under ``root`` (sorted; hidden files left out), following folder links. A link to nothing is kept,
     so that it fails, reported, rather than vanish from the count.
 
@@ -104,14 +187,16 @@ def find_light_fields(root: str | os.PathLike, *, skip: Sequence[str | os.PathLi
         skip: folders not to enter (the output folder), compared by device and inode.
 
     Returns:
-        ``(images, frames, loops)``: the images, the ``.json`` files seen (frames, to protect), and the folder
-        links not followed because they lead back to a folder above them.
+        ``(images, frames, loops, outputs)``: the images, the ``.json`` files seen (frames, to protect), the folder
+        links not followed because they lead back to a folder above them, and the images left out because a
+        record (:func:`record_path`) beside them says lftorch wrote them (an earlier run's outputs inside ``root``).
     """
     exts = tuple(e.lower() for e in extensions)
     skipped = {_inode(p) for p in skip if os.path.isdir(p)}
     images: list[Path] = []
     frames: list[Path] = []
     loops: list[str] = []
+    outputs: list[Path] = []
 
     def walk(folder: Path, above: frozenset) -> None:
         try:
@@ -128,13 +213,13 @@ def find_light_fields(root: str | os.PathLike, *, skip: Sequence[str | os.PathLi
                     walk(path, above | {inode})
             elif not entry.name.startswith(".") and (entry.is_file() or entry.is_symlink()):  # a broken link fails
                 if entry.name.lower().endswith(exts):
-                    images.append(path)
+                    (outputs if os.path.lexists(record_path(path)) else images).append(path)
                 elif entry.name.lower().endswith(".json"):
                     frames.append(path)
 
     root = Path(root)
     walk(root, frozenset({_inode(root)}))
-    return sorted(images), frames, loops
+    return sorted(images), frames, loops, sorted(outputs)
 
 
 def _inode(path: str | os.PathLike) -> tuple[int, int]:
@@ -239,8 +324,7 @@ def _raised_in_resource_sharer(trace) -> bool:
 def translate_folder(in_dir: str | os.PathLike, out_dir: str | os.PathLike, dst: Frame, *, mode: str = "bilinear",
                      batch: int = 4, workers: int = 0, ext: str | None = None, format: str | None = None,
                      clip: bool = False, lossy: bool = False, rank: int | None = None,
-                     world_size: int | None = None,
-                     progress: bool = True) -> FolderReport:
+                     world_size: int | None = None, progress: bool = True, wait: bool = False) -> FolderReport:
     """Translate every integral image under ``in_dir`` onto ``dst``; see the module's docstring.
 
     Args:
@@ -250,10 +334,13 @@ def translate_folder(in_dir: str | os.PathLike, out_dir: str | os.PathLike, dst:
         clip: clip values the output format cannot hold instead of failing the file.
         lossy: allow output file types that change the values (:data:`lftorch.io.LOSSY`; JPEG, ...), which
             otherwise fail their files.
+        rank, world_size: this process's shard; default from ``RANK``/``WORLD_SIZE`` (:func:`shard_from_env`).
+        wait: if another run holds ``out_dir`` (:func:`folder_lock`), wait for it instead of raising.
 
     Raises:
         ValueError: ``out_dir`` is ``in_dir``, no images under ``in_dir``, a bad argument.
-        OSError: ``in_dir`` cannot be read or ``out_dir`` cannot be written (before any work).
+        OSError: ``in_dir`` cannot be read or ``out_dir`` cannot be written (before any work);
+            ``BlockingIOError``: another run is writing ``out_dir`` (without ``wait``).
         FolderInterrupted: Ctrl-C; its ``report`` says what was done.
     """
     in_dir, out_dir = Path(in_dir), Path(out_dir)
@@ -269,25 +356,30 @@ def translate_folder(in_dir: str | os.PathLike, out_dir: str | os.PathLike, dst:
     ext = io.file_extension(ext) if ext else None
     if ext:
         io.check_lossless(out_dir / f"*{ext}", lossy)
-    env_rank, env_world = shard_from_env()
+    env_rank, env_world = shard_from_env() if rank is None or world_size is None else (rank, world_size)
     rank = env_rank if rank is None else rank
     world_size = env_world if world_size is None else world_size
+    if world_size < 1 or not 0 <= rank < world_size:
+        raise ValueError(f"rank={rank}, world_size={world_size}: need world_size >= 1 and 0 <= rank < world_size")
     io.check_writable(out_dir)
-    io.remove_stale_temporaries(out_dir, recursive=True)
-    files, frame_files, loops = find_light_fields(in_dir, skip=[out_dir])
+    files, frame_files, loops, earlier = find_light_fields(in_dir, skip=[out_dir])
     if not files:
-        raise ValueError(f"{in_dir}: no integral images found (looked for {', '.join(IMAGE_EXTENSIONS)})")
+        also = f"; {len(earlier)} left out as outputs of an earlier run (a record beside them)" if earlier else ""
+        raise ValueError(f"{in_dir}: no integral images found (looked for {', '.join(IMAGE_EXTENSIONS)}){also}")
     dataset = LightFieldFolder(in_dir, files=files, on_error="return")
-    guard = io.InputGuard([("the input", f) for f in files] + [("the input frame", f) for f in frame_files])
+    guard = io.InputGuard([("the input", f) for f in files] + [("the input frame", f) for f in frame_files]
+                          + [("an earlier run's output", f) for f in earlier])
     mine = list(DistributedSampler(dataset, num_replicas=world_size, rank=rank, shuffle=False))
     # The sampler pads the shards to equal length by repeating files from the start; the k-th index of this
     # rank sits at position rank + k·world_size of the padded list, past len(dataset) for a repeat.
     mine = [index for k, index in enumerate(mine) if rank + k * world_size < len(dataset)]
-    report = FolderReport(not_followed=loops)
+    report = FolderReport(not_followed=loops, left_out=[str(p) for p in earlier])
     try:
-        _run(dataset, mine, in_dir, out_dir, dst, guard, report, mode=mode, batch=batch, workers=workers, ext=ext,
-             format=format, clip=clip, lossy=lossy, progress=progress, label=f"translate-folder [{rank}/{world_size}]"
-             if world_size > 1 else "translate-folder")
+        with folder_lock(out_dir, _run_key(world_size), wait=wait):
+            io.remove_stale_temporaries(out_dir, recursive=True)  # inside the lock: no other run is writing
+            _run(dataset, mine, in_dir, out_dir, dst, guard, report, mode=mode, batch=batch, workers=workers,
+                 ext=ext, format=format, clip=clip, lossy=lossy, progress=progress,
+                 label=f"translate-folder [{rank}/{world_size}]" if world_size > 1 else "translate-folder")
     except KeyboardInterrupt:
         raise FolderInterrupted(report) from None
     return report

@@ -110,7 +110,7 @@ def viewing_zone(frame: Frame) -> tuple[float, float]:
 
 
 def sweep(lfs: list[tuple[Tensor, Frame]], count: int = 9, *, size: tuple[int, int] | None = None,
-          mode: str = "bilinear") -> Tensor:
+          mode: str = "bilinear", progress: bool = False) -> Tensor:
     """Views of several light fields from the same eyes, swept along x across the first one's viewing zone.
 
     Args:
@@ -119,6 +119,7 @@ def sweep(lfs: list[tuple[Tensor, Frame]], count: int = 9, *, size: tuple[int, i
         count: eyes, evenly spaced over ``[−reach, reach]`` (one eye looks from the centre).
         size: ``(W, H)`` of each view; default the first frame's hogels.
         mode: interpolation.
+        progress: a progress bar over the eyes (tqdm, on stderr).
 
     Returns:
         ``(count, len(lfs), C, H, W)``: view ``[k, n]`` is light field ``n`` seen from eye ``k``.
@@ -136,6 +137,10 @@ def sweep(lfs: list[tuple[Tensor, Frame]], count: int = 9, *, size: tuple[int, i
     size = size or (first.hogels[0], max(1, round(first.hogels[0] * wy / wx)))
     offsets = torch.linspace(-reach, reach, count, dtype=torch.float64) if count > 1 else torch.zeros(1)
     eyes = torch.stack([cx + offsets, torch.full_like(offsets, cy), torch.full_like(offsets, z_eye)], dim=1)
+    if progress:
+        from tqdm.auto import tqdm
+
+        eyes = tqdm(eyes, desc="rendering views", unit="eye", leave=False)
     # one eye at a time: a batch of eyes would need the light field once per eye
     return torch.stack([torch.stack([render(lf, frame, eye, fov_deg, size, mode=mode, look_at=(cx, cy, first.z))
                                      for lf, frame in lfs]) for eye in eyes])
