@@ -23,7 +23,7 @@ from .translation import MODES, translate
 __all__ = ["SEED_ORIGINAL", "SEED_TRANSLATED", "seed_frames", "run_demo", "DemoResult", "run_planning_demo",
            "deep_scene", "PlanningResult"]
 
-# The seed's Table 5.1; its frame at focal length 1 -> 2 is Δz = 1 (DESIGN.md §4).
+# The seed's Table 5.1; it measures the frame's position as a focal length, so 1 -> 2 is Δz = 1.
 SEED_ORIGINAL = Frame(hogels=200, directions=60, fov_deg=60, size=10, z=0.0, name="seed-original")
 SEED_TRANSLATED = Frame(hogels=100, directions=30, fov_deg=30, size=6, z=1.0, name="seed-translated")
 SEED_PSNR_DB = 34.23  # the seed paper's figure for this change of frame (its own scene, rendered in Maya)

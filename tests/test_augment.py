@@ -402,10 +402,10 @@ def test_every_op_runs_in_kornia_sequential_and_replays():
     assert torch.equal(replay["valid"], valid)
 
 
-HCI = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "hci" / "antinous"
+from data_paths import HCI, REASON  # noqa: E402
 
 
-@pytest.mark.skipif(not HCI.is_dir(), reason="../shared/data is not beside the repository")
+@pytest.mark.skipif(not HCI.is_dir(), reason=REASON)
 def test_augmented_hci_labels_stay_photo_consistent():
     from lftorch.data import read_hci, read_pfm
 
@@ -459,7 +459,7 @@ def test_a_basiclfsr_file_reads_through_lftoolbox_into_the_pipeline(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not HCI.is_dir(), reason="../shared/data is not beside the repository")
+@pytest.mark.skipif(not HCI.is_dir(), reason=REASON)
 def test_training_example_runs_and_its_labels_are_photo_consistent():
     import re
     import subprocess

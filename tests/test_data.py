@@ -16,10 +16,10 @@ from lftorch.data import (LightFieldFolder, collate_light_fields, hci_depth_to_d
                           hci_frame, read_hci, read_hci_parameters, read_pfm, read_views)
 from lftorch.layout import to_views
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+from data_paths import DATA, REASON
 HCI = DATA / "hci" / "antinous"
 LYTRO = DATA / "lytro" / "IMG_0001"
-needs_data = pytest.mark.skipif(not HCI.is_dir(), reason="../shared/data is not beside the repository")
+needs_data = pytest.mark.skipif(not HCI.is_dir(), reason=REASON)
 
 SMALL = Frame(hogels=(4, 3), directions=(3, 2), fov_deg=30, size=(2.0, 1.5), name="small")
 
@@ -124,7 +124,7 @@ def test_translate_folder_under_torchrun_shards_the_work(tmp_path):
 def test_every_hci_parameters_file_parses():
     files = sorted((DATA / "hci" / "parameters").rglob("parameters.cfg")) + [HCI / "parameters.cfg"]
     if not files[:-1]:
-        pytest.skip("../shared/data is not beside the repository")
+        pytest.skip(REASON)
     assert len(files) == 13
     for path in files:
         params = read_hci_parameters(path)

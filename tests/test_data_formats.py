@@ -13,8 +13,9 @@ from lftorch.data import HCIDataset, LightFieldFolder, read_hci, read_pfm, read_
 from lftorch.frame import crop_light_field
 from lftorch.layout import to_views
 
-HCI = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "hci" / "antinous"
-needs_data = pytest.mark.skipif(not HCI.is_dir(), reason="../shared/data is not beside the repository")
+from data_paths import HCI, REASON  # noqa: E402
+
+needs_data = pytest.mark.skipif(not HCI.is_dir(), reason=REASON)
 SMALL = Frame(hogels=(4, 3), directions=(3, 2), fov_deg=30, size=(2.0, 1.5), name="small")
 
 

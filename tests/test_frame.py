@@ -304,9 +304,11 @@ def test_moved_errors():
 def test_general_config_is_the_crop_it_says():
     from lftorch.data import hci_frame, read_hci_parameters
 
-    cfg = CONFIGS.parent / ".." / "shared" / "data" / "hci" / "antinous" / "parameters.cfg"
+    from data_paths import HCI, REASON
+
+    cfg = HCI / "parameters.cfg"
     if not cfg.is_file():
-        pytest.skip("../shared/data is not beside the repository")
+        pytest.skip(REASON)
     shipped = Frame.load(CONFIGS / "hci-antinous-crop.json")
     crop = hci_frame(read_hci_parameters(cfg)).crop(hogels=(256, 384, 128, 256))
     assert shipped.hogels == crop.hogels and shipped.directions == crop.directions and shipped.z == crop.z

@@ -1,7 +1,6 @@
 """General frames (per-axis convergence, oblique central rays, hogel depth, flipped indices, crops) through every
 part of lftorch that reads a frame, against the independent reference (tests/reference.py) or an exact invariant."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -133,8 +132,9 @@ def test_onnx_export_of_general_frames_agrees_with_torch(tmp_path, mode):
         assert check_against_torch(tmp_path / "general.onnx", src, dst, mode=mode, batch=batch, seed=batch) <= 1e-5
 
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "hci"
-needs_hci = pytest.mark.skipif(not DATA.is_dir(), reason="../shared/data is not beside the repository")
+from data_paths import HCI_ROOT as DATA, REASON  # noqa: E402
+
+needs_hci = pytest.mark.skipif(not DATA.is_dir(), reason=REASON)
 
 
 def _direction_columns_with_data(src, dst):

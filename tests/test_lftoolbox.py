@@ -1,7 +1,6 @@
 """LFToolbox intrinsics and saved light fields (lftorch.lftoolbox) against H applied to indices in numpy."""
 
 import json
-from pathlib import Path
 
 import h5py
 import numpy as np
@@ -12,8 +11,9 @@ import torch
 from lftorch import Frame, FrameError
 from lftorch.lftoolbox import integral_from_lftoolbox, read_calinfo, read_lftoolbox
 
-CALINFO = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "lytro" / "IMG_0001" / "CalInfo.json"
-needs_calinfo = pytest.mark.skipif(not CALINFO.is_file(), reason="../shared/data is not beside the repository")
+from data_paths import CALINFO, REASON  # noqa: E402
+
+needs_calinfo = pytest.mark.skipif(not CALINFO.is_file(), reason=REASON)
 
 
 def _random_h(seed):

@@ -2,7 +2,6 @@
 indices) and HCI's BadPix / MSE×100 on the ground-truth disparity of ../shared/data/hci/antinous."""
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,8 +12,9 @@ from lftorch import Frame
 from lftorch.data import read_pfm
 from lftorch.metrics import bad_pixels, disparity_mse_x100, light_field_psnr_ssim, luma, photo_consistency
 
-HCI = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "hci" / "antinous"
-needs_data = pytest.mark.skipif(not HCI.is_dir(), reason="../shared/data is not beside the repository")
+from data_paths import HCI, REASON  # noqa: E402
+
+needs_data = pytest.mark.skipif(not HCI.is_dir(), reason=REASON)
 FRAME = Frame(hogels=(24, 20), directions=(3, 2), fov_deg=20, size=1.0)
 
 

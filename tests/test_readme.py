@@ -1,7 +1,9 @@
 """README.md runs as written: every code block is ```python or ```sh; in a fresh copy of the repository (its
-tracked files, ../shared beside it) every ```python block runs in order in one namespace, then every ```sh block
-in order as one bash script (from the Quick start only ``lftorch demo``: the rest installs the package and runs
-this suite); every file a ```sh block names in the repository or ../shared exists."""
+tracked files, with the real captures linked at ../shared/data from $LFTORCH_DATA or ../shared/data) every
+```python block runs in order in one namespace, then every ```sh block in order as one bash script (from the Quick
+start only ``lftorch demo``: the rest installs the package and runs this suite); every file a ```sh block names in
+the repository exists, and in ../shared/data too where the captures are at hand (the blocks that read them skip,
+saying why, where they are not: a fresh clone on its own passes)."""
 
 import os
 import re
@@ -12,6 +14,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from data_paths import DATA, REASON
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text(encoding="utf-8")
@@ -48,8 +51,8 @@ def _sh_script() -> str:
 
 
 def _fresh_copy(tmp_path: Path) -> Path:
-    """The working tree's tracked files copied to ``tmp_path/repo``, with ``tmp_path/shared`` linking to
-    ``../shared``: what a fresh clone sees, so that running the README never writes into the working tree."""
+    """The working tree's tracked files copied to ``tmp_path/repo``, with ``tmp_path/shared/data`` linking to the
+    captures: what a fresh clone sees, so that running the README never writes into the working tree."""
     listed = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, capture_output=True, check=True).stdout
     copy = tmp_path / "repo"
     for name in filter(None, listed.decode("utf-8", "surrogateescape").split("\0")):
@@ -58,7 +61,8 @@ def _fresh_copy(tmp_path: Path) -> Path:
             continue
         (copy / name).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(source, copy / name, follow_symlinks=False)
-    (tmp_path / "shared").symlink_to((ROOT.parent / "shared").resolve(), target_is_directory=True)
+    (tmp_path / "shared").mkdir()
+    (tmp_path / "shared" / "data").symlink_to(DATA.resolve(), target_is_directory=True)
     return copy
 
 
@@ -76,6 +80,7 @@ def test_sh_script_keeps_only_lftorch_demo_from_the_quick_start():
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(not DATA.is_dir(), reason=REASON)
 def test_readme_blocks_run_in_order_in_a_fresh_copy(tmp_path):
     copy = _fresh_copy(tmp_path)
     env = {**os.environ, "PYTHONPATH": str(copy),  # the copy's lftorch, not the editable install's
@@ -99,5 +104,7 @@ def test_sh_blocks_name_files_that_exist():
             words = shlex.split(line.split("  #")[0].replace(" && ", " "), comments=True)
             named += [w for w in words if SHIPPED.match(w)]
     assert named, "no shipped file named in the sh blocks"
-    missing = [w for w in named if not (ROOT / w).exists()]
+    shared = "../shared/data/"
+    missing = [w for w in named if not (DATA / w[len(shared):] if w.startswith(shared) else ROOT / w).exists()
+               and (DATA.is_dir() or not w.startswith(shared))]
     assert not missing, f"README sh blocks name files that do not exist: {missing}"
