@@ -22,6 +22,8 @@ def main() -> None:
     parser.add_argument("--zoom", type=int, default=3, help="nearest-neighbour magnification")
     args = parser.parse_args()
 
+    inputs = [f"{args.demo_dir}/{name}.{ext}" for name in ("translated", "ground_truth") for ext in ("png", "json")]
+    io.InputGuard([("an input", path) for path in inputs]).claim("the output", args.output)  # before any work
     translated, frame = io.read_light_field(f"{args.demo_dir}/translated.png")
     truth, _ = io.read_light_field(f"{args.demo_dir}/ground_truth.png")
     ay, ax = frame.directions[1] // 2, frame.directions[0] // 2

@@ -7,7 +7,9 @@ OpenImageIO only — no torch.
 
 The model carries its frames in its metadata; Δz defaults to dst.z − src.z and must be finite (the graph
 itself returns 0, with mask 0, for every ray of a sample whose Δz is not). examples/openvino_inference.py
-does the same with OpenVINO.
+does the same with OpenVINO. The output goes through lftorch's own guarded writer (``lftorch.imagefile``, numpy
+and OpenImageIO only): never over the input or the model, verified before it replaces anything, in the input's
+precision and channel names; values its format cannot hold are refused unless --clip.
 """
 
 import argparse
@@ -18,6 +20,10 @@ import sys
 
 import numpy as np
 import OpenImageIO as oiio
+
+from lftorch.atomic import InputGuard, check_target, check_writable
+from lftorch.imagefile import (PIXEL_FORMATS, channel_names, check_lossless, file_extension, image_format,
+                               output_format, write_pixels)
 
 
 def read_image(path: str) -> np.ndarray:
@@ -33,19 +39,27 @@ def read_image(path: str) -> np.ndarray:
     return np.ascontiguousarray(pixels.transpose(2, 0, 1), dtype=np.float32)
 
 
-def write_image(path: str, image: np.ndarray) -> None:
-    """(C, H, W) float -> file; uint8 for PNG/JPEG, float otherwise; written to a temporary, then renamed."""
-    integer = os.path.splitext(path)[1].lower() in (".png", ".jpg", ".jpeg")
-    pixels = np.ascontiguousarray(image.transpose(1, 2, 0))
-    pixels = np.round(np.clip(pixels, 0, 1) * 255).astype(np.uint8) if integer else pixels.astype(np.float32)
-    root, ext = os.path.splitext(path)
-    tmp = f"{root}.tmp{ext}"
-    out = oiio.ImageOutput.create(tmp)
-    spec = oiio.ImageSpec(pixels.shape[1], pixels.shape[0], pixels.shape[2], "uint8" if integer else "float")
-    if out is None or not out.open(tmp, spec) or not out.write_image(pixels):
-        sys.exit(f"{path}: cannot write image: {oiio.geterror()}")
-    out.close()
-    os.replace(tmp, path)
+def check_output(args: argparse.Namespace) -> str:
+    """Before any work: the output is not the input or the model, can be written, keeps the values; returns its
+    pixel format (``--format``, else the input's precision where the file type holds it). Exits with the reason."""
+    try:
+        InputGuard([("the input", args.input), ("the model", args.model)]).claim("the output", args.output)
+        file_extension(os.path.splitext(args.output)[1])
+        check_lossless(args.output)
+        check_target(args.output)
+        check_writable(os.path.dirname(args.output) or ".")
+        return args.format or output_format(args.output, like=image_format(args.input))
+    except (OSError, ValueError) as exc:
+        sys.exit(str(exc))
+
+
+def write_image(args: argparse.Namespace, image: np.ndarray, fmt: str) -> None:
+    """(C, H, W) float -> ``args.output`` in ``fmt``, with the input's channel names, verified and atomically."""
+    try:
+        write_pixels(args.output, image.transpose(1, 2, 0), format=fmt, clip=args.clip,
+                     channels=channel_names(args.input))
+    except (OSError, ValueError) as exc:
+        sys.exit(str(exc))
 
 
 def arguments(doc: str) -> argparse.ArgumentParser:
@@ -53,7 +67,9 @@ def arguments(doc: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("model")
     parser.add_argument("input", help="integral image of the model's source frame")
-    parser.add_argument("output")
+    parser.add_argument("output", help="image to write (never the input or the model)")
+    parser.add_argument("--format", choices=PIXEL_FORMATS, help="output pixel format (default: the input's)")
+    parser.add_argument("--clip", action="store_true", help="clip values the output format cannot hold")
     parser.add_argument("--dz", type=float, help="Δz, finite (default: the model's dst.z - src.z)")
     return parser
 
@@ -79,10 +95,11 @@ def main() -> None:
     import onnxruntime as ort
 
     args = arguments(__doc__).parse_args()
+    fmt = check_output(args)
     session = ort.InferenceSession(args.model, providers=["CPUExecutionProvider"])
     feed = model_input(args, session.get_modelmeta().custom_metadata_map)
     out = session.run(["out"], feed)[0][0]
-    write_image(args.output, out)
+    write_image(args, out, fmt)
     print(f"{args.input} -> {args.output}: {out.shape[2]}×{out.shape[1]}, Δz = {feed['dz'][0]:g}")
 
 

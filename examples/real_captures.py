@@ -1,7 +1,9 @@
 #!/usr/bin/env python
 """Load the HCI scene and the Lytro capture, translate them, and save a few views side by side.
 
-    python examples/real_captures.py [--data ../shared/data] [--out examples-out]
+    python examples/real_captures.py [--data DIR] [--out examples-out]
+
+The captures are read from --data, by default $LFTORCH_DATA or ../shared/data (see the README, "Real captures").
 
 HCI "antinous": the frame sits on the focus plane (7 m); it is refocused onto the depths of disparities
 +1.5 and -1.5 px, keeping the centre camera's framing. Lytro: its views are translated by ±Δz of a
@@ -9,6 +11,7 @@ quarter of the frame's depth of field. Each output row: top-left view, centre vi
 """
 
 import argparse
+import os
 from pathlib import Path
 
 import torch
@@ -27,7 +30,8 @@ def strip(lf, frame):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data", default="../shared/data", help="folder holding hci/ and lytro/")
+    parser.add_argument("--data", default=os.environ.get("LFTORCH_DATA") or "../shared/data",
+                        help="folder holding hci/ and lytro/ (default: $LFTORCH_DATA or %(default)s)")
     parser.add_argument("--out", default="examples-out", help="where to write the PNGs")
     args = parser.parse_args()
     data, out = Path(args.data), Path(args.out)

@@ -9,7 +9,8 @@ file, a folder) is refused before anything is written.
 A temporary file left by a killed process (its pid no longer runs) is removed by :func:`remove_stale_temporaries`;
 only names carrying :data:`TEMPORARY_MARK` are ever touched, so a user's own ``notes.tmp`` is safe.
 
-This module sits below :mod:`lftorch.frame` (frames save through it) and needs nothing but the standard library.
+:class:`InputGuard` keeps a command's outputs off its inputs. This module sits below :mod:`lftorch.frame` (frames
+save through it) and needs nothing but the standard library.
 """
 
 from __future__ import annotations
@@ -21,10 +22,10 @@ import re
 import stat
 import uuid
 from pathlib import Path
-from typing import Iterator
+from typing import Iterable, Iterator
 
 __all__ = ["atomic_path", "WriteError", "remove_stale_temporaries", "check_writable", "check_target",
-           "TEMPORARY_MARK", "user_message"]
+           "InputGuard", "TEMPORARY_MARK", "user_message"]
 
 TEMPORARY_MARK = ".lftorch-tmp-"
 _TEMPORARY = re.compile(r"^\..*" + re.escape(TEMPORARY_MARK) + r"(\d+)-[0-9a-f]{8}(\.[^.]*)?$")
@@ -171,3 +172,51 @@ def check_writable(folder: str | os.PathLike) -> None:
         os.unlink(_create_temporary((place if place.is_dir() else folder) / "write-check"))
     except OSError as exc:
         raise _os_error(exc, folder, "cannot write into this folder") from None
+
+
+def _identity(path: str | os.PathLike) -> tuple[str, tuple[int, int] | None]:
+    """``(resolved path, (device, inode) or None)``: what decides whether two names are the same file."""
+    resolved = os.path.realpath(path)
+    try:
+        st = os.stat(resolved)
+        return resolved, (st.st_dev, st.st_ino)
+    except OSError:
+        return resolved, None
+
+
+class InputGuard:
+    """The files a command reads, so that no output it writes ever replaces one of them (inputs are sacred).
+
+    Names are compared after resolving links, and by device and inode where the file exists (hard links).
+
+    Args:
+        inputs: ``(what it is, path)`` pairs, e.g. ``[("the input", "lf.png"), ("its frame", "lf.json")]``.
+
+    Example:
+        >>> guard = InputGuard([("the input", "lf.png"), ("its frame", "lf.json")])
+        >>> guard.claim("the output's frame", "./lf.json")
+        Traceback (most recent call last):
+        ...
+        ValueError: ./lf.json: the output's frame would overwrite its frame lf.json; choose another output name
+    """
+
+    def __init__(self, inputs: Iterable[tuple[str, str | os.PathLike]]):
+        self._inputs: dict[object, tuple[str, str]] = {}
+        self._outputs: dict[object, tuple[str, str]] = {}
+        for role, path in inputs:
+            for key in _identity(path):
+                if key is not None:
+                    self._inputs[key] = (role, os.fspath(path))
+
+    def claim(self, role: str, path: str | os.PathLike, *, shared: bool = False) -> None:
+        """Register ``path`` as an output; ``ValueError`` if it is an input, or (unless ``shared``: files every
+        output writes alike, such as one frame) an output claimed before."""
+        keys = [key for key in _identity(path) if key is not None]
+        clash = next((self._inputs[k] for k in keys if k in self._inputs), None)
+        if clash is None and not shared:
+            clash = next((self._outputs[k] for k in keys if k in self._outputs), None)
+        if clash:
+            raise ValueError(f"{os.fspath(path)}: {role} would overwrite {clash[0]} {clash[1]}; "
+                             f"choose another output name")
+        if not shared:
+            self._outputs.update({key: (role, os.fspath(path)) for key in keys})

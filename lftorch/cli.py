@@ -107,8 +107,6 @@ def _plan(args: argparse.Namespace) -> int:
 def _guard_planned(args: argparse.Namespace) -> None:
     """Refuse, before any work, a ``-o`` that would replace what ``plan`` reads: its frame, its light field, the
     light field's frame, or a file of its folder."""
-    from pathlib import Path
-
     from . import io
 
     if not args.output:

@@ -20,7 +20,7 @@ import pytest
 import torch
 
 import lftorch
-from lftorch import Frame, atomic, io, translate
+from lftorch import Frame, atomic, imagefile, io, translate
 from lftorch.cli import main
 from lftorch.folder import record_path
 
@@ -110,10 +110,10 @@ def test_a_writer_that_fails_mid_write_never_replaces_the_good_file(tmp_path, mo
     target = tmp_path / "moved.png"
     io.write_light_field(target, torch.rand(3, *SMALL.image_shape), SMALL)
     before = _digests(tmp_path)
-    real = io._oiio()
+    real = imagefile._oiio()
     fake = types.SimpleNamespace(**{name: getattr(real, name) for name in dir(real) if not name.startswith("__")})
     fake.ImageOutput = types.SimpleNamespace(create=lambda name: _LyingWriter(real.ImageOutput.create(name)))
-    monkeypatch.setattr(io, "_oiio", lambda: fake)
+    monkeypatch.setattr(imagefile, "_oiio", lambda: fake)
     with pytest.raises(OSError, match=r"moved\.png: cannot write image: Write error"):
         io.write_light_field(target, torch.rand(3, *SMALL.image_shape), DST.replace(hogels=SMALL.hogels))
     assert _digests(tmp_path) == before and not _temporaries(tmp_path)  # image and frame as they were
