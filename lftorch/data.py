@@ -44,7 +44,7 @@ from .layout import ORDERS, to_integral
 __all__ = [
     "LightFieldFolder", "HCIDataset", "collate_light_fields", "IMAGE_EXTENSIONS", "FOLDER_FRAME",
     "read_hci", "hci_frame", "read_hci_parameters", "read_pfm", "write_pfm", "hci_disparity_to_depth",
-    "hci_depth_to_disparity", "read_views", "VIEW_DEFAULTS",
+    "hci_depth_to_disparity", "read_views", "lytro_frame", "VIEW_DEFAULTS", "CALIBRATION",
 ]
 
 FOLDER_FRAME = "frame.json"
@@ -297,9 +297,11 @@ _STANFORD = re.compile(r"out_(\d+)_(\d+)_(-?[\d.]+)_(-?[\d.]+)_?\.png$", re.IGNO
 _LYTRO = re.compile(r"_(\d+)_(\d+)\.png$", re.IGNORECASE)
 _PLENOPTICAM = re.compile(r"(\d+)_(\d+)\.(png|tiff?)", re.IGNORECASE)  # the whole name: 0-based row_col
 
-# Frames of view folders whose capture does not say its geometry (Stanford, Lytro): lengths in pixels of the
-# views at the frame, a 10° spread of directions, parallel rays. Override any of them with keyword arguments.
+# Frames of view folders whose capture does not say its geometry (Stanford, a Lytro folder without its calibration):
+# lengths in pixels of the views at the frame, a 10° spread of directions, parallel rays. Override any of them with
+# keyword arguments.
 VIEW_DEFAULTS = {"fov_deg": 10.0, "z": 0.0}
+CALIBRATION = "CalInfo.json"  # the Light Field Toolbox calibration a decoded Lytro folder carries
 
 
 def _hci_views(folder: Path) -> dict[tuple[int, int], Path]:
@@ -367,16 +369,65 @@ def read_views(folder: str | os.PathLike, *, order: str = "direction", **frame_o
     kind, views = _grid_of(folder)
     rows = len({r for r, _ in views})
     cols = len({c for _, c in views})
+    _, height, width = _image_shape(next(iter(views.values())))
     if kind == "hci" and (folder / "parameters.cfg").is_file():
-        frame = hci_frame(read_hci_parameters(folder / "parameters.cfg"))
+        frame = _in_order(hci_frame(read_hci_parameters(folder / "parameters.cfg")), order)
+    elif kind == "lytro" and (folder / CALIBRATION).is_file():
+        frame = lytro_frame(folder / CALIBRATION, hogels=(width, height), directions=(cols, rows), order=order,
+                            name=folder.name)
     else:
-        _, height, width = _image_shape(next(iter(views.values())))
-        frame = Frame(hogels=(width, height), directions=(cols, rows), size=(float(width), float(height)),
-                      name=folder.name, **VIEW_DEFAULTS)
+        frame = _in_order(Frame(hogels=(width, height), directions=(cols, rows), size=(float(width), float(height)),
+                                name=folder.name, **VIEW_DEFAULTS), order)
     if frame_overrides:
         frame = frame.replace(**frame_overrides)
-    frame = _in_order(frame, order)
     return _read_camera_grid(folder, views, frame, order), frame
+
+
+def lytro_frame(calibration: str | os.PathLike, hogels: Sequence[int], directions: Sequence[int], *,
+                order: str = "direction", calibrated_hogels: Sequence[int] | None = None,
+                name: str | None = None) -> Frame:
+    """The frame of decoded Lytro views ``*_RR_CC.png`` from the Light Field Toolbox calibration beside them.
+
+    The calibration's ``EstCamIntrinsicsH`` maps 1-based ``[i, j, k, l, 1]`` (pixel under a lenslet, lenslet) to
+    rays (metres, :mod:`lftorch.lftoolbox`). View ``RR_CC`` is pixel ``j = RR, i = CC`` under every lenslet, and its
+    pixels are the lenslets of the decode the calibration was made for, resized to ``hogels`` pixels over the same
+    extent (pixel edges aligned, as image resizers do): ``calibrated_hogels`` lenslets, by default those of its
+    ``LensletGridModel`` made square as the toolbox's decoder does (``round(UMax·HSpacing/VSpacing)`` × ``VMax``
+    for a horizontal hex grid). A folder of views decoded otherwise needs its own frame (``read_views(...,
+    fov_deg=…, size=…)`` or a frame file).
+
+    Args:
+        calibration: the ``CalInfo.json``.
+        hogels, directions: the views' pixel counts ``(W, H)`` and the view grid ``(columns, rows)``.
+        order: ``"direction"`` or ``"camera"``, as :func:`read_views`.
+        calibrated_hogels: the lenslet counts ``(Nk, Nl)`` of the calibrated decode (default: from the grid model).
+
+    Raises:
+        FrameError: the calibration is not an LFToolbox one, not separable, or without a grid model; naming the file.
+    """
+    from .frame import FrameError, read_json
+    from .lftoolbox import frame_from_lftoolbox, read_calinfo
+
+    if order not in ORDERS:
+        raise ValueError(f"order must be one of {ORDERS}, got {order!r}")
+    path = os.fspath(calibration)
+    h = read_calinfo(path).copy()
+    if calibrated_hogels is None:
+        grid = read_json(path, "calibration file").get("LensletGridModel")
+        try:
+            calibrated_hogels = (round(grid["UMax"] * grid["HSpacing"] / grid["VSpacing"]), round(grid["VMax"]))
+        except (TypeError, KeyError, ZeroDivisionError):
+            raise FrameError(f"{path}: no LensletGridModel with UMax, VMax, HSpacing and VSpacing; pass "
+                             f"calibrated_hogels=(Nk, Nl), the lenslet counts the calibration was made for") from None
+    for col, (n_view, n_cal) in zip((2, 3), zip(hogels, calibrated_hogels)):
+        scale = n_cal / n_view  # calibrated lenslet k = scale·(k' − ½) + ½, 1-based, for view pixel k'
+        h[:4, 4] += h[:4, col] * (0.5 - 0.5 * scale)
+        h[:4, col] *= scale
+    if order == "direction":  # direction index runs against the view index: i = A + 1 − i'
+        for col, count in zip((0, 1), directions):
+            h[:4, 4] += h[:4, col] * (count + 1)
+            h[:4, col] *= -1
+    return frame_from_lftoolbox(h, hogels=hogels, directions=directions, name=name)
 
 
 def _image_shape(path: Path) -> tuple[int, int, int]:

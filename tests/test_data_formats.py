@@ -135,3 +135,112 @@ def test_plenopticam_view_names(tmp_path):
     for (row, col), image in views.items():
         assert torch.equal(directions[:, 2 - row, 1 - col], image)
         assert torch.equal(to_views(cams, cam_frame)[:, row, col], image)
+
+
+# ------------------------------------------------------------------------------------------- PFM as HCI reads it
+
+
+def _pfm_bytes(values: np.ndarray, scale: float) -> bytes:
+    """A one-channel PFM written by hand: rows bottom-up, byte order from the scale's sign."""
+    order = "<f4" if scale < 0 else ">f4"
+    return f"Pf\n{values.shape[1]} {values.shape[0]}\n{scale}\n".encode() + values[::-1].astype(order).tobytes()
+
+
+@pytest.mark.parametrize("scale", [-1.0, 1.0, -0.5, 4.0])
+def test_read_pfm_honours_the_scale_magnitude_as_hci_reads_it(tmp_path, scale):
+    """HCI's file_io.read_pfm multiplies by |scale| (was: the magnitude ignored, only its sign read)."""
+    stored = np.arange(12, dtype=np.float32).reshape(3, 4) - 5.5
+    (tmp_path / "d.pfm").write_bytes(_pfm_bytes(stored, scale))
+    assert np.array_equal(read_pfm(tmp_path / "d.pfm").numpy(), stored * abs(scale))
+    assert np.array_equal(io.read_image(tmp_path / "d.pfm")[0].numpy(), stored * abs(scale))
+
+
+@pytest.mark.parametrize("body,message", [
+    (b"Pf\n4 3\n-1.0\n" + bytes(47), r"PFM holds 47 bytes of pixels, its header \(4×3×1 float32\) says 48"),
+    (b"Pf\n4 3\n-1.0\n" + bytes(52), r"PFM holds 52 bytes"),
+    (b"Pf\n4 3\n0\n" + bytes(48), r"scale 0"),
+    (b"Pf\nfour 3\n-1.0\n" + bytes(48), r"bad PFM header"),
+    (b"Pf\n# made by hand\n4 3\n-1.0\n" + bytes(48), None),  # a comment line is skipped, as HCI's reader does
+])
+def test_bad_pfm_files_are_errors_naming_the_file(tmp_path, body, message):
+    """Was: "buffer size must be a multiple of element size", without the path."""
+    (tmp_path / "cut.pfm").write_bytes(body)
+    if message is None:
+        assert read_pfm(tmp_path / "cut.pfm").shape == (3, 4)
+        return
+    with pytest.raises(ValueError, match=rf"cut\.pfm: .*{message}"):
+        read_pfm(tmp_path / "cut.pfm")
+
+
+def test_pfm_through_write_image_round_trips_and_is_read_by_hand(tmp_path):
+    image = torch.randn(3, 5, 4)
+    io.write_image(tmp_path / "c.pfm", image)
+    assert torch.equal(io.read_image(tmp_path / "c.pfm"), image)
+    raw = (tmp_path / "c.pfm").read_bytes()
+    head = b"PF\n4 5\n-1.0\n"
+    assert raw.startswith(head)
+    assert np.array_equal(np.frombuffer(raw[len(head):], "<f4").reshape(5, 4, 3)[::-1], image.permute(1, 2, 0).numpy())
+
+
+# ------------------------------------------------------------------------------------------- a Lytro folder's calibration
+
+
+def _lytro_folder(folder: Path, h: np.ndarray, views=(3, 2), pixels=(5, 4), grid=None) -> dict:
+    """Views ``IMG_NNN_RR_CC.png`` (1-based) and a CalInfo.json with ``h`` and a lenslet grid model."""
+    import json
+
+    folder.mkdir()
+    images = {}
+    for row in range(1, views[1] + 1):
+        for col in range(1, views[0] + 1):
+            image = torch.rand(3, pixels[1], pixels[0])
+            io.write_image(folder / f"IMG_{row * 10 + col:03d}_{row:02d}_{col:02d}.png", image, format="uint16")
+            images[row, col] = io.read_image(folder / f"IMG_{row * 10 + col:03d}_{row:02d}_{col:02d}.png")
+    grid = grid or {"UMax": pixels[0], "VMax": pixels[1], "HSpacing": 1.0, "VSpacing": 1.0}
+    (folder / "CalInfo.json").write_text(json.dumps({"LensletGridModel": grid, "EstCamIntrinsicsH": h.tolist()}))
+    return images
+
+
+H_LYTRO = np.array([[3.5e-4, 0, -5.4e-5, 0, 8.2e-3], [0, 3.2e-4, 0, -6.4e-5, 1.0e-2],
+                    [-1.4e-3, 0, 1.9e-3, 0, -0.35], [0, -1.25e-3, 0, 1.9e-3, -0.352], [0, 0, 0, 0, 1]])
+
+
+@pytest.mark.parametrize("order", ["direction", "camera"])
+def test_lytro_views_take_the_rays_of_the_calibration_beside_them(tmp_path, order):
+    """Was: CalInfo.json ignored and a 10° fov invented. Every pixel of every view carries the ray H gives its 1-based
+    indices [i = CC, j = RR, k = column + 1, l = row + 1] (views at the calibrated size)."""
+    images = _lytro_folder(tmp_path / "IMG", H_LYTRO)
+    lf, frame = read_views(tmp_path / "IMG", order=order)
+    assert frame.hogels == (5, 4) and frame.directions == (3, 2)
+    views = to_views(lf, frame)
+    for (row, col), image in images.items():
+        ay, ax = (row - 1, col - 1) if order == "camera" else (2 - row, 3 - col)
+        assert torch.equal(views[:, ay, ax], image)
+        for axis, (j, n) in enumerate(((ax, 5), (ay, 4))):
+            for hogel in (0, n - 1):
+                x, t, _ = (frame.affine(axis) @ torch.tensor([hogel, j, 1.0], dtype=torch.float64)).tolist()
+                idx = np.array([col, row, hogel + 1, hogel + 1, 1.0])
+                ray = H_LYTRO @ idx
+                assert abs(x - ray[axis]) < 1e-12 and abs(t - ray[axis + 2]) < 1e-12
+
+
+def test_resized_lytro_views_span_the_calibrated_lenslet_grid(tmp_path):
+    """Views of 6×5 pixels from a decode of 9×10 lenslets (hex grid: 8 per row × HSpacing/VSpacing = 9): the
+    outer pixel edges are the outer lenslet edges, every slope as calibrated."""
+    grid = {"UMax": 8, "VMax": 10, "HSpacing": 9.0, "VSpacing": 8.0}
+    _lytro_folder(tmp_path / "IMG", H_LYTRO, pixels=(6, 5), grid=grid)
+    _, frame = read_views(tmp_path / "IMG")
+    for axis, (n_view, n_cal, index) in enumerate(((6, 9, 2), (5, 10, 1))):
+        # direction 1 (direction order) is view column CC = 3 + 1 - 2 = 2 along x, row RR = 2 + 1 - 2 = 1 along y
+        edges = [(frame.affine(axis) @ torch.tensor([e, 1.0, 1.0], dtype=torch.float64))[0].item()
+                 for e in (-0.5, n_view - 0.5)]
+        # the calibrated decode's outer lenslet edges, 1-based k = 0.5 and n_cal + 0.5, seen through that pixel
+        cal = [H_LYTRO[axis, 2 + axis] * k + H_LYTRO[axis, axis] * index + H_LYTRO[axis, 4] for k in (0.5, n_cal + 0.5)]
+        assert np.allclose(edges, cal, rtol=0, atol=1e-12)
+        assert abs(frame.affine(axis)[1, 1].item() + H_LYTRO[2 + axis, axis]) < 1e-15  # slope step as calibrated
+
+
+def test_a_lytro_calibration_without_a_grid_model_is_an_error_naming_it(tmp_path):
+    _lytro_folder(tmp_path / "IMG", H_LYTRO, grid={"UMax": 5})
+    with pytest.raises(Exception, match=r"CalInfo\.json: no LensletGridModel"):
+        read_views(tmp_path / "IMG")
