@@ -159,6 +159,15 @@ def _one_line(message: str) -> str:
     return "; ".join(line.strip() for line in message.strip().splitlines() if line.strip())
 
 
+def _open(name: str):
+    """OpenImageIO's reader of ``name`` (or ``None``), alpha kept as stored: by default OpenImageIO multiplies a PNG's
+    or TIFF's fourth channel into the colours on reading (and divides on writing), which changes the values."""
+    oiio = _oiio()
+    config = oiio.ImageSpec()
+    config.attribute("oiio:UnassociatedAlpha", 1)
+    return oiio.ImageInput.open(name, config)
+
+
 def read_pixels(path: str | os.PathLike) -> np.ndarray:
     """An image file as float32 ``(H, W, C)`` pixels (integer formats scaled to ``[0, 1]``; a PFM top row first).
 
@@ -171,7 +180,7 @@ def read_pixels(path: str | os.PathLike) -> np.ndarray:
         image = read_pfm(path)
         return image[:, :, None] if image.ndim == 2 else np.ascontiguousarray(image.transpose(1, 2, 0))
     with _utf8_name(path) as name:
-        image = oiio.ImageInput.open(name)
+        image = _open(name)
         if image is None:
             raise OSError(f"{os.fspath(path)}: cannot open image: {_one_line(oiio.geterror())}")
         try:
@@ -262,6 +271,7 @@ def write_pixels(path: str | os.PathLike, pixels: np.ndarray, *, format: str | N
         if channels is not None:
             spec.channelnames = tuple(channels)
         spec.attribute("DateTime", "")  # no write time stamped in (EXR, TIFF): the same pixels give the same bytes
+        spec.attribute("oiio:UnassociatedAlpha", 1)  # a 4th channel is data: never multiplied into the colours
         ok = out.open(name, spec) and out.write_image(pixels)
         error = out.geterror()  # the PNG writer returns True on a full disk and leaves the error here
         ok = out.close() and ok
@@ -286,7 +296,7 @@ def _read_back(name: str, pixels: np.ndarray, fmt: str, exact: bool = True) -> s
     """``None`` where the file ``name`` decodes to exactly ``pixels`` (``(H, W, C)`` of ``fmt``; to their shape
     only unless ``exact``: a lossy type), else what differs."""
     oiio = _oiio()
-    image = oiio.ImageInput.open(name)
+    image = _open(name)
     if image is None:
         oiio.geterror()
         return f"the written file does not open ({os.path.getsize(name)} bytes)"

@@ -1,5 +1,6 @@
 """The command line: translate a file, the demo, and errors."""
 
+import argparse
 import subprocess
 import sys
 
@@ -73,8 +74,69 @@ def test_parser_takes_negative_numbers_and_both_extension_spellings():
     (["demo", "--scale", "0"], "--scale: must lie in (0, 1], got 0"),
     (["demo", "--scale", "nan"], "--scale: must lie in (0, 1], got nan"),
     (["translate", "in.png", "--dst", "b.json", "-o", "o.png", "--format", "int7"], "invalid choice: 'int7'"),
+    (["show", "a.png", "-o", "s.gif", "--fps", "-2"], "--fps: must be a finite number > 0, got -2"),
+    (["show", "a.png", "-o", "s.gif", "--fps", "nan"], "--fps: must be a finite number > 0, got nan"),
+    (["show", "a.png", "-o", "s.gif", "--views", "0"], "--views: must be >= 1, got 0"),
+    (["show", "a.png", "-o", "s.gif", "--width", "-5"], "--width: must be >= 1, got -5"),
+    (["plan", "a.png", "--directions", "0"], "--directions: must be >= 1, got 0"),
+    (["plan", "a.png", "--directions", "3", "--border", "-1"], "--border: must be >= 0, got -1"),
+    (["plan", "--frame", "a.json", "--near", "nan", "--far", "2"], "--near: must be a finite number, got nan"),
+    (["plan", "a.png", "--search", "-1", "inf", "--directions", "2"], "--search: must be a finite number, got inf"),
 ])
 def test_nonsense_arguments_are_refused_before_any_work(argv, message, capsys):
     with pytest.raises(SystemExit) as exit_:
         main(argv)
     assert exit_.value.code == 2 and message in capsys.readouterr().err
+
+
+def _capture(tmp_path, directions=(5, 4)):
+    """A small light field with its frame, as plan and show read it."""
+    frame = Frame(hogels=(16, 16), directions=directions, fov_deg=20, size=4.0, z=10.0, convergence=0.0)
+    io.write_light_field(tmp_path / "lf.exr", torch.rand(3, *frame.image_shape), frame)
+    return tmp_path / "lf.exr"
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--directions", "99"], "--directions 99: the capture {lf} has 5×4 directions; a budget is at most 4"),
+    (["--directions", "2", "--border", "8"], "--border 8: cutting 8 hogels from each side leaves nothing"),
+    (["--psnr", "nan"], "--psnr: a target in dB must be a finite number > 0, got nan"),
+    (["--psnr", "-3"], "--psnr: a target in dB must be a finite number > 0, got -3.0"),
+])
+def test_plan_refuses_arguments_the_capture_cannot_meet(tmp_path, argv, message, capsys):
+    """Was: --directions 99 (capture has 5), --border -1 accepted; --psnr nan a StopIteration traceback."""
+    lf = _capture(tmp_path)
+    assert main(["plan", str(lf), *argv, "-o", str(tmp_path / "p.json")]) == 2
+    err = capsys.readouterr().err
+    assert message.format(lf=lf) in err and "Traceback" not in err and not (tmp_path / "p.json").exists()
+
+
+def test_plan_psnr_target_out_of_reach_still_reports(tmp_path, capsys):
+    """A target no budget at the capture plane reaches prints the capture itself on that row (was: StopIteration)."""
+    lf = _capture(tmp_path, directions=(2, 2))
+    assert main(["plan", str(lf), "--psnr", "500", "--no-progress", "-o", str(tmp_path / "p.json")]) == 0
+    assert Frame.load(tmp_path / "p.json").directions == (2, 2)
+
+
+def test_version_and_help_name_nothing_outside_the_repository(capsys):
+    from lftorch import __version__
+    from lftorch.cli import build_parser
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0 and capsys.readouterr().out.strip() == f"lftorch {__version__}"
+    parser = build_parser()
+    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
+    assert set(commands) >= {"translate", "translate-folder", "plan", "show", "bench", "demo"}
+    for name, sub in commands.items():  # was: plan --help cited "DESIGN.md §6", which is not in the repository
+        text = parser.format_help() + sub.format_help()
+        assert "DESIGN.md" not in text and "shared/" not in text, name
+        assert all(action.help for action in sub._actions if action.dest != "help"), name  # was: IN_DIR had none
+
+
+def test_show_writes_a_lossy_sheet_only_when_asked(tmp_path, capsys):
+    """Was: show's error suggested a --lossy it did not have."""
+    lf = _capture(tmp_path)
+    assert main(["show", str(lf), "-o", str(tmp_path / "s.jpg"), "--views", "2", "--no-progress"]) == 2
+    assert "--lossy" in capsys.readouterr().err and not (tmp_path / "s.jpg").exists()
+    assert main(["show", str(lf), "-o", str(tmp_path / "s.jpg"), "--views", "2", "--no-progress", "--lossy"]) == 0
+    assert io.read_image(tmp_path / "s.jpg").shape[0] == 3

@@ -721,3 +721,240 @@ def test_a_run_that_fails_leaves_no_empty_output_folders(tmp_path, capsys):
                 tmp_path / "dst.json", "--no-progress") == 2
     assert "no such image file" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["dst.json", "empty"]
+
+
+# ------------------------------------------------------------------------------ issue 21: one guarded writer everywhere
+
+
+def _hci_like(folder: Path) -> None:
+    """A 2×2 camera folder of 6×5-pixel views (input_CamNNN.png, no parameters: a plain folder of views)."""
+    folder.mkdir(parents=True)
+    for k in range(4):
+        io.write_image(folder / f"input_Cam{k:03d}.png", torch.rand(3, 5, 6, generator=torch.Generator().manual_seed(k)))
+
+
+@pytest.mark.parametrize("case", ["onto the input", "onto the second input", "onto a view of a folder",
+                                  "onto the input's frame", "onto a read-only file"])
+def test_show_never_writes_over_what_it_reads(tmp_path, case, capsys):
+    """Was: `lftorch show IN -o IN` replaced the input with the sheet (also a view of a folder, the second input)."""
+    _light_fields(tmp_path, 2, ext=".png")
+    _hci_like(tmp_path / "views")
+    (tmp_path / "kept.png").write_bytes((tmp_path / "lf01.png").read_bytes())
+    (tmp_path / "kept.png").chmod(0o444)
+    inputs, output = {
+        "onto the input": ([tmp_path / "lf00.png"], tmp_path / "lf00.png"),
+        "onto the second input": ([tmp_path / "lf00.png", tmp_path / "lf01.png"], tmp_path / "lf01.png"),
+        "onto a view of a folder": ([tmp_path / "views"], tmp_path / "views" / "input_Cam002.png"),
+        "onto the input's frame": ([tmp_path / "lf00.png"], tmp_path / "lf00.json"),
+        "onto a read-only file": ([tmp_path / "lf00.png"], tmp_path / "kept.png"),
+    }[case]
+    before = _digests(tmp_path)
+    assert _cli("show", *inputs, "-o", output, "--views", "2", "--no-progress") == 2
+    err = capsys.readouterr().err
+    assert str(output) in err and ("would overwrite" in err or "read-only" in err or "no writer" in err), err
+    assert _digests(tmp_path) == before and not _temporaries(tmp_path)
+
+
+def test_plan_never_replaces_the_frame_of_an_image_beside_its_output(tmp_path, capsys):
+    """Was: `plan -o b.json` replaced the frame of b.png, which then no longer loaded as it was."""
+    _light_fields(tmp_path, 1, ext=".png", prefix="b")  # b00.png with b00.json
+    before = _digests(tmp_path)
+    assert _cli("plan", "--frame", tmp_path / "b00.json", "--near", "1", "--far", "2", "-o", tmp_path / "x.json") == 0
+    capsys.readouterr()
+    os.link(tmp_path / "b00.png", tmp_path / "other.png")  # other.json is now the frame of other.png
+    SMALL.replace(name="other").save(tmp_path / "other.json")
+    before = _digests(tmp_path)
+    assert _cli("plan", "--frame", tmp_path / "b00.json", "--near", "1", "--far", "2", "-o",
+                tmp_path / "other.json") == 2
+    assert f"{tmp_path / 'other.json'}: is also the frame of {tmp_path / 'other.png'}" in capsys.readouterr().err
+    assert _digests(tmp_path) == before
+
+
+@pytest.mark.parametrize("command", ["translate", "plan", "write_image", "write_light_field frame"])
+def test_a_read_only_file_is_never_replaced(tmp_path, command, capsys):
+    """Was: `-o` over a 0444 file replaced it silently (root may; the mode says keep)."""
+    _light_fields(tmp_path, 1)
+    DST.save(tmp_path / "dst.json")
+    target = {"translate": "o.exr", "plan": "p.json", "write_image": "w.png", "write_light_field frame": "l.json"}
+    path = tmp_path / target[command]
+    path.write_bytes(b"the user's own file")
+    path.chmod(0o444)
+    before = _digests(tmp_path)
+    if command == "translate":
+        assert _cli("translate", tmp_path / "lf00.exr", "--dst", tmp_path / "dst.json", "-o", path) == 2
+        assert f"{path}: cannot write: the file is read-only (mode 444)" in capsys.readouterr().err
+    elif command == "plan":
+        assert _cli("plan", "--frame", tmp_path / "dst.json", "--near", "1", "--far", "2", "-o", path) == 2
+        assert "read-only" in capsys.readouterr().err
+    else:
+        with pytest.raises(OSError, match=rf"{path.name}: cannot write: the file is read-only"):
+            if command == "write_image":
+                io.write_image(path, torch.zeros(3, 2, 2))
+            else:
+                io.write_light_field(tmp_path / "l.exr", torch.zeros(3, *SMALL.image_shape), SMALL)
+    assert _digests(tmp_path) == before and not _temporaries(tmp_path)
+
+
+@pytest.mark.parametrize("ext", [".png", ".exr", ".ppm", ".tif", ".pfm"])
+def test_small_writes_on_a_full_disk_fail_and_keep_the_old_file(tmp_path, ext):
+    """Was: a small PNG (EXR, PPM) on a full disk returned success and left a 0-byte or cut file. The message
+    names the user's path, never the hidden temporary."""
+    with _tmpfs(tmp_path / "disk", size="64k") as disk:
+        io.write_image(disk / f"small{ext}", torch.full((3, 4, 4), 0.25), format="float" if ext in (".exr", ".tif",
+                                                                                                  ".pfm") else None)
+        good = (disk / f"small{ext}").read_bytes()
+        _fill(disk, leave=0)
+        with pytest.raises(OSError) as failed:
+            io.write_image(disk / f"small{ext}", torch.rand(3, 8, 8), format="float" if ext in (".exr", ".tif",
+                                                                                              ".pfm") else None)
+        assert str(disk / f"small{ext}") in str(failed.value) and io.TEMPORARY_MARK not in str(failed.value)
+        assert (disk / f"small{ext}").read_bytes() == good and not _temporaries(disk)
+
+
+def test_mask_and_sheet_on_a_full_disk_are_errors(tmp_path, capsys):
+    _light_fields(tmp_path, 1, ext=".png")
+    DST.save(tmp_path / "dst.json")
+    with _tmpfs(tmp_path / "disk", size="64k") as disk:
+        _fill(disk, leave=0)
+        assert _cli("translate", tmp_path / "lf00.png", "--dst", tmp_path / "dst.json", "-o",
+                    tmp_path / "o.png", "--mask", disk / "mask.png") == 2
+        assert f"{disk / 'mask.png'}: cannot write" in capsys.readouterr().err
+        assert _cli("show", tmp_path / "lf00.png", "-o", disk / "sheet.png", "--views", "2", "--no-progress") == 2
+        assert f"{disk / 'sheet.png'}" in capsys.readouterr().err
+        assert not (disk / "mask.png").exists() and not (disk / "sheet.png").exists() and not _temporaries(disk)
+
+
+def test_two_folder_runs_into_one_output_folder_exclude_each_other(tmp_path, capsys):
+    """Was: two runs with different --dst both exited 0 saying they had translated everything."""
+    from lftorch.folder import folder_lock
+
+    _light_fields(tmp_path / "in", 2)
+    DST.save(tmp_path / "dst.json")
+    args = ["translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json", "--workers", "0",
+            "--no-progress"]
+    with folder_lock(tmp_path / "out", "pid 1 on another run"):  # another run holds it
+        assert _cli(*args) == 2
+        assert f"{tmp_path / 'out'}: in use by another translate-folder run (pid 1 on another run)" in \
+            capsys.readouterr().err
+        assert not list((tmp_path / "out").glob("*.exr"))
+        holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(1.5)"])  # releases in 1.5 s
+    proc = _start([*args, "--wait"])  # nobody holds it now: starts at once
+    out, err = proc.communicate(timeout=120)
+    holder.wait()
+    assert proc.returncode == 0 and "translated 2" in out, err
+
+
+def test_wait_starts_when_the_other_run_ends(tmp_path):
+    """A run holding the folder in another process: --wait says so and waits for it, then translates."""
+    _light_fields(tmp_path / "in", 1)
+    DST.save(tmp_path / "dst.json")
+    (tmp_path / "out").mkdir()
+    code = ("import os, sys, time; from pathlib import Path; from lftorch.folder import folder_lock\n"
+            "with folder_lock(Path(sys.argv[1]), 'pid x'):\n    print('held', flush=True)\n"
+            "    while not os.path.exists(sys.argv[2]): time.sleep(0.05)")
+    other = subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "out"), str(tmp_path / "release")],
+                             stdout=subprocess.PIPE, text=True, cwd=REPO)
+    try:
+        assert other.stdout.readline().strip() == "held"
+        proc = _start(["translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json",
+                       "--workers", "0", "--no-progress", "--wait"])
+        assert "in use by another run (pid x); waiting for it to finish" in proc.stderr.readline()
+        assert proc.poll() is None and not list((tmp_path / "out").glob("*.exr"))  # still waiting
+        (tmp_path / "release").touch()
+        out, err = proc.communicate(timeout=120)
+        assert proc.returncode == 0 and "translated 1" in out, err
+    finally:
+        (tmp_path / "release").touch()
+        other.wait()
+
+
+def test_earlier_outputs_inside_the_input_are_never_inputs(tmp_path, capsys):
+    """Was: outputs an earlier run wrote inside IN (IN/out1) were read as inputs by a run into IN/out2."""
+    _light_fields(tmp_path / "in", 2)
+    DST.save(tmp_path / "dst.json")
+    run = ["translate-folder", tmp_path / "in", None, "--dst", tmp_path / "dst.json", "--workers", "0",
+           "--no-progress"]
+    assert _cli(*[a if a is not None else tmp_path / "in" / "out1" for a in run]) == 0
+    capsys.readouterr()
+    assert _cli(*[a if a is not None else tmp_path / "in" / "out2" for a in run]) == 0
+    captured = capsys.readouterr()
+    assert "translated 2, skipped 0 (already done), failed 0" in captured.out
+    assert "left out 2 image(s) with a record beside them" in captured.err
+    assert sorted(p.name for p in (tmp_path / "in" / "out2").glob("*.exr")) == ["lf00.exr", "lf01.exr"]
+
+
+@pytest.mark.parametrize("variables,message", [
+    ({"RANK": "one"}, "RANK='one' is not an integer"), ({"WORLD_SIZE": "2.5"}, "WORLD_SIZE='2.5' is not an integer"),
+    ({"RANK": "3", "WORLD_SIZE": "2"}, "RANK=3, WORLD_SIZE=2"), ({"WORLD_SIZE": "0"}, "WORLD_SIZE=0"),
+])
+def test_rank_variables_are_named_when_wrong(tmp_path, variables, message, monkeypatch, capsys):
+    _light_fields(tmp_path / "in", 1)
+    DST.save(tmp_path / "dst.json")
+    for name, value in variables.items():
+        monkeypatch.setenv(name, value)
+    assert _cli("translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json",
+                "--no-progress") == 2
+    assert message in capsys.readouterr().err and not (tmp_path / "out").exists()
+
+
+def test_channel_names_are_kept_or_refused(tmp_path, capsys):
+    """Was: an EXR's R, G, B, Z written as R, G, B, A."""
+    lf = torch.rand(4, *SMALL.image_shape)
+    io.write_light_field(tmp_path / "rgbz.exr", lf, SMALL, channels=("R", "G", "B", "Z"))
+    assert io.channel_names(tmp_path / "rgbz.exr") == ("R", "G", "B", "Z")
+    DST.save(tmp_path / "dst.json")
+    assert _cli("translate", tmp_path / "rgbz.exr", "--dst", tmp_path / "dst.json", "-o", tmp_path / "o.exr") == 0
+    assert io.channel_names(tmp_path / "o.exr") == ("R", "G", "B", "Z")
+    assert _cli("translate", tmp_path / "rgbz.exr", "--dst", tmp_path / "dst.json", "-o", tmp_path / "o.png",
+                "--clip") == 2
+    assert "o.png: a .png file cannot keep the channel names R, G, B, Z (it stores R, G, B, A)" in \
+        capsys.readouterr().err
+    assert not (tmp_path / "o.png").exists() and not _temporaries(tmp_path)
+    assert _cli("translate-folder", tmp_path, tmp_path / "out", "--dst", tmp_path / "dst.json", "--workers", "0",
+                "--no-progress") == 0
+    assert io.channel_names(tmp_path / "out" / "rgbz.exr") == ("R", "G", "B", "Z")
+
+
+@pytest.mark.parametrize("fmt", ["uint16", "float"])
+def test_a_bit_depth_the_output_cannot_hold_is_refused_unless_named(tmp_path, fmt, capsys):
+    """Was: float or 16-bit input into .bmp written 8-bit with exit 0."""
+    io.write_light_field(tmp_path / "in.tif", torch.rand(3, *SMALL.image_shape), SMALL, format=fmt)
+    SMALL.save(tmp_path / "same.json")
+    args = ["translate", tmp_path / "in.tif", "--dst", tmp_path / "same.json", "--mode", "nearest"]
+    assert _cli(*args, "-o", tmp_path / "o.bmp") == 2
+    assert f"o.bmp: a .bmp file stores at most uint8 pixels and the input is {fmt}" in capsys.readouterr().err
+    assert not (tmp_path / "o.bmp").exists()
+    assert _cli(*args, "-o", tmp_path / "o.bmp", "--format", "uint8") == 0 and io.image_format(tmp_path / "o.bmp") == \
+        "uint8"
+    assert _cli("translate-folder", tmp_path, tmp_path / "out", "--dst", tmp_path / "same.json", "--ext", "bmp",
+                "--workers", "0", "--no-progress") == 1
+    assert "stores at most uint8 pixels" in capsys.readouterr().err
+
+
+def test_onnx_example_never_writes_over_its_input_nor_a_users_tmp_file(tmp_path):
+    """Was: `examples/onnx_inference.py m.onnx o.png o.png` replaced its input, and it clobbered result.tmp.exr.
+    Also: a float input written into PNG was 8-bit and clipped without a word."""
+    pytest.importorskip("onnxruntime")
+    from lftorch.export import export_onnx
+
+    src = Frame(hogels=(4, 3), directions=(3, 2), fov_deg=30, size=(2.0, 1.5))
+    export_onnx(src, src.replace(z=0.1), tmp_path / "m.onnx")
+    lf = torch.rand(3, *src.image_shape)
+    lf[0, 0, 0] = 1.7
+    io.write_image(tmp_path / "in.exr", lf)
+    (tmp_path / "result.tmp.exr").write_bytes(b"the user's")
+    env = {**os.environ, "PYTHONPATH": str(REPO)}  # lftorch as installed, without relying on the install
+    run = lambda *a: subprocess.run([sys.executable, str(REPO / "examples" / "onnx_inference.py"),  # noqa: E731
+                                     *map(str, a)], capture_output=True, text=True, cwd=tmp_path, env=env)
+    before = _digests(tmp_path)
+    for output in ("in.exr", "m.onnx"):
+        proc = run(tmp_path / "m.onnx", tmp_path / "in.exr", tmp_path / output)
+        assert proc.returncode == 1 and "would overwrite" in proc.stderr
+    proc = run(tmp_path / "m.onnx", tmp_path / "in.exr", tmp_path / "o.png")
+    assert proc.returncode == 1 and "a uint16 file cannot hold" in proc.stderr  # 1.7 is no PNG value
+    assert _digests(tmp_path) == before
+    assert run(tmp_path / "m.onnx", tmp_path / "in.exr", tmp_path / "o.png", "--clip").returncode == 0
+    assert io.image_format(tmp_path / "o.png") == "uint16"  # a float input keeps 16 bits in a PNG
+    assert run(tmp_path / "m.onnx", tmp_path / "in.exr", tmp_path / "result.exr").returncode == 0
+    assert (tmp_path / "result.tmp.exr").read_bytes() == b"the user's"
+    assert [p.name for p in _temporaries(tmp_path)] == ["result.tmp.exr"]  # the user's own, and nothing of ours
