@@ -116,6 +116,10 @@ def _guard_planned(args: argparse.Namespace) -> None:
         inputs += _input_files(args.input)
     io.InputGuard(inputs).claim("the planned frame", args.output)
     io.check_target(args.output)
+    framed = io.images_framed_by(args.output)
+    if framed:  # refused before the planning, whatever frame it finds (check_shared_frame would after it)
+        raise ValueError(f"{args.output}: is the frame of {framed[0]}; writing the planned frame there would change "
+                         f"that image's frame. Choose another output name")
 
 
 def _input_files(path: str) -> list[tuple[str, object]]:

@@ -12,8 +12,9 @@ the rest through a :class:`~torch.utils.data.DataLoader` (``workers`` processes)
   ``out_dir/.lftorch-lock``); a second run into it stops saying so, or waits (``wait``); the ranks of one
   torchrun launch share it.
 - **Inputs are sacred**: ``out_dir`` may not be ``in_dir``; an output folder inside ``in_dir`` is never read
-  from, nor is any image under ``in_dir`` with a record beside it (an earlier run's output); an output, frame or record that would replace an input image or frame file (by name after resolving
-  links, or by inode) fails that file, as does an output two inputs would share (``a.png`` and ``a.exr`` with
+  from, nor is any image under ``in_dir`` with a record beside it (an earlier run's output); an output, frame or
+  record that would replace an input image or frame file (by name after resolving links, or by inode) fails that
+  file, as does an output two inputs would share (``a.png`` and ``a.exr`` with
   ``ext=".exr"``).
 - **Honest resume**: beside each output ``NAME.ext`` a record ``NAME.ext.lftorch.json`` says what made it
   (the source's path, size, mtime and frame; the destination frame, mode, pixel format, clipping, the lftorch

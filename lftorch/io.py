@@ -35,8 +35,9 @@ from .imagefile import (IMAGE_EXTENSIONS, LOSSY, PIXEL_FORMATS, channel_names, c
 
 __all__ = ["read_image", "write_image", "write_animation", "read_light_field", "write_light_field", "write_frame",
            "frame_path", "atomic_path", "image_format", "channel_names", "output_format", "remove_stale_temporaries",
-           "check_writable", "check_target", "InputGuard", "file_extension", "check_shared_frame", "check_lossless",
-           "read_pfm", "write_pfm", "LOSSY", "IMAGE_EXTENSIONS", "WriteError", "PIXEL_FORMATS", "TEMPORARY_MARK"]
+           "check_writable", "check_target", "InputGuard", "file_extension", "check_shared_frame", "images_framed_by",
+           "check_lossless", "read_pfm", "write_pfm", "LOSSY", "IMAGE_EXTENSIONS", "WriteError", "PIXEL_FORMATS",
+           "TEMPORARY_MARK"]
 
 
 def read_image(path: str | os.PathLike) -> torch.Tensor:
@@ -154,15 +155,21 @@ def check_shared_frame(path: str | os.PathLike, frame: Frame, *,
         return
     if current == frame:
         return
-    # NAME.ext for each image type, in lower and upper case (a stat each, not a listing of the folder per output)
-    others = [other for other in sorted({target.with_suffix(e) for ext in IMAGE_EXTENSIONS for e in (ext, ext.upper())})
-              if other.is_file()]
+    others = images_framed_by(target)
     ours = {os.path.realpath(p) for p in (path, *also_written)} if others else set()
     for other in others:
         if os.path.realpath(other) not in ours:
             raise ValueError(f"{target}: is also the frame of {other} ({current.describe()}); writing the "
                              f"{frame.describe()} there would change that image's frame. Choose another output "
                              f"name or move {other.name} away")
+
+
+def images_framed_by(frame_file: str | os.PathLike) -> list[Path]:
+    """The images whose frame ``frame_file`` is: ``NAME.ext`` beside ``NAME.json`` for each image type, in lower and
+    upper case (a stat each, not a listing of the folder)."""
+    target = Path(frame_file)
+    return [other for other in sorted({target.with_suffix(e) for ext in IMAGE_EXTENSIONS for e in (ext, ext.upper())})
+            if other.is_file()]
 
 
 def read_light_field(path: str | os.PathLike, frame: Frame | None = None) -> tuple[torch.Tensor, Frame]:
@@ -193,8 +200,12 @@ def write_light_field(path: str | os.PathLike, lf: torch.Tensor, frame: Frame, *
     leaves the previous pair as it was, never a new image with an old frame.
     """
     check_shared_frame(path, frame, also_written=also_written)
-    with atomic_path(frame_path(path)) as frame_tmp:
-        frame.save(frame_tmp)
+    target = frame_path(path)
+    with atomic_path(target) as frame_tmp:
+        try:
+            frame.save(frame_tmp)
+        except OSError as exc:  # it names the outer temporary: name the user's frame file instead
+            raise WriteError(user_message(str(exc), frame_tmp, target), exc.errno) from None
         write_image(path, lf, **kwargs)
 
 

@@ -182,7 +182,7 @@ def test_pfm_through_write_image_round_trips_and_is_read_by_hand(tmp_path):
     assert np.array_equal(np.frombuffer(raw[len(head):], "<f4").reshape(5, 4, 3)[::-1], image.permute(1, 2, 0).numpy())
 
 
-# ------------------------------------------------------------------------------------------- a Lytro folder's calibration
+# ------------------------------------------------------------------------------------ a Lytro folder's calibration
 
 
 def _lytro_folder(folder: Path, h: np.ndarray, views=(3, 2), pixels=(5, 4), grid=None) -> dict:

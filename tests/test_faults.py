@@ -730,7 +730,8 @@ def _hci_like(folder: Path) -> None:
     """A 2×2 camera folder of 6×5-pixel views (input_CamNNN.png, no parameters: a plain folder of views)."""
     folder.mkdir(parents=True)
     for k in range(4):
-        io.write_image(folder / f"input_Cam{k:03d}.png", torch.rand(3, 5, 6, generator=torch.Generator().manual_seed(k)))
+        image = torch.rand(3, 5, 6, generator=torch.Generator().manual_seed(k))
+        io.write_image(folder / f"input_Cam{k:03d}.png", image)
 
 
 @pytest.mark.parametrize("case", ["onto the input", "onto the second input", "onto a view of a folder",
@@ -766,7 +767,7 @@ def test_plan_never_replaces_the_frame_of_an_image_beside_its_output(tmp_path, c
     before = _digests(tmp_path)
     assert _cli("plan", "--frame", tmp_path / "b00.json", "--near", "1", "--far", "2", "-o",
                 tmp_path / "other.json") == 2
-    assert f"{tmp_path / 'other.json'}: is also the frame of {tmp_path / 'other.png'}" in capsys.readouterr().err
+    assert f"{tmp_path / 'other.json'}: is the frame of {tmp_path / 'other.png'}" in capsys.readouterr().err
     assert _digests(tmp_path) == before
 
 
