@@ -19,6 +19,7 @@ import sys
 import torch
 
 from lftorch import Frame, FrameTranslation
+from lftorch.atomic import InputGuard
 from lftorch.export import (DEFAULT_OPSET, RUNTIMES, available_runtimes, check_against_torch, export_onnx,
                             parity_tolerance, runtime_session, time_side_by_side)
 from lftorch.export_graph import FORMULATIONS
@@ -56,6 +57,14 @@ def main(argv=None) -> int:
     src, dst = Frame.load(args.src), Frame.load(args.dst)
     tolerance = parity_tolerance(src) if args.tolerance is None else args.tolerance
     installed = available_runtimes()
+    try:  # the one guard of every writer: never over what it reads
+        InputGuard([("the source frame", args.src), ("the destination frame", args.dst)]).claim("the model",
+                                                                                              args.output)
+    except ValueError as exc:
+        print(f"export_onnx: FAILED: {exc}", file=sys.stderr)
+        return 1
+    print(f"exporting {src.describe()} -> {dst.describe()}, {args.mode} (torch.onnx.export: seconds) ...",
+          file=sys.stderr, flush=True)
     try:
         report = export_onnx(src, dst, args.output, mode=args.mode, opset=args.opset, mask=args.mask,
                              channels=args.channels, formulation=args.formulation)

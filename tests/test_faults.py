@@ -959,3 +959,15 @@ def test_onnx_example_never_writes_over_its_input_nor_a_users_tmp_file(tmp_path)
     assert run(tmp_path / "m.onnx", tmp_path / "in.exr", tmp_path / "result.exr").returncode == 0
     assert (tmp_path / "result.tmp.exr").read_bytes() == b"the user's"
     assert [p.name for p in _temporaries(tmp_path)] == ["result.tmp.exr"]  # the user's own, and nothing of ours
+
+
+def test_export_never_writes_the_model_over_a_frame_it_reads(tmp_path):
+    SMALL.save(tmp_path / "src.json")
+    DST.save(tmp_path / "dst.json")
+    before = _digests(tmp_path)
+    for target in ("src.json", "dst.json"):
+        proc = subprocess.run([sys.executable, str(REPO / "export" / "export_onnx.py"), "--src",
+                               str(tmp_path / "src.json"), "--dst", str(tmp_path / "dst.json"), "-o",
+                               str(tmp_path / target)], capture_output=True, text=True, cwd=REPO)
+        assert proc.returncode == 1 and "the model would overwrite" in proc.stderr, proc.stderr
+    assert _digests(tmp_path) == before
