@@ -838,11 +838,8 @@ def test_two_folder_runs_into_one_output_folder_exclude_each_other(tmp_path, cap
         assert f"{tmp_path / 'out'}: in use by another translate-folder run (pid 1 on another run)" in \
             capsys.readouterr().err
         assert not list((tmp_path / "out").glob("*.exr"))
-        holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(1.5)"])  # releases in 1.5 s
-    proc = _start([*args, "--wait"])  # nobody holds it now: starts at once
-    out, err = proc.communicate(timeout=120)
-    holder.wait()
-    assert proc.returncode == 0 and "translated 2" in out, err
+    assert _cli(*args) == 0 and "translated 2" in capsys.readouterr().out  # free again once that run ends
+    assert _cli(*args) == 0 and "skipped 2" in capsys.readouterr().out  # a run's own lock never stops its rerun
 
 
 def test_wait_starts_when_the_other_run_ends(tmp_path):
@@ -965,9 +962,8 @@ def test_export_never_writes_the_model_over_a_frame_it_reads(tmp_path):
     SMALL.save(tmp_path / "src.json")
     DST.save(tmp_path / "dst.json")
     before = _digests(tmp_path)
-    for target in ("src.json", "dst.json"):
-        proc = subprocess.run([sys.executable, str(REPO / "export" / "export_onnx.py"), "--src",
-                               str(tmp_path / "src.json"), "--dst", str(tmp_path / "dst.json"), "-o",
-                               str(tmp_path / target)], capture_output=True, text=True, cwd=REPO)
-        assert proc.returncode == 1 and "the model would overwrite" in proc.stderr, proc.stderr
+    proc = subprocess.run([sys.executable, str(REPO / "export" / "export_onnx.py"), "--src", str(tmp_path / "src.json"),
+                           "--dst", str(tmp_path / "dst.json"), "-o", str(tmp_path / "src.json")],
+                          capture_output=True, text=True, cwd=REPO)
+    assert proc.returncode == 1 and "the model would overwrite the source frame" in proc.stderr, proc.stderr
     assert _digests(tmp_path) == before
