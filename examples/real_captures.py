@@ -6,8 +6,9 @@
 The captures are read from --data, by default $LFTORCH_DATA or ../shared/data (see the README, "Real captures").
 
 HCI "antinous": the frame sits on the focus plane (7 m); it is refocused onto the depths of disparities
-+1.5 and -1.5 px, keeping the centre camera's framing. Lytro: its views are translated by ±Δz of a
-quarter of the frame's depth of field. Each output row: top-left view, centre view, bottom-right view.
++1.5 and -1.5 px, keeping the centre camera's framing. Lytro: its frame comes from the calibration beside the
+views (CalInfo.json); it is refocused onto the depths of disparities +0.5 and +0.2, each view still looking through
+its own point, the field of view kept. Each output row: top-left view, centre view, bottom-right view.
 """
 
 import argparse
@@ -19,6 +20,7 @@ import torch
 from lftorch import io, translate
 from lftorch.data import hci_disparity_to_depth, read_hci, read_hci_parameters, read_views
 from lftorch.layout import to_views
+from lftorch.plan import plane_at_disparity
 
 
 def strip(lf, frame):
@@ -47,12 +49,20 @@ def main() -> None:
     io.write_image(out / "hci_antinous.png", torch.cat(rows, dim=1))
     print(f"wrote {out / 'hci_antinous.png'}: rows = focus plane {frame.z / 1000:g} m, disparity +1.5, -1.5")
 
-    lf, frame = read_views(data / "lytro" / "IMG_0001")
-    near, far = frame.depth_of_field
-    step = (far - near) / 4
-    rows = [strip(translate(lf, frame, frame.replace(z=frame.z + dz)), frame) for dz in (0.0, step, -step)]
+    lf, frame = read_views(data / "lytro" / "IMG_0001")  # its frame from the CalInfo.json beside the views
+    rows = [strip(lf, frame)]
+    zc = frame.convergence_z[0]  # where each view's rays meet
+    for disparity in (0.5, 0.2):  # this camera's depths lie at disparities above -0.5 (infinity)
+        depth = float(plane_at_disparity(frame, disparity))
+        moved = frame.moved(depth - frame.z, keep="convergence")  # each view still looks through its own point
+        # the same field of view at that depth (it grows with the distance from zc), upright: past zc the rays
+        # have crossed, so the hogel order is reversed
+        dst = moved.replace(size=tuple(s * abs((depth - zc) / (frame.z - zc)) for s in moved.size),
+                            flip_hogels=tuple(not f for f in moved.flip_hogels))
+        rows.append(strip(translate(lf, frame, dst), dst))
     io.write_image(out / "lytro_IMG_0001.png", torch.cat(rows, dim=1))
-    print(f"wrote {out / 'lytro_IMG_0001.png'}: rows = as captured, Δz = +{step:g}, -{step:g}")
+    print(f"wrote {out / 'lytro_IMG_0001.png'}: rows = as captured, refocused to disparity +0.5 and +0.2 "
+          f"(z = {float(plane_at_disparity(frame, 0.5)):.3g} m, {float(plane_at_disparity(frame, 0.2)):.3g} m)")
 
 
 if __name__ == "__main__":
