@@ -33,6 +33,7 @@ belongs to exactly one rank.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -169,7 +170,24 @@ def folder_lock(out_dir: Path, key: str, *, wait: bool = False, poll: float = 0.
             time.sleep(poll)
         yield
     finally:
-        os.close(holder)  # releases the lock
+        _release(out_dir, holder)
+
+
+def _release(out_dir: Path, holder: int) -> None:
+    """Let go of the folder; the last process of the run empties the lock file (so that it says no run holds it,
+    and a finished folder's files are the same whichever process wrote them)."""
+    import fcntl
+
+    with contextlib.suppress(OSError):
+        mutex = os.open(out_dir / (LOCK_NAME + "-mutex"), os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.flock(mutex, fcntl.LOCK_EX)
+            with contextlib.suppress(BlockingIOError):
+                fcntl.flock(holder, fcntl.LOCK_EX | fcntl.LOCK_NB)  # no other rank holds it any more
+                os.ftruncate(holder, 0)
+        finally:
+            os.close(mutex)
+    os.close(holder)  # releases the lock
 
 
 def record_path(output: str | os.PathLike) -> Path:
