@@ -705,7 +705,7 @@ def antinous():
     return lf, frame, read_pfm(HCI / "gt_disp_lowres.pfm")[None, None]
 
 
-@pytest.mark.skipif(not HCI.is_dir(), reason="../shared/data is not beside the repository")
+@pytest.mark.skipif(not HCI.is_dir(), reason=REASON)
 @pytest.mark.parametrize("method, angular", [("subsample", "crop"), ("area", "stride")])
 def test_new_ops_keep_hci_labels_photo_consistent(antinous, method, angular):
     """Scale (either method), angular crop or stride, refocus: every view warped onto the centre view by the

@@ -58,7 +58,7 @@ def test_shape_and_order_errors():
 
 # --------------------------------------------------------------------------- the order travels with the frame
 
-from pathlib import Path  # noqa: E402
+from data_paths import HCI, REASON  # noqa: E402
 
 from lftorch.layout import frame_order  # noqa: E402
 
@@ -84,10 +84,7 @@ def test_a_frame_in_camera_order_is_never_reordered_twice(flip):
         to_integral(views, frame=FRAME.replace(hogels=(3, 4)))
 
 
-HCI = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "hci" / "antinous"
-
-
-@pytest.mark.skipif(not HCI.is_dir(), reason="../shared/data is not beside the repository")
+@pytest.mark.skipif(not HCI.is_dir(), reason=REASON)
 def test_hci_in_camera_order_matches_the_file_numbering_view_by_view():
     from lftorch import io
     from lftorch.data import HCIDataset, read_hci
