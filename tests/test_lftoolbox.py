@@ -15,10 +15,10 @@ import torch
 from lftorch import Frame, FrameError
 from lftorch.lftoolbox import integral_from_lftoolbox, read_calinfo, read_lftoolbox, write_lftoolbox
 
-CALINFO = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "lytro" / "IMG_0001" / "CalInfo.json"
-needs_calinfo = pytest.mark.skipif(not CALINFO.is_file(), reason="../shared/data is not beside the repository")
-HCI = CALINFO.parents[2] / "hci" / "antinous"
-needs_hci = pytest.mark.skipif(not HCI.is_dir(), reason="../shared/data is not beside the repository")
+from data_paths import CALINFO, HCI, REASON  # noqa: E402
+
+needs_calinfo = pytest.mark.skipif(not CALINFO.is_file(), reason=REASON)
+needs_hci = pytest.mark.skipif(not HCI.is_dir(), reason=REASON)
 
 
 def _random_h(seed):
