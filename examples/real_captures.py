@@ -12,13 +12,12 @@ its own point, the field of view kept. Each output row: top-left view, centre vi
 """
 
 import argparse
-import os
 from pathlib import Path
 
 import torch
 
 from lftorch import io, translate
-from lftorch.data import hci_disparity_to_depth, read_hci, read_hci_parameters, read_views
+from lftorch.data import captures_folder, hci_disparity_to_depth, read_hci, read_hci_parameters, read_views
 from lftorch.layout import to_views
 from lftorch.plan import plane_at_disparity
 
@@ -32,8 +31,8 @@ def strip(lf, frame):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--data", default=os.environ.get("LFTORCH_DATA") or "../shared/data",
-                        help="folder holding hci/ and lytro/ (default: $LFTORCH_DATA or %(default)s)")
+    parser.add_argument("--data", default=str(captures_folder()),
+                        help="folder holding hci/ and lytro/ (default: $LFTORCH_DATA or ../shared/data)")
     parser.add_argument("--out", default="examples-out", help="where to write the PNGs")
     args = parser.parse_args()
     data, out = Path(args.data), Path(args.out)

@@ -8,7 +8,7 @@ a convergent frame in mm) and rendered analytic scenes (a parallel frame), each 
 sample gets a random mirror flip and its own random Δz. A small CNN over the 81 views (grayscale, stacked
 as channels) learns it; the loss falls from the label variance towards 0.
 
-    python examples/train_augment.py [--steps 300] [--data ../shared/data]
+    python examples/train_augment.py [--steps 300] [--data $LFTORCH_DATA]
 """
 
 import argparse
@@ -22,7 +22,7 @@ from torch import nn
 
 from lftorch import Frame
 from lftorch.augment import RandomFrameTranslation, RandomLightFieldHorizontalFlip, disparity_shift
-from lftorch.data import read_hci
+from lftorch.data import captures_folder, read_hci
 from lftorch.layout import to_integral, to_views
 from lftorch.scene import Rectangle, Scene, random_texture, render
 
@@ -72,7 +72,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--batch", type=int, default=8, help="light fields per batch (half HCI, half rendered)")
-    parser.add_argument("--data", default="../shared/data")
+    parser.add_argument("--data", default=str(captures_folder()),
+                        help="folder holding hci/ (default: $LFTORCH_DATA or ../shared/data)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     torch.manual_seed(args.seed)

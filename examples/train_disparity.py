@@ -16,7 +16,7 @@ masked L1 on a fixed set of augmented samples before and after training, and sco
 un-augmented scene with the HCI metrics (BadPix(0.07), MSE×100, 15-pixel border) — the training scene itself, as
 no other scene with ground truth is shipped, so this shows the pipeline runs end to end, not generalisation.
 
-    python examples/train_disparity.py [--steps 30] [--batch 4] [--check 100] [--no-score] [--data ../shared/data]
+    python examples/train_disparity.py [--steps 30] [--batch 4] [--check 100] [--no-score] [--data $LFTORCH_DATA]
 """
 
 import argparse
@@ -30,7 +30,7 @@ from torch import nn
 from lftorch.augment import (LightFieldAugmentation, RandomFrameTranslation, RandomLightFieldHorizontalFlip,
                              RandomLightFieldRot90, RandomLightFieldScale, RandomLightFieldTranspose,
                              RandomLightFieldVerticalFlip, translated_disparity)
-from lftorch.data import HCIDataset
+from lftorch.data import HCIDataset, captures_folder
 from lftorch.layout import to_views
 from lftorch.metrics import bad_pixels, disparity_mse_x100, photo_consistency
 
@@ -131,7 +131,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=30)
     parser.add_argument("--batch", type=int, default=4, help="augmented samples per step")
     parser.add_argument("--check", type=int, default=100, help="augmented samples whose labels are checked")
-    parser.add_argument("--data", default="../shared/data")
+    parser.add_argument("--data", default=str(captures_folder()),
+                        help="folder holding hci/ (default: $LFTORCH_DATA or ../shared/data)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--score", action=argparse.BooleanOptionalAction, default=True,
                         help="score the trained network on the whole scene (HCI metrics; about 15 s)")

@@ -480,7 +480,9 @@ def _onnx_runner(work: Workload) -> Callable[[], torch.Tensor]:
     from .export import export_onnx
 
     path = os.path.join(tempfile.mkdtemp(prefix="lftorch-bench-"), "model.onnx")
-    export_onnx(work.src, work.dst.replace(z=work.src.z + float(work.dz[0])), path, channels=work.lf.shape[1])
+    # dz_range: the GridSample graph over the rows this workload's Δz read (the fastest in onnxruntime)
+    export_onnx(work.src, work.dst.replace(z=work.src.z + float(work.dz[0])), path, channels=work.lf.shape[1],
+                dz_range=(float(work.dz.min()), float(work.dz.max())))
     options = ort.SessionOptions()
     options.intra_op_num_threads = torch.get_num_threads()
     session = ort.InferenceSession(path, options, providers=["CPUExecutionProvider"])
@@ -548,8 +550,9 @@ def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, 
                  f"{r.psnr_db:8.2f} {r.mse:10.3e} {r.peak_mb:8.0f}{'  *' if r.pareto else ''}")
     _write_csv(out_dir / "floor.csv", kernel_against_floor(works, rounds=3 if quick else 7, echo=echo))
     from .bench_augment import augment_rows, augment_workload  # the augmentation row: lftorch against numpy
+    from .data import captures_folder
 
-    _write_csv(out_dir / "augment.csv", augment_rows(augment_workload(None if quick else "../shared/data"),  # quick:
+    _write_csv(out_dir / "augment.csv", augment_rows(augment_workload(None if quick else captures_folder()),  # quick:
                                                      rounds=2 if quick else 7, echo=echo))       # no PNGs read
     if not quick:  # (torch.compile takes minutes for the 12 graphs)
         _write_csv(out_dir / "compiled_gather.csv", kernel_against_compiled_gather(works, echo=echo))

@@ -29,6 +29,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from .data import captures_folder
 from .frame import Frame
 
 __all__ = ["AugmentWorkload", "augment_workload", "augment_pipeline", "numpy_augment", "augment_rows"]
@@ -44,9 +45,10 @@ class AugmentWorkload:
     disparity: torch.Tensor  # (1, Ny, Nx) float32
 
 
-def augment_workload(data: str | os.PathLike | None = "../shared/data") -> AugmentWorkload:
-    """HCI antinous from ``data`` where it is, else (or with ``data=None``) a random light field of its size on its
-    frame (the speed of re-indexing does not depend on the content)."""
+def augment_workload(data: str | os.PathLike | None) -> AugmentWorkload:
+    """HCI antinous from ``data`` (a folder holding ``hci/``, e.g. :func:`lftorch.data.captures_folder`) where it
+    is, else (or with ``data=None``) a random light field of its size on its frame (the speed of re-indexing does
+    not depend on the content)."""
     folder = Path(data if data is not None else ".") / "hci" / "antinous"
     if data is not None and (folder / "parameters.cfg").is_file():
         from .data import read_hci, read_pfm
@@ -144,7 +146,7 @@ def _lftorch_run(work: AugmentWorkload, refocus: bool) -> Callable[[], object]:
 def augment_rows(work: AugmentWorkload | None = None, rounds: int = 7, echo=print) -> list[dict]:
     """Samples/s of each pipeline, with and without refocus, the best of ``rounds`` interleaved rounds (each call
     twice in a row, the faster kept); prints the table with the CPU, threads and load average."""
-    work = augment_workload() if work is None else work
+    work = augment_workload(captures_folder()) if work is None else work
     rng = np.random.default_rng(0)
     array, labels = work.lf.numpy(), work.disparity.numpy()
     runs: dict[tuple[str, bool], Callable[[], object]] = {}

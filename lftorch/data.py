@@ -50,6 +50,12 @@ __all__ = [
 FOLDER_FRAME = "frame.json"
 
 
+def captures_folder() -> Path:
+    """Where the real captures are looked for: ``$LFTORCH_DATA`` if set, else ``../shared/data`` (relative to the
+    working directory, as the README's blocks run from the repository's root)."""
+    return Path(os.environ.get("LFTORCH_DATA") or "../shared/data")
+
+
 def _collate_frames(batch: Sequence[Frame], *, collate_fn_map: dict | None = None) -> list[Frame]:
     """A batch of frames is the list of them: a frame is a value, not a tensor."""
     return list(batch)

@@ -47,7 +47,7 @@ import torch
 from torch import Tensor, nn
 
 from .frame import Frame
-from .kernels.taps import in_band, round_half_up
+from .kernels.taps import in_band, keys_far, keys_near, round_half_up, tap_offsets
 from .translation import source_coordinates
 
 __all__ = ["TranslationGraph", "row_window", "FORMULATIONS", "STEPS"]
@@ -199,16 +199,13 @@ def _grid_pass(planes: Tensor, grid: Tensor, valid: Tensor, mode: str) -> Tensor
     return torch.where(valid.unsqueeze(1), out, torch.zeros_like(out[:1, :1, :1, :1]))
 
 
-_KEYS = -0.75  # Keys' cubic convolution parameter, as torch's bicubic
-
-
 def _weights_1d(frac: Tensor, mode: str) -> tuple[tuple[int, ...], Tensor]:
     """Tap offsets from ``floor(k)`` and their weights ``(..., taps)`` for fractions ``frac`` of positions ``k``."""
     if mode == "bilinear":
-        return (0, 1), torch.stack([1 - frac, frac], -1)
-    near = lambda t: ((_KEYS + 2) * t - (_KEYS + 3)) * t * t + 1  # noqa: E731  |t| <= 1
-    far = lambda t: ((_KEYS * t - 5 * _KEYS) * t + 8 * _KEYS) * t - 4 * _KEYS  # noqa: E731  1 < |t| < 2
-    return (-1, 0, 1, 2), torch.stack([far(frac + 1), near(frac), near(1 - frac), far(2 - frac)], -1)
+        return tap_offsets(mode), torch.stack([1 - frac, frac], -1)
+    # the taps at floor - 1 … floor + 2 lie at distances frac + 1, frac, 1 - frac, 2 - frac: far, near, near, far
+    return tap_offsets(mode), torch.stack([keys_far(frac + 1), keys_near(frac), keys_near(1 - frac),
+                                           keys_far(2 - frac)], -1)
 
 
 def _axis_taps(whole: Tensor, part: Tensor, sizes: tuple[int, int], mode: str) -> tuple[Tensor, Tensor]:
