@@ -1,0 +1,361 @@
+"""Depth-guided frame translation: re-sample a light field along the scene's surface instead of along a plane.
+
+Planar translation (:func:`lftorch.translate`) interpolates between the source's directions at the point where a
+destination ray crosses the source plane: exact for a scene on that plane, blurred by the scene's disparity
+elsewhere. With the scene's depth, a destination ray is followed to the surface it meets and interpolated from the
+source rays that see that surface point.
+
+**Coordinates.** The depth is a disparity map ``u`` (hogels a point moves per +1 direction index along x, lftorch's
+and HCI's convention) on the centre view of a *disparity frame* ``D`` (by default the source). A scene point is
+written ``(h, u)``: the centre-view hogel ``h`` that sees it and its disparity. Per axis, every ray of any frame is
+then a straight line ``h = p + q·u`` (the ray's points at the depth of disparity ``u`` are seen by ``D``'s centre
+view at hogel ``h``; derived in :func:`ray_lines`); on ``D``'s own centre view ``q = 0``, on its direction
+``j_c + k``, ``h = i − k·u``. Along y the disparity of the same point is a fixed Möbius function of ``u``
+(:func:`y_disparity`; the identity for a frame whose axes agree).
+
+**The surface a ray meets** (:func:`surface_disparity`): the fixed point of ``u ← U(p + q·u)``, ``U`` the
+disparity map read bilinearly, iterated from the map's value where the ray crosses ``D``'s plane.
+
+**The way back.** For each destination ray the planar direction taps (the source direction index of the same ray,
+:func:`lftorch.translation.source_coordinates`, two per axis in bilinear mode, one in nearest) each give the source
+hogel whose ray meets the surface point, ``i = (h − p₀ − q₀·u)/(p₁ + q₁·u)`` (``p``, ``q`` affine in ``i`` at a
+fixed direction); the light field is read there (bilinear in hogels, or nearest). Each tap is weighted by its
+direction weight and by its *visibility*: the disparity of the surface that source ray meets itself (the same
+fixed point on the source's rays, read at the same position) must agree with the point's, within
+:data:`VISIBILITY_TOLERANCE` disparity; an occluded source ray meets a nearer surface. Where no tap sees the point,
+the planar translation fills in. The weights are smooth, so the result is differentiable with respect to ``lf``
+and, through the fixed point (unrolled), to the disparity.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .checks import check_light_field
+from .frame import Frame
+from .translation import source_coordinates, translate
+
+__all__ = ["depth_translate", "DepthTranslation", "ray_lines", "y_disparity", "surface_disparity",
+           "VISIBILITY_TOLERANCE", "FIXED_POINT_STEPS"]
+
+# A source ray sees a surface point when the surface it meets itself lies within this disparity of the point:
+# the fixed point's error on smooth surfaces is far below it, an occluder in front differs by more.
+VISIBILITY_TOLERANCE = 0.25
+# Iterations of the fixed point u <- U(p + q·u). Each contracts the error by |q·∇U| (< 1 where the surface is
+# smooth enough to be followed); a few suffice within a few directions of the disparity frame's centre view.
+FIXED_POINT_STEPS = 4
+# Weight of the planar result in every ray's blend: negligible where a source ray sees the point, all of it where
+# none does.
+_PLANAR_WEIGHT = 1e-3
+# Rays handled at once (memory: some tens of floats per ray and channel).
+_RAYS_PER_CHUNK = 1 << 20
+MODES = ("nearest", "bilinear")
+
+
+def ray_lines(frame: Frame, z: Tensor, disparity_frame: Frame, axis: int) -> tuple[Tensor, Tensor]:
+    """The rays of one axis of ``frame`` placed at ``z``, as lines ``h = p + q·u`` in ``disparity_frame``'s
+    centre-view coordinates.
+
+    With ``disparity_frame``'s map ``x = x0 + a·i + b·j``, ``t = t0 + c·i + d·j``, centre direction ``j_c`` and a ray
+    ``(x, t)`` at ``z``: the point of disparity ``u`` lies ``s = −(b + u·a)/(u·c + d)`` from ``D``'s plane, where the
+    ray is at ``x + t·(z_D − z + s)``; the centre view sees that at the hogel ``h`` with
+    ``x0 + b·j_c + a·h + (t0 + d·j_c + c·h)·s`` equal to it. Solving and multiplying through by ``u·c + d``, ``s``
+    cancels to a line: ``h = (X·d − T·b + (X·c − T·a)·u)/(a·d − b·c)`` with ``X = x + t·(z_D − z) − x0 − b·j_c``,
+    ``T = t − t0 − d·j_c``.
+
+    Args:
+        frame: the rays' frame.
+        z: where it sits, float64 ``(B,)``.
+        disparity_frame: the frame of the disparity map.
+        axis: 0 for x, 1 for y (``u`` is then the y-disparity, :func:`y_disparity`).
+
+    Returns:
+        ``(p, q)``, float64 ``(B, N, A)`` (hogels × directions of ``frame`` on that axis).
+    """
+    m = frame.affine(axis, z)  # (B, 3, 3)
+    n, count = frame.hogels[axis], frame.directions[axis]
+    i = torch.arange(n, dtype=torch.float64).view(1, n, 1)
+    j = torch.arange(count, dtype=torch.float64).view(1, 1, count)
+    at = lambda row: m[:, row, 0, None, None] * i + m[:, row, 1, None, None] * j + m[:, row, 2, None, None]  # noqa: E731
+    x, t = at(0), at(1)
+    (a, b, x0), (c, d, t0), _ = disparity_frame.affine(axis).tolist()
+    centre = (disparity_frame.directions[axis] - 1) / 2
+    big_x = x + t * (disparity_frame.z - z.view(-1, 1, 1)) - x0 - b * centre
+    big_t = t - t0 - d * centre
+    det = a * d - b * c
+    return (big_x * d - big_t * b) / det, (big_x * c - big_t * a) / det
+
+
+def y_disparity(disparity_frame: Frame) -> tuple[float, float, float, float] | None:
+    """``(α, β, γ, δ)`` with ``u_y = (α·u + β)/(γ·u + δ)``: the y-disparity on ``disparity_frame`` of the point whose
+    x-disparity is ``u`` (both axes' maps at the same depth); ``None`` where that is ``u`` itself."""
+    (ax, bx, _), (cx, dx, _), _ = disparity_frame.affine(0).tolist()
+    (ay, by, _), (cy, dy, _), _ = disparity_frame.affine(1).tolist()
+    coefficients = (dy * ax - by * cx, dy * bx - by * dx, ay * cx - cy * ax, ay * dx - cy * bx)
+    alpha, beta, gamma, delta = coefficients
+    scale = max(abs(alpha), abs(delta))
+    if abs(beta) <= 1e-12 * scale and abs(gamma) <= 1e-12 * scale and abs(alpha - delta) <= 1e-12 * scale:
+        return None
+    return coefficients
+
+
+def _to_y(u: Tensor, coefficients: tuple[float, float, float, float] | None) -> Tensor:
+    if coefficients is None:
+        return u
+    alpha, beta, gamma, delta = coefficients
+    return (alpha * u + beta) / (gamma * u + delta)
+
+
+def _read(disparity: Tensor, hx: Tensor, hy: Tensor) -> Tensor:
+    """``disparity (B, 1, Ny, Nx)`` read bilinearly at centre-view hogels ``hx``, ``hy`` ``(B, R, K)`` (the edge
+    repeated beyond the view)."""
+    ny, nx = disparity.shape[-2:]
+    grid = torch.stack([(hx + 0.5) * (2.0 / nx) - 1, (hy + 0.5) * (2.0 / ny) - 1], dim=-1)
+    return F.grid_sample(disparity, grid.to(disparity.dtype), mode="bilinear", padding_mode="border",
+                         align_corners=False)[:, 0]
+
+
+def surface_disparity(disparity: Tensor, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor],
+                      to_y: tuple[float, float, float, float] | None = None, nearer: float = 1.0,
+                      steps: int = FIXED_POINT_STEPS) -> Tensor:
+    """The disparity of the surface each ray meets: a fixed point of ``u ← U(p + q·u)``.
+
+    The iteration runs twice, from the nearest and from the farthest disparity of the map. Where the run from the
+    near end settles (``|U(p + q·u) − u|`` within half :data:`VISIBILITY_TOLERANCE`) the ray meets that surface
+    first; else where the far run settles, that one. Where neither does, the ray passes an occluding edge into
+    what the centre view cannot see (the iterates jump between the edge's two sides): the hidden part is taken to
+    be the far side's surface continued, and the farther of the two runs' values is kept.
+
+    Args:
+        disparity: the map ``U``, ``(B, 1, Ny, Nx)``, on the disparity frame's centre view.
+        lines_x: ``(p, q)`` of the rays' columns, each ``(B, K)`` (:func:`ray_lines`, flattened).
+        lines_y: ``(p, q)`` of their rows, each ``(B, R)``.
+        to_y: :func:`y_disparity`'s coefficients.
+        nearer: ``+1`` where a larger disparity is nearer the frame's viewers (the usual case), ``−1`` where smaller.
+        steps: iterations of each run.
+
+    Returns:
+        ``u``, ``(B, R, K)`` in the map's dtype.
+    """
+    px, qx = (v.to(disparity.dtype)[:, None, :] for v in lines_x)
+    py, qy = (v.to(disparity.dtype)[:, :, None] for v in lines_y)
+    shape = (px.shape[0], py.shape[1], px.shape[2])
+    step = lambda u: _read(disparity, px + qx * u, py + qy * _to_y(u, to_y))  # noqa: E731
+    flat = disparity.flatten(1)
+    ends = [(flat.amax(1) if sign > 0 else flat.amin(1)).view(-1, 1, 1).expand(shape) for sign in (nearer, -nearer)]
+    runs = []
+    for u in ends:
+        for _ in range(steps):
+            u = step(u)
+        runs.append((u, (step(u) - u).abs() <= VISIBILITY_TOLERANCE / 2))
+    (near, near_settled), (far, far_settled) = runs
+    farther = torch.where(nearer * near < nearer * far, near, far)
+    return torch.where(near_settled, near, torch.where(far_settled, far, farther))
+
+
+def _tap_coefficients(src: Frame, z: Tensor, disparity_frame: Frame, axis: int) -> Tensor:
+    """``(B, A, 4)``: per integer source direction, ``(p₀, p₁, q₀, q₁)`` of its rays' lines ``h = p + q·u`` with
+    ``p = p₀ + p₁·i``, ``q = q₀ + q₁·i`` (exactly affine in the hogel index ``i``)."""
+    p, q = ray_lines(src, z, disparity_frame, axis)
+    if src.hogels[axis] == 1:  # one hogel: no slope along i; any finite p1 keeps the solve defined and lands on hogel 0
+        p1, q1 = torch.ones_like(p[:, 0]), torch.zeros_like(q[:, 0])
+    else:
+        p1, q1 = p[:, 1] - p[:, 0], q[:, 1] - q[:, 0]
+    return torch.stack([p[:, 0], p1, q[:, 0], q1], dim=-1)
+
+
+def _direction_taps(j: Tensor, count: int, mode: str) -> list[tuple[Tensor, Tensor]]:
+    """``[(index, weight), ...]``: the source directions a fractional direction ``j`` reads (clamped to the
+    edge, as planar translation clamps its outermost half sample)."""
+    j = j.clamp(0, count - 1)
+    if mode == "nearest":
+        return [(torch.floor(j + 0.5).clamp(max=count - 1).long(), torch.ones_like(j))]
+    below = j.floor().clamp(max=max(count - 2, 0))
+    part = j - below
+    below = below.long()
+    return [(below, 1 - part), ((below + 1).clamp(max=count - 1), part)]
+
+
+def check_disparity(disparity: Tensor, frame: Frame, batch: int) -> Tensor:
+    """``disparity`` as ``(B, 1, Ny, Nx)`` on ``frame``'s centre view, finite, floating point."""
+    if not isinstance(disparity, Tensor):
+        raise TypeError(f"disparity must be a torch.Tensor, got {type(disparity).__name__}")
+    (nx, ny) = frame.hogels
+    if disparity.ndim == 2:
+        disparity = disparity[None, None]
+    elif disparity.ndim == 3:
+        disparity = disparity[:, None] if disparity.shape[0] == batch and batch > 1 else disparity[None]
+    if disparity.ndim != 4 or disparity.shape[1] != 1 or tuple(disparity.shape[-2:]) != (ny, nx) \
+            or disparity.shape[0] not in (1, batch):
+        raise ValueError(f"disparity must be (B, 1, {ny}, {nx}) (B = {batch} or 1) on the centre view of the "
+                         f"disparity frame {frame.describe()}, got shape {tuple(disparity.shape)}")
+    if not disparity.is_floating_point():
+        raise TypeError(f"disparity must be a floating-point tensor, got {disparity.dtype}")
+    if not bool(torch.isfinite(disparity).all()):
+        raise ValueError("disparity has non-finite values (NaN or inf); fill or mask them before depth_translate")
+    return disparity.expand(batch, -1, -1, -1)
+
+
+def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, disparity_frame: Frame | None = None, *,
+                    mode: str = "bilinear", return_mask: bool = False) -> Tensor | tuple[Tensor, Tensor]:
+    """Re-sample an integral image from ``src`` onto ``dst`` along the scene's surface (see the module docstring).
+
+    Args:
+        lf: integral image of ``src``, ``(B, C, Ny·Ay, Nx·Ax)`` or ``(C, Ny·Ay, Nx·Ax)``, floating point.
+        src: its frame.
+        dst: the frame to sample onto (any frame :func:`lftorch.translate` takes), at ``dst.z``.
+        disparity: the scene's disparity on the centre view of ``disparity_frame``, ``(B, 1, N_y, N_x)`` (a batch
+            of 1, or ``(N_y, N_x)``, for every sample), in lftorch's convention (HCI's ground truth as it is).
+        disparity_frame: the frame the disparity is measured on (by default ``src``); its centre view is the
+            direction ``(A − 1)/2`` of each axis.
+        mode: ``"bilinear"`` (two directions per axis, bilinear in hogels) or ``"nearest"``.
+        return_mask: also return the confidence: the share of each ray's direction weight carried by source rays
+            that see its surface point (1: all, 0: the planar result filled in).
+
+    Returns:
+        ``(B, C, N'y·A'y, N'x·A'x)`` in ``lf``'s dtype (no batch dimension if ``lf`` had none) and, with
+        ``return_mask``, the confidence ``(B, 1, N'y·A'y, N'x·A'x)``. Rays that no source ray reaches and planar
+        translation has no data for are 0.
+
+    Example:
+        >>> f = Frame(hogels=16, directions=3, fov_deg=20, size=4.0)
+        >>> lf = torch.rand(1, 3, *f.image_shape)
+        >>> out = depth_translate(lf, f, f.replace(directions=5), torch.zeros(1, 1, 16, 16))
+        >>> out.shape
+        torch.Size([1, 3, 80, 80])
+    """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES} for depth_translate, got {mode!r}")
+    check_light_field(lf, src)
+    frame_d = src if disparity_frame is None else disparity_frame
+    unbatched = lf.ndim == 3
+    x = lf[None] if unbatched else lf
+    batch, channels = x.shape[:2]
+    disp = check_disparity(disparity, frame_d, batch).to(torch.promote_types(x.dtype, torch.float32))
+    planar, has_data = translate(x, src, dst, mode=mode, return_mask=True)
+    dz = torch.full((batch,), dst.z - src.z, dtype=torch.float64)
+    z_src, z_dst = torch.full((batch,), src.z, dtype=torch.float64), dz + src.z
+    to_y = y_disparity(frame_d)
+    (a, b, _), (c, d, _), _ = frame_d.affine(0).tolist()
+    nearer = 1.0 if a * d - b * c > 0 else -1.0  # the distance from D's plane falls as u grows where a·d - b·c > 0
+    # the surface each source ray meets itself, one more channel of the light field: its visibility test
+    own = surface_disparity(disp, *(_flat(ray_lines(src, z_src, frame_d, axis)) for axis in (0, 1)), to_y, nearer)
+    stack = torch.cat([x.to(disp.dtype), own[:, None]], dim=1).flatten(2)  # (B, C + 1, H·W)
+    lines = [_flat(ray_lines(dst, z_dst, frame_d, axis)) for axis in (0, 1)]
+    taps = [_tap_coefficients(src, z_src, frame_d, axis) for axis in (0, 1)]
+    planar_j = [source_coordinates(src, dst, axis, dz)[1].flatten(1) for axis in (0, 1)]  # (B, M) per axis
+    rows = dst.image_shape[0]
+    chunk = max(1, _RAYS_PER_CHUNK // dst.image_shape[1])
+    out, confidence = [], []
+    for r0 in range(0, rows, chunk):
+        r = slice(r0, min(rows, r0 + chunk))
+        value, weight = _guided(stack, src, disp, lines[0], tuple(v[:, r] for v in lines[1]), to_y, nearer, taps[0],
+                                taps[1], planar_j[0], planar_j[1][:, r], mode)
+        blend = _PLANAR_WEIGHT * has_data[:, :, r]
+        out.append((value + blend * planar[:, :, r].to(value.dtype)) / (weight + blend).clamp(min=1e-30))
+        confidence.append(weight)
+    image = torch.cat(out, dim=2).to(lf.dtype)
+    mask = torch.cat(confidence, dim=2).clamp(max=1).to(lf.dtype)
+    if unbatched:
+        image, mask = image[0], mask[0]
+    return (image, mask) if return_mask else image
+
+
+def _flat(lines: tuple[Tensor, Tensor]) -> tuple[Tensor, Tensor]:
+    """``(p, q)`` ``(B, N, A)`` -> ``(B, N·A)``: the integral image's column (or row) order ``h·A + a``."""
+    return tuple(v.flatten(1) for v in lines)
+
+
+def _guided(stack: Tensor, src: Frame, disp: Tensor, lines_x, lines_y, to_y, nearer: float, taps_x: Tensor, taps_y: Tensor,
+            j_x: Tensor, j_y: Tensor, mode: str) -> tuple[Tensor, Tensor]:
+    """The visibility-weighted sum over the direction taps of a block of destination rays, and its weight.
+
+    Args:
+        stack: the source light field with its own surface disparity as last channel, ``(B, C + 1, H·W)``.
+        lines_x, lines_y: the rays' lines, ``(B, K)`` (columns) and ``(B, R)`` (rows).
+        taps_x, taps_y: :func:`_tap_coefficients` of the source's axes.
+        j_x, j_y: the planar source direction of each column ``(B, K)`` and row ``(B, R)``.
+
+    Returns:
+        ``(sum (B, C, R, K), weight (B, 1, R, K))``.
+    """
+    u = surface_disparity(disp, lines_x, lines_y, to_y, nearer)  # (B, R, K)
+    u_y = _to_y(u, to_y)
+    dtype = u.dtype
+    h_x = lines_x[0].to(dtype)[:, None] + lines_x[1].to(dtype)[:, None] * u
+    h_y = lines_y[0].to(dtype)[:, :, None] + lines_y[1].to(dtype)[:, :, None] * u_y
+    (nx, ny), (ax, ay) = src.hogels, src.directions
+    width = nx * ax
+    channels = stack.shape[1] - 1
+    total = stack.new_zeros(stack.shape[0], channels, *u.shape[1:])
+    weight = stack.new_zeros(stack.shape[0], 1, *u.shape[1:])
+    for jx, wx in _direction_taps(j_x, ax, mode):
+        cx = taps_x.gather(1, jx[..., None].expand(-1, -1, 4)).to(dtype)[:, None]  # (B, 1, K, 4)
+        i_x = (h_x - cx[..., 0] - cx[..., 2] * u) / (cx[..., 1] + cx[..., 3] * u)
+        for jy, wy in _direction_taps(j_y, ay, mode):
+            cy = taps_y.gather(1, jy[..., None].expand(-1, -1, 4)).to(dtype)[:, :, None]  # (B, R, 1, 4)
+            i_y = (h_y - cy[..., 0] - cy[..., 2] * u_y) / (cy[..., 1] + cy[..., 3] * u_y)
+            inside = (i_x >= -0.5) & (i_x <= nx - 0.5) & (i_y >= -0.5) & (i_y <= ny - 0.5)
+            sample = _sample(stack, i_x.clamp(0, nx - 1), i_y.clamp(0, ny - 1), jx[:, None], jy[:, :, None],
+                             ax, ay, width, mode)
+            seen = torch.exp(-((sample[:, -1:] - u[:, None]) / VISIBILITY_TOLERANCE).square())
+            w = (wx.to(dtype)[:, None, None] * wy.to(dtype)[:, None, :, None]) * seen * inside[:, None]
+            total = total + w * sample[:, :-1]
+            weight = weight + w
+    return total, weight
+
+
+def _sample(stack: Tensor, i_x: Tensor, i_y: Tensor, j_x: Tensor, j_y: Tensor, ax: int, ay: int, width: int,
+            mode: str) -> Tensor:
+    """``stack (B, C, H·W)`` read at hogels ``(i_x, i_y)`` ``(B, R, K)`` (inside the hogel range) of directions
+    ``(j_x, j_y)`` (broadcast to it): bilinear between hogels, or nearest. Returns ``(B, C, R, K)``."""
+    if mode == "nearest":
+        corners = [(torch.floor(i_x + 0.5), torch.floor(i_y + 0.5), None)]
+    else:
+        x0, y0 = i_x.floor(), i_y.floor()
+        fx, fy = i_x - x0, i_y - y0
+        x1 = (x0 + 1).clamp(max=width // ax - 1)
+        y1 = (y0 + 1).clamp(max=stack.shape[-1] // width // ay - 1)
+        corners = [(x0, y0, (1 - fx) * (1 - fy)), (x1, y0, fx * (1 - fy)), (x0, y1, (1 - fx) * fy), (x1, y1, fx * fy)]
+    result = None
+    batch, channels = stack.shape[:2]
+    for hx, hy, w in corners:
+        index = (hy.long() * ay + j_y) * width + hx.long() * ax + j_x  # (B, R, K)
+        flat = index.flatten(1)[:, None].expand(-1, channels, -1)
+        value = stack.gather(2, flat).view(batch, channels, *index.shape[1:])
+        value = value if w is None else value * w[:, None]
+        result = value if result is None else result + value
+    return result
+
+
+class DepthTranslation(nn.Module):
+    """:func:`depth_translate` as a module: ``DepthTranslation(src, dst)(lf, disparity)``.
+
+    Args:
+        src, dst: the frames; dst at ``dst.z``.
+        disparity_frame: the frame of the disparity maps (default ``src``).
+        mode: ``"bilinear"`` or ``"nearest"``.
+        return_mask: return ``(out, confidence)``.
+
+    Shape:
+        - lf: ``(B, C, Ny·Ay, Nx·Ax)``; disparity: ``(B, 1, N_y, N_x)`` or ``(1, 1, N_y, N_x)``.
+        - out: ``(B, C, N'y·A'y, N'x·A'x)``; confidence ``(B, 1, N'y·A'y, N'x·A'x)``.
+    """
+
+    def __init__(self, src: Frame, dst: Frame, disparity_frame: Frame | None = None, mode: str = "bilinear",
+                 return_mask: bool = False):
+        super().__init__()
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES} for depth_translate, got {mode!r}")
+        self.src, self.dst, self.disparity_frame, self.mode, self.return_mask = src, dst, disparity_frame, mode, return_mask
+
+    def forward(self, lf: Tensor, disparity: Tensor) -> Tensor | tuple[Tensor, Tensor]:
+        return depth_translate(lf, self.src, self.dst, disparity, self.disparity_frame, mode=self.mode,
+                               return_mask=self.return_mask)
+
+    def extra_repr(self) -> str:
+        return f"src={self.src.describe()}, dst={self.dst.describe()}, mode={self.mode!r}"
