@@ -110,12 +110,12 @@ def _to_y(u: Tensor, coefficients: tuple[float, float, float, float] | None) -> 
     return (alpha * u + beta) / (gamma * u + delta)
 
 
-def _read(disparity: Tensor, hx: Tensor, hy: Tensor) -> Tensor:
+def _read(disparity: Tensor, hx: Tensor, hy: Tensor, mode: str = "bilinear") -> Tensor:
     """``disparity (B, 1, Ny, Nx)`` read bilinearly at centre-view hogels ``hx``, ``hy`` ``(B, R, K)`` (the edge
     repeated beyond the view)."""
     ny, nx = disparity.shape[-2:]
     grid = torch.stack([(hx + 0.5) * (2.0 / nx) - 1, (hy + 0.5) * (2.0 / ny) - 1], dim=-1)
-    return F.grid_sample(disparity, grid.to(disparity.dtype), mode="bilinear", padding_mode="border",
+    return F.grid_sample(disparity, grid.to(disparity.dtype), mode=mode, padding_mode="border",
                          align_corners=False)[:, 0]
 
 
@@ -144,14 +144,28 @@ def surface_disparity(disparity: Tensor, lines_x: tuple[Tensor, Tensor], lines_y
     px, qx = (v.to(disparity.dtype)[:, None, :] for v in lines_x)
     py, qy = (v.to(disparity.dtype)[:, :, None] for v in lines_y)
     shape = (px.shape[0], py.shape[1], px.shape[2])
-    step = lambda u: _read(disparity, px + qx * u, py + qy * _to_y(u, to_y))  # noqa: E731
+    # the range of the map around each hogel: across an occluding edge (a wide range) the map is read at its
+    # nearest hogel, so that no surface bridges the edge, and a fixed point strictly inside the range (on the wall
+    # between the two sides) does not count as a surface
+    high = F.max_pool2d(disparity.detach(), 3, 1, 1)
+    low = -F.max_pool2d(-disparity.detach(), 3, 1, 1)
+    edge = (high - low) > 2 * VISIBILITY_TOLERANCE
+
+    def step(u: Tensor) -> Tensor:
+        hx, hy = px + qx * u, py + qy * _to_y(u, to_y)
+        return torch.where(_read(edge.to(disparity.dtype), hx, hy, "nearest") > 0, _read(disparity, hx, hy, "nearest"),
+                           _read(disparity, hx, hy))
+
     flat = disparity.flatten(1)
     ends = [(flat.amax(1) if sign > 0 else flat.amin(1)).view(-1, 1, 1).expand(shape) for sign in (nearer, -nearer)]
+    margin = VISIBILITY_TOLERANCE
     runs = []
     for u in ends:
         for _ in range(steps):
             u = step(u)
-        runs.append((u, (step(u) - u).abs() <= VISIBILITY_TOLERANCE / 2))
+        hx, hy = px + qx * u, py + qy * _to_y(u, to_y)
+        on_wall = (_read(low, hx, hy, "nearest") + margin < u) & (u < _read(high, hx, hy, "nearest") - margin)
+        runs.append((u, ((step(u) - u).abs() <= VISIBILITY_TOLERANCE / 2) & ~on_wall))
     (near, near_settled), (far, far_settled) = runs
     farther = torch.where(nearer * near < nearer * far, near, far)
     return torch.where(near_settled, near, torch.where(far_settled, far, farther))

@@ -1,0 +1,201 @@
+"""Depth-guided translation (issue 24) against ground truth: the analytic renderer (exact depth) and HCI antinous.
+
+Invariants: a frame onto itself is the identity whatever the disparity (every ray sees itself); a zero disparity is
+planar translation (the surface on the source plane is what planar interpolation assumes); a batch is its samples.
+Accuracy: on a scene with depth the way back from a few directions beats the best planar frame, with exact and with
+noisy depth.
+"""
+
+import math
+
+import pytest
+import torch
+from torch import Tensor
+
+import lftorch
+from lftorch.augment import disparity as disparity_at
+from lftorch.depth_translation import DepthTranslation, depth_translate, ray_lines
+from lftorch.frame import Frame, crop_light_field
+from lftorch.metrics import psnr
+from lftorch.plan import plane_at_disparity, reduced_frame
+from lftorch.scene import Rectangle, Scene, random_texture, render
+from test_data import HCI, needs_data
+
+# A card before a wall, seen by a parallel frame: disparities +0.78 (card) and -0.97 (wall) hogels per direction.
+FRAME = Frame(hogels=48, directions=9, fov_deg=40, size=6.0, z=0.0)
+# The card's edges lie on the centre view's hogel boundaries (multiples of the pitch 0.125 from the frame's edge at
+# -3), where a disparity map sampled at hogel centres puts them; elsewhere the map places an edge up to half a hogel
+# off, and the views' pixels that close to an edge take the wrong side (a limit of any sampled depth map).
+SCENE = Scene((Rectangle(-1.2, (-0.5, 0.25), (3.0, 2.5), random_texture(7, 0.9)),
+               Rectangle(1.5, (0.0, 0.0), (math.inf, math.inf), random_texture(8, 0.7))))
+
+
+def centre_disparity(scene: Scene, frame: Frame) -> Tensor:
+    """The exact disparity ``(1, 1, Ny, Nx)`` of what each ray of ``frame``'s centre view meets first (the
+    renderer's rule: nearest rectangle along the whole line)."""
+    rays = []
+    for axis in (0, 1):
+        m = frame.affine(axis)
+        i = torch.arange(frame.hogels[axis], dtype=torch.float64)
+        j = (frame.directions[axis] - 1) / 2
+        rays.append((m[0, 0] * i + m[0, 1] * j + m[0, 2], m[1, 0] * i + m[1, 1] * j + m[1, 2]))
+    (x, tx), (y, ty) = rays
+    depth = torch.full((len(y), len(x)), math.nan, dtype=torch.float64)
+    for rect in sorted(scene.rectangles, key=lambda r: r.z):
+        u, v = x + tx * (rect.z - frame.z) - rect.center[0], y + ty * (rect.z - frame.z) - rect.center[1]
+        inside = (v.abs() <= rect.size[1] / 2)[:, None] & (u.abs() <= rect.size[0] / 2)[None, :]
+        depth = torch.where(inside & depth.isnan(), rect.z, depth)
+    return disparity_at(frame, depth).float()[None, None]
+
+
+
+@pytest.fixture(scope="module")
+def card():
+    lf = render(SCENE, FRAME)
+    kept = reduced_frame(FRAME, FRAME.z, 3)
+    return lf, lftorch.translate(lf, FRAME, kept), kept, centre_disparity(SCENE, FRAME)
+
+
+def test_ray_lines_are_the_disparity_convention():
+    """A point of disparity u seen at centre hogel h is seen by direction j_c + k at hogel h + k·u."""
+    for frame in (FRAME, Frame(hogels=(20, 16), directions=(5, 7), fov_deg=(30, 20), size=(4, 3), z=5.0,
+                               convergence=0.0)):
+        p, q = ray_lines(frame, torch.tensor([frame.z], dtype=torch.float64), frame, 0)
+        i = torch.arange(frame.hogels[0], dtype=torch.float64)[:, None]
+        k = torch.arange(frame.directions[0], dtype=torch.float64) - (frame.directions[0] - 1) / 2
+        assert torch.allclose(p[0], i.expand_as(p[0]), atol=1e-9) and torch.allclose(q[0], -k.expand_as(q[0]))
+
+
+def test_identity_whatever_the_disparity(card):
+    lf, _, _, _ = card
+    noise = torch.randn(1, 1, 48, 48, generator=torch.Generator().manual_seed(0))
+    out, confidence = depth_translate(lf, FRAME, FRAME, noise, return_mask=True)
+    assert torch.allclose(out, lf, atol=2e-6)
+    assert float(confidence.min()) > 0.99
+
+
+def test_zero_disparity_is_planar(card):
+    lf, small, kept, _ = card
+    for dst in (FRAME, FRAME.replace(z=0.7, hogels=40, size=5.0), FRAME.replace(fov_deg=30, directions=5)):
+        planar = lftorch.translate(small, kept, dst)
+        guided = depth_translate(small, kept, dst, torch.zeros(1, 1, 48, 48))
+        assert torch.allclose(guided, planar, atol=1e-5), dst.describe()
+
+
+def test_constant_disparity_is_the_plane_of_that_disparity():
+    """A flat scene at disparity c: depth-guided with c is exact up to interpolation, planar at the source plane not."""
+    z = float(plane_at_disparity(FRAME, 1.2))
+    flat = Scene((Rectangle(z, (0.0, 0.0), (math.inf, math.inf), random_texture(3, 0.8)),))
+    lf = render(flat, FRAME)
+    kept = reduced_frame(FRAME, FRAME.z, 3)
+    small = lftorch.translate(lf, FRAME, kept)
+    guided = depth_translate(small, kept, FRAME, torch.full((1, 1, 48, 48), 1.2), FRAME)
+    on_plane = lftorch.translate(lftorch.translate(lf, FRAME, reduced_frame(FRAME, z, 3)), reduced_frame(FRAME, z, 3),
+                                 FRAME)
+    cut = (slice(None), slice(9 * 6, -9 * 6), slice(9 * 6, -9 * 6))
+    # the scene's own plane is the best planar frame; depth-guided reaches it (within 0.5 dB) from the capture plane
+    assert psnr(guided[cut], lf[cut]) > psnr(on_plane[cut], lf[cut]) - 0.5
+    assert psnr(guided[cut], lf[cut]) > psnr(lftorch.translate(small, kept, FRAME)[cut], lf[cut]) + 10
+
+
+def _best_plane_psnr(lf, frame, cut):
+    scores = []
+    for value in torch.linspace(-2.5, 2.5, 11).tolist():
+        plane = reduced_frame(frame, float(plane_at_disparity(frame, value)), 3)
+        back = lftorch.translate(lftorch.translate(lf, frame, plane), plane, frame)
+        scores.append(psnr(back[cut], lf[cut]))
+    return max(scores)
+
+
+def test_way_back_beats_the_best_plane_on_the_analytic_scene(card):
+    """3 of 9 directions per axis kept at the capture plane: the depth-guided way back beats the best of 11 planes
+    (the views beyond the outermost kept ones see strips no kept view sees: planar fills them, which bounds the
+    gain here), and with noisy depth it still beats the capture plane."""
+    lf, small, kept, disp = card
+    cut = (slice(None), slice(9 * 6, -9 * 6), slice(9 * 6, -9 * 6))
+    best = _best_plane_psnr(lf, FRAME, cut)
+    guided = psnr(depth_translate(small, kept, FRAME, disp, FRAME)[cut], lf[cut])
+    assert guided > best + 1, (guided, best)
+    capture = psnr(lftorch.translate(small, kept, FRAME)[cut], lf[cut])
+    noisy = disp + 0.05 * torch.randn(disp.shape, generator=torch.Generator().manual_seed(1))
+    assert psnr(depth_translate(small, kept, FRAME, noisy, FRAME)[cut], lf[cut]) > capture + 2
+
+
+def test_other_frames_against_the_renderer(card):
+    """Onto a frame moved off the capture plane with other hogels, fov and directions: closer to the scene's own
+    light field there than planar translation."""
+    _, small, kept, disp = card
+    dst = FRAME.replace(z=0.8, hogels=40, size=5.0, directions=7, fov_deg=34)
+    truth = render(SCENE, dst)
+    guided, confidence = depth_translate(small, kept, dst, disp, FRAME, return_mask=True)
+    planar, has_data = lftorch.translate(small, kept, dst, return_mask=True)
+    inside = (has_data > 0).expand_as(truth)
+    assert psnr(guided[inside], truth[inside]) > psnr(planar[inside], truth[inside]) + 5
+    assert float(confidence.mean()) > 0.9 and float(confidence.max()) <= 1
+
+
+def test_batch_with_per_sample_disparity(card):
+    lf, small, kept, disp = card
+    other = torch.zeros_like(disp)
+    out = depth_translate(torch.stack([small, small * 0.5]), kept, FRAME, torch.cat([disp, other]), FRAME)
+    assert torch.allclose(out[0], depth_translate(small, kept, FRAME, disp, FRAME), atol=1e-6)
+    assert torch.allclose(out[1], depth_translate(small * 0.5, kept, FRAME, other, FRAME), atol=1e-6)
+    module = DepthTranslation(kept, FRAME, FRAME)
+    assert torch.equal(module(small[None], disp)[0], depth_translate(small, kept, FRAME, disp, FRAME))
+
+
+def test_gradients():
+    frame = Frame(hogels=6, directions=3, fov_deg=40, size=2.0)
+    dst = frame.replace(directions=4, z=0.1)
+    gen = torch.Generator().manual_seed(2)
+    lf = torch.rand(1, 2, *frame.image_shape, dtype=torch.float64, generator=gen, requires_grad=True)
+    disp = (0.3 + 0.2 * torch.rand(1, 1, 6, 6, dtype=torch.float64, generator=gen))
+    assert torch.autograd.gradcheck(lambda x: depth_translate(x, frame, dst, disp), (lf,))
+    # the disparity: a directional derivative against central differences of the whole output
+    disp.requires_grad_(True)
+    direction = torch.randn(disp.shape, dtype=torch.float64, generator=gen)
+    out = depth_translate(lf.detach(), frame, dst, disp)
+    weights = torch.randn(out.shape, dtype=torch.float64, generator=gen)
+    (grad,) = torch.autograd.grad((out * weights).sum(), disp)
+    eps = 1e-6
+    f = lambda d: float((depth_translate(lf.detach(), frame, dst, d) * weights).sum())  # noqa: E731
+    numeric = (f(disp.detach() + eps * direction) - f(disp.detach() - eps * direction)) / (2 * eps)
+    assert float((grad * direction).sum()) == pytest.approx(numeric, rel=1e-3, abs=1e-6)
+
+
+def test_bad_inputs_are_named(card):
+    _, small, kept, disp = card
+    with pytest.raises(ValueError, match=r"disparity must be \(B, 1, 48, 48\)"):
+        depth_translate(small, kept, FRAME, disp[..., :40], FRAME)
+    with pytest.raises(ValueError, match="non-finite"):
+        depth_translate(small, kept, FRAME, torch.full_like(disp, math.nan), FRAME)
+    with pytest.raises(ValueError, match="mode must be one of"):
+        depth_translate(small, kept, FRAME, disp, FRAME, mode="bicubic")
+    with pytest.raises(TypeError, match="disparity must be a torch.Tensor"):
+        depth_translate(small, kept, FRAME, disp.numpy(), FRAME)
+    with pytest.raises(ValueError, match="lf has shape"):
+        depth_translate(small[:, :-1], kept, FRAME, disp, FRAME)
+    with pytest.raises(ValueError, match=r"B = 2 or 1"):
+        depth_translate(torch.stack([small] * 2), kept, FRAME, torch.cat([disp] * 3), FRAME)
+
+
+@needs_data
+def test_antinous_way_back_beats_the_best_plane():
+    """A crop of antinous (128×128 hogels, all 81 cameras), kept on 3×3 directions at the capture plane, brought
+    back with HCI's ground-truth disparity: well above the best of a sweep of planes, and still above it with
+    noisy disparity (σ = 0.1)."""
+    from lftorch.data import read_hci, read_pfm
+
+    lf, frame = read_hci(HCI)
+    gt = read_pfm(HCI / "gt_disp_lowres.pfm")
+    window = (128, 256, 32, 160)  # the left of the head: hair, its silhouette against the wall
+    lf, frame = crop_light_field(lf, frame, hogels=window)
+    disp = gt[window[2]:window[3], window[0]:window[1]][None, None]
+    kept = reduced_frame(frame, frame.z, 3)
+    small = lftorch.translate(lf, frame, kept)
+    cut = (slice(None), slice(9 * 16, -9 * 16), slice(9 * 16, -9 * 16))
+    best = _best_plane_psnr(lf, frame, cut)
+    guided = psnr(depth_translate(small, kept, frame, disp, frame)[cut], lf[cut])
+    assert guided > best + 6, (guided, best)
+    noisy = disp + 0.1 * torch.randn(disp.shape, generator=torch.Generator().manual_seed(3))
+    assert psnr(depth_translate(small, kept, frame, noisy, frame)[cut], lf[cut]) > best + 5
