@@ -180,6 +180,8 @@ def _show(args: argparse.Namespace) -> int:
     from .view import sweep
 
     lfs = [_read_any_light_field(path) for path in args.inputs]
+    if args.disparity:
+        lfs = _with_depth_guided(lfs, args.disparity, args.mode)
     first = lfs[0][1]
     size = None if args.width is None else (args.width, max(1, round(args.width * first.size[1] / first.size[0])))
     views = sweep(lfs, args.views, size=size, mode=args.mode)  # (eyes, light fields, C, H, W)
@@ -196,6 +198,25 @@ def _show(args: argparse.Namespace) -> int:
         what = f"a sheet of {len(rows)} rows (eyes, left to right = {', '.join(args.inputs)})"
     print(f"wrote {args.output}: {what}; {args.views} eyes across the viewing zone of {first.describe()}")
     return 0
+
+
+def _with_depth_guided(lfs: list, path: str, mode: str) -> list:
+    """``lfs`` with each light field after the first followed by its depth-guided way back onto the first one's
+    frame (:func:`lftorch.depth_translate`), ``path`` the scene's disparity on the first one's centre view."""
+    from .data import read_pfm
+    from .depth_translation import MODES, depth_translate
+
+    if mode not in MODES:
+        raise ValueError(f"--disparity: a depth-guided way back takes --mode {' or '.join(MODES)}, not {mode}")
+    disparity = read_pfm(path)
+    frame = lfs[0][1]
+    if disparity.ndim != 2 or tuple(disparity.shape) != frame.hogels[::-1]:
+        raise ValueError(f"{path}: a disparity map of {tuple(disparity.shape)} pixels; the centre view of "
+                         f"{frame.describe()} has {frame.hogels[1]}×{frame.hogels[0]} (rows × columns)")
+    shown = [lfs[0]]
+    for lf, kept in lfs[1:]:
+        shown += [(lf, kept), (depth_translate(lf, kept, frame, disparity, frame, mode=mode), frame)]
+    return shown
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -353,6 +374,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--views", type=int, default=9, help="eyes across the viewing zone (default: %(default)s)")
     p.add_argument("--width", type=int, help="width of each view in pixels (default: the first frame's hogels)")
     p.add_argument("--fps", type=float, default=8.0, help="frames per second of a GIF (default: %(default)s)")
+    p.add_argument("--disparity", metavar="D.pfm",
+                   help="the scene's disparity on the first LF's centre view (a PFM file, HCI's ground truth as it "
+                        "is): each LF after the first is also shown brought back onto the first one's frame along "
+                        "the scene's surface (lftorch.depth_translate)")
     _add_mode(p)
     p.set_defaults(run=_show)
 

@@ -341,7 +341,8 @@ def _search_plane(lf: Tensor, frame: Frame, directions: tuple[int, int], search:
 
 def frame_for_light_field(lf: Tensor, frame: Frame, directions: int | tuple[int, int] | None = None,
                           psnr: float | None = None, *, search: tuple[float, float] = DISPARITY_SEARCH,
-                          border: int | None = None, mode: str = "bilinear") -> Frame:
+                          border: int | None = None, mode: str = "bilinear",
+                          disparity: Tensor | None = None) -> Frame:
     """The reduced frame that keeps most of a dense light field, found from the light field alone.
 
     The frame is ``frame`` moved to a plane with fewer directions (:func:`reduced_frame`); its loss is measured by
@@ -360,6 +361,10 @@ def frame_for_light_field(lf: Tensor, frame: Frame, directions: int | tuple[int,
         search: the disparities (hogels per direction step of ``frame``) of the nearest and farthest plane tried.
         border: hogels cut from each side of every view before scoring; default a sixteenth of the views.
         mode: interpolation of the round trip.
+        disparity: the scene's disparity on ``frame``'s centre view, ``(Ny, Nx)`` or ``(1, 1, Ny, Nx)`` (with
+            ``psnr``): the way back is depth-guided (:func:`lftorch.depth_translation.depth_translate`), which
+            follows the scene wherever the frame is, so the frame stays on the capture's plane and only the count
+            of directions is searched.
 
     Example:
         >>> f = Frame(hogels=32, directions=4, fov_deg=10, size=8.0, z=10.0, convergence=0.0)
@@ -375,6 +380,15 @@ def frame_for_light_field(lf: Tensor, frame: Frame, directions: int | tuple[int,
     if not search[0] < search[1]:
         raise ValueError(f"search must be (nearest, farthest) disparities with nearest < farthest, got {search}")
     border = min(frame.hogels) // 16 if border is None else border
+    if disparity is not None:
+        if psnr is None:
+            raise ValueError("disparity= plans the fewest directions for a psnr= target (with depth the frame stays "
+                             "on the capture's plane: for a budget of directions, reduced_frame(frame, frame.z, n))")
+        for count in range(1, max(frame.directions) + 1):
+            planned = reduced_frame(frame, frame.z, tuple(min(count, a) for a in frame.directions))
+            if round_trip_psnr(lf, frame, planned, border=border, mode=mode, disparity=disparity) >= psnr:
+                return planned
+        return frame
     if directions is not None:
         budget = (directions, directions) if isinstance(directions, int) else tuple(directions)
         return _search_plane(lf, frame, budget, search, border, mode)[1]

@@ -17,6 +17,7 @@ from torch import Tensor
 
 from .frame import Frame, crop_light_field
 from .metrics import psnr_of_mse
+from .depth_translation import depth_translate
 from .translation import translate
 
 __all__ = ["round_trip", "round_trip_psnr"]
@@ -26,7 +27,7 @@ _WHOLE = 1 - 1e-4
 
 
 def round_trip(lf: Tensor, frame: Frame, reduced: Frame, *, mode: str = "bilinear",
-               back_onto: Frame | None = None) -> tuple[Tensor, Tensor]:
+               back_onto: Frame | None = None, disparity: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """``lf`` on ``frame`` translated onto ``reduced`` and back.
 
     Args:
@@ -35,6 +36,8 @@ def round_trip(lf: Tensor, frame: Frame, reduced: Frame, *, mode: str = "bilinea
         reduced: the frame to keep it on.
         mode: interpolation both ways.
         back_onto: the frame to come back onto, by default ``frame`` (e.g. a crop of it: :meth:`Frame.crop`).
+        disparity: the scene's disparity on ``frame``'s centre view, ``(Ny, Nx)`` or ``(1, 1, Ny, Nx)``: the way
+            back is then depth-guided (:func:`lftorch.depth_translation.depth_translate`), the way there planar.
 
     Returns:
         ``(back (C, H', W'), mask (1, H', W') bool)``: the light field as ``reduced`` gives it back, and where
@@ -43,13 +46,18 @@ def round_trip(lf: Tensor, frame: Frame, reduced: Frame, *, mode: str = "bilinea
     if lf.ndim != 3:
         raise ValueError(f"round_trip takes one integral image (C, H, W), got shape {tuple(lf.shape)}")
     there, there_mask = translate(lf, frame, reduced, mode=mode, return_mask=True)
-    back, back_mask = translate(torch.cat([there, there_mask]), reduced, back_onto or frame, mode=mode,
-                                return_mask=True)
+    onto = back_onto or frame
+    if disparity is None:
+        back, back_mask = translate(torch.cat([there, there_mask]), reduced, onto, mode=mode, return_mask=True)
+    else:  # a ray without data comes back 0 in every channel, the mask's too
+        back = depth_translate(torch.cat([there, there_mask]), reduced, onto, disparity, frame, mode=mode)
+        back_mask = back[-1:]
     return back[:-1], (back_mask > 0) & (back[-1:] >= _WHOLE)
 
 
 def round_trip_psnr(lf: Tensor, frame: Frame, reduced: Frame, *, border: int = 0, mode: str = "bilinear",
-                    peak: float = 1.0, views: tuple[int, int, int, int] | None = None) -> float:
+                    peak: float = 1.0, views: tuple[int, int, int, int] | None = None,
+                    disparity: Tensor | None = None) -> float:
     """PSNR (dB) of :func:`round_trip` against ``lf`` itself, over all views and the rays with data.
 
     Args:
@@ -58,6 +66,7 @@ def round_trip_psnr(lf: Tensor, frame: Frame, reduced: Frame, *, border: int = 0
         peak: the signal's peak value.
         views: score only these views, a window ``(x0, x1, y0, y1)`` of direction indices (half-open), which
             costs that fraction of the way back.
+        disparity: the scene's disparity on ``frame``'s centre view: a depth-guided way back (:func:`round_trip`).
 
     Example:
         >>> f = Frame(hogels=16, directions=4, fov_deg=20, size=4.0, z=5.0, convergence=0.0)
@@ -69,7 +78,7 @@ def round_trip_psnr(lf: Tensor, frame: Frame, reduced: Frame, *, border: int = 0
     if 2 * border >= min(nx, ny):
         raise ValueError(f"a border of {border} hogels leaves nothing of the {nx}×{ny} views")
     dense, onto = (lf, frame) if views is None else crop_light_field(lf, frame, directions=views)
-    back, mask = round_trip(lf, frame, reduced, mode=mode, back_onto=onto)
+    back, mask = round_trip(lf, frame, reduced, mode=mode, back_onto=onto, disparity=disparity)
     (ax, ay) = onto.directions
     # in the integral layout, row hy·Ay + ay holds hogel row hy: the border is a band of whole hogels
     inside = lambda n, a: ((torch.arange(n * a, device=lf.device) // a - border) % n) < n - 2 * border  # noqa: E731

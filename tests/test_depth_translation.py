@@ -199,3 +199,44 @@ def test_antinous_way_back_beats_the_best_plane():
     assert guided > best + 6, (guided, best)
     noisy = disp + 0.1 * torch.randn(disp.shape, generator=torch.Generator().manual_seed(3))
     assert psnr(depth_translate(small, kept, frame, noisy, frame)[cut], lf[cut]) > best + 5
+
+
+def test_planning_with_depth_returns_the_fewest_directions(card):
+    """frame_for_light_field(..., psnr=, disparity=): the count it returns reaches the target with a depth-guided
+    round trip and one fewer does not; without depth the same target needs more directions at the capture plane."""
+    from lftorch.plan import frame_for_light_field
+    from lftorch.roundtrip import round_trip_psnr
+
+    lf, _, _, disp = card
+    score = lambda n, d: round_trip_psnr(lf, FRAME, reduced_frame(FRAME, FRAME.z, n), border=6, disparity=d)  # noqa: E731
+    target = score(3, disp) - 0.5
+    planned = frame_for_light_field(lf, FRAME, psnr=target, disparity=disp, border=6)
+    count = planned.directions[0]
+    assert planned.z == FRAME.z and planned.directions == (count, count)
+    assert score(count, disp) >= target and (count == 1 or score(count - 1, disp) < target)
+    assert score(count, None) < target  # the planar way back from as few directions at this plane falls short
+    with pytest.raises(ValueError, match="disparity= plans the fewest directions for a psnr= target"):
+        frame_for_light_field(lf, FRAME, directions=3, disparity=disp)
+
+
+def test_show_sweeps_a_depth_guided_reconstruction(tmp_path, capsys):
+    from lftorch import io
+    from lftorch.cli import main
+    from lftorch.data import write_pfm
+
+    frame = FRAME.replace(hogels=16, size=2.0)
+    lf = render(SCENE, frame)
+    kept = reduced_frame(frame, frame.z, 3)
+    io.write_light_field(tmp_path / "dense.exr", lf, frame)
+    io.write_light_field(tmp_path / "kept.exr", lftorch.translate(lf, frame, kept), kept)
+    write_pfm(tmp_path / "disp.pfm", centre_disparity(SCENE, frame)[0, 0])
+    inputs = [str(tmp_path / "dense.exr"), str(tmp_path / "kept.exr")]
+    out = tmp_path / "sheet.png"
+    assert main(["show", *inputs, "--disparity", str(tmp_path / "disp.pfm"), "-o", str(out), "--views", "3"]) == 0
+    sheet = io.read_image(out)
+    assert sheet.shape[-1] == 3 * 16 + 2 * 4  # three light fields side by side: dense, kept, kept brought back
+    write_pfm(tmp_path / "small.pfm", torch.zeros(8, 8))
+    assert main(["show", *inputs, "--disparity", str(tmp_path / "small.pfm"), "-o", str(out)]) != 0
+    assert "small.pfm: a disparity map of (8, 8) pixels" in capsys.readouterr().err
+    assert main(["show", *inputs, "--disparity", str(tmp_path / "disp.pfm"), "--mode", "bicubic", "-o", str(out)]) != 0
+    assert "--mode nearest or bilinear" in capsys.readouterr().err
