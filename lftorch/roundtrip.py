@@ -46,13 +46,13 @@ def round_trip(lf: Tensor, frame: Frame, reduced: Frame, *, mode: str = "bilinea
     if lf.ndim != 3:
         raise ValueError(f"round_trip takes one integral image (C, H, W), got shape {tuple(lf.shape)}")
     there, there_mask = translate(lf, frame, reduced, mode=mode, return_mask=True)
-    onto = back_onto or frame
+    stacked, onto = torch.cat([there, there_mask]), back_onto or frame
     if disparity is None:
-        back, back_mask = translate(torch.cat([there, there_mask]), reduced, onto, mode=mode, return_mask=True)
-    else:  # a ray without data comes back 0 in every channel, the mask's too
-        back = depth_translate(torch.cat([there, there_mask]), reduced, onto, disparity, frame, mode=mode)
-        back_mask = back[-1:]
-    return back[:-1], (back_mask > 0) & (back[-1:] >= _WHOLE)
+        back, back_mask = translate(stacked, reduced, onto, mode=mode, return_mask=True)
+        return back[:-1], (back_mask > 0) & (back[-1:] >= _WHOLE)
+    # depth-guided: a ray that comes back without data is 0 in every channel, the mask's too
+    back = depth_translate(stacked, reduced, onto, disparity, frame, mode=mode)
+    return back[:-1], back[-1:] >= _WHOLE
 
 
 def round_trip_psnr(lf: Tensor, frame: Frame, reduced: Frame, *, border: int = 0, mode: str = "bilinear",
