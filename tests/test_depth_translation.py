@@ -134,6 +134,17 @@ def test_other_frames_against_the_renderer(card):
     assert float(confidence.mean()) > 0.9 and float(confidence.max()) <= 1
 
 
+def test_source_off_the_disparity_frame(card):
+    """Kept on a plane other than the disparity map's (exact samples there, from the renderer): still well above
+    the planar way back from the same frame."""
+    lf, _, _, disp = card
+    kept = reduced_frame(FRAME, float(plane_at_disparity(FRAME, 0.5)), 3)
+    there = render(SCENE, kept)
+    cut = (slice(None), slice(9 * 6, -9 * 6), slice(9 * 6, -9 * 6))
+    guided = psnr(depth_translate(there, kept, FRAME, disp, FRAME)[cut], lf[cut])
+    assert guided > psnr(lftorch.translate(there, kept, FRAME)[cut], lf[cut]) + 2
+
+
 def test_batch_with_per_sample_disparity(card):
     lf, small, kept, disp = card
     other = torch.zeros_like(disp)
