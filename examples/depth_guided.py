@@ -31,7 +31,8 @@ def main() -> None:
     lf, frame = read_hci(SCENE)
     gt = read_pfm(f"{SCENE}/gt_disp_lowres.pfm")
     print(f"{frame.describe()}; {torch.get_num_threads()} threads")
-    print("| directions | pixels per channel | saved | planar, planned plane (disparity) | depth-guided, capture plane | gain |")
+    print("| directions | pixels per channel | saved | planar, planned plane (disparity) | depth-guided, capture plane "
+          "| gain |")
     print("|---|---|---|---|---|---|")
     for n in args.directions:
         planned = frame_for_light_field(lf, frame, directions=n, border=BORDER)

@@ -13,8 +13,10 @@ view at hogel ``h``; derived in :func:`ray_lines`); on ``D``'s own centre view `
 ``j_c + k``, ``h = i − k·u``. Along y the disparity of the same point is a fixed Möbius function of ``u``
 (:func:`y_disparity`; the identity for a frame whose axes agree).
 
-**The surface a ray meets** (:func:`surface_disparity`): the fixed point of ``u ← U(p + q·u)``, ``U`` the
-disparity map read bilinearly, iterated from the map's value where the ray crosses ``D``'s plane.
+**The surface a ray meets** (:func:`surface_disparity`): a fixed point of ``u ← U(p + q·u)``, ``U`` the disparity
+map read bilinearly (at the nearest hogel across an occluding edge), run from the map's nearest and farthest
+disparity: the near run where it settles on a surface, else the far one, else (a ray that passes an occluding edge
+into what the centre view cannot see) the farther of the two.
 
 **The way back.** For each destination ray the planar direction taps (the source direction index of the same ray,
 :func:`lftorch.translation.source_coordinates`, two per axis in bilinear mode, one in nearest) each give the source
@@ -28,8 +30,6 @@ and, through the fixed point (unrolled), to the disparity.
 """
 
 from __future__ import annotations
-
-import math
 
 import torch
 import torch.nn.functional as F
@@ -80,8 +80,7 @@ def ray_lines(frame: Frame, z: Tensor, disparity_frame: Frame, axis: int) -> tup
     n, count = frame.hogels[axis], frame.directions[axis]
     i = torch.arange(n, dtype=torch.float64).view(1, n, 1)
     j = torch.arange(count, dtype=torch.float64).view(1, 1, count)
-    at = lambda row: m[:, row, 0, None, None] * i + m[:, row, 1, None, None] * j + m[:, row, 2, None, None]  # noqa: E731
-    x, t = at(0), at(1)
+    x, t = (m[:, row, 0, None, None] * i + m[:, row, 1, None, None] * j + m[:, row, 2, None, None] for row in (0, 1))
     (a, b, x0), (c, d, t0), _ = disparity_frame.affine(axis).tolist()
     centre = (disparity_frame.directions[axis] - 1) / 2
     big_x = x + t * (disparity_frame.z - z.view(-1, 1, 1)) - x0 - b * centre
@@ -284,8 +283,8 @@ def _flat(lines: tuple[Tensor, Tensor]) -> tuple[Tensor, Tensor]:
     return tuple(v.flatten(1) for v in lines)
 
 
-def _guided(stack: Tensor, src: Frame, disp: Tensor, lines_x, lines_y, to_y, nearer: float, taps_x: Tensor, taps_y: Tensor,
-            j_x: Tensor, j_y: Tensor, mode: str) -> tuple[Tensor, Tensor]:
+def _guided(stack: Tensor, src: Frame, disp: Tensor, lines_x, lines_y, to_y, nearer: float, taps_x: Tensor,
+            taps_y: Tensor, j_x: Tensor, j_y: Tensor, mode: str) -> tuple[Tensor, Tensor]:
     """The visibility-weighted sum over the direction taps of a block of destination rays, and its weight.
 
     Args:
@@ -365,7 +364,8 @@ class DepthTranslation(nn.Module):
         super().__init__()
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES} for depth_translate, got {mode!r}")
-        self.src, self.dst, self.disparity_frame, self.mode, self.return_mask = src, dst, disparity_frame, mode, return_mask
+        self.src, self.dst, self.disparity_frame = src, dst, disparity_frame
+        self.mode, self.return_mask = mode, return_mask
 
     def forward(self, lf: Tensor, disparity: Tensor) -> Tensor | tuple[Tensor, Tensor]:
         return depth_translate(lf, self.src, self.dst, disparity, self.disparity_frame, mode=self.mode,

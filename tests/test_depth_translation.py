@@ -219,7 +219,9 @@ def test_planning_with_depth_returns_the_fewest_directions(card):
     from lftorch.roundtrip import round_trip_psnr
 
     lf, _, _, disp = card
-    score = lambda n, d: round_trip_psnr(lf, FRAME, reduced_frame(FRAME, FRAME.z, n), border=6, disparity=d)  # noqa: E731
+    def score(n, d):
+        return round_trip_psnr(lf, FRAME, reduced_frame(FRAME, FRAME.z, n), border=6, disparity=d)
+
     target = score(3, disp) - 0.5
     planned = frame_for_light_field(lf, FRAME, psnr=target, disparity=disp, border=6)
     count = planned.directions[0]
