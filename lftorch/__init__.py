@@ -6,9 +6,10 @@ OpenImageIO only) serve deployment scripts that have no torch.
 
 from importlib import import_module
 
-__all__ = ["Frame", "FrameError", "FrameTranslation", "translate"]
+__all__ = ["Frame", "FrameError", "FrameTranslation", "translate", "DepthTranslation", "depth_translate"]
 __version__ = "0.1.0"
-_HOME = {"Frame": "frame", "FrameError": "frame", "FrameTranslation": "translation", "translate": "translation"}
+_HOME = {"Frame": "frame", "FrameError": "frame", "FrameTranslation": "translation", "translate": "translation",
+         "DepthTranslation": "depth_translation", "depth_translate": "depth_translation"}
 
 
 def __getattr__(name: str):
