@@ -22,6 +22,7 @@ which asks for float32 inference (its CPU default on CPUs with bf16 is bf16) and
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import json
 import os
@@ -352,11 +353,27 @@ def compile_openvino(path: str | os.PathLike, device: str = "CPU", **config):
     ``config``, which may override or add any OpenVINO property (``INFERENCE_NUM_THREADS=2``, …). Run it as
     ``compiled({"lf": lf, "dz": dz})["out"]`` with numpy arrays (the README has a complete example).
     """
-    import openvino as ov
-
-    core = ov.Core()
+    core = _openvino_core()
     path = os.fspath(path)
     return _CheckedOpenVino(path, core.compile_model(core.read_model(path), device, {**OPENVINO_CONFIG, **config}))
+
+
+@functools.lru_cache(maxsize=None)
+def _openvino_core():
+    """The one ``openvino.Core`` of this process, kept until exit.
+
+    Not one Core per compile: each Core's CPU plugin, when created, points the calling thread's signal stack
+    (``sigaltstack``) at a buffer of its own and, when destroyed, frees that buffer and puts back the signal stack
+    it found. Two Cores destroyed in the order they were made (not the reverse) leave the thread's signal stack on
+    the freed buffer of one of them (OpenVINO's libopenvino_intel_cpu_plugin.so, seen with gdb on sigaltstack: set
+    from create_plugin_engine, re-set from ~ICompiledModel). Every Python signal handler runs on that stack
+    (CPython installs them with SA_ONSTACK), so the next signal Python catches (SIGCHLD, after torch's DataLoader
+    has set its handler, when a subprocess ends) has the kernel write its frame into freed memory: a corrupted
+    heap, or a SIGSEGV (si_code SI_KERNEL) where the buffer was unmapped. tests/test_export_runtimes.py runs the
+    minimal case in a subprocess. One Core: one plugin, one signal stack, valid for the process's life."""
+    import openvino as ov
+
+    return ov.Core()
 
 
 def _tract_session(path: str) -> Callable[[dict[str, np.ndarray]], list[np.ndarray]]:

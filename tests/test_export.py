@@ -14,8 +14,8 @@ import torch
 from scipy import ndimage
 
 from lftorch import Frame, FrameTranslation, io
-from lftorch.export import (DEFAULT_FORMULATION, GRAPH_VERSION, OPENVINO_CONFIG, RUNTIMES, check_against_torch,
-                            compile_openvino,
+from lftorch.export import (DEFAULT_FORMULATION, GRAPH_VERSION, OPENVINO_CONFIG, RUNTIMES, _openvino_core,
+                            check_against_torch, compile_openvino,
                             export_onnx, inspect_graph, parity_tolerance, runtime_session)
 from lftorch.export_graph import FORMULATIONS, STEPS, row_window
 from lftorch.translation import MODES
@@ -230,8 +230,9 @@ def test_compile_openvino_asks_for_float32_and_takes_overrides(models):
 def test_openvino_with_its_defaults_agrees_too(models, mode, formulation):
     """The graph's own precision: OpenVINO compiled without compile_openvino's settings (bf16 where the CPU has it)
     agrees with torch as well — positions are integers plus small float64 parts, the weighted sums elementwise."""
-    ov = pytest.importorskip("openvino")
-    compiled = ov.Core().compile_model(str(models[mode, formulation, 20]), "CPU")
+    pytest.importorskip("openvino")
+    # lftorch's one Core, not a second: two Cores' CPU plugins can leave a freed signal stack (see _openvino_core)
+    compiled = _openvino_core().compile_model(str(models[mode, formulation, 20]), "CPU")
     lf = torch.rand(2, 3, *SRC.image_shape, generator=torch.Generator().manual_seed(5))
     dz = torch.tensor([0.45, 0.9])
     got = compiled({"lf": lf.numpy(), "dz": dz.numpy()})["out"]

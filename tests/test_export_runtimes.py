@@ -207,3 +207,50 @@ def test_the_python_examples_refuse_a_dz_outside_the_models_range(tmp_path, grap
         assert proc.returncode == 1 and "outside the model's dz_range [0.1, 0.5]" in proc.stderr, proc.stderr
         assert not (tmp_path / "0.6.exr").exists()
         assert run("0.5").returncode == 0 and (tmp_path / "0.5.exr").exists()
+
+
+_TWO_COMPILES_THEN_SIGNALS = r"""
+import ctypes, signal, subprocess, sys
+import numpy as np, onnx
+from onnx import TensorProto, helper
+from lftorch.export import compile_openvino
+
+signal.signal(signal.SIGCHLD, lambda *_: None)  # what torch's DataLoader sets (SA_ONSTACK, as every Python handler)
+graph = helper.make_graph([helper.make_node("Relu", ["x"], ["y"])], "g",
+                          [helper.make_tensor_value_info("x", TensorProto.FLOAT, [2])],
+                          [helper.make_tensor_value_info("y", TensorProto.FLOAT, [2])])
+onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), sys.argv[1])
+
+
+class Stack(ctypes.Structure):
+    _fields_ = [("sp", ctypes.c_void_p), ("flags", ctypes.c_int), ("size", ctypes.c_size_t)]
+
+
+for _ in range(3):
+    first, second = compile_openvino(sys.argv[1]), compile_openvino(sys.argv[1])
+    first({"x": np.ones(2, np.float32)})
+    del first  # in the order they were made: not the reverse
+    del second
+    stack = Stack()
+    assert ctypes.CDLL(None).sigaltstack(None, ctypes.byref(stack)) == 0
+    if stack.sp and not stack.flags & 2:  # SS_DISABLE
+        spans = [[int(a, 16) for a in line.split()[0].split("-")] for line in open("/proc/self/maps")]
+        assert any(lo <= stack.sp and stack.sp + stack.size <= hi for lo, hi in spans), "signal stack unmapped"
+    for _ in range(20):  # each child's end is a SIGCHLD, its handler's frame written on the signal stack
+        subprocess.run([sys.executable, "-c", "pass"], check=True)
+print("ok")
+"""
+
+
+@pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="reads /proc/self/maps (Linux)")
+def test_two_openvino_compiles_leave_the_signal_stack_valid(tmp_path):
+    """Regression: compile_openvino made one ov.Core per call; two CPU plugins destroyed in the order they were
+    made left the main thread's sigaltstack on a freed buffer, and the next Python signal handler (SIGCHLD, after
+    torch's DataLoader) wrote its frame there: heap corruption, or SIGSEGV (the run of test_data_formats.py then
+    this file died in test_the_python_examples_refuse_a_dz_outside_the_models_range). See export._openvino_core."""
+    import sys
+
+    pytest.importorskip("openvino")
+    proc = subprocess.run([sys.executable, "-c", _TWO_COMPILES_THEN_SIGNALS, str(tmp_path / "relu.onnx")],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", (proc.returncode, proc.stdout + proc.stderr)
