@@ -312,37 +312,30 @@ def _count(minimum: int):
     return parse
 
 
-def _fraction(text: str) -> float:
-    """An argparse type: a number in (0, 1]."""
+def _number(text: str, accept, rule: str) -> float:
+    """``text`` as a float that ``accept`` takes, else an argparse error saying ``rule``."""
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not 0 < value <= 1:
-        raise argparse.ArgumentTypeError(f"must lie in (0, 1], got {text}")
+    if not accept(value):  # NaN fails every rule: each asks for a comparison to hold
+        raise argparse.ArgumentTypeError(f"must {rule}, got {text}")
     return value
+
+
+def _fraction(text: str) -> float:
+    """An argparse type: a number in (0, 1]."""
+    return _number(text, lambda v: 0 < v <= 1, "lie in (0, 1]")
 
 
 def _positive(text: str) -> float:
     """An argparse type: a finite number > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
-    return value
+    return _number(text, lambda v: math.isfinite(v) and v > 0, "be a finite number > 0")
 
 
 def _finite(text: str) -> float:
     """An argparse type: a finite number."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
-    return value
+    return _number(text, math.isfinite, "be a finite number")
 
 
 def _extension(text: str) -> str:

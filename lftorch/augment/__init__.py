@@ -200,10 +200,45 @@ class _Geometric(_Labelled):
         return (out >= 1 - 1e-6).to(input.dtype) if is_mask and index.boxed else out
 
 
+class _Reindexed:
+    """kornia's entry points (``AugmentationSequential``) of a re-indexing op: images and masks through
+    ``_reindex`` (a box-filtered mask stays 1 only where its whole box was)."""
+
+    def apply_transform(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
+                        transform: Optional[Tensor] = None) -> Tensor:
+        return self._reindex(input, params)
+
+    def apply_transform_mask(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
+                             transform: Optional[Tensor] = None) -> Tensor:
+        return self._reindex(input, params, is_mask=True)
+
+
 # ------------------------------------------------------------------------------------------- translation
 
 
-class RandomFrameTranslation(_Labelled, AugmentationBase2D):
+class _Resampled:
+    """kornia's entry points (``AugmentationSequential``) of an op that re-samples rays by one drawn amount per
+    sample (``params[self._AMOUNT]``, 0 where ``p`` left the sample alone): images in the op's mode, masks nearest
+    (a mask never blends), both through the op's ``_kornia(input, params, mode)``."""
+
+    _AMOUNT: str
+
+    def forward_parameters(self, batch_shape: Tuple[int, ...]) -> Dict[str, Tensor]:
+        params = super().forward_parameters(batch_shape)
+        amount = params[self._AMOUNT]
+        params[self._AMOUNT] = torch.where(_applied(params), amount, torch.zeros_like(amount))
+        return params
+
+    def apply_transform(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
+                        transform: Optional[Tensor] = None) -> Tensor:
+        return self._kornia(input, params, flags["mode"])
+
+    def apply_transform_mask(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
+                             transform: Optional[Tensor] = None) -> Tensor:
+        return self._kornia(input, params, "nearest")
+
+
+class RandomFrameTranslation(_Labelled, _Resampled, AugmentationBase2D):
     r"""Translate each light field of a batch by its own random Δz (:func:`lftorch.augment.functional.translate`).
 
     The output is the light field the frame moved to ``frame.z + Δz`` records (DESIGN.md §2): with ``keep="fov"``
@@ -249,6 +284,8 @@ class RandomFrameTranslation(_Labelled, AugmentationBase2D):
         >>> out, valid = seq(lf, torch.ones(2, 1, 80, 80))
     """
 
+    _AMOUNT = "dz"
+
     def __init__(self, frame: Frame, dz: Tuple[float, float] = (-1.0, 1.0), p: float = 0.5,
                  same_on_batch: bool = False, keepdim: bool = False, mode: str = "bilinear", keep: str = "fov",
                  label_mode: str = "nearest") -> None:
@@ -266,25 +303,12 @@ class RandomFrameTranslation(_Labelled, AugmentationBase2D):
         self.flags = {"frame": frame, "mode": mode, "keep": keep, "label_mode": label_mode}
         self.frame = frame
 
-    def forward_parameters(self, batch_shape: Tuple[int, ...]) -> Dict[str, Tensor]:
-        params = super().forward_parameters(batch_shape)
-        params["dz"] = torch.where(_applied(params), params["dz"], torch.zeros_like(params["dz"]))
-        return params
-
     def _kornia(self, input: Tensor, params: Dict[str, Tensor], mode: str) -> Tensor:
         _check_shape(type(self).__name__, input, self.frame)
         _check_params(type(self).__name__, params, input.shape[0])
         return FN._translate_group(input, self.frame, [FN._after(self.frame, ("moved", float(d), self.flags["keep"]))
                                                       for d in params["dz"].tolist()],
                                    params["dz"].to(torch.float64), self.flags["keep"], mode)[0]
-
-    def apply_transform(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
-                        transform: Optional[Tensor] = None) -> Tensor:
-        return self._kornia(input, params, flags["mode"])
-
-    def apply_transform_mask(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
-                             transform: Optional[Tensor] = None) -> Tensor:
-        return self._kornia(input, params, "nearest")
 
     def apply_batch(self, batch: _Batch, params: Dict[str, Tensor]) -> _Batch:
         batch = batch.materialized()
@@ -296,7 +320,7 @@ class RandomFrameTranslation(_Labelled, AugmentationBase2D):
         return _Batch(out.lf, out.valid, out.disparity, out.mask, out.frame)
 
 
-class RandomRefocus(_Labelled, AugmentationBase2D):
+class RandomRefocus(_Labelled, _Resampled, AugmentationBase2D):
     r"""Shift-sum refocus of each light field by its own random shift ``s`` (:func:`lftorch.augment.functional.refocus`).
 
     View ``j`` is shifted by ``s·(j - (A-1)/2)`` hogels on both axes, interpolated along hogels only (the refocus of
@@ -322,6 +346,8 @@ class RandomRefocus(_Labelled, AugmentationBase2D):
         True
     """
 
+    _AMOUNT = "shift"
+
     def __init__(self, frame: Frame, shift: Tuple[float, float] = (-1.0, 1.0), p: float = 0.5,
                  same_on_batch: bool = False, keepdim: bool = False, mode: str = "bilinear") -> None:
         super().__init__(p=_check_p(type(self).__name__, p), same_on_batch=same_on_batch, keepdim=keepdim)
@@ -334,24 +360,11 @@ class RandomRefocus(_Labelled, AugmentationBase2D):
         self.flags = {"mode": mode}
         self.frame = frame
 
-    def forward_parameters(self, batch_shape: Tuple[int, ...]) -> Dict[str, Tensor]:
-        params = super().forward_parameters(batch_shape)
-        params["shift"] = torch.where(_applied(params), params["shift"], torch.zeros_like(params["shift"]))
-        return params
-
     def _kornia(self, input: Tensor, params: Dict[str, Tensor], mode: str) -> Tensor:
         _check_shape(type(self).__name__, input, self.frame)
         _check_params(type(self).__name__, params, input.shape[0])
         proxy = FN.proxy_frame(self.frame.hogels, self.frame.directions)
         return _translate_lf(input, proxy, proxy, mode=mode, dz=params["shift"].to(torch.float64))
-
-    def apply_transform(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
-                        transform: Optional[Tensor] = None) -> Tensor:
-        return self._kornia(input, params, flags["mode"])
-
-    def apply_transform_mask(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
-                             transform: Optional[Tensor] = None) -> Tensor:
-        return self._kornia(input, params, "nearest")
 
     def apply_batch(self, batch: _Batch, params: Dict[str, Tensor]) -> _Batch:
         batch = batch.materialized()
@@ -491,7 +504,7 @@ class RandomLightFieldTranspose(_Geometric, _FrameChecked, GeometricAugmentation
         return step, [("transpose",) if a else None for a in on.tolist()], None
 
 
-class RandomLightFieldRot90(_Geometric, _FrameChecked, AugmentationBase2D):
+class RandomLightFieldRot90(_Geometric, _Reindexed, _FrameChecked, AugmentationBase2D):
     r"""Rotate the scene by ``k`` quarter turns: ``torch.rot90`` of the whole integral image, which turns the hogel
     grid and every hogel's directions together (as a rotated scene would be recorded); maps turn with it.
 
@@ -535,14 +548,6 @@ class RandomLightFieldRot90(_Geometric, _FrameChecked, AugmentationBase2D):
     def _image_frame(self, frame: Frame) -> Frame:
         return _mirrored(_transposed(frame), 1)
 
-    def apply_transform(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
-                        transform: Optional[Tensor] = None) -> Tensor:
-        return self._reindex(input, params)
-
-    def apply_transform_mask(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
-                             transform: Optional[Tensor] = None) -> Tensor:
-        return self._reindex(input, params, is_mask=True)
-
     def step(self, params, batch, hogels, directions):
         k = params["k"].reshape(-1).expand(batch) if params["k"].numel() == 1 else params["k"]
         return FN.rot90_step(batch, hogels, directions, k), rot90_ops(k.tolist()), None
@@ -551,7 +556,7 @@ class RandomLightFieldRot90(_Geometric, _FrameChecked, AugmentationBase2D):
 # ------------------------------------------------------------------------------------------- crop and scale
 
 
-class _Window(_Geometric, AugmentationBase2D):
+class _Window(_Geometric, _Reindexed, AugmentationBase2D):
     """A random window of ``factor·w × factor·h`` hogels of each sample, brought to ``w × h`` hogels (``factor``
     from ``factors``, ``method`` of :func:`lftorch.augment.functional.scale`), all directions kept. Always applied:
     a skipped sample would keep another size."""
@@ -594,14 +599,6 @@ class _Window(_Geometric, AugmentationBase2D):
         ops = [("window", int(a), int(b), int(n), self.hogels[0], self.hogels[1], self.method)
                for a, b, n in zip(x0.tolist(), y0.tolist(), k.tolist())]
         return step, ops, None if bool((k == 1).all()) else 1.0 / k.double()
-
-    def apply_transform(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
-                        transform: Optional[Tensor] = None) -> Tensor:
-        return self._reindex(input, params)
-
-    def apply_transform_mask(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
-                             transform: Optional[Tensor] = None) -> Tensor:
-        return self._reindex(input, params, is_mask=True)
 
 
 class RandomLightFieldCrop(_Window):
@@ -662,7 +659,7 @@ class RandomLightFieldScale(_Window):
 # ------------------------------------------------------------------------------------------- angular
 
 
-class RandomAngularCrop(_Geometric, AugmentationBase2D):
+class RandomAngularCrop(_Geometric, _Reindexed, AugmentationBase2D):
     r"""A window of ``directions = (ax, ay)`` views of each light field (:func:`lftorch.augment.functional.angular_crop`):
     EPINET's 9×9 → 7×7 or 5×5, LF-SR's 9×9 → 5×5.
 
@@ -718,16 +715,8 @@ class RandomAngularCrop(_Geometric, AugmentationBase2D):
                              "map this is; use centred=True with labels")
         return super().apply_batch(batch, params)
 
-    def apply_transform(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
-                        transform: Optional[Tensor] = None) -> Tensor:
-        return self._reindex(input, params)
 
-    def apply_transform_mask(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
-                             transform: Optional[Tensor] = None) -> Tensor:
-        return self._reindex(input, params)
-
-
-class AngularStride(_Geometric, AugmentationBase2D):
+class AngularStride(_Geometric, _Reindexed, AugmentationBase2D):
     r"""Every ``m``-th view, centred (:func:`lftorch.augment.functional.angular_stride`): 9×9 with ``stride=(2, 2)``
     → 5×5 views 0, 2, …, 8. A point's image moves ``m`` times as far per kept step, so disparities multiply by ``m``
     (strides must agree on x and y); the frame is the kept directions'. Always applied.
@@ -762,14 +751,6 @@ class AngularStride(_Geometric, AugmentationBase2D):
         if batch.disparity is not None and self.stride[0] != self.stride[1]:
             raise ValueError(f"AngularStride: a disparity map needs the same stride on x and y, got {self.stride}")
         return super().apply_batch(batch, params)
-
-    def apply_transform(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
-                        transform: Optional[Tensor] = None) -> Tensor:
-        return self._reindex(input, params)
-
-    def apply_transform_mask(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
-                             transform: Optional[Tensor] = None) -> Tensor:
-        return self._reindex(input, params)
 
 
 # ------------------------------------------------------------------------------------------- photometric
