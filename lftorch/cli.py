@@ -463,9 +463,14 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Time, PSNR/MSE against the analytic ground truth, and peak memory of lftorch's "
                                    "modes and dtypes, onnxruntime, scipy.ndimage.map_coordinates and the seed's "
                                    "forward mapping, on the Table 5.1 change of frame and a training batch; and "
-                                   "bilinear against the machine's floor (the needed bytes at the measured "
-                                   "bandwidth, or a read probe of exactly the needed values, whichever is longer). "
-                                   "Writes DIR/tradeoff.csv, DIR/tradeoff.png and DIR/floor.csv.")
+                                   "bilinear against the machine's floor (the needed source rows' 64-byte cache lines at the "
+                                   "measured read bandwidth plus the output at the measured write bandwidth, or a "
+                                   "read probe of exactly the needed values, whichever is longer; every figure names "
+                                   "the CPU, its vector path and the load); the augmentation pipeline against plain "
+                                   "numpy (samples/s); and, in the full run, the fused kernel against a compiled "
+                                   "pure-torch separable gather in every mode. Writes DIR/tradeoff.csv, "
+                                   "DIR/tradeoff.png, DIR/floor.csv, DIR/augment.csv and (full run) "
+                                   "DIR/compiled_gather.csv.")
     p.add_argument("--quick", action="store_true", help="Table 5.1 at half scale (under two minutes on 2 cores)")
     p.add_argument("--out", default="bench-out", metavar="DIR", help="where to write (default: %(default)s)")
     _add_no_progress(p)
