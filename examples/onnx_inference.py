@@ -21,23 +21,19 @@ import os
 import sys
 
 import numpy as np
-import OpenImageIO as oiio
 
 from lftorch.atomic import InputGuard, check_target, check_writable
 from lftorch.imagefile import (PIXEL_FORMATS, channel_names, check_lossless, file_extension, image_format,
-                               output_format, write_pixels)
+                               output_format, read_pixels, write_pixels)
 
 
 def read_image(path: str) -> np.ndarray:
-    """(C, H, W) float32 in [0, 1] for integer files."""
-    image = oiio.ImageInput.open(path)
-    if image is None:
-        sys.exit(f"{path}: cannot open image: {oiio.geterror()}")
-    pixels = image.read_image(format="float")
-    image.close()
-    if pixels is None:
-        sys.exit(f"{path}: cannot read image")
-    pixels = pixels if pixels.ndim == 3 else pixels[:, :, None]
+    """(C, H, W) float32, integer files scaled to [0, 1]; lftorch's reader, so that a PFM comes top row first and
+    a fourth channel is kept as stored (OpenImageIO's defaults flip the one and premultiply the other)."""
+    try:
+        pixels = read_pixels(path)
+    except OSError as exc:
+        sys.exit(str(exc))
     return np.ascontiguousarray(pixels.transpose(2, 0, 1), dtype=np.float32)
 
 

@@ -343,14 +343,16 @@ _NO_TORCH = "import os, sys, runpy; sys.modules['torch'] = None; sys.argv = sys.
             "sys.path.insert(0, os.path.dirname(sys.argv[0])); runpy.run_path(sys.argv[0], run_name='__main__')"
 
 
-@pytest.mark.parametrize("example,runtime", [("onnx_inference.py", "onnxruntime"),
-                                             ("openvino_inference.py", "openvino")])
-def test_inference_examples_need_no_torch_and_refuse_non_finite_dz(tmp_path, models, example, runtime):
+@pytest.mark.parametrize("example,runtime,suffix", [("onnx_inference.py", "onnxruntime", ".exr"),
+                                                    ("onnx_inference.py", "onnxruntime", ".pfm"),
+                                                    ("openvino_inference.py", "openvino", ".exr")])
+def test_inference_examples_need_no_torch_and_refuse_non_finite_dz(tmp_path, models, example, runtime, suffix):
+    # a PFM stores its rows bottom-up: the example must read it top row first, as lftorch does
     _runtime(runtime)
     lf = torch.rand(3, *SRC.image_shape)
-    io.write_image(tmp_path / "in.exr", lf)
+    io.write_image(tmp_path / f"in{suffix}", lf)
     run = lambda *args: subprocess.run([sys.executable, "-c", _NO_TORCH, str(ROOT / "examples" / example),  # noqa: E731
-                                        str(models["bicubic", 20]), str(tmp_path / "in.exr"), *args],
+                                        str(models["bicubic", 20]), str(tmp_path / f"in{suffix}"), *args],
                                        capture_output=True, text=True)
     proc = run(str(tmp_path / "out.exr"), "--dz", "0.3")
     assert proc.returncode == 0, proc.stderr
