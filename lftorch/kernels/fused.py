@@ -19,6 +19,7 @@ from torch import Tensor
 
 from ..checks import has_internal_overlap
 from .build import load
+from .output import new_output
 from .taps import BAND_SLACK, CUBIC_A, TAPS_PER_AXIS
 
 __all__ = ["FusedTables", "build_tables", "run", "available", "fused_sample", "DTYPES", "vector_path"]
@@ -323,8 +324,9 @@ def fused_sample(lf: Tensor, ix: Tensor, jx: Tensor, iy: Tensor, jy: Tensor, hog
     """:func:`build_tables` and :func:`run` as one operator, for ``torch.compile``: the tables' sizes depend on
     the positions' values, so they are built inside the op, where the graph does not see them."""
     tables = build_tables((ix, jx), (iy, jy), tuple(hogels), tuple(directions), mode, lf.dtype)
-    out = lf.new_empty(lf.shape[0], lf.shape[1], iy.shape[1] * iy.shape[2], ix.shape[1] * ix.shape[2])
-    return run(lf if lf.stride(-1) == 1 else lf.contiguous(), tables, out, fresh=True)
+    out, untouched = new_output((lf.shape[0], lf.shape[1], iy.shape[1] * iy.shape[2], ix.shape[1] * ix.shape[2]),
+                                lf.dtype)
+    return run(lf if lf.stride(-1) == 1 else lf.contiguous(), tables, out, fresh=untouched)
 
 
 @fused_sample.register_fake
