@@ -6,6 +6,8 @@ skipped inside ``torch.compile`` and ONNX tracing, where the graph must not depe
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 
@@ -76,12 +78,14 @@ def check_dz(dz: Tensor | float | None, src: Frame, dst: Frame, batch: int, devi
     if dz.ndim > 1 or (dz.ndim == 1 and dz.shape[0] not in (1, batch)):
         raise ValueError(f"dz must be a scalar or a tensor of shape ({batch},) (one Δz per sample), "
                          f"got shape {tuple(dz.shape)}")
-    if values_visible() and not bool(torch.isfinite(dz).all()):
-        raise ValueError(f"dz must be finite, got {dz.detach().cpu().tolist()}")
-    for plane in (zc for zc in dst.convergence_z if zc is not None):  # per axis: a general frame has one each
-        if values_visible() and bool((src.z + dz == plane).any()):
-            raise ValueError(f"dz = {dz.detach().cpu().tolist()} puts {dst.describe()} on its own convergence plane "
-                             f"z = {plane:g}, where its rays are undefined")
+    if values_visible():  # as Python floats: float64 arithmetic as torch's, without a tensor op per test
+        values = dz.detach().cpu().reshape(-1).tolist()
+        if not all(map(math.isfinite, values)):
+            raise ValueError(f"dz must be finite, got {dz.detach().cpu().tolist()}")
+        for plane in (zc for zc in dst.convergence_z if zc is not None):  # per axis: a general frame has one each
+            if any(src.z + v == plane for v in values):
+                raise ValueError(f"dz = {dz.detach().cpu().tolist()} puts {dst.describe()} on its own convergence "
+                                 f"plane z = {plane:g}, where its rays are undefined")
     return dz.expand(batch)
 
 

@@ -12,8 +12,9 @@ A call runs in two steps:
 
 1. **plan** (:func:`plan_translation`, :func:`plan_sampling`): from the frames and Δz, the source positions of
    both axes and what the chosen kernel needs — the fused kernel's tables of taps, or the ``grid_sample``
-   path's grids, windows and pass order. A plan is a value; :class:`FrameTranslation` keeps the plans of its
-   frames and reuses them while Δz stays the same.
+   path's grids, windows and pass order. A plan is a value, kept for calls that repeat its arguments
+   (:mod:`lftorch.plan_cache`): :class:`FrameTranslation` keeps its own, :func:`translate` shares
+   :data:`PLANS`.
 2. **run** (:func:`run_plan`) on a kernel of :mod:`lftorch.kernels`: ``"fused"`` (C++, both passes in one sweep,
    no gradients) wherever no gradient is needed and it is built, else ``"grid_sample"`` (differentiable).
 
@@ -24,9 +25,8 @@ zeros, so a frame translated onto itself is the identity.
 
 from __future__ import annotations
 
-import collections
+import functools
 import math
-import threading
 import warnings
 from dataclasses import dataclass
 from typing import Callable
@@ -39,11 +39,13 @@ from .checks import (MODES, check_antialias, check_dz, check_light_field, check_
 from .frame import Frame
 from .kernels import fused
 from .kernels.grid import GridPlan, plan_grid, run_grid
+from .kernels.output import new_output
 from .kernels.taps import TAPS_PER_AXIS
+from .plan_cache import PlanCache
 
 __all__ = ["translate", "FrameTranslation", "source_coordinates", "sample_rays", "MODES", "NoSourceRayWarning",
            "SamplingPlan", "plan_translation", "plan_sampling", "run_plan", "choose_kernel", "check_light_field",
-           "ray_mask", "KERNELS"]
+           "ray_mask", "KERNELS", "PLANS"]
 
 KERNELS = ("fused", "grid_sample")
 
@@ -115,6 +117,12 @@ class SamplingPlan:
         """``(batch,)`` bool: samples whose output sees no source ray at all."""
         return ~(self.valid_x.flatten(1).any(1) & self.valid_y.flatten(1).any(1))
 
+    @functools.cached_property
+    def any_blind(self) -> bool:
+        """Whether some sample sees no source ray (:meth:`blind`); worked out once per plan, where values are
+        visible (not inside ``torch.compile``)."""
+        return bool(self.blind().any())
+
 
 def choose_kernel(lf: Tensor, *positions: Tensor, kernel: str | None = None) -> str:
     """The kernel for sampling ``lf`` at ``positions``: ``kernel`` if given (``"fused"`` only where it can run),
@@ -182,6 +190,12 @@ def plan_translation(src: Frame, dst: Frame, dz: Tensor, mode: str, *, kernel: s
                          antialias=antialias)
 
 
+# The plans :func:`translate` keeps for calls that repeat their frames, Δz, mode, kernel and dtype (a loop over
+# images): thread-safe, the 8 least recently used, at most 64 MiB of tables (one Table 5.1 plan takes 0.2 MB).
+# ``PLANS.clear()`` forgets them; ``PLANS.size = 0`` stops keeping any.
+PLANS = PlanCache(plan_translation, 8, max_bytes=64 << 20)
+
+
 def run_plan(lf: Tensor, plan: SamplingPlan, *, out: Tensor | None = None,
              memory_budget: int | None = None) -> Tensor:
     """Sample ``lf (B, C, H, W)`` as ``plan`` says; returns ``(B, C, My·Ky, Mx·Kx)`` in ``lf``'s dtype, written into
@@ -209,7 +223,8 @@ def run_plan(lf: Tensor, plan: SamplingPlan, *, out: Tensor | None = None,
         dense = lf if lf.stride(-1) == 1 else lf.contiguous()  # the kernel reads rows as dense runs
         if out is not None and out.stride(-1) == 1:
             return fused.run(dense, plan.tables, out)
-        result = fused.run(dense, plan.tables, lf.new_empty(batch, channels, *plan.out_shape), fresh=True)
+        output, untouched = new_output((batch, channels, *plan.out_shape), lf.dtype)
+        result = fused.run(dense, plan.tables, output, fresh=untouched)
     elif plan.positions is not None:
         result = fused.fused_sample(lf, *plan.positions, list(plan.hogels), list(plan.directions), plan.mode)
     else:
@@ -318,15 +333,15 @@ def translate(
         >>> translate(torch.rand(2, 3, 120, 120), src, dst).shape
         torch.Size([2, 3, 30, 30])
     """
-    return _translate(lf, src, dst, plan_translation, mode=mode, dz=dz, return_mask=return_mask,
-                      antialias=antialias, optimize=optimize, memory_limit=memory_limit, out=out, kernel=kernel)
+    return _translate(lf, src, dst, PLANS.plan, mode=mode, dz=dz, return_mask=return_mask, antialias=antialias,
+                      optimize=optimize, memory_limit=memory_limit, out=out, kernel=kernel)
 
 
 def _translate(lf: Tensor, src: Frame, dst: Frame, planner: Callable[..., SamplingPlan], *, mode: str,
                dz: Tensor | float | None, return_mask: bool, antialias: int, optimize: bool,
                memory_limit: int | None, out: Tensor | None, kernel: str | None) -> Tensor | tuple[Tensor, Tensor]:
-    """:func:`translate`, with the plan made by ``planner`` (:func:`plan_translation`'s signature): the function
-    plans afresh, :class:`FrameTranslation` reuses its plans."""
+    """:func:`translate`, with the plan made by ``planner`` (:func:`plan_translation`'s signature): the function's
+    :data:`PLANS`, or a :class:`FrameTranslation`'s own cache."""
     check_mode(mode)
     check_antialias(antialias)
     check_light_field(lf, src)
@@ -355,16 +370,14 @@ def _translate(lf: Tensor, src: Frame, dst: Frame, planner: Callable[..., Sampli
         image, mask = _supersampled(x, src, dst, antialias, mode=mode, dz=dz, optimize=optimize, kernel=kernel)
         image = image if out is None else out.copy_(image)
     else:
-        # (FrameTranslation, the planner that keeps plans, has no antialias: an antialiased call plans afresh)
+        # (the caches keep point-sampling plans: an antialiased call plans afresh)
         plan = (planner(src, dst, dzs, mode, kernel=kernel, dtype=x.dtype, crop=optimize) if antialias == 1 else
                 plan_translation(src, dst, dzs, mode, kernel=kernel, dtype=x.dtype, antialias=antialias))
         image = run_plan(x, plan, out=out)
-        if batch and values_visible():
-            blind = plan.blind()
-            if bool(blind.any()):
-                warnings.warn(NoSourceRayWarning(
-                    f"{dst.describe()} sees no ray of the source {src.describe()} at Δz = "
-                    f"{plan.dz[blind].tolist()}: the output there is all zeros"), stacklevel=3)
+        if batch and values_visible() and plan.any_blind:
+            warnings.warn(NoSourceRayWarning(
+                f"{dst.describe()} sees no ray of the source {src.describe()} at Δz = "
+                f"{plan.dz[plan.blind()].tolist()}: the output there is all zeros"), stacklevel=3)
         mask = ray_mask(plan.valid_x, plan.valid_y, batch).to(lf.dtype) if return_mask else None
     if unbatched:
         image, mask = image[0], (None if mask is None else mask[0])
@@ -429,18 +442,8 @@ class FrameTranslation(nn.Module):
         super().__init__()
         check_mode(mode)
         self.src, self.dst, self.mode, self.return_mask = src, dst, mode, return_mask
-        self._plans: collections.OrderedDict = collections.OrderedDict()
-        self._plans_lock = threading.Lock()  # one module may serve several threads (DataLoader threads, servers)
-
-    def __getstate__(self) -> dict:  # pickled or copied without its lock and its plans (rebuilt on first use)
-        state = self.__dict__.copy()
-        state.pop("_plans_lock", None)
-        state["_plans"] = collections.OrderedDict()
-        return state
-
-    def __setstate__(self, state: dict) -> None:
-        super().__setstate__(state)
-        self._plans_lock = threading.Lock()
+        # thread-safe (one module may serve DataLoader threads, a server's), pickled and copied empty
+        self._plans = PlanCache(plan_translation, self.PLANS_KEPT)
 
     def forward(self, lf: Tensor, dz: Tensor | None = None, out: Tensor | None = None) -> Tensor | tuple[Tensor, Tensor]:
         return _translate(lf, self.src, self.dst, self.plan, mode=self.mode, dz=dz, return_mask=self.return_mask,
@@ -448,25 +451,9 @@ class FrameTranslation(nn.Module):
 
     def plan(self, src: Frame, dst: Frame, dz: Tensor, mode: str, *, kernel: str, dtype: torch.dtype,
              crop: bool = True) -> SamplingPlan:
-        """:func:`plan_translation`, kept for the next call with the same frames, Δz values, mode, kernel and dtype."""
-        if not values_visible() or dz.device.type != "cpu" or (torch.is_grad_enabled() and dz.requires_grad):
-            return plan_translation(src, dst, dz, mode, kernel=kernel, dtype=dtype, crop=crop)
-        values = dz[:1] if bool((dz == dz[:1]).all()) else dz  # one Δz for all: one plan for every batch size
-        key = (src, dst, mode, kernel, dtype, crop, values.numpy().tobytes())
-        with self._plans_lock:
-            plan = self._plans.get(key)
-            if plan is not None:
-                self._plans.move_to_end(key)
-                return plan
-        # planned outside the lock (threads planning the same Δz at once each get a correct plan); on a copy of
-        # Δz, so that the kept plan never sees the caller change its tensor
-        plan = plan_translation(src, dst, dz.clone(), mode, kernel=kernel, dtype=dtype, crop=crop)
-        with self._plans_lock:
-            self._plans[key] = plan
-            self._plans.move_to_end(key)
-            while len(self._plans) > self.PLANS_KEPT:
-                self._plans.popitem(last=False)
-        return plan
+        """:func:`plan_translation`, kept for the next call with the same frames, Δz values, mode, kernel and dtype
+        (:meth:`PlanCache.plan <lftorch.plan_cache.PlanCache.plan>`)."""
+        return self._plans.plan(src, dst, dz, mode, kernel=kernel, dtype=dtype, crop=crop)
 
     def extra_repr(self) -> str:
         return f"src={self.src.describe()}, dst={self.dst.describe()}, mode={self.mode!r}"

@@ -19,7 +19,7 @@ import torch
 
 from lftorch import translate
 from lftorch.kernels import build, fused
-from lftorch.translation import MODES
+from lftorch.translation import MODES, PLANS
 from test_translate import CASES, _lf
 
 SOURCES = [Path(build.__file__).with_name(f"{name}.cpp") for name in ("fused", "tables", "probe")]
@@ -32,11 +32,14 @@ REQUIRED = ("g++-11", "clang++") if os.environ.get("CI") else ()
 
 @pytest.fixture
 def fresh_kernels(monkeypatch, tmp_path):
-    """Builds go to an empty cache; the loaded libraries are forgotten before and after."""
+    """Builds go to an empty cache; the loaded libraries and translate's kept plans (built by the libraries loaded
+    before) are forgotten before and after."""
     monkeypatch.setenv("LFTORCH_CACHE", str(tmp_path / "cache"))
     build.load.cache_clear()
+    PLANS.clear()
     yield tmp_path / "cache"
     build.load.cache_clear()
+    PLANS.clear()
 
 
 @pytest.mark.parametrize("compiler", list(dict.fromkeys(COMPILERS + list(REQUIRED))))

@@ -1,0 +1,136 @@
+"""The plans kept for repeated calls (lftorch/plan_cache.py): reused exactly when everything a plan depends on
+repeats, bounded in count and bytes, owning their Δz, copied empty; translate's shared cache gives what planning
+afresh gives."""
+
+import copy
+import pickle
+import threading
+
+import pytest
+import torch
+
+from lftorch import translate
+from lftorch.plan_cache import PlanCache, plan_bytes
+from lftorch.translation import PLANS, plan_translation, run_plan
+from test_translate import CASES, _lf
+
+
+class _Counting:
+    """plan_translation, counting its calls (picklable: a module-level class)."""
+
+    def __init__(self):
+        self.calls = 0
+
+    def __call__(self, *args, **kwargs):
+        self.calls += 1
+        return plan_translation(*args, **kwargs)
+
+
+def _dz(*values):
+    return torch.tensor(values, dtype=torch.float64)
+
+
+def _plan(cache, dz, mode="bilinear", kernel="fused", dtype=torch.float32, case="convergent"):
+    src, dst = CASES[case]
+    return cache.plan(src, dst, dz, mode, kernel=kernel, dtype=dtype)
+
+
+def test_a_plan_is_reused_exactly_when_its_arguments_repeat():
+    planner = _Counting()
+    cache = PlanCache(planner, 16)
+    first = _plan(cache, _dz(0.2, -0.1))
+    assert _plan(cache, _dz(0.2, -0.1)) is first and planner.calls == 1
+    one = _plan(cache, _dz(0.3))
+    assert _plan(cache, _dz(0.3, 0.3, 0.3)) is one and planner.calls == 2  # one Δz for all: any batch size
+    for other in (dict(dz=_dz(0.2, -0.1 + 1e-15)), dict(dz=_dz(0.2, -0.1), mode="nearest"),
+                  dict(dz=_dz(0.2, -0.1), kernel="grid_sample"), dict(dz=_dz(0.2, -0.1), dtype=torch.float64),
+                  dict(dz=_dz(0.2, -0.1), case="anisotropic")):
+        assert _plan(cache, **other) is not first
+    assert planner.calls == 7 and len(cache) == 7
+
+
+def test_the_least_recently_used_plans_go_first_by_count_and_by_bytes():
+    cache = PlanCache(plan_translation, 3)
+    plans = [_plan(cache, _dz(0.1 * k)) for k in range(3)]
+    assert _plan(cache, _dz(0.0)) is plans[0]  # now the most recently used
+    _plan(cache, _dz(0.5))
+    kept = [id(p) for p in cache.values()]
+    assert len(cache) == 3 and id(plans[1]) not in kept and id(plans[0]) in kept
+    size = plan_bytes(plans[0])
+    assert size > 0 and size == plan_bytes(_plan(PlanCache(plan_translation, 1), _dz(0.0)))
+    sizes = [plan_bytes(_plan(PlanCache(plan_translation, 1), _dz(0.1 * k))) for k in range(4)]
+    by_bytes = PlanCache(plan_translation, 10, max_bytes=sizes[2] + sizes[3])  # room for the last two
+    for k in range(4):
+        _plan(by_bytes, _dz(0.1 * k))
+    assert [p.dz.tolist() for p in by_bytes.values()] == [[0.1 * 2], [0.1 * 3]]
+    too_small = PlanCache(plan_translation, 10, max_bytes=size - 1)  # built, used, not kept
+    assert _plan(too_small, _dz(0.0)).tables is not None and len(too_small) == 0
+
+
+def test_a_kept_plan_owns_its_dz_and_differentiable_dz_is_not_kept():
+    cache = PlanCache(plan_translation, 4)
+    dz = _dz(0.3, -0.4)
+    kept = _plan(cache, dz)
+    dz[0] = 9.0
+    assert kept.dz.tolist() == [0.3, -0.4] and _plan(cache, dz) is not kept
+    wanted = _dz(0.3).requires_grad_()
+    before = len(cache)
+    _plan(cache, wanted, kernel="grid_sample")
+    assert len(cache) == before
+    with torch.no_grad():  # no gradient wanted: kept
+        _plan(cache, wanted, kernel="fused")
+    assert len(cache) == before + 1
+
+
+def test_a_cache_pickles_and_copies_empty_and_works_after():
+    cache = PlanCache(_Counting(), 4, max_bytes=1 << 20)
+    _plan(cache, _dz(0.2))
+    for clone in (copy.deepcopy(cache), pickle.loads(pickle.dumps(cache))):
+        assert len(clone) == 0 and (clone.size, clone.max_bytes) == (4, 1 << 20)
+        assert _plan(clone, _dz(0.2)) is _plan(clone, _dz(0.2)) and len(clone) == 1
+
+
+def test_a_bad_size_is_refused():
+    for size in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="size must be a non-negative integer"):
+            PlanCache(plan_translation, size)
+
+
+@pytest.mark.parametrize("kernel", ["fused", "grid_sample"])
+def test_translate_with_its_kept_plans_gives_what_planning_afresh_gives(kernel):
+    src, dst = CASES["every-parameter"]
+    lf = _lf(src, batch=2, seed=5)
+    dz = _dz(0.4, -0.25)
+    fresh = run_plan(lf, plan_translation(src, dst, dz, "bicubic", kernel=kernel, dtype=lf.dtype))
+    PLANS.clear()
+    for _ in range(2):  # planned, then kept
+        assert torch.equal(translate(lf, src, dst, mode="bicubic", dz=dz, kernel=kernel), fresh)
+    assert len(PLANS) >= 1
+    dz[1] = 0.1  # the caller's tensor changed in place: planned again
+    assert torch.equal(translate(lf, src, dst, mode="bicubic", dz=dz, kernel=kernel),
+                       run_plan(lf, plan_translation(src, dst, dz, "bicubic", kernel=kernel, dtype=lf.dtype)))
+
+
+def test_translate_shares_its_plans_between_threads():
+    src, dst = CASES["anisotropic"]
+    lf = _lf(src, batch=2, seed=6)
+    dzs = [_dz(0.05 * k, -0.1 * k) for k in range(12)]  # more Δz than PLANS keeps: evictions race
+    PLANS.clear()
+    expected = [translate(lf, src, dst, dz=dz) for dz in dzs]
+    errors, wrong = [], []
+
+    def work(seed):
+        try:
+            for step in range(40):
+                k = (seed * 7 + step * 5) % len(dzs)
+                if not torch.equal(translate(lf, src, dst, dz=dzs[k]), expected[k]):
+                    wrong.append(k)
+        except Exception as exc:  # noqa: BLE001 - any error is the failure
+            errors.append(exc)
+
+    threads = [threading.Thread(target=work, args=(seed,)) for seed in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors and not wrong and len(PLANS) <= PLANS.size
