@@ -11,7 +11,11 @@ plus the output at the write bandwidth. The probe is the one that binds where th
 runs: the hardware fetches whole cache lines and its prefetchers run ahead into the gaps, so reading the 28 % of
 each row's columns Table 5.1 needs, in 132 runs per row, costs about 85 % of reading the whole rows.
 ``x floor`` is a row's time over it (:func:`memory_floor`), and the summary gives each ratio against the bytes at
-bandwidth too; a workload whose data stay in the caches can beat either.
+bandwidth too; a workload whose data stay in the caches can beat either. The write bandwidth is into touched
+memory; what writing fresh memory costs (the page faults a drop-in call's new output takes) is measured beside it
+(:func:`fresh_write_bandwidth`) and shown, not counted. Every row times a call repeated in a loop: ``translate``
+reuses the plan it kept from the call before (:data:`lftorch.translation.PLANS`); the summary's ``planned`` column
+times the same call with the plan built afresh.
 Rows:
 
 - lftorch: nearest / bilinear / bicubic in float32, float16, bfloat16 and float64 (the default kernel: the
@@ -56,11 +60,11 @@ from .demo import seed_frames
 from .frame import Frame
 from .scene import demo_scene, render
 from .kernels.taps import axis_taps
-from .translation import FrameTranslation, source_coordinates, translate
+from .translation import PLANS, FrameTranslation, source_coordinates, translate
 
 __all__ = ["run_bench", "Row", "Workload", "workloads", "map_coordinates_translate", "forward_map_translate",
-           "Floor", "memory_floor", "bandwidth", "fresh_process_peak", "kernel_against_floor", "separable_taps",
-           "separable_gather", "kernel_against_compiled_gather"]
+           "Floor", "memory_floor", "bandwidth", "fresh_write_bandwidth", "fresh_process_peak", "kernel_against_floor",
+           "separable_taps", "separable_gather", "kernel_against_compiled_gather"]
 
 
 @dataclass
@@ -275,6 +279,22 @@ def bandwidth(megabytes: int = 256, rounds: int = 12) -> tuple[float, float]:
     for _ in range(rounds):
         read, write = min(read, _timed(buf.sum)), min(write, _timed(lambda: buf.fill_(1.0)))
     return buf.nbytes / read / 1e9, buf.nbytes / write / 1e9
+
+
+def fresh_write_bandwidth(megabytes: int = 256, rounds: int = 3) -> tuple[float, float]:
+    """GB/s filling memory just allocated, ``(torch.empty, lftorch's output allocation)``: what a drop-in call's
+    fresh output costs beyond the floor's write (into touched memory), for information, not part of the floor. The
+    first is mapped page by page as it is written (4 KiB faults, each zeroed); the second is
+    :func:`~lftorch.kernels.output.new_output`'s, in transparent huge pages where the system allows. With torch's
+    threads; the best of ``rounds`` interleaved rounds."""
+    from .kernels.output import new_output
+
+    shape = (megabytes * 2**20 // 4,)
+    plain = ours = math.inf
+    for _ in range(rounds):
+        plain = min(plain, _timed(lambda: torch.empty(shape).fill_(1.0)))
+        ours = min(ours, _timed(lambda: new_output(shape, torch.float32)[0].fill_(1.0)))
+    return shape[0] * 4 / plain / 1e9, shape[0] * 4 / ours / 1e9
 
 
 def _needed(coords: tuple[torch.Tensor, torch.Tensor], hogels: int, directions: int) -> list[np.ndarray]:
@@ -597,14 +617,17 @@ def kernel_against_floor(works: list[Workload], rounds: int = 7, echo=print) -> 
 
     kept = {w.name: (FrameTranslation(w.src, w.dst), torch.empty(*w.lf.shape[:2], *w.dst.image_shape)) for w in works}
     probes = {w.name: _probes(w) for w in works}
+    fresh = [0.0, 0.0]
     for round_ in range(rounds):
         read, write = bandwidth(rounds=1)
         rates = [max(rates[0], read), max(rates[1], write)]
+        fresh = [max(a, b) for a, b in zip(fresh, fresh_write_bandwidth(rounds=1))]
         for w in works:
             drop_in = lambda w=w: translate(w.lf, w.src, w.dst, dz=w.dz)  # noqa: E731
             for probe in probes[w.name]:  # in the cache state the drop-in call meets
                 keep((w.name, "probe"), probe)
             keep((w.name, "drop-in"), drop_in)
+            keep((w.name, "planned"), lambda drop_in=drop_in: (PLANS.clear(), drop_in()))
             keep((w.name, "1 thread"), drop_in, 1)
             for probe in probes[w.name]:  # and in the one the kept module meets
                 keep((w.name, "probe"), probe)
@@ -615,11 +638,15 @@ def kernel_against_floor(works: list[Workload], rounds: int = 7, echo=print) -> 
                                                                                float(w.dz[b]), 1)
                                                      for b in range(w.lf.shape[0])])
     echo(f"\nbilinear float32 against the floor, best of {rounds} interleaved rounds ({_path_label()}; load average "
-         f"{_load()}; {threads} threads unless said; bandwidth {rates[0]:.1f} GB/s read, {rates[1]:.1f} GB/s write; floor = the larger of the needed "
-         f"cache lines at that bandwidth and the read probe + the output written):")
+         f"{_load()}; {threads} threads unless said; bandwidth {rates[0]:.1f} GB/s read, {rates[1]:.1f} GB/s write "
+         f"into touched memory; floor = the larger of the needed cache lines at that bandwidth and the read probe + "
+         f"the output written). Not in the floor, for information: writing fresh memory runs at {fresh[0]:.1f} GB/s "
+         f"(torch.empty) and {fresh[1]:.1f} GB/s (lftorch's output allocation). drop-in: translate() as a loop calls "
+         f"it, its plan kept from the call before (lftorch.translation.PLANS); planned: the same with the plan built "
+         f"afresh each call:")
     echo(f"  {'workload':<16} {'bytes ms':>9} {'probe ms':>9} {'floor ms':>9} {'drop-in':>9} {'x':>5} {'x bytes':>7} "
-         f"{'1 thread':>9} {'out=+kept':>10} {'x':>5} {'x bytes':>7} {'grid_sample':>12} {'scipy o1':>9} "
-         f"{'speed-up':>9} {'max |Δ|':>8}")
+         f"{'planned':>9} {'x':>5} {'1 thread':>9} {'out=+kept':>10} {'x':>5} {'x bytes':>7} {'grid_sample':>12} "
+         f"{'scipy o1':>9} {'speed-up':>9} {'max |Δ|':>8}")
     summary = []
     for w in works:
         floor = memory_floor(w, tuple(rates), best.get((w.name, "probe"), 0.0))
@@ -627,11 +654,14 @@ def kernel_against_floor(works: list[Workload], rounds: int = 7, echo=print) -> 
         gap = float((translate(w.lf, w.src, w.dst, dz=w.dz, kernel="fused")
                      - translate(w.lf, w.src, w.dst, dz=w.dz, kernel="grid_sample")).abs().max())
         summary.append(dict(workload=w.name, stream_floor_ms=floor.stream_ms, probe_ms=floor.probe_ms,
-                            floor_ms=floor.ms, drop_in_ms=get("drop-in"), one_thread_ms=get("1 thread"),
-                            kept_ms=get("kept"), grid_sample_ms=get("grid_sample"), scipy_ms=get("scipy"), gap=gap,
-                            line_mb=floor.line_bytes / 1e6, path=_path_label()))
+                            floor_ms=floor.ms, drop_in_ms=get("drop-in"), planned_ms=get("planned"),
+                            one_thread_ms=get("1 thread"), kept_ms=get("kept"), grid_sample_ms=get("grid_sample"),
+                            scipy_ms=get("scipy"), gap=gap, line_mb=floor.line_bytes / 1e6, read_gbs=rates[0],
+                            write_gbs=rates[1], fresh_write_gbs=fresh[0], fresh_output_write_gbs=fresh[1],
+                            load=_load(), path=_path_label()))
         echo(f"  {w.name:<16} {floor.stream_ms:9.2f} {floor.probe_ms:9.2f} {floor.ms:9.2f} {get('drop-in'):9.2f} "
-             f"{get('drop-in') / floor.ms:5.2f} {get('drop-in') / floor.stream_ms:7.2f} {get('1 thread'):9.2f} "
+             f"{get('drop-in') / floor.ms:5.2f} {get('drop-in') / floor.stream_ms:7.2f} {get('planned'):9.2f} "
+             f"{get('planned') / floor.ms:5.2f} {get('1 thread'):9.2f} "
              f"{get('kept'):10.2f} {get('kept') / floor.ms:5.2f} {get('kept') / floor.stream_ms:7.2f} "
              f"{get('grid_sample'):12.1f} {get('scipy'):9.0f} {get('scipy') / get('drop-in'):8.0f}× {gap:8.1e}")
     return summary
