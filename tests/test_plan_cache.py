@@ -1,10 +1,9 @@
 """The plans kept for repeated calls (lftorch/plan_cache.py): reused exactly when everything a plan depends on
 repeats, bounded in count and bytes, owning their Δz, copied empty; translate's shared cache gives what planning
-afresh gives."""
+afresh gives (shared by threads: test_public_doors.py)."""
 
 import copy
 import pickle
-import threading
 
 import pytest
 import torch
@@ -109,28 +108,3 @@ def test_translate_with_its_kept_plans_gives_what_planning_afresh_gives(kernel):
     dz[1] = 0.1  # the caller's tensor changed in place: planned again
     assert torch.equal(translate(lf, src, dst, mode="bicubic", dz=dz, kernel=kernel),
                        run_plan(lf, plan_translation(src, dst, dz, "bicubic", kernel=kernel, dtype=lf.dtype)))
-
-
-def test_translate_shares_its_plans_between_threads():
-    src, dst = CASES["anisotropic"]
-    lf = _lf(src, batch=2, seed=6)
-    dzs = [_dz(0.05 * k, -0.1 * k) for k in range(12)]  # more Δz than PLANS keeps: evictions race
-    PLANS.clear()
-    expected = [translate(lf, src, dst, dz=dz) for dz in dzs]
-    errors, wrong = [], []
-
-    def work(seed):
-        try:
-            for step in range(40):
-                k = (seed * 7 + step * 5) % len(dzs)
-                if not torch.equal(translate(lf, src, dst, dz=dzs[k]), expected[k]):
-                    wrong.append(k)
-        except Exception as exc:  # noqa: BLE001 - any error is the failure
-            errors.append(exc)
-
-    threads = [threading.Thread(target=work, args=(seed,)) for seed in range(4)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    assert not errors and not wrong and len(PLANS) <= PLANS.size

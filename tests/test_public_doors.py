@@ -18,7 +18,7 @@ import torch
 from lftorch import Frame, FrameTranslation, translate
 from lftorch.checks import _cgroup_room, has_internal_overlap
 from lftorch.kernels import fused
-from lftorch.translation import KERNELS, plan_translation, run_plan, sample_rays, source_coordinates
+from lftorch.translation import KERNELS, PLANS, plan_translation, run_plan, sample_rays, source_coordinates
 from test_translate import CASES, _lf
 
 
@@ -115,13 +115,16 @@ def test_cpp_exceptions_come_back_as_python_errors():
     assert torch.equal(fused.run(lf, tables, torch.empty(1, 2, *dst.image_shape)), translate(lf, src, dst))
 
 
-def test_one_module_shared_by_threads():
-    """927 of 6000 calls raised KeyError from the plan cache before."""
+@pytest.mark.parametrize("shared", ["module", "translate"])
+def test_one_module_shared_by_threads(shared):
+    """927 of 6000 calls raised KeyError from the plan cache before; translate's plans are shared the same way."""
     src, dst = CASES["convergent"]
     op = FrameTranslation(src, dst)
     lf = _lf(src, batch=2, seed=4)
-    dzs = [torch.tensor([0.1 * k, -0.05 * k]) for k in range(7)]  # more Δz than plans kept: evictions race
+    dzs = [torch.tensor([0.1 * k, -0.05 * k]) for k in range(11)]  # more Δz than plans kept: evictions race
     expected = [translate(lf, src, dst, dz=dz) for dz in dzs]
+    call = (lambda dz: op(lf, dz=dz)) if shared == "module" else (lambda dz: translate(lf, src, dst, dz=dz))
+    cache = op._plans if shared == "module" else PLANS
     errors, wrong = [], []
 
     def work(seed):
@@ -129,7 +132,7 @@ def test_one_module_shared_by_threads():
         try:
             for _ in range(60):
                 k = int(rng.integers(len(dzs)))
-                if not torch.equal(op(lf, dz=dzs[k]), expected[k]):
+                if not torch.equal(call(dzs[k]), expected[k]):
                     wrong.append(k)
         except Exception as exc:  # noqa: BLE001 - any error is the failure
             errors.append(exc)
@@ -139,7 +142,7 @@ def test_one_module_shared_by_threads():
         t.start()
     for t in threads:
         t.join()
-    assert not errors and not wrong and len(op._plans) <= FrameTranslation.PLANS_KEPT
+    assert not errors and not wrong and len(cache) <= cache.size
 
 
 def test_a_kept_plan_owns_its_dz_and_the_module_pickles():
