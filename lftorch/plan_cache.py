@@ -8,7 +8,8 @@ one cache per module; :func:`~lftorch.translate` shares one per process (:data:`
 torch keeps its cuFFT plans.
 
 A cache is thread-safe (its entries change under a lock; a plan is built outside it, so threads that miss at once
-each build a correct one), owns its Δz (each plan is built on a copy, so a caller changing its tensor afterwards
+each build a correct one; a forked child, a DataLoader worker, gets a fresh lock even where another thread held it
+at the fork), owns its Δz (each plan is built on a copy, so a caller changing its tensor afterwards
 changes nothing kept), keeps at most ``size`` plans and ``max_bytes`` of their tensors and tables (the least
 recently used go first; a plan larger than that is built and not kept), and is pickled or copied empty.
 """
@@ -17,7 +18,9 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import os
 import threading
+import weakref
 from typing import Callable
 
 import numpy as np
@@ -42,6 +45,18 @@ def plan_bytes(value) -> int:
     return 0
 
 
+_CACHES: weakref.WeakSet = weakref.WeakSet()  # every cache, for the fork hook below
+
+
+def _after_fork_in_child() -> None:
+    for cache in list(_CACHES):
+        cache._lock = threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_after_fork_in_child)
+
+
 class PlanCache:
     """Plans kept for repeated calls (see the module's docstring).
 
@@ -57,6 +72,7 @@ class PlanCache:
         self.planner, self.size, self.max_bytes = planner, size, max_bytes
         self._plans: collections.OrderedDict = collections.OrderedDict()  # key -> (plan, bytes)
         self._lock = threading.Lock()
+        _CACHES.add(self)
 
     def __getstate__(self) -> dict:  # pickled or copied without its lock and its plans (rebuilt on first use)
         return {"planner": self.planner, "size": self.size, "max_bytes": self.max_bytes}

@@ -3,7 +3,9 @@ repeats, bounded in count and bytes, owning their Δz, copied empty; translate's
 afresh gives (shared by threads: test_public_doors.py)."""
 
 import copy
+import os
 import pickle
+import time
 
 import pytest
 import torch
@@ -108,3 +110,24 @@ def test_translate_with_its_kept_plans_gives_what_planning_afresh_gives(kernel):
     dz[1] = 0.1  # the caller's tensor changed in place: planned again
     assert torch.equal(translate(lf, src, dst, mode="bicubic", dz=dz, kernel=kernel),
                        run_plan(lf, plan_translation(src, dst, dz, "bicubic", kernel=kernel, dtype=lf.dtype)))
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="fork is POSIX's")
+def test_a_forked_child_plans_even_when_the_lock_was_held_at_the_fork():
+    src, dst = CASES["anisotropic"]
+    lf = _lf(src, seed=2)
+    expected = translate(lf, src, dst, dz=_dz(0.15))
+    with PLANS._lock:  # another thread inside the cache at the moment of the fork
+        pid = os.fork()
+        if pid == 0:  # the child: exits 0 where it translated (a deadlock would hang it, and time out below)
+            os._exit(0 if torch.equal(translate(lf, src, dst, dz=_dz(0.15)), expected) else 1)
+    for _ in range(200):
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            break
+        time.sleep(0.05)
+    else:
+        os.kill(pid, 9)
+        os.waitpid(pid, 0)
+        raise AssertionError("the forked child hung on the plan cache's lock")
+    assert os.waitstatus_to_exitcode(status) == 0

@@ -24,7 +24,6 @@ from __future__ import annotations
 import ctypes
 import mmap
 import sys
-import threading
 
 import torch
 from torch import Tensor
@@ -35,18 +34,20 @@ _HUGE_PAGE = 2 << 20  # the PMD size of x86-64 and (4 KiB base pages) arm64
 _PAGE = mmap.PAGESIZE
 _THP_SETTING = "/sys/kernel/mm/transparent_hugepage/enabled"
 
-_state: dict = {}  # "libc": the C library (madvise, mincore) or None off Linux; "advise": whether to ask
-_state_lock = threading.Lock()
+# "libc": the C library (madvise, mincore) or None off Linux; "advise": whether to ask. No lock: working it out twice
+# in two threads gives the same answer, and one item set is atomic (nor can a fork leave a lock held in the child).
+_state: dict = {}
 
 
 def _libc():
     """The C library with ``madvise`` and ``mincore`` (Linux), else ``None``; and whether to ask for huge pages:
     transparent huge pages set to ``madvise`` (``always`` maps them anyway, ``never`` refuses them). Decided once per
     process, and the asking stopped where ``madvise`` refuses it."""
-    with _state_lock:
-        if "libc" not in _state:
-            _state["libc"], _state["advise"] = _load_libc()
-        return _state["libc"]
+    if "libc" not in _state:
+        libc, advise = _load_libc()
+        _state["advise"] = advise  # first: "libc" present means both are
+        _state["libc"] = libc
+    return _state["libc"]
 
 
 def _load_libc():
@@ -94,6 +95,5 @@ def new_output(shape: tuple[int, ...], dtype: torch.dtype) -> tuple[Tensor, bool
         return out, False
     begin, end = -(-start // _HUGE_PAGE) * _HUGE_PAGE, stop // _HUGE_PAGE * _HUGE_PAGE
     if huge_pages_available() and end > begin and libc.madvise(begin, end - begin, mmap.MADV_HUGEPAGE) != 0:
-        with _state_lock:  # refused (a kernel built without them, a sandbox): not asked again in this process
-            _state["advise"] = False
+        _state["advise"] = False  # refused (a kernel built without them, a sandbox): not asked again in this process
     return out, True
