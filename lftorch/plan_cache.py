@@ -95,8 +95,10 @@ class PlanCache:
     def plan(self, src, dst, dz: Tensor, mode: str, *, kernel: str, dtype: torch.dtype, crop: bool = True):
         """The planner's plan for these arguments (``dz``: float64 ``(B,)``), kept for the next call with the same
         frames, Δz values, mode, kernel, dtype and ``crop``. Planned afresh and not kept where ``dz`` needs a
-        gradient, is not on the CPU, or inside ``torch.compile``."""
-        if not values_visible() or dz.device.type != "cpu" or (torch.is_grad_enabled() and dz.requires_grad):
+        gradient, is not on the CPU, inside ``torch.compile``, or in ``torch.inference_mode`` (its tensors could
+        not be saved for a later call's backward)."""
+        if (not values_visible() or dz.device.type != "cpu" or (torch.is_grad_enabled() and dz.requires_grad)
+                or torch.is_inference_mode_enabled()):
             return self.planner(src, dst, dz, mode, kernel=kernel, dtype=dtype, crop=crop)
         values = dz.detach().numpy()
         if values.size and (values == values[0]).all():  # one Δz for all: one plan for every batch size

@@ -131,3 +131,16 @@ def test_a_forked_child_plans_even_when_the_lock_was_held_at_the_fork():
         os.waitpid(pid, 0)
         raise AssertionError("the forked child hung on the plan cache's lock")
     assert os.waitstatus_to_exitcode(status) == 0
+
+
+def test_plans_made_in_inference_mode_are_not_kept_for_a_later_backward():
+    src, dst = CASES["offset-centres"]
+    lf = _lf(src, seed=3)
+    dz = _dz(0.35)
+    PLANS.clear()
+    with torch.inference_mode():
+        translate(lf, src, dst, dz=dz, kernel="grid_sample")
+    assert len(PLANS) == 0
+    wanted = lf.clone().requires_grad_()
+    translate(wanted, src, dst, dz=dz, kernel="grid_sample").sum().backward()  # its grids saved for backward
+    assert wanted.grad is not None and len(PLANS) == 1
