@@ -17,7 +17,6 @@ recently used go first; a plan larger than that is built and not kept), and is p
 from __future__ import annotations
 
 import collections
-import dataclasses
 import os
 import threading
 import weakref
@@ -34,15 +33,14 @@ __all__ = ["PlanCache", "plan_bytes"]
 
 def plan_bytes(value) -> int:
     """The bytes of the tensors and numpy arrays that ``value`` (a plan, its tables, a tuple of them) holds."""
-    if isinstance(value, Tensor):
-        return value.nbytes
-    if isinstance(value, np.ndarray):
-        return value.nbytes
+    if value is None or isinstance(value, (str, int, float)):  # first: isinstance(_, Tensor) is slow
+        return 0
     if isinstance(value, (tuple, list)):
-        return sum(plan_bytes(v) for v in value)
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return sum(plan_bytes(getattr(value, f.name)) for f in dataclasses.fields(value))
-    return 0
+        return sum(map(plan_bytes, value))
+    fields = getattr(type(value), "__dataclass_fields__", None)  # a dataclass: its fields' bytes
+    if fields is not None:
+        return sum(plan_bytes(getattr(value, name)) for name in fields)
+    return value.nbytes if isinstance(value, (np.ndarray, Tensor)) else 0
 
 
 _CACHES: weakref.WeakSet = weakref.WeakSet()  # every cache, for the fork hook below
