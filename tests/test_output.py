@@ -65,23 +65,25 @@ def test_an_untouched_large_output_is_advised_huge_pages():
 
 
 class _FakeLibc:
-    """A C library whose ``mincore`` says every page is untouched and whose ``madvise`` counts its calls and returns
-    ``status``."""
+    """A C library whose ``mincore`` reports the first ``mapped_pages`` pages asked about as mapped and the rest as
+    untouched, and whose ``madvise`` counts its calls and returns ``status``."""
 
-    def __init__(self, status: int):
-        self.status, self.calls = status, []
+    def __init__(self, status: int = 0, mapped_pages: int = 0):
+        self.status, self.mapped_pages, self.calls = status, mapped_pages, []
 
     def madvise(self, address, length, advice):
         self.calls.append((address, length, advice))
         return self.status
 
     def mincore(self, address, length, vector):
-        ctypes.memset(vector, 0, 1)
+        pages = length // mmap.PAGESIZE
+        mapped = min(self.mapped_pages, pages)
+        ctypes.memmove(vector, bytes([1] * mapped + [0] * (pages - mapped)), pages)
         return 0
 
 
 def test_only_whole_huge_pages_inside_the_output_are_advised(monkeypatch):
-    libc = _FakeLibc(0)
+    libc = _FakeLibc()
     monkeypatch.setattr(output, "_state", {"libc": libc, "advise": True})
     small, untouched = output.new_output((100_000,), torch.float32)  # 400 kB: no whole 2 MiB page inside
     assert untouched and not libc.calls
@@ -92,14 +94,23 @@ def test_only_whole_huge_pages_inside_the_output_are_advised(monkeypatch):
     assert big.data_ptr() <= address < big.data_ptr() + huge and address + length <= big.data_ptr() + big.nbytes
 
 
+def test_memory_mapped_in_part_counts_as_untouched_and_mapped_in_whole_does_not(monkeypatch):
+    shape = (5 << 20,)  # 20 MiB: 5120 pages
+    partly = _FakeLibc(mapped_pages=3)  # what a temporary freed just before left mapped at its start
+    monkeypatch.setattr(output, "_state", {"libc": partly, "advise": True})
+    assert output.new_output(shape, torch.float32)[1] and len(partly.calls) == 1
+    wholly = _FakeLibc(mapped_pages=10**6)  # memory the allocator reused
+    monkeypatch.setattr(output, "_state", {"libc": wholly, "advise": True})
+    assert not output.new_output(shape, torch.float32)[1] and not wholly.calls
+
+
 @pytest.mark.skipif(output._libc() is None, reason="mincore is Linux's")
-def test_untouched_is_what_mincore_says():
-    libc = output._libc()
+def test_residency_is_what_mincore_says():
     region = mmap.mmap(-1, 4 * mmap.PAGESIZE)
     address = ctypes.addressof(ctypes.c_char.from_buffer(region))
-    assert output._untouched(libc, address)
-    region[0] = 1  # the first write maps the page
-    assert not output._untouched(libc, address) and output._untouched(libc, address + mmap.PAGESIZE)
+    assert output._residency(output._libc(), address, address + 4 * mmap.PAGESIZE) == bytes(4)
+    region[2 * mmap.PAGESIZE] = 1  # the first write maps the page
+    assert output._residency(output._libc(), address, address + 4 * mmap.PAGESIZE) == bytes([0, 0, 1, 0])
     del address
     region.close()
 
@@ -157,7 +168,7 @@ def test_where_the_system_cannot_it_falls_back_to_torch_empty(monkeypatch):
     out, untouched = output.new_output(BIG, torch.float32)
     assert untouched and out.shape == BIG
     assert torch.equal(_moved(lf), expected)
-    refusing = _FakeLibc(-1)
+    refusing = _FakeLibc(status=-1)
     monkeypatch.setattr(output, "_state", {"libc": refusing, "advise": True})  # madvise refused: asked once
     for _ in range(3):
         assert torch.equal(_moved(lf), expected)

@@ -10,7 +10,7 @@ zeroing then runs at several GB/s per thread.
 caller owns (freed when it dies, resizable, picklable, shareable) — and, where its memory is still untouched,
 asks ``madvise(MADV_HUGEPAGE)`` for the 2 MiB-aligned pages inside it (the partial pages at its ends stay small).
 Nothing changes where that cannot help or cannot be done: outputs smaller than a huge page, memory the allocator
-reused (already mapped: ``mincore``), a kernel with transparent huge pages off (``never``) or on for everything
+reused (every page already mapped: ``mincore``), a kernel with transparent huge pages off (``never``) or on for everything
 (``always``), a refused ``madvise``, or a system other than Linux.
 
 Torch's own ``THP_MEM_ALLOC_ENABLE=1`` (``c10/core/impl/alloc_cpu.cpp``) advises every CPU allocation of 2 MiB or
@@ -33,6 +33,7 @@ __all__ = ["new_output", "huge_pages_available"]
 _HUGE_PAGE = 2 << 20  # the PMD size of x86-64 and (4 KiB base pages) arm64
 _PAGE = mmap.PAGESIZE
 _THP_SETTING = "/sys/kernel/mm/transparent_hugepage/enabled"
+_RESIDENT_BIT = bytes(b & 1 for b in range(256))  # mincore's bit 0; the others are reserved
 
 # "libc": the C library (madvise, mincore) or None off Linux; "advise": whether to ask. No lock: working it out twice
 # in two threads gives the same answer, and one item set is atomic (nor can a fork leave a lock held in the child).
@@ -72,26 +73,36 @@ def huge_pages_available() -> bool:
     return _libc() is not None and _state["advise"]
 
 
-def _untouched(libc, page: int) -> bool:
-    """Whether the page at address ``page`` is not mapped yet (``mincore``: not resident)."""
-    resident = ctypes.create_string_buffer(1)
-    return libc.mincore(page, _PAGE, resident) == 0 and not resident.raw[0] & 1
+def _residency(libc, first: int, last: int) -> bytes | None:
+    """Per page of ``[first, last)`` (page-aligned addresses), 1 where it is mapped (resident) and 0 where it is not
+    (``mincore``); ``None`` where that cannot be told."""
+    vector = ctypes.create_string_buffer((last - first) // _PAGE)
+    if libc.mincore(first, last - first, vector) != 0:
+        return None
+    return vector.raw.translate(_RESIDENT_BIT)
 
 
 def new_output(shape: tuple[int, ...], dtype: torch.dtype) -> tuple[Tensor, bool]:
-    """A new uninitialised contiguous CPU tensor of ``shape`` and ``dtype`` for a kernel to write, and whether its
-    memory is untouched (the kernel's ``fresh``: its threads then map the pages up front). That is judged by its
-    first whole page (``mincore``); off Linux, where it cannot be, every output counts as untouched.
+    """A new uninitialised contiguous CPU tensor of ``shape`` and ``dtype`` for a kernel to write, and whether some
+    of its memory is untouched (the kernel's ``fresh``: its threads then map the pages up front). That is judged
+    page by page (``mincore``: the allocator may hand out memory of which only a part was used before); where it
+    cannot be (off Linux), every output counts as untouched.
 
-    As ``torch.empty(shape, dtype=dtype)``, with the whole 2 MiB pages inside an untouched output advised as
-    transparent huge pages where the system allows it (see the module's docstring)."""
+    As ``torch.empty(shape, dtype=dtype)``, with the whole 2 MiB pages inside an output that has untouched pages
+    advised as transparent huge pages where the system allows it (see the module's docstring; the pages already
+    mapped stay as they are)."""
     out = torch.empty(shape, dtype=dtype)
     libc = _libc()
     if libc is None:
         return out, True
     start, stop = out.data_ptr(), out.data_ptr() + out.nbytes
-    page = -(-start // _PAGE) * _PAGE
-    if page + _PAGE > stop or not _untouched(libc, page):  # reused memory, or not a page of it
+    first, last = -(-start // _PAGE) * _PAGE, stop // _PAGE * _PAGE
+    if last <= first:  # not a whole page: nothing to map up front
+        return out, False
+    resident = _residency(libc, first, last)
+    if resident is None:
+        return out, True
+    if 0 not in resident:  # memory the allocator reused, mapped already
         return out, False
     begin, end = -(-start // _HUGE_PAGE) * _HUGE_PAGE, stop // _HUGE_PAGE * _HUGE_PAGE
     if huge_pages_available() and end > begin and libc.madvise(begin, end - begin, mmap.MADV_HUGEPAGE) != 0:
