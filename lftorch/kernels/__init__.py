@@ -8,6 +8,8 @@
 - :mod:`.taps`: the one definition of the interpolation rules (the band with data, the tie rule of ``nearest``,
   the taps per mode and their offsets, Keys' cubic and its ``a``): ``tables.cpp`` receives its constants with every
   call, the ``grid_sample`` path, the ONNX graph, the bench's peer and the tests' reference import them.
+- :mod:`.output`: the fused kernel's fresh outputs (``torch.empty``, a large untouched one advised as transparent
+  huge pages, so that its pages are mapped 2 MiB at a time rather than faulted in 4 KiB at a time).
 - :mod:`.build`: compiles the C++ sources once per compiler and vector path (scalar, AVX2, AVX-512; the CPU picks)
   into a verified cache.
 - ``probe.cpp``: not a kernel; ``lftorch bench``'s read probe (the floor's time to read the needed values once).
