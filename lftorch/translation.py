@@ -319,6 +319,10 @@ def translate(
         kernel: ``"fused"`` or ``"grid_sample"``; by default the fused kernel wherever no gradient is needed
             (:func:`choose_kernel`). Both give the same results to float32 rounding.
 
+    Calls that repeat the frames, Δz's values, mode, kernel and dtype reuse their plan (the fused kernel's tables or
+    the ``grid_sample`` grids; :data:`PLANS`, a few kept per process). A fresh output is ``torch.empty``'s, its
+    large untouched pages asked for as huge pages (:func:`lftorch.kernels.output.new_output`).
+
     Warns:
         NoSourceRayWarning: where a sample's destination sees no ray of the source (its output is all zeros).
 
