@@ -172,38 +172,53 @@ inline void gather_pair(const float* buf, __m512i first, __m512i second, __m512&
     }
 }
 #elif defined(__AVX2__)
-// (the masked gathers: GCC 12's plain ones read an undefined register and warn under -Wall)
-inline __m256 gather8(const float* buf, __m256i index) {
-    const __m256 all = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
-    return _mm256_mask_i32gather_ps(_mm256_setzero_ps(), buf, index, all, 4);
+// No hardware gathers on the AVX2 path: Zen 3 (this project's AVX2 machine) takes twice as long for a vgatherdps of
+// 8 elements as for 8 scalar loads inserted one by one (5.0 against 2.4 ns, in a loop over a row in L1). So its vectors are built from scalar loads, and from 64-bit loads where two taps read
+// neighbouring buffer elements. On Table 5.1 and the training batch this took the column step (step 2) from 1.34
+// to 0.82 ns per output column with 4 taps and from 0.91 to 0.53 ns with 2 (one thread, tables of the bench).
+
+// buf[index[0..7]] as one vector.
+inline __m256 load8(const float* buf, const int32_t* index) {
+    auto four = [&](const int32_t* i) {  // (the indices two at a time: half the loads)
+        uint64_t i01, i23;
+        std::memcpy(&i01, i, sizeof i01);
+        std::memcpy(&i23, i + 2, sizeof i23);
+        __m128 v = _mm_load_ss(buf + static_cast<uint32_t>(i01));
+        v = _mm_insert_ps(v, _mm_load_ss(buf + (i01 >> 32)), 0x10);
+        v = _mm_insert_ps(v, _mm_load_ss(buf + static_cast<uint32_t>(i23)), 0x20);
+        return _mm_insert_ps(v, _mm_load_ss(buf + (i23 >> 32)), 0x30);
+    };
+    return _mm256_set_m128(four(index + 4), four(index));
 }
 
-inline __m256d gather4_pairs(const float* buf, __m128i index) {
-    const __m256d all = _mm256_castsi256_pd(_mm256_set1_epi32(-1));
-    return _mm256_mask_i32gather_pd(_mm256_setzero_pd(), reinterpret_cast<const double*>(buf), index, all, 4);
+// The pairs (buf[i], buf[i + 1]) at i = index[0..7], as a = the first of each pair and b = the second.
+inline void load8_pairs(const float* buf, const int32_t* index, __m256& a, __m256& b) {
+    auto two = [&](int32_t i, int32_t j) {  // [buf[i], buf[i+1], buf[j], buf[j+1]] (__m64 may alias floats)
+        double low;
+        std::memcpy(&low, buf + i, sizeof low);
+        return _mm_loadh_pi(_mm_castpd_ps(_mm_set_sd(low)), reinterpret_cast<const __m64*>(buf + j));
+    };
+    const __m256 lo = _mm256_set_m128(two(index[4], index[5]), two(index[0], index[1]));  // pairs 0 1 | 4 5
+    const __m256 hi = _mm256_set_m128(two(index[6], index[7]), two(index[2], index[3]));  // pairs 2 3 | 6 7
+    a = _mm256_shuffle_ps(lo, hi, _MM_SHUFFLE(2, 0, 2, 0));
+    b = _mm256_shuffle_ps(lo, hi, _MM_SHUFFLE(3, 1, 3, 1));
 }
 
-// The AVX2 form of gather_pair, for 8 output columns: where tap t+1 reads the element after tap t in every column,
-// two 64-bit gathers of 4 pairs fetch both taps (8 elements where two 32-bit gathers fetch 16: Zen 2's gathers
-// cost per element), deinterleaved; otherwise two 32-bit gathers. The same elements either way.
-inline void gather_pair8(const float* buf, __m256i first, __m256i second, __m256& a, __m256& b) {
-    const __m256i next = _mm256_add_epi32(first, _mm256_set1_epi32(1));
-    if (_mm256_movemask_epi8(_mm256_cmpeq_epi32(second, next)) == -1) {
-        const __m256 lo = _mm256_castpd_ps(gather4_pairs(buf, _mm256_castsi256_si128(first)));
-        const __m256 hi = _mm256_castpd_ps(gather4_pairs(buf, _mm256_extracti128_si256(first, 1)));
-        // per 128-bit lane [t0 t1 | t4 t5] and [t2 t3 | t6 t7]; the 64-bit permute puts them in order
-        a = _mm256_castpd_ps(_mm256_permute4x64_pd(_mm256_castps_pd(_mm256_shuffle_ps(lo, hi, _MM_SHUFFLE(2, 0, 2, 0))),
-                                                   _MM_SHUFFLE(3, 1, 2, 0)));
-        b = _mm256_castpd_ps(_mm256_permute4x64_pd(_mm256_castps_pd(_mm256_shuffle_ps(lo, hi, _MM_SHUFFLE(3, 1, 3, 1))),
-                                                   _MM_SHUFFLE(3, 1, 2, 0)));
+// Taps t and t+1 of 8 output columns: one 64-bit load per column where every column's tap t+1 reads the element
+// after its tap t (neighbouring directions of one hogel), else 16 scalar loads. The same elements either way.
+inline void load_taps8(const float* buf, const int32_t* first, const int32_t* second, __m256& a, __m256& b) {
+    const __m256i f = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(first));
+    const __m256i s = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(second));
+    if (_mm256_movemask_epi8(_mm256_cmpeq_epi32(s, _mm256_add_epi32(f, _mm256_set1_epi32(1)))) == -1) {
+        load8_pairs(buf, first, a, b);
     } else {
-        a = gather8(buf, first);
-        b = gather8(buf, second);
+        a = load8(buf, first);
+        b = load8(buf, second);
     }
 }
 #endif
 
-// Buffer elements past the zero slot that the vector code may load (a pair gather's second element) and not use.
+// Buffer elements past the zero slot that the vector code may load (a pair's second element) and not use.
 constexpr int64_t kBufferSlack = 16;
 
 // Step 2 for T known at compile time (1 to 4): one pass, vectorised on the AVX2 and AVX-512 paths. Products are
@@ -226,14 +241,21 @@ void write_row_fixed(const Acc* buf, const int32_t* index, const Acc* weight, in
         }
     }
 #elif defined(__AVX2__)
-    if constexpr (std::is_same_v<Acc, float> && std::is_same_v<Out, float>) {  // explicit 8-wide gathers
-        auto at = [&](int t) { return _mm256_loadu_si256(reinterpret_cast<const __m256i*>(index + t * cols + k)); };
+    if constexpr (std::is_same_v<Acc, float> && std::is_same_v<Out, float>) {  // 8 columns at a time
+        auto w = [&](int t) { return _mm256_loadu_ps(weight + t * cols + k); };
         for (; k + 8 <= cols; k += 8) {
-            __m256 tap[T];
-            for (int t = 0; t + 1 < T; t += 2) gather_pair8(buf, at(t), at(t + 1), tap[t], tap[t + 1]);
-            if constexpr (T % 2 == 1) tap[T - 1] = gather8(buf, at(T - 1));
-            __m256 v = _mm256_mul_ps(_mm256_loadu_ps(weight + k), tap[0]);
-            for (int t = 1; t < T; ++t) v = _mm256_add_ps(v, _mm256_mul_ps(_mm256_loadu_ps(weight + t * cols + k), tap[t]));
+            __m256 v, a, b;
+            if constexpr (T == 1) {
+                v = _mm256_mul_ps(w(0), load8(buf, index + k));
+            } else {
+                load_taps8(buf, index + k, index + cols + k, a, b);
+                v = _mm256_add_ps(_mm256_mul_ps(w(0), a), _mm256_mul_ps(w(1), b));
+                if constexpr (T == 3) v = _mm256_add_ps(v, _mm256_mul_ps(w(2), load8(buf, index + 2 * cols + k)));
+                if constexpr (T == 4) {
+                    load_taps8(buf, index + 2 * cols + k, index + 3 * cols + k, a, b);
+                    v = _mm256_add_ps(_mm256_add_ps(v, _mm256_mul_ps(w(2), a)), _mm256_mul_ps(w(3), b));
+                }
+            }
             _mm256_storeu_ps(out + k, v);
         }
     }
