@@ -11,7 +11,7 @@ nothing larger than a row. :func:`build_tables` turns the sampling positions of 
 from __future__ import annotations
 
 import ctypes
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -60,6 +60,9 @@ class FusedTables:
     col_weight: np.ndarray  # (batch, T, K)
     valid_x: Tensor  # (batch, Mx, Kx) bool: which output columns have data
     valid_y: Tensor  # (batch, My, Ky)
+    # the arrays' addresses in the kernel's order (row_ptr, row_index, row_weight, seg_ptr, seg_start, seg_length,
+    # col_index, col_weight), taken once: numpy's .ctypes costs ~4 µs an array, at every call of a kept module
+    addresses: tuple[int, ...] = field(init=False, repr=False, compare=False)
 
     @property
     def taps(self) -> int:
@@ -100,6 +103,9 @@ class FusedTables:
         if self.col_index.size and (self.col_index.min() < 0 or self.col_index.max() > self.buffer_length):
             raise ValueError(f"the tables' column taps read buffer positions up to {self.col_index.max()}, past the "
                              f"buffer of {self.buffer_length} (and its zero slot)")
+        object.__setattr__(self, "addresses", tuple(a.ctypes.data for a in (
+            self.row_ptr, self.row_index, self.row_weight, self.seg_ptr, self.seg_start, self.seg_length,
+            self.col_index, self.col_weight)))
 
 
 def available() -> bool:
@@ -299,18 +305,17 @@ def run(lf: Tensor, tables: FusedTables, out: Tensor, *, stream: bool | None = N
     if has_internal_overlap(out):
         raise ValueError(f"out has elements that share memory (strides {out.stride()} for shape "
                          f"{tuple(out.shape)}, as an expanded view): the threads would race on them")
-    if _span(out) and _span(lf) and _span(out)[0] < _span(lf)[1] and _span(lf)[0] < _span(out)[1]:
+    written, read = _span(out), _span(lf)
+    if written and read and written[0] < read[1] and read[0] < written[1]:
         raise ValueError("out must not share memory with lf: the output is written while the input is still read")
     if out.numel() == 0:
         return out
-    ptr = lambda t: t.data_ptr() if isinstance(t, Tensor) else t.ctypes.data  # noqa: E731
     four = lambda v: (ctypes.c_int64 * 4)(*v)  # noqa: E731
+    rows, cols = tables.addresses[:6], tables.addresses[6:]
     call = _FusedCall(0, DTYPES[lf.dtype], int(out.numel() * out.element_size() >= _STREAM_BYTES
                                                if stream is None else stream), int(fresh), torch.get_num_threads(),
-                      ptr(lf), four(lf.shape), four(lf.stride()), ptr(out), four(out.shape), four(out.stride()),
-                      tables.buffer_length, *map(ptr, (tables.row_ptr, tables.row_index, tables.row_weight,
-                                                       tables.seg_ptr, tables.seg_start, tables.seg_length)),
-                      tables.taps, ptr(tables.col_index), ptr(tables.col_weight), tables.batch)
+                      lf.data_ptr(), four(lf.shape), four(lf.stride()), out.data_ptr(), four(out.shape),
+                      four(out.stride()), tables.buffer_length, *rows, tables.taps, *cols, tables.batch)
     status = _call(lib.lftorch_fused_translate, call, "lftorch's fused kernel")
     if status != 0:
         raise ValueError(f"the fused kernel refused its arguments (status {status})")
