@@ -107,6 +107,24 @@ def test_threads_do_not_change_results():
     assert torch.equal(outs[0], outs[1]) and torch.equal(outs[0], outs[2])
 
 
+def test_copied_and_pickled_tables_point_at_their_own_arrays():
+    """The kernel takes the tables' array addresses from ``addresses`` (taken once): a copy, deep copy or pickle
+    round trip must carry its own arrays' addresses, never the original's (freed with it)."""
+    import copy
+    import pickle
+
+    src, dst = CASES["convergent"]
+    lf = _lf(src, batch=2, channels=2, seed=4)
+    coords = [source_coordinates(src, dst, axis, torch.tensor([0.3, -0.2], dtype=torch.float64)) for axis in (0, 1)]
+    tables = fused.build_tables(*coords, src.hogels, src.directions, "bilinear", lf.dtype)
+    expected = fused.run(lf, tables, lf.new_empty(2, 2, *dst.image_shape))
+    arrays = ("row_ptr", "row_index", "row_weight", "seg_ptr", "seg_start", "seg_length", "col_index", "col_weight")
+    for other in (copy.copy(tables), copy.deepcopy(tables), pickle.loads(pickle.dumps(tables))):
+        assert other.addresses == tuple(getattr(other, name).ctypes.data for name in arrays)
+        assert torch.equal(fused.run(lf, other, lf.new_empty(2, 2, *dst.image_shape)), expected)
+    assert copy.deepcopy(tables).addresses != tables.addresses
+
+
 @pytest.mark.parametrize("kernel", KERNELS)
 def test_out_receives_the_result_and_strided_inputs_work(kernel):
     src, dst = CASES["anisotropic"]

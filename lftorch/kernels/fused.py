@@ -11,7 +11,7 @@ nothing larger than a row. :func:`build_tables` turns the sampling positions of 
 from __future__ import annotations
 
 import ctypes
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 import torch
@@ -67,6 +67,10 @@ class FusedTables:
     @property
     def taps(self) -> int:
         return self.col_index.shape[1]
+
+    def __reduce__(self):
+        """Pickles and copies go through ``__init__``: their ``addresses`` are their own arrays'."""
+        return type(self), tuple(getattr(self, f.name) for f in fields(self) if f.init)
 
     def __post_init__(self):
         """Every index the kernel will follow is checked once, here: tables made or changed by hand cannot make it
