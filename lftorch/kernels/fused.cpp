@@ -14,7 +14,8 @@
 // Vector paths: build.py compiles this file once per path with that path's flags (none, -mavx2 -mfma, or the
 // AVX-512 set) and loads the one the CPU runs; each path is an #if block below, beside the plain C++ that every
 // path falls back to. All builds use -ffp-contract=off and the explicit code multiplies, then adds, so every path
-// gives the scalar code's results bit for bit (tests/test_kernels.py compares them).
+// gives the scalar code's results bit for bit (tests/test_kernel_paths.py compares them). The AVX2 path makes no
+// hardware gathers (see load8 below); the AVX-512 path does.
 //
 // Errors never cross the C ABI: the entry point catches every C++ exception and returns a status with a message.
 
@@ -173,9 +174,10 @@ inline void gather_pair(const float* buf, __m512i first, __m512i second, __m512&
 }
 #elif defined(__AVX2__)
 // No hardware gathers on the AVX2 path: Zen 3 (this project's AVX2 machine) takes twice as long for a vgatherdps of
-// 8 elements as for 8 scalar loads inserted one by one (5.0 against 2.4 ns, in a loop over a row in L1). So its vectors are built from scalar loads, and from 64-bit loads where two taps read
-// neighbouring buffer elements. On Table 5.1 and the training batch this took the column step (step 2) from 1.34
-// to 0.82 ns per output column with 4 taps and from 0.91 to 0.53 ns with 2 (one thread, tables of the bench).
+// 8 elements as for 8 scalar loads inserted one by one (5.0 against 2.4 ns, in a loop over a row in L1). So its
+// vectors are built from scalar loads, and from 64-bit loads where two taps read neighbouring buffer elements. On
+// the bench's tables this took the column step (step 2) from 1.34 to 0.82 ns per output column with 4 taps (Table
+// 5.1) and from 0.91 to 0.53 ns with 2 (the training batches), one thread.
 
 // buf[index[0..7]] as one vector.
 inline __m256 load8(const float* buf, const int32_t* index) {
@@ -221,8 +223,8 @@ inline void load_taps8(const float* buf, const int32_t* first, const int32_t* se
 // Buffer elements past the zero slot that the vector code may load (a pair's second element) and not use.
 constexpr int64_t kBufferSlack = 16;
 
-// Step 2 for T known at compile time (1 to 4): one pass, vectorised on the AVX2 and AVX-512 paths. Products are
-// summed in the scalar loop's order, multiply then add.
+// Step 2 for T known at compile time (1 to 4): one pass, vectorised on the AVX2 and AVX-512 paths (float32).
+// Products are summed in the scalar loop's order, multiply then add.
 template <int T, typename Acc, typename Out>
 void write_row_fixed(const Acc* buf, const int32_t* index, const Acc* weight, int64_t cols, Out* out) {
     int64_t k = 0;
