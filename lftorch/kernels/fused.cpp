@@ -208,10 +208,12 @@ inline void load8_pairs(const float* buf, const int32_t* index, __m256& a, __m25
 
 // Taps t and t+1 of 8 output columns: one 64-bit load per column where every column's tap t+1 reads the element
 // after its tap t (neighbouring directions of one hogel), else 16 scalar loads. The same elements either way.
-inline void load_taps8(const float* buf, const int32_t* first, const int32_t* second, __m256& a, __m256& b) {
+// `neighbours`: whether the sample's columns are mostly so (else the test is skipped: 6% of the step with 2 taps).
+inline void load_taps8(const float* buf, bool neighbours, const int32_t* first, const int32_t* second, __m256& a,
+                       __m256& b) {
     const __m256i f = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(first));
     const __m256i s = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(second));
-    if (_mm256_movemask_epi8(_mm256_cmpeq_epi32(s, _mm256_add_epi32(f, _mm256_set1_epi32(1)))) == -1) {
+    if (neighbours && _mm256_movemask_epi8(_mm256_cmpeq_epi32(s, _mm256_add_epi32(f, _mm256_set1_epi32(1)))) == -1) {
         load8_pairs(buf, first, a, b);
     } else {
         a = load8(buf, first);
@@ -226,7 +228,8 @@ constexpr int64_t kBufferSlack = 16;
 // Step 2 for T known at compile time (1 to 4): one pass, vectorised on the AVX2 and AVX-512 paths (float32).
 // Products are summed in the scalar loop's order, multiply then add.
 template <int T, typename Acc, typename Out>
-void write_row_fixed(const Acc* buf, const int32_t* index, const Acc* weight, int64_t cols, Out* out) {
+void write_row_fixed(const Acc* buf, const int32_t* index, const Acc* weight, int64_t cols, Out* out,
+                     [[maybe_unused]] bool neighbours) {
     int64_t k = 0;
 #if defined(__AVX512F__)
     if constexpr (std::is_same_v<Acc, float> && std::is_same_v<Out, float>) {  // explicit 16-wide gathers
@@ -250,11 +253,11 @@ void write_row_fixed(const Acc* buf, const int32_t* index, const Acc* weight, in
             if constexpr (T == 1) {
                 v = _mm256_mul_ps(w(0), load8(buf, index + k));
             } else {
-                load_taps8(buf, index + k, index + cols + k, a, b);
+                load_taps8(buf, neighbours, index + k, index + cols + k, a, b);
                 v = _mm256_add_ps(_mm256_mul_ps(w(0), a), _mm256_mul_ps(w(1), b));
                 if constexpr (T == 3) v = _mm256_add_ps(v, _mm256_mul_ps(w(2), load8(buf, index + 2 * cols + k)));
                 if constexpr (T == 4) {
-                    load_taps8(buf, index + 2 * cols + k, index + 3 * cols + k, a, b);
+                    load_taps8(buf, neighbours, index + 2 * cols + k, index + 3 * cols + k, a, b);
                     v = _mm256_add_ps(_mm256_add_ps(v, _mm256_mul_ps(w(2), a)), _mm256_mul_ps(w(3), b));
                 }
             }
@@ -308,8 +311,22 @@ struct Job {
     bool fresh;             // the output was just allocated: its pages are mapped on first write
 };
 
+// Per table sample, whether more than half of its columns read taps 0 and 1 from neighbouring buffer elements.
+template <typename Acc>
+std::vector<uint8_t> neighbour_taps(const Tables<Acc>& tab, int64_t cols) {
+    std::vector<uint8_t> neighbours(tab.batch, 0);
+    for (int64_t tb = 0; tab.taps >= 2 && tb < tab.batch; ++tb) {
+        const int32_t* index = tab.col_index + tb * tab.taps * cols;
+        int64_t count = 0;
+        for (int64_t k = 0; k < cols; ++k) count += index[cols + k] == index[k] + 1;
+        neighbours[tb] = 2 * count > cols;
+    }
+    return neighbours;
+}
+
 template <typename T>
-void run_rows(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int64_t first, int64_t last) {
+void run_rows(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, const std::vector<uint8_t>& neighbours,
+              int64_t first, int64_t last) {
     using Acc = typename AccOf<T>::type;
     std::vector<Acc> buf(job.buffer_length + 1 + kBufferSlack), scratch(tab.taps > 4 ? job.out_cols : 0);
     std::vector<T> finished(job.stream ? job.out_cols : 0);
@@ -347,10 +364,10 @@ void run_rows(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int
         const Acc* weight = tab.col_weight + tb * tab.taps * cols;
         T* target = job.stream ? finished.data() : out;
         switch (tab.taps) {
-            case 1: write_row_fixed<1>(buf.data(), index, weight, cols, target); break;
-            case 2: write_row_fixed<2>(buf.data(), index, weight, cols, target); break;
-            case 3: write_row_fixed<3>(buf.data(), index, weight, cols, target); break;
-            case 4: write_row_fixed<4>(buf.data(), index, weight, cols, target); break;
+            case 1: write_row_fixed<1>(buf.data(), index, weight, cols, target, neighbours[tb]); break;
+            case 2: write_row_fixed<2>(buf.data(), index, weight, cols, target, neighbours[tb]); break;
+            case 3: write_row_fixed<3>(buf.data(), index, weight, cols, target, neighbours[tb]); break;
+            case 4: write_row_fixed<4>(buf.data(), index, weight, cols, target, neighbours[tb]); break;
             default: write_row_any(buf.data(), index, weight, tab.taps, cols, scratch.data(), target);
         }
         if (job.stream) stream_row(out, target, cols);
@@ -397,6 +414,7 @@ void run(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int thre
     // machine shared with other work, a thread that is not scheduled leaves its rows to the others.
     const int64_t block = std::max<int64_t>(1, std::min<int64_t>(64, items / (8 * n)));
     std::atomic<int64_t> next{0};
+    const std::vector<uint8_t> neighbours = neighbour_taps(tab, job.out_cols);
     const int64_t bytes = job.batch * job.out_stride_b * static_cast<int64_t>(sizeof(T));
     // A fresh output: mapped up front on all threads where it is large (in 4 KiB pages, which this measured
     // faster than huge pages: the kernel compacts memory to find each huge page), else in huge pages as written.
@@ -410,7 +428,7 @@ void run(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int thre
             while (mapped.load() < n) std::this_thread::yield();
         }
         for (int64_t first; (first = next.fetch_add(block)) < items;)
-            run_rows(job, tab, first, std::min(items, first + block));
+            run_rows(job, tab, neighbours, first, std::min(items, first + block));
     };
     std::vector<std::thread> pool;
     for (int64_t t = 1; t < n; ++t) pool.emplace_back(work, t);
