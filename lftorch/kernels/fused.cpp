@@ -178,6 +178,16 @@ inline void gather_pair(const float* buf, __m512i first, __m512i second, __m512&
 // vectors are built from scalar loads, and from 64-bit loads where two taps read neighbouring buffer elements. On
 // the bench's tables this took the column step (step 2) from 1.34 to 0.82 ns per output column with 4 taps (Table
 // 5.1) and from 0.91 to 0.53 ns with 2 (the training batches), one thread.
+//
+// Measured and dropped (one thread, CPU time per call against this code, side by side in one process, on the bench's
+// bilinear tables): step 2 for a sample's channels together, each column index, weight and neighbour test read once for
+// up to 4 channels: equal to 8% slower on the four workloads, also with the channel count known at compile time (what
+// step 2 costs is the buffer values' loads and inserts, which every channel still makes); on top of it the group's
+// buffers interleaved (one 128-bit load per tap for 3 channels, 4x4 transposes to store; the interleaving a scalar
+// pass): up to 1.4x slower; vpinsrd from memory in load8 instead of vmovss + vinsertps: equal within 2%.
+// Where the time goes (perf, one thread): step 1, which streams the source rows from memory, takes 36% of run_rows
+// on the training batch and 55% on Table 5.1 half; step 2 about 50% and 40%. The two run one after the other in a
+// thread, so a thread waits on memory in step 1 and computes in step 2.
 
 // buf[index[0..7]] as one vector.
 inline __m256 load8(const float* buf, const int32_t* index) {
