@@ -14,7 +14,8 @@
 // Vector paths: build.py compiles this file once per path with that path's flags (none, -mavx2 -mfma, or the
 // AVX-512 set) and loads the one the CPU runs; each path is an #if block below, beside the plain C++ that every
 // path falls back to. All builds use -ffp-contract=off and the explicit code multiplies, then adds, so every path
-// gives the scalar code's results bit for bit (tests/test_kernels.py compares them).
+// gives the scalar code's results bit for bit (tests/test_kernel_paths.py compares them). The AVX2 path makes no
+// hardware gathers (see load8 below); the AVX-512 path does.
 //
 // Errors never cross the C ABI: the entry point catches every C++ exception and returns a status with a message.
 
@@ -172,44 +173,73 @@ inline void gather_pair(const float* buf, __m512i first, __m512i second, __m512&
     }
 }
 #elif defined(__AVX2__)
-// (the masked gathers: GCC 12's plain ones read an undefined register and warn under -Wall)
-inline __m256 gather8(const float* buf, __m256i index) {
-    const __m256 all = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
-    return _mm256_mask_i32gather_ps(_mm256_setzero_ps(), buf, index, all, 4);
+// No hardware gathers on the AVX2 path: Zen 3 (this project's AVX2 machine) takes twice as long for a vgatherdps of
+// 8 elements as for 8 scalar loads inserted one by one (5.0 against 2.4 ns, in a loop over a row in L1). So its
+// vectors are built from scalar loads, and from 64-bit loads where two taps read neighbouring buffer elements. On
+// the bench's tables this took the column step (step 2) from 1.34 to 0.82 ns per output column with 4 taps (Table
+// 5.1) and from 0.91 to 0.53 ns with 2 (the training batches), one thread.
+//
+// Measured and dropped (one thread, CPU time per call against this code, side by side in one process, on the bench's
+// bilinear tables): step 2 for a sample's channels together, each column index, weight and neighbour test read once for
+// up to 4 channels: equal to 8% slower on the four workloads, also with the channel count known at compile time (what
+// step 2 costs is the buffer values' loads and inserts, which every channel still makes); on top of it the group's
+// buffers interleaved (one 128-bit load per tap for 3 channels, 4x4 transposes to store; the interleaving a scalar
+// pass): up to 1.4x slower; vpinsrd from memory in load8 instead of vmovss + vinsertps: equal within 2%.
+// Where the time goes (perf, one thread): step 1, which streams the source rows from memory, takes 36% of run_rows
+// on the training batch and 55% on Table 5.1 half; step 2 about 50% and 40%. The two run one after the other in a
+// thread, so a thread waits on memory in step 1 and computes in step 2.
+
+// buf[index[0..7]] as one vector.
+inline __m256 load8(const float* buf, const int32_t* index) {
+    auto four = [&](const int32_t* i) {  // (the indices two at a time: half the loads)
+        uint64_t i01, i23;
+        std::memcpy(&i01, i, sizeof i01);
+        std::memcpy(&i23, i + 2, sizeof i23);
+        __m128 v = _mm_load_ss(buf + static_cast<uint32_t>(i01));
+        v = _mm_insert_ps(v, _mm_load_ss(buf + (i01 >> 32)), 0x10);
+        v = _mm_insert_ps(v, _mm_load_ss(buf + static_cast<uint32_t>(i23)), 0x20);
+        return _mm_insert_ps(v, _mm_load_ss(buf + (i23 >> 32)), 0x30);
+    };
+    return _mm256_set_m128(four(index + 4), four(index));
 }
 
-inline __m256d gather4_pairs(const float* buf, __m128i index) {
-    const __m256d all = _mm256_castsi256_pd(_mm256_set1_epi32(-1));
-    return _mm256_mask_i32gather_pd(_mm256_setzero_pd(), reinterpret_cast<const double*>(buf), index, all, 4);
+// The pairs (buf[i], buf[i + 1]) at i = index[0..7], as a = the first of each pair and b = the second.
+inline void load8_pairs(const float* buf, const int32_t* index, __m256& a, __m256& b) {
+    auto two = [&](int32_t i, int32_t j) {  // [buf[i], buf[i+1], buf[j], buf[j+1]] (__m64 may alias floats)
+        double low;
+        std::memcpy(&low, buf + i, sizeof low);
+        return _mm_loadh_pi(_mm_castpd_ps(_mm_set_sd(low)), reinterpret_cast<const __m64*>(buf + j));
+    };
+    const __m256 lo = _mm256_set_m128(two(index[4], index[5]), two(index[0], index[1]));  // pairs 0 1 | 4 5
+    const __m256 hi = _mm256_set_m128(two(index[6], index[7]), two(index[2], index[3]));  // pairs 2 3 | 6 7
+    a = _mm256_shuffle_ps(lo, hi, _MM_SHUFFLE(2, 0, 2, 0));
+    b = _mm256_shuffle_ps(lo, hi, _MM_SHUFFLE(3, 1, 3, 1));
 }
 
-// The AVX2 form of gather_pair, for 8 output columns: where tap t+1 reads the element after tap t in every column,
-// two 64-bit gathers of 4 pairs fetch both taps (8 elements where two 32-bit gathers fetch 16: Zen 2's gathers
-// cost per element), deinterleaved; otherwise two 32-bit gathers. The same elements either way.
-inline void gather_pair8(const float* buf, __m256i first, __m256i second, __m256& a, __m256& b) {
-    const __m256i next = _mm256_add_epi32(first, _mm256_set1_epi32(1));
-    if (_mm256_movemask_epi8(_mm256_cmpeq_epi32(second, next)) == -1) {
-        const __m256 lo = _mm256_castpd_ps(gather4_pairs(buf, _mm256_castsi256_si128(first)));
-        const __m256 hi = _mm256_castpd_ps(gather4_pairs(buf, _mm256_extracti128_si256(first, 1)));
-        // per 128-bit lane [t0 t1 | t4 t5] and [t2 t3 | t6 t7]; the 64-bit permute puts them in order
-        a = _mm256_castpd_ps(_mm256_permute4x64_pd(_mm256_castps_pd(_mm256_shuffle_ps(lo, hi, _MM_SHUFFLE(2, 0, 2, 0))),
-                                                   _MM_SHUFFLE(3, 1, 2, 0)));
-        b = _mm256_castpd_ps(_mm256_permute4x64_pd(_mm256_castps_pd(_mm256_shuffle_ps(lo, hi, _MM_SHUFFLE(3, 1, 3, 1))),
-                                                   _MM_SHUFFLE(3, 1, 2, 0)));
+// Taps t and t+1 of 8 output columns: one 64-bit load per column where every column's tap t+1 reads the element
+// after its tap t (neighbouring directions of one hogel), else 16 scalar loads. The same elements either way.
+// `neighbours`: whether the sample's columns are mostly so (else the test is skipped: 6% of the step with 2 taps).
+inline void load_taps8(const float* buf, bool neighbours, const int32_t* first, const int32_t* second, __m256& a,
+                       __m256& b) {
+    const __m256i f = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(first));
+    const __m256i s = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(second));
+    if (neighbours && _mm256_movemask_epi8(_mm256_cmpeq_epi32(s, _mm256_add_epi32(f, _mm256_set1_epi32(1)))) == -1) {
+        load8_pairs(buf, first, a, b);
     } else {
-        a = gather8(buf, first);
-        b = gather8(buf, second);
+        a = load8(buf, first);
+        b = load8(buf, second);
     }
 }
 #endif
 
-// Buffer elements past the zero slot that the vector code may load (a pair gather's second element) and not use.
+// Buffer elements past the zero slot that the vector code may load (a pair's second element) and not use.
 constexpr int64_t kBufferSlack = 16;
 
-// Step 2 for T known at compile time (1 to 4): one pass, vectorised on the AVX2 and AVX-512 paths. Products are
-// summed in the scalar loop's order, multiply then add.
+// Step 2 for T known at compile time (1 to 4): one pass, vectorised on the AVX2 and AVX-512 paths (float32).
+// Products are summed in the scalar loop's order, multiply then add.
 template <int T, typename Acc, typename Out>
-void write_row_fixed(const Acc* buf, const int32_t* index, const Acc* weight, int64_t cols, Out* out) {
+void write_row_fixed(const Acc* buf, const int32_t* index, const Acc* weight, int64_t cols, Out* out,
+                     [[maybe_unused]] bool neighbours) {
     int64_t k = 0;
 #if defined(__AVX512F__)
     if constexpr (std::is_same_v<Acc, float> && std::is_same_v<Out, float>) {  // explicit 16-wide gathers
@@ -226,14 +256,21 @@ void write_row_fixed(const Acc* buf, const int32_t* index, const Acc* weight, in
         }
     }
 #elif defined(__AVX2__)
-    if constexpr (std::is_same_v<Acc, float> && std::is_same_v<Out, float>) {  // explicit 8-wide gathers
-        auto at = [&](int t) { return _mm256_loadu_si256(reinterpret_cast<const __m256i*>(index + t * cols + k)); };
+    if constexpr (std::is_same_v<Acc, float> && std::is_same_v<Out, float>) {  // 8 columns at a time
+        auto w = [&](int t) { return _mm256_loadu_ps(weight + t * cols + k); };
         for (; k + 8 <= cols; k += 8) {
-            __m256 tap[T];
-            for (int t = 0; t + 1 < T; t += 2) gather_pair8(buf, at(t), at(t + 1), tap[t], tap[t + 1]);
-            if constexpr (T % 2 == 1) tap[T - 1] = gather8(buf, at(T - 1));
-            __m256 v = _mm256_mul_ps(_mm256_loadu_ps(weight + k), tap[0]);
-            for (int t = 1; t < T; ++t) v = _mm256_add_ps(v, _mm256_mul_ps(_mm256_loadu_ps(weight + t * cols + k), tap[t]));
+            __m256 v, a, b;
+            if constexpr (T == 1) {
+                v = _mm256_mul_ps(w(0), load8(buf, index + k));
+            } else {
+                load_taps8(buf, neighbours, index + k, index + cols + k, a, b);
+                v = _mm256_add_ps(_mm256_mul_ps(w(0), a), _mm256_mul_ps(w(1), b));
+                if constexpr (T == 3) v = _mm256_add_ps(v, _mm256_mul_ps(w(2), load8(buf, index + 2 * cols + k)));
+                if constexpr (T == 4) {
+                    load_taps8(buf, neighbours, index + 2 * cols + k, index + 3 * cols + k, a, b);
+                    v = _mm256_add_ps(_mm256_add_ps(v, _mm256_mul_ps(w(2), a)), _mm256_mul_ps(w(3), b));
+                }
+            }
             _mm256_storeu_ps(out + k, v);
         }
     }
@@ -284,8 +321,22 @@ struct Job {
     bool fresh;             // the output was just allocated: its pages are mapped on first write
 };
 
+// Per table sample, whether more than half of its columns read taps 0 and 1 from neighbouring buffer elements.
+template <typename Acc>
+std::vector<uint8_t> neighbour_taps(const Tables<Acc>& tab, int64_t cols) {
+    std::vector<uint8_t> neighbours(tab.batch, 0);
+    for (int64_t tb = 0; tab.taps >= 2 && tb < tab.batch; ++tb) {
+        const int32_t* index = tab.col_index + tb * tab.taps * cols;
+        int64_t count = 0;
+        for (int64_t k = 0; k < cols; ++k) count += index[cols + k] == index[k] + 1;
+        neighbours[tb] = 2 * count > cols;
+    }
+    return neighbours;
+}
+
 template <typename T>
-void run_rows(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int64_t first, int64_t last) {
+void run_rows(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, const std::vector<uint8_t>& neighbours,
+              int64_t first, int64_t last) {
     using Acc = typename AccOf<T>::type;
     std::vector<Acc> buf(job.buffer_length + 1 + kBufferSlack), scratch(tab.taps > 4 ? job.out_cols : 0);
     std::vector<T> finished(job.stream ? job.out_cols : 0);
@@ -323,10 +374,10 @@ void run_rows(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int
         const Acc* weight = tab.col_weight + tb * tab.taps * cols;
         T* target = job.stream ? finished.data() : out;
         switch (tab.taps) {
-            case 1: write_row_fixed<1>(buf.data(), index, weight, cols, target); break;
-            case 2: write_row_fixed<2>(buf.data(), index, weight, cols, target); break;
-            case 3: write_row_fixed<3>(buf.data(), index, weight, cols, target); break;
-            case 4: write_row_fixed<4>(buf.data(), index, weight, cols, target); break;
+            case 1: write_row_fixed<1>(buf.data(), index, weight, cols, target, neighbours[tb]); break;
+            case 2: write_row_fixed<2>(buf.data(), index, weight, cols, target, neighbours[tb]); break;
+            case 3: write_row_fixed<3>(buf.data(), index, weight, cols, target, neighbours[tb]); break;
+            case 4: write_row_fixed<4>(buf.data(), index, weight, cols, target, neighbours[tb]); break;
             default: write_row_any(buf.data(), index, weight, tab.taps, cols, scratch.data(), target);
         }
         if (job.stream) stream_row(out, target, cols);
@@ -373,6 +424,7 @@ void run(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int thre
     // machine shared with other work, a thread that is not scheduled leaves its rows to the others.
     const int64_t block = std::max<int64_t>(1, std::min<int64_t>(64, items / (8 * n)));
     std::atomic<int64_t> next{0};
+    const std::vector<uint8_t> neighbours = neighbour_taps(tab, job.out_cols);
     const int64_t bytes = job.batch * job.out_stride_b * static_cast<int64_t>(sizeof(T));
     // A fresh output: mapped up front on all threads where it is large (in 4 KiB pages, which this measured
     // faster than huge pages: the kernel compacts memory to find each huge page), else in huge pages as written.
@@ -386,7 +438,7 @@ void run(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int thre
             while (mapped.load() < n) std::this_thread::yield();
         }
         for (int64_t first; (first = next.fetch_add(block)) < items;)
-            run_rows(job, tab, first, std::min(items, first + block));
+            run_rows(job, tab, neighbours, first, std::min(items, first + block));
     };
     std::vector<std::thread> pool;
     for (int64_t t = 1; t < n; ++t) pool.emplace_back(work, t);
