@@ -31,23 +31,27 @@ and, through the fixed point (unrolled), to the disparity.
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .checks import check_light_field
+from .kernels import depth as depth_kernel
 from .frame import Frame
 from .translation import source_coordinates, translate
 
 __all__ = ["depth_translate", "DepthTranslation", "ray_lines", "y_disparity", "surface_disparity",
-           "VISIBILITY_TOLERANCE", "FIXED_POINT_STEPS"]
+           "VISIBILITY_TOLERANCE", "MARCH_SPACING", "REFINE_STEPS"]
 
 # A source ray sees a surface point when the surface it meets itself lies within this disparity of the point:
 # the fixed point's error on smooth surfaces is far below it, an occluder in front differs by more.
 VISIBILITY_TOLERANCE = 0.25
-# Iterations of the fixed point u <- U(p + q·u). Each contracts the error by |q·∇U| (< 1 where the surface is
-# smooth enough to be followed); a few suffice within a few directions of the disparity frame's centre view.
-FIXED_POINT_STEPS = 4
+# A ray is marched through the disparity range in samples this many centre-view hogels apart, then refined by a few
+# steps of the fixed point u <- U(p + q·u).
+MARCH_SPACING = 1.0
+REFINE_STEPS = 2
 # Weight of the planar result in every ray's blend: negligible where a source ray sees the point, all of it where
 # none does.
 _PLANAR_WEIGHT = 1e-3
@@ -109,25 +113,74 @@ def _to_y(u: Tensor, coefficients: tuple[float, float, float, float] | None) -> 
     return (alpha * u + beta) / (gamma * u + delta)
 
 
-def _read(disparity: Tensor, hx: Tensor, hy: Tensor, mode: str = "bilinear") -> Tensor:
-    """``disparity (B, 1, Ny, Nx)`` read bilinearly at centre-view hogels ``hx``, ``hy`` ``(B, R, K)`` (the edge
-    repeated beyond the view)."""
-    ny, nx = disparity.shape[-2:]
-    grid = torch.stack([(hx + 0.5) * (2.0 / nx) - 1, (hy + 0.5) * (2.0 / ny) - 1], dim=-1)
-    return F.grid_sample(disparity, grid.to(disparity.dtype), mode=mode, padding_mode="border",
-                         align_corners=False)[:, 0]
+def _read(values: Tensor, hx: Tensor, hy: Tensor, mode: str = "bilinear") -> Tensor:
+    """``values (B, 1, Ny, Nx)`` read at centre-view hogels ``hx``, ``hy`` (broadcast to ``(B, R, K)``), the positions
+    clamped to the view (its edge repeated beyond): bilinear, or the nearest hogel (ties to even, as
+    :func:`torch.round`). Plain index arithmetic, which the C++ kernel repeats operation for operation."""
+    ny, nx = values.shape[-2:]
+    x, y = torch.broadcast_tensors(hx.clamp(0, nx - 1), hy.clamp(0, ny - 1))
+    flat = values.flatten(1)
+
+    def at(ix: Tensor, iy: Tensor) -> Tensor:
+        return flat.gather(1, (iy * nx + ix).flatten(1)).view(x.shape)
+
+    if mode == "nearest":
+        return at(x.round().long(), y.round().long())
+    x0, y0 = x.floor(), y.floor()
+    fx, fy = x - x0, y - y0
+    ix, iy = x0.long(), y0.long()
+    jx, jy = (ix + 1).clamp(max=nx - 1), (iy + 1).clamp(max=ny - 1)
+    return (at(ix, iy) * (1 - fx) + at(jx, iy) * fx) * (1 - fy) + (at(ix, jy) * (1 - fx) + at(jx, jy) * fx) * fy
+
+
+def _y_rate(ends: tuple[Tensor, Tensor], to_y: tuple[float, float, float, float] | None) -> float:
+    """The largest ``|du_y/du|`` of :func:`y_disparity`'s map over the disparities between ``ends`` (a Möbius map is
+    monotonic between its pole's sides, so its rate peaks at an end)."""
+    if to_y is None:
+        return 1.0
+    alpha, beta, gamma, delta = to_y
+    return max(float((abs(alpha * delta - beta * gamma) / (gamma * e + delta).square()).amax()) for e in ends)
+
+
+def _edges(disparity: Tensor) -> Tensor:
+    """``(B, 1, Ny, Nx)``, 1 where the map's range over a hogel's 3×3 neighbourhood exceeds
+    ``2·VISIBILITY_TOLERANCE``: an occluding edge (read at its nearest hogel, so that no surface bridges it)."""
+    high = F.max_pool2d(disparity.detach(), 3, 1, 1)
+    low = -F.max_pool2d(-disparity.detach(), 3, 1, 1)
+    return ((high - low) > 2 * VISIBILITY_TOLERANCE).to(disparity.dtype)
+
+
+def _ends(disparity: Tensor, nearer: float) -> tuple[Tensor, Tensor]:
+    """The map's nearest and farthest disparity, each ``(B, 1, 1)``: where a march starts and ends."""
+    flat = disparity.flatten(1)
+    ends = [flat.amax(1).view(-1, 1, 1), flat.amin(1).view(-1, 1, 1)]
+    return (ends[0], ends[1]) if nearer > 0 else (ends[1], ends[0])
+
+
+def _march_count(lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor], ends: tuple[Tensor, Tensor],
+                 to_y: tuple[float, float, float, float] | None, spacing: float) -> int:
+    """Samples of a march from one end to the other whose centre-view positions lie at most ``spacing`` hogels
+    apart on every ray: ``h`` moves ``|q|·du`` along x, and along y the y-disparity's rate times that."""
+    rate = max(float(lines_x[1].abs().amax()), float(lines_y[1].abs().amax()) * _y_rate(ends, to_y))
+    return 1 + int(math.ceil(float((ends[0] - ends[1]).abs().amax()) * rate / spacing))
 
 
 def surface_disparity(disparity: Tensor, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor],
                       to_y: tuple[float, float, float, float] | None = None, nearer: float = 1.0,
-                      steps: int = FIXED_POINT_STEPS) -> Tensor:
-    """The disparity of the surface each ray meets: a fixed point of ``u ← U(p + q·u)``.
+                      spacing: float = MARCH_SPACING, steps: int = REFINE_STEPS, count: int | None = None) -> Tensor:
+    """The disparity of the surface each ray meets first: the nearest solution of ``u = U(p + q·u)``.
 
-    The iteration runs twice, from the nearest and from the farthest disparity of the map. Where the run from the
-    near end settles (``|U(p + q·u) − u|`` within half :data:`VISIBILITY_TOLERANCE`) the ray meets that surface
-    first; else where the far run settles, that one. Where neither does, the ray passes an occluding edge into
-    what the centre view cannot see (the iterates jump between the edge's two sides): the hidden part is taken to
-    be the far side's surface continued, and the farther of the two runs' values is kept.
+    Each ray is marched from the map's nearest disparity to its farthest in samples whose centre-view positions
+    ``h = p + q·u`` lie at most ``spacing`` hogels apart, the map read at the nearest hogel. The ray meets a surface
+    between two samples where ``U(h) − u`` changes sign (the centre view's surface passes from behind the ray to in
+    front of it) and ``U`` is continuous there (it changes by at most ``2·VISIBILITY_TOLERANCE``), or where it clips
+    an edge: the previous sample's surface, or across a jump the occluder's, lies within the step and the map has it
+    (within half the tolerance) where the ray reaches that disparity. ``steps`` steps of the fixed point ``u ← U(p + q·u)`` from there, reading the
+    map bilinearly (at the nearest hogel across an occluding edge), settle on that surface while they stay within
+    the tolerance of the step (on a noisy map the local surface, where the first crossing takes its nearest value). A
+    sign change across a jump of ``U`` is the ray passing behind an occluding edge into what the centre view cannot
+    see: where no surface follows, the ray is taken to meet the far side's surface continued, the map's value just
+    before the last such jump.
 
     Args:
         disparity: the map ``U``, ``(B, 1, Ny, Nx)``, on the disparity frame's centre view.
@@ -135,7 +188,10 @@ def surface_disparity(disparity: Tensor, lines_x: tuple[Tensor, Tensor], lines_y
         lines_y: ``(p, q)`` of their rows, each ``(B, R)``.
         to_y: :func:`y_disparity`'s coefficients.
         nearer: ``+1`` where a larger disparity is nearer the frame's viewers (the usual case), ``−1`` where smaller.
-        steps: iterations of each run.
+        spacing: the march's step, in centre-view hogels.
+        steps: fixed-point steps.
+        count: the march's samples, where a block of rays shares the march of a larger set (default: the fewest
+            that keep ``spacing`` on these rays).
 
     Returns:
         ``u``, ``(B, R, K)`` in the map's dtype.
@@ -143,31 +199,55 @@ def surface_disparity(disparity: Tensor, lines_x: tuple[Tensor, Tensor], lines_y
     px, qx = (v.to(disparity.dtype)[:, None, :] for v in lines_x)
     py, qy = (v.to(disparity.dtype)[:, :, None] for v in lines_y)
     shape = (px.shape[0], py.shape[1], px.shape[2])
-    # the range of the map around each hogel: across an occluding edge (a wide range) the map is read at its
-    # nearest hogel, so that no surface bridges the edge, and a fixed point strictly inside the range (on the wall
-    # between the two sides) does not count as a surface
-    high = F.max_pool2d(disparity.detach(), 3, 1, 1)
-    low = -F.max_pool2d(-disparity.detach(), 3, 1, 1)
-    edge = (high - low) > 2 * VISIBILITY_TOLERANCE
+    edge = _edges(disparity)
 
-    def step(u: Tensor) -> Tensor:
-        hx, hy = px + qx * u, py + qy * _to_y(u, to_y)
-        return torch.where(_read(edge.to(disparity.dtype), hx, hy, "nearest") > 0, _read(disparity, hx, hy, "nearest"),
+    def at(u: Tensor) -> tuple[Tensor, Tensor]:
+        return px + qx * u, py + qy * _to_y(u, to_y)
+
+    def smooth(u: Tensor) -> Tensor:  # U read bilinearly, at the nearest hogel across an occluding edge
+        hx, hy = at(u)
+        return torch.where(_read(edge, hx, hy, "nearest") > 0, _read(disparity, hx, hy, "nearest"),
                            _read(disparity, hx, hy))
 
-    flat = disparity.flatten(1)
-    ends = [(flat.amax(1) if sign > 0 else flat.amin(1)).view(-1, 1, 1).expand(shape) for sign in (nearer, -nearer)]
-    margin = VISIBILITY_TOLERANCE
-    runs = []
-    for u in ends:
-        for _ in range(steps):
-            u = step(u)
-        hx, hy = px + qx * u, py + qy * _to_y(u, to_y)
-        on_wall = (_read(low, hx, hy, "nearest") + margin < u) & (u < _read(high, hx, hy, "nearest") - margin)
-        runs.append((u, ((step(u) - u).abs() <= VISIBILITY_TOLERANCE / 2) & ~on_wall))
-    (near, near_settled), (far, far_settled) = runs
-    farther = torch.where(nearer * near < nearer * far, near, far)
-    return torch.where(near_settled, near, torch.where(far_settled, far, farther))
+    near, far = _ends(disparity, nearer)
+    count = _march_count(lines_x, lines_y, (near, far), to_y, spacing) if count is None else count
+    lo_u, hi_u = far.expand(shape).clone(), far.expand(shape).clone()  # the bracket (hi_u the nearer end)
+    found = torch.zeros(shape, dtype=torch.bool, device=disparity.device)
+    hidden = far.expand(shape).clone()  # the far side of the last jump passed
+    previous = None
+    for m in range(count):
+        u = (near + (far - near) * (m / max(count - 1, 1))).expand(shape)
+        v = _read(disparity, *at(u), "nearest")
+        g = nearer * (v - u)  # >= 0: the centre view's surface is at or in front of the ray's point
+        if previous is None:
+            hit = g >= 0
+            lo_u, hi_u = torch.where(hit, u, lo_u), torch.where(hit, u, hi_u)
+        else:
+            u0, v0, g0 = previous
+            # a ray that clips an edge meets the surface of the previous sample between the two samples: where
+            # that surface's disparity lies in the step and the map has it there too
+            between = ~found & (g0 < 0) & (nearer * (v0 - u) >= 0)
+            clips = between & ((_read(disparity, *at(v0), "nearest") - v0).abs() <= VISIBILITY_TOLERANCE / 2)
+            crossing = ~found & ~clips & (g >= 0) & (g0 < 0)
+            jump = (v - v0).abs() > 2 * VISIBILITY_TOLERANCE
+            # across a jump, the ray meets the occluder's side where the occluder's disparity lies in the step
+            # (and the map has it there); else it passes behind the occluder
+            enters = crossing & jump & (nearer * (u0 - v) >= 0) & \
+                ((_read(disparity, *at(v), "nearest") - v).abs() <= VISIBILITY_TOLERANCE / 2)
+            hit = clips | (crossing & ~jump) | enters
+            lo_u = torch.where(clips, v0, torch.where(enters, v, torch.where(hit, u, lo_u)))
+            hi_u = torch.where(hit, u0, hi_u)
+            hidden = torch.where(crossing & jump & ~enters, v0, hidden)
+        found = found | hit
+        previous = (u, v, g)
+    # the fixed point u <- U(p + q·u) from the surface found, while it stays on it (within the tolerance of the
+    # bracket): on a noisy map it settles on the local surface, where the march's first crossing takes its nearest
+    u = lo_u
+    for _ in range(steps):
+        ahead = smooth(u)
+        stays = (nearer * (ahead - lo_u) >= -VISIBILITY_TOLERANCE) & (nearer * (hi_u - ahead) >= -VISIBILITY_TOLERANCE)
+        u = torch.where(stays, ahead, u)
+    return torch.where(found, u, hidden)
 
 
 def _tap_coefficients(src: Frame, z: Tensor, disparity_frame: Frame, axis: int) -> Tensor:
@@ -255,27 +335,41 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
     to_y = y_disparity(frame_d)
     (a, b, _), (c, d, _), _ = frame_d.affine(0).tolist()
     nearer = 1.0 if a * d - b * c > 0 else -1.0  # the distance from D's plane falls as u grows where a·d - b·c > 0
-    # the surface each source ray meets itself, one more channel of the light field: its visibility test
-    own = surface_disparity(disp, *(_flat(ray_lines(src, z_src, frame_d, axis)) for axis in (0, 1)), to_y, nearer)
-    stack = torch.cat([x.to(disp.dtype), own[:, None]], dim=1).flatten(2)  # (B, C + 1, H·W)
+    own_lines = [_flat(ray_lines(src, z_src, frame_d, axis)) for axis in (0, 1)]
     lines = [_flat(ray_lines(dst, z_dst, frame_d, axis)) for axis in (0, 1)]
     taps = [_tap_coefficients(src, z_src, frame_d, axis) for axis in (0, 1)]
     planar_j = [source_coordinates(src, dst, axis, dz)[1].flatten(1) for axis in (0, 1)]  # (B, M) per axis
-    rows = dst.image_shape[0]
-    chunk = max(1, _RAYS_PER_CHUNK // dst.image_shape[1])
-    out, confidence = [], []
-    for r0 in range(0, rows, chunk):
-        r = slice(r0, min(rows, r0 + chunk))
-        value, weight = _guided(stack, src, disp, lines[0], tuple(v[:, r] for v in lines[1]), to_y, nearer, taps[0],
-                                taps[1], planar_j[0], planar_j[1][:, r], mode)
-        blend = _PLANAR_WEIGHT * has_data[:, :, r]
-        out.append((value + blend * planar[:, :, r].to(value.dtype)) / (weight + blend).clamp(min=1e-30))
-        confidence.append(weight)
-    image = torch.cat(out, dim=2).to(lf.dtype)
-    mask = torch.cat(confidence, dim=2).clamp(max=1).to(lf.dtype)
+    # one march for the source's rays and the destination's, so that a ray of both meets the same surface
+    count = max(_march_count(*both, _ends(disp, nearer), to_y, MARCH_SPACING) for both in (own_lines, lines))
+    if _fast_path(x, disp):
+        ends = _ends(disp, nearer)
+        state = depth_kernel.Surface(disp, _edges(disp), ends, REFINE_STEPS, VISIBILITY_TOLERANCE, nearer, to_y)
+        own = depth_kernel.surface(state, *own_lines, count)
+        stack = torch.cat([x.to(torch.float32), own[:, None]], dim=1).flatten(2)
+        value, weight = depth_kernel.guided(state, *lines, count, stack, src.hogels, src.directions, taps, planar_j,
+                                            mode)
+    else:
+        # the surface each source ray meets itself, one more channel of the light field: its visibility test
+        own = surface_disparity(disp, *own_lines, to_y, nearer, count=count)
+        stack = torch.cat([x.to(disp.dtype), own[:, None]], dim=1).flatten(2)  # (B, C + 1, H·W)
+        chunk = max(1, _RAYS_PER_CHUNK // dst.image_shape[1])
+        sums = [_guided(stack, src, disp, lines[0], tuple(v[:, r0:r0 + chunk] for v in lines[1]), to_y, nearer,
+                        count, taps[0], taps[1], planar_j[0], planar_j[1][:, r0:r0 + chunk], mode)
+                for r0 in range(0, dst.image_shape[0], chunk)]
+        value, weight = (torch.cat(parts, dim=2) for parts in zip(*sums))
+    blend = _PLANAR_WEIGHT * has_data
+    image = ((value + blend * planar.to(value.dtype)) / (weight + blend).clamp(min=1e-30)).to(lf.dtype)
+    mask = weight.clamp(max=1).to(lf.dtype)
     if unbatched:
         image, mask = image[0], mask[0]
     return (image, mask) if return_mask else image
+
+
+def _fast_path(lf: Tensor, disparity: Tensor) -> bool:
+    """Whether the C++ kernel runs the way back: float32 on the CPU, no gradient needed, and the kernel built."""
+    needs_grad = torch.is_grad_enabled() and (lf.requires_grad or disparity.requires_grad)
+    return (not needs_grad and lf.device.type == "cpu" and lf.dtype == disparity.dtype == torch.float32
+            and depth_kernel.available())
 
 
 def _flat(lines: tuple[Tensor, Tensor]) -> tuple[Tensor, Tensor]:
@@ -283,20 +377,21 @@ def _flat(lines: tuple[Tensor, Tensor]) -> tuple[Tensor, Tensor]:
     return tuple(v.flatten(1) for v in lines)
 
 
-def _guided(stack: Tensor, src: Frame, disp: Tensor, lines_x, lines_y, to_y, nearer: float, taps_x: Tensor,
+def _guided(stack: Tensor, src: Frame, disp: Tensor, lines_x, lines_y, to_y, nearer: float, count: int, taps_x: Tensor,
             taps_y: Tensor, j_x: Tensor, j_y: Tensor, mode: str) -> tuple[Tensor, Tensor]:
     """The visibility-weighted sum over the direction taps of a block of destination rays, and its weight.
 
     Args:
         stack: the source light field with its own surface disparity as last channel, ``(B, C + 1, H·W)``.
         lines_x, lines_y: the rays' lines, ``(B, K)`` (columns) and ``(B, R)`` (rows).
+        count: the march's samples (:func:`surface_disparity`), those of all the destination's rays.
         taps_x, taps_y: :func:`_tap_coefficients` of the source's axes.
         j_x, j_y: the planar source direction of each column ``(B, K)`` and row ``(B, R)``.
 
     Returns:
         ``(sum (B, C, R, K), weight (B, 1, R, K))``.
     """
-    u = surface_disparity(disp, lines_x, lines_y, to_y, nearer)  # (B, R, K)
+    u = surface_disparity(disp, lines_x, lines_y, to_y, nearer, count=count)  # (B, R, K)
     u_y = _to_y(u, to_y)
     dtype = u.dtype
     h_x = lines_x[0].to(dtype)[:, None] + lines_x[1].to(dtype)[:, None] * u

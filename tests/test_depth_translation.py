@@ -10,11 +10,13 @@ import math
 
 import pytest
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 import lftorch
 from lftorch.augment import disparity as disparity_at
-from lftorch.depth_translation import DepthTranslation, depth_translate, ray_lines
+from lftorch.depth_translation import DepthTranslation, _fast_path, depth_translate, ray_lines, y_disparity
+from lftorch.kernels import depth as depth_kernel
 from lftorch.frame import Frame, crop_light_field
 from lftorch.metrics import psnr
 from lftorch.plan import plane_at_disparity, reduced_frame
@@ -172,6 +174,30 @@ def test_gradients():
     f = lambda d: float((depth_translate(lf.detach(), frame, dst, d) * weights).sum())  # noqa: E731
     numeric = (f(disp.detach() + eps * direction) - f(disp.detach() - eps * direction)) / (2 * eps)
     assert float((grad * direction).sum()) == pytest.approx(numeric, rel=1e-3, abs=1e-6)
+
+
+@pytest.mark.skipif(not depth_kernel.available(), reason="the C++ depth kernel is not built here")
+def test_fast_path_agrees_with_the_torch_path(card):
+    """The C++ kernel (no gradient needed) and the torch path (a gradient needed) give the same way back: exact and
+    noisy depth, another plane, fov and directions, nearest mode, and a frame whose axes differ (a y-disparity of
+    its own) with random content."""
+    _, small, kept, disp = card
+    noisy = disp + 0.1 * torch.randn(disp.shape, generator=torch.Generator().manual_seed(4))
+    moved = FRAME.replace(z=0.8, hogels=40, size=5.0, directions=7, fov_deg=34)
+    skewed = Frame(hogels=(20, 14), directions=(3, 5), fov_deg=(30, 20), size=(4.0, 3.0), z=5.0, convergence=0.0)
+    assert y_disparity(skewed) is not None
+    gen = torch.Generator().manual_seed(5)
+    skewed_lf = torch.rand(2, 3, *skewed.image_shape, generator=gen)
+    skewed_disp = F.avg_pool2d(torch.randn(2, 1, 14, 20, generator=gen), 3, 1, 1) * 2
+    cases = [(small, kept, FRAME, disp, FRAME, "bilinear"), (small, kept, moved, noisy, FRAME, "bilinear"),
+             (small, kept, FRAME, noisy, FRAME, "nearest"),
+             (skewed_lf, skewed, skewed.replace(directions=(4, 6), z=5.2), skewed_disp, skewed, "bilinear")]
+    for lf, src, dst, d, frame_d, mode in cases:
+        assert _fast_path(lf, d)
+        fast, seen = depth_translate(lf, src, dst, d, frame_d, mode=mode, return_mask=True)
+        slow, slow_seen = depth_translate(lf.clone().requires_grad_(), src, dst, d, frame_d, mode=mode,
+                                          return_mask=True)
+        assert torch.allclose(fast, slow, atol=1e-6) and torch.allclose(seen, slow_seen, atol=1e-6), dst.describe()
 
 
 def test_bad_inputs_are_named(card):

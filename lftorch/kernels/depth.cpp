@@ -1,0 +1,271 @@
+// lftorch's depth-guided way back (lftorch/depth_translation.py), one ray at a time: the surface a ray meets (the
+// march through the disparity range, then false position) and the visibility-weighted sum over its direction taps.
+// It follows the torch path's arithmetic operation for operation in float32 (the same reads, the same order of
+// sums), so that both give the same surfaces and the same sums up to the last bit of exp; the torch path is the
+// autograd path, this one the fast path where no gradient is needed. A ray stops marching at the first surface it
+// meets (the torch path marches every ray to the end and keeps the first).
+// Threads: the rays' rows (b, r) are split into one contiguous block per thread (std::thread).
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <thread>
+#include <vector>
+
+namespace {
+
+// The disparity map and how rays are marched through it (surface_disparity's arguments).
+struct Surface {
+    const float* disp;     // (batch, ny, nx)
+    const uint8_t* edge;   // (batch, ny, nx): 1 on an occluding edge
+    int64_t ny, nx;
+    const float* nearest;  // (batch,): the map's nearest and farthest disparity
+    const float* farthest;
+    int64_t count;         // samples of the march
+    int64_t steps;         // false-position steps
+    float tolerance;       // VISIBILITY_TOLERANCE
+    float nearer;          // +1 or -1
+    int has_y;             // 1: u_y = (a·u + b)/(c·u + d); 0: u_y = u
+    float ya, yb, yc, yd;
+};
+
+inline float to_y(const Surface& s, float u) { return s.has_y ? (s.ya * u + s.yb) / (s.yc * u + s.yd) : u; }
+
+inline float clamp(float v, float hi) { return std::min(std::max(v, 0.0f), hi); }
+
+// The map read at hogel (hx, hy), the position clamped to the view: the nearest hogel (ties to even, as
+// torch.round), or bilinear.
+inline float read_nearest(const float* map, int64_t ny, int64_t nx, float hx, float hy) {
+    const int64_t x = static_cast<int64_t>(std::nearbyint(clamp(hx, static_cast<float>(nx - 1))));
+    const int64_t y = static_cast<int64_t>(std::nearbyint(clamp(hy, static_cast<float>(ny - 1))));
+    return map[y * nx + x];
+}
+
+inline uint8_t read_nearest(const uint8_t* map, int64_t ny, int64_t nx, float hx, float hy) {
+    const int64_t x = static_cast<int64_t>(std::nearbyint(clamp(hx, static_cast<float>(nx - 1))));
+    const int64_t y = static_cast<int64_t>(std::nearbyint(clamp(hy, static_cast<float>(ny - 1))));
+    return map[y * nx + x];
+}
+
+inline float read_bilinear(const float* map, int64_t ny, int64_t nx, float hx, float hy) {
+    const float x = clamp(hx, static_cast<float>(nx - 1)), y = clamp(hy, static_cast<float>(ny - 1));
+    const float x0 = std::floor(x), y0 = std::floor(y);
+    const float fx = x - x0, fy = y - y0;
+    const int64_t ix = static_cast<int64_t>(x0), iy = static_cast<int64_t>(y0);
+    const int64_t jx = std::min(ix + 1, nx - 1), jy = std::min(iy + 1, ny - 1);
+    const float top = map[iy * nx + ix] * (1.0f - fx) + map[iy * nx + jx] * fx;
+    const float bottom = map[jy * nx + ix] * (1.0f - fx) + map[jy * nx + jx] * fx;
+    return top * (1.0f - fy) + bottom * fy;
+}
+
+// U read bilinearly, at the nearest hogel across an occluding edge.
+inline float smooth(const Surface& s, const float* disp, const uint8_t* edge, float hx, float hy) {
+    return read_nearest(edge, s.ny, s.nx, hx, hy) > 0 ? read_nearest(disp, s.ny, s.nx, hx, hy)
+                                                      : read_bilinear(disp, s.ny, s.nx, hx, hy);
+}
+
+// The march's sample m (surface_disparity's u).
+inline float sample_at(const Surface& s, float near, float span, int64_t m) {
+    const double share = static_cast<double>(m) / static_cast<double>(std::max<int64_t>(s.count - 1, 1));
+    return near + span * static_cast<float>(share);
+}
+
+// The disparity of the surface the ray h = p + q·u meets first (surface_disparity).
+float surface(const Surface& s, int64_t b, float px, float qx, float py, float qy) {
+    const float* disp = s.disp + b * s.ny * s.nx;
+    const uint8_t* edge = s.edge + b * s.ny * s.nx;
+    const float near = s.nearest[b], far = s.farthest[b];
+    const float span = far - near;
+    float lo = far, hi = far, hidden = far;
+    bool found = false;
+    float u0 = 0, v0 = 0, g0 = 0;
+    auto at = [&](float u) { return read_nearest(disp, s.ny, s.nx, px + qx * u, py + qy * to_y(s, u)); };
+    for (int64_t m = 0; m < s.count && !found; ++m) {
+        const float u = sample_at(s, near, span, m);
+        const float v = at(u);
+        const float g = s.nearer * (v - u);
+        if (m == 0) {
+            found = g >= 0;
+            if (found) lo = hi = u;
+        } else if (g0 < 0 && s.nearer * (v0 - u) >= 0 && std::fabs(at(v0) - v0) <= s.tolerance / 2) {
+            lo = v0, hi = u0, found = true;  // the ray clips an edge: it meets the previous sample's surface
+        } else if (g >= 0 && g0 < 0) {
+            if (std::fabs(v - v0) <= 2 * s.tolerance) {
+                lo = u, hi = u0, found = true;
+            } else if (s.nearer * (u0 - v) >= 0 && std::fabs(at(v) - v) <= s.tolerance / 2) {
+                lo = v, hi = u0, found = true;  // across a jump: the occluder's side
+            } else {
+                hidden = v0;  // behind the occluder
+            }
+        }
+        u0 = u, v0 = v, g0 = g;
+    }
+    if (!found) return hidden;
+    // the fixed point from the surface found, while it stays within the tolerance of the step
+    float u = lo;
+    for (int64_t step = 0; step < s.steps; ++step) {
+        const float ahead = smooth(s, disp, edge, px + qx * u, py + qy * to_y(s, u));
+        if (s.nearer * (ahead - lo) >= -s.tolerance && s.nearer * (hi - ahead) >= -s.tolerance) u = ahead;
+    }
+    return u;
+}
+
+// One axis of the rays: their lines h = p + q·u, each (batch, n).
+struct Lines {
+    const float* p;
+    const float* q;
+    int64_t n;
+};
+
+template <typename Body>
+void parallel(int64_t items, int threads, Body body) {
+    const int64_t n = std::max<int64_t>(1, std::min<int64_t>(threads, items));
+    std::vector<std::thread> pool;
+    for (int64_t t = 1; t < n; ++t) pool.emplace_back(body, items * t / n, items * (t + 1) / n);
+    body(0, items / n);
+    for (auto& thread : pool) thread.join();
+}
+
+// The source and the taps of the way back (_guided's arguments).
+struct Guided {
+    const float* stack;  // (batch, rows·cols, channels + 1): the light field and its rays' own surface, channels last
+    int64_t channels, hogels_y, hogels_x, dirs_y, dirs_x;
+    const float* taps_x;  // (batch, dirs_x, 4): (p0, p1, q0, q1) per source direction
+    const float* taps_y;  // (batch, dirs_y, 4)
+    const double* j_x;    // (batch, K): the planar source direction of each column
+    const double* j_y;    // (batch, R)
+    int nearest;          // 1: mode "nearest"
+    float* total;         // (batch, channels, R, K)
+    float* weight;        // (batch, R, K)
+};
+
+struct Tap {
+    int64_t index;
+    float weight;
+};
+
+// _direction_taps: the source directions a fractional direction j reads, clamped to the edge.
+int direction_taps(double j, int64_t count, int nearest, Tap* taps) {
+    j = std::min(std::max(j, 0.0), static_cast<double>(count - 1));
+    if (nearest) {
+        taps[0] = {std::min(static_cast<int64_t>(std::floor(j + 0.5)), count - 1), 1.0f};
+        return 1;
+    }
+    const double below = std::min(std::floor(j), static_cast<double>(std::max<int64_t>(count - 2, 0)));
+    const double part = j - below;
+    const int64_t index = static_cast<int64_t>(below);
+    taps[0] = {index, static_cast<float>(1 - part)};
+    taps[1] = {std::min(index + 1, count - 1), static_cast<float>(part)};
+    return 2;
+}
+
+// The visibility-weighted sum over the direction taps of one ray (b, r, k) that meets the surface at u.
+void guided_ray(const Surface& s, const Guided& g, const Lines& x, const Lines& y, int64_t b, int64_t r, int64_t k,
+                float* sample) {
+    const float px = x.p[b * x.n + k], qx = x.q[b * x.n + k], py = y.p[b * y.n + r], qy = y.q[b * y.n + r];
+    const float u = surface(s, b, px, qx, py, qy);
+    const float u_y = to_y(s, u);
+    const float h_x = px + qx * u, h_y = py + qy * u_y;
+    const int64_t width = g.hogels_x * g.dirs_x, plane = g.hogels_y * g.dirs_y * width;
+    const int64_t depth = g.channels + 1;
+    const float* stack = g.stack + b * depth * plane;
+    Tap taps_x[2], taps_y[2];
+    const int nx_taps = direction_taps(g.j_x[b * x.n + k], g.dirs_x, g.nearest, taps_x);
+    const int ny_taps = direction_taps(g.j_y[b * y.n + r], g.dirs_y, g.nearest, taps_y);
+    const int64_t rays = y.n * x.n, ray = r * x.n + k;
+    float* total = g.total + b * g.channels * rays + ray;
+    float weight = 0;
+    for (int64_t c = 0; c < g.channels; ++c) total[c * rays] = 0;
+    for (int tx = 0; tx < nx_taps; ++tx) {
+        const float* cx = g.taps_x + (b * g.dirs_x + taps_x[tx].index) * 4;
+        const float i_x = (h_x - cx[0] - cx[2] * u) / (cx[1] + cx[3] * u);
+        for (int ty = 0; ty < ny_taps; ++ty) {
+            const float* cy = g.taps_y + (b * g.dirs_y + taps_y[ty].index) * 4;
+            const float i_y = (h_y - cy[0] - cy[2] * u_y) / (cy[1] + cy[3] * u_y);
+            const bool inside = i_x >= -0.5f && i_x <= g.hogels_x - 0.5f && i_y >= -0.5f && i_y <= g.hogels_y - 0.5f;
+            const float sx = clamp(i_x, static_cast<float>(g.hogels_x - 1));
+            const float sy = clamp(i_y, static_cast<float>(g.hogels_y - 1));
+            const int64_t jx = taps_x[tx].index, jy = taps_y[ty].index;
+            // _sample: the corners in the torch path's order, each term added as it does
+            int64_t index[4];
+            float corner[4];
+            int corners;
+            if (g.nearest) {
+                index[0] = (static_cast<int64_t>(std::floor(sy + 0.5f)) * g.dirs_y + jy) * width +
+                           static_cast<int64_t>(std::floor(sx + 0.5f)) * g.dirs_x + jx;
+                corners = 1;
+            } else {
+                const float x0 = std::floor(sx), y0 = std::floor(sy);
+                const float fx = sx - x0, fy = sy - y0;
+                const float x1 = std::min(x0 + 1, static_cast<float>(g.hogels_x - 1));
+                const float y1 = std::min(y0 + 1, static_cast<float>(g.hogels_y - 1));
+                const float xs[4] = {x0, x1, x0, x1}, ys[4] = {y0, y0, y1, y1};
+                corner[0] = (1 - fx) * (1 - fy), corner[1] = fx * (1 - fy), corner[2] = (1 - fx) * fy;
+                corner[3] = fx * fy;
+                for (int q = 0; q < 4; ++q)
+                    index[q] = (static_cast<int64_t>(ys[q]) * g.dirs_y + jy) * width +
+                               static_cast<int64_t>(xs[q]) * g.dirs_x + jx;
+                corners = 4;
+            }
+            for (int64_t c = 0; c <= g.channels; ++c) {
+                const float* from = stack + c;
+                float value = g.nearest ? from[index[0] * depth] : from[index[0] * depth] * corner[0];
+                for (int q = 1; q < corners; ++q) value = value + from[index[q] * depth] * corner[q];
+                sample[c] = value;
+            }
+            const float miss = (sample[g.channels] - u) / s.tolerance;
+            const float seen = std::exp(-(miss * miss));
+            const float w = ((taps_x[tx].weight * taps_y[ty].weight) * seen) * (inside ? 1.0f : 0.0f);
+            for (int64_t c = 0; c < g.channels; ++c) total[c * rays] = total[c * rays] + w * sample[c];
+            weight = weight + w;
+        }
+    }
+    g.weight[b * rays + ray] = weight;
+}
+
+}  // namespace
+
+extern "C" {
+
+// The surface each ray (b, r, k) meets: out (batch, R, K). Returns 0.
+int lftorch_depth_surface(const float* disp, const uint8_t* edge, int64_t batch, int64_t ny, int64_t nx,
+                          const float* nearest, const float* farthest, int64_t count, int64_t steps, float tolerance,
+                          float nearer, int has_y, float ya, float yb, float yc, float yd, const float* px,
+                          const float* qx, int64_t cols, const float* py, const float* qy, int64_t rows, float* out,
+                          int threads) {
+    const Surface s{disp, edge, ny, nx, nearest, farthest, count, steps, tolerance, nearer, has_y, ya, yb, yc, yd};
+    parallel(batch * rows, threads, [&](int64_t first, int64_t last) {
+        for (int64_t item = first; item < last; ++item) {
+            const int64_t b = item / rows, r = item % rows;
+            for (int64_t k = 0; k < cols; ++k)
+                out[item * cols + k] = surface(s, b, px[b * cols + k], qx[b * cols + k], py[b * rows + r],
+                                               qy[b * rows + r]);
+        }
+    });
+    return 0;
+}
+
+// The visibility-weighted sums of the rays (b, r, k) over their direction taps: total (batch, channels, R, K) and
+// weight (batch, R, K). Returns 0, or 1 for arguments it does not take.
+int lftorch_depth_guided(const float* disp, const uint8_t* edge, int64_t batch, int64_t ny, int64_t nx,
+                         const float* nearest, const float* farthest, int64_t count, int64_t steps, float tolerance,
+                         float nearer, int has_y, float ya, float yb, float yc, float yd, const float* px,
+                         const float* qx, int64_t cols, const float* py, const float* qy, int64_t rows,
+                         const float* stack, int64_t channels, int64_t hogels_y, int64_t hogels_x, int64_t dirs_y,
+                         int64_t dirs_x, const float* taps_x, const float* taps_y, const double* j_x,
+                         const double* j_y, int nearest_mode, float* total, float* weight, int threads) {
+    if (dirs_x < 1 || dirs_y < 1 || hogels_x < 1 || hogels_y < 1) return 1;
+    const Surface s{disp, edge, ny, nx, nearest, farthest, count, steps, tolerance, nearer, has_y, ya, yb, yc, yd};
+    const Guided g{stack, channels, hogels_y, hogels_x, dirs_y, dirs_x, taps_x, taps_y, j_x, j_y, nearest_mode,
+                   total, weight};
+    const Lines x{px, qx, cols}, y{py, qy, rows};
+    parallel(batch * rows, threads, [&](int64_t first, int64_t last) {
+        std::vector<float> sample(channels + 1);
+        for (int64_t item = first; item < last; ++item) {
+            const int64_t b = item / rows, r = item % rows;
+            for (int64_t k = 0; k < cols; ++k) guided_ray(s, g, x, y, b, r, k, sample.data());
+        }
+    });
+    return 0;
+}
+
+}  // extern "C"

@@ -1,0 +1,111 @@
+"""The depth-guided way back's fast path (C++ in ``depth.cpp``, built at first use by :mod:`.build`): the surface a
+ray meets and the visibility-weighted sum over its direction taps, one ray at a time, in float32 on the CPU, with
+no gradients. It follows :mod:`lftorch.depth_translation`'s torch path operation for operation (the tests compare
+the two); :func:`available` says whether it is built.
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+import torch
+from torch import Tensor
+
+__all__ = ["available", "surface", "guided", "Surface"]
+
+_LIBRARY: list = []
+
+
+def _library() -> ctypes.CDLL | None:
+    if not _LIBRARY:
+        from .build import load
+
+        lib = load("depth")
+        if lib is not None:
+            i64, ptr, f32, c_int = ctypes.c_int64, ctypes.c_void_p, ctypes.c_float, ctypes.c_int
+            common = [ptr, ptr, i64, i64, i64, ptr, ptr, i64, i64, f32, f32, c_int, f32, f32, f32, f32, ptr, ptr, i64,
+                      ptr, ptr, i64]
+            lib.lftorch_depth_surface.argtypes = [*common, ptr, c_int]
+            lib.lftorch_depth_guided.argtypes = [*common, ptr, i64, i64, i64, i64, i64, ptr, ptr, ptr, ptr, c_int, ptr,
+                                                 ptr, c_int]
+            for fn in (lib.lftorch_depth_surface, lib.lftorch_depth_guided):
+                fn.restype = c_int
+        _LIBRARY.append(lib)
+    return _LIBRARY[0]
+
+
+def available() -> bool:
+    """Whether the kernel is built (or can be) on this machine."""
+    return _library() is not None
+
+
+class Surface:
+    """What both entry points share: the disparity map, its occluding edges and how rays are marched through it
+    (see :func:`lftorch.depth_translation.surface_disparity`), as contiguous CPU tensors.
+
+    Args:
+        disparity: ``(B, 1, Ny, Nx)`` float32.
+        edge: ``(B, 1, Ny, Nx)``, nonzero on an occluding edge.
+        ends: the map's nearest and farthest disparity, each ``(B, 1, 1)``.
+        steps: the false-position steps.
+        tolerance, nearer, to_y: as in ``surface_disparity``.
+    """
+
+    def __init__(self, disparity: Tensor, edge: Tensor, ends: tuple[Tensor, Tensor], steps: int, tolerance: float,
+                 nearer: float, to_y: tuple[float, float, float, float] | None):
+        self.disparity = disparity.detach().to(torch.float32).contiguous()
+        self.edge = (edge != 0).to(torch.uint8).contiguous()
+        self.ends = [e.detach().to(torch.float32).contiguous() for e in ends]
+        self.steps, self.tolerance, self.nearer = steps, tolerance, nearer
+        self.to_y = (0, 0.0, 0.0, 0.0, 1.0) if to_y is None else (1, *to_y)
+
+    def arguments(self, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor], count: int) -> tuple[list, list]:
+        """The C arguments for rays with these lines (each ``(B, K)`` and ``(B, R)``) marched in ``count`` samples,
+        and the tensors they point into (kept alive by the caller)."""
+        keep = [t.detach().to(torch.float32).contiguous() for t in (*lines_x, *lines_y)]
+        batch, ny, nx = self.disparity.shape[0], *self.disparity.shape[-2:]
+        px, qx, py, qy = keep
+        args = [self.disparity.data_ptr(), self.edge.data_ptr(), batch, ny, nx, self.ends[0].data_ptr(),
+                self.ends[1].data_ptr(), count, self.steps, self.tolerance, self.nearer, *self.to_y, px.data_ptr(), qx.data_ptr(), px.shape[1], py.data_ptr(),
+                qy.data_ptr(), py.shape[1]]
+        return args, keep
+
+
+def surface(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor], count: int) -> Tensor:
+    """The disparity of the surface each ray meets (marched in ``count`` samples), ``(B, R, K)`` float32."""
+    args, keep = state.arguments(lines_x, lines_y, count)
+    batch, cols, rows = state.disparity.shape[0], keep[0].shape[1], keep[2].shape[1]
+    out = torch.empty(batch, rows, cols, dtype=torch.float32)
+    _library().lftorch_depth_surface(*args, out.data_ptr(), torch.get_num_threads())
+    return out
+
+
+def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor], count: int, stack: Tensor,
+           hogels: tuple[int, int], directions: tuple[int, int], taps: tuple[Tensor, Tensor],
+           planar_j: tuple[Tensor, Tensor], mode: str) -> tuple[Tensor, Tensor]:
+    """The visibility-weighted sum over the direction taps of every ray, and its weight: ``(B, C, R, K)`` and
+    ``(B, 1, R, K)`` float32 (``_guided``'s result for all rows at once).
+
+    Args:
+        count: the march's samples.
+        stack: the source light field with its rays' own surface as last channel, ``(B, C + 1, H·W)`` float32.
+        hogels, directions: the source frame's ``(x, y)`` counts.
+        taps: ``(p₀, p₁, q₀, q₁)`` per source direction, ``(B, A_x, 4)`` and ``(B, A_y, 4)``.
+        planar_j: the planar source direction of each column ``(B, K)`` and row ``(B, R)``, float64.
+        mode: ``"nearest"`` or ``"bilinear"``.
+    """
+    args, keep = state.arguments(lines_x, lines_y, count)
+    batch, cols, rows = state.disparity.shape[0], keep[0].shape[1], keep[2].shape[1]
+    channels = stack.shape[1] - 1
+    stack = stack.detach().to(torch.float32).transpose(1, 2).contiguous()  # channels last: a tap's values together
+    taps_x, taps_y = (t.to(torch.float32).contiguous() for t in taps)
+    j_x, j_y = (j.to(torch.float64).contiguous() for j in planar_j)
+    total = torch.empty(batch, channels, rows, cols, dtype=torch.float32)
+    weight = torch.empty(batch, 1, rows, cols, dtype=torch.float32)
+    (nx, ny), (ax, ay) = hogels, directions
+    status = _library().lftorch_depth_guided(
+        *args, stack.data_ptr(), channels, ny, nx, ay, ax, taps_x.data_ptr(), taps_y.data_ptr(), j_x.data_ptr(),
+        j_y.data_ptr(), 1 if mode == "nearest" else 0, total.data_ptr(), weight.data_ptr(), torch.get_num_threads())
+    if status != 0:
+        raise ValueError(f"the depth kernel does not take a source of {hogels} hogels × {directions} directions")
+    return total, weight
