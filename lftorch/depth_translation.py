@@ -13,20 +13,27 @@ view at hogel ``h``; derived in :func:`ray_lines`); on ``D``'s own centre view `
 ``j_c + k``, ``h = i − k·u``. Along y the disparity of the same point is a fixed Möbius function of ``u``
 (:func:`y_disparity`; the identity for a frame whose axes agree).
 
-**The surface a ray meets** (:func:`surface_disparity`): a fixed point of ``u ← U(p + q·u)``, ``U`` the disparity
-map read bilinearly (at the nearest hogel across an occluding edge), run from the map's nearest and farthest
-disparity: the near run where it settles on a surface, else the far one, else (a ray that passes an occluding edge
-into what the centre view cannot see) the farther of the two.
+**The surface a ray meets** (:func:`surface_disparity`): the first solution of ``u = U(p + q·u)``, ``U`` the
+disparity map. The ray is marched from the map's nearest disparity to its farthest in samples about a hogel apart
+(the map read at the nearest hogel): it meets a surface where ``U(h) − u`` changes sign with ``U`` continuous, or
+where it clips or enters an occluder's edge between two samples; a sign change across a jump of ``U`` is the ray
+passing behind an occluding edge into what the centre view cannot see, whose hidden surface is taken to be the far
+side's continued. A few steps of the fixed point ``u ← U(p + q·u)`` (read bilinearly, at the nearest hogel across an
+occluding edge) then settle it on that surface.
 
 **The way back.** For each destination ray the planar direction taps (the source direction index of the same ray,
 :func:`lftorch.translation.source_coordinates`, two per axis in bilinear mode, one in nearest) each give the source
 hogel whose ray meets the surface point, ``i = (h − p₀ − q₀·u)/(p₁ + q₁·u)`` (``p``, ``q`` affine in ``i`` at a
 fixed direction); the light field is read there (bilinear in hogels, or nearest). Each tap is weighted by its
 direction weight and by its *visibility*: the disparity of the surface that source ray meets itself (the same
-fixed point on the source's rays, read at the same position) must agree with the point's, within
+march on the source's rays, read at the same position) must agree with the point's, within
 :data:`VISIBILITY_TOLERANCE` disparity; an occluded source ray meets a nearer surface. Where no tap sees the point,
 the planar translation fills in. The weights are smooth, so the result is differentiable with respect to ``lf``
-and, through the fixed point (unrolled), to the disparity.
+and, through the fixed point's steps, to the disparity.
+
+**Two paths.** Where no gradient is needed (float32 on the CPU), a C++ kernel (:mod:`lftorch.kernels.depth`) runs
+every ray: the same operations in the same order as the torch path, which is the autograd path (the tests compare
+the two).
 """
 
 from __future__ import annotations

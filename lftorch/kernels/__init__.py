@@ -10,5 +10,7 @@
   call, the ``grid_sample`` path, the ONNX graph, the bench's peer and the tests' reference import them.
 - :mod:`.build`: compiles the C++ sources once per compiler and vector path (scalar, AVX2, AVX-512; the CPU picks)
   into a verified cache.
+- :mod:`.depth` (C++ in ``depth.cpp``): :func:`lftorch.depth_translate`'s fast path, one ray at a time (the surface
+  it meets, the visibility-weighted taps), the torch path's operations repeated in float32; no gradients.
 - ``probe.cpp``: not a kernel; ``lftorch bench``'s read probe (the floor's time to read the needed values once).
 """

@@ -21,6 +21,7 @@ struct Surface {
     const float* nearest;  // (batch,): the map's nearest and farthest disparity
     const float* farthest;
     int64_t count;         // samples of the march
+    const float* shares;   // (count,): sample m lies at nearest + (farthest - nearest)·shares[m]
     int64_t steps;         // false-position steps
     float tolerance;       // VISIBILITY_TOLERANCE
     float nearer;          // +1 or -1
@@ -63,10 +64,12 @@ inline float smooth(const Surface& s, const float* disp, const uint8_t* edge, fl
                                                       : read_bilinear(disp, s.ny, s.nx, hx, hy);
 }
 
-// The march's sample m (surface_disparity's u).
-inline float sample_at(const Surface& s, float near, float span, int64_t m) {
-    const double share = static_cast<double>(m) / static_cast<double>(std::max<int64_t>(s.count - 1, 1));
-    return near + span * static_cast<float>(share);
+// The march's shares m / (count − 1), rounded to float as torch rounds a Python float scalar.
+std::vector<float> march_shares(int64_t count) {
+    std::vector<float> shares(count);
+    for (int64_t m = 0; m < count; ++m)
+        shares[m] = static_cast<float>(static_cast<double>(m) / static_cast<double>(std::max<int64_t>(count - 1, 1)));
+    return shares;
 }
 
 // The disparity of the surface the ray h = p + q·u meets first (surface_disparity).
@@ -80,7 +83,7 @@ float surface(const Surface& s, int64_t b, float px, float qx, float py, float q
     float u0 = 0, v0 = 0, g0 = 0;
     auto at = [&](float u) { return read_nearest(disp, s.ny, s.nx, px + qx * u, py + qy * to_y(s, u)); };
     for (int64_t m = 0; m < s.count && !found; ++m) {
-        const float u = sample_at(s, near, span, m);
+        const float u = near + span * s.shares[m];
         const float v = at(u);
         const float g = s.nearer * (v - u);
         if (m == 0) {
@@ -182,6 +185,8 @@ void guided_ray(const Surface& s, const Guided& g, const Lines& x, const Lines& 
             const float* cy = g.taps_y + (b * g.dirs_y + taps_y[ty].index) * 4;
             const float i_y = (h_y - cy[0] - cy[2] * u_y) / (cy[1] + cy[3] * u_y);
             const bool inside = i_x >= -0.5f && i_x <= g.hogels_x - 0.5f && i_y >= -0.5f && i_y <= g.hogels_y - 0.5f;
+            const float direction_weight = taps_x[tx].weight * taps_y[ty].weight;
+            if (!inside || direction_weight == 0.0f) continue;  // a weight of 0: the torch path adds 0 (same sums)
             const float sx = clamp(i_x, static_cast<float>(g.hogels_x - 1));
             const float sy = clamp(i_y, static_cast<float>(g.hogels_y - 1));
             const int64_t jx = taps_x[tx].index, jy = taps_y[ty].index;
@@ -214,7 +219,7 @@ void guided_ray(const Surface& s, const Guided& g, const Lines& x, const Lines& 
             }
             const float miss = (sample[g.channels] - u) / s.tolerance;
             const float seen = std::exp(-(miss * miss));
-            const float w = ((taps_x[tx].weight * taps_y[ty].weight) * seen) * (inside ? 1.0f : 0.0f);
+            const float w = direction_weight * seen;
             for (int64_t c = 0; c < g.channels; ++c) total[c * rays] = total[c * rays] + w * sample[c];
             weight = weight + w;
         }
@@ -232,7 +237,8 @@ int lftorch_depth_surface(const float* disp, const uint8_t* edge, int64_t batch,
                           float nearer, int has_y, float ya, float yb, float yc, float yd, const float* px,
                           const float* qx, int64_t cols, const float* py, const float* qy, int64_t rows, float* out,
                           int threads) {
-    const Surface s{disp, edge, ny, nx, nearest, farthest, count, steps, tolerance, nearer, has_y, ya, yb, yc, yd};
+    const std::vector<float> shares = march_shares(count);
+    const Surface s{disp, edge, ny, nx, nearest, farthest, count, shares.data(), steps, tolerance, nearer, has_y, ya, yb, yc, yd};
     parallel(batch * rows, threads, [&](int64_t first, int64_t last) {
         for (int64_t item = first; item < last; ++item) {
             const int64_t b = item / rows, r = item % rows;
@@ -254,7 +260,8 @@ int lftorch_depth_guided(const float* disp, const uint8_t* edge, int64_t batch, 
                          int64_t dirs_x, const float* taps_x, const float* taps_y, const double* j_x,
                          const double* j_y, int nearest_mode, float* total, float* weight, int threads) {
     if (dirs_x < 1 || dirs_y < 1 || hogels_x < 1 || hogels_y < 1) return 1;
-    const Surface s{disp, edge, ny, nx, nearest, farthest, count, steps, tolerance, nearer, has_y, ya, yb, yc, yd};
+    const std::vector<float> shares = march_shares(count);
+    const Surface s{disp, edge, ny, nx, nearest, farthest, count, shares.data(), steps, tolerance, nearer, has_y, ya, yb, yc, yd};
     const Guided g{stack, channels, hogels_y, hogels_x, dirs_y, dirs_x, taps_x, taps_y, j_x, j_y, nearest_mode,
                    total, weight};
     const Lines x{px, qx, cols}, y{py, qy, rows};
