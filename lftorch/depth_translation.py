@@ -168,6 +168,7 @@ def _march_count(lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor],
                  to_y: tuple[float, float, float, float] | None, spacing: float) -> int:
     """Samples of a march from one end to the other whose centre-view positions lie at most ``spacing`` hogels
     apart on every ray: ``h`` moves ``|q|·du`` along x, and along y the y-disparity's rate times that."""
+    ends = tuple(e.detach() for e in ends)
     rate = max(float(lines_x[1].abs().amax()), float(lines_y[1].abs().amax()) * _y_rate(ends, to_y))
     return 1 + int(math.ceil(float((ends[0] - ends[1]).abs().amax()) * rate / spacing))
 
@@ -182,12 +183,12 @@ def surface_disparity(disparity: Tensor, lines_x: tuple[Tensor, Tensor], lines_y
     between two samples where ``U(h) − u`` changes sign (the centre view's surface passes from behind the ray to in
     front of it) and ``U`` is continuous there (it changes by at most ``2·VISIBILITY_TOLERANCE``), or where it clips
     an edge: the previous sample's surface, or across a jump the occluder's, lies within the step and the map has it
-    (within half the tolerance) where the ray reaches that disparity. ``steps`` steps of the fixed point ``u ← U(p + q·u)`` from there, reading the
-    map bilinearly (at the nearest hogel across an occluding edge), settle on that surface while they stay within
-    the tolerance of the step (on a noisy map the local surface, where the first crossing takes its nearest value). A
-    sign change across a jump of ``U`` is the ray passing behind an occluding edge into what the centre view cannot
-    see: where no surface follows, the ray is taken to meet the far side's surface continued, the map's value just
-    before the last such jump.
+    (within half the tolerance) where the ray reaches that disparity. A sign change across a jump of ``U`` with no
+    such edge is the ray passing behind an occluding edge into what the centre view cannot see: where no surface
+    follows, the ray is taken to meet the far side's surface continued, the map's value just before the last such
+    jump. From the surface found, ``steps`` steps of the fixed point ``u ← U(p + q·u)``, reading the map bilinearly
+    (at the nearest hogel across an occluding edge), settle on it while they stay within the tolerance of the step:
+    on a noisy map, the local surface rather than the nearest value the first crossing takes.
 
     Args:
         disparity: the map ``U``, ``(B, 1, Ny, Nx)``, on the disparity frame's centre view.
@@ -218,7 +219,7 @@ def surface_disparity(disparity: Tensor, lines_x: tuple[Tensor, Tensor], lines_y
 
     near, far = _ends(disparity, nearer)
     count = _march_count(lines_x, lines_y, (near, far), to_y, spacing) if count is None else count
-    lo_u, hi_u = far.expand(shape).clone(), far.expand(shape).clone()  # the bracket (hi_u the nearer end)
+    lo_u, hi_u = far.expand(shape).clone(), far.expand(shape).clone()  # the step met in (hi_u its nearer end)
     found = torch.zeros(shape, dtype=torch.bool, device=disparity.device)
     hidden = far.expand(shape).clone()  # the far side of the last jump passed
     previous = None
@@ -247,12 +248,12 @@ def surface_disparity(disparity: Tensor, lines_x: tuple[Tensor, Tensor], lines_y
             hidden = torch.where(crossing & jump & ~enters, v0, hidden)
         found = found | hit
         previous = (u, v, g)
-    # the fixed point u <- U(p + q·u) from the surface found, while it stays on it (within the tolerance of the
-    # bracket): on a noisy map it settles on the local surface, where the march's first crossing takes its nearest
+    # the fixed point u <- U(p + q·u) from the surface found, while it stays within the tolerance of the step
     u = lo_u
     for _ in range(steps):
         ahead = smooth(u)
-        stays = (nearer * (ahead - lo_u) >= -VISIBILITY_TOLERANCE) & (nearer * (hi_u - ahead) >= -VISIBILITY_TOLERANCE)
+        stays = (nearer * (ahead - lo_u) >= -VISIBILITY_TOLERANCE) & \
+            (nearer * (hi_u - ahead) >= -VISIBILITY_TOLERANCE)
         u = torch.where(stays, ahead, u)
     return torch.where(found, u, hidden)
 
@@ -384,8 +385,8 @@ def _flat(lines: tuple[Tensor, Tensor]) -> tuple[Tensor, Tensor]:
     return tuple(v.flatten(1) for v in lines)
 
 
-def _guided(stack: Tensor, src: Frame, disp: Tensor, lines_x, lines_y, to_y, nearer: float, count: int, taps_x: Tensor,
-            taps_y: Tensor, j_x: Tensor, j_y: Tensor, mode: str) -> tuple[Tensor, Tensor]:
+def _guided(stack: Tensor, src: Frame, disp: Tensor, lines_x, lines_y, to_y, nearer: float, count: int,
+            taps_x: Tensor, taps_y: Tensor, j_x: Tensor, j_y: Tensor, mode: str) -> tuple[Tensor, Tensor]:
     """The visibility-weighted sum over the direction taps of a block of destination rays, and its weight.
 
     Args:

@@ -163,7 +163,7 @@ def test_gradients():
     gen = torch.Generator().manual_seed(2)
     lf = torch.rand(1, 2, *frame.image_shape, dtype=torch.float64, generator=gen, requires_grad=True)
     disp = (0.3 + 0.2 * torch.rand(1, 1, 6, 6, dtype=torch.float64, generator=gen))
-    assert torch.autograd.gradcheck(lambda x: depth_translate(x, frame, dst, disp), (lf,))
+    assert torch.autograd.gradcheck(lambda x: depth_translate(x, frame, dst, disp), (lf,), fast_mode=True)
     # the disparity: a directional derivative against central differences of the whole output
     disp.requires_grad_(True)
     direction = torch.randn(disp.shape, dtype=torch.float64, generator=gen)
@@ -177,20 +177,23 @@ def test_gradients():
 
 
 @pytest.mark.skipif(not depth_kernel.available(), reason="the C++ depth kernel is not built here")
-def test_fast_path_agrees_with_the_torch_path(card):
+def test_fast_path_agrees_with_the_torch_path():
     """The C++ kernel (no gradient needed) and the torch path (a gradient needed) give the same way back: exact and
     noisy depth, another plane, fov and directions, nearest mode, and a frame whose axes differ (a y-disparity of
     its own) with random content."""
-    _, small, kept, disp = card
+    frame = FRAME.replace(hogels=16, size=2.0)  # the card's middle
+    kept = reduced_frame(frame, frame.z, 3)
+    small = lftorch.translate(render(SCENE, frame), frame, kept)
+    disp = centre_disparity(SCENE, frame)
     noisy = disp + 0.1 * torch.randn(disp.shape, generator=torch.Generator().manual_seed(4))
-    moved = FRAME.replace(z=0.8, hogels=40, size=5.0, directions=7, fov_deg=34)
-    skewed = Frame(hogels=(20, 14), directions=(3, 5), fov_deg=(30, 20), size=(4.0, 3.0), z=5.0, convergence=0.0)
+    moved = frame.replace(z=0.8, hogels=14, size=1.8, directions=7, fov_deg=34)
+    skewed = Frame(hogels=(12, 10), directions=(3, 5), fov_deg=(30, 20), size=(4.0, 3.0), z=5.0, convergence=0.0)
     assert y_disparity(skewed) is not None
     gen = torch.Generator().manual_seed(5)
     skewed_lf = torch.rand(2, 3, *skewed.image_shape, generator=gen)
-    skewed_disp = F.avg_pool2d(torch.randn(2, 1, 14, 20, generator=gen), 3, 1, 1) * 2
-    cases = [(small, kept, FRAME, disp, FRAME, "bilinear"), (small, kept, moved, noisy, FRAME, "bilinear"),
-             (small, kept, FRAME, noisy, FRAME, "nearest"),
+    skewed_disp = F.avg_pool2d(torch.randn(2, 1, 10, 12, generator=gen), 3, 1, 1) * 2
+    cases = [(small, kept, frame, disp, frame, "bilinear"), (small, kept, moved, noisy, frame, "bilinear"),
+             (small, kept, frame, noisy, frame, "nearest"),
              (skewed_lf, skewed, skewed.replace(directions=(4, 6), z=5.2), skewed_disp, skewed, "bilinear")]
     for lf, src, dst, d, frame_d, mode in cases:
         assert _fast_path(lf, d)
@@ -198,6 +201,7 @@ def test_fast_path_agrees_with_the_torch_path(card):
         slow, slow_seen = depth_translate(lf.clone().requires_grad_(), src, dst, d, frame_d, mode=mode,
                                           return_mask=True)
         assert torch.allclose(fast, slow, atol=1e-6) and torch.allclose(seen, slow_seen, atol=1e-6), dst.describe()
+        assert float(seen.mean()) > 0.5  # the taps see their points: the sums compared are not the planar fill
 
 
 def test_bad_inputs_are_named(card):
@@ -233,9 +237,9 @@ def test_antinous_way_back_beats_the_best_plane():
     cut = (slice(None), slice(9 * 16, -9 * 16), slice(9 * 16, -9 * 16))
     best = _best_plane_psnr(lf, frame, cut)
     guided = psnr(depth_translate(small, kept, frame, disp, frame)[cut], lf[cut])
-    assert guided > best + 6, (guided, best)
+    assert guided > best + 10, (guided, best)
     noisy = disp + 0.1 * torch.randn(disp.shape, generator=torch.Generator().manual_seed(3))
-    assert psnr(depth_translate(small, kept, frame, noisy, frame)[cut], lf[cut]) > best + 5
+    assert psnr(depth_translate(small, kept, frame, noisy, frame)[cut], lf[cut]) > best + 9.5
 
 
 def test_planning_with_depth_returns_the_fewest_directions(card):

@@ -31,7 +31,8 @@ struct Surface {
 
 inline float to_y(const Surface& s, float u) { return s.has_y ? (s.ya * u + s.yb) / (s.yc * u + s.yd) : u; }
 
-inline float clamp(float v, float hi) { return std::min(std::max(v, 0.0f), hi); }
+// v clamped to [0, hi]; NaN (a ray through the pole of a degenerate y-disparity) to 0, so that no read strays
+inline float clamp(float v, float hi) { return v > 0.0f ? (v < hi ? v : hi) : 0.0f; }
 
 // The map read at hogel (hx, hy), the position clamped to the view: the nearest hogel (ties to even, as
 // torch.round), or bilinear.
@@ -238,7 +239,8 @@ int lftorch_depth_surface(const float* disp, const uint8_t* edge, int64_t batch,
                           const float* qx, int64_t cols, const float* py, const float* qy, int64_t rows, float* out,
                           int threads) {
     const std::vector<float> shares = march_shares(count);
-    const Surface s{disp, edge, ny, nx, nearest, farthest, count, shares.data(), steps, tolerance, nearer, has_y, ya, yb, yc, yd};
+    const Surface s{disp,  edge,      ny,     nx,    nearest, farthest, count, shares.data(),
+                    steps, tolerance, nearer, has_y, ya,      yb,       yc,    yd};
     parallel(batch * rows, threads, [&](int64_t first, int64_t last) {
         for (int64_t item = first; item < last; ++item) {
             const int64_t b = item / rows, r = item % rows;
@@ -261,7 +263,8 @@ int lftorch_depth_guided(const float* disp, const uint8_t* edge, int64_t batch, 
                          const double* j_y, int nearest_mode, float* total, float* weight, int threads) {
     if (dirs_x < 1 || dirs_y < 1 || hogels_x < 1 || hogels_y < 1) return 1;
     const std::vector<float> shares = march_shares(count);
-    const Surface s{disp, edge, ny, nx, nearest, farthest, count, shares.data(), steps, tolerance, nearer, has_y, ya, yb, yc, yd};
+    const Surface s{disp,  edge,      ny,     nx,    nearest, farthest, count, shares.data(),
+                    steps, tolerance, nearer, has_y, ya,      yb,       yc,    yd};
     const Guided g{stack, channels, hogels_y, hogels_x, dirs_y, dirs_x, taps_x, taps_y, j_x, j_y, nearest_mode,
                    total, weight};
     const Lines x{px, qx, cols}, y{py, qy, rows};

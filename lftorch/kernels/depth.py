@@ -59,14 +59,16 @@ class Surface:
         self.steps, self.tolerance, self.nearer = steps, tolerance, nearer
         self.to_y = (0, 0.0, 0.0, 0.0, 1.0) if to_y is None else (1, *to_y)
 
-    def arguments(self, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor], count: int) -> tuple[list, list]:
+    def arguments(self, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor],
+                  count: int) -> tuple[list, list]:
         """The C arguments for rays with these lines (each ``(B, K)`` and ``(B, R)``) marched in ``count`` samples,
         and the tensors they point into (kept alive by the caller)."""
         keep = [t.detach().to(torch.float32).contiguous() for t in (*lines_x, *lines_y)]
         batch, ny, nx = self.disparity.shape[0], *self.disparity.shape[-2:]
         px, qx, py, qy = keep
         args = [self.disparity.data_ptr(), self.edge.data_ptr(), batch, ny, nx, self.ends[0].data_ptr(),
-                self.ends[1].data_ptr(), count, self.steps, self.tolerance, self.nearer, *self.to_y, px.data_ptr(), qx.data_ptr(), px.shape[1], py.data_ptr(),
+                self.ends[1].data_ptr(), count, self.steps, self.tolerance, self.nearer, *self.to_y, px.data_ptr(),
+                qx.data_ptr(), px.shape[1], py.data_ptr(),
                 qy.data_ptr(), py.shape[1]]
         return args, keep
 
