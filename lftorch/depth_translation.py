@@ -354,8 +354,8 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
         state = depth_kernel.Surface(disp, _edges(disp), ends, REFINE_STEPS, VISIBILITY_TOLERANCE, nearer, to_y)
         own = depth_kernel.surface(state, *own_lines, count)
         stack = torch.cat([x.to(torch.float32), own[:, None]], dim=1).flatten(2)
-        value, weight = depth_kernel.guided(state, *lines, count, stack, src.hogels, src.directions, taps, planar_j,
-                                            mode)
+        image, weight = depth_kernel.guided(state, *lines, count, stack, src.hogels, src.directions, taps, planar_j,
+                                            mode, planar, _PLANAR_WEIGHT * has_data)
     else:
         # the surface each source ray meets itself, one more channel of the light field: its visibility test
         own = surface_disparity(disp, *own_lines, to_y, nearer, count=count)
@@ -365,9 +365,9 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
                         count, taps[0], taps[1], planar_j[0], planar_j[1][:, r0:r0 + chunk], mode)
                 for r0 in range(0, dst.image_shape[0], chunk)]
         value, weight = (torch.cat(parts, dim=2) for parts in zip(*sums))
-    blend = _PLANAR_WEIGHT * has_data
-    image = ((value + blend * planar.to(value.dtype)) / (weight + blend).clamp(min=1e-30)).to(lf.dtype)
-    mask = weight.clamp(max=1).to(lf.dtype)
+        blend = _PLANAR_WEIGHT * has_data
+        image = (value + blend * planar.to(value.dtype)) / (weight + blend).clamp(min=1e-30)
+    image, mask = image.to(lf.dtype), weight.clamp(max=1).to(lf.dtype)
     if unbatched:
         image, mask = image[0], mask[0]
     return (image, mask) if return_mask else image

@@ -27,7 +27,24 @@ struct Surface {
     float nearer;          // +1 or -1
     int has_y;             // 1: u_y = (a·u + b)/(c·u + d); 0: u_y = u
     float ya, yb, yc, yd;
+    const float* tiles;    // (batch, tiles_y, tiles_x): the nearest disparity (times `nearer`) of each TILE² block
+    int64_t tiles_y, tiles_x;
 };
+
+constexpr int64_t TILE = 16;
+
+// The nearest disparity of each TILE×TILE block of every map, times `nearer` (the largest such value).
+std::vector<float> tile_maxima(const float* disp, int64_t batch, int64_t ny, int64_t nx, float nearer,
+                               int64_t tiles_y, int64_t tiles_x) {
+    std::vector<float> tiles(batch * tiles_y * tiles_x, -INFINITY);
+    for (int64_t b = 0; b < batch; ++b)
+        for (int64_t y = 0; y < ny; ++y)
+            for (int64_t x = 0; x < nx; ++x) {
+                float& tile = tiles[(b * tiles_y + y / TILE) * tiles_x + x / TILE];
+                tile = std::max(tile, nearer * disp[(b * ny + y) * nx + x]);
+            }
+    return tiles;
+}
 
 inline float to_y(const Surface& s, float u) { return s.has_y ? (s.ya * u + s.yb) / (s.yc * u + s.yd) : u; }
 
@@ -73,6 +90,24 @@ std::vector<float> march_shares(int64_t count) {
     return shares;
 }
 
+// The nearest disparity (times `nearer`) under the box that holds every hogel the ray h = p + q·u reads at
+// disparities between `near` and `far` (nearest hogels, clamped to the view), a hogel's margin added; +inf where
+// the box is not finite.
+float nearest_under(const Surface& s, int64_t b, float px, float qx, float py, float qy, float near, float far) {
+    const float x0 = px + qx * near, x1 = px + qx * far;
+    const float y0 = py + qy * to_y(s, near), y1 = py + qy * to_y(s, far);
+    if (!(std::isfinite(x0) && std::isfinite(x1) && std::isfinite(y0) && std::isfinite(y1))) return INFINITY;
+    const float last_x = static_cast<float>(s.nx - 1), last_y = static_cast<float>(s.ny - 1);
+    const int64_t xa = static_cast<int64_t>(clamp(std::floor(std::min(x0, x1)) - 1, last_x)) / TILE;
+    const int64_t xb = static_cast<int64_t>(clamp(std::ceil(std::max(x0, x1)) + 1, last_x)) / TILE;
+    const int64_t ya = static_cast<int64_t>(clamp(std::floor(std::min(y0, y1)) - 1, last_y)) / TILE;
+    const int64_t yb = static_cast<int64_t>(clamp(std::ceil(std::max(y0, y1)) + 1, last_y)) / TILE;
+    float bound = -INFINITY;
+    for (int64_t y = ya; y <= yb; ++y)
+        for (int64_t x = xa; x <= xb; ++x) bound = std::max(bound, s.tiles[(b * s.tiles_y + y) * s.tiles_x + x]);
+    return bound;
+}
+
 // The disparity of the surface the ray h = p + q·u meets first (surface_disparity).
 float surface(const Surface& s, int64_t b, float px, float qx, float py, float qy) {
     const float* disp = s.disp + b * s.ny * s.nx;
@@ -83,7 +118,20 @@ float surface(const Surface& s, int64_t b, float px, float qx, float py, float q
     bool found = false;
     float u0 = 0, v0 = 0, g0 = 0;
     auto at = [&](float u) { return read_nearest(disp, s.ny, s.nx, px + qx * u, py + qy * to_y(s, u)); };
-    for (int64_t m = 0; m < s.count && !found; ++m) {
+    // Every read of this ray (at disparities between the map's ends) lies in its segment's bounding box: no sample
+    // nearer than the box's nearest disparity by more than half the tolerance meets a surface, clips or enters an
+    // edge, or passes one. The march starts at the last of those (as the previous sample), with the torch path's
+    // result.
+    int64_t start = 0;
+    const float bound = nearest_under(s, b, px, qx, py, qy, near, far) + s.tolerance / 2;
+    while (start < s.count && s.nearer * (near + span * s.shares[start]) > bound) ++start;
+    if (start == s.count) return hidden;  // (a map nearer than itself: never, but no read strays)
+    if (start > 0) {
+        u0 = near + span * s.shares[start - 1];
+        v0 = at(u0);
+        g0 = s.nearer * (v0 - u0);
+    }
+    for (int64_t m = start; m < s.count && !found; ++m) {
         const float u = near + span * s.shares[m];
         const float v = at(u);
         const float g = s.nearer * (v - u);
@@ -138,7 +186,9 @@ struct Guided {
     const double* j_x;    // (batch, K): the planar source direction of each column
     const double* j_y;    // (batch, R)
     int nearest;          // 1: mode "nearest"
-    float* total;         // (batch, channels, R, K)
+    const float* planar;  // (batch, channels, R, K): the planar translation, blended in with
+    const float* blend;   // (batch, R, K): its weight (_PLANAR_WEIGHT where it has data, else 0)
+    float* out;           // (batch, channels, R, K): (sum + blend·planar) / max(weight + blend, 1e-30)
     float* weight;        // (batch, R, K)
 };
 
@@ -164,7 +214,7 @@ int direction_taps(double j, int64_t count, int nearest, Tap* taps) {
 
 // The visibility-weighted sum over the direction taps of one ray (b, r, k) that meets the surface at u.
 void guided_ray(const Surface& s, const Guided& g, const Lines& x, const Lines& y, int64_t b, int64_t r, int64_t k,
-                float* sample) {
+                float* sample, float* total) {
     const float px = x.p[b * x.n + k], qx = x.q[b * x.n + k], py = y.p[b * y.n + r], qy = y.q[b * y.n + r];
     const float u = surface(s, b, px, qx, py, qy);
     const float u_y = to_y(s, u);
@@ -176,9 +226,8 @@ void guided_ray(const Surface& s, const Guided& g, const Lines& x, const Lines& 
     const int nx_taps = direction_taps(g.j_x[b * x.n + k], g.dirs_x, g.nearest, taps_x);
     const int ny_taps = direction_taps(g.j_y[b * y.n + r], g.dirs_y, g.nearest, taps_y);
     const int64_t rays = y.n * x.n, ray = r * x.n + k;
-    float* total = g.total + b * g.channels * rays + ray;
     float weight = 0;
-    for (int64_t c = 0; c < g.channels; ++c) total[c * rays] = 0;
+    for (int64_t c = 0; c < g.channels; ++c) total[c] = 0;
     for (int tx = 0; tx < nx_taps; ++tx) {
         const float* cx = g.taps_x + (b * g.dirs_x + taps_x[tx].index) * 4;
         const float i_x = (h_x - cx[0] - cx[2] * u) / (cx[1] + cx[3] * u);
@@ -221,11 +270,16 @@ void guided_ray(const Surface& s, const Guided& g, const Lines& x, const Lines& 
             const float miss = (sample[g.channels] - u) / s.tolerance;
             const float seen = std::exp(-(miss * miss));
             const float w = direction_weight * seen;
-            for (int64_t c = 0; c < g.channels; ++c) total[c * rays] = total[c * rays] + w * sample[c];
+            for (int64_t c = 0; c < g.channels; ++c) total[c] = total[c] + w * sample[c];
             weight = weight + w;
         }
     }
     g.weight[b * rays + ray] = weight;
+    const float blend = g.blend[b * rays + ray];
+    const float denominator = std::max(weight + blend, 1e-30f);
+    const int64_t first = b * g.channels * rays + ray;
+    for (int64_t c = 0; c < g.channels; ++c)
+        g.out[first + c * rays] = (total[c] + blend * g.planar[first + c * rays]) / denominator;
 }
 
 }  // namespace
@@ -239,8 +293,10 @@ int lftorch_depth_surface(const float* disp, const uint8_t* edge, int64_t batch,
                           const float* qx, int64_t cols, const float* py, const float* qy, int64_t rows, float* out,
                           int threads) {
     const std::vector<float> shares = march_shares(count);
-    const Surface s{disp,  edge,      ny,     nx,    nearest, farthest, count, shares.data(),
-                    steps, tolerance, nearer, has_y, ya,      yb,       yc,    yd};
+    const int64_t tiles_y = (ny + TILE - 1) / TILE, tiles_x = (nx + TILE - 1) / TILE;
+    const std::vector<float> tiles = tile_maxima(disp, batch, ny, nx, nearer, tiles_y, tiles_x);
+    const Surface s{disp,  edge,      ny,     nx,    nearest, farthest, count,        shares.data(), steps,
+                    tolerance, nearer, has_y, ya, yb,       yc,       yd,    tiles.data(), tiles_y,       tiles_x};
     parallel(batch * rows, threads, [&](int64_t first, int64_t last) {
         for (int64_t item = first; item < last; ++item) {
             const int64_t b = item / rows, r = item % rows;
@@ -252,27 +308,31 @@ int lftorch_depth_surface(const float* disp, const uint8_t* edge, int64_t batch,
     return 0;
 }
 
-// The visibility-weighted sums of the rays (b, r, k) over their direction taps: total (batch, channels, R, K) and
-// weight (batch, R, K). Returns 0, or 1 for arguments it does not take.
+// The way back of the rays (b, r, k): their visibility-weighted sums over their direction taps, the planar
+// translation blended in, out (batch, channels, R, K), and the sums' weight (batch, R, K). Returns 0, or 1 for
+// arguments it does not take.
 int lftorch_depth_guided(const float* disp, const uint8_t* edge, int64_t batch, int64_t ny, int64_t nx,
                          const float* nearest, const float* farthest, int64_t count, int64_t steps, float tolerance,
                          float nearer, int has_y, float ya, float yb, float yc, float yd, const float* px,
                          const float* qx, int64_t cols, const float* py, const float* qy, int64_t rows,
                          const float* stack, int64_t channels, int64_t hogels_y, int64_t hogels_x, int64_t dirs_y,
                          int64_t dirs_x, const float* taps_x, const float* taps_y, const double* j_x,
-                         const double* j_y, int nearest_mode, float* total, float* weight, int threads) {
+                         const double* j_y, int nearest_mode, const float* planar, const float* blend, float* out,
+                         float* weight, int threads) {
     if (dirs_x < 1 || dirs_y < 1 || hogels_x < 1 || hogels_y < 1) return 1;
     const std::vector<float> shares = march_shares(count);
-    const Surface s{disp,  edge,      ny,     nx,    nearest, farthest, count, shares.data(),
-                    steps, tolerance, nearer, has_y, ya,      yb,       yc,    yd};
+    const int64_t tiles_y = (ny + TILE - 1) / TILE, tiles_x = (nx + TILE - 1) / TILE;
+    const std::vector<float> tiles = tile_maxima(disp, batch, ny, nx, nearer, tiles_y, tiles_x);
+    const Surface s{disp,  edge,      ny,     nx,    nearest, farthest, count,        shares.data(), steps,
+                    tolerance, nearer, has_y, ya, yb,       yc,       yd,    tiles.data(), tiles_y,       tiles_x};
     const Guided g{stack, channels, hogels_y, hogels_x, dirs_y, dirs_x, taps_x, taps_y, j_x, j_y, nearest_mode,
-                   total, weight};
+                   planar, blend, out, weight};
     const Lines x{px, qx, cols}, y{py, qy, rows};
     parallel(batch * rows, threads, [&](int64_t first, int64_t last) {
-        std::vector<float> sample(channels + 1);
+        std::vector<float> sample(channels + 1), total(channels);
         for (int64_t item = first; item < last; ++item) {
             const int64_t b = item / rows, r = item % rows;
-            for (int64_t k = 0; k < cols; ++k) guided_ray(s, g, x, y, b, r, k, sample.data());
+            for (int64_t k = 0; k < cols; ++k) guided_ray(s, g, x, y, b, r, k, sample.data(), total.data());
         }
     });
     return 0;

@@ -27,7 +27,7 @@ def _library() -> ctypes.CDLL | None:
                       ptr, ptr, i64]
             lib.lftorch_depth_surface.argtypes = [*common, ptr, c_int]
             lib.lftorch_depth_guided.argtypes = [*common, ptr, i64, i64, i64, i64, i64, ptr, ptr, ptr, ptr, c_int, ptr,
-                                                 ptr, c_int]
+                                                 ptr, ptr, ptr, c_int]
             for fn in (lib.lftorch_depth_surface, lib.lftorch_depth_guided):
                 fn.restype = c_int
         _LIBRARY.append(lib)
@@ -84,9 +84,9 @@ def surface(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tenso
 
 def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor], count: int, stack: Tensor,
            hogels: tuple[int, int], directions: tuple[int, int], taps: tuple[Tensor, Tensor],
-           planar_j: tuple[Tensor, Tensor], mode: str) -> tuple[Tensor, Tensor]:
-    """The visibility-weighted sum over the direction taps of every ray, and its weight: ``(B, C, R, K)`` and
-    ``(B, 1, R, K)`` float32 (``_guided``'s result for all rows at once).
+           planar_j: tuple[Tensor, Tensor], mode: str, planar: Tensor, blend: Tensor) -> tuple[Tensor, Tensor]:
+    """The way back of every ray, and the weight of its visible taps: ``(B, C, R, K)`` and ``(B, 1, R, K)`` float32
+    (the torch path's ``(sum + blend·planar) / max(weight + blend, 1e-30)`` and ``weight``).
 
     Args:
         count: the march's samples.
@@ -95,6 +95,8 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
         taps: ``(p₀, p₁, q₀, q₁)`` per source direction, ``(B, A_x, 4)`` and ``(B, A_y, 4)``.
         planar_j: the planar source direction of each column ``(B, K)`` and row ``(B, R)``, float64.
         mode: ``"nearest"`` or ``"bilinear"``.
+        planar: the planar translation, ``(B, C, R, K)``.
+        blend: its weight in each ray's blend, ``(B, 1, R, K)``.
     """
     args, keep = state.arguments(lines_x, lines_y, count)
     batch, cols, rows = state.disparity.shape[0], keep[0].shape[1], keep[2].shape[1]
@@ -102,12 +104,14 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
     stack = stack.detach().to(torch.float32).transpose(1, 2).contiguous()  # channels last: a tap's values together
     taps_x, taps_y = (t.to(torch.float32).contiguous() for t in taps)
     j_x, j_y = (j.to(torch.float64).contiguous() for j in planar_j)
-    total = torch.empty(batch, channels, rows, cols, dtype=torch.float32)
+    planar, blend = (t.detach().to(torch.float32).contiguous() for t in (planar, blend))
+    out = torch.empty(batch, channels, rows, cols, dtype=torch.float32)
     weight = torch.empty(batch, 1, rows, cols, dtype=torch.float32)
     (nx, ny), (ax, ay) = hogels, directions
     status = _library().lftorch_depth_guided(
         *args, stack.data_ptr(), channels, ny, nx, ay, ax, taps_x.data_ptr(), taps_y.data_ptr(), j_x.data_ptr(),
-        j_y.data_ptr(), 1 if mode == "nearest" else 0, total.data_ptr(), weight.data_ptr(), torch.get_num_threads())
+        j_y.data_ptr(), 1 if mode == "nearest" else 0, planar.data_ptr(), blend.data_ptr(), out.data_ptr(),
+        weight.data_ptr(), torch.get_num_threads())
     if status != 0:
         raise ValueError(f"the depth kernel does not take a source of {hogels} hogels × {directions} directions")
-    return total, weight
+    return out, weight
