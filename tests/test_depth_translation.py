@@ -180,7 +180,7 @@ def test_gradients():
 def test_fast_path_agrees_with_the_torch_path():
     """The C++ kernel (no gradient needed) and the torch path (a gradient needed) give the same way back: exact and
     noisy depth, another plane, fov and directions, nearest mode, and a frame whose axes differ (a y-disparity of
-    its own) with random content."""
+    its own) with random content in four channels (the kernel's second group of vector lanes)."""
     frame = FRAME.replace(hogels=16, size=2.0)  # the card's middle
     kept = reduced_frame(frame, frame.z, 3)
     small = lftorch.translate(render(SCENE, frame), frame, kept)
@@ -190,7 +190,7 @@ def test_fast_path_agrees_with_the_torch_path():
     skewed = Frame(hogels=(12, 10), directions=(3, 5), fov_deg=(30, 20), size=(4.0, 3.0), z=5.0, convergence=0.0)
     assert y_disparity(skewed) is not None
     gen = torch.Generator().manual_seed(5)
-    skewed_lf = torch.rand(2, 3, *skewed.image_shape, generator=gen)
+    skewed_lf = torch.rand(2, 4, *skewed.image_shape, generator=gen)
     skewed_disp = F.avg_pool2d(torch.randn(2, 1, 10, 12, generator=gen), 3, 1, 1) * 2
     cases = [(small, kept, frame, disp, frame, "bilinear"), (small, kept, moved, noisy, frame, "bilinear"),
              (small, kept, frame, noisy, frame, "nearest"),

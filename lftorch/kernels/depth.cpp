@@ -4,10 +4,12 @@
 // sums), so that both give the same surfaces and the same sums up to the last bit of exp; the torch path is the
 // autograd path, this one the fast path where no gradient is needed. A ray stops marching at the first surface it
 // meets (the torch path marches every ray to the end and keeps the first).
-// Threads: the rays' rows (b, r) are split into one contiguous block per thread (std::thread).
+// Threads: the rays' rows (b, r) are split into one contiguous block per thread (std::thread). A tap's channels go
+// four at a time (GCC/clang vector types: element-wise, so each channel is rounded as in the scalar order).
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstring>
 #include <thread>
 #include <vector>
 
@@ -177,10 +179,20 @@ void parallel(int64_t items, int threads, Body body) {
     for (auto& thread : pool) thread.join();
 }
 
+// Four channels of one sample.
+typedef float Lanes __attribute__((vector_size(16)));
+
+inline Lanes load_lanes(const float* from) {
+    Lanes v;
+    std::memcpy(&v, from, sizeof v);
+    return v;
+}
+
 // The source and the taps of the way back (_guided's arguments).
 struct Guided {
-    const float* stack;  // (batch, rows·cols, channels + 1): the light field and its rays' own surface, channels last
-    int64_t channels, hogels_y, hogels_x, dirs_y, dirs_x;
+    const float* stack;  // (batch, rows·cols, groups·4): the light field and its rays' own surface as channel
+                         // `channels`, channels last, zero-padded to whole groups of four
+    int64_t channels, groups, hogels_y, hogels_x, dirs_y, dirs_x;
     const float* taps_x;  // (batch, dirs_x, 4): (p0, p1, q0, q1) per source direction
     const float* taps_y;  // (batch, dirs_y, 4)
     const double* j_x;    // (batch, K): the planar source direction of each column
@@ -214,20 +226,20 @@ int direction_taps(double j, int64_t count, int nearest, Tap* taps) {
 
 // The visibility-weighted sum over the direction taps of one ray (b, r, k) that meets the surface at u.
 void guided_ray(const Surface& s, const Guided& g, const Lines& x, const Lines& y, int64_t b, int64_t r, int64_t k,
-                float* sample, float* total) {
+                Lanes* sample, Lanes* total) {
     const float px = x.p[b * x.n + k], qx = x.q[b * x.n + k], py = y.p[b * y.n + r], qy = y.q[b * y.n + r];
     const float u = surface(s, b, px, qx, py, qy);
     const float u_y = to_y(s, u);
     const float h_x = px + qx * u, h_y = py + qy * u_y;
     const int64_t width = g.hogels_x * g.dirs_x, plane = g.hogels_y * g.dirs_y * width;
-    const int64_t depth = g.channels + 1;
+    const int64_t depth = g.groups * 4;
     const float* stack = g.stack + b * depth * plane;
     Tap taps_x[2], taps_y[2];
     const int nx_taps = direction_taps(g.j_x[b * x.n + k], g.dirs_x, g.nearest, taps_x);
     const int ny_taps = direction_taps(g.j_y[b * y.n + r], g.dirs_y, g.nearest, taps_y);
     const int64_t rays = y.n * x.n, ray = r * x.n + k;
     float weight = 0;
-    for (int64_t c = 0; c < g.channels; ++c) total[c] = 0;
+    for (int64_t c = 0; c < g.groups; ++c) total[c] = Lanes{0.0f, 0.0f, 0.0f, 0.0f};
     for (int tx = 0; tx < nx_taps; ++tx) {
         const float* cx = g.taps_x + (b * g.dirs_x + taps_x[tx].index) * 4;
         const float i_x = (h_x - cx[0] - cx[2] * u) / (cx[1] + cx[3] * u);
@@ -261,16 +273,17 @@ void guided_ray(const Surface& s, const Guided& g, const Lines& x, const Lines& 
                                static_cast<int64_t>(xs[q]) * g.dirs_x + jx;
                 corners = 4;
             }
-            for (int64_t c = 0; c <= g.channels; ++c) {
-                const float* from = stack + c;
-                float value = g.nearest ? from[index[0] * depth] : from[index[0] * depth] * corner[0];
-                for (int q = 1; q < corners; ++q) value = value + from[index[q] * depth] * corner[q];
+            for (int64_t c = 0; c < g.groups; ++c) {
+                const float* from = stack + 4 * c;
+                Lanes value = load_lanes(from + index[0] * depth);
+                if (!g.nearest) value = value * corner[0];
+                for (int q = 1; q < corners; ++q) value = value + load_lanes(from + index[q] * depth) * corner[q];
                 sample[c] = value;
             }
-            const float miss = (sample[g.channels] - u) / s.tolerance;
+            const float miss = (sample[g.channels / 4][g.channels % 4] - u) / s.tolerance;
             const float seen = std::exp(-(miss * miss));
             const float w = direction_weight * seen;
-            for (int64_t c = 0; c < g.channels; ++c) total[c] = total[c] + w * sample[c];
+            for (int64_t c = 0; c < g.groups; ++c) total[c] = total[c] + w * sample[c];
             weight = weight + w;
         }
     }
@@ -279,7 +292,7 @@ void guided_ray(const Surface& s, const Guided& g, const Lines& x, const Lines& 
     const float denominator = std::max(weight + blend, 1e-30f);
     const int64_t first = b * g.channels * rays + ray;
     for (int64_t c = 0; c < g.channels; ++c)
-        g.out[first + c * rays] = (total[c] + blend * g.planar[first + c * rays]) / denominator;
+        g.out[first + c * rays] = (total[c / 4][c % 4] + blend * g.planar[first + c * rays]) / denominator;
 }
 
 }  // namespace
@@ -309,8 +322,8 @@ int lftorch_depth_surface(const float* disp, const uint8_t* edge, int64_t batch,
 }
 
 // The way back of the rays (b, r, k): their visibility-weighted sums over their direction taps, the planar
-// translation blended in, out (batch, channels, R, K), and the sums' weight (batch, R, K). Returns 0, or 1 for
-// arguments it does not take.
+// translation blended in, out (batch, channels, R, K), and the sums' weight (batch, R, K); `stack` holds
+// (channels / 4 + 1)·4 floats per sample (Guided::stack). Returns 0, or 1 for arguments it does not take.
 int lftorch_depth_guided(const float* disp, const uint8_t* edge, int64_t batch, int64_t ny, int64_t nx,
                          const float* nearest, const float* farthest, int64_t count, int64_t steps, float tolerance,
                          float nearer, int has_y, float ya, float yb, float yc, float yd, const float* px,
@@ -325,11 +338,11 @@ int lftorch_depth_guided(const float* disp, const uint8_t* edge, int64_t batch, 
     const std::vector<float> tiles = tile_maxima(disp, batch, ny, nx, nearer, tiles_y, tiles_x);
     const Surface s{disp,  edge,      ny,     nx,    nearest, farthest, count,        shares.data(), steps,
                     tolerance, nearer, has_y, ya, yb,       yc,       yd,    tiles.data(), tiles_y,       tiles_x};
-    const Guided g{stack, channels, hogels_y, hogels_x, dirs_y, dirs_x, taps_x, taps_y, j_x, j_y, nearest_mode,
-                   planar, blend, out, weight};
+    const Guided g{stack, channels, channels / 4 + 1, hogels_y, hogels_x, dirs_y, dirs_x, taps_x, taps_y, j_x, j_y,
+                   nearest_mode, planar, blend, out, weight};
     const Lines x{px, qx, cols}, y{py, qy, rows};
     parallel(batch * rows, threads, [&](int64_t first, int64_t last) {
-        std::vector<float> sample(channels + 1), total(channels);
+        std::vector<Lanes> sample(g.groups), total(g.groups);
         for (int64_t item = first; item < last; ++item) {
             const int64_t b = item / rows, r = item % rows;
             for (int64_t k = 0; k < cols; ++k) guided_ray(s, g, x, y, b, r, k, sample.data(), total.data());

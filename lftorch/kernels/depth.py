@@ -101,7 +101,9 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
     args, keep = state.arguments(lines_x, lines_y, count)
     batch, cols, rows = state.disparity.shape[0], keep[0].shape[1], keep[2].shape[1]
     channels = stack.shape[1] - 1
-    stack = stack.detach().to(torch.float32).transpose(1, 2).contiguous()  # channels last: a tap's values together
+    # channels last, zero-padded to whole groups of four (the kernel's vector lanes): a tap's values together
+    padded = torch.zeros(batch, stack.shape[2], (channels // 4 + 1) * 4, dtype=torch.float32)
+    padded[..., :channels + 1] = stack.detach().transpose(1, 2)
     taps_x, taps_y = (t.to(torch.float32).contiguous() for t in taps)
     j_x, j_y = (j.to(torch.float64).contiguous() for j in planar_j)
     planar, blend = (t.detach().to(torch.float32).contiguous() for t in (planar, blend))
@@ -109,7 +111,7 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
     weight = torch.empty(batch, 1, rows, cols, dtype=torch.float32)
     (nx, ny), (ax, ay) = hogels, directions
     status = _library().lftorch_depth_guided(
-        *args, stack.data_ptr(), channels, ny, nx, ay, ax, taps_x.data_ptr(), taps_y.data_ptr(), j_x.data_ptr(),
+        *args, padded.data_ptr(), channels, ny, nx, ay, ax, taps_x.data_ptr(), taps_y.data_ptr(), j_x.data_ptr(),
         j_y.data_ptr(), 1 if mode == "nearest" else 0, planar.data_ptr(), blend.data_ptr(), out.data_ptr(),
         weight.data_ptr(), torch.get_num_threads())
     if status != 0:
