@@ -123,10 +123,12 @@ float surface(const Surface& s, int64_t b, float px, float qx, float py, float q
     // Every read of this ray (at disparities between the map's ends) lies in its segment's bounding box: no sample
     // nearer than the box's nearest disparity by more than half the tolerance meets a surface, clips or enters an
     // edge, or passes one. The march starts at the last of those (as the previous sample), with the torch path's
-    // result.
-    int64_t start = 0;
+    // result. The samples' nearness falls monotonically along the march (each operation rounds monotonically), so
+    // those samples are a prefix, found by bisection.
     const float bound = nearest_under(s, b, px, qx, py, qy, near, far) + s.tolerance / 2;
-    while (start < s.count && s.nearer * (near + span * s.shares[start]) > bound) ++start;
+    const int64_t start = std::partition_point(s.shares, s.shares + s.count, [&](float share) {
+                              return s.nearer * (near + span * share) > bound;
+                          }) - s.shares;
     if (start == s.count) return hidden;  // (a map nearer than itself: never, but no read strays)
     if (start > 0) {
         u0 = near + span * s.shares[start - 1];
