@@ -354,8 +354,8 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
         state = depth_kernel.Surface(disp, _edges(disp), ends, REFINE_STEPS, VISIBILITY_TOLERANCE, nearer, to_y)
         own = depth_kernel.surface(state, *own_lines, count)
         stack = torch.cat([x.to(torch.float32), own[:, None]], dim=1).flatten(2)
-        image, weight = depth_kernel.guided(state, *lines, count, stack, src.hogels, src.directions, taps, planar_j,
-                                            mode, planar, _PLANAR_WEIGHT * has_data)
+        image, mask = depth_kernel.guided(state, *lines, count, stack, src.hogels, src.directions, taps, planar_j,
+                                          mode, planar, has_data, _PLANAR_WEIGHT)
     else:
         # the surface each source ray meets itself, one more channel of the light field: its visibility test
         own = surface_disparity(disp, *own_lines, to_y, nearer, count=count)
@@ -367,7 +367,8 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
         value, weight = (torch.cat(parts, dim=2) for parts in zip(*sums))
         blend = _PLANAR_WEIGHT * has_data
         image = (value + blend * planar.to(value.dtype)) / (weight + blend).clamp(min=1e-30)
-    image, mask = image.to(lf.dtype), weight.clamp(max=1).to(lf.dtype)
+        mask = weight.clamp(max=1)
+    image, mask = image.to(lf.dtype), mask.to(lf.dtype)
     if unbatched:
         image, mask = image[0], mask[0]
     return (image, mask) if return_mask else image

@@ -200,10 +200,11 @@ struct Guided {
     const double* j_x;    // (batch, K): the planar source direction of each column
     const double* j_y;    // (batch, R)
     int nearest;          // 1: mode "nearest"
-    const float* planar;  // (batch, channels, R, K): the planar translation, blended in with
-    const float* blend;   // (batch, R, K): its weight (_PLANAR_WEIGHT where it has data, else 0)
-    float* out;           // (batch, channels, R, K): (sum + blend·planar) / max(weight + blend, 1e-30)
-    float* weight;        // (batch, R, K)
+    const float* planar;    // (batch, channels, R, K): the planar translation, blended in with the weight
+    const float* has_data;  // (batch, R, K) times
+    float planar_weight;    // (_PLANAR_WEIGHT): blend
+    float* out;             // (batch, channels, R, K): (sum + blend·planar) / max(weight + blend, 1e-30)
+    float* confidence;      // (batch, R, K): min(weight, 1)
 };
 
 struct Tap {
@@ -289,8 +290,8 @@ void guided_ray(const Surface& s, const Guided& g, const Lines& x, const Lines& 
             weight = weight + w;
         }
     }
-    g.weight[b * rays + ray] = weight;
-    const float blend = g.blend[b * rays + ray];
+    g.confidence[b * rays + ray] = std::min(weight, 1.0f);
+    const float blend = g.has_data[b * rays + ray] * g.planar_weight;
     const float denominator = std::max(weight + blend, 1e-30f);
     const int64_t first = b * g.channels * rays + ray;
     for (int64_t c = 0; c < g.channels; ++c)
@@ -324,7 +325,7 @@ int lftorch_depth_surface(const float* disp, const uint8_t* edge, int64_t batch,
 }
 
 // The way back of the rays (b, r, k): their visibility-weighted sums over their direction taps, the planar
-// translation blended in, out (batch, channels, R, K), and the sums' weight (batch, R, K); `stack` holds
+// translation blended in, out (batch, channels, R, K), and the sums' weight at most 1 (batch, R, K); `stack` holds
 // (channels / 4 + 1)·4 floats per sample (Guided::stack). Returns 0, or 1 for arguments it does not take.
 int lftorch_depth_guided(const float* disp, const uint8_t* edge, int64_t batch, int64_t ny, int64_t nx,
                          const float* nearest, const float* farthest, int64_t count, int64_t steps, float tolerance,
@@ -332,8 +333,8 @@ int lftorch_depth_guided(const float* disp, const uint8_t* edge, int64_t batch, 
                          const float* qx, int64_t cols, const float* py, const float* qy, int64_t rows,
                          const float* stack, int64_t channels, int64_t hogels_y, int64_t hogels_x, int64_t dirs_y,
                          int64_t dirs_x, const float* taps_x, const float* taps_y, const double* j_x,
-                         const double* j_y, int nearest_mode, const float* planar, const float* blend, float* out,
-                         float* weight, int threads) {
+                         const double* j_y, int nearest_mode, const float* planar, const float* has_data,
+                         float planar_weight, float* out, float* confidence, int threads) {
     if (dirs_x < 1 || dirs_y < 1 || hogels_x < 1 || hogels_y < 1) return 1;
     const std::vector<float> shares = march_shares(count);
     const int64_t tiles_y = (ny + TILE - 1) / TILE, tiles_x = (nx + TILE - 1) / TILE;
@@ -341,7 +342,7 @@ int lftorch_depth_guided(const float* disp, const uint8_t* edge, int64_t batch, 
     const Surface s{disp,  edge,      ny,     nx,    nearest, farthest, count,        shares.data(), steps,
                     tolerance, nearer, has_y, ya, yb,       yc,       yd,    tiles.data(), tiles_y,       tiles_x};
     const Guided g{stack, channels, channels / 4 + 1, hogels_y, hogels_x, dirs_y, dirs_x, taps_x, taps_y, j_x, j_y,
-                   nearest_mode, planar, blend, out, weight};
+                   nearest_mode, planar, has_data, planar_weight, out, confidence};
     const Lines x{px, qx, cols}, y{py, qy, rows};
     parallel(batch * rows, threads, [&](int64_t first, int64_t last) {
         std::vector<Lanes> sample(g.groups), total(g.groups);

@@ -27,7 +27,7 @@ def _library() -> ctypes.CDLL | None:
                       ptr, ptr, i64]
             lib.lftorch_depth_surface.argtypes = [*common, ptr, c_int]
             lib.lftorch_depth_guided.argtypes = [*common, ptr, i64, i64, i64, i64, i64, ptr, ptr, ptr, ptr, c_int, ptr,
-                                                 ptr, ptr, ptr, c_int]
+                                                 ptr, f32, ptr, ptr, c_int]
             for fn in (lib.lftorch_depth_surface, lib.lftorch_depth_guided):
                 fn.restype = c_int
         _LIBRARY.append(lib)
@@ -84,9 +84,11 @@ def surface(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tenso
 
 def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor], count: int, stack: Tensor,
            hogels: tuple[int, int], directions: tuple[int, int], taps: tuple[Tensor, Tensor],
-           planar_j: tuple[Tensor, Tensor], mode: str, planar: Tensor, blend: Tensor) -> tuple[Tensor, Tensor]:
-    """The way back of every ray, and the weight of its visible taps: ``(B, C, R, K)`` and ``(B, 1, R, K)`` float32
-    (the torch path's ``(sum + blend·planar) / max(weight + blend, 1e-30)`` and ``weight``).
+           planar_j: tuple[Tensor, Tensor], mode: str, planar: Tensor, has_data: Tensor,
+           planar_weight: float) -> tuple[Tensor, Tensor]:
+    """The way back of every ray, and the weight of its visible taps at most 1: ``(B, C, R, K)`` and ``(B, 1, R, K)``
+    float32 (the torch path's ``(sum + blend·planar) / max(weight + blend, 1e-30)``, ``blend = has_data ·
+    planar_weight``, and ``weight.clamp(max=1)``).
 
     Args:
         count: the march's samples.
@@ -96,7 +98,8 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
         planar_j: the planar source direction of each column ``(B, K)`` and row ``(B, R)``, float64.
         mode: ``"nearest"`` or ``"bilinear"``.
         planar: the planar translation, ``(B, C, R, K)``.
-        blend: its weight in each ray's blend, ``(B, 1, R, K)``.
+        has_data: its validity mask, ``(B, 1, R, K)``.
+        planar_weight: its weight in each ray's blend where it has data.
     """
     args, keep = state.arguments(lines_x, lines_y, count)
     batch, cols, rows = state.disparity.shape[0], keep[0].shape[1], keep[2].shape[1]
@@ -106,14 +109,14 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
     padded[..., :channels + 1] = stack.detach().transpose(1, 2)
     taps_x, taps_y = (t.to(torch.float32).contiguous() for t in taps)
     j_x, j_y = (j.to(torch.float64).contiguous() for j in planar_j)
-    planar, blend = (t.detach().to(torch.float32).contiguous() for t in (planar, blend))
+    planar, has_data = (t.detach().to(torch.float32).contiguous() for t in (planar, has_data))
     out = torch.empty(batch, channels, rows, cols, dtype=torch.float32)
     weight = torch.empty(batch, 1, rows, cols, dtype=torch.float32)
     (nx, ny), (ax, ay) = hogels, directions
     status = _library().lftorch_depth_guided(
         *args, padded.data_ptr(), channels, ny, nx, ay, ax, taps_x.data_ptr(), taps_y.data_ptr(), j_x.data_ptr(),
-        j_y.data_ptr(), 1 if mode == "nearest" else 0, planar.data_ptr(), blend.data_ptr(), out.data_ptr(),
-        weight.data_ptr(), torch.get_num_threads())
+        j_y.data_ptr(), 1 if mode == "nearest" else 0, planar.data_ptr(), has_data.data_ptr(), planar_weight,
+        out.data_ptr(), weight.data_ptr(), torch.get_num_threads())
     if status != 0:
         raise ValueError(f"the depth kernel does not take a source of {hogels} hogels × {directions} directions")
     return out, weight
