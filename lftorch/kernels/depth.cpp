@@ -1,0 +1,357 @@
+// lftorch's depth-guided way back (lftorch/depth_translation.py), one ray at a time: the surface a ray meets (the
+// march through the disparity range, then false position) and the visibility-weighted sum over its direction taps.
+// It follows the torch path's arithmetic operation for operation in float32 (the same reads, the same order of
+// sums), so that both give the same surfaces and the same sums up to the last bit of exp; the torch path is the
+// autograd path, this one the fast path where no gradient is needed. A ray stops marching at the first surface it
+// meets (the torch path marches every ray to the end and keeps the first).
+// Threads: the rays' rows (b, r) are split into one contiguous block per thread (std::thread). A tap's channels go
+// four at a time (GCC/clang vector types: element-wise, so each channel is rounded as in the scalar order).
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <thread>
+#include <vector>
+
+namespace {
+
+// The disparity map and how rays are marched through it (surface_disparity's arguments).
+struct Surface {
+    const float* disp;     // (batch, ny, nx)
+    const uint8_t* edge;   // (batch, ny, nx): 1 on an occluding edge
+    int64_t ny, nx;
+    const float* nearest;  // (batch,): the map's nearest and farthest disparity
+    const float* farthest;
+    int64_t count;         // samples of the march
+    const float* shares;   // (count,): sample m lies at nearest + (farthest - nearest)·shares[m]
+    int64_t steps;         // false-position steps
+    float tolerance;       // VISIBILITY_TOLERANCE
+    float nearer;          // +1 or -1
+    int has_y;             // 1: u_y = (a·u + b)/(c·u + d); 0: u_y = u
+    float ya, yb, yc, yd;
+    const float* tiles;    // (batch, tiles_y, tiles_x): the nearest disparity (times `nearer`) of each TILE² block
+    int64_t tiles_y, tiles_x;
+};
+
+constexpr int64_t TILE = 16;
+
+// The nearest disparity of each TILE×TILE block of every map, times `nearer` (the largest such value).
+std::vector<float> tile_maxima(const float* disp, int64_t batch, int64_t ny, int64_t nx, float nearer,
+                               int64_t tiles_y, int64_t tiles_x) {
+    std::vector<float> tiles(batch * tiles_y * tiles_x, -INFINITY);
+    for (int64_t b = 0; b < batch; ++b)
+        for (int64_t y = 0; y < ny; ++y)
+            for (int64_t x = 0; x < nx; ++x) {
+                float& tile = tiles[(b * tiles_y + y / TILE) * tiles_x + x / TILE];
+                tile = std::max(tile, nearer * disp[(b * ny + y) * nx + x]);
+            }
+    return tiles;
+}
+
+inline float to_y(const Surface& s, float u) { return s.has_y ? (s.ya * u + s.yb) / (s.yc * u + s.yd) : u; }
+
+// v clamped to [0, hi]; NaN (a ray through the pole of a degenerate y-disparity) to 0, so that no read strays
+inline float clamp(float v, float hi) { return v > 0.0f ? (v < hi ? v : hi) : 0.0f; }
+
+// The map read at hogel (hx, hy), the position clamped to the view: the nearest hogel (ties to even, as
+// torch.round), or bilinear.
+inline float read_nearest(const float* map, int64_t ny, int64_t nx, float hx, float hy) {
+    const int64_t x = static_cast<int64_t>(std::nearbyint(clamp(hx, static_cast<float>(nx - 1))));
+    const int64_t y = static_cast<int64_t>(std::nearbyint(clamp(hy, static_cast<float>(ny - 1))));
+    return map[y * nx + x];
+}
+
+inline uint8_t read_nearest(const uint8_t* map, int64_t ny, int64_t nx, float hx, float hy) {
+    const int64_t x = static_cast<int64_t>(std::nearbyint(clamp(hx, static_cast<float>(nx - 1))));
+    const int64_t y = static_cast<int64_t>(std::nearbyint(clamp(hy, static_cast<float>(ny - 1))));
+    return map[y * nx + x];
+}
+
+inline float read_bilinear(const float* map, int64_t ny, int64_t nx, float hx, float hy) {
+    const float x = clamp(hx, static_cast<float>(nx - 1)), y = clamp(hy, static_cast<float>(ny - 1));
+    const float x0 = std::floor(x), y0 = std::floor(y);
+    const float fx = x - x0, fy = y - y0;
+    const int64_t ix = static_cast<int64_t>(x0), iy = static_cast<int64_t>(y0);
+    const int64_t jx = std::min(ix + 1, nx - 1), jy = std::min(iy + 1, ny - 1);
+    const float top = map[iy * nx + ix] * (1.0f - fx) + map[iy * nx + jx] * fx;
+    const float bottom = map[jy * nx + ix] * (1.0f - fx) + map[jy * nx + jx] * fx;
+    return top * (1.0f - fy) + bottom * fy;
+}
+
+// U read bilinearly, at the nearest hogel across an occluding edge.
+inline float smooth(const Surface& s, const float* disp, const uint8_t* edge, float hx, float hy) {
+    return read_nearest(edge, s.ny, s.nx, hx, hy) > 0 ? read_nearest(disp, s.ny, s.nx, hx, hy)
+                                                      : read_bilinear(disp, s.ny, s.nx, hx, hy);
+}
+
+// The march's shares m / (count − 1), rounded to float as torch rounds a Python float scalar.
+std::vector<float> march_shares(int64_t count) {
+    std::vector<float> shares(count);
+    for (int64_t m = 0; m < count; ++m)
+        shares[m] = static_cast<float>(static_cast<double>(m) / static_cast<double>(std::max<int64_t>(count - 1, 1)));
+    return shares;
+}
+
+// The nearest disparity (times `nearer`) under the box that holds every hogel the ray h = p + q·u reads at
+// disparities between `near` and `far` (nearest hogels, clamped to the view), a hogel's margin added; +inf where
+// the box is not finite.
+float nearest_under(const Surface& s, int64_t b, float px, float qx, float py, float qy, float near, float far) {
+    const float x0 = px + qx * near, x1 = px + qx * far;
+    const float y0 = py + qy * to_y(s, near), y1 = py + qy * to_y(s, far);
+    if (!(std::isfinite(x0) && std::isfinite(x1) && std::isfinite(y0) && std::isfinite(y1))) return INFINITY;
+    const float last_x = static_cast<float>(s.nx - 1), last_y = static_cast<float>(s.ny - 1);
+    const int64_t xa = static_cast<int64_t>(clamp(std::floor(std::min(x0, x1)) - 1, last_x)) / TILE;
+    const int64_t xb = static_cast<int64_t>(clamp(std::ceil(std::max(x0, x1)) + 1, last_x)) / TILE;
+    const int64_t ya = static_cast<int64_t>(clamp(std::floor(std::min(y0, y1)) - 1, last_y)) / TILE;
+    const int64_t yb = static_cast<int64_t>(clamp(std::ceil(std::max(y0, y1)) + 1, last_y)) / TILE;
+    float bound = -INFINITY;
+    for (int64_t y = ya; y <= yb; ++y)
+        for (int64_t x = xa; x <= xb; ++x) bound = std::max(bound, s.tiles[(b * s.tiles_y + y) * s.tiles_x + x]);
+    return bound;
+}
+
+// The disparity of the surface the ray h = p + q·u meets first (surface_disparity).
+float surface(const Surface& s, int64_t b, float px, float qx, float py, float qy) {
+    const float* disp = s.disp + b * s.ny * s.nx;
+    const uint8_t* edge = s.edge + b * s.ny * s.nx;
+    const float near = s.nearest[b], far = s.farthest[b];
+    const float span = far - near;
+    float lo = far, hi = far, hidden = far;
+    bool found = false;
+    float u0 = 0, v0 = 0, g0 = 0;
+    auto at = [&](float u) { return read_nearest(disp, s.ny, s.nx, px + qx * u, py + qy * to_y(s, u)); };
+    // Every read of this ray (at disparities between the map's ends) lies in its segment's bounding box: no sample
+    // nearer than the box's nearest disparity by more than half the tolerance meets a surface, clips or enters an
+    // edge, or passes one. The march starts at the last of those (as the previous sample), with the torch path's
+    // result. The samples' nearness falls monotonically along the march (each operation rounds monotonically), so
+    // those samples are a prefix, found by bisection.
+    const float bound = nearest_under(s, b, px, qx, py, qy, near, far) + s.tolerance / 2;
+    const int64_t start = std::partition_point(s.shares, s.shares + s.count, [&](float share) {
+                              return s.nearer * (near + span * share) > bound;
+                          }) - s.shares;
+    if (start == s.count) return hidden;  // (a map nearer than itself: never, but no read strays)
+    if (start > 0) {
+        u0 = near + span * s.shares[start - 1];
+        v0 = at(u0);
+        g0 = s.nearer * (v0 - u0);
+    }
+    for (int64_t m = start; m < s.count && !found; ++m) {
+        const float u = near + span * s.shares[m];
+        const float v = at(u);
+        const float g = s.nearer * (v - u);
+        if (m == 0) {
+            found = g >= 0;
+            if (found) lo = hi = u;
+        } else if (g0 < 0 && s.nearer * (v0 - u) >= 0 && std::fabs(at(v0) - v0) <= s.tolerance / 2) {
+            lo = v0, hi = u0, found = true;  // the ray clips an edge: it meets the previous sample's surface
+        } else if (g >= 0 && g0 < 0) {
+            if (std::fabs(v - v0) <= 2 * s.tolerance) {
+                lo = u, hi = u0, found = true;
+            } else if (s.nearer * (u0 - v) >= 0 && std::fabs(at(v) - v) <= s.tolerance / 2) {
+                lo = v, hi = u0, found = true;  // across a jump: the occluder's side
+            } else {
+                hidden = v0;  // behind the occluder
+            }
+        }
+        u0 = u, v0 = v, g0 = g;
+    }
+    if (!found) return hidden;
+    // the fixed point from the surface found, while it stays within the tolerance of the step
+    float u = lo;
+    for (int64_t step = 0; step < s.steps; ++step) {
+        const float ahead = smooth(s, disp, edge, px + qx * u, py + qy * to_y(s, u));
+        if (s.nearer * (ahead - lo) >= -s.tolerance && s.nearer * (hi - ahead) >= -s.tolerance) u = ahead;
+    }
+    return u;
+}
+
+// One axis of the rays: their lines h = p + q·u, each (batch, n).
+struct Lines {
+    const float* p;
+    const float* q;
+    int64_t n;
+};
+
+template <typename Body>
+void parallel(int64_t items, int threads, Body body) {
+    const int64_t n = std::max<int64_t>(1, std::min<int64_t>(threads, items));
+    std::vector<std::thread> pool;
+    for (int64_t t = 1; t < n; ++t) pool.emplace_back(body, items * t / n, items * (t + 1) / n);
+    body(0, items / n);
+    for (auto& thread : pool) thread.join();
+}
+
+// Four channels of one sample.
+typedef float Lanes __attribute__((vector_size(16)));
+
+inline Lanes load_lanes(const float* from) {
+    Lanes v;
+    std::memcpy(&v, from, sizeof v);
+    return v;
+}
+
+// The source and the taps of the way back (_guided's arguments).
+struct Guided {
+    const float* stack;  // (batch, rows·cols, groups·4): the light field and its rays' own surface as channel
+                         // `channels`, channels last, zero-padded to whole groups of four
+    int64_t channels, groups, hogels_y, hogels_x, dirs_y, dirs_x;
+    const float* taps_x;  // (batch, dirs_x, 4): (p0, p1, q0, q1) per source direction
+    const float* taps_y;  // (batch, dirs_y, 4)
+    const double* j_x;    // (batch, K): the planar source direction of each column
+    const double* j_y;    // (batch, R)
+    int nearest;          // 1: mode "nearest"
+    const float* planar;    // (batch, channels, R, K): the planar translation, blended in with the weight
+    const float* has_data;  // (batch, R, K) times
+    float planar_weight;    // (_PLANAR_WEIGHT): blend
+    float* out;             // (batch, channels, R, K): (sum + blend·planar) / max(weight + blend, 1e-30)
+    float* confidence;      // (batch, R, K): min(weight, 1)
+};
+
+struct Tap {
+    int64_t index;
+    float weight;
+};
+
+// _direction_taps: the source directions a fractional direction j reads, clamped to the edge.
+int direction_taps(double j, int64_t count, int nearest, Tap* taps) {
+    j = std::min(std::max(j, 0.0), static_cast<double>(count - 1));
+    if (nearest) {
+        taps[0] = {std::min(static_cast<int64_t>(std::floor(j + 0.5)), count - 1), 1.0f};
+        return 1;
+    }
+    const double below = std::min(std::floor(j), static_cast<double>(std::max<int64_t>(count - 2, 0)));
+    const double part = j - below;
+    const int64_t index = static_cast<int64_t>(below);
+    taps[0] = {index, static_cast<float>(1 - part)};
+    taps[1] = {std::min(index + 1, count - 1), static_cast<float>(part)};
+    return 2;
+}
+
+// The visibility-weighted sum over the direction taps of one ray (b, r, k) that meets the surface at u.
+void guided_ray(const Surface& s, const Guided& g, const Lines& x, const Lines& y, int64_t b, int64_t r, int64_t k,
+                Lanes* sample, Lanes* total) {
+    const float px = x.p[b * x.n + k], qx = x.q[b * x.n + k], py = y.p[b * y.n + r], qy = y.q[b * y.n + r];
+    const float u = surface(s, b, px, qx, py, qy);
+    const float u_y = to_y(s, u);
+    const float h_x = px + qx * u, h_y = py + qy * u_y;
+    const int64_t width = g.hogels_x * g.dirs_x, plane = g.hogels_y * g.dirs_y * width;
+    const int64_t depth = g.groups * 4;
+    const float* stack = g.stack + b * depth * plane;
+    Tap taps_x[2], taps_y[2];
+    const int nx_taps = direction_taps(g.j_x[b * x.n + k], g.dirs_x, g.nearest, taps_x);
+    const int ny_taps = direction_taps(g.j_y[b * y.n + r], g.dirs_y, g.nearest, taps_y);
+    const int64_t rays = y.n * x.n, ray = r * x.n + k;
+    float weight = 0;
+    for (int64_t c = 0; c < g.groups; ++c) total[c] = Lanes{0.0f, 0.0f, 0.0f, 0.0f};
+    for (int tx = 0; tx < nx_taps; ++tx) {
+        const float* cx = g.taps_x + (b * g.dirs_x + taps_x[tx].index) * 4;
+        const float i_x = (h_x - cx[0] - cx[2] * u) / (cx[1] + cx[3] * u);
+        for (int ty = 0; ty < ny_taps; ++ty) {
+            const float* cy = g.taps_y + (b * g.dirs_y + taps_y[ty].index) * 4;
+            const float i_y = (h_y - cy[0] - cy[2] * u_y) / (cy[1] + cy[3] * u_y);
+            const bool inside = i_x >= -0.5f && i_x <= g.hogels_x - 0.5f && i_y >= -0.5f && i_y <= g.hogels_y - 0.5f;
+            const float direction_weight = taps_x[tx].weight * taps_y[ty].weight;
+            if (!inside || direction_weight == 0.0f) continue;  // a weight of 0: the torch path adds 0 (same sums)
+            const float sx = clamp(i_x, static_cast<float>(g.hogels_x - 1));
+            const float sy = clamp(i_y, static_cast<float>(g.hogels_y - 1));
+            const int64_t jx = taps_x[tx].index, jy = taps_y[ty].index;
+            // _sample: the corners in the torch path's order, each term added as it does
+            int64_t index[4];
+            float corner[4];
+            int corners;
+            if (g.nearest) {
+                index[0] = (static_cast<int64_t>(std::floor(sy + 0.5f)) * g.dirs_y + jy) * width +
+                           static_cast<int64_t>(std::floor(sx + 0.5f)) * g.dirs_x + jx;
+                corners = 1;
+            } else {
+                const float x0 = std::floor(sx), y0 = std::floor(sy);
+                const float fx = sx - x0, fy = sy - y0;
+                const float x1 = std::min(x0 + 1, static_cast<float>(g.hogels_x - 1));
+                const float y1 = std::min(y0 + 1, static_cast<float>(g.hogels_y - 1));
+                const float xs[4] = {x0, x1, x0, x1}, ys[4] = {y0, y0, y1, y1};
+                corner[0] = (1 - fx) * (1 - fy), corner[1] = fx * (1 - fy), corner[2] = (1 - fx) * fy;
+                corner[3] = fx * fy;
+                for (int q = 0; q < 4; ++q)
+                    index[q] = (static_cast<int64_t>(ys[q]) * g.dirs_y + jy) * width +
+                               static_cast<int64_t>(xs[q]) * g.dirs_x + jx;
+                corners = 4;
+            }
+            for (int64_t c = 0; c < g.groups; ++c) {
+                const float* from = stack + 4 * c;
+                Lanes value = load_lanes(from + index[0] * depth);
+                if (!g.nearest) value = value * corner[0];
+                for (int q = 1; q < corners; ++q) value = value + load_lanes(from + index[q] * depth) * corner[q];
+                sample[c] = value;
+            }
+            const float miss = (sample[g.channels / 4][g.channels % 4] - u) / s.tolerance;
+            const float seen = std::exp(-(miss * miss));
+            const float w = direction_weight * seen;
+            for (int64_t c = 0; c < g.groups; ++c) total[c] = total[c] + w * sample[c];
+            weight = weight + w;
+        }
+    }
+    g.confidence[b * rays + ray] = std::min(weight, 1.0f);
+    const float blend = g.has_data[b * rays + ray] * g.planar_weight;
+    const float denominator = std::max(weight + blend, 1e-30f);
+    const int64_t first = b * g.channels * rays + ray;
+    for (int64_t c = 0; c < g.channels; ++c)
+        g.out[first + c * rays] = (total[c / 4][c % 4] + blend * g.planar[first + c * rays]) / denominator;
+}
+
+}  // namespace
+
+extern "C" {
+
+// The surface each ray (b, r, k) meets: out (batch, R, K). Returns 0.
+int lftorch_depth_surface(const float* disp, const uint8_t* edge, int64_t batch, int64_t ny, int64_t nx,
+                          const float* nearest, const float* farthest, int64_t count, int64_t steps, float tolerance,
+                          float nearer, int has_y, float ya, float yb, float yc, float yd, const float* px,
+                          const float* qx, int64_t cols, const float* py, const float* qy, int64_t rows, float* out,
+                          int threads) {
+    const std::vector<float> shares = march_shares(count);
+    const int64_t tiles_y = (ny + TILE - 1) / TILE, tiles_x = (nx + TILE - 1) / TILE;
+    const std::vector<float> tiles = tile_maxima(disp, batch, ny, nx, nearer, tiles_y, tiles_x);
+    const Surface s{disp,  edge,      ny,     nx,    nearest, farthest, count,        shares.data(), steps,
+                    tolerance, nearer, has_y, ya, yb,       yc,       yd,    tiles.data(), tiles_y,       tiles_x};
+    parallel(batch * rows, threads, [&](int64_t first, int64_t last) {
+        for (int64_t item = first; item < last; ++item) {
+            const int64_t b = item / rows, r = item % rows;
+            for (int64_t k = 0; k < cols; ++k)
+                out[item * cols + k] = surface(s, b, px[b * cols + k], qx[b * cols + k], py[b * rows + r],
+                                               qy[b * rows + r]);
+        }
+    });
+    return 0;
+}
+
+// The way back of the rays (b, r, k): their visibility-weighted sums over their direction taps, the planar
+// translation blended in, out (batch, channels, R, K), and the sums' weight at most 1 (batch, R, K); `stack` holds
+// (channels / 4 + 1)·4 floats per sample (Guided::stack). Returns 0, or 1 for arguments it does not take.
+int lftorch_depth_guided(const float* disp, const uint8_t* edge, int64_t batch, int64_t ny, int64_t nx,
+                         const float* nearest, const float* farthest, int64_t count, int64_t steps, float tolerance,
+                         float nearer, int has_y, float ya, float yb, float yc, float yd, const float* px,
+                         const float* qx, int64_t cols, const float* py, const float* qy, int64_t rows,
+                         const float* stack, int64_t channels, int64_t hogels_y, int64_t hogels_x, int64_t dirs_y,
+                         int64_t dirs_x, const float* taps_x, const float* taps_y, const double* j_x,
+                         const double* j_y, int nearest_mode, const float* planar, const float* has_data,
+                         float planar_weight, float* out, float* confidence, int threads) {
+    if (dirs_x < 1 || dirs_y < 1 || hogels_x < 1 || hogels_y < 1) return 1;
+    const std::vector<float> shares = march_shares(count);
+    const int64_t tiles_y = (ny + TILE - 1) / TILE, tiles_x = (nx + TILE - 1) / TILE;
+    const std::vector<float> tiles = tile_maxima(disp, batch, ny, nx, nearer, tiles_y, tiles_x);
+    const Surface s{disp,  edge,      ny,     nx,    nearest, farthest, count,        shares.data(), steps,
+                    tolerance, nearer, has_y, ya, yb,       yc,       yd,    tiles.data(), tiles_y,       tiles_x};
+    const Guided g{stack, channels, channels / 4 + 1, hogels_y, hogels_x, dirs_y, dirs_x, taps_x, taps_y, j_x, j_y,
+                   nearest_mode, planar, has_data, planar_weight, out, confidence};
+    const Lines x{px, qx, cols}, y{py, qy, rows};
+    parallel(batch * rows, threads, [&](int64_t first, int64_t last) {
+        std::vector<Lanes> sample(g.groups), total(g.groups);
+        for (int64_t item = first; item < last; ++item) {
+            const int64_t b = item / rows, r = item % rows;
+            for (int64_t k = 0; k < cols; ++k) guided_ray(s, g, x, y, b, r, k, sample.data(), total.data());
+        }
+    });
+    return 0;
+}
+
+}  // extern "C"
