@@ -13,7 +13,7 @@ hogels per view step (labels ``+ s``).
   memory viewed ``(C, Ny, Ay, Nx, Ax)`` (faster here than EPINET's ``(Ny, Nx, Ay, Ax, C)``); its refocus shifts
   each view with linear interpolation along hogels, axis by axis. One thread, as numpy is.
 - **lftorch**: :class:`~lftorch.augment.LightFieldAugmentation` of the same ops (one gather for the batch), with
-  :class:`~lftorch.augment.RandomRefocus` for the refocus (one :func:`lftorch.translate` call on the patches), on
+  :class:`~lftorch.augment.RandomRefocus` for the refocus (folded into the same gather: two taps per axis), on
   torch's threads.
 """
 

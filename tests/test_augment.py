@@ -507,8 +507,9 @@ from lftorch.augment import functional as FN  # noqa: E402
 from lftorch.augment import maps  # noqa: E402
 
 
-def _random_map(batch, hogels=(12, 12), directions=(5, 5), seed=0, boxed=False):
-    """A composed map: scale (subsample or area, k per sample) then mirrors, a transpose and quarter turns."""
+def _random_map(batch, hogels=(12, 12), directions=(5, 5), seed=0, boxed=False, shifted=False):
+    """A composed map: scale (subsample or area, k per sample) then mirrors, a transpose and quarter turns (and a
+    bilinear refocus between the mirrors and the turns, ``shifted``)."""
     g = torch.Generator().manual_seed(seed)
     k = torch.randint(1, 4, (batch,), generator=g)
     size = (3, 3)
@@ -518,21 +519,77 @@ def _random_map(batch, hogels=(12, 12), directions=(5, 5), seed=0, boxed=False):
         FN.window_step(batch, hogels, directions, size, x0, y0, k, "area" if boxed else "subsample"))
     index = index.then(FN.d4_step(batch, size, directions, torch.rand(batch, generator=g) > 0.5,
                                   torch.rand(batch, 2, generator=g) > 0.5))
+    if shifted:
+        index = index.then(maps.Shift(size, directions, (torch.rand(batch, generator=g).double() * 2 - 1).numpy(),
+                                      "bilinear"))
     return index.then(FN.rot90_step(batch, size, directions, torch.randint(0, 4, (batch,), generator=g))), k, x0, y0
 
 
-@pytest.mark.parametrize("dtype, boxed", [(torch.uint8, False), (torch.float16, False), (torch.float32, False),
-                                          (torch.float64, False), (torch.float32, True), (torch.float64, True)])
-def test_gather_kernel_agrees_with_the_straightforward_path(dtype, boxed):
-    """Copies of any element size, box filters of float32/float64 (others take the torch path by design)."""
-    index = _random_map(5, boxed=boxed)[0]
+@pytest.mark.parametrize("dtype, boxed, shifted", [
+    (torch.uint8, False, False), (torch.float16, False, False), (torch.float32, False, False),
+    (torch.float64, False, False), (torch.float32, True, False), (torch.float64, True, False),
+    (torch.float32, False, True), (torch.float64, True, True)])
+def test_gather_kernel_agrees_with_the_straightforward_path(dtype, boxed, shifted):
+    """Copies of any element size, box filters and refocus taps of float32/float64 (others take the torch path by
+    design), on samples the kernel makes row by row and on the transposed ones it makes column by column."""
+    index = _random_map(5, boxed=boxed, shifted=shifted)[0]
+    assert index.weighted == (boxed or shifted) and len({bool(s) for s in index.tables[0].axis}) == 2
     source = (torch.rand(1, 3, 60, 60) * 200).to(dtype).expand(5, -1, -1, -1)  # an expanded batch: stride 0
     fast = maps.gather(source, index)
     assert maps._library() is not None, "the C++ gather kernel was not built"
     slow = maps._gather_torch(source, *maps._offsets(source, index)[:1], source.stride(1),
-                              *maps._offsets(source, index)[1:], boxed)
+                              *maps._offsets(source, index)[1:], index.weighted)
     assert fast.dtype == dtype and fast.shape == (5, 3, 15, 15)
-    torch.testing.assert_close(fast, slow, atol=1e-6 if boxed else 0, rtol=1e-6 if boxed else 0)
+    tol = 1e-6 if index.weighted else 0
+    torch.testing.assert_close(fast, slow, atol=tol * 200, rtol=tol)
+
+
+@pytest.mark.parametrize("mode", ["nearest", "bilinear", "bicubic"])
+@pytest.mark.parametrize("method", ["subsample", "area"])
+def test_a_refocus_folded_into_the_map_equals_refocusing_the_patch(mode, method):
+    """In the pipeline a refocus is read straight from the source with the crop, scale and turns (one gather); it
+    equals the straightforward path — the patch cut and turned first, then :func:`functional.refocus` (one
+    ``lftorch.translate`` of the patches) — values, rays without data at the border, labels and frames; and a turn
+    after the refocus, composed too, equals turning the refocused patch."""
+    frame = Frame(hogels=20, directions=5, fov_deg=20, size=2.0)
+    g = torch.Generator().manual_seed(5)
+    lf, disp = torch.rand(6, 2, 100, 100, generator=g), torch.rand(6, 1, 20, 20, generator=g)
+    scale = RandomLightFieldScale(frame, hogels=(6, 6), factors=(1, 2, 3), method=method)
+    small = scale.output_frame
+    geometric = [scale, RandomLightFieldHorizontalFlip(small), RandomLightFieldRot90(small, p=1.0)]
+    ops = [*geometric, RandomRefocus(small, shift=(-1.5, 1.5), p=0.8, mode=mode), _Transpose(small, p=0.5)]
+    torch.manual_seed(6)
+    aug = LightFieldAugmentation(*ops[:4])
+    out = aug(lf, disparity=disp)
+    patch = LightFieldAugmentation(*geometric)(lf, disparity=disp, params=aug.params[:3])
+    shift = aug.params[3]["shift"]
+    assert bool((shift == 0).any()) and bool((shift.abs() > 0.5).any())  # skipped samples, and wide shifts
+    want = FN.refocus(patch["lf"], patch["frame"], patch["disparity"], patch["mask"], shift=shift, mode=mode)
+    assert 0.5 < float(want.valid.mean()) < 1  # rays shifted in from outside the patch
+    torch.testing.assert_close(out["lf"], want.lf, atol=1e-6, rtol=0)
+    assert torch.equal(out["valid"], want.valid)
+    torch.testing.assert_close(out["disparity"], want.disparity, atol=1e-6, rtol=0)
+    assert torch.equal(out["mask"], want.mask) and out["frame"] == want.frame
+    turned = LightFieldAugmentation(*ops)
+    both = turned(lf, disparity=disp, params=[*aug.params, _Transpose(small, p=0.5).forward_parameters((6,))])
+    flags = turned.params[4]["batch_prob"] > 0.5
+    swap = lambda t: torch.where(flags[:, None, None, None], t.transpose(-2, -1), t)  # noqa: E731
+    torch.testing.assert_close(both["lf"], swap(want.lf), atol=1e-6, rtol=0)
+    assert torch.equal(both["valid"], swap(want.valid))
+
+
+def test_a_second_refocus_refocuses_the_first_ones_result():
+    """Rays the first refocus left without data stay without: the second one takes the straightforward path."""
+    frame = Frame(hogels=8, directions=5, fov_deg=20, size=1.0)
+    lf = torch.rand(3, 1, 40, 40, generator=torch.Generator().manual_seed(0))
+    ops = [RandomRefocus(frame, shift=(-1.0, 1.0), p=1.0), RandomRefocus(frame, shift=(-1.0, 1.0), p=1.0)]
+    aug = LightFieldAugmentation(*ops)
+    out = aug(lf)
+    first = FN.refocus(lf, frame, shift=aug.params[0]["shift"])
+    second = FN.refocus(first.lf, first.frame, shift=aug.params[1]["shift"])
+    valid = second.valid * ops[1]._kornia(first.valid, aug.params[1], "nearest")
+    torch.testing.assert_close(out["lf"], second.lf, atol=1e-6, rtol=0)
+    assert torch.equal(out["valid"], valid) and out["frame"] == second.frame
 
 
 def test_a_composed_map_is_each_op_done_in_turn_with_torch():

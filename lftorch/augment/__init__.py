@@ -20,7 +20,8 @@ disparity map and its valid mask, composing every run of geometric ops into one 
   every ``m``-th view.
 - :class:`RandomFrameTranslation`: moves each sample's frame by its own random Δz (every disparity changes by
   the amount for its depth); :class:`RandomRefocus`: the shift-sum refocus (each view shifted by
-  ``s·(j - centre)`` hogels, every disparity ``+ s``), one fused-kernel call for the batch.
+  ``s·(j - centre)`` hogels, every disparity ``+ s``), in :class:`LightFieldAugmentation` folded into the
+  index map of the crop and turns (the patch refocused as it is read from the source, in the same one gather).
 - any kornia intensity augmentation (``ColorJitter``, ``RandomGamma``, ``RandomGrayscale``, noise, …) inside
   :class:`LightFieldAugmentation`: the same parameters for every view of a sample, labels untouched;
   :class:`RandomGreyMix` is EPINET's random grey mix.
@@ -38,7 +39,7 @@ parameters must be of the batch's size.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import torch
 from kornia.augmentation import AugmentationBase2D, GeometricAugmentationBase2D, RandomHorizontalFlip, RandomVerticalFlip
@@ -53,7 +54,7 @@ from ..translation import MODES
 from ..translation import translate as _translate_lf
 from . import functional as FN
 from .functional import Frames, _mirrored, _transposed, rot90_ops
-from .maps import IndexMap, Step, gather, gather_maps
+from .maps import IndexMap, Shift, Step, gather, gather_maps
 
 __all__ = [
     "LightFieldAugmentation",
@@ -103,8 +104,8 @@ def _check_params(name: str, params: Dict[str, Tensor], batch: int, keys: Option
 @dataclass
 class _Batch:
     """What :class:`LightFieldAugmentation` carries through its augmentations: ``source`` and its maps, read
-    through ``index`` (the geometric ops composed so far, ``None``: nothing pending), the disparity factor
-    ``scale`` still to apply, and the output's frames."""
+    through ``index`` (the ops composed so far, ``None``: nothing pending), the affine change of the disparities
+    still to apply (times ``scale``, then plus ``offset``, per sample), and the output's frames."""
 
     source: Tensor  # (B, C, H, W)
     valid: Optional[Tensor]  # (B, 1, H, W): 1 where a ray has data; None: everywhere
@@ -112,29 +113,40 @@ class _Batch:
     mask: Tensor  # (B, 1, Ny, Nx)
     frames: Frames
     index: Optional[IndexMap] = None
-    scale: Optional[Tensor] = None  # (B,) float64: disparities times this
+    scale: Optional[Tensor] = None  # (B,) float64
+    offset: Optional[Tensor] = None  # (B,) float64
 
-    def then(self, start: Frame, step: Step, ops: List[Optional[Tuple[Any, ...]]],
-             scale: Optional[Tensor] = None) -> "_Batch":
-        """This batch (of ``start``'s counts) re-indexed by ``step``; nothing moved yet."""
+    def then(self, start: Frame, step: Union[Step, Shift], ops: List[Optional[Tuple[Any, ...]]],
+             scale: Optional[Tensor] = None, offset: Optional[Tensor] = None) -> "_Batch":
+        """This batch (of ``start``'s counts) re-indexed by ``step``, its disparities then times ``scale`` and plus
+        ``offset``; nothing moved yet."""
         index = self.index if self.index is not None else IndexMap.identity(
             self.source.shape[0], start.hogels, start.directions)
+        new_scale, new_offset = self.scale, self.offset
         if scale is not None:
-            scale = scale if self.scale is None else self.scale * scale
-        return replace(self, index=index.then(step), frames=self.frames.then(ops),
-                       scale=self.scale if scale is None else scale)
+            new_scale = scale if new_scale is None else new_scale * scale
+            new_offset = None if new_offset is None else new_offset * scale
+        if offset is not None:
+            new_offset = offset if new_offset is None else new_offset + offset
+        return replace(self, index=index.then(step), frames=self.frames.then(ops), scale=new_scale,
+                       offset=new_offset)
 
     def materialized(self) -> "_Batch":
-        """The data with the pending map applied (one gather each), disparities scaled."""
+        """The data with the pending map applied (one gather each), disparities changed."""
         if self.index is None:
             return self
-        valid = None if self.valid is None else gather(self.valid, self.index)
-        if valid is not None and self.index.boxed:  # a box-filtered ray has data where all its taps had
-            valid = (valid >= 1 - 1e-6).to(self.valid.dtype)
+        if self.valid is None:
+            valid = self.index.valid(self.source.dtype)
+        else:  # (a map folds a refocus only where no ray lacks data so far)
+            valid = gather(self.valid, self.index)
+            if self.index.weighted:  # a box-filtered ray has data where all its taps had
+                valid = (valid >= 1 - 1e-6).to(self.valid.dtype)
         disp, mask = gather_maps((self.disparity, self.mask), self.index)
-        if disp is not None and self.scale is not None:
+        if disp is not None and (self.scale is not None or self.offset is not None):
             disp = FN.float_labels(disp)
-            disp = disp * self.scale.to(disp.device, disp.dtype).view(-1, 1, 1, 1)
+            change = lambda t: t.to(disp.device, disp.dtype).view(-1, 1, 1, 1)  # noqa: E731
+            disp = disp if self.scale is None else disp * change(self.scale)
+            disp = disp if self.offset is None else disp + change(self.offset)
         return _Batch(gather(self.source, self.index), valid, disp, mask, self.frames)
 
 
@@ -172,6 +184,17 @@ class _Labelled:
         return input  # kornia's mask path: skipped samples keep their masks
 
 
+def _check_pending(op: _Labelled, batch: _Batch, params: Dict[str, Tensor]) -> None:
+    """``params`` are of ``batch``'s size, and what the ops so far return has the counts of ``op.frame``."""
+    name, frame = type(op).__name__, op.frame
+    _check_params(name, params, batch.source.shape[0])
+    if batch.index is None:
+        _check_shape(name, batch.source, frame)
+    elif (batch.index.hogels, batch.index.directions) != (frame.hogels, frame.directions):
+        raise ValueError(f"{name}: takes the {frame.describe()}, got a batch of {batch.index.hogels} hogels × "
+                         f"{batch.index.directions} directions")
+
+
 class _Geometric(_Labelled):
     """A re-indexing augmentation: ``step`` gives the per-sample :class:`~lftorch.augment.maps.Step`, the frame ops
     and the disparity factor; :class:`LightFieldAugmentation` composes it into the pending map, the kornia path
@@ -182,14 +205,9 @@ class _Geometric(_Labelled):
         raise NotImplementedError
 
     def apply_batch(self, batch: _Batch, params: Dict[str, Tensor]) -> _Batch:
-        size, name, frame = batch.source.shape[0], type(self).__name__, self.frame
-        _check_params(name, params, size)
-        if batch.index is None:
-            _check_shape(name, batch.source, frame)
-        elif (batch.index.hogels, batch.index.directions) != (frame.hogels, frame.directions):
-            raise ValueError(f"{name}: takes the {frame.describe()}, got a batch of {batch.index.hogels} hogels × "
-                             f"{batch.index.directions} directions")
-        return batch.then(frame, *self.step(params, size, frame.hogels, frame.directions))
+        _check_pending(self, batch, params)
+        frame = self.frame
+        return batch.then(frame, *self.step(params, batch.source.shape[0], frame.hogels, frame.directions))
 
     def _reindex(self, input: Tensor, params: Dict[str, Tensor], is_mask: bool = False) -> Tensor:
         _check_shape(type(self).__name__, input, self.frame)
@@ -197,7 +215,7 @@ class _Geometric(_Labelled):
         step = self.step(params, input.shape[0], self.frame.hogels, self.frame.directions)[0]
         index = IndexMap.identity(input.shape[0], self.frame.hogels, self.frame.directions).then(step)
         out = gather(input, index)
-        return (out >= 1 - 1e-6).to(input.dtype) if is_mask and index.boxed else out
+        return (out >= 1 - 1e-6).to(input.dtype) if is_mask and index.weighted else out
 
 
 class _Reindexed:
@@ -324,7 +342,12 @@ class RandomRefocus(_Labelled, _Resampled, AugmentationBase2D):
     r"""Shift-sum refocus of each light field by its own random shift ``s`` (:func:`lftorch.augment.functional.refocus`).
 
     View ``j`` is shifted by ``s·(j - (A-1)/2)`` hogels on both axes, interpolated along hogels only (the refocus of
-    LF codes that shift each view), in one :func:`lftorch.translate` call for the batch. Every disparity becomes
+    LF codes that shift each view), by the rules of :func:`lftorch.translate`: a ray whose source lies outside the
+    patch's band ``[-0.5, N-0.5]`` has no data (0, and ``valid`` 0), the edge half-sample repeats the edge hogel, so
+    a patch is refocused from its own hogels only, never from the capture around it. Alone (kornia) it is one
+    :func:`lftorch.translate` call for the batch; in :class:`LightFieldAugmentation` it is folded into the index
+    map of the ops before it (:class:`lftorch.augment.maps.Shift`: two taps per axis for ``"bilinear"``) and
+    costs about one more gather, with the same result. Every disparity becomes
     ``d + s`` whatever its depth; the centre view does not move, so the disparity map only changes value. Each
     sample's frame is its input frame with the views re-aimed (exact, no zoom: unlike
     :class:`RandomFrameTranslation` with ``keep="convergence"``). ``s`` is ``aug._params["shift"]``, 0 where ``p``
@@ -367,6 +390,15 @@ class RandomRefocus(_Labelled, _Resampled, AugmentationBase2D):
         return _translate_lf(input, proxy, proxy, mode=mode, dz=params["shift"].to(torch.float64))
 
     def apply_batch(self, batch: _Batch, params: Dict[str, Tensor]) -> _Batch:
+        """Folded into the pending map (the refocus of the patch read straight from the source, one gather for
+        the whole pipeline), unless some rays already lack data (after a translation or another refocus): then
+        the straightforward :func:`lftorch.augment.functional.refocus` of the batch so far."""
+        if batch.valid is None and not (batch.index is not None and batch.index.shifted):
+            _check_pending(self, batch, params)
+            shift = params["shift"].to(torch.float64).reshape(-1).expand(batch.source.shape[0])
+            step = Shift(self.frame.hogels, self.frame.directions, shift.numpy().copy(), self.flags["mode"])
+            return batch.then(self.frame, step, [None if s == 0 else ("refocus", s) for s in shift.tolist()],
+                              offset=shift)
         batch = batch.materialized()
         _check_shape(type(self).__name__, batch.source, self.frame)
         _check_params(type(self).__name__, params, batch.source.shape[0])
@@ -824,8 +856,9 @@ class LightFieldAugmentation(nn.Module):
 
     Every run of geometric ops (flips, transposes, turns, crops, scales, angular crops and strides) is composed
     into one index map and applied once: each output sample is read once from the input, with no per-sample loop
-    and no temporary the size of the input. A frame translation or refocus works on the result of the run before
-    it (the cropped patch, not the capture).
+    and no temporary the size of the input. A refocus joins the run (each patch refocused as it is read, from its
+    own hogels); a frame translation works on the result of the run before it (the cropped patch, not the
+    capture), and so does a refocus after one (or after another refocus).
 
     Args:
         *ops: the augmentations of this module, in order: those of :mod:`lftorch.augment`, and any kornia
@@ -897,7 +930,7 @@ class LightFieldAugmentation(nn.Module):
         _check_shape("LightFieldAugmentation", lf, self.frame)
         batch_size = lf.shape[0]
         if mask is None:
-            mask = lf.new_ones(1, 1, self.frame.hogels[1], self.frame.hogels[0]).expand(batch_size, -1, -1, -1)
+            mask = lf.new_ones(1, 1, 1, 1).expand(batch_size, 1, self.frame.hogels[1], self.frame.hogels[0])
         for name, value in (("disparity", disparity), ("mask", mask)):
             if value is not None:
                 self._check_map(name, value, batch_size)
@@ -920,6 +953,6 @@ class LightFieldAugmentation(nn.Module):
         batch = batch.materialized()
         self.params = used
         valid = batch.valid if batch.valid is not None else \
-            batch.source.new_ones(1, 1, *batch.source.shape[-2:]).expand(batch_size, -1, -1, -1)
+            batch.source.new_ones(1, 1, 1, 1).expand(batch_size, 1, *batch.source.shape[-2:])
         return {"lf": batch.source, "disparity": batch.disparity, "mask": batch.mask, "valid": valid,
                 "frame": batch.frames}

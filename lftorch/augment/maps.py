@@ -1,33 +1,73 @@
-"""One index map per batch: every geometric augmentation composed, then applied once (:func:`gather`).
+"""One index map per batch: every geometric augmentation, and a refocus, composed, then applied once (:func:`gather`).
 
 A crop, a stride, a box scale, a mirror, a transpose, a quarter turn, an angular crop or stride each re-index the
-samples of an integral image separably: output axis ``α`` (0: x, the columns; 1: y, the rows) of sample ``b``
-reads source axis ``α ^ swap[b]`` at
+samples of an integral image separably (a :class:`Step`): output axis ``α`` (0: x, the columns; 1: y, the rows)
+of sample ``b`` reads input axis ``α ^ swap[b]`` at
 
-    hogel     = h0[b, α] + h1[b, α]·i + taps[b, α, t]     (weight weights[b, α, t]; one tap unless box-filtered)
-    direction = d0[b, α] + d1[b, α]·j
+    hogel     = p0[b, α] + p1[b, α]·i + taps[b, α, t]     (weight weights[b, α, t]; one tap unless box-filtered)
+    direction = q0[b, α] + q1[b, α]·j
 
-for output hogel ``i`` and direction ``j``; its labels (hogel-indexed maps) read hogel ``h0 + h1·i +
-label[b, α]``, one sample of one depth. :class:`IndexMap` holds those per-sample integers, :meth:`IndexMap.then`
-composes a further re-indexing (:class:`Step`) into it without touching the data, and :func:`gather` applies the
-map to a batch in one pass: the C++ kernel ``lftorch/kernels/gather.cpp`` where it is built, else ``torch.take``
-over the same offsets (the straightforward path; the two agree exactly, see the tests). Memory: the output and
-per-sample offset vectors ``(B, H)`` and ``(B, W)``; nothing the size of the source.
+for output hogel ``i`` and direction ``j``; its labels (hogel-indexed maps) read hogel ``p0 + p1·i + label[b, α]``,
+one sample of one depth. A shift-sum refocus (a :class:`Shift`) reads, along each axis, direction ``j`` at the
+position ``i - s[b]·(j - (A-1)/2)``, interpolated along hogels by the rules of the fused kernel
+(:func:`lftorch.kernels.taps.axis_taps`: no data outside the band ``[-0.5, N-0.5]``, the edge half-sample
+clamped), so its taps depend on the direction and, at the border, on the hogel.
+
+:class:`IndexMap` is a chain of them on a source. Where each output column (and row) of the chain comes from is
+found by walking the chain backwards from the output (:meth:`IndexMap.tables`): per sample and axis, every output
+line ``i·A + j`` as a few source lines with weights, a table of the output's size, never the source's. :func:`gather`
+applies it to a batch in one pass: the C++ kernel ``lftorch/kernels/gather.cpp`` where it is built, else
+``torch.take`` over the same offsets (the straightforward path; the two agree, see the tests). Memory: the output
+and per-sample tables ``(B, H, T)`` and ``(B, W, T)``; nothing the size of the source.
 """
 
 from __future__ import annotations
 
 import ctypes
+import functools
 from dataclasses import dataclass
-from typing import Optional, Tuple
+from typing import NamedTuple, Optional, Tuple, Union
 
 import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["IndexMap", "Step", "gather", "gather_maps"]
+from ..kernels.taps import TAPS_PER_AXIS, axis_taps, tap_offsets
+
+__all__ = ["IndexMap", "Step", "Shift", "Lines", "gather", "gather_maps"]
 
 Pair = Tuple[int, int]
+
+
+class Lines(NamedTuple):
+    """Where the lines of one output axis come from at some point of a chain, per sample ``b``: axis ``axis[b]``
+    of that point's image, output line ``m = i·A + j`` from its hogels ``hogel[b, m, t]`` (weights
+    ``weight[b, m, t]``) at direction ``direction[b, m]``, output label ``i`` from hogel ``label[b, i]``; ``valid[b,
+    m]``: whether the line has data (``None``: all do)."""
+
+    axis: np.ndarray  # (B,) int64
+    hogel: np.ndarray  # (B, M, T) int64
+    weight: np.ndarray  # (B, M, T) float64
+    direction: np.ndarray  # (B, M) int64
+    label: np.ndarray  # (B, N) int64
+    valid: Optional[np.ndarray] = None  # (B, M) bool
+
+    @staticmethod
+    def output(batch: int, axis: int, hogels: int, directions: int) -> "Lines":
+        """The output's own lines along ``axis``: line ``i·A + j`` is hogel ``i``, direction ``j``."""
+        i, j = np.arange(hogels, dtype=np.int64), np.arange(directions, dtype=np.int64)
+        return Lines(np.full(batch, axis, dtype=np.int64), np.broadcast_to(np.repeat(i, directions)[None, :, None],
+                                                                           (batch, hogels * directions, 1)),
+                     np.ones((batch, hogels * directions, 1)), np.broadcast_to(np.tile(j, hogels)[None],
+                                                                               (batch, hogels * directions)),
+                     np.broadcast_to(i[None], (batch, hogels)))
+
+    def pruned(self) -> "Lines":
+        """Without the taps that weigh 0 for every line of every sample (a padded box, a shift by whole hogels)."""
+        keep = (self.weight != 0).any(axis=(0, 1))
+        if keep.all() or not keep.any():
+            return self
+        return self._replace(hogel=self.hogel[..., keep], weight=self.weight[..., keep])
 
 
 @dataclass(frozen=True)
@@ -36,7 +76,7 @@ class Step:
     hogel ``p0 + p1·i + taps`` and direction ``q0 + q1·j``; labels at hogel ``p0 + p1·i + label``.
 
     ``hogels``, ``directions``: the counts it outputs, ``(x, y)``. numpy arrays (a map is a few hundred integers,
-    which numpy composes faster than torch dispatches): ``(B,)`` bool (``swap``), ``(B, 2)`` int64, or
+    which numpy handles faster than torch dispatches): ``(B,)`` bool (``swap``), ``(B, 2)`` int64, or
     ``(B, 2, T)`` (``taps``: offsets in previous hogels, int64, and their float64 ``weights``; ``T = 1`` for pure
     re-indexing)."""
 
@@ -51,102 +91,145 @@ class Step:
     weights: np.ndarray
     label: np.ndarray
 
-    @staticmethod
-    def identity(batch: int, hogels: Pair, directions: Pair) -> "Step":
-        zeros = np.zeros((batch, 2), dtype=np.int64)
-        return Step(tuple(hogels), tuple(directions), np.zeros(batch, dtype=bool), zeros, zeros + 1, zeros,
-                    zeros + 1, zeros[..., None], np.ones((batch, 2, 1)), zeros)
+    @property
+    def batch(self) -> int:
+        return self.swap.shape[0]
+
+    def pull(self, lines: Lines) -> Lines:
+        """``lines`` (positions in this step's output) as positions in its input."""
+        rows, s = np.arange(self.batch), lines.axis
+        p0, p1, q0, q1, label = (t[rows, s][:, None] for t in (self.p0, self.p1, self.q0, self.q1, self.label))
+        hogel, weight = p0[..., None] + p1[..., None] * lines.hogel, lines.weight
+        taps, weights = self.taps[rows, s], self.weights[rows, s]  # (B, T')
+        if taps.shape[-1] > 1 or taps.any() or (weights != 1).any():  # every (old tap, new tap) pair is a tap
+            shape = (*hogel.shape[:2], -1)
+            hogel = (hogel[..., :, None] + taps[:, None, None, :]).reshape(shape)
+            weight = (weight[..., :, None] * weights[:, None, None, :]).reshape(shape)
+        return Lines(s ^ self.swap, hogel, weight, q0 + q1 * lines.direction, p0 + p1 * lines.label + label,
+                     lines.valid)
+
+
+@dataclass(frozen=True)
+class Shift:
+    """The shift-sum refocus of each sample: along each axis, output ``(i, j)`` reads direction ``j`` at hogel
+    position ``i - shift[b]·(j - (A-1)/2)``, interpolated along hogels (``mode``) by the fused kernel's rules
+    (:func:`lftorch.kernels.taps.axis_taps`): a position outside ``[-0.5, N-0.5]`` has no data (weight 0, the line
+    not valid), the edge half-sample repeats the edge hogel. Labels stay (the centre view does not move).
+    ``shift``: ``(B,)`` float64; ``hogels``, ``directions``: its (unchanged) counts."""
+
+    hogels: Pair
+    directions: Pair
+    shift: np.ndarray
+    mode: str
+
+    @property
+    def batch(self) -> int:
+        return self.shift.shape[0]
+
+    def pull(self, lines: Lines) -> Lines:
+        batch, m, t = lines.hogel.shape
+        taps, on_sample = TAPS_PER_AXIS[self.mode], tap_offsets(self.mode).index(0)
+        pulled = []
+        for s in sorted(set(lines.axis.tolist())):  # one pass, two where the axes' counts differ
+            n, a = self.hogels[s], self.directions[s]
+            pos = lines.hogel - self.shift[:, None, None] * (lines.direction[..., None] - (a - 1) / 2)
+            j = np.broadcast_to(lines.direction[..., None], pos.shape).astype(np.float64)
+            line, weight, inside = axis_taps(pos.reshape(batch, -1, 1), j.reshape(batch, -1, 1), n, a, self.mode)
+            # the direction taps of a whole direction j: the one on j weighs exactly 1, the others 0
+            pulled.append((s, line[..., on_sample::taps] // a, weight[..., on_sample::taps], inside))
+        s, hogel, weight, inside = pulled[0]
+        for s2, hogel2, weight2, inside2 in pulled[1:]:
+            pick = (lines.axis == s2)[:, None, None]
+            hogel, weight, inside = (np.where(pick, x2, x) for x, x2 in ((hogel, hogel2), (weight, weight2),
+                                                                        (inside, inside2)))
+        weight = (lines.weight[..., None] * weight.reshape(batch, m, t, taps)).reshape(batch, m, t * taps)
+        # a line has data where every tap it reads with a weight does
+        valid = np.where(lines.weight != 0, inside.reshape(batch, m, t), True).all(-1)
+        valid = valid if lines.valid is None else valid & lines.valid
+        return lines._replace(hogel=hogel.reshape(batch, m, t * taps), weight=weight, valid=valid)
 
 
 @dataclass(frozen=True)
 class IndexMap:
-    """Where each output sample of a batch comes from in the source (the module docstring's form).
-
-    ``source_hogels``, ``source_directions``: the source's counts ``(x, y)``; the other fields as :class:`Step`'s,
-    relative to the source."""
+    """A chain of :class:`Step` and :class:`Shift` on a source of ``source_hogels``, ``source_directions``
+    (``(x, y)``), for a batch of ``batch``; :attr:`tables`: where each output line comes from."""
 
     source_hogels: Pair
     source_directions: Pair
-    step: Step
+    batch: int
+    steps: Tuple[Union[Step, Shift], ...] = ()
 
     @staticmethod
     def identity(batch: int, hogels: Pair, directions: Pair) -> "IndexMap":
-        return IndexMap(tuple(hogels), tuple(directions), Step.identity(batch, hogels, directions))
-
-    @property
-    def batch(self) -> int:
-        return self.step.swap.shape[0]
+        return IndexMap(tuple(hogels), tuple(directions), int(batch))
 
     @property
     def hogels(self) -> Pair:
-        return self.step.hogels
+        return self.steps[-1].hogels if self.steps else self.source_hogels
 
     @property
     def directions(self) -> Pair:
-        return self.step.directions
+        return self.steps[-1].directions if self.steps else self.source_directions
 
     @property
-    def boxed(self) -> bool:
-        """Whether any sample averages several source hogels (a box scale)."""
-        return self.step.taps.shape[-1] > 1
+    def shifted(self) -> bool:
+        """Whether a refocus is in the chain."""
+        return any(isinstance(step, Shift) for step in self.steps)
 
-    def then(self, step: Step) -> "IndexMap":
+    @property
+    def weighted(self) -> bool:
+        """Whether any output sample is a weighted sum of source samples (a box scale, a refocus)."""
+        return any(t.weight.shape[-1] > 1 or bool((t.weight != 1).any()) for t in self.tables)
+
+    def then(self, step: Union[Step, Shift]) -> "IndexMap":
         """This map followed by ``step`` (which re-indexes this map's output), as one map."""
-        m = self.step
-        if step.swap.shape[0] != self.batch:
-            raise ValueError(f"a step for a batch of {step.swap.shape[0]} cannot follow a map of {self.batch}")
-        # step's output axis α reads this map's output axis α ^ swap: pick this map's terms of that axis
-        axis = np.stack([step.swap, ~step.swap], axis=1).astype(np.int64)  # (B, 2)
-        h0, h1, d0, d1, label = (np.take_along_axis(t, axis, 1) for t in (m.p0, m.p1, m.q0, m.q1, m.label))
-        taps, weights = (np.take_along_axis(t, axis[..., None], 1) for t in (m.taps, m.weights))
-        # every (old tap, new tap) pair is a tap of the composition: offsets add, weights multiply
-        batch = self.batch
-        new_taps = (taps[..., :, None] + h1[..., None, None] * step.taps[..., None, :]).reshape(batch, 2, -1)
-        new_weights = (weights[..., :, None] * step.weights[..., None, :]).reshape(batch, 2, -1)
-        composed = Step(step.hogels, step.directions, m.swap ^ step.swap, h0 + h1 * step.p0, h1 * step.p1,
-                        d0 + d1 * step.q0, d1 * step.q1, new_taps, new_weights, label + h1 * step.label)
-        return IndexMap(self.source_hogels, self.source_directions, composed)
+        if step.batch != self.batch:
+            raise ValueError(f"a step for a batch of {step.batch} cannot follow a map of {self.batch}")
+        return IndexMap(self.source_hogels, self.source_directions, self.batch, self.steps + (step,))
 
-    def _axis(self, axis: int, per_direction: bool) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(source axis (B,), source pixel index (B, n, T), weight (B, n, T))`` of output axis ``axis``: pixels
-        ``i·A + j`` of the integral image (``per_direction``), or hogels ``i`` of a label map (its one tap)."""
-        m = self.step
-        source = m.swap.astype(np.int64) ^ axis  # (B,)
-        i = np.arange(m.hogels[axis], dtype=np.int64)
-        hogel = (m.p0[:, axis, None] + m.p1[:, axis, None] * i)[:, :, None]  # (B, N, 1)
-        if not per_direction:
-            pixel = hogel + m.label[:, axis, None, None]
-            self._check_range(axis, source, pixel[..., None], np.zeros((1, 1, 1, 1), dtype=np.int64), False)
-            return source, pixel, np.ones(pixel.shape)
-        j = np.arange(m.directions[axis], dtype=np.int64)
-        hogel = hogel[:, :, :, None] + m.taps[:, axis, None, None, :]  # (B, N, 1, T)
-        direction = (m.q0[:, axis, None] + m.q1[:, axis, None] * j)[:, None, :, None]  # (B, 1, A, 1)
-        self._check_range(axis, source, hogel, direction, True)
-        count = np.asarray(self.source_directions, dtype=np.int64)[source][:, None, None, None]
-        pixel = (hogel * count + direction).reshape(self.batch, -1, hogel.shape[-1])  # (B, N·A, T)
-        weight = np.broadcast_to(m.weights[:, axis, None, :], pixel.shape)
-        return source, pixel, weight
+    @functools.cached_property
+    def tables(self) -> Tuple[Lines, Lines]:
+        """The source lines of the output's columns (x) and rows (y): the chain walked back from the output, with
+        ``hogel`` turned into source lines ``hogel·A + direction`` (``direction`` kept); checked to lie inside
+        the source."""
+        out = []
+        for axis in (0, 1):
+            lines = Lines.output(self.batch, axis, self.hogels[axis], self.directions[axis])
+            for step in reversed(self.steps):
+                lines = step.pull(lines)
+            lines = lines.pruned()
+            hogels, directions = (np.asarray(c, dtype=np.int64)[lines.axis] for c in (self.source_hogels,
+                                                                                       self.source_directions))
+            for v, n in ((lines.hogel, hogels), (lines.direction, directions), (lines.label, hogels)):
+                if (v < 0).any() or (v >= n.reshape((-1,) + (1,) * (v.ndim - 1))).any():
+                    raise ValueError(f"index map reads outside the source ({self.source_hogels} hogels, "
+                                     f"{self.source_directions} directions) along output axis {axis}")
+            out.append(lines._replace(hogel=lines.hogel * directions[:, None, None] + lines.direction[..., None]))
+        return tuple(out)
 
-    def _check_range(self, axis: int, source: np.ndarray, hogel: np.ndarray, direction: np.ndarray,
-                     tapped: bool) -> None:
-        """Every index inside the source: a map built from checked steps always is; this guards the kernel."""
-        hogels = np.asarray(self.source_hogels)[source][:, None, None, None]
-        directions = np.asarray(self.source_directions)[source][:, None, None, None]
-        if tapped:
-            hogel = np.where(self.step.weights[:, axis, None, None, :] != 0, hogel, 0)
-        if (hogel < 0).any() or (hogel >= hogels).any() or (direction < 0).any() or (direction >= directions).any():
-            raise ValueError(f"index map reads outside the source ({self.source_hogels} hogels, "
-                             f"{self.source_directions} directions) along output axis {axis}")
+    def valid(self, dtype: torch.dtype = torch.float32) -> Optional[Tensor]:
+        """``(B, 1, H, W)``: 1 where an output ray has data, 0 where a refocus shifted it in from outside; ``None``
+        where every ray has data."""
+        if all(t.valid is None for t in self.tables):
+            return None
+        real = torch.empty((), dtype=dtype).numpy().dtype if dtype.is_floating_point else np.float32
+        vx, vy = (np.ones((self.batch, t.hogel.shape[1]), real) if t.valid is None else t.valid.astype(real)
+                  for t in self.tables)
+        return torch.from_numpy(vy[:, None, :, None] * vx[:, None, None, :]).to(dtype)
 
 
 def _offsets(t: Tensor, index: IndexMap, per_direction: bool = True):
     """``(base (B,), row offsets (B, R, Tr), row weights, column offsets (B, Q, Tc), column weights)`` of ``index``
     on ``t``, in elements of ``t``'s storage from its first element (numpy, int64 and float64)."""
-    stride_b, stride_c, stride_y, stride_x = t.stride()
-    axis_stride = np.asarray([stride_x, stride_y], dtype=np.int64)
-    (src_c, col, col_w), (src_r, row, row_w) = (index._axis(a, per_direction) for a in (0, 1))
-    return (np.arange(index.batch, dtype=np.int64) * stride_b, row * axis_stride[src_r][:, None, None], row_w,
-            col * axis_stride[src_c][:, None, None], col_w)
+    axis_stride = np.asarray([t.stride(3), t.stride(2)], dtype=np.int64)
+    parts = []
+    for lines in index.tables:
+        stride = axis_stride[lines.axis][:, None, None]
+        if per_direction:
+            parts += [lines.hogel * stride, lines.weight]
+        else:
+            parts += [lines.label[..., None] * stride, np.ones(lines.label.shape + (1,))]
+    return (np.arange(index.batch, dtype=np.int64) * t.stride(0), *parts[2:], *parts[:2])
 
 
 def gather(t: Tensor, index: IndexMap, per_direction: bool = True) -> Tensor:
@@ -159,7 +242,7 @@ def gather(t: Tensor, index: IndexMap, per_direction: bool = True) -> Tensor:
     if t.ndim != 4 or t.shape[0] != index.batch or tuple(t.shape[-2:]) != shape:
         raise ValueError(f"gather: expected ({index.batch}, C, {shape[0]}, {shape[1]}), got {tuple(t.shape)}")
     base, row, row_w, col, col_w = _offsets(t, index, per_direction)
-    weighted = per_direction and index.boxed
+    weighted = per_direction and index.weighted
     lib = _library()
     if lib is not None and t.device.type == "cpu" and not (t.requires_grad and torch.is_grad_enabled()):
         kind = (1 if t.dtype == torch.float32 else 2 if t.dtype == torch.float64 else -1) if weighted else 0

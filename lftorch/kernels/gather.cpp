@@ -1,18 +1,33 @@
-// lftorch's separable gather (lftorch/augment/functional.py): every geometric augmentation of a batch — crops,
-// strides, box scales, mirrors, transposes, quarter turns, angular crops — composed into one map and applied in
-// one pass, each output sample read once from the source and written once.
+// lftorch's separable gather (lftorch/augment/maps.py): every geometric augmentation of a batch — crops, strides,
+// box scales, mirrors, transposes, quarter turns, angular crops — and a shift-sum refocus, composed into one map and
+// applied in one pass, each output sample read from the source and written once.
 //
 //     out[b, c, r, q] = sum_u sum_v wr[b, r, u] * wc[b, q, v] * src[base[b] + c * sc + ro[b, r, u] + co[b, q, v]]
 //
 // The offsets are in elements of src and may be negative (a mirror reads backwards); the caller checks that every
 // one lies inside src. With one tap per axis and no weights it is a plain copy of elements of any size (uint8,
-// float16, float32, float64, ...); with weights (a box filter) float32 or float64, accumulated in their own type.
-// Threads: the output rows (b, c, r) are split into one contiguous block per thread (std::thread).
+// float16, float32, float64, ...); with weights (a box filter, a refocus) float32 or float64, accumulated in their
+// own type, as lftorch/kernels/fused.cpp does: each output row first sums its source rows (the row taps) over the
+// source columns the sample reads into a buffer that stays in L1, then takes its column taps from that buffer.
+//
+// A row of the output is made from one source line per row tap: fast where the columns of a sample lie close
+// together in a source row (a window, a mirror). Where they do not (a transposed or quarter-turned sample, whose
+// output columns are source rows), the kernel makes the transposed rows instead — 16 at a time, into a strip that
+// stays in L1 — and writes them into the output transposed, in 8 × 8 tiles (AVX2 registers for 4-byte elements on
+// the avx2 and avx512 paths of build.py, plain C++ otherwise). Every output line's source segment is prefetched one
+// line ahead. Threads: the output planes (b, c) are split into one contiguous block per thread (std::thread).
+//
+// Errors never cross the C ABI: the entry point catches every C++ exception and returns a status.
 #include <algorithm>
 #include <cstdint>
 #include <cstring>
+#include <exception>
 #include <thread>
+#include <type_traits>
 #include <vector>
+#if defined(__AVX2__) || defined(__AVX512F__)
+#include <immintrin.h>
+#endif
 
 namespace {
 
@@ -30,32 +45,82 @@ struct Job {
     int64_t col_taps;
 };
 
-// A sample's columns as runs of consecutive source elements (step +1: a plain window, -1: a mirrored one), so that
-// a row is copied run by run rather than element by element; other steps (a transpose) stay single elements.
-struct Run {
-    int64_t start, length, step;
+// One sample's tables as lines of an oriented plane: `lines` lines of `width` samples; line l reads the source at
+// line_offset[l, u] (weights line_weight) and, along it, at the `width` sample offsets (`taps` each, weights
+// sample_weight). Not transposed: the lines are the output rows; transposed: the output columns.
+template <typename T>
+struct Oriented {
+    bool transposed;
+    int64_t lines, width, line_taps, taps;
+    const int64_t* line_offset;
+    std::vector<T> line_weight;  // empty for a copy
+    std::vector<int64_t> sample_offset;  // relative to `lo`, the least of the sample offsets
+    std::vector<T> sample_weight;
+    int64_t lo, span;  // the sample offsets lie in [lo, lo + span)
+    // runs of consecutive source elements along a line (step +1: a window, -1: a mirrored one), for a copy
+    struct Run {
+        int64_t start, length, step;
+    };
+    std::vector<Run> runs;
 };
 
-void runs_of(const int64_t* cols, int64_t n, std::vector<Run>& runs) {
-    runs.clear();
-    for (int64_t q = 0; q < n;) {
-        int64_t step = q + 1 < n ? cols[q + 1] - cols[q] : 1;
+int64_t range_of(const int64_t* v, int64_t n, int64_t& lo) {
+    int64_t hi = v[0];
+    lo = v[0];
+    for (int64_t k = 1; k < n; ++k) lo = std::min(lo, v[k]), hi = std::max(hi, v[k]);
+    return hi - lo + 1;
+}
+
+template <typename T>
+void orient(const Job& job, int64_t b, bool weighted, Oriented<T>& o) {
+    const int64_t* ro = job.row_offset + b * job.rows * job.row_taps;
+    const int64_t* co = job.col_offset + b * job.cols * job.col_taps;
+    int64_t row_lo, col_lo;
+    const int64_t row_span = range_of(ro, job.rows * job.row_taps, row_lo);
+    const int64_t col_span = range_of(co, job.cols * job.col_taps, col_lo);
+    o.transposed = col_span > row_span;
+    const double* rw = weighted ? job.row_weight + b * job.rows * job.row_taps : nullptr;
+    const double* cw = weighted ? job.col_weight + b * job.cols * job.col_taps : nullptr;
+    const int64_t* along = o.transposed ? ro : co;
+    const double* along_w = o.transposed ? rw : cw;
+    o.lines = o.transposed ? job.cols : job.rows;
+    o.width = o.transposed ? job.rows : job.cols;
+    o.line_taps = o.transposed ? job.col_taps : job.row_taps;
+    o.taps = o.transposed ? job.row_taps : job.col_taps;
+    o.line_offset = o.transposed ? co : ro;
+    o.lo = o.transposed ? row_lo : col_lo;
+    o.span = o.transposed ? row_span : col_span;
+    const int64_t n = o.width * o.taps;
+    o.sample_offset.resize(n);
+    for (int64_t k = 0; k < n; ++k) o.sample_offset[k] = along[k] - o.lo;
+    o.line_weight.clear();
+    o.sample_weight.clear();
+    if constexpr (std::is_floating_point<T>::value) if (weighted) {
+        const double* w = o.transposed ? cw : rw;
+        o.line_weight.assign(w, w + o.lines * o.line_taps);
+        o.sample_weight.assign(along_w, along_w + n);
+        return;
+    }
+    o.runs.clear();
+    for (int64_t q = 0; q < o.width;) {
+        int64_t step = q + 1 < o.width ? along[q + 1] - along[q] : 1;
         if (step != 1 && step != -1) step = 0;
         int64_t length = 1;
-        while (step != 0 && q + length < n && cols[q + length] - cols[q + length - 1] == step) ++length;
-        runs.push_back({cols[q], length, step});
+        while (step != 0 && q + length < o.width && along[q + length] - along[q + length - 1] == step) ++length;
+        o.runs.push_back({along[q], length, step});
         q += length;
     }
 }
 
-// Copies plane by plane (one sample's channel): row by row, run by run, where the output's columns come in runs of
-// the source (a window, a mirror); else (a transposed sample, whose columns are source rows) in blocks of 16
-// columns, so that each source line read serves 16 output rows and each row is written 16 elements at a time.
-// Runs of one row, forwards or backwards, into `to`; `to` is fresh output, never the source (hence restrict, which
-// lets the compiler vectorise both loops).
+inline void prefetch_segment(const char* from, int64_t bytes) {
+    for (int64_t k = 0; k < bytes; k += 64) __builtin_prefetch(from + k);
+}
+
+// Line l of a copy: the runs of the sample, forwards or backwards, into `to` (fresh memory, never the source:
+// hence restrict, which lets the compiler vectorise both loops).
 template <typename E>
-inline void copy_runs(const E* __restrict__ line, E* __restrict__ to, const std::vector<Run>& runs) {
-    for (const Run& run : runs) {
+inline void copy_line(const E* __restrict__ line, E* __restrict__ to, const Oriented<E>& o) {
+    for (const auto& run : o.runs) {
         const int64_t n = run.length;
         if (run.step == 1) {
             const E* __restrict__ in = line + run.start;
@@ -68,83 +133,129 @@ inline void copy_runs(const E* __restrict__ line, E* __restrict__ to, const std:
     }
 }
 
-// Copies plane by plane (one sample's channel): row by row, run by run, where the output's columns come in runs of
-// the source (a window, a mirror); else (a transposed sample, whose columns are source rows) in blocks of 16
-// columns, so that each source line read serves 16 output rows and each row is written 16 elements at a time.
+// Line l of a weighted gather: its source lines summed with their weights over the sample's segment into `buffer`,
+// then each output sample the weighted sum of its taps in the buffer.
+template <typename T>
+inline void weigh_line(const T* from, int64_t l, T* __restrict__ to, T* __restrict__ buffer, const Oriented<T>& o) {
+    bool empty = true;
+    for (int64_t u = 0; u < o.line_taps; ++u) {
+        const T w = o.line_weight[l * o.line_taps + u];
+        if (w == T(0)) continue;
+        const T* __restrict__ in = from + o.line_offset[l * o.line_taps + u] + o.lo;
+        if (empty)
+            for (int64_t x = 0; x < o.span; ++x) buffer[x] = w * in[x];
+        else
+            for (int64_t x = 0; x < o.span; ++x) buffer[x] += w * in[x];
+        empty = false;
+    }
+    if (empty) {  // a line without data (a refocus shifted it in from outside)
+        for (int64_t q = 0; q < o.width; ++q) to[q] = T(0);
+        return;
+    }
+    const int64_t* __restrict__ at = o.sample_offset.data();
+    const T* __restrict__ weight = o.sample_weight.data();
+    if (o.taps == 2) {  // the common refocus: two taps per sample
+        for (int64_t q = 0; q < o.width; ++q)
+            to[q] = weight[2 * q] * buffer[at[2 * q]] + weight[2 * q + 1] * buffer[at[2 * q + 1]];
+        return;
+    }
+    for (int64_t q = 0; q < o.width; ++q) {
+        T acc = 0;
+        for (int64_t v = 0; v < o.taps; ++v) acc += weight[q * o.taps + v] * buffer[at[q * o.taps + v]];
+        to[q] = acc;
+    }
+}
+
+// The 8 × 8 tile of `strip` (8 lines from `strip`, `pitch` apart) at column r into out rows r.., columns q..
 template <typename E>
-void copy_planes(const Job& job, int64_t first, int64_t last) {
+inline void transpose_tile(const E* strip, int64_t pitch, E* out, int64_t out_pitch, int64_t lines,
+                           int64_t width) {
+#if defined(__AVX2__) || defined(__AVX512F__)
+    if (sizeof(E) == 4 && lines == 8 && width == 8) {
+        const float* s = reinterpret_cast<const float*>(strip);
+        __m256 r[8], t[8];
+        for (int k = 0; k < 8; ++k) r[k] = _mm256_loadu_ps(s + k * pitch);
+        for (int k = 0; k < 8; k += 2) t[k] = _mm256_unpacklo_ps(r[k], r[k + 1]), t[k + 1] = _mm256_unpackhi_ps(r[k], r[k + 1]);
+        for (int k = 0; k < 8; k += 4) {
+            r[k] = _mm256_shuffle_ps(t[k], t[k + 2], 0x44);
+            r[k + 1] = _mm256_shuffle_ps(t[k], t[k + 2], 0xEE);
+            r[k + 2] = _mm256_shuffle_ps(t[k + 1], t[k + 3], 0x44);
+            r[k + 3] = _mm256_shuffle_ps(t[k + 1], t[k + 3], 0xEE);
+        }
+        float* o = reinterpret_cast<float*>(out);
+        for (int k = 0; k < 4; ++k) {
+            _mm256_storeu_ps(o + k * out_pitch, _mm256_permute2f128_ps(r[k], r[k + 4], 0x20));
+            _mm256_storeu_ps(o + (k + 4) * out_pitch, _mm256_permute2f128_ps(r[k], r[k + 4], 0x31));
+        }
+        return;
+    }
+#endif
+    for (int64_t x = 0; x < width; ++x)
+        for (int64_t y = 0; y < lines; ++y) out[x * out_pitch + y] = strip[y * pitch + x];
+}
+
+template <typename E, bool weighted>
+void run_planes(const Job& job, int64_t first, int64_t last) {
     const E* src = reinterpret_cast<const E*>(job.src);
     E* out = reinterpret_cast<E*>(job.out);
-    std::vector<Run> col_runs;
-    int64_t loaded = -1;  // the sample whose runs are loaded
+    Oriented<E> o;
+    std::vector<E> buffer, strip;
+    constexpr int64_t strip_lines = 16;
+    int64_t loaded = -1;  // the sample whose tables `o` holds
     for (int64_t plane = first; plane < last; ++plane) {
         const int64_t c = plane % job.channels, b = plane / job.channels;
-        const int64_t* rows = job.row_offset + b * job.rows;
-        const int64_t* cols = job.col_offset + b * job.cols;
         if (b != loaded) {
-            runs_of(cols, job.cols, col_runs);
+            orient(job, b, weighted, o);
+            if (weighted) buffer.resize(o.span);
+            if (o.transposed) strip.resize(strip_lines * o.width);
             loaded = b;
         }
         const E* from = src + job.base[b] + c * job.channel_stride;
         E* dst = out + plane * job.rows * job.cols;
-        if (4 * static_cast<int64_t>(col_runs.size()) <= job.cols) {
-            for (int64_t r = 0; r < job.rows; ++r) copy_runs(from + rows[r], dst + r * job.cols, col_runs);
-        } else {  // a transposed sample: blocks of columns, each a source row read along r, written 16 wide
-            constexpr int64_t block = 16;
-            for (int64_t q0 = 0; q0 < job.cols; q0 += block) {
-                const int64_t q1 = std::min(job.cols, q0 + block);
-                for (int64_t r = 0; r < job.rows; ++r) {
-                    const E* line = from + rows[r];
-                    E* __restrict__ to = dst + r * job.cols;
-                    for (int64_t q = q0; q < q1; ++q) to[q] = line[cols[q]];
-                }
-            }
+        auto line = [&](int64_t l, E* to) {
+            if (l + 1 < o.lines)
+                for (int64_t u = 0; u < o.line_taps; ++u)
+                    prefetch_segment(reinterpret_cast<const char*>(from + o.line_offset[(l + 1) * o.line_taps + u]
+                                                                   + o.lo), o.span * sizeof(E));
+            if constexpr (weighted) weigh_line(from, l, to, buffer.data(), o);
+            else copy_line(from + o.line_offset[l], to, o);
+        };
+        if (!o.transposed) {
+            for (int64_t r = 0; r < o.lines; ++r) line(r, dst + r * job.cols);
+            continue;
         }
-    }
-}
-
-template <typename T>
-void weigh_rows(const Job& job, int64_t first, int64_t last) {
-    const T* src = reinterpret_cast<const T*>(job.src);
-    T* out = reinterpret_cast<T*>(job.out);
-    std::vector<T> wc(job.cols * job.col_taps);
-    int64_t loaded = -1;  // the sample whose column weights wc holds
-    for (int64_t item = first; item < last; ++item) {
-        const int64_t r = item % job.rows, bc = item / job.rows, c = bc % job.channels, b = bc / job.channels;
-        if (b != loaded) {
-            const double* w = job.col_weight + b * job.cols * job.col_taps;
-            for (int64_t k = 0; k < job.cols * job.col_taps; ++k) wc[k] = static_cast<T>(w[k]);
-            loaded = b;
-        }
-        const int64_t* cols = job.col_offset + b * job.cols * job.col_taps;
-        T* dst = out + item * job.cols;
-        std::fill(dst, dst + job.cols, T(0));
-        for (int64_t u = 0; u < job.row_taps; ++u) {
-            const int64_t tap = (b * job.rows + r) * job.row_taps + u;
-            const T weight = static_cast<T>(job.row_weight[tap]);
-            if (weight == T(0)) continue;
-            const T* line = src + job.base[b] + c * job.channel_stride + job.row_offset[tap];
-            for (int64_t q = 0; q < job.cols; ++q) {
-                T acc = 0;
-                for (int64_t v = 0; v < job.col_taps; ++v)
-                    acc += wc[q * job.col_taps + v] * line[cols[q * job.col_taps + v]];
-                dst[q] += weight * acc;
-            }
+        for (int64_t q0 = 0; q0 < o.lines; q0 += strip_lines) {  // output columns q0.. as transposed lines
+            const int64_t n = std::min(strip_lines, o.lines - q0);
+            for (int64_t k = 0; k < n; ++k) line(q0 + k, strip.data() + k * o.width);
+            for (int64_t k = 0; k < n; k += 8)
+                for (int64_t r0 = 0; r0 < o.width; r0 += 8)
+                    transpose_tile(strip.data() + k * o.width + r0, o.width, dst + r0 * job.cols + q0 + k, job.cols,
+                                   std::min<int64_t>(8, n - k), std::min<int64_t>(8, o.width - r0));
         }
     }
 }
 
 template <typename F>
-void parallel(const Job& job, int threads, F body, bool planes) {
-    // items: output rows (b, c, r), or whole planes (b, c)
-    const int64_t items = job.batch * job.channels * (planes ? 1 : job.rows);
+void parallel(const Job& job, int threads, F body) {
+    const int64_t items = job.batch * job.channels;  // whole planes (b, c)
     // a thread costs ~50 µs to start: give each at least ~64k output samples
     const int64_t useful = std::max<int64_t>(1, job.batch * job.channels * job.rows * job.cols / 65536);
     const int64_t n = std::max<int64_t>(1, std::min<int64_t>({threads, useful, items}));
     std::vector<std::thread> pool;
-    for (int64_t t = 1; t < n; ++t) pool.emplace_back(body, job, items * t / n, items * (t + 1) / n);
-    body(job, 0, items / n);
+    std::exception_ptr failed;
+    auto guarded = [&](int64_t first, int64_t last, std::exception_ptr& error) {
+        try {
+            body(job, first, last);
+        } catch (...) {
+            error = std::current_exception();
+        }
+    };
+    std::vector<std::exception_ptr> errors(n);
+    for (int64_t t = 1; t < n; ++t) pool.emplace_back(guarded, items * t / n, items * (t + 1) / n, std::ref(errors[t]));
+    guarded(0, items / n, errors[0]);
     for (auto& thread : pool) thread.join();
+    for (auto& error : errors)
+        if (error) std::rethrow_exception(error);
 }
 
 }  // namespace
@@ -152,7 +263,7 @@ void parallel(const Job& job, int threads, F body, bool planes) {
 extern "C" {
 
 // kind: 0 = copy (one tap per axis, no weights) of elements of element_size bytes; 1 = weighted float32;
-// 2 = weighted float64. Returns 0, or 1 for arguments it does not take.
+// 2 = weighted float64. Returns 0; 1 for arguments it does not take; 2 where it failed (out of memory).
 int lftorch_gather(int kind, int element_size, const void* src, void* out, int64_t batch, int64_t channels,
                    int64_t rows, int64_t cols, const int64_t* base, int64_t channel_stride, const int64_t* row_offset,
                    const double* row_weight, int64_t row_taps, const int64_t* col_offset, const double* col_weight,
@@ -160,20 +271,24 @@ int lftorch_gather(int kind, int element_size, const void* src, void* out, int64
     Job job{static_cast<const char*>(src), static_cast<char*>(out), batch, channels, rows, cols, base,
             channel_stride, row_offset, row_weight, row_taps, col_offset, col_weight, col_taps};
     if (batch * channels * rows * cols == 0) return 0;
-    if (kind == 0) {
-        if (row_taps != 1 || col_taps != 1) return 1;
-        switch (element_size) {
-            case 1: parallel(job, threads, copy_planes<uint8_t>, true); return 0;
-            case 2: parallel(job, threads, copy_planes<uint16_t>, true); return 0;
-            case 4: parallel(job, threads, copy_planes<uint32_t>, true); return 0;
-            case 8: parallel(job, threads, copy_planes<uint64_t>, true); return 0;
-            default: return 1;
+    try {
+        if (kind == 0) {
+            if (row_taps != 1 || col_taps != 1) return 1;
+            switch (element_size) {
+                case 1: parallel(job, threads, run_planes<uint8_t, false>); return 0;
+                case 2: parallel(job, threads, run_planes<uint16_t, false>); return 0;
+                case 4: parallel(job, threads, run_planes<uint32_t, false>); return 0;
+                case 8: parallel(job, threads, run_planes<uint64_t, false>); return 0;
+                default: return 1;
+            }
         }
+        if (row_weight == nullptr || col_weight == nullptr) return 1;
+        if (kind == 1 && element_size == 4) { parallel(job, threads, run_planes<float, true>); return 0; }
+        if (kind == 2 && element_size == 8) { parallel(job, threads, run_planes<double, true>); return 0; }
+        return 1;
+    } catch (...) {
+        return 2;
     }
-    if (row_weight == nullptr || col_weight == nullptr) return 1;
-    if (kind == 1 && element_size == 4) { parallel(job, threads, weigh_rows<float>, false); return 0; }
-    if (kind == 2 && element_size == 8) { parallel(job, threads, weigh_rows<double>, false); return 0; }
-    return 1;
 }
 
 }  // extern "C"
