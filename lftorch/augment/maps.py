@@ -64,7 +64,9 @@ class Lines(NamedTuple):
 
     def pruned(self) -> "Lines":
         """Without the taps that weigh 0 for every line of every sample (a padded box, a shift by whole hogels)."""
-        keep = (self.weight != 0).any(axis=(0, 1))
+        if self.weight.shape[-1] == 1:
+            return self
+        keep = (self.weight.reshape(-1, self.weight.shape[-1]) != 0).any(axis=0)
         if keep.all() or not keep.any():
             return self
         return self._replace(hogel=self.hogel[..., keep], weight=self.weight[..., keep])
@@ -95,13 +97,20 @@ class Step:
     def batch(self) -> int:
         return self.swap.shape[0]
 
+    @functools.cached_property
+    def _terms(self) -> Tuple[np.ndarray, bool]:
+        """``p0, p1, q0, q1, label`` stacked ``(B, 2, 5)``, and whether the taps are one of weight 1 at 0."""
+        plain = self.taps.shape[-1] == 1 and not self.taps.any() and bool((self.weights == 1).all())
+        return np.stack([self.p0, self.p1, self.q0, self.q1, self.label], -1), plain
+
     def pull(self, lines: Lines) -> Lines:
         """``lines`` (positions in this step's output) as positions in its input."""
         rows, s = np.arange(self.batch), lines.axis
-        p0, p1, q0, q1, label = (t[rows, s][:, None] for t in (self.p0, self.p1, self.q0, self.q1, self.label))
+        terms, plain = self._terms
+        p0, p1, q0, q1, label = terms[rows, s][:, :, None].transpose(1, 0, 2)  # each (B, 1)
         hogel, weight = p0[..., None] + p1[..., None] * lines.hogel, lines.weight
-        taps, weights = self.taps[rows, s], self.weights[rows, s]  # (B, T')
-        if taps.shape[-1] > 1 or taps.any() or (weights != 1).any():  # every (old tap, new tap) pair is a tap
+        if not plain:  # every (old tap, new tap) pair is a tap
+            taps, weights = self.taps[rows, s], self.weights[rows, s]  # (B, T')
             shape = (*hogel.shape[:2], -1)
             hogel = (hogel[..., :, None] + taps[:, None, None, :]).reshape(shape)
             weight = (weight[..., :, None] * weights[:, None, None, :]).reshape(shape)
@@ -126,27 +135,48 @@ class Shift:
     def batch(self) -> int:
         return self.shift.shape[0]
 
+    def _taps(self, n: int, a: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(hogel taps (T, B·n·a) int64, weights (T, B·n·a) float64, inside (B·n·a,) bool)`` of every output
+        line ``(b, i, j)`` of an axis of ``n`` hogels and ``a`` directions, flattened (tap-major: each tap is then
+        one ``np.take``): computed once, for both axes where they agree."""
+        cache = self.__dict__.setdefault("_cache", {})  # (a frozen dataclass: its fields stay as they are)
+        if (n, a) not in cache:
+            cache[n, a] = self._taps_of(n, a)
+        return cache[n, a]
+
+    def _taps_of(self, n: int, a: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        i, j = np.arange(n, dtype=np.float64)[:, None], np.arange(a, dtype=np.float64)[None, :]
+        pos = np.broadcast_to(i - self.shift[:, None, None] * (j - (a - 1) / 2), (self.batch, n, a))
+        line, weight, inside = axis_taps(pos, np.broadcast_to(j, pos.shape), n, a, self.mode)
+        # the direction taps of a whole direction j: the one on j weighs exactly 1, the others 0
+        taps, on_sample = TAPS_PER_AXIS[self.mode], tap_offsets(self.mode).index(0)
+        flat = lambda t: np.ascontiguousarray(np.moveaxis(t, -1, 0)).reshape(taps, -1)  # noqa: E731
+        return flat(line[..., on_sample::taps] // a), flat(weight[..., on_sample::taps]), inside.reshape(-1)
+
     def pull(self, lines: Lines) -> Lines:
         batch, m, t = lines.hogel.shape
-        taps, on_sample = TAPS_PER_AXIS[self.mode], tap_offsets(self.mode).index(0)
-        pulled = []
-        for s in sorted(set(lines.axis.tolist())):  # one pass, two where the axes' counts differ
+        hogel = weight = inside = None
+        for s in (0, 1):
+            pick = lines.axis == s
+            if not pick.any():
+                continue
             n, a = self.hogels[s], self.directions[s]
-            pos = lines.hogel - self.shift[:, None, None] * (lines.direction[..., None] - (a - 1) / 2)
-            j = np.broadcast_to(lines.direction[..., None], pos.shape).astype(np.float64)
-            line, weight, inside = axis_taps(pos.reshape(batch, -1, 1), j.reshape(batch, -1, 1), n, a, self.mode)
-            # the direction taps of a whole direction j: the one on j weighs exactly 1, the others 0
-            pulled.append((s, line[..., on_sample::taps] // a, weight[..., on_sample::taps], inside))
-        s, hogel, weight, inside = pulled[0]
-        for s2, hogel2, weight2, inside2 in pulled[1:]:
-            pick = (lines.axis == s2)[:, None, None]
-            hogel, weight, inside = (np.where(pick, x2, x) for x, x2 in ((hogel, hogel2), (weight, weight2),
-                                                                        (inside, inside2)))
-        weight = (lines.weight[..., None] * weight.reshape(batch, m, t, taps)).reshape(batch, m, t * taps)
+            taps, weights, ins = self._taps(n, a)
+            # each line's entry of the tables, as one index into them flattened
+            at = (np.arange(batch)[:, None, None] * n + lines.hogel) * a + lines.direction[..., None]  # (B, M, T)
+            new = (np.moveaxis(taps.take(at, axis=1), 0, -1), np.moveaxis(weights.take(at, axis=1), 0, -1),
+                   ins.take(at))  # (B, M, T, T') twice, (B, M, T)
+            if hogel is None:
+                hogel, weight, inside = new
+            else:  # the axes' counts differ and samples read both: each sample its own axis's
+                p = pick[:, None, None]
+                hogel, weight, inside = (np.where(p[..., None], new[0], hogel),
+                                         np.where(p[..., None], new[1], weight), np.where(p, new[2], inside))
+        weight = (lines.weight[..., None] * weight).reshape(batch, m, -1)
         # a line has data where every tap it reads with a weight does
-        valid = np.where(lines.weight != 0, inside.reshape(batch, m, t), True).all(-1)
+        valid = np.where(lines.weight != 0, inside, True).all(-1)
         valid = valid if lines.valid is None else valid & lines.valid
-        return lines._replace(hogel=hogel.reshape(batch, m, t * taps), weight=weight, valid=valid)
+        return lines._replace(hogel=hogel.reshape(batch, m, -1), weight=weight, valid=valid)
 
 
 @dataclass(frozen=True)
@@ -212,10 +242,9 @@ class IndexMap:
         where every ray has data."""
         if all(t.valid is None for t in self.tables):
             return None
-        real = torch.empty((), dtype=dtype).numpy().dtype if dtype.is_floating_point else np.float32
-        vx, vy = (np.ones((self.batch, t.hogel.shape[1]), real) if t.valid is None else t.valid.astype(real)
-                  for t in self.tables)
-        return torch.from_numpy(vy[:, None, :, None] * vx[:, None, None, :]).to(dtype)
+        vx, vy = (torch.ones(self.batch, t.hogel.shape[1], dtype=dtype) if t.valid is None else
+                  torch.from_numpy(t.valid).to(dtype) for t in self.tables)
+        return torch.mul(vy[:, None, :, None], vx[:, None, None, :])
 
 
 def _offsets(t: Tensor, index: IndexMap, per_direction: bool = True):
