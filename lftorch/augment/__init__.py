@@ -41,6 +41,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
+import numpy as np
 import torch
 from kornia.augmentation import AugmentationBase2D, GeometricAugmentationBase2D, RandomHorizontalFlip, RandomVerticalFlip
 from kornia.augmentation import IntensityAugmentationBase2D
@@ -110,7 +111,7 @@ class _Batch:
     source: Tensor  # (B, C, H, W)
     valid: Optional[Tensor]  # (B, 1, H, W): 1 where a ray has data; None: everywhere
     disparity: Optional[Tensor]  # (B, 1, Ny, Nx)
-    mask: Tensor  # (B, 1, Ny, Nx)
+    mask: Optional[Tensor]  # (B, 1, Ny, Nx); None: all ones
     frames: Frames
     index: Optional[IndexMap] = None
     scale: Optional[Tensor] = None  # (B,) float64
@@ -152,6 +153,12 @@ class _Batch:
 
 def _applied(params: Dict[str, Tensor]) -> Tensor:
     return torch.atleast_1d(params["batch_prob"] > 0.5)
+
+
+def _applied_to(params: Dict[str, Tensor], batch: int) -> np.ndarray:
+    """``(batch,)`` bool: the samples an augmentation applies to (one flag for all where drawn once)."""
+    on = np.atleast_1d(params["batch_prob"].numpy() > 0.5)
+    return np.broadcast_to(on, (batch,)) if on.size == 1 else on
 
 
 def _same_rays(f: Frame, g: Frame) -> bool:
@@ -444,11 +451,10 @@ class _Flip(_Geometric, _FrameChecked):
         return _mirrored(frame, 0 if self._dim == -1 else 1)
 
     def step(self, params, batch, hogels, directions):
-        on = _applied(params).reshape(batch) if _applied(params).numel() > 1 else _applied(params).expand(batch)
-        axis = 0 if self._dim == -1 else 1
-        reverse = torch.zeros(batch, 2, dtype=torch.bool)
+        on, axis = _applied_to(params, batch), 0 if self._dim == -1 else 1
+        reverse = np.zeros((batch, 2), dtype=bool)
         reverse[:, axis] = on
-        step = FN.d4_step(batch, hogels, directions, torch.zeros(batch, dtype=torch.bool), reverse)
+        step = FN.d4_step(batch, hogels, directions, np.zeros(batch, dtype=bool), reverse)
         return step, [("mirror", axis) if a else None for a in on.tolist()], None
 
 
@@ -531,8 +537,8 @@ class RandomLightFieldTranspose(_Geometric, _FrameChecked, GeometricAugmentation
         return input.transpose(-2, -1)
 
     def step(self, params, batch, hogels, directions):
-        on = _applied(params).expand(batch) if _applied(params).numel() == 1 else _applied(params)
-        step = FN.d4_step(batch, hogels, directions, on, torch.zeros(batch, 2, dtype=torch.bool))
+        on = _applied_to(params, batch)
+        step = FN.d4_step(batch, hogels, directions, on, np.zeros((batch, 2), dtype=bool))
         return step, [("transpose",) if a else None for a in on.tolist()], None
 
 
@@ -929,8 +935,6 @@ class LightFieldAugmentation(nn.Module):
             raise ValueError(f"LightFieldAugmentation: lf must be (B, C, H, W), got shape {tuple(lf.shape)}")
         _check_shape("LightFieldAugmentation", lf, self.frame)
         batch_size = lf.shape[0]
-        if mask is None:
-            mask = lf.new_ones(1, 1, 1, 1).expand(batch_size, 1, self.frame.hogels[1], self.frame.hogels[0])
         for name, value in (("disparity", disparity), ("mask", mask)):
             if value is not None:
                 self._check_map(name, value, batch_size)
@@ -952,7 +956,10 @@ class LightFieldAugmentation(nn.Module):
             used.append(p)
         batch = batch.materialized()
         self.params = used
+        mask = batch.mask if batch.mask is not None else \
+            lf.new_ones(batch_size, 1, batch.source.shape[-2] // current.directions[1],
+                        batch.source.shape[-1] // current.directions[0])
         valid = batch.valid if batch.valid is not None else \
             batch.source.new_ones(1, 1, 1, 1).expand(batch_size, 1, *batch.source.shape[-2:])
-        return {"lf": batch.source, "disparity": batch.disparity, "mask": batch.mask, "valid": valid,
+        return {"lf": batch.source, "disparity": batch.disparity, "mask": mask, "valid": valid,
                 "frame": batch.frames}

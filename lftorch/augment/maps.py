@@ -40,27 +40,32 @@ Pair = Tuple[int, int]
 
 
 class Lines(NamedTuple):
-    """Where the lines of one output axis come from at some point of a chain, per sample ``b``: axis ``axis[b]``
-    of that point's image, output line ``m = i·A + j`` from its hogels ``hogel[b, m, t]`` (weights
-    ``weight[b, m, t]``) at direction ``direction[b, m]``, output label ``i`` from hogel ``label[b, i]``; ``valid[b,
-    m]``: whether the line has data (``None``: all do)."""
+    """Where output lines come from at some point of a chain, per row ``r`` of the walk (an output axis of sample
+    ``r % B``; the rows of both axes are walked together where they have the same counts): axis ``axis[r]`` of
+    that point's image, output line ``m = i·A + j`` from its hogels ``hogel[r, m, t]`` (weights
+    ``weight[r, m, t]``) at direction ``direction[r, m]``, output label ``i`` from hogel ``label[r, i]``;
+    ``valid[r, m]``: whether the line has data (``None``: all do)."""
 
-    axis: np.ndarray  # (B,) int64
-    hogel: np.ndarray  # (B, M, T) int64
-    weight: np.ndarray  # (B, M, T) float64
-    direction: np.ndarray  # (B, M) int64
-    label: np.ndarray  # (B, N) int64
-    valid: Optional[np.ndarray] = None  # (B, M) bool
+    axis: np.ndarray  # (R,) int64
+    hogel: np.ndarray  # (R, M, T) int64
+    weight: np.ndarray  # (R, M, T) float64
+    direction: np.ndarray  # (R, M) int64
+    label: np.ndarray  # (R, N) int64
+    valid: Optional[np.ndarray] = None  # (R, M) bool
 
     @staticmethod
-    def output(batch: int, axis: int, hogels: int, directions: int) -> "Lines":
-        """The output's own lines along ``axis``: line ``i·A + j`` is hogel ``i``, direction ``j``."""
+    def output(batch: int, axes: Tuple[int, ...], hogels: int, directions: int) -> "Lines":
+        """The output's own lines along ``axes`` (rows ``k·B + b``: axis ``axes[k]`` of sample ``b``): line
+        ``i·A + j`` is hogel ``i``, direction ``j``."""
         i, j = np.arange(hogels, dtype=np.int64), np.arange(directions, dtype=np.int64)
-        return Lines(np.full(batch, axis, dtype=np.int64), np.broadcast_to(np.repeat(i, directions)[None, :, None],
-                                                                           (batch, hogels * directions, 1)),
-                     np.ones((batch, hogels * directions, 1)), np.broadcast_to(np.tile(j, hogels)[None],
-                                                                               (batch, hogels * directions)),
-                     np.broadcast_to(i[None], (batch, hogels)))
+        rows, m = batch * len(axes), hogels * directions
+        return Lines(np.repeat(np.asarray(axes, dtype=np.int64), batch),
+                     np.broadcast_to(np.repeat(i, directions)[None, :, None], (rows, m, 1)), np.ones((rows, m, 1)),
+                     np.broadcast_to(np.tile(j, hogels)[None], (rows, m)), np.broadcast_to(i[None], (rows, hogels)))
+
+    def part(self, k: int, batch: int) -> "Lines":
+        """Rows ``k·B … (k+1)·B - 1``: one axis of every sample."""
+        return Lines(*(None if v is None else v[k * batch:(k + 1) * batch] for v in self))
 
     def pruned(self) -> "Lines":
         """Without the taps that weigh 0 for every line of every sample (a padded box, a shift by whole hogels)."""
@@ -105,7 +110,7 @@ class Step:
 
     def pull(self, lines: Lines) -> Lines:
         """``lines`` (positions in this step's output) as positions in its input."""
-        rows, s = np.arange(self.batch), lines.axis
+        rows, s = np.arange(len(lines.axis)) % self.batch, lines.axis
         terms, plain = self._terms
         p0, p1, q0, q1, label = terms[rows, s][:, :, None].transpose(1, 0, 2)  # each (B, 1)
         hogel, weight = p0[..., None] + p1[..., None] * lines.hogel, lines.weight
@@ -114,7 +119,7 @@ class Step:
             shape = (*hogel.shape[:2], -1)
             hogel = (hogel[..., :, None] + taps[:, None, None, :]).reshape(shape)
             weight = (weight[..., :, None] * weights[:, None, None, :]).reshape(shape)
-        return Lines(s ^ self.swap, hogel, weight, q0 + q1 * lines.direction, p0 + p1 * lines.label + label,
+        return Lines(s ^ self.swap[rows], hogel, weight, q0 + q1 * lines.direction, p0 + p1 * lines.label + label,
                      lines.valid)
 
 
@@ -163,7 +168,8 @@ class Shift:
             n, a = self.hogels[s], self.directions[s]
             taps, weights, ins = self._taps(n, a)
             # each line's entry of the tables, as one index into them flattened
-            at = (np.arange(batch)[:, None, None] * n + lines.hogel) * a + lines.direction[..., None]  # (B, M, T)
+            sample = np.arange(batch)[:, None, None] % self.batch
+            at = (sample * n + lines.hogel) * a + lines.direction[..., None]  # (R, M, T)
             new = (np.moveaxis(taps.take(at, axis=1), 0, -1), np.moveaxis(weights.take(at, axis=1), 0, -1),
                    ins.take(at))  # (B, M, T, T') twice, (B, M, T)
             if hogel is None:
@@ -222,12 +228,16 @@ class IndexMap:
         """The source lines of the output's columns (x) and rows (y): the chain walked back from the output, with
         ``hogel`` turned into source lines ``hogel·A + direction`` (``direction`` kept); checked to lie inside
         the source."""
-        out = []
-        for axis in (0, 1):
-            lines = Lines.output(self.batch, axis, self.hogels[axis], self.directions[axis])
+        square = self.hogels[0] == self.hogels[1] and self.directions[0] == self.directions[1]
+        walked = []
+        for axes in ((0, 1),) if square else ((0,), (1,)):
+            lines = Lines.output(self.batch, axes, self.hogels[axes[0]], self.directions[axes[0]])
             for step in reversed(self.steps):
                 lines = step.pull(lines)
             lines = lines.pruned()
+            walked += [lines.part(k, self.batch) for k in range(len(axes))]
+        out = []
+        for axis, lines in enumerate(walked):
             hogels, directions = (np.asarray(c, dtype=np.int64)[lines.axis] for c in (self.source_hogels,
                                                                                        self.source_directions))
             for v, n in ((lines.hogel, hogels), (lines.direction, directions), (lines.label, hogels)):

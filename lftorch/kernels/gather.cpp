@@ -14,8 +14,8 @@
 // together in a source row (a window, a mirror). Where they do not (a transposed or quarter-turned sample, whose
 // output columns are source rows), the kernel makes the transposed rows instead — 16 at a time, into a strip that
 // stays in L1 — and writes them into the output transposed, in 8 × 8 tiles (AVX2 registers for 4-byte elements on
-// the avx2 and avx512 paths of build.py, plain C++ otherwise). Every output line's source segment is prefetched one
-// line ahead. Threads: the output planes (b, c) are split into one contiguous block per thread (std::thread).
+// the avx2 and avx512 paths of build.py, plain C++ otherwise). Every line's source segment is prefetched (into L2)
+// four lines ahead. Threads: the output planes (b, c) are split into one contiguous block per thread (std::thread).
 //
 // Errors never cross the C ABI: the entry point catches every C++ exception and returns a status.
 #include <algorithm>
@@ -113,7 +113,7 @@ void orient(const Job& job, int64_t b, bool weighted, Oriented<T>& o) {
 }
 
 inline void prefetch_segment(const char* from, int64_t bytes) {
-    for (int64_t k = 0; k < bytes; k += 64) __builtin_prefetch(from + k);
+    for (int64_t k = 0; k < bytes; k += 64) __builtin_prefetch(from + k, 0, 1);
 }
 
 // Line l of a copy: the runs of the sample, forwards or backwards, into `to` (fresh memory, never the source:
@@ -200,7 +200,7 @@ void run_planes(const Job& job, int64_t first, int64_t last) {
     E* out = reinterpret_cast<E*>(job.out);
     Oriented<E> o;
     std::vector<E> buffer, strip;
-    constexpr int64_t strip_lines = 16;
+    constexpr int64_t strip_lines = 16, ahead = 4;
     int64_t loaded = -1;  // the sample whose tables `o` holds
     for (int64_t plane = first; plane < last; ++plane) {
         const int64_t c = plane % job.channels, b = plane / job.channels;
@@ -213,9 +213,9 @@ void run_planes(const Job& job, int64_t first, int64_t last) {
         const E* from = src + job.base[b] + c * job.channel_stride;
         E* dst = out + plane * job.rows * job.cols;
         auto line = [&](int64_t l, E* to) {
-            if (l + 1 < o.lines)
+            if (l + ahead < o.lines)
                 for (int64_t u = 0; u < o.line_taps; ++u)
-                    prefetch_segment(reinterpret_cast<const char*>(from + o.line_offset[(l + 1) * o.line_taps + u]
+                    prefetch_segment(reinterpret_cast<const char*>(from + o.line_offset[(l + ahead) * o.line_taps + u]
                                                                    + o.lo), o.span * sizeof(E));
             if constexpr (weighted) weigh_line(from, l, to, buffer.data(), o);
             else copy_line(from + o.line_offset[l], to, o);
