@@ -15,13 +15,16 @@
 // output columns are source rows), the kernel makes the transposed rows instead — 16 at a time, into a strip that
 // stays in L1 — and writes them into the output transposed, in 8 × 8 tiles (AVX2 registers for 4-byte elements on
 // the avx2 and avx512 paths of build.py, plain C++ otherwise). Every line's source segment is prefetched (into L2)
-// four lines ahead. Threads: the output planes (b, c) are split into one contiguous block per thread (std::thread).
+// four lines ahead. Threads: the output planes (b, c), taken one at a time by each (std::thread, see parallel()).
 //
 // Errors never cross the C ABI: the entry point catches every C++ exception and returns a status.
 #include <algorithm>
+#include <atomic>
 #include <cstdint>
 #include <cstring>
 #include <exception>
+#include <memory>
+#include <new>
 #include <thread>
 #include <type_traits>
 #include <vector>
@@ -235,27 +238,46 @@ void run_planes(const Job& job, int64_t first, int64_t last) {
     }
 }
 
-template <typename F>
-void parallel(const Job& job, int threads, F body) {
-    const int64_t items = job.batch * job.channels;  // whole planes (b, c)
+// The planes are handed out one at a time from a shared counter: every thread, the caller's included, takes the
+// next until none is left, and the call returns once every plane taken is done. Helpers are detached, so that one
+// the system has not yet scheduled (a busy machine) never delays the call: it finds no plane left and exits,
+// touching only the shared counters.
+struct Shared {
+    Job job;
+    void (*body)(const Job&, int64_t, int64_t);
+    int64_t total;
+    std::atomic<int64_t> next{0}, done{0};
+    std::atomic<bool> failed{false};
+};
+
+void take_planes(const std::shared_ptr<Shared>& shared) {
+    for (int64_t plane; (plane = shared->next.fetch_add(1)) < shared->total; shared->done.fetch_add(1)) {
+        try {
+            shared->body(shared->job, plane, plane + 1);
+        } catch (...) {
+            shared->failed = true;
+        }
+    }
+}
+
+void parallel(const Job& job, int threads, void (*body)(const Job&, int64_t, int64_t)) {
+    auto shared = std::make_shared<Shared>();
+    shared->job = job;
+    shared->body = body;
+    shared->total = job.batch * job.channels;  // whole planes (b, c)
     // a thread costs ~50 µs to start: give each at least ~64k output samples
     const int64_t useful = std::max<int64_t>(1, job.batch * job.channels * job.rows * job.cols / 65536);
-    const int64_t n = std::max<int64_t>(1, std::min<int64_t>({threads, useful, items}));
-    std::vector<std::thread> pool;
-    std::exception_ptr failed;
-    auto guarded = [&](int64_t first, int64_t last, std::exception_ptr& error) {
+    const int64_t n = std::max<int64_t>(1, std::min<int64_t>({threads, useful, shared->total}));
+    for (int64_t t = 1; t < n; ++t) {
         try {
-            body(job, first, last);
-        } catch (...) {
-            error = std::current_exception();
+            std::thread(take_planes, shared).detach();
+        } catch (...) {  // no thread to be had: the others (or the caller alone) take its planes
+            break;
         }
-    };
-    std::vector<std::exception_ptr> errors(n);
-    for (int64_t t = 1; t < n; ++t) pool.emplace_back(guarded, items * t / n, items * (t + 1) / n, std::ref(errors[t]));
-    guarded(0, items / n, errors[0]);
-    for (auto& thread : pool) thread.join();
-    for (auto& error : errors)
-        if (error) std::rethrow_exception(error);
+    }
+    take_planes(shared);
+    while (shared->done.load() < shared->total) std::this_thread::yield();
+    if (shared->failed) throw std::bad_alloc();
 }
 
 }  // namespace
