@@ -178,7 +178,10 @@ inline void transpose_tile(const E* strip, int64_t pitch, E* out, int64_t out_pi
         const float* s = reinterpret_cast<const float*>(strip);
         __m256 r[8], t[8];
         for (int k = 0; k < 8; ++k) r[k] = _mm256_loadu_ps(s + k * pitch);
-        for (int k = 0; k < 8; k += 2) t[k] = _mm256_unpacklo_ps(r[k], r[k + 1]), t[k + 1] = _mm256_unpackhi_ps(r[k], r[k + 1]);
+        for (int k = 0; k < 8; k += 2) {
+            t[k] = _mm256_unpacklo_ps(r[k], r[k + 1]);
+            t[k + 1] = _mm256_unpackhi_ps(r[k], r[k + 1]);
+        }
         for (int k = 0; k < 8; k += 4) {
             r[k] = _mm256_shuffle_ps(t[k], t[k + 2], 0x44);
             r[k + 1] = _mm256_shuffle_ps(t[k], t[k + 2], 0xEE);
