@@ -129,8 +129,8 @@ class _Batch:
             new_offset = None if new_offset is None else new_offset * scale
         if offset is not None:
             new_offset = offset if new_offset is None else new_offset + offset
-        return replace(self, index=index.then(step), frames=self.frames.then(ops), scale=new_scale,
-                       offset=new_offset)
+        return _Batch(self.source, self.valid, self.disparity, self.mask, self.frames.then(ops), index.then(step),
+                      new_scale, new_offset)
 
     def materialized(self) -> "_Batch":
         """The data with the pending map applied (one gather each), disparities changed."""

@@ -180,9 +180,14 @@ def _per_sample(value: Number, batch: int, dtype=torch.int64, name: str = "a per
 
 
 def _np(value: Union[Tensor, Any], batch: int, dtype=np.int64, name: str = "a per-sample parameter") -> np.ndarray:
-    """A per-sample parameter (tensor, array or number) as a numpy array ``(batch,)``."""
-    return _per_sample(value, batch, name=name).numpy().astype(dtype) if not isinstance(value, np.ndarray) else \
-        np.broadcast_to(value.astype(dtype).reshape(-1), (batch,)).copy()
+    """A per-sample parameter (tensor, array or number) as a new numpy array ``(batch,)``: a number for every
+    sample, or one value per sample."""
+    given = np.asarray(value.detach().cpu().numpy() if isinstance(value, Tensor) else value)
+    if given.size == 1:
+        return np.full(batch, given.reshape(()), dtype=dtype)
+    if given.size != batch:
+        raise ValueError(f"{name} holds {given.size} values ({tuple(given.shape)}) for a batch of {batch}")
+    return given.reshape(-1).astype(dtype)
 
 
 def d4_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int], swap, reverse) -> Step:

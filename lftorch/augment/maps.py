@@ -42,26 +42,27 @@ Pair = Tuple[int, int]
 class Lines(NamedTuple):
     """Where output lines come from at some point of a chain, per row ``r`` of the walk (an output axis of sample
     ``r % B``; the rows of both axes are walked together where they have the same counts): axis ``axis[r]`` of
-    that point's image, output line ``m = i·A + j`` from its hogels ``hogel[r, m, t]`` (weights
-    ``weight[r, m, t]``) at direction ``direction[r, m]``, output label ``i`` from hogel ``label[r, i]``;
-    ``valid[r, m]``: whether the line has data (``None``: all do)."""
+    that point's image, output line ``i·A + j`` from its hogels ``hogel[r, i, j, t]`` (weights ``weight[r, i, j,
+    t]``; the ``j`` axis is 1 long until a refocus makes them depend on the direction) at direction
+    ``direction[r, j]``, output label ``i`` from hogel ``label[r, i]``; ``valid[r, i, j]``: whether the line has
+    data (``None``: all do)."""
 
     axis: np.ndarray  # (R,) int64
-    hogel: np.ndarray  # (R, M, T) int64
-    weight: np.ndarray  # (R, M, T) float64
-    direction: np.ndarray  # (R, M) int64
+    hogel: np.ndarray  # (R, N, 1 or A, T) int64
+    weight: np.ndarray  # (R, N, 1 or A, T) float64
+    direction: np.ndarray  # (R, A) int64
     label: np.ndarray  # (R, N) int64
-    valid: Optional[np.ndarray] = None  # (R, M) bool
+    valid: Optional[np.ndarray] = None  # (R, N, A) bool
 
     @staticmethod
     def output(batch: int, axes: Tuple[int, ...], hogels: int, directions: int) -> "Lines":
         """The output's own lines along ``axes`` (rows ``k·B + b``: axis ``axes[k]`` of sample ``b``): line
         ``i·A + j`` is hogel ``i``, direction ``j``."""
         i, j = np.arange(hogels, dtype=np.int64), np.arange(directions, dtype=np.int64)
-        rows, m = batch * len(axes), hogels * directions
+        rows = batch * len(axes)
         return Lines(np.repeat(np.asarray(axes, dtype=np.int64), batch),
-                     np.broadcast_to(np.repeat(i, directions)[None, :, None], (rows, m, 1)), np.ones((rows, m, 1)),
-                     np.broadcast_to(np.tile(j, hogels)[None], (rows, m)), np.broadcast_to(i[None], (rows, hogels)))
+                     np.broadcast_to(i[None, :, None, None], (rows, hogels, 1, 1)), np.ones((rows, hogels, 1, 1)),
+                     np.broadcast_to(j[None], (rows, directions)), np.broadcast_to(i[None], (rows, hogels)))
 
     def part(self, k: int, batch: int) -> "Lines":
         """Rows ``k·B … (k+1)·B - 1``: one axis of every sample."""
@@ -112,13 +113,13 @@ class Step:
         """``lines`` (positions in this step's output) as positions in its input."""
         rows, s = np.arange(len(lines.axis)) % self.batch, lines.axis
         terms, plain = self._terms
-        p0, p1, q0, q1, label = terms[rows, s][:, :, None].transpose(1, 0, 2)  # each (B, 1)
-        hogel, weight = p0[..., None] + p1[..., None] * lines.hogel, lines.weight
+        p0, p1, q0, q1, label = terms[rows, s][:, :, None].transpose(1, 0, 2)  # each (R, 1)
+        hogel, weight = p0[..., None, None] + p1[..., None, None] * lines.hogel, lines.weight
         if not plain:  # every (old tap, new tap) pair is a tap
-            taps, weights = self.taps[rows, s], self.weights[rows, s]  # (B, T')
-            shape = (*hogel.shape[:2], -1)
-            hogel = (hogel[..., :, None] + taps[:, None, None, :]).reshape(shape)
-            weight = (weight[..., :, None] * weights[:, None, None, :]).reshape(shape)
+            taps, weights = self.taps[rows, s][:, None, None, None], self.weights[rows, s][:, None, None, None]
+            shape = (*hogel.shape[:3], -1)
+            hogel = (hogel[..., None] + taps).reshape(shape)
+            weight = (weight[..., None] * weights).reshape(shape)
         return Lines(s ^ self.swap[rows], hogel, weight, q0 + q1 * lines.direction, p0 + p1 * lines.label + label,
                      lines.valid)
 
@@ -159,7 +160,7 @@ class Shift:
         return flat(line[..., on_sample::taps] // a), flat(weight[..., on_sample::taps]), inside.reshape(-1)
 
     def pull(self, lines: Lines) -> Lines:
-        batch, m, t = lines.hogel.shape
+        batch = len(lines.axis)
         hogel = weight = inside = None
         for s in (0, 1):
             pick = lines.axis == s
@@ -168,21 +169,22 @@ class Shift:
             n, a = self.hogels[s], self.directions[s]
             taps, weights, ins = self._taps(n, a)
             # each line's entry of the tables, as one index into them flattened
-            sample = np.arange(batch)[:, None, None] % self.batch
-            at = (sample * n + lines.hogel) * a + lines.direction[..., None]  # (R, M, T)
+            sample = np.arange(batch)[:, None, None, None] % self.batch
+            at = (sample * n + lines.hogel) * a + lines.direction[:, None, :, None]  # (R, N, A, T)
             new = (np.moveaxis(taps.take(at, axis=1), 0, -1), np.moveaxis(weights.take(at, axis=1), 0, -1),
-                   ins.take(at))  # (B, M, T, T') twice, (B, M, T)
+                   ins.take(at))  # (R, N, A, T, T') twice, (R, N, A, T)
             if hogel is None:
                 hogel, weight, inside = new
             else:  # the axes' counts differ and samples read both: each sample its own axis's
-                p = pick[:, None, None]
+                p = pick[:, None, None, None]
                 hogel, weight, inside = (np.where(p[..., None], new[0], hogel),
                                          np.where(p[..., None], new[1], weight), np.where(p, new[2], inside))
-        weight = (lines.weight[..., None] * weight).reshape(batch, m, -1)
+        shape = (*hogel.shape[:3], -1)
+        weight = (lines.weight[..., None] * weight).reshape(shape)
         # a line has data where every tap it reads with a weight does
         valid = np.where(lines.weight != 0, inside, True).all(-1)
         valid = valid if lines.valid is None else valid & lines.valid
-        return lines._replace(hogel=hogel.reshape(batch, m, -1), weight=weight, valid=valid)
+        return lines._replace(hogel=hogel.reshape(shape), weight=weight, valid=valid)
 
 
 @dataclass(frozen=True)
@@ -244,7 +246,12 @@ class IndexMap:
                 if (v < 0).any() or (v >= n.reshape((-1,) + (1,) * (v.ndim - 1))).any():
                     raise ValueError(f"index map reads outside the source ({self.source_hogels} hogels, "
                                      f"{self.source_directions} directions) along output axis {axis}")
-            out.append(lines._replace(hogel=lines.hogel * directions[:, None, None] + lines.direction[..., None]))
+            # every output line i·A + j as source lines hogel·A + direction
+            line = lines.hogel * directions[:, None, None, None] + lines.direction[:, None, :, None]  # (B, N, A, T)
+            flat = (len(line), -1, line.shape[-1])
+            out.append(lines._replace(hogel=line.reshape(flat), weight=np.broadcast_to(lines.weight, line.shape)
+                                      .copy().reshape(flat), valid=None if lines.valid is None else
+                                      lines.valid.reshape(len(line), -1)))
         return tuple(out)
 
     def valid(self, dtype: torch.dtype = torch.float32) -> Optional[Tensor]:
