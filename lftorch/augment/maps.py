@@ -160,6 +160,7 @@ class Shift:
         return flat(line[..., on_sample::taps] // a), flat(weight[..., on_sample::taps]), inside.reshape(-1)
 
     def pull(self, lines: Lines) -> Lines:
+        """``lines`` (positions in the refocused image) as taps of the image before it, with their validity."""
         batch = len(lines.axis)
         hogel = weight = inside = None
         for s in (0, 1):
@@ -227,9 +228,9 @@ class IndexMap:
 
     @functools.cached_property
     def tables(self) -> Tuple[Lines, Lines]:
-        """The source lines of the output's columns (x) and rows (y): the chain walked back from the output, with
-        ``hogel`` turned into source lines ``hogel·A + direction`` (``direction`` kept); checked to lie inside
-        the source."""
+        """The source lines of the output's columns (x) and rows (y): the chain walked back from the output, checked
+        to lie inside the source, as :class:`Lines` flattened over the output lines: ``hogel (B, N·A, T)`` holds
+        each output line's source lines ``hogel·A + direction``, ``weight`` the same shape, ``valid (B, N·A)``."""
         square = self.hogels[0] == self.hogels[1] and self.directions[0] == self.directions[1]
         walked = []
         for axes in ((0, 1),) if square else ((0,), (1,)):
