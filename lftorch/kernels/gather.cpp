@@ -65,6 +65,7 @@ struct Oriented {
         int64_t start, length, step;
     };
     std::vector<Run> runs;
+    int64_t run_length, run_step;  // of every run where all have the same, else 0
 };
 
 int64_t range_of(const int64_t* v, int64_t n, int64_t& lo) {
@@ -113,6 +114,10 @@ void orient(const Job& job, int64_t b, bool weighted, Oriented<T>& o) {
         o.runs.push_back({along[q], length, step});
         q += length;
     }
+    o.run_length = o.runs[0].length;
+    o.run_step = o.runs[0].step;
+    for (const auto& run : o.runs)
+        if (run.length != o.run_length || run.step != o.run_step) o.run_length = o.run_step = 0;
 }
 
 inline void prefetch_segment(const char* from, int64_t bytes) {
@@ -120,9 +125,34 @@ inline void prefetch_segment(const char* from, int64_t bytes) {
 }
 
 // Line l of a copy: the runs of the sample, forwards or backwards, into `to` (fresh memory, never the source:
-// hence restrict, which lets the compiler vectorise both loops).
+// hence restrict, which lets the compiler vectorise both loops). Runs of one length known at compile time (a
+// view's worth of directions, 5, 7 or 9, after a stride or a mirror) are copied with fixed-size moves.
+template <typename E, int64_t n, int64_t step>
+inline void copy_runs_of(const E* __restrict__ line, E* __restrict__ to,
+                         const std::vector<typename Oriented<E>::Run>& runs) {
+    for (const auto& run : runs) {
+        if constexpr (step == 1) {
+            const E* __restrict__ in = line + run.start;
+            for (int64_t i = 0; i < n; ++i) to[i] = in[i];
+        } else {
+            const E* __restrict__ in = line + run.start - (n - 1);
+            for (int64_t i = 0; i < n; ++i) to[i] = in[n - 1 - i];
+        }
+        to += n;
+    }
+}
+
 template <typename E>
 inline void copy_line(const E* __restrict__ line, E* __restrict__ to, const Oriented<E>& o) {
+    switch (o.run_length * o.run_step) {
+        case 5: return copy_runs_of<E, 5, 1>(line, to, o.runs);
+        case -5: return copy_runs_of<E, 5, -1>(line, to, o.runs);
+        case 7: return copy_runs_of<E, 7, 1>(line, to, o.runs);
+        case -7: return copy_runs_of<E, 7, -1>(line, to, o.runs);
+        case 9: return copy_runs_of<E, 9, 1>(line, to, o.runs);
+        case -9: return copy_runs_of<E, 9, -1>(line, to, o.runs);
+        default: break;
+    }
     for (const auto& run : o.runs) {
         const int64_t n = run.length;
         if (run.step == 1) {
