@@ -153,7 +153,8 @@ class Shift:
     def _taps_of(self, n: int, a: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
         i, j = np.arange(n, dtype=np.float64)[:, None], np.arange(a, dtype=np.float64)[None, :]
         pos = np.broadcast_to(i - self.shift[:, None, None] * (j - (a - 1) / 2), (self.batch, n, a))
-        line, weight, inside = axis_taps(pos, np.broadcast_to(j, pos.shape), n, a, self.mode)
+        # j as (1, 1, a): numpy broadcasts it through axis_taps, which then works out the direction taps once
+        line, weight, inside = axis_taps(pos, j[None], n, a, self.mode)
         # the direction taps of a whole direction j: the one on j weighs exactly 1, the others 0
         taps, on_sample = TAPS_PER_AXIS[self.mode], tap_offsets(self.mode).index(0)
         flat = lambda t: np.ascontiguousarray(np.moveaxis(t, -1, 0)).reshape(taps, -1)  # noqa: E731
