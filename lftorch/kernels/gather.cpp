@@ -8,7 +8,8 @@
 // one lies inside src. With one tap per axis and no weights it is a plain copy of elements of any size (uint8,
 // float16, float32, float64, ...); with weights (a box filter, a refocus) float32 or float64, accumulated in their
 // own type, as lftorch/kernels/fused.cpp does: each output row first sums its source rows (the row taps) over the
-// source columns the sample reads into a buffer that stays in L1, then takes its column taps from that buffer.
+// source columns the sample reads into a buffer that stays in L1, then takes its column taps from that buffer (four
+// rows at a time, so that each tap's offset and weight are loaded once for the four).
 //
 // A row of the output is made from one source line per row tap: fast where the columns of a sample lie close
 // together in a source row (a window, a mirror). Where they do not (a transposed or quarter-turned sample, whose
@@ -166,36 +167,51 @@ inline void copy_line(const E* __restrict__ line, E* __restrict__ to, const Orie
     }
 }
 
-// Line l of a weighted gather: its source lines summed with their weights over the sample's segment into `buffer`,
-// then each output sample the weighted sum of its taps in the buffer.
+// Lines l0 … l0 + count - 1 of a weighted gather (count <= 4), into `to`, `pitch` apart: each line's source lines
+// summed with their weights over the sample's segment into its buffer, then each output sample the weighted sum of
+// its taps in the buffer, four lines at a time (each tap's offset and weight loaded once for the four).
+constexpr int64_t weighed_together = 4;
+
 template <typename T>
-inline void weigh_line(const T* from, int64_t l, T* __restrict__ to, T* __restrict__ buffer, const Oriented<T>& o) {
-    bool empty = true;
-    for (int64_t u = 0; u < o.line_taps; ++u) {
-        const T w = o.line_weight[l * o.line_taps + u];
-        if (w == T(0)) continue;
-        const T* __restrict__ in = from + o.line_offset[l * o.line_taps + u] + o.lo;
-        if (empty)
-            for (int64_t x = 0; x < o.span; ++x) buffer[x] = w * in[x];
-        else
-            for (int64_t x = 0; x < o.span; ++x) buffer[x] += w * in[x];
-        empty = false;
-    }
-    if (empty) {  // a line without data (a refocus shifted it in from outside)
-        for (int64_t q = 0; q < o.width; ++q) to[q] = T(0);
-        return;
+inline void weigh_lines(const T* from, int64_t l0, int64_t count, T* __restrict__ to, int64_t pitch,
+                        T* __restrict__ buffer, const Oriented<T>& o) {
+    for (int64_t g = 0; g < count; ++g) {
+        T* __restrict__ sum = buffer + g * o.span;
+        bool empty = true;
+        for (int64_t u = 0; u < o.line_taps; ++u) {
+            const T w = o.line_weight[(l0 + g) * o.line_taps + u];
+            if (w == T(0)) continue;
+            const T* __restrict__ in = from + o.line_offset[(l0 + g) * o.line_taps + u] + o.lo;
+            if (empty)
+                for (int64_t x = 0; x < o.span; ++x) sum[x] = w * in[x];
+            else
+                for (int64_t x = 0; x < o.span; ++x) sum[x] += w * in[x];
+            empty = false;
+        }
+        if (empty)  // a line without data (a refocus shifted it in from outside)
+            for (int64_t x = 0; x < o.span; ++x) sum[x] = T(0);
     }
     const int64_t* __restrict__ at = o.sample_offset.data();
     const T* __restrict__ weight = o.sample_weight.data();
-    if (o.taps == 2) {  // the common refocus: two taps per sample
-        for (int64_t q = 0; q < o.width; ++q)
-            to[q] = weight[2 * q] * buffer[at[2 * q]] + weight[2 * q + 1] * buffer[at[2 * q + 1]];
+    if (o.taps == 2 && count == weighed_together) {  // the common refocus: two taps per sample
+        const T *b0 = buffer, *b1 = buffer + o.span, *b2 = buffer + 2 * o.span, *b3 = buffer + 3 * o.span;
+        for (int64_t q = 0; q < o.width; ++q) {
+            const int64_t a = at[2 * q], c = at[2 * q + 1];
+            const T w = weight[2 * q], v = weight[2 * q + 1];
+            to[q] = w * b0[a] + v * b0[c];
+            to[pitch + q] = w * b1[a] + v * b1[c];
+            to[2 * pitch + q] = w * b2[a] + v * b2[c];
+            to[3 * pitch + q] = w * b3[a] + v * b3[c];
+        }
         return;
     }
-    for (int64_t q = 0; q < o.width; ++q) {
-        T acc = 0;
-        for (int64_t v = 0; v < o.taps; ++v) acc += weight[q * o.taps + v] * buffer[at[q * o.taps + v]];
-        to[q] = acc;
+    for (int64_t g = 0; g < count; ++g) {
+        const T* sum = buffer + g * o.span;
+        for (int64_t q = 0; q < o.width; ++q) {
+            T acc = 0;
+            for (int64_t v = 0; v < o.taps; ++v) acc += weight[q * o.taps + v] * sum[at[q * o.taps + v]];
+            to[g * pitch + q] = acc;
+        }
     }
 }
 
@@ -236,33 +252,36 @@ void run_planes(const Job& job, int64_t first, int64_t last) {
     E* out = reinterpret_cast<E*>(job.out);
     Oriented<E> o;
     std::vector<E> buffer, strip;
-    constexpr int64_t strip_lines = 16, ahead = 4;
+    constexpr int64_t strip_lines = 16, ahead = 4, group = weighted ? weighed_together : 1;  // lines made at once
     int64_t loaded = -1;  // the sample whose tables `o` holds
     for (int64_t plane = first; plane < last; ++plane) {
         const int64_t c = plane % job.channels, b = plane / job.channels;
         if (b != loaded) {
             orient(job, b, weighted, o);
-            if (weighted) buffer.resize(o.span);
+            if (weighted) buffer.resize(weighed_together * o.span);
             if (o.transposed) strip.resize(strip_lines * o.width);
             loaded = b;
         }
         const E* from = src + job.base[b] + c * job.channel_stride;
         E* dst = out + plane * job.rows * job.cols;
-        auto line = [&](int64_t l, E* to) {
-            if (l + ahead < o.lines)
+        auto lines = [&](int64_t l0, int64_t count, E* to, int64_t pitch) {  // lines l0.., `pitch` apart
+            for (int64_t l = l0 + ahead; l < std::min(o.lines, l0 + count + ahead); ++l)
                 for (int64_t u = 0; u < o.line_taps; ++u)
-                    prefetch_segment(reinterpret_cast<const char*>(from + o.line_offset[(l + ahead) * o.line_taps + u]
-                                                                   + o.lo), o.span * sizeof(E));
-            if constexpr (weighted) weigh_line(from, l, to, buffer.data(), o);
-            else copy_line(from + o.line_offset[l], to, o);
+                    prefetch_segment(reinterpret_cast<const char*>(from + o.line_offset[l * o.line_taps + u] + o.lo),
+                                     o.span * sizeof(E));
+            if constexpr (weighted) weigh_lines(from, l0, count, to, pitch, buffer.data(), o);
+            else
+                for (int64_t k = 0; k < count; ++k) copy_line(from + o.line_offset[l0 + k], to + k * pitch, o);
         };
         if (!o.transposed) {
-            for (int64_t r = 0; r < o.lines; ++r) line(r, dst + r * job.cols);
+            for (int64_t r = 0; r < o.lines; r += group)
+                lines(r, std::min(group, o.lines - r), dst + r * job.cols, job.cols);
             continue;
         }
         for (int64_t q0 = 0; q0 < o.lines; q0 += strip_lines) {  // output columns q0.. as transposed lines
             const int64_t n = std::min(strip_lines, o.lines - q0);
-            for (int64_t k = 0; k < n; ++k) line(q0 + k, strip.data() + k * o.width);
+            for (int64_t k = 0; k < n; k += group)
+                lines(q0 + k, std::min(group, n - k), strip.data() + k * o.width, o.width);
             for (int64_t k = 0; k < n; k += 8)
                 for (int64_t r0 = 0; r0 < o.width; r0 += 8)
                     transpose_tile(strip.data() + k * o.width + r0, o.width, dst + r0 * job.cols + q0 + k, job.cols,
