@@ -544,6 +544,14 @@ def test_gather_kernel_agrees_with_the_straightforward_path(dtype, boxed, shifte
     torch.testing.assert_close(fast, slow, atol=tol * 200, rtol=tol)
 
 
+def test_integer_data_is_box_filtered_and_refocused_in_float_and_rounded_back():
+    index = _random_map(5, boxed=True, shifted=True)[0]
+    source = (torch.rand(1, 3, 60, 60) * 255).to(torch.uint8).expand(5, -1, -1, -1)
+    got = maps.gather(source, index)
+    want = maps.gather(source.double(), index)  # (the float64 kernel; its sums may round a tie the other way)
+    assert got.dtype == torch.uint8 and float((got.double() - want).abs().max()) <= 0.5 + 1e-9
+
+
 @pytest.mark.parametrize("mode", ["nearest", "bilinear", "bicubic"])
 @pytest.mark.parametrize("method", ["subsample", "area"])
 def test_a_refocus_folded_into_the_map_equals_refocusing_the_patch(mode, method):

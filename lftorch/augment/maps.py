@@ -216,7 +216,7 @@ class IndexMap:
         """Whether a refocus is in the chain."""
         return any(isinstance(step, Shift) for step in self.steps)
 
-    @property
+    @functools.cached_property
     def weighted(self) -> bool:
         """Whether any output sample is a weighted sum of source samples (a box scale, a refocus)."""
         return any(t.weight.shape[-1] > 1 or bool((t.weight != 1).any()) for t in self.tables)
@@ -311,8 +311,9 @@ def gather(t: Tensor, index: IndexMap, per_direction: bool = True) -> Tensor:
 def _gather_torch(t: Tensor, base: np.ndarray, stride_c: int, row: np.ndarray, row_w: np.ndarray, col: np.ndarray,
                   col_w: np.ndarray, weighted: bool) -> Tensor:
     """The straightforward path: every tap pair's elements by ``torch.take`` over the storage ``t`` spans, summed
-    with their weights (differentiable)."""
+    with their weights (differentiable; integer data summed in float64 and rounded back)."""
     device = t.device
+    compute = t.dtype if t.is_floating_point() or not weighted else torch.float64
     span = 1 + sum((n - 1) * s for n, s in zip(t.shape, t.stride()))
     flat = t.as_strided((span,), (1,))
     base, row, row_w, col, col_w = (torch.from_numpy(np.ascontiguousarray(a)) for a in (base, row, row_w, col, col_w))
@@ -322,12 +323,12 @@ def _gather_torch(t: Tensor, base: np.ndarray, stride_c: int, row: np.ndarray, r
     for u in range(row.shape[2]):
         for v in range(col.shape[2]):
             index = lead + row[:, None, :, u, None] + col[:, None, None, :, v]
-            part = flat.take(index.to(device))
+            part = flat.take(index.to(device)).to(compute)
             if weighted:
-                weight = (row_w[:, None, :, u, None] * col_w[:, None, None, :, v]).to(device, t.dtype)
+                weight = (row_w[:, None, :, u, None] * col_w[:, None, None, :, v]).to(device, compute)
                 part = part * weight
             out = part if out is None else out + part
-    return out.contiguous()
+    return (out if compute == t.dtype else out.round().to(t.dtype)).contiguous()
 
 
 def gather_maps(maps: Tuple[Optional[Tensor], ...], index: IndexMap) -> Tuple[Optional[Tensor], ...]:
