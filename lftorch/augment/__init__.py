@@ -921,6 +921,10 @@ class LightFieldAugmentation(nn.Module):
             raise ValueError("LightFieldAugmentation needs at least one light-field augmentation (it gives the frame)")
         self.ops = nn.ModuleList(ops)
         self.frame = next(op.frame for op in ops if isinstance(op, _Labelled))
+        # before each op and at the end, a frame with the counts of what the ops so far return
+        self._counts = [self.frame]
+        for op in ops:
+            self._counts.append(op.output_frame if isinstance(op, _Labelled) else self._counts[-1])
         self.params: List[Dict[str, Tensor]] = []
 
     def _check_map(self, name: str, value: Tensor, batch: int) -> None:
@@ -941,24 +945,22 @@ class LightFieldAugmentation(nn.Module):
         if params is not None and len(params) != len(self.ops):
             raise ValueError(f"LightFieldAugmentation: params holds {len(params)} entries for {len(self.ops)} ops")
         batch = _Batch(lf, None, disparity, mask, Frames(self.frame, batch_size))
-        used, current = [], self.frame  # current: a frame with the counts of what the ops so far return
+        used = []
         for k, op in enumerate(self.ops):
             given = None if params is None else params[k]
             if isinstance(op, IntensityAugmentationBase2D):
-                batch, p = _photometric(op, batch, current, given)
+                batch, p = _photometric(op, batch, self._counts[k], given)
             else:
                 if given is not None:
                     _check_params(f"LightFieldAugmentation op {k} ({type(op).__name__})", given, batch_size)
                 p = op.forward_parameters(torch.Size((batch_size, lf.shape[1], *op.frame.image_shape))) \
                     if given is None else given
                 batch = op.apply_batch(batch, p)
-                current = op.output_frame
             used.append(p)
         batch = batch.materialized()
         self.params = used
         mask = batch.mask if batch.mask is not None else \
-            lf.new_ones(batch_size, 1, batch.source.shape[-2] // current.directions[1],
-                        batch.source.shape[-1] // current.directions[0])
+            lf.new_ones(batch_size, 1, self._counts[-1].hogels[1], self._counts[-1].hogels[0])
         valid = batch.valid if batch.valid is not None else \
             batch.source.new_ones(1, 1, 1, 1).expand(batch_size, 1, *batch.source.shape[-2:])
         return {"lf": batch.source, "disparity": batch.disparity, "mask": mask, "valid": valid,
