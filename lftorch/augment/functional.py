@@ -13,8 +13,9 @@ and optional labels, and returns the new data, labels and each sample's exact fr
 - :func:`translate`: the frame moved by Δz (:func:`lftorch.translate`); :func:`refocus`: each view shifted by
   ``shift·(j - centre)`` hogels (the shift-sum refocus, one :func:`lftorch.translate` call for the batch).
 
-Every re-indexing op is a :class:`~lftorch.augment.maps.Step`; the random classes of :mod:`lftorch.augment`
-compose a chain of them into one :class:`~lftorch.augment.maps.IndexMap` and apply it once
+Every re-indexing op is a :class:`~lftorch.augment.maps.Step`, and a refocus a :class:`~lftorch.augment.maps.Shift`
+with :func:`refocus`'s result (the tests compare the two); the random classes of :mod:`lftorch.augment` compose a
+chain of them into one :class:`~lftorch.augment.maps.IndexMap` and apply it once
 (:func:`~lftorch.augment.maps.gather`). Per-sample parameters are tensors ``(B,)``; a Python number stands for
 the whole batch. Frames come back as a :class:`Frames` sequence, computed when read.
 """
