@@ -100,10 +100,12 @@ void orient(const Job& job, int64_t b, bool weighted, Oriented<T>& o) {
     for (int64_t k = 0; k < n; ++k) o.sample_offset[k] = along[k] - o.lo;
     o.line_weight.clear();
     o.sample_weight.clear();
-    if constexpr (std::is_floating_point<T>::value) if (weighted) {
-        const double* w = o.transposed ? cw : rw;
-        o.line_weight.assign(w, w + o.lines * o.line_taps);
-        o.sample_weight.assign(along_w, along_w + n);
+    if (weighted) {  // (float32 and float64 only)
+        if constexpr (std::is_floating_point<T>::value) {
+            const double* w = o.transposed ? cw : rw;
+            o.line_weight.assign(w, w + o.lines * o.line_taps);
+            o.sample_weight.assign(along_w, along_w + n);
+        }
         return;
     }
     o.runs.clear();
