@@ -3,6 +3,7 @@
 import math
 
 import kornia.augmentation as K
+import numpy as np
 import pytest
 import torch
 
@@ -851,3 +852,57 @@ def test_a_map_reading_outside_the_source_is_refused_before_the_kernel_runs():
         maps.gather(torch.rand(2, 1, 12, 12), index.then(bad))
     with pytest.raises(ValueError, match=r"gather: expected \(2, C, 12, 12\)"):
         maps.gather(torch.rand(3, 1, 12, 12), index)
+
+
+@pytest.mark.parametrize("boxed, shifted", [(False, False), (True, False), (False, True), (True, True)])
+def test_composed_steps_give_the_tables_of_walking_each_step(boxed, shifted):
+    """IndexMap.then composes consecutive steps into one (Step.then); the chain walked step by step (a map built
+    from the steps as they are) gives the same source lines, weights, labels and validity, and the same data."""
+    batch, hogels, directions, size = 6, (24, 24), (5, 5), (6, 6)
+    g = torch.Generator().manual_seed(3)
+    k = torch.randint(1, 3, (batch,), generator=g)
+    x0, y0 = ((torch.rand(batch, generator=g) * (24 - k * 6 + 1)).long() for _ in range(2))
+    method = "area" if boxed else "subsample"
+    steps = [FN.window_step(batch, hogels, directions, size, x0, y0, k, method),
+             FN.d4_step(batch, size, directions, torch.rand(batch, generator=g) > 0.5,
+                        torch.rand(batch, 2, generator=g) > 0.5)]
+    if shifted:
+        shift = (torch.rand(batch, generator=g).double() * 2 - 1).numpy()
+        steps.append(maps.Shift(size, directions, shift, "bilinear"))
+    steps += [FN.rot90_step(batch, size, directions, torch.randint(0, 4, (batch,), generator=g)),
+              FN.window_step(batch, size, directions, (3, 3), 0, 0, 2, method),
+              FN.views_step(batch, (3, 3), directions, (3, 3), 1, 1)]
+    composed = maps.IndexMap.identity(batch, hogels, directions)
+    for step in steps:
+        composed = composed.then(step)
+    walked = maps.IndexMap(hogels, directions, batch, tuple(steps))
+    assert len(composed.steps) == (3 if shifted else 1) < len(walked.steps)
+    for mine, theirs in zip(composed.tables, walked.tables):
+        for a, b in zip(mine, theirs):
+            assert (a is None and b is None) or np.array_equal(a, b)
+    source = torch.rand(batch, 2, 120, 120, dtype=torch.float64)
+    assert torch.equal(maps.gather(source, composed), maps.gather(source, walked))
+    labels = torch.rand(batch, 1, 24, 24)
+    assert torch.equal(maps.gather(labels, composed, False), maps.gather(labels, walked, False))
+
+
+@pytest.mark.parametrize("mode", ["nearest", "bilinear", "bicubic"])
+def test_line_taps_are_axis_taps_on_a_whole_direction(mode):
+    """A refocus's hogel taps (taps.line_taps) are the fused kernel's (axis_taps) at integer directions: the same
+    hogels and weights on the direction's own tap, validity, on positions inside, on the band's edges (within and
+    past the slack), on samples and past the border."""
+    from lftorch.kernels.taps import BAND_SLACK, TAPS_PER_AXIS, axis_taps, line_taps, tap_offsets
+    n, a = 7, 5
+    edges = [-0.5 - 2 * BAND_SLACK, -0.5 - BAND_SLACK / 2, -0.5, -0.25, 0.0, 3.0 + BAND_SLACK / 2, 3.5, n - 1.0,
+             n - 0.75, n - 0.5 + BAND_SLACK / 2, n - 0.5 + 2 * BAND_SLACK, n + 1.0]
+    i = np.concatenate([edges, np.random.default_rng(0).uniform(-1.5, n + 0.5, 200)]).reshape(2, -1, 1)
+    i = np.broadcast_to(i, (2, i.shape[1], a))
+    j = np.broadcast_to(np.arange(a, dtype=np.float64), i.shape)
+    line, weight, valid = axis_taps(i, j, n, a, mode)
+    taps, own = TAPS_PER_AXIS[mode], tap_offsets(mode).index(0)
+    hogel, w, inside = line_taps(i, n, mode)
+    assert (inside == valid).all() and not inside.all() and inside.any()
+    assert (hogel == (line[..., own::taps] // a).reshape(hogel.shape)).all()
+    assert (w == weight[..., own::taps].reshape(w.shape)).all()
+    assert (line[..., own::taps] % a == j.reshape(2, -1)[..., None]).all()
+

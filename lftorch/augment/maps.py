@@ -10,8 +10,9 @@ of sample ``b`` reads input axis ``α ^ swap[b]`` at
 for output hogel ``i`` and direction ``j``; its labels (hogel-indexed maps) read hogel ``p0 + p1·i + label[b, α]``,
 one sample of one depth. A shift-sum refocus (a :class:`Shift`) reads, along each axis, direction ``j`` at the
 position ``i - s[b]·(j - (A-1)/2)``, interpolated along hogels by the rules of the fused kernel
-(:func:`lftorch.kernels.taps.axis_taps`: no data outside the band ``[-0.5, N-0.5]``, the edge half-sample
-clamped), so its taps depend on the direction and, at the border, on the hogel.
+(:func:`lftorch.kernels.taps.line_taps`, :func:`~lftorch.kernels.taps.axis_taps` along hogels: no data outside
+the band ``[-0.5, N-0.5]``, the edge half-sample clamped), so its taps depend on the direction and, at the
+border, on the hogel.
 
 :class:`IndexMap` is a chain of them on a source. Where each output column (and row) of the chain comes from is
 found by walking the chain backwards from the output (:meth:`IndexMap.tables`): per sample and axis, every output
@@ -32,7 +33,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..kernels.taps import TAPS_PER_AXIS, axis_taps, tap_offsets
+from ..kernels.taps import line_taps
 
 __all__ = ["IndexMap", "Step", "Shift", "Lines", "gather", "gather_maps"]
 
@@ -109,6 +110,21 @@ class Step:
         plain = self.taps.shape[-1] == 1 and not self.taps.any() and bool((self.weights == 1).all())
         return np.stack([self.p0, self.p1, self.q0, self.q1, self.label], -1), plain
 
+    def then(self, after: "Step") -> "Step":
+        """This step followed by ``after`` (which re-indexes this step's output), as one step: per sample, output
+        axis ``α`` of ``after`` reads this step's axis ``β = α ^ after.swap``, so the affine terms compose
+        (``p0 + p1·(p0' + p1'·i + t') + t``) and the taps are every ``(after's tap, this tap)`` pair, in the order
+        the chain's walk (:meth:`pull` of each) gives them."""
+        beta = np.arange(2)[None, :] ^ after.swap[:, None].astype(np.int64)  # (B, 2)
+        at = lambda v: np.take_along_axis(v, beta.reshape(beta.shape + (1,) * (v.ndim - 2)), axis=1)  # noqa: E731
+        p1, q1 = at(self.p1), at(self.q1)
+        taps = (p1[..., None, None] * after.taps[..., :, None] + at(self.taps)[..., None, :])
+        weights = after.weights[..., :, None] * at(self.weights)[..., None, :]
+        flat = after.taps.shape[:2] + (-1,)
+        return Step(after.hogels, after.directions, self.swap ^ after.swap, at(self.p0) + p1 * after.p0,
+                    p1 * after.p1, at(self.q0) + q1 * after.q0, q1 * after.q1, taps.reshape(flat),
+                    weights.reshape(flat), p1 * after.label + at(self.label))
+
     def pull(self, lines: Lines) -> Lines:
         """``lines`` (positions in this step's output) as positions in its input."""
         rows, s = np.arange(len(lines.axis)) % self.batch, lines.axis
@@ -128,7 +144,7 @@ class Step:
 class Shift:
     """The shift-sum refocus of each sample: along each axis, output ``(i, j)`` reads direction ``j`` at hogel
     position ``i - shift[b]·(j - (A-1)/2)``, interpolated along hogels (``mode``) by the fused kernel's rules
-    (:func:`lftorch.kernels.taps.axis_taps`): a position outside ``[-0.5, N-0.5]`` has no data (weight 0, the line
+    (:func:`lftorch.kernels.taps.line_taps`): a position outside ``[-0.5, N-0.5]`` has no data (weight 0, the line
     not valid), the edge half-sample repeats the edge hogel. Labels stay (the centre view does not move).
     ``shift``: ``(B,)`` float64; ``hogels``, ``directions``: its (unchanged) counts."""
 
@@ -152,13 +168,9 @@ class Shift:
 
     def _taps_of(self, n: int, a: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
         i, j = np.arange(n, dtype=np.float64)[:, None], np.arange(a, dtype=np.float64)[None, :]
-        pos = np.broadcast_to(i - self.shift[:, None, None] * (j - (a - 1) / 2), (self.batch, n, a))
-        # j as (1, 1, a): numpy broadcasts it through axis_taps, which then works out the direction taps once
-        line, weight, inside = axis_taps(pos, j[None], n, a, self.mode)
-        # the direction taps of a whole direction j: the one on j weighs exactly 1, the others 0
-        taps, on_sample = TAPS_PER_AXIS[self.mode], tap_offsets(self.mode).index(0)
-        flat = lambda t: np.ascontiguousarray(np.moveaxis(t, -1, 0)).reshape(taps, -1)  # noqa: E731
-        return flat(line[..., on_sample::taps] // a), flat(weight[..., on_sample::taps]), inside.reshape(-1)
+        hogel, weight, inside = line_taps(i - self.shift[:, None, None] * (j - (a - 1) / 2), n, self.mode)
+        flat = lambda t: np.ascontiguousarray(np.moveaxis(t, -1, 0)).reshape(t.shape[-1], -1)  # noqa: E731
+        return flat(hogel), flat(weight), inside.reshape(-1)
 
     def pull(self, lines: Lines) -> Lines:
         """``lines`` (positions in the refocused image) as taps of the image before it, with their validity."""
@@ -222,9 +234,13 @@ class IndexMap:
         return any(t.weight.shape[-1] > 1 or bool((t.weight != 1).any()) for t in self.tables)
 
     def then(self, step: Union[Step, Shift]) -> "IndexMap":
-        """This map followed by ``step`` (which re-indexes this map's output), as one map."""
+        """This map followed by ``step`` (which re-indexes this map's output), as one map: two steps in a row
+        compose into one (:meth:`Step.then`), so the walk back from the output meets each run of them once."""
         if step.batch != self.batch:
             raise ValueError(f"a step for a batch of {step.batch} cannot follow a map of {self.batch}")
+        if self.steps and isinstance(step, Step) and isinstance(self.steps[-1], Step):
+            return IndexMap(self.source_hogels, self.source_directions, self.batch,
+                            self.steps[:-1] + (self.steps[-1].then(step),))
         return IndexMap(self.source_hogels, self.source_directions, self.batch, self.steps + (step,))
 
     @functools.cached_property

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["BAND_SLACK", "CUBIC_A", "in_band", "round_half_up", "cubic", "keys_near", "keys_far", "tap_offsets",
-           "axis_taps", "TAPS_PER_AXIS"]
+           "axis_taps", "line_taps", "TAPS_PER_AXIS"]
 
 # Index-space slack when deciding whether a source position lies in the band or on a sample: the float64 maps
 # carry rounding of ~1e-13, and a ray exactly on the band's edge (or a sample) must not flicker.
@@ -105,3 +105,17 @@ def axis_taps(i: np.ndarray, j: np.ndarray, n: int, a: int, mode: str) -> tuple[
     weight = (wi[..., :, None] * wj[..., None, :]).reshape(shape)
     weight[~valid.reshape(shape[:2])] = 0.0
     return line, weight, valid
+
+
+def line_taps(i: np.ndarray, n: int, mode: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The hogel taps of positions ``i`` (float64, any shape) on a whole direction of an axis of ``n`` hogels:
+    :func:`axis_taps`' rules along hogels alone (what it gives at an integer direction ``j``, whose own tap
+    weighs 1), without working out direction taps.
+
+    Returns:
+        ``hogel (..., T)`` int64, ``weight (..., T)`` float64 (0 outside the band) and ``valid (...)`` bool;
+        ``T`` is 1, 2 or 4.
+    """
+    valid = (i >= -0.5 - BAND_SLACK) & (i <= n - 0.5 + BAND_SLACK)
+    hogel, weight = _taps_1d(np.clip(i, 0, n - 1), n, mode)
+    return hogel.astype(np.int64), np.where(valid[..., None], weight, 0.0), valid
