@@ -906,3 +906,31 @@ def test_line_taps_are_axis_taps_on_a_whole_direction(mode):
     assert (w == weight[..., own::taps].reshape(w.shape)).all()
     assert (line[..., own::taps] % a == j.reshape(2, -1)[..., None]).all()
 
+
+@pytest.mark.parametrize("p, same_on_batch", [(0.0, False), (0.5, False), (0.5, True), (1.0, False)])
+def test_parameters_are_kornias_draw(p, same_on_batch):
+    """Each op's parameters (drawn without kornia's per-call overhead) are what kornia's forward_parameters draws
+    from the same seed: the same keys, values, dtypes and shapes, and the random stream left at the same point."""
+    from kornia.augmentation.base import _BasicAugmentationBase
+
+    from lftorch.augment import _Labelled
+
+    frame = Frame(hogels=8, directions=3, fov_deg=20, size=1.0)
+    ops = [RandomLightFieldHorizontalFlip(frame, p=p, same_on_batch=same_on_batch),
+           RandomLightFieldTranspose(frame, p=p, same_on_batch=same_on_batch),
+           RandomLightFieldRot90(frame, p=p, same_on_batch=same_on_batch),
+           RandomRefocus(frame, p=p, same_on_batch=same_on_batch),
+           RandomFrameTranslation(frame, p=p, same_on_batch=same_on_batch),
+           RandomLightFieldScale(frame, hogels=(4, 4), factors=(1, 2), same_on_batch=same_on_batch),
+           RandomAngularCrop(frame, directions=(1, 1), centred=False, same_on_batch=same_on_batch)]
+    shape = torch.Size((6, 3, 24, 24))
+    for op in ops:
+        torch.manual_seed(7)
+        mine, after = _Labelled.forward_parameters(op, shape), torch.rand(1)
+        torch.manual_seed(7)
+        theirs, then = _BasicAugmentationBase.forward_parameters(op, shape), torch.rand(1)
+        assert mine.keys() == theirs.keys() and torch.equal(after, then), type(op).__name__
+        for key in mine:
+            same = mine[key].dtype == theirs[key].dtype and torch.equal(mine[key], theirs[key])
+            assert same, (type(op).__name__, key)
+

@@ -161,6 +161,18 @@ def _applied_to(params: Dict[str, Tensor], batch: int) -> np.ndarray:
     return np.broadcast_to(on, (batch,)) if on.size == 1 else on
 
 
+def _gate(p: float, same_on_batch: bool, batch: int, device: torch.device, dtype: torch.dtype) -> Tensor:
+    """``(batch,)``: 1 for the samples an augmentation applies to, drawn as kornia's per-sample gate is (one
+    uniform per sample, or one for the batch, in the default dtype; none for ``p`` 0 or 1)."""
+    if p in (0, 1):
+        return (torch.ones if p == 1 else torch.zeros)(batch, device=device, dtype=dtype)
+    rand_dtype = torch.get_default_dtype()
+    if rand_dtype == torch.float64 and device.type == "mps":  # (as kornia: MPS has no float64)
+        rand_dtype = torch.float32
+    drawn = (torch.rand(1 if same_on_batch else batch, device=device, dtype=rand_dtype) < p).to(dtype)
+    return drawn.expand(batch).contiguous()
+
+
 def _same_rays(f: Frame, g: Frame) -> bool:
     """Whether two frames sample the same rays in the same order, up to float64 rounding."""
     if (f.hogels, f.directions, f.z) != (g.hogels, g.directions, g.z):
@@ -180,6 +192,18 @@ class _Labelled:
 
     def apply_batch(self, batch: _Batch, params: Dict[str, Tensor]) -> _Batch:
         raise NotImplementedError
+
+    def forward_parameters(self, batch_shape: Tuple[int, ...]) -> Dict[str, Tensor]:
+        """kornia's draw, the same random numbers in the same order (the gate ``batch_prob``, then
+        ``generate_parameters``, then ``forward_input_shape``), without its per-call cost (a few times the rest of
+        an op's planning); a batch-level gate (``p_batch < 1``) is left to kornia."""
+        if self.p_batch != 1:
+            return super().forward_parameters(batch_shape)
+        gate = _gate(self.p, self.same_on_batch, batch_shape[0], self.device, self.dtype)
+        params = self.generate_parameters(batch_shape) or {}
+        params["batch_prob"] = gate
+        params["forward_input_shape"] = torch.tensor(tuple(batch_shape), dtype=torch.long)
+        return params
 
     @property
     def output_frame(self) -> Frame:
@@ -263,7 +287,7 @@ class _Resampled:
         return self._kornia(input, params, "nearest")
 
 
-class RandomFrameTranslation(_Labelled, _Resampled, AugmentationBase2D):
+class RandomFrameTranslation(_Resampled, _Labelled, AugmentationBase2D):
     r"""Translate each light field of a batch by its own random Δz (:func:`lftorch.augment.functional.translate`).
 
     The output is the light field the frame moved to ``frame.z + Δz`` records (DESIGN.md §2): with ``keep="fov"``
@@ -345,7 +369,7 @@ class RandomFrameTranslation(_Labelled, _Resampled, AugmentationBase2D):
         return _Batch(out.lf, out.valid, out.disparity, out.mask, out.frame)
 
 
-class RandomRefocus(_Labelled, _Resampled, AugmentationBase2D):
+class RandomRefocus(_Resampled, _Labelled, AugmentationBase2D):
     r"""Shift-sum refocus of each light field by its own random shift ``s`` (:func:`lftorch.augment.functional.refocus`).
 
     View ``j`` is shifted by ``s·(j - (A-1)/2)`` hogels on both axes, interpolated along hogels only (the refocus of
