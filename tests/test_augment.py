@@ -934,3 +934,14 @@ def test_parameters_are_kornias_draw(p, same_on_batch):
             same = mine[key].dtype == theirs[key].dtype and torch.equal(mine[key], theirs[key])
             assert same, (type(op).__name__, key)
 
+
+@pytest.mark.parametrize("hogels, directions, axes", [((6, 6), (5, 5), (0, 1)), ((6, 4), (5, 3), (0,)),
+                                                      ((6, 4), (5, 3), (1,))])
+def test_a_refocus_at_the_end_starts_the_walk_with_the_lines_its_pull_gives(hogels, directions, axes):
+    """Shift.output (the tables read as they are) equals Shift.pull of the output's own lines, field by field."""
+    shift = maps.Shift(hogels, directions, np.array([0.0, 0.4, -1.3, 2.0]), "bicubic")
+    n, a = hogels[axes[0]], directions[axes[0]]
+    pulled, read = shift.pull(maps.Lines.output(4, axes, n, a)), shift.output(axes)
+    for mine, theirs in zip(read, pulled):
+        assert np.array_equal(mine, theirs)
+    assert not read.valid.all() and read.hogel.shape == (4 * len(axes), n, a, 4)

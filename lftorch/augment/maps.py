@@ -79,6 +79,12 @@ class Lines(NamedTuple):
         return self._replace(hogel=self.hogel[..., keep], weight=self.weight[..., keep])
 
 
+# Step.then's composition of the stacked terms (p0, p1, q0, q1, label): each composed term is a term of the first
+# step (_FACTOR picks p1 or q1) times the second's, plus the first's own offset where _ADDED is 1
+_FACTOR = np.array([1, 1, 3, 3, 1])
+_ADDED = np.array([1, 0, 1, 0, 1])
+
+
 @dataclass(frozen=True)
 class Step:
     """One re-indexing of the previous output, per sample: output axis ``α`` reads previous axis ``α ^ swap`` at
@@ -112,18 +118,25 @@ class Step:
 
     def then(self, after: "Step") -> "Step":
         """This step followed by ``after`` (which re-indexes this step's output), as one step: per sample, output
-        axis ``α`` of ``after`` reads this step's axis ``β = α ^ after.swap``, so the affine terms compose
+        axis ``α`` of ``after`` reads this step's axis ``α ^ after.swap``, so the affine terms compose
         (``p0 + p1·(p0' + p1'·i + t') + t``) and the taps are every ``(after's tap, this tap)`` pair, in the order
         the chain's walk (:meth:`pull` of each) gives them."""
-        beta = np.arange(2)[None, :] ^ after.swap[:, None].astype(np.int64)  # (B, 2)
-        at = lambda v: np.take_along_axis(v, beta.reshape(beta.shape + (1,) * (v.ndim - 2)), axis=1)  # noqa: E731
-        p1, q1 = at(self.p1), at(self.q1)
-        taps = (p1[..., None, None] * after.taps[..., :, None] + at(self.taps)[..., None, :])
-        weights = after.weights[..., :, None] * at(self.weights)[..., None, :]
-        flat = after.taps.shape[:2] + (-1,)
-        return Step(after.hogels, after.directions, self.swap ^ after.swap, at(self.p0) + p1 * after.p0,
-                    p1 * after.p1, at(self.q0) + q1 * after.q0, q1 * after.q1, taps.reshape(flat),
-                    weights.reshape(flat), p1 * after.label + at(self.label))
+        swap = after.swap[:, None, None]
+        (mine, plain), (theirs, plain_after) = self._terms, after._terms
+        mine = np.where(swap, mine[:, ::-1], mine)  # this step's terms of the axis each output axis reads
+        # p0 + p1·p0', p1·p1', q0 + q1·q0', q1·q1', p1·label' + label
+        terms = mine[..., _FACTOR] * theirs + mine * _ADDED
+        if plain and plain_after:
+            taps, weights = after.taps, after.weights
+        else:
+            own_taps, own_weights = (np.where(swap, v[:, ::-1], v) for v in (self.taps, self.weights))
+            flat = after.taps.shape[:2] + (-1,)
+            taps = (mine[..., 1, None, None] * after.taps[..., :, None] + own_taps[..., None, :]).reshape(flat)
+            weights = (after.weights[..., :, None] * own_weights[..., None, :]).reshape(flat)
+        step = Step(after.hogels, after.directions, self.swap ^ after.swap, *terms.transpose(2, 0, 1)[:4], taps,
+                    weights, terms[..., 4])
+        step.__dict__["_terms"] = (terms, plain and plain_after)  # (a cached_property: known already)
+        return step
 
     def pull(self, lines: Lines) -> Lines:
         """``lines`` (positions in this step's output) as positions in its input."""
@@ -171,6 +184,20 @@ class Shift:
         hogel, weight, inside = line_taps(i - self.shift[:, None, None] * (j - (a - 1) / 2), n, self.mode)
         flat = lambda t: np.ascontiguousarray(np.moveaxis(t, -1, 0)).reshape(t.shape[-1], -1)  # noqa: E731
         return flat(hogel), flat(weight), inside.reshape(-1)
+
+    def output(self, axes: Tuple[int, ...]) -> Lines:
+        """:meth:`pull` of the refocused image's own lines along ``axes`` (:meth:`Lines.output`), read straight
+        from the tap tables: what a chain that ends in this refocus starts its walk from."""
+        n, a = self.hogels[axes[0]], self.directions[axes[0]]
+        taps, weights, inside = self._taps(n, a)
+        rows = self.batch * len(axes)
+        def per_line(t: np.ndarray) -> np.ndarray:  # (T, B·n·a) -> (R, n, a, T)
+            return np.tile(np.moveaxis(t.reshape(-1, self.batch, n, a), 0, -1), (len(axes), 1, 1, 1))
+
+        i, j = np.arange(n, dtype=np.int64), np.arange(a, dtype=np.int64)
+        return Lines(np.repeat(np.asarray(axes, dtype=np.int64), self.batch), per_line(taps), per_line(weights),
+                     np.broadcast_to(j[None], (rows, a)), np.broadcast_to(i[None], (rows, n)),
+                     np.tile(inside.reshape(self.batch, n, a), (len(axes), 1, 1)))
 
     def pull(self, lines: Lines) -> Lines:
         """``lines`` (positions in the refocused image) as taps of the image before it, with their validity."""
@@ -251,8 +278,12 @@ class IndexMap:
         square = self.hogels[0] == self.hogels[1] and self.directions[0] == self.directions[1]
         walked = []
         for axes in ((0, 1),) if square else ((0,), (1,)):
-            lines = Lines.output(self.batch, axes, self.hogels[axes[0]], self.directions[axes[0]])
-            for step in reversed(self.steps):
+            steps = list(self.steps)
+            if steps and isinstance(steps[-1], Shift):  # its tables are the output's lines already
+                lines = steps.pop().output(axes)
+            else:
+                lines = Lines.output(self.batch, axes, self.hogels[axes[0]], self.directions[axes[0]])
+            for step in reversed(steps):
                 lines = step.pull(lines)
             lines = lines.pruned()
             walked += [lines.part(k, self.batch) for k in range(len(axes))]
