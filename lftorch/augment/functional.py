@@ -199,12 +199,19 @@ def d4_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int], sw
     if swap.any() and (hogels[0] != hogels[1] or directions[0] != directions[1]):
         raise ValueError(f"swapping x and y needs as many hogels and directions on both, got hogels {hogels}, "
                          f"directions {directions}")
-    n = np.asarray(hogels, dtype=np.int64)[None]
-    a = np.asarray(directions, dtype=np.int64)[None]
-    rev = reverse.astype(np.int64)
-    zeros = np.zeros((batch, 2), dtype=np.int64)
-    return Step(tuple(hogels), tuple(directions), swap, rev * (n - 1), 1 - 2 * rev, rev * (a - 1), 1 - 2 * rev,
-                zeros[..., None], np.ones((batch, 2, 1)), zeros)
+    terms = _d4_terms(tuple(hogels), tuple(directions))[reverse[:, 0] * 2 + reverse[:, 1]]
+    return Step.of_terms(hogels, directions, swap, terms)
+
+
+@functools.lru_cache(maxsize=64)
+def _d4_terms(hogels: Tuple[int, int], directions: Tuple[int, int]) -> np.ndarray:
+    """``(4, 2, 5)``: a mirror's stacked step terms ``p0, p1, q0, q1, label`` per output axis, for each of
+    ``reverse x · 2 + reverse y`` (a swap changes which axis is read, not the terms)."""
+    rev = np.array([[0, 0], [0, 1], [1, 0], [1, 1]], dtype=np.int64)
+    n, a = np.asarray(hogels, dtype=np.int64), np.asarray(directions, dtype=np.int64)
+    terms = np.stack([rev * (n - 1), 1 - 2 * rev, rev * (a - 1), 1 - 2 * rev, 0 * rev], -1)
+    terms.flags.writeable = False
+    return terms
 
 
 # quarter turns of torch.rot90 (counter-clockwise, dims (-2, -1)): out[r, q] = in[q, W-1-r] for k = 1

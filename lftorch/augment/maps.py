@@ -106,6 +106,20 @@ class Step:
     weights: np.ndarray
     label: np.ndarray
 
+    @staticmethod
+    def of_terms(hogels: Pair, directions: Pair, swap: np.ndarray, terms: np.ndarray, taps: Optional[np.ndarray] = None,
+                 weights: Optional[np.ndarray] = None) -> "Step":
+        """The step of ``terms`` ``(B, 2, 5)`` (``p0, p1, q0, q1, label`` stacked, as :attr:`_terms` holds them) and
+        ``taps``, ``weights`` (``None``: one tap of weight 1 at 0), its stacked terms kept as they are."""
+        plain = taps is None
+        if plain:
+            taps, weights = np.zeros(terms.shape[:2] + (1,), dtype=np.int64), np.ones(terms.shape[:2] + (1,))
+        p0, p1, q0, q1, label = terms.transpose(2, 0, 1)
+        step = Step(tuple(hogels), tuple(directions), swap, p0, p1, q0, q1, taps, weights, label)
+        if plain:
+            step.__dict__["_terms"] = (terms, True)  # (a cached_property: known already)
+        return step
+
     @property
     def batch(self) -> int:
         return self.swap.shape[0]
@@ -127,16 +141,12 @@ class Step:
         # p0 + p1·p0', p1·p1', q0 + q1·q0', q1·q1', p1·label' + label
         terms = mine[..., _FACTOR] * theirs + mine * _ADDED
         if plain and plain_after:
-            taps, weights = after.taps, after.weights
-        else:
-            own_taps, own_weights = (np.where(swap, v[:, ::-1], v) for v in (self.taps, self.weights))
-            flat = after.taps.shape[:2] + (-1,)
-            taps = (mine[..., 1, None, None] * after.taps[..., :, None] + own_taps[..., None, :]).reshape(flat)
-            weights = (after.weights[..., :, None] * own_weights[..., None, :]).reshape(flat)
-        step = Step(after.hogels, after.directions, self.swap ^ after.swap, *terms.transpose(2, 0, 1)[:4], taps,
-                    weights, terms[..., 4])
-        step.__dict__["_terms"] = (terms, plain and plain_after)  # (a cached_property: known already)
-        return step
+            return Step.of_terms(after.hogels, after.directions, self.swap ^ after.swap, terms)
+        own_taps, own_weights = (np.where(swap, v[:, ::-1], v) for v in (self.taps, self.weights))
+        flat = after.taps.shape[:2] + (-1,)
+        taps = (mine[..., 1, None, None] * after.taps[..., :, None] + own_taps[..., None, :]).reshape(flat)
+        weights = (after.weights[..., :, None] * own_weights[..., None, :]).reshape(flat)
+        return Step.of_terms(after.hogels, after.directions, self.swap ^ after.swap, terms, taps, weights)
 
     def pull(self, lines: Lines) -> Lines:
         """``lines`` (positions in this step's output) as positions in its input."""
