@@ -201,6 +201,7 @@ class Shift:
         n, a = self.hogels[axes[0]], self.directions[axes[0]]
         taps, weights, inside = self._taps(n, a)
         rows = self.batch * len(axes)
+
         def per_line(t: np.ndarray) -> np.ndarray:  # (T, B·n·a) -> (R, n, a, T)
             return np.tile(np.moveaxis(t.reshape(-1, self.batch, n, a), 0, -1), (len(axes), 1, 1, 1))
 
