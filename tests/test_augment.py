@@ -3,6 +3,7 @@
 import math
 
 import kornia.augmentation as K
+import numpy as np
 import pytest
 import torch
 
@@ -507,8 +508,9 @@ from lftorch.augment import functional as FN  # noqa: E402
 from lftorch.augment import maps  # noqa: E402
 
 
-def _random_map(batch, hogels=(12, 12), directions=(5, 5), seed=0, boxed=False):
-    """A composed map: scale (subsample or area, k per sample) then mirrors, a transpose and quarter turns."""
+def _random_map(batch, hogels=(12, 12), directions=(5, 5), seed=0, boxed=False, shifted=False):
+    """A composed map: scale (subsample or area, k per sample) then mirrors, a transpose and quarter turns (and a
+    bilinear refocus between the mirrors and the turns, ``shifted``)."""
     g = torch.Generator().manual_seed(seed)
     k = torch.randint(1, 4, (batch,), generator=g)
     size = (3, 3)
@@ -518,21 +520,85 @@ def _random_map(batch, hogels=(12, 12), directions=(5, 5), seed=0, boxed=False):
         FN.window_step(batch, hogels, directions, size, x0, y0, k, "area" if boxed else "subsample"))
     index = index.then(FN.d4_step(batch, size, directions, torch.rand(batch, generator=g) > 0.5,
                                   torch.rand(batch, 2, generator=g) > 0.5))
+    if shifted:
+        index = index.then(maps.Shift(size, directions, (torch.rand(batch, generator=g).double() * 2 - 1).numpy(),
+                                      "bilinear"))
     return index.then(FN.rot90_step(batch, size, directions, torch.randint(0, 4, (batch,), generator=g))), k, x0, y0
 
 
-@pytest.mark.parametrize("dtype, boxed", [(torch.uint8, False), (torch.float16, False), (torch.float32, False),
-                                          (torch.float64, False), (torch.float32, True), (torch.float64, True)])
-def test_gather_kernel_agrees_with_the_straightforward_path(dtype, boxed):
-    """Copies of any element size, box filters of float32/float64 (others take the torch path by design)."""
-    index = _random_map(5, boxed=boxed)[0]
+@pytest.mark.parametrize("dtype, boxed, shifted", [
+    (torch.uint8, False, False), (torch.float16, False, False), (torch.float32, False, False),
+    (torch.float64, False, False), (torch.float32, True, False), (torch.float64, True, False),
+    (torch.float32, False, True), (torch.float64, True, True)])
+def test_gather_kernel_agrees_with_the_straightforward_path(dtype, boxed, shifted):
+    """Copies of any element size, box filters and refocus taps of float32/float64 (others take the torch path by
+    design), on samples the kernel makes row by row and on the transposed ones it makes column by column."""
+    index = _random_map(5, boxed=boxed, shifted=shifted)[0]
+    assert index.weighted == (boxed or shifted) and len({bool(s) for s in index.tables[0].axis}) == 2
     source = (torch.rand(1, 3, 60, 60) * 200).to(dtype).expand(5, -1, -1, -1)  # an expanded batch: stride 0
     fast = maps.gather(source, index)
     assert maps._library() is not None, "the C++ gather kernel was not built"
     slow = maps._gather_torch(source, *maps._offsets(source, index)[:1], source.stride(1),
-                              *maps._offsets(source, index)[1:], boxed)
+                              *maps._offsets(source, index)[1:], index.weighted)
     assert fast.dtype == dtype and fast.shape == (5, 3, 15, 15)
-    torch.testing.assert_close(fast, slow, atol=1e-6 if boxed else 0, rtol=1e-6 if boxed else 0)
+    tol = 1e-6 if index.weighted else 0
+    torch.testing.assert_close(fast, slow, atol=tol * 200, rtol=tol)
+
+
+def test_integer_data_is_box_filtered_and_refocused_in_float_and_rounded_back():
+    index = _random_map(5, boxed=True, shifted=True)[0]
+    source = (torch.rand(1, 3, 60, 60) * 255).to(torch.uint8).expand(5, -1, -1, -1)
+    got = maps.gather(source, index)
+    want = maps.gather(source.double(), index)  # (the float64 kernel; its sums may round a tie the other way)
+    assert got.dtype == torch.uint8 and float((got.double() - want).abs().max()) <= 0.5 + 1e-9
+
+
+@pytest.mark.parametrize("mode", ["nearest", "bilinear", "bicubic"])
+@pytest.mark.parametrize("method", ["subsample", "area"])
+def test_a_refocus_folded_into_the_map_equals_refocusing_the_patch(mode, method):
+    """In the pipeline a refocus is read straight from the source with the crop, scale and turns (one gather); it
+    equals the straightforward path — the patch cut and turned first, then :func:`functional.refocus` (one
+    ``lftorch.translate`` of the patches) — values, rays without data at the border, labels and frames; and a turn
+    after the refocus, composed too, equals turning the refocused patch."""
+    frame = Frame(hogels=20, directions=5, fov_deg=20, size=2.0)
+    g = torch.Generator().manual_seed(5)
+    lf, disp = torch.rand(6, 2, 100, 100, generator=g), torch.rand(6, 1, 20, 20, generator=g)
+    scale = RandomLightFieldScale(frame, hogels=(6, 6), factors=(1, 2, 3), method=method)
+    small = scale.output_frame
+    geometric = [scale, RandomLightFieldHorizontalFlip(small), RandomLightFieldRot90(small, p=1.0)]
+    ops = [*geometric, RandomRefocus(small, shift=(-1.5, 1.5), p=0.8, mode=mode), _Transpose(small, p=0.5)]
+    torch.manual_seed(6)
+    aug = LightFieldAugmentation(*ops[:4])
+    out = aug(lf, disparity=disp)
+    patch = LightFieldAugmentation(*geometric)(lf, disparity=disp, params=aug.params[:3])
+    shift = aug.params[3]["shift"]
+    assert bool((shift == 0).any()) and bool((shift.abs() > 0.5).any())  # skipped samples, and wide shifts
+    want = FN.refocus(patch["lf"], patch["frame"], patch["disparity"], patch["mask"], shift=shift, mode=mode)
+    assert 0.5 < float(want.valid.mean()) < 1  # rays shifted in from outside the patch
+    torch.testing.assert_close(out["lf"], want.lf, atol=1e-6, rtol=0)
+    assert torch.equal(out["valid"], want.valid)
+    torch.testing.assert_close(out["disparity"], want.disparity, atol=1e-6, rtol=0)
+    assert torch.equal(out["mask"], want.mask) and out["frame"] == want.frame
+    turned = LightFieldAugmentation(*ops)
+    both = turned(lf, disparity=disp, params=[*aug.params, _Transpose(small, p=0.5).forward_parameters((6,))])
+    flags = turned.params[4]["batch_prob"] > 0.5
+    swap = lambda t: torch.where(flags[:, None, None, None], t.transpose(-2, -1), t)  # noqa: E731
+    torch.testing.assert_close(both["lf"], swap(want.lf), atol=1e-6, rtol=0)
+    assert torch.equal(both["valid"], swap(want.valid))
+
+
+def test_a_second_refocus_refocuses_the_first_ones_result():
+    """Rays the first refocus left without data stay without: the second one takes the straightforward path."""
+    frame = Frame(hogels=8, directions=5, fov_deg=20, size=1.0)
+    lf = torch.rand(3, 1, 40, 40, generator=torch.Generator().manual_seed(0))
+    ops = [RandomRefocus(frame, shift=(-1.0, 1.0), p=1.0), RandomRefocus(frame, shift=(-1.0, 1.0), p=1.0)]
+    aug = LightFieldAugmentation(*ops)
+    out = aug(lf)
+    first = FN.refocus(lf, frame, shift=aug.params[0]["shift"])
+    second = FN.refocus(first.lf, first.frame, shift=aug.params[1]["shift"])
+    valid = second.valid * ops[1]._kornia(first.valid, aug.params[1], "nearest")
+    torch.testing.assert_close(out["lf"], second.lf, atol=1e-6, rtol=0)
+    assert torch.equal(out["valid"], valid) and out["frame"] == second.frame
 
 
 def test_a_composed_map_is_each_op_done_in_turn_with_torch():
@@ -786,3 +852,96 @@ def test_a_map_reading_outside_the_source_is_refused_before_the_kernel_runs():
         maps.gather(torch.rand(2, 1, 12, 12), index.then(bad))
     with pytest.raises(ValueError, match=r"gather: expected \(2, C, 12, 12\)"):
         maps.gather(torch.rand(3, 1, 12, 12), index)
+
+
+@pytest.mark.parametrize("boxed, shifted", [(False, False), (True, False), (False, True), (True, True)])
+def test_composed_steps_give_the_tables_of_walking_each_step(boxed, shifted):
+    """IndexMap.then composes consecutive steps into one (Step.then); the chain walked step by step (a map built
+    from the steps as they are) gives the same source lines, weights, labels and validity, and the same data."""
+    batch, hogels, directions, size = 6, (24, 24), (5, 5), (6, 6)
+    g = torch.Generator().manual_seed(3)
+    k = torch.randint(1, 3, (batch,), generator=g)
+    x0, y0 = ((torch.rand(batch, generator=g) * (24 - k * 6 + 1)).long() for _ in range(2))
+    method = "area" if boxed else "subsample"
+    steps = [FN.window_step(batch, hogels, directions, size, x0, y0, k, method),
+             FN.d4_step(batch, size, directions, torch.rand(batch, generator=g) > 0.5,
+                        torch.rand(batch, 2, generator=g) > 0.5)]
+    if shifted:
+        shift = (torch.rand(batch, generator=g).double() * 2 - 1).numpy()
+        steps.append(maps.Shift(size, directions, shift, "bilinear"))
+    steps += [FN.rot90_step(batch, size, directions, torch.randint(0, 4, (batch,), generator=g)),
+              FN.window_step(batch, size, directions, (3, 3), 0, 0, 2, method),
+              FN.views_step(batch, (3, 3), directions, (3, 3), 1, 1)]
+    composed = maps.IndexMap.identity(batch, hogels, directions)
+    for step in steps:
+        composed = composed.then(step)
+    walked = maps.IndexMap(hogels, directions, batch, tuple(steps))
+    assert len(composed.steps) == (3 if shifted else 1) < len(walked.steps)
+    for mine, theirs in zip(composed.tables, walked.tables):
+        for a, b in zip(mine, theirs):
+            assert (a is None and b is None) or np.array_equal(a, b)
+    source = torch.rand(batch, 2, 120, 120, dtype=torch.float64)
+    assert torch.equal(maps.gather(source, composed), maps.gather(source, walked))
+    labels = torch.rand(batch, 1, 24, 24)
+    assert torch.equal(maps.gather(labels, composed, False), maps.gather(labels, walked, False))
+
+
+@pytest.mark.parametrize("mode", ["nearest", "bilinear", "bicubic"])
+def test_line_taps_are_axis_taps_on_a_whole_direction(mode):
+    """A refocus's hogel taps (taps.line_taps) are the fused kernel's (axis_taps) at integer directions: the same
+    hogels and weights on the direction's own tap, validity, on positions inside, on the band's edges (within and
+    past the slack), on samples and past the border."""
+    from lftorch.kernels.taps import BAND_SLACK, TAPS_PER_AXIS, axis_taps, line_taps, tap_offsets
+    n, a = 7, 5
+    edges = [-0.5 - 2 * BAND_SLACK, -0.5 - BAND_SLACK / 2, -0.5, -0.25, 0.0, 3.0 + BAND_SLACK / 2, 3.5, n - 1.0,
+             n - 0.75, n - 0.5 + BAND_SLACK / 2, n - 0.5 + 2 * BAND_SLACK, n + 1.0]
+    i = np.concatenate([edges, np.random.default_rng(0).uniform(-1.5, n + 0.5, 200)]).reshape(2, -1, 1)
+    i = np.broadcast_to(i, (2, i.shape[1], a))
+    j = np.broadcast_to(np.arange(a, dtype=np.float64), i.shape)
+    line, weight, valid = axis_taps(i, j, n, a, mode)
+    taps, own = TAPS_PER_AXIS[mode], tap_offsets(mode).index(0)
+    hogel, w, inside = line_taps(i, n, mode)
+    assert (inside == valid).all() and not inside.all() and inside.any()
+    assert (hogel == (line[..., own::taps] // a).reshape(hogel.shape)).all()
+    assert (w == weight[..., own::taps].reshape(w.shape)).all()
+    assert (line[..., own::taps] % a == j.reshape(2, -1)[..., None]).all()
+
+
+@pytest.mark.parametrize("p, same_on_batch", [(0.0, False), (0.5, False), (0.5, True), (1.0, False)])
+def test_parameters_are_kornias_draw(p, same_on_batch):
+    """Each op's parameters (drawn without kornia's per-call overhead) are what kornia's forward_parameters draws
+    from the same seed: the same keys, values, dtypes and shapes, and the random stream left at the same point."""
+    from kornia.augmentation.base import _BasicAugmentationBase
+
+    from lftorch.augment import _Labelled
+
+    frame = Frame(hogels=8, directions=3, fov_deg=20, size=1.0)
+    ops = [RandomLightFieldHorizontalFlip(frame, p=p, same_on_batch=same_on_batch),
+           RandomLightFieldTranspose(frame, p=p, same_on_batch=same_on_batch),
+           RandomLightFieldRot90(frame, p=p, same_on_batch=same_on_batch),
+           RandomRefocus(frame, p=p, same_on_batch=same_on_batch),
+           RandomFrameTranslation(frame, p=p, same_on_batch=same_on_batch),
+           RandomLightFieldScale(frame, hogels=(4, 4), factors=(1, 2), same_on_batch=same_on_batch),
+           RandomAngularCrop(frame, directions=(1, 1), centred=False, same_on_batch=same_on_batch)]
+    shape = torch.Size((6, 3, 24, 24))
+    for op in ops:
+        torch.manual_seed(7)
+        mine, after = _Labelled.forward_parameters(op, shape), torch.rand(1)
+        torch.manual_seed(7)
+        theirs, then = _BasicAugmentationBase.forward_parameters(op, shape), torch.rand(1)
+        assert mine.keys() == theirs.keys() and torch.equal(after, then), type(op).__name__
+        for key in mine:
+            same = mine[key].dtype == theirs[key].dtype and torch.equal(mine[key], theirs[key])
+            assert same, (type(op).__name__, key)
+
+
+@pytest.mark.parametrize("hogels, directions, axes", [((6, 6), (5, 5), (0, 1)), ((6, 4), (5, 3), (0,)),
+                                                      ((6, 4), (5, 3), (1,))])
+def test_a_refocus_at_the_end_starts_the_walk_with_the_lines_its_pull_gives(hogels, directions, axes):
+    """Shift.output (the tables read as they are) equals Shift.pull of the output's own lines, field by field."""
+    shift = maps.Shift(hogels, directions, np.array([0.0, 0.4, -1.3, 2.0]), "bicubic")
+    n, a = hogels[axes[0]], directions[axes[0]]
+    pulled, read = shift.pull(maps.Lines.output(4, axes, n, a)), shift.output(axes)
+    for mine, theirs in zip(read, pulled):
+        assert np.array_equal(mine, theirs)
+    assert not read.valid.all() and read.hogel.shape == (4 * len(axes), n, a, 4)

@@ -20,7 +20,8 @@ disparity map and its valid mask, composing every run of geometric ops into one 
   every ``m``-th view.
 - :class:`RandomFrameTranslation`: moves each sample's frame by its own random Δz (every disparity changes by
   the amount for its depth); :class:`RandomRefocus`: the shift-sum refocus (each view shifted by
-  ``s·(j - centre)`` hogels, every disparity ``+ s``), one fused-kernel call for the batch.
+  ``s·(j - centre)`` hogels, every disparity ``+ s``), in :class:`LightFieldAugmentation` folded into the
+  index map of the crop and turns (the patch refocused as it is read from the source, in the same one gather).
 - any kornia intensity augmentation (``ColorJitter``, ``RandomGamma``, ``RandomGrayscale``, noise, …) inside
   :class:`LightFieldAugmentation`: the same parameters for every view of a sample, labels untouched;
   :class:`RandomGreyMix` is EPINET's random grey mix.
@@ -38,8 +39,9 @@ parameters must be of the batch's size.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
+import numpy as np
 import torch
 from kornia.augmentation import AugmentationBase2D, GeometricAugmentationBase2D, RandomHorizontalFlip, RandomVerticalFlip
 from kornia.augmentation import IntensityAugmentationBase2D
@@ -53,7 +55,7 @@ from ..translation import MODES
 from ..translation import translate as _translate_lf
 from . import functional as FN
 from .functional import Frames, _mirrored, _transposed, rot90_ops
-from .maps import IndexMap, Step, gather, gather_maps
+from .maps import IndexMap, Shift, Step, gather, gather_maps
 
 __all__ = [
     "LightFieldAugmentation",
@@ -103,43 +105,72 @@ def _check_params(name: str, params: Dict[str, Tensor], batch: int, keys: Option
 @dataclass
 class _Batch:
     """What :class:`LightFieldAugmentation` carries through its augmentations: ``source`` and its maps, read
-    through ``index`` (the geometric ops composed so far, ``None``: nothing pending), the disparity factor
-    ``scale`` still to apply, and the output's frames."""
+    through ``index`` (the ops composed so far, ``None``: nothing pending), the affine change of the disparities
+    still to apply (times ``scale``, then plus ``offset``, per sample), and the output's frames."""
 
     source: Tensor  # (B, C, H, W)
     valid: Optional[Tensor]  # (B, 1, H, W): 1 where a ray has data; None: everywhere
     disparity: Optional[Tensor]  # (B, 1, Ny, Nx)
-    mask: Tensor  # (B, 1, Ny, Nx)
+    mask: Optional[Tensor]  # (B, 1, Ny, Nx); None: all ones
     frames: Frames
     index: Optional[IndexMap] = None
-    scale: Optional[Tensor] = None  # (B,) float64: disparities times this
+    scale: Optional[Tensor] = None  # (B,) float64
+    offset: Optional[Tensor] = None  # (B,) float64
 
-    def then(self, start: Frame, step: Step, ops: List[Optional[Tuple[Any, ...]]],
-             scale: Optional[Tensor] = None) -> "_Batch":
-        """This batch (of ``start``'s counts) re-indexed by ``step``; nothing moved yet."""
+    def then(self, start: Frame, step: Union[Step, Shift], ops: List[Optional[Tuple[Any, ...]]],
+             scale: Optional[Tensor] = None, offset: Optional[Tensor] = None) -> "_Batch":
+        """This batch (of ``start``'s counts) re-indexed by ``step``, its disparities then times ``scale`` and plus
+        ``offset``; nothing moved yet."""
         index = self.index if self.index is not None else IndexMap.identity(
             self.source.shape[0], start.hogels, start.directions)
+        new_scale, new_offset = self.scale, self.offset
         if scale is not None:
-            scale = scale if self.scale is None else self.scale * scale
-        return replace(self, index=index.then(step), frames=self.frames.then(ops),
-                       scale=self.scale if scale is None else scale)
+            new_scale = scale if new_scale is None else new_scale * scale
+            new_offset = None if new_offset is None else new_offset * scale
+        if offset is not None:
+            new_offset = offset if new_offset is None else new_offset + offset
+        return _Batch(self.source, self.valid, self.disparity, self.mask, self.frames.then(ops), index.then(step),
+                      new_scale, new_offset)
 
     def materialized(self) -> "_Batch":
-        """The data with the pending map applied (one gather each), disparities scaled."""
+        """The data with the pending map applied (one gather each), disparities changed."""
         if self.index is None:
             return self
-        valid = None if self.valid is None else gather(self.valid, self.index)
-        if valid is not None and self.index.boxed:  # a box-filtered ray has data where all its taps had
-            valid = (valid >= 1 - 1e-6).to(self.valid.dtype)
+        if self.valid is None:
+            valid = self.index.valid(self.source.dtype)
+        else:  # (a map folds a refocus only where no ray lacks data so far)
+            valid = gather(self.valid, self.index)
+            if self.index.weighted:  # a box-filtered ray has data where all its taps had
+                valid = (valid >= 1 - 1e-6).to(self.valid.dtype)
         disp, mask = gather_maps((self.disparity, self.mask), self.index)
-        if disp is not None and self.scale is not None:
+        if disp is not None and (self.scale is not None or self.offset is not None):
             disp = FN.float_labels(disp)
-            disp = disp * self.scale.to(disp.device, disp.dtype).view(-1, 1, 1, 1)
+            change = lambda t: t.to(disp.device, disp.dtype).view(-1, 1, 1, 1)  # noqa: E731
+            disp = disp if self.scale is None else disp * change(self.scale)
+            disp = disp if self.offset is None else disp + change(self.offset)
         return _Batch(gather(self.source, self.index), valid, disp, mask, self.frames)
 
 
 def _applied(params: Dict[str, Tensor]) -> Tensor:
     return torch.atleast_1d(params["batch_prob"] > 0.5)
+
+
+def _applied_to(params: Dict[str, Tensor], batch: int) -> np.ndarray:
+    """``(batch,)`` bool: the samples an augmentation applies to (one flag for all where drawn once)."""
+    on = np.atleast_1d(params["batch_prob"].numpy() > 0.5)
+    return np.broadcast_to(on, (batch,)) if on.size == 1 else on
+
+
+def _gate(p: float, same_on_batch: bool, batch: int, device: torch.device, dtype: torch.dtype) -> Tensor:
+    """``(batch,)``: 1 for the samples an augmentation applies to, drawn as kornia's per-sample gate is (one
+    uniform per sample, or one for the batch, in the default dtype; none for ``p`` 0 or 1)."""
+    if p in (0, 1):
+        return (torch.ones if p == 1 else torch.zeros)(batch, device=device, dtype=dtype)
+    rand_dtype = torch.get_default_dtype()
+    if rand_dtype == torch.float64 and device.type == "mps":  # (as kornia: MPS has no float64)
+        rand_dtype = torch.float32
+    drawn = (torch.rand(1 if same_on_batch else batch, device=device, dtype=rand_dtype) < p).to(dtype)
+    return drawn.expand(batch).contiguous()
 
 
 def _same_rays(f: Frame, g: Frame) -> bool:
@@ -162,6 +193,18 @@ class _Labelled:
     def apply_batch(self, batch: _Batch, params: Dict[str, Tensor]) -> _Batch:
         raise NotImplementedError
 
+    def forward_parameters(self, batch_shape: Tuple[int, ...]) -> Dict[str, Tensor]:
+        """kornia's draw, the same random numbers in the same order (the gate ``batch_prob``, then
+        ``generate_parameters``, then ``forward_input_shape``), without its per-call cost (a few times the rest of
+        an op's planning); a batch-level gate (``p_batch < 1``) is left to kornia."""
+        if self.p_batch != 1:
+            return super().forward_parameters(batch_shape)
+        gate = _gate(self.p, self.same_on_batch, batch_shape[0], self.device, self.dtype)
+        params = self.generate_parameters(batch_shape) or {}
+        params["batch_prob"] = gate
+        params["forward_input_shape"] = torch.tensor(tuple(batch_shape), dtype=torch.long)
+        return params
+
     @property
     def output_frame(self) -> Frame:
         """The frame (up to its position) of what this augmentation returns: the input frame of the next one."""
@@ -170,6 +213,17 @@ class _Labelled:
     def apply_non_transform_mask(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
                                  transform: Optional[Tensor] = None) -> Tensor:
         return input  # kornia's mask path: skipped samples keep their masks
+
+
+def _check_pending(op: _Labelled, batch: _Batch, params: Dict[str, Tensor]) -> None:
+    """``params`` are of ``batch``'s size, and what the ops so far return has the counts of ``op.frame``."""
+    name, frame = type(op).__name__, op.frame
+    _check_params(name, params, batch.source.shape[0])
+    if batch.index is None:
+        _check_shape(name, batch.source, frame)
+    elif (batch.index.hogels, batch.index.directions) != (frame.hogels, frame.directions):
+        raise ValueError(f"{name}: takes the {frame.describe()}, got a batch of {batch.index.hogels} hogels × "
+                         f"{batch.index.directions} directions")
 
 
 class _Geometric(_Labelled):
@@ -182,14 +236,9 @@ class _Geometric(_Labelled):
         raise NotImplementedError
 
     def apply_batch(self, batch: _Batch, params: Dict[str, Tensor]) -> _Batch:
-        size, name, frame = batch.source.shape[0], type(self).__name__, self.frame
-        _check_params(name, params, size)
-        if batch.index is None:
-            _check_shape(name, batch.source, frame)
-        elif (batch.index.hogels, batch.index.directions) != (frame.hogels, frame.directions):
-            raise ValueError(f"{name}: takes the {frame.describe()}, got a batch of {batch.index.hogels} hogels × "
-                             f"{batch.index.directions} directions")
-        return batch.then(frame, *self.step(params, size, frame.hogels, frame.directions))
+        _check_pending(self, batch, params)
+        frame = self.frame
+        return batch.then(frame, *self.step(params, batch.source.shape[0], frame.hogels, frame.directions))
 
     def _reindex(self, input: Tensor, params: Dict[str, Tensor], is_mask: bool = False) -> Tensor:
         _check_shape(type(self).__name__, input, self.frame)
@@ -197,7 +246,7 @@ class _Geometric(_Labelled):
         step = self.step(params, input.shape[0], self.frame.hogels, self.frame.directions)[0]
         index = IndexMap.identity(input.shape[0], self.frame.hogels, self.frame.directions).then(step)
         out = gather(input, index)
-        return (out >= 1 - 1e-6).to(input.dtype) if is_mask and index.boxed else out
+        return (out >= 1 - 1e-6).to(input.dtype) if is_mask and index.weighted else out
 
 
 class _Reindexed:
@@ -238,7 +287,7 @@ class _Resampled:
         return self._kornia(input, params, "nearest")
 
 
-class RandomFrameTranslation(_Labelled, _Resampled, AugmentationBase2D):
+class RandomFrameTranslation(_Resampled, _Labelled, AugmentationBase2D):
     r"""Translate each light field of a batch by its own random Δz (:func:`lftorch.augment.functional.translate`).
 
     The output is the light field the frame moved to ``frame.z + Δz`` records (DESIGN.md §2): with ``keep="fov"``
@@ -320,11 +369,16 @@ class RandomFrameTranslation(_Labelled, _Resampled, AugmentationBase2D):
         return _Batch(out.lf, out.valid, out.disparity, out.mask, out.frame)
 
 
-class RandomRefocus(_Labelled, _Resampled, AugmentationBase2D):
+class RandomRefocus(_Resampled, _Labelled, AugmentationBase2D):
     r"""Shift-sum refocus of each light field by its own random shift ``s`` (:func:`lftorch.augment.functional.refocus`).
 
     View ``j`` is shifted by ``s·(j - (A-1)/2)`` hogels on both axes, interpolated along hogels only (the refocus of
-    LF codes that shift each view), in one :func:`lftorch.translate` call for the batch. Every disparity becomes
+    LF codes that shift each view), by the rules of :func:`lftorch.translate`: a ray whose source lies outside the
+    patch's band ``[-0.5, N-0.5]`` has no data (0, and ``valid`` 0), the edge half-sample repeats the edge hogel, so
+    a patch is refocused from its own hogels only, never from the capture around it. Alone (kornia) it is one
+    :func:`lftorch.translate` call for the batch; in :class:`LightFieldAugmentation` it is folded into the index
+    map of the ops before it (:class:`lftorch.augment.maps.Shift`: two taps per axis for ``"bilinear"``) and
+    costs about one more gather, with the same result. Every disparity becomes
     ``d + s`` whatever its depth; the centre view does not move, so the disparity map only changes value. Each
     sample's frame is its input frame with the views re-aimed (exact, no zoom: unlike
     :class:`RandomFrameTranslation` with ``keep="convergence"``). ``s`` is ``aug._params["shift"]``, 0 where ``p``
@@ -367,6 +421,15 @@ class RandomRefocus(_Labelled, _Resampled, AugmentationBase2D):
         return _translate_lf(input, proxy, proxy, mode=mode, dz=params["shift"].to(torch.float64))
 
     def apply_batch(self, batch: _Batch, params: Dict[str, Tensor]) -> _Batch:
+        """Folded into the pending map (the refocus of the patch read straight from the source, one gather for
+        the whole pipeline), unless some rays already lack data (after a translation or another refocus): then
+        the straightforward :func:`lftorch.augment.functional.refocus` of the batch so far."""
+        if batch.valid is None and not (batch.index is not None and batch.index.shifted):
+            _check_pending(self, batch, params)
+            shift = params["shift"].to(torch.float64).reshape(-1).expand(batch.source.shape[0])
+            step = Shift(self.frame.hogels, self.frame.directions, shift.numpy().copy(), self.flags["mode"])
+            return batch.then(self.frame, step, [None if s == 0 else ("refocus", s) for s in shift.tolist()],
+                              offset=shift)
         batch = batch.materialized()
         _check_shape(type(self).__name__, batch.source, self.frame)
         _check_params(type(self).__name__, params, batch.source.shape[0])
@@ -412,11 +475,10 @@ class _Flip(_Geometric, _FrameChecked):
         return _mirrored(frame, 0 if self._dim == -1 else 1)
 
     def step(self, params, batch, hogels, directions):
-        on = _applied(params).reshape(batch) if _applied(params).numel() > 1 else _applied(params).expand(batch)
-        axis = 0 if self._dim == -1 else 1
-        reverse = torch.zeros(batch, 2, dtype=torch.bool)
+        on, axis = _applied_to(params, batch), 0 if self._dim == -1 else 1
+        reverse = np.zeros((batch, 2), dtype=bool)
         reverse[:, axis] = on
-        step = FN.d4_step(batch, hogels, directions, torch.zeros(batch, dtype=torch.bool), reverse)
+        step = FN.d4_step(batch, hogels, directions, np.zeros(batch, dtype=bool), reverse)
         return step, [("mirror", axis) if a else None for a in on.tolist()], None
 
 
@@ -499,8 +561,8 @@ class RandomLightFieldTranspose(_Geometric, _FrameChecked, GeometricAugmentation
         return input.transpose(-2, -1)
 
     def step(self, params, batch, hogels, directions):
-        on = _applied(params).expand(batch) if _applied(params).numel() == 1 else _applied(params)
-        step = FN.d4_step(batch, hogels, directions, on, torch.zeros(batch, 2, dtype=torch.bool))
+        on = _applied_to(params, batch)
+        step = FN.d4_step(batch, hogels, directions, on, np.zeros((batch, 2), dtype=bool))
         return step, [("transpose",) if a else None for a in on.tolist()], None
 
 
@@ -824,8 +886,9 @@ class LightFieldAugmentation(nn.Module):
 
     Every run of geometric ops (flips, transposes, turns, crops, scales, angular crops and strides) is composed
     into one index map and applied once: each output sample is read once from the input, with no per-sample loop
-    and no temporary the size of the input. A frame translation or refocus works on the result of the run before
-    it (the cropped patch, not the capture).
+    and no temporary the size of the input. A refocus joins the run (each patch refocused as it is read, from its
+    own hogels); a frame translation works on the result of the run before it (the cropped patch, not the
+    capture), and so does a refocus after one (or after another refocus).
 
     Args:
         *ops: the augmentations of this module, in order: those of :mod:`lftorch.augment`, and any kornia
@@ -882,6 +945,10 @@ class LightFieldAugmentation(nn.Module):
             raise ValueError("LightFieldAugmentation needs at least one light-field augmentation (it gives the frame)")
         self.ops = nn.ModuleList(ops)
         self.frame = next(op.frame for op in ops if isinstance(op, _Labelled))
+        # before each op and at the end, a frame with the counts of what the ops so far return
+        self._counts = [self.frame]
+        for op in ops:
+            self._counts.append(op.output_frame if isinstance(op, _Labelled) else self._counts[-1])
         self.params: List[Dict[str, Tensor]] = []
 
     def _check_map(self, name: str, value: Tensor, batch: int) -> None:
@@ -896,30 +963,29 @@ class LightFieldAugmentation(nn.Module):
             raise ValueError(f"LightFieldAugmentation: lf must be (B, C, H, W), got shape {tuple(lf.shape)}")
         _check_shape("LightFieldAugmentation", lf, self.frame)
         batch_size = lf.shape[0]
-        if mask is None:
-            mask = lf.new_ones(1, 1, self.frame.hogels[1], self.frame.hogels[0]).expand(batch_size, -1, -1, -1)
         for name, value in (("disparity", disparity), ("mask", mask)):
             if value is not None:
                 self._check_map(name, value, batch_size)
         if params is not None and len(params) != len(self.ops):
             raise ValueError(f"LightFieldAugmentation: params holds {len(params)} entries for {len(self.ops)} ops")
         batch = _Batch(lf, None, disparity, mask, Frames(self.frame, batch_size))
-        used, current = [], self.frame  # current: a frame with the counts of what the ops so far return
+        used = []
         for k, op in enumerate(self.ops):
             given = None if params is None else params[k]
             if isinstance(op, IntensityAugmentationBase2D):
-                batch, p = _photometric(op, batch, current, given)
+                batch, p = _photometric(op, batch, self._counts[k], given)
             else:
                 if given is not None:
                     _check_params(f"LightFieldAugmentation op {k} ({type(op).__name__})", given, batch_size)
                 p = op.forward_parameters(torch.Size((batch_size, lf.shape[1], *op.frame.image_shape))) \
                     if given is None else given
                 batch = op.apply_batch(batch, p)
-                current = op.output_frame
             used.append(p)
         batch = batch.materialized()
         self.params = used
+        mask = batch.mask if batch.mask is not None else \
+            lf.new_ones(batch_size, 1, self._counts[-1].hogels[1], self._counts[-1].hogels[0])
         valid = batch.valid if batch.valid is not None else \
-            batch.source.new_ones(1, 1, *batch.source.shape[-2:]).expand(batch_size, -1, -1, -1)
-        return {"lf": batch.source, "disparity": batch.disparity, "mask": batch.mask, "valid": valid,
+            batch.source.new_ones(1, 1, 1, 1).expand(batch_size, 1, *batch.source.shape[-2:])
+        return {"lf": batch.source, "disparity": batch.disparity, "mask": mask, "valid": valid,
                 "frame": batch.frames}

@@ -13,8 +13,9 @@ and optional labels, and returns the new data, labels and each sample's exact fr
 - :func:`translate`: the frame moved by Δz (:func:`lftorch.translate`); :func:`refocus`: each view shifted by
   ``shift·(j - centre)`` hogels (the shift-sum refocus, one :func:`lftorch.translate` call for the batch).
 
-Every re-indexing op is a :class:`~lftorch.augment.maps.Step`; the random classes of :mod:`lftorch.augment`
-compose a chain of them into one :class:`~lftorch.augment.maps.IndexMap` and apply it once
+Every re-indexing op is a :class:`~lftorch.augment.maps.Step`, and a refocus a :class:`~lftorch.augment.maps.Shift`
+with :func:`refocus`'s result (the tests compare the two); the random classes of :mod:`lftorch.augment` compose a
+chain of them into one :class:`~lftorch.augment.maps.IndexMap` and apply it once
 (:func:`~lftorch.augment.maps.gather`). Per-sample parameters are tensors ``(B,)``; a Python number stands for
 the whole batch. Frames come back as a :class:`Frames` sequence, computed when read.
 """
@@ -180,9 +181,14 @@ def _per_sample(value: Number, batch: int, dtype=torch.int64, name: str = "a per
 
 
 def _np(value: Union[Tensor, Any], batch: int, dtype=np.int64, name: str = "a per-sample parameter") -> np.ndarray:
-    """A per-sample parameter (tensor, array or number) as a numpy array ``(batch,)``."""
-    return _per_sample(value, batch, name=name).numpy().astype(dtype) if not isinstance(value, np.ndarray) else \
-        np.broadcast_to(value.astype(dtype).reshape(-1), (batch,)).copy()
+    """A per-sample parameter (tensor, array or number) as a new numpy array ``(batch,)``: a number for every
+    sample, or one value per sample."""
+    given = np.asarray(value.detach().cpu().numpy() if isinstance(value, Tensor) else value)
+    if given.size == 1:
+        return np.full(batch, given.reshape(()), dtype=dtype)
+    if given.size != batch:
+        raise ValueError(f"{name} holds {given.size} values ({tuple(given.shape)}) for a batch of {batch}")
+    return given.reshape(-1).astype(dtype)
 
 
 def d4_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int], swap, reverse) -> Step:
@@ -193,12 +199,19 @@ def d4_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int], sw
     if swap.any() and (hogels[0] != hogels[1] or directions[0] != directions[1]):
         raise ValueError(f"swapping x and y needs as many hogels and directions on both, got hogels {hogels}, "
                          f"directions {directions}")
-    n = np.asarray(hogels, dtype=np.int64)[None]
-    a = np.asarray(directions, dtype=np.int64)[None]
-    rev = reverse.astype(np.int64)
-    zeros = np.zeros((batch, 2), dtype=np.int64)
-    return Step(tuple(hogels), tuple(directions), swap, rev * (n - 1), 1 - 2 * rev, rev * (a - 1), 1 - 2 * rev,
-                zeros[..., None], np.ones((batch, 2, 1)), zeros)
+    terms = _d4_terms(tuple(hogels), tuple(directions))[reverse[:, 0] * 2 + reverse[:, 1]]
+    return Step.of_terms(hogels, directions, swap, terms)
+
+
+@functools.lru_cache(maxsize=64)
+def _d4_terms(hogels: Tuple[int, int], directions: Tuple[int, int]) -> np.ndarray:
+    """``(4, 2, 5)``: a mirror's stacked step terms ``p0, p1, q0, q1, label`` per output axis, for each of
+    ``reverse x · 2 + reverse y`` (a swap changes which axis is read, not the terms)."""
+    rev = np.array([[0, 0], [0, 1], [1, 0], [1, 1]], dtype=np.int64)
+    n, a = np.asarray(hogels, dtype=np.int64), np.asarray(directions, dtype=np.int64)
+    terms = np.stack([rev * (n - 1), 1 - 2 * rev, rev * (a - 1), 1 - 2 * rev, 0 * rev], -1)
+    terms.flags.writeable = False
+    return terms
 
 
 # quarter turns of torch.rot90 (counter-clockwise, dims (-2, -1)): out[r, q] = in[q, W-1-r] for k = 1

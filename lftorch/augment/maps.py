@@ -1,33 +1,88 @@
-"""One index map per batch: every geometric augmentation composed, then applied once (:func:`gather`).
+"""One index map per batch: every geometric augmentation, and a refocus, composed, then applied once (:func:`gather`).
 
 A crop, a stride, a box scale, a mirror, a transpose, a quarter turn, an angular crop or stride each re-index the
-samples of an integral image separably: output axis ``α`` (0: x, the columns; 1: y, the rows) of sample ``b``
-reads source axis ``α ^ swap[b]`` at
+samples of an integral image separably (a :class:`Step`): output axis ``α`` (0: x, the columns; 1: y, the rows)
+of sample ``b`` reads input axis ``α ^ swap[b]`` at
 
-    hogel     = h0[b, α] + h1[b, α]·i + taps[b, α, t]     (weight weights[b, α, t]; one tap unless box-filtered)
-    direction = d0[b, α] + d1[b, α]·j
+    hogel     = p0[b, α] + p1[b, α]·i + taps[b, α, t]     (weight weights[b, α, t]; one tap unless box-filtered)
+    direction = q0[b, α] + q1[b, α]·j
 
-for output hogel ``i`` and direction ``j``; its labels (hogel-indexed maps) read hogel ``h0 + h1·i +
-label[b, α]``, one sample of one depth. :class:`IndexMap` holds those per-sample integers, :meth:`IndexMap.then`
-composes a further re-indexing (:class:`Step`) into it without touching the data, and :func:`gather` applies the
-map to a batch in one pass: the C++ kernel ``lftorch/kernels/gather.cpp`` where it is built, else ``torch.take``
-over the same offsets (the straightforward path; the two agree exactly, see the tests). Memory: the output and
-per-sample offset vectors ``(B, H)`` and ``(B, W)``; nothing the size of the source.
+for output hogel ``i`` and direction ``j``; its labels (hogel-indexed maps) read hogel ``p0 + p1·i + label[b, α]``,
+one sample of one depth. A shift-sum refocus (a :class:`Shift`) reads, along each axis, direction ``j`` at the
+position ``i - s[b]·(j - (A-1)/2)``, interpolated along hogels by the rules of the fused kernel
+(:func:`lftorch.kernels.taps.line_taps`, :func:`~lftorch.kernels.taps.axis_taps` along hogels: no data outside
+the band ``[-0.5, N-0.5]``, the edge half-sample clamped), so its taps depend on the direction and, at the
+border, on the hogel.
+
+:class:`IndexMap` is a chain of them on a source. Where each output column (and row) of the chain comes from is
+found by walking the chain backwards from the output (:meth:`IndexMap.tables`): per sample and axis, every output
+line ``i·A + j`` as a few source lines with weights, a table of the output's size, never the source's. :func:`gather`
+applies it to a batch in one pass: the C++ kernel ``lftorch/kernels/gather.cpp`` where it is built, else
+``torch.take`` over the same offsets (the straightforward path; the two agree, see the tests). Memory: the output
+and per-sample tables ``(B, H, T)`` and ``(B, W, T)``; nothing the size of the source.
 """
 
 from __future__ import annotations
 
 import ctypes
+import functools
 from dataclasses import dataclass
-from typing import Optional, Tuple
+from typing import NamedTuple, Optional, Tuple, Union
 
 import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["IndexMap", "Step", "gather", "gather_maps"]
+from ..kernels.taps import line_taps
+
+__all__ = ["IndexMap", "Step", "Shift", "Lines", "gather", "gather_maps"]
 
 Pair = Tuple[int, int]
+
+
+class Lines(NamedTuple):
+    """Where output lines come from at some point of a chain, per row ``r`` of the walk (an output axis of sample
+    ``r % B``; the rows of both axes are walked together where they have the same counts): axis ``axis[r]`` of
+    that point's image, output line ``i·A + j`` from its hogels ``hogel[r, i, j, t]`` (weights ``weight[r, i, j,
+    t]``; the ``j`` axis is 1 long until a refocus makes them depend on the direction) at direction
+    ``direction[r, j]``, output label ``i`` from hogel ``label[r, i]``; ``valid[r, i, j]``: whether the line has
+    data (``None``: all do)."""
+
+    axis: np.ndarray  # (R,) int64
+    hogel: np.ndarray  # (R, N, 1 or A, T) int64
+    weight: np.ndarray  # (R, N, 1 or A, T) float64
+    direction: np.ndarray  # (R, A) int64
+    label: np.ndarray  # (R, N) int64
+    valid: Optional[np.ndarray] = None  # (R, N, A) bool
+
+    @staticmethod
+    def output(batch: int, axes: Tuple[int, ...], hogels: int, directions: int) -> "Lines":
+        """The output's own lines along ``axes`` (rows ``k·B + b``: axis ``axes[k]`` of sample ``b``): line
+        ``i·A + j`` is hogel ``i``, direction ``j``."""
+        i, j = np.arange(hogels, dtype=np.int64), np.arange(directions, dtype=np.int64)
+        rows = batch * len(axes)
+        return Lines(np.repeat(np.asarray(axes, dtype=np.int64), batch),
+                     np.broadcast_to(i[None, :, None, None], (rows, hogels, 1, 1)), np.ones((rows, hogels, 1, 1)),
+                     np.broadcast_to(j[None], (rows, directions)), np.broadcast_to(i[None], (rows, hogels)))
+
+    def part(self, k: int, batch: int) -> "Lines":
+        """Rows ``k·B … (k+1)·B - 1``: one axis of every sample."""
+        return Lines(*(None if v is None else v[k * batch:(k + 1) * batch] for v in self))
+
+    def pruned(self) -> "Lines":
+        """Without the taps that weigh 0 for every line of every sample (a padded box, a shift by whole hogels)."""
+        if self.weight.shape[-1] == 1:
+            return self
+        keep = (self.weight.reshape(-1, self.weight.shape[-1]) != 0).any(axis=0)
+        if keep.all() or not keep.any():
+            return self
+        return self._replace(hogel=self.hogel[..., keep], weight=self.weight[..., keep])
+
+
+# Step.then's composition of the stacked terms (p0, p1, q0, q1, label): each composed term is a term of the first
+# step (_FACTOR picks p1 or q1) times the second's, plus the first's own offset where _ADDED is 1
+_FACTOR = np.array([1, 1, 3, 3, 1])
+_ADDED = np.array([1, 0, 1, 0, 1])
 
 
 @dataclass(frozen=True)
@@ -36,7 +91,7 @@ class Step:
     hogel ``p0 + p1·i + taps`` and direction ``q0 + q1·j``; labels at hogel ``p0 + p1·i + label``.
 
     ``hogels``, ``directions``: the counts it outputs, ``(x, y)``. numpy arrays (a map is a few hundred integers,
-    which numpy composes faster than torch dispatches): ``(B,)`` bool (``swap``), ``(B, 2)`` int64, or
+    which numpy handles faster than torch dispatches): ``(B,)`` bool (``swap``), ``(B, 2)`` int64, or
     ``(B, 2, T)`` (``taps``: offsets in previous hogels, int64, and their float64 ``weights``; ``T = 1`` for pure
     re-indexing)."""
 
@@ -52,101 +107,235 @@ class Step:
     label: np.ndarray
 
     @staticmethod
-    def identity(batch: int, hogels: Pair, directions: Pair) -> "Step":
-        zeros = np.zeros((batch, 2), dtype=np.int64)
-        return Step(tuple(hogels), tuple(directions), np.zeros(batch, dtype=bool), zeros, zeros + 1, zeros,
-                    zeros + 1, zeros[..., None], np.ones((batch, 2, 1)), zeros)
+    def of_terms(hogels: Pair, directions: Pair, swap: np.ndarray, terms: np.ndarray, taps: Optional[np.ndarray] = None,
+                 weights: Optional[np.ndarray] = None) -> "Step":
+        """The step of ``terms`` ``(B, 2, 5)`` (``p0, p1, q0, q1, label`` stacked, as :attr:`_terms` holds them) and
+        ``taps``, ``weights`` (``None``: one tap of weight 1 at 0), its stacked terms kept as they are."""
+        plain = taps is None
+        if plain:
+            taps, weights = np.zeros(terms.shape[:2] + (1,), dtype=np.int64), np.ones(terms.shape[:2] + (1,))
+        p0, p1, q0, q1, label = terms.transpose(2, 0, 1)
+        step = Step(tuple(hogels), tuple(directions), swap, p0, p1, q0, q1, taps, weights, label)
+        if plain:
+            step.__dict__["_terms"] = (terms, True)  # (a cached_property: known already)
+        return step
+
+    @property
+    def batch(self) -> int:
+        return self.swap.shape[0]
+
+    @functools.cached_property
+    def _terms(self) -> Tuple[np.ndarray, bool]:
+        """``p0, p1, q0, q1, label`` stacked ``(B, 2, 5)``, and whether the taps are one of weight 1 at 0."""
+        plain = self.taps.shape[-1] == 1 and not self.taps.any() and bool((self.weights == 1).all())
+        return np.stack([self.p0, self.p1, self.q0, self.q1, self.label], -1), plain
+
+    def then(self, after: "Step") -> "Step":
+        """This step followed by ``after`` (which re-indexes this step's output), as one step: per sample, output
+        axis ``α`` of ``after`` reads this step's axis ``α ^ after.swap``, so the affine terms compose
+        (``p0 + p1·(p0' + p1'·i + t') + t``) and the taps are every ``(after's tap, this tap)`` pair, in the order
+        the chain's walk (:meth:`pull` of each) gives them."""
+        swap = after.swap[:, None, None]
+        (mine, plain), (theirs, plain_after) = self._terms, after._terms
+        mine = np.where(swap, mine[:, ::-1], mine)  # this step's terms of the axis each output axis reads
+        # p0 + p1·p0', p1·p1', q0 + q1·q0', q1·q1', p1·label' + label
+        terms = mine[..., _FACTOR] * theirs + mine * _ADDED
+        if plain and plain_after:
+            return Step.of_terms(after.hogels, after.directions, self.swap ^ after.swap, terms)
+        own_taps, own_weights = (np.where(swap, v[:, ::-1], v) for v in (self.taps, self.weights))
+        flat = after.taps.shape[:2] + (-1,)
+        taps = (mine[..., 1, None, None] * after.taps[..., :, None] + own_taps[..., None, :]).reshape(flat)
+        weights = (after.weights[..., :, None] * own_weights[..., None, :]).reshape(flat)
+        return Step.of_terms(after.hogels, after.directions, self.swap ^ after.swap, terms, taps, weights)
+
+    def pull(self, lines: Lines) -> Lines:
+        """``lines`` (positions in this step's output) as positions in its input."""
+        rows, s = np.arange(len(lines.axis)) % self.batch, lines.axis
+        terms, plain = self._terms
+        p0, p1, q0, q1, label = terms[rows, s][:, :, None].transpose(1, 0, 2)  # each (R, 1)
+        hogel, weight = p0[..., None, None] + p1[..., None, None] * lines.hogel, lines.weight
+        if not plain:  # every (old tap, new tap) pair is a tap
+            taps, weights = self.taps[rows, s][:, None, None, None], self.weights[rows, s][:, None, None, None]
+            shape = (*hogel.shape[:3], -1)
+            hogel = (hogel[..., None] + taps).reshape(shape)
+            weight = (weight[..., None] * weights).reshape(shape)
+        return Lines(s ^ self.swap[rows], hogel, weight, q0 + q1 * lines.direction, p0 + p1 * lines.label + label,
+                     lines.valid)
+
+
+@dataclass(frozen=True)
+class Shift:
+    """The shift-sum refocus of each sample: along each axis, output ``(i, j)`` reads direction ``j`` at hogel
+    position ``i - shift[b]·(j - (A-1)/2)``, interpolated along hogels (``mode``) by the fused kernel's rules
+    (:func:`lftorch.kernels.taps.line_taps`): a position outside ``[-0.5, N-0.5]`` has no data (weight 0, the line
+    not valid), the edge half-sample repeats the edge hogel. Labels stay (the centre view does not move).
+    ``shift``: ``(B,)`` float64; ``hogels``, ``directions``: its (unchanged) counts."""
+
+    hogels: Pair
+    directions: Pair
+    shift: np.ndarray
+    mode: str
+
+    @property
+    def batch(self) -> int:
+        return self.shift.shape[0]
+
+    def _taps(self, n: int, a: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(hogel taps (T, B·n·a) int64, weights (T, B·n·a) float64, inside (B·n·a,) bool)`` of every output
+        line ``(b, i, j)`` of an axis of ``n`` hogels and ``a`` directions, flattened (tap-major: each tap is then
+        one ``np.take``): computed once, for both axes where they agree."""
+        cache = self.__dict__.setdefault("_cache", {})  # (a frozen dataclass: its fields stay as they are)
+        if (n, a) not in cache:
+            cache[n, a] = self._taps_of(n, a)
+        return cache[n, a]
+
+    def _taps_of(self, n: int, a: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        i, j = np.arange(n, dtype=np.float64)[:, None], np.arange(a, dtype=np.float64)[None, :]
+        hogel, weight, inside = line_taps(i - self.shift[:, None, None] * (j - (a - 1) / 2), n, self.mode)
+        flat = lambda t: np.ascontiguousarray(np.moveaxis(t, -1, 0)).reshape(t.shape[-1], -1)  # noqa: E731
+        return flat(hogel), flat(weight), inside.reshape(-1)
+
+    def output(self, axes: Tuple[int, ...]) -> Lines:
+        """:meth:`pull` of the refocused image's own lines along ``axes`` (:meth:`Lines.output`), read straight
+        from the tap tables: what a chain that ends in this refocus starts its walk from."""
+        n, a = self.hogels[axes[0]], self.directions[axes[0]]
+        taps, weights, inside = self._taps(n, a)
+        rows = self.batch * len(axes)
+
+        def per_line(t: np.ndarray) -> np.ndarray:  # (T, B·n·a) -> (R, n, a, T)
+            return np.tile(np.moveaxis(t.reshape(-1, self.batch, n, a), 0, -1), (len(axes), 1, 1, 1))
+
+        i, j = np.arange(n, dtype=np.int64), np.arange(a, dtype=np.int64)
+        return Lines(np.repeat(np.asarray(axes, dtype=np.int64), self.batch), per_line(taps), per_line(weights),
+                     np.broadcast_to(j[None], (rows, a)), np.broadcast_to(i[None], (rows, n)),
+                     np.tile(inside.reshape(self.batch, n, a), (len(axes), 1, 1)))
+
+    def pull(self, lines: Lines) -> Lines:
+        """``lines`` (positions in the refocused image) as taps of the image before it, with their validity."""
+        batch = len(lines.axis)
+        hogel = weight = inside = None
+        for s in (0, 1):
+            pick = lines.axis == s
+            if not pick.any():
+                continue
+            n, a = self.hogels[s], self.directions[s]
+            taps, weights, ins = self._taps(n, a)
+            # each line's entry of the tables, as one index into them flattened
+            sample = np.arange(batch)[:, None, None, None] % self.batch
+            at = (sample * n + lines.hogel) * a + lines.direction[:, None, :, None]  # (R, N, A, T)
+            new = (np.moveaxis(taps.take(at, axis=1), 0, -1), np.moveaxis(weights.take(at, axis=1), 0, -1),
+                   ins.take(at))  # (R, N, A, T, T') twice, (R, N, A, T)
+            if hogel is None:
+                hogel, weight, inside = new
+            else:  # the axes' counts differ and samples read both: each sample its own axis's
+                p = pick[:, None, None, None]
+                hogel, weight, inside = (np.where(p[..., None], new[0], hogel),
+                                         np.where(p[..., None], new[1], weight), np.where(p, new[2], inside))
+        shape = (*hogel.shape[:3], -1)
+        weight = (lines.weight[..., None] * weight).reshape(shape)
+        # a line has data where every tap it reads with a weight does
+        valid = np.where(lines.weight != 0, inside, True).all(-1)
+        valid = valid if lines.valid is None else valid & lines.valid
+        return lines._replace(hogel=hogel.reshape(shape), weight=weight, valid=valid)
 
 
 @dataclass(frozen=True)
 class IndexMap:
-    """Where each output sample of a batch comes from in the source (the module docstring's form).
-
-    ``source_hogels``, ``source_directions``: the source's counts ``(x, y)``; the other fields as :class:`Step`'s,
-    relative to the source."""
+    """A chain of :class:`Step` and :class:`Shift` on a source of ``source_hogels``, ``source_directions``
+    (``(x, y)``), for a batch of ``batch``; :attr:`tables`: where each output line comes from."""
 
     source_hogels: Pair
     source_directions: Pair
-    step: Step
+    batch: int
+    steps: Tuple[Union[Step, Shift], ...] = ()
 
     @staticmethod
     def identity(batch: int, hogels: Pair, directions: Pair) -> "IndexMap":
-        return IndexMap(tuple(hogels), tuple(directions), Step.identity(batch, hogels, directions))
-
-    @property
-    def batch(self) -> int:
-        return self.step.swap.shape[0]
+        return IndexMap(tuple(hogels), tuple(directions), int(batch))
 
     @property
     def hogels(self) -> Pair:
-        return self.step.hogels
+        return self.steps[-1].hogels if self.steps else self.source_hogels
 
     @property
     def directions(self) -> Pair:
-        return self.step.directions
+        return self.steps[-1].directions if self.steps else self.source_directions
 
     @property
-    def boxed(self) -> bool:
-        """Whether any sample averages several source hogels (a box scale)."""
-        return self.step.taps.shape[-1] > 1
+    def shifted(self) -> bool:
+        """Whether a refocus is in the chain."""
+        return any(isinstance(step, Shift) for step in self.steps)
 
-    def then(self, step: Step) -> "IndexMap":
-        """This map followed by ``step`` (which re-indexes this map's output), as one map."""
-        m = self.step
-        if step.swap.shape[0] != self.batch:
-            raise ValueError(f"a step for a batch of {step.swap.shape[0]} cannot follow a map of {self.batch}")
-        # step's output axis α reads this map's output axis α ^ swap: pick this map's terms of that axis
-        axis = np.stack([step.swap, ~step.swap], axis=1).astype(np.int64)  # (B, 2)
-        h0, h1, d0, d1, label = (np.take_along_axis(t, axis, 1) for t in (m.p0, m.p1, m.q0, m.q1, m.label))
-        taps, weights = (np.take_along_axis(t, axis[..., None], 1) for t in (m.taps, m.weights))
-        # every (old tap, new tap) pair is a tap of the composition: offsets add, weights multiply
-        batch = self.batch
-        new_taps = (taps[..., :, None] + h1[..., None, None] * step.taps[..., None, :]).reshape(batch, 2, -1)
-        new_weights = (weights[..., :, None] * step.weights[..., None, :]).reshape(batch, 2, -1)
-        composed = Step(step.hogels, step.directions, m.swap ^ step.swap, h0 + h1 * step.p0, h1 * step.p1,
-                        d0 + d1 * step.q0, d1 * step.q1, new_taps, new_weights, label + h1 * step.label)
-        return IndexMap(self.source_hogels, self.source_directions, composed)
+    @functools.cached_property
+    def weighted(self) -> bool:
+        """Whether any output sample is a weighted sum of source samples (a box scale, a refocus)."""
+        return any(t.weight.shape[-1] > 1 or bool((t.weight != 1).any()) for t in self.tables)
 
-    def _axis(self, axis: int, per_direction: bool) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(source axis (B,), source pixel index (B, n, T), weight (B, n, T))`` of output axis ``axis``: pixels
-        ``i·A + j`` of the integral image (``per_direction``), or hogels ``i`` of a label map (its one tap)."""
-        m = self.step
-        source = m.swap.astype(np.int64) ^ axis  # (B,)
-        i = np.arange(m.hogels[axis], dtype=np.int64)
-        hogel = (m.p0[:, axis, None] + m.p1[:, axis, None] * i)[:, :, None]  # (B, N, 1)
-        if not per_direction:
-            pixel = hogel + m.label[:, axis, None, None]
-            self._check_range(axis, source, pixel[..., None], np.zeros((1, 1, 1, 1), dtype=np.int64), False)
-            return source, pixel, np.ones(pixel.shape)
-        j = np.arange(m.directions[axis], dtype=np.int64)
-        hogel = hogel[:, :, :, None] + m.taps[:, axis, None, None, :]  # (B, N, 1, T)
-        direction = (m.q0[:, axis, None] + m.q1[:, axis, None] * j)[:, None, :, None]  # (B, 1, A, 1)
-        self._check_range(axis, source, hogel, direction, True)
-        count = np.asarray(self.source_directions, dtype=np.int64)[source][:, None, None, None]
-        pixel = (hogel * count + direction).reshape(self.batch, -1, hogel.shape[-1])  # (B, N·A, T)
-        weight = np.broadcast_to(m.weights[:, axis, None, :], pixel.shape)
-        return source, pixel, weight
+    def then(self, step: Union[Step, Shift]) -> "IndexMap":
+        """This map followed by ``step`` (which re-indexes this map's output), as one map: two steps in a row
+        compose into one (:meth:`Step.then`), so the walk back from the output meets each run of them once."""
+        if step.batch != self.batch:
+            raise ValueError(f"a step for a batch of {step.batch} cannot follow a map of {self.batch}")
+        if self.steps and isinstance(step, Step) and isinstance(self.steps[-1], Step):
+            return IndexMap(self.source_hogels, self.source_directions, self.batch,
+                            self.steps[:-1] + (self.steps[-1].then(step),))
+        return IndexMap(self.source_hogels, self.source_directions, self.batch, self.steps + (step,))
 
-    def _check_range(self, axis: int, source: np.ndarray, hogel: np.ndarray, direction: np.ndarray,
-                     tapped: bool) -> None:
-        """Every index inside the source: a map built from checked steps always is; this guards the kernel."""
-        hogels = np.asarray(self.source_hogels)[source][:, None, None, None]
-        directions = np.asarray(self.source_directions)[source][:, None, None, None]
-        if tapped:
-            hogel = np.where(self.step.weights[:, axis, None, None, :] != 0, hogel, 0)
-        if (hogel < 0).any() or (hogel >= hogels).any() or (direction < 0).any() or (direction >= directions).any():
-            raise ValueError(f"index map reads outside the source ({self.source_hogels} hogels, "
-                             f"{self.source_directions} directions) along output axis {axis}")
+    @functools.cached_property
+    def tables(self) -> Tuple[Lines, Lines]:
+        """The source lines of the output's columns (x) and rows (y): the chain walked back from the output, checked
+        to lie inside the source, as :class:`Lines` flattened over the output lines: ``hogel (B, N·A, T)`` holds
+        each output line's source lines ``hogel·A + direction``, ``weight`` the same shape, ``valid (B, N·A)``."""
+        square = self.hogels[0] == self.hogels[1] and self.directions[0] == self.directions[1]
+        walked = []
+        for axes in ((0, 1),) if square else ((0,), (1,)):
+            steps = list(self.steps)
+            if steps and isinstance(steps[-1], Shift):  # its tables are the output's lines already
+                lines = steps.pop().output(axes)
+            else:
+                lines = Lines.output(self.batch, axes, self.hogels[axes[0]], self.directions[axes[0]])
+            for step in reversed(steps):
+                lines = step.pull(lines)
+            lines = lines.pruned()
+            walked += [lines.part(k, self.batch) for k in range(len(axes))]
+        out = []
+        for axis, lines in enumerate(walked):
+            hogels, directions = (np.asarray(c, dtype=np.int64)[lines.axis] for c in (self.source_hogels,
+                                                                                       self.source_directions))
+            for v, n in ((lines.hogel, hogels), (lines.direction, directions), (lines.label, hogels)):
+                if (v < 0).any() or (v >= n.reshape((-1,) + (1,) * (v.ndim - 1))).any():
+                    raise ValueError(f"index map reads outside the source ({self.source_hogels} hogels, "
+                                     f"{self.source_directions} directions) along output axis {axis}")
+            # every output line i·A + j as source lines hogel·A + direction
+            line = lines.hogel * directions[:, None, None, None] + lines.direction[:, None, :, None]  # (B, N, A, T)
+            flat = (len(line), -1, line.shape[-1])
+            out.append(lines._replace(hogel=line.reshape(flat), weight=np.broadcast_to(lines.weight, line.shape)
+                                      .copy().reshape(flat), valid=None if lines.valid is None else
+                                      lines.valid.reshape(len(line), -1)))
+        return tuple(out)
+
+    def valid(self, dtype: torch.dtype = torch.float32) -> Optional[Tensor]:
+        """``(B, 1, H, W)``: 1 where an output ray has data, 0 where a refocus shifted it in from outside; ``None``
+        where every ray has data."""
+        if all(t.valid is None for t in self.tables):
+            return None
+        vx, vy = (torch.ones(self.batch, t.hogel.shape[1], dtype=dtype) if t.valid is None else
+                  torch.from_numpy(t.valid).to(dtype) for t in self.tables)
+        return torch.mul(vy[:, None, :, None], vx[:, None, None, :])
 
 
 def _offsets(t: Tensor, index: IndexMap, per_direction: bool = True):
     """``(base (B,), row offsets (B, R, Tr), row weights, column offsets (B, Q, Tc), column weights)`` of ``index``
     on ``t``, in elements of ``t``'s storage from its first element (numpy, int64 and float64)."""
-    stride_b, stride_c, stride_y, stride_x = t.stride()
-    axis_stride = np.asarray([stride_x, stride_y], dtype=np.int64)
-    (src_c, col, col_w), (src_r, row, row_w) = (index._axis(a, per_direction) for a in (0, 1))
-    return (np.arange(index.batch, dtype=np.int64) * stride_b, row * axis_stride[src_r][:, None, None], row_w,
-            col * axis_stride[src_c][:, None, None], col_w)
+    axis_stride = np.asarray([t.stride(3), t.stride(2)], dtype=np.int64)
+    parts = []
+    for lines in index.tables:
+        stride = axis_stride[lines.axis][:, None, None]
+        if per_direction:
+            parts += [lines.hogel * stride, lines.weight]
+        else:
+            parts += [lines.label[..., None] * stride, np.ones(lines.label.shape + (1,))]
+    return (np.arange(index.batch, dtype=np.int64) * t.stride(0), *parts[2:], *parts[:2])
 
 
 def gather(t: Tensor, index: IndexMap, per_direction: bool = True) -> Tensor:
@@ -159,7 +348,7 @@ def gather(t: Tensor, index: IndexMap, per_direction: bool = True) -> Tensor:
     if t.ndim != 4 or t.shape[0] != index.batch or tuple(t.shape[-2:]) != shape:
         raise ValueError(f"gather: expected ({index.batch}, C, {shape[0]}, {shape[1]}), got {tuple(t.shape)}")
     base, row, row_w, col, col_w = _offsets(t, index, per_direction)
-    weighted = per_direction and index.boxed
+    weighted = per_direction and index.weighted
     lib = _library()
     if lib is not None and t.device.type == "cpu" and not (t.requires_grad and torch.is_grad_enabled()):
         kind = (1 if t.dtype == torch.float32 else 2 if t.dtype == torch.float64 else -1) if weighted else 0
@@ -180,8 +369,9 @@ def gather(t: Tensor, index: IndexMap, per_direction: bool = True) -> Tensor:
 def _gather_torch(t: Tensor, base: np.ndarray, stride_c: int, row: np.ndarray, row_w: np.ndarray, col: np.ndarray,
                   col_w: np.ndarray, weighted: bool) -> Tensor:
     """The straightforward path: every tap pair's elements by ``torch.take`` over the storage ``t`` spans, summed
-    with their weights (differentiable)."""
+    with their weights (differentiable; integer data summed in float64 and rounded back)."""
     device = t.device
+    compute = t.dtype if t.is_floating_point() or not weighted else torch.float64
     span = 1 + sum((n - 1) * s for n, s in zip(t.shape, t.stride()))
     flat = t.as_strided((span,), (1,))
     base, row, row_w, col, col_w = (torch.from_numpy(np.ascontiguousarray(a)) for a in (base, row, row_w, col, col_w))
@@ -191,12 +381,12 @@ def _gather_torch(t: Tensor, base: np.ndarray, stride_c: int, row: np.ndarray, r
     for u in range(row.shape[2]):
         for v in range(col.shape[2]):
             index = lead + row[:, None, :, u, None] + col[:, None, None, :, v]
-            part = flat.take(index.to(device))
+            part = flat.take(index.to(device)).to(compute)
             if weighted:
-                weight = (row_w[:, None, :, u, None] * col_w[:, None, None, :, v]).to(device, t.dtype)
+                weight = (row_w[:, None, :, u, None] * col_w[:, None, None, :, v]).to(device, compute)
                 part = part * weight
             out = part if out is None else out + part
-    return out.contiguous()
+    return (out if compute == t.dtype else out.round().to(t.dtype)).contiguous()
 
 
 def gather_maps(maps: Tuple[Optional[Tensor], ...], index: IndexMap) -> Tuple[Optional[Tensor], ...]:
