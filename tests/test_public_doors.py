@@ -7,6 +7,7 @@ module shared by threads, a ``dz`` the caller changes afterwards, a bool or floa
 """
 
 import dataclasses
+import math
 import subprocess
 import sys
 import threading
@@ -17,6 +18,8 @@ import torch
 
 from lftorch import Frame, FrameTranslation, translate
 from lftorch.checks import _cgroup_room, has_internal_overlap
+from lftorch.depth_translation import depth_translate
+from lftorch.kernels import depth as depth_kernel
 from lftorch.kernels import fused
 from lftorch.translation import KERNELS, PLANS, plan_translation, run_plan, sample_rays, source_coordinates
 from test_translate import CASES, _lf
@@ -224,3 +227,39 @@ def test_memory_limit_of_the_cgroup(tmp_path):
     assert _cgroup_room(str(v1), str(tmp_path / "missing")) is None
     frame = Frame(hogels=4, directions=2, fov_deg=30, size=1.0)
     assert translate(torch.rand(1, 1, 8, 8), frame, frame).shape == (1, 1, 8, 8)  # the check runs here as well
+
+
+@pytest.mark.skipif(not depth_kernel.available(), reason="the C++ depth kernel is not built here")
+def test_depth_kernel_checks_what_the_cpp_code_reads(monkeypatch):
+    """A short stack or lines read out of bounds, a NaN direction indexed anywhere, a march too long for memory
+    aborted the process (std::bad_alloc across the C ABI); now each is a Python error naming the input."""
+    src = Frame(hogels=16, directions=3, fov_deg=20, size=4.0)
+    dst = src.replace(directions=5)
+    lf, disparity = _lf(src, batch=2), torch.rand(1, 1, 16, 16) - 0.5
+    calls, guided = [], depth_kernel.guided
+    monkeypatch.setattr(depth_kernel, "guided", lambda *args: calls.append(args) or guided(*args))
+    expected = depth_translate(lf, src, dst, disparity, return_mask=True)
+    state, lines_x, lines_y, count, stack, hogels, directions, taps, planar_j, mode, planar, has_data, w = calls[0]
+    rest = (hogels, directions, taps, planar_j, mode, planar, has_data, w)
+    with pytest.raises(ValueError, match="stack must be"):
+        guided(state, lines_x, lines_y, count, stack[..., :-1], *rest)
+    with pytest.raises(ValueError, match="lines_x must be"):
+        depth_kernel.surface(state, (lines_x[0][:, :-1], lines_x[1]), lines_y, count)
+    with pytest.raises(ValueError, match="lines_y must be"):
+        guided(state, lines_x, (lines_y[0][:1], lines_y[1][:1]), count, stack, *rest)
+    with pytest.raises(ValueError, match="planar_j .* must be finite"):
+        guided(state, lines_x, lines_y, count, stack, hogels, directions, taps,
+               (planar_j[0] * math.nan, planar_j[1]), mode, planar, has_data, w)
+    with pytest.raises(ValueError, match="taps must be"):
+        guided(state, lines_x, lines_y, count, stack, hogels, directions, (taps[0][:, :1], taps[1]), planar_j, mode,
+               planar, has_data, w)
+    with pytest.raises(ValueError, match="planar must be"):
+        guided(state, lines_x, lines_y, count, stack, *rest[:5], planar[..., 1:], has_data, w)
+    with pytest.raises(ValueError, match="count"):
+        depth_kernel.surface(state, lines_x, lines_y, 0)
+    with pytest.raises(ValueError, match="edge must be"):
+        depth_kernel.Surface(state.disparity, state.edge[..., 1:], state.ends, 2, 0.25, 1.0, None)
+    with pytest.raises(MemoryError, match="out of memory"):
+        depth_kernel.surface(state, lines_x, lines_y, 2**42)  # a march of 16 TiB: bad_alloc, an abort before
+    image, mask = guided(state, lines_x, lines_y, count, stack, *rest)
+    assert torch.equal(image.reshape(expected[0].shape), expected[0])

@@ -10,6 +10,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <new>
 #include <thread>
 #include <vector>
 
@@ -176,9 +177,28 @@ template <typename Body>
 void parallel(int64_t items, int threads, Body body) {
     const int64_t n = std::max<int64_t>(1, std::min<int64_t>(threads, items));
     std::vector<std::thread> pool;
-    for (int64_t t = 1; t < n; ++t) pool.emplace_back(body, items * t / n, items * (t + 1) / n);
+    try {
+        for (int64_t t = 1; t < n; ++t) pool.emplace_back(body, items * t / n, items * (t + 1) / n);
+    } catch (...) {  // a thread that cannot start: the started ones joined first (a joinable one left aborts)
+        for (auto& thread : pool) thread.join();
+        throw;
+    }
     body(0, items / n);
     for (auto& thread : pool) thread.join();
+}
+
+// Runs an entry point's work: 0, or 3 where memory ran out and 4 for any other C++ exception (none crosses the
+// C ABI, where it would abort the process).
+template <typename Work>
+int guarded(Work work) {
+    try {
+        work();
+        return 0;
+    } catch (const std::bad_alloc&) {
+        return 3;
+    } catch (...) {  // std::system_error where a thread cannot start, among others
+        return 4;
+    }
 }
 
 // Four channels of one sample.
@@ -302,31 +322,33 @@ void guided_ray(const Surface& s, const Guided& g, const Lines& x, const Lines& 
 
 extern "C" {
 
-// The surface each ray (b, r, k) meets: out (batch, R, K). Returns 0.
+// The surface each ray (b, r, k) meets: out (batch, R, K). Returns 0, or guarded's 3 or 4.
 int lftorch_depth_surface(const float* disp, const uint8_t* edge, int64_t batch, int64_t ny, int64_t nx,
                           const float* nearest, const float* farthest, int64_t count, int64_t steps, float tolerance,
                           float nearer, int has_y, float ya, float yb, float yc, float yd, const float* px,
                           const float* qx, int64_t cols, const float* py, const float* qy, int64_t rows, float* out,
                           int threads) {
-    const std::vector<float> shares = march_shares(count);
-    const int64_t tiles_y = (ny + TILE - 1) / TILE, tiles_x = (nx + TILE - 1) / TILE;
-    const std::vector<float> tiles = tile_maxima(disp, batch, ny, nx, nearer, tiles_y, tiles_x);
-    const Surface s{disp,  edge,      ny,     nx,    nearest, farthest, count,        shares.data(), steps,
-                    tolerance, nearer, has_y, ya, yb,       yc,       yd,    tiles.data(), tiles_y,       tiles_x};
-    parallel(batch * rows, threads, [&](int64_t first, int64_t last) {
-        for (int64_t item = first; item < last; ++item) {
-            const int64_t b = item / rows, r = item % rows;
-            for (int64_t k = 0; k < cols; ++k)
-                out[item * cols + k] = surface(s, b, px[b * cols + k], qx[b * cols + k], py[b * rows + r],
-                                               qy[b * rows + r]);
-        }
+    return guarded([&] {
+        const std::vector<float> shares = march_shares(count);
+        const int64_t tiles_y = (ny + TILE - 1) / TILE, tiles_x = (nx + TILE - 1) / TILE;
+        const std::vector<float> tiles = tile_maxima(disp, batch, ny, nx, nearer, tiles_y, tiles_x);
+        const Surface s{disp,  edge,      ny,     nx,    nearest, farthest, count,        shares.data(), steps,
+                        tolerance, nearer, has_y, ya, yb,       yc,       yd,    tiles.data(), tiles_y,       tiles_x};
+        parallel(batch * rows, threads, [&](int64_t first, int64_t last) {
+            for (int64_t item = first; item < last; ++item) {
+                const int64_t b = item / rows, r = item % rows;
+                for (int64_t k = 0; k < cols; ++k)
+                    out[item * cols + k] = surface(s, b, px[b * cols + k], qx[b * cols + k], py[b * rows + r],
+                                                   qy[b * rows + r]);
+            }
+        });
     });
-    return 0;
 }
 
 // The way back of the rays (b, r, k): their visibility-weighted sums over their direction taps, the planar
 // translation blended in, out (batch, channels, R, K), and the sums' weight at most 1 (batch, R, K); `stack` holds
-// (channels / 4 + 1)·4 floats per sample (Guided::stack). Returns 0, or 1 for arguments it does not take.
+// (channels / 4 + 1)·4 floats per sample (Guided::stack). Returns 0, 1 for arguments it does not take, or
+// guarded's 3 or 4.
 int lftorch_depth_guided(const float* disp, const uint8_t* edge, int64_t batch, int64_t ny, int64_t nx,
                          const float* nearest, const float* farthest, int64_t count, int64_t steps, float tolerance,
                          float nearer, int has_y, float ya, float yb, float yc, float yd, const float* px,
@@ -336,22 +358,23 @@ int lftorch_depth_guided(const float* disp, const uint8_t* edge, int64_t batch, 
                          const double* j_y, int nearest_mode, const float* planar, const float* has_data,
                          float planar_weight, float* out, float* confidence, int threads) {
     if (dirs_x < 1 || dirs_y < 1 || hogels_x < 1 || hogels_y < 1) return 1;
-    const std::vector<float> shares = march_shares(count);
-    const int64_t tiles_y = (ny + TILE - 1) / TILE, tiles_x = (nx + TILE - 1) / TILE;
-    const std::vector<float> tiles = tile_maxima(disp, batch, ny, nx, nearer, tiles_y, tiles_x);
-    const Surface s{disp,  edge,      ny,     nx,    nearest, farthest, count,        shares.data(), steps,
-                    tolerance, nearer, has_y, ya, yb,       yc,       yd,    tiles.data(), tiles_y,       tiles_x};
-    const Guided g{stack, channels, channels / 4 + 1, hogels_y, hogels_x, dirs_y, dirs_x, taps_x, taps_y, j_x, j_y,
-                   nearest_mode, planar, has_data, planar_weight, out, confidence};
-    const Lines x{px, qx, cols}, y{py, qy, rows};
-    parallel(batch * rows, threads, [&](int64_t first, int64_t last) {
-        std::vector<Lanes> sample(g.groups), total(g.groups);
-        for (int64_t item = first; item < last; ++item) {
-            const int64_t b = item / rows, r = item % rows;
-            for (int64_t k = 0; k < cols; ++k) guided_ray(s, g, x, y, b, r, k, sample.data(), total.data());
-        }
+    return guarded([&] {
+        const std::vector<float> shares = march_shares(count);
+        const int64_t tiles_y = (ny + TILE - 1) / TILE, tiles_x = (nx + TILE - 1) / TILE;
+        const std::vector<float> tiles = tile_maxima(disp, batch, ny, nx, nearer, tiles_y, tiles_x);
+        const Surface s{disp,  edge,      ny,     nx,    nearest, farthest, count,        shares.data(), steps,
+                        tolerance, nearer, has_y, ya, yb,       yc,       yd,    tiles.data(), tiles_y,       tiles_x};
+        const Guided g{stack, channels, channels / 4 + 1, hogels_y, hogels_x, dirs_y, dirs_x, taps_x, taps_y, j_x, j_y,
+                       nearest_mode, planar, has_data, planar_weight, out, confidence};
+        const Lines x{px, qx, cols}, y{py, qy, rows};
+        parallel(batch * rows, threads, [&](int64_t first, int64_t last) {
+            std::vector<Lanes> sample(g.groups), total(g.groups);
+            for (int64_t item = first; item < last; ++item) {
+                const int64_t b = item / rows, r = item % rows;
+                for (int64_t k = 0; k < cols; ++k) guided_ray(s, g, x, y, b, r, k, sample.data(), total.data());
+            }
+        });
     });
-    return 0;
 }
 
 }  // extern "C"

@@ -39,6 +39,26 @@ def available() -> bool:
     return _library() is not None
 
 
+def _check(name: str, t: Tensor, shape: tuple[int, ...]) -> None:
+    """``t`` must be a CPU tensor of ``shape``: what the C++ code reads (its checks come before any call)."""
+    if not isinstance(t, Tensor) or t.device.type != "cpu" or tuple(t.shape) != tuple(shape):
+        got = f"{tuple(t.shape)} on {t.device}" if isinstance(t, Tensor) else type(t).__name__
+        raise ValueError(f"the depth kernel's {name} must be a CPU tensor of shape {tuple(shape)}, got {got}")
+
+
+def _run(function, *args) -> int:
+    """Call an entry point; its C++ errors come back as Python ones (never an abort)."""
+    lib = _library()
+    if lib is None:
+        raise RuntimeError("lftorch's depth kernel is not built here (depth.available() is False)")
+    status = getattr(lib, function)(*args)
+    if status == 3:
+        raise MemoryError("lftorch's depth kernel: out of memory")
+    if status == 4:
+        raise RuntimeError("lftorch's depth kernel failed (a C++ exception: a thread that could not start?)")
+    return status
+
+
 class Surface:
     """What both entry points share: the disparity map, its occluding edges and how rays are marched through it
     (see :func:`lftorch.depth_translation.surface_disparity`), as contiguous CPU tensors.
@@ -53,6 +73,15 @@ class Surface:
 
     def __init__(self, disparity: Tensor, edge: Tensor, ends: tuple[Tensor, Tensor], steps: int, tolerance: float,
                  nearer: float, to_y: tuple[float, float, float, float] | None):
+        if not isinstance(disparity, Tensor) or disparity.ndim != 4 or disparity.shape[1] != 1:
+            raise ValueError(f"the depth kernel's disparity must be a (B, 1, Ny, Nx) tensor, got "
+                             f"{tuple(disparity.shape) if isinstance(disparity, Tensor) else type(disparity).__name__}")
+        _check("disparity", disparity, disparity.shape)
+        _check("edge", edge, disparity.shape)
+        for end in ends:
+            _check("ends", end, (disparity.shape[0], 1, 1))
+        if not (isinstance(steps, int) and steps >= 0):
+            raise ValueError(f"the depth kernel's steps must be a non-negative integer, got {steps!r}")
         self.disparity = disparity.detach().to(torch.float32).contiguous()
         self.edge = (edge != 0).to(torch.uint8).contiguous()
         self.ends = [e.detach().to(torch.float32).contiguous() for e in ends]
@@ -63,8 +92,14 @@ class Surface:
                   count: int) -> tuple[list, list]:
         """The C arguments for rays with these lines (each ``(B, K)`` and ``(B, R)``) marched in ``count`` samples,
         and the tensors they point into (kept alive by the caller)."""
-        keep = [t.detach().to(torch.float32).contiguous() for t in (*lines_x, *lines_y)]
         batch, ny, nx = self.disparity.shape[0], *self.disparity.shape[-2:]
+        for name, (p, q) in (("lines_x", lines_x), ("lines_y", lines_y)):
+            _check(name, p, (batch, p.shape[-1] if isinstance(p, Tensor) else -1))
+            _check(name, q, p.shape)
+        if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+            raise ValueError(f"the depth kernel's count (the march's samples) must be a positive integer, got "
+                             f"{count!r}")
+        keep = [t.detach().to(torch.float32).contiguous() for t in (*lines_x, *lines_y)]
         px, qx, py, qy = keep
         args = [self.disparity.data_ptr(), self.edge.data_ptr(), batch, ny, nx, self.ends[0].data_ptr(),
                 self.ends[1].data_ptr(), count, self.steps, self.tolerance, self.nearer, *self.to_y, px.data_ptr(),
@@ -78,7 +113,7 @@ def surface(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tenso
     args, keep = state.arguments(lines_x, lines_y, count)
     batch, cols, rows = state.disparity.shape[0], keep[0].shape[1], keep[2].shape[1]
     out = torch.empty(batch, rows, cols, dtype=torch.float32)
-    _library().lftorch_depth_surface(*args, out.data_ptr(), torch.get_num_threads())
+    _run("lftorch_depth_surface", *args, out.data_ptr(), torch.get_num_threads())
     return out
 
 
@@ -103,7 +138,20 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
     """
     args, keep = state.arguments(lines_x, lines_y, count)
     batch, cols, rows = state.disparity.shape[0], keep[0].shape[1], keep[2].shape[1]
-    channels = stack.shape[1] - 1
+    (nx, ny), (ax, ay) = hogels, directions
+    if mode not in ("nearest", "bilinear") or min(nx, ny, ax, ay) < 1:
+        raise ValueError(f"the depth kernel takes mode 'nearest' or 'bilinear' and a source of at least one hogel "
+                         f"and direction per axis, got {mode!r}, {hogels} hogels × {directions} directions")
+    channels = stack.shape[1] - 1 if isinstance(stack, Tensor) and stack.ndim == 3 else -1
+    _check("stack", stack, (batch, max(channels, 0) + 1, nx * ax * ny * ay))
+    _check("taps", taps[0], (batch, ax, 4))
+    _check("taps", taps[1], (batch, ay, 4))
+    _check("planar_j", planar_j[0], (batch, cols))
+    _check("planar_j", planar_j[1], (batch, rows))
+    if not all(bool(torch.isfinite(j).all()) for j in planar_j):  # a NaN direction would index anywhere
+        raise ValueError("the depth kernel's planar_j (the planar source directions) must be finite")
+    _check("planar", planar, (batch, channels, rows, cols))
+    _check("has_data", has_data, (batch, 1, rows, cols))
     # channels last, zero-padded to whole groups of four (the kernel's vector lanes): a tap's values together
     padded = torch.zeros(batch, stack.shape[2], (channels // 4 + 1) * 4, dtype=torch.float32)
     padded[..., :channels + 1] = stack.detach().transpose(1, 2)
@@ -112,10 +160,9 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
     planar, has_data = (t.detach().to(torch.float32).contiguous() for t in (planar, has_data))
     out = torch.empty(batch, channels, rows, cols, dtype=torch.float32)
     weight = torch.empty(batch, 1, rows, cols, dtype=torch.float32)
-    (nx, ny), (ax, ay) = hogels, directions
-    status = _library().lftorch_depth_guided(
-        *args, padded.data_ptr(), channels, ny, nx, ay, ax, taps_x.data_ptr(), taps_y.data_ptr(), j_x.data_ptr(),
-        j_y.data_ptr(), 1 if mode == "nearest" else 0, planar.data_ptr(), has_data.data_ptr(), planar_weight,
+    status = _run(
+        "lftorch_depth_guided", *args, padded.data_ptr(), channels, ny, nx, ay, ax, taps_x.data_ptr(),
+        taps_y.data_ptr(), j_x.data_ptr(), j_y.data_ptr(), 1 if mode == "nearest" else 0, planar.data_ptr(), has_data.data_ptr(), planar_weight,
         out.data_ptr(), weight.data_ptr(), torch.get_num_threads())
     if status != 0:
         raise ValueError(f"the depth kernel does not take a source of {hogels} hogels × {directions} directions")
