@@ -348,7 +348,8 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
     taps = [_tap_coefficients(src, z_src, frame_d, axis) for axis in (0, 1)]
     planar_j = [source_coordinates(src, dst, axis, dz)[1].flatten(1) for axis in (0, 1)]  # (B, M) per axis
     # one march for the source's rays and the destination's, so that a ray of both meets the same surface
-    count = max(_march_count(*both, _ends(disp, nearer), to_y, MARCH_SPACING) for both in (own_lines, lines))
+    count = max(_march_count(*both, _ends(disp, nearer), to_y, MARCH_SPACING) for both in (own_lines, lines)) \
+        if batch else 1  # (an empty batch has no rays to march)
     if _fast_path(x, disp):
         ends = _ends(disp, nearer)
         state = depth_kernel.Surface(disp, _edges(disp), ends, REFINE_STEPS, VISIBILITY_TOLERANCE, nearer, to_y)

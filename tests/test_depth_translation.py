@@ -157,6 +157,16 @@ def test_batch_with_per_sample_disparity(card):
     assert torch.equal(module(small[None], disp)[0], depth_translate(small, kept, FRAME, disp, FRAME))
 
 
+def test_an_empty_batch_is_an_empty_output(card):
+    """A batch of none (a DataLoader's last, filtered batch) raised from the march's length (a max over no rays)."""
+    _, small, kept, disp = card
+    full = depth_translate(small[None], kept, FRAME, disp, FRAME, return_mask=True)
+    for needs_grad in (False, True):  # the C++ path and the torch path
+        image, mask = depth_translate(small[None, :][:0].clone().requires_grad_(needs_grad), kept, FRAME, disp, FRAME,
+                                      return_mask=True)
+        assert image.shape == (0, *full[0].shape[1:]) and mask.shape == (0, *full[1].shape[1:])
+
+
 def test_gradients():
     frame = Frame(hogels=6, directions=3, fov_deg=40, size=2.0)
     dst = frame.replace(directions=4, z=0.1)
