@@ -421,8 +421,10 @@ def _guided(stack: Tensor, src: Frame, disp: Tensor, lines_x, lines_y, to_y, nea
             sample = _sample(stack, i_x.clamp(0, nx - 1), i_y.clamp(0, ny - 1), jx[:, None], jy[:, :, None],
                              ax, ay, width, mode)
             seen = torch.exp(-((sample[:, -1:] - u[:, None]) / VISIBILITY_TOLERANCE).square())
-            w = (wx.to(dtype)[:, None, None] * wy.to(dtype)[:, None, :, None]) * seen * inside[:, None]
-            total = total + w * sample[:, :-1]
+            direction = wx.to(dtype)[:, None, None] * wy.to(dtype)[:, None, :, None]
+            w = direction * seen * inside[:, None]
+            # a tap outside or of direction weight 0 adds nothing, as in the C++ kernel (0·NaN would add a NaN)
+            total = total + torch.where(inside[:, None] & (direction != 0), w * sample[:, :-1], 0)
             weight = weight + w
     return total, weight
 

@@ -214,6 +214,28 @@ def test_fast_path_agrees_with_the_torch_path():
         assert float(seen.mean()) > 0.5  # the taps see their points: the sums compared are not the planar fill
 
 
+@pytest.mark.skipif(not depth_kernel.available(), reason="the C++ depth kernel is not built here")
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_a_non_finite_pixel_reaches_the_same_rays_on_both_paths(monkeypatch, bad):
+    """The torch path added its taps of weight 0 as 0·value: a NaN or inf pixel made NaN of 38 rays that never
+    read it, where the C++ kernel (which skips those taps) had 17. The planar fill is the same on both paths here
+    (no gradient needed), so the paths differ only in the way back."""
+    src = Frame(hogels=16, directions=3, fov_deg=20, size=4.0)
+    dst = src.replace(directions=5, z=0.2)
+    gen = torch.Generator().manual_seed(0)
+    clean = torch.rand(1, 3, *src.image_shape, generator=gen)
+    disp = torch.rand(1, 1, 16, 16, generator=gen) - 0.5
+    lf = clean.clone()
+    lf[0, 0, 20, 20] = bad
+    fast, reference = depth_translate(lf, src, dst, disp), depth_translate(clean, src, dst, disp)
+    monkeypatch.setattr(lftorch.depth_translation, "_fast_path", lambda *args: False)
+    slow = depth_translate(lf, src, dst, disp)
+    finite = torch.isfinite(fast)
+    assert torch.equal(finite, torch.isfinite(slow)) and torch.equal(fast.isnan(), slow.isnan())
+    assert 0 < int((~finite).sum()) < 40 and torch.equal(fast[finite], reference[finite])
+    assert torch.allclose(fast[finite], slow[finite], atol=1e-6)
+
+
 def test_bad_inputs_are_named(card):
     _, small, kept, disp = card
     with pytest.raises(ValueError, match=r"disparity must be \(B, 1, 48, 48\)"):
