@@ -449,6 +449,11 @@ class FrameTranslation(nn.Module):
         # thread-safe (one module may serve DataLoader threads, a server's), pickled and copied empty
         self._plans = PlanCache(plan_translation, self.PLANS_KEPT)
 
+    def __setstate__(self, state: dict) -> None:
+        super().__setstate__(state)
+        if not isinstance(self._plans, PlanCache):  # pickled by an lftorch before PlanCache: an empty OrderedDict
+            self._plans = PlanCache(plan_translation, self.PLANS_KEPT)
+
     def forward(self, lf: Tensor, dz: Tensor | None = None, out: Tensor | None = None) -> Tensor | tuple[Tensor, Tensor]:
         return _translate(lf, self.src, self.dst, self.plan, mode=self.mode, dz=dz, return_mask=self.return_mask,
                           antialias=1, optimize=True, memory_limit=None, out=out, kernel=None)

@@ -2,6 +2,7 @@
 repeats, bounded in count and bytes, owning their Δz, copied empty; translate's shared cache gives what planning
 afresh gives (shared by threads: test_public_doors.py)."""
 
+import collections
 import copy
 import os
 import pickle
@@ -10,7 +11,7 @@ import time
 import pytest
 import torch
 
-from lftorch import translate
+from lftorch import FrameTranslation, translate
 from lftorch.plan_cache import PlanCache, plan_bytes
 from lftorch.translation import PLANS, plan_translation, run_plan
 from test_translate import CASES, _lf
@@ -89,6 +90,18 @@ def test_a_cache_pickles_and_copies_empty_and_works_after():
     for clone in (copy.deepcopy(cache), pickle.loads(pickle.dumps(cache))):
         assert len(clone) == 0 and (clone.size, clone.max_bytes) == (4, 1 << 20)
         assert _plan(clone, _dz(0.2)) is _plan(clone, _dz(0.2)) and len(clone) == 1
+
+
+def test_a_module_pickled_before_the_plan_cache_still_runs():
+    """A FrameTranslation pickled (torch.save) by lftorch before PlanCache held its plans in an empty OrderedDict
+    (its ``__getstate__`` then): unpickled now, its first call raised AttributeError."""
+    src, dst = CASES["convergent"]
+    state = FrameTranslation(src, dst).__dict__.copy()
+    state["_plans"] = collections.OrderedDict()  # what the former __getstate__ wrote
+    old = pickle.loads(pickle.dumps(FrameTranslation(src, dst)))
+    old.__setstate__(state)
+    lf = _lf(src, batch=2)
+    assert torch.equal(old(lf), translate(lf, src, dst)) and len(old._plans) == 1
 
 
 def test_a_bad_size_is_refused():
