@@ -261,5 +261,7 @@ def test_depth_kernel_checks_what_the_cpp_code_reads(monkeypatch):
         depth_kernel.Surface(state.disparity, state.edge[..., 1:], state.ends, 2, 0.25, 1.0, None)
     with pytest.raises(MemoryError, match="out of memory"):
         depth_kernel.surface(state, lines_x, lines_y, 2**42)  # a march of 16 TiB: bad_alloc, an abort before
+    with pytest.raises(MemoryError, match="out of memory"):  # the same through the public function: a map's range
+        depth_translate(lf, src, dst, torch.tensor([1e12, -1e12]).repeat(16, 8)[None, None])  # of 2e12 hogels
     image, mask = guided(state, lines_x, lines_y, count, stack, *rest)
     assert torch.equal(image.reshape(expected[0].shape), expected[0])
