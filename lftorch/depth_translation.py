@@ -348,7 +348,8 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
     taps = [_tap_coefficients(src, z_src, frame_d, axis) for axis in (0, 1)]
     planar_j = [source_coordinates(src, dst, axis, dz)[1].flatten(1) for axis in (0, 1)]  # (B, M) per axis
     # one march for the source's rays and the destination's, so that a ray of both meets the same surface
-    count = max(_march_count(*both, _ends(disp, nearer), to_y, MARCH_SPACING) for both in (own_lines, lines))
+    count = max(_march_count(*both, _ends(disp, nearer), to_y, MARCH_SPACING) for both in (own_lines, lines)) \
+        if batch else 1  # (an empty batch has no rays to march)
     if _fast_path(x, disp):
         ends = _ends(disp, nearer)
         state = depth_kernel.Surface(disp, _edges(disp), ends, REFINE_STEPS, VISIBILITY_TOLERANCE, nearer, to_y)
@@ -420,8 +421,10 @@ def _guided(stack: Tensor, src: Frame, disp: Tensor, lines_x, lines_y, to_y, nea
             sample = _sample(stack, i_x.clamp(0, nx - 1), i_y.clamp(0, ny - 1), jx[:, None], jy[:, :, None],
                              ax, ay, width, mode)
             seen = torch.exp(-((sample[:, -1:] - u[:, None]) / VISIBILITY_TOLERANCE).square())
-            w = (wx.to(dtype)[:, None, None] * wy.to(dtype)[:, None, :, None]) * seen * inside[:, None]
-            total = total + w * sample[:, :-1]
+            direction = wx.to(dtype)[:, None, None] * wy.to(dtype)[:, None, :, None]
+            w = direction * seen * inside[:, None]
+            # a tap outside or of direction weight 0 adds nothing, as in the C++ kernel (0·NaN would add a NaN)
+            total = total + torch.where(inside[:, None] & (direction != 0), w * sample[:, :-1], 0)
             weight = weight + w
     return total, weight
 

@@ -157,6 +157,16 @@ def test_batch_with_per_sample_disparity(card):
     assert torch.equal(module(small[None], disp)[0], depth_translate(small, kept, FRAME, disp, FRAME))
 
 
+def test_an_empty_batch_is_an_empty_output(card):
+    """A batch of none (a DataLoader's last, filtered batch) raised from the march's length (a max over no rays)."""
+    _, small, kept, disp = card
+    full = depth_translate(small[None], kept, FRAME, disp, FRAME, return_mask=True)
+    for needs_grad in (False, True):  # the C++ path and the torch path
+        image, mask = depth_translate(small[None, :][:0].clone().requires_grad_(needs_grad), kept, FRAME, disp, FRAME,
+                                      return_mask=True)
+        assert image.shape == (0, *full[0].shape[1:]) and mask.shape == (0, *full[1].shape[1:])
+
+
 def test_gradients():
     frame = Frame(hogels=6, directions=3, fov_deg=40, size=2.0)
     dst = frame.replace(directions=4, z=0.1)
@@ -202,6 +212,28 @@ def test_fast_path_agrees_with_the_torch_path():
                                           return_mask=True)
         assert torch.allclose(fast, slow, atol=1e-6) and torch.allclose(seen, slow_seen, atol=1e-6), dst.describe()
         assert float(seen.mean()) > 0.5  # the taps see their points: the sums compared are not the planar fill
+
+
+@pytest.mark.skipif(not depth_kernel.available(), reason="the C++ depth kernel is not built here")
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_a_non_finite_pixel_reaches_the_same_rays_on_both_paths(monkeypatch, bad):
+    """The torch path added its taps of weight 0 as 0·value: a NaN or inf pixel made NaN of 38 rays that never
+    read it, where the C++ kernel (which skips those taps) had 17. The planar fill is the same on both paths here
+    (no gradient needed), so the paths differ only in the way back."""
+    src = Frame(hogels=16, directions=3, fov_deg=20, size=4.0)
+    dst = src.replace(directions=5, z=0.2)
+    gen = torch.Generator().manual_seed(0)
+    clean = torch.rand(1, 3, *src.image_shape, generator=gen)
+    disp = torch.rand(1, 1, 16, 16, generator=gen) - 0.5
+    lf = clean.clone()
+    lf[0, 0, 20, 20] = bad
+    fast, reference = depth_translate(lf, src, dst, disp), depth_translate(clean, src, dst, disp)
+    monkeypatch.setattr(lftorch.depth_translation, "_fast_path", lambda *args: False)
+    slow = depth_translate(lf, src, dst, disp)
+    finite = torch.isfinite(fast)
+    assert torch.equal(finite, torch.isfinite(slow)) and torch.equal(fast.isnan(), slow.isnan())
+    assert 0 < int((~finite).sum()) < 40 and torch.equal(fast[finite], reference[finite])
+    assert torch.allclose(fast[finite], slow[finite], atol=1e-6)
 
 
 def test_bad_inputs_are_named(card):
