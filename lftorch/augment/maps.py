@@ -33,6 +33,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ..kernels.build import load
+from ..kernels.fused import _call
 from ..kernels.taps import line_taps
 
 __all__ = ["IndexMap", "Step", "Shift", "Lines", "gather", "gather_maps"]
@@ -355,13 +357,11 @@ def gather(t: Tensor, index: IndexMap, per_direction: bool = True) -> Tensor:
         if kind >= 0 and not t.dtype.is_complex:
             out = torch.empty(t.shape[0], t.shape[1], row.shape[1], col.shape[1], dtype=t.dtype)
             arrays = [np.ascontiguousarray(a) for a in (base, row, row_w, col, col_w)]
-            ptr = lambda a: ctypes.c_void_p(a.ctypes.data)  # noqa: E731
-            status = lib.lftorch_gather(kind, t.element_size(), ctypes.c_void_p(t.data_ptr()),
-                                        ctypes.c_void_p(out.data_ptr()), out.shape[0], out.shape[1], out.shape[2],
-                                        out.shape[3], ptr(arrays[0]), t.stride(1), ptr(arrays[1]),
-                                        ptr(arrays[2]) if weighted else None, row.shape[2], ptr(arrays[3]),
-                                        ptr(arrays[4]) if weighted else None, col.shape[2], torch.get_num_threads())
-            if status == 0:
+            base_at, row_at, row_w_at, col_at, col_w_at = (a.ctypes.data for a in arrays)
+            call = _GatherCall(0, kind, t.element_size(), torch.get_num_threads(), t.data_ptr(), out.data_ptr(),
+                               *out.shape, base_at, t.stride(1), row_at, row_w_at if weighted else None,
+                               row.shape[2], col_at, col_w_at if weighted else None, col.shape[2])
+            if _call(lib.lftorch_gather, call, "lftorch's gather kernel") == 0:
                 return out
     return _gather_torch(t, base, t.stride(1), row, row_w, col, col_w, weighted)
 
@@ -394,19 +394,23 @@ def gather_maps(maps: Tuple[Optional[Tensor], ...], index: IndexMap) -> Tuple[Op
     return tuple(None if m is None else gather(m, index, per_direction=False) for m in maps)
 
 
-_LIBRARY: list = []
+class _GatherCall(ctypes.Structure):
+    """gather.cpp's GatherCall, field for field."""
+
+    _fields_ = [("size", ctypes.c_int64), ("kind", ctypes.c_int32), ("element_size", ctypes.c_int32),
+                ("threads", ctypes.c_int32), ("src", ctypes.c_void_p), ("out", ctypes.c_void_p),
+                *((n, ctypes.c_int64) for n in ("batch", "channels", "rows", "cols")), ("base", ctypes.c_void_p),
+                ("channel_stride", ctypes.c_int64), ("row_offset", ctypes.c_void_p), ("row_weight", ctypes.c_void_p),
+                ("row_taps", ctypes.c_int64), ("col_offset", ctypes.c_void_p), ("col_weight", ctypes.c_void_p),
+                ("col_taps", ctypes.c_int64)]
 
 
 def _library() -> Optional[ctypes.CDLL]:
-    """The gather kernel, built at first use (``lftorch.kernels.build``); ``None`` where it cannot be."""
-    if not _LIBRARY:
-        from ..kernels.build import load
-
-        lib = load("gather")
-        if lib is not None:
-            i64, ptr = ctypes.c_int64, ctypes.c_void_p
-            lib.lftorch_gather.argtypes = [ctypes.c_int, ctypes.c_int, ptr, ptr, i64, i64, i64, i64, ptr, i64,
-                                           ptr, ptr, i64, ptr, ptr, i64, ctypes.c_int]
-            lib.lftorch_gather.restype = ctypes.c_int
-        _LIBRARY.append(lib)
-    return _LIBRARY[0]
+    """The gather kernel for the vector path in use, built at first use (``lftorch.kernels.build``); ``None`` where
+    it cannot be."""
+    lib = load("gather")
+    if lib is not None and not getattr(lib, "_lftorch_ready", False):
+        lib.lftorch_gather.argtypes = [ctypes.POINTER(_GatherCall), ctypes.c_char_p, ctypes.c_int64]
+        lib.lftorch_gather.restype = ctypes.c_int
+        lib._lftorch_ready = True
+    return lib

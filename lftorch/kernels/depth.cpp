@@ -6,10 +6,14 @@
 // meets (the torch path marches every ray to the end and keeps the first).
 // Threads: the rays' rows (b, r) are split into one contiguous block per thread (std::thread). A tap's channels go
 // four at a time (GCC/clang vector types: element-wise, so each channel is rounded as in the scalar order).
+// Errors never cross the C ABI: the entry points catch every C++ exception and return a status with a message.
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstdio>
 #include <cstring>
+#include <exception>
+#include <new>
 #include <thread>
 #include <vector>
 
@@ -172,13 +176,35 @@ struct Lines {
     int64_t n;
 };
 
+// items split into one contiguous block per thread. An exception in any block is rethrown here once every thread is
+// joined (none escapes a thread: that would terminate the process); a thread that cannot start leaves its block to
+// the caller.
 template <typename Body>
 void parallel(int64_t items, int threads, Body body) {
     const int64_t n = std::max<int64_t>(1, std::min<int64_t>(threads, items));
+    std::vector<std::exception_ptr> errors(n);
+    auto block = [&](int64_t t) {
+        try {
+            body(items * t / n, items * (t + 1) / n);
+        } catch (...) {
+            errors[t] = std::current_exception();
+        }
+    };
     std::vector<std::thread> pool;
-    for (int64_t t = 1; t < n; ++t) pool.emplace_back(body, items * t / n, items * (t + 1) / n);
-    body(0, items / n);
+    pool.reserve(n - 1);
+    int64_t started = 1;
+    for (; started < n; ++started) {
+        try {
+            pool.emplace_back(block, started);
+        } catch (...) {  // no thread to be had
+            break;
+        }
+    }
+    for (int64_t t = started; t < n; ++t) block(t);
+    block(0);
     for (auto& thread : pool) thread.join();
+    for (const auto& error : errors)
+        if (error) std::rethrow_exception(error);
 }
 
 // Four channels of one sample.
@@ -298,60 +324,130 @@ void guided_ray(const Surface& s, const Guided& g, const Lines& x, const Lines& 
         g.out[first + c * rays] = (total[c / 4][c % 4] + blend * g.planar[first + c * rays]) / denominator;
 }
 
+// What both entry points share, as lftorch/kernels/depth.py's _Rays lays it out: the disparity map, how rays are
+// marched through it, and the rays' lines h = p + q·u, (batch, cols) for x and (batch, rows) for y.
+struct Rays {
+    const float* disp;  // (batch, ny, nx)
+    const uint8_t* edge;
+    int64_t batch, ny, nx;
+    const float* nearest;  // (batch,)
+    const float* farthest;
+    int64_t count, steps;
+    float tolerance, nearer;
+    int32_t has_y;
+    float ya, yb, yc, yd;
+    const float *px, *qx;
+    int64_t cols;
+    const float *py, *qy;
+    int64_t rows;
+};
+
+// The march's shares and the tiles' nearest disparities of one call, and the Surface that reads them (not copied:
+// it points into its own vectors).
+struct Marched {
+    int64_t tiles_y, tiles_x;
+    std::vector<float> shares, tiles;
+    Surface s;
+    explicit Marched(const Rays& r)
+        : tiles_y((r.ny + TILE - 1) / TILE), tiles_x((r.nx + TILE - 1) / TILE), shares(march_shares(r.count)),
+          tiles(tile_maxima(r.disp, r.batch, r.ny, r.nx, r.nearer, tiles_y, tiles_x)),
+          s{r.disp,  r.edge,      r.ny,    r.nx,    r.nearest, r.farthest, r.count, shares.data(), r.steps,
+            r.tolerance, r.nearer, r.has_y, r.ya, r.yb,      r.yc,       r.yd,    tiles.data(),  tiles_y, tiles_x} {}
+    Marched(const Marched&) = delete;
+};
+
+// One call of lftorch_depth_surface, as depth.py's _SurfaceCall lays it out (one struct, not two dozen positional
+// arguments, so that a swapped argument cannot pass silently; `size` catches a Python side out of step with this).
+struct SurfaceCall {
+    int64_t size;  // sizeof(SurfaceCall) as the caller laid it out
+    Rays rays;
+    float* out;  // (batch, rows, cols)
+    int32_t threads;
+};
+
+void run_surface(const SurfaceCall& c) {
+    const Rays& r = c.rays;
+    const Marched m(r);
+    parallel(r.batch * r.rows, c.threads, [&](int64_t first, int64_t last) {
+        for (int64_t item = first; item < last; ++item) {
+            const int64_t b = item / r.rows, row = item % r.rows;
+            for (int64_t k = 0; k < r.cols; ++k)
+                c.out[item * r.cols + k] = surface(m.s, b, r.px[b * r.cols + k], r.qx[b * r.cols + k],
+                                                   r.py[b * r.rows + row], r.qy[b * r.rows + row]);
+        }
+    });
+}
+
+// One call of lftorch_depth_guided, as depth.py's _GuidedCall lays it out: the rays, the source and its taps
+// (Guided's fields), the outputs.
+struct GuidedCall {
+    int64_t size;  // sizeof(GuidedCall) as the caller laid it out
+    Rays rays;
+    const float* stack;  // (batch, hogels_y·dirs_y·hogels_x·dirs_x, (channels / 4 + 1)·4) (Guided::stack)
+    int64_t channels, hogels_y, hogels_x, dirs_y, dirs_x;
+    const float *taps_x, *taps_y;
+    const double *j_x, *j_y;
+    int32_t nearest_mode;
+    const float *planar, *has_data;
+    float planar_weight;
+    float *out, *confidence;
+    int32_t threads;
+};
+
+void run_guided(const GuidedCall& c) {
+    const Rays& r = c.rays;
+    const Marched m(r);
+    const Guided g{c.stack,  c.channels, c.channels / 4 + 1, c.hogels_y, c.hogels_x, c.dirs_y, c.dirs_x, c.taps_x,
+                   c.taps_y, c.j_x,      c.j_y,              c.nearest_mode, c.planar, c.has_data, c.planar_weight,
+                   c.out,    c.confidence};
+    const Lines x{r.px, r.qx, r.cols}, y{r.py, r.qy, r.rows};
+    parallel(r.batch * r.rows, c.threads, [&](int64_t first, int64_t last) {
+        std::vector<Lanes> sample(g.groups), total(g.groups);
+        for (int64_t item = first; item < last; ++item) {
+            const int64_t b = item / r.rows, row = item % r.rows;
+            for (int64_t k = 0; k < r.cols; ++k) guided_ray(m.s, g, x, y, b, row, k, sample.data(), total.data());
+        }
+    });
+}
+
+// Runs `run` on the call; its C++ errors as a status and a message (none crosses the C ABI).
+template <typename Call>
+int guarded(void (*run)(const Call&), const Call* call, char* message, int64_t message_size) {
+    if (call->size != static_cast<int64_t>(sizeof(Call))) return 5;
+    try {
+        run(*call);
+        return 0;
+    } catch (const std::bad_alloc&) {
+        std::snprintf(message, message_size, "out of memory for the depth kernel's tables");
+        return 3;
+    } catch (const std::exception& error) {  // std::system_error where a thread cannot be joined, among others
+        std::snprintf(message, message_size, "%s", error.what());
+        return 4;
+    } catch (...) {
+        std::snprintf(message, message_size, "unknown C++ exception");
+        return 4;
+    }
+}
+
 }  // namespace
 
 extern "C" {
 
-// The surface each ray (b, r, k) meets: out (batch, R, K). Returns 0.
-int lftorch_depth_surface(const float* disp, const uint8_t* edge, int64_t batch, int64_t ny, int64_t nx,
-                          const float* nearest, const float* farthest, int64_t count, int64_t steps, float tolerance,
-                          float nearer, int has_y, float ya, float yb, float yc, float yd, const float* px,
-                          const float* qx, int64_t cols, const float* py, const float* qy, int64_t rows, float* out,
-                          int threads) {
-    const std::vector<float> shares = march_shares(count);
-    const int64_t tiles_y = (ny + TILE - 1) / TILE, tiles_x = (nx + TILE - 1) / TILE;
-    const std::vector<float> tiles = tile_maxima(disp, batch, ny, nx, nearer, tiles_y, tiles_x);
-    const Surface s{disp,  edge,      ny,     nx,    nearest, farthest, count,        shares.data(), steps,
-                    tolerance, nearer, has_y, ya, yb,       yc,       yd,    tiles.data(), tiles_y,       tiles_x};
-    parallel(batch * rows, threads, [&](int64_t first, int64_t last) {
-        for (int64_t item = first; item < last; ++item) {
-            const int64_t b = item / rows, r = item % rows;
-            for (int64_t k = 0; k < cols; ++k)
-                out[item * cols + k] = surface(s, b, px[b * cols + k], qx[b * cols + k], py[b * rows + r],
-                                               qy[b * rows + r]);
-        }
-    });
-    return 0;
+// Both entry points return 0 on success; 1 for arguments they do not take; 3 out of memory; 4 another C++ error;
+// 5 a call struct of another size. On 3 and 4 `message` (of `message_size` bytes) says what failed.
+
+// The surface each ray (b, r, k) meets: out (batch, R, K).
+int lftorch_depth_surface(const SurfaceCall* call, char* message, int64_t message_size) {
+    return guarded(run_surface, call, message, message_size);
 }
 
 // The way back of the rays (b, r, k): their visibility-weighted sums over their direction taps, the planar
-// translation blended in, out (batch, channels, R, K), and the sums' weight at most 1 (batch, R, K); `stack` holds
-// (channels / 4 + 1)·4 floats per sample (Guided::stack). Returns 0, or 1 for arguments it does not take.
-int lftorch_depth_guided(const float* disp, const uint8_t* edge, int64_t batch, int64_t ny, int64_t nx,
-                         const float* nearest, const float* farthest, int64_t count, int64_t steps, float tolerance,
-                         float nearer, int has_y, float ya, float yb, float yc, float yd, const float* px,
-                         const float* qx, int64_t cols, const float* py, const float* qy, int64_t rows,
-                         const float* stack, int64_t channels, int64_t hogels_y, int64_t hogels_x, int64_t dirs_y,
-                         int64_t dirs_x, const float* taps_x, const float* taps_y, const double* j_x,
-                         const double* j_y, int nearest_mode, const float* planar, const float* has_data,
-                         float planar_weight, float* out, float* confidence, int threads) {
-    if (dirs_x < 1 || dirs_y < 1 || hogels_x < 1 || hogels_y < 1) return 1;
-    const std::vector<float> shares = march_shares(count);
-    const int64_t tiles_y = (ny + TILE - 1) / TILE, tiles_x = (nx + TILE - 1) / TILE;
-    const std::vector<float> tiles = tile_maxima(disp, batch, ny, nx, nearer, tiles_y, tiles_x);
-    const Surface s{disp,  edge,      ny,     nx,    nearest, farthest, count,        shares.data(), steps,
-                    tolerance, nearer, has_y, ya, yb,       yc,       yd,    tiles.data(), tiles_y,       tiles_x};
-    const Guided g{stack, channels, channels / 4 + 1, hogels_y, hogels_x, dirs_y, dirs_x, taps_x, taps_y, j_x, j_y,
-                   nearest_mode, planar, has_data, planar_weight, out, confidence};
-    const Lines x{px, qx, cols}, y{py, qy, rows};
-    parallel(batch * rows, threads, [&](int64_t first, int64_t last) {
-        std::vector<Lanes> sample(g.groups), total(g.groups);
-        for (int64_t item = first; item < last; ++item) {
-            const int64_t b = item / rows, r = item % rows;
-            for (int64_t k = 0; k < cols; ++k) guided_ray(s, g, x, y, b, r, k, sample.data(), total.data());
-        }
-    });
-    return 0;
+// translation blended in, out (batch, channels, R, K), and the sums' weight at most 1 (batch, R, K).
+int lftorch_depth_guided(const GuidedCall* call, char* message, int64_t message_size) {
+    if (call->size == static_cast<int64_t>(sizeof(GuidedCall)) &&
+        (call->dirs_x < 1 || call->dirs_y < 1 || call->hogels_x < 1 || call->hogels_y < 1))
+        return 1;
+    return guarded(run_guided, call, message, message_size);
 }
 
 }  // extern "C"

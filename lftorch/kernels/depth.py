@@ -11,27 +11,50 @@ import ctypes
 import torch
 from torch import Tensor
 
+from .build import load
+from .fused import _call
+
 __all__ = ["available", "surface", "guided", "Surface"]
 
-_LIBRARY: list = []
+
+class _Rays(ctypes.Structure):
+    """depth.cpp's Rays, field for field."""
+
+    _fields_ = [("disp", ctypes.c_void_p), ("edge", ctypes.c_void_p),
+                *((n, ctypes.c_int64) for n in ("batch", "ny", "nx")), ("nearest", ctypes.c_void_p),
+                ("farthest", ctypes.c_void_p), ("count", ctypes.c_int64), ("steps", ctypes.c_int64),
+                ("tolerance", ctypes.c_float), ("nearer", ctypes.c_float), ("has_y", ctypes.c_int32),
+                *((n, ctypes.c_float) for n in ("ya", "yb", "yc", "yd")), ("px", ctypes.c_void_p),
+                ("qx", ctypes.c_void_p), ("cols", ctypes.c_int64), ("py", ctypes.c_void_p), ("qy", ctypes.c_void_p),
+                ("rows", ctypes.c_int64)]
+
+
+class _SurfaceCall(ctypes.Structure):
+    """depth.cpp's SurfaceCall, field for field."""
+
+    _fields_ = [("size", ctypes.c_int64), ("rays", _Rays), ("out", ctypes.c_void_p), ("threads", ctypes.c_int32)]
+
+
+class _GuidedCall(ctypes.Structure):
+    """depth.cpp's GuidedCall, field for field."""
+
+    _fields_ = [("size", ctypes.c_int64), ("rays", _Rays), ("stack", ctypes.c_void_p),
+                *((n, ctypes.c_int64) for n in ("channels", "hogels_y", "hogels_x", "dirs_y", "dirs_x")),
+                *((n, ctypes.c_void_p) for n in ("taps_x", "taps_y", "j_x", "j_y")),
+                ("nearest_mode", ctypes.c_int32), ("planar", ctypes.c_void_p), ("has_data", ctypes.c_void_p),
+                ("planar_weight", ctypes.c_float), ("out", ctypes.c_void_p), ("confidence", ctypes.c_void_p),
+                ("threads", ctypes.c_int32)]
 
 
 def _library() -> ctypes.CDLL | None:
-    if not _LIBRARY:
-        from .build import load
-
-        lib = load("depth")
-        if lib is not None:
-            i64, ptr, f32, c_int = ctypes.c_int64, ctypes.c_void_p, ctypes.c_float, ctypes.c_int
-            common = [ptr, ptr, i64, i64, i64, ptr, ptr, i64, i64, f32, f32, c_int, f32, f32, f32, f32, ptr, ptr, i64,
-                      ptr, ptr, i64]
-            lib.lftorch_depth_surface.argtypes = [*common, ptr, c_int]
-            lib.lftorch_depth_guided.argtypes = [*common, ptr, i64, i64, i64, i64, i64, ptr, ptr, ptr, ptr, c_int, ptr,
-                                                 ptr, f32, ptr, ptr, c_int]
-            for fn in (lib.lftorch_depth_surface, lib.lftorch_depth_guided):
-                fn.restype = c_int
-        _LIBRARY.append(lib)
-    return _LIBRARY[0]
+    """The depth kernel for the vector path in use, built at first use; ``None`` where it cannot be."""
+    lib = load("depth")
+    if lib is not None and not getattr(lib, "_lftorch_ready", False):
+        for fn, call in ((lib.lftorch_depth_surface, _SurfaceCall), (lib.lftorch_depth_guided, _GuidedCall)):
+            fn.argtypes = [ctypes.POINTER(call), ctypes.c_char_p, ctypes.c_int64]
+            fn.restype = ctypes.c_int
+        lib._lftorch_ready = True
+    return lib
 
 
 def available() -> bool:
@@ -59,26 +82,24 @@ class Surface:
         self.steps, self.tolerance, self.nearer = steps, tolerance, nearer
         self.to_y = (0, 0.0, 0.0, 0.0, 1.0) if to_y is None else (1, *to_y)
 
-    def arguments(self, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor],
-                  count: int) -> tuple[list, list]:
-        """The C arguments for rays with these lines (each ``(B, K)`` and ``(B, R)``) marched in ``count`` samples,
-        and the tensors they point into (kept alive by the caller)."""
+    def rays(self, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor], count: int) -> tuple[_Rays, list]:
+        """The C struct of rays with these lines (each ``(B, K)`` and ``(B, R)``) marched in ``count`` samples, and
+        the tensors it points into (kept alive by the caller)."""
         keep = [t.detach().to(torch.float32).contiguous() for t in (*lines_x, *lines_y)]
         batch, ny, nx = self.disparity.shape[0], *self.disparity.shape[-2:]
         px, qx, py, qy = keep
-        args = [self.disparity.data_ptr(), self.edge.data_ptr(), batch, ny, nx, self.ends[0].data_ptr(),
-                self.ends[1].data_ptr(), count, self.steps, self.tolerance, self.nearer, *self.to_y, px.data_ptr(),
-                qx.data_ptr(), px.shape[1], py.data_ptr(),
-                qy.data_ptr(), py.shape[1]]
-        return args, keep
+        rays = _Rays(self.disparity.data_ptr(), self.edge.data_ptr(), batch, ny, nx, self.ends[0].data_ptr(),
+                     self.ends[1].data_ptr(), count, self.steps, self.tolerance, self.nearer, *self.to_y,
+                     px.data_ptr(), qx.data_ptr(), px.shape[1], py.data_ptr(), qy.data_ptr(), py.shape[1])
+        return rays, keep
 
 
 def surface(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor], count: int) -> Tensor:
     """The disparity of the surface each ray meets (marched in ``count`` samples), ``(B, R, K)`` float32."""
-    args, keep = state.arguments(lines_x, lines_y, count)
-    batch, cols, rows = state.disparity.shape[0], keep[0].shape[1], keep[2].shape[1]
-    out = torch.empty(batch, rows, cols, dtype=torch.float32)
-    _library().lftorch_depth_surface(*args, out.data_ptr(), torch.get_num_threads())
+    rays, keep = state.rays(lines_x, lines_y, count)
+    out = torch.empty(rays.batch, rays.rows, rays.cols, dtype=torch.float32)
+    _call(_library().lftorch_depth_surface, _SurfaceCall(0, rays, out.data_ptr(), torch.get_num_threads()),
+          "lftorch's depth kernel")
     return out
 
 
@@ -101,8 +122,8 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
         has_data: its validity mask, ``(B, 1, R, K)``.
         planar_weight: its weight in each ray's blend where it has data.
     """
-    args, keep = state.arguments(lines_x, lines_y, count)
-    batch, cols, rows = state.disparity.shape[0], keep[0].shape[1], keep[2].shape[1]
+    rays, keep = state.rays(lines_x, lines_y, count)
+    batch, cols, rows = rays.batch, rays.cols, rays.rows
     channels = stack.shape[1] - 1
     # channels last, zero-padded to whole groups of four (the kernel's vector lanes): a tap's values together
     padded = torch.zeros(batch, stack.shape[2], (channels // 4 + 1) * 4, dtype=torch.float32)
@@ -113,10 +134,10 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
     out = torch.empty(batch, channels, rows, cols, dtype=torch.float32)
     weight = torch.empty(batch, 1, rows, cols, dtype=torch.float32)
     (nx, ny), (ax, ay) = hogels, directions
-    status = _library().lftorch_depth_guided(
-        *args, padded.data_ptr(), channels, ny, nx, ay, ax, taps_x.data_ptr(), taps_y.data_ptr(), j_x.data_ptr(),
-        j_y.data_ptr(), 1 if mode == "nearest" else 0, planar.data_ptr(), has_data.data_ptr(), planar_weight,
-        out.data_ptr(), weight.data_ptr(), torch.get_num_threads())
+    call = _GuidedCall(0, rays, padded.data_ptr(), channels, ny, nx, ay, ax, taps_x.data_ptr(), taps_y.data_ptr(),
+                       j_x.data_ptr(), j_y.data_ptr(), int(mode == "nearest"), planar.data_ptr(), has_data.data_ptr(),
+                       planar_weight, out.data_ptr(), weight.data_ptr(), torch.get_num_threads())
+    status = _call(_library().lftorch_depth_guided, call, "lftorch's depth kernel")
     if status != 0:
         raise ValueError(f"the depth kernel does not take a source of {hogels} hogels × {directions} directions")
     return out, weight

@@ -176,7 +176,7 @@ def _call(function, call: ctypes.Structure, what: str) -> int:
     if status == 4:
         raise RuntimeError(f"{what} failed: {reason}")
     if status == 5:
-        raise RuntimeError(f"{what}: the compiled library does not match lftorch/kernels/fused.py (rebuild it: "
+        raise RuntimeError(f"{what}: the compiled library does not match the Python that calls it (rebuild it: "
                            f"remove {load.__module__} cache files)")
     return status
 

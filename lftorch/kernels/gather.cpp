@@ -18,10 +18,11 @@
 // the avx2 and avx512 paths of build.py, plain C++ otherwise). Every line's source segment is prefetched (into L2)
 // four lines ahead. Threads: the output planes (b, c), taken one at a time by each (std::thread, see parallel()).
 //
-// Errors never cross the C ABI: the entry point catches every C++ exception and returns a status.
+// Errors never cross the C ABI: the entry point catches every C++ exception and returns a status with a message.
 #include <algorithm>
 #include <atomic>
 #include <cstdint>
+#include <cstdio>
 #include <cstring>
 #include <exception>
 #include <memory>
@@ -334,36 +335,73 @@ void parallel(const Job& job, int threads, void (*body)(const Job&, int64_t, int
     if (shared->failed) throw std::bad_alloc();
 }
 
+// One call's arguments, as lftorch/augment/maps.py's _GatherCall lays them out (one struct, not 17 positional
+// arguments, so that a swapped argument cannot pass silently; `size` catches a Python side out of step with this).
+struct GatherCall {
+    int64_t size;  // sizeof(GatherCall) as the caller laid it out
+    int32_t kind;  // 0 a copy (one tap per axis, no weights) of elements of element_size bytes; 1 weighted float32;
+                   // 2 weighted float64
+    int32_t element_size;
+    int32_t threads;
+    const void* src;
+    void* out;
+    int64_t batch, channels, rows, cols;
+    const int64_t* base;  // (batch,)
+    int64_t channel_stride;
+    const int64_t* row_offset;  // (batch, rows, row_taps)
+    const double* row_weight;   // (batch, rows, row_taps), null for a copy
+    int64_t row_taps;
+    const int64_t* col_offset;  // (batch, cols, col_taps)
+    const double* col_weight;   // (batch, cols, col_taps), null for a copy
+    int64_t col_taps;
+};
+
+// The instance of run_planes for this call, or null for arguments it does not take.
+void (*body_of(const GatherCall& c))(const Job&, int64_t, int64_t) {
+    if (c.kind == 0) {
+        if (c.row_taps != 1 || c.col_taps != 1) return nullptr;
+        switch (c.element_size) {
+            case 1: return run_planes<uint8_t, false>;
+            case 2: return run_planes<uint16_t, false>;
+            case 4: return run_planes<uint32_t, false>;
+            case 8: return run_planes<uint64_t, false>;
+            default: return nullptr;
+        }
+    }
+    if (c.row_weight == nullptr || c.col_weight == nullptr) return nullptr;
+    if (c.kind == 1 && c.element_size == 4) return run_planes<float, true>;
+    if (c.kind == 2 && c.element_size == 8) return run_planes<double, true>;
+    return nullptr;
+}
+
 }  // namespace
 
 extern "C" {
 
-// kind: 0 = copy (one tap per axis, no weights) of elements of element_size bytes; 1 = weighted float32;
-// 2 = weighted float64. Returns 0; 1 for arguments it does not take; 2 where it failed (out of memory).
-int lftorch_gather(int kind, int element_size, const void* src, void* out, int64_t batch, int64_t channels,
-                   int64_t rows, int64_t cols, const int64_t* base, int64_t channel_stride, const int64_t* row_offset,
-                   const double* row_weight, int64_t row_taps, const int64_t* col_offset, const double* col_weight,
-                   int64_t col_taps, int threads) {
-    Job job{static_cast<const char*>(src), static_cast<char*>(out), batch, channels, rows, cols, base,
-            channel_stride, row_offset, row_weight, row_taps, col_offset, col_weight, col_taps};
-    if (batch * channels * rows * cols == 0) return 0;
+// Runs one call. Returns 0 on success; 1 for arguments it does not take (the caller takes the torch path);
+// 3 out of memory; 4 another C++ error; 5 a GatherCall of another size. On 3 and 4 `message` (of `message_size`
+// bytes) says what failed. The caller (maps.py's gather) has checked every offset against the source.
+int lftorch_gather(const GatherCall* call, char* message, int64_t message_size) {
+    if (call->size != static_cast<int64_t>(sizeof(GatherCall))) return 5;
+    const GatherCall& c = *call;
+    if (c.batch * c.channels * c.rows * c.cols == 0) return 0;
+    const auto body = body_of(c);
+    if (body == nullptr) return 1;
+    const Job job{static_cast<const char*>(c.src), static_cast<char*>(c.out), c.batch, c.channels, c.rows, c.cols,
+                  c.base, c.channel_stride, c.row_offset, c.row_weight, c.row_taps, c.col_offset, c.col_weight,
+                  c.col_taps};
     try {
-        if (kind == 0) {
-            if (row_taps != 1 || col_taps != 1) return 1;
-            switch (element_size) {
-                case 1: parallel(job, threads, run_planes<uint8_t, false>); return 0;
-                case 2: parallel(job, threads, run_planes<uint16_t, false>); return 0;
-                case 4: parallel(job, threads, run_planes<uint32_t, false>); return 0;
-                case 8: parallel(job, threads, run_planes<uint64_t, false>); return 0;
-                default: return 1;
-            }
-        }
-        if (row_weight == nullptr || col_weight == nullptr) return 1;
-        if (kind == 1 && element_size == 4) { parallel(job, threads, run_planes<float, true>); return 0; }
-        if (kind == 2 && element_size == 8) { parallel(job, threads, run_planes<double, true>); return 0; }
-        return 1;
+        parallel(job, c.threads, body);
+        return 0;
+    } catch (const std::bad_alloc&) {
+        std::snprintf(message, message_size, "out of memory for the gather's line buffers");
+        return 3;
+    } catch (const std::exception& error) {
+        std::snprintf(message, message_size, "%s", error.what());
+        return 4;
     } catch (...) {
-        return 2;
+        std::snprintf(message, message_size, "unknown C++ exception");
+        return 4;
     }
 }
 
