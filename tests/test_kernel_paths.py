@@ -1,9 +1,11 @@
 """The fused kernel on every compiler and vector path this machine has, and its cache's safety.
 
-- every C++ compiler installed (CI installs g++-11 and clang, tests/../.ci/run) builds the three sources without a
+- every C++ compiler installed (CI installs g++-11 and clang, tests/../.ci/run) builds the five sources without a
   warning and, built into an empty cache, gives the grid_sample path's results;
 - every vector path this CPU runs equals the scalar code bit for bit (modes, dtypes, streamed or not, strided,
-  batches with their own tables);
+  batches with their own tables), and so do the augmentations' gather kernel (copies of every element size,
+  weighted taps, transposed samples in 8 × 8 tiles) and the depth-guided kernel;
+- a C++ exception inside a kernel comes back as a Python one (never an abort);
 - the cache: files 0644 with a checksum, a damaged library rebuilt and never loaded, stale temporaries removed,
   a file owned by another user never loaded, a line on stderr for a slow first build.
 """
@@ -16,13 +18,18 @@ from pathlib import Path
 
 import pytest
 import torch
+import torch.nn.functional as F
 
 from lftorch import translate
-from lftorch.kernels import build, fused
+from lftorch.augment import maps
+from lftorch.depth_translation import _fast_path, depth_translate
+from lftorch.frame import Frame
+from lftorch.kernels import build, depth, fused
 from lftorch.translation import MODES, PLANS
+from test_augment import _random_map
 from test_translate import CASES, _lf
 
-SOURCES = [Path(build.__file__).with_name(f"{name}.cpp") for name in ("fused", "tables", "probe")]
+SOURCES = [Path(build.__file__).with_name(f"{name}.cpp") for name in ("fused", "tables", "probe", "gather", "depth")]
 # each installed compiler once (c++ is usually g++ under another name)
 COMPILERS = list({os.path.realpath(shutil.which(c)): c for c in ("clang++", "g++-11", "g++", "c++")
                   if shutil.which(c)}.values())
@@ -118,6 +125,63 @@ def test_every_vector_path_equals_the_scalar_code_bit_for_bit(monkeypatch):
         monkeypatch.delenv("LFTORCH_VECTOR_PATH")
         build.load.cache_clear()
     assert len(paths) > 1 or paths == ["scalar"]
+
+
+def _other_kernels(monkeypatch, path: str) -> list[torch.Tensor]:
+    """The gather kernel's outputs on ``path`` (copies of 1-, 2-, 4- and 8-byte elements, box filters and refocus
+    taps, on batches whose samples are made row by row and transposed, in whole 8 × 8 tiles and in partial ones) and
+    the depth-guided kernel's (a frame with a y-disparity of its own, four channels: two groups of vector lanes)."""
+    monkeypatch.setenv("LFTORCH_VECTOR_PATH", path)
+    build.load.cache_clear()
+    assert maps._library()._lftorch_path == path and depth._library()._lftorch_path == path
+    outs = []
+    for directions in ((5, 5), (8, 8)):  # outputs of 15² (partial tiles) and 24² (whole ones)
+        source = torch.rand(1, 3, 12 * directions[1], 12 * directions[0], generator=torch.Generator().manual_seed(2))
+        source[0, 0, 0, :3] = torch.tensor([float("inf"), float("nan"), -0.0])  # specials travel the same way
+        for dtype, boxed, shifted in ((torch.uint8, False, False), (torch.float16, False, False),
+                                      (torch.float32, False, False), (torch.float64, False, False),
+                                      (torch.float32, True, True), (torch.float64, True, False),
+                                      (torch.float32, False, True)):
+            index = _random_map(5, directions=directions, boxed=boxed, shifted=shifted)[0]
+            assert len({bool(s) for s in index.tables[0].axis}) == 2  # transposed samples and plain ones
+            x = (source * 200).to(dtype).expand(5, -1, -1, -1)
+            outs.append(maps.gather(x, index).view(torch.uint8))  # bits, whatever the dtype
+    skewed = Frame(hogels=(12, 10), directions=(3, 5), fov_deg=(30, 20), size=(4.0, 3.0), z=5.0, convergence=0.0)
+    gen = torch.Generator().manual_seed(5)
+    lf = torch.rand(2, 4, *skewed.image_shape, generator=gen)
+    disparity = F.avg_pool2d(torch.randn(2, 1, 10, 12, generator=gen), 3, 1, 1) * 2
+    assert _fast_path(lf, disparity)  # the C++ kernel, not the torch path
+    for mode in ("bilinear", "nearest"):
+        out, seen = depth_translate(lf, skewed, skewed.replace(directions=(4, 6), z=5.2), disparity, skewed,
+                                    mode=mode, return_mask=True)
+        assert float(seen.mean()) > 0.5  # the taps see their points: not only the planar fill
+        outs += [out.view(torch.uint8), seen.view(torch.uint8)]
+    return outs
+
+
+def test_the_gather_and_depth_kernels_equal_the_scalar_code_bit_for_bit_on_every_path(monkeypatch):
+    try:
+        scalar = _other_kernels(monkeypatch, "scalar")
+        for path in build.runnable_paths()[:-1]:
+            ours = _other_kernels(monkeypatch, path)
+            assert len(ours) == len(scalar)
+            for k, (a, b) in enumerate(zip(ours, scalar)):
+                assert torch.equal(a, b), f"{path}: output {k} differs from the scalar code's"
+    finally:
+        monkeypatch.delenv("LFTORCH_VECTOR_PATH")
+        build.load.cache_clear()
+
+
+@pytest.mark.skipif(not depth.available(), reason="the C++ depth kernel is not built here")
+def test_a_cpp_exception_inside_a_kernel_is_a_python_error_not_an_abort():
+    """A march too long for a std::vector (std::length_error inside depth.cpp) comes back through the C ABI as a
+    RuntimeError with C++'s reason; the process lives on and the kernel still works."""
+    flat, half = torch.full((1, 1, 4, 4), 0.5), torch.full((1, 1, 1), 0.5)
+    state = depth.Surface(flat, torch.zeros_like(flat), (half, half), 2, 0.1, 1.0, None)
+    lines = (torch.zeros(1, 3), torch.ones(1, 3))
+    with pytest.raises(RuntimeError, match="lftorch's depth kernel failed: .+"):
+        depth.surface(state, lines, lines, 2**61)
+    assert torch.equal(depth.surface(state, lines, lines, 8), torch.full((1, 3, 3), 0.5))  # a flat map's disparity
 
 
 def test_a_path_the_cpu_lacks_or_an_unknown_one_is_refused(monkeypatch):

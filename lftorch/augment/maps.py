@@ -356,11 +356,14 @@ def gather(t: Tensor, index: IndexMap, per_direction: bool = True) -> Tensor:
         kind = (1 if t.dtype == torch.float32 else 2 if t.dtype == torch.float64 else -1) if weighted else 0
         if kind >= 0 and not t.dtype.is_complex:
             out = torch.empty(t.shape[0], t.shape[1], row.shape[1], col.shape[1], dtype=t.dtype)
-            arrays = [np.ascontiguousarray(a) for a in (base, row, row_w, col, col_w)]
-            base_at, row_at, row_w_at, col_at, col_w_at = (a.ctypes.data for a in arrays)
+            # (kept alive until the call returns; a copy's weights are not read: ~1.5 µs an address)
+            needed = (base, row, col, row_w, col_w) if weighted else (base, row, col)
+            arrays = [np.ascontiguousarray(a) for a in needed]
+            base_at, row_at, col_at, *weights_at = (a.ctypes.data for a in arrays)
+            row_w_at, col_w_at = weights_at or (None, None)
             call = _GatherCall(0, kind, t.element_size(), torch.get_num_threads(), t.data_ptr(), out.data_ptr(),
-                               *out.shape, base_at, t.stride(1), row_at, row_w_at if weighted else None,
-                               row.shape[2], col_at, col_w_at if weighted else None, col.shape[2])
+                               *out.shape, base_at, t.stride(1), row_at, row_w_at, row.shape[2], col_at, col_w_at,
+                               col.shape[2])
             if _call(lib.lftorch_gather, call, "lftorch's gather kernel") == 0:
                 return out
     return _gather_torch(t, base, t.stride(1), row, row_w, col, col_w, weighted)
