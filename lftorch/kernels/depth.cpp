@@ -19,21 +19,26 @@
 
 namespace {
 
-// The disparity map and how rays are marched through it (surface_disparity's arguments).
-struct Surface {
+// The disparity map and how rays are marched through it (surface_disparity's arguments), as depth.py's _March lays
+// it out.
+struct March {
     const float* disp;     // (batch, ny, nx)
     const uint8_t* edge;   // (batch, ny, nx): 1 on an occluding edge
-    int64_t ny, nx;
+    int64_t batch, ny, nx;
     const float* nearest;  // (batch,): the map's nearest and farthest disparity
     const float* farthest;
     int64_t count;         // samples of the march
-    const float* shares;   // (count,): sample m lies at nearest + (farthest - nearest)·shares[m]
     int64_t steps;         // false-position steps
     float tolerance;       // VISIBILITY_TOLERANCE
     float nearer;          // +1 or -1
-    int has_y;             // 1: u_y = (a·u + b)/(c·u + d); 0: u_y = u
+    int32_t has_y;         // 1: u_y = (a·u + b)/(c·u + d); 0: u_y = u
     float ya, yb, yc, yd;
-    const float* tiles;    // (batch, tiles_y, tiles_x): the nearest disparity (times `nearer`) of each TILE² block
+};
+
+// A march and what one call derives from it for every ray.
+struct Surface : March {
+    const float* shares;  // (count,): sample m lies at nearest + (farthest - nearest)·shares[m]
+    const float* tiles;   // (batch, tiles_y, tiles_x): the nearest disparity (times `nearer`) of each TILE² block
     int64_t tiles_y, tiles_x;
 };
 
@@ -216,21 +221,22 @@ inline Lanes load_lanes(const float* from) {
     return v;
 }
 
-// The source and the taps of the way back (_guided's arguments).
+// The source and the taps of the way back (_guided's arguments), as depth.py's _Guided lays them out.
 struct Guided {
     const float* stack;  // (batch, rows·cols, groups·4): the light field and its rays' own surface as channel
                          // `channels`, channels last, zero-padded to whole groups of four
-    int64_t channels, groups, hogels_y, hogels_x, dirs_y, dirs_x;
+    int64_t channels, hogels_y, hogels_x, dirs_y, dirs_x;
     const float* taps_x;  // (batch, dirs_x, 4): (p0, p1, q0, q1) per source direction
     const float* taps_y;  // (batch, dirs_y, 4)
     const double* j_x;    // (batch, K): the planar source direction of each column
     const double* j_y;    // (batch, R)
-    int nearest;          // 1: mode "nearest"
+    int32_t nearest;      // 1: mode "nearest"
     const float* planar;    // (batch, channels, R, K): the planar translation, blended in with the weight
     const float* has_data;  // (batch, R, K) times
     float planar_weight;    // (_PLANAR_WEIGHT): blend
     float* out;             // (batch, channels, R, K): (sum + blend·planar) / max(weight + blend, 1e-30)
     float* confidence;      // (batch, R, K): min(weight, 1)
+    int64_t groups() const { return channels / 4 + 1; }  // of four channels each, in `stack`
 };
 
 struct Tap {
@@ -261,14 +267,14 @@ void guided_ray(const Surface& s, const Guided& g, const Lines& x, const Lines& 
     const float u_y = to_y(s, u);
     const float h_x = px + qx * u, h_y = py + qy * u_y;
     const int64_t width = g.hogels_x * g.dirs_x, plane = g.hogels_y * g.dirs_y * width;
-    const int64_t depth = g.groups * 4;
+    const int64_t depth = g.groups() * 4;
     const float* stack = g.stack + b * depth * plane;
     Tap taps_x[2], taps_y[2];
     const int nx_taps = direction_taps(g.j_x[b * x.n + k], g.dirs_x, g.nearest, taps_x);
     const int ny_taps = direction_taps(g.j_y[b * y.n + r], g.dirs_y, g.nearest, taps_y);
     const int64_t rays = y.n * x.n, ray = r * x.n + k;
     float weight = 0;
-    for (int64_t c = 0; c < g.groups; ++c) total[c] = Lanes{0.0f, 0.0f, 0.0f, 0.0f};
+    for (int64_t c = 0; c < g.groups(); ++c) total[c] = Lanes{0.0f, 0.0f, 0.0f, 0.0f};
     for (int tx = 0; tx < nx_taps; ++tx) {
         const float* cx = g.taps_x + (b * g.dirs_x + taps_x[tx].index) * 4;
         const float i_x = (h_x - cx[0] - cx[2] * u) / (cx[1] + cx[3] * u);
@@ -302,7 +308,7 @@ void guided_ray(const Surface& s, const Guided& g, const Lines& x, const Lines& 
                                static_cast<int64_t>(xs[q]) * g.dirs_x + jx;
                 corners = 4;
             }
-            for (int64_t c = 0; c < g.groups; ++c) {
+            for (int64_t c = 0; c < g.groups(); ++c) {
                 const float* from = stack + 4 * c;
                 Lanes value = load_lanes(from + index[0] * depth);
                 if (!g.nearest) value = value * corner[0];
@@ -312,7 +318,7 @@ void guided_ray(const Surface& s, const Guided& g, const Lines& x, const Lines& 
             const float miss = (sample[g.channels / 4][g.channels % 4] - u) / s.tolerance;
             const float seen = std::exp(-(miss * miss));
             const float w = direction_weight * seen;
-            for (int64_t c = 0; c < g.groups; ++c) total[c] = total[c] + w * sample[c];
+            for (int64_t c = 0; c < g.groups(); ++c) total[c] = total[c] + w * sample[c];
             weight = weight + w;
         }
     }
@@ -324,18 +330,10 @@ void guided_ray(const Surface& s, const Guided& g, const Lines& x, const Lines& 
         g.out[first + c * rays] = (total[c / 4][c % 4] + blend * g.planar[first + c * rays]) / denominator;
 }
 
-// What both entry points share, as lftorch/kernels/depth.py's _Rays lays it out: the disparity map, how rays are
-// marched through it, and the rays' lines h = p + q·u, (batch, cols) for x and (batch, rows) for y.
+// What both entry points share, as depth.py's _Rays lays it out: the march and the rays' lines h = p + q·u,
+// (batch, cols) for x and (batch, rows) for y.
 struct Rays {
-    const float* disp;  // (batch, ny, nx)
-    const uint8_t* edge;
-    int64_t batch, ny, nx;
-    const float* nearest;  // (batch,)
-    const float* farthest;
-    int64_t count, steps;
-    float tolerance, nearer;
-    int32_t has_y;
-    float ya, yb, yc, yd;
+    March march;
     const float *px, *qx;
     int64_t cols;
     const float *py, *qy;
@@ -348,11 +346,10 @@ struct Marched {
     int64_t tiles_y, tiles_x;
     std::vector<float> shares, tiles;
     Surface s;
-    explicit Marched(const Rays& r)
-        : tiles_y((r.ny + TILE - 1) / TILE), tiles_x((r.nx + TILE - 1) / TILE), shares(march_shares(r.count)),
-          tiles(tile_maxima(r.disp, r.batch, r.ny, r.nx, r.nearer, tiles_y, tiles_x)),
-          s{r.disp,  r.edge,      r.ny,    r.nx,    r.nearest, r.farthest, r.count, shares.data(), r.steps,
-            r.tolerance, r.nearer, r.has_y, r.ya, r.yb,      r.yc,       r.yd,    tiles.data(),  tiles_y, tiles_x} {}
+    explicit Marched(const March& m)
+        : tiles_y((m.ny + TILE - 1) / TILE), tiles_x((m.nx + TILE - 1) / TILE), shares(march_shares(m.count)),
+          tiles(tile_maxima(m.disp, m.batch, m.ny, m.nx, m.nearer, tiles_y, tiles_x)),
+          s{m, shares.data(), tiles.data(), tiles_y, tiles_x} {}
     Marched(const Marched&) = delete;
 };
 
@@ -367,8 +364,8 @@ struct SurfaceCall {
 
 void run_surface(const SurfaceCall& c) {
     const Rays& r = c.rays;
-    const Marched m(r);
-    parallel(r.batch * r.rows, c.threads, [&](int64_t first, int64_t last) {
+    const Marched m(r.march);
+    parallel(r.march.batch * r.rows, c.threads, [&](int64_t first, int64_t last) {
         for (int64_t item = first; item < last; ++item) {
             const int64_t b = item / r.rows, row = item % r.rows;
             for (int64_t k = 0; k < r.cols; ++k)
@@ -378,31 +375,21 @@ void run_surface(const SurfaceCall& c) {
     });
 }
 
-// One call of lftorch_depth_guided, as depth.py's _GuidedCall lays it out: the rays, the source and its taps
-// (Guided's fields), the outputs.
+// One call of lftorch_depth_guided, as depth.py's _GuidedCall lays it out.
 struct GuidedCall {
     int64_t size;  // sizeof(GuidedCall) as the caller laid it out
     Rays rays;
-    const float* stack;  // (batch, hogels_y·dirs_y·hogels_x·dirs_x, (channels / 4 + 1)·4) (Guided::stack)
-    int64_t channels, hogels_y, hogels_x, dirs_y, dirs_x;
-    const float *taps_x, *taps_y;
-    const double *j_x, *j_y;
-    int32_t nearest_mode;
-    const float *planar, *has_data;
-    float planar_weight;
-    float *out, *confidence;
+    Guided guided;
     int32_t threads;
 };
 
 void run_guided(const GuidedCall& c) {
     const Rays& r = c.rays;
-    const Marched m(r);
-    const Guided g{c.stack,  c.channels, c.channels / 4 + 1, c.hogels_y, c.hogels_x, c.dirs_y, c.dirs_x, c.taps_x,
-                   c.taps_y, c.j_x,      c.j_y,              c.nearest_mode, c.planar, c.has_data, c.planar_weight,
-                   c.out,    c.confidence};
+    const Guided& g = c.guided;
+    const Marched m(r.march);
     const Lines x{r.px, r.qx, r.cols}, y{r.py, r.qy, r.rows};
-    parallel(r.batch * r.rows, c.threads, [&](int64_t first, int64_t last) {
-        std::vector<Lanes> sample(g.groups), total(g.groups);
+    parallel(r.march.batch * r.rows, c.threads, [&](int64_t first, int64_t last) {
+        std::vector<Lanes> sample(g.groups()), total(g.groups());
         for (int64_t item = first; item < last; ++item) {
             const int64_t b = item / r.rows, row = item % r.rows;
             for (int64_t k = 0; k < r.cols; ++k) guided_ray(m.s, g, x, y, b, row, k, sample.data(), total.data());
@@ -444,8 +431,9 @@ int lftorch_depth_surface(const SurfaceCall* call, char* message, int64_t messag
 // The way back of the rays (b, r, k): their visibility-weighted sums over their direction taps, the planar
 // translation blended in, out (batch, channels, R, K), and the sums' weight at most 1 (batch, R, K).
 int lftorch_depth_guided(const GuidedCall* call, char* message, int64_t message_size) {
+    const Guided& g = call->guided;
     if (call->size == static_cast<int64_t>(sizeof(GuidedCall)) &&
-        (call->dirs_x < 1 || call->dirs_y < 1 || call->hogels_x < 1 || call->hogels_y < 1))
+        (g.dirs_x < 1 || g.dirs_y < 1 || g.hogels_x < 1 || g.hogels_y < 1))
         return 1;
     return guarded(run_guided, call, message, message_size);
 }

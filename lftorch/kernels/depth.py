@@ -17,16 +17,31 @@ from .fused import _call
 __all__ = ["available", "surface", "guided", "Surface"]
 
 
-class _Rays(ctypes.Structure):
-    """depth.cpp's Rays, field for field."""
+class _March(ctypes.Structure):
+    """depth.cpp's March, field for field."""
 
     _fields_ = [("disp", ctypes.c_void_p), ("edge", ctypes.c_void_p),
                 *((n, ctypes.c_int64) for n in ("batch", "ny", "nx")), ("nearest", ctypes.c_void_p),
                 ("farthest", ctypes.c_void_p), ("count", ctypes.c_int64), ("steps", ctypes.c_int64),
                 ("tolerance", ctypes.c_float), ("nearer", ctypes.c_float), ("has_y", ctypes.c_int32),
-                *((n, ctypes.c_float) for n in ("ya", "yb", "yc", "yd")), ("px", ctypes.c_void_p),
-                ("qx", ctypes.c_void_p), ("cols", ctypes.c_int64), ("py", ctypes.c_void_p), ("qy", ctypes.c_void_p),
-                ("rows", ctypes.c_int64)]
+                *((n, ctypes.c_float) for n in ("ya", "yb", "yc", "yd"))]
+
+
+class _Rays(ctypes.Structure):
+    """depth.cpp's Rays, field for field."""
+
+    _fields_ = [("march", _March), ("px", ctypes.c_void_p), ("qx", ctypes.c_void_p), ("cols", ctypes.c_int64),
+                ("py", ctypes.c_void_p), ("qy", ctypes.c_void_p), ("rows", ctypes.c_int64)]
+
+
+class _Guided(ctypes.Structure):
+    """depth.cpp's Guided, field for field."""
+
+    _fields_ = [("stack", ctypes.c_void_p),
+                *((n, ctypes.c_int64) for n in ("channels", "hogels_y", "hogels_x", "dirs_y", "dirs_x")),
+                *((n, ctypes.c_void_p) for n in ("taps_x", "taps_y", "j_x", "j_y")),
+                ("nearest", ctypes.c_int32), ("planar", ctypes.c_void_p), ("has_data", ctypes.c_void_p),
+                ("planar_weight", ctypes.c_float), ("out", ctypes.c_void_p), ("confidence", ctypes.c_void_p)]
 
 
 class _SurfaceCall(ctypes.Structure):
@@ -38,12 +53,7 @@ class _SurfaceCall(ctypes.Structure):
 class _GuidedCall(ctypes.Structure):
     """depth.cpp's GuidedCall, field for field."""
 
-    _fields_ = [("size", ctypes.c_int64), ("rays", _Rays), ("stack", ctypes.c_void_p),
-                *((n, ctypes.c_int64) for n in ("channels", "hogels_y", "hogels_x", "dirs_y", "dirs_x")),
-                *((n, ctypes.c_void_p) for n in ("taps_x", "taps_y", "j_x", "j_y")),
-                ("nearest_mode", ctypes.c_int32), ("planar", ctypes.c_void_p), ("has_data", ctypes.c_void_p),
-                ("planar_weight", ctypes.c_float), ("out", ctypes.c_void_p), ("confidence", ctypes.c_void_p),
-                ("threads", ctypes.c_int32)]
+    _fields_ = [("size", ctypes.c_int64), ("rays", _Rays), ("guided", _Guided), ("threads", ctypes.c_int32)]
 
 
 def _library() -> ctypes.CDLL | None:
@@ -88,16 +98,16 @@ class Surface:
         keep = [t.detach().to(torch.float32).contiguous() for t in (*lines_x, *lines_y)]
         batch, ny, nx = self.disparity.shape[0], *self.disparity.shape[-2:]
         px, qx, py, qy = keep
-        rays = _Rays(self.disparity.data_ptr(), self.edge.data_ptr(), batch, ny, nx, self.ends[0].data_ptr(),
-                     self.ends[1].data_ptr(), count, self.steps, self.tolerance, self.nearer, *self.to_y,
-                     px.data_ptr(), qx.data_ptr(), px.shape[1], py.data_ptr(), qy.data_ptr(), py.shape[1])
+        march = _March(self.disparity.data_ptr(), self.edge.data_ptr(), batch, ny, nx, self.ends[0].data_ptr(),
+                       self.ends[1].data_ptr(), count, self.steps, self.tolerance, self.nearer, *self.to_y)
+        rays = _Rays(march, px.data_ptr(), qx.data_ptr(), px.shape[1], py.data_ptr(), qy.data_ptr(), py.shape[1])
         return rays, keep
 
 
 def surface(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor], count: int) -> Tensor:
     """The disparity of the surface each ray meets (marched in ``count`` samples), ``(B, R, K)`` float32."""
     rays, keep = state.rays(lines_x, lines_y, count)
-    out = torch.empty(rays.batch, rays.rows, rays.cols, dtype=torch.float32)
+    out = torch.empty(rays.march.batch, rays.rows, rays.cols, dtype=torch.float32)
     _call(_library().lftorch_depth_surface, _SurfaceCall(0, rays, out.data_ptr(), torch.get_num_threads()),
           "lftorch's depth kernel")
     return out
@@ -123,7 +133,7 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
         planar_weight: its weight in each ray's blend where it has data.
     """
     rays, keep = state.rays(lines_x, lines_y, count)
-    batch, cols, rows = rays.batch, rays.cols, rays.rows
+    batch, cols, rows = rays.march.batch, rays.cols, rays.rows
     channels = stack.shape[1] - 1
     # channels last, zero-padded to whole groups of four (the kernel's vector lanes): a tap's values together
     padded = torch.zeros(batch, stack.shape[2], (channels // 4 + 1) * 4, dtype=torch.float32)
@@ -134,9 +144,10 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
     out = torch.empty(batch, channels, rows, cols, dtype=torch.float32)
     weight = torch.empty(batch, 1, rows, cols, dtype=torch.float32)
     (nx, ny), (ax, ay) = hogels, directions
-    call = _GuidedCall(0, rays, padded.data_ptr(), channels, ny, nx, ay, ax, taps_x.data_ptr(), taps_y.data_ptr(),
-                       j_x.data_ptr(), j_y.data_ptr(), int(mode == "nearest"), planar.data_ptr(), has_data.data_ptr(),
-                       planar_weight, out.data_ptr(), weight.data_ptr(), torch.get_num_threads())
+    source = _Guided(padded.data_ptr(), channels, ny, nx, ay, ax, taps_x.data_ptr(), taps_y.data_ptr(), j_x.data_ptr(),
+                     j_y.data_ptr(), int(mode == "nearest"), planar.data_ptr(), has_data.data_ptr(), planar_weight,
+                     out.data_ptr(), weight.data_ptr())
+    call = _GuidedCall(0, rays, source, torch.get_num_threads())
     status = _call(_library().lftorch_depth_guided, call, "lftorch's depth kernel")
     if status != 0:
         raise ValueError(f"the depth kernel does not take a source of {hogels} hogels × {directions} directions")

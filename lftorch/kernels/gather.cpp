@@ -36,17 +36,24 @@
 
 namespace {
 
-struct Job {
-    const char* src;
-    char* out;
+// One call's arguments, as lftorch/augment/maps.py's _GatherCall lays them out (one struct, not 17 positional
+// arguments, so that a swapped argument cannot pass silently; `size` catches a Python side out of step with this).
+struct GatherCall {
+    int64_t size;  // sizeof(GatherCall) as the caller laid it out
+    int32_t kind;  // 0 a copy (one tap per axis, no weights) of elements of element_size bytes; 1 weighted float32;
+                   // 2 weighted float64
+    int32_t element_size;
+    int32_t threads;
+    const void* src;
+    void* out;
     int64_t batch, channels, rows, cols;
     const int64_t* base;  // (batch,)
     int64_t channel_stride;
     const int64_t* row_offset;  // (batch, rows, row_taps)
-    const double* row_weight;   // (batch, rows, row_taps) or null
+    const double* row_weight;   // (batch, rows, row_taps), null for a copy
     int64_t row_taps;
     const int64_t* col_offset;  // (batch, cols, col_taps)
-    const double* col_weight;   // (batch, cols, col_taps) or null
+    const double* col_weight;   // (batch, cols, col_taps), null for a copy
     int64_t col_taps;
 };
 
@@ -78,7 +85,7 @@ int64_t range_of(const int64_t* v, int64_t n, int64_t& lo) {
 }
 
 template <typename T>
-void orient(const Job& job, int64_t b, bool weighted, Oriented<T>& o) {
+void orient(const GatherCall& job, int64_t b, bool weighted, Oriented<T>& o) {
     const int64_t* ro = job.row_offset + b * job.rows * job.row_taps;
     const int64_t* co = job.col_offset + b * job.cols * job.col_taps;
     int64_t row_lo, col_lo;
@@ -250,9 +257,9 @@ inline void transpose_tile(const E* strip, int64_t pitch, E* out, int64_t out_pi
 }
 
 template <typename E, bool weighted>
-void run_planes(const Job& job, int64_t first, int64_t last) {
-    const E* src = reinterpret_cast<const E*>(job.src);
-    E* out = reinterpret_cast<E*>(job.out);
+void run_planes(const GatherCall& job, int64_t first, int64_t last) {
+    const E* src = static_cast<const E*>(job.src);
+    E* out = static_cast<E*>(job.out);
     Oriented<E> o;
     std::vector<E> buffer, strip;
     constexpr int64_t strip_lines = 16, ahead = 4, group = weighted ? weighed_together : 1;  // lines made at once
@@ -298,8 +305,8 @@ void run_planes(const Job& job, int64_t first, int64_t last) {
 // the system has not yet scheduled (a busy machine) never delays the call: it finds no plane left and exits,
 // touching only the shared counters.
 struct Shared {
-    Job job;
-    void (*body)(const Job&, int64_t, int64_t);
+    GatherCall job;
+    void (*body)(const GatherCall&, int64_t, int64_t);
     int64_t total;
     std::atomic<int64_t> next{0}, done{0};
     std::atomic<bool> failed{false};
@@ -315,14 +322,14 @@ void take_planes(const std::shared_ptr<Shared>& shared) {
     }
 }
 
-void parallel(const Job& job, int threads, void (*body)(const Job&, int64_t, int64_t)) {
+void parallel(const GatherCall& job, void (*body)(const GatherCall&, int64_t, int64_t)) {
     auto shared = std::make_shared<Shared>();
     shared->job = job;
     shared->body = body;
     shared->total = job.batch * job.channels;  // whole planes (b, c)
     // a thread costs ~50 µs to start: give each at least ~64k output samples
     const int64_t useful = std::max<int64_t>(1, job.batch * job.channels * job.rows * job.cols / 65536);
-    const int64_t n = std::max<int64_t>(1, std::min<int64_t>({threads, useful, shared->total}));
+    const int64_t n = std::max<int64_t>(1, std::min<int64_t>({job.threads, useful, shared->total}));
     for (int64_t t = 1; t < n; ++t) {
         try {
             std::thread(take_planes, shared).detach();
@@ -335,29 +342,9 @@ void parallel(const Job& job, int threads, void (*body)(const Job&, int64_t, int
     if (shared->failed) throw std::bad_alloc();
 }
 
-// One call's arguments, as lftorch/augment/maps.py's _GatherCall lays them out (one struct, not 17 positional
-// arguments, so that a swapped argument cannot pass silently; `size` catches a Python side out of step with this).
-struct GatherCall {
-    int64_t size;  // sizeof(GatherCall) as the caller laid it out
-    int32_t kind;  // 0 a copy (one tap per axis, no weights) of elements of element_size bytes; 1 weighted float32;
-                   // 2 weighted float64
-    int32_t element_size;
-    int32_t threads;
-    const void* src;
-    void* out;
-    int64_t batch, channels, rows, cols;
-    const int64_t* base;  // (batch,)
-    int64_t channel_stride;
-    const int64_t* row_offset;  // (batch, rows, row_taps)
-    const double* row_weight;   // (batch, rows, row_taps), null for a copy
-    int64_t row_taps;
-    const int64_t* col_offset;  // (batch, cols, col_taps)
-    const double* col_weight;   // (batch, cols, col_taps), null for a copy
-    int64_t col_taps;
-};
 
 // The instance of run_planes for this call, or null for arguments it does not take.
-void (*body_of(const GatherCall& c))(const Job&, int64_t, int64_t) {
+void (*body_of(const GatherCall& c))(const GatherCall&, int64_t, int64_t) {
     if (c.kind == 0) {
         if (c.row_taps != 1 || c.col_taps != 1) return nullptr;
         switch (c.element_size) {
@@ -387,11 +374,8 @@ int lftorch_gather(const GatherCall* call, char* message, int64_t message_size) 
     if (c.batch * c.channels * c.rows * c.cols == 0) return 0;
     const auto body = body_of(c);
     if (body == nullptr) return 1;
-    const Job job{static_cast<const char*>(c.src), static_cast<char*>(c.out), c.batch, c.channels, c.rows, c.cols,
-                  c.base, c.channel_stride, c.row_offset, c.row_weight, c.row_taps, c.col_offset, c.col_weight,
-                  c.col_taps};
     try {
-        parallel(job, c.threads, body);
+        parallel(c, body);
         return 0;
     } catch (const std::bad_alloc&) {
         std::snprintf(message, message_size, "out of memory for the gather's line buffers");
