@@ -6,31 +6,39 @@
 // meets (the torch path marches every ray to the end and keeps the first).
 // Threads: the rays' rows (b, r) are split into one contiguous block per thread (std::thread). A tap's channels go
 // four at a time (GCC/clang vector types: element-wise, so each channel is rounded as in the scalar order).
+// Errors never cross the C ABI: the entry points catch every C++ exception and return a status with a message.
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstdio>
 #include <cstring>
+#include <exception>
 #include <new>
 #include <thread>
 #include <vector>
 
 namespace {
 
-// The disparity map and how rays are marched through it (surface_disparity's arguments).
-struct Surface {
+// The disparity map and how rays are marched through it (surface_disparity's arguments), as depth.py's _March lays
+// it out.
+struct March {
     const float* disp;     // (batch, ny, nx)
     const uint8_t* edge;   // (batch, ny, nx): 1 on an occluding edge
-    int64_t ny, nx;
+    int64_t batch, ny, nx;
     const float* nearest;  // (batch,): the map's nearest and farthest disparity
     const float* farthest;
     int64_t count;         // samples of the march
-    const float* shares;   // (count,): sample m lies at nearest + (farthest - nearest)·shares[m]
     int64_t steps;         // false-position steps
     float tolerance;       // VISIBILITY_TOLERANCE
     float nearer;          // +1 or -1
-    int has_y;             // 1: u_y = (a·u + b)/(c·u + d); 0: u_y = u
+    int32_t has_y;         // 1: u_y = (a·u + b)/(c·u + d); 0: u_y = u
     float ya, yb, yc, yd;
-    const float* tiles;    // (batch, tiles_y, tiles_x): the nearest disparity (times `nearer`) of each TILE² block
+};
+
+// A march and what one call derives from it for every ray.
+struct Surface : March {
+    const float* shares;  // (count,): sample m lies at nearest + (farthest - nearest)·shares[m]
+    const float* tiles;   // (batch, tiles_y, tiles_x): the nearest disparity (times `nearer`) of each TILE² block
     int64_t tiles_y, tiles_x;
 };
 
@@ -173,32 +181,35 @@ struct Lines {
     int64_t n;
 };
 
+// items split into one contiguous block per thread. An exception in any block is rethrown here once every thread is
+// joined (none escapes a thread: that would terminate the process); a thread that cannot start leaves its block to
+// the caller.
 template <typename Body>
 void parallel(int64_t items, int threads, Body body) {
     const int64_t n = std::max<int64_t>(1, std::min<int64_t>(threads, items));
+    std::vector<std::exception_ptr> errors(n);
+    auto block = [&](int64_t t) {
+        try {
+            body(items * t / n, items * (t + 1) / n);
+        } catch (...) {
+            errors[t] = std::current_exception();
+        }
+    };
     std::vector<std::thread> pool;
-    try {
-        for (int64_t t = 1; t < n; ++t) pool.emplace_back(body, items * t / n, items * (t + 1) / n);
-    } catch (...) {  // a thread that cannot start: the started ones joined first (a joinable one left aborts)
-        for (auto& thread : pool) thread.join();
-        throw;
+    pool.reserve(n - 1);
+    int64_t started = 1;
+    for (; started < n; ++started) {
+        try {
+            pool.emplace_back(block, started);
+        } catch (...) {  // no thread to be had
+            break;
+        }
     }
-    body(0, items / n);
+    for (int64_t t = started; t < n; ++t) block(t);
+    block(0);
     for (auto& thread : pool) thread.join();
-}
-
-// Runs an entry point's work: 0, or 3 where memory ran out and 4 for any other C++ exception (none crosses the
-// C ABI, where it would abort the process).
-template <typename Work>
-int guarded(Work work) {
-    try {
-        work();
-        return 0;
-    } catch (const std::bad_alloc&) {
-        return 3;
-    } catch (...) {  // std::system_error where a thread cannot start, among others
-        return 4;
-    }
+    for (const auto& error : errors)
+        if (error) std::rethrow_exception(error);
 }
 
 // Four channels of one sample.
@@ -210,21 +221,22 @@ inline Lanes load_lanes(const float* from) {
     return v;
 }
 
-// The source and the taps of the way back (_guided's arguments).
+// The source and the taps of the way back (_guided's arguments), as depth.py's _Guided lays them out.
 struct Guided {
     const float* stack;  // (batch, rows·cols, groups·4): the light field and its rays' own surface as channel
                          // `channels`, channels last, zero-padded to whole groups of four
-    int64_t channels, groups, hogels_y, hogels_x, dirs_y, dirs_x;
+    int64_t channels, hogels_y, hogels_x, dirs_y, dirs_x;
     const float* taps_x;  // (batch, dirs_x, 4): (p0, p1, q0, q1) per source direction
     const float* taps_y;  // (batch, dirs_y, 4)
     const double* j_x;    // (batch, K): the planar source direction of each column
     const double* j_y;    // (batch, R)
-    int nearest;          // 1: mode "nearest"
+    int32_t nearest;      // 1: mode "nearest"
     const float* planar;    // (batch, channels, R, K): the planar translation, blended in with the weight
     const float* has_data;  // (batch, R, K) times
     float planar_weight;    // (_PLANAR_WEIGHT): blend
     float* out;             // (batch, channels, R, K): (sum + blend·planar) / max(weight + blend, 1e-30)
     float* confidence;      // (batch, R, K): min(weight, 1)
+    int64_t groups() const { return channels / 4 + 1; }  // of four channels each, in `stack`
 };
 
 struct Tap {
@@ -255,14 +267,14 @@ void guided_ray(const Surface& s, const Guided& g, const Lines& x, const Lines& 
     const float u_y = to_y(s, u);
     const float h_x = px + qx * u, h_y = py + qy * u_y;
     const int64_t width = g.hogels_x * g.dirs_x, plane = g.hogels_y * g.dirs_y * width;
-    const int64_t depth = g.groups * 4;
+    const int64_t depth = g.groups() * 4;
     const float* stack = g.stack + b * depth * plane;
     Tap taps_x[2], taps_y[2];
     const int nx_taps = direction_taps(g.j_x[b * x.n + k], g.dirs_x, g.nearest, taps_x);
     const int ny_taps = direction_taps(g.j_y[b * y.n + r], g.dirs_y, g.nearest, taps_y);
     const int64_t rays = y.n * x.n, ray = r * x.n + k;
     float weight = 0;
-    for (int64_t c = 0; c < g.groups; ++c) total[c] = Lanes{0.0f, 0.0f, 0.0f, 0.0f};
+    for (int64_t c = 0; c < g.groups(); ++c) total[c] = Lanes{0.0f, 0.0f, 0.0f, 0.0f};
     for (int tx = 0; tx < nx_taps; ++tx) {
         const float* cx = g.taps_x + (b * g.dirs_x + taps_x[tx].index) * 4;
         const float i_x = (h_x - cx[0] - cx[2] * u) / (cx[1] + cx[3] * u);
@@ -296,7 +308,7 @@ void guided_ray(const Surface& s, const Guided& g, const Lines& x, const Lines& 
                                static_cast<int64_t>(xs[q]) * g.dirs_x + jx;
                 corners = 4;
             }
-            for (int64_t c = 0; c < g.groups; ++c) {
+            for (int64_t c = 0; c < g.groups(); ++c) {
                 const float* from = stack + 4 * c;
                 Lanes value = load_lanes(from + index[0] * depth);
                 if (!g.nearest) value = value * corner[0];
@@ -306,7 +318,7 @@ void guided_ray(const Surface& s, const Guided& g, const Lines& x, const Lines& 
             const float miss = (sample[g.channels / 4][g.channels % 4] - u) / s.tolerance;
             const float seen = std::exp(-(miss * miss));
             const float w = direction_weight * seen;
-            for (int64_t c = 0; c < g.groups; ++c) total[c] = total[c] + w * sample[c];
+            for (int64_t c = 0; c < g.groups(); ++c) total[c] = total[c] + w * sample[c];
             weight = weight + w;
         }
     }
@@ -318,63 +330,112 @@ void guided_ray(const Surface& s, const Guided& g, const Lines& x, const Lines& 
         g.out[first + c * rays] = (total[c / 4][c % 4] + blend * g.planar[first + c * rays]) / denominator;
 }
 
+// What both entry points share, as depth.py's _Rays lays it out: the march and the rays' lines h = p + q·u,
+// (batch, cols) for x and (batch, rows) for y.
+struct Rays {
+    March march;
+    const float *px, *qx;
+    int64_t cols;
+    const float *py, *qy;
+    int64_t rows;
+};
+
+// The march's shares and the tiles' nearest disparities of one call, and the Surface that reads them (not copied:
+// it points into its own vectors).
+struct Marched {
+    int64_t tiles_y, tiles_x;
+    std::vector<float> shares, tiles;
+    Surface s;
+    explicit Marched(const March& m)
+        : tiles_y((m.ny + TILE - 1) / TILE), tiles_x((m.nx + TILE - 1) / TILE), shares(march_shares(m.count)),
+          tiles(tile_maxima(m.disp, m.batch, m.ny, m.nx, m.nearer, tiles_y, tiles_x)),
+          s{m, shares.data(), tiles.data(), tiles_y, tiles_x} {}
+    Marched(const Marched&) = delete;
+};
+
+// One call of lftorch_depth_surface, as depth.py's _SurfaceCall lays it out (one struct, not two dozen positional
+// arguments, so that a swapped argument cannot pass silently; `size` catches a Python side out of step with this).
+struct SurfaceCall {
+    int64_t size;  // sizeof(SurfaceCall) as the caller laid it out
+    Rays rays;
+    float* out;  // (batch, rows, cols)
+    int32_t threads;
+};
+
+void run_surface(const SurfaceCall& c) {
+    const Rays& r = c.rays;
+    const Marched m(r.march);
+    parallel(r.march.batch * r.rows, c.threads, [&](int64_t first, int64_t last) {
+        for (int64_t item = first; item < last; ++item) {
+            const int64_t b = item / r.rows, row = item % r.rows;
+            for (int64_t k = 0; k < r.cols; ++k)
+                c.out[item * r.cols + k] = surface(m.s, b, r.px[b * r.cols + k], r.qx[b * r.cols + k],
+                                                   r.py[b * r.rows + row], r.qy[b * r.rows + row]);
+        }
+    });
+}
+
+// One call of lftorch_depth_guided, as depth.py's _GuidedCall lays it out.
+struct GuidedCall {
+    int64_t size;  // sizeof(GuidedCall) as the caller laid it out
+    Rays rays;
+    Guided guided;
+    int32_t threads;
+};
+
+void run_guided(const GuidedCall& c) {
+    const Rays& r = c.rays;
+    const Guided& g = c.guided;
+    const Marched m(r.march);
+    const Lines x{r.px, r.qx, r.cols}, y{r.py, r.qy, r.rows};
+    parallel(r.march.batch * r.rows, c.threads, [&](int64_t first, int64_t last) {
+        std::vector<Lanes> sample(g.groups()), total(g.groups());
+        for (int64_t item = first; item < last; ++item) {
+            const int64_t b = item / r.rows, row = item % r.rows;
+            for (int64_t k = 0; k < r.cols; ++k) guided_ray(m.s, g, x, y, b, row, k, sample.data(), total.data());
+        }
+    });
+}
+
+// Runs `run` on the call; its C++ errors as a status and a message (none crosses the C ABI).
+template <typename Call>
+int guarded(void (*run)(const Call&), const Call* call, char* message, int64_t message_size) {
+    if (call->size != static_cast<int64_t>(sizeof(Call))) return 5;
+    try {
+        run(*call);
+        return 0;
+    } catch (const std::bad_alloc&) {
+        std::snprintf(message, message_size, "out of memory for the depth kernel's tables");
+        return 3;
+    } catch (const std::exception& error) {  // std::system_error where a thread cannot be joined, among others
+        std::snprintf(message, message_size, "%s", error.what());
+        return 4;
+    } catch (...) {
+        std::snprintf(message, message_size, "unknown C++ exception");
+        return 4;
+    }
+}
+
 }  // namespace
 
 extern "C" {
 
-// The surface each ray (b, r, k) meets: out (batch, R, K). Returns 0, or guarded's 3 or 4.
-int lftorch_depth_surface(const float* disp, const uint8_t* edge, int64_t batch, int64_t ny, int64_t nx,
-                          const float* nearest, const float* farthest, int64_t count, int64_t steps, float tolerance,
-                          float nearer, int has_y, float ya, float yb, float yc, float yd, const float* px,
-                          const float* qx, int64_t cols, const float* py, const float* qy, int64_t rows, float* out,
-                          int threads) {
-    return guarded([&] {
-        const std::vector<float> shares = march_shares(count);
-        const int64_t tiles_y = (ny + TILE - 1) / TILE, tiles_x = (nx + TILE - 1) / TILE;
-        const std::vector<float> tiles = tile_maxima(disp, batch, ny, nx, nearer, tiles_y, tiles_x);
-        const Surface s{disp,  edge,      ny,     nx,    nearest, farthest, count,        shares.data(), steps,
-                        tolerance, nearer, has_y, ya, yb,       yc,       yd,    tiles.data(), tiles_y,       tiles_x};
-        parallel(batch * rows, threads, [&](int64_t first, int64_t last) {
-            for (int64_t item = first; item < last; ++item) {
-                const int64_t b = item / rows, r = item % rows;
-                for (int64_t k = 0; k < cols; ++k)
-                    out[item * cols + k] = surface(s, b, px[b * cols + k], qx[b * cols + k], py[b * rows + r],
-                                                   qy[b * rows + r]);
-            }
-        });
-    });
+// Both entry points return 0 on success; 1 for arguments they do not take; 3 out of memory; 4 another C++ error;
+// 5 a call struct of another size. On 3 and 4 `message` (of `message_size` bytes) says what failed.
+
+// The surface each ray (b, r, k) meets: out (batch, R, K).
+int lftorch_depth_surface(const SurfaceCall* call, char* message, int64_t message_size) {
+    return guarded(run_surface, call, message, message_size);
 }
 
 // The way back of the rays (b, r, k): their visibility-weighted sums over their direction taps, the planar
-// translation blended in, out (batch, channels, R, K), and the sums' weight at most 1 (batch, R, K); `stack` holds
-// (channels / 4 + 1)·4 floats per sample (Guided::stack). Returns 0, 1 for arguments it does not take, or
-// guarded's 3 or 4.
-int lftorch_depth_guided(const float* disp, const uint8_t* edge, int64_t batch, int64_t ny, int64_t nx,
-                         const float* nearest, const float* farthest, int64_t count, int64_t steps, float tolerance,
-                         float nearer, int has_y, float ya, float yb, float yc, float yd, const float* px,
-                         const float* qx, int64_t cols, const float* py, const float* qy, int64_t rows,
-                         const float* stack, int64_t channels, int64_t hogels_y, int64_t hogels_x, int64_t dirs_y,
-                         int64_t dirs_x, const float* taps_x, const float* taps_y, const double* j_x,
-                         const double* j_y, int nearest_mode, const float* planar, const float* has_data,
-                         float planar_weight, float* out, float* confidence, int threads) {
-    if (dirs_x < 1 || dirs_y < 1 || hogels_x < 1 || hogels_y < 1) return 1;
-    return guarded([&] {
-        const std::vector<float> shares = march_shares(count);
-        const int64_t tiles_y = (ny + TILE - 1) / TILE, tiles_x = (nx + TILE - 1) / TILE;
-        const std::vector<float> tiles = tile_maxima(disp, batch, ny, nx, nearer, tiles_y, tiles_x);
-        const Surface s{disp,  edge,      ny,     nx,    nearest, farthest, count,        shares.data(), steps,
-                        tolerance, nearer, has_y, ya, yb,       yc,       yd,    tiles.data(), tiles_y,       tiles_x};
-        const Guided g{stack, channels, channels / 4 + 1, hogels_y, hogels_x, dirs_y, dirs_x, taps_x, taps_y, j_x, j_y,
-                       nearest_mode, planar, has_data, planar_weight, out, confidence};
-        const Lines x{px, qx, cols}, y{py, qy, rows};
-        parallel(batch * rows, threads, [&](int64_t first, int64_t last) {
-            std::vector<Lanes> sample(g.groups), total(g.groups);
-            for (int64_t item = first; item < last; ++item) {
-                const int64_t b = item / rows, r = item % rows;
-                for (int64_t k = 0; k < cols; ++k) guided_ray(s, g, x, y, b, r, k, sample.data(), total.data());
-            }
-        });
-    });
+// translation blended in, out (batch, channels, R, K), and the sums' weight at most 1 (batch, R, K).
+int lftorch_depth_guided(const GuidedCall* call, char* message, int64_t message_size) {
+    const Guided& g = call->guided;
+    if (call->size == static_cast<int64_t>(sizeof(GuidedCall)) &&
+        (g.dirs_x < 1 || g.dirs_y < 1 || g.hogels_x < 1 || g.hogels_y < 1))
+        return 1;
+    return guarded(run_guided, call, message, message_size);
 }
 
 }  // extern "C"

@@ -11,27 +11,60 @@ import ctypes
 import torch
 from torch import Tensor
 
+from .build import load
+from .fused import _call
+
 __all__ = ["available", "surface", "guided", "Surface"]
 
-_LIBRARY: list = []
+
+class _March(ctypes.Structure):
+    """depth.cpp's March, field for field."""
+
+    _fields_ = [("disp", ctypes.c_void_p), ("edge", ctypes.c_void_p),
+                *((n, ctypes.c_int64) for n in ("batch", "ny", "nx")), ("nearest", ctypes.c_void_p),
+                ("farthest", ctypes.c_void_p), ("count", ctypes.c_int64), ("steps", ctypes.c_int64),
+                ("tolerance", ctypes.c_float), ("nearer", ctypes.c_float), ("has_y", ctypes.c_int32),
+                *((n, ctypes.c_float) for n in ("ya", "yb", "yc", "yd"))]
+
+
+class _Rays(ctypes.Structure):
+    """depth.cpp's Rays, field for field."""
+
+    _fields_ = [("march", _March), ("px", ctypes.c_void_p), ("qx", ctypes.c_void_p), ("cols", ctypes.c_int64),
+                ("py", ctypes.c_void_p), ("qy", ctypes.c_void_p), ("rows", ctypes.c_int64)]
+
+
+class _Guided(ctypes.Structure):
+    """depth.cpp's Guided, field for field."""
+
+    _fields_ = [("stack", ctypes.c_void_p),
+                *((n, ctypes.c_int64) for n in ("channels", "hogels_y", "hogels_x", "dirs_y", "dirs_x")),
+                *((n, ctypes.c_void_p) for n in ("taps_x", "taps_y", "j_x", "j_y")),
+                ("nearest", ctypes.c_int32), ("planar", ctypes.c_void_p), ("has_data", ctypes.c_void_p),
+                ("planar_weight", ctypes.c_float), ("out", ctypes.c_void_p), ("confidence", ctypes.c_void_p)]
+
+
+class _SurfaceCall(ctypes.Structure):
+    """depth.cpp's SurfaceCall, field for field."""
+
+    _fields_ = [("size", ctypes.c_int64), ("rays", _Rays), ("out", ctypes.c_void_p), ("threads", ctypes.c_int32)]
+
+
+class _GuidedCall(ctypes.Structure):
+    """depth.cpp's GuidedCall, field for field."""
+
+    _fields_ = [("size", ctypes.c_int64), ("rays", _Rays), ("guided", _Guided), ("threads", ctypes.c_int32)]
 
 
 def _library() -> ctypes.CDLL | None:
-    if not _LIBRARY:
-        from .build import load
-
-        lib = load("depth")
-        if lib is not None:
-            i64, ptr, f32, c_int = ctypes.c_int64, ctypes.c_void_p, ctypes.c_float, ctypes.c_int
-            common = [ptr, ptr, i64, i64, i64, ptr, ptr, i64, i64, f32, f32, c_int, f32, f32, f32, f32, ptr, ptr, i64,
-                      ptr, ptr, i64]
-            lib.lftorch_depth_surface.argtypes = [*common, ptr, c_int]
-            lib.lftorch_depth_guided.argtypes = [*common, ptr, i64, i64, i64, i64, i64, ptr, ptr, ptr, ptr, c_int, ptr,
-                                                 ptr, f32, ptr, ptr, c_int]
-            for fn in (lib.lftorch_depth_surface, lib.lftorch_depth_guided):
-                fn.restype = c_int
-        _LIBRARY.append(lib)
-    return _LIBRARY[0]
+    """The depth kernel for the vector path in use, built at first use; ``None`` where it cannot be."""
+    lib = load("depth")
+    if lib is not None and not getattr(lib, "_lftorch_ready", False):
+        for fn, call in ((lib.lftorch_depth_surface, _SurfaceCall), (lib.lftorch_depth_guided, _GuidedCall)):
+            fn.argtypes = [ctypes.POINTER(call), ctypes.c_char_p, ctypes.c_int64]
+            fn.restype = ctypes.c_int
+        lib._lftorch_ready = True
+    return lib
 
 
 def available() -> bool:
@@ -46,17 +79,12 @@ def _check(name: str, t: Tensor, shape: tuple[int, ...]) -> None:
         raise ValueError(f"the depth kernel's {name} must be a CPU tensor of shape {tuple(shape)}, got {got}")
 
 
-def _run(function, *args) -> int:
-    """Call an entry point; its C++ errors come back as Python ones (never an abort)."""
+def _entry(name: str):
+    """The kernel's entry point ``name``; a ``RuntimeError`` where the kernel is not built."""
     lib = _library()
     if lib is None:
         raise RuntimeError("lftorch's depth kernel is not built here (depth.available() is False)")
-    status = getattr(lib, function)(*args)
-    if status == 3:
-        raise MemoryError("lftorch's depth kernel: out of memory")
-    if status == 4:
-        raise RuntimeError("lftorch's depth kernel failed (a C++ exception: a thread that could not start?)")
-    return status
+    return getattr(lib, name)
 
 
 class Surface:
@@ -88,10 +116,9 @@ class Surface:
         self.steps, self.tolerance, self.nearer = steps, tolerance, nearer
         self.to_y = (0, 0.0, 0.0, 0.0, 1.0) if to_y is None else (1, *to_y)
 
-    def arguments(self, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor],
-                  count: int) -> tuple[list, list]:
-        """The C arguments for rays with these lines (each ``(B, K)`` and ``(B, R)``) marched in ``count`` samples,
-        and the tensors they point into (kept alive by the caller)."""
+    def rays(self, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor], count: int) -> tuple[_Rays, list]:
+        """The C struct of rays with these lines (each ``(B, K)`` and ``(B, R)``) marched in ``count`` samples, and
+        the tensors it points into (kept alive by the caller)."""
         batch, ny, nx = self.disparity.shape[0], *self.disparity.shape[-2:]
         for name, (p, q) in (("lines_x", lines_x), ("lines_y", lines_y)):
             _check(name, p, (batch, p.shape[-1] if isinstance(p, Tensor) else -1))
@@ -101,19 +128,18 @@ class Surface:
                              f"{count!r}")
         keep = [t.detach().to(torch.float32).contiguous() for t in (*lines_x, *lines_y)]
         px, qx, py, qy = keep
-        args = [self.disparity.data_ptr(), self.edge.data_ptr(), batch, ny, nx, self.ends[0].data_ptr(),
-                self.ends[1].data_ptr(), count, self.steps, self.tolerance, self.nearer, *self.to_y, px.data_ptr(),
-                qx.data_ptr(), px.shape[1], py.data_ptr(),
-                qy.data_ptr(), py.shape[1]]
-        return args, keep
+        march = _March(self.disparity.data_ptr(), self.edge.data_ptr(), batch, ny, nx, self.ends[0].data_ptr(),
+                       self.ends[1].data_ptr(), count, self.steps, self.tolerance, self.nearer, *self.to_y)
+        rays = _Rays(march, px.data_ptr(), qx.data_ptr(), px.shape[1], py.data_ptr(), qy.data_ptr(), py.shape[1])
+        return rays, keep
 
 
 def surface(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor], count: int) -> Tensor:
     """The disparity of the surface each ray meets (marched in ``count`` samples), ``(B, R, K)`` float32."""
-    args, keep = state.arguments(lines_x, lines_y, count)
-    batch, cols, rows = state.disparity.shape[0], keep[0].shape[1], keep[2].shape[1]
-    out = torch.empty(batch, rows, cols, dtype=torch.float32)
-    _run("lftorch_depth_surface", *args, out.data_ptr(), torch.get_num_threads())
+    rays, keep = state.rays(lines_x, lines_y, count)
+    out = torch.empty(rays.march.batch, rays.rows, rays.cols, dtype=torch.float32)
+    _call(_entry("lftorch_depth_surface"), _SurfaceCall(0, rays, out.data_ptr(), torch.get_num_threads()),
+          "lftorch's depth kernel")
     return out
 
 
@@ -136,8 +162,8 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
         has_data: its validity mask, ``(B, 1, R, K)``.
         planar_weight: its weight in each ray's blend where it has data.
     """
-    args, keep = state.arguments(lines_x, lines_y, count)
-    batch, cols, rows = state.disparity.shape[0], keep[0].shape[1], keep[2].shape[1]
+    rays, keep = state.rays(lines_x, lines_y, count)
+    batch, cols, rows = rays.march.batch, rays.cols, rays.rows
     (nx, ny), (ax, ay) = hogels, directions
     if mode not in ("nearest", "bilinear") or min(nx, ny, ax, ay) < 1:
         raise ValueError(f"the depth kernel takes mode 'nearest' or 'bilinear' and a source of at least one hogel "
@@ -160,10 +186,11 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
     planar, has_data = (t.detach().to(torch.float32).contiguous() for t in (planar, has_data))
     out = torch.empty(batch, channels, rows, cols, dtype=torch.float32)
     weight = torch.empty(batch, 1, rows, cols, dtype=torch.float32)
-    status = _run(
-        "lftorch_depth_guided", *args, padded.data_ptr(), channels, ny, nx, ay, ax, taps_x.data_ptr(),
-        taps_y.data_ptr(), j_x.data_ptr(), j_y.data_ptr(), 1 if mode == "nearest" else 0, planar.data_ptr(), has_data.data_ptr(), planar_weight,
-        out.data_ptr(), weight.data_ptr(), torch.get_num_threads())
+    source = _Guided(padded.data_ptr(), channels, ny, nx, ay, ax, taps_x.data_ptr(), taps_y.data_ptr(), j_x.data_ptr(),
+                     j_y.data_ptr(), int(mode == "nearest"), planar.data_ptr(), has_data.data_ptr(), planar_weight,
+                     out.data_ptr(), weight.data_ptr())
+    call = _GuidedCall(0, rays, source, torch.get_num_threads())
+    status = _call(_entry("lftorch_depth_guided"), call, "lftorch's depth kernel")
     if status != 0:
         raise ValueError(f"the depth kernel does not take a source of {hogels} hogels × {directions} directions")
     return out, weight
