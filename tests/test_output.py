@@ -4,6 +4,9 @@ they die, in huge pages where the system allows, and the same values as a result
 import ctypes
 import mmap
 import pickle
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -57,11 +60,25 @@ def test_a_new_output_is_an_ordinary_tensor_of_torch(shape, dtype):
     assert out.shape == (7, 3)
 
 
-@pytest.mark.skipif(not output.huge_pages_available(), reason="transparent huge pages are not on request here")
-def test_an_untouched_large_output_is_advised_huge_pages():
+def _in_a_fresh_process(check: str) -> None:
+    """Run this module's function ``check`` in a new Python process: whether an allocation is fresh memory depends on
+    the allocator's state, which the tests before (and libraries they load, with malloc settings of their own)
+    change; a fresh process has glibc's defaults."""
+    here = Path(__file__).parent
+    proc = subprocess.run([sys.executable, "-c", f"import sys; sys.path.insert(0, {str(here)!r}); "
+                           f"import test_output; test_output.{check}()"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+
+
+def _untouched_large_output_is_advised_huge_pages():
     out, untouched = output.new_output((40 << 20,), torch.uint8)  # above glibc's mmap threshold: fresh memory
     inner = -(-out.data_ptr() // (2 << 20)) * (2 << 20)
     assert untouched and "hg" in _vm_flags(inner)  # MADV_HUGEPAGE on its whole 2 MiB pages
+
+
+@pytest.mark.skipif(not output.huge_pages_available(), reason="transparent huge pages are not on request here")
+def test_an_untouched_large_output_is_advised_huge_pages():
+    _in_a_fresh_process("_untouched_large_output_is_advised_huge_pages")
 
 
 class _FakeLibc:
@@ -116,6 +133,10 @@ def test_residency_is_what_mincore_says():
 
 
 def test_drop_in_outputs_equal_a_kept_buffer_in_every_dtype():
+    _in_a_fresh_process("_drop_in_outputs_equal_a_kept_buffer_in_every_dtype")
+
+
+def _drop_in_outputs_equal_a_kept_buffer_in_every_dtype():
     assert output.new_output(BIG, torch.float32)[1]  # untouched memory: the kernel maps it up front
     for dtype in (torch.float32, torch.float64, torch.float16, torch.bfloat16):
         lf = _lf().to(dtype)
