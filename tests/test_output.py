@@ -62,8 +62,8 @@ def test_a_new_output_is_an_ordinary_tensor_of_torch(shape, dtype):
 
 def _in_a_fresh_process(check: str) -> None:
     """Run this module's function ``check`` in a new Python process: whether an allocation is fresh memory depends on
-    the allocator's state, which the tests before (and libraries they load, with malloc settings of their own)
-    change; a fresh process has glibc's defaults."""
+    the allocator's state, which the tests before change (in the full suite a 40 MB ``torch.empty`` came back with
+    its pages already mapped, which ``new_output`` rightly reported); a fresh process starts from the defaults."""
     here = Path(__file__).parent
     proc = subprocess.run([sys.executable, "-c", f"import sys; sys.path.insert(0, {str(here)!r}); "
                            f"import test_output; test_output.{check}()"], capture_output=True, text=True)
