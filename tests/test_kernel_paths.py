@@ -279,3 +279,14 @@ def test_the_rules_are_one_definition_for_numpy_and_torch():
     assert np.array_equal(pieces, weights)
     # tables.cpp indexes the taps per axis it receives by mode code: the codes follow taps.py's modes
     assert [m for m, code in sorted(fused._MODES.items(), key=lambda kv: kv[1])] == list(taps.TAPS_PER_AXIS)
+
+
+def test_a_header_beside_the_sources_is_part_of_every_kernel_s_cache_key(tmp_path):
+    source = tmp_path / "kernel.cpp"
+    source.write_text('#include "c_abi.h"\n')
+    (tmp_path / "c_abi.h").write_text("// one\n")
+    before = build._key(source, "g++ 12", ("-O2",))
+    assert build._key(source, "g++ 12", ("-O2",)) == before
+    (tmp_path / "c_abi.h").write_text("// two\n")  # an edited header: every kernel that includes it is rebuilt
+    assert build._key(source, "g++ 12", ("-O2",)) != before
+    assert build._key(source, "g++ 12", ("-O3",)) != build._key(source, "g++ 12", ("-O2",))

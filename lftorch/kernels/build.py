@@ -10,8 +10,8 @@ cache shared by several machines runs on every machine that has the path's featu
 the best path this CPU runs; ``$LFTORCH_VECTOR_PATH`` forces one (an error where the CPU lacks it). Where a path
 does not build (an old assembler), the next one down is tried.
 
-**The cache.** A library's name carries a hash of the source, the compiler's version and the flags (the path's
-among them), so an edited kernel is rebuilt on its next use. A build is written to a temporary file, flushed to
+**The cache.** A library's name carries a hash of the source and the headers beside it (``c_abi.h``), the
+compiler's version and the flags (the path's among them), so an edited kernel is rebuilt on its next use. A build is written to a temporary file, flushed to
 disk (``fsync``), made readable by everyone who can read the directory, and renamed over the target; a sidecar
 ``.sum`` file holds its size and SHA-256. A library is loaded only when it and its sidecar are owned by this user
 (or root) and its size and hash match: a damaged (truncated) file is rebuilt, never loaded, and a file some other
@@ -207,10 +207,17 @@ def _compile(source: Path, compiler: str, flags: tuple[str, ...], target: Path, 
         print(f"lftorch: built in {time.monotonic() - started:.1f} s", file=sys.stderr, flush=True)
 
 
+def _key(source: Path, version: str, flags: tuple[str, ...]) -> str:
+    """The cache key of ``source`` built by this compiler ``version`` with ``flags``. The headers beside the sources
+    (``c_abi.h``) are part of every source: a change to one rebuilds them all."""
+    headers = [h.read_text() for h in sorted(source.parent.glob("*.h"))]
+    return hashlib.sha256("\0".join([source.read_text(), *headers, version, *flags]).encode()).hexdigest()[:16]
+
+
 def _library_file(name: str, source: Path, compiler: str, version: str, flags: tuple[str, ...], path: str) -> Path:
     """The verified library of ``source`` for these flags: the cached one where intact, else a fresh build (into a
     name of this user's own where the shared one belongs to someone else)."""
-    key = hashlib.sha256("\0".join([source.read_text(), version, *flags]).encode()).hexdigest()[:16]
+    key = _key(source, version, flags)
     shared = cache_dir() / f"{name}-{path}-{key}.so"
     private = shared.with_name(f"{name}-{path}-{key}-u{os.getuid()}.so")
     for target in (shared, private):

@@ -7,6 +7,8 @@
 // Threads: the rays' rows (b, r) are split into one contiguous block per thread (std::thread). A tap's channels go
 // four at a time (GCC/clang vector types: element-wise, so each channel is rounded as in the scalar order).
 // Errors never cross the C ABI: the entry points catch every C++ exception and return a status with a message.
+#include "c_abi.h"
+
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
@@ -401,19 +403,7 @@ void run_guided(const GuidedCall& c) {
 template <typename Call>
 int guarded(void (*run)(const Call&), const Call* call, char* message, int64_t message_size) {
     if (call->size != static_cast<int64_t>(sizeof(Call))) return 5;
-    try {
-        run(*call);
-        return 0;
-    } catch (const std::bad_alloc&) {
-        std::snprintf(message, message_size, "out of memory for the depth kernel's tables");
-        return 3;
-    } catch (const std::exception& error) {  // std::system_error where a thread cannot be joined, among others
-        std::snprintf(message, message_size, "%s", error.what());
-        return 4;
-    } catch (...) {
-        std::snprintf(message, message_size, "unknown C++ exception");
-        return 4;
-    }
+    return guard_c_abi([&] { run(*call); }, "the depth kernel's tables", message, message_size);
 }
 
 }  // namespace

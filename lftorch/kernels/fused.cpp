@@ -19,6 +19,8 @@
 //
 // Errors never cross the C ABI: the entry point catches every C++ exception and returns a status with a message.
 
+#include "c_abi.h"
+
 #include <algorithm>
 #include <atomic>
 #include <cmath>
@@ -499,19 +501,7 @@ int lftorch_fused_translate(const FusedCall* call, char* message, int64_t messag
     // one instance per element type, in the order of the dtype codes
     static const decltype(&entry<float>) by_dtype[] = {entry<float>, entry<double>, entry<Half>, entry<BFloat16>};
     if (call->dtype < 0 || call->dtype > 3) return 2;
-    try {
-        by_dtype[call->dtype](*call);
-        return 0;
-    } catch (const std::bad_alloc&) {
-        std::snprintf(message, message_size, "out of memory for the kernel's row buffers");
-        return 3;
-    } catch (const std::exception& error) {  // std::system_error where a thread cannot start, among others
-        std::snprintf(message, message_size, "%s", error.what());
-        return 4;
-    } catch (...) {
-        std::snprintf(message, message_size, "unknown C++ exception");
-        return 4;
-    }
+    return guard_c_abi([&] { by_dtype[call->dtype](*call); }, "the kernel's row buffers", message, message_size);
 }
 
 }  // extern "C"

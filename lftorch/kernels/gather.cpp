@@ -19,6 +19,8 @@
 // four lines ahead. Threads: the output planes (b, c), taken one at a time by each (std::thread, see parallel()).
 //
 // Errors never cross the C ABI: the entry point catches every C++ exception and returns a status with a message.
+#include "c_abi.h"
+
 #include <algorithm>
 #include <atomic>
 #include <cstdint>
@@ -374,19 +376,7 @@ int lftorch_gather(const GatherCall* call, char* message, int64_t message_size) 
     if (c.batch * c.channels * c.rows * c.cols == 0) return 0;
     const auto body = body_of(c);
     if (body == nullptr) return 1;
-    try {
-        parallel(c, body);
-        return 0;
-    } catch (const std::bad_alloc&) {
-        std::snprintf(message, message_size, "out of memory for the gather's line buffers");
-        return 3;
-    } catch (const std::exception& error) {
-        std::snprintf(message, message_size, "%s", error.what());
-        return 4;
-    } catch (...) {
-        std::snprintf(message, message_size, "unknown C++ exception");
-        return 4;
-    }
+    return guard_c_abi([&] { parallel(c, body); }, "the gather's line buffers", message, message_size);
 }
 
 }  // extern "C"

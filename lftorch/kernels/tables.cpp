@@ -23,6 +23,8 @@
 #pragma GCC optimize("fp-contract=off")
 #endif
 
+#include "c_abi.h"
+
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
@@ -261,19 +263,7 @@ extern "C" {
 // Returns 0 on success, 3 out of memory, 4 another C++ error (`message` says which), 5 a TablesCall of another size.
 int lftorch_build_tables(const TablesCall* call, char* message, int64_t message_size) {
     if (call->size != static_cast<int64_t>(sizeof(TablesCall))) return 5;
-    try {
-        build(*call);
-        return 0;
-    } catch (const std::bad_alloc&) {
-        std::snprintf(message, message_size, "out of memory for the tables' temporaries");
-        return 3;
-    } catch (const std::exception& error) {
-        std::snprintf(message, message_size, "%s", error.what());
-        return 4;
-    } catch (...) {
-        std::snprintf(message, message_size, "unknown C++ exception");
-        return 4;
-    }
+    return guard_c_abi([&] { build(*call); }, "the tables' temporaries", message, message_size);
 }
 
 }  // extern "C"
