@@ -11,8 +11,8 @@ the best path this CPU runs; ``$LFTORCH_VECTOR_PATH`` forces one (an error where
 does not build (an old assembler), the next one down is tried.
 
 **The cache.** A library's name carries a hash of the source and the headers beside it (``c_abi.h``), the
-compiler's version and the flags (the path's among them), so an edited kernel is rebuilt on its next use. A build is written to a temporary file, flushed to
-disk (``fsync``), made readable by everyone who can read the directory, and renamed over the target; a sidecar
+compiler's version and the flags (the path's among them), so an edited kernel is rebuilt on its next use. A build
+is written to a temporary file, flushed to disk (``fsync``), made readable by everyone who can read the directory, and renamed over the target; a sidecar
 ``.sum`` file holds its size and SHA-256. A library is loaded only when it and its sidecar are owned by this user
 (or root) and its size and hash match: a damaged (truncated) file is rebuilt, never loaded, and a file some other
 user put there is left alone (this user's own build goes next to it, with the user id in its name). Temporaries
