@@ -237,14 +237,44 @@ inline void load_taps8(const float* buf, bool neighbours, const int32_t* first, 
 // Buffer elements past the zero slot that the vector code may load (a pair's second element) and not use.
 constexpr int64_t kBufferSlack = 16;
 
+// Whether write_row_fixed writes its vectors to memory past the caches itself (Stream = true) on this path, for
+// these types: float32 on the vector paths. Other rows are streamed from a finished row (stream_row).
+#if defined(__AVX2__)
+constexpr bool kVectorPath = true;
+#else
+constexpr bool kVectorPath = false;
+#endif
+template <typename Acc, typename Out>
+constexpr bool kStreamsItself = kVectorPath && std::is_same_v<Acc, float> && std::is_same_v<Out, float>;
+
+// The columns before the first whose address is a multiple of `bytes` (at most `cols`): written by the scalar loop,
+// so that a streamed row's vectors are aligned, as non-temporal stores need.
+template <typename Out>
+int64_t unaligned_head(const Out* out, int64_t cols, uintptr_t bytes) {
+    const uintptr_t misaligned = reinterpret_cast<uintptr_t>(out) % bytes;
+    if (misaligned % sizeof(Out) != 0) return cols;  // elements that never align: all scalar
+    return std::min<int64_t>(cols, misaligned == 0 ? 0 : (bytes - misaligned) / sizeof(Out));
+}
+
 // Step 2 for T known at compile time (1 to 4): one pass, vectorised on the AVX2 and AVX-512 paths (float32).
-// Products are summed in the scalar loop's order, multiply then add.
-template <int T, typename Acc, typename Out>
+// Products are summed in the scalar loop's order, multiply then add. Stream (where kStreamsItself): the vectors
+// are written with non-temporal stores, as they are made (the stores drain while the next columns are computed,
+// instead of a finished row's copy that waits on them all: 8x1152 batch 0.87x the CPU time, Table 5.1 full equal).
+template <int T, bool Stream, typename Acc, typename Out>
 void write_row_fixed(const Acc* buf, const int32_t* index, const Acc* weight, int64_t cols, Out* out,
                      [[maybe_unused]] bool neighbours) {
+    static_assert(!Stream || kStreamsItself<Acc, Out>, "rows of these types are streamed from a finished row");
+    auto scalar = [&](int64_t from, int64_t to) {
+        for (int64_t k = from; k < to; ++k) {
+            Acc v = weight[k] * buf[index[k]];
+            for (int t = 1; t < T; ++t) v += weight[t * cols + k] * buf[index[t * cols + k]];
+            out[k] = store<Out>(v);
+        }
+    };
     int64_t k = 0;
 #if defined(__AVX512F__)
     if constexpr (std::is_same_v<Acc, float> && std::is_same_v<Out, float>) {  // explicit 16-wide gathers
+        if constexpr (Stream) scalar(0, k = unaligned_head(out, cols, 64));
         for (; k + 16 <= cols; k += 16) {
             __m512 tap[T];
             for (int t = 0; t + 1 < T; t += 2)
@@ -254,12 +284,13 @@ void write_row_fixed(const Acc* buf, const int32_t* index, const Acc* weight, in
                 tap[T - 1] = gather16(buf, _mm512_loadu_si512(index + (T - 1) * cols + k));
             __m512 v = _mm512_mul_ps(_mm512_loadu_ps(weight + k), tap[0]);
             for (int t = 1; t < T; ++t) v = _mm512_add_ps(v, _mm512_mul_ps(_mm512_loadu_ps(weight + t * cols + k), tap[t]));
-            _mm512_storeu_ps(out + k, v);
+            if constexpr (Stream) _mm512_stream_ps(out + k, v); else _mm512_storeu_ps(out + k, v);
         }
     }
 #elif defined(__AVX2__)
     if constexpr (std::is_same_v<Acc, float> && std::is_same_v<Out, float>) {  // 8 columns at a time
         auto w = [&](int t) { return _mm256_loadu_ps(weight + t * cols + k); };
+        if constexpr (Stream) scalar(0, k = unaligned_head(out, cols, 32));
         for (; k + 8 <= cols; k += 8) {
             __m256 v, a, b;
             if constexpr (T == 1) {
@@ -273,15 +304,11 @@ void write_row_fixed(const Acc* buf, const int32_t* index, const Acc* weight, in
                     v = _mm256_add_ps(_mm256_add_ps(v, _mm256_mul_ps(w(2), a)), _mm256_mul_ps(w(3), b));
                 }
             }
-            _mm256_storeu_ps(out + k, v);
+            if constexpr (Stream) _mm256_stream_ps(out + k, v); else _mm256_storeu_ps(out + k, v);
         }
     }
 #endif
-    for (; k < cols; ++k) {
-        Acc v = weight[k] * buf[index[k]];
-        for (int t = 1; t < T; ++t) v += weight[t * cols + k] * buf[index[t * cols + k]];
-        out[k] = store<Out>(v);
-    }
+    scalar(k, cols);
 }
 
 // Step 2 for any T: accumulate tap by tap in a scratch row.
@@ -341,7 +368,9 @@ void run_rows(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, con
               int64_t first, int64_t last) {
     using Acc = typename AccOf<T>::type;
     std::vector<Acc> buf(job.buffer_length + 1 + kBufferSlack), scratch(tab.taps > 4 ? job.out_cols : 0);
-    std::vector<T> finished(job.stream ? job.out_cols : 0);
+    // rows that write_row_fixed streams itself need no finished row
+    const bool streams_itself = job.stream && kStreamsItself<Acc, T> && tab.taps <= 4;
+    std::vector<T> finished(job.stream && !streams_itself ? job.out_cols : 0);
     const int64_t rows = job.out_rows, cols = job.out_cols;
     for (int64_t item = first; item < last; ++item) {
         const int64_t r = item % rows, bc = item / rows, c = bc % job.channels, b = bc / job.channels;
@@ -371,18 +400,27 @@ void run_rows(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, con
             }
         }
         *end = Acc(0);  // the zero slot that padded column taps read
-        // 2. the output row from the buffer (through a scratch row where it is streamed)
+        // 2. the output row from the buffer: streamed as it is made (where the path does so), else through a
+        // finished row where it is streamed
         const int32_t* index = tab.col_index + tb * tab.taps * cols;
         const Acc* weight = tab.col_weight + tb * tab.taps * cols;
-        T* target = job.stream ? finished.data() : out;
-        switch (tab.taps) {
-            case 1: write_row_fixed<1>(buf.data(), index, weight, cols, target, neighbours[tb]); break;
-            case 2: write_row_fixed<2>(buf.data(), index, weight, cols, target, neighbours[tb]); break;
-            case 3: write_row_fixed<3>(buf.data(), index, weight, cols, target, neighbours[tb]); break;
-            case 4: write_row_fixed<4>(buf.data(), index, weight, cols, target, neighbours[tb]); break;
-            default: write_row_any(buf.data(), index, weight, tab.taps, cols, scratch.data(), target);
-        }
-        if (job.stream) stream_row(out, target, cols);
+        T* target = job.stream && !streams_itself ? finished.data() : out;
+        auto fixed = [&](auto taps, auto stream) {
+            write_row_fixed<decltype(taps)::value, decltype(stream)::value>(buf.data(), index, weight, cols, target,
+                                                                             neighbours[tb]);
+        };
+        auto write = [&](auto stream) {
+            switch (tab.taps) {
+                case 1: fixed(std::integral_constant<int, 1>{}, stream); break;
+                case 2: fixed(std::integral_constant<int, 2>{}, stream); break;
+                case 3: fixed(std::integral_constant<int, 3>{}, stream); break;
+                case 4: fixed(std::integral_constant<int, 4>{}, stream); break;
+                default: write_row_any(buf.data(), index, weight, tab.taps, cols, scratch.data(), target);
+            }
+        };
+        if (streams_itself) write(std::bool_constant<kStreamsItself<Acc, T>>{});  // (true: no other instance)
+        else write(std::false_type{});
+        if (target != out) stream_row(out, target, cols);
     }
 #if defined(__AVX2__)
     if (job.stream) _mm_sfence();  // this thread's streamed rows are in memory before it is joined
