@@ -9,7 +9,7 @@
 // this file only moves data. Rows without taps (rays without data) are written as zeros.
 //
 // Plain C++17 with a C ABI (called through ctypes), no torch headers, so that it compiles in about a second.
-// Threads: the output rows are split into one contiguous block per thread (std::thread).
+// Threads: the calling thread and threads kept for the process (pool.h) take the output rows in blocks.
 
 // Vector paths: build.py compiles this file once per path with that path's flags (none, -mavx2 -mfma, or the
 // AVX-512 set) and loads the one the CPU runs; each path is an #if block below, beside the plain C++ that every
@@ -20,6 +20,7 @@
 // Errors never cross the C ABI: the entry point catches every C++ exception and returns a status with a message.
 
 #include "c_abi.h"
+#include "pool.h"
 
 #include <algorithm>
 #include <atomic>
@@ -363,67 +364,92 @@ std::vector<uint8_t> neighbour_taps(const Tables<Acc>& tab, int64_t cols) {
     return neighbours;
 }
 
+// The output rows (items) of a call, handed out in blocks from a shared counter rather than split in equal parts up
+// front: on a machine shared with other work, a thread that is not scheduled leaves its rows to the others. Blocks
+// shrink towards the end (an eighth of what is left per thread, from 64 rows down to 1), so that the threads finish
+// together (a last block of 64 rows is ~0.13 ms of Table 5.1 half on this project's AVX2 machine, that the other
+// thread could wait for: ~5% of the call).
+class RowBlocks {
+   public:
+    RowBlocks(int64_t items, int64_t threads) : items_(items), threads_(threads) {}
+
+    // The next block [first, last); false when every row is taken.
+    bool take(int64_t& first, int64_t& last) {
+        const int64_t left = items_ - next_.load(std::memory_order_relaxed);
+        const int64_t size = std::max<int64_t>(1, std::min<int64_t>(64, left / (8 * threads_)));
+        first = next_.fetch_add(size);
+        last = std::min(items_, first + size);
+        return first < items_;
+    }
+
+   private:
+    const int64_t items_, threads_;
+    std::atomic<int64_t> next_{0};
+};
+
 template <typename T>
 void run_rows(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, const std::vector<uint8_t>& neighbours,
-              int64_t first, int64_t last) {
+              RowBlocks& blocks) {
     using Acc = typename AccOf<T>::type;
     std::vector<Acc> buf(job.buffer_length + 1 + kBufferSlack), scratch(tab.taps > 4 ? job.out_cols : 0);
     // rows that write_row_fixed streams itself need no finished row
     const bool streams_itself = job.stream && kStreamsItself<Acc, T> && tab.taps <= 4;
     std::vector<T> finished(job.stream && !streams_itself ? job.out_cols : 0);
     const int64_t rows = job.out_rows, cols = job.out_cols;
-    for (int64_t item = first; item < last; ++item) {
-        const int64_t r = item % rows, bc = item / rows, c = bc % job.channels, b = bc / job.channels;
-        T* out = job.out + b * job.out_stride_b + c * job.out_stride_c + r * job.out_stride_h;
-        const int64_t tb = tab.batch == 1 ? 0 : b;  // the sample's tables
-        const int32_t tap0 = tab.row_ptr[tb * (rows + 1) + r], tap1 = tab.row_ptr[tb * (rows + 1) + r + 1];
-        if (tap0 == tap1) {  // no ray of this row has data
-            std::fill(out, out + cols, store<T>(Acc(0)));
-            continue;
-        }
-        // 1. the weighted sum of the row's source rows over the sample's column runs, four rows per pass
-        const T* plane = job.src + b * job.src_stride_b + c * job.src_stride_c;
-        const int32_t first_seg = tab.seg_ptr[tb], segments = tab.seg_ptr[tb + 1] - first_seg;
-        const int32_t *seg_start = tab.seg_start + first_seg, *seg_length = tab.seg_length + first_seg;
-        Acc* end = buf.data();
-        for (int32_t t = tap0; t < tap1; t += 4) {
-            const T* row[4];
-            const int n = static_cast<int>(std::min<int32_t>(4, tap1 - t));
-            for (int u = 0; u < n; ++u) row[u] = plane + tab.row_index[t + u] * job.src_stride_h;
-            const Acc* w = tab.row_weight + t;
-            const bool more = t > tap0;
-            switch (n) {
-                case 1: end = sum_rows<1>(buf.data(), row, w, seg_start, seg_length, segments, more); break;
-                case 2: end = sum_rows<2>(buf.data(), row, w, seg_start, seg_length, segments, more); break;
-                case 3: end = sum_rows<3>(buf.data(), row, w, seg_start, seg_length, segments, more); break;
-                default: end = sum_rows<4>(buf.data(), row, w, seg_start, seg_length, segments, more);
+    for (int64_t first, last; blocks.take(first, last);) {
+        for (int64_t item = first; item < last; ++item) {
+            const int64_t r = item % rows, bc = item / rows, c = bc % job.channels, b = bc / job.channels;
+            T* out = job.out + b * job.out_stride_b + c * job.out_stride_c + r * job.out_stride_h;
+            const int64_t tb = tab.batch == 1 ? 0 : b;  // the sample's tables
+            const int32_t tap0 = tab.row_ptr[tb * (rows + 1) + r], tap1 = tab.row_ptr[tb * (rows + 1) + r + 1];
+            if (tap0 == tap1) {  // no ray of this row has data
+                std::fill(out, out + cols, store<T>(Acc(0)));
+                continue;
             }
-        }
-        *end = Acc(0);  // the zero slot that padded column taps read
-        // 2. the output row from the buffer: streamed as it is made (where the path does so), else through a
-        // finished row where it is streamed
-        const int32_t* index = tab.col_index + tb * tab.taps * cols;
-        const Acc* weight = tab.col_weight + tb * tab.taps * cols;
-        T* target = job.stream && !streams_itself ? finished.data() : out;
-        auto fixed = [&](auto taps, auto stream) {
-            write_row_fixed<decltype(taps)::value, decltype(stream)::value>(buf.data(), index, weight, cols, target,
-                                                                             neighbours[tb]);
-        };
-        auto write = [&](auto stream) {
-            switch (tab.taps) {
-                case 1: fixed(std::integral_constant<int, 1>{}, stream); break;
-                case 2: fixed(std::integral_constant<int, 2>{}, stream); break;
-                case 3: fixed(std::integral_constant<int, 3>{}, stream); break;
-                case 4: fixed(std::integral_constant<int, 4>{}, stream); break;
-                default: write_row_any(buf.data(), index, weight, tab.taps, cols, scratch.data(), target);
+            // 1. the weighted sum of the row's source rows over the sample's column runs, four rows per pass
+            const T* plane = job.src + b * job.src_stride_b + c * job.src_stride_c;
+            const int32_t first_seg = tab.seg_ptr[tb], segments = tab.seg_ptr[tb + 1] - first_seg;
+            const int32_t *seg_start = tab.seg_start + first_seg, *seg_length = tab.seg_length + first_seg;
+            Acc* end = buf.data();
+            for (int32_t t = tap0; t < tap1; t += 4) {
+                const T* row[4];
+                const int n = static_cast<int>(std::min<int32_t>(4, tap1 - t));
+                for (int u = 0; u < n; ++u) row[u] = plane + tab.row_index[t + u] * job.src_stride_h;
+                const Acc* w = tab.row_weight + t;
+                const bool more = t > tap0;
+                switch (n) {
+                    case 1: end = sum_rows<1>(buf.data(), row, w, seg_start, seg_length, segments, more); break;
+                    case 2: end = sum_rows<2>(buf.data(), row, w, seg_start, seg_length, segments, more); break;
+                    case 3: end = sum_rows<3>(buf.data(), row, w, seg_start, seg_length, segments, more); break;
+                    default: end = sum_rows<4>(buf.data(), row, w, seg_start, seg_length, segments, more);
+                }
             }
-        };
-        if (streams_itself) write(std::bool_constant<kStreamsItself<Acc, T>>{});  // (true: no other instance)
-        else write(std::false_type{});
-        if (target != out) stream_row(out, target, cols);
+            *end = Acc(0);  // the zero slot that padded column taps read
+            // 2. the output row from the buffer: streamed as it is made (where the path does so), else through a
+            // finished row where it is streamed
+            const int32_t* index = tab.col_index + tb * tab.taps * cols;
+            const Acc* weight = tab.col_weight + tb * tab.taps * cols;
+            T* target = job.stream && !streams_itself ? finished.data() : out;
+            auto fixed = [&](auto taps, auto stream) {
+                write_row_fixed<decltype(taps)::value, decltype(stream)::value>(buf.data(), index, weight, cols, target,
+                                                                                 neighbours[tb]);
+            };
+            auto write = [&](auto stream) {
+                switch (tab.taps) {
+                    case 1: fixed(std::integral_constant<int, 1>{}, stream); break;
+                    case 2: fixed(std::integral_constant<int, 2>{}, stream); break;
+                    case 3: fixed(std::integral_constant<int, 3>{}, stream); break;
+                    case 4: fixed(std::integral_constant<int, 4>{}, stream); break;
+                    default: write_row_any(buf.data(), index, weight, tab.taps, cols, scratch.data(), target);
+                }
+            };
+            if (streams_itself) write(std::bool_constant<kStreamsItself<Acc, T>>{});  // (true: no other instance)
+            else write(std::false_type{});
+            if (target != out) stream_row(out, target, cols);
+        }
     }
 #if defined(__AVX2__)
-    if (job.stream) _mm_sfence();  // this thread's streamed rows are in memory before it is joined
+    if (job.stream) _mm_sfence();  // this thread's streamed rows are in memory before the call returns
 #endif
 }
 
@@ -457,13 +483,10 @@ constexpr int64_t kPopulateBytes = 8 << 20;
 template <typename T>
 void run(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int threads) {
     const int64_t items = job.batch * job.channels * job.out_rows;
-    // a thread costs ~50 µs to start: give each at least ~64k output samples
+    // a helper costs ~10 µs to wake: give each at least ~64k output samples
     const int64_t useful = std::max<int64_t>(1, items * job.out_cols / 65536);
     const int64_t n = std::max<int64_t>(1, std::min<int64_t>({threads, useful, items}));
-    // Rows are handed out in blocks from a shared counter rather than split in equal parts up front: on a
-    // machine shared with other work, a thread that is not scheduled leaves its rows to the others.
-    const int64_t block = std::max<int64_t>(1, std::min<int64_t>(64, items / (8 * n)));
-    std::atomic<int64_t> next{0};
+    RowBlocks blocks(items, n);
     const std::vector<uint8_t> neighbours = neighbour_taps(tab, job.out_cols);
     const int64_t bytes = job.batch * job.out_stride_b * static_cast<int64_t>(sizeof(T));
     // A fresh output: mapped up front on all threads where it is large (in the huge pages that
@@ -471,20 +494,17 @@ void run(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int thre
     // 4 KiB pages on the bench's large outputs), else in huge pages as written.
     const bool populate = job.fresh && n > 1 && bytes >= kPopulateBytes;
     if (job.fresh && !populate) advise_huge_pages(job.out, bytes);
-    std::atomic<int64_t> mapped{0};
-    auto work = [&](int64_t id) {
+    // the n shares of the output to map, taken from a counter too (by however many threads run)
+    std::atomic<int64_t> next_share{0}, mapped{0};
+    auto work = [&] {
         if (populate) {  // every share mapped before rows are written anywhere
-            populate_share(job.out, bytes, id, n);
-            mapped.fetch_add(1);
+            for (int64_t share; (share = next_share.fetch_add(1)) < n; mapped.fetch_add(1))
+                populate_share(job.out, bytes, share, n);
             while (mapped.load() < n) std::this_thread::yield();
         }
-        for (int64_t first; (first = next.fetch_add(block)) < items;)
-            run_rows(job, tab, neighbours, first, std::min(items, first + block));
+        run_rows(job, tab, neighbours, blocks);
     };
-    std::vector<std::thread> pool;
-    for (int64_t t = 1; t < n; ++t) pool.emplace_back(work, t);
-    work(0);
-    for (auto& th : pool) th.join();
+    lftorch_pool::run_shared(n - 1, work);
 }
 
 // One call's arguments, as lftorch/kernels/fused.py's _FusedCall builds them (one struct, not two dozen positional

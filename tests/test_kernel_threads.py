@@ -1,0 +1,103 @@
+"""The fused kernel's threads (lftorch/kernels/pool.h): kept for the process, shared out by a counter.
+
+- a thread the system refuses to start leaves its rows to the threads that run (the result is the one-thread
+  result, the process lives on), on a kept output and on a fresh one that the threads map up front;
+- calls from several Python threads at once each get the one-thread result.
+"""
+
+import os
+import platform
+import subprocess
+import sys
+import threading
+
+import pytest
+import torch
+
+from lftorch import Frame, translate
+from lftorch.kernels import build
+
+# pthread_create that refuses (EAGAIN) once the test has allowed `n` more: LD_PRELOADed, so that it stands for the
+# C library's for every thread the process starts
+REFUSING = r"""
+#include <cerrno>
+#include <dlfcn.h>
+#include <pthread.h>
+
+static int allowed = -1;  // -1: no limit
+extern "C" void lftorch_test_allow_threads(int n) { allowed = n; }
+extern "C" int pthread_create(pthread_t* thread, const pthread_attr_t* attr, void* (*start)(void*), void* arg) {
+    using Create = int (*)(pthread_t*, const pthread_attr_t*, void* (*)(void*), void*);
+    static Create real = reinterpret_cast<Create>(dlsym(RTLD_NEXT, "pthread_create"));
+    if (allowed == 0) return EAGAIN;
+    if (allowed > 0) --allowed;
+    return real(thread, attr, start, arg);
+}
+"""
+
+# In the child: the one-thread results first, then 4 threads of which the system starts only one more (the old
+# kernel aborted here: a std::thread vector destroyed while joinable), kept and fresh outputs (32 MB: mapped up
+# front by every thread that runs), then without the limit
+CHILD = r"""
+import ctypes, sys, torch
+from lftorch import Frame, translate
+frame = Frame(hogels=64, directions=9, fov_deg=30, size=4.0)
+lf = torch.rand(8, 3, *frame.image_shape, generator=torch.Generator().manual_seed(0))
+dz = torch.linspace(-0.3, 0.3, 8, dtype=torch.float64)
+torch.set_num_threads(1)
+expected = translate(lf, frame, frame, dz=dz)
+torch.set_num_threads(4)
+torch.ones(1 << 22).sum()  # torch's own threads started before the limit
+limit = ctypes.CDLL(sys.argv[1])
+limit.lftorch_test_allow_threads(1)
+kept = torch.empty_like(expected)
+translate(lf, frame, frame, dz=dz, out=kept)
+fresh = translate(lf, frame, frame, dz=dz)
+limit.lftorch_test_allow_threads(-1)
+again = translate(lf, frame, frame, dz=dz)
+assert all(torch.equal(x, expected) for x in (kept, fresh, again)), "results differ from one thread's"
+print("ok")
+"""
+
+
+@pytest.mark.skipif(platform.system() != "Linux" or build._compiler() is None,
+                    reason="needs Linux (LD_PRELOAD) and a C++ compiler")
+def test_a_thread_the_system_refuses_leaves_its_rows_to_the_others(tmp_path):
+    (tmp_path / "refusing.cpp").write_text(REFUSING)
+    shim = tmp_path / "refusing.so"
+    subprocess.run([build._compiler(), "-O1", "-std=c++17", "-fPIC", "-shared", str(tmp_path / "refusing.cpp"),
+                    "-o", str(shim), "-ldl"], check=True, capture_output=True)
+    env = {**os.environ, "LD_PRELOAD": str(shim), "OMP_NUM_THREADS": "4"}
+    proc = subprocess.run([sys.executable, "-c", CHILD, str(shim)], env=env, capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr[-3000:]
+
+
+def test_calls_from_several_threads_at_once_each_get_the_one_thread_result():
+    frame = Frame(hogels=32, directions=9, fov_deg=30, size=4.0)
+    lf = torch.rand(4, 3, *frame.image_shape, generator=torch.Generator().manual_seed(1))
+    dzs = [torch.full((4,), d, dtype=torch.float64) for d in (-0.2, 0.1, 0.3)]
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        expected = [translate(lf, frame, frame, dz=dz) for dz in dzs]
+        torch.set_num_threads(2)
+        results, failures = {}, []
+
+        def caller(k: int) -> None:
+            try:
+                out = torch.empty_like(expected[0])
+                for step in range(12):
+                    translate(lf, frame, frame, dz=dzs[(k + step) % 3], out=out)
+                    results[k, step] = torch.equal(out, expected[(k + step) % 3])
+            except Exception as error:  # noqa: BLE001 (reported below)
+                failures.append(error)
+
+        callers = [threading.Thread(target=caller, args=(k,)) for k in range(4)]
+        for t in callers:
+            t.start()
+        for t in callers:
+            t.join()
+    finally:
+        torch.set_num_threads(before)
+    assert not failures and len(results) == 48 and all(results.values())
