@@ -2,9 +2,11 @@
 
 - a thread the system refuses to start leaves its rows to the threads that run (the result is the one-thread
   result, the process lives on), on a kept output and on a fresh one that the threads map up front;
+- an exception on any thread comes back to the caller as a Python error, the threads still there for the next call;
 - calls from several Python threads at once each get the one-thread result.
 """
 
+import dataclasses
 import os
 import platform
 import subprocess
@@ -15,7 +17,8 @@ import pytest
 import torch
 
 from lftorch import Frame, translate
-from lftorch.kernels import build
+from lftorch.kernels import build, fused
+from lftorch.translation import PLANS
 
 # pthread_create that refuses (EAGAIN) once the test has allowed `n` more: LD_PRELOADed, so that it stands for the
 # C library's for every thread the process starts
@@ -101,3 +104,23 @@ def test_calls_from_several_threads_at_once_each_get_the_one_thread_result():
     finally:
         torch.set_num_threads(before)
     assert not failures and len(results) == 48 and all(results.values())
+
+
+def test_an_exception_on_the_kept_threads_is_the_caller_s_error():
+    """A row buffer of 64 TiB fails on every thread that runs (std::bad_alloc on the caller, and on each helper that
+    woke in time): a MemoryError, and the pool, back in order, then gives the one-thread result."""
+    frame = Frame(hogels=32, directions=9, fov_deg=30, size=4.0)
+    lf = torch.rand(2, 3, *frame.image_shape, generator=torch.Generator().manual_seed(2))
+    dz = torch.full((2,), 0.2, dtype=torch.float64)
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        expected = translate(lf, frame, frame, dz=dz)
+        tables = PLANS.plan(frame, frame, dz, "bilinear", kernel="fused", dtype=lf.dtype).tables
+        torch.set_num_threads(4)  # 3 helpers: the output has rows enough for each
+        huge = dataclasses.replace(tables, buffer_length=2**44)
+        with pytest.raises(MemoryError, match="out of memory"):
+            fused.run(lf, huge, torch.empty_like(expected))
+        assert torch.equal(fused.run(lf, tables, torch.empty_like(expected)), expected)
+    finally:
+        torch.set_num_threads(before)
