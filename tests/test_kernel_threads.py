@@ -11,7 +11,7 @@ import os
 import platform
 import subprocess
 import sys
-import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 import torch
@@ -85,25 +85,17 @@ def test_calls_from_several_threads_at_once_each_get_the_one_thread_result():
         torch.set_num_threads(1)
         expected = [translate(lf, frame, frame, dz=dz) for dz in dzs]
         torch.set_num_threads(2)
-        results, failures = {}, []
 
-        def caller(k: int) -> None:
-            try:
-                out = torch.empty_like(expected[0])
-                for step in range(12):
-                    translate(lf, frame, frame, dz=dzs[(k + step) % 3], out=out)
-                    results[k, step] = torch.equal(out, expected[(k + step) % 3])
-            except Exception as error:  # noqa: BLE001 (reported below)
-                failures.append(error)
+        def caller(k: int) -> list[bool]:
+            out = torch.empty_like(expected[0])
+            return [torch.equal(translate(lf, frame, frame, dz=dzs[(k + step) % 3], out=out),
+                                expected[(k + step) % 3]) for step in range(12)]
 
-        callers = [threading.Thread(target=caller, args=(k,)) for k in range(4)]
-        for t in callers:
-            t.start()
-        for t in callers:
-            t.join()
+        with ThreadPoolExecutor(4) as callers:  # (an exception in a caller is raised here)
+            same = [s for outcome in callers.map(caller, range(4)) for s in outcome]
     finally:
         torch.set_num_threads(before)
-    assert not failures and len(results) == 48 and all(results.values())
+    assert len(same) == 48 and all(same)
 
 
 def test_an_exception_on_the_kept_threads_is_the_caller_s_error():
