@@ -190,7 +190,11 @@ inline void gather_pair(const float* buf, __m512i first, __m512i second, __m512&
 // pass): up to 1.4x slower; vpinsrd from memory in load8 instead of vmovss + vinsertps: equal within 2%.
 // Where the time goes (perf, one thread): step 1, which streams the source rows from memory, takes 36% of run_rows
 // on the training batch and 55% on Table 5.1 half; step 2 about 50% and 40%. The two run one after the other in a
-// thread, so a thread waits on memory in step 1 and computes in step 2.
+// thread, so a thread waits on memory in step 1 and computes in step 2. Overlapping the two was measured and dropped
+// (one thread, CPU time per kept call against this code, load 5-8, Table 5.1 half / 8x1152 batch): the next row's
+// source lines prefetched a few per 8 columns of step 2 (prefetcht0, t1 or t2): 1.06-1.09x / 1.06x slower; the next
+// row's step 1 itself done in slices between step 2's columns (every 32 or 128 columns, two row buffers): 1.14-1.21x
+// / 1.42-1.48x slower.
 
 // buf[index[0..7]] as one vector.
 inline __m256 load8(const float* buf, const int32_t* index) {
