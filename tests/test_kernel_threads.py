@@ -63,6 +63,7 @@ print("ok")
 """
 
 
+@pytest.mark.slow  # a fresh Python process with torch: ~5 s on a loaded 2-core machine
 @pytest.mark.skipif(platform.system() != "Linux" or build._compiler() is None,
                     reason="needs Linux (LD_PRELOAD) and a C++ compiler")
 def test_a_thread_the_system_refuses_leaves_its_rows_to_the_others(tmp_path):
