@@ -243,7 +243,7 @@ def window_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int]
         raise ValueError(f"window: sample {bad}'s window of {int(k[bad])}×{w}×{h} hogels at ({int(x0[bad])}, "
                          f"{int(y0[bad])}) does not fit the {hogels[0]}×{hogels[1]} hogels")
     kk = np.repeat(k[:, None], 2, 1)
-    if method == "subsample" or int(k.max()) == 1:
+    if method == "subsample" or int(k.max(initial=1)) == 1:
         taps, weights, label = np.zeros((batch, 2, 1), dtype=np.int64), np.ones((batch, 2, 1)), 0 * kk
     else:  # k taps per axis of weight 1/k, padded to the batch's largest k with weight 0
         t = np.arange(int(k.max()), dtype=np.int64)

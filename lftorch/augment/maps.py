@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import math
 from dataclasses import dataclass
 from typing import NamedTuple, Optional, Tuple, Union
 
@@ -35,9 +36,9 @@ from torch import Tensor
 
 from ..kernels.build import load
 from ..kernels.fused import _call
-from ..kernels.taps import line_taps
+from ..kernels.taps import BAND_SLACK, CUBIC_A, TAPS_PER_AXIS, line_taps
 
-__all__ = ["IndexMap", "Step", "Shift", "Lines", "gather", "gather_maps"]
+__all__ = ["IndexMap", "Step", "Shift", "Lines", "Offsets", "table_offsets", "built_offsets", "gather", "gather_maps"]
 
 Pair = Tuple[int, int]
 
@@ -79,6 +80,11 @@ class Lines(NamedTuple):
         if keep.all() or not keep.any():
             return self
         return self._replace(hogel=self.hogel[..., keep], weight=self.weight[..., keep])
+
+
+def _pairs(a: np.ndarray) -> np.ndarray:
+    """``a`` with its last two axes (old tap, new tap) as one, the new tap fastest."""
+    return a.reshape(a.shape[:-2] + (a.shape[-2] * a.shape[-1],))
 
 
 # Step.then's composition of the stacked terms (p0, p1, q0, q1, label): each composed term is a term of the first
@@ -145,9 +151,8 @@ class Step:
         if plain and plain_after:
             return Step.of_terms(after.hogels, after.directions, self.swap ^ after.swap, terms)
         own_taps, own_weights = (np.where(swap, v[:, ::-1], v) for v in (self.taps, self.weights))
-        flat = after.taps.shape[:2] + (-1,)
-        taps = (mine[..., 1, None, None] * after.taps[..., :, None] + own_taps[..., None, :]).reshape(flat)
-        weights = (after.weights[..., :, None] * own_weights[..., None, :]).reshape(flat)
+        taps = _pairs(mine[..., 1, None, None] * after.taps[..., :, None] + own_taps[..., None, :])
+        weights = _pairs(after.weights[..., :, None] * own_weights[..., None, :])
         return Step.of_terms(after.hogels, after.directions, self.swap ^ after.swap, terms, taps, weights)
 
     def pull(self, lines: Lines) -> Lines:
@@ -158,9 +163,7 @@ class Step:
         hogel, weight = p0[..., None, None] + p1[..., None, None] * lines.hogel, lines.weight
         if not plain:  # every (old tap, new tap) pair is a tap
             taps, weights = self.taps[rows, s][:, None, None, None], self.weights[rows, s][:, None, None, None]
-            shape = (*hogel.shape[:3], -1)
-            hogel = (hogel[..., None] + taps).reshape(shape)
-            weight = (weight[..., None] * weights).reshape(shape)
+            hogel, weight = _pairs(hogel[..., None] + taps), _pairs(weight[..., None] * weights)
         return Lines(s ^ self.swap[rows], hogel, weight, q0 + q1 * lines.direction, p0 + p1 * lines.label + label,
                      lines.valid)
 
@@ -194,7 +197,7 @@ class Shift:
     def _taps_of(self, n: int, a: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
         i, j = np.arange(n, dtype=np.float64)[:, None], np.arange(a, dtype=np.float64)[None, :]
         hogel, weight, inside = line_taps(i - self.shift[:, None, None] * (j - (a - 1) / 2), n, self.mode)
-        flat = lambda t: np.ascontiguousarray(np.moveaxis(t, -1, 0)).reshape(t.shape[-1], -1)  # noqa: E731
+        flat = lambda t: np.ascontiguousarray(np.moveaxis(t, -1, 0)).reshape(t.shape[-1], inside.size)  # noqa: E731
         return flat(hogel), flat(weight), inside.reshape(-1)
 
     def output(self, axes: Tuple[int, ...]) -> Lines:
@@ -205,7 +208,7 @@ class Shift:
         rows = self.batch * len(axes)
 
         def per_line(t: np.ndarray) -> np.ndarray:  # (T, B·n·a) -> (R, n, a, T)
-            return np.tile(np.moveaxis(t.reshape(-1, self.batch, n, a), 0, -1), (len(axes), 1, 1, 1))
+            return np.tile(np.moveaxis(t.reshape(len(t), self.batch, n, a), 0, -1), (len(axes), 1, 1, 1))
 
         i, j = np.arange(n, dtype=np.int64), np.arange(a, dtype=np.int64)
         return Lines(np.repeat(np.asarray(axes, dtype=np.int64), self.batch), per_line(taps), per_line(weights),
@@ -218,7 +221,7 @@ class Shift:
         hogel = weight = inside = None
         for s in (0, 1):
             pick = lines.axis == s
-            if not pick.any():
+            if not pick.any() and (s == 1 or len(pick)):  # (an empty batch takes axis 0's empty tables)
                 continue
             n, a = self.hogels[s], self.directions[s]
             taps, weights, ins = self._taps(n, a)
@@ -233,12 +236,11 @@ class Shift:
                 p = pick[:, None, None, None]
                 hogel, weight, inside = (np.where(p[..., None], new[0], hogel),
                                          np.where(p[..., None], new[1], weight), np.where(p, new[2], inside))
-        shape = (*hogel.shape[:3], -1)
-        weight = (lines.weight[..., None] * weight).reshape(shape)
+        weight = _pairs(lines.weight[..., None] * weight)
         # a line has data where every tap it reads with a weight does
         valid = np.where(lines.weight != 0, inside, True).all(-1)
         valid = valid if lines.valid is None else valid & lines.valid
-        return lines._replace(hogel=hogel.reshape(shape), weight=weight, valid=valid)
+        return lines._replace(hogel=_pairs(hogel), weight=weight, valid=valid)
 
 
 @dataclass(frozen=True)
@@ -267,11 +269,6 @@ class IndexMap:
     def shifted(self) -> bool:
         """Whether a refocus is in the chain."""
         return any(isinstance(step, Shift) for step in self.steps)
-
-    @functools.cached_property
-    def weighted(self) -> bool:
-        """Whether any output sample is a weighted sum of source samples (a box scale, a refocus)."""
-        return any(t.weight.shape[-1] > 1 or bool((t.weight != 1).any()) for t in self.tables)
 
     def then(self, step: Union[Step, Shift]) -> "IndexMap":
         """This map followed by ``step`` (which re-indexes this map's output), as one map: two steps in a row
@@ -306,38 +303,159 @@ class IndexMap:
                                                                                        self.source_directions))
             for v, n in ((lines.hogel, hogels), (lines.direction, directions), (lines.label, hogels)):
                 if (v < 0).any() or (v >= n.reshape((-1,) + (1,) * (v.ndim - 1))).any():
-                    raise ValueError(f"index map reads outside the source ({self.source_hogels} hogels, "
-                                     f"{self.source_directions} directions) along output axis {axis}")
+                    raise self._outside(axis)
             # every output line i·A + j as source lines hogel·A + direction
             line = lines.hogel * directions[:, None, None, None] + lines.direction[:, None, :, None]  # (B, N, A, T)
-            flat = (len(line), -1, line.shape[-1])
+            flat = (len(line), line.shape[1] * line.shape[2], line.shape[-1])
             out.append(lines._replace(hogel=line.reshape(flat), weight=np.broadcast_to(lines.weight, line.shape)
                                       .copy().reshape(flat), valid=None if lines.valid is None else
-                                      lines.valid.reshape(len(line), -1)))
+                                      lines.valid.reshape(flat[:2])))
         return tuple(out)
+
+    def _outside(self, axis: int) -> ValueError:
+        return ValueError(f"index map reads outside the source ({self.source_hogels} hogels, "
+                          f"{self.source_directions} directions) along output axis {axis}")
+
+    def offsets(self, strides: Pair) -> "Offsets":
+        """The gather's tables on a source whose columns and rows lie ``strides = (x, y)`` elements apart: built in
+        C++ from the steps' affine terms (:func:`built_offsets`) where the kernel is built and takes the chain,
+        else from :attr:`tables` (:func:`table_offsets`, the straightforward path; the two agree bit for bit, see
+        the tests). Kept per ``strides``."""
+        kept = self.__dict__.setdefault("_offsets", {})  # (a frozen dataclass: its fields stay as they are)
+        strides = (int(strides[0]), int(strides[1]))
+        if strides not in kept:
+            built = built_offsets(self, strides)
+            kept[strides] = built if built is not None else table_offsets(self, strides)
+        return kept[strides]
+
+    def _any_offsets(self) -> "Offsets":
+        """Offsets of some strides: their weights, validity and labels are those of any."""
+        kept = self.__dict__.get("_offsets")
+        return next(iter(kept.values())) if kept else self.offsets((1, 1))
+
+    @property
+    def weighted(self) -> bool:
+        """Whether any output sample is a weighted sum of source samples (a box scale, a refocus)."""
+        return self._any_offsets().weighted
 
     def valid(self, dtype: torch.dtype = torch.float32) -> Optional[Tensor]:
         """``(B, 1, H, W)``: 1 where an output ray has data, 0 where a refocus shifted it in from outside; ``None``
-        where every ray has data."""
-        if all(t.valid is None for t in self.tables):
+        where the chain has no refocus."""
+        valid = self._any_offsets().valid
+        if valid is None:
             return None
-        vx, vy = (torch.ones(self.batch, t.hogel.shape[1], dtype=dtype) if t.valid is None else
-                  torch.from_numpy(t.valid).to(dtype) for t in self.tables)
+        vx, vy = (torch.from_numpy(v).to(dtype) for v in valid)
         return torch.mul(vy[:, None, :, None], vx[:, None, None, :])
+
+
+class Offsets(NamedTuple):
+    """A map's gather tables on a source whose columns and rows lie ``strides = (x, y)`` elements apart, per output
+    axis (0: the columns, 1: the rows; ``N`` hogels and ``A`` directions on it): output line ``l = i·A + j`` of
+    sample ``b`` is the sum over ``t`` of ``weight[b, l, t]`` times the source ``offset[b, l, t]`` elements from
+    the sample's first; ``valid[b, l]``: whether it has data (``None``: no refocus, all do); output label ``i``
+    reads source hogel ``label[b, i]`` along source axis ``axis[b]``."""
+
+    offset: Tuple[np.ndarray, np.ndarray]  # (B, N·A, T) int64
+    weight: Tuple[np.ndarray, np.ndarray]  # (B, N·A, T) float64
+    valid: Optional[Tuple[np.ndarray, np.ndarray]]  # (B, N·A) bool or uint8
+    label: Tuple[np.ndarray, np.ndarray]  # (B, N) int64
+    axis: Tuple[np.ndarray, np.ndarray]  # (B,) int64
+    weighted: bool  # whether any line has more than one tap or a weight other than 1
+
+    def labels(self, strides: Pair) -> Tuple[np.ndarray, np.ndarray]:
+        """``(B, N, 1)`` per output axis: each label's offset in a hogel-indexed map of ``strides = (x, y)``."""
+        stride = np.asarray(strides, dtype=np.int64)
+        return tuple((label * stride[axis][:, None])[..., None] for label, axis in zip(self.label, self.axis))
+
+
+def table_offsets(index: IndexMap, strides: Pair) -> Offsets:
+    """:class:`Offsets` from the walked :attr:`IndexMap.tables` (numpy)."""
+    stride = np.asarray(strides, dtype=np.int64)
+    tables = index.tables
+    valid = None if any(t.valid is None for t in tables) else tuple(t.valid for t in tables)
+    weighted = any(t.weight.shape[-1] > 1 or bool((t.weight != 1).any()) for t in tables)
+    return Offsets(tuple(t.hogel * stride[t.axis][:, None, None] for t in tables), tuple(t.weight for t in tables),
+                   valid, tuple(t.label for t in tables), tuple(t.axis for t in tables), weighted)
+
+
+_MODES = {"nearest": 0, "bilinear": 1, "bicubic": 2}
+
+
+def built_offsets(index: IndexMap, strides: Pair) -> Optional[Offsets]:
+    """:class:`Offsets` built by the C++ kernel (gather.cpp's ``lftorch_gather_tables``) from the affine terms of
+    a chain of at most a step, a refocus and a step (as :meth:`IndexMap.then` composes them); ``None`` where the
+    kernel is not built or the chain is another (more than one refocus, steps left uncomposed)."""
+    steps = index.steps
+    shifts = [k for k, step in enumerate(steps) if isinstance(step, Shift)]
+    cut = shifts[0] if shifts else len(steps)
+    lib = _library()
+    if lib is None or len(shifts) > 1 or cut > 1 or len(steps) - cut > 2:
+        return None
+    batch = index.batch
+    before = steps[0] if cut == 1 else None
+    shift = steps[cut] if shifts else None
+    after = steps[cut + 1] if len(steps) - cut == 2 else None
+    keep = []  # every array the call reads or writes, alive until it returns
+    terms = [_step_terms(step, batch, keep) for step in (before, after)]
+    call = _TablesCall(0, batch, *terms)
+    if shift is not None:
+        amount = np.ascontiguousarray(shift.shift, dtype=np.float64)
+        if amount.shape != (batch,) or not np.isfinite(amount).all():
+            raise ValueError(f"a refocus of a batch of {batch} needs {batch} finite shifts, got {shift.shift!r}")
+        keep.append(amount)
+        call.shift, call.mode = amount.ctypes.data, _MODES[shift.mode]
+        call.shift_hogels[:], call.shift_directions[:] = shift.hogels, shift.directions
+    call.band_slack, call.cubic_a = BAND_SLACK, CUBIC_A
+    call.source_hogels[:], call.source_directions[:] = index.source_hogels, index.source_directions
+    call.hogels[:], call.directions[:], call.stride[:] = index.hogels, index.directions, strides
+    call.taps = terms[0].taps * terms[1].taps * (TAPS_PER_AXIS[shift.mode] if shift is not None else 1)
+    lines = [n * a for n, a in zip(index.hogels, index.directions)]  # per sample and output axis
+    offset = [np.empty(batch * n * call.taps, dtype=np.int64) for n in lines]
+    weight = [np.empty(batch * n * call.taps) for n in lines]
+    valid = [np.empty((batch, n), dtype=np.uint8) for n in lines] if shift is not None else None
+    label = [np.empty((batch, n), dtype=np.int64) for n in index.hogels]
+    axis = [np.empty(batch, dtype=np.int64) for _ in range(2)]
+    for k in range(2):
+        call.offset[k], call.weight[k], call.label[k], call.axis[k] = (a[k].ctypes.data for a in
+                                                                         (offset, weight, label, axis))
+        if valid is not None:
+            call.valid[k] = valid[k].ctypes.data
+    _call(lib.lftorch_gather_tables, call, "lftorch's gather tables")
+    if call.outside:
+        raise index._outside(call.outside - 1)
+    shape = [(batch, n, t) for n, t in zip(lines, call.kept)]  # (the kept taps fill each array's start)
+    return Offsets(tuple(o[:math.prod(s)].reshape(s) for o, s in zip(offset, shape)),
+                   tuple(w[:math.prod(s)].reshape(s) for w, s in zip(weight, shape)),
+                   None if valid is None else tuple(valid), tuple(label), tuple(axis), bool(call.weighted))
+
+
+def _step_terms(step: Optional[Step], batch: int, keep: list) -> "_StepTerms":
+    """gather.cpp's StepTerms of ``step`` (``None``: no step), its arrays checked and appended to ``keep``."""
+    if step is None:
+        return _StepTerms(None, None, None, None, 1, 1)
+    terms, plain = step._terms
+    arrays = (np.ascontiguousarray(step.swap, dtype=bool).view(np.uint8), np.ascontiguousarray(terms, dtype=np.int64),
+              np.ascontiguousarray(step.taps, dtype=np.int64), np.ascontiguousarray(step.weights, dtype=np.float64))
+    taps = arrays[2].shape[-1] if arrays[2].ndim == 3 else 0
+    shapes = ((batch,), (batch, 2, 5), (batch, 2, taps), (batch, 2, taps))
+    if taps < 1 or any(a.shape != want for a, want in zip(arrays, shapes)):
+        raise ValueError(f"a step of a batch of {batch} needs swap {shapes[0]}, terms {shapes[1]} and taps and "
+                         f"weights (B, 2, T) alike, got {[a.shape for a in arrays]}")
+    keep.extend(arrays)
+    return _StepTerms(*(a.ctypes.data for a in arrays), taps, int(plain))
 
 
 def _offsets(t: Tensor, index: IndexMap, per_direction: bool = True):
     """``(base (B,), row offsets (B, R, Tr), row weights, column offsets (B, Q, Tc), column weights)`` of ``index``
-    on ``t``, in elements of ``t``'s storage from its first element (numpy, int64 and float64)."""
-    axis_stride = np.asarray([t.stride(3), t.stride(2)], dtype=np.int64)
-    parts = []
-    for lines in index.tables:
-        stride = axis_stride[lines.axis][:, None, None]
-        if per_direction:
-            parts += [lines.hogel * stride, lines.weight]
-        else:
-            parts += [lines.label[..., None] * stride, np.ones(lines.label.shape + (1,))]
-    return (np.arange(index.batch, dtype=np.int64) * t.stride(0), *parts[2:], *parts[:2])
+    on ``t``, in elements of ``t``'s storage from its first element (numpy, int64 and float64; label tables have
+    one tap and no weights: ``None``)."""
+    strides = (t.stride(3), t.stride(2))
+    base = np.arange(index.batch, dtype=np.int64) * t.stride(0)
+    if not per_direction:
+        col, row = index._any_offsets().labels(strides)
+        return base, row, None, col, None
+    tables = index.offsets(strides)
+    return base, tables.offset[1], tables.weight[1], tables.offset[0], tables.weight[0]
 
 
 def gather(t: Tensor, index: IndexMap, per_direction: bool = True) -> Tensor:
@@ -377,7 +495,8 @@ def _gather_torch(t: Tensor, base: np.ndarray, stride_c: int, row: np.ndarray, r
     compute = t.dtype if t.is_floating_point() or not weighted else torch.float64
     span = 1 + sum((n - 1) * s for n, s in zip(t.shape, t.stride()))
     flat = t.as_strided((span,), (1,))
-    base, row, row_w, col, col_w = (torch.from_numpy(np.ascontiguousarray(a)) for a in (base, row, row_w, col, col_w))
+    base, row, row_w, col, col_w = (None if a is None else torch.from_numpy(np.ascontiguousarray(a))
+                                    for a in (base, row, row_w, col, col_w))
     channel = torch.arange(t.shape[1], dtype=torch.int64) * stride_c
     lead = (base[:, None] + channel[None, :])[:, :, None, None]  # (B, C, 1, 1)
     out = None
@@ -408,6 +527,26 @@ class _GatherCall(ctypes.Structure):
                 ("col_taps", ctypes.c_int64)]
 
 
+class _StepTerms(ctypes.Structure):
+    """gather.cpp's StepTerms, field for field."""
+
+    _fields_ = [*((n, ctypes.c_void_p) for n in ("swap", "terms", "offsets", "weights")), ("taps", ctypes.c_int64),
+                ("plain", ctypes.c_int32)]
+
+
+class _TablesCall(ctypes.Structure):
+    """gather.cpp's TablesCall, field for field."""
+
+    _fields_ = [("size", ctypes.c_int64), ("batch", ctypes.c_int64), ("before", _StepTerms), ("after", _StepTerms),
+                ("shift", ctypes.c_void_p), ("mode", ctypes.c_int32), ("band_slack", ctypes.c_double),
+                ("cubic_a", ctypes.c_double),
+                *((n, ctypes.c_int64 * 2) for n in ("shift_hogels", "shift_directions", "source_hogels",
+                                                   "source_directions", "hogels", "directions", "stride")),
+                ("taps", ctypes.c_int64),
+                *((n, ctypes.c_void_p * 2) for n in ("offset", "weight", "valid", "label", "axis")),
+                ("kept", ctypes.c_int64 * 2), ("weighted", ctypes.c_int32), ("outside", ctypes.c_int32)]
+
+
 def _library() -> Optional[ctypes.CDLL]:
     """The gather kernel for the vector path in use, built at first use (``lftorch.kernels.build``); ``None`` where
     it cannot be."""
@@ -415,5 +554,7 @@ def _library() -> Optional[ctypes.CDLL]:
     if lib is not None and not getattr(lib, "_lftorch_ready", False):
         lib.lftorch_gather.argtypes = [ctypes.POINTER(_GatherCall), ctypes.c_char_p, ctypes.c_int64]
         lib.lftorch_gather.restype = ctypes.c_int
+        lib.lftorch_gather_tables.argtypes = [ctypes.POINTER(_TablesCall), ctypes.c_char_p, ctypes.c_int64]
+        lib.lftorch_gather_tables.restype = ctypes.c_int
         lib._lftorch_ready = True
     return lib

@@ -23,6 +23,7 @@
 
 #include <algorithm>
 #include <atomic>
+#include <cmath>
 #include <cstdint>
 #include <cstdio>
 #include <cstring>
@@ -363,9 +364,209 @@ void (*body_of(const GatherCall& c))(const GatherCall&, int64_t, int64_t) {
     return nullptr;
 }
 
+// ---------------------------------------------------------------------------------------------- the tables
+//
+// lftorch_gather_tables builds a map's row and column tables from each step's affine terms, as maps.py's walk
+// (IndexMap.tables, the straightforward numpy path) does, bit for bit: a chain of a re-indexing step (`before`),
+// a shift-sum refocus and another step (`after`), any of them absent. Output line (i, j) of axis α of sample b
+// reads, through `after`, the refocused image's axis s = α ^ swap at hogel h = p0 + p1·i + t (each tap t) and
+// direction d = q0 + q1·j; the refocus interpolates that line along hogels at h - shift·(d - (A-1)/2) (taps.py's
+// line_taps: no data outside the band, the edge half-sample clamped); `before` re-indexes each of those taps into
+// the source. The weights multiply in the walk's order, the taps come out in its order ((after, refocus, before),
+// the last fastest), and the taps that weigh 0 on every line are pruned as Lines.pruned does.
+
+// A re-indexing step as maps.py's Step holds it: per sample and output axis, terms p0, p1, q0, q1, label.
+struct StepTerms {
+    const uint8_t* swap;    // (batch,); null: no step
+    const int64_t* terms;   // (batch, 2, 5)
+    const int64_t* offsets;  // (batch, 2, taps): the taps' hogel offsets
+    const double* weights;   // (batch, 2, taps)
+    int64_t taps;
+    int32_t plain;  // one tap of weight 1 at 0: no weight multiplied in (Step.pull)
+};
+
+// One call's arguments, as maps.py's _TablesCall lays them out.
+struct TablesCall {
+    int64_t size;  // sizeof(TablesCall) as the caller laid it out
+    int64_t batch;
+    StepTerms before, after;
+    const double* shift;  // (batch,) hogels per direction step; null: no refocus (then no `after`)
+    int32_t mode;         // the refocus's interpolation: 0 nearest, 1 bilinear, 2 bicubic
+    double band_slack, cubic_a;  // taps.py's BAND_SLACK and CUBIC_A
+    int64_t shift_hogels[2], shift_directions[2];  // the refocused image's counts (x, y)
+    int64_t source_hogels[2], source_directions[2];
+    int64_t hogels[2], directions[2];  // the output's
+    int64_t stride[2];  // elements of the source between columns (x) and between rows (y)
+    int64_t taps;       // taps per line before pruning: after.taps · the refocus's · before.taps
+    int64_t* offset[2];  // per output axis (0: the columns, 1: the rows): (batch, N·A, taps) in elements
+    double* weight[2];   // (batch, N·A, taps)
+    uint8_t* valid[2];   // (batch, N·A): whether the line has data; written with a refocus only
+    int64_t* label[2];   // (batch, N): the source hogel of each label
+    int64_t* axis[2];    // (batch,): the source axis each sample's output axis reads
+    int64_t kept[2];     // written: taps per line after pruning; the arrays then hold (batch, N·A, kept)
+    int32_t weighted;    // written: whether any line has more than one tap or a weight other than 1
+    int32_t outside;     // written: 1 + the output axis along which the map reads outside the source; 0: none
+};
+
+double clamped(double k, int64_t size) {  // np.clip(k, 0, size - 1)
+    return k < 0 ? 0.0 : (k > double(size - 1) ? double(size - 1) : k);
+}
+
+double keys(double t, double a) {  // taps.py's cubic, in its order of operations
+    t = std::fabs(t);
+    if (t <= 1) return ((a + 2) * t - (a + 3)) * t * t + 1;
+    if (t < 2) return ((a * t - 5 * a) * t + 8 * a) * t - 4 * a;
+    return 0.0;
+}
+
+constexpr int64_t refocus_taps[3] = {1, 2, 4};
+
+// taps.py's line_taps of position `pos` on an axis of n hogels: its taps' hogels and weights (0 outside the band);
+// returns whether the position has data.
+bool line_taps(double pos, int64_t n, const TablesCall& c, int64_t* hogel, double* weight) {
+    const bool inside = pos >= -0.5 - c.band_slack && pos <= double(n) - 0.5 + c.band_slack;
+    double k = clamped(pos, n);
+    if (c.mode == 0) {
+        hogel[0] = std::min<int64_t>(static_cast<int64_t>(std::floor(k + (0.5 + c.band_slack))), n - 1);
+        weight[0] = inside ? 1.0 : 0.0;
+        return inside;
+    }
+    const double near = std::nearbyint(k);
+    if (std::fabs(k - near) <= c.band_slack) k = near;
+    const double base = std::floor(k);
+    for (int64_t o = 0; o < refocus_taps[c.mode]; ++o) {
+        const double at = base + (c.mode == 1 ? double(o) : o - 1.0);
+        hogel[o] = static_cast<int64_t>(clamped(at, n));
+        const double w = c.mode == 1 ? (o == 0 ? 1 - (k - base) : k - base) : keys(k - at, c.cubic_a);
+        weight[o] = inside ? w : 0.0;
+    }
+    return inside;
+}
+
+// One step's terms of sample b, output axis s: p0, p1, q0, q1, label (the identity where there is no step).
+struct Affine {
+    int64_t p0 = 0, p1 = 1, q0 = 0, q1 = 1, label = 0, swap = 0;
+    const int64_t* taps = nullptr;
+    const double* weights = nullptr;
+    int64_t count = 1;
+    bool weighted = false;
+    Affine(const StepTerms& step, int64_t b, int64_t s) {
+        if (step.swap == nullptr) return;
+        const int64_t* t = step.terms + (b * 2 + s) * 5;
+        p0 = t[0], p1 = t[1], q0 = t[2], q1 = t[3], label = t[4], swap = step.swap[b] ? 1 : 0;
+        taps = step.offsets + (b * 2 + s) * step.taps;
+        weights = step.weights + (b * 2 + s) * step.taps;
+        count = step.taps;
+        weighted = !step.plain;
+    }
+    int64_t tap(int64_t t) const { return taps ? taps[t] : 0; }
+};
+
+// Every line of output axis α of sample b; false where one reads outside the source.
+bool build_lines(const TablesCall& c, int64_t alpha, int64_t b) {
+    const int64_t n = c.hogels[alpha], a = c.directions[alpha];
+    const Affine after(c.after, b, alpha);
+    const int64_t s = alpha ^ after.swap;  // the axis of the refocused image (or of `before`'s output)
+    const Affine before(c.before, b, s);
+    const int64_t src = s ^ before.swap;
+    c.axis[alpha][b] = src;
+    const int64_t hogels = c.source_hogels[src], directions = c.source_directions[src];
+    const int64_t shift_taps = c.shift ? refocus_taps[c.mode] : 1;
+    const double centre = c.shift ? (c.shift_directions[s] - 1) / 2.0 : 0.0;
+    int64_t hs[4];
+    double ws[4];
+    for (int64_t i = 0; i < n; ++i) {
+        const int64_t label = before.p0 + before.p1 * (after.p0 + after.p1 * i + after.label) + before.label;
+        if (label < 0 || label >= hogels) return false;
+        c.label[alpha][b * n + i] = label;
+        for (int64_t j = 0; j < a; ++j) {
+            const int64_t line = (b * n + i) * a + j, d = after.q0 + after.q1 * j;
+            const int64_t direction = before.q0 + before.q1 * d;
+            if (direction < 0 || direction >= directions) return false;
+            int64_t* offset = c.offset[alpha] + line * c.taps;
+            double* weight = c.weight[alpha] + line * c.taps;
+            bool valid = true;
+            for (int64_t u = 0; u < after.count; ++u) {
+                const int64_t h = after.p0 + after.p1 * i + after.tap(u);
+                const double wu = after.weighted ? after.weights[u] : 1.0;
+                if (c.shift) {
+                    if (h < 0 || h >= c.shift_hogels[s] || d < 0 || d >= c.shift_directions[s]) return false;
+                    const bool inside = line_taps(double(h) - c.shift[b] * (double(d) - centre), c.shift_hogels[s], c,
+                                                  hs, ws);
+                    if (wu != 0) valid = valid && inside;
+                } else {
+                    hs[0] = h, ws[0] = 1.0;
+                }
+                for (int64_t v = 0; v < shift_taps; ++v) {
+                    const double wv = c.shift ? wu * ws[v] : wu;
+                    for (int64_t t = 0; t < before.count; ++t) {
+                        const int64_t hogel = before.p0 + before.p1 * hs[v] + before.tap(t);
+                        if (hogel < 0 || hogel >= hogels) return false;
+                        *offset++ = (hogel * directions + direction) * c.stride[src];
+                        *weight++ = before.weighted ? wv * before.weights[t] : wv;
+                    }
+                }
+            }
+            if (c.shift) c.valid[alpha][line] = valid;
+        }
+    }
+    return true;
+}
+
+// Lines.pruned of the axes in `axes` together: the taps that weigh 0 on every line of them dropped (unless all
+// or none do), the kept ones moved to the front of each array.
+void prune(TablesCall& c, const std::vector<int64_t>& axes) {
+    std::vector<char> keep(c.taps, 0);
+    for (int64_t alpha : axes) {
+        const int64_t lines = c.batch * c.hogels[alpha] * c.directions[alpha];
+        for (int64_t l = 0; l < lines; ++l)
+            for (int64_t t = 0; t < c.taps; ++t) keep[t] |= c.weight[alpha][l * c.taps + t] != 0;
+    }
+    const int64_t count = std::count(keep.begin(), keep.end(), 1);
+    for (int64_t alpha : axes) c.kept[alpha] = c.taps;
+    if (count == c.taps || count == 0) return;
+    for (int64_t alpha : axes) {
+        const int64_t lines = c.batch * c.hogels[alpha] * c.directions[alpha];
+        int64_t to = 0;
+        for (int64_t k = 0; k < lines * c.taps; ++k)
+            if (keep[k % c.taps]) c.offset[alpha][to] = c.offset[alpha][k], c.weight[alpha][to++] = c.weight[alpha][k];
+        c.kept[alpha] = count;
+    }
+}
+
+void build_tables(TablesCall& c) {
+    c.outside = 0;
+    for (int64_t alpha = 0; alpha < 2; ++alpha)
+        for (int64_t b = 0; b < c.batch; ++b)
+            if (!build_lines(c, alpha, b)) {
+                c.outside = int32_t(alpha + 1);
+                return;
+            }
+    if (c.hogels[0] == c.hogels[1] && c.directions[0] == c.directions[1]) {
+        prune(c, {0, 1});
+    } else {
+        prune(c, {0});
+        prune(c, {1});
+    }
+    c.weighted = 0;
+    for (int64_t alpha = 0; alpha < 2; ++alpha) {
+        const int64_t n = c.batch * c.hogels[alpha] * c.directions[alpha] * c.kept[alpha];
+        c.weighted |= c.kept[alpha] > 1 || std::any_of(c.weight[alpha], c.weight[alpha] + n,
+                                                          [](double w) { return w != 1.0; });
+    }
+}
+
 }  // namespace
 
 extern "C" {
+
+// Builds one map's tables (see build_tables). Returns 0 (`outside` says whether the map reads outside the
+// source); 3 out of memory; 4 another C++ error; 5 a TablesCall of another size. The caller (maps.py) has checked
+// the arrays' shapes and that the shifts are finite.
+int lftorch_gather_tables(TablesCall* call, char* message, int64_t message_size) {
+    if (call->size != static_cast<int64_t>(sizeof(TablesCall))) return 5;
+    return guard_c_abi([&] { build_tables(*call); }, "the gather's table pruning", message, message_size);
+}
 
 // Runs one call. Returns 0 on success; 1 for arguments it does not take (the caller takes the torch path);
 // 3 out of memory; 4 another C++ error; 5 a GatherCall of another size. On 3 and 4 `message` (of `message_size`
