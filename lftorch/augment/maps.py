@@ -329,9 +329,11 @@ class IndexMap:
         return kept[strides]
 
     def _any_offsets(self) -> "Offsets":
-        """Offsets of some strides: their weights, validity and labels are those of any."""
+        """Offsets of some strides (weights, validity and labels are those of any): of a contiguous source, where
+        none are kept yet."""
         kept = self.__dict__.get("_offsets")
-        return next(iter(kept.values())) if kept else self.offsets((1, 1))
+        return next(iter(kept.values())) if kept else self.offsets((1, self.source_hogels[0] *
+                                                                   self.source_directions[0]))
 
     @property
     def weighted(self) -> bool:
