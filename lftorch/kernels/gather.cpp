@@ -464,50 +464,54 @@ struct Affine {
 
 // Every line of output axis α of sample b; false where one reads outside the source.
 bool build_lines(const TablesCall& c, int64_t alpha, int64_t b) {
-    const int64_t n = c.hogels[alpha], a = c.directions[alpha];
+    const int64_t n = c.hogels[alpha], a = c.directions[alpha], taps = c.taps;
     const Affine after(c.after, b, alpha);
     const int64_t s = alpha ^ after.swap;  // the axis of the refocused image (or of `before`'s output)
     const Affine before(c.before, b, s);
-    const int64_t src = s ^ before.swap;
+    const int64_t src = s ^ before.swap, stride = c.stride[src];
     c.axis[alpha][b] = src;
     const int64_t hogels = c.source_hogels[src], directions = c.source_directions[src];
-    const int64_t shift_taps = c.shift ? refocus_taps[c.mode] : 1;
-    const double centre = c.shift ? (c.shift_directions[s] - 1) / 2.0 : 0.0;
-    int64_t hs[4];
-    double ws[4];
     for (int64_t i = 0; i < n; ++i) {
         const int64_t label = before.p0 + before.p1 * (after.p0 + after.p1 * i + after.label) + before.label;
         if (label < 0 || label >= hogels) return false;
         c.label[alpha][b * n + i] = label;
-        for (int64_t j = 0; j < a; ++j) {
-            const int64_t line = (b * n + i) * a + j, d = after.q0 + after.q1 * j;
-            const int64_t direction = before.q0 + before.q1 * d;
-            if (direction < 0 || direction >= directions) return false;
-            int64_t* offset = c.offset[alpha] + line * c.taps;
-            double* weight = c.weight[alpha] + line * c.taps;
+    }
+    const bool shifted = c.shift != nullptr;
+    const int64_t shift_taps = shifted ? refocus_taps[c.mode] : 1, shift_hogels = c.shift_hogels[s];
+    const double centre = shifted ? (c.shift_directions[s] - 1) / 2.0 : 0.0;
+    int64_t hs[4];
+    double ws[4];
+    for (int64_t j = 0; j < a; ++j) {  // (the direction's terms, then its lines hogel by hogel)
+        const int64_t d = after.q0 + after.q1 * j, direction = before.q0 + before.q1 * d;
+        if (direction < 0 || direction >= directions || (shifted && (d < 0 || d >= c.shift_directions[s])))
+            return false;
+        const double moved = shifted ? c.shift[b] * (double(d) - centre) : 0.0;  // line_taps of i - shift·(j - c)
+        for (int64_t i = 0; i < n; ++i) {
+            const int64_t line = (b * n + i) * a + j;
+            int64_t* offset = c.offset[alpha] + line * taps;
+            double* weight = c.weight[alpha] + line * taps;
             bool valid = true;
             for (int64_t u = 0; u < after.count; ++u) {
                 const int64_t h = after.p0 + after.p1 * i + after.tap(u);
                 const double wu = after.weighted ? after.weights[u] : 1.0;
-                if (c.shift) {
-                    if (h < 0 || h >= c.shift_hogels[s] || d < 0 || d >= c.shift_directions[s]) return false;
-                    const bool inside = line_taps(double(h) - c.shift[b] * (double(d) - centre), c.shift_hogels[s], c,
-                                                  hs, ws);
+                if (shifted) {
+                    if (h < 0 || h >= shift_hogels) return false;
+                    const bool inside = line_taps(double(h) - moved, shift_hogels, c, hs, ws);
                     if (wu != 0) valid = valid && inside;
                 } else {
                     hs[0] = h, ws[0] = 1.0;
                 }
                 for (int64_t v = 0; v < shift_taps; ++v) {
-                    const double wv = c.shift ? wu * ws[v] : wu;
+                    const double wv = shifted ? wu * ws[v] : wu;
                     for (int64_t t = 0; t < before.count; ++t) {
                         const int64_t hogel = before.p0 + before.p1 * hs[v] + before.tap(t);
                         if (hogel < 0 || hogel >= hogels) return false;
-                        *offset++ = (hogel * directions + direction) * c.stride[src];
+                        *offset++ = (hogel * directions + direction) * stride;
                         *weight++ = before.weighted ? wv * before.weights[t] : wv;
                     }
                 }
             }
-            if (c.shift) c.valid[alpha][line] = valid;
+            if (shifted) c.valid[alpha][line] = valid;
         }
     }
     return true;
