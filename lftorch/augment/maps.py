@@ -16,8 +16,10 @@ border, on the hogel.
 
 :class:`IndexMap` is a chain of them on a source. Where each output column (and row) of the chain comes from is
 found by walking the chain backwards from the output (:meth:`IndexMap.tables`): per sample and axis, every output
-line ``i·A + j`` as a few source lines with weights, a table of the output's size, never the source's. :func:`gather`
-applies it to a batch in one pass: the C++ kernel ``lftorch/kernels/gather.cpp`` where it is built, else
+line ``i·A + j`` as a few source lines with weights, a table of the output's size, never the source's. Where the C++
+kernel is built, the same tables (:class:`Offsets`, in elements of the source) come from its table builder instead,
+computed from each step's affine terms and the refocus's shifts (:func:`built_offsets`, bit for bit the walk's, see
+the tests; a chain of more than one refocus is walked). :func:`gather` applies them to a batch in one pass: the C++ kernel ``lftorch/kernels/gather.cpp`` where it is built, else
 ``torch.take`` over the same offsets (the straightforward path; the two agree, see the tests). Memory: the output
 and per-sample tables ``(B, H, T)`` and ``(B, W, T)``; nothing the size of the source.
 """

@@ -18,7 +18,10 @@
 // the avx2 and avx512 paths of build.py, plain C++ otherwise). Every line's source segment is prefetched (into L2)
 // four lines ahead. Threads: the output planes (b, c), taken one at a time by each (std::thread, see parallel()).
 //
-// Errors never cross the C ABI: the entry point catches every C++ exception and returns a status with a message.
+// lftorch_gather_tables builds those tables (offsets and weights per output row and column) from each step's affine
+// terms and a refocus's shifts, as maps.py's numpy walk does, bit for bit (see "the tables" below).
+//
+// Errors never cross the C ABI: the entry points catch every C++ exception and return a status with a message.
 #include "c_abi.h"
 
 #include <algorithm>
