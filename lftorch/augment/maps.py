@@ -19,9 +19,10 @@ found by walking the chain backwards from the output (:meth:`IndexMap.tables`): 
 line ``i·A + j`` as a few source lines with weights, a table of the output's size, never the source's. Where the C++
 kernel is built, the same tables (:class:`Offsets`, in elements of the source) come from its table builder instead,
 computed from each step's affine terms and the refocus's shifts (:func:`built_offsets`, bit for bit the walk's, see
-the tests; a chain of more than one refocus is walked). :func:`gather` applies them to a batch in one pass: the C++ kernel ``lftorch/kernels/gather.cpp`` where it is built, else
-``torch.take`` over the same offsets (the straightforward path; the two agree, see the tests). Memory: the output
-and per-sample tables ``(B, H, T)`` and ``(B, W, T)``; nothing the size of the source.
+the tests; a chain of more than one refocus is walked). :func:`gather` applies them to a batch in one pass: the C++
+kernel ``lftorch/kernels/gather.cpp`` where it is built, else ``torch.take`` over the same offsets (the
+straightforward path; the two agree, see the tests). Memory: the output and per-sample tables ``(B, H, T)`` and
+``(B, W, T)``; nothing the size of the source.
 """
 
 from __future__ import annotations
