@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from lftorch import Frame
 from lftorch.augment import functional as FN
 from lftorch.augment import maps
 
@@ -115,3 +116,23 @@ def test_chains_the_builder_does_not_take_are_walked_in_numpy():
     source = torch.rand(2, 1, 18, 18, dtype=torch.float64)
     torch.testing.assert_close(maps.gather(source, twice), maps.gather(maps.gather(source, once), once),
                                atol=1e-12, rtol=0)
+
+
+def test_a_run_of_mirrors_transposes_and_turns_composed_as_integers_gives_the_steps_tables():
+    """The pipeline composes consecutive mirrors, transposes and quarter turns per sample as one element of the
+    square's symmetry group (_Batch.turned); its one step has the tables of composing each op's own step."""
+    from lftorch.augment import _Batch
+
+    batch, hogels, directions = 64, (5, 5), (3, 3)
+    frame = Frame(hogels=5, directions=3, fov_deg=20, size=1.0)
+    g = np.random.default_rng(0)
+    index = maps.IndexMap.identity(batch, hogels, directions).then(
+        FN.window_step(batch, hogels, directions, hogels, 0, 0))  # a step before the run
+    pending = _Batch(torch.zeros(batch, 1, 15, 15), None, None, None, FN.Frames(frame, batch), index)
+    for _ in range(3):
+        swap, reverse = g.random(batch) > 0.5, g.random((batch, 2)) > 0.5
+        index = index.then(FN.d4_step(batch, hogels, directions, swap, reverse))
+        pending = pending.turned(frame, swap, reverse, [None] * batch)
+    composed = pending.then(frame, FN.views_step(batch, hogels, directions, directions, 0, 0), [None] * batch).index
+    index = index.then(FN.views_step(batch, hogels, directions, directions, 0, 0))
+    _same(maps.table_offsets(composed, (1, 15)), maps.table_offsets(index, (1, 15)))

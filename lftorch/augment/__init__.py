@@ -116,11 +116,41 @@ class _Batch:
     index: Optional[IndexMap] = None
     scale: Optional[Tensor] = None  # (B,) float64
     offset: Optional[Tensor] = None  # (B,) float64
+    # the mirrors, transposes and turns after ``index``, composed per sample into one element of the square's
+    # symmetry group (FN.d4_step's swap (B,) and reverse (B, 2)) on a batch of these counts; None: none
+    turn: Optional[Tuple[Tuple[int, int], Tuple[int, int], np.ndarray, np.ndarray]] = None
+
+    def turned(self, start: Frame, swap: np.ndarray, reverse: np.ndarray,
+               ops: List[Optional[Tuple[Any, ...]]]) -> "_Batch":
+        """This batch (of ``start``'s counts) mirrored, transposed or turned per sample (``swap``, ``reverse`` of
+        :func:`~lftorch.augment.functional.d4_step`), composed with the pending ones as integers (output axis
+        ``α`` reads the pending result's axis ``α ^ swap``, reversed where ``reverse[α]``): one step for the
+        whole run, built when the next step comes."""
+        if self.turn is None:
+            turn = (start.hogels, start.directions, swap, reverse)
+        else:
+            hogels, directions, before, reversed_before = self.turn
+            turn = (hogels, directions, before ^ swap,
+                    reverse ^ np.where(swap[:, None], reversed_before[:, ::-1], reversed_before))
+        return _Batch(self.source, self.valid, self.disparity, self.mask, self.frames.then(ops), self.index,
+                      self.scale, self.offset, turn)
+
+    def _turn_applied(self) -> "_Batch":
+        """The pending turn as a step of the map."""
+        if self.turn is None:
+            return self
+        hogels, directions, swap, reverse = self.turn
+        step = FN.d4_step(self.source.shape[0], hogels, directions, swap, reverse)
+        index = self.index if self.index is not None else IndexMap.identity(self.source.shape[0], hogels, directions)
+        return _Batch(self.source, self.valid, self.disparity, self.mask, self.frames, index.then(step), self.scale,
+                      self.offset)
 
     def then(self, start: Frame, step: Union[Step, Shift], ops: List[Optional[Tuple[Any, ...]]],
              scale: Optional[Tensor] = None, offset: Optional[Tensor] = None) -> "_Batch":
         """This batch (of ``start``'s counts) re-indexed by ``step``, its disparities then times ``scale`` and plus
         ``offset``; nothing moved yet."""
+        if self.turn is not None:
+            return self._turn_applied().then(start, step, ops, scale, offset)
         index = self.index if self.index is not None else IndexMap.identity(
             self.source.shape[0], start.hogels, start.directions)
         new_scale, new_offset = self.scale, self.offset
@@ -134,6 +164,8 @@ class _Batch:
 
     def materialized(self) -> "_Batch":
         """The data with the pending map applied (one gather each), disparities changed."""
+        if self.turn is not None:
+            return self._turn_applied().materialized()
         if self.index is None:
             return self
         if self.valid is None:
@@ -466,7 +498,25 @@ class _FrameChecked:
         return super().apply_transform(input, params, flags, transform)
 
 
-class _Flip(_Geometric, _FrameChecked):
+class _Turning(_Geometric):
+    """A mirror, transpose or quarter turn: ``turn`` gives each sample's ``swap`` and ``reverse``
+    (:func:`~lftorch.augment.functional.d4_step`) and the frame ops; :class:`LightFieldAugmentation` composes a
+    run of them as integers (:meth:`_Batch.turned`), the kornia path applies the step alone."""
+
+    def turn(self, params: Dict[str, Tensor], batch: int) -> Tuple[np.ndarray, np.ndarray,
+                                                                  List[Optional[Tuple[Any, ...]]]]:
+        raise NotImplementedError
+
+    def step(self, params, batch, hogels, directions):
+        swap, reverse, ops = self.turn(params, batch)
+        return FN.d4_step(batch, hogels, directions, swap, reverse), ops, None
+
+    def apply_batch(self, batch: _Batch, params: Dict[str, Tensor]) -> _Batch:
+        _check_pending(self, batch, params)
+        return batch.turned(self.frame, *self.turn(params, batch.source.shape[0]))
+
+
+class _Flip(_Turning, _FrameChecked):
     """A mirror along one image dimension (``_dim``: -1 for x, -2 for y) of the light field and its maps."""
 
     _dim: int
@@ -474,12 +524,11 @@ class _Flip(_Geometric, _FrameChecked):
     def _image_frame(self, frame: Frame) -> Frame:
         return _mirrored(frame, 0 if self._dim == -1 else 1)
 
-    def step(self, params, batch, hogels, directions):
+    def turn(self, params, batch):
         on, axis = _applied_to(params, batch), 0 if self._dim == -1 else 1
         reverse = np.zeros((batch, 2), dtype=bool)
         reverse[:, axis] = on
-        step = FN.d4_step(batch, hogels, directions, np.zeros(batch, dtype=bool), reverse)
-        return step, [("mirror", axis) if a else None for a in on.tolist()], None
+        return np.zeros(batch, dtype=bool), reverse, [("mirror", axis) if a else None for a in on.tolist()]
 
 
 class RandomLightFieldHorizontalFlip(_Flip, RandomHorizontalFlip):
@@ -527,7 +576,7 @@ def _check_square(name: str, frame: Frame) -> None:
                          f"fov {list(frame.fov_deg)}, size {list(frame.size)}, center {list(frame.center)}")
 
 
-class RandomLightFieldTranspose(_Geometric, _FrameChecked, GeometricAugmentationBase2D):
+class RandomLightFieldTranspose(_Turning, _FrameChecked, GeometricAugmentationBase2D):
     r"""Swap x and y: hogel ``(hx, hy) -> (hy, hx)`` and direction ``(ax, ay) -> (ay, ax)``.
 
     Only for frames that are the same along both axes (counts, pitch, fov, convergence, centre, …), so that the
@@ -560,13 +609,12 @@ class RandomLightFieldTranspose(_Geometric, _FrameChecked, GeometricAugmentation
                           size: Optional[Tuple[int, int]] = None) -> Tensor:
         return input.transpose(-2, -1)
 
-    def step(self, params, batch, hogels, directions):
+    def turn(self, params, batch):
         on = _applied_to(params, batch)
-        step = FN.d4_step(batch, hogels, directions, on, np.zeros((batch, 2), dtype=bool))
-        return step, [("transpose",) if a else None for a in on.tolist()], None
+        return on, np.zeros((batch, 2), dtype=bool), [("transpose",) if a else None for a in on.tolist()]
 
 
-class RandomLightFieldRot90(_Geometric, _Reindexed, _FrameChecked, AugmentationBase2D):
+class RandomLightFieldRot90(_Turning, _Reindexed, _FrameChecked, AugmentationBase2D):
     r"""Rotate the scene by ``k`` quarter turns: ``torch.rot90`` of the whole integral image, which turns the hogel
     grid and every hogel's directions together (as a rotated scene would be recorded); maps turn with it.
 
@@ -610,9 +658,10 @@ class RandomLightFieldRot90(_Geometric, _Reindexed, _FrameChecked, AugmentationB
     def _image_frame(self, frame: Frame) -> Frame:
         return _mirrored(_transposed(frame), 1)
 
-    def step(self, params, batch, hogels, directions):
+    def turn(self, params, batch):
         k = params["k"].reshape(-1).expand(batch) if params["k"].numel() == 1 else params["k"]
-        return FN.rot90_step(batch, hogels, directions, k), rot90_ops(k.tolist()), None
+        swap, reverse = FN.rot90_turn(k, batch)
+        return swap, reverse, rot90_ops(k.tolist())
 
 
 # ------------------------------------------------------------------------------------------- crop and scale

@@ -219,10 +219,15 @@ _ROT_SWAP = np.array([False, True, False, True])
 _ROT_REVERSE = np.array([[False, False], [False, True], [True, True], [True, False]])  # per output (x, y)
 
 
+def rot90_turn(k, batch: int) -> Tuple[np.ndarray, np.ndarray]:
+    """:func:`d4_step`'s ``swap`` ``(B,)`` and ``reverse`` ``(B, 2)`` of ``k[b]`` quarter turns of sample ``b``."""
+    k = _np(k, batch, name="k") % 4
+    return _ROT_SWAP[k], _ROT_REVERSE[k]
+
+
 def rot90_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int], k) -> Step:
     """``k[b]`` quarter turns of sample ``b`` (``torch.rot90`` of the integral image)."""
-    k = _np(k, batch, name="k") % 4
-    return d4_step(batch, hogels, directions, _ROT_SWAP[k], _ROT_REVERSE[k])
+    return d4_step(batch, hogels, directions, *rot90_turn(k, batch))
 
 
 def window_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int], size: Tuple[int, int],
