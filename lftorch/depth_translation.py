@@ -355,8 +355,9 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
         state = depth_kernel.Surface(disp, _edges(disp), ends, REFINE_STEPS, VISIBILITY_TOLERANCE, nearer, to_y)
         own = depth_kernel.surface(state, *own_lines, count)
         stack = torch.cat([x.to(torch.float32), own[:, None]], dim=1).flatten(2)
-        image, mask = depth_kernel.guided(state, *lines, count, stack, src.hogels, src.directions, taps, planar_j,
-                                          mode, planar, has_data, _PLANAR_WEIGHT)
+        u = depth_kernel.surface(state, *lines, count)  # the surface each destination ray meets
+        image, mask = depth_kernel.guided(state, *lines, u, stack, src.hogels, src.directions, taps, planar_j, mode,
+                                          planar, has_data, _PLANAR_WEIGHT)
     else:
         # the surface each source ray meets itself, one more channel of the light field: its visibility test
         own = surface_disparity(disp, *own_lines, to_y, nearer, count=count)

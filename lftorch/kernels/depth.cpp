@@ -59,7 +59,7 @@ std::vector<float> tile_maxima(const float* disp, int64_t batch, int64_t ny, int
     return tiles;
 }
 
-inline float to_y(const Surface& s, float u) { return s.has_y ? (s.ya * u + s.yb) / (s.yc * u + s.yd) : u; }
+inline float to_y(const March& s, float u) { return s.has_y ? (s.ya * u + s.yb) / (s.yc * u + s.yd) : u; }
 
 // v clamped to [0, hi]; NaN (a ray through the pole of a degenerate y-disparity) to 0, so that no read strays
 inline float clamp(float v, float hi) { return v > 0.0f ? (v < hi ? v : hi) : 0.0f; }
@@ -262,10 +262,9 @@ int direction_taps(double j, int64_t count, int nearest, Tap* taps) {
 }
 
 // The visibility-weighted sum over the direction taps of one ray (b, r, k) that meets the surface at u.
-void guided_ray(const Surface& s, const Guided& g, const Lines& x, const Lines& y, int64_t b, int64_t r, int64_t k,
-                Lanes* sample, Lanes* total) {
+void guided_ray(const March& s, const Guided& g, const Lines& x, const Lines& y, int64_t b, int64_t r, int64_t k,
+                float u, Lanes* sample, Lanes* total) {
     const float px = x.p[b * x.n + k], qx = x.q[b * x.n + k], py = y.p[b * y.n + r], qy = y.q[b * y.n + r];
-    const float u = surface(s, b, px, qx, py, qy);
     const float u_y = to_y(s, u);
     const float h_x = px + qx * u, h_y = py + qy * u_y;
     const int64_t width = g.hogels_x * g.dirs_x, plane = g.hogels_y * g.dirs_y * width;
@@ -377,10 +376,12 @@ void run_surface(const SurfaceCall& c) {
     });
 }
 
-// One call of lftorch_depth_guided, as depth.py's _GuidedCall lays it out.
+// One call of lftorch_depth_guided, as depth.py's _GuidedCall lays it out (the rays' march gives the visibility
+// tolerance and the y-disparity; their surfaces are given).
 struct GuidedCall {
     int64_t size;  // sizeof(GuidedCall) as the caller laid it out
     Rays rays;
+    const float* surface;  // (batch, rows, cols): the disparity of the surface each ray meets (lftorch_depth_surface)
     Guided guided;
     int32_t threads;
 };
@@ -388,13 +389,13 @@ struct GuidedCall {
 void run_guided(const GuidedCall& c) {
     const Rays& r = c.rays;
     const Guided& g = c.guided;
-    const Marched m(r.march);
     const Lines x{r.px, r.qx, r.cols}, y{r.py, r.qy, r.rows};
     parallel(r.march.batch * r.rows, c.threads, [&](int64_t first, int64_t last) {
         std::vector<Lanes> sample(g.groups()), total(g.groups());
         for (int64_t item = first; item < last; ++item) {
             const int64_t b = item / r.rows, row = item % r.rows;
-            for (int64_t k = 0; k < r.cols; ++k) guided_ray(m.s, g, x, y, b, row, k, sample.data(), total.data());
+            for (int64_t k = 0; k < r.cols; ++k)
+                guided_ray(r.march, g, x, y, b, row, k, c.surface[item * r.cols + k], sample.data(), total.data());
         }
     });
 }

@@ -53,7 +53,8 @@ class _SurfaceCall(ctypes.Structure):
 class _GuidedCall(ctypes.Structure):
     """depth.cpp's GuidedCall, field for field."""
 
-    _fields_ = [("size", ctypes.c_int64), ("rays", _Rays), ("guided", _Guided), ("threads", ctypes.c_int32)]
+    _fields_ = [("size", ctypes.c_int64), ("rays", _Rays), ("surface", ctypes.c_void_p), ("guided", _Guided),
+                ("threads", ctypes.c_int32)]
 
 
 def _library() -> ctypes.CDLL | None:
@@ -143,8 +144,8 @@ def surface(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tenso
     return out
 
 
-def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor], count: int, stack: Tensor,
-           hogels: tuple[int, int], directions: tuple[int, int], taps: tuple[Tensor, Tensor],
+def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor], surface_u: Tensor,
+           stack: Tensor, hogels: tuple[int, int], directions: tuple[int, int], taps: tuple[Tensor, Tensor],
            planar_j: tuple[Tensor, Tensor], mode: str, planar: Tensor, has_data: Tensor,
            planar_weight: float) -> tuple[Tensor, Tensor]:
     """The way back of every ray, and the weight of its visible taps at most 1: ``(B, C, R, K)`` and ``(B, 1, R, K)``
@@ -152,7 +153,10 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
     planar_weight``, and ``weight.clamp(max=1)``).
 
     Args:
-        count: the march's samples.
+        state: the map and the march (only its tolerance and y-disparity are read here: the surfaces are given).
+        lines_x, lines_y: the rays' lines ``(p, q)``, each ``(B, K)`` and ``(B, R)``.
+        surface_u: the disparity of the surface each ray meets, ``(B, R, K)`` float32 (:func:`surface` of the
+            same rays).
         stack: the source light field with its rays' own surface as last channel, ``(B, C + 1, H·W)`` float32.
         hogels, directions: the source frame's ``(x, y)`` counts.
         taps: ``(p₀, p₁, q₀, q₁)`` per source direction, ``(B, A_x, 4)`` and ``(B, A_y, 4)``.
@@ -162,8 +166,12 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
         has_data: its validity mask, ``(B, 1, R, K)``.
         planar_weight: its weight in each ray's blend where it has data.
     """
-    rays, keep = state.rays(lines_x, lines_y, count)
+    rays, keep = state.rays(lines_x, lines_y, 1)  # (a march of one sample: the kernel does not march here)
     batch, cols, rows = rays.march.batch, rays.cols, rays.rows
+    _check("surface_u", surface_u, (batch, rows, cols))
+    if surface_u.dtype != torch.float32 or not surface_u.is_contiguous():
+        raise ValueError(f"the depth kernel's surface_u must be contiguous float32 (as surface() makes it), got "
+                         f"{surface_u.dtype}{'' if surface_u.is_contiguous() else ', not contiguous'}")
     (nx, ny), (ax, ay) = hogels, directions
     if mode not in ("nearest", "bilinear") or min(nx, ny, ax, ay) < 1:
         raise ValueError(f"the depth kernel takes mode 'nearest' or 'bilinear' and a source of at least one hogel "
@@ -189,7 +197,7 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
     source = _Guided(padded.data_ptr(), channels, ny, nx, ay, ax, taps_x.data_ptr(), taps_y.data_ptr(), j_x.data_ptr(),
                      j_y.data_ptr(), int(mode == "nearest"), planar.data_ptr(), has_data.data_ptr(), planar_weight,
                      out.data_ptr(), weight.data_ptr())
-    call = _GuidedCall(0, rays, source, torch.get_num_threads())
+    call = _GuidedCall(0, rays, surface_u.data_ptr(), source, torch.get_num_threads())
     status = _call(_entry("lftorch_depth_guided"), call, "lftorch's depth kernel")
     if status != 0:
         raise ValueError(f"the depth kernel does not take a source of {hogels} hogels × {directions} directions")
