@@ -357,7 +357,7 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
         stack = torch.cat([x.to(torch.float32), own[:, None]], dim=1).flatten(2)
         u = depth_kernel.surface(state, *lines, count)  # the surface each destination ray meets
         image, mask = depth_kernel.guided(state, *lines, u, stack, src.hogels, src.directions, taps, planar_j, mode,
-                                          planar, has_data, _PLANAR_WEIGHT)
+                                          planar, has_data, _PLANAR_WEIGHT, in_place=True)  # (planar's own)
     else:
         # the surface each source ray meets itself, one more channel of the light field: its visibility test
         own = surface_disparity(disp, *own_lines, to_y, nearer, count=count)
@@ -377,10 +377,11 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
 
 
 def _fast_path(lf: Tensor, disparity: Tensor) -> bool:
-    """Whether the C++ kernel runs the way back: float32 on the CPU, no gradient needed, and the kernel built."""
+    """Whether the C++ kernel runs the way back: float32 on the CPU, no gradient needed, a source the kernel takes
+    (:func:`lftorch.kernels.depth.takes`) and the kernel built."""
     needs_grad = torch.is_grad_enabled() and (lf.requires_grad or disparity.requires_grad)
     return (not needs_grad and lf.device.type == "cpu" and lf.dtype == disparity.dtype == torch.float32
-            and depth_kernel.available())
+            and depth_kernel.takes(lf.shape[1], lf.shape[-2] * lf.shape[-1]) and depth_kernel.available())
 
 
 def _flat(lines: tuple[Tensor, Tensor]) -> tuple[Tensor, Tensor]:

@@ -223,6 +223,77 @@ inline Lanes load_lanes(const float* from) {
     return v;
 }
 
+// RAYS rays of a row, one per lane, for the taps' positions and weights: 8 in the AVX2 and AVX-512 builds' ymm
+// registers, 4 in the scalar build's SSE2 ones. GCC/clang vector types are element-wise, each lane rounded as the
+// scalar operation rounds it, and no ray's operations depend on the others': every build gives the same bits.
+#ifdef __AVX2__
+constexpr int RAYS = 8;
+#else
+constexpr int RAYS = 4;
+#endif
+typedef float Floats __attribute__((vector_size(4 * RAYS)));
+typedef int32_t Ints __attribute__((vector_size(4 * RAYS)));  // also a lane mask: -1 true, 0 false
+
+inline Floats select(Ints mask, Floats yes, Floats no) { return (Floats)((mask & (Ints)yes) | (~mask & (Ints)no)); }
+
+inline bool any(Ints mask) {
+    int32_t bits = 0;
+    for (int l = 0; l < RAYS; ++l) bits |= mask[l];
+    return bits != 0;
+}
+
+// n ≤ RAYS values from `from`, the lanes beyond them 0 (a whole block in one load).
+template <typename V, typename T>
+inline V load_rays(const T* from, int n) {
+    V v = {};
+    if (n == RAYS)
+        std::memcpy(&v, from, sizeof v);
+    else
+        std::memcpy(&v, from, sizeof(T) * n);
+    return v;
+}
+
+inline void store_rays(float* to, Floats v, int n) {
+    if (n == RAYS)
+        std::memcpy(to, &v, sizeof v);
+    else
+        std::memcpy(to, &v, sizeof(float) * n);
+}
+
+// clamp() per lane: v clamped to [0, hi], NaN to 0.
+inline Floats clamp(Floats v, float hi) { return select(v > 0.0f, select(v < hi, v, Floats{} + hi), Floats{}); }
+
+// std::min(v, hi) per lane.
+inline Floats minimum(Floats v, float hi) { return select(hi < v, Floats{} + hi, v); }
+
+// floor(v) of v in [0, 2²⁴) (truncation), as a float and as an index.
+inline Ints floor_index(Floats v) { return __builtin_convertvector(v, Ints); }
+inline Floats floor_nonnegative(Floats v) { return __builtin_convertvector(floor_index(v), Floats); }
+
+// e^x per lane, Cephes' expf (x − n·ln 2 with n = ⌊x·log₂e + ½⌋ in two parts, a degree-5 polynomial, n in the
+// exponent bits): within 2 ulp of std::exp; 0 below −87.3 (where e^x is subnormal), inf above 88, NaN for NaN.
+// The scalar build uses it too (not std::exp), so that every build gives the same bits.
+inline Floats exp_rays(Floats x) {
+    const Ints nan = x != x, low = x < -87.33654f, high = x > 88.0f;
+    const Floats v = select(nan | low | high, Floats{}, x);  // (the conversions below defined on every lane)
+    const Floats t = v * 1.44269504088896341f + 0.5f;
+    Floats n = __builtin_convertvector(__builtin_convertvector(t, Ints), Floats);
+    n = select(n > t, n - 1.0f, n);  // ⌊t⌋: truncation rounds a negative t up
+    Floats r = v - n * 0.693359375f;
+    r = r - n * -2.12194440e-4f;
+    Floats p = Floats{} + 1.9875691500e-4f;
+    p = p * r + 1.3981999507e-3f;
+    p = p * r + 8.3334519073e-3f;
+    p = p * r + 4.1665795894e-2f;
+    p = p * r + 1.6666665459e-1f;
+    p = p * r + 5.0000001201e-1f;
+    const Floats y = p * (r * r) + r + 1.0f;
+    const Floats scale = (Floats)((__builtin_convertvector(n, Ints) + 127) << 23);  // 2ⁿ
+    return select(nan, x, select(low, Floats{}, select(high, Floats{} + INFINITY, y * scale)));
+}
+
+inline Floats to_y(const March& s, Floats u) { return s.has_y ? (s.ya * u + s.yb) / (s.yc * u + s.yd) : u; }
+
 // The source and the taps of the way back (_guided's arguments), as depth.py's _Guided lays them out.
 struct Guided {
     const float* stack;  // (batch, rows·cols, groups·4): the light field and its rays' own surface as channel
@@ -239,6 +310,9 @@ struct Guided {
     float* out;             // (batch, channels, R, K): (sum + blend·planar) / max(weight + blend, 1e-30)
     float* confidence;      // (batch, R, K): min(weight, 1)
     int64_t groups() const { return channels / 4 + 1; }  // of four channels each, in `stack`
+    int64_t depth() const { return groups() * 4; }       // floats per source ray in `stack`
+    int64_t width() const { return hogels_x * dirs_x; }  // source rays per row of the integral image
+    int64_t plane() const { return hogels_y * dirs_y * width(); }
 };
 
 struct Tap {
@@ -261,74 +335,164 @@ int direction_taps(double j, int64_t count, int nearest, Tap* taps) {
     return 2;
 }
 
-// The visibility-weighted sum over the direction taps of one ray (b, r, k) that meets the surface at u.
-void guided_ray(const March& s, const Guided& g, const Lines& x, const Lines& y, int64_t b, int64_t r, int64_t k,
-                float u, Lanes* sample, Lanes* total) {
-    const float px = x.p[b * x.n + k], qx = x.q[b * x.n + k], py = y.p[b * y.n + r], qy = y.q[b * y.n + r];
-    const float u_y = to_y(s, u);
-    const float h_x = px + qx * u, h_y = py + qy * u_y;
-    const int64_t width = g.hogels_x * g.dirs_x, plane = g.hogels_y * g.dirs_y * width;
-    const int64_t depth = g.groups() * 4;
-    const float* stack = g.stack + b * depth * plane;
-    Tap taps_x[2], taps_y[2];
-    const int nx_taps = direction_taps(g.j_x[b * x.n + k], g.dirs_x, g.nearest, taps_x);
-    const int ny_taps = direction_taps(g.j_y[b * y.n + r], g.dirs_y, g.nearest, taps_y);
-    const int64_t rays = y.n * x.n, ray = r * x.n + k;
-    float weight = 0;
-    for (int64_t c = 0; c < g.groups(); ++c) total[c] = Lanes{0.0f, 0.0f, 0.0f, 0.0f};
-    for (int tx = 0; tx < nx_taps; ++tx) {
-        const float* cx = g.taps_x + (b * g.dirs_x + taps_x[tx].index) * 4;
-        const float i_x = (h_x - cx[0] - cx[2] * u) / (cx[1] + cx[3] * u);
-        for (int ty = 0; ty < ny_taps; ++ty) {
-            const float* cy = g.taps_y + (b * g.dirs_y + taps_y[ty].index) * 4;
-            const float i_y = (h_y - cy[0] - cy[2] * u_y) / (cy[1] + cy[3] * u_y);
-            const bool inside = i_x >= -0.5f && i_x <= g.hogels_x - 0.5f && i_y >= -0.5f && i_y <= g.hogels_y - 0.5f;
-            const float direction_weight = taps_x[tx].weight * taps_y[ty].weight;
-            if (!inside || direction_weight == 0.0f) continue;  // a weight of 0: the torch path adds 0 (same sums)
-            const float sx = clamp(i_x, static_cast<float>(g.hogels_x - 1));
-            const float sy = clamp(i_y, static_cast<float>(g.hogels_y - 1));
-            const int64_t jx = taps_x[tx].index, jy = taps_y[ty].index;
-            // _sample: the corners in the torch path's order, each term added as it does
-            int64_t index[4];
-            float corner[4];
-            int corners;
-            if (g.nearest) {
-                index[0] = (static_cast<int64_t>(std::floor(sy + 0.5f)) * g.dirs_y + jy) * width +
-                           static_cast<int64_t>(std::floor(sx + 0.5f)) * g.dirs_x + jx;
-                corners = 1;
-            } else {
-                const float x0 = std::floor(sx), y0 = std::floor(sy);
-                const float fx = sx - x0, fy = sy - y0;
-                const float x1 = std::min(x0 + 1, static_cast<float>(g.hogels_x - 1));
-                const float y1 = std::min(y0 + 1, static_cast<float>(g.hogels_y - 1));
-                const float xs[4] = {x0, x1, x0, x1}, ys[4] = {y0, y0, y1, y1};
-                corner[0] = (1 - fx) * (1 - fy), corner[1] = fx * (1 - fy), corner[2] = (1 - fx) * fy;
-                corner[3] = fx * fy;
-                for (int q = 0; q < 4; ++q)
-                    index[q] = (static_cast<int64_t>(ys[q]) * g.dirs_y + jy) * width +
-                               static_cast<int64_t>(xs[q]) * g.dirs_x + jx;
-                corners = 4;
+// Where the taps of one axis lie in a sample's stack: per tap, the offset (floats) of its source direction, its
+// weight and its source rays' lines (p0, p1, q0, q1) — for every column (b, k) in loads of RAYS columns, padded to
+// whole blocks with taps of weight 0 (which no ray reads), or for one row.
+template <int TAPS>
+struct AxisTaps {
+    int64_t cols;                // columns, padded to whole blocks (1 for a row)
+    std::vector<int32_t> offset;  // (batch, TAPS, cols): the source direction's index times its stride
+    std::vector<float> weight;    // (batch, TAPS, cols)
+    std::vector<float> line;      // (batch, TAPS, 4, cols)
+
+    // j: (batch, count) fractional directions; coefficients: (batch, dirs, 4); stride: floats per direction.
+    AxisTaps(const double* j, const float* coefficients, int64_t batch, int64_t count, int64_t dirs, int64_t stride,
+             int nearest)
+        : cols((count + RAYS - 1) / RAYS * RAYS), offset(batch * TAPS * cols), weight(batch * TAPS * cols),
+          line(batch * TAPS * 4 * cols) {
+        for (int64_t b = 0; b < batch; ++b)
+            for (int64_t k = 0; k < count; ++k) {
+                Tap found[2];
+                direction_taps(j[b * count + k], dirs, nearest, found);
+                for (int t = 0; t < TAPS; ++t) {
+                    offset[(b * TAPS + t) * cols + k] = static_cast<int32_t>(found[t].index * stride);
+                    weight[(b * TAPS + t) * cols + k] = found[t].weight;
+                    for (int c = 0; c < 4; ++c)
+                        line[((b * TAPS + t) * 4 + c) * cols + k] = coefficients[(b * dirs + found[t].index) * 4 + c];
+                }
             }
-            for (int64_t c = 0; c < g.groups(); ++c) {
-                const float* from = stack + 4 * c;
-                Lanes value = load_lanes(from + index[0] * depth);
-                if (!g.nearest) value = value * corner[0];
-                for (int q = 1; q < corners; ++q) value = value + load_lanes(from + index[q] * depth) * corner[q];
-                sample[c] = value;
-            }
-            const float miss = (sample[g.channels / 4][g.channels % 4] - u) / s.tolerance;
-            const float seen = std::exp(-(miss * miss));
-            const float w = direction_weight * seen;
-            for (int64_t c = 0; c < g.groups(); ++c) total[c] = total[c] + w * sample[c];
-            weight = weight + w;
+    }
+};
+
+// The source hogel i = (h − p0 − q0·u) / (p1 + q1·u) of each ray's tap t on one axis, its direction's offset and its
+// weight: of the columns k0 … k0 + RAYS − 1 (b, k0), or of one row for every ray (b, row, broadcast).
+template <int TAPS>
+struct Hogels {
+    Floats i[TAPS], weight[TAPS];
+    Ints offset[TAPS];
+    Hogels(const AxisTaps<TAPS>& taps, int64_t b, int64_t k0, Floats h, Floats u, bool broadcast) {
+        for (int t = 0; t < TAPS; ++t) {
+            const int64_t at = (b * TAPS + t) * taps.cols + k0;
+            const float* line = taps.line.data() + 4 * (b * TAPS + t) * taps.cols + k0;
+            offset[t] = broadcast ? Ints{} + taps.offset[at] : load_rays<Ints>(taps.offset.data() + at, RAYS);
+            weight[t] = broadcast ? Floats{} + taps.weight[at] : load_rays<Floats>(taps.weight.data() + at, RAYS);
+            Floats c[4];
+            for (int q = 0; q < 4; ++q)
+                c[q] = broadcast ? Floats{} + line[q * taps.cols] : load_rays<Floats>(line + q * taps.cols, RAYS);
+            i[t] = (h - c[0] - c[2] * u) / (c[1] + c[3] * u);
         }
     }
-    g.confidence[b * rays + ray] = std::min(weight, 1.0f);
-    const float blend = g.has_data[b * rays + ray] * g.planar_weight;
-    const float denominator = std::max(weight + blend, 1e-30f);
-    const int64_t first = b * g.channels * rays + ray;
-    for (int64_t c = 0; c < g.channels; ++c)
-        g.out[first + c * rays] = (total[c / 4][c % 4] + blend * g.planar[first + c * rays]) / denominator;
+};
+
+// A value of each ray's stack at `offset` (floats), ray by ray.
+inline Floats gather(const float* from, Ints offset) {
+    Floats v;
+    for (int l = 0; l < RAYS; ++l) v[l] = from[offset[l]];
+    return v;
+}
+
+// Where the taps of RAYS rays read the source: per tap, CORNERS source rays (offsets into a sample's stack, in
+// floats, and weights), whether the tap reads at all (inside the source, of a direction weight other than 0) and
+// its weight (direction times visibility) where it does.
+template <int TAPS, int CORNERS>
+struct Reads {
+    Ints offset[TAPS * TAPS][CORNERS];
+    Floats corner[TAPS * TAPS][CORNERS];
+    Ints reads[TAPS * TAPS];
+    Floats weight[TAPS * TAPS];
+};
+
+// _sample's corners of the source hogels (sx, sy), inside the hogel range, at the direction offsets (jx, jy): the
+// nearest (CORNERS 1) or the four of a bilinear read, in the torch path's order.
+template <int CORNERS>
+void corners(const Guided& g, Floats sx, Floats sy, Ints jx, Ints jy, Ints* offset, Floats* weight) {
+    static_assert(CORNERS == 1 || CORNERS == 4, "nearest or bilinear");
+    const int32_t column = static_cast<int32_t>(g.dirs_x * g.depth());
+    const int32_t row = static_cast<int32_t>(g.dirs_y * g.width() * g.depth());
+    if constexpr (CORNERS == 1) {
+        offset[0] = floor_index(sy + 0.5f) * row + jy + floor_index(sx + 0.5f) * column + jx;
+        weight[0] = Floats{} + 1.0f;
+    } else {
+        const Floats x0 = floor_nonnegative(sx), y0 = floor_nonnegative(sy);
+        const Floats fx = sx - x0, fy = sy - y0;
+        const Floats x1 = minimum(x0 + 1.0f, static_cast<float>(g.hogels_x - 1));
+        const Floats y1 = minimum(y0 + 1.0f, static_cast<float>(g.hogels_y - 1));
+        const Ints left = floor_index(x0) * column + jx, right = floor_index(x1) * column + jx;
+        const Ints top = floor_index(y0) * row + jy, bottom = floor_index(y1) * row + jy;
+        offset[0] = top + left, offset[1] = top + right, offset[2] = bottom + left, offset[3] = bottom + right;
+        weight[0] = (1.0f - fx) * (1.0f - fy), weight[1] = fx * (1.0f - fy), weight[2] = (1.0f - fx) * fy;
+        weight[3] = fx * fy;
+    }
+}
+
+// One thread's totals of a block of rays, channel by channel: (groups·4, RAYS).
+struct Totals {
+    std::vector<float> channel;
+    explicit Totals(int64_t groups) : channel(groups * 4 * RAYS) {}
+};
+
+// The visibility-weighted sums over the direction taps of the rays (b, r, k0 … k0 + n − 1), n ≤ RAYS, that meet the
+// surface at `surface` (b, r, k0), the planar translation blended in: per ray the operations of the torch path in its
+// order. The positions, the corners, the visibility (the own surface's corners gathered) and the weights go RAYS
+// rays at a time; then each ray's corner reads and sums of its channels in Lanes.
+template <int TAPS, int CORNERS>
+void guided_rays(const March& s, const Guided& g, const AxisTaps<TAPS>& columns, const AxisTaps<TAPS>& rows,
+                 const Lines& x, const Lines& y, const float* surface, int64_t b, int64_t r, int64_t k0, int n,
+                 Totals& totals) {
+    const int64_t groups = g.groups(), rays = y.n * x.n, first = b * rays + r * x.n + k0;
+    const Floats u = load_rays<Floats>(surface + first, n);
+    const Floats u_y = to_y(s, u);
+    const Floats h_x = load_rays<Floats>(x.p + b * x.n + k0, n) + load_rays<Floats>(x.q + b * x.n + k0, n) * u;
+    const Hogels<TAPS> hx(columns, b, k0, h_x, u, false), hy(rows, b, r, y.p[b * y.n + r] + y.q[b * y.n + r] * u_y, u_y, true);
+    const float* stack = g.stack + b * g.depth() * g.plane();
+    const float last_x = static_cast<float>(g.hogels_x - 1), last_y = static_cast<float>(g.hogels_y - 1);
+    const float end_x = g.hogels_x - 0.5f, end_y = g.hogels_y - 0.5f;
+    Reads<TAPS, CORNERS> at;
+    Floats weight = {};
+    for (int tx = 0; tx < TAPS; ++tx)
+        for (int ty = 0; ty < TAPS; ++ty) {
+            const int t = tx * TAPS + ty;
+            const Floats i_x = hx.i[tx], i_y = hy.i[ty];
+            const Floats direction_weight = hx.weight[tx] * hy.weight[ty];
+            // a tap outside or of weight 0 adds nothing (the torch path adds 0: the same sums)
+            at.reads[t] = (i_x >= -0.5f) & (i_x <= end_x) & (i_y >= -0.5f) & (i_y <= end_y) & (direction_weight != 0.0f);
+            at.weight[t] = Floats{};
+            if (!any(at.reads[t])) continue;
+            corners<CORNERS>(g, clamp(i_x, last_x), clamp(i_y, last_y), hx.offset[tx], hy.offset[ty],
+                             at.offset[t], at.corner[t]);
+            const float* own = stack + g.channels;  // the source rays' own surface
+            Floats seen = gather(own, at.offset[t][0]);
+            if (CORNERS > 1) seen = seen * at.corner[t][0];
+            for (int q = 1; q < CORNERS; ++q) seen = seen + gather(own, at.offset[t][q]) * at.corner[t][q];
+            const Floats miss = (seen - u) / s.tolerance;
+            at.weight[t] = select(at.reads[t], direction_weight * exp_rays(-(miss * miss)), Floats{});
+            weight = weight + at.weight[t];
+        }
+    for (int l = 0; l < n; ++l)
+        for (int64_t c = 0; c < groups; ++c) {
+            Lanes total = {0.0f, 0.0f, 0.0f, 0.0f};
+            for (int t = 0; t < TAPS * TAPS; ++t) {
+                if (!at.reads[t][l]) continue;
+                const float* from = stack + 4 * c;
+                Lanes value = load_lanes(from + at.offset[t][0][l]);
+                if (CORNERS > 1) value = value * at.corner[t][0][l];
+                for (int q = 1; q < CORNERS; ++q)
+                    value = value + load_lanes(from + at.offset[t][q][l]) * at.corner[t][q][l];
+                total = total + at.weight[t][l] * value;
+            }
+            for (int i = 0; i < 4; ++i) totals.channel[(4 * c + i) * RAYS + l] = total[i];
+        }
+    // (has_data read before the confidence is written, planar before out: each may be the other's memory)
+    const Floats blend = load_rays<Floats>(g.has_data + first, n) * g.planar_weight;
+    store_rays(g.confidence + first, select(1.0f < weight, Floats{} + 1.0f, weight), n);  // std::min(weight, 1)
+    const Floats sum = weight + blend;
+    const Floats denominator = select(sum < 1e-30f, Floats{} + 1e-30f, sum);  // std::max(sum, 1e-30)
+    const int64_t out = b * g.channels * rays + r * x.n + k0;
+    for (int64_t c = 0; c < g.channels; ++c) {
+        const Floats total = load_rays<Floats>(totals.channel.data() + c * RAYS, RAYS);
+        store_rays(g.out + out + c * rays,
+                   (total + blend * load_rays<Floats>(g.planar + out + c * rays, n)) / denominator, n);
+    }
 }
 
 // What both entry points share, as depth.py's _Rays lays it out: the march and the rays' lines h = p + q·u,
@@ -386,18 +550,32 @@ struct GuidedCall {
     int32_t threads;
 };
 
-void run_guided(const GuidedCall& c) {
+// The rays of every row, block by block, TAPS direction taps per axis, CORNERS source rays per tap.
+template <int TAPS, int CORNERS>
+void guided_rows(const GuidedCall& c) {
     const Rays& r = c.rays;
     const Guided& g = c.guided;
     const Lines x{r.px, r.qx, r.cols}, y{r.py, r.qy, r.rows};
-    parallel(r.march.batch * r.rows, c.threads, [&](int64_t first, int64_t last) {
-        std::vector<Lanes> sample(g.groups()), total(g.groups());
+    const int64_t batch = r.march.batch;
+    const AxisTaps<TAPS> columns(g.j_x, g.taps_x, batch, r.cols, g.dirs_x, g.depth(), g.nearest);
+    const AxisTaps<TAPS> rows(g.j_y, g.taps_y, batch, r.rows, g.dirs_y, g.width() * g.depth(), g.nearest);
+    parallel(batch * r.rows, c.threads, [&](int64_t first, int64_t last) {
+        Totals totals(g.groups());
         for (int64_t item = first; item < last; ++item) {
             const int64_t b = item / r.rows, row = item % r.rows;
-            for (int64_t k = 0; k < r.cols; ++k)
-                guided_ray(r.march, g, x, y, b, row, k, c.surface[item * r.cols + k], sample.data(), total.data());
+            for (int64_t k0 = 0; k0 < r.cols; k0 += RAYS) {
+                const int n = static_cast<int>(std::min<int64_t>(RAYS, r.cols - k0));
+                guided_rays<TAPS, CORNERS>(r.march, g, columns, rows, x, y, c.surface, b, row, k0, n, totals);
+            }
         }
     });
+}
+
+void run_guided(const GuidedCall& c) {
+    if (c.guided.nearest)
+        guided_rows<1, 1>(c);
+    else
+        guided_rows<2, 4>(c);
 }
 
 // Runs `run` on the call; its C++ errors as a status and a message (none crosses the C ABI).
@@ -424,7 +602,7 @@ int lftorch_depth_surface(const SurfaceCall* call, char* message, int64_t messag
 int lftorch_depth_guided(const GuidedCall* call, char* message, int64_t message_size) {
     const Guided& g = call->guided;
     if (call->size == static_cast<int64_t>(sizeof(GuidedCall)) &&
-        (g.dirs_x < 1 || g.dirs_y < 1 || g.hogels_x < 1 || g.hogels_y < 1))
+        (g.dirs_x < 1 || g.dirs_y < 1 || g.hogels_x < 1 || g.hogels_y < 1 || g.plane() * g.depth() > INT32_MAX))
         return 1;
     return guarded(run_guided, call, message, message_size);
 }

@@ -13,8 +13,11 @@ from torch import Tensor
 
 from .build import load
 from .fused import _call
+from .output import new_output
 
-__all__ = ["available", "surface", "guided", "Surface"]
+__all__ = ["available", "takes", "surface", "guided", "Surface"]
+
+_MAX_OFFSET = 2**31 - 1  # the kernel's offsets into a sample's source are int32
 
 
 class _March(ctypes.Structure):
@@ -71,6 +74,12 @@ def _library() -> ctypes.CDLL | None:
 def available() -> bool:
     """Whether the kernel is built (or can be) on this machine."""
     return _library() is not None
+
+
+def takes(channels: int, rays: int) -> bool:
+    """Whether :func:`guided` takes a source of ``rays`` rays (hogels × directions) of ``channels`` channels per
+    sample: its offsets (floats, its rays' own surface and zero padding included) fit in 32 bits."""
+    return rays * (channels // 4 + 1) * 4 <= _MAX_OFFSET
 
 
 def _check(name: str, t: Tensor, shape: tuple[int, ...]) -> None:
@@ -146,8 +155,8 @@ def surface(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tenso
 
 def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor], surface_u: Tensor,
            stack: Tensor, hogels: tuple[int, int], directions: tuple[int, int], taps: tuple[Tensor, Tensor],
-           planar_j: tuple[Tensor, Tensor], mode: str, planar: Tensor, has_data: Tensor,
-           planar_weight: float) -> tuple[Tensor, Tensor]:
+           planar_j: tuple[Tensor, Tensor], mode: str, planar: Tensor, has_data: Tensor, planar_weight: float, *,
+           in_place: bool = False) -> tuple[Tensor, Tensor]:
     """The way back of every ray, and the weight of its visible taps at most 1: ``(B, C, R, K)`` and ``(B, 1, R, K)``
     float32 (the torch path's ``(sum + blend·planar) / max(weight + blend, 1e-30)``, ``blend = has_data ·
     planar_weight``, and ``weight.clamp(max=1)``).
@@ -165,6 +174,9 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
         planar: the planar translation, ``(B, C, R, K)``.
         has_data: its validity mask, ``(B, 1, R, K)``.
         planar_weight: its weight in each ray's blend where it has data.
+        in_place: write the way back over ``planar`` and the weight over ``has_data`` (each ray reads its own
+            element of them before it writes it), where they are contiguous float32: a caller that has no further
+            use for them saves two fresh outputs (some hundreds of MB whose pages would fault on their first write).
     """
     rays, keep = state.rays(lines_x, lines_y, 1)  # (a march of one sample: the kernel does not march here)
     batch, cols, rows = rays.march.batch, rays.cols, rays.rows
@@ -186,14 +198,18 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
         raise ValueError("the depth kernel's planar_j (the planar source directions) must be finite")
     _check("planar", planar, (batch, channels, rows, cols))
     _check("has_data", has_data, (batch, 1, rows, cols))
+    depth = (channels // 4 + 1) * 4  # floats per source ray in the kernel's stack
+    if not takes(channels, stack.shape[2]):
+        raise ValueError(f"the depth kernel indexes a sample's source in 32 bits: {stack.shape[2]} rays × {depth} "
+                         f"floats exceed {_MAX_OFFSET} (takes() says which sources it takes)")
     # channels last, zero-padded to whole groups of four (the kernel's vector lanes): a tap's values together
-    padded = torch.zeros(batch, stack.shape[2], (channels // 4 + 1) * 4, dtype=torch.float32)
+    padded = torch.zeros(batch, stack.shape[2], depth, dtype=torch.float32)
     padded[..., :channels + 1] = stack.detach().transpose(1, 2)
     taps_x, taps_y = (t.to(torch.float32).contiguous() for t in taps)
     j_x, j_y = (j.to(torch.float64).contiguous() for j in planar_j)
     planar, has_data = (t.detach().to(torch.float32).contiguous() for t in (planar, has_data))
-    out = torch.empty(batch, channels, rows, cols, dtype=torch.float32)
-    weight = torch.empty(batch, 1, rows, cols, dtype=torch.float32)
+    out = planar if in_place else new_output((batch, channels, rows, cols), torch.float32)[0]
+    weight = has_data if in_place else new_output((batch, 1, rows, cols), torch.float32)[0]
     source = _Guided(padded.data_ptr(), channels, ny, nx, ay, ax, taps_x.data_ptr(), taps_y.data_ptr(), j_x.data_ptr(),
                      j_y.data_ptr(), int(mode == "nearest"), planar.data_ptr(), has_data.data_ptr(), planar_weight,
                      out.data_ptr(), weight.data_ptr())
