@@ -215,6 +215,43 @@ def test_fast_path_agrees_with_the_torch_path():
 
 
 @pytest.mark.skipif(not depth_kernel.available(), reason="the C++ depth kernel is not built here")
+def test_the_guided_door_checks_the_surfaces_and_writes_in_place_as_into_fresh_outputs(card, monkeypatch):
+    """depth_translate hands the kernel its planar translation to write over (in_place): the same way back as into
+    fresh outputs, in planar's own memory; the door refuses surfaces of another shape, dtype or layout by name."""
+    _, small, kept, disp = card
+    dst = FRAME.replace(z=0.8, hogels=40, size=5.0, directions=7, fov_deg=34)  # 280 columns: a partial block of rays
+    real, seen = depth_kernel.guided, []
+
+    def compared(state, lines_x, lines_y, u, stack, *args, in_place=False):
+        fresh = real(state, lines_x, lines_y, u, stack, *args)
+        planar, has_data = args[5], args[6]
+        for bad, match in ((u[:, :-1], r"surface_u must be a CPU tensor of shape"), (u.double(), "float32"),
+                           (u.transpose(1, 2).contiguous().transpose(1, 2), "not contiguous")):
+            with pytest.raises(ValueError, match=match):
+                real(state, lines_x, lines_y, bad, stack, *args)
+        assert in_place
+        placed = real(state, lines_x, lines_y, u, stack, *args, in_place=True)
+        assert placed[0].data_ptr() == planar.data_ptr() and placed[1].data_ptr() == has_data.data_ptr()
+        assert torch.equal(placed[0], fresh[0]) and torch.equal(placed[1], fresh[1])
+        seen.append(float(placed[1].mean()))
+        return placed
+
+    monkeypatch.setattr(depth_kernel, "guided", compared)
+    depth_translate(small, kept, dst, disp, FRAME)
+    assert len(seen) == 1 and seen[0] > 0.5  # the taps see their points: not only the planar fill
+
+
+def test_a_source_beyond_the_kernel_s_32_bit_offsets_takes_the_torch_path():
+    """The kernel's offsets into a sample's source are int32: rays × floats per ray (its channels, its own surface,
+    zero padding to whole groups of four) up to 2³¹ − 1; beyond, depth_translate does not take the fast path."""
+    assert depth_kernel.takes(3, 2**29 - 1) and not depth_kernel.takes(3, 2**29)  # 4 floats a ray
+    assert depth_kernel.takes(4, 2**28 - 1) and not depth_kernel.takes(4, 2**28)  # 8
+    disp = torch.zeros(1, 1, 4, 4)
+    assert _fast_path(torch.zeros(()).expand(1, 3, 2**15, 2**14 - 1), disp) == depth_kernel.available()
+    assert not _fast_path(torch.zeros(()).expand(1, 3, 2**15, 2**14), disp)
+
+
+@pytest.mark.skipif(not depth_kernel.available(), reason="the C++ depth kernel is not built here")
 @pytest.mark.parametrize("bad", [math.nan, math.inf])
 def test_a_non_finite_pixel_reaches_the_same_rays_on_both_paths(monkeypatch, bad):
     """The torch path added its taps of weight 0 as 0·value: a NaN or inf pixel made NaN of 38 rays that never

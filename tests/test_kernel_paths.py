@@ -130,7 +130,8 @@ def test_every_vector_path_equals_the_scalar_code_bit_for_bit(monkeypatch):
 def _other_kernels(monkeypatch, path: str) -> list[torch.Tensor]:
     """The gather kernel's outputs on ``path`` (copies of 1-, 2-, 4- and 8-byte elements, box filters and refocus
     taps, on batches whose samples are made row by row and transposed, in whole 8 × 8 tiles and in partial ones) and
-    the depth-guided kernel's (a frame with a y-disparity of its own, four channels: two groups of vector lanes)."""
+    the depth-guided kernel's (a frame with a y-disparity of its own, four channels: two groups of vector lanes;
+    rows of whole and partial blocks of rays)."""
     monkeypatch.setenv("LFTORCH_VECTOR_PATH", path)
     build.load.cache_clear()
     assert maps._library()._lftorch_path == path and depth._library()._lftorch_path == path
@@ -151,8 +152,9 @@ def _other_kernels(monkeypatch, path: str) -> list[torch.Tensor]:
     lf = torch.rand(2, 4, *skewed.image_shape, generator=gen)
     disparity = F.avg_pool2d(torch.randn(2, 1, 10, 12, generator=gen), 3, 1, 1) * 2
     assert _fast_path(lf, disparity)  # the C++ kernel, not the torch path
-    for mode in ("bilinear", "nearest"):
-        out, seen = depth_translate(lf, skewed, skewed.replace(directions=(4, 6), z=5.2), disparity, skewed,
+    # 48 and 60 columns: whole blocks of 8 (or 4) rays, and a partial one
+    for mode, directions in (("bilinear", (4, 6)), ("nearest", (4, 6)), ("bilinear", (5, 6))):
+        out, seen = depth_translate(lf, skewed, skewed.replace(directions=directions, z=5.2), disparity, skewed,
                                     mode=mode, return_mask=True)
         assert float(seen.mean()) > 0.5  # the taps see their points: not only the planar fill
         outs += [out.view(torch.uint8), seen.view(torch.uint8)]

@@ -1,11 +1,13 @@
-// lftorch's depth-guided way back (lftorch/depth_translation.py), one ray at a time: the surface a ray meets (the
-// march through the disparity range, then false position) and the visibility-weighted sum over its direction taps.
-// It follows the torch path's arithmetic operation for operation in float32 (the same reads, the same order of
-// sums), so that both give the same surfaces and the same sums up to the last bit of exp; the torch path is the
-// autograd path, this one the fast path where no gradient is needed. A ray stops marching at the first surface it
-// meets (the torch path marches every ray to the end and keeps the first).
-// Threads: the rays' rows (b, r) are split into one contiguous block per thread (std::thread). A tap's channels go
-// four at a time (GCC/clang vector types: element-wise, so each channel is rounded as in the scalar order).
+// lftorch's depth-guided way back (lftorch/depth_translation.py): the surface a ray meets (the march through the
+// disparity range, then false position; one ray at a time) and the visibility-weighted sum over its direction taps
+// (given each ray's surface; RAYS rays of a row at a time). It follows the torch path's arithmetic operation for
+// operation in float32 (the same reads, the same order of sums), so that both give the same surfaces and the same
+// sums up to an ulp of exp (exp_rays, not std::exp); the torch path is the autograd path, this one the fast path
+// where no gradient is needed. A ray stops marching at the first surface it meets (the torch path marches every ray
+// to the end and keeps the first).
+// Threads: the rays' rows (b, r) are split into one contiguous block per thread (std::thread). The taps' positions
+// and weights go RAYS rays at a time, a tap's channels four at a time (GCC/clang vector types: element-wise, so each
+// value is rounded as in the scalar order, in every build).
 // Errors never cross the C ABI: the entry points catch every C++ exception and return a status with a message.
 #include "c_abi.h"
 
@@ -236,12 +238,6 @@ typedef int32_t Ints __attribute__((vector_size(4 * RAYS)));  // also a lane mas
 
 inline Floats select(Ints mask, Floats yes, Floats no) { return (Floats)((mask & (Ints)yes) | (~mask & (Ints)no)); }
 
-inline bool any(Ints mask) {
-    int32_t bits = 0;
-    for (int l = 0; l < RAYS; ++l) bits |= mask[l];
-    return bits != 0;
-}
-
 // n ≤ RAYS values from `from`, the lanes beyond them 0 (a whole block in one load).
 template <typename V, typename T>
 inline V load_rays(const T* from, int n) {
@@ -271,7 +267,8 @@ inline Ints floor_index(Floats v) { return __builtin_convertvector(v, Ints); }
 inline Floats floor_nonnegative(Floats v) { return __builtin_convertvector(floor_index(v), Floats); }
 
 // e^x per lane, Cephes' expf (x − n·ln 2 with n = ⌊x·log₂e + ½⌋ in two parts, a degree-5 polynomial, n in the
-// exponent bits): within 2 ulp of std::exp; 0 below −87.3 (where e^x is subnormal), inf above 88, NaN for NaN.
+// exponent bits): within 1 ulp of std::exp on [−87, 0] (every float checked); 0 below −87.3 (where e^x is
+// subnormal), inf above 88, NaN for NaN.
 // The scalar build uses it too (not std::exp), so that every build gives the same bits.
 inline Floats exp_rays(Floats x) {
     const Ints nan = x != x, low = x < -87.33654f, high = x > 88.0f;
@@ -304,8 +301,9 @@ struct Guided {
     const double* j_x;    // (batch, K): the planar source direction of each column
     const double* j_y;    // (batch, R)
     int32_t nearest;      // 1: mode "nearest"
-    const float* planar;    // (batch, channels, R, K): the planar translation, blended in with the weight
-    const float* has_data;  // (batch, R, K) times
+    const float* planar;    // (batch, channels, R, K): the planar translation, blended in with the weight (may be
+                            // `out`'s memory: each ray reads its own values before it writes them)
+    const float* has_data;  // (batch, R, K) times (may be `confidence`'s memory)
     float planar_weight;    // (_PLANAR_WEIGHT): blend
     float* out;             // (batch, channels, R, K): (sum + blend·planar) / max(weight + blend, 1e-30)
     float* confidence;      // (batch, R, K): min(weight, 1)
@@ -447,31 +445,36 @@ void guided_rays(const March& s, const Guided& g, const AxisTaps<TAPS>& columns,
     const float* stack = g.stack + b * g.depth() * g.plane();
     const float last_x = static_cast<float>(g.hogels_x - 1), last_y = static_cast<float>(g.hogels_y - 1);
     const float end_x = g.hogels_x - 0.5f, end_y = g.hogels_y - 0.5f;
+    // stage by stage over the taps, whose chains are independent (a tap's alone is a long one of latencies: the
+    // taps' overlap is what keeps the vector units busy)
+    constexpr int T = TAPS * TAPS;
     Reads<TAPS, CORNERS> at;
+    Floats direction_weight[T], miss[T];
+    for (int t = 0; t < T; ++t) {
+        const int tx = t / TAPS, ty = t % TAPS;
+        const Floats i_x = hx.i[tx], i_y = hy.i[ty];
+        direction_weight[t] = hx.weight[tx] * hy.weight[ty];
+        // a tap outside or of weight 0 adds nothing (the torch path adds 0: the same sums)
+        at.reads[t] = (i_x >= -0.5f) & (i_x <= end_x) & (i_y >= -0.5f) & (i_y <= end_y) & (direction_weight[t] != 0.0f);
+        corners<CORNERS>(g, clamp(i_x, last_x), clamp(i_y, last_y), hx.offset[tx], hy.offset[ty], at.offset[t],
+                         at.corner[t]);
+    }
+    const float* own = stack + g.channels;  // the source rays' own surface
+    for (int t = 0; t < T; ++t) {
+        Floats seen = gather(own, at.offset[t][0]);
+        if (CORNERS > 1) seen = seen * at.corner[t][0];
+        for (int q = 1; q < CORNERS; ++q) seen = seen + gather(own, at.offset[t][q]) * at.corner[t][q];
+        miss[t] = (seen - u) / s.tolerance;
+    }
     Floats weight = {};
-    for (int tx = 0; tx < TAPS; ++tx)
-        for (int ty = 0; ty < TAPS; ++ty) {
-            const int t = tx * TAPS + ty;
-            const Floats i_x = hx.i[tx], i_y = hy.i[ty];
-            const Floats direction_weight = hx.weight[tx] * hy.weight[ty];
-            // a tap outside or of weight 0 adds nothing (the torch path adds 0: the same sums)
-            at.reads[t] = (i_x >= -0.5f) & (i_x <= end_x) & (i_y >= -0.5f) & (i_y <= end_y) & (direction_weight != 0.0f);
-            at.weight[t] = Floats{};
-            if (!any(at.reads[t])) continue;
-            corners<CORNERS>(g, clamp(i_x, last_x), clamp(i_y, last_y), hx.offset[tx], hy.offset[ty],
-                             at.offset[t], at.corner[t]);
-            const float* own = stack + g.channels;  // the source rays' own surface
-            Floats seen = gather(own, at.offset[t][0]);
-            if (CORNERS > 1) seen = seen * at.corner[t][0];
-            for (int q = 1; q < CORNERS; ++q) seen = seen + gather(own, at.offset[t][q]) * at.corner[t][q];
-            const Floats miss = (seen - u) / s.tolerance;
-            at.weight[t] = select(at.reads[t], direction_weight * exp_rays(-(miss * miss)), Floats{});
-            weight = weight + at.weight[t];
-        }
+    for (int t = 0; t < T; ++t) {
+        at.weight[t] = select(at.reads[t], direction_weight[t] * exp_rays(-(miss[t] * miss[t])), Floats{});
+        weight = weight + at.weight[t];
+    }
     for (int l = 0; l < n; ++l)
         for (int64_t c = 0; c < groups; ++c) {
             Lanes total = {0.0f, 0.0f, 0.0f, 0.0f};
-            for (int t = 0; t < TAPS * TAPS; ++t) {
+            for (int t = 0; t < T; ++t) {
                 if (!at.reads[t][l]) continue;
                 const float* from = stack + 4 * c;
                 Lanes value = load_lanes(from + at.offset[t][0][l]);
