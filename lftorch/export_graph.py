@@ -2,7 +2,7 @@
 
 It shares the geometry with the torch kernel (:func:`~lftorch.translation.source_coordinates`, the frames'
 affine maps) and nothing else, so either can change without the other. Per axis, the source position of
-every destination (hogel, direction) is computed from the ``dz`` input in float64, as in DESIGN.md §2: the
+every destination (hogel, direction) is computed from the ``dz`` input in float64, as the README's geometry says: the
 edge band clamped to the edge sample, rays without data 0 (selected, never multiplied, so an ``inf`` in the
 source stays out of them), nearest rounding half up. Each position is an exact integer (a constant) plus a
 small float64 part computed from ``dz`` (:class:`_AxisMap`), so that a runtime without float64 rounds it by

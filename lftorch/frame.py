@@ -1,4 +1,4 @@
-"""The frame: where a light field's rays are sampled (shared/DESIGN.md §2).
+"""The frame: where a light field's rays are sampled (README: the geometry).
 
 A :class:`Frame` is an immutable value. Per axis (x with columns, y with rows), hogel ``i ∈ [0, N)`` and
 direction ``j ∈ [0, A)`` carry the ray ``{(x + t·s, z + s)}`` of the general affine map::
@@ -16,7 +16,7 @@ field of rays more finely or coarsely. With ``i_m = (N-1)/2``, ``j_m = (A-1)/2``
     x(i_m, j_m) = center      the central ray crosses the frame at ``center``
     t(i_m, j_m) = slope_center  … with this slope (0 for a frame aimed along its normal)
 
-Today's frames are ``b = 0``, ``c = κ·p``, ``d = Δt > 0``, ``slope_center = 0``: DESIGN.md §2 exactly. A crop
+Today's frames are ``b = 0``, ``c = κ·p``, ``d = Δt > 0``, ``slope_center = 0``: the README's geometry exactly. A crop
 (:meth:`Frame.crop`), a calibrated camera (:meth:`Frame.from_affine`, ``lftorch.lftoolbox``) or a frame moved
 with its cameras kept (:meth:`Frame.moved`) is the general form. Every per-axis pair is written ``(x, y)``.
 """
@@ -151,7 +151,7 @@ def _inverse_map(a: float, b: float, x0: float, c: float, d: float, t0: float) -
 
 @dataclasses.dataclass(frozen=True)
 class Frame:
-    """The sampling of a light field on a plane at ``z`` (shared/DESIGN.md §2; the general map in the module doc).
+    """The sampling of a light field on a plane at ``z`` (README: the geometry; the general map in the module doc).
 
     Args:
         hogels: hogel count ``(Nx, Ny)``; a single int for both axes.
@@ -164,7 +164,7 @@ class Frame:
         convergence: absolute z where, for each direction, the rays of all hogels meet; ``None`` for parallel
             hogels (a display, a lenslet light field). One number, or ``[zx, zy]`` per axis (``None`` for a
             parallel axis). Must differ from ``z``. Where ``slope_center`` is 0, the central direction's rays
-            meet at ``(center, convergence)`` (DESIGN.md §2).
+            meet at ``(center, convergence)`` (README: the geometry).
         name: an optional label, used in messages.
         slope_center: slope of the central ray ``(tx, ty)`` (0: aimed along the normal). A crop of a convergent
             frame keeps pointing at its cameras, so its central ray is oblique.
@@ -647,8 +647,8 @@ class Frame:
 
     @property
     def depth_of_field(self) -> tuple[float, float]:
-        """``(z_near, z_far)`` within which both axes keep full spatial resolution (DESIGN.md §6): ``z ± p/Δt`` for
-        a parallel frame, symmetric in inverse depth for a convergent one (:func:`lftorch.plan.depth_of_field`)."""
+        """``(z_near, z_far)`` within which both axes keep full spatial resolution: ``z ± p/Δt`` for a parallel
+        frame, symmetric in inverse depth for a convergent one (:func:`lftorch.plan.depth_of_field`)."""
         from .plan import depth_of_field
 
         return depth_of_field(self)

@@ -1,4 +1,4 @@
-"""Integral image ↔ views ↔ sub-aperture mosaic, and the two orders of views (DESIGN.md §3).
+"""Integral image ↔ views ↔ sub-aperture mosaic, and the two orders of views (index semantics below).
 
 - integral image ``(B, C, Ny·Ay, Nx·Ax)``: pixel ``[hy·Ay + ay, hx·Ax + ax]``, hogel-major;
 - views ``(B, C, Ay, Ax, Ny, Nx)``: view ``(ay, ax)`` is the image of one direction;

@@ -67,7 +67,7 @@ def frame_to_lftoolbox(frame: Frame, units: str = "m") -> np.ndarray:
 
 def integral_from_lftoolbox(lf: np.ndarray) -> np.ndarray:
     """An LFToolbox array ``(Nj, Ni, Nl, Nk, C)`` (MATLAB order ``LF(j, i, l, k, c)``) as an integral image
-    ``(C, Nl·Nj, Nk·Ni)``: row ``l·Nj + j``, column ``k·Ni + i`` (hogel-major, DESIGN.md §3)."""
+    ``(C, Nl·Nj, Nk·Ni)``: row ``l·Nj + j``, column ``k·Ni + i`` (hogel-major, as lftorch.layout)."""
     nj, ni, nl, nk, channels = lf.shape
     return np.ascontiguousarray(lf.transpose(4, 2, 0, 3, 1)).reshape(channels, nl * nj, nk * ni)
 

@@ -1,4 +1,4 @@
-"""Model only what a scene requires: depth of field and frame placement (shared/DESIGN.md §6).
+"""Model only what a scene requires: depth of field and frame placement (the README's section of that name).
 
 A scene point at depth ``z`` is seen by neighbouring directions of a frame at hogels a disparity apart
 (:func:`lftorch.augment.disparity`; positive in front of the frame, the HCI benchmark's disparity on its frame).

@@ -6,7 +6,7 @@ rectangle it meets as seen by a viewer at ``-z`` (the one with the smallest ``z`
 inside its footprint), whichever side of the frame that rectangle is on: a light field describes lines,
 so the same scene gives consistent light fields on every frame.
 
-:func:`render` point-samples that at every pixel's ray (DESIGN.md §2). Textures are sums of sinusoids,
+:func:`render` point-samples that at every pixel's ray (README: the geometry). Textures are sums of sinusoids,
 band-limited by construction, so a frame's sampling — not the texture — sets the error of re-sampling.
 Because a ray's hit point on a plane is separable in x and y and each sinusoid factors into x and y
 terms, a rectangle's image is a small matrix product: rendering 12000×12000 rays takes seconds.

@@ -1,4 +1,4 @@
-// The fused separable translation kernel: both passes of DESIGN.md §2 in one sweep over the output rows.
+// The fused separable translation kernel: both passes of the README's geometry in one sweep over the output rows.
 //
 // For every output row (sample b, channel c, row r) the kernel
 //   1. sums the source rows that row needs, each times its weight (the row taps of r), over the source

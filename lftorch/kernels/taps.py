@@ -2,7 +2,7 @@
 
 An axis of a frame has ``n`` hogels and ``a`` directions; an integral-image line (a row or a column) is
 ``hogel·a + direction``. A source position ``(i, j)`` has data inside the band ``[-0.5, n-0.5] × [-0.5, a-0.5]``
-(DESIGN.md §2); there it is clamped into ``[0, n-1] × [0, a-1]``, so the edge band repeats the edge sample.
+(README: the geometry); there it is clamped into ``[0, n-1] × [0, a-1]``, so the edge band repeats the edge sample.
 
 :func:`in_band`, :func:`round_half_up` and :func:`cubic` take torch tensors (the ``grid_sample`` path, the ONNX
 graph) or numpy arrays; :data:`BAND_SLACK`, :data:`CUBIC_A` and :data:`TAPS_PER_AXIS` travel to ``tables.cpp`` in
