@@ -255,10 +255,8 @@ def _with_depth_guided(lfs: list, path: str, mode: str) -> list:
     """``lfs`` with each light field after the first followed by its depth-guided way back onto the first one's
     frame (:func:`lftorch.depth_translate`), ``path`` the scene's disparity on the first one's centre view."""
     from .data import read_pfm
-    from .depth_translation import MODES, depth_translate
+    from .depth_translation import depth_translate
 
-    if mode not in MODES:
-        raise ValueError(f"--disparity: a depth-guided way back takes --mode {' or '.join(MODES)}, not {mode}")
     disparity = read_pfm(path)
     frame = lfs[0][1]
     if disparity.ndim != 2 or tuple(disparity.shape) != frame.hogels[::-1]:

@@ -31,9 +31,17 @@ march on the source's rays, read at the same position) must agree with the point
 the planar translation fills in. The weights are smooth, so the result is differentiable with respect to ``lf``
 and, through the fixed point's steps, to the disparity.
 
-**Two paths.** Where no gradient is needed (float32 on the CPU), a C++ kernel (:mod:`lftorch.kernels.depth`) runs
-every ray: the same operations in the same order as the torch path, which is the autograd path (the tests compare
-the two).
+**Modes.** ``"bilinear"`` and ``"nearest"`` apply to the direction taps and to the hogels read; ``"bicubic"`` reads
+the hogels with translate's Keys cubic taps (:mod:`lftorch.kernels.taps`: the same weights and edge rule), the 4×4
+hogels around the point, while the directions stay bilinear (two per axis: the depth, not the interpolation,
+carries a point between directions). The visibility channel is read bilinearly (a surface disparity jumps at an
+occluding edge, where a cubic read overshoots by up to a tenth of the jump, a visible point then taken for an
+occluded one), and so is the light field where the 4×4 hogels span an occluding edge (:func:`_sample`).
+
+**Two paths.** Where no gradient is needed (float32 on the CPU), a C++ kernel (:mod:`lftorch.kernels.depth`) finds
+every ray's surface and, in ``"bilinear"`` and ``"nearest"``, runs the way back: the same operations in the same
+order as the torch path, which is the autograd path (the tests compare the two). ``"bicubic"`` runs its way back on
+the torch path for now (from the kernel's surfaces where no gradient is needed).
 """
 
 from __future__ import annotations
@@ -46,6 +54,7 @@ from torch import Tensor, nn
 
 from .checks import check_light_field
 from .kernels import depth as depth_kernel
+from .kernels.taps import cubic, tap_offsets
 from .frame import Frame
 from .translation import source_coordinates, translate
 
@@ -64,7 +73,9 @@ REFINE_STEPS = 2
 _PLANAR_WEIGHT = 1e-3
 # Rays handled at once (memory: some tens of floats per ray and channel).
 _RAYS_PER_CHUNK = 1 << 20
-MODES = ("nearest", "bilinear")
+MODES = ("nearest", "bilinear", "bicubic")
+# The modes the C++ kernel runs; bicubic runs on the torch path.
+_KERNEL_MODES = ("nearest", "bilinear")
 
 
 def ray_lines(frame: Frame, z: Tensor, disparity_frame: Frame, axis: int) -> tuple[Tensor, Tensor]:
@@ -313,7 +324,8 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
             of 1, or ``(N_y, N_x)``, for every sample), in lftorch's convention (HCI's ground truth as it is).
         disparity_frame: the frame the disparity is measured on (by default ``src``); its centre view is the
             direction ``(A − 1)/2`` of each axis.
-        mode: ``"bilinear"`` (two directions per axis, bilinear in hogels) or ``"nearest"``.
+        mode: ``"bilinear"`` (two directions per axis, bilinear in hogels), ``"bicubic"`` (two directions per axis,
+            Keys cubic in hogels; the way back on the torch path) or ``"nearest"``.
         return_mask: also return the confidence: the share of each ray's direction weight carried by source rays
             that see its surface point (1: all, 0: the planar result filled in).
 
@@ -350,21 +362,28 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
     # one march for the source's rays and the destination's, so that a ray of both meets the same surface
     count = max(_march_count(*both, _ends(disp, nearer), to_y, MARCH_SPACING) for both in (own_lines, lines)) \
         if batch else 1  # (an empty batch has no rays to march)
-    if _fast_path(x, disp):
-        ends = _ends(disp, nearer)
-        state = depth_kernel.Surface(disp, _edges(disp), ends, REFINE_STEPS, VISIBILITY_TOLERANCE, nearer, to_y)
-        own = depth_kernel.surface(state, *own_lines, count)
-        stack = torch.cat([x.to(torch.float32), own[:, None]], dim=1).flatten(2)
+    kernel = _fast_path(x, disp)
+    if kernel:  # the surfaces (which carry no gradient here) from the C++ kernel
+        state = depth_kernel.Surface(disp, _edges(disp), _ends(disp, nearer), REFINE_STEPS, VISIBILITY_TOLERANCE,
+                                     nearer, to_y)
+
+    def meets(lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor]) -> Tensor:
+        if kernel:
+            return depth_kernel.surface(state, lines_x, lines_y, count)
+        return surface_disparity(disp, lines_x, lines_y, to_y, nearer, count=count)
+
+    # the surface each source ray meets itself, one more channel of the light field: its visibility test
+    stack = torch.cat([x.to(disp.dtype), meets(*own_lines)[:, None]], dim=1).flatten(2)  # (B, C + 1, H·W)
+    if kernel and mode in _KERNEL_MODES:
         image, mask = depth_kernel.guided(state, *lines, count, stack, src.hogels, src.directions, taps, planar_j,
                                           mode, planar, has_data, _PLANAR_WEIGHT)
     else:
-        # the surface each source ray meets itself, one more channel of the light field: its visibility test
-        own = surface_disparity(disp, *own_lines, to_y, nearer, count=count)
-        stack = torch.cat([x.to(disp.dtype), own[:, None]], dim=1).flatten(2)  # (B, C + 1, H·W)
         chunk = max(1, _RAYS_PER_CHUNK // dst.image_shape[1])
-        sums = [_guided(stack, src, disp, lines[0], tuple(v[:, r0:r0 + chunk] for v in lines[1]), to_y, nearer,
-                        count, taps[0], taps[1], planar_j[0], planar_j[1][:, r0:r0 + chunk], mode)
-                for r0 in range(0, dst.image_shape[0], chunk)]
+        sums = []
+        for r0 in range(0, dst.image_shape[0], chunk):
+            rows = tuple(v[:, r0:r0 + chunk] for v in lines[1])
+            sums.append(_guided(stack, src, meets(lines[0], rows), lines[0], rows, to_y, taps[0], taps[1],
+                                planar_j[0], planar_j[1][:, r0:r0 + chunk], mode))
         value, weight = (torch.cat(parts, dim=2) for parts in zip(*sums))
         blend = _PLANAR_WEIGHT * has_data
         image = (value + blend * planar.to(value.dtype)) / (weight + blend).clamp(min=1e-30)
@@ -376,7 +395,8 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
 
 
 def _fast_path(lf: Tensor, disparity: Tensor) -> bool:
-    """Whether the C++ kernel runs the way back: float32 on the CPU, no gradient needed, and the kernel built."""
+    """Whether the C++ kernel runs: float32 on the CPU, no gradient needed, and the kernel built. It then finds the
+    surfaces in every mode, and runs the way back in :data:`_KERNEL_MODES`."""
     needs_grad = torch.is_grad_enabled() and (lf.requires_grad or disparity.requires_grad)
     return (not needs_grad and lf.device.type == "cpu" and lf.dtype == disparity.dtype == torch.float32
             and depth_kernel.available())
@@ -387,21 +407,20 @@ def _flat(lines: tuple[Tensor, Tensor]) -> tuple[Tensor, Tensor]:
     return tuple(v.flatten(1) for v in lines)
 
 
-def _guided(stack: Tensor, src: Frame, disp: Tensor, lines_x, lines_y, to_y, nearer: float, count: int,
-            taps_x: Tensor, taps_y: Tensor, j_x: Tensor, j_y: Tensor, mode: str) -> tuple[Tensor, Tensor]:
+def _guided(stack: Tensor, src: Frame, u: Tensor, lines_x, lines_y, to_y, taps_x: Tensor, taps_y: Tensor,
+            j_x: Tensor, j_y: Tensor, mode: str) -> tuple[Tensor, Tensor]:
     """The visibility-weighted sum over the direction taps of a block of destination rays, and its weight.
 
     Args:
         stack: the source light field with its own surface disparity as last channel, ``(B, C + 1, H·W)``.
+        u: the disparity of the surface each ray meets (:func:`surface_disparity`), ``(B, R, K)``.
         lines_x, lines_y: the rays' lines, ``(B, K)`` (columns) and ``(B, R)`` (rows).
-        count: the march's samples (:func:`surface_disparity`), those of all the destination's rays.
         taps_x, taps_y: :func:`_tap_coefficients` of the source's axes.
         j_x, j_y: the planar source direction of each column ``(B, K)`` and row ``(B, R)``.
 
     Returns:
         ``(sum (B, C, R, K), weight (B, 1, R, K))``.
     """
-    u = surface_disparity(disp, lines_x, lines_y, to_y, nearer, count=count)  # (B, R, K)
     u_y = _to_y(u, to_y)
     dtype = u.dtype
     h_x = lines_x[0].to(dtype)[:, None] + lines_x[1].to(dtype)[:, None] * u
@@ -411,10 +430,11 @@ def _guided(stack: Tensor, src: Frame, disp: Tensor, lines_x, lines_y, to_y, nea
     channels = stack.shape[1] - 1
     total = stack.new_zeros(stack.shape[0], channels, *u.shape[1:])
     weight = stack.new_zeros(stack.shape[0], 1, *u.shape[1:])
-    for jx, wx in _direction_taps(j_x, ax, mode):
+    directions = "bilinear" if mode == "bicubic" else mode  # bicubic is cubic in hogels alone
+    for jx, wx in _direction_taps(j_x, ax, directions):
         cx = taps_x.gather(1, jx[..., None].expand(-1, -1, 4)).to(dtype)[:, None]  # (B, 1, K, 4)
         i_x = (h_x - cx[..., 0] - cx[..., 2] * u) / (cx[..., 1] + cx[..., 3] * u)
-        for jy, wy in _direction_taps(j_y, ay, mode):
+        for jy, wy in _direction_taps(j_y, ay, directions):
             cy = taps_y.gather(1, jy[..., None].expand(-1, -1, 4)).to(dtype)[:, :, None]  # (B, R, 1, 4)
             i_y = (h_y - cy[..., 0] - cy[..., 2] * u_y) / (cy[..., 1] + cy[..., 3] * u_y)
             inside = (i_x >= -0.5) & (i_x <= nx - 0.5) & (i_y >= -0.5) & (i_y <= ny - 0.5)
@@ -432,24 +452,56 @@ def _guided(stack: Tensor, src: Frame, disp: Tensor, lines_x, lines_y, to_y, nea
 def _sample(stack: Tensor, i_x: Tensor, i_y: Tensor, j_x: Tensor, j_y: Tensor, ax: int, ay: int, width: int,
             mode: str) -> Tensor:
     """``stack (B, C, H·W)`` read at hogels ``(i_x, i_y)`` ``(B, R, K)`` (inside the hogel range) of directions
-    ``(j_x, j_y)`` (broadcast to it): bilinear between hogels, or nearest. Returns ``(B, C, R, K)``."""
-    if mode == "nearest":
-        corners = [(torch.floor(i_x + 0.5), torch.floor(i_y + 0.5), None)]
-    else:
-        x0, y0 = i_x.floor(), i_y.floor()
-        fx, fy = i_x - x0, i_y - y0
-        x1 = (x0 + 1).clamp(max=width // ax - 1)
-        y1 = (y0 + 1).clamp(max=stack.shape[-1] // width // ay - 1)
-        corners = [(x0, y0, (1 - fx) * (1 - fy)), (x1, y0, fx * (1 - fy)), (x0, y1, (1 - fx) * fy), (x1, y1, fx * fy)]
-    result = None
+    ``(j_x, j_y)`` (broadcast to it), in ``mode`` between hogels (:func:`_hogel_taps`). In ``"bicubic"`` the last
+    channel, the rays' own surface disparity, is read bilinearly, and so are the others where the 4×4 hogels read
+    span an occluding edge (their own surfaces' range exceeds ``2·VISIBILITY_TOLERANCE``, :func:`_edges`' rule): a
+    cubic read assumes one smooth surface under its footprint, and across an edge its outer taps, with weights up to
+    a tenth, would bring in the other surface. Returns ``(B, C, R, K)``."""
+    nx, ny = width // ax, stack.shape[-1] // width // ay
+    taps_x, taps_y = _hogel_taps(i_x, nx, mode), _hogel_taps(i_y, ny, mode)
+    if mode != "bicubic":
+        result = None
+        for hy, wy in taps_y:
+            for hx, wx in taps_x:
+                value = _gather(stack, hx, hy, j_x, j_y, ax, ay, width)
+                value = value if wx is None else value * (wx * wy)[:, None]
+                result = value if result is None else result + value
+        return result
+    # the bilinear taps are the cubic's inner two per axis (offsets 0 and 1): the same hogels, read once
+    linear_x, linear_y = _hogel_taps(i_x, nx, "bilinear"), _hogel_taps(i_y, ny, "bilinear")
+    cubic_sum, linear_sum, high, low = 0, 0, None, None
+    for ty, (hy, wy) in enumerate(taps_y):
+        for tx, (hx, wx) in enumerate(taps_x):
+            value = _gather(stack, hx, hy, j_x, j_y, ax, ay, width)
+            cubic_sum = cubic_sum + value[:, :-1] * (wx * wy)[:, None]
+            if 1 <= tx <= 2 and 1 <= ty <= 2:
+                linear_sum = linear_sum + value * (linear_x[tx - 1][1] * linear_y[ty - 1][1])[:, None]
+            own = value[:, -1:]
+            high, low = (own, own) if high is None else (torch.maximum(high, own), torch.minimum(low, own))
+    one_surface = (high - low) <= 2 * VISIBILITY_TOLERANCE
+    return torch.cat([torch.where(one_surface, cubic_sum, linear_sum[:, :-1]), linear_sum[:, -1:]], dim=1)
+
+
+def _gather(stack: Tensor, hx: Tensor, hy: Tensor, j_x: Tensor, j_y: Tensor, ax: int, ay: int, width: int) -> Tensor:
+    """``stack (B, C, H·W)`` at the whole hogels ``(hx, hy)`` (floats) of directions ``(j_x, j_y)``:
+    ``(B, C, R, K)``."""
+    index = (hy.long() * ay + j_y) * width + hx.long() * ax + j_x  # (B, R, K)
     batch, channels = stack.shape[:2]
-    for hx, hy, w in corners:
-        index = (hy.long() * ay + j_y) * width + hx.long() * ax + j_x  # (B, R, K)
-        flat = index.flatten(1)[:, None].expand(-1, channels, -1)
-        value = stack.gather(2, flat).view(batch, channels, *index.shape[1:])
-        value = value if w is None else value * w[:, None]
-        result = value if result is None else result + value
-    return result
+    flat = index.flatten(1)[:, None].expand(-1, channels, -1)
+    return stack.gather(2, flat).view(batch, channels, *index.shape[1:])
+
+
+def _hogel_taps(i: Tensor, n: int, mode: str) -> list[tuple[Tensor, Tensor | None]]:
+    """``[(hogel, weight), ...]``: the hogels (as floats) that interpolate positions ``i`` (already clamped into
+    ``[0, n − 1]``) of an axis of ``n`` hogels, and their weights (``None`` for the one tap of ``"nearest"``):
+    translate's rules (:mod:`lftorch.kernels.taps`), the taps at :func:`~lftorch.kernels.taps.tap_offsets` from
+    ``floor(i)`` clamped to the edge, linear or Keys' cubic (:func:`~lftorch.kernels.taps.cubic`) weights."""
+    if mode == "nearest":
+        return [(torch.floor(i + 0.5), None)]
+    base = i.floor()
+    part = i - base
+    weights = [1 - part, part] if mode == "bilinear" else [cubic(part - o) for o in tap_offsets(mode)]
+    return [((base + o).clamp(0, n - 1), w) for o, w in zip(tap_offsets(mode), weights)]
 
 
 class DepthTranslation(nn.Module):
@@ -458,7 +510,7 @@ class DepthTranslation(nn.Module):
     Args:
         src, dst: the frames; dst at ``dst.z``.
         disparity_frame: the frame of the disparity maps (default ``src``).
-        mode: ``"bilinear"`` or ``"nearest"``.
+        mode: ``"bilinear"``, ``"bicubic"`` or ``"nearest"``.
         return_mask: return ``(out, confidence)``.
 
     Shape:

@@ -167,21 +167,22 @@ def test_an_empty_batch_is_an_empty_output(card):
         assert image.shape == (0, *full[0].shape[1:]) and mask.shape == (0, *full[1].shape[1:])
 
 
-def test_gradients():
+@pytest.mark.parametrize("mode", ["bilinear", "bicubic"])
+def test_gradients(mode):
     frame = Frame(hogels=6, directions=3, fov_deg=40, size=2.0)
     dst = frame.replace(directions=4, z=0.1)
     gen = torch.Generator().manual_seed(2)
     lf = torch.rand(1, 2, *frame.image_shape, dtype=torch.float64, generator=gen, requires_grad=True)
     disp = (0.3 + 0.2 * torch.rand(1, 1, 6, 6, dtype=torch.float64, generator=gen))
-    assert torch.autograd.gradcheck(lambda x: depth_translate(x, frame, dst, disp), (lf,), fast_mode=True)
+    assert torch.autograd.gradcheck(lambda x: depth_translate(x, frame, dst, disp, mode=mode), (lf,), fast_mode=True)
     # the disparity: a directional derivative against central differences of the whole output
     disp.requires_grad_(True)
     direction = torch.randn(disp.shape, dtype=torch.float64, generator=gen)
-    out = depth_translate(lf.detach(), frame, dst, disp)
+    out = depth_translate(lf.detach(), frame, dst, disp, mode=mode)
     weights = torch.randn(out.shape, dtype=torch.float64, generator=gen)
     (grad,) = torch.autograd.grad((out * weights).sum(), disp)
     eps = 1e-6
-    f = lambda d: float((depth_translate(lf.detach(), frame, dst, d) * weights).sum())  # noqa: E731
+    f = lambda d: float((depth_translate(lf.detach(), frame, dst, d, mode=mode) * weights).sum())  # noqa: E731
     numeric = (f(disp.detach() + eps * direction) - f(disp.detach() - eps * direction)) / (2 * eps)
     assert float((grad * direction).sum()) == pytest.approx(numeric, rel=1e-3, abs=1e-6)
 
@@ -190,7 +191,8 @@ def test_gradients():
 def test_fast_path_agrees_with_the_torch_path():
     """The C++ kernel (no gradient needed) and the torch path (a gradient needed) give the same way back: exact and
     noisy depth, another plane, fov and directions, nearest mode, and a frame whose axes differ (a y-disparity of
-    its own) with random content in four channels (the kernel's second group of vector lanes)."""
+    its own) with random content in four channels (the kernel's second group of vector lanes); in bicubic mode the
+    kernel's surfaces and the torch path's own."""
     frame = FRAME.replace(hogels=16, size=2.0)  # the card's middle
     kept = reduced_frame(frame, frame.z, 3)
     small = lftorch.translate(render(SCENE, frame), frame, kept)
@@ -204,6 +206,7 @@ def test_fast_path_agrees_with_the_torch_path():
     skewed_disp = F.avg_pool2d(torch.randn(2, 1, 10, 12, generator=gen), 3, 1, 1) * 2
     cases = [(small, kept, frame, disp, frame, "bilinear"), (small, kept, moved, noisy, frame, "bilinear"),
              (small, kept, frame, noisy, frame, "nearest"),
+             (small, kept, moved, noisy, frame, "bicubic"),
              (skewed_lf, skewed, skewed.replace(directions=(4, 6), z=5.2), skewed_disp, skewed, "bilinear")]
     for lf, src, dst, d, frame_d, mode in cases:
         assert _fast_path(lf, d)
@@ -243,7 +246,7 @@ def test_bad_inputs_are_named(card):
     with pytest.raises(ValueError, match="non-finite"):
         depth_translate(small, kept, FRAME, torch.full_like(disp, math.nan), FRAME)
     with pytest.raises(ValueError, match="mode must be one of"):
-        depth_translate(small, kept, FRAME, disp, FRAME, mode="bicubic")
+        depth_translate(small, kept, FRAME, disp, FRAME, mode="cubic")
     with pytest.raises(TypeError, match="disparity must be a torch.Tensor"):
         depth_translate(small, kept, FRAME, disp.numpy(), FRAME)
     with pytest.raises(ValueError, match="lf has shape"):
