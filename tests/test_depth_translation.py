@@ -316,5 +316,5 @@ def test_show_sweeps_a_depth_guided_reconstruction(tmp_path, capsys):
     write_pfm(tmp_path / "small.pfm", torch.zeros(8, 8))
     assert main(["show", *inputs, "--disparity", str(tmp_path / "small.pfm"), "-o", str(out)]) != 0
     assert "small.pfm: a disparity map of (8, 8) pixels" in capsys.readouterr().err
-    assert main(["show", *inputs, "--disparity", str(tmp_path / "disp.pfm"), "--mode", "bicubic", "-o", str(out)]) != 0
-    assert "--mode nearest or bilinear" in capsys.readouterr().err
+    # every mode translate takes has a depth-guided way back
+    assert main(["show", *inputs, "--disparity", str(tmp_path / "disp.pfm"), "--mode", "bicubic", "-o", str(out)]) == 0
