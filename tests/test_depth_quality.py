@@ -53,7 +53,7 @@ def test_bicubic_beats_bilinear_where_a_kept_view_sees_past_occlusions():
     disparity = centre_disparity(scene, FRAME)
     (lf, bilinear, seen), (_, bicubic, seen_cubic) = (way_back(scene, disparity, mode)
                                                        for mode in ("bilinear", "bicubic"))
-    torch.testing.assert_close(seen, seen_cubic, rtol=0, atol=1e-6)  # the same visibility reads (C++ vs torch: exp's ulp)
+    torch.testing.assert_close(seen, seen_cubic, rtol=0, atol=1e-6)  # same visibility (C++ vs torch: an ulp of exp)
     sees = (seen > 0.99).expand_as(lf)
     assert 0.5 < float(sees.float().mean()) < 0.95  # both kinds of ray are there
     assert psnr(bicubic[sees], lf[sees]) > psnr(bilinear[sees], lf[sees]) + 3
