@@ -7,14 +7,15 @@ skipped inside ``torch.compile`` and ONNX tracing, where the graph must not depe
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import torch
 from torch import Tensor
 
 from .frame import Frame
 
-__all__ = ["MODES", "MAX_ANTIALIAS", "check_mode", "check_antialias", "check_light_field", "check_dz", "check_out",
-           "check_memory", "values_visible", "has_internal_overlap"]
+__all__ = ["MODES", "MAX_ANTIALIAS", "check_mode", "check_antialias", "check_light_field", "check_dz", "checked_dz",
+           "check_out", "check_memory", "values_visible", "has_internal_overlap"]
 
 MODES = ("nearest", "bilinear", "bicubic")
 # Supersampling beyond 16×16 rays per axis (65536 per output sample) buys nothing a smaller factor does not.
@@ -62,14 +63,25 @@ def check_dz(dz: Tensor | float | None, src: Frame, dst: Frame, batch: int, devi
     real dtype is promoted to float64, which is exact for float16, bfloat16 and float32 (gradients flow through the
     promotion). A bool, a complex or a non-numeric ``dz`` is refused. The result never shares memory with ``dz``: a
     plan kept with it does not change when the caller's tensor does."""
+    return checked_dz(dz, src, dst, batch, device)[0]
+
+
+def checked_dz(dz: Tensor | float | None, src: Frame, dst: Frame, batch: int, device,
+               copy: bool = True) -> tuple[Tensor, tuple[float, ...] | None]:
+    """:func:`check_dz`, and the values of the ``(B,)`` tensor it returns as Python floats (``B`` of them), or
+    ``None`` where values are not visible (:func:`values_visible`): what a plan cache keys its plans by without
+    reading the tensor again. ``copy=False``: a float64 tensor ``dz`` on ``device`` is returned as it is
+    (or expanded), not copied, for a caller whose plan cache keeps copies of its own."""
     if dz is None:
-        return torch.full((batch,), dst.z - src.z, dtype=torch.float64, device=device)
+        value = dst.z - src.z
+        return (torch.full((batch,), value, dtype=torch.float64, device=device),
+                (value,) * batch if values_visible() else None)
     if isinstance(dz, bool) or (isinstance(dz, Tensor) and dz.dtype == torch.bool):
         raise TypeError(f"dz must be a real number or a tensor of them, got the bool {dz!r}")
     if isinstance(dz, Tensor):
         if dz.is_complex():
             raise TypeError(f"dz must be real, got a {dz.dtype} tensor")
-        dz = dz.to(device=device, dtype=torch.float64, copy=True)
+        dz = dz.to(device=device, dtype=torch.float64, copy=copy)
     else:
         try:
             dz = torch.tensor(dz, dtype=torch.float64, device=device)
@@ -78,20 +90,26 @@ def check_dz(dz: Tensor | float | None, src: Frame, dst: Frame, batch: int, devi
     if dz.ndim > 1 or (dz.ndim == 1 and dz.shape[0] not in (1, batch)):
         raise ValueError(f"dz must be a scalar or a tensor of shape ({batch},) (one Δz per sample), "
                          f"got shape {tuple(dz.shape)}")
+    values = None
     if values_visible():  # as Python floats: float64 arithmetic as torch's, without a tensor op per test
-        values = dz.detach().cpu().reshape(-1).tolist()
+        values = dz.detach().tolist()
+        values = tuple(values) if dz.ndim else (values,)
         if not all(map(math.isfinite, values)):
             raise ValueError(f"dz must be finite, got {dz.detach().cpu().tolist()}")
         for plane in (zc for zc in dst.convergence_z if zc is not None):  # per axis: a general frame has one each
             if any(src.z + v == plane for v in values):
                 raise ValueError(f"dz = {dz.detach().cpu().tolist()} puts {dst.describe()} on its own convergence "
                                  f"plane z = {plane:g}, where its rays are undefined")
-    return dz.expand(batch)
+    if dz.shape == (batch,):
+        return dz, values
+    return dz.expand(batch), (None if values is None else values * batch)  # one value per sample, as the tensor
 
 
 def has_internal_overlap(t: Tensor) -> bool:
     """Whether two elements of ``t`` may share memory, as in a broadcast (``expand``) view. The test is sufficient
     for safety: each dimension's stride, in increasing order, must pass beyond the extent of those below it."""
+    if t.is_contiguous():  # the common case, told at once
+        return False
     extent = 1
     for stride, size in sorted((abs(d), s) for s, d in zip(t.shape, t.stride()) if s > 1):
         if stride < extent:
@@ -117,18 +135,19 @@ def check_out(out: Tensor, lf: Tensor, shape: tuple[int, ...]) -> None:
                            "leave it out where gradients must flow")
 
 
-def check_memory(lf: Tensor, dst: Frame, return_mask: bool, limit: int | None, what: str,
+def check_memory(lf: Tensor, dst: Frame, return_mask: bool, limit: int | None, what: str | Callable[[], str],
                  temporaries: int | None = None) -> None:
     """Fail at once where translating ``lf (B, C, H, W)`` onto ``dst`` would allocate more than ``limit`` bytes
     (default: the memory available now). The estimate counts the output, the mask, the float64 sampling
     positions, and ``temporaries`` elements of the compute dtype (default: as many as input and output, what
-    the ``grid_sample`` path allows itself)."""
+    the ``grid_sample`` path allows itself). ``what`` names the call in the error: a string, or a function that
+    makes it (called only where the check fails)."""
     if limit is not None and not (isinstance(limit, (int, float)) and not isinstance(limit, bool) and limit > 0):
         raise ValueError(f"memory_limit must be a positive number of bytes, got {limit!r}")
     batch, channels = lf.shape[:2]
     (mx, my), (kx, ky) = dst.hogels, dst.directions
     rays = my * ky * mx * kx
-    compute = torch.empty((), dtype=torch.promote_types(lf.dtype, torch.float32)).element_size()
+    compute = torch.promote_types(lf.dtype, torch.float32).itemsize
     temporaries = batch * channels * rays + lf.numel() if temporaries is None else temporaries
     needed = (batch * channels * rays * lf.element_size() + temporaries * compute
               + batch * (mx * kx + my * ky) * 64 + (batch * rays * (1 + lf.element_size()) if return_mask else 0))
@@ -138,7 +157,7 @@ def check_memory(lf: Tensor, dst: Frame, return_mask: bool, limit: int | None, w
     if available is not None and needed > available:
         gib = lambda b: f"{b / 2**30:.3g} GiB"  # noqa: E731
         raise MemoryError(
-            f"{what} would allocate about {gib(needed)} ({batch}×{channels}×{my * ky}×{mx * kx} output samples "
+            f"{what if isinstance(what, str) else what()} would allocate about {gib(needed)} ({batch}×{channels}×{my * ky}×{mx * kx} output samples "
             f"and their temporaries), more than the {gib(available)} "
             f"{'available' if limit is None else 'memory_limit'}; use a smaller destination or batch, "
             f"or raise memory_limit (bytes)")

@@ -90,18 +90,24 @@ class PlanCache:
         with self._lock:
             self._plans.clear()
 
-    def plan(self, src, dst, dz: Tensor, mode: str, *, kernel: str, dtype: torch.dtype, crop: bool = True):
+    def plan(self, src, dst, dz: Tensor, mode: str, *, kernel: str, dtype: torch.dtype, crop: bool = True,
+             values: tuple[float, ...] | None = None):
         """The planner's plan for these arguments (``dz``: float64 ``(B,)``), kept for the next call with the same
         frames, Δz values, mode, kernel, dtype and ``crop``. Planned afresh and not kept where ``dz`` needs a
         gradient, is not on the CPU, inside ``torch.compile``, or in ``torch.inference_mode`` (its tensors could
-        not be saved for a later call's backward)."""
-        if (not values_visible() or dz.device.type != "cpu" or (torch.is_grad_enabled() and dz.requires_grad)
-                or torch.is_inference_mode_enabled()):
+        not be saved for a later call's backward).
+
+        ``values``: ``dz``'s values as Python floats (:func:`~lftorch.checks.checked_dz`'s, one per element or one
+        for all), where the caller has read them already; by default read here. The plans are kept by those values,
+        compared as numbers: the key holds floats of its own, never a view of the caller's tensor."""
+        if (dz.device.type != "cpu" or (torch.is_grad_enabled() and dz.requires_grad)
+                or torch.is_inference_mode_enabled() or not values_visible()):
             return self.planner(src, dst, dz, mode, kernel=kernel, dtype=dtype, crop=crop)
-        values = dz.detach().numpy()
-        if values.size and (values == values[0]).all():  # one Δz for all: one plan for every batch size
+        if values is None:
+            values = tuple(dz.detach().tolist())
+        if values and values.count(values[0]) == len(values):  # one Δz for all: one plan for every batch size
             values = values[:1]
-        key = (src, dst, mode, kernel, dtype, crop, values.tobytes())
+        key = (src, dst, mode, kernel, dtype, crop, values)
         with self._lock:
             entry = self._plans.get(key)
             if entry is not None:

@@ -34,7 +34,7 @@ from typing import Callable
 import torch
 from torch import Tensor, nn
 
-from .checks import (MODES, check_antialias, check_dz, check_light_field, check_memory, check_mode, check_out,
+from .checks import (MODES, check_antialias, check_light_field, check_memory, check_mode, check_out, checked_dz,
                      values_visible)
 from .frame import Frame
 from .kernels import fused
@@ -217,14 +217,22 @@ def run_plan(lf: Tensor, plan: SamplingPlan, *, out: Tensor | None = None,
         check_out(out, lf, (batch, channels, *plan.out_shape))
     if plan.batch not in (1, batch):
         raise ValueError(f"a plan for a batch of {plan.batch} cannot sample a batch of {batch}")
+    return _run_plan(lf, plan, out, memory_budget, fused.run)
+
+
+def _run_plan(lf: Tensor, plan: SamplingPlan, out: Tensor | None, memory_budget: int | None,
+              run_fused: Callable[..., Tensor]) -> Tensor:
+    """:func:`run_plan` after its checks: ``run_fused`` is :func:`fused.run <lftorch.kernels.fused.run>`, or its
+    unchecked launch where the caller built the plan for ``lf``'s dtype and checked ``out`` (:func:`translate`)."""
+    batch, channels = lf.shape[:2]
     if lf.numel() == 0:  # B = 0 or C = 0: nothing to sample
         result = lf.new_zeros(batch, channels, *plan.out_shape)
     elif plan.tables is not None:
         dense = lf if lf.stride(-1) == 1 else lf.contiguous()  # the kernel reads rows as dense runs
         if out is not None and out.stride(-1) == 1:
-            return fused.run(dense, plan.tables, out)
+            return run_fused(dense, plan.tables, out)
         output, untouched = new_output((batch, channels, *plan.out_shape), lf.dtype)
-        result = fused.run(dense, plan.tables, output, fresh=untouched)
+        result = run_fused(dense, plan.tables, output, fresh=untouched)
     elif plan.positions is not None:
         result = fused.fused_sample(lf, *plan.positions, list(plan.hogels), list(plan.directions), plan.mode)
     else:
@@ -355,11 +363,12 @@ def _translate(lf: Tensor, src: Frame, dst: Frame, planner: Callable[..., Sampli
     if out is not None:
         check_out(out, lf, (*lf.shape[:-2], *dst.image_shape))
         out = out.unsqueeze(0) if unbatched else out
-    dzs = check_dz(dz, src, dst, batch, x.device)
+    dzs, values = checked_dz(dz, src, dst, batch, x.device, copy=False)  # the plan caches keep copies of their own
+    visible = values_visible()
     kernel = choose_kernel(x, dzs, kernel=kernel)
     # The fused kernel folds antialiasing into its tables; elsewhere the sub-rays are sampled and pooled.
-    pooled = antialias > 1 and not (kernel == "fused" and values_visible())
-    if memory_limit != math.inf and values_visible():  # a compiled graph would only bake in one answer
+    pooled = antialias > 1 and not (kernel == "fused" and visible)
+    if memory_limit != math.inf and visible:  # a compiled graph would only bake in one answer
         fine = _supersampled_frame(dst, antialias)
         # The fused kernel's temporaries are a row per thread and its tables: per line of the fine frame (k² per
         # output line with antialias=k) its positions and taps, an index and a weight each, held about three
@@ -368,17 +377,19 @@ def _translate(lf: Tensor, src: Frame, dst: Frame, planner: Callable[..., Sampli
         small = (batch * sum(h * a for h, a in zip(fine.hogels, fine.directions)) * (9 * taps + 8)
                  if kernel == "fused" else None)
         check_memory(x, fine if pooled else dst, return_mask or pooled, memory_limit,
-                     f"translate onto {dst.describe()}" + (f" with antialias={antialias}" if antialias > 1 else ""),
-                     temporaries=small)
+                     lambda: f"translate onto {dst.describe()}" + (f" with antialias={antialias}" if antialias > 1
+                                                                   else ""), temporaries=small)
     if pooled:  # checked above for the whole call
         image, mask = _supersampled(x, src, dst, antialias, mode=mode, dz=dz, optimize=optimize, kernel=kernel)
         image = image if out is None else out.copy_(image)
     else:
         # (the caches keep point-sampling plans: an antialiased call plans afresh)
-        plan = (planner(src, dst, dzs, mode, kernel=kernel, dtype=x.dtype, crop=optimize) if antialias == 1 else
+        plan = (planner(src, dst, dzs, mode, kernel=kernel, dtype=x.dtype, crop=optimize, values=values)
+                if antialias == 1 else
                 plan_translation(src, dst, dzs, mode, kernel=kernel, dtype=x.dtype, antialias=antialias))
-        image = run_plan(x, plan, out=out)
-        if batch and values_visible() and plan.any_blind:
+        # lf and out were checked against src and dst, of which the plan is (for x's dtype)
+        image = _run_plan(x, plan, out, None, fused._launch)
+        if batch and visible and plan.any_blind:
             warnings.warn(NoSourceRayWarning(
                 f"{dst.describe()} sees no ray of the source {src.describe()} at Δz = "
                 f"{plan.dz[plan.blind()].tolist()}: the output there is all zeros"), stacklevel=3)
@@ -459,10 +470,10 @@ class FrameTranslation(nn.Module):
                           antialias=1, optimize=True, memory_limit=None, out=out, kernel=None)
 
     def plan(self, src: Frame, dst: Frame, dz: Tensor, mode: str, *, kernel: str, dtype: torch.dtype,
-             crop: bool = True) -> SamplingPlan:
+             crop: bool = True, values: tuple[float, ...] | None = None) -> SamplingPlan:
         """:func:`plan_translation`, kept for the next call with the same frames, Δz values, mode, kernel and dtype
-        (:meth:`PlanCache.plan <lftorch.plan_cache.PlanCache.plan>`)."""
-        return self._plans.plan(src, dst, dz, mode, kernel=kernel, dtype=dtype, crop=crop)
+        (:meth:`PlanCache.plan <lftorch.plan_cache.PlanCache.plan>`, ``values`` as there)."""
+        return self._plans.plan(src, dst, dz, mode, kernel=kernel, dtype=dtype, crop=crop, values=values)
 
     def extra_repr(self) -> str:
         return f"src={self.src.describe()}, dst={self.dst.describe()}, mode={self.mode!r}"

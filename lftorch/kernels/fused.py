@@ -271,6 +271,8 @@ def _span(t: Tensor) -> tuple[int, int] | None:
     """The bytes ``[first, end)`` that ``t``'s elements lie in, or ``None`` when it has none."""
     if t.numel() == 0:
         return None
+    if t.is_contiguous():
+        return t.data_ptr(), t.data_ptr() + t.numel() * t.element_size()
     last = sum((n - 1) * abs(d) for n, d in zip(t.shape, t.stride()))
     return t.data_ptr(), t.data_ptr() + (last + 1) * t.element_size()
 
@@ -310,6 +312,14 @@ def run(lf: Tensor, tables: FusedTables, out: Tensor, *, stream: bool | None = N
     if has_internal_overlap(out):
         raise ValueError(f"out has elements that share memory (strides {out.stride()} for shape "
                          f"{tuple(out.shape)}, as an expanded view): the threads would race on them")
+    return _launch(lf, tables, out, stream=stream, fresh=fresh)
+
+
+def _launch(lf: Tensor, tables: FusedTables, out: Tensor, *, stream: bool | None = None, fresh: bool = False) -> Tensor:
+    """:func:`run` without its checks of shapes, dtypes, strides and self-overlap, for a caller of this package that
+    has made them (:func:`~lftorch.translate` on the plan it built for ``lf``, ``out`` checked against it; ~10 µs a
+    kept call): ``lf (B, C, H, W)`` and ``out (B, C, R, K)`` of :func:`run`'s kinds, both with dense rows. It still
+    refuses an ``out`` that shares memory with ``lf``, which no shape check rules out; returns ``out``."""
     written, read = _span(out), _span(lf)
     if written and read and written[0] < read[1] and read[0] < written[1]:
         raise ValueError("out must not share memory with lf: the output is written while the input is still read")
@@ -321,7 +331,7 @@ def run(lf: Tensor, tables: FusedTables, out: Tensor, *, stream: bool | None = N
                                                if stream is None else stream), int(fresh), torch.get_num_threads(),
                       lf.data_ptr(), four(lf.shape), four(lf.stride()), out.data_ptr(), four(out.shape),
                       four(out.stride()), tables.buffer_length, *rows, tables.taps, *cols, tables.batch)
-    status = _call(lib.lftorch_fused_translate, call, "lftorch's fused kernel")
+    status = _call(_library().lftorch_fused_translate, call, "lftorch's fused kernel")
     if status != 0:
         raise ValueError(f"the fused kernel refused its arguments (status {status})")
     return out
