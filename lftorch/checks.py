@@ -135,13 +135,13 @@ def check_out(out: Tensor, lf: Tensor, shape: tuple[int, ...]) -> None:
                            "leave it out where gradients must flow")
 
 
-def check_memory(lf: Tensor, dst: Frame, return_mask: bool, limit: int | None, what: str | Callable[[], str],
+def check_memory(lf: Tensor, dst: Frame, return_mask: bool, limit: int | None, what: Callable[[], str],
                  temporaries: int | None = None) -> None:
     """Fail at once where translating ``lf (B, C, H, W)`` onto ``dst`` would allocate more than ``limit`` bytes
     (default: the memory available now). The estimate counts the output, the mask, the float64 sampling
     positions, and ``temporaries`` elements of the compute dtype (default: as many as input and output, what
-    the ``grid_sample`` path allows itself). ``what`` names the call in the error: a string, or a function that
-    makes it (called only where the check fails)."""
+    the ``grid_sample`` path allows itself). ``what()`` names the call in the error (made only where the check
+    fails: a destination's description costs microseconds at every call of a loop)."""
     if limit is not None and not (isinstance(limit, (int, float)) and not isinstance(limit, bool) and limit > 0):
         raise ValueError(f"memory_limit must be a positive number of bytes, got {limit!r}")
     batch, channels = lf.shape[:2]
@@ -157,7 +157,7 @@ def check_memory(lf: Tensor, dst: Frame, return_mask: bool, limit: int | None, w
     if available is not None and needed > available:
         gib = lambda b: f"{b / 2**30:.3g} GiB"  # noqa: E731
         raise MemoryError(
-            f"{what if isinstance(what, str) else what()} would allocate about {gib(needed)} ({batch}×{channels}×{my * ky}×{mx * kx} output samples "
+            f"{what()} would allocate about {gib(needed)} ({batch}×{channels}×{my * ky}×{mx * kx} output samples "
             f"and their temporaries), more than the {gib(available)} "
             f"{'available' if limit is None else 'memory_limit'}; use a smaller destination or batch, "
             f"or raise memory_limit (bytes)")

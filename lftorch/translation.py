@@ -376,9 +376,11 @@ def _translate(lf: Tensor, src: Frame, dst: Frame, planner: Callable[..., Sampli
         taps = TAPS_PER_AXIS[mode] ** 2
         small = (batch * sum(h * a for h, a in zip(fine.hogels, fine.directions)) * (9 * taps + 8)
                  if kernel == "fused" else None)
-        check_memory(x, fine if pooled else dst, return_mask or pooled, memory_limit,
-                     lambda: f"translate onto {dst.describe()}" + (f" with antialias={antialias}" if antialias > 1
-                                                                   else ""), temporaries=small)
+
+        def what() -> str:  # the error's words, made only where it is raised
+            return f"translate onto {dst.describe()}" + (f" with antialias={antialias}" if antialias > 1 else "")
+
+        check_memory(x, fine if pooled else dst, return_mask or pooled, memory_limit, what, temporaries=small)
     if pooled:  # checked above for the whole call
         image, mask = _supersampled(x, src, dst, antialias, mode=mode, dz=dz, optimize=optimize, kernel=kernel)
         image = image if out is None else out.copy_(image)

@@ -157,3 +157,26 @@ def test_plans_made_in_inference_mode_are_not_kept_for_a_later_backward():
     wanted = lf.clone().requires_grad_()
     translate(wanted, src, dst, dz=dz, kernel="grid_sample").sum().backward()  # its grids saved for backward
     assert wanted.grad is not None and len(PLANS) == 1
+
+
+def test_plans_are_kept_by_the_values_of_dz_as_numbers():
+    """One plan for every spelling of the same Δz (a float32, float64 or one-element tensor, a Python float, the
+    values read by the caller or here); another for another value or a batch of 0."""
+    planner = _Counting()
+    cache = PlanCache(planner, 8)
+    first = _plan(cache, _dz(0.25, 0.25))
+    assert _plan(cache, _dz(0.25)) is first and _plan(cache, _dz(0.25, 0.25, 0.25)) is first
+    src, dst = CASES["convergent"]
+    for values in ((0.25,), (0.25, 0.25, 0.25)):
+        assert cache.plan(src, dst, _dz(*values), "bilinear", kernel="fused", dtype=torch.float32,
+                          values=values) is first
+    assert planner.calls == 1
+    assert _plan(cache, _dz(0.25, 0.5)) is not first and _plan(cache, _dz(0.25, 0.5)).dz.tolist() == [0.25, 0.5]
+    empty = _plan(cache, _dz(0.25)[:0])
+    assert empty.batch == 0 and _plan(cache, _dz(0.25)) is first and planner.calls == 3
+    op = FrameTranslation(src, dst)
+    lf = _lf(src, batch=2)
+    outs = [op(lf, dz=dz) for dz in (0.25, torch.tensor([0.25, 0.25], dtype=torch.float32), _dz(0.25), _dz(0.25)[0])]
+    assert len(op._plans) == 1 and all(torch.equal(out, outs[0]) for out in outs)
+    assert torch.equal(outs[0], run_plan(lf, plan_translation(src, dst, _dz(0.25, 0.25), "bilinear", kernel="fused",
+                                                              dtype=lf.dtype)))

@@ -17,7 +17,7 @@ import pytest
 import torch
 
 from lftorch import Frame, FrameTranslation, translate
-from lftorch.checks import _cgroup_room, has_internal_overlap
+from lftorch.checks import _cgroup_room, check_dz, checked_dz, has_internal_overlap
 from lftorch.depth_translation import depth_translate
 from lftorch.kernels import depth as depth_kernel
 from lftorch.kernels import fused
@@ -184,6 +184,41 @@ def test_dz_types():
                            translate(lf, src, moved.replace(z=src.z + step), mode=mode))
         assert not torch.equal(translate(lf, src, moved, dz=step, mode=mode),
                                translate(lf, src, moved, dz=float(np.float32(step)), mode=mode)) or mode == "nearest"
+
+
+def test_checked_dz_gives_the_values_of_the_tensor_it_returns():
+    """The values a plan is kept by are those of the Δz tensor the call samples with, one per sample; only
+    translate's ``copy=False`` hands back the caller's own float64 tensor (its plan caches copy what they keep)."""
+    src, dst = CASES["anisotropic"]
+    mine = torch.tensor([0.3, -0.2, 0.1], dtype=torch.float64)
+    for dz, batch in ((None, 2), (0.4, 3), (torch.tensor(0.4), 2), (torch.tensor([0.4]), 3), (mine.float(), 3),
+                      (mine, 3), (torch.tensor([0.4]), 0)):
+        tensor, values = checked_dz(dz, src, dst, batch, torch.device("cpu"))
+        assert tensor.shape == (batch,) and values == tuple(tensor.tolist())
+        assert torch.equal(tensor, check_dz(dz, src, dst, batch, torch.device("cpu")))
+    assert checked_dz(mine, src, dst, 3, "cpu")[0].data_ptr() != mine.data_ptr()
+    assert checked_dz(mine, src, dst, 3, "cpu", copy=False)[0].data_ptr() == mine.data_ptr()
+    assert check_dz(mine, src, dst, 3, "cpu").data_ptr() != mine.data_ptr()
+
+
+def test_translate_refuses_an_out_over_the_memory_of_lf_from_another_storage():
+    """Two tensors made from one numpy buffer have storages of their own over the same memory: ``out`` cannot be
+    told from ``lf`` by its storage, and the fused kernel's launch still refuses it (a kept module's call too)."""
+    src, dst = CASES["every-parameter"]
+    lf = _lf(src, batch=2)
+    shape = (2, 2, *dst.image_shape)
+    memory = np.zeros(lf.numel() + math.prod(shape), dtype=np.float32)
+    source = torch.from_numpy(memory[:lf.numel()]).view(lf.shape).copy_(lf)
+    op = FrameTranslation(src, dst)
+    for start in (lf.numel() // 2, lf.numel()):
+        out = torch.from_numpy(memory[start:start + math.prod(shape)]).view(shape)
+        kept = lambda: op(source, out=out)  # noqa: E731 - called twice: planned, then its plan kept
+        for call in (lambda: translate(source, src, dst, out=out), kept, kept):
+            if start < lf.numel():
+                with pytest.raises(ValueError, match="must not share memory with lf"):
+                    call()
+            else:
+                assert call() is out and torch.equal(out, translate(lf, src, dst))
 
 
 def test_import_does_not_load_dynamo():

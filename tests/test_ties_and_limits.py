@@ -101,8 +101,9 @@ def test_impossible_sizes_fail_at_once_with_the_figure():
     with pytest.raises(MemoryError, match=r"about [\d.e+]+ GiB .* available"):
         translate(torch.rand(1, 3, *ROW.image_shape), ROW, huge)
     dst = ROW.replace(hogels=(100, 100))  # 1 × 3 × 100 × 100 floats: tens of kB
-    with pytest.raises(MemoryError, match=r"more than the 9.31e-07 GiB memory_limit"):
+    with pytest.raises(MemoryError, match=r"more than the 9.31e-07 GiB memory_limit") as refused:
         translate(torch.rand(1, 3, *ROW.image_shape), ROW, dst, memory_limit=1000)
+    assert str(refused.value).startswith(f"translate onto {dst.describe()} would allocate")  # named when raised
     assert translate(torch.rand(1, 3, *ROW.image_shape), ROW, dst, memory_limit=10**7).shape == (1, 3, 100, 100)
     with pytest.raises(MemoryError, match="with antialias=16"):  # the grid_sample path pools a 16²-times finer output
         translate(torch.rand(1, 3, *ROW.image_shape), ROW, ROW.replace(hogels=(400, 400)), antialias=16,

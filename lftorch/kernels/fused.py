@@ -11,6 +11,7 @@ nothing larger than a row. :func:`build_tables` turns the sampling positions of 
 from __future__ import annotations
 
 import ctypes
+import struct
 from dataclasses import dataclass, field, fields
 
 import numpy as np
@@ -170,11 +171,10 @@ def _call(function, call: ctypes.Structure, what: str) -> int:
     call.size = ctypes.sizeof(call)
     message = ctypes.create_string_buffer(_MESSAGE_BYTES)
     status = function(ctypes.byref(call), message, _MESSAGE_BYTES)
-    reason = message.value.decode(errors="replace")
     if status == 3:
-        raise MemoryError(f"{what}: {reason}")
+        raise MemoryError(f"{what}: {message.value.decode(errors='replace')}")
     if status == 4:
-        raise RuntimeError(f"{what} failed: {reason}")
+        raise RuntimeError(f"{what} failed: {message.value.decode(errors='replace')}")
     if status == 5:
         raise RuntimeError(f"{what}: the compiled library does not match the Python that calls it (rebuild it: "
                            f"remove {load.__module__} cache files)")
@@ -325,12 +325,17 @@ def _launch(lf: Tensor, tables: FusedTables, out: Tensor, *, stream: bool | None
         raise ValueError("out must not share memory with lf: the output is written while the input is still read")
     if out.numel() == 0:
         return out
-    four = lambda v: (ctypes.c_int64 * 4)(*v)  # noqa: E731
-    rows, cols = tables.addresses[:6], tables.addresses[6:]
-    call = _FusedCall(0, DTYPES[lf.dtype], int(out.numel() * out.element_size() >= _STREAM_BYTES
-                                               if stream is None else stream), int(fresh), torch.get_num_threads(),
-                      lf.data_ptr(), four(lf.shape), four(lf.stride()), out.data_ptr(), four(out.shape),
-                      four(out.stride()), tables.buffer_length, *rows, tables.taps, *cols, tables.batch)
+    call = _FusedCall()  # its fields set one by one: a positional Structure(...) costs ~10 µs more
+    call.dtype, call.fresh, call.threads = DTYPES[lf.dtype], int(fresh), torch.get_num_threads()
+    call.stream = int(out.numel() * out.element_size() >= _STREAM_BYTES if stream is None else stream)
+    call.src, call.out = lf.data_ptr(), out.data_ptr()
+    # each tensor's shape and strides (two arrays one after the other, as in FusedCall), 8 int64 written at once (a
+    # ctypes array set from a tuple costs ~2.5 µs, four of them a sixth of a kept call's Python)
+    struct.pack_into("@8q", call, _FusedCall.src_shape.offset, *lf.shape, *lf.stride())
+    struct.pack_into("@8q", call, _FusedCall.out_shape.offset, *out.shape, *out.stride())
+    (call.row_ptr, call.row_index, call.row_weight, call.seg_ptr, call.seg_start, call.seg_length, call.col_index,
+     call.col_weight) = tables.addresses
+    call.buffer_length, call.taps, call.table_batch = tables.buffer_length, tables.taps, tables.batch
     status = _call(_library().lftorch_fused_translate, call, "lftorch's fused kernel")
     if status != 0:
         raise ValueError(f"the fused kernel refused its arguments (status {status})")
