@@ -317,9 +317,9 @@ def run(lf: Tensor, tables: FusedTables, out: Tensor, *, stream: bool | None = N
 
 def _launch(lf: Tensor, tables: FusedTables, out: Tensor, *, stream: bool | None = None, fresh: bool = False) -> Tensor:
     """:func:`run` without its checks of shapes, dtypes, strides and self-overlap, for a caller of this package that
-    has made them (:func:`~lftorch.translate` on the plan it built for ``lf``, ``out`` checked against it; ~10 µs a
-    kept call): ``lf (B, C, H, W)`` and ``out (B, C, R, K)`` of :func:`run`'s kinds, both with dense rows. It still
-    refuses an ``out`` that shares memory with ``lf``, which no shape check rules out; returns ``out``."""
+    has made them (:func:`~lftorch.translate` on the plan it built for ``lf``, ``out`` checked against it):
+    ``lf (B, C, H, W)`` and ``out (B, C, R, K)`` of :func:`run`'s kinds, both with dense rows. It still refuses an
+    ``out`` that shares memory with ``lf``, which no shape check rules out; returns ``out``."""
     written, read = _span(out), _span(lf)
     if written and read and written[0] < read[1] and read[0] < written[1]:
         raise ValueError("out must not share memory with lf: the output is written while the input is still read")
