@@ -468,7 +468,10 @@ class FrameTranslation(nn.Module):
             self._plans = PlanCache(plan_translation, self.PLANS_KEPT)
 
     def forward(self, lf: Tensor, dz: Tensor | None = None, out: Tensor | None = None) -> Tensor | tuple[Tensor, Tensor]:
-        return _translate(lf, self.src, self.dst, self.plan, mode=self.mode, dz=dz, return_mask=self.return_mask,
+        planner = self.plan
+        if type(self).plan is not FrameTranslation.plan:  # a subclass's plan() of the signature before ``values``
+            planner = lambda *args, values=None, **kwargs: self.plan(*args, **kwargs)  # noqa: E731
+        return _translate(lf, self.src, self.dst, planner, mode=self.mode, dz=dz, return_mask=self.return_mask,
                           antialias=1, optimize=True, memory_limit=None, out=out, kernel=None)
 
     def plan(self, src: Frame, dst: Frame, dz: Tensor, mode: str, *, kernel: str, dtype: torch.dtype,

@@ -180,3 +180,19 @@ def test_plans_are_kept_by_the_values_of_dz_as_numbers():
     assert len(op._plans) == 1 and all(torch.equal(out, outs[0]) for out in outs)
     assert torch.equal(outs[0], run_plan(lf, plan_translation(src, dst, _dz(0.25, 0.25), "bilinear", kernel="fused",
                                                               dtype=lf.dtype)))
+
+
+def test_a_subclass_overriding_plan_without_values_still_runs():
+    src, dst = CASES["convergent"]
+
+    class Counted(FrameTranslation):
+        calls = 0
+
+        def plan(self, src, dst, dz, mode, *, kernel, dtype, crop=True):  # the signature before ``values``
+            Counted.calls += 1
+            return super().plan(src, dst, dz, mode, kernel=kernel, dtype=dtype, crop=crop)
+
+    lf = _lf(src, batch=2)
+    out = Counted(src, dst)(lf, dz=0.1)
+    assert Counted.calls == 1
+    assert torch.equal(out, translate(lf, src, dst, dz=0.1))
