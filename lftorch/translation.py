@@ -1,4 +1,4 @@
-"""Frame translation: re-sample a light field onto a frame moved along its normal (DESIGN.md §2).
+"""Frame translation: re-sample a light field onto a frame moved along its normal (README: the geometry).
 
 For an output pixel ``(i', j')`` of the destination frame, per axis, the source sample is::
 
