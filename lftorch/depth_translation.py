@@ -19,7 +19,11 @@ disparity map. The ray is marched from the map's nearest disparity to its farthe
 where it clips or enters an occluder's edge between two samples; a sign change across a jump of ``U`` is the ray
 passing behind an occluding edge into what the centre view cannot see, whose hidden surface is taken to be the far
 side's continued. A few steps of the fixed point ``u ← U(p + q·u)`` (read bilinearly, at the nearest hogel across an
-occluding edge) then settle it on that surface.
+occluding edge) then settle it on that surface. Where the rays come as whole directions of a frame, a direction's
+rays are lines whose ``p`` and ``q`` are affine in the hogel index, so the centre view forward-warped (splatted,
+the nearer point winning) onto that direction's hogels gives each ray a seed in O(points) (:func:`_splat`); where
+the map confirms the seed, the fixed point starts from it and only the other rays (occluding edges, holes, the
+view's border) are marched.
 
 **The way back.** For each destination ray the planar direction taps (the source direction index of the same ray,
 :func:`lftorch.translation.source_coordinates`, two per axis in bilinear mode, one in nearest) each give the source
@@ -173,9 +177,63 @@ def _march_count(lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor],
     return 1 + int(math.ceil(float((ends[0] - ends[1]).abs().amax()) * rate / spacing))
 
 
+def _splat(disparity: Tensor, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor],
+           directions: tuple[int, int], to_y: tuple[float, float, float, float] | None,
+           nearer: float) -> Tensor:
+    """Each ray's seed: the nearest centre-view point on (or around) its hogel, the map forward-warped onto every
+    direction's hogels.
+
+    A direction's rays are the lines ``h = p + q·u`` with ``p``, ``q`` affine in the hogel index
+    (:func:`_hogel_affine`), so the ray of that direction through the centre view's point ``(h, U(h))`` is the one of
+    hogel ``i = (h − p₀ − q₀·U)/(p₁ + q₁·U)`` per axis (``U`` the y-disparity along y). Every point goes to its
+    nearest such hogel and the nearer point wins (a z-buffer, O(points) per direction). A surface stretched or
+    jittered by noise leaves cracks, where a hogel has no point or one from behind the surface: where its 3×3
+    neighbourhood's nearest point is nearer by more than ``2·VISIBILITY_TOLERANCE`` (a jump), the hogel takes that
+    (which also crosses an occluding edge by a hogel: the caller checks every seed against the map).
+
+    Args:
+        disparity: ``(B, 1, Ny, Nx)``.
+        lines_x, lines_y: the rays' lines, ``(B, Nx'·Ax)`` and ``(B, Ny'·Ay)`` in the integral image's order.
+        directions: ``(Ax, Ay)``, the rays' directions per axis.
+        to_y, nearer: as in :func:`surface_disparity`.
+
+    Returns:
+        ``(B, R, K)``: the seed's disparity times ``nearer`` (larger is nearer) for each ray ``(r, k)``; ``-inf``
+        where no point reaches its hogel or a neighbour.
+    """
+    u = disparity.detach()[:, 0]  # (B, Ny, Nx): a seed, not differentiated
+    batch, ny, nx = u.shape
+    (ax, ay), dtype = directions, u.dtype
+    (px, qx), (py, qy) = ((v.to(dtype) for v in lines) for lines in (lines_x, lines_y))
+    hogels_x, hogels_y = px.shape[1] // ax, py.shape[1] // ay
+    cx = _hogel_affine(px.view(batch, hogels_x, ax), qx.view(batch, hogels_x, ax))[..., None, None, :]
+    cy = _hogel_affine(py.view(batch, hogels_y, ay), qy.view(batch, hogels_y, ay))[..., None, None, :]
+
+    def hogel(h: Tensor, v: Tensor, c: Tensor, count: int) -> tuple[Tensor, Tensor]:  # (B, A, Ny, Nx) per direction
+        i = ((h - c[..., 0] - c[..., 2] * v[:, None]) / (c[..., 1] + c[..., 3] * v[:, None])).round()
+        return i.clamp(0, count - 1).long(), (i >= 0) & (i <= count - 1)
+
+    ix, inside_x = hogel(torch.arange(nx, dtype=dtype), u, cx, hogels_x)
+    iy, inside_y = hogel(torch.arange(ny, dtype=dtype)[:, None], _to_y(u, to_y), cy, hogels_y)
+    cols = hogels_x * ax
+    rays = hogels_y * ay * cols
+    depth = torch.full((batch, rays + 1), -math.inf, dtype=dtype)  # the last slot takes the points outside
+    near = (nearer * u)[:, None].expand(-1, ax, -1, -1).flatten(1)
+    column = ix * ax + torch.arange(ax).view(1, ax, 1, 1)
+    for a in range(ay):
+        index = (iy[:, a, None] * ay + a) * cols + column
+        index = torch.where(inside_x & inside_y[:, a, None], index, rays)
+        depth.scatter_reduce_(1, index.flatten(1), near, "amax")
+    grid = depth[:, :rays].view(batch, hogels_y, ay, hogels_x, ax).permute(0, 2, 4, 1, 3)
+    neighbours = F.max_pool2d(grid.reshape(-1, 1, hogels_y, hogels_x), 3, 1, 1).view(grid.shape)
+    seed = torch.where(neighbours - grid > 2 * VISIBILITY_TOLERANCE, neighbours, grid)  # (-inf - -inf: NaN, grid)
+    return seed.permute(0, 3, 1, 4, 2).reshape(batch, hogels_y * ay, cols)
+
+
 def surface_disparity(disparity: Tensor, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor],
                       to_y: tuple[float, float, float, float] | None = None, nearer: float = 1.0,
-                      spacing: float = MARCH_SPACING, steps: int = REFINE_STEPS, count: int | None = None) -> Tensor:
+                      spacing: float = MARCH_SPACING, steps: int = REFINE_STEPS, count: int | None = None,
+                      directions: tuple[int, int] | None = None) -> Tensor:
     """The disparity of the surface each ray meets first: the nearest solution of ``u = U(p + q·u)``.
 
     Each ray is marched from the map's nearest disparity to its farthest in samples whose centre-view positions
@@ -200,6 +258,12 @@ def surface_disparity(disparity: Tensor, lines_x: tuple[Tensor, Tensor], lines_y
         steps: fixed-point steps.
         count: the march's samples, where a block of rays shares the march of a larger set (default: the fewest
             that keep ``spacing`` on these rays).
+        directions: ``(Ax, Ay)`` where the rays are whole directions of a frame, columns ``h·Ax + a`` and rows
+            ``h·Ay + a`` (as :func:`ray_lines` flattened): then each ray is first seeded by the map forward-warped
+            onto its direction (:func:`_splat`). Where the map has the seed's disparity within the tolerance at
+            the ray's point of that disparity (the ray meets that surface) and every fixed-point step from the
+            map's value there stays within the tolerance of it, that is the ray's surface; the march is kept for
+            the other rays (occluding edges, holes, the view's border). ``None``: every ray is marched.
 
     Returns:
         ``u``, ``(B, R, K)`` in the map's dtype.
@@ -248,21 +312,38 @@ def surface_disparity(disparity: Tensor, lines_x: tuple[Tensor, Tensor], lines_y
             hidden = torch.where(crossing & jump & ~enters, v0, hidden)
         found = found | hit
         previous = (u, v, g)
-    # the fixed point u <- U(p + q·u) from the surface found, while it stays within the tolerance of the step
-    u = lo_u
-    for _ in range(steps):
-        ahead = smooth(u)
-        stays = (nearer * (ahead - lo_u) >= -VISIBILITY_TOLERANCE) & \
-            (nearer * (hi_u - ahead) >= -VISIBILITY_TOLERANCE)
-        u = torch.where(stays, ahead, u)
-    return torch.where(found, u, hidden)
+    def settle(lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
+        """The fixed point u <- U(p + q·u) from ``lo`` while it stays within the tolerance of the step [lo, hi];
+        and whether every step stayed."""
+        u, held = lo, torch.ones_like(found)
+        for _ in range(steps):
+            ahead = smooth(u)
+            stays = (nearer * (ahead - lo) >= -VISIBILITY_TOLERANCE) & (nearer * (hi - ahead) >= -VISIBILITY_TOLERANCE)
+            u, held = torch.where(stays, ahead, u), held & stays
+        return u, held
+
+    u = torch.where(found, settle(lo_u, hi_u)[0], hidden)
+    if directions is None:
+        return u
+    seed = nearer * _splat(disparity, lines_x, lines_y, directions, to_y, nearer)
+    has_seed = torch.isfinite(seed)
+    seed = torch.where(has_seed, seed, far)
+    value = _read(disparity, *at(seed), "nearest")
+    settled, held = settle(value, value)
+    return torch.where(has_seed & ((value - seed).abs() <= VISIBILITY_TOLERANCE) & held, settled, u)
 
 
 def _tap_coefficients(src: Frame, z: Tensor, disparity_frame: Frame, axis: int) -> Tensor:
     """``(B, A, 4)``: per integer source direction, ``(p₀, p₁, q₀, q₁)`` of its rays' lines ``h = p + q·u`` with
     ``p = p₀ + p₁·i``, ``q = q₀ + q₁·i`` (exactly affine in the hogel index ``i``)."""
-    p, q = ray_lines(src, z, disparity_frame, axis)
-    if src.hogels[axis] == 1:  # one hogel: no slope along i; any finite p1 keeps the solve defined and lands on hogel 0
+    return _hogel_affine(*ray_lines(src, z, disparity_frame, axis))
+
+
+def _hogel_affine(p: Tensor, q: Tensor) -> Tensor:
+    """``(B, A, 4)``: the lines ``(p, q)`` ``(B, N, A)`` of one axis as ``(p₀, p₁, q₀, q₁)`` per direction, ``p = p₀ +
+    p₁·i`` and ``q = q₀ + q₁·i`` along the hogel index ``i`` (:func:`ray_lines`: exactly affine in ``i``); so the ray
+    of that direction meeting the point ``(h, u)`` is the one of hogel ``i = (h − p₀ − q₀·u)/(p₁ + q₁·u)``."""
+    if p.shape[1] == 1:  # one hogel: no slope along i; any finite p1 keeps the solve defined and lands on hogel 0
         p1, q1 = torch.ones_like(p[:, 0]), torch.zeros_like(q[:, 0])
     else:
         p1, q1 = p[:, 1] - p[:, 0], q[:, 1] - q[:, 0]

@@ -15,7 +15,9 @@ from torch import Tensor
 
 import lftorch
 from lftorch.augment import disparity as disparity_at
-from lftorch.depth_translation import DepthTranslation, _fast_path, depth_translate, ray_lines, y_disparity
+from lftorch.depth_translation import (MARCH_SPACING, REFINE_STEPS, VISIBILITY_TOLERANCE, DepthTranslation, _edges,
+                                      _ends, _fast_path, _flat, _march_count, depth_translate, ray_lines,
+                                      surface_disparity, y_disparity)
 from lftorch.kernels import depth as depth_kernel
 from lftorch.frame import Frame, crop_light_field
 from lftorch.metrics import psnr
@@ -212,6 +214,82 @@ def test_fast_path_agrees_with_the_torch_path():
                                           return_mask=True)
         assert torch.allclose(fast, slow, atol=1e-6) and torch.allclose(seen, slow_seen, atol=1e-6), dst.describe()
         assert float(seen.mean()) > 0.5  # the taps see their points: the sums compared are not the planar fill
+
+
+def surfaces(d: Tensor, rays: Frame, frame_d: Frame, seeded: bool, fast: bool, count: int | None = None) -> Tensor:
+    """The surface each ray of ``rays`` (at its own z) meets on the map ``d`` of ``frame_d``, ``(B, R, K)``: seeded
+    by the splat or marched only, on the C++ kernel or the torch path (its march of ``count`` samples, by default
+    the fewest that keep the spacing)."""
+    z = torch.full((d.shape[0],), rays.z, dtype=torch.float64)
+    lines = [_flat(ray_lines(rays, z, frame_d, axis)) for axis in (0, 1)]
+    to_y = y_disparity(frame_d)
+    (a, b, _), (c, e, _), _ = frame_d.affine(0).tolist()
+    nearer = 1.0 if a * e - b * c > 0 else -1.0
+    count = _march_count(*lines, _ends(d, nearer), to_y, MARCH_SPACING) if count is None else count
+    directions = rays.directions if seeded else None
+    if fast:
+        state = depth_kernel.Surface(d, _edges(d), _ends(d, nearer), REFINE_STEPS, VISIBILITY_TOLERANCE, nearer, to_y)
+        return depth_kernel.surface(state, *lines, count, directions)
+    return surface_disparity(d, *lines, to_y, nearer, count=count, directions=directions)
+
+
+SMALL = FRAME.replace(hogels=16, size=2.0)  # the card's middle: its edges, the wall around
+
+
+def _surface_cases():
+    """(map, rays, disparity frame): the card exact and noisy onto itself, onto another plane, hogels, fov and
+    directions and onto the kept 3×3; a frame whose axes differ (a y-disparity of its own), a batch of two."""
+    disp = centre_disparity(SCENE, SMALL)
+    noisy = disp + 0.1 * torch.randn(disp.shape, generator=torch.Generator().manual_seed(4))
+    moved = SMALL.replace(z=0.8, hogels=14, size=1.8, directions=7, fov_deg=34)
+    skewed = Frame(hogels=(12, 10), directions=(3, 5), fov_deg=(30, 20), size=(4.0, 3.0), z=5.0, convergence=0.0)
+    skewed_disp = F.avg_pool2d(torch.randn(2, 1, 10, 12, generator=torch.Generator().manual_seed(5)), 3, 1, 1) * 2
+    return [(disp, SMALL, SMALL), (noisy, SMALL, SMALL), (disp, moved, SMALL), (noisy, moved, SMALL),
+            (disp, reduced_frame(SMALL, SMALL.z, 3), SMALL),
+            (skewed_disp, skewed.replace(directions=(4, 6), z=5.2), skewed)]
+
+
+def test_the_splat_seed_finds_the_surface_the_march_finds():
+    """Seeded by the map splatted onto each direction, a ray lands where the march lands: on exact depth every ray
+    (the card and the wall, the renderer's surfaces), on noisy depth as close to the exact surface as the march
+    (rms); and the seed does the work: on a slanted plane, with a march of a single sample (which finds next to
+    nothing), the seeded rays still meet the surface (within the two fixed-point steps' 0.01) where the view has it."""
+    for d, rays, frame_d in _surface_cases()[:5]:
+        exact = surfaces(centre_disparity(SCENE, SMALL), rays, frame_d, seeded=False, fast=False)
+        marched, seeded = (surfaces(d, rays, frame_d, seeded=s, fast=False) for s in (False, True))
+        if torch.equal(d, centre_disparity(SCENE, SMALL)):
+            assert torch.equal(seeded, marched), rays.describe()
+            # U(h) = -0.5 + h/15 along x: the ray h = p + q·u meets it at u = (p/15 - 0.5)/(1 - q/15)
+            slant = torch.linspace(-0.5, 0.5, 16).expand(1, 1, 16, 16)
+            p, q = _flat(ray_lines(rays, torch.tensor([rays.z], dtype=torch.float64), frame_d, 0))
+            meets = ((p / 15 - 0.5) / (1 - q / 15)).float()[:, None]
+            inside = ((p[:, None] + q[:, None] * meets) - 7.5).abs() < 7.5  # on the view, not clamped
+            for seeded in (True, False):
+                alone = surfaces(slant, rays, frame_d, seeded=seeded, fast=False, count=1)
+                share = float(((alone - meets).abs() < 0.01).expand_as(alone)[inside.expand_as(alone)].float().mean())
+                assert share > 0.95 if seeded else share < 0.25, (rays.describe(), seeded, share)
+        else:
+            def rms(u):
+                return float((u - exact).square().mean().sqrt())
+            assert rms(seeded) < 1.05 * rms(marched), rays.describe()
+            assert float(((seeded - marched).abs() < 1e-3).float().mean()) > 0.75, rays.describe()
+
+
+@pytest.mark.skipif(not depth_kernel.available(), reason="the C++ depth kernel is not built here")
+def test_the_kernels_splat_seed_agrees_with_the_torch_path():
+    """The C++ kernel's seeded surface (the splat, the seed's check, the fixed point, the march where it fails) is
+    the torch path's, on every case and an empty batch; the door refuses directions that do not divide the rays."""
+    for d, rays, frame_d in _surface_cases():
+        for seeded in (False, True):
+            fast, slow = (surfaces(d, rays, frame_d, seeded=seeded, fast=f) for f in (True, False))
+            assert torch.allclose(fast, slow, atol=1e-6), (rays.describe(), seeded)
+    d, rays, frame_d = _surface_cases()[2]
+    assert surfaces(d[:0], rays, frame_d, seeded=True, fast=True, count=1).shape == (0, *rays.image_shape)
+    state = depth_kernel.Surface(d, _edges(d), _ends(d, 1.0), REFINE_STEPS, VISIBILITY_TOLERANCE, 1.0, None)
+    lines = (torch.zeros(1, 12), torch.ones(1, 12))
+    for bad in ((5, 3), (3, 0), (0, 3), (3.0, 3)):
+        with pytest.raises(ValueError, match="directions must be None or two positive integers dividing"):
+            depth_kernel.surface(state, lines, lines, 4, bad)
 
 
 @pytest.mark.skipif(not depth_kernel.available(), reason="the C++ depth kernel is not built here")

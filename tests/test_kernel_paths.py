@@ -27,6 +27,7 @@ from lftorch.frame import Frame
 from lftorch.kernels import build, depth, fused
 from lftorch.translation import MODES, PLANS
 from test_augment import _random_map
+from test_depth_translation import surfaces
 from test_translate import CASES, _lf
 
 SOURCES = [Path(build.__file__).with_name(f"{name}.cpp") for name in ("fused", "tables", "probe", "gather", "depth")]
@@ -130,7 +131,8 @@ def test_every_vector_path_equals_the_scalar_code_bit_for_bit(monkeypatch):
 def _other_kernels(monkeypatch, path: str) -> list[torch.Tensor]:
     """The gather kernel's outputs on ``path`` (copies of 1-, 2-, 4- and 8-byte elements, box filters and refocus
     taps, on batches whose samples are made row by row and transposed, in whole 8 × 8 tiles and in partial ones) and
-    the depth-guided kernel's (a frame with a y-disparity of its own, four channels: two groups of vector lanes)."""
+    the depth-guided kernel's (a frame with a y-disparity of its own, four channels: two groups of vector lanes) and
+    its splat-seeded surfaces."""
     monkeypatch.setenv("LFTORCH_VECTOR_PATH", path)
     build.load.cache_clear()
     assert maps._library()._lftorch_path == path and depth._library()._lftorch_path == path
@@ -156,6 +158,8 @@ def _other_kernels(monkeypatch, path: str) -> list[torch.Tensor]:
                                     mode=mode, return_mask=True)
         assert float(seen.mean()) > 0.5  # the taps see their points: not only the planar fill
         outs += [out.view(torch.uint8), seen.view(torch.uint8)]
+    moved = skewed.replace(directions=(4, 6), z=5.2)
+    outs += [surfaces(disparity, moved, skewed, seeded=True, fast=True).view(torch.uint8)]  # the splat-seeded surface
     return outs
 
 

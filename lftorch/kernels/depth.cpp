@@ -1,5 +1,6 @@
 // lftorch's depth-guided way back (lftorch/depth_translation.py), one ray at a time: the surface a ray meets (the
-// march through the disparity range, then false position) and the visibility-weighted sum over its direction taps.
+// map splatted onto the rays' directions for a seed the map confirms, else the march through the disparity range;
+// then the fixed point) and the visibility-weighted sum over its direction taps.
 // It follows the torch path's arithmetic operation for operation in float32 (the same reads, the same order of
 // sums), so that both give the same surfaces and the same sums up to the last bit of exp; the torch path is the
 // autograd path, this one the fast path where no gradient is needed. A ray stops marching at the first surface it
@@ -121,10 +122,15 @@ float nearest_under(const Surface& s, int64_t b, float px, float qx, float py, f
     return bound;
 }
 
-// The disparity of the surface the ray h = p + q·u meets first (surface_disparity).
-float surface(const Surface& s, int64_t b, float px, float qx, float py, float qy) {
+// What the march finds on one ray: the step [lo, hi] it met a surface in, or the far side `hidden` where none.
+struct Bracket {
+    bool found;
+    float lo, hi, hidden;
+};
+
+// The march of the ray h = p + q·u through the map's disparity range (surface_disparity's).
+Bracket march(const Surface& s, int64_t b, float px, float qx, float py, float qy) {
     const float* disp = s.disp + b * s.ny * s.nx;
-    const uint8_t* edge = s.edge + b * s.ny * s.nx;
     const float near = s.nearest[b], far = s.farthest[b];
     const float span = far - near;
     float lo = far, hi = far, hidden = far;
@@ -140,7 +146,7 @@ float surface(const Surface& s, int64_t b, float px, float qx, float py, float q
     const int64_t start = std::partition_point(s.shares, s.shares + s.count, [&](float share) {
                               return s.nearer * (near + span * share) > bound;
                           }) - s.shares;
-    if (start == s.count) return hidden;  // (a map nearer than itself: never, but no read strays)
+    if (start == s.count) return {false, lo, hi, hidden};  // (a map nearer than itself: never, but no read strays)
     if (start > 0) {
         u0 = near + span * s.shares[start - 1];
         v0 = at(u0);
@@ -166,14 +172,83 @@ float surface(const Surface& s, int64_t b, float px, float qx, float py, float q
         }
         u0 = u, v0 = v, g0 = g;
     }
-    if (!found) return hidden;
-    // the fixed point from the surface found, while it stays within the tolerance of the step
+    return {found, lo, hi, hidden};
+}
+
+// The fixed point u <- U(p + q·u) from lo, while it stays within the tolerance of the step [lo, hi]; `held`: whether
+// every step stayed.
+float settle(const Surface& s, int64_t b, float px, float qx, float py, float qy, float lo, float hi, bool& held) {
+    const float* disp = s.disp + b * s.ny * s.nx;
+    const uint8_t* edge = s.edge + b * s.ny * s.nx;
     float u = lo;
+    held = true;
     for (int64_t step = 0; step < s.steps; ++step) {
         const float ahead = smooth(s, disp, edge, px + qx * u, py + qy * to_y(s, u));
-        if (s.nearer * (ahead - lo) >= -s.tolerance && s.nearer * (hi - ahead) >= -s.tolerance) u = ahead;
+        const bool stays = s.nearer * (ahead - lo) >= -s.tolerance && s.nearer * (hi - ahead) >= -s.tolerance;
+        if (stays) u = ahead;
+        held = held && stays;
     }
     return u;
+}
+
+// The disparity of the surface the ray h = p + q·u meets first, by the march (surface_disparity).
+float surface(const Surface& s, int64_t b, float px, float qx, float py, float qy) {
+    const Bracket m = march(s, b, px, qx, py, qy);
+    bool held;
+    return m.found ? settle(s, b, px, qx, py, qy, m.lo, m.hi, held) : m.hidden;
+}
+
+// The same from the splat's seed `w` (its disparity times `nearer`; -inf: none): where the map has the seed's
+// disparity within the tolerance at the ray's point of that disparity and the fixed point from there stays, that;
+// else the march.
+float seeded_surface(const Surface& s, int64_t b, float px, float qx, float py, float qy, float w) {
+    if (std::isfinite(w)) {
+        const float seed = s.nearer * w;
+        const float value = read_nearest(s.disp + b * s.ny * s.nx, s.ny, s.nx, px + qx * seed,
+                                         py + qy * to_y(s, seed));
+        bool held;
+        const float u = settle(s, b, px, qx, py, qy, value, value, held);
+        if (std::fabs(value - seed) <= s.tolerance && held) return u;
+    }
+    return surface(s, b, px, qx, py, qy);
+}
+
+// (p0, p1, q0, q1) of direction a's lines h = p + q·u along the hogel index i (p = p0 + p1·i, q = q0 + q1·i), from
+// the lines p, q (n hogels × count directions, hogel-major) (_hogel_affine).
+void hogel_affine(const float* p, const float* q, int64_t n, int64_t count, int64_t a, float* c) {
+    c[0] = p[a], c[2] = q[a];
+    c[1] = n == 1 ? 1.0f : p[count + a] - p[a];
+    c[3] = n == 1 ? 0.0f : q[count + a] - q[a];
+}
+
+// The centre view's points forward-warped onto one direction's hogels (hogels_y × hogels_x, coefficients cx, cy of
+// hogel_affine), the nearer winning: grid holds each hogel's nearest disparity times `nearer`, -inf where none
+// (_splat).
+void splat(const Surface& s, int64_t b, const float* cx, const float* cy, int64_t hogels_x, int64_t hogels_y,
+           float* grid) {
+    const float* disp = s.disp + b * s.ny * s.nx;
+    std::fill(grid, grid + hogels_y * hogels_x, -INFINITY);
+    const float last_x = static_cast<float>(hogels_x - 1), last_y = static_cast<float>(hogels_y - 1);
+    for (int64_t y = 0; y < s.ny; ++y)
+        for (int64_t x = 0; x < s.nx; ++x) {
+            const float u = disp[y * s.nx + x], u_y = to_y(s, u);
+            const float ix = std::nearbyint((static_cast<float>(x) - cx[0] - cx[2] * u) / (cx[1] + cx[3] * u));
+            const float iy = std::nearbyint((static_cast<float>(y) - cy[0] - cy[2] * u_y) / (cy[1] + cy[3] * u_y));
+            if (!(ix >= 0 && ix <= last_x && iy >= 0 && iy <= last_y)) continue;
+            float& cell = grid[static_cast<int64_t>(iy) * hogels_x + static_cast<int64_t>(ix)];
+            cell = std::max(cell, s.nearer * u);
+        }
+}
+
+// A hogel's seed in the splat's grid: its 3×3 neighbourhood's nearest where that is nearer by more than a jump (a
+// crack: none, or a point from behind the surface), else its own (_splat).
+float seed_at(const float* grid, int64_t hogels_x, int64_t hogels_y, int64_t x, int64_t y, float jump) {
+    float nearest = -INFINITY;
+    for (int64_t j = std::max<int64_t>(y - 1, 0); j <= std::min(y + 1, hogels_y - 1); ++j)
+        for (int64_t i = std::max<int64_t>(x - 1, 0); i <= std::min(x + 1, hogels_x - 1); ++i)
+            nearest = std::max(nearest, grid[j * hogels_x + i]);
+    const float own = grid[y * hogels_x + x];
+    return nearest - own > jump ? nearest : own;
 }
 
 // One axis of the rays: their lines h = p + q·u, each (batch, n).
@@ -360,13 +435,43 @@ struct Marched {
 struct SurfaceCall {
     int64_t size;  // sizeof(SurfaceCall) as the caller laid it out
     Rays rays;
-    float* out;  // (batch, rows, cols)
+    int64_t dirs_x, dirs_y;  // > 0: the rays are whole directions, column h·dirs_x + a and row h·dirs_y + a, each
+                             // seeded by the splat; 0: every ray marched
+    float* out;              // (batch, rows, cols)
     int32_t threads;
 };
+
+// The rays of every direction (b, a_y, a_x) seeded by that direction's splat (one grid per thread).
+void run_seeded(const SurfaceCall& c, const Surface& s) {
+    const Rays& r = c.rays;
+    const int64_t hogels_x = r.cols / c.dirs_x, hogels_y = r.rows / c.dirs_y;
+    parallel(r.march.batch * c.dirs_y * c.dirs_x, c.threads, [&](int64_t first, int64_t last) {
+        std::vector<float> grid(hogels_y * hogels_x);
+        for (int64_t item = first; item < last; ++item) {
+            const int64_t b = item / (c.dirs_y * c.dirs_x), a_y = item / c.dirs_x % c.dirs_y, a_x = item % c.dirs_x;
+            const float *px = r.px + b * r.cols, *qx = r.qx + b * r.cols;
+            const float *py = r.py + b * r.rows, *qy = r.qy + b * r.rows;
+            float cx[4], cy[4];
+            hogel_affine(px, qx, hogels_x, c.dirs_x, a_x, cx);
+            hogel_affine(py, qy, hogels_y, c.dirs_y, a_y, cy);
+            splat(s, b, cx, cy, hogels_x, hogels_y, grid.data());
+            for (int64_t y = 0; y < hogels_y; ++y) {
+                const int64_t row = y * c.dirs_y + a_y;
+                for (int64_t x = 0; x < hogels_x; ++x) {
+                    const int64_t col = x * c.dirs_x + a_x;
+                    const float w = seed_at(grid.data(), hogels_x, hogels_y, x, y, 2 * s.tolerance);
+                    c.out[(b * r.rows + row) * r.cols + col] = seeded_surface(s, b, px[col], qx[col], py[row],
+                                                                              qy[row], w);
+                }
+            }
+        }
+    });
+}
 
 void run_surface(const SurfaceCall& c) {
     const Rays& r = c.rays;
     const Marched m(r.march);
+    if (c.dirs_x > 0) return run_seeded(c, m.s);
     parallel(r.march.batch * r.rows, c.threads, [&](int64_t first, int64_t last) {
         for (int64_t item = first; item < last; ++item) {
             const int64_t b = item / r.rows, row = item % r.rows;
@@ -413,8 +518,12 @@ extern "C" {
 // Both entry points return 0 on success; 1 for arguments they do not take; 3 out of memory; 4 another C++ error;
 // 5 a call struct of another size. On 3 and 4 `message` (of `message_size` bytes) says what failed.
 
-// The surface each ray (b, r, k) meets: out (batch, R, K).
+// The surface each ray (b, r, k) meets: out (batch, R, K). 1 where dirs_x, dirs_y do not divide the columns and rows.
 int lftorch_depth_surface(const SurfaceCall* call, char* message, int64_t message_size) {
+    if (call->size == static_cast<int64_t>(sizeof(SurfaceCall)) &&
+        (call->dirs_x < 0 || call->dirs_y < 0 || (call->dirs_x > 0) != (call->dirs_y > 0) ||
+         (call->dirs_x > 0 && (call->rays.cols % call->dirs_x != 0 || call->rays.rows % call->dirs_y != 0))))
+        return 1;
     return guarded(run_surface, call, message, message_size);
 }
 

@@ -47,7 +47,8 @@ class _Guided(ctypes.Structure):
 class _SurfaceCall(ctypes.Structure):
     """depth.cpp's SurfaceCall, field for field."""
 
-    _fields_ = [("size", ctypes.c_int64), ("rays", _Rays), ("out", ctypes.c_void_p), ("threads", ctypes.c_int32)]
+    _fields_ = [("size", ctypes.c_int64), ("rays", _Rays), ("dirs_x", ctypes.c_int64), ("dirs_y", ctypes.c_int64),
+                ("out", ctypes.c_void_p), ("threads", ctypes.c_int32)]
 
 
 class _GuidedCall(ctypes.Structure):
@@ -134,11 +135,20 @@ class Surface:
         return rays, keep
 
 
-def surface(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor], count: int) -> Tensor:
-    """The disparity of the surface each ray meets (marched in ``count`` samples), ``(B, R, K)`` float32."""
+def surface(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor], count: int,
+            directions: tuple[int, int] | None = None) -> Tensor:
+    """The disparity of the surface each ray meets (marched in ``count`` samples), ``(B, R, K)`` float32.
+
+    ``directions`` ``(Ax, Ay)``: the rays are whole directions (columns ``h·Ax + a``, rows ``h·Ay + a``), each seeded
+    by its direction's splat and marched only where the seed fails (``surface_disparity``'s ``directions``)."""
     rays, keep = state.rays(lines_x, lines_y, count)
+    dirs = (0, 0) if directions is None else directions
+    if not (all(isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in dirs) and (min(dirs) > 0) ==
+            (max(dirs) > 0) and (directions is None or (rays.cols % dirs[0] == 0 and rays.rows % dirs[1] == 0))):
+        raise ValueError(f"the depth kernel's directions must be None or two positive integers dividing the rays' "
+                         f"{rays.cols} columns and {rays.rows} rows, got {directions!r}")
     out = torch.empty(rays.march.batch, rays.rows, rays.cols, dtype=torch.float32)
-    _call(_entry("lftorch_depth_surface"), _SurfaceCall(0, rays, out.data_ptr(), torch.get_num_threads()),
+    _call(_entry("lftorch_depth_surface"), _SurfaceCall(0, rays, *dirs, out.data_ptr(), torch.get_num_threads()),
           "lftorch's depth kernel")
     return out
 
