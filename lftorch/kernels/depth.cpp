@@ -184,9 +184,11 @@ float settle(const Surface& s, int64_t b, float px, float qx, float py, float qy
     held = true;
     for (int64_t step = 0; step < s.steps; ++step) {
         const float ahead = smooth(s, disp, edge, px + qx * u, py + qy * to_y(s, u));
-        const bool stays = s.nearer * (ahead - lo) >= -s.tolerance && s.nearer * (hi - ahead) >= -s.tolerance;
-        if (stays) u = ahead;
-        held = held && stays;
+        if (!(s.nearer * (ahead - lo) >= -s.tolerance && s.nearer * (hi - ahead) >= -s.tolerance)) {
+            held = false;  // u stays as it is, so every later step reads the same and stays out too
+            break;
+        }
+        u = ahead;
     }
     return u;
 }
@@ -240,15 +242,23 @@ void splat(const Surface& s, int64_t b, const float* cx, const float* cy, int64_
         }
 }
 
-// A hogel's seed in the splat's grid: its 3×3 neighbourhood's nearest where that is nearer by more than a jump (a
-// crack: none, or a point from behind the surface), else its own (_splat).
-float seed_at(const float* grid, int64_t hogels_x, int64_t hogels_y, int64_t x, int64_t y, float jump) {
-    float nearest = -INFINITY;
-    for (int64_t j = std::max<int64_t>(y - 1, 0); j <= std::min(y + 1, hogels_y - 1); ++j)
-        for (int64_t i = std::max<int64_t>(x - 1, 0); i <= std::min(x + 1, hogels_x - 1); ++i)
-            nearest = std::max(nearest, grid[j * hogels_x + i]);
-    const float own = grid[y * hogels_x + x];
-    return nearest - own > jump ? nearest : own;
+// Each hogel's seed from the splat's grid, into seeds: its 3×3 neighbourhood's nearest where that is nearer by more
+// than a jump (a crack: no point, or one from behind the surface), else its own (_splat). The neighbourhood's
+// maximum by rows, then by columns (rows: a row's maxima over three columns).
+void seed_grid(const float* grid, int64_t hogels_x, int64_t hogels_y, float jump, float* rows, float* seeds) {
+    for (int64_t y = 0; y < hogels_y; ++y)
+        for (int64_t x = 0; x < hogels_x; ++x) {
+            const float* at = grid + y * hogels_x + x;
+            const float left = x > 0 ? at[-1] : -INFINITY, right = x + 1 < hogels_x ? at[1] : -INFINITY;
+            rows[y * hogels_x + x] = std::max(std::max(left, at[0]), right);
+        }
+    for (int64_t y = 0; y < hogels_y; ++y)
+        for (int64_t x = 0; x < hogels_x; ++x) {
+            const float* at = rows + y * hogels_x + x;
+            const float up = y > 0 ? at[-hogels_x] : -INFINITY, down = y + 1 < hogels_y ? at[hogels_x] : -INFINITY;
+            const float nearest = std::max(std::max(up, at[0]), down), own = grid[y * hogels_x + x];
+            seeds[y * hogels_x + x] = nearest - own > jump ? nearest : own;
+        }
 }
 
 // One axis of the rays: their lines h = p + q·u, each (batch, n).
@@ -446,7 +456,7 @@ void run_seeded(const SurfaceCall& c, const Surface& s) {
     const Rays& r = c.rays;
     const int64_t hogels_x = r.cols / c.dirs_x, hogels_y = r.rows / c.dirs_y;
     parallel(r.march.batch * c.dirs_y * c.dirs_x, c.threads, [&](int64_t first, int64_t last) {
-        std::vector<float> grid(hogels_y * hogels_x);
+        std::vector<float> grid(hogels_y * hogels_x), rows(grid.size()), seeds(grid.size());
         for (int64_t item = first; item < last; ++item) {
             const int64_t b = item / (c.dirs_y * c.dirs_x), a_y = item / c.dirs_x % c.dirs_y, a_x = item % c.dirs_x;
             const float *px = r.px + b * r.cols, *qx = r.qx + b * r.cols;
@@ -455,13 +465,13 @@ void run_seeded(const SurfaceCall& c, const Surface& s) {
             hogel_affine(px, qx, hogels_x, c.dirs_x, a_x, cx);
             hogel_affine(py, qy, hogels_y, c.dirs_y, a_y, cy);
             splat(s, b, cx, cy, hogels_x, hogels_y, grid.data());
+            seed_grid(grid.data(), hogels_x, hogels_y, 2 * s.tolerance, rows.data(), seeds.data());
             for (int64_t y = 0; y < hogels_y; ++y) {
                 const int64_t row = y * c.dirs_y + a_y;
                 for (int64_t x = 0; x < hogels_x; ++x) {
                     const int64_t col = x * c.dirs_x + a_x;
-                    const float w = seed_at(grid.data(), hogels_x, hogels_y, x, y, 2 * s.tolerance);
                     c.out[(b * r.rows + row) * r.cols + col] = seeded_surface(s, b, px[col], qx[col], py[row],
-                                                                              qy[row], w);
+                                                                              qy[row], seeds[y * hogels_x + x]);
                 }
             }
         }
