@@ -263,7 +263,8 @@ def surface_disparity(disparity: Tensor, lines_x: tuple[Tensor, Tensor], lines_y
             onto its direction (:func:`_splat`). Where the map has the seed's disparity within the tolerance at
             the ray's point of that disparity (the ray meets that surface) and every fixed-point step from the
             map's value there stays within the tolerance of it, that is the ray's surface; the march is kept for
-            the other rays (occluding edges, holes, the view's border). ``None``: every ray is marched.
+            the other rays (occluding edges, holes, and those that leave the view between the map's ends: they
+            meet the map's edge continued, which no point splats). ``None``: every ray is marched.
 
     Returns:
         ``u``, ``(B, R, K)`` in the map's dtype.
@@ -326,6 +327,11 @@ def surface_disparity(disparity: Tensor, lines_x: tuple[Tensor, Tensor], lines_y
     if directions is None:
         return u
     seed = nearer * _splat(disparity, lines_x, lines_y, directions, to_y, nearer)
+    # a ray that leaves the view between the map's ends meets the map's edge continued, which no point splats
+    ny, nx = disparity.shape[-2:]
+    for end in (near, far):
+        hx, hy = at(end)
+        seed = torch.where((hx >= 0) & (hx <= nx - 1) & (hy >= 0) & (hy <= ny - 1), seed, -math.inf)
     has_seed = torch.isfinite(seed)
     seed = torch.where(has_seed, seed, far)
     value = _read(disparity, *at(seed), "nearest")

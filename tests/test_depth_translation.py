@@ -233,19 +233,21 @@ def surfaces(d: Tensor, rays: Frame, frame_d: Frame, seeded: bool, fast: bool, c
     return surface_disparity(d, *lines, to_y, nearer, count=count, directions=directions)
 
 
-SMALL = FRAME.replace(hogels=16, size=2.0)  # the card's middle: its edges, the wall around
+SMALL = FRAME.replace(hogels=16, size=2.0, center=(1.0, 1.5))  # a corner of the card: two edges, the wall around
 
 
 def _surface_cases():
     """(map, rays, disparity frame): the card exact and noisy onto itself, onto another plane, hogels, fov and
-    directions and onto the kept 3×3; a frame whose axes differ (a y-disparity of its own), a batch of two."""
+    directions and onto the kept 3×3; the card seen with its directions flipped (a larger disparity farther: nearer
+    = -1); a frame whose axes differ (a y-disparity of its own), a batch of two."""
     disp = centre_disparity(SCENE, SMALL)
     noisy = disp + 0.1 * torch.randn(disp.shape, generator=torch.Generator().manual_seed(4))
     moved = SMALL.replace(z=0.8, hogels=14, size=1.8, directions=7, fov_deg=34)
+    flipped = moved.replace(flip_directions=(True, True))
     skewed = Frame(hogels=(12, 10), directions=(3, 5), fov_deg=(30, 20), size=(4.0, 3.0), z=5.0, convergence=0.0)
     skewed_disp = F.avg_pool2d(torch.randn(2, 1, 10, 12, generator=torch.Generator().manual_seed(5)), 3, 1, 1) * 2
     return [(disp, SMALL, SMALL), (noisy, SMALL, SMALL), (disp, moved, SMALL), (noisy, moved, SMALL),
-            (disp, reduced_frame(SMALL, SMALL.z, 3), SMALL),
+            (disp, reduced_frame(SMALL, SMALL.z, 3), SMALL), (centre_disparity(SCENE, flipped), flipped, flipped),
             (skewed_disp, skewed.replace(directions=(4, 6), z=5.2), skewed)]
 
 
@@ -253,20 +255,27 @@ def test_the_splat_seed_finds_the_surface_the_march_finds():
     """Seeded by the map splatted onto each direction, a ray lands where the march lands: on exact depth every ray
     (the card and the wall, the renderer's surfaces), on noisy depth as close to the exact surface as the march
     (rms); and the seed does the work: on a slanted plane, with a march of a single sample (which finds next to
-    nothing), the seeded rays still meet the surface (within the two fixed-point steps' 0.01) where the view has it."""
-    for d, rays, frame_d in _surface_cases()[:5]:
-        exact = surfaces(centre_disparity(SCENE, SMALL), rays, frame_d, seeded=False, fast=False)
+    nothing), the seeded rays still meet the surface (within the two fixed-point steps' 0.01) on the view."""
+    for d, rays, frame_d in _surface_cases()[:6]:
+        exact = surfaces(centre_disparity(SCENE, frame_d), rays, frame_d, seeded=False, fast=False)
         marched, seeded = (surfaces(d, rays, frame_d, seeded=s, fast=False) for s in (False, True))
-        if torch.equal(d, centre_disparity(SCENE, SMALL)):
+        if torch.equal(d, centre_disparity(SCENE, frame_d)):
             assert torch.equal(seeded, marched), rays.describe()
             # U(h) = -0.5 + h/15 along x: the ray h = p + q·u meets it at u = (p/15 - 0.5)/(1 - q/15)
             slant = torch.linspace(-0.5, 0.5, 16).expand(1, 1, 16, 16)
-            p, q = _flat(ray_lines(rays, torch.tensor([rays.z], dtype=torch.float64), frame_d, 0))
+            (p, q), (py, qy) = (_flat(ray_lines(rays, torch.tensor([rays.z], dtype=torch.float64), frame_d, axis))
+                                for axis in (0, 1))
             meets = ((p / 15 - 0.5) / (1 - q / 15)).float()[:, None]
-            inside = ((p[:, None] + q[:, None] * meets) - 7.5).abs() < 7.5  # on the view, not clamped
+
+            def on_view(p, q):  # between the map's ends: not the view's edge continued (what the march reads there)
+                return ((p[..., None] + q[..., None] * torch.tensor([-0.5, 0.5], dtype=p.dtype)) - 7.5).abs().amax(-1) \
+                    <= 7.5
+
+            inside = on_view(p, q)[:, None, :] & on_view(py, qy)[:, :, None]
+            assert float(inside.float().mean()) > 0.4
             for seeded in (True, False):
                 alone = surfaces(slant, rays, frame_d, seeded=seeded, fast=False, count=1)
-                share = float(((alone - meets).abs() < 0.01).expand_as(alone)[inside.expand_as(alone)].float().mean())
+                share = float(((alone - meets).abs() < 0.01)[inside].float().mean())
                 assert share > 0.95 if seeded else share < 0.25, (rays.describe(), seeded, share)
         else:
             def rms(u):

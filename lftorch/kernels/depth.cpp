@@ -200,11 +200,21 @@ float surface(const Surface& s, int64_t b, float px, float qx, float py, float q
     return m.found ? settle(s, b, px, qx, py, qy, m.lo, m.hi, held) : m.hidden;
 }
 
-// The same from the splat's seed `w` (its disparity times `nearer`; -inf: none): where the map has the seed's
-// disparity within the tolerance at the ray's point of that disparity and the fixed point from there stays, that;
-// else the march.
+// Whether the ray h = p + q·u stays on the view between the map's ends (else it meets the map's edge continued).
+bool on_view(const Surface& s, int64_t b, float px, float qx, float py, float qy) {
+    const float last_x = static_cast<float>(s.nx - 1), last_y = static_cast<float>(s.ny - 1);
+    for (const float end : {s.nearest[b], s.farthest[b]}) {
+        const float hx = px + qx * end, hy = py + qy * to_y(s, end);
+        if (!(hx >= 0 && hx <= last_x && hy >= 0 && hy <= last_y)) return false;
+    }
+    return true;
+}
+
+// The same from the splat's seed `w` (its disparity times `nearer`; -inf: none): where the ray stays on the view,
+// the map has the seed's disparity within the tolerance at the ray's point of that disparity and the fixed point from
+// there stays, that; else the march.
 float seeded_surface(const Surface& s, int64_t b, float px, float qx, float py, float qy, float w) {
-    if (std::isfinite(w)) {
+    if (std::isfinite(w) && on_view(s, b, px, qx, py, qy)) {
         const float seed = s.nearer * w;
         const float value = read_nearest(s.disp + b * s.ny * s.nx, s.ny, s.nx, px + qx * seed,
                                          py + qy * to_y(s, seed));
