@@ -132,7 +132,7 @@ def _other_kernels(monkeypatch, path: str) -> list[torch.Tensor]:
     """The gather kernel's outputs on ``path`` (copies of 1-, 2-, 4- and 8-byte elements, box filters and refocus
     taps, on batches whose samples are made row by row and transposed, in whole 8 × 8 tiles and in partial ones) and
     the depth-guided kernel's (a frame with a y-disparity of its own, four channels: two groups of vector lanes) and
-    its splat-seeded surfaces."""
+    its splat-seeded surfaces (whole groups of eight rays and a row's remainder)."""
     monkeypatch.setenv("LFTORCH_VECTOR_PATH", path)
     build.load.cache_clear()
     assert maps._library()._lftorch_path == path and depth._library()._lftorch_path == path
@@ -159,7 +159,9 @@ def _other_kernels(monkeypatch, path: str) -> list[torch.Tensor]:
         assert float(seen.mean()) > 0.5  # the taps see their points: not only the planar fill
         outs += [out.view(torch.uint8), seen.view(torch.uint8)]
     moved = skewed.replace(directions=(4, 6), z=5.2)
-    outs += [surfaces(disparity, moved, skewed, seeded=True, fast=True).view(torch.uint8)]  # the splat-seeded surface
+    # the splat-seeded surface: rows of 48 rays (six groups of eight lanes) and of 36 (four, and four rays after)
+    outs += [surfaces(disparity, rays, skewed, seeded=True, fast=True).view(torch.uint8)
+             for rays in (moved, skewed.replace(z=5.2))]
     return outs
 
 

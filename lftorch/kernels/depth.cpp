@@ -7,6 +7,8 @@
 // meets (the torch path marches every ray to the end and keeps the first).
 // Threads: the rays' rows (b, r) are split into one contiguous block per thread (std::thread). A tap's channels go
 // four at a time (GCC/clang vector types: element-wise, so each channel is rounded as in the scalar order).
+// Seeded rays go eight of a row at a time where the build has AVX2 (the seed's check and the fixed point; each
+// lane's operations the scalar ones, so every path gives the same bits: tests/test_kernel_paths.py).
 // Errors never cross the C ABI: the entry points catch every C++ exception and return a status with a message.
 #include "c_abi.h"
 
@@ -19,6 +21,10 @@
 #include <new>
 #include <thread>
 #include <vector>
+
+#if defined(__AVX2__)
+#include <immintrin.h>
+#endif
 
 namespace {
 
@@ -223,6 +229,125 @@ float seeded_surface(const Surface& s, int64_t b, float px, float qx, float py, 
         if (std::fabs(value - seed) <= s.tolerance && held) return u;
     }
     return surface(s, b, px, qx, py, qy);
+}
+
+
+#if defined(__AVX2__)
+// Eight rays of one row at a time (AVX2, also on the AVX-512 path): the functions above lane by lane, each operation
+// the scalar one in float32 (-ffp-contract=off: no fused multiply-add), so every lane is the scalar code's bit for
+// bit. The map's reads go through an index array (no hardware gathers: see fused.cpp's load8).
+
+// clamp: v > 0 ? (v < hi ? v : hi) : 0, NaN to 0
+inline __m256 clamp8(__m256 v, float hi) {
+    const __m256 top = _mm256_set1_ps(hi);
+    return _mm256_and_ps(_mm256_blendv_ps(top, v, _mm256_cmp_ps(v, top, _CMP_LT_OQ)),
+                         _mm256_cmp_ps(v, _mm256_setzero_ps(), _CMP_GT_OQ));
+}
+
+inline __m256 to_y8(const Surface& s, __m256 u) {
+    if (!s.has_y) return u;
+    return _mm256_div_ps(_mm256_add_ps(_mm256_mul_ps(_mm256_set1_ps(s.ya), u), _mm256_set1_ps(s.yb)),
+                         _mm256_add_ps(_mm256_mul_ps(_mm256_set1_ps(s.yc), u), _mm256_set1_ps(s.yd)));
+}
+
+// map[index[k]] for the eight lanes
+inline __m256 read8(const float* map, __m256i index) {
+    alignas(32) int32_t at[8];
+    alignas(32) float v[8];
+    _mm256_store_si256(reinterpret_cast<__m256i*>(at), index);
+    for (int k = 0; k < 8; ++k) v[k] = map[at[k]];
+    return _mm256_load_ps(v);
+}
+
+// the index y·nx + x of the nearest hogel of the clamped positions (ties to even, as std::nearbyint)
+inline __m256i nearest8(const Surface& s, __m256 cx, __m256 cy) {
+    constexpr int even = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
+    const __m256i x = _mm256_cvttps_epi32(_mm256_round_ps(cx, even)), y = _mm256_cvttps_epi32(_mm256_round_ps(cy, even));
+    return _mm256_add_epi32(_mm256_mullo_epi32(y, _mm256_set1_epi32(static_cast<int32_t>(s.nx))), x);
+}
+
+// smooth: U read bilinearly, at the nearest hogel across an occluding edge
+inline __m256 smooth8(const Surface& s, const float* disp, const uint8_t* edge, __m256 hx, __m256 hy) {
+    const __m256 x = clamp8(hx, static_cast<float>(s.nx - 1)), y = clamp8(hy, static_cast<float>(s.ny - 1));
+    const __m256i near = nearest8(s, x, y);
+    alignas(32) int32_t at[8];
+    alignas(32) float on_edge[8];
+    _mm256_store_si256(reinterpret_cast<__m256i*>(at), near);
+    for (int k = 0; k < 8; ++k) on_edge[k] = edge[at[k]] > 0 ? 1.0f : 0.0f;
+    const __m256 x0 = _mm256_floor_ps(x), y0 = _mm256_floor_ps(y);
+    const __m256 fx = _mm256_sub_ps(x, x0), fy = _mm256_sub_ps(y, y0), one = _mm256_set1_ps(1.0f);
+    const __m256i ix = _mm256_cvttps_epi32(x0), iy = _mm256_cvttps_epi32(y0), step = _mm256_set1_epi32(1);
+    const __m256i jx = _mm256_min_epi32(_mm256_add_epi32(ix, step), _mm256_set1_epi32(static_cast<int32_t>(s.nx - 1)));
+    const __m256i jy = _mm256_min_epi32(_mm256_add_epi32(iy, step), _mm256_set1_epi32(static_cast<int32_t>(s.ny - 1)));
+    const __m256i width = _mm256_set1_epi32(static_cast<int32_t>(s.nx));
+    const __m256i top_row = _mm256_mullo_epi32(iy, width), bottom_row = _mm256_mullo_epi32(jy, width);
+    const __m256 gx = _mm256_sub_ps(one, fx), gy = _mm256_sub_ps(one, fy);
+    const __m256 top = _mm256_add_ps(_mm256_mul_ps(read8(disp, _mm256_add_epi32(top_row, ix)), gx),
+                                     _mm256_mul_ps(read8(disp, _mm256_add_epi32(top_row, jx)), fx));
+    const __m256 bottom = _mm256_add_ps(_mm256_mul_ps(read8(disp, _mm256_add_epi32(bottom_row, ix)), gx),
+                                        _mm256_mul_ps(read8(disp, _mm256_add_epi32(bottom_row, jx)), fx));
+    const __m256 bilinear = _mm256_add_ps(_mm256_mul_ps(top, gy), _mm256_mul_ps(bottom, fy));
+    return _mm256_blendv_ps(bilinear, read8(disp, near),
+                            _mm256_cmp_ps(_mm256_load_ps(on_edge), _mm256_setzero_ps(), _CMP_GT_OQ));
+}
+
+// seeded_surface's seed, check and fixed point for the eight rays (px, qx; py, qy: the row's) from the seeds w: the
+// settled disparities, and in `held` the lanes whose seed holds (the others are marched by the caller).
+inline __m256 seeded8(const Surface& s, int64_t b, __m256 px, __m256 qx, float py, float qy, __m256 w, __m256& held) {
+    const float* disp = s.disp + b * s.ny * s.nx;
+    const uint8_t* edge = s.edge + b * s.ny * s.nx;
+    const __m256 sign = _mm256_set1_ps(-0.0f), infinite = _mm256_set1_ps(INFINITY);
+    const __m256 zero = _mm256_setzero_ps(), last_x = _mm256_set1_ps(static_cast<float>(s.nx - 1));
+    const float last_y = static_cast<float>(s.ny - 1);
+    __m256 ok = _mm256_cmp_ps(_mm256_andnot_ps(sign, w), infinite, _CMP_LT_OQ);  // std::isfinite
+    for (const float end : {s.nearest[b], s.farthest[b]}) {  // on_view
+        const __m256 hx = _mm256_add_ps(px, _mm256_mul_ps(qx, _mm256_set1_ps(end)));
+        const float hy = py + qy * to_y(s, end);
+        ok = _mm256_and_ps(ok, _mm256_and_ps(_mm256_cmp_ps(hx, zero, _CMP_GE_OQ), _mm256_cmp_ps(hx, last_x, _CMP_LE_OQ)));
+        if (!(hy >= 0 && hy <= last_y)) ok = zero;
+    }
+    const __m256 nearer = _mm256_set1_ps(s.nearer), tolerance = _mm256_set1_ps(s.tolerance);
+    const __m256 seed = _mm256_mul_ps(nearer, w);
+    const __m256 x = clamp8(_mm256_add_ps(px, _mm256_mul_ps(qx, seed)), static_cast<float>(s.nx - 1));
+    const __m256 y = clamp8(_mm256_add_ps(_mm256_set1_ps(py), _mm256_mul_ps(_mm256_set1_ps(qy), to_y8(s, seed))), last_y);
+    const __m256 value = read8(disp, nearest8(s, x, y));
+    ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_andnot_ps(sign, _mm256_sub_ps(value, seed)), tolerance, _CMP_LE_OQ));
+    // settle from lo = hi = value
+    const __m256 below = _mm256_xor_ps(sign, tolerance);  // -tolerance
+    __m256 u = value;
+    held = ok;
+    for (int64_t step = 0; step < s.steps && _mm256_movemask_ps(held); ++step) {
+        const __m256 ahead = smooth8(s, disp, edge, _mm256_add_ps(px, _mm256_mul_ps(qx, u)),
+                                     _mm256_add_ps(_mm256_set1_ps(py), _mm256_mul_ps(_mm256_set1_ps(qy), to_y8(s, u))));
+        const __m256 in = _mm256_and_ps(
+            _mm256_cmp_ps(_mm256_mul_ps(nearer, _mm256_sub_ps(ahead, value)), below, _CMP_GE_OQ),
+            _mm256_cmp_ps(_mm256_mul_ps(nearer, _mm256_sub_ps(value, ahead)), below, _CMP_GE_OQ));
+        held = _mm256_and_ps(held, in);
+        u = _mm256_blendv_ps(u, ahead, held);
+    }
+    return u;
+}
+#endif
+
+// One row of rays (px, qx: its columns; py, qy: the row's) from the seeds w, into out (w and out may be the same):
+// seeded_surface of each, eight at a time where the CPU has AVX2.
+void seeded_row(const Surface& s, int64_t b, const float* px, const float* qx, float py, float qy, const float* w,
+                int64_t cols, float* out) {
+    int64_t k = 0;
+#if defined(__AVX2__)
+    if (s.ny * s.nx <= INT32_MAX)  // (the lanes index the map in 32 bits)
+        for (; k + 8 <= cols; k += 8) {
+            __m256 held;
+            const __m256 u = seeded8(s, b, _mm256_loadu_ps(px + k), _mm256_loadu_ps(qx + k), py, qy,
+                                     _mm256_loadu_ps(w + k), held);
+            _mm256_storeu_ps(out + k, u);
+            for (int mask = ~_mm256_movemask_ps(held) & 0xff; mask; mask &= mask - 1) {
+                const int lane = __builtin_ctz(mask);
+                out[k + lane] = surface(s, b, px[k + lane], qx[k + lane], py, qy);
+            }
+        }
+#endif
+    for (; k < cols; ++k) out[k] = seeded_surface(s, b, px[k], qx[k], py, qy, w[k]);
 }
 
 // (p0, p1, q0, q1) of direction a's lines h = p + q·u along the hogel index i (p = p0 + p1·i, q = q0 + q1·i), from
@@ -461,7 +586,8 @@ struct SurfaceCall {
     int32_t threads;
 };
 
-// The rays of every direction (b, a_y, a_x) seeded by that direction's splat (one grid per thread).
+// The rays of every direction (b, a_y, a_x) seeded by that direction's splat: first each direction's seeds into out
+// (one grid per thread), then each row of rays from its seeds, in place and contiguously.
 void run_seeded(const SurfaceCall& c, const Surface& s) {
     const Rays& r = c.rays;
     const int64_t hogels_x = r.cols / c.dirs_x, hogels_y = r.rows / c.dirs_y;
@@ -469,21 +595,22 @@ void run_seeded(const SurfaceCall& c, const Surface& s) {
         std::vector<float> grid(hogels_y * hogels_x), rows(grid.size()), seeds(grid.size());
         for (int64_t item = first; item < last; ++item) {
             const int64_t b = item / (c.dirs_y * c.dirs_x), a_y = item / c.dirs_x % c.dirs_y, a_x = item % c.dirs_x;
-            const float *px = r.px + b * r.cols, *qx = r.qx + b * r.cols;
-            const float *py = r.py + b * r.rows, *qy = r.qy + b * r.rows;
             float cx[4], cy[4];
-            hogel_affine(px, qx, hogels_x, c.dirs_x, a_x, cx);
-            hogel_affine(py, qy, hogels_y, c.dirs_y, a_y, cy);
+            hogel_affine(r.px + b * r.cols, r.qx + b * r.cols, hogels_x, c.dirs_x, a_x, cx);
+            hogel_affine(r.py + b * r.rows, r.qy + b * r.rows, hogels_y, c.dirs_y, a_y, cy);
             splat(s, b, cx, cy, hogels_x, hogels_y, grid.data());
             seed_grid(grid.data(), hogels_x, hogels_y, 2 * s.tolerance, rows.data(), seeds.data());
-            for (int64_t y = 0; y < hogels_y; ++y) {
-                const int64_t row = y * c.dirs_y + a_y;
-                for (int64_t x = 0; x < hogels_x; ++x) {
-                    const int64_t col = x * c.dirs_x + a_x;
-                    c.out[(b * r.rows + row) * r.cols + col] = seeded_surface(s, b, px[col], qx[col], py[row],
-                                                                              qy[row], seeds[y * hogels_x + x]);
-                }
-            }
+            for (int64_t y = 0; y < hogels_y; ++y)
+                for (int64_t x = 0; x < hogels_x; ++x)
+                    c.out[(b * r.rows + y * c.dirs_y + a_y) * r.cols + x * c.dirs_x + a_x] = seeds[y * hogels_x + x];
+        }
+    });
+    parallel(r.march.batch * r.rows, c.threads, [&](int64_t first, int64_t last) {
+        for (int64_t item = first; item < last; ++item) {
+            const int64_t b = item / r.rows, row = item % r.rows;
+            float* out = c.out + item * r.cols;
+            seeded_row(s, b, r.px + b * r.cols, r.qx + b * r.cols, r.py[b * r.rows + row], r.qy[b * r.rows + row],
+                       out, r.cols, out);
         }
     });
 }
