@@ -262,7 +262,8 @@ inline __m256 read8(const float* map, __m256i index) {
 // the index y·nx + x of the nearest hogel of the clamped positions (ties to even, as std::nearbyint)
 inline __m256i nearest8(const Surface& s, __m256 cx, __m256 cy) {
     constexpr int even = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
-    const __m256i x = _mm256_cvttps_epi32(_mm256_round_ps(cx, even)), y = _mm256_cvttps_epi32(_mm256_round_ps(cy, even));
+    const __m256i x = _mm256_cvttps_epi32(_mm256_round_ps(cx, even));
+    const __m256i y = _mm256_cvttps_epi32(_mm256_round_ps(cy, even));
     return _mm256_add_epi32(_mm256_mullo_epi32(y, _mm256_set1_epi32(static_cast<int32_t>(s.nx))), x);
 }
 
@@ -303,13 +304,15 @@ inline __m256 seeded8(const Surface& s, int64_t b, __m256 px, __m256 qx, float p
     for (const float end : {s.nearest[b], s.farthest[b]}) {  // on_view
         const __m256 hx = _mm256_add_ps(px, _mm256_mul_ps(qx, _mm256_set1_ps(end)));
         const float hy = py + qy * to_y(s, end);
-        ok = _mm256_and_ps(ok, _mm256_and_ps(_mm256_cmp_ps(hx, zero, _CMP_GE_OQ), _mm256_cmp_ps(hx, last_x, _CMP_LE_OQ)));
+        ok = _mm256_and_ps(ok, _mm256_cmp_ps(hx, zero, _CMP_GE_OQ));
+        ok = _mm256_and_ps(ok, _mm256_cmp_ps(hx, last_x, _CMP_LE_OQ));
         if (!(hy >= 0 && hy <= last_y)) ok = zero;
     }
     const __m256 nearer = _mm256_set1_ps(s.nearer), tolerance = _mm256_set1_ps(s.tolerance);
     const __m256 seed = _mm256_mul_ps(nearer, w);
     const __m256 x = clamp8(_mm256_add_ps(px, _mm256_mul_ps(qx, seed)), static_cast<float>(s.nx - 1));
-    const __m256 y = clamp8(_mm256_add_ps(_mm256_set1_ps(py), _mm256_mul_ps(_mm256_set1_ps(qy), to_y8(s, seed))), last_y);
+    const __m256 hy = _mm256_add_ps(_mm256_set1_ps(py), _mm256_mul_ps(_mm256_set1_ps(qy), to_y8(s, seed)));
+    const __m256 y = clamp8(hy, last_y);
     const __m256 value = read8(disp, nearest8(s, x, y));
     ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_andnot_ps(sign, _mm256_sub_ps(value, seed)), tolerance, _CMP_LE_OQ));
     // settle from lo = hi = value
@@ -358,6 +361,21 @@ void hogel_affine(const float* p, const float* q, int64_t n, int64_t count, int6
     c[3] = n == 1 ? 0.0f : q[count + a] - q[a];
 }
 
+// The hogel i (its index, a float) whose line h = p0 + p1·i + (q0 + q1·i)·u passes through h at disparity u,
+// rounded to the nearest (coefficients c of hogel_affine).
+inline float hogel_of(float h, const float* c, float u) {
+    return std::nearbyint((h - c[0] - c[2] * u) / (c[1] + c[3] * u));
+}
+
+#if defined(__AVX2__)
+// hogel_of for eight lanes
+inline __m256 hogel_of8(__m256 h, const float* c, __m256 u) {
+    const __m256 along = _mm256_sub_ps(_mm256_sub_ps(h, _mm256_set1_ps(c[0])), _mm256_mul_ps(_mm256_set1_ps(c[2]), u));
+    const __m256 across = _mm256_add_ps(_mm256_set1_ps(c[1]), _mm256_mul_ps(_mm256_set1_ps(c[3]), u));
+    return _mm256_round_ps(_mm256_div_ps(along, across), _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+}
+#endif
+
 // The centre view's points forward-warped onto one direction's hogels (hogels_y × hogels_x, coefficients cx, cy of
 // hogel_affine), the nearer winning: grid holds each hogel's nearest disparity times `nearer`, -inf where none
 // (_splat).
@@ -366,15 +384,31 @@ void splat(const Surface& s, int64_t b, const float* cx, const float* cy, int64_
     const float* disp = s.disp + b * s.ny * s.nx;
     std::fill(grid, grid + hogels_y * hogels_x, -INFINITY);
     const float last_x = static_cast<float>(hogels_x - 1), last_y = static_cast<float>(hogels_y - 1);
-    for (int64_t y = 0; y < s.ny; ++y)
-        for (int64_t x = 0; x < s.nx; ++x) {
-            const float u = disp[y * s.nx + x], u_y = to_y(s, u);
-            const float ix = std::nearbyint((static_cast<float>(x) - cx[0] - cx[2] * u) / (cx[1] + cx[3] * u));
-            const float iy = std::nearbyint((static_cast<float>(y) - cy[0] - cy[2] * u_y) / (cy[1] + cy[3] * u_y));
-            if (!(ix >= 0 && ix <= last_x && iy >= 0 && iy <= last_y)) continue;
-            float& cell = grid[static_cast<int64_t>(iy) * hogels_x + static_cast<int64_t>(ix)];
-            cell = std::max(cell, s.nearer * u);
+    const auto put = [&](float ix, float iy, float u) {  // the point of disparity u onto hogel (ix, iy), if any
+        if (!(ix >= 0 && ix <= last_x && iy >= 0 && iy <= last_y)) return;
+        float& cell = grid[static_cast<int64_t>(iy) * hogels_x + static_cast<int64_t>(ix)];
+        cell = std::max(cell, s.nearer * u);
+    };
+    for (int64_t y = 0; y < s.ny; ++y) {
+        const float* row = disp + y * s.nx;
+        int64_t x = 0;
+#if defined(__AVX2__)
+        const __m256 lanes = _mm256_setr_ps(0, 1, 2, 3, 4, 5, 6, 7), hy = _mm256_set1_ps(static_cast<float>(y));
+        for (; x + 8 <= s.nx; x += 8) {  // eight points at a time, each lane the scalar operations
+            const __m256 u = _mm256_loadu_ps(row + x), u_y = to_y8(s, u);
+            const __m256 hx = _mm256_add_ps(_mm256_set1_ps(static_cast<float>(x)), lanes);  // (exact below 2^24)
+            alignas(32) float ix[8], iy[8], us[8];
+            _mm256_store_ps(ix, hogel_of8(hx, cx, u));
+            _mm256_store_ps(iy, hogel_of8(hy, cy, u_y));
+            _mm256_store_ps(us, u);
+            for (int k = 0; k < 8; ++k) put(ix[k], iy[k], us[k]);
         }
+#endif
+        for (; x < s.nx; ++x) {
+            const float u = row[x], u_y = to_y(s, u);
+            put(hogel_of(static_cast<float>(x), cx, u), hogel_of(static_cast<float>(y), cy, u_y), u);
+        }
+    }
 }
 
 // Each hogel's seed from the splat's grid, into seeds: its 3×3 neighbourhood's nearest where that is nearer by more
