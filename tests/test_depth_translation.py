@@ -14,8 +14,11 @@ import torch.nn.functional as F
 from torch import Tensor
 
 import lftorch
+from lftorch import depth_translation
 from lftorch.augment import disparity as disparity_at
-from lftorch.depth_translation import DepthTranslation, _fast_path, depth_translate, ray_lines, y_disparity
+from lftorch.depth_translation import (MARCH_SPACING, REFINE_STEPS, VISIBILITY_TOLERANCE, DepthTranslation, _edges,
+                                      _ends, _fast_path, _flat, _march_count, depth_translate, ray_lines,
+                                      surface_disparity, y_disparity)
 from lftorch.kernels import depth as depth_kernel
 from lftorch.frame import Frame, crop_light_field
 from lftorch.metrics import psnr
@@ -215,6 +218,105 @@ def test_fast_path_agrees_with_the_torch_path():
                                           return_mask=True)
         assert torch.allclose(fast, slow, atol=1e-6) and torch.allclose(seen, slow_seen, atol=1e-6), dst.describe()
         assert float(seen.mean()) > 0.5  # the taps see their points: the sums compared are not the planar fill
+
+
+def test_the_torch_path_in_blocks_of_rows_seeds_as_the_whole_frame(monkeypatch):
+    """The torch path runs the destination's rows in blocks (memory); its seeds come from the whole frame's splat,
+    whose 3×3 neighbourhoods cross the blocks, so blocks of 5 rows (not whole hogels of 9 directions) give the
+    kernel's way back, on a corner of the card (edges) with noisy depth."""
+    kept = reduced_frame(SMALL, SMALL.z, 3)
+    small = lftorch.translate(render(SCENE, SMALL), SMALL, kept)
+    disp = centre_disparity(SCENE, SMALL)
+    noisy = disp + 0.1 * torch.randn(disp.shape, generator=torch.Generator().manual_seed(6))
+    fast = depth_translate(small, kept, SMALL, noisy)
+    monkeypatch.setattr(depth_translation, "_RAYS_PER_CHUNK", 5 * SMALL.image_shape[1])
+    blocks = depth_translate(small.clone().requires_grad_(), kept, SMALL, noisy)
+    assert torch.allclose(fast, blocks, atol=1e-6)
+
+
+def surfaces(d: Tensor, rays: Frame, frame_d: Frame, seeded: bool, fast: bool, count: int | None = None) -> Tensor:
+    """The surface each ray of ``rays`` (at its own z) meets on the map ``d`` of ``frame_d``, ``(B, R, K)``: seeded
+    by the splat or marched only, on the C++ kernel or the torch path (its march of ``count`` samples, by default
+    the fewest that keep the spacing)."""
+    z = torch.full((d.shape[0],), rays.z, dtype=torch.float64)
+    lines = [_flat(ray_lines(rays, z, frame_d, axis)) for axis in (0, 1)]
+    to_y = y_disparity(frame_d)
+    (a, b, _), (c, e, _), _ = frame_d.affine(0).tolist()
+    nearer = 1.0 if a * e - b * c > 0 else -1.0
+    count = _march_count(*lines, _ends(d, nearer), to_y, MARCH_SPACING) if count is None else count
+    directions = rays.directions if seeded else None
+    if fast:
+        state = depth_kernel.Surface(d, _edges(d), _ends(d, nearer), REFINE_STEPS, VISIBILITY_TOLERANCE, nearer, to_y)
+        return depth_kernel.surface(state, *lines, count, directions)
+    return surface_disparity(d, *lines, to_y, nearer, count=count, directions=directions)
+
+
+SMALL = FRAME.replace(hogels=16, size=2.0, center=(1.0, 1.5))  # a corner of the card: two edges, the wall around
+
+
+def _surface_cases():
+    """(map, rays, disparity frame): the card exact and noisy onto itself, onto another plane, hogels, fov and
+    directions and onto the kept 3×3; the card seen with its directions flipped (a larger disparity farther: nearer
+    = -1); a frame whose axes differ (a y-disparity of its own), a batch of two."""
+    disp = centre_disparity(SCENE, SMALL)
+    noisy = disp + 0.1 * torch.randn(disp.shape, generator=torch.Generator().manual_seed(4))
+    moved = SMALL.replace(z=0.8, hogels=14, size=1.8, directions=7, fov_deg=34)
+    flipped = moved.replace(flip_directions=(True, True))
+    skewed = Frame(hogels=(12, 10), directions=(3, 5), fov_deg=(30, 20), size=(4.0, 3.0), z=5.0, convergence=0.0)
+    skewed_disp = F.avg_pool2d(torch.randn(2, 1, 10, 12, generator=torch.Generator().manual_seed(5)), 3, 1, 1) * 2
+    return [(disp, SMALL, SMALL), (noisy, SMALL, SMALL), (disp, moved, SMALL), (noisy, moved, SMALL),
+            (disp, reduced_frame(SMALL, SMALL.z, 3), SMALL), (centre_disparity(SCENE, flipped), flipped, flipped),
+            (skewed_disp, skewed.replace(directions=(4, 6), z=5.2), skewed)]
+
+
+def test_the_splat_seed_finds_the_surface_the_march_finds():
+    """Seeded by the map splatted onto each direction, a ray lands where the march lands: on exact depth every ray
+    (the card and the wall, the renderer's surfaces), on noisy depth as close to the exact surface as the march
+    (rms); and the seed does the work: on a slanted plane, with a march of a single sample (which finds next to
+    nothing), the seeded rays still meet the surface (within the two fixed-point steps' 0.01) on the view."""
+    for d, rays, frame_d in _surface_cases()[:6]:
+        exact = surfaces(centre_disparity(SCENE, frame_d), rays, frame_d, seeded=False, fast=False)
+        marched, seeded = (surfaces(d, rays, frame_d, seeded=s, fast=False) for s in (False, True))
+        if torch.equal(d, centre_disparity(SCENE, frame_d)):
+            assert torch.equal(seeded, marched), rays.describe()
+            # U(h) = -0.5 + h/15 along x: the ray h = p + q·u meets it at u = (p/15 - 0.5)/(1 - q/15)
+            slant = torch.linspace(-0.5, 0.5, 16).expand(1, 1, 16, 16)
+            (p, q), (py, qy) = (_flat(ray_lines(rays, torch.tensor([rays.z], dtype=torch.float64), frame_d, axis))
+                                for axis in (0, 1))
+            meets = ((p / 15 - 0.5) / (1 - q / 15)).float()[:, None]
+
+            def on_view(p, q):  # between the map's ends: not the view's edge continued (what the march reads there)
+                return ((p[..., None] + q[..., None] * torch.tensor([-0.5, 0.5], dtype=p.dtype)) - 7.5).abs().amax(-1) \
+                    <= 7.5
+
+            inside = on_view(p, q)[:, None, :] & on_view(py, qy)[:, :, None]
+            assert float(inside.float().mean()) > 0.4
+            for seeded in (True, False):
+                alone = surfaces(slant, rays, frame_d, seeded=seeded, fast=False, count=1)
+                share = float(((alone - meets).abs() < 0.01)[inside].float().mean())
+                assert share > 0.95 if seeded else share < 0.25, (rays.describe(), seeded, share)
+        else:
+            def rms(u):
+                return float((u - exact).square().mean().sqrt())
+            assert rms(seeded) < 1.05 * rms(marched), rays.describe()
+            assert float(((seeded - marched).abs() < 1e-3).float().mean()) > 0.75, rays.describe()
+
+
+@pytest.mark.skipif(not depth_kernel.available(), reason="the C++ depth kernel is not built here")
+def test_the_kernels_splat_seed_agrees_with_the_torch_path():
+    """The C++ kernel's seeded surface (the splat, the seed's check, the fixed point, the march where it fails) is
+    the torch path's, on every case and an empty batch; the door refuses directions that do not divide the rays."""
+    for d, rays, frame_d in _surface_cases():
+        for seeded in (False, True):
+            fast, slow = (surfaces(d, rays, frame_d, seeded=seeded, fast=f) for f in (True, False))
+            assert torch.allclose(fast, slow, atol=1e-6), (rays.describe(), seeded)
+    d, rays, frame_d = _surface_cases()[2]
+    assert surfaces(d[:0], rays, frame_d, seeded=True, fast=True, count=1).shape == (0, *rays.image_shape)
+    state = depth_kernel.Surface(d, _edges(d), _ends(d, 1.0), REFINE_STEPS, VISIBILITY_TOLERANCE, 1.0, None)
+    lines = (torch.zeros(1, 12), torch.ones(1, 12))
+    for bad in ((5, 3), (3, 0), (0, 3), (3.0, 3)):
+        with pytest.raises(ValueError, match="directions must be None or two positive integers dividing"):
+            depth_kernel.surface(state, lines, lines, 4, bad)
 
 
 @pytest.mark.skipif(not depth_kernel.available(), reason="the C++ depth kernel is not built here")

@@ -1,13 +1,15 @@
-// lftorch's depth-guided way back (lftorch/depth_translation.py): the surface a ray meets (the march through the
-// disparity range, then false position; one ray at a time) and the visibility-weighted sum over its direction taps
-// (given each ray's surface; RAYS rays of a row at a time). It follows the torch path's arithmetic operation for
-// operation in float32 (the same reads, the same order of sums), so that both give the same surfaces and the same
-// sums up to an ulp of exp (exp_rays, not std::exp); the torch path is the autograd path, this one the fast path
-// where no gradient is needed. A ray stops marching at the first surface it meets (the torch path marches every ray
-// to the end and keeps the first).
+// lftorch's depth-guided way back (lftorch/depth_translation.py): the surface a ray meets (the map splatted onto
+// the rays' directions for a seed the map confirms, else the march through the disparity range; then the fixed
+// point) and the visibility-weighted sum over its direction taps (given each ray's surface; RAYS rays of a row at a
+// time). It follows the torch path's arithmetic operation for operation in float32 (the same reads, the same order of
+// sums), so that both give the same surfaces and the same sums up to an ulp of exp (exp_rays, not std::exp); the
+// torch path is the autograd path, this one the fast path where no gradient is needed. A ray stops marching at the
+// first surface it meets (the torch path marches every ray to the end and keeps the first).
 // Threads: the rays' rows (b, r) are split into one contiguous block per thread (std::thread). The taps' positions
 // and weights go RAYS rays at a time, a tap's channels four at a time (GCC/clang vector types: element-wise, so each
-// value is rounded as in the scalar order, in every build).
+// value is rounded as in the scalar order, in every build). Seeded rays go eight of a row at a time where the build
+// has AVX2 (the seed's check and the fixed point; each lane's operations the scalar ones, so every path gives the
+// same bits: tests/test_kernel_paths.py).
 // Errors never cross the C ABI: the entry points catch every C++ exception and return a status with a message.
 #include "c_abi.h"
 
@@ -20,6 +22,10 @@
 #include <new>
 #include <thread>
 #include <vector>
+
+#if defined(__AVX2__)
+#include <immintrin.h>
+#endif
 
 namespace {
 
@@ -123,10 +129,15 @@ float nearest_under(const Surface& s, int64_t b, float px, float qx, float py, f
     return bound;
 }
 
-// The disparity of the surface the ray h = p + q·u meets first (surface_disparity).
-float surface(const Surface& s, int64_t b, float px, float qx, float py, float qy) {
+// What the march finds on one ray: the step [lo, hi] it met a surface in, or the far side `hidden` where none.
+struct Bracket {
+    bool found;
+    float lo, hi, hidden;
+};
+
+// The march of the ray h = p + q·u through the map's disparity range (surface_disparity's).
+Bracket march(const Surface& s, int64_t b, float px, float qx, float py, float qy) {
     const float* disp = s.disp + b * s.ny * s.nx;
-    const uint8_t* edge = s.edge + b * s.ny * s.nx;
     const float near = s.nearest[b], far = s.farthest[b];
     const float span = far - near;
     float lo = far, hi = far, hidden = far;
@@ -142,7 +153,7 @@ float surface(const Surface& s, int64_t b, float px, float qx, float py, float q
     const int64_t start = std::partition_point(s.shares, s.shares + s.count, [&](float share) {
                               return s.nearer * (near + span * share) > bound;
                           }) - s.shares;
-    if (start == s.count) return hidden;  // (a map nearer than itself: never, but no read strays)
+    if (start == s.count) return {false, lo, hi, hidden};  // (a map nearer than itself: never, but no read strays)
     if (start > 0) {
         u0 = near + span * s.shares[start - 1];
         v0 = at(u0);
@@ -168,14 +179,256 @@ float surface(const Surface& s, int64_t b, float px, float qx, float py, float q
         }
         u0 = u, v0 = v, g0 = g;
     }
-    if (!found) return hidden;
-    // the fixed point from the surface found, while it stays within the tolerance of the step
+    return {found, lo, hi, hidden};
+}
+
+// The fixed point u <- U(p + q·u) from lo, while it stays within the tolerance of the step [lo, hi]; `held`: whether
+// every step stayed.
+float settle(const Surface& s, int64_t b, float px, float qx, float py, float qy, float lo, float hi, bool& held) {
+    const float* disp = s.disp + b * s.ny * s.nx;
+    const uint8_t* edge = s.edge + b * s.ny * s.nx;
     float u = lo;
+    held = true;
     for (int64_t step = 0; step < s.steps; ++step) {
         const float ahead = smooth(s, disp, edge, px + qx * u, py + qy * to_y(s, u));
-        if (s.nearer * (ahead - lo) >= -s.tolerance && s.nearer * (hi - ahead) >= -s.tolerance) u = ahead;
+        if (!(s.nearer * (ahead - lo) >= -s.tolerance && s.nearer * (hi - ahead) >= -s.tolerance)) {
+            held = false;  // u stays as it is, so every later step reads the same and stays out too
+            break;
+        }
+        u = ahead;
     }
     return u;
+}
+
+// The disparity of the surface the ray h = p + q·u meets first, by the march (surface_disparity).
+float surface(const Surface& s, int64_t b, float px, float qx, float py, float qy) {
+    const Bracket m = march(s, b, px, qx, py, qy);
+    bool held;
+    return m.found ? settle(s, b, px, qx, py, qy, m.lo, m.hi, held) : m.hidden;
+}
+
+// Whether the ray h = p + q·u stays on the view between the map's ends (else it meets the map's edge continued).
+bool on_view(const Surface& s, int64_t b, float px, float qx, float py, float qy) {
+    const float last_x = static_cast<float>(s.nx - 1), last_y = static_cast<float>(s.ny - 1);
+    for (const float end : {s.nearest[b], s.farthest[b]}) {
+        const float hx = px + qx * end, hy = py + qy * to_y(s, end);
+        if (!(hx >= 0 && hx <= last_x && hy >= 0 && hy <= last_y)) return false;
+    }
+    return true;
+}
+
+// The same from the splat's seed `w` (its disparity times `nearer`; -inf: none): where the ray stays on the view,
+// the map has the seed's disparity within the tolerance at the ray's point of that disparity and the fixed point from
+// there stays, that; else the march.
+float seeded_surface(const Surface& s, int64_t b, float px, float qx, float py, float qy, float w) {
+    if (std::isfinite(w) && on_view(s, b, px, qx, py, qy)) {
+        const float seed = s.nearer * w;
+        const float value = read_nearest(s.disp + b * s.ny * s.nx, s.ny, s.nx, px + qx * seed,
+                                         py + qy * to_y(s, seed));
+        bool held;
+        const float u = settle(s, b, px, qx, py, qy, value, value, held);
+        if (std::fabs(value - seed) <= s.tolerance && held) return u;
+    }
+    return surface(s, b, px, qx, py, qy);
+}
+
+
+#if defined(__AVX2__)
+// Eight rays of one row at a time (AVX2, also on the AVX-512 path): the functions above lane by lane, each operation
+// the scalar one in float32 (-ffp-contract=off: no fused multiply-add), so every lane is the scalar code's bit for
+// bit. The map's reads go through an index array (no hardware gathers: see fused.cpp's load8).
+
+// clamp: v > 0 ? (v < hi ? v : hi) : 0, NaN to 0
+inline __m256 clamp8(__m256 v, float hi) {
+    const __m256 top = _mm256_set1_ps(hi);
+    return _mm256_and_ps(_mm256_blendv_ps(top, v, _mm256_cmp_ps(v, top, _CMP_LT_OQ)),
+                         _mm256_cmp_ps(v, _mm256_setzero_ps(), _CMP_GT_OQ));
+}
+
+inline __m256 to_y8(const Surface& s, __m256 u) {
+    if (!s.has_y) return u;
+    return _mm256_div_ps(_mm256_add_ps(_mm256_mul_ps(_mm256_set1_ps(s.ya), u), _mm256_set1_ps(s.yb)),
+                         _mm256_add_ps(_mm256_mul_ps(_mm256_set1_ps(s.yc), u), _mm256_set1_ps(s.yd)));
+}
+
+// map[index[k]] for the eight lanes
+inline __m256 read8(const float* map, __m256i index) {
+    alignas(32) int32_t at[8];
+    alignas(32) float v[8];
+    _mm256_store_si256(reinterpret_cast<__m256i*>(at), index);
+    for (int k = 0; k < 8; ++k) v[k] = map[at[k]];
+    return _mm256_load_ps(v);
+}
+
+// the index y·nx + x of the nearest hogel of the clamped positions (ties to even, as std::nearbyint)
+inline __m256i nearest8(const Surface& s, __m256 cx, __m256 cy) {
+    constexpr int even = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
+    const __m256i x = _mm256_cvttps_epi32(_mm256_round_ps(cx, even));
+    const __m256i y = _mm256_cvttps_epi32(_mm256_round_ps(cy, even));
+    return _mm256_add_epi32(_mm256_mullo_epi32(y, _mm256_set1_epi32(static_cast<int32_t>(s.nx))), x);
+}
+
+// smooth: U read bilinearly, at the nearest hogel across an occluding edge
+inline __m256 smooth8(const Surface& s, const float* disp, const uint8_t* edge, __m256 hx, __m256 hy) {
+    const __m256 x = clamp8(hx, static_cast<float>(s.nx - 1)), y = clamp8(hy, static_cast<float>(s.ny - 1));
+    const __m256i near = nearest8(s, x, y);
+    alignas(32) int32_t at[8];
+    alignas(32) float on_edge[8];
+    _mm256_store_si256(reinterpret_cast<__m256i*>(at), near);
+    for (int k = 0; k < 8; ++k) on_edge[k] = edge[at[k]] > 0 ? 1.0f : 0.0f;
+    const __m256 x0 = _mm256_floor_ps(x), y0 = _mm256_floor_ps(y);
+    const __m256 fx = _mm256_sub_ps(x, x0), fy = _mm256_sub_ps(y, y0), one = _mm256_set1_ps(1.0f);
+    const __m256i ix = _mm256_cvttps_epi32(x0), iy = _mm256_cvttps_epi32(y0), step = _mm256_set1_epi32(1);
+    const __m256i jx = _mm256_min_epi32(_mm256_add_epi32(ix, step), _mm256_set1_epi32(static_cast<int32_t>(s.nx - 1)));
+    const __m256i jy = _mm256_min_epi32(_mm256_add_epi32(iy, step), _mm256_set1_epi32(static_cast<int32_t>(s.ny - 1)));
+    const __m256i width = _mm256_set1_epi32(static_cast<int32_t>(s.nx));
+    const __m256i top_row = _mm256_mullo_epi32(iy, width), bottom_row = _mm256_mullo_epi32(jy, width);
+    const __m256 gx = _mm256_sub_ps(one, fx), gy = _mm256_sub_ps(one, fy);
+    const __m256 top = _mm256_add_ps(_mm256_mul_ps(read8(disp, _mm256_add_epi32(top_row, ix)), gx),
+                                     _mm256_mul_ps(read8(disp, _mm256_add_epi32(top_row, jx)), fx));
+    const __m256 bottom = _mm256_add_ps(_mm256_mul_ps(read8(disp, _mm256_add_epi32(bottom_row, ix)), gx),
+                                        _mm256_mul_ps(read8(disp, _mm256_add_epi32(bottom_row, jx)), fx));
+    const __m256 bilinear = _mm256_add_ps(_mm256_mul_ps(top, gy), _mm256_mul_ps(bottom, fy));
+    return _mm256_blendv_ps(bilinear, read8(disp, near),
+                            _mm256_cmp_ps(_mm256_load_ps(on_edge), _mm256_setzero_ps(), _CMP_GT_OQ));
+}
+
+// seeded_surface's seed, check and fixed point for the eight rays (px, qx; py, qy: the row's) from the seeds w: the
+// settled disparities, and in `held` the lanes whose seed holds (the others are marched by the caller).
+inline __m256 seeded8(const Surface& s, int64_t b, __m256 px, __m256 qx, float py, float qy, __m256 w, __m256& held) {
+    const float* disp = s.disp + b * s.ny * s.nx;
+    const uint8_t* edge = s.edge + b * s.ny * s.nx;
+    const __m256 sign = _mm256_set1_ps(-0.0f), infinite = _mm256_set1_ps(INFINITY);
+    const __m256 zero = _mm256_setzero_ps(), last_x = _mm256_set1_ps(static_cast<float>(s.nx - 1));
+    const float last_y = static_cast<float>(s.ny - 1);
+    __m256 ok = _mm256_cmp_ps(_mm256_andnot_ps(sign, w), infinite, _CMP_LT_OQ);  // std::isfinite
+    for (const float end : {s.nearest[b], s.farthest[b]}) {  // on_view
+        const __m256 hx = _mm256_add_ps(px, _mm256_mul_ps(qx, _mm256_set1_ps(end)));
+        const float hy = py + qy * to_y(s, end);
+        ok = _mm256_and_ps(ok, _mm256_cmp_ps(hx, zero, _CMP_GE_OQ));
+        ok = _mm256_and_ps(ok, _mm256_cmp_ps(hx, last_x, _CMP_LE_OQ));
+        if (!(hy >= 0 && hy <= last_y)) ok = zero;
+    }
+    const __m256 nearer = _mm256_set1_ps(s.nearer), tolerance = _mm256_set1_ps(s.tolerance);
+    const __m256 seed = _mm256_mul_ps(nearer, w);
+    const __m256 x = clamp8(_mm256_add_ps(px, _mm256_mul_ps(qx, seed)), static_cast<float>(s.nx - 1));
+    const __m256 hy = _mm256_add_ps(_mm256_set1_ps(py), _mm256_mul_ps(_mm256_set1_ps(qy), to_y8(s, seed)));
+    const __m256 y = clamp8(hy, last_y);
+    const __m256 value = read8(disp, nearest8(s, x, y));
+    ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_andnot_ps(sign, _mm256_sub_ps(value, seed)), tolerance, _CMP_LE_OQ));
+    // settle from lo = hi = value
+    const __m256 below = _mm256_xor_ps(sign, tolerance);  // -tolerance
+    __m256 u = value;
+    held = ok;
+    for (int64_t step = 0; step < s.steps && _mm256_movemask_ps(held); ++step) {
+        const __m256 ahead = smooth8(s, disp, edge, _mm256_add_ps(px, _mm256_mul_ps(qx, u)),
+                                     _mm256_add_ps(_mm256_set1_ps(py), _mm256_mul_ps(_mm256_set1_ps(qy), to_y8(s, u))));
+        const __m256 in = _mm256_and_ps(
+            _mm256_cmp_ps(_mm256_mul_ps(nearer, _mm256_sub_ps(ahead, value)), below, _CMP_GE_OQ),
+            _mm256_cmp_ps(_mm256_mul_ps(nearer, _mm256_sub_ps(value, ahead)), below, _CMP_GE_OQ));
+        held = _mm256_and_ps(held, in);
+        u = _mm256_blendv_ps(u, ahead, held);
+    }
+    return u;
+}
+#endif
+
+// One row of rays (px, qx: its columns; py, qy: the row's) from the seeds w, into out (w and out may be the same):
+// seeded_surface of each, eight at a time where the CPU has AVX2.
+void seeded_row(const Surface& s, int64_t b, const float* px, const float* qx, float py, float qy, const float* w,
+                int64_t cols, float* out) {
+    int64_t k = 0;
+#if defined(__AVX2__)
+    if (s.ny * s.nx <= INT32_MAX)  // (the lanes index the map in 32 bits)
+        for (; k + 8 <= cols; k += 8) {
+            __m256 held;
+            const __m256 u = seeded8(s, b, _mm256_loadu_ps(px + k), _mm256_loadu_ps(qx + k), py, qy,
+                                     _mm256_loadu_ps(w + k), held);
+            _mm256_storeu_ps(out + k, u);
+            for (int mask = ~_mm256_movemask_ps(held) & 0xff; mask; mask &= mask - 1) {
+                const int lane = __builtin_ctz(mask);
+                out[k + lane] = surface(s, b, px[k + lane], qx[k + lane], py, qy);
+            }
+        }
+#endif
+    for (; k < cols; ++k) out[k] = seeded_surface(s, b, px[k], qx[k], py, qy, w[k]);
+}
+
+// (p0, p1, q0, q1) of direction a's lines h = p + q·u along the hogel index i (p = p0 + p1·i, q = q0 + q1·i), from
+// the lines p, q (n hogels × count directions, hogel-major) (_hogel_affine).
+void hogel_affine(const float* p, const float* q, int64_t n, int64_t count, int64_t a, float* c) {
+    c[0] = p[a], c[2] = q[a];
+    c[1] = n == 1 ? 1.0f : p[count + a] - p[a];
+    c[3] = n == 1 ? 0.0f : q[count + a] - q[a];
+}
+
+// The hogel i (its index, a float) whose line h = p0 + p1·i + (q0 + q1·i)·u passes through h at disparity u,
+// rounded to the nearest (coefficients c of hogel_affine).
+inline float hogel_of(float h, const float* c, float u) {
+    return std::nearbyint((h - c[0] - c[2] * u) / (c[1] + c[3] * u));
+}
+
+#if defined(__AVX2__)
+// hogel_of for eight lanes
+inline __m256 hogel_of8(__m256 h, const float* c, __m256 u) {
+    const __m256 along = _mm256_sub_ps(_mm256_sub_ps(h, _mm256_set1_ps(c[0])), _mm256_mul_ps(_mm256_set1_ps(c[2]), u));
+    const __m256 across = _mm256_add_ps(_mm256_set1_ps(c[1]), _mm256_mul_ps(_mm256_set1_ps(c[3]), u));
+    return _mm256_round_ps(_mm256_div_ps(along, across), _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+}
+#endif
+
+// The centre view's points forward-warped onto one direction's hogels (hogels_y × hogels_x, coefficients cx, cy of
+// hogel_affine), the nearer winning: grid holds each hogel's nearest disparity times `nearer`, -inf where none
+// (_splat).
+void splat(const Surface& s, int64_t b, const float* cx, const float* cy, int64_t hogels_x, int64_t hogels_y,
+           float* grid) {
+    const float* disp = s.disp + b * s.ny * s.nx;
+    std::fill(grid, grid + hogels_y * hogels_x, -INFINITY);
+    const float last_x = static_cast<float>(hogels_x - 1), last_y = static_cast<float>(hogels_y - 1);
+    const auto put = [&](float ix, float iy, float u) {  // the point of disparity u onto hogel (ix, iy), if any
+        if (!(ix >= 0 && ix <= last_x && iy >= 0 && iy <= last_y)) return;
+        float& cell = grid[static_cast<int64_t>(iy) * hogels_x + static_cast<int64_t>(ix)];
+        cell = std::max(cell, s.nearer * u);
+    };
+    for (int64_t y = 0; y < s.ny; ++y) {
+        const float* row = disp + y * s.nx;
+        int64_t x = 0;
+#if defined(__AVX2__)
+        const __m256 lanes = _mm256_setr_ps(0, 1, 2, 3, 4, 5, 6, 7), hy = _mm256_set1_ps(static_cast<float>(y));
+        for (; x + 8 <= s.nx; x += 8) {  // eight points at a time, each lane the scalar operations
+            const __m256 u = _mm256_loadu_ps(row + x), u_y = to_y8(s, u);
+            const __m256 hx = _mm256_add_ps(_mm256_set1_ps(static_cast<float>(x)), lanes);  // (exact below 2^24)
+            alignas(32) float ix[8], iy[8], us[8];
+            _mm256_store_ps(ix, hogel_of8(hx, cx, u));
+            _mm256_store_ps(iy, hogel_of8(hy, cy, u_y));
+            _mm256_store_ps(us, u);
+            for (int k = 0; k < 8; ++k) put(ix[k], iy[k], us[k]);
+        }
+#endif
+        for (; x < s.nx; ++x) {
+            const float u = row[x], u_y = to_y(s, u);
+            put(hogel_of(static_cast<float>(x), cx, u), hogel_of(static_cast<float>(y), cy, u_y), u);
+        }
+    }
+}
+
+// Each hogel's seed from the splat's grid, into seeds: its 3×3 neighbourhood's nearest where that is nearer by more
+// than a jump (a crack: no point, or one from behind the surface), else its own (_splat). The neighbourhood's
+// maximum by rows, then by columns (rows: a row's maxima over three columns).
+void seed_grid(const float* grid, int64_t hogels_x, int64_t hogels_y, float jump, float* rows, float* seeds) {
+    for (int64_t y = 0; y < hogels_y; ++y)
+        for (int64_t x = 0; x < hogels_x; ++x) {
+            const float* at = grid + y * hogels_x + x;
+            const float left = x > 0 ? at[-1] : -INFINITY, right = x + 1 < hogels_x ? at[1] : -INFINITY;
+            rows[y * hogels_x + x] = std::max(std::max(left, at[0]), right);
+        }
+    for (int64_t y = 0; y < hogels_y; ++y)
+        for (int64_t x = 0; x < hogels_x; ++x) {
+            const float* at = rows + y * hogels_x + x;
+            const float up = y > 0 ? at[-hogels_x] : -INFINITY, down = y + 1 < hogels_y ? at[hogels_x] : -INFINITY;
+            const float nearest = std::max(std::max(up, at[0]), down), own = grid[y * hogels_x + x];
+            seeds[y * hogels_x + x] = nearest - own > jump ? nearest : own;
+        }
 }
 
 // One axis of the rays: their lines h = p + q·u, each (batch, n).
@@ -526,13 +779,45 @@ struct Marched {
 struct SurfaceCall {
     int64_t size;  // sizeof(SurfaceCall) as the caller laid it out
     Rays rays;
-    float* out;  // (batch, rows, cols)
+    int64_t dirs_x, dirs_y;  // > 0: the rays are whole directions, column h·dirs_x + a and row h·dirs_y + a, each
+                             // seeded by the splat; 0: every ray marched
+    float* out;              // (batch, rows, cols)
     int32_t threads;
 };
+
+// The rays of every direction (b, a_y, a_x) seeded by that direction's splat: first each direction's seeds into out
+// (one grid per thread), then each row of rays from its seeds, in place and contiguously.
+void run_seeded(const SurfaceCall& c, const Surface& s) {
+    const Rays& r = c.rays;
+    const int64_t hogels_x = r.cols / c.dirs_x, hogels_y = r.rows / c.dirs_y;
+    parallel(r.march.batch * c.dirs_y * c.dirs_x, c.threads, [&](int64_t first, int64_t last) {
+        std::vector<float> grid(hogels_y * hogels_x), rows(grid.size()), seeds(grid.size());
+        for (int64_t item = first; item < last; ++item) {
+            const int64_t b = item / (c.dirs_y * c.dirs_x), a_y = item / c.dirs_x % c.dirs_y, a_x = item % c.dirs_x;
+            float cx[4], cy[4];
+            hogel_affine(r.px + b * r.cols, r.qx + b * r.cols, hogels_x, c.dirs_x, a_x, cx);
+            hogel_affine(r.py + b * r.rows, r.qy + b * r.rows, hogels_y, c.dirs_y, a_y, cy);
+            splat(s, b, cx, cy, hogels_x, hogels_y, grid.data());
+            seed_grid(grid.data(), hogels_x, hogels_y, 2 * s.tolerance, rows.data(), seeds.data());
+            for (int64_t y = 0; y < hogels_y; ++y)
+                for (int64_t x = 0; x < hogels_x; ++x)
+                    c.out[(b * r.rows + y * c.dirs_y + a_y) * r.cols + x * c.dirs_x + a_x] = seeds[y * hogels_x + x];
+        }
+    });
+    parallel(r.march.batch * r.rows, c.threads, [&](int64_t first, int64_t last) {
+        for (int64_t item = first; item < last; ++item) {
+            const int64_t b = item / r.rows, row = item % r.rows;
+            float* out = c.out + item * r.cols;
+            seeded_row(s, b, r.px + b * r.cols, r.qx + b * r.cols, r.py[b * r.rows + row], r.qy[b * r.rows + row],
+                       out, r.cols, out);
+        }
+    });
+}
 
 void run_surface(const SurfaceCall& c) {
     const Rays& r = c.rays;
     const Marched m(r.march);
+    if (c.dirs_x > 0) return run_seeded(c, m.s);
     parallel(r.march.batch * r.rows, c.threads, [&](int64_t first, int64_t last) {
         for (int64_t item = first; item < last; ++item) {
             const int64_t b = item / r.rows, row = item % r.rows;
@@ -595,8 +880,12 @@ extern "C" {
 // Both entry points return 0 on success; 1 for arguments they do not take; 3 out of memory; 4 another C++ error;
 // 5 a call struct of another size. On 3 and 4 `message` (of `message_size` bytes) says what failed.
 
-// The surface each ray (b, r, k) meets: out (batch, R, K).
+// The surface each ray (b, r, k) meets: out (batch, R, K). 1 where dirs_x, dirs_y do not divide the columns and rows.
 int lftorch_depth_surface(const SurfaceCall* call, char* message, int64_t message_size) {
+    if (call->size == static_cast<int64_t>(sizeof(SurfaceCall)) &&
+        (call->dirs_x < 0 || call->dirs_y < 0 || (call->dirs_x > 0) != (call->dirs_y > 0) ||
+         (call->dirs_x > 0 && (call->rays.cols % call->dirs_x != 0 || call->rays.rows % call->dirs_y != 0))))
+        return 1;
     return guarded(run_surface, call, message, message_size);
 }
 
