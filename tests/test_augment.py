@@ -539,10 +539,54 @@ def test_gather_kernel_agrees_with_the_straightforward_path(dtype, boxed, shifte
     fast = maps.gather(source, index)
     assert maps._library() is not None, "the C++ gather kernel was not built"
     slow = maps._gather_torch(source, *maps._offsets(source, index)[:1], source.stride(1),
-                              *maps._offsets(source, index)[1:], index.weighted)
+                              *maps._offsets(source, index)[1:5], index.weighted)
     assert fast.dtype == dtype and fast.shape == (5, 3, 15, 15)
     tol = 1e-6 if index.weighted else 0
     torch.testing.assert_close(fast, slow, atol=tol * 200, rtol=tol)
+
+
+@pytest.mark.parametrize("dtype, still", [(torch.float32, False), (torch.float64, False), (torch.float32, True),
+                                          (torch.uint8, False)])
+def test_the_validity_image_made_with_the_data_is_the_map_s_own(dtype, still):
+    """gather_valid: the data as gather makes them and the validity image as IndexMap.valid multiplies it (values,
+    dtype, shape) — written in the kernel's pass for a weighted float32/float64 map, made beside it for a copy (a
+    refocus by no shift: one tap of weight 1 per axis, every ray with data) and on the torch path (uint8 refocused)."""
+    index = _random_map(5, shifted=True)[0]
+    if still:
+        shift = next(s for s in index.steps if isinstance(s, maps.Shift))
+        index = maps.IndexMap(index.source_hogels, index.source_directions, index.batch, tuple(
+            maps.Shift(s.hogels, s.directions, np.zeros(5), s.mode) if s is shift else s for s in index.steps))
+    assert index.weighted != still
+    source = (torch.rand(1, 3, 60, 60) * 200).to(dtype).expand(5, -1, -1, -1)
+    data, valid = maps.gather_valid(source, index)
+    want = index.valid(dtype)
+    assert valid.dtype == dtype and valid.shape == want.shape == (5, 1, 15, 15) and valid.is_contiguous()
+    assert torch.equal(valid, want) and (0 < float(want.double().mean()) < 1) != still  # rays without data or not
+    assert torch.equal(data, maps.gather(source, index))
+
+
+def test_the_gather_s_threads_map_a_fresh_output_and_agree_with_one_thread():
+    """A batch of 12 MB of data and 4 MB of validity (about the bench's refocus size): mapped up front by the
+    kernel's threads where fresh, each thread's planes as one thread makes them, bit for bit; the validity the map's
+    own (patches wider than high: rows and columns not interchangeable)."""
+    hogels, directions, size = (64, 64), (9, 9), (32, 24)
+    g = torch.Generator().manual_seed(3)
+    corner = torch.stack([torch.randint(0, 33, (16,), generator=g), torch.randint(0, 41, (16,), generator=g)])
+    index = maps.IndexMap.identity(16, hogels, directions).then(
+        FN.window_step(16, hogels, directions, size, corner[0], corner[1], torch.ones(16, dtype=torch.long),
+                       "subsample")).then(
+        maps.Shift(size, directions, (torch.rand(16, generator=g).double() * 2 - 1).numpy(), "bilinear"))
+    source = torch.rand(1, 3, 576, 576, generator=g).expand(16, -1, -1, -1)
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        one = maps.gather_valid(source, index)
+        torch.set_num_threads(2)
+        two = maps.gather_valid(source, index)
+    finally:
+        torch.set_num_threads(before)
+    assert one[0].shape == (16, 3, 216, 288) and torch.equal(one[0], two[0])
+    assert torch.equal(one[1], index.valid()) and torch.equal(two[1], index.valid())
 
 
 def test_integer_data_is_box_filtered_and_refocused_in_float_and_rounded_back():

@@ -55,7 +55,7 @@ from ..translation import MODES
 from ..translation import translate as _translate_lf
 from . import functional as FN
 from .functional import Frames, _mirrored, _transposed, rot90_ops
-from .maps import IndexMap, Shift, Step, gather, gather_maps
+from .maps import IndexMap, Shift, Step, gather, gather_maps, gather_valid
 
 __all__ = [
     "LightFieldAugmentation",
@@ -168,10 +168,10 @@ class _Batch:
             return self._turn_applied().materialized()
         if self.index is None:
             return self
-        if self.valid is None:
-            valid = self.index.valid(self.source.dtype)
+        if self.valid is None:  # the map's own validity (a refocus), made with the data
+            source, valid = gather_valid(self.source, self.index)
         else:  # (a map folds a refocus only where no ray lacks data so far)
-            valid = gather(self.valid, self.index)
+            source, valid = gather(self.source, self.index), gather(self.valid, self.index)
             if self.index.weighted:  # a box-filtered ray has data where all its taps had
                 valid = (valid >= 1 - 1e-6).to(self.valid.dtype)
         disp, mask = gather_maps((self.disparity, self.mask), self.index)
@@ -180,7 +180,7 @@ class _Batch:
             change = lambda t: t.to(disp.device, disp.dtype).view(-1, 1, 1, 1)  # noqa: E731
             disp = disp if self.scale is None else disp * change(self.scale)
             disp = disp if self.offset is None else disp + change(self.offset)
-        return _Batch(gather(self.source, self.index), valid, disp, mask, self.frames)
+        return _Batch(source, valid, disp, mask, self.frames)
 
 
 def _applied(params: Dict[str, Tensor]) -> Tensor:

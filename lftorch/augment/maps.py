@@ -39,9 +39,11 @@ from torch import Tensor
 
 from ..kernels.build import load
 from ..kernels.fused import _call
+from ..kernels.output import new_output
 from ..kernels.taps import BAND_SLACK, CUBIC_A, TAPS_PER_AXIS, line_taps
 
-__all__ = ["IndexMap", "Step", "Shift", "Lines", "Offsets", "table_offsets", "built_offsets", "gather", "gather_maps"]
+__all__ = ["IndexMap", "Step", "Shift", "Lines", "Offsets", "table_offsets", "built_offsets", "gather", "gather_valid",
+           "gather_maps"]
 
 Pair = Tuple[int, int]
 
@@ -451,16 +453,16 @@ def _step_terms(step: Optional[Step], batch: int, keep: list) -> "_StepTerms":
 
 
 def _offsets(t: Tensor, index: IndexMap, per_direction: bool = True):
-    """``(base (B,), row offsets (B, R, Tr), row weights, column offsets (B, Q, Tc), column weights)`` of ``index``
-    on ``t``, in elements of ``t``'s storage from its first element (numpy, int64 and float64; label tables have
-    one tap and no weights: ``None``)."""
+    """``(base (B,), row offsets (B, R, Tr), row weights, column offsets (B, Q, Tc), column weights, valid)`` of
+    ``index`` on ``t``, in elements of ``t``'s storage from its first element (numpy, int64 and float64; label
+    tables have one tap and no weights: ``None``); ``valid``: :attr:`Offsets.valid` (``None`` for labels)."""
     strides = (t.stride(3), t.stride(2))
     base = np.arange(index.batch, dtype=np.int64) * t.stride(0)
     if not per_direction:
         col, row = index._any_offsets().labels(strides)
-        return base, row, None, col, None
+        return base, row, None, col, None, None
     tables = index.offsets(strides)
-    return base, tables.offset[1], tables.weight[1], tables.offset[0], tables.weight[0]
+    return base, tables.offset[1], tables.weight[1], tables.offset[0], tables.weight[0], tables.valid
 
 
 def gather(t: Tensor, index: IndexMap, per_direction: bool = True) -> Tensor:
@@ -468,28 +470,50 @@ def gather(t: Tensor, index: IndexMap, per_direction: bool = True) -> Tensor:
     hogel-indexed maps ``(B, C, Ny, Nx)`` (labels: their one tap, no weights). Returns a new contiguous tensor
     ``(B, C, h·ay, w·ax)`` (or ``(B, C, h, w)``) of ``t``'s dtype. ``t`` may be any strided view (an expanded
     batch of one scene costs nothing)."""
+    return _gather(t, index, per_direction, False)[0]
+
+
+def gather_valid(t: Tensor, index: IndexMap) -> Tuple[Tensor, Optional[Tensor]]:
+    """:func:`gather` of the integral images ``t`` and, with it, ``index.valid(t.dtype)`` (``(B, 1, h·ay, w·ax)``,
+    a new contiguous tensor, or ``None`` where the map has no refocus): on the C++ kernel both are written in one
+    pass, their fresh pages mapped together by its threads."""
+    return _gather(t, index, True, True)
+
+
+def _gather(t: Tensor, index: IndexMap, per_direction: bool, with_valid: bool) -> Tuple[Tensor, Optional[Tensor]]:
+    """:func:`gather`, and the map's validity image where ``with_valid`` (else ``None``)."""
     (nx, ny), (ax, ay) = index.source_hogels, index.source_directions
     shape = (ny * ay, nx * ax) if per_direction else (ny, nx)
     if t.ndim != 4 or t.shape[0] != index.batch or tuple(t.shape[-2:]) != shape:
         raise ValueError(f"gather: expected ({index.batch}, C, {shape[0]}, {shape[1]}), got {tuple(t.shape)}")
-    base, row, row_w, col, col_w = _offsets(t, index, per_direction)
+    base, row, row_w, col, col_w, valid = _offsets(t, index, per_direction)
+    valid = valid if with_valid else None
     weighted = per_direction and index.weighted
     lib = _library()
     if lib is not None and t.device.type == "cpu" and not (t.requires_grad and torch.is_grad_enabled()):
         kind = (1 if t.dtype == torch.float32 else 2 if t.dtype == torch.float64 else -1) if weighted else 0
         if kind >= 0 and not t.dtype.is_complex:
-            out = torch.empty(t.shape[0], t.shape[1], row.shape[1], col.shape[1], dtype=t.dtype)
+            out, fresh = new_output((t.shape[0], t.shape[1], row.shape[1], col.shape[1]), t.dtype)
+            # the kernel writes the validity image in float32 or float64 (a weighted map's); a copy's (a refocus
+            # by whole hogels) is made here
+            image, image_fresh = (None, False) if valid is None or kind == 0 else \
+                new_output((t.shape[0], 1, *out.shape[2:]), t.dtype)
             # (kept alive until the call returns; a copy's weights are not read: ~1.5 µs an address)
             needed = (base, row, col, row_w, col_w) if weighted else (base, row, col)
             arrays = [np.ascontiguousarray(a) for a in needed]
             base_at, row_at, col_at, *weights_at = (a.ctypes.data for a in arrays)
             row_w_at, col_w_at = weights_at or (None, None)
-            call = _GatherCall(0, kind, t.element_size(), torch.get_num_threads(), t.data_ptr(), out.data_ptr(),
-                               *out.shape, base_at, t.stride(1), row_at, row_w_at, row.shape[2], col_at, col_w_at,
-                               col.shape[2])
+            valid_rows, valid_cols = (None, None) if image is None else \
+                (np.ascontiguousarray(v, dtype=np.uint8) for v in (valid[1], valid[0]))
+            call = _GatherCall(0, kind, t.element_size(), torch.get_num_threads(), int(fresh or image_fresh),
+                               t.data_ptr(), out.data_ptr(), *out.shape, base_at, t.stride(1), row_at, row_w_at,
+                               row.shape[2], col_at, col_w_at, col.shape[2],
+                               *((None, None, None) if image is None else
+                                 (image.data_ptr(), valid_rows.ctypes.data, valid_cols.ctypes.data)))
             if _call(lib.lftorch_gather, call, "lftorch's gather kernel") == 0:
-                return out
-    return _gather_torch(t, base, t.stride(1), row, row_w, col, col_w, weighted)
+                return out, image if image is not None or valid is None else index.valid(t.dtype)
+    return (_gather_torch(t, base, t.stride(1), row, row_w, col, col_w, weighted),
+            None if valid is None else index.valid(t.dtype))
 
 
 def _gather_torch(t: Tensor, base: np.ndarray, stride_c: int, row: np.ndarray, row_w: np.ndarray, col: np.ndarray,
@@ -525,11 +549,13 @@ class _GatherCall(ctypes.Structure):
     """gather.cpp's GatherCall, field for field."""
 
     _fields_ = [("size", ctypes.c_int64), ("kind", ctypes.c_int32), ("element_size", ctypes.c_int32),
-                ("threads", ctypes.c_int32), ("src", ctypes.c_void_p), ("out", ctypes.c_void_p),
+                ("threads", ctypes.c_int32), ("fresh", ctypes.c_int32), ("src", ctypes.c_void_p),
+                ("out", ctypes.c_void_p),
                 *((n, ctypes.c_int64) for n in ("batch", "channels", "rows", "cols")), ("base", ctypes.c_void_p),
                 ("channel_stride", ctypes.c_int64), ("row_offset", ctypes.c_void_p), ("row_weight", ctypes.c_void_p),
                 ("row_taps", ctypes.c_int64), ("col_offset", ctypes.c_void_p), ("col_weight", ctypes.c_void_p),
-                ("col_taps", ctypes.c_int64)]
+                ("col_taps", ctypes.c_int64), ("valid", ctypes.c_void_p), ("valid_rows", ctypes.c_void_p),
+                ("valid_cols", ctypes.c_void_p)]
 
 
 class _StepTerms(ctypes.Structure):

@@ -16,13 +16,15 @@
 // output columns are source rows), the kernel makes the transposed rows instead — 16 at a time, into a strip that
 // stays in L1 — and writes them into the output transposed, in 8 × 8 tiles (AVX2 registers for 4-byte elements on
 // the avx2 and avx512 paths of build.py, plain C++ otherwise). Every line's source segment is prefetched (into L2)
-// four lines ahead. Threads: the output planes (b, c), taken one at a time by each (std::thread, see parallel()).
+// four lines ahead. Threads: the output planes (b, c) and the validity planes, taken one at a time by each of the
+// kept threads (lftorch/kernels/pool.h, see parallel()), a fresh output mapped by all of them first.
 //
 // lftorch_gather_tables builds those tables (offsets and weights per output row and column) from each step's affine
 // terms and a refocus's shifts, as maps.py's numpy walk does, bit for bit (see "the tables" below).
 //
 // Errors never cross the C ABI: the entry points catch every C++ exception and return a status with a message.
 #include "c_abi.h"
+#include "pool.h"
 
 #include <algorithm>
 #include <atomic>
@@ -31,8 +33,8 @@
 #include <cstdio>
 #include <cstring>
 #include <exception>
-#include <memory>
 #include <new>
+#include <sys/mman.h>
 #include <thread>
 #include <type_traits>
 #include <vector>
@@ -50,6 +52,7 @@ struct GatherCall {
                    // 2 weighted float64
     int32_t element_size;
     int32_t threads;
+    int32_t fresh;  // the outputs were just allocated (lftorch.kernels.output.new_output): mapped up front
     const void* src;
     void* out;
     int64_t batch, channels, rows, cols;
@@ -61,6 +64,9 @@ struct GatherCall {
     const int64_t* col_offset;  // (batch, cols, col_taps)
     const double* col_weight;   // (batch, cols, col_taps), null for a copy
     int64_t col_taps;
+    void* valid;                // (batch, 1, rows, cols) of the weighted output's type, or null: not asked for
+    const uint8_t* valid_rows;  // (batch, rows): whether an output row has data
+    const uint8_t* valid_cols;  // (batch, cols)
 };
 
 // One sample's tables as lines of an oriented plane: `lines` lines of `width` samples; line l reads the source at
@@ -306,48 +312,67 @@ void run_planes(const GatherCall& job, int64_t first, int64_t last) {
     }
 }
 
-// The planes are handed out one at a time from a shared counter: every thread, the caller's included, takes the
-// next until none is left, and the call returns once every plane taken is done. Helpers are detached, so that one
-// the system has not yet scheduled (a busy machine) never delays the call: it finds no plane left and exits,
-// touching only the shared counters.
-struct Shared {
-    GatherCall job;
-    void (*body)(const GatherCall&, int64_t, int64_t);
-    int64_t total;
-    std::atomic<int64_t> next{0}, done{0};
-    std::atomic<bool> failed{false};
-};
-
-void take_planes(const std::shared_ptr<Shared>& shared) {
-    for (int64_t plane; (plane = shared->next.fetch_add(1)) < shared->total; shared->done.fetch_add(1)) {
-        try {
-            shared->body(shared->job, plane, plane + 1);
-        } catch (...) {
-            shared->failed = true;
-        }
+// The validity image of sample b (`valid`, of the weighted output's type T): valid[b, 0, r, q] = valid_rows[b, r] *
+// valid_cols[b, q], as maps.py's IndexMap.valid multiplies them (1 or 0), written in the kernel's pass so that its
+// fresh pages are mapped up front with the output's.
+template <typename T>
+void valid_plane(const GatherCall& job, int64_t b) {
+    const uint8_t* rows = job.valid_rows + b * job.rows;
+    const uint8_t* cols = job.valid_cols + b * job.cols;
+    T* to = static_cast<T*>(job.valid) + b * job.rows * job.cols;
+    for (int64_t r = 0; r < job.rows; ++r, to += job.cols) {
+        const T row = rows[r] ? T(1) : T(0);
+        for (int64_t q = 0; q < job.cols; ++q) to[q] = row * T(cols[q] ? 1 : 0);
     }
 }
 
-void parallel(const GatherCall& job, void (*body)(const GatherCall&, int64_t, int64_t)) {
-    auto shared = std::make_shared<Shared>();
-    shared->job = job;
-    shared->body = body;
-    shared->total = job.batch * job.channels;  // whole planes (b, c)
-    // a thread costs ~50 µs to start: give each at least ~64k output samples
-    const int64_t useful = std::max<int64_t>(1, job.batch * job.channels * job.rows * job.cols / 65536);
-    const int64_t n = std::max<int64_t>(1, std::min<int64_t>({job.threads, useful, shared->total}));
-    for (int64_t t = 1; t < n; ++t) {
-        try {
-            std::thread(take_planes, shared).detach();
-        } catch (...) {  // no thread to be had: the others (or the caller alone) take its planes
-            break;
-        }
-    }
-    take_planes(shared);
-    while (shared->done.load() < shared->total) std::this_thread::yield();
-    if (shared->failed) throw std::bad_alloc();
+// Map `[data, data + bytes)`'s share `share` of `shares` (page-aligned cuts; the last share to the end) before any
+// of it is written: the operating system zeroes each page of a fresh output as it maps it, and threads that write
+// neighbouring planes fault on the same (huge) page, each waiting for the other's zeroing; with each thread mapping
+// a contiguous share first, they zero at once (as fused.cpp's populate_share). MADV_POPULATE_WRITE (Linux 5.14+)
+// maps the pages as a write would, without changing their contents; where it is missing or refused, the pages are
+// mapped as they are written.
+void populate_share(void* data, int64_t bytes, int64_t share, int64_t shares) {
+#ifdef MADV_POPULATE_WRITE
+    const uintptr_t page = 4096, start = reinterpret_cast<uintptr_t>(data);
+    const uintptr_t begin = (start + bytes * share / shares) & ~(page - 1);
+    const uintptr_t end = share + 1 == shares ? start + bytes : (start + bytes * (share + 1) / shares) & ~(page - 1);
+    if (end > begin) madvise(reinterpret_cast<void*>(begin), end - begin, MADV_POPULATE_WRITE);
+#endif
 }
 
+// Fresh outputs from this size on are mapped up front (a huge page: below it there is little to map).
+constexpr int64_t populate_bytes = 2 << 20;
+
+// The work items are the output planes (b, c), then (where asked) the batch's validity planes, handed out one at a
+// time from a shared counter to the caller and up to threads - 1 kept threads (lftorch/kernels/pool.h): a thread
+// the system refuses, or one not yet scheduled on a busy machine, leaves its items to the others. A fresh output is
+// first mapped by all of them, in shares taken from a counter too.
+void parallel(const GatherCall& job, void (*body)(const GatherCall&, int64_t, int64_t),
+              void (*valid)(const GatherCall&, int64_t)) {
+    const int64_t planes = job.batch * job.channels, items = planes + (valid != nullptr ? job.batch : 0);
+    const int64_t plane_bytes = job.rows * job.cols * job.element_size;
+    const int64_t out_bytes = planes * plane_bytes, valid_bytes = valid != nullptr ? job.batch * plane_bytes : 0;
+    // a helper costs ~10 µs to wake: give each at least ~64k output samples
+    const int64_t useful = std::max<int64_t>(1, items * job.rows * job.cols / 65536);
+    const int64_t n = std::max<int64_t>(1, std::min<int64_t>({job.threads, useful, items}));
+    const bool populate = job.fresh != 0 && out_bytes + valid_bytes >= populate_bytes;
+    std::atomic<int64_t> next_share{0}, mapped{0}, next{0};
+    auto work = [&] {
+        if (populate) {  // every share of both outputs mapped before any plane is written
+            for (int64_t share; (share = next_share.fetch_add(1)) < n; mapped.fetch_add(1)) {
+                populate_share(job.out, out_bytes, share, n);
+                if (valid_bytes > 0) populate_share(job.valid, valid_bytes, share, n);
+            }
+            while (mapped.load() < n) std::this_thread::yield();
+        }
+        for (int64_t item; (item = next.fetch_add(1)) < items;) {
+            if (item < planes) body(job, item, item + 1);
+            else valid(job, item - planes);
+        }
+    };
+    lftorch_pool::run_shared(n - 1, work);
+}
 
 // The instance of run_planes for this call, or null for arguments it does not take.
 void (*body_of(const GatherCall& c))(const GatherCall&, int64_t, int64_t) {
@@ -584,7 +609,12 @@ int lftorch_gather(const GatherCall* call, char* message, int64_t message_size) 
     if (c.batch * c.channels * c.rows * c.cols == 0) return 0;
     const auto body = body_of(c);
     if (body == nullptr) return 1;
-    return guard_c_abi([&] { parallel(c, body); }, "the gather's line buffers", message, message_size);
+    void (*valid)(const GatherCall&, int64_t) = nullptr;
+    if (c.valid != nullptr) {
+        if (c.kind == 0) return 1;  // a validity image comes with a refocus, which is weighted
+        valid = c.kind == 1 ? valid_plane<float> : valid_plane<double>;
+    }
+    return guard_c_abi([&] { parallel(c, body, valid); }, "the gather's line buffers", message, message_size);
 }
 
 }  // extern "C"
