@@ -24,6 +24,7 @@
 //
 // Errors never cross the C ABI: the entry points catch every C++ exception and return a status with a message.
 #include "c_abi.h"
+#include "pages.h"
 #include "pool.h"
 
 #include <algorithm>
@@ -34,7 +35,6 @@
 #include <cstring>
 #include <exception>
 #include <new>
-#include <sys/mman.h>
 #include <thread>
 #include <type_traits>
 #include <vector>
@@ -326,21 +326,6 @@ void valid_plane(const GatherCall& job, int64_t b) {
     }
 }
 
-// Map `[data, data + bytes)`'s share `share` of `shares` (page-aligned cuts; the last share to the end) before any
-// of it is written: the operating system zeroes each page of a fresh output as it maps it, and threads that write
-// neighbouring planes fault on the same (huge) page, each waiting for the other's zeroing; with each thread mapping
-// a contiguous share first, they zero at once (as fused.cpp's populate_share). MADV_POPULATE_WRITE (Linux 5.14+)
-// maps the pages as a write would, without changing their contents; where it is missing or refused, the pages are
-// mapped as they are written.
-void populate_share(void* data, int64_t bytes, int64_t share, int64_t shares) {
-#ifdef MADV_POPULATE_WRITE
-    const uintptr_t page = 4096, start = reinterpret_cast<uintptr_t>(data);
-    const uintptr_t begin = (start + bytes * share / shares) & ~(page - 1);
-    const uintptr_t end = share + 1 == shares ? start + bytes : (start + bytes * (share + 1) / shares) & ~(page - 1);
-    if (end > begin) madvise(reinterpret_cast<void*>(begin), end - begin, MADV_POPULATE_WRITE);
-#endif
-}
-
 // Fresh outputs from this size on are mapped up front (a huge page: below it there is little to map).
 constexpr int64_t populate_bytes = 2 << 20;
 
@@ -357,15 +342,12 @@ void parallel(const GatherCall& job, void (*body)(const GatherCall&, int64_t, in
     const int64_t useful = std::max<int64_t>(1, items * job.rows * job.cols / 65536);
     const int64_t n = std::max<int64_t>(1, std::min<int64_t>({job.threads, useful, items}));
     const bool populate = job.fresh != 0 && out_bytes + valid_bytes >= populate_bytes;
-    std::atomic<int64_t> next_share{0}, mapped{0}, next{0};
+    void* const data[] = {job.out, job.valid};
+    const int64_t bytes[] = {out_bytes, valid_bytes};
+    lftorch_pages::Together pages{data, bytes, valid != nullptr ? 2 : 1, n};
+    std::atomic<int64_t> next{0};
     auto work = [&] {
-        if (populate) {  // every share of both outputs mapped before any plane is written
-            for (int64_t share; (share = next_share.fetch_add(1)) < n; mapped.fetch_add(1)) {
-                populate_share(job.out, out_bytes, share, n);
-                if (valid_bytes > 0) populate_share(job.valid, valid_bytes, share, n);
-            }
-            while (mapped.load() < n) std::this_thread::yield();
-        }
+        if (populate) pages.map();  // every share of both outputs mapped before any plane is written
         for (int64_t item; (item = next.fetch_add(1)) < items;) {
             if (item < planes) body(job, item, item + 1);
             else valid(job, item - planes);
