@@ -320,9 +320,16 @@ void valid_plane(const GatherCall& job, int64_t b) {
     const uint8_t* rows = job.valid_rows + b * job.rows;
     const uint8_t* cols = job.valid_cols + b * job.cols;
     T* to = static_cast<T*>(job.valid) + b * job.rows * job.cols;
+    const T* valid_row = nullptr;  // the first row with data: every other one is a copy of it
     for (int64_t r = 0; r < job.rows; ++r, to += job.cols) {
-        const T row = rows[r] ? T(1) : T(0);
-        for (int64_t q = 0; q < job.cols; ++q) to[q] = row * T(cols[q] ? 1 : 0);
+        if (!rows[r]) {
+            std::fill(to, to + job.cols, T(0));
+        } else if (valid_row != nullptr) {
+            std::memcpy(to, valid_row, job.cols * sizeof(T));
+        } else {
+            for (int64_t q = 0; q < job.cols; ++q) to[q] = cols[q] ? T(1) : T(0);
+            valid_row = to;
+        }
     }
 }
 
