@@ -495,7 +495,7 @@ def _gather(t: Tensor, index: IndexMap, per_direction: bool, with_valid: bool) -
         if kind >= 0 and not t.dtype.is_complex:
             out, fresh = new_output((t.shape[0], t.shape[1], row.shape[1], col.shape[1]), t.dtype)
             # the kernel writes the validity image in float32 or float64 (a weighted map's); a copy's (a refocus
-            # by whole hogels) is made here
+            # that leaves every ray its data, by no shift) is made here
             image, image_fresh = (None, False) if valid is None or kind == 0 else \
                 new_output((t.shape[0], 1, *out.shape[2:]), t.dtype)
             # (kept alive until the call returns; a copy's weights are not read: ~1.5 µs an address)
