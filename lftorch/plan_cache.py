@@ -100,8 +100,8 @@ class PlanCache:
         ``values``: ``dz``'s values as Python floats (:func:`~lftorch.checks.checked_dz`'s, one per element or one
         for all), where the caller has read them already; by default read here. The plans are kept by those values,
         compared as numbers: the key holds floats of its own, never a view of the caller's tensor."""
-        if (dz.device.type != "cpu" or (torch.is_grad_enabled() and dz.requires_grad)
-                or torch.is_inference_mode_enabled() or not values_visible()):
+        if (not values_visible() or dz.device.type != "cpu" or (torch.is_grad_enabled() and dz.requires_grad)
+                or torch.is_inference_mode_enabled()):  # (values_visible first: the rest breaks a compiled graph)
             return self.planner(src, dst, dz, mode, kernel=kernel, dtype=dtype, crop=crop)
         if values is None:
             values = tuple(dz.detach().tolist())

@@ -21,6 +21,7 @@
 
 #include "c_abi.h"
 #include "pool.h"
+#include "pages.h"
 
 #include <algorithm>
 #include <atomic>
@@ -467,21 +468,7 @@ void advise_huge_pages(void* data, int64_t bytes) {
 #endif
 }
 
-// Map this thread's share of the output before any row is written: the operating system zeroes each page of a
-// fresh output as it maps it, and threads that write neighbouring rows fault on the same (huge) page, each waiting
-// for the other's zeroing; with each thread mapping its own contiguous share first, all of them zero at once.
-// MADV_POPULATE_WRITE (Linux 5.14+) maps the pages as a write would, without changing their contents; where it is
-// missing or refused, the pages are mapped as they are written, as before. Cheap where they are mapped already.
-void populate_share(void* data, int64_t bytes, int64_t share, int64_t shares) {
-#ifdef MADV_POPULATE_WRITE
-    const uintptr_t page = 4096, start = reinterpret_cast<uintptr_t>(data);
-    const uintptr_t begin = (start + bytes * share / shares) & ~(page - 1);
-    const uintptr_t end = share + 1 == shares ? start + bytes : (start + bytes * (share + 1) / shares) & ~(page - 1);
-    if (end > begin) madvise(reinterpret_cast<void*>(begin), end - begin, MADV_POPULATE_WRITE);
-#endif
-}
-
-// Outputs from this size on are mapped up front by all threads (populate_share).
+// Outputs from this size on are mapped up front by all threads (lftorch_pages::Together, pages.h).
 constexpr int64_t kPopulateBytes = 8 << 20;
 
 template <typename T>
@@ -498,14 +485,12 @@ void run(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int thre
     // 4 KiB pages on the bench's large outputs), else in huge pages as written.
     const bool populate = job.fresh && n > 1 && bytes >= kPopulateBytes;
     if (job.fresh && !populate) advise_huge_pages(job.out, bytes);
-    // the n shares of the output to map, taken from a counter too (by however many threads run)
-    std::atomic<int64_t> next_share{0}, mapped{0};
+    // the n shares of the output to map, taken from a counter (by however many threads run)
+    void* const regions[1] = {job.out};
+    const int64_t sizes[1] = {bytes};
+    lftorch_pages::Together together{regions, sizes, 1, n};
     auto work = [&] {
-        if (populate) {  // every share mapped before rows are written anywhere
-            for (int64_t share; (share = next_share.fetch_add(1)) < n; mapped.fetch_add(1))
-                populate_share(job.out, bytes, share, n);
-            while (mapped.load() < n) std::this_thread::yield();
-        }
+        if (populate) together.map();  // every share mapped before rows are written anywhere
         run_rows(job, tab, neighbours, blocks);
     };
     lftorch_pool::run_shared(n - 1, work);

@@ -1,5 +1,4 @@
-// A kernel's fresh outputs mapped by all its threads before any of them writes (as fused.cpp's populate_share does
-// for its one output; that copy could come here).
+// A kernel's fresh outputs mapped by all its threads before any of them writes (the fused and the gather kernels').
 //
 // The operating system zeroes each page of a fresh output as it maps it, on the first write, and threads that write
 // neighbouring parts fault on the same (huge) page, each waiting for the other's zeroing; with each thread mapping a
