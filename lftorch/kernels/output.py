@@ -1,4 +1,4 @@
-"""The kernels' fresh outputs (fused and gather): ``torch.empty``, with a large one's untouched pages asked for as huge pages.
+"""The kernels' fresh outputs: ``torch.empty``, with a large one's untouched pages asked for as huge pages.
 
 A fresh output of tens of MB is memory the operating system has not mapped yet: every 4 KiB page faults on its
 first write and is zeroed then, which costs more than the kernel's own work (on the 2-core EPYC VM the bench runs
