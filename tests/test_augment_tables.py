@@ -101,6 +101,8 @@ def test_the_builder_refuses_what_it_cannot_read_naming_it():
                     step.weights[:1], step.label)
     with pytest.raises(ValueError, match="taps and weights"):
         maps.built_offsets(index.then(bad), (1, 18))
+    with pytest.raises(ValueError, match="refocus's mode must be one of .* got 'Bilinear'"):  # (a KeyError before)
+        maps.Shift((6, 6), (3, 3), np.array([0.5, 0.5]), "Bilinear")
     past = maps.Step(step.hogels, step.directions, step.swap, step.p0 + 1, step.p1, step.q0, step.q1, step.taps,
                      step.weights, step.label)  # hogel 6 of 6
     with pytest.raises(ValueError, match="reads outside the source"):

@@ -237,7 +237,8 @@ def test_depth_kernel_checks_what_the_cpp_code_reads(monkeypatch):
     dst = src.replace(directions=5)
     lf, disparity = _lf(src, batch=2), torch.rand(1, 1, 16, 16) - 0.5
     calls, guided = [], depth_kernel.guided
-    monkeypatch.setattr(depth_kernel, "guided", lambda *args: calls.append(args) or guided(*args))
+    # (into fresh outputs, not in_place: the planar translation kept for the calls below)
+    monkeypatch.setattr(depth_kernel, "guided", lambda *args, in_place=False: calls.append(args) or guided(*args))
     expected = depth_translate(lf, src, dst, disparity, return_mask=True)
     state, lines_x, lines_y, count, stack, hogels, directions, taps, planar_j, mode, planar, has_data, w = calls[0]
     rest = (hogels, directions, taps, planar_j, mode, planar, has_data, w)
@@ -257,6 +258,12 @@ def test_depth_kernel_checks_what_the_cpp_code_reads(monkeypatch):
         guided(state, lines_x, lines_y, count, stack, *rest[:5], planar[..., 1:], has_data, w)
     with pytest.raises(ValueError, match="count"):
         depth_kernel.surface(state, lines_x, lines_y, 0)
+    with pytest.raises(ValueError, match=r"count .* up to 9223372036854775807"):  # ctypes wrapped it to 1 (of
+        depth_kernel.surface(state, lines_x, lines_y, 2**64 + 1)  # 2⁶⁴ + 1) and marched once, silently
+    with pytest.raises(ValueError, match=r"count .* up to"):  # a map's range of 2e30 hogels: a march of 2e30
+        depth_translate(lf, src, dst, torch.tensor([1e30, -1e30]).repeat(16, 8)[None, None])
+    with pytest.raises(ValueError, match="steps must be"):
+        depth_kernel.Surface(state.disparity, state.edge, state.ends, 2**64, 0.25, 1.0, None)
     with pytest.raises(ValueError, match="edge must be"):
         depth_kernel.Surface(state.disparity, state.edge[..., 1:], state.ends, 2, 0.25, 1.0, None)
     with pytest.raises(MemoryError, match="out of memory"):

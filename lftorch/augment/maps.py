@@ -184,6 +184,10 @@ class Shift:
     shift: np.ndarray
     mode: str
 
+    def __post_init__(self):
+        if self.mode not in TAPS_PER_AXIS:
+            raise ValueError(f"a refocus's mode must be one of {tuple(TAPS_PER_AXIS)}, got {self.mode!r}")
+
     @property
     def batch(self) -> int:
         return self.shift.shape[0]

@@ -19,6 +19,7 @@ from .output import new_output
 __all__ = ["available", "takes", "surface", "guided", "Surface"]
 
 _MAX_OFFSET = 2**31 - 1  # the kernel's offsets into a sample's source are int32
+_MAX_COUNT = 2**63 - 1  # the march's samples and steps are int64 (ctypes would wrap a larger int silently)
 
 
 class _March(ctypes.Structure):
@@ -119,8 +120,9 @@ class Surface:
         _check("edge", edge, disparity.shape)
         for end in ends:
             _check("ends", end, (disparity.shape[0], 1, 1))
-        if not (isinstance(steps, int) and steps >= 0):
-            raise ValueError(f"the depth kernel's steps must be a non-negative integer, got {steps!r}")
+        if not (isinstance(steps, int) and 0 <= steps <= _MAX_COUNT):
+            raise ValueError(f"the depth kernel's steps must be a non-negative integer up to {_MAX_COUNT} (int64), "
+                             f"got {steps!r}")
         self.disparity = disparity.detach().to(torch.float32).contiguous()
         self.edge = (edge != 0).to(torch.uint8).contiguous()
         self.ends = [e.detach().to(torch.float32).contiguous() for e in ends]
@@ -134,9 +136,9 @@ class Surface:
         for name, (p, q) in (("lines_x", lines_x), ("lines_y", lines_y)):
             _check(name, p, (batch, p.shape[-1] if isinstance(p, Tensor) else -1))
             _check(name, q, p.shape)
-        if isinstance(count, bool) or not isinstance(count, int) or count < 1:
-            raise ValueError(f"the depth kernel's count (the march's samples) must be a positive integer, got "
-                             f"{count!r}")
+        if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= _MAX_COUNT:
+            raise ValueError(f"the depth kernel's count (the march's samples) must be a positive integer up to "
+                             f"{_MAX_COUNT} (int64), got {count!r}")
         keep = [t.detach().to(torch.float32).contiguous() for t in (*lines_x, *lines_y)]
         px, qx, py, qy = keep
         march = _March(self.disparity.data_ptr(), self.edge.data_ptr(), batch, ny, nx, self.ends[0].data_ptr(),
