@@ -393,7 +393,8 @@ def check_disparity(disparity: Tensor, frame: Frame, batch: int) -> Tensor:
         disparity = disparity[:, None] if disparity.shape[0] == batch and batch > 1 else disparity[None]
     if disparity.ndim != 4 or disparity.shape[1] != 1 or tuple(disparity.shape[-2:]) != (ny, nx) \
             or disparity.shape[0] not in (1, batch):
-        raise ValueError(f"disparity must be (B, 1, {ny}, {nx}) (B = {batch} or 1): the centre view of "
+        batches = f"B = {batch} or 1" if batch != 1 else "B = 1"
+        raise ValueError(f"disparity must be (B, 1, {ny}, {nx}) ({batches}): the centre view of "
                          f"{frame.describe()}, the disparity frame; got shape {tuple(disparity.shape)}")
     if not disparity.is_floating_point():
         raise TypeError(f"disparity must be a floating-point tensor, got {disparity.dtype}")

@@ -392,6 +392,8 @@ def test_bad_inputs_are_named(card):
         depth_translate(small[:, :-1], kept, FRAME, disp, FRAME)
     with pytest.raises(ValueError, match=r"B = 2 or 1"):
         depth_translate(torch.stack([small] * 2), kept, FRAME, torch.cat([disp] * 3), FRAME)
+    with pytest.raises(ValueError, match=r"\(B = 1\): the centre view"):  # not "B = 1 or 1"
+        depth_translate(small[None], kept, FRAME, torch.cat([disp] * 2), FRAME)
 
 
 @needs_data
