@@ -204,6 +204,9 @@ def kernel_against_compiled_gather(works: list[Workload], rounds: int = 5, echo=
     for w in works:
         for mode in ("nearest", "bilinear", "bicubic"):
             taps = separable_taps(w, mode)
+            # a fresh compiler state for each graph: past dynamo's recompile limit (8) the call would silently run
+            # eagerly, as it did in earlier benches for the last workloads (training batch bicubic, 8×1152²)
+            torch._dynamo.reset()
             gather = torch.compile(separable_gather, dynamic=False)
             kept, buffer = FrameTranslation(w.src, w.dst, mode=mode), torch.empty(*w.lf.shape[:2], *w.dst.image_shape)
             with torch.no_grad():
