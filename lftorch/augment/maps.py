@@ -38,7 +38,7 @@ import torch
 from torch import Tensor
 
 from ..kernels.build import load
-from ..kernels.fused import _call
+from ..kernels.fused import _MODES, _call  # (_MODES: the kernels' mode codes)
 from ..kernels.output import new_output
 from ..kernels.taps import BAND_SLACK, CUBIC_A, TAPS_PER_AXIS, line_taps
 
@@ -387,9 +387,6 @@ def table_offsets(index: IndexMap, strides: Pair) -> Offsets:
     weighted = any(t.weight.shape[-1] > 1 or bool((t.weight != 1).any()) for t in tables)
     return Offsets(tuple(t.hogel * stride[t.axis][:, None, None] for t in tables), tuple(t.weight for t in tables),
                    valid, tuple(t.label for t in tables), tuple(t.axis for t in tables), weighted)
-
-
-_MODES = {"nearest": 0, "bilinear": 1, "bicubic": 2}
 
 
 def built_offsets(index: IndexMap, strides: Pair) -> Optional[Offsets]:

@@ -26,6 +26,7 @@
 #include "c_abi.h"
 #include "pages.h"
 #include "pool.h"
+#include "taps.h"
 
 #include <algorithm>
 #include <atomic>
@@ -425,24 +426,13 @@ struct TablesCall {
     int32_t outside;     // written: 1 + the output axis along which the map reads outside the source; 0: none
 };
 
-double clamped(double k, int64_t size) {  // np.clip(k, 0, size - 1)
-    return k < 0 ? 0.0 : (k > double(size - 1) ? double(size - 1) : k);
-}
-
-double keys(double t, double a) {  // taps.py's cubic, in its order of operations
-    t = std::fabs(t);
-    if (t <= 1) return ((a + 2) * t - (a + 3)) * t * t + 1;
-    if (t < 2) return ((a * t - 5 * a) * t + 8 * a) * t - 4 * a;
-    return 0.0;
-}
-
 constexpr int64_t refocus_taps[3] = {1, 2, 4};
 
 // taps.py's line_taps of position `pos` on an axis of n hogels: its taps' hogels and weights (0 outside the band);
 // returns whether the position has data.
 bool line_taps(double pos, int64_t n, const TablesCall& c, int64_t* hogel, double* weight) {
     const bool inside = pos >= -0.5 - c.band_slack && pos <= double(n) - 0.5 + c.band_slack;
-    double k = clamped(pos, n);
+    double k = lftorch_taps::clamp(pos, n);
     if (c.mode == 0) {
         hogel[0] = std::min<int64_t>(static_cast<int64_t>(std::floor(k + (0.5 + c.band_slack))), n - 1);
         weight[0] = inside ? 1.0 : 0.0;
@@ -453,8 +443,8 @@ bool line_taps(double pos, int64_t n, const TablesCall& c, int64_t* hogel, doubl
     const double base = std::floor(k);
     for (int64_t o = 0; o < refocus_taps[c.mode]; ++o) {
         const double at = base + (c.mode == 1 ? double(o) : o - 1.0);
-        hogel[o] = static_cast<int64_t>(clamped(at, n));
-        const double w = c.mode == 1 ? (o == 0 ? 1 - (k - base) : k - base) : keys(k - at, c.cubic_a);
+        hogel[o] = static_cast<int64_t>(lftorch_taps::clamp(at, n));
+        const double w = c.mode == 1 ? (o == 0 ? 1 - (k - base) : k - base) : lftorch_taps::cubic(k - at, c.cubic_a);
         weight[o] = inside ? w : 0.0;
     }
     return inside;

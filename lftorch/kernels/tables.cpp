@@ -24,6 +24,7 @@
 #endif
 
 #include "c_abi.h"
+#include "taps.h"
 
 #include <algorithm>
 #include <cmath>
@@ -53,16 +54,8 @@ inline bool in_band(double i, double j, int64_t n, int64_t a, double slack) {
     return i >= -0.5 - slack && i <= n - 0.5 + slack && j >= -0.5 - slack && j <= a - 0.5 + slack;
 }
 
-inline double clamp(double k, int64_t size) {  // np.clip(k, 0, size - 1)
-    return k < 0 ? 0.0 : (k > size - 1 ? double(size - 1) : k);
-}
-
-inline double cubic(double t, double a) {  // taps.py's cubic, in its order of operations
-    t = std::fabs(t);
-    if (t <= 1) return ((a + 2) * t - (a + 3)) * t * t + 1;
-    if (t < 2) return ((a * t - 5 * a) * t + 8 * a) * t - 4 * a;
-    return 0.0;
-}
+using lftorch_taps::clamp;
+using lftorch_taps::cubic;
 
 // The 1D taps of a clamped position k on an axis of `size` samples (taps.py's _taps_1d); mode 0/1/2.
 inline void taps_1d(double k, int64_t size, int mode, const Rules& rules, int64_t* index, double* weight) {
