@@ -29,14 +29,10 @@ def _translate(args: argparse.Namespace) -> int:
     guard.claim("the output's frame", io.frame_path(args.output))
     if args.mask:
         guard.claim("the mask", args.mask)
-    for target in filter(None, (args.output, args.mask)):  # before any work: a writer, a writable folder
-        try:
-            io.file_extension(os.path.splitext(target)[1])
-        except ValueError as exc:
-            raise ValueError(f"{target}: {exc}") from None
-        io.check_lossless(target, args.lossy)
-        io.check_writable(os.path.dirname(target) or ".")
+    for target in filter(None, (args.output, args.mask)):
+        _check_output(target, args.lossy)
         io.remove_stale_temporaries(os.path.dirname(target) or ".")
+    io.check_target(io.frame_path(args.output))
     src = Frame.load(args.src) if args.src else None
     dst = Frame.load(args.dst)
     io.check_shared_frame(args.output, dst)
@@ -55,6 +51,21 @@ def _translate(args: argparse.Namespace) -> int:
     print(f"{args.input} ({src.describe()}) -> {args.output} ({dst.describe()}, {fmt}), mode {args.mode}, "
           f"{float(mask.mean()) * 100:.1f}% of rays with data")
     return 0
+
+
+def _check_output(target: str, lossy: bool, *, image: bool = True) -> None:
+    """Before any work: ``target``'s folder can be written, ``target`` is not a folder or a read-only file, and (an
+    ``image``) OpenImageIO writes its file type, one that keeps the values unless ``lossy``; errors name it."""
+    from . import io
+
+    io.check_writable(os.path.dirname(target) or ".")
+    io.check_target(target)
+    if image:
+        try:
+            io.file_extension(os.path.splitext(target)[1])
+        except ValueError as exc:
+            raise ValueError(f"{target}: {exc}") from None
+        io.check_lossless(target, lossy)
 
 
 def _translate_folder(args: argparse.Namespace) -> int:
@@ -115,7 +126,7 @@ def _guard_planned(args: argparse.Namespace) -> None:
     if args.input is not None:
         inputs += _input_files(args.input)
     io.InputGuard(inputs).claim("the planned frame", args.output)
-    io.check_target(args.output)
+    _check_output(args.output, False, image=False)
     framed = io.images_framed_by(args.output)
     if framed:  # refused before the planning, whatever frame it finds (check_shared_frame would after it)
         raise ValueError(f"{args.output}: is the frame of {framed[0]}; writing the planned frame there would change "
@@ -225,11 +236,7 @@ def _show(args: argparse.Namespace) -> int:
     guard = io.InputGuard(inputs + ([("the disparity map", Path(args.disparity))] if args.disparity else []))
     guard.claim("the output", args.output)
     target = "animation" if Path(args.output).suffix.lower() == ".gif" else "sheet"
-    if target == "sheet":
-        io.file_extension(Path(args.output).suffix)
-        io.check_lossless(args.output, args.lossy)
-    io.check_target(args.output)
-    io.check_writable(Path(args.output).parent)
+    _check_output(args.output, args.lossy, image=target == "sheet")
     lfs = [_read_any_light_field(path) for path in _progress(args.inputs, "reading", args)]
     if args.disparity:
         lfs = _with_depth_guided(lfs, args.disparity, args.mode)

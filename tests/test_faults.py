@@ -967,3 +967,53 @@ def test_export_never_writes_the_model_over_a_frame_it_reads(tmp_path):
                           capture_output=True, text=True, cwd=REPO)
     assert proc.returncode == 1 and "the model would overwrite the source frame" in proc.stderr, proc.stderr
     assert _digests(tmp_path) == before
+
+
+# ------------------------------------------------------------------------------ review r4: every writer, faults injected
+
+
+@pytest.mark.parametrize("mask", ["read-only", "a folder"])
+def test_a_mask_that_cannot_be_written_leaves_the_previous_output(tmp_path, mask, capsys):
+    """Was: `translate -o o.png --mask m.png` with m.png read-only (or a folder) replaced o.png and its frame, then
+    failed on the mask: the command failed and the previous output was gone all the same."""
+    _light_fields(tmp_path, 1)
+    DST.save(tmp_path / "dst.json")
+    assert _cli("translate", tmp_path / "lf00.exr", "--dst", tmp_path / "dst.json", "-o", tmp_path / "o.exr",
+                "--mask", tmp_path / "m.png") == 0
+    if mask == "read-only":
+        (tmp_path / "m.png").chmod(0o444)
+    else:
+        (tmp_path / "m.png").unlink()
+        (tmp_path / "m.png").mkdir()
+    before = _digests(tmp_path)
+    assert _cli("translate", tmp_path / "lf00.exr", "--dst", tmp_path / "dst.json", "-o", tmp_path / "o.exr",
+                "--mask", tmp_path / "m.png", "--mode", "nearest") == 2
+    err = capsys.readouterr().err
+    assert f"{tmp_path / 'm.png'}: cannot write: " in err and err.count("\n") == 1, err
+    assert _digests(tmp_path) == before and not _temporaries(tmp_path)
+
+
+@pytest.mark.parametrize("command", ["translate", "show"])
+def test_an_output_that_is_a_folder_is_named_as_one(tmp_path, command, capsys):
+    """Was: `-o results` (an existing folder) said "'' is not a file extension", and `show` named no path."""
+    _light_fields(tmp_path, 1, ext=".png")
+    DST.save(tmp_path / "dst.json")
+    (tmp_path / "results").mkdir()
+    before = _digests(tmp_path)
+    args = (["translate", tmp_path / "lf00.png", "--dst", tmp_path / "dst.json"] if command == "translate" else
+            ["show", tmp_path / "lf00.png", "--views", "2", "--no-progress"])
+    assert _cli(*args, "-o", tmp_path / "results") == 2
+    assert f"{tmp_path / 'results'}: cannot write: Is a directory" in capsys.readouterr().err
+    assert _digests(tmp_path) == before
+
+
+def test_plan_refuses_an_unwritable_output_folder_before_the_search(tmp_path, monkeypatch, capsys):
+    """Was: `plan LF --directions N -o /read-only/p.json` ran the whole search (minutes on a real capture), then
+    failed to write."""
+    import lftorch.plan
+
+    _light_fields(tmp_path, 1)
+    monkeypatch.setattr(lftorch.plan, "frame_for_light_field", lambda *a, **k: pytest.fail("searched first"))
+    with _tmpfs(tmp_path / "ro", size="64k", read_only=True) as ro:
+        assert _cli("plan", tmp_path / "lf00.exr", "--directions", "2", "-o", ro / "p.json", "--no-progress") == 2
+        assert f"{ro}: cannot write into this folder: Read-only file system" in capsys.readouterr().err
