@@ -150,8 +150,12 @@ def folder_lock(out_dir: Path, key: str, *, wait: bool = False, poll: float = 0.
                 fcntl.flock(mutex, fcntl.LOCK_EX)
                 try:
                     fcntl.flock(holder, fcntl.LOCK_EX | fcntl.LOCK_NB)  # nobody holds it: it is ours
-                    os.ftruncate(holder, 0)
-                    os.pwrite(holder, key.encode(), 0)
+                    try:
+                        os.ftruncate(holder, 0)
+                        os.pwrite(holder, key.encode(), 0)
+                    except OSError as exc:  # a full disk: say which file, not only "[Errno 28]"
+                        raise io.WriteError(f"{out_dir / LOCK_NAME}: cannot write which run holds the folder: "
+                                            f"{exc.strerror}", exc.errno) from None
                     fcntl.flock(holder, fcntl.LOCK_SH)
                     break
                 except BlockingIOError:

@@ -1017,3 +1017,17 @@ def test_plan_refuses_an_unwritable_output_folder_before_the_search(tmp_path, mo
     with _tmpfs(tmp_path / "ro", size="64k", read_only=True) as ro:
         assert _cli("plan", tmp_path / "lf00.exr", "--directions", "2", "-o", ro / "p.json", "--no-progress") == 2
         assert f"{ro}: cannot write into this folder: Read-only file system" in capsys.readouterr().err
+
+
+def test_a_folder_run_onto_a_full_disk_names_the_file(tmp_path, capsys):
+    """Was: "lftorch translate-folder: error: [Errno 28] No space left on device", naming nothing (the lock file,
+    the run's first write, failed)."""
+    _light_fields(tmp_path / "in", 1)
+    DST.save(tmp_path / "dst.json")
+    with _tmpfs(tmp_path / "disk", size="64k") as disk:
+        _fill(disk, leave=0)
+        assert _cli("translate-folder", tmp_path / "in", disk / "out", "--dst", tmp_path / "dst.json",
+                    "--no-progress") == 2
+        err = capsys.readouterr().err
+        assert f"{disk / 'out' / '.lftorch-lock'}: cannot write which run holds the folder: No space left" in err, err
+        assert not _temporaries(disk) and not list((disk / "out").glob("lf*"))
