@@ -23,6 +23,7 @@ import torch
 
 from lftorch import Frame, FrameTranslation
 from lftorch.atomic import InputGuard
+from lftorch.cli import _count  # an argparse integer >= a minimum, as the command line's
 from lftorch.export import (DEFAULT_OPSET, PRECISIONS, RUNTIMES, available_runtimes, check_against_torch, export_onnx,
                             parity_tolerance, runtime_session, time_side_by_side)
 from lftorch.export_graph import FORMULATIONS
@@ -60,34 +61,32 @@ def main(argv=None) -> int:
     parser.add_argument("--dz-range", type=_dz_range, metavar="LO,HI",
                         help="the Δz the model will get: bilinear then reads only the source rows that range needs "
                              "(GridSample; a Δz outside it gives NaN); default: every row, any Δz")
-    parser.add_argument("--channels", type=int, default=3, help="channels of the check's random input")
-    parser.add_argument("--batch", type=int, default=3, help="batch of the check's random input (default: 3)")
+    parser.add_argument("--channels", type=_count(1), default=3, help="channels of the check's random input")
+    parser.add_argument("--batch", type=_count(1), default=3, help="batch of the check's random input (default: 3)")
     parser.add_argument("--check", type=_runtimes, default=["onnxruntime"], metavar="R1,R2",
                         help=f"runtimes to check against torch, of {','.join(RUNTIMES)} (default: onnxruntime)")
     parser.add_argument("--time", action="store_true", help="time torch and each checked runtime side by side")
-    parser.add_argument("--rounds", type=int, default=5, help="rounds of --time (default: 5; reference runs once)")
+    parser.add_argument("--rounds", type=_count(1), default=5,
+                        help="rounds of --time (default: 5; reference runs once)")
     parser.add_argument("--tolerance", type=float, help="max |runtime - torch| allowed (default: 1e-5, more for "
                         "frames wider than 20 samples: float32 grid rounding, see lftorch.export.parity_tolerance)")
     args = parser.parse_args(argv)
 
-    src, dst = Frame.load(args.src), Frame.load(args.dst)
-    tolerance = parity_tolerance(src, args.precision) if args.tolerance is None else args.tolerance
-    installed = available_runtimes()
-    try:  # the one guard of every writer: never over what it reads
+    try:  # a bad frame file, an unwritable model: one line naming the file, never a traceback
+        src, dst = Frame.load(args.src), Frame.load(args.dst)
+        # the one guard of every writer: never over what it reads
         InputGuard([("the source frame", args.src), ("the destination frame", args.dst)]).claim("the model",
                                                                                               args.output)
-    except ValueError as exc:
-        print(f"export_onnx: FAILED: {exc}", file=sys.stderr)
-        return 1
-    print(f"exporting {src.describe()} -> {dst.describe()}, {args.mode} (torch.onnx.export: seconds) ...",
-          file=sys.stderr, flush=True)
-    try:
+        print(f"exporting {src.describe()} -> {dst.describe()}, {args.mode} (torch.onnx.export: seconds) ...",
+              file=sys.stderr, flush=True)
         report = export_onnx(src, dst, args.output, mode=args.mode, opset=args.opset, mask=args.mask,
                              channels=args.channels, formulation=args.formulation, precision=args.precision,
                              dz_range=args.dz_range)
-    except ValueError as exc:
+    except (ValueError, OSError) as exc:
         print(f"export_onnx: FAILED: {exc}", file=sys.stderr)
         return 1
+    tolerance = parity_tolerance(src, args.precision) if args.tolerance is None else args.tolerance
+    installed = available_runtimes()
     sampling = (f"GridSample mode {report.grid_sample_modes[0]!r}" if report.grid_sample_modes
                 else "Gather by index" if args.mode == "nearest" else "Gather of weighted taps by index")
     print(f"wrote {args.output}: opset {report.opset}, {sampling}, "

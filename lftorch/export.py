@@ -101,7 +101,7 @@ def export_onnx(src: Frame, dst: Frame, path: str | os.PathLike, *, mode: str = 
         mode: ``"nearest"``, ``"bilinear"`` or ``"bicubic"``.
         opset: ONNX opset, at least :data:`MIN_OPSET`.
         mask: also output the validity mask.
-        channels: channels of ``lf`` (the graph keeps them fixed).
+        channels: channels of ``lf``, >= 1 (the graph keeps them fixed).
         formulation: how bilinear/bicubic sample, ``"grid_sample"`` or ``"gather"``
             (:data:`~lftorch.export_graph.FORMULATIONS`); default :func:`default_formulation`.
         precision: ``"float32"``, or ``"float16"``: ``lf``, ``out`` and ``mask`` float16, the taps gathered and
@@ -121,6 +121,8 @@ def export_onnx(src: Frame, dst: Frame, path: str | os.PathLike, *, mode: str = 
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    if isinstance(channels, bool) or not isinstance(channels, int) or channels < 1:
+        raise ValueError(f"channels must be an integer >= 1, got {channels!r}")
     from .io import atomic_path
 
     if precision == "float16" and formulation == "grid_sample":

@@ -969,7 +969,7 @@ def test_export_never_writes_the_model_over_a_frame_it_reads(tmp_path):
     assert _digests(tmp_path) == before
 
 
-# ------------------------------------------------------------------------------ review r4: every writer, faults injected
+# ----------------------------------------------------------------------- review r4: every writer, faults injected
 
 
 @pytest.mark.parametrize("mask", ["read-only", "a folder"])
@@ -1031,3 +1031,30 @@ def test_a_folder_run_onto_a_full_disk_names_the_file(tmp_path, capsys):
         err = capsys.readouterr().err
         assert f"{disk / 'out' / '.lftorch-lock'}: cannot write which run holds the folder: No space left" in err, err
         assert not _temporaries(disk) and not list((disk / "out").glob("lf*"))
+
+
+@pytest.mark.parametrize("case", ["a bad frame file", "the model path is a folder"])
+def test_export_script_errors_are_one_line_naming_the_file(tmp_path, case):
+    """Was: a traceback (FrameError, WriteError) where every other writer prints one line naming the file."""
+    DST.save(tmp_path / "dst.json")
+    (tmp_path / "src.json").write_text('{"hogels": [6, 5], "directions": [4, 3], "fov_deg": 40}')
+    (tmp_path / "model.onnx").mkdir()
+    if case == "the model path is a folder":
+        SMALL.save(tmp_path / "src.json")
+    before = _digests(tmp_path)
+    proc = subprocess.run([sys.executable, str(REPO / "export" / "export_onnx.py"), "--src", str(tmp_path / "src.json"),
+                           "--dst", str(tmp_path / "dst.json"), "-o", str(tmp_path / "model.onnx")],
+                          capture_output=True, text=True, cwd=REPO)
+    expected = {"a bad frame file": f"{tmp_path / 'src.json'}: missing key(s) ['size']",
+                "the model path is a folder": f"{tmp_path / 'model.onnx'}: cannot write: Is a directory"}[case]
+    assert proc.returncode == 1 and f"export_onnx: FAILED: {expected}" in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr and _digests(tmp_path) == before and not _temporaries(tmp_path)
+
+
+def test_export_refuses_a_channel_count_below_one(tmp_path):
+    """Was: a RuntimeError from deep inside the tracer ("cannot reshape tensor of 0 elements")."""
+    from lftorch.export import export_onnx
+
+    with pytest.raises(ValueError, match="channels must be an integer >= 1, got 0"):
+        export_onnx(SMALL, DST, tmp_path / "m.onnx", channels=0)
+    assert not list(tmp_path.iterdir())
