@@ -52,9 +52,11 @@ def user_message(text: str, tmp: str | os.PathLike, path: str | os.PathLike) -> 
     return text.replace(os.fspath(tmp), os.fspath(path)).replace(os.path.basename(tmp), os.path.basename(path))
 
 
-def _os_error(exc: OSError, path: Path, doing: str = "cannot write") -> WriteError:
-    """``exc`` restated with the user's path and the OS reason (not a temporary name)."""
-    return WriteError(f"{os.fspath(path)}: {doing}: {exc.strerror or exc}", exc.errno)
+def _os_error(exc: OSError, path: Path, doing: str = "cannot write", tmp: Path | None = None) -> WriteError:
+    """``exc`` restated with the user's path and the OS reason (not a temporary name: ``tmp``'s, where a library
+    put it in its reason, h5py's among them, is replaced by ``path``)."""
+    reason = str(exc.strerror or exc)
+    return WriteError(f"{os.fspath(path)}: {doing}: {user_message(reason, tmp, path) if tmp else reason}", exc.errno)
 
 
 def check_target(path: str | os.PathLike) -> None:
@@ -121,7 +123,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[str]:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         if isinstance(exc, OSError) and not isinstance(exc, WriteError):  # e.g. a JSON write onto a full disk
-            raise _os_error(exc, path) from None
+            raise _os_error(exc, path, tmp=tmp) from None
         raise
     with contextlib.suppress(OSError):  # the rename is durable once its folder is synced; not all systems can
         _fsync(path.parent, directory=True)

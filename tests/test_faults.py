@@ -1058,3 +1058,20 @@ def test_export_refuses_a_channel_count_below_one(tmp_path):
     with pytest.raises(ValueError, match="channels must be an integer >= 1, got 0"):
         export_onnx(SMALL, DST, tmp_path / "m.onnx", channels=0)
     assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("version", ["v7", "v7.3"])
+def test_an_lftoolbox_file_on_a_full_disk_keeps_the_old_one_and_names_the_users_path(tmp_path, version):
+    """Was (v7.3): h5py's reason named the hidden temporary (``filename = '.a.lftorch-tmp-...mat'``)."""
+    pytest.importorskip("h5py")
+    from lftorch.lftoolbox import write_lftoolbox
+
+    lf = torch.rand(3, *SMALL.image_shape)
+    with _tmpfs(tmp_path / "disk", size="64k") as disk:
+        write_lftoolbox(disk / "a.mat", lf, SMALL, version=version)
+        good = (disk / "a.mat").read_bytes()
+        _fill(disk, leave=0)
+        with pytest.raises(OSError) as failed:
+            write_lftoolbox(disk / "a.mat", lf, SMALL, version=version)
+        assert str(disk / "a.mat") in str(failed.value) and io.TEMPORARY_MARK not in str(failed.value)
+        assert (disk / "a.mat").read_bytes() == good and not _temporaries(disk)
