@@ -399,7 +399,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("translate-folder", help="translate every integral image of a folder onto one frame",
                        description="Translate every integral image under IN_DIR (with NAME.json or a folder "
                                    "frame.json) onto --dst, writing OUT_DIR/<same relative path>, its frame and a "
-                                   "record of what made it. Resumable: outputs made with the same settings from "
+                                   "record of what made it (NAME.ext.lftorch.json), and OUT_DIR/.lftorch-lock "
+                                   "(-mutex), which keep a second run out while one writes. Resumable: outputs made with the same settings from "
                                    "the same sources are skipped, anything else is redone. A bad file is reported "
                                    "and skipped; the exit status is 1 if any failed. Under torchrun each rank "
                                    "takes its shard (RANK, WORLD_SIZE), e.g. torchrun --nproc-per-node 2 -m "
@@ -484,7 +485,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="the seed's Table 5.1 experiment on a built-in scene (no downloads)",
                        description="Render a built-in scene at the seed's original frame, translate it onto the "
                                    "seed's translated frame, compare with the ground truth rendered there "
-                                   "(MSE, PSNR per mode) and write the images.")
+                                   "(MSE, PSNR per mode) and write, into DIR (replacing files of these names), "
+                                   "original.png, translated.png (--mode) and ground_truth.png, each with its frame "
+                                   "as NAME.json, difference.png (x10) and planning_views.png: 8-bit pictures to look "
+                                   "at, values clipped to [0, 1].")
     p.add_argument("--out", default="demo-out", metavar="DIR", help="where to write images (default: %(default)s)")
     p.add_argument("--full", action="store_true",
                    help="Table 5.1 at full size: 12000×12000 RGB in, 3000×3000 out (about 6 GB of memory)")
