@@ -31,7 +31,6 @@ def _translate(args: argparse.Namespace) -> int:
         guard.claim("the mask", args.mask)
     for target in filter(None, (args.output, args.mask)):
         _check_output(target, args.lossy)
-        io.remove_stale_temporaries(os.path.dirname(target) or ".")
     io.check_target(io.frame_path(args.output))
     src = Frame.load(args.src) if args.src else None
     dst = Frame.load(args.dst)
@@ -55,11 +54,13 @@ def _translate(args: argparse.Namespace) -> int:
 
 def _check_output(target: str, lossy: bool, *, image: bool = True) -> None:
     """Before any work: ``target``'s folder can be written, ``target`` is not a folder or a read-only file, and (an
-    ``image``) OpenImageIO writes its file type, one that keeps the values unless ``lossy``; errors name it."""
+    ``image``) OpenImageIO writes its file type, one that keeps the values unless ``lossy``; errors name it. The
+    temporary files that killed runs left in that folder are removed."""
     from . import io
 
     io.check_writable(os.path.dirname(target) or ".")
     io.check_target(target)
+    io.remove_stale_temporaries(os.path.dirname(target) or ".")
     if image:
         try:
             io.file_extension(os.path.splitext(target)[1])

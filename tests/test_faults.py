@@ -1075,3 +1075,21 @@ def test_an_lftoolbox_file_on_a_full_disk_keeps_the_old_one_and_names_the_users_
             write_lftoolbox(disk / "a.mat", lf, SMALL, version=version)
         assert str(disk / "a.mat") in str(failed.value) and io.TEMPORARY_MARK not in str(failed.value)
         assert (disk / "a.mat").read_bytes() == good and not _temporaries(disk)
+
+
+@pytest.mark.parametrize("command", ["show", "plan"])
+def test_show_and_plan_remove_what_killed_runs_left_beside_their_output(tmp_path, command):
+    """Was: only translate and translate-folder removed them; a killed `show` left its hidden temporary for good."""
+    _light_fields(tmp_path, 1, ext=".png")
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True).stdout.strip()
+    stale, ours = (tmp_path / "out" / f".{name}{io.TEMPORARY_MARK}{pid}-0123abcd.png"
+                   for name, pid in (("sheet", dead), ("other", os.getpid())))
+    stale.parent.mkdir()
+    for leftover in (stale, ours):
+        leftover.write_bytes(b"partial")
+    args = (["show", tmp_path / "lf00.png", "-o", tmp_path / "out" / "sheet.png", "--views", "2", "--no-progress"]
+            if command == "show" else
+            ["plan", "--frame", tmp_path / "lf00.json", "--near", "1", "--far", "2", "-o", tmp_path / "out" / "p.json"])
+    assert _cli(*args) == 0
+    assert not stale.exists() and ours.read_bytes() == b"partial"  # a running process's temporary is kept
