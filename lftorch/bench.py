@@ -525,8 +525,8 @@ def _mark_pareto(rows: list[Row]) -> None:
 
 def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, progress: bool = True,
               echo=print) -> list[Row]:
-    """Run every row, write ``tradeoff.csv``, ``tradeoff.png`` and ``floor.csv`` (:func:`kernel_against_floor`'s
-    summary) in ``out_dir``, return the rows."""
+    """Run every row, write ``tradeoff.csv``, ``tradeoff.png``, ``floor.csv`` (:func:`kernel_against_floor`'s
+    summary), ``augment.csv`` and (not ``quick``) ``compiled_gather.csv`` in ``out_dir``, return the rows."""
     out_dir = Path(out_dir)
     rows: list[Row] = []
     # before this process holds the workloads: the full Table 5.1 in a process of its own
@@ -583,7 +583,8 @@ def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, 
         echo(f"\nA fresh process translating the full Table 5.1 (bilinear) peaks at {fresh['ratio']:.3f}× input + output "
              f"({fresh['peak_mb']:.0f} MB above its start for {fresh['input_mb']:.0f} + {fresh['output_mb']:.0f} MB).")
     echo(f"\n(* on the Pareto front of time vs PSNR)  wrote {out_dir / 'tradeoff.csv'}, {out_dir / 'tradeoff.png'}, "
-         f"{out_dir / 'floor.csv'}" + ("" if quick else f" and {out_dir / 'compiled_gather.csv'}"))
+         f"{out_dir / 'floor.csv'}, {out_dir / 'augment.csv'}"
+         + ("" if quick else f" and {out_dir / 'compiled_gather.csv'}"))
     return rows
 
 
