@@ -182,12 +182,15 @@ def read_light_field(path: str | os.PathLike, frame: Frame | None = None) -> tup
     if frame is None:
         frame = Frame.load(frame_path(path))
     lf = read_image(path)
-    if tuple(lf.shape[-2:]) != frame.image_shape:
-        raise ValueError(
-            f"{os.fspath(path)}: image is {lf.shape[-2]}×{lf.shape[-1]} pixels, but its {frame.describe()} "
-            f"needs {frame.image_shape[0]}×{frame.image_shape[1]}"
-        )
+    _check_fits(path, lf, frame)
     return lf, frame
+
+
+def _check_fits(path: str | os.PathLike, lf: torch.Tensor, frame: Frame) -> None:
+    """A ``ValueError`` naming ``path`` where the image ``lf`` (``(..., H, W)``) is not ``frame``'s image shape."""
+    if tuple(lf.shape[-2:]) != frame.image_shape:
+        raise ValueError(f"{os.fspath(path)}: image is {lf.shape[-2]}×{lf.shape[-1]} pixels, but its "
+                         f"{frame.describe()} needs {frame.image_shape[0]}×{frame.image_shape[1]}")
 
 
 def write_light_field(path: str | os.PathLike, lf: torch.Tensor, frame: Frame, *,
@@ -197,8 +200,10 @@ def write_light_field(path: str | os.PathLike, lf: torch.Tensor, frame: Frame, *
     ``also_written``: images written with ``frame`` too).
 
     The frame is written to its temporary file first and renamed right after the image, so a failure of either
-    leaves the previous pair as it was, never a new image with an old frame.
+    leaves the previous pair as it was, never a new image with an old frame. An image of another size than the
+    frame's :attr:`~lftorch.Frame.image_shape` is refused (a pair that :func:`read_light_field` could not read).
     """
+    _check_fits(path, lf, frame)
     check_shared_frame(path, frame, also_written=also_written)
     target = frame_path(path)
     with atomic_path(target) as frame_tmp:

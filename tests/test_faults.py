@@ -1093,3 +1093,14 @@ def test_show_and_plan_remove_what_killed_runs_left_beside_their_output(tmp_path
             ["plan", "--frame", tmp_path / "lf00.json", "--near", "1", "--far", "2", "-o", tmp_path / "out" / "p.json"])
     assert _cli(*args) == 0
     assert not stale.exists() and ours.read_bytes() == b"partial"  # a running process's temporary is kept
+
+
+def test_a_light_field_is_never_written_with_a_frame_that_does_not_fit_it(tmp_path):
+    """Was: write_light_field wrote a 4×4 image with a frame needing 12×24, a pair read_light_field then refused."""
+    io.write_light_field(tmp_path / "lf.png", torch.rand(3, *SMALL.image_shape), SMALL)
+    before = _digests(tmp_path)
+    with pytest.raises(ValueError, match=rf"lf.png: image is 4×4 pixels, but its .* needs "
+                                         rf"{SMALL.image_shape[0]}×{SMALL.image_shape[1]}"):
+        io.write_light_field(tmp_path / "lf.png", torch.rand(3, 4, 4), SMALL)
+    assert _digests(tmp_path) == before and not _temporaries(tmp_path)
+    assert io.read_light_field(tmp_path / "lf.png")[1] == SMALL
