@@ -1104,3 +1104,21 @@ def test_a_light_field_is_never_written_with_a_frame_that_does_not_fit_it(tmp_pa
         io.write_light_field(tmp_path / "lf.png", torch.rand(3, 4, 4), SMALL)
     assert _digests(tmp_path) == before and not _temporaries(tmp_path)
     assert io.read_light_field(tmp_path / "lf.png")[1] == SMALL
+
+
+def test_a_mask_that_fails_on_a_full_disk_leaves_the_previous_output(tmp_path, capsys):
+    """Was: the output and its frame were replaced, then the mask failed: a new output beside the old mask."""
+    work = tmp_path / "work"
+    _light_fields(work, 1, ext=".png")
+    DST.save(work / "dst.json")
+    with _tmpfs(tmp_path / "disk", size="64k") as disk:
+        assert _cli("translate", work / "lf00.png", "--dst", work / "dst.json", "-o", work / "o.png",
+                    "--mask", disk / "mask.png") == 0
+        before, mask = _digests(work), (disk / "mask.png").read_bytes()
+        _fill(disk, leave=0)
+        assert _cli("translate", work / "lf00.png", "--dst", work / "dst.json", "-o", work / "o.png",
+                    "--mask", disk / "mask.png", "--mode", "nearest") == 2
+        err = capsys.readouterr().err
+        assert f"{disk / 'mask.png'}: cannot write" in err and io.TEMPORARY_MARK not in err, err
+        assert _digests(work) == before and (disk / "mask.png").read_bytes() == mask
+        assert not _temporaries(tmp_path)
