@@ -76,8 +76,7 @@ def main() -> None:
             start = time.perf_counter()
             call()
             best[name] = min(best[name], time.perf_counter() - start)
-    path = ("torch" if not lftorch.kernels.depth.available() else "C++ kernel" if mode != "bicubic" else
-            "torch, the surfaces from the C++ kernel")
+    path = "C++ kernel" if lftorch.kernels.depth.available() else "torch"
     print(f"\nway back 3×3 -> 9×9: planar translate (fused kernel) {best['planar'] * 1e3:.0f} ms, depth_translate "
           f"({path}) {best['depth'] * 1e3:.0f} ms, {best['depth'] / best['planar']:.1f}×; best of {args.rounds} "
           f"interleaved rounds, load average {', '.join(f'{v:.1f}' for v in os.getloadavg())}")

@@ -43,9 +43,8 @@ occluding edge, where a cubic read overshoots by up to a tenth of the jump, a vi
 occluded one), and so is the light field where the 4×4 hogels span an occluding edge (:func:`_sample`).
 
 **Two paths.** Where no gradient is needed (float32 on the CPU), a C++ kernel (:mod:`lftorch.kernels.depth`) finds
-every ray's surface and, in ``"bilinear"`` and ``"nearest"``, runs the way back: the same operations in the same
-order as the torch path, which is the autograd path (the tests compare the two). ``"bicubic"`` runs its way back on
-the torch path for now (from the kernel's surfaces where no gradient is needed).
+every ray's surface and runs the way back, in every mode: the same operations in the same order as the torch path,
+which is the autograd path (the tests compare the two).
 """
 
 from __future__ import annotations
@@ -78,8 +77,6 @@ _PLANAR_WEIGHT = 1e-3
 # Rays handled at once (memory: some tens of floats per ray and channel).
 _RAYS_PER_CHUNK = 1 << 20
 MODES = ("nearest", "bilinear", "bicubic")
-# The modes the C++ kernel runs; bicubic runs on the torch path.
-_KERNEL_MODES = ("nearest", "bilinear")
 
 
 def ray_lines(frame: Frame, z: Tensor, disparity_frame: Frame, axis: int) -> tuple[Tensor, Tensor]:
@@ -416,7 +413,7 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
         disparity_frame: the frame the disparity is measured on (by default ``src``); its centre view is the
             direction ``(A − 1)/2`` of each axis.
         mode: ``"bilinear"`` (two directions per axis, bilinear in hogels), ``"bicubic"`` (two directions per axis,
-            Keys cubic in hogels; the way back on the torch path) or ``"nearest"``.
+            Keys cubic in hogels) or ``"nearest"``.
         return_mask: also return the confidence: the share of each ray's direction weight carried by source rays
             that see its surface point (1: all, 0: the planar result filled in).
 
@@ -467,19 +464,18 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
     # the surface each source ray meets itself, one more channel of the light field: its visibility test
     own = meets(*own_lines, src.directions)
     stack = torch.cat([x.to(disp.dtype), own[:, None]], dim=1).flatten(2)  # (B, C + 1, H·W)
-    if kernel and mode in _KERNEL_MODES:
+    if kernel:
         u = meets(*lines, dst.directions)  # the surface each destination ray meets
         image, mask = depth_kernel.guided(state, *lines, u, stack, src.hogels, src.directions, taps, planar_j, mode,
                                           planar, has_data, _PLANAR_WEIGHT, in_place=True)  # (planar's own)
     else:
         chunk = max(1, _RAYS_PER_CHUNK // dst.image_shape[1])
         # blocks of rows, each ray seeded as in the whole frame's splat (whose 3×3 neighbourhoods cross the blocks)
-        whole = meets(*lines, dst.directions) if kernel else None
-        seeds = None if kernel else _splat(disp, *lines, dst.directions, to_y, nearer)
+        seeds = _splat(disp, *lines, dst.directions, to_y, nearer)
         sums = []
         for r0 in range(0, dst.image_shape[0], chunk):
             rows = tuple(v[:, r0:r0 + chunk] for v in lines[1])
-            u = whole[:, r0:r0 + chunk] if kernel else meets(lines[0], rows, dst.directions, seeds[:, r0:r0 + chunk])
+            u = meets(lines[0], rows, dst.directions, seeds[:, r0:r0 + chunk])
             sums.append(_guided(stack, src, u, lines[0], rows, to_y, taps[0], taps[1], planar_j[0],
                                 planar_j[1][:, r0:r0 + chunk], mode))
         value, weight = (torch.cat(parts, dim=2) for parts in zip(*sums))
@@ -494,8 +490,7 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
 
 def _fast_path(lf: Tensor, disparity: Tensor) -> bool:
     """Whether the C++ kernel runs: float32 on the CPU, no gradient needed, a source the kernel takes
-    (:func:`lftorch.kernels.depth.takes`) and the kernel built. It then finds the surfaces in every mode, and runs
-    the way back in :data:`_KERNEL_MODES`."""
+    (:func:`lftorch.kernels.depth.takes`) and the kernel built. It then finds the surfaces and runs the way back."""
     needs_grad = torch.is_grad_enabled() and (lf.requires_grad or disparity.requires_grad)
     return (not needs_grad and lf.device.type == "cpu" and lf.dtype == disparity.dtype == torch.float32
             and depth_kernel.takes(lf.shape[1], lf.shape[-2] * lf.shape[-1]) and depth_kernel.available())

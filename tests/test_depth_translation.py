@@ -193,9 +193,9 @@ def test_gradients(mode):
 @pytest.mark.skipif(not depth_kernel.available(), reason="the C++ depth kernel is not built here")
 def test_fast_path_agrees_with_the_torch_path():
     """The C++ kernel (no gradient needed) and the torch path (a gradient needed) give the same way back: exact and
-    noisy depth, another plane, fov and directions, nearest mode, and a frame whose axes differ (a y-disparity of
-    its own) with random content in four channels (the kernel's second group of vector lanes); in bicubic mode the
-    kernel's surfaces and the torch path's own."""
+    noisy depth, another plane, fov and directions, nearest and bicubic mode (with noisy depth the 4×4 hogels of
+    many taps span an occluding edge, where the light field is read bilinearly), and a frame whose axes differ (a
+    y-disparity of its own) with random content in four channels (the kernel's second group of vector lanes)."""
     frame = FRAME.replace(hogels=16, size=2.0)  # the card's middle
     kept = reduced_frame(frame, frame.z, 3)
     small = lftorch.translate(render(SCENE, frame), frame, kept)
@@ -209,8 +209,9 @@ def test_fast_path_agrees_with_the_torch_path():
     skewed_disp = F.avg_pool2d(torch.randn(2, 1, 10, 12, generator=gen), 3, 1, 1) * 2
     cases = [(small, kept, frame, disp, frame, "bilinear"), (small, kept, moved, noisy, frame, "bilinear"),
              (small, kept, frame, noisy, frame, "nearest"),
-             (small, kept, moved, noisy, frame, "bicubic"),
-             (skewed_lf, skewed, skewed.replace(directions=(4, 6), z=5.2), skewed_disp, skewed, "bilinear")]
+             (small, kept, frame, disp, frame, "bicubic"), (small, kept, moved, noisy, frame, "bicubic"),
+             *((skewed_lf, skewed, skewed.replace(directions=(4, 6), z=5.2), skewed_disp, skewed, mode)
+               for mode in ("bilinear", "bicubic"))]
     for lf, src, dst, d, frame_d, mode in cases:
         assert _fast_path(lf, d)
         fast, seen = depth_translate(lf, src, dst, d, frame_d, mode=mode, return_mask=True)

@@ -132,8 +132,8 @@ def _other_kernels(monkeypatch, path: str) -> list[torch.Tensor]:
     """The gather kernel's outputs on ``path`` (copies of 1-, 2-, 4- and 8-byte elements, box filters and refocus
     taps, on batches whose samples are made row by row and transposed, in whole 8 × 8 tiles and in partial ones) and
     the depth-guided kernel's (a frame with a y-disparity of its own, four channels: two groups of vector lanes;
-    rows of whole and partial blocks of rays) and its splat-seeded surfaces (whole groups of eight rays and a row's
-    remainder)."""
+    rows of whole and partial blocks of rays; bilinear, nearest and bicubic) and its splat-seeded surfaces (whole
+    groups of eight rays and a row's remainder)."""
     monkeypatch.setenv("LFTORCH_VECTOR_PATH", path)
     build.load.cache_clear()
     assert maps._library()._lftorch_path == path and depth._library()._lftorch_path == path
@@ -155,7 +155,8 @@ def _other_kernels(monkeypatch, path: str) -> list[torch.Tensor]:
     disparity = F.avg_pool2d(torch.randn(2, 1, 10, 12, generator=gen), 3, 1, 1) * 2
     assert _fast_path(lf, disparity)  # the C++ kernel, not the torch path
     # 48 and 60 columns: whole blocks of 8 (or 4) rays, and a partial one
-    for mode, directions in (("bilinear", (4, 6)), ("nearest", (4, 6)), ("bilinear", (5, 6))):
+    for mode, directions in (("bilinear", (4, 6)), ("nearest", (4, 6)), ("bilinear", (5, 6)), ("bicubic", (4, 6)),
+                             ("bicubic", (5, 6))):
         out, seen = depth_translate(lf, skewed, skewed.replace(directions=directions, z=5.2), disparity, skewed,
                                     mode=mode, return_mask=True)
         assert float(seen.mean()) > 0.5  # the taps see their points: not only the planar fill

@@ -12,6 +12,7 @@
 // same bits: tests/test_kernel_paths.py).
 // Errors never cross the C ABI: the entry points catch every C++ exception and return a status with a message.
 #include "c_abi.h"
+#include "taps.h"
 
 #include <algorithm>
 #include <cmath>
@@ -553,7 +554,8 @@ struct Guided {
     const float* taps_y;  // (batch, dirs_y, 4)
     const double* j_x;    // (batch, K): the planar source direction of each column
     const double* j_y;    // (batch, R)
-    int32_t nearest;      // 1: mode "nearest"
+    int32_t mode;         // fused._MODES: 0 nearest, 1 bilinear, 2 bicubic (the hogels read; directions bilinear)
+    float cubic_a;        // taps.py's CUBIC_A
     const float* planar;    // (batch, channels, R, K): the planar translation, blended in with the weight (may be
                             // `out`'s memory: each ray reads its own values before it writes them)
     const float* has_data;  // (batch, R, K) times (may be `confidence`'s memory)
@@ -642,37 +644,67 @@ inline Floats gather(const float* from, Ints offset) {
     return v;
 }
 
+// The weights of a tap's CORNERS source rays: theirs, and in bicubic (16) also the bilinear ones of the inner 2×2
+// (INNER), which read the rays' own surface and the light field across an occluding edge.
+constexpr int corner_weights(int corners) { return corners == 16 ? 20 : corners; }
+constexpr int INNER[4] = {5, 6, 9, 10};  // the 4×4's inner 2×2 (row-major), in the bilinear order
+
 // Where the taps of RAYS rays read the source: per tap, CORNERS source rays (offsets into a sample's stack, in
-// floats, and weights), whether the tap reads at all (inside the source, of a direction weight other than 0) and
-// its weight (direction times visibility) where it does.
+// floats, and weights), whether the tap reads at all (inside the source, of a direction weight other than 0), its
+// weight (direction times visibility) where it does, and in bicubic whether its 4×4 source rays see one surface
+// (else it reads the light field bilinearly).
 template <int TAPS, int CORNERS>
 struct Reads {
     Ints offset[TAPS * TAPS][CORNERS];
-    Floats corner[TAPS * TAPS][CORNERS];
+    Floats corner[TAPS * TAPS][corner_weights(CORNERS)];
     Ints reads[TAPS * TAPS];
     Floats weight[TAPS * TAPS];
+    Ints one_surface[TAPS * TAPS];
 };
 
+// Keys' cubic weight at distance |t| per lane (taps.py's cubic, the pieces of taps.h).
+inline Floats cubic(Floats t, float a) {
+    t = select(t < 0.0f, -t, t);
+    return select(t <= 1.0f, lftorch_taps::keys_near(t, a),
+                  select(t < 2.0f, lftorch_taps::keys_far(t, a), Floats{}));
+}
+
 // _sample's corners of the source hogels (sx, sy), inside the hogel range, at the direction offsets (jx, jy): the
-// nearest (CORNERS 1) or the four of a bilinear read, in the torch path's order.
+// nearest (CORNERS 1), the four of a bilinear read or the 4×4 of a bicubic one (_hogel_taps: floor + {−1 … 2}
+// clamped to the edge, Keys' weights; then the inner 2×2's bilinear weights), in the torch path's order.
 template <int CORNERS>
 void corners(const Guided& g, Floats sx, Floats sy, Ints jx, Ints jy, Ints* offset, Floats* weight) {
-    static_assert(CORNERS == 1 || CORNERS == 4, "nearest or bilinear");
+    static_assert(CORNERS == 1 || CORNERS == 4 || CORNERS == 16, "nearest, bilinear or bicubic");
     const int32_t column = static_cast<int32_t>(g.dirs_x * g.depth());
     const int32_t row = static_cast<int32_t>(g.dirs_y * g.width() * g.depth());
     if constexpr (CORNERS == 1) {
         offset[0] = floor_index(sy + 0.5f) * row + jy + floor_index(sx + 0.5f) * column + jx;
         weight[0] = Floats{} + 1.0f;
-    } else {
-        const Floats x0 = floor_nonnegative(sx), y0 = floor_nonnegative(sy);
-        const Floats fx = sx - x0, fy = sy - y0;
+        return;
+    }
+    const Floats x0 = floor_nonnegative(sx), y0 = floor_nonnegative(sy);
+    const Floats fx = sx - x0, fy = sy - y0;
+    Floats* linear = weight + (CORNERS == 16 ? 16 : 0);  // the bilinear weights: the corners', or the inner 2×2's
+    linear[0] = (1.0f - fx) * (1.0f - fy), linear[1] = fx * (1.0f - fy), linear[2] = (1.0f - fx) * fy;
+    linear[3] = fx * fy;
+    if constexpr (CORNERS == 4) {
         const Floats x1 = minimum(x0 + 1.0f, static_cast<float>(g.hogels_x - 1));
         const Floats y1 = minimum(y0 + 1.0f, static_cast<float>(g.hogels_y - 1));
         const Ints left = floor_index(x0) * column + jx, right = floor_index(x1) * column + jx;
         const Ints top = floor_index(y0) * row + jy, bottom = floor_index(y1) * row + jy;
         offset[0] = top + left, offset[1] = top + right, offset[2] = bottom + left, offset[3] = bottom + right;
-        weight[0] = (1.0f - fx) * (1.0f - fy), weight[1] = fx * (1.0f - fy), weight[2] = (1.0f - fx) * fy;
-        weight[3] = fx * fy;
+    } else {
+        Ints left[4], top[4];
+        Floats wx[4], wy[4];
+        for (int o = 0; o < 4; ++o) {  // offsets −1 … 2 (taps.py's tap_offsets)
+            const float at = static_cast<float>(o - 1);
+            left[o] = floor_index(clamp(x0 + at, static_cast<float>(g.hogels_x - 1))) * column + jx;
+            top[o] = floor_index(clamp(y0 + at, static_cast<float>(g.hogels_y - 1))) * row + jy;
+            wx[o] = cubic(fx - at, g.cubic_a), wy[o] = cubic(fy - at, g.cubic_a);
+        }
+        for (int ty = 0; ty < 4; ++ty)
+            for (int tx = 0; tx < 4; ++tx)
+                offset[4 * ty + tx] = top[ty] + left[tx], weight[4 * ty + tx] = wx[tx] * wy[ty];
     }
 }
 
@@ -714,9 +746,21 @@ void guided_rays(const March& s, const Guided& g, const AxisTaps<TAPS>& columns,
     }
     const float* own = stack + g.channels;  // the source rays' own surface
     for (int t = 0; t < T; ++t) {
-        Floats seen = gather(own, at.offset[t][0]);
-        if (CORNERS > 1) seen = seen * at.corner[t][0];
-        for (int q = 1; q < CORNERS; ++q) seen = seen + gather(own, at.offset[t][q]) * at.corner[t][q];
+        Floats seen;
+        if constexpr (CORNERS == 16) {  // read bilinearly from the inner 2×2; the 4×4's range: one surface or two
+            Floats value[16];
+            for (int q = 0; q < 16; ++q) value[q] = gather(own, at.offset[t][q]);
+            Floats high = value[0], low = value[0];
+            for (int q = 1; q < 16; ++q)
+                high = select(high < value[q], value[q], high), low = select(value[q] < low, value[q], low);
+            at.one_surface[t] = (high - low) <= 2 * s.tolerance;
+            seen = value[INNER[0]] * at.corner[t][16];
+            for (int q = 1; q < 4; ++q) seen = seen + value[INNER[q]] * at.corner[t][16 + q];
+        } else {
+            seen = gather(own, at.offset[t][0]);
+            if (CORNERS > 1) seen = seen * at.corner[t][0];
+            for (int q = 1; q < CORNERS; ++q) seen = seen + gather(own, at.offset[t][q]) * at.corner[t][q];
+        }
         miss[t] = (seen - u) / s.tolerance;
     }
     Floats weight = {};
@@ -730,10 +774,17 @@ void guided_rays(const March& s, const Guided& g, const AxisTaps<TAPS>& columns,
             for (int t = 0; t < T; ++t) {
                 if (!at.reads[t][l]) continue;
                 const float* from = stack + 4 * c;
-                Lanes value = load_lanes(from + at.offset[t][0][l]);
-                if (CORNERS > 1) value = value * at.corner[t][0][l];
-                for (int q = 1; q < CORNERS; ++q)
-                    value = value + load_lanes(from + at.offset[t][q][l]) * at.corner[t][q][l];
+                Lanes value;
+                if (CORNERS == 16 && !at.one_surface[t][l]) {  // across an occluding edge: the inner 2×2, bilinear
+                    value = load_lanes(from + at.offset[t][INNER[0]][l]) * at.corner[t][16][l];
+                    for (int q = 1; q < 4; ++q)
+                        value = value + load_lanes(from + at.offset[t][INNER[q]][l]) * at.corner[t][16 + q][l];
+                } else {
+                    value = load_lanes(from + at.offset[t][0][l]);
+                    if (CORNERS > 1) value = value * at.corner[t][0][l];
+                    for (int q = 1; q < CORNERS; ++q)
+                        value = value + load_lanes(from + at.offset[t][q][l]) * at.corner[t][q][l];
+                }
                 total = total + at.weight[t][l] * value;
             }
             for (int i = 0; i < 4; ++i) totals.channel[(4 * c + i) * RAYS + l] = total[i];
@@ -845,8 +896,9 @@ void guided_rows(const GuidedCall& c) {
     const Guided& g = c.guided;
     const Lines x{r.px, r.qx, r.cols}, y{r.py, r.qy, r.rows};
     const int64_t batch = r.march.batch;
-    const AxisTaps<TAPS> columns(g.j_x, g.taps_x, batch, r.cols, g.dirs_x, g.depth(), g.nearest);
-    const AxisTaps<TAPS> rows(g.j_y, g.taps_y, batch, r.rows, g.dirs_y, g.width() * g.depth(), g.nearest);
+    const int nearest = g.mode == 0;
+    const AxisTaps<TAPS> columns(g.j_x, g.taps_x, batch, r.cols, g.dirs_x, g.depth(), nearest);
+    const AxisTaps<TAPS> rows(g.j_y, g.taps_y, batch, r.rows, g.dirs_y, g.width() * g.depth(), nearest);
     parallel(batch * r.rows, c.threads, [&](int64_t first, int64_t last) {
         Totals totals(g.groups());
         for (int64_t item = first; item < last; ++item) {
@@ -860,10 +912,12 @@ void guided_rows(const GuidedCall& c) {
 }
 
 void run_guided(const GuidedCall& c) {
-    if (c.guided.nearest)
+    if (c.guided.mode == 0)
         guided_rows<1, 1>(c);
-    else
+    else if (c.guided.mode == 1)
         guided_rows<2, 4>(c);
+    else
+        guided_rows<2, 16>(c);
 }
 
 // Runs `run` on the call; its C++ errors as a status and a message (none crosses the C ABI).

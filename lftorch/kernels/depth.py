@@ -1,8 +1,8 @@
 """The depth-guided way back's fast path (C++ in ``depth.cpp``, built at first use by :mod:`.build`): the surface a
 ray meets (:func:`surface`, one ray at a time) and, given it, the visibility-weighted sum over the ray's direction
-taps (:func:`guided`, eight rays of a row at a time on AVX2), in float32 on the CPU, with no gradients. It follows
-:mod:`lftorch.depth_translation`'s torch path operation for operation, up to an ulp of ``exp`` (the tests compare
-the two); :func:`available` says whether it is built.
+taps in every mode (:func:`guided`, eight rays of a row at a time on AVX2), in float32 on the CPU, with no
+gradients. It follows :mod:`lftorch.depth_translation`'s torch path operation for operation, up to an ulp of
+``exp`` (the tests compare the two); :func:`available` says whether it is built.
 """
 
 from __future__ import annotations
@@ -13,8 +13,9 @@ import torch
 from torch import Tensor
 
 from .build import load
-from .fused import _call
+from .fused import _MODES, _call
 from .output import new_output
+from .taps import CUBIC_A
 
 __all__ = ["available", "takes", "surface", "guided", "Surface"]
 
@@ -45,7 +46,8 @@ class _Guided(ctypes.Structure):
     _fields_ = [("stack", ctypes.c_void_p),
                 *((n, ctypes.c_int64) for n in ("channels", "hogels_y", "hogels_x", "dirs_y", "dirs_x")),
                 *((n, ctypes.c_void_p) for n in ("taps_x", "taps_y", "j_x", "j_y")),
-                ("nearest", ctypes.c_int32), ("planar", ctypes.c_void_p), ("has_data", ctypes.c_void_p),
+                ("mode", ctypes.c_int32), ("cubic_a", ctypes.c_float), ("planar", ctypes.c_void_p),
+                ("has_data", ctypes.c_void_p),
                 ("planar_weight", ctypes.c_float), ("out", ctypes.c_void_p), ("confidence", ctypes.c_void_p)]
 
 
@@ -183,7 +185,8 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
         hogels, directions: the source frame's ``(x, y)`` counts.
         taps: ``(p₀, p₁, q₀, q₁)`` per source direction, ``(B, A_x, 4)`` and ``(B, A_y, 4)``.
         planar_j: the planar source direction of each column ``(B, K)`` and row ``(B, R)``, float64.
-        mode: ``"nearest"`` or ``"bilinear"``.
+        mode: ``"nearest"``, ``"bilinear"`` or ``"bicubic"`` (:func:`lftorch.depth_translation._sample`'s reads of
+            the hogels; the directions bilinear but in ``"nearest"``).
         planar: the planar translation, ``(B, C, R, K)``.
         has_data: its validity mask, ``(B, 1, R, K)``.
         planar_weight: its weight in each ray's blend where it has data.
@@ -198,9 +201,9 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
         raise ValueError(f"the depth kernel's surface_u must be contiguous float32 (as surface() makes it), got "
                          f"{surface_u.dtype}{'' if surface_u.is_contiguous() else ', not contiguous'}")
     (nx, ny), (ax, ay) = hogels, directions
-    if mode not in ("nearest", "bilinear") or min(nx, ny, ax, ay) < 1:
-        raise ValueError(f"the depth kernel takes mode 'nearest' or 'bilinear' and a source of at least one hogel "
-                         f"and direction per axis, got {mode!r}, {hogels} hogels × {directions} directions")
+    if mode not in _MODES or min(nx, ny, ax, ay) < 1:
+        raise ValueError(f"the depth kernel takes a mode of {tuple(_MODES)} and a source of at least one hogel and "
+                         f"direction per axis, got {mode!r}, {hogels} hogels × {directions} directions")
     channels = stack.shape[1] - 1 if isinstance(stack, Tensor) and stack.ndim == 3 else -1
     _check("stack", stack, (batch, max(channels, 0) + 1, nx * ax * ny * ay))
     _check("taps", taps[0], (batch, ax, 4))
@@ -224,7 +227,7 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
     out = planar if in_place else new_output((batch, channels, rows, cols), torch.float32)[0]
     weight = has_data if in_place else new_output((batch, 1, rows, cols), torch.float32)[0]
     source = _Guided(padded.data_ptr(), channels, ny, nx, ay, ax, taps_x.data_ptr(), taps_y.data_ptr(), j_x.data_ptr(),
-                     j_y.data_ptr(), int(mode == "nearest"), planar.data_ptr(), has_data.data_ptr(), planar_weight,
+                     j_y.data_ptr(), _MODES[mode], CUBIC_A, planar.data_ptr(), has_data.data_ptr(), planar_weight,
                      out.data_ptr(), weight.data_ptr())
     call = _GuidedCall(0, rays, surface_u.data_ptr(), source, torch.get_num_threads())
     status = _call(_entry("lftorch_depth_guided"), call, "lftorch's depth kernel")
