@@ -733,10 +733,15 @@ void guided_rays(const March& s, const Guided& g, const AxisTaps<TAPS>& columns,
     // stage by stage over the taps, whose chains are independent (a tap's alone is a long one of latencies: the
     // taps' overlap is what keeps the vector units busy)
     constexpr int T = TAPS * TAPS;
+    // the taps this row reads: a y tap is the row's (broadcast), and one of direction weight 0 (a destination
+    // direction on a source one) adds exactly 0 to every ray's sums, so its positions, corners and reads are skipped
+    int taps[T], count = 0;
+    for (int t = 0; t < T; ++t)
+        if (hy.weight[t % TAPS][0] != 0.0f) taps[count++] = t;
     Reads<TAPS, CORNERS> at;
     Floats direction_weight[T], miss[T];
-    for (int t = 0; t < T; ++t) {
-        const int tx = t / TAPS, ty = t % TAPS;
+    for (int k = 0; k < count; ++k) {
+        const int t = taps[k], tx = t / TAPS, ty = t % TAPS;
         const Floats i_x = hx.i[tx], i_y = hy.i[ty];
         direction_weight[t] = hx.weight[tx] * hy.weight[ty];
         // a tap outside or of weight 0 adds nothing (the torch path adds 0: the same sums)
@@ -745,7 +750,8 @@ void guided_rays(const March& s, const Guided& g, const AxisTaps<TAPS>& columns,
                          at.corner[t]);
     }
     const float* own = stack + g.channels;  // the source rays' own surface
-    for (int t = 0; t < T; ++t) {
+    for (int k = 0; k < count; ++k) {
+        const int t = taps[k];
         Floats seen;
         if constexpr (CORNERS == 16) {  // read bilinearly from the inner 2×2; the 4×4's range: one surface or two
             Floats value[16];
@@ -764,14 +770,16 @@ void guided_rays(const March& s, const Guided& g, const AxisTaps<TAPS>& columns,
         miss[t] = (seen - u) / s.tolerance;
     }
     Floats weight = {};
-    for (int t = 0; t < T; ++t) {
+    for (int k = 0; k < count; ++k) {
+        const int t = taps[k];
         at.weight[t] = select(at.reads[t], direction_weight[t] * exp_rays(-(miss[t] * miss[t])), Floats{});
         weight = weight + at.weight[t];
     }
     for (int l = 0; l < n; ++l)
         for (int64_t c = 0; c < groups; ++c) {
             Lanes total = {0.0f, 0.0f, 0.0f, 0.0f};
-            for (int t = 0; t < T; ++t) {
+            for (int k = 0; k < count; ++k) {
+                const int t = taps[k];
                 if (!at.reads[t][l]) continue;
                 const float* from = stack + 4 * c;
                 Lanes value;
