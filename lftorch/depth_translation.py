@@ -57,9 +57,9 @@ from torch import Tensor, nn
 
 from .checks import check_light_field
 from .kernels import depth as depth_kernel
-from .kernels.taps import cubic, tap_offsets
+from .kernels.taps import cubic, in_band, tap_offsets
 from .frame import Frame
-from .translation import source_coordinates, translate
+from .translation import ray_mask, source_coordinates, translate
 
 __all__ = ["depth_translate", "DepthTranslation", "ray_lines", "y_disparity", "surface_disparity",
            "VISIBILITY_TOLERANCE", "MARCH_SPACING", "REFINE_STEPS"]
@@ -437,7 +437,7 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
     x = lf[None] if unbatched else lf
     batch, channels = x.shape[:2]
     disp = check_disparity(disparity, frame_d, batch).to(torch.promote_types(x.dtype, torch.float32))
-    planar, has_data = translate(x, src, dst, mode=mode, return_mask=True)
+    planar = translate(x, src, dst, mode=mode)
     dz = torch.full((batch,), dst.z - src.z, dtype=torch.float64)
     z_src, z_dst = torch.full((batch,), src.z, dtype=torch.float64), dz + src.z
     to_y = y_disparity(frame_d)
@@ -446,7 +446,7 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
     own_lines = [_flat(ray_lines(src, z_src, frame_d, axis)) for axis in (0, 1)]
     lines = [_flat(ray_lines(dst, z_dst, frame_d, axis)) for axis in (0, 1)]
     taps = [_tap_coefficients(src, z_src, frame_d, axis) for axis in (0, 1)]
-    planar_j = [source_coordinates(src, dst, axis, dz)[1].flatten(1) for axis in (0, 1)]  # (B, M) per axis
+    planar_j, valid = _planar_directions(src, dst, dz)
     # one march for the source's rays and the destination's, so that a ray of both meets the same surface
     count = max(_march_count(*both, _ends(disp, nearer), to_y, MARCH_SPACING) for both in (own_lines, lines)) \
         if batch else 1  # (an empty batch has no rays to march)
@@ -467,7 +467,8 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
     if kernel:
         u = meets(*lines, dst.directions)  # the surface each destination ray meets
         image, mask = depth_kernel.guided(state, *lines, u, stack, src.hogels, src.directions, taps, planar_j, mode,
-                                          planar, has_data, _PLANAR_WEIGHT, in_place=True)  # (planar's own)
+                                          planar, valid, _PLANAR_WEIGHT, in_place=True,  # (planar's own memory)
+                                          confidence=return_mask)
     else:
         chunk = max(1, _RAYS_PER_CHUNK // dst.image_shape[1])
         # blocks of rows, each ray seeded as in the whole frame's splat (whose 3×3 neighbourhoods cross the blocks)
@@ -479,13 +480,25 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
             sums.append(_guided(stack, src, u, lines[0], rows, to_y, taps[0], taps[1], planar_j[0],
                                 planar_j[1][:, r0:r0 + chunk], mode))
         value, weight = (torch.cat(parts, dim=2) for parts in zip(*sums))
-        blend = _PLANAR_WEIGHT * has_data
+        blend = _PLANAR_WEIGHT * ray_mask(*valid).to(x.dtype)  # translate's mask, as translate makes it
         image = (value + blend * planar.to(value.dtype)) / (weight + blend).clamp(min=1e-30)
         mask = weight.clamp(max=1)
-    image, mask = image.to(lf.dtype), mask.to(lf.dtype)
-    if unbatched:
-        image, mask = image[0], mask[0]
-    return (image, mask) if return_mask else image
+    image = image.to(lf.dtype)[0] if unbatched else image.to(lf.dtype)
+    if not return_mask:
+        return image
+    return image, (mask.to(lf.dtype)[0] if unbatched else mask.to(lf.dtype))
+
+
+def _planar_directions(src: Frame, dst: Frame, dz: Tensor) -> tuple[list[Tensor], list[Tensor]]:
+    """The planar translation's source direction of each column ``(B, K)`` and row ``(B, R)`` (float64), and
+    where it has data on that axis (bool, the same shapes): translate's mask is the outer product of the two
+    (:func:`lftorch.translation.ray_mask`), its rule :func:`lftorch.kernels.taps.in_band` at the same positions."""
+    directions, valid = [], []
+    for axis in (0, 1):
+        i, j = source_coordinates(src, dst, axis, dz)  # (B, N', A')
+        directions.append(j.flatten(1))
+        valid.append(in_band(i, j, src.hogels[axis], src.directions[axis]).flatten(1))
+    return directions, valid
 
 
 def _fast_path(lf: Tensor, disparity: Tensor) -> bool:

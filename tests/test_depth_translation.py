@@ -20,10 +20,12 @@ from lftorch.depth_translation import (MARCH_SPACING, REFINE_STEPS, VISIBILITY_T
                                       _ends, _fast_path, _flat, _march_count, depth_translate, ray_lines,
                                       surface_disparity, y_disparity)
 from lftorch.kernels import depth as depth_kernel
+from lftorch.kernels import fused
 from lftorch.frame import Frame, crop_light_field
 from lftorch.metrics import psnr
 from lftorch.plan import plane_at_disparity, reduced_frame
 from lftorch.scene import Rectangle, Scene, random_texture, render
+from lftorch.translation import ray_mask
 from test_data import HCI, needs_data
 
 # A card before a wall, seen by a parallel frame: disparities +0.78 (card) and -0.97 (wall) hogels per direction.
@@ -322,29 +324,49 @@ def test_the_kernels_splat_seed_agrees_with_the_torch_path():
 
 @pytest.mark.skipif(not depth_kernel.available(), reason="the C++ depth kernel is not built here")
 def test_the_guided_door_checks_the_surfaces_and_writes_in_place_as_into_fresh_outputs(card, monkeypatch):
-    """depth_translate hands the kernel its planar translation to write over (in_place): the same way back as into
-    fresh outputs, in planar's own memory; the door refuses surfaces of another shape, dtype or layout by name."""
+    """depth_translate hands the kernel its planar translation to write over (in_place) and, without return_mask,
+    asks for no confidence: the same way back as into fresh outputs, in planar's own memory; the door refuses
+    surfaces of another shape, dtype or layout, and validity vectors of another shape, by name."""
     _, small, kept, disp = card
     dst = FRAME.replace(z=0.8, hogels=40, size=5.0, directions=7, fov_deg=34)  # 280 columns: a partial block of rays
     real, seen = depth_kernel.guided, []
 
-    def compared(state, lines_x, lines_y, u, stack, *args, in_place=False):
+    def compared(state, lines_x, lines_y, u, stack, *args, in_place=False, confidence=True):
         fresh = real(state, lines_x, lines_y, u, stack, *args)
-        planar, has_data = args[5], args[6]
+        planar, (valid_x, valid_y) = args[5], args[6]
         for bad, match in ((u[:, :-1], r"surface_u must be a CPU tensor of shape"), (u.double(), "float32"),
                            (u.transpose(1, 2).contiguous().transpose(1, 2), "not contiguous")):
             with pytest.raises(ValueError, match=match):
                 real(state, lines_x, lines_y, bad, stack, *args)
-        assert in_place
-        placed = real(state, lines_x, lines_y, u, stack, *args, in_place=True)
-        assert placed[0].data_ptr() == planar.data_ptr() and placed[1].data_ptr() == has_data.data_ptr()
-        assert torch.equal(placed[0], fresh[0]) and torch.equal(placed[1], fresh[1])
-        seen.append(float(placed[1].mean()))
+        with pytest.raises(ValueError, match=r"valid must be a CPU tensor of shape \(1, 280\)"):
+            real(state, lines_x, lines_y, u, stack, *args[:6], (valid_x[:, 1:], valid_y), *args[7:])
+        assert in_place and not confidence
+        placed = real(state, lines_x, lines_y, u, stack, *args, in_place=True, confidence=False)
+        assert placed[0].data_ptr() == planar.data_ptr() and placed[1] is None
+        assert torch.equal(placed[0], fresh[0])
+        seen.append(float(fresh[1].mean()))
         return placed
 
     monkeypatch.setattr(depth_kernel, "guided", compared)
     depth_translate(small, kept, dst, disp, FRAME)
     assert len(seen) == 1 and seen[0] > 0.5  # the taps see their points: not only the planar fill
+
+
+def test_the_planar_fill_s_validity_is_translate_s_mask(card):
+    """depth_translate blends the planar translation in where it has data, from the validity of each axis (the
+    kernel makes each ray's from the two, the torch path their outer product): translate's own mask, on both of its
+    kernels, for a frame that sees beyond the source and one inside it."""
+    _, _, kept, _ = card
+    kernels = ("grid_sample", "fused") if fused.available() else ("grid_sample",)
+    lf = torch.rand(2, 1, *kept.image_shape, generator=torch.Generator().manual_seed(3))
+    for dst, partial in ((FRAME.replace(z=0.8, size=9.0, fov_deg=60), True), (FRAME, False)):
+        _, valid = depth_translation._planar_directions(kept, dst, torch.full((2,), dst.z - kept.z,
+                                                                               dtype=torch.float64))
+        has_data = ray_mask(*valid)
+        assert bool((~has_data).any()) == partial and bool(has_data.any())
+        for kernel in kernels:
+            _, mask = lftorch.translate(lf, kept, dst, return_mask=True, kernel=kernel)
+            assert torch.equal(has_data, mask.bool()), (dst.describe(), kernel)
 
 
 def test_a_source_beyond_the_kernel_s_32_bit_offsets_takes_the_torch_path():

@@ -273,10 +273,11 @@ def test_depth_kernel_checks_what_the_cpp_code_reads(monkeypatch):
     lf, disparity = _lf(src, batch=2), torch.rand(1, 1, 16, 16) - 0.5
     calls, guided = [], depth_kernel.guided
     # (into fresh outputs, not in_place: the planar translation kept for the calls below)
-    monkeypatch.setattr(depth_kernel, "guided", lambda *args, in_place=False: calls.append(args) or guided(*args))
+    monkeypatch.setattr(depth_kernel, "guided", lambda *args, in_place=False, confidence=True:
+                        calls.append(args) or guided(*args))
     expected = depth_translate(lf, src, dst, disparity, return_mask=True)
-    state, lines_x, lines_y, count, stack, hogels, directions, taps, planar_j, mode, planar, has_data, w = calls[0]
-    rest = (hogels, directions, taps, planar_j, mode, planar, has_data, w)
+    state, lines_x, lines_y, count, stack, hogels, directions, taps, planar_j, mode, planar, valid, w = calls[0]
+    rest = (hogels, directions, taps, planar_j, mode, planar, valid, w)
     with pytest.raises(ValueError, match="stack must be"):
         guided(state, lines_x, lines_y, count, stack[..., :-1], *rest)
     with pytest.raises(ValueError, match="lines_x must be"):
@@ -285,12 +286,12 @@ def test_depth_kernel_checks_what_the_cpp_code_reads(monkeypatch):
         guided(state, lines_x, (lines_y[0][:1], lines_y[1][:1]), count, stack, *rest)
     with pytest.raises(ValueError, match="planar_j .* must be finite"):
         guided(state, lines_x, lines_y, count, stack, hogels, directions, taps,
-               (planar_j[0] * math.nan, planar_j[1]), mode, planar, has_data, w)
+               (planar_j[0] * math.nan, planar_j[1]), mode, planar, valid, w)
     with pytest.raises(ValueError, match="taps must be"):
         guided(state, lines_x, lines_y, count, stack, hogels, directions, (taps[0][:, :1], taps[1]), planar_j, mode,
-               planar, has_data, w)
+               planar, valid, w)
     with pytest.raises(ValueError, match="planar must be"):
-        guided(state, lines_x, lines_y, count, stack, *rest[:5], planar[..., 1:], has_data, w)
+        guided(state, lines_x, lines_y, count, stack, *rest[:5], planar[..., 1:], valid, w)
     with pytest.raises(ValueError, match="count"):
         depth_kernel.surface(state, lines_x, lines_y, 0)
     with pytest.raises(ValueError, match=r"count .* up to 9223372036854775807"):  # ctypes wrapped it to 1 (of

@@ -558,10 +558,11 @@ struct Guided {
     float cubic_a;        // taps.py's CUBIC_A
     const float* planar;    // (batch, channels, R, K): the planar translation, blended in with the weight (may be
                             // `out`'s memory: each ray reads its own values before it writes them)
-    const float* has_data;  // (batch, R, K) times (may be `confidence`'s memory)
-    float planar_weight;    // (_PLANAR_WEIGHT): blend
+    const uint8_t* valid_x;  // (batch, K): 1 where the planar translation has data on the column's axis
+    const uint8_t* valid_y;  // (batch, R): the row's; a ray has data where both axes do (translation.ray_mask)
+    float planar_weight;    // (_PLANAR_WEIGHT): blend = planar_weight where the ray has data, else 0
     float* out;             // (batch, channels, R, K): (sum + blend·planar) / max(weight + blend, 1e-30)
-    float* confidence;      // (batch, R, K): min(weight, 1)
+    float* confidence;      // (batch, R, K): min(weight, 1); null where not wanted
     int64_t groups() const { return channels / 4 + 1; }  // of four channels each, in `stack`
     int64_t depth() const { return groups() * 4; }       // floats per source ray in `stack`
     int64_t width() const { return hogels_x * dirs_x; }  // source rays per row of the integral image
@@ -797,11 +798,15 @@ void guided_rays(const March& s, const Guided& g, const AxisTaps<TAPS>& columns,
             }
             for (int i = 0; i < 4; ++i) totals.channel[(4 * c + i) * RAYS + l] = total[i];
         }
-    // (has_data read before the confidence is written, planar before out: each may be the other's memory)
-    const Floats blend = load_rays<Floats>(g.has_data + first, n) * g.planar_weight;
-    store_rays(g.confidence + first, select(1.0f < weight, Floats{} + 1.0f, weight), n);  // std::min(weight, 1)
+    Ints has_data = {};  // ray_mask: the row's validity and each column's
+    if (g.valid_y[b * y.n + r])
+        for (int l = 0; l < n; ++l) has_data[l] = g.valid_x[b * x.n + k0 + l] ? -1 : 0;
+    const Floats blend = select(has_data, Floats{} + g.planar_weight, Floats{});  // (has_data 0 or 1 times the weight)
+    if (g.confidence)
+        store_rays(g.confidence + first, select(1.0f < weight, Floats{} + 1.0f, weight), n);  // std::min(weight, 1)
     const Floats sum = weight + blend;
     const Floats denominator = select(sum < 1e-30f, Floats{} + 1e-30f, sum);  // std::max(sum, 1e-30)
+    // (planar read before out is written: they may be the same memory)
     const int64_t out = b * g.channels * rays + r * x.n + k0;
     for (int64_t c = 0; c < g.channels; ++c) {
         const Floats total = load_rays<Floats>(totals.channel.data() + c * RAYS, RAYS);

@@ -46,9 +46,8 @@ class _Guided(ctypes.Structure):
     _fields_ = [("stack", ctypes.c_void_p),
                 *((n, ctypes.c_int64) for n in ("channels", "hogels_y", "hogels_x", "dirs_y", "dirs_x")),
                 *((n, ctypes.c_void_p) for n in ("taps_x", "taps_y", "j_x", "j_y")),
-                ("mode", ctypes.c_int32), ("cubic_a", ctypes.c_float), ("planar", ctypes.c_void_p),
-                ("has_data", ctypes.c_void_p),
-                ("planar_weight", ctypes.c_float), ("out", ctypes.c_void_p), ("confidence", ctypes.c_void_p)]
+                ("mode", ctypes.c_int32), ("cubic_a", ctypes.c_float),
+                *((n, ctypes.c_void_p) for n in ("planar", "valid_x", "valid_y")), ("planar_weight", ctypes.c_float), ("out", ctypes.c_void_p), ("confidence", ctypes.c_void_p)]
 
 
 class _SurfaceCall(ctypes.Structure):
@@ -170,11 +169,12 @@ def surface(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tenso
 
 def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor], surface_u: Tensor,
            stack: Tensor, hogels: tuple[int, int], directions: tuple[int, int], taps: tuple[Tensor, Tensor],
-           planar_j: tuple[Tensor, Tensor], mode: str, planar: Tensor, has_data: Tensor, planar_weight: float, *,
-           in_place: bool = False) -> tuple[Tensor, Tensor]:
+           planar_j: tuple[Tensor, Tensor], mode: str, planar: Tensor, valid: tuple[Tensor, Tensor],
+           planar_weight: float, *, in_place: bool = False, confidence: bool = True) -> tuple[Tensor, Tensor | None]:
     """The way back of every ray, and the weight of its visible taps at most 1: ``(B, C, R, K)`` and ``(B, 1, R, K)``
     float32 (the torch path's ``(sum + blend·planar) / max(weight + blend, 1e-30)``, ``blend = has_data ·
-    planar_weight``, and ``weight.clamp(max=1)``).
+    planar_weight`` with ``has_data`` :func:`lftorch.translation.ray_mask` of ``valid``, and
+    ``weight.clamp(max=1)``).
 
     Args:
         state: the map and the march (only its tolerance and y-disparity are read here: the surfaces are given).
@@ -188,11 +188,13 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
         mode: ``"nearest"``, ``"bilinear"`` or ``"bicubic"`` (:func:`lftorch.depth_translation._sample`'s reads of
             the hogels; the directions bilinear but in ``"nearest"``).
         planar: the planar translation, ``(B, C, R, K)``.
-        has_data: its validity mask, ``(B, 1, R, K)``.
+        valid: where it has data, per column ``(B, K)`` and per row ``(B, R)`` (bool): a ray has where both do,
+            translate's mask (the outer product, made per ray here rather than read as an image).
         planar_weight: its weight in each ray's blend where it has data.
-        in_place: write the way back over ``planar`` and the weight over ``has_data`` (each ray reads its own
-            element of them before it writes it), where they are contiguous float32: a caller that has no further
-            use for them saves two fresh outputs (some hundreds of MB whose pages would fault on their first write).
+        in_place: write the way back over ``planar`` (each ray reads its own elements before it writes them), where
+            it is contiguous float32: a caller that has no further use for it saves a fresh output (some hundreds of
+            MB whose pages would fault on their first write).
+        confidence: return the weight; ``False``: ``None`` in its place (not written).
     """
     rays, keep = state.rays(lines_x, lines_y, 1)  # (a march of one sample: the kernel does not march here)
     batch, cols, rows = rays.march.batch, rays.cols, rays.rows
@@ -213,7 +215,8 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
     if not all(bool(torch.isfinite(j).all()) for j in planar_j):  # a NaN direction would index anywhere
         raise ValueError("the depth kernel's planar_j (the planar source directions) must be finite")
     _check("planar", planar, (batch, channels, rows, cols))
-    _check("has_data", has_data, (batch, 1, rows, cols))
+    _check("valid", valid[0], (batch, cols))
+    _check("valid", valid[1], (batch, rows))
     depth = (channels // 4 + 1) * 4  # floats per source ray in the kernel's stack
     if not takes(channels, stack.shape[2]):
         raise ValueError(f"the depth kernel indexes a sample's source in 32 bits: {stack.shape[2]} rays × {depth} "
@@ -223,12 +226,13 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
     padded[..., :channels + 1] = stack.detach().transpose(1, 2)
     taps_x, taps_y = (t.to(torch.float32).contiguous() for t in taps)
     j_x, j_y = (j.to(torch.float64).contiguous() for j in planar_j)
-    planar, has_data = (t.detach().to(torch.float32).contiguous() for t in (planar, has_data))
+    planar = planar.detach().to(torch.float32).contiguous()
+    valid_x, valid_y = (v.to(torch.bool).contiguous() for v in valid)
     out = planar if in_place else new_output((batch, channels, rows, cols), torch.float32)[0]
-    weight = has_data if in_place else new_output((batch, 1, rows, cols), torch.float32)[0]
+    weight = new_output((batch, 1, rows, cols), torch.float32)[0] if confidence else None
     source = _Guided(padded.data_ptr(), channels, ny, nx, ay, ax, taps_x.data_ptr(), taps_y.data_ptr(), j_x.data_ptr(),
-                     j_y.data_ptr(), _MODES[mode], CUBIC_A, planar.data_ptr(), has_data.data_ptr(), planar_weight,
-                     out.data_ptr(), weight.data_ptr())
+                     j_y.data_ptr(), _MODES[mode], CUBIC_A, planar.data_ptr(), valid_x.data_ptr(), valid_y.data_ptr(),
+                     planar_weight, out.data_ptr(), None if weight is None else weight.data_ptr())
     call = _GuidedCall(0, rays, surface_u.data_ptr(), source, torch.get_num_threads())
     status = _call(_entry("lftorch_depth_guided"), call, "lftorch's depth kernel")
     if status != 0:
