@@ -961,7 +961,8 @@ int lftorch_depth_surface(const SurfaceCall* call, char* message, int64_t messag
 int lftorch_depth_guided(const GuidedCall* call, char* message, int64_t message_size) {
     const Guided& g = call->guided;
     if (call->size == static_cast<int64_t>(sizeof(GuidedCall)) &&
-        (g.dirs_x < 1 || g.dirs_y < 1 || g.hogels_x < 1 || g.hogels_y < 1 || g.plane() * g.depth() > INT32_MAX))
+        (g.dirs_x < 1 || g.dirs_y < 1 || g.hogels_x < 1 || g.hogels_y < 1 || g.plane() * g.depth() > INT32_MAX ||
+         g.mode < 0 || g.mode > 2))
         return 1;
     return guarded(run_guided, call, message, message_size);
 }

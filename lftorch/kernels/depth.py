@@ -47,7 +47,8 @@ class _Guided(ctypes.Structure):
                 *((n, ctypes.c_int64) for n in ("channels", "hogels_y", "hogels_x", "dirs_y", "dirs_x")),
                 *((n, ctypes.c_void_p) for n in ("taps_x", "taps_y", "j_x", "j_y")),
                 ("mode", ctypes.c_int32), ("cubic_a", ctypes.c_float),
-                *((n, ctypes.c_void_p) for n in ("planar", "valid_x", "valid_y")), ("planar_weight", ctypes.c_float), ("out", ctypes.c_void_p), ("confidence", ctypes.c_void_p)]
+                *((n, ctypes.c_void_p) for n in ("planar", "valid_x", "valid_y")), ("planar_weight", ctypes.c_float),
+                ("out", ctypes.c_void_p), ("confidence", ctypes.c_void_p)]
 
 
 class _SurfaceCall(ctypes.Structure):
