@@ -736,13 +736,15 @@ void guided_rays(const March& s, const Guided& g, const AxisTaps<TAPS>& columns,
     constexpr int T = TAPS * TAPS;
     // the taps this row reads: a y tap is the row's (broadcast), and one of direction weight 0 (a destination
     // direction on a source one) adds exactly 0 to every ray's sums, so its positions, corners and reads are skipped
-    int taps[T], count = 0;
-    for (int t = 0; t < T; ++t)
-        if (hy.weight[t % TAPS][0] != 0.0f) taps[count++] = t;
+    // (a test per tap in loops of constant trips, which keep every array's index a constant)
+    bool active[T];
+    for (int t = 0; t < T; ++t) active[t] = hy.weight[t % TAPS][0] != 0.0f;
     Reads<TAPS, CORNERS> at;
     Floats direction_weight[T], miss[T];
-    for (int k = 0; k < count; ++k) {
-        const int t = taps[k], tx = t / TAPS, ty = t % TAPS;
+    for (int t = 0; t < T; ++t) {
+        at.reads[t] = Ints{};
+        if (!active[t]) continue;
+        const int tx = t / TAPS, ty = t % TAPS;
         const Floats i_x = hx.i[tx], i_y = hy.i[ty];
         direction_weight[t] = hx.weight[tx] * hy.weight[ty];
         // a tap outside or of weight 0 adds nothing (the torch path adds 0: the same sums)
@@ -751,8 +753,8 @@ void guided_rays(const March& s, const Guided& g, const AxisTaps<TAPS>& columns,
                          at.corner[t]);
     }
     const float* own = stack + g.channels;  // the source rays' own surface
-    for (int k = 0; k < count; ++k) {
-        const int t = taps[k];
+    for (int t = 0; t < T; ++t) {
+        if (!active[t]) continue;
         Floats seen;
         if constexpr (CORNERS == 16) {  // read bilinearly from the inner 2×2; the 4×4's range: one surface or two
             Floats value[16];
@@ -771,17 +773,16 @@ void guided_rays(const March& s, const Guided& g, const AxisTaps<TAPS>& columns,
         miss[t] = (seen - u) / s.tolerance;
     }
     Floats weight = {};
-    for (int k = 0; k < count; ++k) {
-        const int t = taps[k];
+    for (int t = 0; t < T; ++t) {
+        if (!active[t]) continue;
         at.weight[t] = select(at.reads[t], direction_weight[t] * exp_rays(-(miss[t] * miss[t])), Floats{});
         weight = weight + at.weight[t];
     }
     for (int l = 0; l < n; ++l)
         for (int64_t c = 0; c < groups; ++c) {
             Lanes total = {0.0f, 0.0f, 0.0f, 0.0f};
-            for (int k = 0; k < count; ++k) {
-                const int t = taps[k];
-                if (!at.reads[t][l]) continue;
+            for (int t = 0; t < T; ++t) {
+                if (!at.reads[t][l]) continue;  // (a skipped tap reads nothing)
                 const float* from = stack + 4 * c;
                 Lanes value;
                 if (CORNERS == 16 && !at.one_surface[t][l]) {  // across an occluding edge: the inner 2×2, bilinear
