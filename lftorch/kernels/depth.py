@@ -189,8 +189,8 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
         mode: ``"nearest"``, ``"bilinear"`` or ``"bicubic"`` (:func:`lftorch.depth_translation._sample`'s reads of
             the hogels; the directions bilinear but in ``"nearest"``).
         planar: the planar translation, ``(B, C, R, K)``.
-        valid: where it has data, per column ``(B, K)`` and per row ``(B, R)`` (bool): a ray has where both do,
-            translate's mask (the outer product, made per ray here rather than read as an image).
+        valid: where it has data, per column ``(B, K)`` and per row ``(B, R)`` (bool): a ray has data where both
+            of its axes do, translate's mask (their outer product, made per ray here rather than read as an image).
         planar_weight: its weight in each ray's blend where it has data.
         in_place: write the way back over ``planar`` (each ray reads its own elements before it writes them), where
             it is contiguous float32: a caller that has no further use for it saves a fresh output (some hundreds of
