@@ -43,9 +43,8 @@ occluding edge, where a cubic read overshoots by up to a tenth of the jump, a vi
 occluded one), and so is the light field where the 4×4 hogels span an occluding edge (:func:`_sample`).
 
 **Two paths.** Where no gradient is needed (float32 on the CPU), a C++ kernel (:mod:`lftorch.kernels.depth`) finds
-every ray's surface and, in ``"bilinear"`` and ``"nearest"``, runs the way back: the same operations in the same
-order as the torch path, which is the autograd path (the tests compare the two). ``"bicubic"`` runs its way back on
-the torch path for now (from the kernel's surfaces where no gradient is needed).
+every ray's surface and runs the way back, in every mode: the same operations in the same order as the torch path,
+which is the autograd path (the tests compare the two).
 """
 
 from __future__ import annotations
@@ -58,9 +57,9 @@ from torch import Tensor, nn
 
 from .checks import check_light_field
 from .kernels import depth as depth_kernel
-from .kernels.taps import cubic, tap_offsets
+from .kernels.taps import cubic, in_band, tap_offsets
 from .frame import Frame
-from .translation import source_coordinates, translate
+from .translation import ray_mask, source_coordinates, translate
 
 __all__ = ["depth_translate", "DepthTranslation", "ray_lines", "y_disparity", "surface_disparity",
            "VISIBILITY_TOLERANCE", "MARCH_SPACING", "REFINE_STEPS"]
@@ -78,8 +77,6 @@ _PLANAR_WEIGHT = 1e-3
 # Rays handled at once (memory: some tens of floats per ray and channel).
 _RAYS_PER_CHUNK = 1 << 20
 MODES = ("nearest", "bilinear", "bicubic")
-# The modes the C++ kernel runs; bicubic runs on the torch path.
-_KERNEL_MODES = ("nearest", "bilinear")
 
 
 def ray_lines(frame: Frame, z: Tensor, disparity_frame: Frame, axis: int) -> tuple[Tensor, Tensor]:
@@ -416,7 +413,7 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
         disparity_frame: the frame the disparity is measured on (by default ``src``); its centre view is the
             direction ``(A − 1)/2`` of each axis.
         mode: ``"bilinear"`` (two directions per axis, bilinear in hogels), ``"bicubic"`` (two directions per axis,
-            Keys cubic in hogels; the way back on the torch path) or ``"nearest"``.
+            Keys cubic in hogels) or ``"nearest"``.
         return_mask: also return the confidence: the share of each ray's direction weight carried by source rays
             that see its surface point (1: all, 0: the planar result filled in).
 
@@ -440,7 +437,7 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
     x = lf[None] if unbatched else lf
     batch, channels = x.shape[:2]
     disp = check_disparity(disparity, frame_d, batch).to(torch.promote_types(x.dtype, torch.float32))
-    planar, has_data = translate(x, src, dst, mode=mode, return_mask=True)
+    planar = translate(x, src, dst, mode=mode)
     dz = torch.full((batch,), dst.z - src.z, dtype=torch.float64)
     z_src, z_dst = torch.full((batch,), src.z, dtype=torch.float64), dz + src.z
     to_y = y_disparity(frame_d)
@@ -449,7 +446,7 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
     own_lines = [_flat(ray_lines(src, z_src, frame_d, axis)) for axis in (0, 1)]
     lines = [_flat(ray_lines(dst, z_dst, frame_d, axis)) for axis in (0, 1)]
     taps = [_tap_coefficients(src, z_src, frame_d, axis) for axis in (0, 1)]
-    planar_j = [source_coordinates(src, dst, axis, dz)[1].flatten(1) for axis in (0, 1)]  # (B, M) per axis
+    planar_j, valid = _planar_directions(src, dst, dz)
     # one march for the source's rays and the destination's, so that a ray of both meets the same surface
     count = max(_march_count(*both, _ends(disp, nearer), to_y, MARCH_SPACING) for both in (own_lines, lines)) \
         if batch else 1  # (an empty batch has no rays to march)
@@ -467,35 +464,46 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
     # the surface each source ray meets itself, one more channel of the light field: its visibility test
     own = meets(*own_lines, src.directions)
     stack = torch.cat([x.to(disp.dtype), own[:, None]], dim=1).flatten(2)  # (B, C + 1, H·W)
-    if kernel and mode in _KERNEL_MODES:
+    if kernel:
         u = meets(*lines, dst.directions)  # the surface each destination ray meets
         image, mask = depth_kernel.guided(state, *lines, u, stack, src.hogels, src.directions, taps, planar_j, mode,
-                                          planar, has_data, _PLANAR_WEIGHT, in_place=True)  # (planar's own)
+                                          planar, valid, _PLANAR_WEIGHT, in_place=True,  # (planar's own memory)
+                                          confidence=return_mask)
     else:
         chunk = max(1, _RAYS_PER_CHUNK // dst.image_shape[1])
         # blocks of rows, each ray seeded as in the whole frame's splat (whose 3×3 neighbourhoods cross the blocks)
-        whole = meets(*lines, dst.directions) if kernel else None
-        seeds = None if kernel else _splat(disp, *lines, dst.directions, to_y, nearer)
+        seeds = _splat(disp, *lines, dst.directions, to_y, nearer)
         sums = []
         for r0 in range(0, dst.image_shape[0], chunk):
             rows = tuple(v[:, r0:r0 + chunk] for v in lines[1])
-            u = whole[:, r0:r0 + chunk] if kernel else meets(lines[0], rows, dst.directions, seeds[:, r0:r0 + chunk])
+            u = meets(lines[0], rows, dst.directions, seeds[:, r0:r0 + chunk])
             sums.append(_guided(stack, src, u, lines[0], rows, to_y, taps[0], taps[1], planar_j[0],
                                 planar_j[1][:, r0:r0 + chunk], mode))
         value, weight = (torch.cat(parts, dim=2) for parts in zip(*sums))
-        blend = _PLANAR_WEIGHT * has_data
+        blend = _PLANAR_WEIGHT * ray_mask(*valid).to(x.dtype)  # translate's mask, as translate makes it
         image = (value + blend * planar.to(value.dtype)) / (weight + blend).clamp(min=1e-30)
         mask = weight.clamp(max=1)
-    image, mask = image.to(lf.dtype), mask.to(lf.dtype)
-    if unbatched:
-        image, mask = image[0], mask[0]
-    return (image, mask) if return_mask else image
+    image = image.to(lf.dtype)[0] if unbatched else image.to(lf.dtype)
+    if not return_mask:
+        return image
+    return image, (mask.to(lf.dtype)[0] if unbatched else mask.to(lf.dtype))
+
+
+def _planar_directions(src: Frame, dst: Frame, dz: Tensor) -> tuple[list[Tensor], list[Tensor]]:
+    """The planar translation's source direction of each column ``(B, K)`` and row ``(B, R)`` (float64), and
+    where it has data on that axis (bool, the same shapes): translate's mask is the outer product of the two
+    (:func:`lftorch.translation.ray_mask`), its rule :func:`lftorch.kernels.taps.in_band` at the same positions."""
+    directions, valid = [], []
+    for axis in (0, 1):
+        i, j = source_coordinates(src, dst, axis, dz)  # (B, N', A')
+        directions.append(j.flatten(1))
+        valid.append(in_band(i, j, src.hogels[axis], src.directions[axis]).flatten(1))
+    return directions, valid
 
 
 def _fast_path(lf: Tensor, disparity: Tensor) -> bool:
     """Whether the C++ kernel runs: float32 on the CPU, no gradient needed, a source the kernel takes
-    (:func:`lftorch.kernels.depth.takes`) and the kernel built. It then finds the surfaces in every mode, and runs
-    the way back in :data:`_KERNEL_MODES`."""
+    (:func:`lftorch.kernels.depth.takes`) and the kernel built. It then finds the surfaces and runs the way back."""
     needs_grad = torch.is_grad_enabled() and (lf.requires_grad or disparity.requires_grad)
     return (not needs_grad and lf.device.type == "cpu" and lf.dtype == disparity.dtype == torch.float32
             and depth_kernel.takes(lf.shape[1], lf.shape[-2] * lf.shape[-1]) and depth_kernel.available())
