@@ -5,22 +5,24 @@
 // sums), so that both give the same surfaces and the same sums up to an ulp of exp (exp_rays, not std::exp); the
 // torch path is the autograd path, this one the fast path where no gradient is needed. A ray stops marching at the
 // first surface it meets (the torch path marches every ray to the end and keeps the first).
-// Threads: the rays' rows (b, r) are split into one contiguous block per thread (std::thread). The taps' positions
-// and weights go RAYS rays at a time, a tap's channels four at a time (GCC/clang vector types: element-wise, so each
-// value is rounded as in the scalar order, in every build). Seeded rays go eight of a row at a time where the build
-// has AVX2 (the seed's check and the fixed point; each lane's operations the scalar ones, so every path gives the
-// same bits: tests/test_kernel_paths.py).
+// Threads: the calling thread and threads kept for the process (pool.h) take the rays' rows (b, r), or the splat's
+// directions, in blocks from a shared counter (parallel()). The taps' positions and weights go RAYS rays at a time,
+// a tap's channels four at a time (GCC/clang vector types: element-wise, so each value is rounded as in the scalar
+// order, in every build). Seeded rays go eight of a row at a time where the build has AVX2 (the seed's check and
+// the fixed point, a lane's four bilinear hogels in one load; each lane's operations the scalar ones, so every path
+// gives the same bits: tests/test_kernel_paths.py).
 // Errors never cross the C ABI: the entry points catch every C++ exception and return a status with a message.
 #include "c_abi.h"
+#include "pool.h"
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
 #include <cstring>
 #include <exception>
 #include <new>
-#include <thread>
 #include <vector>
 
 #if defined(__AVX2__)
@@ -50,6 +52,7 @@ struct Surface : March {
     const float* shares;  // (count,): sample m lies at nearest + (farthest - nearest)·shares[m]
     const float* tiles;   // (batch, tiles_y, tiles_x): the nearest disparity (times `nearer`) of each TILE² block
     int64_t tiles_y, tiles_x;
+    const float* corners;  // (batch, ny, nx, 4): bilinear_corners, where the seeded rays go eight at a time (AVX2)
 };
 
 constexpr int64_t TILE = 16;
@@ -268,35 +271,50 @@ inline __m256i nearest8(const Surface& s, __m256 cx, __m256 cy) {
     return _mm256_add_epi32(_mm256_mullo_epi32(y, _mm256_set1_epi32(static_cast<int32_t>(s.nx))), x);
 }
 
-// smooth: U read bilinearly, at the nearest hogel across an occluding edge
-inline __m256 smooth8(const Surface& s, const float* disp, const uint8_t* edge, __m256 hx, __m256 hy) {
+// smooth: U read bilinearly, at the nearest hogel across an occluding edge. A lane's four hogels come in one load
+// of its hogel's corners (bilinear_corners); the nearest hogel (the rounded position) is one of them.
+inline __m256 smooth8(const Surface& s, const float* corners, const uint8_t* edge, __m256 hx, __m256 hy) {
+    constexpr int even = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
     const __m256 x = clamp8(hx, static_cast<float>(s.nx - 1)), y = clamp8(hy, static_cast<float>(s.ny - 1));
-    const __m256i near = nearest8(s, x, y);
-    alignas(32) int32_t at[8];
-    alignas(32) float on_edge[8];
-    _mm256_store_si256(reinterpret_cast<__m256i*>(at), near);
-    for (int k = 0; k < 8; ++k) on_edge[k] = edge[at[k]] > 0 ? 1.0f : 0.0f;
     const __m256 x0 = _mm256_floor_ps(x), y0 = _mm256_floor_ps(y);
-    const __m256 fx = _mm256_sub_ps(x, x0), fy = _mm256_sub_ps(y, y0), one = _mm256_set1_ps(1.0f);
-    const __m256i ix = _mm256_cvttps_epi32(x0), iy = _mm256_cvttps_epi32(y0), step = _mm256_set1_epi32(1);
-    const __m256i jx = _mm256_min_epi32(_mm256_add_epi32(ix, step), _mm256_set1_epi32(static_cast<int32_t>(s.nx - 1)));
-    const __m256i jy = _mm256_min_epi32(_mm256_add_epi32(iy, step), _mm256_set1_epi32(static_cast<int32_t>(s.ny - 1)));
+    // the nearest hogel is (x0 + 1, ·) where x rounds up (then x0 + 1 ≤ nx − 1: it is the corner's own), as y
+    const __m256 up_x = _mm256_cmp_ps(_mm256_round_ps(x, even), x0, _CMP_GT_OQ);
+    const __m256 up_y = _mm256_cmp_ps(_mm256_round_ps(y, even), y0, _CMP_GT_OQ);
     const __m256i width = _mm256_set1_epi32(static_cast<int32_t>(s.nx));
-    const __m256i top_row = _mm256_mullo_epi32(iy, width), bottom_row = _mm256_mullo_epi32(jy, width);
+    const __m256i base = _mm256_add_epi32(_mm256_mullo_epi32(_mm256_cvttps_epi32(y0), width), _mm256_cvttps_epi32(x0));
+    const __m256i near = _mm256_add_epi32(_mm256_sub_epi32(base, _mm256_castps_si256(up_x)),  // (true: −1)
+                                          _mm256_and_si256(_mm256_castps_si256(up_y), width));
+    alignas(32) int32_t at[8], nearest[8], on_edge[8];
+    _mm256_store_si256(reinterpret_cast<__m256i*>(at), base);
+    _mm256_store_si256(reinterpret_cast<__m256i*>(nearest), near);
+    __m128 quad[8];
+    for (int k = 0; k < 8; ++k) {
+        quad[k] = _mm_loadu_ps(corners + 4 * static_cast<int64_t>(at[k]));
+        on_edge[k] = edge[nearest[k]] > 0 ? -1 : 0;
+    }
+    // the lanes' quads (c00, c01, c10, c11) transposed into one vector per corner
+    __m256 t[4];
+    for (int k = 0; k < 4; ++k) t[k] = _mm256_insertf128_ps(_mm256_castps128_ps256(quad[k]), quad[k + 4], 1);
+    const __m256 lo01 = _mm256_unpacklo_ps(t[0], t[1]), hi01 = _mm256_unpackhi_ps(t[0], t[1]);
+    const __m256 lo23 = _mm256_unpacklo_ps(t[2], t[3]), hi23 = _mm256_unpackhi_ps(t[2], t[3]);
+    const __m256 top_left = _mm256_shuffle_ps(lo01, lo23, 0x44), top_right = _mm256_shuffle_ps(lo01, lo23, 0xee);
+    const __m256 bottom_left = _mm256_shuffle_ps(hi01, hi23, 0x44), bottom_right = _mm256_shuffle_ps(hi01, hi23, 0xee);
+    const __m256 fx = _mm256_sub_ps(x, x0), fy = _mm256_sub_ps(y, y0), one = _mm256_set1_ps(1.0f);
     const __m256 gx = _mm256_sub_ps(one, fx), gy = _mm256_sub_ps(one, fy);
-    const __m256 top = _mm256_add_ps(_mm256_mul_ps(read8(disp, _mm256_add_epi32(top_row, ix)), gx),
-                                     _mm256_mul_ps(read8(disp, _mm256_add_epi32(top_row, jx)), fx));
-    const __m256 bottom = _mm256_add_ps(_mm256_mul_ps(read8(disp, _mm256_add_epi32(bottom_row, ix)), gx),
-                                        _mm256_mul_ps(read8(disp, _mm256_add_epi32(bottom_row, jx)), fx));
+    const __m256 top = _mm256_add_ps(_mm256_mul_ps(top_left, gx), _mm256_mul_ps(top_right, fx));
+    const __m256 bottom = _mm256_add_ps(_mm256_mul_ps(bottom_left, gx), _mm256_mul_ps(bottom_right, fx));
     const __m256 bilinear = _mm256_add_ps(_mm256_mul_ps(top, gy), _mm256_mul_ps(bottom, fy));
-    return _mm256_blendv_ps(bilinear, read8(disp, near),
-                            _mm256_cmp_ps(_mm256_load_ps(on_edge), _mm256_setzero_ps(), _CMP_GT_OQ));
+    const __m256 nearest_value = _mm256_blendv_ps(_mm256_blendv_ps(top_left, top_right, up_x),
+                                                  _mm256_blendv_ps(bottom_left, bottom_right, up_x), up_y);
+    return _mm256_blendv_ps(bilinear, nearest_value,
+                            _mm256_castsi256_ps(_mm256_load_si256(reinterpret_cast<const __m256i*>(on_edge))));
 }
 
 // seeded_surface's seed, check and fixed point for the eight rays (px, qx; py, qy: the row's) from the seeds w: the
 // settled disparities, and in `held` the lanes whose seed holds (the others are marched by the caller).
 inline __m256 seeded8(const Surface& s, int64_t b, __m256 px, __m256 qx, float py, float qy, __m256 w, __m256& held) {
     const float* disp = s.disp + b * s.ny * s.nx;
+    const float* corners = s.corners + 4 * b * s.ny * s.nx;
     const uint8_t* edge = s.edge + b * s.ny * s.nx;
     const __m256 sign = _mm256_set1_ps(-0.0f), infinite = _mm256_set1_ps(INFINITY);
     const __m256 zero = _mm256_setzero_ps(), last_x = _mm256_set1_ps(static_cast<float>(s.nx - 1));
@@ -321,7 +339,7 @@ inline __m256 seeded8(const Surface& s, int64_t b, __m256 px, __m256 qx, float p
     __m256 u = value;
     held = ok;
     for (int64_t step = 0; step < s.steps && _mm256_movemask_ps(held); ++step) {
-        const __m256 ahead = smooth8(s, disp, edge, _mm256_add_ps(px, _mm256_mul_ps(qx, u)),
+        const __m256 ahead = smooth8(s, corners, edge, _mm256_add_ps(px, _mm256_mul_ps(qx, u)),
                                      _mm256_add_ps(_mm256_set1_ps(py), _mm256_mul_ps(_mm256_set1_ps(qy), to_y8(s, u))));
         const __m256 in = _mm256_and_ps(
             _mm256_cmp_ps(_mm256_mul_ps(nearer, _mm256_sub_ps(ahead, value)), below, _CMP_GE_OQ),
@@ -333,7 +351,13 @@ inline __m256 seeded8(const Surface& s, int64_t b, __m256 px, __m256 qx, float p
 }
 #endif
 
-// One row of rays (px, qx: its columns; py, qy: the row's) from the seeds w, into out (w and out may be the same):
+#if defined(__AVX2__)
+constexpr bool VECTOR_SEEDS = true;  // seeded_row's rays eight at a time (seeded8), reading the maps' corners
+#else
+constexpr bool VECTOR_SEEDS = false;
+#endif
+
+// One row of rays (px, qx: its columns; py, qy: the row's) from the seeds w, into out:
 // seeded_surface of each, eight at a time where the CPU has AVX2.
 void seeded_row(const Surface& s, int64_t b, const float* px, const float* qx, float py, float qy, const float* w,
                 int64_t cols, float* out) {
@@ -412,23 +436,31 @@ void splat(const Surface& s, int64_t b, const float* cx, const float* cy, int64_
     }
 }
 
-// Each hogel's seed from the splat's grid, into seeds: its 3×3 neighbourhood's nearest where that is nearer by more
+// Each hogel's seed from the splat's grid, in place: its 3×3 neighbourhood's nearest where that is nearer by more
 // than a jump (a crack: no point, or one from behind the surface), else its own (_splat). The neighbourhood's
-// maximum by rows, then by columns (rows: a row's maxima over three columns).
-void seed_grid(const float* grid, int64_t hogels_x, int64_t hogels_y, float jump, float* rows, float* seeds) {
-    for (int64_t y = 0; y < hogels_y; ++y)
+// maximum by rows, then by columns, over a ring of three rows' maxima over three columns (`ring`: 3·hogels_x
+// floats): a row's seeds are written once the maxima of the row below are taken, when no later maximum reads it.
+void seed_grid(float* grid, int64_t hogels_x, int64_t hogels_y, float jump, float* ring) {
+    const auto row_maxima = [&](int64_t y) {  // of row y into its ring slot
+        const float* at = grid + y * hogels_x;
+        float* to = ring + y % 3 * hogels_x;
         for (int64_t x = 0; x < hogels_x; ++x) {
-            const float* at = grid + y * hogels_x + x;
-            const float left = x > 0 ? at[-1] : -INFINITY, right = x + 1 < hogels_x ? at[1] : -INFINITY;
-            rows[y * hogels_x + x] = std::max(std::max(left, at[0]), right);
+            const float left = x > 0 ? at[x - 1] : -INFINITY, right = x + 1 < hogels_x ? at[x + 1] : -INFINITY;
+            to[x] = std::max(std::max(left, at[x]), right);
         }
-    for (int64_t y = 0; y < hogels_y; ++y)
+    };
+    row_maxima(0);
+    for (int64_t y = 0; y < hogels_y; ++y) {
+        if (y + 1 < hogels_y) row_maxima(y + 1);
+        const float* up = y > 0 ? ring + (y - 1) % 3 * hogels_x : nullptr;
+        const float* mid = ring + y % 3 * hogels_x;
+        const float* down = y + 1 < hogels_y ? ring + (y + 1) % 3 * hogels_x : nullptr;
+        float* own = grid + y * hogels_x;
         for (int64_t x = 0; x < hogels_x; ++x) {
-            const float* at = rows + y * hogels_x + x;
-            const float up = y > 0 ? at[-hogels_x] : -INFINITY, down = y + 1 < hogels_y ? at[hogels_x] : -INFINITY;
-            const float nearest = std::max(std::max(up, at[0]), down), own = grid[y * hogels_x + x];
-            seeds[y * hogels_x + x] = nearest - own > jump ? nearest : own;
+            const float nearest = std::max(std::max(up ? up[x] : -INFINITY, mid[x]), down ? down[x] : -INFINITY);
+            own[x] = nearest - own[x] > jump ? nearest : own[x];
         }
+    }
 }
 
 // One axis of the rays: their lines h = p + q·u, each (batch, n).
@@ -438,35 +470,25 @@ struct Lines {
     int64_t n;
 };
 
-// items split into one contiguous block per thread. An exception in any block is rethrown here once every thread is
-// joined (none escapes a thread: that would terminate the process); a thread that cannot start leaves its block to
-// the caller.
+// items in blocks [first, last) handed to `body` from a shared counter, by the calling thread and up to threads − 1
+// threads kept for the process (pool.h: no thread started per call). A thread the system refuses, or one a busy
+// machine schedules late, leaves its blocks to the others; the blocks shrink toward the end (an eighth of what is
+// left per thread, at most 64 items) so that the threads finish together. An exception in any block is rethrown
+// here once every thread has left (pool.h).
 template <typename Body>
 void parallel(int64_t items, int threads, Body body) {
     const int64_t n = std::max<int64_t>(1, std::min<int64_t>(threads, items));
-    std::vector<std::exception_ptr> errors(n);
-    auto block = [&](int64_t t) {
-        try {
-            body(items * t / n, items * (t + 1) / n);
-        } catch (...) {
-            errors[t] = std::current_exception();
+    std::atomic<int64_t> next{0};
+    auto work = [&] {
+        for (;;) {
+            const int64_t left = items - next.load(std::memory_order_relaxed);
+            const int64_t size = std::max<int64_t>(1, std::min<int64_t>(64, left / (8 * n)));
+            const int64_t first = next.fetch_add(size);
+            if (first >= items) return;
+            body(first, std::min(items, first + size));
         }
     };
-    std::vector<std::thread> pool;
-    pool.reserve(n - 1);
-    int64_t started = 1;
-    for (; started < n; ++started) {
-        try {
-            pool.emplace_back(block, started);
-        } catch (...) {  // no thread to be had
-            break;
-        }
-    }
-    for (int64_t t = started; t < n; ++t) block(t);
-    block(0);
-    for (auto& thread : pool) thread.join();
-    for (const auto& error : errors)
-        if (error) std::rethrow_exception(error);
+    lftorch_pool::run_shared(n - 1, work);
 }
 
 // Four channels of one sample.
@@ -761,16 +783,34 @@ struct Rays {
     int64_t rows;
 };
 
-// The march's shares and the tiles' nearest disparities of one call, and the Surface that reads them (not copied:
-// it points into its own vectors).
+// The four hogels a bilinear read takes from each hogel (x, y) of every map, (batch, ny, nx, 4): (x, y), (x + 1, y),
+// (x, y + 1), (x + 1, y + 1), clamped to the view, as read_bilinear reads them.
+std::vector<float> bilinear_corners(const float* disp, int64_t batch, int64_t ny, int64_t nx) {
+    std::vector<float> corners(4 * batch * ny * nx);
+    for (int64_t b = 0; b < batch; ++b)
+        for (int64_t y = 0; y < ny; ++y) {
+            const float *row = disp + (b * ny + y) * nx, *next = disp + (b * ny + std::min(y + 1, ny - 1)) * nx;
+            float* to = corners.data() + 4 * (b * ny + y) * nx;
+            for (int64_t x = 0; x < nx; ++x) {
+                const int64_t right = std::min(x + 1, nx - 1);
+                to[4 * x] = row[x], to[4 * x + 1] = row[right], to[4 * x + 2] = next[x], to[4 * x + 3] = next[right];
+            }
+        }
+    return corners;
+}
+
+// The march's shares and the tiles' nearest disparities of one call, the maps' bilinear corners where `corners`
+// (what the seeded rays read eight at a time), and the Surface that reads them (not copied: it points into its own
+// vectors).
 struct Marched {
     int64_t tiles_y, tiles_x;
-    std::vector<float> shares, tiles;
+    std::vector<float> shares, tiles, corners;
     Surface s;
-    explicit Marched(const March& m)
+    Marched(const March& m, bool with_corners)
         : tiles_y((m.ny + TILE - 1) / TILE), tiles_x((m.nx + TILE - 1) / TILE), shares(march_shares(m.count)),
           tiles(tile_maxima(m.disp, m.batch, m.ny, m.nx, m.nearer, tiles_y, tiles_x)),
-          s{m, shares.data(), tiles.data(), tiles_y, tiles_x} {}
+          corners(with_corners ? bilinear_corners(m.disp, m.batch, m.ny, m.nx) : std::vector<float>()),
+          s{m, shares.data(), tiles.data(), tiles_y, tiles_x, corners.data()} {}
     Marched(const Marched&) = delete;
 };
 
@@ -785,38 +825,55 @@ struct SurfaceCall {
     int32_t threads;
 };
 
-// The rays of every direction (b, a_y, a_x) seeded by that direction's splat: first each direction's seeds into out
-// (one grid per thread), then each row of rays from its seeds, in place and contiguously.
+// How many rows of directions (a_y) run_seeded splats at a time: the fewest whose directions share out evenly among
+// the threads (at most all of them), so that no thread waits long at the end of a group's splats.
+int64_t seed_group(int64_t dirs_y, int64_t dirs_x, int threads) {
+    const int64_t n = std::max(threads, 1);
+    int64_t group = 1;
+    while (group < dirs_y && group * dirs_x % n != 0) ++group;
+    return group;
+}
+
+// The rays of every direction (b, a_y, a_x) seeded by that direction's splat, a group of direction rows a_y at a
+// time: first the group's directions splatted and seeded (one direction per item, into `seeds`, direction-major),
+// then each row of rays of the group, its seeds gathered into one contiguous row and the row written once.
 void run_seeded(const SurfaceCall& c, const Surface& s) {
     const Rays& r = c.rays;
-    const int64_t hogels_x = r.cols / c.dirs_x, hogels_y = r.rows / c.dirs_y;
-    parallel(r.march.batch * c.dirs_y * c.dirs_x, c.threads, [&](int64_t first, int64_t last) {
-        std::vector<float> grid(hogels_y * hogels_x), rows(grid.size()), seeds(grid.size());
-        for (int64_t item = first; item < last; ++item) {
-            const int64_t b = item / (c.dirs_y * c.dirs_x), a_y = item / c.dirs_x % c.dirs_y, a_x = item % c.dirs_x;
-            float cx[4], cy[4];
-            hogel_affine(r.px + b * r.cols, r.qx + b * r.cols, hogels_x, c.dirs_x, a_x, cx);
-            hogel_affine(r.py + b * r.rows, r.qy + b * r.rows, hogels_y, c.dirs_y, a_y, cy);
-            splat(s, b, cx, cy, hogels_x, hogels_y, grid.data());
-            seed_grid(grid.data(), hogels_x, hogels_y, 2 * s.tolerance, rows.data(), seeds.data());
-            for (int64_t y = 0; y < hogels_y; ++y)
-                for (int64_t x = 0; x < hogels_x; ++x)
-                    c.out[(b * r.rows + y * c.dirs_y + a_y) * r.cols + x * c.dirs_x + a_x] = seeds[y * hogels_x + x];
+    const int64_t hogels_x = r.cols / c.dirs_x, hogels_y = r.rows / c.dirs_y, hogels = hogels_x * hogels_y;
+    const int64_t group = seed_group(c.dirs_y, c.dirs_x, c.threads);
+    std::vector<float> seeds(group * c.dirs_x * hogels);
+    for (int64_t b = 0; b < r.march.batch; ++b)
+        for (int64_t a0 = 0; a0 < c.dirs_y; a0 += group) {
+            const int64_t rows = std::min(group, c.dirs_y - a0);  // direction rows a0 … a0 + rows − 1
+            parallel(rows * c.dirs_x, c.threads, [&](int64_t first, int64_t last) {
+                std::vector<float> ring(3 * hogels_x);
+                for (int64_t item = first; item < last; ++item) {
+                    float cx[4], cy[4];
+                    hogel_affine(r.px + b * r.cols, r.qx + b * r.cols, hogels_x, c.dirs_x, item % c.dirs_x, cx);
+                    hogel_affine(r.py + b * r.rows, r.qy + b * r.rows, hogels_y, c.dirs_y, a0 + item / c.dirs_x, cy);
+                    float* grid = seeds.data() + item * hogels;
+                    splat(s, b, cx, cy, hogels_x, hogels_y, grid);
+                    seed_grid(grid, hogels_x, hogels_y, 2 * s.tolerance, ring.data());
+                }
+            });
+            parallel(rows * hogels_y, c.threads, [&](int64_t first, int64_t last) {
+                std::vector<float> w(r.cols);
+                for (int64_t item = first; item < last; ++item) {
+                    const int64_t y = item / rows, a_y = a0 + item % rows, row = y * c.dirs_y + a_y;
+                    for (int64_t a_x = 0; a_x < c.dirs_x; ++a_x) {
+                        const float* from = seeds.data() + ((a_y - a0) * c.dirs_x + a_x) * hogels + y * hogels_x;
+                        for (int64_t x = 0; x < hogels_x; ++x) w[x * c.dirs_x + a_x] = from[x];
+                    }
+                    seeded_row(s, b, r.px + b * r.cols, r.qx + b * r.cols, r.py[b * r.rows + row],
+                               r.qy[b * r.rows + row], w.data(), r.cols, c.out + (b * r.rows + row) * r.cols);
+                }
+            });
         }
-    });
-    parallel(r.march.batch * r.rows, c.threads, [&](int64_t first, int64_t last) {
-        for (int64_t item = first; item < last; ++item) {
-            const int64_t b = item / r.rows, row = item % r.rows;
-            float* out = c.out + item * r.cols;
-            seeded_row(s, b, r.px + b * r.cols, r.qx + b * r.cols, r.py[b * r.rows + row], r.qy[b * r.rows + row],
-                       out, r.cols, out);
-        }
-    });
 }
 
 void run_surface(const SurfaceCall& c) {
     const Rays& r = c.rays;
-    const Marched m(r.march);
+    const Marched m(r.march, c.dirs_x > 0 && VECTOR_SEEDS);
     if (c.dirs_x > 0) return run_seeded(c, m.s);
     parallel(r.march.batch * r.rows, c.threads, [&](int64_t first, int64_t last) {
         for (int64_t item = first; item < last; ++item) {
