@@ -167,9 +167,16 @@ def _y_rate(ends: tuple[Tensor, Tensor], to_y: tuple[float, float, float, float]
 def _edges(disparity: Tensor) -> Tensor:
     """``(B, 1, Ny, Nx)``, 1 where the map's range over a hogel's 3×3 neighbourhood exceeds
     ``2·VISIBILITY_TOLERANCE``: an occluding edge (read at its nearest hogel, so that no surface bridges it)."""
-    high = F.max_pool2d(disparity.detach(), 3, 1, 1)
-    low = -F.max_pool2d(-disparity.detach(), 3, 1, 1)
-    return ((high - low) > 2 * VISIBILITY_TOLERANCE).to(disparity.dtype)
+    d = disparity.detach()
+    return ((_box_maximum(d) + _box_maximum(-d)) > 2 * VISIBILITY_TOLERANCE).to(disparity.dtype)
+
+
+def _box_maximum(values: Tensor) -> Tensor:
+    """``values (B, 1, Ny, Nx)``'s maximum over each 3×3 neighbourhood inside the map: ``F.max_pool2d(values, 3, 1,
+    1)``, by rows then columns of element-wise maxima (max_pool2d on one channel runs on one thread, ~20× slower)."""
+    padded = F.pad(values, (1, 1, 1, 1), value=-math.inf)
+    rows = torch.maximum(torch.maximum(padded[..., :-2], padded[..., 1:-1]), padded[..., 2:])
+    return torch.maximum(torch.maximum(rows[..., :-2, :], rows[..., 1:-1, :]), rows[..., 2:, :])
 
 
 def _ends(disparity: Tensor, nearer: float) -> tuple[Tensor, Tensor]:

@@ -269,6 +269,21 @@ def _surface_cases():
             (skewed_disp, skewed.replace(directions=(4, 6), z=5.2), skewed)]
 
 
+def test_the_edges_box_maximum_is_max_pool():
+    """_edges' 3×3 maximum (element-wise maxima of shifted maps) is F.max_pool2d's, the -inf border included, on maps
+    with plateaus, ties of +0 and -0 and a batch; and the edges are the max_pool2d formulation's."""
+    gen = torch.Generator().manual_seed(4)
+    d = torch.randn(3, 1, 17, 23, generator=gen).round(decimals=1)
+    d[0, :, 4:9] = 0.0
+    d[1, 0, ::2, ::3] = -0.0
+    d[2, 0, :, 7:] = 0.7  # an occluding edge along a column
+    for values in (d, -d, d[:, :, :1], d[:, :, :, :2]):
+        assert torch.equal(depth_translation._box_maximum(values), F.max_pool2d(values, 3, 1, 1))
+        pooled = (F.max_pool2d(values, 3, 1, 1) + F.max_pool2d(-values, 3, 1, 1)) > 2 * VISIBILITY_TOLERANCE
+        assert torch.equal(_edges(values), pooled.to(values.dtype))
+    assert _edges(d)[2, 0, :, 6:8].all() and not _edges(d)[2, 0, :, 9:].any()
+
+
 def test_the_splat_seed_finds_the_surface_the_march_finds():
     """Seeded by the map splatted onto each direction, a ray lands where the march lands: on exact depth every ray
     (the card and the wall, the renderer's surfaces), on noisy depth as close to the exact surface as the march

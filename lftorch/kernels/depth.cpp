@@ -419,14 +419,26 @@ void splat(const Surface& s, int64_t b, const float* cx, const float* cy, int64_
         int64_t x = 0;
 #if defined(__AVX2__)
         const __m256 lanes = _mm256_setr_ps(0, 1, 2, 3, 4, 5, 6, 7), hy = _mm256_set1_ps(static_cast<float>(y));
-        for (; x + 8 <= s.nx; x += 8) {  // eight points at a time, each lane the scalar operations
+        const __m256 zero = _mm256_setzero_ps(), right = _mm256_set1_ps(last_x), bottom = _mm256_set1_ps(last_y);
+        const __m256i width = _mm256_set1_epi32(static_cast<int32_t>(hogels_x)), none = _mm256_set1_epi32(-1);
+        // eight points at a time, each lane put's operations: the hogel index (−1 outside) and the value in vectors
+        for (; hogels_y * hogels_x <= INT32_MAX && x + 8 <= s.nx; x += 8) {
             const __m256 u = _mm256_loadu_ps(row + x), u_y = to_y8(s, u);
             const __m256 hx = _mm256_add_ps(_mm256_set1_ps(static_cast<float>(x)), lanes);  // (exact below 2^24)
-            alignas(32) float ix[8], iy[8], us[8];
-            _mm256_store_ps(ix, hogel_of8(hx, cx, u));
-            _mm256_store_ps(iy, hogel_of8(hy, cy, u_y));
-            _mm256_store_ps(us, u);
-            for (int k = 0; k < 8; ++k) put(ix[k], iy[k], us[k]);
+            const __m256 ix = hogel_of8(hx, cx, u), iy = hogel_of8(hy, cy, u_y);
+            const __m256 inside = _mm256_and_ps(
+                _mm256_and_ps(_mm256_cmp_ps(ix, zero, _CMP_GE_OQ), _mm256_cmp_ps(ix, right, _CMP_LE_OQ)),
+                _mm256_and_ps(_mm256_cmp_ps(iy, zero, _CMP_GE_OQ), _mm256_cmp_ps(iy, bottom, _CMP_LE_OQ)));
+            const __m256i index = _mm256_add_epi32(_mm256_mullo_epi32(_mm256_cvttps_epi32(iy), width),
+                                                   _mm256_cvttps_epi32(ix));
+            alignas(32) int32_t at[8];
+            alignas(32) float value[8];
+            _mm256_store_si256(reinterpret_cast<__m256i*>(at),
+                               _mm256_castps_si256(_mm256_blendv_ps(_mm256_castsi256_ps(none),
+                                                                    _mm256_castsi256_ps(index), inside)));
+            _mm256_store_ps(value, _mm256_mul_ps(_mm256_set1_ps(s.nearer), u));
+            for (int k = 0; k < 8; ++k)
+                if (at[k] >= 0) grid[at[k]] = std::max(grid[at[k]], value[k]);
         }
 #endif
         for (; x < s.nx; ++x) {

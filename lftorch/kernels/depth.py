@@ -160,7 +160,7 @@ def surface(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tenso
             (max(dirs) > 0) and (directions is None or (rays.cols % dirs[0] == 0 and rays.rows % dirs[1] == 0))):
         raise ValueError(f"the depth kernel's directions must be None or two positive integers dividing the rays' "
                          f"{rays.cols} columns and {rays.rows} rows, got {directions!r}")
-    out = torch.empty(rays.march.batch, rays.rows, rays.cols, dtype=torch.float32)
+    out = new_output((rays.march.batch, rays.rows, rays.cols), torch.float32)[0]  # (huge pages: fewer faults)
     _call(_entry("lftorch_depth_surface"), _SurfaceCall(0, rays, *dirs, out.data_ptr(), torch.get_num_threads()),
           "lftorch's depth kernel")
     return out
