@@ -9,7 +9,7 @@
 // directions, in blocks from a shared counter (parallel()). The taps' positions and weights go RAYS rays at a time,
 // a tap's channels four at a time (GCC/clang vector types: element-wise, so each value is rounded as in the scalar
 // order, in every build). Seeded rays go eight of a row at a time where the build has AVX2 (the seed's check and
-// the fixed point, a lane's four bilinear hogels in one load; each lane's operations the scalar ones, so every path
+// the fixed point, a lane's four bilinear hogels and their edge flags in two loads; each lane's operations the scalar ones, so every path
 // gives the same bits: tests/test_kernel_paths.py).
 // Errors never cross the C ABI: the entry points catch every C++ exception and return a status with a message.
 #include "c_abi.h"
@@ -22,6 +22,7 @@
 #include <cstdio>
 #include <cstring>
 #include <exception>
+#include <memory>
 #include <new>
 #include <vector>
 
@@ -52,7 +53,7 @@ struct Surface : March {
     const float* shares;  // (count,): sample m lies at nearest + (farthest - nearest)·shares[m]
     const float* tiles;   // (batch, tiles_y, tiles_x): the nearest disparity (times `nearer`) of each TILE² block
     int64_t tiles_y, tiles_x;
-    const float* corners;  // (batch, ny, nx, 4): bilinear_corners, where the seeded rays go eight at a time (AVX2)
+    const float* corners;  // (batch, ny, nx, 8): SmoothCorners, where the seeded rays go eight at a time (AVX2)
 };
 
 constexpr int64_t TILE = 16;
@@ -271,51 +272,55 @@ inline __m256i nearest8(const Surface& s, __m256 cx, __m256 cy) {
     return _mm256_add_epi32(_mm256_mullo_epi32(y, _mm256_set1_epi32(static_cast<int32_t>(s.nx))), x);
 }
 
-// smooth: U read bilinearly, at the nearest hogel across an occluding edge. A lane's four hogels come in one load
-// of its hogel's corners (bilinear_corners); the nearest hogel (the rounded position) is one of them.
-inline __m256 smooth8(const Surface& s, const float* corners, const uint8_t* edge, __m256 hx, __m256 hy) {
+// Eight lanes' quads (four floats each) as four vectors: element c of every lane's quad in vector c.
+inline void transpose_quads(const __m128* quad, __m256* element) {
+    __m256 t[4];
+    for (int k = 0; k < 4; ++k) t[k] = _mm256_insertf128_ps(_mm256_castps128_ps256(quad[k]), quad[k + 4], 1);
+    const __m256 lo01 = _mm256_unpacklo_ps(t[0], t[1]), hi01 = _mm256_unpackhi_ps(t[0], t[1]);
+    const __m256 lo23 = _mm256_unpacklo_ps(t[2], t[3]), hi23 = _mm256_unpackhi_ps(t[2], t[3]);
+    element[0] = _mm256_shuffle_ps(lo01, lo23, 0x44), element[1] = _mm256_shuffle_ps(lo01, lo23, 0xee);
+    element[2] = _mm256_shuffle_ps(hi01, hi23, 0x44), element[3] = _mm256_shuffle_ps(hi01, hi23, 0xee);
+}
+
+// smooth: U read bilinearly, at the nearest hogel across an occluding edge. A lane's four hogels and their edge
+// flags come in two loads of its hogel's corners (smooth_corners); the nearest hogel (the rounded position) is one
+// of them.
+inline __m256 smooth8(const Surface& s, const float* corners, __m256 hx, __m256 hy) {
     constexpr int even = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
     const __m256 x = clamp8(hx, static_cast<float>(s.nx - 1)), y = clamp8(hy, static_cast<float>(s.ny - 1));
     const __m256 x0 = _mm256_floor_ps(x), y0 = _mm256_floor_ps(y);
     // the nearest hogel is (x0 + 1, ·) where x rounds up (then x0 + 1 ≤ nx − 1: it is the corner's own), as y
     const __m256 up_x = _mm256_cmp_ps(_mm256_round_ps(x, even), x0, _CMP_GT_OQ);
     const __m256 up_y = _mm256_cmp_ps(_mm256_round_ps(y, even), y0, _CMP_GT_OQ);
-    const __m256i width = _mm256_set1_epi32(static_cast<int32_t>(s.nx));
-    const __m256i base = _mm256_add_epi32(_mm256_mullo_epi32(_mm256_cvttps_epi32(y0), width), _mm256_cvttps_epi32(x0));
-    const __m256i near = _mm256_add_epi32(_mm256_sub_epi32(base, _mm256_castps_si256(up_x)),  // (true: −1)
-                                          _mm256_and_si256(_mm256_castps_si256(up_y), width));
-    alignas(32) int32_t at[8], nearest[8], on_edge[8];
+    const __m256i base = _mm256_add_epi32(
+        _mm256_mullo_epi32(_mm256_cvttps_epi32(y0), _mm256_set1_epi32(static_cast<int32_t>(s.nx))),
+        _mm256_cvttps_epi32(x0));
+    alignas(32) int32_t at[8];
     _mm256_store_si256(reinterpret_cast<__m256i*>(at), base);
-    _mm256_store_si256(reinterpret_cast<__m256i*>(nearest), near);
-    __m128 quad[8];
+    __m128 quad[8], flag[8];
     for (int k = 0; k < 8; ++k) {
-        quad[k] = _mm_loadu_ps(corners + 4 * static_cast<int64_t>(at[k]));
-        on_edge[k] = edge[nearest[k]] > 0 ? -1 : 0;
+        const float* entry = corners + 8 * static_cast<int64_t>(at[k]);
+        quad[k] = _mm_load_ps(entry), flag[k] = _mm_load_ps(entry + 4);
     }
-    // the lanes' quads (c00, c01, c10, c11) transposed into one vector per corner
-    __m256 t[4];
-    for (int k = 0; k < 4; ++k) t[k] = _mm256_insertf128_ps(_mm256_castps128_ps256(quad[k]), quad[k + 4], 1);
-    const __m256 lo01 = _mm256_unpacklo_ps(t[0], t[1]), hi01 = _mm256_unpackhi_ps(t[0], t[1]);
-    const __m256 lo23 = _mm256_unpacklo_ps(t[2], t[3]), hi23 = _mm256_unpackhi_ps(t[2], t[3]);
-    const __m256 top_left = _mm256_shuffle_ps(lo01, lo23, 0x44), top_right = _mm256_shuffle_ps(lo01, lo23, 0xee);
-    const __m256 bottom_left = _mm256_shuffle_ps(hi01, hi23, 0x44), bottom_right = _mm256_shuffle_ps(hi01, hi23, 0xee);
+    __m256 c[4], e[4];  // top left, top right, bottom left, bottom right: values and edge flags
+    transpose_quads(quad, c);
+    transpose_quads(flag, e);
     const __m256 fx = _mm256_sub_ps(x, x0), fy = _mm256_sub_ps(y, y0), one = _mm256_set1_ps(1.0f);
     const __m256 gx = _mm256_sub_ps(one, fx), gy = _mm256_sub_ps(one, fy);
-    const __m256 top = _mm256_add_ps(_mm256_mul_ps(top_left, gx), _mm256_mul_ps(top_right, fx));
-    const __m256 bottom = _mm256_add_ps(_mm256_mul_ps(bottom_left, gx), _mm256_mul_ps(bottom_right, fx));
+    const __m256 top = _mm256_add_ps(_mm256_mul_ps(c[0], gx), _mm256_mul_ps(c[1], fx));
+    const __m256 bottom = _mm256_add_ps(_mm256_mul_ps(c[2], gx), _mm256_mul_ps(c[3], fx));
     const __m256 bilinear = _mm256_add_ps(_mm256_mul_ps(top, gy), _mm256_mul_ps(bottom, fy));
-    const __m256 nearest_value = _mm256_blendv_ps(_mm256_blendv_ps(top_left, top_right, up_x),
-                                                  _mm256_blendv_ps(bottom_left, bottom_right, up_x), up_y);
-    return _mm256_blendv_ps(bilinear, nearest_value,
-                            _mm256_castsi256_ps(_mm256_load_si256(reinterpret_cast<const __m256i*>(on_edge))));
+    const auto nearest = [&](const __m256* v) {
+        return _mm256_blendv_ps(_mm256_blendv_ps(v[0], v[1], up_x), _mm256_blendv_ps(v[2], v[3], up_x), up_y);
+    };
+    return _mm256_blendv_ps(bilinear, nearest(c), nearest(e));
 }
 
 // seeded_surface's seed, check and fixed point for the eight rays (px, qx; py, qy: the row's) from the seeds w: the
 // settled disparities, and in `held` the lanes whose seed holds (the others are marched by the caller).
 inline __m256 seeded8(const Surface& s, int64_t b, __m256 px, __m256 qx, float py, float qy, __m256 w, __m256& held) {
     const float* disp = s.disp + b * s.ny * s.nx;
-    const float* corners = s.corners + 4 * b * s.ny * s.nx;
-    const uint8_t* edge = s.edge + b * s.ny * s.nx;
+    const float* corners = s.corners + 8 * b * s.ny * s.nx;
     const __m256 sign = _mm256_set1_ps(-0.0f), infinite = _mm256_set1_ps(INFINITY);
     const __m256 zero = _mm256_setzero_ps(), last_x = _mm256_set1_ps(static_cast<float>(s.nx - 1));
     const float last_y = static_cast<float>(s.ny - 1);
@@ -339,7 +344,7 @@ inline __m256 seeded8(const Surface& s, int64_t b, __m256 px, __m256 qx, float p
     __m256 u = value;
     held = ok;
     for (int64_t step = 0; step < s.steps && _mm256_movemask_ps(held); ++step) {
-        const __m256 ahead = smooth8(s, corners, edge, _mm256_add_ps(px, _mm256_mul_ps(qx, u)),
+        const __m256 ahead = smooth8(s, corners, _mm256_add_ps(px, _mm256_mul_ps(qx, u)),
                                      _mm256_add_ps(_mm256_set1_ps(py), _mm256_mul_ps(_mm256_set1_ps(qy), to_y8(s, u))));
         const __m256 in = _mm256_and_ps(
             _mm256_cmp_ps(_mm256_mul_ps(nearer, _mm256_sub_ps(ahead, value)), below, _CMP_GE_OQ),
@@ -795,34 +800,44 @@ struct Rays {
     int64_t rows;
 };
 
-// The four hogels a bilinear read takes from each hogel (x, y) of every map, (batch, ny, nx, 4): (x, y), (x + 1, y),
-// (x, y + 1), (x + 1, y + 1), clamped to the view, as read_bilinear reads them.
-std::vector<float> bilinear_corners(const float* disp, int64_t batch, int64_t ny, int64_t nx) {
-    std::vector<float> corners(4 * batch * ny * nx);
-    for (int64_t b = 0; b < batch; ++b)
-        for (int64_t y = 0; y < ny; ++y) {
-            const float *row = disp + (b * ny + y) * nx, *next = disp + (b * ny + std::min(y + 1, ny - 1)) * nx;
-            float* to = corners.data() + 4 * (b * ny + y) * nx;
-            for (int64_t x = 0; x < nx; ++x) {
-                const int64_t right = std::min(x + 1, nx - 1);
-                to[4 * x] = row[x], to[4 * x + 1] = row[right], to[4 * x + 2] = next[x], to[4 * x + 3] = next[right];
+// What smooth reads from each hogel (x, y) of every map, (batch, ny, nx, 8), 32-byte aligned: the four hogels of a
+// bilinear read from there, (x, y), (x + 1, y), (x, y + 1), (x + 1, y + 1), clamped to the view as read_bilinear
+// reads them, then whether each is on an occluding edge (all bits set, else 0).
+struct SmoothCorners {
+    std::unique_ptr<float[]> data;  // (not zeroed first: every element is written)
+    float* aligned;
+    SmoothCorners(const float* disp, const uint8_t* edge, int64_t batch, int64_t ny, int64_t nx)
+        : data(new float[8 * batch * ny * nx + 8]) {
+        aligned = data.get() + (8 - reinterpret_cast<uintptr_t>(data.get()) / sizeof(float) % 8) % 8;
+        float on;
+        const uint32_t bits = 0xffffffffu;
+        std::memcpy(&on, &bits, sizeof on);
+        for (int64_t b = 0; b < batch; ++b)
+            for (int64_t y = 0; y < ny; ++y) {
+                const int64_t row = (b * ny + y) * nx, next = (b * ny + std::min(y + 1, ny - 1)) * nx;
+                float* to = aligned + 8 * row;
+                for (int64_t x = 0; x < nx; ++x) {
+                    const int64_t at[4] = {row + x, row + std::min(x + 1, nx - 1), next + x,
+                                           next + std::min(x + 1, nx - 1)};
+                    for (int k = 0; k < 4; ++k) to[8 * x + k] = disp[at[k]], to[8 * x + 4 + k] = edge[at[k]] ? on : 0.0f;
+                }
             }
-        }
-    return corners;
-}
+    }
+};
 
-// The march's shares and the tiles' nearest disparities of one call, the maps' bilinear corners where `corners`
+// The march's shares and the tiles' nearest disparities of one call, the maps' smooth corners where `corners`
 // (what the seeded rays read eight at a time), and the Surface that reads them (not copied: it points into its own
 // vectors).
 struct Marched {
     int64_t tiles_y, tiles_x;
-    std::vector<float> shares, tiles, corners;
+    std::vector<float> shares, tiles;
+    SmoothCorners corners;
     Surface s;
     Marched(const March& m, bool with_corners)
         : tiles_y((m.ny + TILE - 1) / TILE), tiles_x((m.nx + TILE - 1) / TILE), shares(march_shares(m.count)),
           tiles(tile_maxima(m.disp, m.batch, m.ny, m.nx, m.nearer, tiles_y, tiles_x)),
-          corners(with_corners ? bilinear_corners(m.disp, m.batch, m.ny, m.nx) : std::vector<float>()),
-          s{m, shares.data(), tiles.data(), tiles_y, tiles_x, corners.data()} {}
+          corners(m.disp, m.edge, with_corners ? m.batch : 0, m.ny, m.nx),
+          s{m, shares.data(), tiles.data(), tiles_y, tiles_x, corners.aligned} {}
     Marched(const Marched&) = delete;
 };
 
