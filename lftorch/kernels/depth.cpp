@@ -9,8 +9,8 @@
 // directions, in blocks from a shared counter (parallel()). The taps' positions and weights go RAYS rays at a time,
 // a tap's channels four at a time (GCC/clang vector types: element-wise, so each value is rounded as in the scalar
 // order, in every build). Seeded rays go eight of a row at a time where the build has AVX2 (the seed's check and
-// the fixed point, a lane's four bilinear hogels and their edge flags in two loads; each lane's operations the scalar ones, so every path
-// gives the same bits: tests/test_kernel_paths.py).
+// the fixed point, a lane's four bilinear hogels and their edge flags in two loads; each lane's operations the
+// scalar ones, so every path gives the same bits: tests/test_kernel_paths.py).
 // Errors never cross the C ABI: the entry points catch every C++ exception and return a status with a message.
 #include "c_abi.h"
 #include "pool.h"
@@ -806,22 +806,24 @@ struct Rays {
 struct SmoothCorners {
     std::unique_ptr<float[]> data;  // (not zeroed first: every element is written)
     float* aligned;
-    SmoothCorners(const float* disp, const uint8_t* edge, int64_t batch, int64_t ny, int64_t nx)
+    SmoothCorners(const float* disp, const uint8_t* edge, int64_t batch, int64_t ny, int64_t nx, int threads)
         : data(new float[8 * batch * ny * nx + 8]) {
         aligned = data.get() + (8 - reinterpret_cast<uintptr_t>(data.get()) / sizeof(float) % 8) % 8;
         float on;
         const uint32_t bits = 0xffffffffu;
         std::memcpy(&on, &bits, sizeof on);
-        for (int64_t b = 0; b < batch; ++b)
-            for (int64_t y = 0; y < ny; ++y) {
-                const int64_t row = (b * ny + y) * nx, next = (b * ny + std::min(y + 1, ny - 1)) * nx;
+        parallel(batch * ny, threads, [&](int64_t first, int64_t last) {  // rows (b, y)
+            for (int64_t item = first; item < last; ++item) {
+                const int64_t row = item * nx, next = (item / ny * ny + std::min(item % ny + 1, ny - 1)) * nx;
                 float* to = aligned + 8 * row;
                 for (int64_t x = 0; x < nx; ++x) {
                     const int64_t at[4] = {row + x, row + std::min(x + 1, nx - 1), next + x,
                                            next + std::min(x + 1, nx - 1)};
-                    for (int k = 0; k < 4; ++k) to[8 * x + k] = disp[at[k]], to[8 * x + 4 + k] = edge[at[k]] ? on : 0.0f;
+                    for (int k = 0; k < 4; ++k)
+                        to[8 * x + k] = disp[at[k]], to[8 * x + 4 + k] = edge[at[k]] ? on : 0.0f;
                 }
             }
+        });
     }
 };
 
@@ -833,10 +835,10 @@ struct Marched {
     std::vector<float> shares, tiles;
     SmoothCorners corners;
     Surface s;
-    Marched(const March& m, bool with_corners)
+    Marched(const March& m, bool with_corners, int threads)
         : tiles_y((m.ny + TILE - 1) / TILE), tiles_x((m.nx + TILE - 1) / TILE), shares(march_shares(m.count)),
           tiles(tile_maxima(m.disp, m.batch, m.ny, m.nx, m.nearer, tiles_y, tiles_x)),
-          corners(m.disp, m.edge, with_corners ? m.batch : 0, m.ny, m.nx),
+          corners(m.disp, m.edge, with_corners ? m.batch : 0, m.ny, m.nx, threads),
           s{m, shares.data(), tiles.data(), tiles_y, tiles_x, corners.aligned} {}
     Marched(const Marched&) = delete;
 };
@@ -900,7 +902,7 @@ void run_seeded(const SurfaceCall& c, const Surface& s) {
 
 void run_surface(const SurfaceCall& c) {
     const Rays& r = c.rays;
-    const Marched m(r.march, c.dirs_x > 0 && VECTOR_SEEDS);
+    const Marched m(r.march, c.dirs_x > 0 && VECTOR_SEEDS, c.threads);
     if (c.dirs_x > 0) return run_seeded(c, m.s);
     parallel(r.march.batch * r.rows, c.threads, [&](int64_t first, int64_t last) {
         for (int64_t item = first; item < last; ++item) {
