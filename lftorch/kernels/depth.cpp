@@ -283,7 +283,7 @@ inline void transpose_quads(const __m128* quad, __m256* element) {
 }
 
 // smooth: U read bilinearly, at the nearest hogel across an occluding edge. A lane's four hogels and their edge
-// flags come in two loads of its hogel's corners (smooth_corners); the nearest hogel (the rounded position) is one
+// flags come in two loads of its hogel's entry of SmoothCorners; the nearest hogel (the rounded position) is one
 // of them.
 inline __m256 smooth8(const Surface& s, const float* corners, __m256 hx, __m256 hy) {
     constexpr int even = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
