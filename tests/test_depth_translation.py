@@ -335,6 +335,26 @@ def test_the_kernels_splat_seed_agrees_with_the_torch_path():
 
 
 @pytest.mark.skipif(not depth_kernel.available(), reason="the C++ depth kernel is not built here")
+def test_the_kernels_surfaces_are_the_same_bits_on_any_number_of_threads():
+    """The kernel's threads take rows and the splat's directions in blocks (in groups of direction rows sized to the
+    threads: from one row to all of them, a last group shorter): every count gives one thread's bits, on a batch of
+    two."""
+    d, rays, frame_d = _surface_cases()[-1]  # 4×6 directions of a skewed frame with a y-disparity of its own
+    cases = [(d, rays, frame_d), (d, rays.replace(directions=(3, 5)), frame_d)]
+    threads = torch.get_num_threads()
+    try:
+        for d, rays, frame_d in cases:
+            results = []
+            for n in (1, 2, 3, 5):
+                torch.set_num_threads(n)
+                results.append(surfaces(d, rays, frame_d, seeded=True, fast=True))
+            assert all(torch.equal(r.view(torch.int32), results[0].view(torch.int32)) for r in results), \
+                rays.describe()
+    finally:
+        torch.set_num_threads(threads)
+
+
+@pytest.mark.skipif(not depth_kernel.available(), reason="the C++ depth kernel is not built here")
 def test_the_guided_door_checks_the_surfaces_and_writes_in_place_as_into_fresh_outputs(card, monkeypatch):
     """depth_translate hands the kernel its planar translation to write over (in_place): the same way back as into
     fresh outputs, in planar's own memory; the door refuses surfaces of another shape, dtype or layout by name."""
