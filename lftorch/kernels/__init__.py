@@ -12,7 +12,8 @@
   huge pages, so that its pages are mapped 2 MiB at a time rather than faulted in 4 KiB at a time).
 - :mod:`.build`: compiles the C++ sources once per compiler and vector path (scalar, AVX2, AVX-512; the CPU picks)
   into a verified cache.
-- :mod:`.depth` (C++ in ``depth.cpp``): :func:`lftorch.depth_translate`'s fast path, one ray at a time (the surface
-  it meets, the visibility-weighted taps), the torch path's operations repeated in float32; no gradients.
+- :mod:`.depth` (C++ in ``depth.cpp``): :func:`lftorch.depth_translate`'s fast path (the surface each ray meets,
+  seeded eight rays at a time on AVX2; the visibility-weighted taps, eight rays of a row at a time), the torch
+  path's operations repeated in float32; no gradients.
 - ``probe.cpp``: not a kernel; ``lftorch bench``'s read probe (the floor's time to read the needed values once).
 """

@@ -1,8 +1,9 @@
 """The depth-guided way back's fast path (C++ in ``depth.cpp``, built at first use by :mod:`.build`): the surface a
-ray meets (:func:`surface`, one ray at a time) and, given it, the visibility-weighted sum over the ray's direction
-taps in every mode (:func:`guided`, eight rays of a row at a time on AVX2), in float32 on the CPU, with no
-gradients. It follows :mod:`lftorch.depth_translation`'s torch path operation for operation, up to an ulp of
-``exp`` (the tests compare the two); :func:`available` says whether it is built.
+ray meets (:func:`surface`: the seeds' check and fixed point eight rays at a time on AVX2, the march one ray at a
+time) and, given it, the visibility-weighted sum over the ray's direction taps in every mode (:func:`guided`, eight
+rays of a row at a time), in float32 on the CPU, with no gradients. It follows :mod:`lftorch.depth_translation`'s
+torch path operation for operation, up to an ulp of ``exp`` (the tests compare the two); :func:`available` says
+whether it is built.
 """
 
 from __future__ import annotations
