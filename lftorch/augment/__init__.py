@@ -187,6 +187,12 @@ def _applied(params: Dict[str, Tensor]) -> Tensor:
     return torch.atleast_1d(params["batch_prob"] > 0.5)
 
 
+def _all_applied(op: AugmentationBase2D) -> bool:
+    """Whether an augmentation's gate passes every sample whatever it draws (``p`` and ``p_batch`` 1): then no
+    parameter needs zeroing for skipped samples."""
+    return op.p == 1 and op.p_batch == 1
+
+
 def _applied_to(params: Dict[str, Tensor], batch: int) -> np.ndarray:
     """``(batch,)`` bool: the samples an augmentation applies to (one flag for all where drawn once)."""
     on = np.atleast_1d(params["batch_prob"].numpy() > 0.5)
@@ -202,7 +208,7 @@ def _gate(p: float, same_on_batch: bool, batch: int, device: torch.device, dtype
     if rand_dtype == torch.float64 and device.type == "mps":  # (as kornia: MPS has no float64)
         rand_dtype = torch.float32
     drawn = (torch.rand(1 if same_on_batch else batch, device=device, dtype=rand_dtype) < p).to(dtype)
-    return drawn.expand(batch).contiguous()
+    return drawn.expand(batch).contiguous() if same_on_batch else drawn
 
 
 def _same_rays(f: Frame, g: Frame) -> bool:
@@ -306,8 +312,9 @@ class _Resampled:
 
     def forward_parameters(self, batch_shape: Tuple[int, ...]) -> Dict[str, Tensor]:
         params = super().forward_parameters(batch_shape)
-        amount = params[self._AMOUNT]
-        params[self._AMOUNT] = torch.where(_applied(params), amount, torch.zeros_like(amount))
+        if not _all_applied(self):
+            amount = params[self._AMOUNT]
+            params[self._AMOUNT] = torch.where(_applied(params), amount, torch.zeros_like(amount))
         return params
 
     def apply_transform(self, input: Tensor, params: Dict[str, Tensor], flags: Dict[str, Any],
@@ -652,7 +659,8 @@ class RandomLightFieldRot90(_Turning, _Reindexed, _FrameChecked, AugmentationBas
 
     def forward_parameters(self, batch_shape: Tuple[int, ...]) -> Dict[str, Tensor]:
         params = super().forward_parameters(batch_shape)
-        params["k"] = torch.where(_applied(params), params["k"], torch.zeros_like(params["k"]))
+        if not _all_applied(self):
+            params["k"] = torch.where(_applied(params), params["k"], torch.zeros_like(params["k"]))
         return params
 
     def _image_frame(self, frame: Frame) -> Frame:
@@ -696,20 +704,23 @@ class _Window(_Geometric, _Reindexed, AugmentationBase2D):
         return self.frame.replace(hogels=(w, h), size=(k * w * pitch[0], k * h * pitch[1]))
 
     def generate_parameters(self, batch_shape: Tuple[int, ...]) -> Dict[str, Tensor]:
+        """A factor per sample (``torch.randint`` over ``factors``), then ``x0``, then ``y0`` (each
+        ``floor(u · (N - k·w + 1))`` of a ``torch.rand`` ``u``, in its dtype): the random numbers drawn by torch, the
+        arithmetic on them in numpy (the same float operations, without a dispatch each)."""
         count = 1 if self.same_on_batch else batch_shape[0]
-        factor = torch.tensor(self.factors)[torch.randint(len(self.factors), (count,))]
-        (nx, ny), (w, h) = self.frame.hogels, self.hogels
-        x0 = (torch.rand(count) * (nx - factor * w + 1)).long()
-        y0 = (torch.rand(count) * (ny - factor * h + 1)).long()
-        return {k: v.expand(batch_shape[0]) for k, v in (("factor", factor), ("x0", x0), ("y0", y0))}
+        factor = np.asarray(self.factors, dtype=np.int64)[torch.randint(len(self.factors), (count,)).numpy()]
+        out = {"factor": factor}
+        for key, n, w in (("x0", self.frame.hogels[0], self.hogels[0]), ("y0", self.frame.hogels[1], self.hogels[1])):
+            u = torch.rand(count).numpy()
+            out[key] = (u * (n - factor * w + 1).astype(u.dtype)).astype(np.int64)
+        return {key: torch.from_numpy(v).expand(batch_shape[0]) for key, v in out.items()}
 
     def step(self, params, batch, hogels, directions):
-        k, x0, y0 = (params[key].reshape(-1).expand(batch) if params[key].numel() == 1 else params[key]
-                     for key in ("factor", "x0", "y0"))
+        k, x0, y0 = (FN._np(params[key], batch, name=key) for key in ("factor", "x0", "y0"))
         step = FN.window_step(batch, hogels, directions, self.hogels, x0, y0, k, self.method)
-        ops = [("window", int(a), int(b), int(n), self.hogels[0], self.hogels[1], self.method)
+        ops = [("window", a, b, n, self.hogels[0], self.hogels[1], self.method)
                for a, b, n in zip(x0.tolist(), y0.tolist(), k.tolist())]
-        return step, ops, None if bool((k == 1).all()) else 1.0 / k.double()
+        return step, ops, None if bool((k == 1).all()) else torch.from_numpy(1.0 / k)
 
 
 class RandomLightFieldCrop(_Window):

@@ -240,24 +240,22 @@ def window_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int]
     w, h = size
     if (k < 1).any() or w < 1 or h < 1:
         raise ValueError(f"window: size {size} and factors {k.tolist()} must be positive")
-    start = np.stack([x0, y0], 1)
-    end = start + k[:, None] * np.asarray([w, h])
-    outside = (start < 0).any(1) | (end > np.asarray(hogels)).any(1)
+    terms = np.zeros((batch, 2, 5), dtype=np.int64)  # p0, p1, q0, q1, label per axis (Step.of_terms)
+    terms[:, 0, 0], terms[:, 1, 0], terms[..., 1], terms[..., 3] = x0, y0, k[:, None], 1
+    start, kk = terms[..., 0], terms[..., 1]
+    outside = (start < 0).any(1) | (start + kk * np.asarray([w, h]) > np.asarray(hogels)).any(1)
     if outside.any():
         bad = int(np.flatnonzero(outside)[0])
         raise ValueError(f"window: sample {bad}'s window of {int(k[bad])}×{w}×{h} hogels at ({int(x0[bad])}, "
                          f"{int(y0[bad])}) does not fit the {hogels[0]}×{hogels[1]} hogels")
-    kk = np.repeat(k[:, None], 2, 1)
-    if method == "subsample" or int(k.max(initial=1)) == 1:
-        taps, weights, label = np.zeros((batch, 2, 1), dtype=np.int64), np.ones((batch, 2, 1)), 0 * kk
-    else:  # k taps per axis of weight 1/k, padded to the batch's largest k with weight 0
-        t = np.arange(int(k.max()), dtype=np.int64)
-        used = t[None, None, :] < kk[..., None]
-        taps = np.where(used, t, 0)
-        weights = np.where(used, 1.0 / kk[..., None], 0.0)
-        label = kk // 2
-    ones, zeros = np.ones((batch, 2), dtype=np.int64), np.zeros((batch, 2), dtype=np.int64)
-    return Step((w, h), tuple(directions), np.zeros(batch, dtype=bool), start, kk, zeros, ones, taps, weights, label)
+    swap = np.zeros(batch, dtype=bool)
+    if method == "subsample" or int(k.max(initial=1)) == 1:  # one tap of weight 1 at 0, labels from it
+        return Step.of_terms((w, h), directions, swap, terms)
+    # k taps per axis of weight 1/k, padded to the batch's largest k with weight 0
+    t = np.arange(int(k.max()), dtype=np.int64)
+    used = t[None, None, :] < kk[..., None]
+    terms[..., 4] = kk // 2
+    return Step.of_terms((w, h), directions, swap, terms, np.where(used, t, 0), np.where(used, 1.0 / kk[..., None], 0.0))
 
 
 def views_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int], size: Tuple[int, int],

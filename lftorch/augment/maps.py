@@ -494,11 +494,11 @@ def _gather(t: Tensor, index: IndexMap, per_direction: bool, with_valid: bool) -
     if lib is not None and t.device.type == "cpu" and not (t.requires_grad and torch.is_grad_enabled()):
         kind = (1 if t.dtype == torch.float32 else 2 if t.dtype == torch.float64 else -1) if weighted else 0
         if kind >= 0 and not t.dtype.is_complex:
-            out, fresh = new_output((t.shape[0], t.shape[1], row.shape[1], col.shape[1]), t.dtype)
+            out, fresh = _output((t.shape[0], t.shape[1], row.shape[1], col.shape[1]), t.dtype)
             # the kernel writes the validity image in float32 or float64 (a weighted map's); a copy's (a refocus
             # that leaves every ray its data, by no shift) is made here
             image, image_fresh = (None, False) if valid is None or kind == 0 else \
-                new_output((t.shape[0], 1, *out.shape[2:]), t.dtype)
+                _output((t.shape[0], 1, *out.shape[2:]), t.dtype)
             # (kept alive until the call returns; a copy's weights are not read: ~1.5 µs an address)
             needed = (base, row, col, row_w, col_w) if weighted else (base, row, col)
             arrays = [np.ascontiguousarray(a) for a in needed]
@@ -515,6 +515,19 @@ def _gather(t: Tensor, index: IndexMap, per_direction: bool, with_valid: bool) -
                 return out, image if image is not None or valid is None else index.valid(t.dtype)
     return (_gather_torch(t, base, t.stride(1), row, row_w, col, col_w, weighted),
             None if valid is None else index.valid(t.dtype))
+
+
+# gather.cpp maps a fresh output up front from 2 MiB on (its populate_bytes)
+_POPULATE_BYTES = 2 << 20
+
+
+def _output(shape: Tuple[int, ...], dtype: torch.dtype) -> Tuple[Tensor, bool]:
+    """An output for the kernel and whether it is fresh: :func:`~lftorch.kernels.output.new_output` from
+    ``_POPULATE_BYTES`` on, a plain ``torch.empty`` (not fresh) below, where asking which of its pages are mapped
+    costs more than mapping them as they are written (a batch of labels)."""
+    if math.prod(shape) * dtype.itemsize < _POPULATE_BYTES:
+        return torch.empty(shape, dtype=dtype), False
+    return new_output(shape, dtype)
 
 
 def _gather_torch(t: Tensor, base: np.ndarray, stride_c: int, row: np.ndarray, row_w: np.ndarray, col: np.ndarray,
