@@ -207,7 +207,8 @@ def _gate(p: float, same_on_batch: bool, batch: int, device: torch.device, dtype
     rand_dtype = torch.get_default_dtype()
     if rand_dtype == torch.float64 and device.type == "mps":  # (as kornia: MPS has no float64)
         rand_dtype = torch.float32
-    drawn = (torch.rand(1 if same_on_batch else batch, device=device, dtype=rand_dtype) < p).to(dtype)
+    # (lt_ in place: the 1s and 0s in the uniforms' dtype, without a bool tensor between)
+    drawn = torch.rand(1 if same_on_batch else batch, device=device, dtype=rand_dtype).lt_(p).to(dtype)
     return drawn.expand(batch).contiguous() if same_on_batch else drawn
 
 
