@@ -979,6 +979,37 @@ def test_parameters_are_kornias_draw(p, same_on_batch):
             assert same, (type(op).__name__, key)
 
 
+@pytest.mark.parametrize("same_on_batch, dtype", [(False, torch.float32), (True, torch.float32), (False, torch.float64)])
+def test_window_draws_are_the_torch_formula(same_on_batch, dtype):
+    """The scale's parameters (torch's random numbers, the arithmetic in numpy) equal the straightforward torch
+    expression of the same draws: a factor index, then x0 = floor(u · (Nx - k·w + 1)), then y0, in the uniforms'
+    dtype (also float64 as the default dtype), and they leave the random stream at the same point."""
+    from lftorch.augment import RandomLightFieldScale
+
+    frame = Frame(hogels=(37, 29), directions=3, fov_deg=20, size=1.0)
+    op = RandomLightFieldScale(frame, hogels=(6, 5), factors=(1, 2, 5), same_on_batch=same_on_batch)
+    shape = torch.Size((64, 3, 87, 111))
+    default = torch.get_default_dtype()
+    torch.set_default_dtype(dtype)
+    try:
+        torch.manual_seed(11)
+        mine, after = op.generate_parameters(shape), torch.rand(1)
+        torch.manual_seed(11)
+        count = 1 if same_on_batch else 64
+        factor = torch.tensor((1, 2, 5))[torch.randint(3, (count,))]
+        x0 = (torch.rand(count) * (37 - factor * 6 + 1)).long()
+        y0 = (torch.rand(count) * (29 - factor * 5 + 1)).long()
+        then = torch.rand(1)
+    finally:
+        torch.set_default_dtype(default)
+    assert torch.equal(after, then)
+    for key, want in (("factor", factor), ("x0", x0), ("y0", y0)):
+        assert mine[key].dtype == torch.int64 and mine[key].shape == (64,), key
+        assert torch.equal(mine[key], want.expand(64)), key
+    assert len(set(mine["factor"].tolist())) == (1 if same_on_batch else 3)
+    assert ((mine["x0"] + mine["factor"] * 6 <= 37) & (mine["y0"] + mine["factor"] * 5 <= 29)).all()
+
+
 @pytest.mark.parametrize("hogels, directions, axes", [((6, 6), (5, 5), (0, 1)), ((6, 4), (5, 3), (0,)),
                                                       ((6, 4), (5, 3), (1,))])
 def test_a_refocus_at_the_end_starts_the_walk_with_the_lines_its_pull_gives(hogels, directions, axes):
