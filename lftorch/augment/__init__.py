@@ -241,7 +241,8 @@ class _Labelled:
         gate = _gate(self.p, self.same_on_batch, batch_shape[0], self.device, self.dtype)
         params = self.generate_parameters(batch_shape) or {}
         params["batch_prob"] = gate
-        params["forward_input_shape"] = torch.tensor(tuple(batch_shape), dtype=torch.long)
+        # (kornia's torch.tensor(shape): the same int64 values, made through numpy at half the cost)
+        params["forward_input_shape"] = torch.from_numpy(np.array(batch_shape, dtype=np.int64))
         return params
 
     @property
