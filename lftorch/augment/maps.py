@@ -418,16 +418,15 @@ def built_offsets(index: IndexMap, strides: Pair) -> Optional[Offsets]:
     call.hogels[:], call.directions[:], call.stride[:] = index.hogels, index.directions, strides
     call.taps = terms[0].taps * terms[1].taps * (TAPS_PER_AXIS[shift.mode] if shift is not None else 1)
     lines = [n * a for n, a in zip(index.hogels, index.directions)]  # per sample and output axis
-    offset = [np.empty(batch * n * call.taps, dtype=np.int64) for n in lines]
-    weight = [np.empty(batch * n * call.taps) for n in lines]
-    valid = [np.empty((batch, n), dtype=np.uint8) for n in lines] if shift is not None else None
-    label = [np.empty((batch, n), dtype=np.int64) for n in index.hogels]
-    axis = [np.empty(batch, dtype=np.int64) for _ in range(2)]
-    for k in range(2):
-        call.offset[k], call.weight[k], call.label[k], call.axis[k] = (a[k].ctypes.data for a in
-                                                                         (offset, weight, label, axis))
-        if valid is not None:
-            call.valid[k] = valid[k].ctypes.data
+    (*offset, label_x, label_y, axis_x, axis_y), ints = _carved(
+        np.int64, [batch * n * call.taps for n in lines] + [batch * n for n in index.hogels] + [batch] * 2)
+    label, axis = [v.reshape(batch, n) for v, n in zip((label_x, label_y), index.hogels)], [axis_x, axis_y]
+    weight, floats = _carved(np.float64, [batch * n * call.taps for n in lines])
+    call.offset[:], call.label[:], call.axis[:], call.weight[:] = ints[:2], ints[2:4], ints[4:], floats
+    valid = None
+    if shift is not None:
+        valid, call.valid[:] = _carved(np.uint8, [batch * n for n in lines])
+        valid = [v.reshape(batch, n) for v, n in zip(valid, lines)]
     _call(lib.lftorch_gather_tables, call, "lftorch's gather tables")
     if call.outside:
         raise index._outside(call.outside - 1)
@@ -435,6 +434,18 @@ def built_offsets(index: IndexMap, strides: Pair) -> Optional[Offsets]:
     return Offsets(tuple(o[:math.prod(s)].reshape(s) for o, s in zip(offset, shape)),
                    tuple(w[:math.prod(s)].reshape(s) for w, s in zip(weight, shape)),
                    None if valid is None else tuple(valid), tuple(label), tuple(axis), bool(call.weighted))
+
+
+def _carved(dtype, sizes: list) -> Tuple[list, list]:
+    """Arrays of ``sizes`` elements of ``dtype`` carved from one new allocation, and their addresses (one lookup of
+    the block's, ~1.5 µs each saved)."""
+    block = np.empty(sum(sizes), dtype=dtype)
+    at, start, arrays, addresses = block.ctypes.data, 0, [], []
+    for n in sizes:
+        arrays.append(block[start:start + n])
+        addresses.append(at + start * block.itemsize)
+        start += n
+    return arrays, addresses
 
 
 def _step_terms(step: Optional[Step], batch: int, keep: list) -> "_StepTerms":
