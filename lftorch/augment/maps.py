@@ -418,16 +418,15 @@ def built_offsets(index: IndexMap, strides: Pair) -> Optional[Offsets]:
     call.hogels[:], call.directions[:], call.stride[:] = index.hogels, index.directions, strides
     call.taps = terms[0].taps * terms[1].taps * (TAPS_PER_AXIS[shift.mode] if shift is not None else 1)
     lines = [n * a for n, a in zip(index.hogels, index.directions)]  # per sample and output axis
-    offset = [np.empty(batch * n * call.taps, dtype=np.int64) for n in lines]
-    weight = [np.empty(batch * n * call.taps) for n in lines]
-    valid = [np.empty((batch, n), dtype=np.uint8) for n in lines] if shift is not None else None
-    label = [np.empty((batch, n), dtype=np.int64) for n in index.hogels]
-    axis = [np.empty(batch, dtype=np.int64) for _ in range(2)]
-    for k in range(2):
-        call.offset[k], call.weight[k], call.label[k], call.axis[k] = (a[k].ctypes.data for a in
-                                                                         (offset, weight, label, axis))
-        if valid is not None:
-            call.valid[k] = valid[k].ctypes.data
+    (*offset, label_x, label_y, axis_x, axis_y), ints = _carved(
+        np.int64, [batch * n * call.taps for n in lines] + [batch * n for n in index.hogels] + [batch] * 2)
+    label, axis = [v.reshape(batch, n) for v, n in zip((label_x, label_y), index.hogels)], [axis_x, axis_y]
+    weight, floats = _carved(np.float64, [batch * n * call.taps for n in lines])
+    call.offset[:], call.label[:], call.axis[:], call.weight[:] = ints[:2], ints[2:4], ints[4:], floats
+    valid = None
+    if shift is not None:
+        valid, call.valid[:] = _carved(np.uint8, [batch * n for n in lines])
+        valid = [v.reshape(batch, n) for v, n in zip(valid, lines)]
     _call(lib.lftorch_gather_tables, call, "lftorch's gather tables")
     if call.outside:
         raise index._outside(call.outside - 1)
@@ -435,6 +434,18 @@ def built_offsets(index: IndexMap, strides: Pair) -> Optional[Offsets]:
     return Offsets(tuple(o[:math.prod(s)].reshape(s) for o, s in zip(offset, shape)),
                    tuple(w[:math.prod(s)].reshape(s) for w, s in zip(weight, shape)),
                    None if valid is None else tuple(valid), tuple(label), tuple(axis), bool(call.weighted))
+
+
+def _carved(dtype, sizes: list) -> Tuple[list, list]:
+    """Arrays of ``sizes`` elements of ``dtype`` carved from one new allocation, and their addresses (one lookup of
+    the block's, ~1.5 µs each saved)."""
+    block = np.empty(sum(sizes), dtype=dtype)
+    at, start, arrays, addresses = block.ctypes.data, 0, [], []
+    for n in sizes:
+        arrays.append(block[start:start + n])
+        addresses.append(at + start * block.itemsize)
+        start += n
+    return arrays, addresses
 
 
 def _step_terms(step: Optional[Step], batch: int, keep: list) -> "_StepTerms":
@@ -494,11 +505,11 @@ def _gather(t: Tensor, index: IndexMap, per_direction: bool, with_valid: bool) -
     if lib is not None and t.device.type == "cpu" and not (t.requires_grad and torch.is_grad_enabled()):
         kind = (1 if t.dtype == torch.float32 else 2 if t.dtype == torch.float64 else -1) if weighted else 0
         if kind >= 0 and not t.dtype.is_complex:
-            out, fresh = new_output((t.shape[0], t.shape[1], row.shape[1], col.shape[1]), t.dtype)
+            out, fresh = _output((t.shape[0], t.shape[1], row.shape[1], col.shape[1]), t.dtype)
             # the kernel writes the validity image in float32 or float64 (a weighted map's); a copy's (a refocus
             # that leaves every ray its data, by no shift) is made here
             image, image_fresh = (None, False) if valid is None or kind == 0 else \
-                new_output((t.shape[0], 1, *out.shape[2:]), t.dtype)
+                _output((t.shape[0], 1, *out.shape[2:]), t.dtype)
             # (kept alive until the call returns; a copy's weights are not read: ~1.5 µs an address)
             needed = (base, row, col, row_w, col_w) if weighted else (base, row, col)
             arrays = [np.ascontiguousarray(a) for a in needed]
@@ -515,6 +526,19 @@ def _gather(t: Tensor, index: IndexMap, per_direction: bool, with_valid: bool) -
                 return out, image if image is not None or valid is None else index.valid(t.dtype)
     return (_gather_torch(t, base, t.stride(1), row, row_w, col, col_w, weighted),
             None if valid is None else index.valid(t.dtype))
+
+
+# gather.cpp maps a fresh output up front from 2 MiB on (its populate_bytes)
+_POPULATE_BYTES = 2 << 20
+
+
+def _output(shape: Tuple[int, ...], dtype: torch.dtype) -> Tuple[Tensor, bool]:
+    """An output for the kernel and whether it is fresh: :func:`~lftorch.kernels.output.new_output` from
+    ``_POPULATE_BYTES`` on, a plain ``torch.empty`` (not fresh) below, where asking which of its pages are mapped
+    costs more than mapping them as they are written (a batch of labels)."""
+    if math.prod(shape) * dtype.itemsize < _POPULATE_BYTES:
+        return torch.empty(shape, dtype=dtype), False
+    return new_output(shape, dtype)
 
 
 def _gather_torch(t: Tensor, base: np.ndarray, stride_c: int, row: np.ndarray, row_w: np.ndarray, col: np.ndarray,
