@@ -37,8 +37,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..kernels.build import load
-from ..kernels.fused import _MODES, _call  # (_MODES: the kernels' mode codes)
+from ..kernels.entry import invoke as _call, library, takes  # (_call: the gather's door keeps its name)
+from ..kernels.fused import _MODES  # (the kernels' mode codes)
 from ..kernels.output import new_output
 from ..kernels.taps import BAND_SLACK, CUBIC_A, TAPS_PER_AXIS, line_taps
 
@@ -603,14 +603,6 @@ class _TablesCall(ctypes.Structure):
                 ("kept", ctypes.c_int64 * 2), ("weighted", ctypes.c_int32), ("outside", ctypes.c_int32)]
 
 
-def _library() -> Optional[ctypes.CDLL]:
-    """The gather kernel for the vector path in use, built at first use (``lftorch.kernels.build``); ``None`` where
-    it cannot be."""
-    lib = load("gather")
-    if lib is not None and not getattr(lib, "_lftorch_ready", False):
-        lib.lftorch_gather.argtypes = [ctypes.POINTER(_GatherCall), ctypes.c_char_p, ctypes.c_int64]
-        lib.lftorch_gather.restype = ctypes.c_int
-        lib.lftorch_gather_tables.argtypes = [ctypes.POINTER(_TablesCall), ctypes.c_char_p, ctypes.c_int64]
-        lib.lftorch_gather_tables.restype = ctypes.c_int
-        lib._lftorch_ready = True
-    return lib
+# The gather kernel for the vector path in use, built at first use (``lftorch.kernels.build``); ``None`` where it
+# cannot be.
+_library = library("gather", {"lftorch_gather": takes(_GatherCall), "lftorch_gather_tables": takes(_TablesCall)})

@@ -13,8 +13,8 @@ import ctypes
 import torch
 from torch import Tensor
 
-from .build import load
-from .fused import _MODES, _call
+from .entry import invoke, library, takes
+from .fused import _MODES
 from .output import new_output
 from .taps import CUBIC_A
 
@@ -66,15 +66,9 @@ class _GuidedCall(ctypes.Structure):
                 ("threads", ctypes.c_int32)]
 
 
-def _library() -> ctypes.CDLL | None:
-    """The depth kernel for the vector path in use, built at first use; ``None`` where it cannot be."""
-    lib = load("depth")
-    if lib is not None and not getattr(lib, "_lftorch_ready", False):
-        for fn, call in ((lib.lftorch_depth_surface, _SurfaceCall), (lib.lftorch_depth_guided, _GuidedCall)):
-            fn.argtypes = [ctypes.POINTER(call), ctypes.c_char_p, ctypes.c_int64]
-            fn.restype = ctypes.c_int
-        lib._lftorch_ready = True
-    return lib
+# The depth kernel for the vector path in use, built at first use; ``None`` where it cannot be.
+_library = library("depth", {"lftorch_depth_surface": takes(_SurfaceCall),
+                             "lftorch_depth_guided": takes(_GuidedCall)})
 
 
 def available() -> bool:
@@ -164,8 +158,8 @@ def surface(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tenso
         raise ValueError(f"the depth kernel's directions must be None or two positive integers dividing the rays' "
                          f"{rays.cols} columns and {rays.rows} rows, got {directions!r}")
     out = new_output((rays.march.batch, rays.rows, rays.cols), torch.float32)[0]  # (huge pages: fewer faults)
-    _call(_entry("lftorch_depth_surface"), _SurfaceCall(0, rays, *dirs, out.data_ptr(), torch.get_num_threads()),
-          "lftorch's depth kernel")
+    invoke(_entry("lftorch_depth_surface"), _SurfaceCall(0, rays, *dirs, out.data_ptr(), torch.get_num_threads()),
+           "lftorch's depth kernel")
     return out
 
 
@@ -236,7 +230,7 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
                      j_y.data_ptr(), _MODES[mode], CUBIC_A, planar.data_ptr(), valid_x.data_ptr(), valid_y.data_ptr(),
                      planar_weight, out.data_ptr(), None if weight is None else weight.data_ptr())
     call = _GuidedCall(0, rays, surface_u.data_ptr(), source, torch.get_num_threads())
-    status = _call(_entry("lftorch_depth_guided"), call, "lftorch's depth kernel")
+    status = invoke(_entry("lftorch_depth_guided"), call, "lftorch's depth kernel")
     if status != 0:
         raise ValueError(f"the depth kernel does not take a source of {hogels} hogels × {directions} directions")
     return out, weight

@@ -19,7 +19,7 @@ import torch
 from torch import Tensor
 
 from ..checks import has_internal_overlap
-from .build import load
+from .entry import invoke, library, takes
 from .output import new_output
 from .taps import BAND_SLACK, CUBIC_A, TAPS_PER_AXIS
 
@@ -163,42 +163,9 @@ class _TablesCall(ctypes.Structure):
                                                  "counts"))]
 
 
-_MESSAGE_BYTES = 512
-
-
-def _call(function, call: ctypes.Structure, what: str) -> int:
-    """Run a kernel entry point on ``call``; its C++ errors come back as Python ones (never an abort)."""
-    call.size = ctypes.sizeof(call)
-    message = ctypes.create_string_buffer(_MESSAGE_BYTES)
-    status = function(ctypes.byref(call), message, _MESSAGE_BYTES)
-    if status == 3:
-        raise MemoryError(f"{what}: {message.value.decode(errors='replace')}")
-    if status == 4:
-        raise RuntimeError(f"{what} failed: {message.value.decode(errors='replace')}")
-    if status == 5:
-        raise RuntimeError(f"{what}: the compiled library does not match the Python that calls it (rebuild it: "
-                           f"remove {load.__module__} cache files)")
-    return status
-
-
-def _library():
-    lib = load("fused")
-    if lib is not None and not getattr(lib, "_lftorch_ready", False):
-        lib.lftorch_fused_translate.argtypes = [ctypes.POINTER(_FusedCall), ctypes.c_char_p, ctypes.c_int64]
-        lib.lftorch_fused_translate.restype = ctypes.c_int
-        lib.lftorch_vector_path.argtypes = []
-        lib.lftorch_vector_path.restype = ctypes.c_char_p
-        lib._lftorch_ready = True
-    return lib
-
-
-def _tables_library():
-    lib = load("tables")
-    if lib is not None and not getattr(lib, "_lftorch_ready", False):
-        lib.lftorch_build_tables.argtypes = [ctypes.POINTER(_TablesCall), ctypes.c_char_p, ctypes.c_int64]
-        lib.lftorch_build_tables.restype = ctypes.c_int
-        lib._lftorch_ready = True
-    return lib
+_library = library("fused", {"lftorch_fused_translate": takes(_FusedCall),
+                             "lftorch_vector_path": ([], ctypes.c_char_p)})
+_tables_library = library("tables", {"lftorch_build_tables": takes(_TablesCall)})
 
 
 _MODES = {"nearest": 0, "bilinear": 1, "bicubic": 2}
@@ -258,7 +225,7 @@ def build_tables(coords_x: tuple[Tensor, Tensor], coords_y: tuple[Tensor, Tensor
                        hogels[1], directions[1], _MODES[mode], int(acc is np.float64), _GAP, rules,
                        *map(ptr, (row_ptr, row_index, row_weight, seg_ptr, seg_start, seg_length, col_index,
                                   col_weight, valid_x, valid_y, counts)))
-    _call(lib.lftorch_build_tables, call, "lftorch's table builder")
+    invoke(lib.lftorch_build_tables, call, "lftorch's table builder")
     row_taps, segments, most, longest = (int(c) for c in counts)
     used = batch * most * cols
     return FusedTables(batch, (hogels[1] * directions[1], width), (rows, cols), row_ptr, row_index[:row_taps], row_weight[:row_taps], seg_ptr, seg_start[:segments],
@@ -336,7 +303,7 @@ def _launch(lf: Tensor, tables: FusedTables, out: Tensor, *, stream: bool | None
     (call.row_ptr, call.row_index, call.row_weight, call.seg_ptr, call.seg_start, call.seg_length, call.col_index,
      call.col_weight) = tables.addresses
     call.buffer_length, call.taps, call.table_batch = tables.buffer_length, tables.taps, tables.batch
-    status = _call(_library().lftorch_fused_translate, call, "lftorch's fused kernel")
+    status = invoke(_library().lftorch_fused_translate, call, "lftorch's fused kernel")
     if status != 0:
         raise ValueError(f"the fused kernel refused its arguments (status {status})")
     return out
