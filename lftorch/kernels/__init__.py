@@ -11,7 +11,8 @@
 - :mod:`.output`: the fused kernel's fresh outputs (``torch.empty``, a large untouched one advised as transparent
   huge pages, so that its pages are mapped 2 MiB at a time rather than faulted in 4 KiB at a time).
 - :mod:`.build`: compiles the C++ sources once per compiler and vector path (scalar, AVX2, AVX-512; the CPU picks)
-  into a verified cache.
+  into a verified cache; :mod:`.entry`: a kernel's library, loaded through it once per process with its entry points
+  declared from one table, and the status/message call of an entry point (:func:`.entry.invoke`).
 - :mod:`.depth` (C++ in ``depth.cpp``): :func:`lftorch.depth_translate`'s fast path (the surface each ray meets,
   seeded eight rays at a time on AVX2; the visibility-weighted taps, eight rays of a row at a time), the torch
   path's operations repeated in float32; no gradients.

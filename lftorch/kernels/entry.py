@@ -6,6 +6,9 @@ returns loads it through :func:`~lftorch.kernels.build.load` — built and loade
 ``argtypes``/``restype`` the first time it sees that library. Most entry points take one call struct and report
 through a status and a message (``int f(const Call*, char* message, int64_t bytes)``, :func:`takes`);
 :func:`invoke` runs one and turns its C++ errors into Python ones.
+
+No lock is taken (a forked child never waits on one its parent held): two threads that load a library at once each
+get it declared, the flag that says so set only once every entry point is.
 """
 
 from __future__ import annotations
@@ -43,7 +46,7 @@ def library(name: str, entries: Mapping[str, Signature]) -> Callable[[], ctypes.
         return lib
 
     get.__qualname__ = get.__name__ = f"{name}_library"
-    get.__doc__ = f"The C++ library of ``{name}.cpp`` with its entry points declared, or ``None`` where it cannot be built."
+    get.__doc__ = f"The library of ``{name}.cpp`` with its entry points declared; ``None`` where it cannot be built."
     return get
 
 
