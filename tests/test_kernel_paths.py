@@ -4,7 +4,8 @@
   warning and, built into an empty cache, gives the grid_sample path's results;
 - every vector path this CPU runs equals the scalar code bit for bit (modes, dtypes, streamed or not, strided,
   batches with their own tables), and so do the augmentations' gather kernel (copies of every element size,
-  weighted taps, transposed samples in 8 × 8 tiles) and the depth-guided kernel;
+  weighted taps, transposed samples in 8 × 8 tiles, streamed into a large output or not) and the depth-guided
+  kernel;
 - a C++ exception inside a kernel comes back as a Python one (never an abort);
 - the cache: files 0644 with a checksum, a damaged library rebuilt and never loaded, stale temporaries removed,
   a file owned by another user never loaded, a line on stderr for a slow first build.
@@ -21,6 +22,7 @@ import torch
 import torch.nn.functional as F
 
 from lftorch import translate
+from lftorch.augment import functional as FN
 from lftorch.augment import maps
 from lftorch.depth_translation import _fast_path, depth_translate
 from lftorch.frame import Frame
@@ -149,6 +151,13 @@ def _other_kernels(monkeypatch, path: str) -> list[torch.Tensor]:
             assert len({bool(s) for s in index.tables[0].axis}) == 2  # transposed samples and plain ones
             x = (source * 200).to(dtype).expand(5, -1, -1, -1)
             outs.append(maps.gather(x, index).view(torch.uint8))  # bits, whatever the dtype
+    for hogels in (32, 31):  # outputs of 288 and 279 columns: streamed whole tiles, and (not 8-aligned) stored
+        source, index = _large_batch(hogels)
+        out = maps.gather(source, index)
+        straightforward = maps._gather_torch(source, *maps._offsets(source, index)[:1], source.stride(1),
+                                             *maps._offsets(source, index)[1:5], False)
+        assert torch.equal(out, straightforward), f"{path}: a batch of {hogels}² hogels"
+        outs.append(out)
     skewed = Frame(hogels=(12, 10), directions=(3, 5), fov_deg=(30, 20), size=(4.0, 3.0), z=5.0, convergence=0.0)
     gen = torch.Generator().manual_seed(5)
     lf = torch.rand(2, 4, *skewed.image_shape, generator=gen)
@@ -166,6 +175,24 @@ def _other_kernels(monkeypatch, path: str) -> list[torch.Tensor]:
     outs += [surfaces(disparity, rays, skewed, seeded=True, fast=True).view(torch.uint8)
              for rays in (moved, skewed.replace(z=5.2))]
     return outs
+
+
+def _large_batch(hogels: int):
+    """A float32 source of 96² hogels, 9² directions, its rows 4 elements longer than its samples (a strided
+    view), and a map of 6 samples of ``hogels``² at scale 1, 2, 3: plain and transposed, mirrored or not, an output
+    past gather.cpp's stream_bytes (4 MiB: its transposed samples' tiles are streamed on AVX2)."""
+    g = torch.Generator().manual_seed(3)
+    n, a, batch = 96, 9, 6
+    source = torch.rand(1, 3, n * a, n * a + 4, generator=g)[..., 2:-2].expand(batch, -1, -1, -1)
+    k = torch.tensor([1, 2, 3, 1, 2, 3])
+    x0, y0 = ((torch.rand(batch, generator=g) * (n - k * hogels + 1)).long() for _ in range(2))
+    index = maps.IndexMap.identity(batch, (n, n), (a, a)).then(
+        FN.window_step(batch, (n, n), (a, a), (hogels, hogels), x0, y0, k))
+    index = index.then(FN.d4_step(batch, (hogels, hogels), (a, a), torch.arange(batch) % 2 == 1,
+                                  torch.rand(batch, 2, generator=g) > 0.5))
+    assert 3 * (hogels * a) ** 2 * batch * 4 >= 4 << 20
+    assert {bool(s) for s in index.tables[0].axis} == {False, True}  # transposed samples and plain ones
+    return source, index
 
 
 def test_the_gather_and_depth_kernels_equal_the_scalar_code_bit_for_bit_on_every_path(monkeypatch):

@@ -15,7 +15,8 @@
 // together in a source row (a window, a mirror). Where they do not (a transposed or quarter-turned sample, whose
 // output columns are source rows), the kernel makes the transposed rows instead — 16 at a time, into a strip that
 // stays in L1 — and writes them into the output transposed, in 8 × 8 tiles (AVX2 registers for 4-byte elements on
-// the avx2 and avx512 paths of build.py, plain C++ otherwise). Every line's source segment is prefetched (into L2)
+// the avx2 and avx512 paths of build.py, plain C++ otherwise; streamed past the caches into a large output, a whole
+// 64-byte line of each output row at a time, see stream_bytes). Every line's source segment is prefetched (into L2)
 // four lines ahead. Threads: the output planes (b, c) and the validity planes, taken one at a time by each of the
 // kept threads (lftorch/kernels/pool.h, see parallel()), a fresh output mapped by all of them first.
 //
@@ -238,10 +239,12 @@ inline void weigh_lines(const T* from, int64_t l0, int64_t count, T* __restrict_
     }
 }
 
-// The 8 × 8 tile of `strip` (8 lines from `strip`, `pitch` apart) at column r into out rows r.., columns q..
+// The 8 × 8 tile of `strip` (8 lines from `strip`, `pitch` apart) at column r into out rows r.., columns q..;
+// `stream`: a whole tile of 4-byte elements on AVX2 is stored past the caches (`out` and `out_pitch` then keep
+// every row 32-byte aligned, see streams()).
 template <typename E>
 inline void transpose_tile(const E* strip, int64_t pitch, E* out, int64_t out_pitch, int64_t lines,
-                           int64_t width) {
+                           int64_t width, bool stream) {
 #if defined(__AVX2__) || defined(__AVX512F__)
     if (sizeof(E) == 4 && lines == 8 && width == 8) {
         const float* s = reinterpret_cast<const float*>(strip);
@@ -259,14 +262,46 @@ inline void transpose_tile(const E* strip, int64_t pitch, E* out, int64_t out_pi
         }
         float* o = reinterpret_cast<float*>(out);
         for (int k = 0; k < 4; ++k) {
-            _mm256_storeu_ps(o + k * out_pitch, _mm256_permute2f128_ps(r[k], r[k + 4], 0x20));
-            _mm256_storeu_ps(o + (k + 4) * out_pitch, _mm256_permute2f128_ps(r[k], r[k + 4], 0x31));
+            const __m256 low = _mm256_permute2f128_ps(r[k], r[k + 4], 0x20);
+            const __m256 high = _mm256_permute2f128_ps(r[k], r[k + 4], 0x31);
+            if (stream) {
+                _mm256_stream_ps(o + k * out_pitch, low);
+                _mm256_stream_ps(o + (k + 4) * out_pitch, high);
+            } else {
+                _mm256_storeu_ps(o + k * out_pitch, low);
+                _mm256_storeu_ps(o + (k + 4) * out_pitch, high);
+            }
         }
         return;
     }
 #endif
     for (int64_t x = 0; x < width; ++x)
         for (int64_t y = 0; y < lines; ++y) out[x * out_pitch + y] = strip[y * pitch + x];
+}
+
+// Outputs from this size on are written past the caches where a transposed sample is (their reader finds them in
+// memory either way). A transposed strip writes one 64-byte line in each of its output rows: stored through the
+// caches, each of those lines is first read from memory (a store miss the hardware cannot prefetch, ~40% of a
+// transposed sample's time at 16 MB); streamed, a whole line at a time, it is only written.
+constexpr int64_t stream_bytes = 4 << 20;
+
+// Whether run_planes streams the transposed tiles of `job` (AVX2 or AVX-512 and 4-byte elements, its output that
+// large, and every output row 32-byte aligned, as _mm256_stream_ps needs).
+template <typename E>
+bool streams(const GatherCall& job) {
+#if defined(__AVX2__) || defined(__AVX512F__)
+    return sizeof(E) == 4 && job.batch * job.channels * job.rows * job.cols * int64_t(sizeof(E)) >= stream_bytes &&
+           reinterpret_cast<uintptr_t>(job.out) % 32 == 0 && job.cols % 8 == 0;
+#else
+    return false;
+#endif
+}
+
+// Orders the streamed stores of this thread before whatever it does next (its next item, its report to the pool).
+inline void end_streams() {
+#if defined(__AVX2__) || defined(__AVX512F__)
+    _mm_sfence();
+#endif
 }
 
 template <typename E, bool weighted>
@@ -277,6 +312,7 @@ void run_planes(const GatherCall& job, int64_t first, int64_t last) {
     std::vector<E> buffer, strip;
     constexpr int64_t strip_lines = 16, ahead = 4, group = weighted ? weighed_together : 1;  // lines made at once
     int64_t loaded = -1;  // the sample whose tables `o` holds
+    const bool stream = streams<E>(job);
     for (int64_t plane = first; plane < last; ++plane) {
         const int64_t c = plane % job.channels, b = plane / job.channels;
         if (b != loaded) {
@@ -305,11 +341,18 @@ void run_planes(const GatherCall& job, int64_t first, int64_t last) {
             const int64_t n = std::min(strip_lines, o.lines - q0);
             for (int64_t k = 0; k < n; k += group)
                 lines(q0 + k, std::min(group, n - k), strip.data() + k * o.width, o.width);
-            for (int64_t k = 0; k < n; k += 8)
+            auto tile = [&](int64_t k, int64_t r0) {
+                transpose_tile(strip.data() + k * o.width + r0, o.width, dst + r0 * job.cols + q0 + k, job.cols,
+                               std::min<int64_t>(8, n - k), std::min<int64_t>(8, o.width - r0), stream);
+            };
+            if (stream)  // both halves of each output row's line one after the other: streamed as a whole line
                 for (int64_t r0 = 0; r0 < o.width; r0 += 8)
-                    transpose_tile(strip.data() + k * o.width + r0, o.width, dst + r0 * job.cols + q0 + k, job.cols,
-                                   std::min<int64_t>(8, n - k), std::min<int64_t>(8, o.width - r0));
+                    for (int64_t k = 0; k < n; k += 8) tile(k, r0);
+            else  // (through the caches this order is the faster: ~20% at 16 MB)
+                for (int64_t k = 0; k < n; k += 8)
+                    for (int64_t r0 = 0; r0 < o.width; r0 += 8) tile(k, r0);
         }
+        if (stream) end_streams();
     }
 }
 
