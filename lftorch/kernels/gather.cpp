@@ -281,8 +281,9 @@ inline void transpose_tile(const E* strip, int64_t pitch, E* out, int64_t out_pi
 
 // Outputs from this size on are written past the caches where a transposed sample is (their reader finds them in
 // memory either way). A transposed strip writes one 64-byte line in each of its output rows: stored through the
-// caches, each of those lines is first read from memory (a store miss the hardware cannot prefetch, ~40% of a
-// transposed sample's time at 16 MB); streamed, a whole line at a time, it is only written.
+// caches, each of those lines is first read from memory, a store miss the hardware cannot prefetch (those writes
+// took ~1.5 of the 4 ms of a 16-MB batch of transposed samples, 1 thread, AVX2); streamed, a whole line at a time,
+// it is only written (the batch then takes ~3.3 ms, a plain one ~3).
 constexpr int64_t stream_bytes = 4 << 20;
 
 // Whether run_planes streams the transposed tiles of `job` (AVX2 or AVX-512 and 4-byte elements, its output that
