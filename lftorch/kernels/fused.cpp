@@ -243,7 +243,7 @@ inline void load_taps8(const float* buf, bool neighbours, const int32_t* first, 
 // Buffer elements past the zero slot that the vector code may load (a pair's second element) and not use.
 constexpr int64_t kBufferSlack = 16;
 
-// Whether write_row_fixed writes its vectors to memory past the caches itself (Stream = true) on this path, for
+// Whether write_row writes its vectors to memory past the caches itself (Stream = true) on this path, for
 // these types: float32 on the vector paths. Other rows are streamed from a finished row (stream_row).
 #if defined(__AVX2__)
 constexpr bool kVectorPath = true;
@@ -262,18 +262,24 @@ int64_t unaligned_head(const Out* out, int64_t cols, uintptr_t bytes) {
     return std::min<int64_t>(cols, misaligned == 0 ? 0 : (bytes - misaligned) / sizeof(Out));
 }
 
-// Step 2 for T known at compile time (1 to 4): one pass, vectorised on the AVX2 and AVX-512 paths (float32).
-// Products are summed in the scalar loop's order, multiply then add. Stream (where kStreamsItself): the vectors
-// are written with non-temporal stores, as they are made (the stores drain while the next columns are computed,
-// instead of a finished row's copy that waits on them all: 8x1152 batch 0.87x the CPU time, Table 5.1 full equal).
+// Step 2: output column k is the sum over t < T of weight[t][k] · buf[index[t][k]], summed in t's order (multiply,
+// then add), with T known at compile time (1 to 4) or, for T = 0, `taps` given at run time (bicubic's 16, antialiased
+// tables). One pass, vectorised on the AVX2 and AVX-512 paths (float32): the sums of 8 or 16 columns in registers,
+// the taps two at a time. Stream (where kStreamsItself): the vectors are written with non-temporal stores, as they
+// are made (the stores drain while the next columns are computed, instead of a finished row's copy that waits on
+// them all: 8x1152 batch 0.87x the CPU time, Table 5.1 full equal).
+// (Run-time T summed tap by tap through a scratch row instead, as before, was 1.4x slower on Table 5.1 half bicubic,
+// 1 thread, AVX2 EPYC: out of line, GCC could not rule out that the scratch row aliased the buffer, and ran its
+// scalar loop, each column's sum stored and loaded again per tap.)
 template <int T, bool Stream, typename Acc, typename Out>
-void write_row_fixed(const Acc* buf, const int32_t* index, const Acc* weight, int64_t cols, Out* out,
-                     [[maybe_unused]] bool neighbours) {
+void write_row(const Acc* buf, const int32_t* index, const Acc* weight, int64_t run_time_taps, int64_t cols,
+               Out* out, [[maybe_unused]] bool neighbours) {
     static_assert(!Stream || kStreamsItself<Acc, Out>, "rows of these types are streamed from a finished row");
+    const int64_t taps = T > 0 ? T : run_time_taps;
     auto scalar = [&](int64_t from, int64_t to) {
         for (int64_t k = from; k < to; ++k) {
             Acc v = weight[k] * buf[index[k]];
-            for (int t = 1; t < T; ++t) v += weight[t * cols + k] * buf[index[t * cols + k]];
+            for (int64_t t = 1; t < taps; ++t) v += weight[t * cols + k] * buf[index[t * cols + k]];
             out[k] = store<Out>(v);
         }
     };
@@ -282,52 +288,43 @@ void write_row_fixed(const Acc* buf, const int32_t* index, const Acc* weight, in
     if constexpr (std::is_same_v<Acc, float> && std::is_same_v<Out, float>) {  // explicit 16-wide gathers
         if constexpr (Stream) scalar(0, k = unaligned_head(out, cols, 64));
         for (; k + 16 <= cols; k += 16) {
-            __m512 tap[T];
-            for (int t = 0; t + 1 < T; t += 2)
-                gather_pair(buf, _mm512_loadu_si512(index + t * cols + k), _mm512_loadu_si512(index + (t + 1) * cols + k),
-                            tap[t], tap[t + 1]);
-            if constexpr (T % 2 == 1)
-                tap[T - 1] = gather16(buf, _mm512_loadu_si512(index + (T - 1) * cols + k));
-            __m512 v = _mm512_mul_ps(_mm512_loadu_ps(weight + k), tap[0]);
-            for (int t = 1; t < T; ++t) v = _mm512_add_ps(v, _mm512_mul_ps(_mm512_loadu_ps(weight + t * cols + k), tap[t]));
+            auto w = [&](int64_t t) { return _mm512_loadu_ps(weight + t * cols + k); };
+            auto at = [&](int64_t t) { return _mm512_loadu_si512(index + t * cols + k); };
+            __m512 v = _mm512_setzero_ps(), a, b;
+            int64_t t = 0;
+            for (; t + 1 < taps; t += 2) {
+                gather_pair(buf, at(t), at(t + 1), a, b);
+                v = t == 0 ? _mm512_mul_ps(w(0), a) : _mm512_add_ps(v, _mm512_mul_ps(w(t), a));
+                v = _mm512_add_ps(v, _mm512_mul_ps(w(t + 1), b));
+            }
+            if (t < taps) {
+                a = gather16(buf, at(t));
+                v = t == 0 ? _mm512_mul_ps(w(0), a) : _mm512_add_ps(v, _mm512_mul_ps(w(t), a));
+            }
             if constexpr (Stream) _mm512_stream_ps(out + k, v); else _mm512_storeu_ps(out + k, v);
         }
     }
 #elif defined(__AVX2__)
     if constexpr (std::is_same_v<Acc, float> && std::is_same_v<Out, float>) {  // 8 columns at a time
-        auto w = [&](int t) { return _mm256_loadu_ps(weight + t * cols + k); };
         if constexpr (Stream) scalar(0, k = unaligned_head(out, cols, 32));
         for (; k + 8 <= cols; k += 8) {
-            __m256 v, a, b;
-            if constexpr (T == 1) {
-                v = _mm256_mul_ps(w(0), load8(buf, index + k));
-            } else {
-                load_taps8(buf, neighbours, index + k, index + cols + k, a, b);
-                v = _mm256_add_ps(_mm256_mul_ps(w(0), a), _mm256_mul_ps(w(1), b));
-                if constexpr (T == 3) v = _mm256_add_ps(v, _mm256_mul_ps(w(2), load8(buf, index + 2 * cols + k)));
-                if constexpr (T == 4) {
-                    load_taps8(buf, neighbours, index + 2 * cols + k, index + 3 * cols + k, a, b);
-                    v = _mm256_add_ps(_mm256_add_ps(v, _mm256_mul_ps(w(2), a)), _mm256_mul_ps(w(3), b));
-                }
+            auto w = [&](int64_t t) { return _mm256_loadu_ps(weight + t * cols + k); };
+            __m256 v = _mm256_setzero_ps(), a, b;
+            int64_t t = 0;
+            for (; t + 1 < taps; t += 2) {
+                load_taps8(buf, neighbours, index + t * cols + k, index + (t + 1) * cols + k, a, b);
+                v = t == 0 ? _mm256_mul_ps(w(0), a) : _mm256_add_ps(v, _mm256_mul_ps(w(t), a));
+                v = _mm256_add_ps(v, _mm256_mul_ps(w(t + 1), b));
+            }
+            if (t < taps) {
+                a = load8(buf, index + t * cols + k);
+                v = t == 0 ? _mm256_mul_ps(w(0), a) : _mm256_add_ps(v, _mm256_mul_ps(w(t), a));
             }
             if constexpr (Stream) _mm256_stream_ps(out + k, v); else _mm256_storeu_ps(out + k, v);
         }
     }
 #endif
     scalar(k, cols);
-}
-
-// Step 2 for any T: accumulate tap by tap in a scratch row.
-template <typename Acc, typename Out>
-void write_row_any(const Acc* buf, const int32_t* index, const Acc* weight, int64_t taps, int64_t cols,
-                   Acc* scratch, Out* out) {
-    for (int64_t k = 0; k < cols; ++k) scratch[k] = weight[k] * buf[index[k]];
-    for (int64_t t = 1; t < taps; ++t) {
-        const int32_t* ti = index + t * cols;
-        const Acc* tw = weight + t * cols;
-        for (int64_t k = 0; k < cols; ++k) scratch[k] += tw[k] * buf[ti[k]];
-    }
-    for (int64_t k = 0; k < cols; ++k) out[k] = store<Out>(scratch[k]);
 }
 
 // A finished row written to memory past the caches (non-temporal stores, on the vector paths): an output far larger
@@ -396,9 +393,9 @@ template <typename T>
 void run_rows(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, const std::vector<uint8_t>& neighbours,
               RowBlocks& blocks) {
     using Acc = typename AccOf<T>::type;
-    std::vector<Acc> buf(job.buffer_length + 1 + kBufferSlack), scratch(tab.taps > 4 ? job.out_cols : 0);
-    // rows that write_row_fixed streams itself need no finished row
-    const bool streams_itself = job.stream && kStreamsItself<Acc, T> && tab.taps <= 4;
+    std::vector<Acc> buf(job.buffer_length + 1 + kBufferSlack);
+    // rows that write_row streams itself need no finished row
+    const bool streams_itself = job.stream && kStreamsItself<Acc, T>;
     std::vector<T> finished(job.stream && !streams_itself ? job.out_cols : 0);
     const int64_t rows = job.out_rows, cols = job.out_cols;
     for (int64_t first, last; blocks.take(first, last);) {
@@ -436,8 +433,8 @@ void run_rows(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, con
             const Acc* weight = tab.col_weight + tb * tab.taps * cols;
             T* target = job.stream && !streams_itself ? finished.data() : out;
             auto fixed = [&](auto taps, auto stream) {
-                write_row_fixed<decltype(taps)::value, decltype(stream)::value>(buf.data(), index, weight, cols, target,
-                                                                                 neighbours[tb]);
+                write_row<decltype(taps)::value, decltype(stream)::value>(buf.data(), index, weight, tab.taps, cols,
+                                                                           target, neighbours[tb]);
             };
             auto write = [&](auto stream) {
                 switch (tab.taps) {
@@ -445,7 +442,7 @@ void run_rows(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, con
                     case 2: fixed(std::integral_constant<int, 2>{}, stream); break;
                     case 3: fixed(std::integral_constant<int, 3>{}, stream); break;
                     case 4: fixed(std::integral_constant<int, 4>{}, stream); break;
-                    default: write_row_any(buf.data(), index, weight, tab.taps, cols, scratch.data(), target);
+                    default: fixed(std::integral_constant<int, 0>{}, stream);  // the taps at run time
                 }
             };
             if (streams_itself) write(std::bool_constant<kStreamsItself<Acc, T>>{});  // (true: no other instance)
