@@ -105,6 +105,10 @@ def test_fused_run_and_tables_check_what_the_cpp_code_reads():
         dataclasses.replace(tables, col_index=tables.col_index + tables.buffer_length)
     with pytest.raises(ValueError, match="int32"):
         dataclasses.replace(tables, row_index=tables.row_index.astype(np.int64))
+    # tables without column taps (none the builder makes: it pads to the zero slot) sum nothing: zeros, nothing read
+    untapped = dataclasses.replace(tables, col_index=tables.col_index[:, :0].copy(),
+                                   col_weight=tables.col_weight[:, :0].copy())
+    assert torch.equal(fused.run(lf, untapped, torch.full_like(out, float("nan"))), torch.zeros_like(out))
 
 
 def test_cpp_exceptions_come_back_as_python_errors():

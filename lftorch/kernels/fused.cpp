@@ -404,7 +404,7 @@ void run_rows(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, con
             T* out = job.out + b * job.out_stride_b + c * job.out_stride_c + r * job.out_stride_h;
             const int64_t tb = tab.batch == 1 ? 0 : b;  // the sample's tables
             const int32_t tap0 = tab.row_ptr[tb * (rows + 1) + r], tap1 = tab.row_ptr[tb * (rows + 1) + r + 1];
-            if (tap0 == tap1) {  // no ray of this row has data
+            if (tap0 == tap1 || tab.taps == 0) {  // no ray of this row has data (or no column: hand-made tables)
                 std::fill(out, out + cols, store<T>(Acc(0)));
                 continue;
             }
