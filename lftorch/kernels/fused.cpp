@@ -263,14 +263,14 @@ int64_t unaligned_head(const Out* out, int64_t cols, uintptr_t bytes) {
 }
 
 // Step 2: output column k is the sum over t < T of weight[t][k] · buf[index[t][k]], summed in t's order (multiply,
-// then add), with T known at compile time (1 to 4) or, for T = 0, `taps` given at run time (bicubic's 16, antialiased
+// then add), with T known at compile time (1 to 4) or, for T = 0, `run_time_taps` (bicubic's 16, antialiased
 // tables). One pass, vectorised on the AVX2 and AVX-512 paths (float32): the sums of 8 or 16 columns in registers,
 // the taps two at a time. Stream (where kStreamsItself): the vectors are written with non-temporal stores, as they
 // are made (the stores drain while the next columns are computed, instead of a finished row's copy that waits on
 // them all: 8x1152 batch 0.87x the CPU time, Table 5.1 full equal).
-// (Run-time T summed tap by tap through a scratch row instead, as before, was 1.4x slower on Table 5.1 half bicubic,
-// 1 thread, AVX2 EPYC: out of line, GCC could not rule out that the scratch row aliased the buffer, and ran its
-// scalar loop, each column's sum stored and loaded again per tap.)
+// (Run-time T summed tap by tap through a scratch row instead, as before: on Table 5.1 half bicubic, 1 thread, AVX2
+// EPYC, 1.4x slower where GCC inlined it and vectorised those passes, 2.5x where it did not, from 7944138 on: out of
+// line, it could not rule out that the scratch row aliased the buffer, and ran its scalar loop.)
 template <int T, bool Stream, typename Acc, typename Out>
 void write_row(const Acc* buf, const int32_t* index, const Acc* weight, int64_t run_time_taps, int64_t cols,
                Out* out, [[maybe_unused]] bool neighbours) {
