@@ -271,9 +271,11 @@ int64_t unaligned_head(const Out* out, int64_t cols, uintptr_t bytes) {
 // (Run-time T summed tap by tap through a scratch row instead, as before: on Table 5.1 half bicubic, 1 thread, AVX2
 // EPYC, 1.4x slower where GCC inlined it and vectorised those passes, 2.5x where it did not, from 7944138 on: out of
 // line, it could not rule out that the scratch row aliased the buffer, and ran its scalar loop.)
+// Not inlined: its ten instances inlined into run_rows made the bilinear rows (T = 2) 1.1-1.25x slower, 1 thread,
+// training batch and 8x1152 batch; a call per row costs nothing measurable.
 template <int T, bool Stream, typename Acc, typename Out>
-void write_row(const Acc* buf, const int32_t* index, const Acc* weight, int64_t run_time_taps, int64_t cols,
-               Out* out, [[maybe_unused]] bool neighbours) {
+[[gnu::noinline]] void write_row(const Acc* buf, const int32_t* index, const Acc* weight, int64_t run_time_taps,
+                                 int64_t cols, Out* out, [[maybe_unused]] bool neighbours) {
     static_assert(!Stream || kStreamsItself<Acc, Out>, "rows of these types are streamed from a finished row");
     const int64_t taps = T > 0 ? T : run_time_taps;
     auto scalar = [&](int64_t from, int64_t to) {
