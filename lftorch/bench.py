@@ -59,6 +59,7 @@ from . import metrics
 from .demo import seed_frames
 from .frame import Frame
 from .scene import demo_scene, render
+from .kernels.entry import library
 from .kernels.taps import axis_taps
 from .translation import PLANS, FrameTranslation, source_coordinates, translate
 
@@ -372,16 +373,10 @@ def read_probe(work: Workload, whole_rows: bool = False) -> Callable[[], float] 
     return run
 
 
-def _probe_library():
-    from .kernels.build import load
-
-    lib = load("probe")
-    if lib is not None and not getattr(lib, "_lftorch_ready", False):
-        p, i64 = ctypes.c_void_p, ctypes.c_int64
-        lib.lftorch_read_runs.argtypes = [p, p, i64, i64, p, p, p, p, p, ctypes.c_int]
-        lib.lftorch_read_runs.restype = ctypes.c_double
-        lib._lftorch_ready = True
-    return lib
+# the floor's read probe (probe.cpp): the needed runs read once, timed in C++
+_probe_library = library("probe", {"lftorch_read_runs": (
+    [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64, *[ctypes.c_void_p] * 5, ctypes.c_int],
+    ctypes.c_double)})
 
 
 def _probes(work: Workload) -> list[Callable[[], float]]:

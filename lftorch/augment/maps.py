@@ -37,7 +37,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..kernels.entry import invoke as _call, library, takes  # (_call: the gather's door keeps its name)
+from ..kernels.entry import invoke, library, takes
 from ..kernels.fused import _MODES  # (the kernels' mode codes)
 from ..kernels.output import new_output
 from ..kernels.taps import BAND_SLACK, CUBIC_A, TAPS_PER_AXIS, line_taps
@@ -427,7 +427,7 @@ def built_offsets(index: IndexMap, strides: Pair) -> Optional[Offsets]:
     if shift is not None:
         valid, call.valid[:] = _carved(np.uint8, [batch * n for n in lines])
         valid = [v.reshape(batch, n) for v, n in zip(valid, lines)]
-    _call(lib.lftorch_gather_tables, call, "lftorch's gather tables")
+    invoke(lib.lftorch_gather_tables, call, "lftorch's gather tables")
     if call.outside:
         raise index._outside(call.outside - 1)
     shape = [(batch, n, t) for n, t in zip(lines, call.kept)]  # (the kept taps fill each array's start)
@@ -522,7 +522,7 @@ def _gather(t: Tensor, index: IndexMap, per_direction: bool, with_valid: bool) -
                                row.shape[2], col_at, col_w_at, col.shape[2],
                                *((None, None, None) if image is None else
                                  (image.data_ptr(), valid_rows.ctypes.data, valid_cols.ctypes.data)))
-            if _call(lib.lftorch_gather, call, "lftorch's gather kernel") == 0:
+            if invoke(lib.lftorch_gather, call, "lftorch's gather kernel") == 0:
                 return out, image if image is not None or valid is None else index.valid(t.dtype)
     return (_gather_torch(t, base, t.stride(1), row, row_w, col, col_w, weighted),
             None if valid is None else index.valid(t.dtype))
