@@ -518,6 +518,11 @@ def _mark_pareto(rows: list[Row]) -> None:
             and (o.ms < row.ms or score[id(o)] > score[id(row)]) for o in rows)
 
 
+def output_names(quick: bool) -> list[str]:
+    """The files :func:`run_bench` writes into its folder (``compiled_gather.csv`` only in the full run)."""
+    return ["tradeoff.csv", "tradeoff.png", "floor.csv", "augment.csv"] + ([] if quick else ["compiled_gather.csv"])
+
+
 def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, progress: bool = True,
               echo=print) -> list[Row]:
     """Run every row, write ``tradeoff.csv``, ``tradeoff.png``, ``floor.csv`` (:func:`kernel_against_floor`'s
@@ -577,9 +582,8 @@ def run_bench(out_dir: str | os.PathLike = "bench-out", *, quick: bool = False, 
     if fresh is not None:
         echo(f"\nA fresh process translating the full Table 5.1 (bilinear) peaks at {fresh['ratio']:.3f}× input + output "
              f"({fresh['peak_mb']:.0f} MB above its start for {fresh['input_mb']:.0f} + {fresh['output_mb']:.0f} MB).")
-    echo(f"\n(* on the Pareto front of time vs PSNR)  wrote {out_dir / 'tradeoff.csv'}, {out_dir / 'tradeoff.png'}, "
-         f"{out_dir / 'floor.csv'}, {out_dir / 'augment.csv'}"
-         + ("" if quick else f" and {out_dir / 'compiled_gather.csv'}"))
+    written = [str(out_dir / name) for name in output_names(quick)]
+    echo(f"\n(* on the Pareto front of time vs PSNR)  wrote {', '.join(written[:-1])} and {written[-1]}")
     return rows
 
 

@@ -284,9 +284,11 @@ def _with_depth_guided(lfs: list, path: str, mode: str) -> list:
 
 def _bench(args: argparse.Namespace) -> int:
     from . import io
-    from .bench import run_bench
+    from .bench import output_names, run_bench
 
     io.check_writable(args.out)
+    for name in output_names(args.quick):  # a folder or read-only file of one of its names, refused before the run
+        io.check_target(os.path.join(args.out, name))
     run_bench(args.out, quick=args.quick, progress=not args.no_progress)
     return 0
 

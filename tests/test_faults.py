@@ -168,6 +168,25 @@ def test_read_only_folder_says_why_with_the_users_path(tmp_path, capsys):
             assert f"{ro / 'results'}: cannot write" in err and "Read-only file system" in err
 
 
+@pytest.mark.parametrize("blocker", ["folder", "read-only file"])
+@pytest.mark.parametrize("quick", [True, False])
+def test_bench_refuses_an_output_it_cannot_write_before_the_run(tmp_path, capsys, monkeypatch, blocker, quick):
+    from lftorch import bench
+
+    monkeypatch.setattr(bench, "run_bench", lambda *a, **k: pytest.fail("the bench ran before refusing its output"))
+    last = bench.output_names(quick)[-1]  # the last file written: a late failure would lose every figure
+    target = tmp_path / "results" / last
+    target.parent.mkdir()
+    if blocker == "folder":
+        target.mkdir()
+    else:
+        target.write_text("old figures\n")
+        target.chmod(0o444)
+    assert _cli("bench", *(["--quick"] if quick else []), "--out", tmp_path / "results", "--no-progress") == 2
+    assert f"{target}: cannot write" in capsys.readouterr().err
+    assert blocker == "folder" or target.read_text() == "old figures\n"
+
+
 # ------------------------------------------------------------------------------ no command overwrites its input
 
 
