@@ -488,24 +488,18 @@ struct Lines {
     int64_t n;
 };
 
-// items in blocks [first, last) handed to `body` from a shared counter, by the calling thread and up to threads − 1
-// threads kept for the process (pool.h: no thread started per call). A thread the system refuses, or one a busy
-// machine schedules late, leaves its blocks to the others; the blocks shrink toward the end (an eighth of what is
-// left per thread, at most 64 items) so that the threads finish together. An exception in any block is rethrown
-// here once every thread has left (pool.h).
+// `body(blocks)` run by the calling thread and up to threads − 1 threads kept for the process (pool.h: no thread
+// started per call), each taking its blocks of items [first, last) from the shared `blocks` (lftorch_pool::Blocks:
+// shrinking toward the end, so that the threads finish together) and making its scratch once. A thread the system
+// refuses, or one a busy machine schedules late, leaves its blocks to the others. An exception in any block is
+// rethrown here once every thread has left (pool.h).
+using Blocks = lftorch_pool::Blocks;
+
 template <typename Body>
 void parallel(int64_t items, int threads, Body body) {
     const int64_t n = std::max<int64_t>(1, std::min<int64_t>(threads, items));
-    std::atomic<int64_t> next{0};
-    auto work = [&] {
-        for (;;) {
-            const int64_t left = items - next.load(std::memory_order_relaxed);
-            const int64_t size = std::max<int64_t>(1, std::min<int64_t>(64, left / (8 * n)));
-            const int64_t first = next.fetch_add(size);
-            if (first >= items) return;
-            body(first, std::min(items, first + size));
-        }
-    };
+    Blocks blocks(items, n);
+    auto work = [&] { body(blocks); };
     lftorch_pool::run_shared(n - 1, work);
 }
 
@@ -877,7 +871,8 @@ struct SmoothCorners {
         float on;
         const uint32_t bits = 0xffffffffu;
         std::memcpy(&on, &bits, sizeof on);
-        parallel(batch * ny, threads, [&](int64_t first, int64_t last) {  // rows (b, y)
+        parallel(batch * ny, threads, [&](Blocks& blocks) {  // rows (b, y)
+            for (int64_t first, last; blocks.take(first, last);)
             for (int64_t item = first; item < last; ++item) {
                 const int64_t row = item * nx, next = (item / ny * ny + std::min(item % ny + 1, ny - 1)) * nx;
                 float* to = aligned + 8 * row;
@@ -939,8 +934,9 @@ void run_seeded(const SurfaceCall& c, const Surface& s) {
     for (int64_t b = 0; b < r.march.batch; ++b)
         for (int64_t a0 = 0; a0 < c.dirs_y; a0 += group) {
             const int64_t rows = std::min(group, c.dirs_y - a0);  // direction rows a0 … a0 + rows − 1
-            parallel(rows * c.dirs_x, c.threads, [&](int64_t first, int64_t last) {
+            parallel(rows * c.dirs_x, c.threads, [&](Blocks& blocks) {
                 std::vector<float> ring(3 * hogels_x);
+                for (int64_t first, last; blocks.take(first, last);)
                 for (int64_t item = first; item < last; ++item) {
                     float cx[4], cy[4];
                     hogel_affine(r.px + b * r.cols, r.qx + b * r.cols, hogels_x, c.dirs_x, item % c.dirs_x, cx);
@@ -950,8 +946,9 @@ void run_seeded(const SurfaceCall& c, const Surface& s) {
                     seed_grid(grid, hogels_x, hogels_y, 2 * s.tolerance, ring.data());
                 }
             });
-            parallel(rows * hogels_y, c.threads, [&](int64_t first, int64_t last) {
+            parallel(rows * hogels_y, c.threads, [&](Blocks& blocks) {
                 std::vector<float> w(r.cols);
+                for (int64_t first, last; blocks.take(first, last);)
                 for (int64_t item = first; item < last; ++item) {
                     const int64_t y = item / rows, a_y = a0 + item % rows, row = y * c.dirs_y + a_y;
                     for (int64_t a_x = 0; a_x < c.dirs_x; ++a_x) {
@@ -969,7 +966,8 @@ void run_surface(const SurfaceCall& c) {
     const Rays& r = c.rays;
     const Marched m(r.march, c.dirs_x > 0 && VECTOR_SEEDS, c.threads);
     if (c.dirs_x > 0) return run_seeded(c, m.s);
-    parallel(r.march.batch * r.rows, c.threads, [&](int64_t first, int64_t last) {
+    parallel(r.march.batch * r.rows, c.threads, [&](Blocks& blocks) {
+        for (int64_t first, last; blocks.take(first, last);)
         for (int64_t item = first; item < last; ++item) {
             const int64_t b = item / r.rows, row = item % r.rows;
             for (int64_t k = 0; k < r.cols; ++k)
@@ -999,8 +997,9 @@ void guided_rows(const GuidedCall& c) {
     const int nearest = g.mode == 0;
     const AxisTaps<TAPS> columns(g.j_x, g.taps_x, batch, r.cols, g.dirs_x, g.depth(), nearest);
     const AxisTaps<TAPS> rows(g.j_y, g.taps_y, batch, r.rows, g.dirs_y, g.width() * g.depth(), nearest);
-    parallel(batch * r.rows, c.threads, [&](int64_t first, int64_t last) {
+    parallel(batch * r.rows, c.threads, [&](Blocks& blocks) {
         Totals totals(g.groups());
+        for (int64_t first, last; blocks.take(first, last);)
         for (int64_t item = first; item < last; ++item) {
             const int64_t b = item / r.rows, row = item % r.rows;
             for (int64_t k0 = 0; k0 < r.cols; k0 += RAYS) {

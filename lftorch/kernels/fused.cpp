@@ -368,32 +368,14 @@ std::vector<uint8_t> neighbour_taps(const Tables<Acc>& tab, int64_t cols) {
     return neighbours;
 }
 
-// The output rows (items) of a call, handed out in blocks from a shared counter rather than split in equal parts up
-// front: on a machine shared with other work, a thread that is not scheduled leaves its rows to the others. Blocks
-// shrink towards the end (an eighth of what is left per thread, from 64 rows down to 1), so that the threads finish
-// together (a last block of 64 rows is ~0.13 ms of Table 5.1 half on this project's AVX2 machine, that the other
-// thread could wait for: ~5% of the call).
-class RowBlocks {
-   public:
-    RowBlocks(int64_t items, int64_t threads) : items_(items), threads_(threads) {}
-
-    // The next block [first, last); false when every row is taken.
-    bool take(int64_t& first, int64_t& last) {
-        const int64_t left = items_ - next_.load(std::memory_order_relaxed);
-        const int64_t size = std::max<int64_t>(1, std::min<int64_t>(64, left / (8 * threads_)));
-        first = next_.fetch_add(size);
-        last = std::min(items_, first + size);
-        return first < items_;
-    }
-
-   private:
-    const int64_t items_, threads_;
-    std::atomic<int64_t> next_{0};
-};
-
+// The output rows (items) of a call are handed out in blocks from a shared counter (lftorch_pool::Blocks) rather than
+// split in equal parts up front: on a machine shared with other work, a thread that is not scheduled leaves its rows
+// to the others. Blocks shrink towards the end (from 64 rows down to 1), so that the threads finish together (a last
+// block of 64 rows is ~0.13 ms of Table 5.1 half on this project's AVX2 machine, that the other thread could wait
+// for: ~5% of the call).
 template <typename T>
 void run_rows(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, const std::vector<uint8_t>& neighbours,
-              RowBlocks& blocks) {
+              lftorch_pool::Blocks& blocks) {
     using Acc = typename AccOf<T>::type;
     std::vector<Acc> buf(job.buffer_length + 1 + kBufferSlack);
     // rows that write_row streams itself need no finished row
@@ -476,7 +458,7 @@ void run(const Job<T>& job, const Tables<typename AccOf<T>::type>& tab, int thre
     // a helper costs ~10 µs to wake: give each at least ~64k output samples
     const int64_t useful = std::max<int64_t>(1, items * job.out_cols / 65536);
     const int64_t n = std::max<int64_t>(1, std::min<int64_t>({threads, useful, items}));
-    RowBlocks blocks(items, n);
+    lftorch_pool::Blocks blocks(items, n);
     const std::vector<uint8_t> neighbours = neighbour_taps(tab, job.out_cols);
     const int64_t bytes = job.batch * job.out_stride_b * static_cast<int64_t>(sizeof(T));
     // A fresh output: mapped up front on all threads where it is large (in the huge pages that

@@ -120,6 +120,26 @@ inline Pools& pools() {
     return *mine;
 }
 
+// Items [0, items) handed to the threads of a call in blocks from a shared counter (what `work` takes its items from):
+// an eighth of what is left per thread, at most 64 items, so that the threads finish together.
+class Blocks {
+   public:
+    Blocks(int64_t items, int64_t threads) : items_(items), threads_(threads) {}
+
+    // The next block [first, last); false when every item is taken.
+    bool take(int64_t& first, int64_t& last) {
+        const int64_t left = items_ - next_.load(std::memory_order_relaxed);
+        const int64_t size = std::max<int64_t>(1, std::min<int64_t>(64, left / (8 * threads_)));
+        first = next_.fetch_add(size);
+        last = std::min(items_, first + size);
+        return first < items_;
+    }
+
+   private:
+    const int64_t items_, threads_;
+    std::atomic<int64_t> next_{0};
+};
+
 // Runs `work` on this thread and on up to `helpers` kept threads (see the top of this file).
 template <typename Work>
 void run_shared(int64_t helpers, Work& work) {
