@@ -55,7 +55,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .checks import check_light_field
+from .checks import MODES, check_light_field
 from .kernels import depth as depth_kernel
 from .kernels.taps import cubic, in_band, tap_offsets
 from .frame import Frame
@@ -76,7 +76,6 @@ REFINE_STEPS = 2
 _PLANAR_WEIGHT = 1e-3
 # Rays handled at once (memory: some tens of floats per ray and channel).
 _RAYS_PER_CHUNK = 1 << 20
-MODES = ("nearest", "bilinear", "bicubic")
 
 
 def ray_lines(frame: Frame, z: Tensor, disparity_frame: Frame, axis: int) -> tuple[Tensor, Tensor]:

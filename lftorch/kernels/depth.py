@@ -13,7 +13,8 @@ import ctypes
 import torch
 from torch import Tensor
 
-from .entry import invoke, library, takes
+from .entry import invoke, library
+from .entry import takes as call_signature  # (takes: the source-size check below)
 from .fused import _MODES
 from .output import new_output
 from .taps import CUBIC_A
@@ -67,8 +68,8 @@ class _GuidedCall(ctypes.Structure):
 
 
 # The depth kernel for the vector path in use, built at first use; ``None`` where it cannot be.
-_library = library("depth", {"lftorch_depth_surface": takes(_SurfaceCall),
-                             "lftorch_depth_guided": takes(_GuidedCall)})
+_library = library("depth", {"lftorch_depth_surface": call_signature(_SurfaceCall),
+                             "lftorch_depth_guided": call_signature(_GuidedCall)})
 
 
 def available() -> bool:
