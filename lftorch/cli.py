@@ -47,11 +47,7 @@ def _translate(args: argparse.Namespace) -> int:
             raise ValueError(f"{args.input}: {exc}; nothing written") from None
     with contextlib.ExitStack() as renamed_last:  # the mask, where asked, is renamed after the output and its frame:
         if args.mask:                             # a failure of any of the three leaves all three as they were
-            mask_tmp = renamed_last.enter_context(io.atomic_path(args.mask))
-            try:
-                io.write_image(mask_tmp, mask, lossy=args.lossy)
-            except OSError as exc:  # it names the temporary: name the user's mask instead
-                raise io.WriteError(io.user_message(str(exc), mask_tmp, args.mask), exc.errno) from None
+            io.write_image(renamed_last.enter_context(io.atomic_path(args.mask)), mask, lossy=args.lossy)
         io.write_light_field(args.output, out, dst, format=fmt, clip=args.clip, lossy=args.lossy, channels=channels)
     print(f"{args.input} ({src.describe()}) -> {args.output} ({dst.describe()}, {fmt}), mode {args.mode}, "
           f"{float(mask.mean()) * 100:.1f}% of rays with data")

@@ -207,10 +207,7 @@ def write_light_field(path: str | os.PathLike, lf: torch.Tensor, frame: Frame, *
     check_shared_frame(path, frame, also_written=also_written)
     target = frame_path(path)
     with atomic_path(target) as frame_tmp:
-        try:
-            frame.save(frame_tmp)
-        except OSError as exc:  # it names the outer temporary: name the user's frame file instead
-            raise WriteError(user_message(str(exc), frame_tmp, target), exc.errno) from None
+        frame.save(frame_tmp)
         write_image(path, lf, **kwargs)
 
 
