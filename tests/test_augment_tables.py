@@ -134,7 +134,7 @@ def test_a_run_of_mirrors_transposes_and_turns_composed_as_integers_gives_the_st
     for _ in range(3):
         swap, reverse = g.random(batch) > 0.5, g.random((batch, 2)) > 0.5
         index = index.then(FN.d4_step(batch, hogels, directions, swap, reverse))
-        pending = pending.turned(frame, swap, reverse, [None] * batch)
+        pending = pending.turned(frame, FN.d4_code(swap, reverse), [None] * batch)
     composed = pending.then(frame, FN.views_step(batch, hogels, directions, directions, 0, 0), [None] * batch).index
     index = index.then(FN.views_step(batch, hogels, directions, directions, 0, 0))
     _same(maps.table_offsets(composed, (1, 15)), maps.table_offsets(index, (1, 15)))

@@ -117,21 +117,19 @@ class _Batch:
     scale: Optional[Tensor] = None  # (B,) float64
     offset: Optional[Tensor] = None  # (B,) float64
     # the mirrors, transposes and turns after ``index``, composed per sample into one element of the square's
-    # symmetry group (FN.d4_step's swap (B,) and reverse (B, 2)) on a batch of these counts; None: none
-    turn: Optional[Tuple[Tuple[int, int], Tuple[int, int], np.ndarray, np.ndarray]] = None
+    # symmetry group (its code ``(B,)``, FN.D4_SWAP and FN.D4_REVERSE) on a batch of these counts; None: none
+    turn: Optional[Tuple[Tuple[int, int], Tuple[int, int], np.ndarray]] = None
 
-    def turned(self, start: Frame, swap: np.ndarray, reverse: np.ndarray,
-               ops: List[Optional[Tuple[Any, ...]]]) -> "_Batch":
-        """This batch (of ``start``'s counts) mirrored, transposed or turned per sample (``swap``, ``reverse`` of
-        :func:`~lftorch.augment.functional.d4_step`), composed with the pending ones as integers (output axis
-        ``α`` reads the pending result's axis ``α ^ swap``, reversed where ``reverse[α]``): one step for the
-        whole run, built when the next step comes."""
+    def turned(self, start: Frame, code: np.ndarray, ops: FN.OpRecords) -> "_Batch":
+        """This batch (of ``start``'s counts) mirrored, transposed or turned per sample (``code`` ``(B,)``, of
+        :func:`~lftorch.augment.functional.d4_code`), composed with the pending ones as integers
+        (:data:`~lftorch.augment.functional.D4_THEN`): one step for the whole run, built when the next step
+        comes."""
         if self.turn is None:
-            turn = (start.hogels, start.directions, swap, reverse)
+            turn = (start.hogels, start.directions, code)
         else:
-            hogels, directions, before, reversed_before = self.turn
-            turn = (hogels, directions, before ^ swap,
-                    reverse ^ np.where(swap[:, None], reversed_before[:, ::-1], reversed_before))
+            hogels, directions, before = self.turn
+            turn = (hogels, directions, FN.D4_THEN[before, code])
         return _Batch(self.source, self.valid, self.disparity, self.mask, self.frames.then(ops), self.index,
                       self.scale, self.offset, turn)
 
@@ -139,13 +137,13 @@ class _Batch:
         """The pending turn as a step of the map."""
         if self.turn is None:
             return self
-        hogels, directions, swap, reverse = self.turn
-        step = FN.d4_step(self.source.shape[0], hogels, directions, swap, reverse)
+        hogels, directions, code = self.turn
+        step = FN.d4_step(self.source.shape[0], hogels, directions, FN.D4_SWAP[code], FN.D4_REVERSE[code])
         index = self.index if self.index is not None else IndexMap.identity(self.source.shape[0], hogels, directions)
         return _Batch(self.source, self.valid, self.disparity, self.mask, self.frames, index.then(step), self.scale,
                       self.offset)
 
-    def then(self, start: Frame, step: Union[Step, Shift], ops: List[Optional[Tuple[Any, ...]]],
+    def then(self, start: Frame, step: Union[Step, Shift], ops: FN.OpRecords,
              scale: Optional[Tensor] = None, offset: Optional[Tensor] = None) -> "_Batch":
         """This batch (of ``start``'s counts) re-indexed by ``step``, its disparities then times ``scale`` and plus
         ``offset``; nothing moved yet."""
@@ -176,10 +174,12 @@ class _Batch:
                 valid = (valid >= 1 - 1e-6).to(self.valid.dtype)
         disp, mask = gather_maps((self.disparity, self.mask), self.index)
         if disp is not None and (self.scale is not None or self.offset is not None):
-            disp = FN.float_labels(disp)
+            disp = FN.float_labels(disp)  # (a new tensor, gathered or converted: changed in place)
             change = lambda t: t.to(disp.device, disp.dtype).view(-1, 1, 1, 1)  # noqa: E731
-            disp = disp if self.scale is None else disp * change(self.scale)
-            disp = disp if self.offset is None else disp + change(self.offset)
+            if self.scale is not None:
+                disp.mul_(change(self.scale))
+            if self.offset is not None:
+                disp.add_(change(self.offset))
         return _Batch(source, valid, disp, mask, self.frames)
 
 
@@ -208,7 +208,8 @@ def _gate(p: float, same_on_batch: bool, batch: int, device: torch.device, dtype
     if rand_dtype == torch.float64 and device.type == "mps":  # (as kornia: MPS has no float64)
         rand_dtype = torch.float32
     # (lt_ in place: the 1s and 0s in the uniforms' dtype, without a bool tensor between)
-    drawn = torch.rand(1 if same_on_batch else batch, device=device, dtype=rand_dtype).lt_(p).to(dtype)
+    drawn = torch.rand(1 if same_on_batch else batch, device=device, dtype=rand_dtype).lt_(p)
+    drawn = drawn if drawn.dtype == dtype else drawn.to(dtype)
     return drawn.expand(batch).contiguous() if same_on_batch else drawn
 
 
@@ -255,10 +256,10 @@ class _Labelled:
         return input  # kornia's mask path: skipped samples keep their masks
 
 
-def _check_pending(op: _Labelled, batch: _Batch, params: Dict[str, Tensor]) -> None:
-    """``params`` are of ``batch``'s size, and what the ops so far return has the counts of ``op.frame``."""
+def _check_pending(op: _Labelled, batch: _Batch) -> None:
+    """What the ops so far return has the counts of ``op.frame`` (replayed parameters are checked by
+    :meth:`LightFieldAugmentation.forward`, the only caller of ``apply_batch``)."""
     name, frame = type(op).__name__, op.frame
-    _check_params(name, params, batch.source.shape[0])
     if batch.index is None:
         _check_shape(name, batch.source, frame)
     elif (batch.index.hogels, batch.index.directions) != (frame.hogels, frame.directions):
@@ -276,7 +277,7 @@ class _Geometric(_Labelled):
         raise NotImplementedError
 
     def apply_batch(self, batch: _Batch, params: Dict[str, Tensor]) -> _Batch:
-        _check_pending(self, batch, params)
+        _check_pending(self, batch)
         frame = self.frame
         return batch.then(frame, *self.step(params, batch.source.shape[0], frame.hogels, frame.directions))
 
@@ -403,7 +404,6 @@ class RandomFrameTranslation(_Resampled, _Labelled, AugmentationBase2D):
     def apply_batch(self, batch: _Batch, params: Dict[str, Tensor]) -> _Batch:
         batch = batch.materialized()
         _check_shape(type(self).__name__, batch.source, self.frame)
-        _check_params(type(self).__name__, params, batch.source.shape[0])
         out = FN.translate(batch.source, batch.frames, batch.disparity, batch.mask, dz=params["dz"],
                            keep=self.flags["keep"], mode=self.flags["mode"], label_mode=self.flags["label_mode"],
                            valid=batch.valid)
@@ -466,14 +466,14 @@ class RandomRefocus(_Resampled, _Labelled, AugmentationBase2D):
         the whole pipeline), unless some rays already lack data (after a translation or another refocus): then
         the straightforward :func:`lftorch.augment.functional.refocus` of the batch so far."""
         if batch.valid is None and not (batch.index is not None and batch.index.shifted):
-            _check_pending(self, batch, params)
+            _check_pending(self, batch)
             shift = params["shift"].to(torch.float64).reshape(-1).expand(batch.source.shape[0])
-            step = Shift(self.frame.hogels, self.frame.directions, shift.numpy().copy(), self.flags["mode"])
-            return batch.then(self.frame, step, [None if s == 0 else ("refocus", s) for s in shift.tolist()],
+            amount = shift.numpy().copy()
+            step = Shift(self.frame.hogels, self.frame.directions, amount, self.flags["mode"])
+            return batch.then(self.frame, step, lambda: [None if s == 0 else ("refocus", s) for s in amount.tolist()],
                               offset=shift)
         batch = batch.materialized()
         _check_shape(type(self).__name__, batch.source, self.frame)
-        _check_params(type(self).__name__, params, batch.source.shape[0])
         out = FN.refocus(batch.source, batch.frames, batch.disparity, batch.mask, shift=params["shift"],
                          mode=self.flags["mode"])
         valid = out.valid if batch.valid is None else out.valid * self._kornia(batch.valid, params, "nearest")
@@ -512,16 +512,16 @@ class _Turning(_Geometric):
     (:func:`~lftorch.augment.functional.d4_step`) and the frame ops; :class:`LightFieldAugmentation` composes a
     run of them as integers (:meth:`_Batch.turned`), the kornia path applies the step alone."""
 
-    def turn(self, params: Dict[str, Tensor], batch: int) -> Tuple[np.ndarray, np.ndarray,
-                                                                  List[Optional[Tuple[Any, ...]]]]:
+    def turn(self, params: Dict[str, Tensor], batch: int) -> Tuple[np.ndarray, FN.OpRecords]:
+        """Each sample's symmetry code ``(batch,)`` (:func:`~lftorch.augment.functional.d4_code`) and frame ops."""
         raise NotImplementedError
 
     def step(self, params, batch, hogels, directions):
-        swap, reverse, ops = self.turn(params, batch)
-        return FN.d4_step(batch, hogels, directions, swap, reverse), ops, None
+        code, ops = self.turn(params, batch)
+        return FN.d4_step(batch, hogels, directions, FN.D4_SWAP[code], FN.D4_REVERSE[code]), ops, None
 
     def apply_batch(self, batch: _Batch, params: Dict[str, Tensor]) -> _Batch:
-        _check_pending(self, batch, params)
+        _check_pending(self, batch)
         return batch.turned(self.frame, *self.turn(params, batch.source.shape[0]))
 
 
@@ -535,9 +535,7 @@ class _Flip(_Turning, _FrameChecked):
 
     def turn(self, params, batch):
         on, axis = _applied_to(params, batch), 0 if self._dim == -1 else 1
-        reverse = np.zeros((batch, 2), dtype=bool)
-        reverse[:, axis] = on
-        return np.zeros(batch, dtype=bool), reverse, [("mirror", axis) if a else None for a in on.tolist()]
+        return on * (2 if axis == 0 else 1), lambda: [("mirror", axis) if a else None for a in on.tolist()]
 
 
 class RandomLightFieldHorizontalFlip(_Flip, RandomHorizontalFlip):
@@ -620,7 +618,7 @@ class RandomLightFieldTranspose(_Turning, _FrameChecked, GeometricAugmentationBa
 
     def turn(self, params, batch):
         on = _applied_to(params, batch)
-        return on, np.zeros((batch, 2), dtype=bool), [("transpose",) if a else None for a in on.tolist()]
+        return on * 4, lambda: [("transpose",) if a else None for a in on.tolist()]
 
 
 class RandomLightFieldRot90(_Turning, _Reindexed, _FrameChecked, AugmentationBase2D):
@@ -669,9 +667,8 @@ class RandomLightFieldRot90(_Turning, _Reindexed, _FrameChecked, AugmentationBas
         return _mirrored(_transposed(frame), 1)
 
     def turn(self, params, batch):
-        k = params["k"].reshape(-1).expand(batch) if params["k"].numel() == 1 else params["k"]
-        swap, reverse = FN.rot90_turn(k, batch)
-        return swap, reverse, rot90_ops(k.tolist())
+        k = FN._np(params["k"], batch, name="k")
+        return FN.rot90_code(k, batch), lambda: rot90_ops(k.tolist())
 
 
 # ------------------------------------------------------------------------------------------- crop and scale
@@ -711,17 +708,18 @@ class _Window(_Geometric, _Reindexed, AugmentationBase2D):
         arithmetic on them in numpy (the same float operations, without a dispatch each)."""
         count = 1 if self.same_on_batch else batch_shape[0]
         factor = np.asarray(self.factors, dtype=np.int64)[torch.randint(len(self.factors), (count,)).numpy()]
-        out = {"factor": factor}
-        for key, n, w in (("x0", self.frame.hogels[0], self.hogels[0]), ("y0", self.frame.hogels[1], self.hogels[1])):
-            u = torch.rand(count).numpy()
-            out[key] = (u * (n - factor * w + 1).astype(u.dtype)).astype(np.int64)
-        return {key: torch.from_numpy(v).expand(batch_shape[0]) for key, v in out.items()}
+        # x0's uniforms, then y0's, in one call (torch's CPU generator gives the same stream either way)
+        u = torch.rand(2 * count).numpy().reshape(2, count)
+        n, w = (np.asarray(v, dtype=np.int64)[:, None] for v in (self.frame.hogels, self.hogels))
+        x0, y0 = (u * (n - factor * w + 1).astype(u.dtype)).astype(np.int64)
+        out = {"factor": torch.from_numpy(factor), "x0": torch.from_numpy(x0), "y0": torch.from_numpy(y0)}
+        return out if count == batch_shape[0] else {key: v.expand(batch_shape[0]) for key, v in out.items()}
 
     def step(self, params, batch, hogels, directions):
         k, x0, y0 = (FN._np(params[key], batch, name=key) for key in ("factor", "x0", "y0"))
         step = FN.window_step(batch, hogels, directions, self.hogels, x0, y0, k, self.method)
-        ops = [("window", a, b, n, self.hogels[0], self.hogels[1], self.method)
-               for a, b, n in zip(x0.tolist(), y0.tolist(), k.tolist())]
+        (w, h), method = self.hogels, self.method
+        ops = lambda: [("window", a, b, n, w, h, method) for a, b, n in zip(x0.tolist(), y0.tolist(), k.tolist())]  # noqa: E731
         return step, ops, None if bool((k == 1).all()) else torch.from_numpy(1.0 / k)
 
 
@@ -1011,6 +1009,8 @@ class LightFieldAugmentation(nn.Module):
         self._counts = [self.frame]
         for op in ops:
             self._counts.append(op.output_frame if isinstance(op, _Labelled) else self._counts[-1])
+        # each light-field op's input image shape (None: a photometric op)
+        self._shapes = [op.frame.image_shape if isinstance(op, _Labelled) else None for op in ops]
         self.params: List[Dict[str, Tensor]] = []
 
     def _check_map(self, name: str, value: Tensor, batch: int) -> None:
@@ -1032,15 +1032,14 @@ class LightFieldAugmentation(nn.Module):
             raise ValueError(f"LightFieldAugmentation: params holds {len(params)} entries for {len(self.ops)} ops")
         batch = _Batch(lf, None, disparity, mask, Frames(self.frame, batch_size))
         used = []
-        for k, op in enumerate(self.ops):
+        for k, (op, shape) in enumerate(zip(self.ops, self._shapes)):
             given = None if params is None else params[k]
-            if isinstance(op, IntensityAugmentationBase2D):
+            if shape is None:
                 batch, p = _photometric(op, batch, self._counts[k], given)
             else:
                 if given is not None:
                     _check_params(f"LightFieldAugmentation op {k} ({type(op).__name__})", given, batch_size)
-                p = op.forward_parameters(torch.Size((batch_size, lf.shape[1], *op.frame.image_shape))) \
-                    if given is None else given
+                p = op.forward_parameters(torch.Size((batch_size, lf.shape[1], *shape))) if given is None else given
                 batch = op.apply_batch(batch, p)
             used.append(p)
         batch = batch.materialized()

@@ -23,7 +23,7 @@ the whole batch. Frames come back as a :class:`Frames` sequence, computed when r
 from __future__ import annotations
 
 import functools
-from typing import Any, Iterable, List, NamedTuple, Optional, Sequence, Tuple, Union
+from typing import Any, Callable, Iterable, List, NamedTuple, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
@@ -40,6 +40,8 @@ __all__ = ["Augmented", "Frames", "hflip", "vflip", "transpose", "rot90", "crop"
 
 SCALE_METHODS = ("subsample", "area")
 Number = Union[int, float, Tensor]
+# one frame op per sample (None: left as it is; see Frames.then), or a function that returns them when asked
+OpRecords = Union[Sequence[Optional[Tuple[Any, ...]]], Callable[[], Sequence[Optional[Tuple[Any, ...]]]]]
 
 
 class Augmented(NamedTuple):
@@ -133,18 +135,31 @@ def _after(frame: Frame, op: Tuple[Any, ...]) -> Frame:
 class Frames(Sequence):
     """Each sample's :class:`~lftorch.Frame`, computed when read: the frame of the input and, per sample, the ops
     applied to it (building a frame costs about as much as re-indexing a sample's data, so a training loop that
-    never reads them pays nothing). Compares equal to a list of the same frames."""
+    never reads them pays nothing; nor does it pay for the per-sample op records, made on the first read).
+    Compares equal to a list of the same frames."""
 
     def __init__(self, start: Union[Frame, Sequence[Frame]], batch: Optional[int] = None,
                  ops: Optional[Sequence[Tuple[Tuple[Any, ...], ...]]] = None) -> None:
         starts = [start] * int(batch) if isinstance(start, Frame) else list(start)
         self._start = starts
         self._ops = [()] * len(starts) if ops is None else [tuple(o) for o in ops]
+        self._later: Tuple[OpRecords, ...] = ()  # the ops of :meth:`then` not yet merged into ``_ops``
         self._done: dict = {}
 
-    def then(self, ops: Iterable[Optional[Tuple[Any, ...]]]) -> "Frames":
-        """These frames after one more op per sample (``None``: that sample is left as it is)."""
-        return Frames(self._start, ops=[o if op is None else (*o, op) for o, op in zip(self._ops, ops)])
+    def then(self, ops: "OpRecords") -> "Frames":
+        """These frames after one more op per sample: ``ops`` holds one record per sample (``None``: that sample is
+        left as it is), or is a function of no arguments that returns them, called on the first read."""
+        out = object.__new__(Frames)  # (sharing the starts and the merged ops, which are never changed in place)
+        out._start, out._ops, out._later, out._done = self._start, self._ops, self._later + (ops,), {}
+        return out
+
+    def _merged(self) -> List[Tuple[Tuple[Any, ...], ...]]:
+        """Each sample's ops, the pending ones of :meth:`then` merged in."""
+        for records in self._later:
+            records = records() if callable(records) else records
+            self._ops = [o if op is None else (*o, op) for o, op in zip(self._ops, records)]
+        self._later = ()
+        return self._ops
 
     def __len__(self) -> int:
         return len(self._start)
@@ -155,7 +170,7 @@ class Frames(Sequence):
         index = range(len(self))[index]
         if index not in self._done:
             frame = self._start[index]
-            for op in self._ops[index]:
+            for op in self._merged()[index]:
                 frame = _after(frame, op)
             self._done[index] = frame
         return self._done[index]
@@ -183,7 +198,9 @@ def _per_sample(value: Number, batch: int, dtype=torch.int64, name: str = "a per
 def _np(value: Union[Tensor, Any], batch: int, dtype=np.int64, name: str = "a per-sample parameter") -> np.ndarray:
     """A per-sample parameter (tensor, array or number) as a new numpy array ``(batch,)``: a number for every
     sample, or one value per sample."""
-    given = np.asarray(value.detach().cpu().numpy() if isinstance(value, Tensor) else value)
+    if isinstance(value, Tensor):  # (a CPU tensor without grad read in place, one call instead of three)
+        value = (value if value.is_cpu and not value.requires_grad else value.detach().cpu()).numpy()
+    given = np.asarray(value)
     if given.size == 1:
         return np.full(batch, given.reshape(()), dtype=dtype)
     if given.size != batch:
@@ -214,20 +231,44 @@ def _d4_terms(hogels: Tuple[int, int], directions: Tuple[int, int]) -> np.ndarra
     return terms
 
 
-# quarter turns of torch.rot90 (counter-clockwise, dims (-2, -1)): out[r, q] = in[q, W-1-r] for k = 1
-_ROT_SWAP = np.array([False, True, False, True])
-_ROT_REVERSE = np.array([[False, False], [False, True], [True, True], [True, False]])  # per output (x, y)
+# The square's symmetries as codes 0..7, ``swap·4 + reverse x·2 + reverse y`` (d4_step's swap and reverse of a
+# sample), so that a run of them composes per sample by one look-up (D4_THEN)
+D4_SWAP = np.arange(8) >= 4
+D4_REVERSE = np.stack([np.arange(8) & 2, np.arange(8) & 1], 1) > 0  # (8, 2): per output axis (x, y)
 
 
-def rot90_turn(k, batch: int) -> Tuple[np.ndarray, np.ndarray]:
-    """:func:`d4_step`'s ``swap`` ``(B,)`` and ``reverse`` ``(B, 2)`` of ``k[b]`` quarter turns of sample ``b``."""
-    k = _np(k, batch, name="k") % 4
-    return _ROT_SWAP[k], _ROT_REVERSE[k]
+def d4_code(swap, reverse) -> np.ndarray:
+    """The codes of :func:`d4_step`'s ``swap`` ``(...)`` and ``reverse`` ``(..., 2)``: int64 ``(...)``."""
+    swap, reverse = np.asarray(swap, dtype=bool), np.asarray(reverse, dtype=bool)
+    return swap * 4 + reverse[..., 0] * 2 + reverse[..., 1] * 1
+
+
+def _d4_then() -> np.ndarray:
+    """``(8, 8)``: the code of symmetry ``a`` followed by ``b``. Output axis ``α`` of ``b`` reads axis ``α ^ swap_b``
+    of ``a``'s output, reversed where ``reverse_b[α]``: the swaps add up, and ``b``'s reversals add to ``a``'s read
+    through ``b``'s swap."""
+    a, b = np.arange(8)[:, None], np.arange(8)[None, :]
+    before = np.where(D4_SWAP[b][..., None], D4_REVERSE[a][..., ::-1], D4_REVERSE[a])
+    return d4_code(D4_SWAP[a] ^ D4_SWAP[b], D4_REVERSE[b] ^ before)
+
+
+D4_THEN = _d4_then()
+D4_THEN.flags.writeable = False
+
+# quarter turns of torch.rot90 (counter-clockwise, dims (-2, -1)): out[r, q] = in[q, W-1-r] for k = 1: no swap, then
+# a swap with y reversed, both reversed, a swap with x reversed
+_ROT_CODE = d4_code([False, True, False, True], [[False, False], [False, True], [True, True], [True, False]])
+
+
+def rot90_code(k, batch: int) -> np.ndarray:
+    """The symmetry codes (``D4_SWAP``, ``D4_REVERSE``) ``(B,)`` of ``k[b]`` quarter turns of sample ``b``."""
+    return _ROT_CODE[_np(k, batch, name="k") % 4]
 
 
 def rot90_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int], k) -> Step:
     """``k[b]`` quarter turns of sample ``b`` (``torch.rot90`` of the integral image)."""
-    return d4_step(batch, hogels, directions, *rot90_turn(k, batch))
+    code = rot90_code(k, batch)
+    return d4_step(batch, hogels, directions, D4_SWAP[code], D4_REVERSE[code])
 
 
 def window_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int], size: Tuple[int, int],
