@@ -87,6 +87,14 @@ class Lines(NamedTuple):
         return self._replace(hogel=self.hogel[..., keep], weight=self.weight[..., keep])
 
 
+@functools.lru_cache(maxsize=64)
+def _plain_taps(batch: int) -> Tuple[np.ndarray, np.ndarray]:
+    """A pure re-indexing's taps and weights ``(batch, 2, 1)``: one tap at 0 of weight 1 (read-only, shared)."""
+    taps, weights = np.zeros((batch, 2, 1), dtype=np.int64), np.ones((batch, 2, 1))
+    taps.flags.writeable = weights.flags.writeable = False
+    return taps, weights
+
+
 def _pairs(a: np.ndarray) -> np.ndarray:
     """``a`` with its last two axes (old tap, new tap) as one, the new tap fastest."""
     return a.reshape(a.shape[:-2] + (a.shape[-2] * a.shape[-1],))
@@ -126,7 +134,7 @@ class Step:
         ``taps``, ``weights`` (``None``: one tap of weight 1 at 0), its stacked terms kept as they are."""
         plain = taps is None
         if plain:
-            taps, weights = np.zeros(terms.shape[:2] + (1,), dtype=np.int64), np.ones(terms.shape[:2] + (1,))
+            taps, weights = _plain_taps(terms.shape[0])
         p0, p1, q0, q1, label = terms.transpose(2, 0, 1)
         step = Step(tuple(hogels), tuple(directions), swap, p0, p1, q0, q1, taps, weights, label)
         if plain:
