@@ -139,7 +139,7 @@ class _Batch:
         if self.turn is None:
             return self
         hogels, directions, code = self.turn
-        step = FN.d4_step(self.source.shape[0], hogels, directions, FN.D4_SWAP[code], FN.D4_REVERSE[code])
+        step = FN.d4_code_step(self.source.shape[0], hogels, directions, code)
         index = self.index if self.index is not None else IndexMap.identity(self.source.shape[0], hogels, directions)
         return _Batch(self.source, self.valid, self.disparity, self.mask, self.frames, index.then(step), self.scale,
                       self.offset)
@@ -531,7 +531,7 @@ class _Turning(_Geometric):
 
     def step(self, params, batch, hogels, directions):
         code, ops = self.turn(params, batch)
-        return FN.d4_step(batch, hogels, directions, FN.D4_SWAP[code], FN.D4_REVERSE[code]), ops, None
+        return FN.d4_code_step(batch, hogels, directions, code), ops, None
 
     def apply_batch(self, batch: _Batch, params: Dict[str, Tensor]) -> _Batch:
         _check_pending(self, batch)
@@ -1056,7 +1056,7 @@ class LightFieldAugmentation(nn.Module):
                 batch = op.apply_batch(batch, p)
             used.append(p)
         batch = batch.materialized()
-        self.params = used
+        self.__dict__["params"] = used  # (a plain attribute: without nn.Module's look-ups for modules and tensors)
         mask = batch.mask if batch.mask is not None else \
             lf.new_ones(batch_size, 1, self._counts[-1].hogels[1], self._counts[-1].hogels[0])
         valid = batch.valid if batch.valid is not None else \

@@ -208,29 +208,6 @@ def _np(value: Union[Tensor, Any], batch: int, dtype=np.int64, name: str = "a pe
     return given.reshape(-1).astype(dtype)
 
 
-def d4_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int], swap, reverse) -> Step:
-    """A mirror / transpose / quarter turn per sample: output axis ``α`` reads axis ``α ^ swap`` of the previous
-    output, reversed (hogels and directions together) where ``reverse[b, α]``. Swaps need equal counts on x and y."""
-    swap = np.asarray(swap, dtype=bool).reshape(batch)
-    reverse = np.asarray(reverse, dtype=bool).reshape(batch, 2)
-    if swap.any() and (hogels[0] != hogels[1] or directions[0] != directions[1]):
-        raise ValueError(f"swapping x and y needs as many hogels and directions on both, got hogels {hogels}, "
-                         f"directions {directions}")
-    terms = _d4_terms(tuple(hogels), tuple(directions))[reverse[:, 0] * 2 + reverse[:, 1]]
-    return Step.of_terms(hogels, directions, swap, terms)
-
-
-@functools.lru_cache(maxsize=64)
-def _d4_terms(hogels: Tuple[int, int], directions: Tuple[int, int]) -> np.ndarray:
-    """``(4, 2, 5)``: a mirror's stacked step terms ``p0, p1, q0, q1, label`` per output axis, for each of
-    ``reverse x · 2 + reverse y`` (a swap changes which axis is read, not the terms)."""
-    rev = np.array([[0, 0], [0, 1], [1, 0], [1, 1]], dtype=np.int64)
-    n, a = np.asarray(hogels, dtype=np.int64), np.asarray(directions, dtype=np.int64)
-    terms = np.stack([rev * (n - 1), 1 - 2 * rev, rev * (a - 1), 1 - 2 * rev, 0 * rev], -1)
-    terms.flags.writeable = False
-    return terms
-
-
 # The square's symmetries as codes 0..7, ``swap·4 + reverse x·2 + reverse y`` (d4_step's swap and reverse of a
 # sample), so that a run of them composes per sample by one look-up (D4_THEN)
 D4_SWAP = np.arange(8) >= 4
@@ -255,6 +232,35 @@ def _d4_then() -> np.ndarray:
 D4_THEN = _d4_then()
 D4_THEN.flags.writeable = False
 
+
+def d4_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int], swap, reverse) -> Step:
+    """A mirror / transpose / quarter turn per sample: output axis ``α`` reads axis ``α ^ swap`` of the previous
+    output, reversed (hogels and directions together) where ``reverse[b, α]``. Swaps need equal counts on x and y."""
+    swap = np.asarray(swap, dtype=bool).reshape(batch)
+    return d4_code_step(batch, hogels, directions, d4_code(swap, np.asarray(reverse, dtype=bool).reshape(batch, 2)))
+
+
+def d4_code_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int], code) -> Step:
+    """:func:`d4_step` of each sample's symmetry code ``(B,)`` (:func:`d4_code`)."""
+    code = np.asarray(code, dtype=np.int64).reshape(batch)
+    swap = D4_SWAP[code]
+    if swap.any() and (hogels[0] != hogels[1] or directions[0] != directions[1]):
+        raise ValueError(f"swapping x and y needs as many hogels and directions on both, got hogels {hogels}, "
+                         f"directions {directions}")
+    return Step.of_terms(hogels, directions, swap, _d4_terms(tuple(hogels), tuple(directions))[code & 3])
+
+
+@functools.lru_cache(maxsize=64)
+def _d4_terms(hogels: Tuple[int, int], directions: Tuple[int, int]) -> np.ndarray:
+    """``(4, 2, 5)``: a mirror's stacked step terms ``p0, p1, q0, q1, label`` per output axis, for each of
+    ``reverse x · 2 + reverse y`` (a swap changes which axis is read, not the terms)."""
+    rev = np.array([[0, 0], [0, 1], [1, 0], [1, 1]], dtype=np.int64)
+    n, a = np.asarray(hogels, dtype=np.int64), np.asarray(directions, dtype=np.int64)
+    terms = np.stack([rev * (n - 1), 1 - 2 * rev, rev * (a - 1), 1 - 2 * rev, 0 * rev], -1)
+    terms.flags.writeable = False
+    return terms
+
+
 # quarter turns of torch.rot90 (counter-clockwise, dims (-2, -1)): out[r, q] = in[q, W-1-r] for k = 1: no swap, then
 # a swap with y reversed, both reversed, a swap with x reversed
 _ROT_CODE = d4_code([False, True, False, True], [[False, False], [False, True], [True, True], [True, False]])
@@ -267,8 +273,7 @@ def rot90_code(k, batch: int) -> np.ndarray:
 
 def rot90_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int], k) -> Step:
     """``k[b]`` quarter turns of sample ``b`` (``torch.rot90`` of the integral image)."""
-    code = rot90_code(k, batch)
-    return d4_step(batch, hogels, directions, D4_SWAP[code], D4_REVERSE[code])
+    return d4_code_step(batch, hogels, directions, rot90_code(k, batch))
 
 
 def window_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int], size: Tuple[int, int],
