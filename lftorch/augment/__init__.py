@@ -706,6 +706,9 @@ class _Window(_Geometric, _Reindexed, AugmentationBase2D):
         if max(factors) * w > frame.hogels[0] or max(factors) * h > frame.hogels[1]:
             raise ValueError(f"{name}: a window of {max(factors)}×{w}×{h} hogels does not fit the {frame.describe()}")
         self.frame, self.hogels, self.factors, self.method = frame, (w, h), factors, method
+        # the factors, and along x and y the number of window positions of each, N - k·w + 1: int64 (2, len(factors))
+        self._factors = np.array(factors, dtype=np.int64)
+        self._positions = np.array([[n - k * v + 1 for k in factors] for n, v in zip(frame.hogels, (w, h))])
 
     @property
     def output_frame(self) -> Frame:
@@ -720,12 +723,11 @@ class _Window(_Geometric, _Reindexed, AugmentationBase2D):
         ``floor(u · (N - k·w + 1))`` of a ``torch.rand`` ``u``, in its dtype): the random numbers drawn by torch, the
         arithmetic on them in numpy (the same float operations, without a dispatch each)."""
         count = 1 if self.same_on_batch else batch_shape[0]
-        factor = np.asarray(self.factors, dtype=np.int64)[torch.randint(len(self.factors), (count,)).numpy()]
+        pick = torch.randint(len(self.factors), (count,)).numpy()
         # x0's uniforms, then y0's, in one call (torch's CPU generator gives the same stream either way)
         u = torch.rand(2 * count).numpy().reshape(2, count)
-        n, w = (np.asarray(v, dtype=np.int64)[:, None] for v in (self.frame.hogels, self.hogels))
-        x0, y0 = (u * (n - factor * w + 1).astype(u.dtype)).astype(np.int64)
-        out = {"factor": torch.from_numpy(factor), "x0": torch.from_numpy(x0), "y0": torch.from_numpy(y0)}
+        x0, y0 = (u * self._positions[:, pick].astype(u.dtype)).astype(np.int64)
+        out = {"factor": torch.from_numpy(self._factors[pick]), "x0": torch.from_numpy(x0), "y0": torch.from_numpy(y0)}
         return out if count == batch_shape[0] else {key: v.expand(batch_shape[0]) for key, v in out.items()}
 
     def step(self, params, batch, hogels, directions):

@@ -289,9 +289,9 @@ def window_step(batch: int, hogels: Tuple[int, int], directions: Tuple[int, int]
     terms = np.zeros((batch, 2, 5), dtype=np.int64)  # p0, p1, q0, q1, label per axis (Step.of_terms)
     terms[:, 0, 0], terms[:, 1, 0], terms[..., 1], terms[..., 3] = x0, y0, k[:, None], 1
     start, kk = terms[..., 0], terms[..., 1]
-    outside = (start < 0).any(1) | (start + kk * np.asarray([w, h]) > np.asarray(hogels)).any(1)
+    outside = (start < 0) | (start + kk * np.asarray([w, h]) > np.asarray(hogels))  # (B, 2)
     if outside.any():
-        bad = int(np.flatnonzero(outside)[0])
+        bad = int(np.flatnonzero(outside.any(1))[0])
         raise ValueError(f"window: sample {bad}'s window of {int(k[bad])}×{w}×{h} hogels at ({int(x0[bad])}, "
                          f"{int(y0[bad])}) does not fit the {hogels[0]}×{hogels[1]} hogels")
     swap = np.zeros(batch, dtype=bool)
