@@ -793,6 +793,45 @@ def test_frames_are_computed_when_read_and_compare_as_lists():
     assert frames[0].hogels == (5, 5)
 
 
+def test_frame_op_records_are_made_on_the_first_read_and_only_then():
+    """Frames.then takes one record per sample or a function that makes them: it is called once, on the first read
+    of any frame (never if none is read), and the frames are those of the ops done one by one."""
+    calls = []
+
+    def records():
+        calls.append(1)
+        return [("mirror", 0), None, ("transpose",)]
+
+    frames = FN.Frames(PAR, 3).then(records).then([None, ("mirror", 1), ("mirror", 0)])
+    assert not calls
+    assert frames[1] == FN._mirrored(PAR, 1) and calls == [1]
+    assert frames[0] == FN._mirrored(PAR, 0) and frames[2] == FN._mirrored(FN._transposed(PAR), 0)
+    assert frames == [FN._mirrored(PAR, 0), FN._mirrored(PAR, 1), FN._mirrored(FN._transposed(PAR), 0)]
+    assert calls == [1]
+
+
+def test_symmetry_codes_are_their_swap_and_flips_and_compose_as_done_in_turn():
+    """Code c of the square's symmetries reads the swapped (transposed) image where D4_SWAP[c], then reversed along
+    the axes of D4_REVERSE[c] (torch's transpose and flip of the integral image); D4_THEN[a, b] is a then b: one
+    gather with it equals gathering a's result again with b's, for every pair (a sample each)."""
+    from lftorch.augment import maps
+
+    hogels, directions = (4, 4), (3, 3)
+    a, b = (v.reshape(-1) for v in np.meshgrid(np.arange(8), np.arange(8), indexing="ij"))
+    lf = torch.rand(64, 2, 12, 12, generator=torch.Generator().manual_seed(0))
+
+    def turned(t, code):
+        return maps.gather(t, maps.IndexMap.identity(64, hogels, directions).then(
+            FN.d4_code_step(64, hogels, directions, code)))
+
+    once = turned(lf, a)
+    for s in range(64):
+        want = lf[s].transpose(-2, -1) if FN.D4_SWAP[a[s]] else lf[s]
+        dims = [d for d, on in zip((-1, -2), FN.D4_REVERSE[a[s]]) if on]
+        assert torch.equal(once[s], want.flip(dims) if dims else want), a[s]
+    assert torch.equal(turned(once, b), turned(lf, FN.D4_THEN[a, b]))
+
+
 def test_angular_ops_refuse_what_would_misplace_labels():
     lf, disp, _ = _scene_batch(WALLED, PAR, batch=2)
     with pytest.raises(ValueError, match="moves the centre view"):

@@ -38,7 +38,6 @@ parameters must be of the batch's size.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass, replace
 from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
@@ -200,24 +199,11 @@ def _applied_to(params: Dict[str, Tensor], batch: int) -> np.ndarray:
     return np.broadcast_to(on, (batch,)) if on.size == 1 else on
 
 
-@functools.lru_cache(maxsize=64)
-def _constant(value: float, shape: Tuple[int, ...], device: torch.device, dtype: torch.dtype) -> Tensor:
-    """A tensor of ``shape`` filled with ``value``, made once per shape, device and dtype and shared: one element
-    expanded, so that no in-place write can change it (torch refuses to write to an expanded tensor)."""
-    return torch.full((1,) * len(shape), value, device=device, dtype=dtype).expand(shape)
-
-
-@functools.lru_cache(maxsize=64)
-def _input_shape(shape: Tuple[int, ...]) -> Tensor:
-    """kornia's ``forward_input_shape`` of a batch of ``shape``: int64 ``(len(shape),)``, made once per shape."""
-    return torch.tensor(shape, dtype=torch.int64)
-
-
 def _gate(p: float, same_on_batch: bool, batch: int, device: torch.device, dtype: torch.dtype) -> Tensor:
     """``(batch,)``: 1 for the samples an augmentation applies to, drawn as kornia's per-sample gate is (one
-    uniform per sample, or one for the batch, in the default dtype; none for ``p`` 0 or 1: a shared constant)."""
+    uniform per sample, or one for the batch, in the default dtype; none for ``p`` 0 or 1)."""
     if p in (0, 1):
-        return _constant(float(p), (batch,), device, dtype)
+        return (torch.ones if p == 1 else torch.zeros)(batch, device=device, dtype=dtype)
     rand_dtype = torch.get_default_dtype()
     if rand_dtype == torch.float64 and device.type == "mps":  # (as kornia: MPS has no float64)
         rand_dtype = torch.float32
@@ -256,7 +242,8 @@ class _Labelled:
         gate = _gate(self.p, self.same_on_batch, batch_shape[0], self.device, self.dtype)
         params = self.generate_parameters(batch_shape) or {}
         params["batch_prob"] = gate
-        params["forward_input_shape"] = _input_shape(tuple(batch_shape))  # (kornia's torch.tensor(shape))
+        # (kornia's torch.tensor(shape): the same int64 values, made through numpy at half the cost)
+        params["forward_input_shape"] = torch.from_numpy(np.array(batch_shape, dtype=np.int64))
         return params
 
     @property
@@ -1062,6 +1049,6 @@ class LightFieldAugmentation(nn.Module):
         mask = batch.mask if batch.mask is not None else \
             lf.new_ones(batch_size, 1, self._counts[-1].hogels[1], self._counts[-1].hogels[0])
         valid = batch.valid if batch.valid is not None else \
-            _constant(1.0, (batch_size, 1, *batch.source.shape[-2:]), batch.source.device, batch.source.dtype)
+            batch.source.new_ones(1, 1, 1, 1).expand(batch_size, 1, *batch.source.shape[-2:])
         return {"lf": batch.source, "disparity": batch.disparity, "mask": mask, "valid": valid,
                 "frame": batch.frames}
