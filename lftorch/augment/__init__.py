@@ -195,7 +195,7 @@ def _all_applied(op: AugmentationBase2D) -> bool:
 
 def _applied_to(params: Dict[str, Tensor], batch: int) -> np.ndarray:
     """``(batch,)`` bool: the samples an augmentation applies to (one flag for all where drawn once)."""
-    on = np.atleast_1d(params["batch_prob"].numpy() > 0.5)
+    on = params["batch_prob"].numpy().reshape(-1) > 0.5
     return np.broadcast_to(on, (batch,)) if on.size == 1 else on
 
 

@@ -16,7 +16,9 @@ and optional labels, and returns the new data, labels and each sample's exact fr
 Every re-indexing op is a :class:`~lftorch.augment.maps.Step`, and a refocus a :class:`~lftorch.augment.maps.Shift`
 with :func:`refocus`'s result (the tests compare the two); the random classes of :mod:`lftorch.augment` compose a
 chain of them into one :class:`~lftorch.augment.maps.IndexMap` and apply it once
-(:func:`~lftorch.augment.maps.gather`). Per-sample parameters are tensors ``(B,)``; a Python number stands for
+(:func:`~lftorch.augment.maps.gather`); a run of mirrors, transposes and turns composes before that as one of the
+square's eight symmetries per sample (an integer code, :func:`d4_code`; :data:`D4_THEN` composes two, and
+:func:`d4_code_step` is the code's step). Per-sample parameters are tensors ``(B,)``; a Python number stands for
 the whole batch. Frames come back as a :class:`Frames` sequence, computed when read.
 """
 
