@@ -718,8 +718,9 @@ class _Window(_Geometric, _Reindexed, AugmentationBase2D):
         return out if count == batch_shape[0] else {key: v.expand(batch_shape[0]) for key, v in out.items()}
 
     def step(self, params, batch, hogels, directions):
-        k, x0, y0 = (FN._np(params[key], batch, name=key) for key in ("factor", "x0", "y0"))
-        step = FN.window_step(batch, hogels, directions, self.hogels, x0, y0, k, self.method)
+        step = FN.window_step(batch, hogels, directions, self.hogels, params["x0"], params["y0"], params["factor"],
+                              self.method)
+        x0, y0, k = step.p0[:, 0], step.p0[:, 1], step.p1[:, 0]  # (the step's own copies of the parameters)
         (w, h), method = self.hogels, self.method
         ops = lambda: [("window", a, b, n, w, h, method) for a, b, n in zip(x0.tolist(), y0.tolist(), k.tolist())]  # noqa: E731
         return step, ops, None if bool((k == 1).all()) else torch.from_numpy(1.0 / k)
