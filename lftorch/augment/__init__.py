@@ -508,8 +508,8 @@ class _FrameChecked:
 
 
 class _Turning(_Geometric):
-    """A mirror, transpose or quarter turn: ``turn`` gives each sample's ``swap`` and ``reverse``
-    (:func:`~lftorch.augment.functional.d4_step`) and the frame ops; :class:`LightFieldAugmentation` composes a
+    """A mirror, transpose or quarter turn: ``turn`` gives each sample's symmetry code
+    (:func:`~lftorch.augment.functional.d4_code`) and the frame ops; :class:`LightFieldAugmentation` composes a
     run of them as integers (:meth:`_Batch.turned`), the kornia path applies the step alone."""
 
     def turn(self, params: Dict[str, Tensor], batch: int) -> Tuple[np.ndarray, FN.OpRecords]:
@@ -722,7 +722,10 @@ class _Window(_Geometric, _Reindexed, AugmentationBase2D):
                               self.method)
         x0, y0, k = step.p0[:, 0], step.p0[:, 1], step.p1[:, 0]  # (the step's own copies of the parameters)
         (w, h), method = self.hogels, self.method
-        ops = lambda: [("window", a, b, n, w, h, method) for a, b, n in zip(x0.tolist(), y0.tolist(), k.tolist())]  # noqa: E731
+
+        def ops():
+            return [("window", a, b, n, w, h, method) for a, b, n in zip(x0.tolist(), y0.tolist(), k.tolist())]
+
         return step, ops, None if bool((k == 1).all()) else torch.from_numpy(1.0 / k)
 
 
