@@ -17,10 +17,18 @@ the rest through a :class:`~torch.utils.data.DataLoader` (``workers`` processes)
   file, as does an output two inputs would share (``a.png`` and ``a.exr`` with
   ``ext=".exr"``).
 - **Honest resume**: beside each output ``NAME.ext`` a record ``NAME.ext.lftorch.json`` says what made it
-  (the source's path, size, mtime and frame; the destination frame, mode, pixel format, clipping, the lftorch
-  version; the output's size and SHA-256). An output is skipped only where its record matches this run and the
-  output still is the file written; anything else (other settings, a changed source, a truncated or edited
-  output, no record) is translated again and counted as redone.
+  (the source's path, size, mtime, ctime, SHA-256 and frame; the destination frame, mode, pixel format, clipping,
+  the lftorch version; the output's size and SHA-256). An output is skipped only where its record matches this
+  run and the output still is the file written; anything else (other settings, a changed source, a truncated or
+  edited output, no record) is translated again and counted as redone. The source is known by a cheap key
+  first (path, size, mtime and ctime: a stat), and by its content only where that key cannot tell
+  (:func:`_same_source`): a write with its mtime put back (``os.utime``, ``touch -r``, ``cp -p``) keeps the
+  size and mtime, but no program can set the ctime, which every write, chmod, rename or copy moves; where it
+  moved, the source is hashed and compared with the SHA-256 recorded, so a chmod or a move costs one read of
+  that file, never a translation, and a changed source is always redone. Hashing every source on every resume
+  instead would read the whole input folder each time (on 181 real PNGs, 38 MB: 33 ms hashed from the page
+  cache against 0.7 ms of stats, a disk's read time cold); a record's hash is taken as its source is queued,
+  just before the load reads the same file (3% of the PNG decode).
 - **Precision**: the output's pixel format follows the input's (:func:`lftorch.io.output_format`) unless
   ``format`` is given; values it cannot hold fail that file unless ``clip``.
 - **One bad file never stops the others**: it is reported, with its reason, and the others finish. A file whose
@@ -34,6 +42,7 @@ belongs to exactly one rank.
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import os
@@ -44,7 +53,7 @@ import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import torch
 from torch.utils.data import DataLoader, Dataset
@@ -262,7 +271,7 @@ def _record(source: Path, src: Frame, dst: Frame, mode: str, fmt: str, clip: boo
     st = os.stat(source)
     return {"lftorch": __version__,
             "source": {"path": os.path.realpath(source), "size": st.st_size, "mtime_ns": st.st_mtime_ns,
-                       "frame": src.to_dict()},
+                       "ctime_ns": st.st_ctime_ns, "frame": src.to_dict()},
             "destination": dst.to_dict(), "mode": mode, "format": fmt, "clip": clip,
             "channels": list(io.channel_names(source))}
 
@@ -275,20 +284,32 @@ def _sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
-def _state(target: Path, expected: dict[str, Any], dst: Frame) -> str:
-    """``"done"`` (the record matches and the output is the file written), ``"stale"`` (something is there, but
-    not that), or ``"absent"``."""
+def _state(target: Path, expected: dict[str, Any], dst: Frame, source_digest: Callable[[], str]) -> str:
+    """``"done"`` (the record matches, its source is this one (:func:`_same_source`) and the output is the file
+    written), ``"stale"`` (something is there, but not that), or ``"absent"``. ``expected``: :func:`_record` of
+    this run, without the source's hash; ``source_digest``: the source's SHA-256, called only where needed."""
     record_file = record_path(target)
     if not (target.exists() or record_file.exists()):
         return "absent"
     try:
         record = json.loads(record_file.read_text(encoding="utf-8"))
         output = record.pop("output")
-        done = (record == expected and target.stat().st_size == output["size"]
+        done = (_same_source(record, expected, source_digest) and target.stat().st_size == output["size"]
                 and _sha256(target) == output["sha256"] and Frame.load(io.frame_path(target)) == dst)
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         done = False
     return "done" if done else "stale"
+
+
+def _same_source(record: dict[str, Any], expected: dict[str, Any], source_digest: Callable[[], str]) -> bool:
+    """Whether ``record`` (without its output) was made by this run's settings from this source's content: all of
+    ``expected`` matches, the source's ctime too (nothing touched it since), or, where the ctime moved (a chmod, a
+    copy, a move; or a write with its mtime put back), its SHA-256 is still the one recorded."""
+    def cheap(r: dict[str, Any]) -> dict[str, Any]:
+        return {**r, "source": {k: v for k, v in r["source"].items() if k not in ("ctime_ns", "sha256")}}
+
+    return cheap(record) == cheap(expected) and (record["source"]["ctime_ns"] == expected["source"]["ctime_ns"]
+                                                 or record["source"]["sha256"] == source_digest())
 
 
 def _write(target: Path, lf: torch.Tensor, dst: Frame, record: dict[str, Any], lossy: bool,
@@ -430,7 +451,10 @@ def _run(dataset: LightFieldFolder, mine: list[int], in_dir: Path, out_dir: Path
             io.check_lossless(target, lossy)
             fmt = format or io.output_format(target, like=io.image_format(source))
             record = _record(source, src, dst, mode, fmt, clip)
-            state = _state(target, record, dst)
+            digest = functools.cache(lambda source=source: _sha256(source))
+            state = _state(target, record, dst, digest)
+            if state != "done":  # hashed before the load reads it: a change after this shows on the next resume
+                record["source"]["sha256"] = digest()
         except Exception as exc:  # noqa: BLE001 - reported per file, the others go on
             report.failed[str(source)] = str(exc)
             continue

@@ -386,6 +386,39 @@ def test_resume_redoes_exactly_what_changed(tmp_path, change, expect_redone, cap
         torch.testing.assert_close(out, translate(lf, src, dst), atol=0, rtol=0)
 
 
+def test_resume_knows_a_source_by_its_content_not_its_mtime(tmp_path, capsys, monkeypatch):
+    """Was: a source rewritten with its size kept and its mtime put back (os.utime) was skipped as done. Now the
+    ctime that moved makes the source hashed: that one is redone, a chmod'ed one skipped; an untouched folder's
+    resume hashes no source at all (its stats decide)."""
+    from lftorch import folder
+
+    sources = _light_fields(tmp_path / "in", 3, ext=".pfm")  # uncompressed: a rewrite keeps the size
+    DST.save(tmp_path / "dst.json")
+    args = ["translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json", "--workers", "0",
+            "--no-progress"]
+    assert _cli(*args) == 0
+    hashed = []
+    real_sha256 = folder._sha256
+    monkeypatch.setattr(folder, "_sha256", lambda path: hashed.append(Path(path).parent.name) or real_sha256(path))
+    capsys.readouterr()
+    assert _cli(*args) == 0 and "translated 0, skipped 3" in capsys.readouterr().out
+    assert "in" not in hashed  # the cheap key decided
+
+    before = os.stat(sources[1])
+    io.write_image(sources[1], torch.rand(3, *SMALL.image_shape))
+    os.utime(sources[1], ns=(before.st_atime_ns, before.st_mtime_ns))
+    after = os.stat(sources[1])
+    assert (after.st_size, after.st_mtime_ns) == (before.st_size, before.st_mtime_ns)  # what the old key saw
+    os.chmod(sources[2], 0o640)
+    hashed.clear()
+    assert _cli(*args) == 0
+    assert "translated 1, skipped 2 (already done), failed 0; 1 of the translated replaced" in capsys.readouterr().out
+    assert hashed.count("in") == 2  # the two whose ctime moved, each once
+    lf, src = io.read_light_field(sources[1])
+    torch.testing.assert_close(io.read_image(tmp_path / "out" / "lf01.pfm"), translate(lf, src, DST), atol=0,
+                               rtol=0)
+
+
 @pytest.mark.parametrize("flags", [["--mode", "nearest"], ["--format", "half"], ["--clip"]])
 def test_resume_with_other_settings_redoes_all(tmp_path, flags, capsys):
     _light_fields(tmp_path / "in", 2)
