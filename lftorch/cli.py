@@ -404,9 +404,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("translate-folder", help="translate every integral image of a folder onto one frame",
                        description="Translate every integral image under IN_DIR (with NAME.json or a folder "
                                    "frame.json) onto --dst, writing OUT_DIR/<same relative path>, its frame and a "
-                                   "record of what made it (NAME.ext.lftorch.json), and OUT_DIR/.lftorch-lock "
-                                   "(-mutex), which keep a second run out while one writes. Resumable: outputs made with the same settings from "
-                                   "the same sources are skipped, anything else is redone. A bad file is reported "
+                                   "record of what made it (NAME.ext.lftorch.json); OUT_DIR/.lftorch-lock (-mutex) "
+                                   "keep a second run out while one writes and go when it ends (a killed run's "
+                                   "are taken over). Resumable: outputs made with the same settings from "
+                                   "the same sources (by content) are skipped, anything else is redone. A bad file is reported "
                                    "and skipped; the exit status is 1 if any failed. Under torchrun each rank "
                                    "takes its shard (RANK, WORLD_SIZE), e.g. torchrun --nproc-per-node 2 -m "
                                    "lftorch translate-folder IN OUT --dst B.json.")

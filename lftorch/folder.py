@@ -141,7 +141,10 @@ def folder_lock(out_dir: Path, key: str, *, wait: bool = False, poll: float = 0.
 
     An advisory ``flock`` on ``out_dir/.lftorch-lock``, held shared by every process of the run (the operating
     system drops it when a process dies, killed or not); which run holds it is written inside. A second file
-    ``.lftorch-lock`` + ``-mutex`` serialises the check, so two runs starting together cannot both take it.
+    ``.lftorch-lock`` + ``-mutex`` serialises the check, so two runs starting together cannot both take it. The
+    last process of the run removes both files on its way out (done, failed or interrupted), under the mutex and
+    holding the lock alone, so a live run's lock is never removed; a run that was killed leaves them, and the next
+    run takes its lock over, saying whose it was.
 
     Raises:
         BlockingIOError: the folder is in use by another run (and not ``wait``); the message names it and the
@@ -150,57 +153,103 @@ def folder_lock(out_dir: Path, key: str, *, wait: bool = False, poll: float = 0.
     import fcntl
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    holder = os.open(out_dir / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o666)
     told = False
-    try:
-        while True:
-            mutex = os.open(out_dir / (LOCK_NAME + "-mutex"), os.O_RDWR | os.O_CREAT, 0o666)
+    while True:
+        with _mutex(out_dir):
+            holder = os.open(out_dir / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o666)  # removed only under the mutex
             try:
-                fcntl.flock(mutex, fcntl.LOCK_EX)
-                try:
-                    fcntl.flock(holder, fcntl.LOCK_EX | fcntl.LOCK_NB)  # nobody holds it: it is ours
-                    try:
-                        os.ftruncate(holder, 0)
-                        os.pwrite(holder, key.encode(), 0)
-                    except OSError as exc:  # a full disk: say which file, not only "[Errno 28]"
-                        raise io.WriteError(f"{out_dir / LOCK_NAME}: cannot write which run holds the folder: "
-                                            f"{exc.strerror}", exc.errno) from None
+                fcntl.flock(holder, fcntl.LOCK_EX | fcntl.LOCK_NB)  # nobody holds it: it is ours
+            except BlockingIOError:
+                owner = os.pread(holder, 4096, 0).decode(errors="replace")
+                if owner == key:  # another rank of this run
                     fcntl.flock(holder, fcntl.LOCK_SH)
                     break
-                except BlockingIOError:
-                    owner = os.pread(holder, 4096, 0).decode(errors="replace")
-                    if owner == key:  # another rank of this run
-                        fcntl.flock(holder, fcntl.LOCK_SH)
-                        break
-            finally:
-                os.close(mutex)
-            if not wait:
-                raise BlockingIOError(f"{out_dir}: in use by another translate-folder run ({owner}); wait for it "
-                                      f"to finish, or pass --wait (wait=True) to start when it has")
-            if not told:
-                print(f"{out_dir}: in use by another run ({owner}); waiting for it to finish", file=sys.stderr)
-                told = True
-            time.sleep(poll)
+                os.close(holder)
+            else:
+                try:
+                    _take(out_dir, holder, key)
+                except BaseException:
+                    _remove_lock_files(out_dir)
+                    os.close(holder)
+                    raise
+                break
+        if not wait:
+            raise BlockingIOError(f"{out_dir}: in use by another translate-folder run ({owner}); wait for it "
+                                  f"to finish, or pass --wait (wait=True) to start when it has")
+        if not told:
+            print(f"{out_dir}: in use by another run ({owner}); waiting for it to finish", file=sys.stderr)
+            told = True
+        time.sleep(poll)
+    try:
         yield
     finally:
         _release(out_dir, holder)
 
 
-def _release(out_dir: Path, holder: int) -> None:
-    """Let go of the folder; the last process of the run empties the lock file (so that it says no run holds it,
-    and a finished folder's files are the same whichever process wrote them)."""
+@contextmanager
+def _mutex(out_dir: Path) -> Iterator[None]:
+    """Hold ``out_dir/.lftorch-lock-mutex`` alone. Its last holder may remove it (:func:`_release`), so the lock
+    taken is checked to be on the file that has that name now, or taken again on the new one."""
     import fcntl
 
-    with contextlib.suppress(OSError):
-        mutex = os.open(out_dir / (LOCK_NAME + "-mutex"), os.O_RDWR | os.O_CREAT, 0o666)
+    path = out_dir / (LOCK_NAME + "-mutex")
+    while True:
+        mutex = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
         try:
             fcntl.flock(mutex, fcntl.LOCK_EX)
+            with contextlib.suppress(FileNotFoundError):
+                if os.stat(path).st_ino == os.fstat(mutex).st_ino:
+                    break
+        except BaseException:
+            os.close(mutex)
+            raise
+        os.close(mutex)  # removed while this process waited for it: take the new one
+    try:
+        yield
+    finally:
+        os.close(mutex)
+
+
+def _take(out_dir: Path, holder: int, key: str) -> None:
+    """Write ``key`` into the lock file ``holder`` (held alone, under the mutex) and share it with this run's other
+    processes. A name already inside is a run that was killed (a finished one removes the file): said on stderr."""
+    import fcntl
+
+    try:
+        left = os.pread(holder, 4096, 0).decode(errors="replace")
+        if left:
+            print(f"{out_dir}: taking over the lock of a run that was killed ({left}; it no longer holds it)",
+                  file=sys.stderr)
+        os.ftruncate(holder, 0)
+        os.pwrite(holder, key.encode(), 0)
+    except OSError as exc:  # a full disk: say which file, not only "[Errno 28]"
+        raise io.WriteError(f"{out_dir / LOCK_NAME}: cannot write which run holds the folder: {exc.strerror}",
+                            exc.errno) from None
+    fcntl.flock(holder, fcntl.LOCK_SH)
+
+
+def _release(out_dir: Path, holder: int) -> None:
+    """Let go of the folder; the last process of the run (the one that can take the lock alone) removes the lock
+    file and the mutex, so that a finished run leaves nothing behind."""
+    import fcntl
+
+    try:
+        with _mutex(out_dir):
             with contextlib.suppress(BlockingIOError):
                 fcntl.flock(holder, fcntl.LOCK_EX | fcntl.LOCK_NB)  # no other rank holds it any more
-                os.ftruncate(holder, 0)
-        finally:
-            os.close(mutex)
-    os.close(holder)  # releases the lock
+                _remove_lock_files(out_dir)
+    except OSError:
+        pass  # the folder is gone or unwritable: the files (if any) stay, the next run takes them over
+    finally:
+        os.close(holder)  # releases the lock
+
+
+def _remove_lock_files(out_dir: Path) -> None:
+    """Remove the lock file and the mutex; only by a process that holds both alone. The mutex goes last: a process
+    waiting for it then finds it gone and makes a new one (:func:`_mutex`)."""
+    for name in (LOCK_NAME, LOCK_NAME + "-mutex"):
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(out_dir / name)
 
 
 def record_path(output: str | os.PathLike) -> Path:

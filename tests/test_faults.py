@@ -22,7 +22,7 @@ import torch
 import lftorch
 from lftorch import Frame, atomic, imagefile, io, translate
 from lftorch.cli import main
-from lftorch.folder import record_path
+from lftorch.folder import LOCK_NAME, folder_lock, record_path
 
 SMALL = Frame(hogels=(6, 5), directions=(4, 3), fov_deg=40, size=(2.0, 1.6), name="small")
 DST = SMALL.replace(z=0.3, hogels=(5, 4), name="dst")
@@ -879,8 +879,6 @@ def test_mask_and_sheet_on_a_full_disk_are_errors(tmp_path, capsys):
 
 def test_two_folder_runs_into_one_output_folder_exclude_each_other(tmp_path, capsys):
     """Was: two runs with different --dst both exited 0 saying they had translated everything."""
-    from lftorch.folder import folder_lock
-
     _light_fields(tmp_path / "in", 2)
     DST.save(tmp_path / "dst.json")
     args = ["translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json", "--workers", "0",
@@ -890,6 +888,7 @@ def test_two_folder_runs_into_one_output_folder_exclude_each_other(tmp_path, cap
         assert f"{tmp_path / 'out'}: in use by another translate-folder run (pid 1 on another run)" in \
             capsys.readouterr().err
         assert not list((tmp_path / "out").glob("*.exr"))
+        assert (tmp_path / "out" / LOCK_NAME).read_text() == "pid 1 on another run"  # its lock left as it was
     assert _cli(*args) == 0 and "translated 2" in capsys.readouterr().out  # free again once that run ends
     assert _cli(*args) == 0 and "skipped 2" in capsys.readouterr().out  # a run's own lock never stops its rerun
 
@@ -916,6 +915,62 @@ def test_wait_starts_when_the_other_run_ends(tmp_path):
     finally:
         (tmp_path / "release").touch()
         other.wait()
+
+
+def _lock_files(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.glob(LOCK_NAME + "*"))
+
+
+def test_a_run_removes_its_lock_files_on_every_way_out(tmp_path, capsys, monkeypatch):
+    """Was: .lftorch-lock and .lftorch-lock-mutex stayed in every output folder. Now they go when the run ends:
+    done, with a failed file, stopped by an error, or by Ctrl-C."""
+    _light_fields(tmp_path / "in", 2)
+    DST.save(tmp_path / "dst.json")
+    args = ["translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json", "--workers", "0",
+            "--no-progress"]
+    assert _cli(*args) == 0 and not _lock_files(tmp_path / "out")
+    (tmp_path / "in" / "lf01.exr").write_bytes(b"not an image")
+    assert _cli(*args) == 1 and not _lock_files(tmp_path / "out")
+
+    def stop(kind):
+        def raising(*_args, **_kwargs):
+            raise kind("stopped mid-run")
+        return raising
+
+    for kind, code in ((OSError, 2), (KeyboardInterrupt, 130)):
+        with monkeypatch.context() as patch:
+            patch.setattr(lftorch.folder, "_run", stop(kind))
+            assert _cli(*args) == code and not _lock_files(tmp_path / "out")
+
+
+def test_the_last_process_of_a_run_removes_the_lock_and_never_another_runs(tmp_path):
+    """Ranks of one run share the lock: the first to end leaves it to the others; the last removes it."""
+    with folder_lock(tmp_path, "torchrun r x2"):
+        with folder_lock(tmp_path, "torchrun r x2"):
+            pass
+        assert _lock_files(tmp_path) == [LOCK_NAME, LOCK_NAME + "-mutex"]
+        assert (tmp_path / LOCK_NAME).read_text() == "torchrun r x2"
+    assert not _lock_files(tmp_path)
+
+
+def test_the_lock_of_a_killed_run_is_taken_over_saying_whose(tmp_path):
+    _light_fields(tmp_path / "in", 1)
+    DST.save(tmp_path / "dst.json")
+    code = ("import sys; from pathlib import Path; from lftorch.folder import folder_lock\n"
+            "with folder_lock(Path(sys.argv[1]), 'pid 4242 on elsewhere'):\n    print('held', flush=True)\n"
+            "    sys.stdin.read()")
+    other = subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "out")], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, text=True, cwd=REPO)
+    assert other.stdout.readline().strip() == "held"
+    other.kill()
+    other.wait()
+    assert (tmp_path / "out" / LOCK_NAME).read_text() == "pid 4242 on elsewhere"  # left behind by the kill
+    proc = _start(["translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json",
+                   "--workers", "0", "--no-progress"])
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0 and "translated 1" in out, err
+    assert f"{tmp_path / 'out'}: taking over the lock of a run that was killed (pid 4242 on elsewhere" in err
+    assert not _lock_files(tmp_path / "out")
 
 
 def test_earlier_outputs_inside_the_input_are_never_inputs(tmp_path, capsys):
@@ -1082,7 +1137,7 @@ def test_a_folder_run_onto_a_full_disk_names_the_file(tmp_path, capsys):
                     "--no-progress") == 2
         err = capsys.readouterr().err
         assert f"{disk / 'out' / '.lftorch-lock'}: cannot write which run holds the folder: No space left" in err, err
-        assert not _temporaries(disk) and not list((disk / "out").glob("lf*"))
+        assert not _temporaries(disk) and not list((disk / "out").glob("lf*")) and not _lock_files(disk / "out")
 
 
 @pytest.mark.parametrize("case", ["a bad frame file", "the model path is a folder"])
