@@ -14,6 +14,7 @@ import subprocess
 import sys
 import time
 import types
+import warnings
 from pathlib import Path
 
 import pytest
@@ -1262,3 +1263,80 @@ def test_a_mask_that_fails_on_a_full_disk_leaves_the_previous_output(tmp_path, c
         assert f"{disk / 'mask.png'}: cannot write" in err and io.TEMPORARY_MARK not in err, err
         assert _digests(work) == before and (disk / "mask.png").read_bytes() == mask
         assert not _temporaries(tmp_path)
+
+
+# ------------------------------------------------------------------------------ the kernel cache on a bad disk
+
+
+@pytest.fixture
+def tiny_kernel(monkeypatch, tmp_path):
+    """build.py's machinery on a one-line library (fast to compile); no cache fault told yet, nothing loaded."""
+    from lftorch.kernels import build
+
+    (tmp_path / "kernels").mkdir()
+    (tmp_path / "kernels" / "tiny.cpp").write_text('extern "C" int lftorch_answer() { return 42; }\n')
+    monkeypatch.setattr(build, "__file__", str(tmp_path / "kernels" / "build.py"))
+    monkeypatch.setattr(build, "_unwritable", {})
+    build.load.cache_clear()
+    yield build
+    build.load.cache_clear()
+
+
+@pytest.mark.parametrize("case,reason", [("a file", "a file, not a folder"), ("full", "No space left on device"),
+                                         ("read-only", "Read-only file system")])
+def test_an_unwritable_kernel_cache_stops_the_build_and_is_told_once(tiny_kernel, tmp_path, monkeypatch, case,
+                                                                     reason):
+    """Was: "[Errno 17] File exists: ..." naming no cache; on a full disk the avx2 build failed and the scalar one
+    was tried after it (as long, failing the same way)."""
+    build = tiny_kernel
+    with contextlib.ExitStack() as stack:
+        if case == "a file":
+            cache = tmp_path / "cache"
+            cache.write_text("not a folder")
+        else:
+            disk = stack.enter_context(_tmpfs(tmp_path / "disk", size="64k", read_only=case == "read-only"))
+            cache = disk if case == "read-only" else disk / "cache"
+            if case == "full":
+                _fill(disk, leave=0)
+        monkeypatch.setenv("LFTORCH_CACHE", str(cache))
+        compiled = []
+        real = build._compile
+        monkeypatch.setattr(build, "_compile", lambda *args: compiled.append(args[-1]) or real(*args))
+        with pytest.warns(build.KernelUnavailableWarning) as told:
+            assert build.load("tiny") is None
+        assert len(told) == 1
+        message = str(told[0].message)
+        assert f"the kernel cache {cache} cannot be written: {reason}" in message and "LFTORCH_CACHE=" in message
+        assert len(compiled) <= 1  # no next vector path tried
+        build.load.cache_clear()
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # told once: later loads take the torch path quietly, building nothing
+            assert build.load("tiny") is None
+        assert len(compiled) <= 1
+
+
+def test_every_kernel_door_takes_its_torch_path_under_an_unwritable_cache(tmp_path, monkeypatch):
+    from lftorch import bench, depth_translate
+    from lftorch.augment import maps
+    from lftorch.kernels import build, depth, fused
+    from lftorch.translation import PLANS
+
+    (tmp_path / "cache").write_text("not a folder")
+    monkeypatch.setenv("LFTORCH_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(build, "_unwritable", {})
+    build.load.cache_clear()
+    PLANS.clear()  # plans made with the libraries loaded before
+    try:
+        lf = torch.rand(1, 3, *SMALL.image_shape, generator=torch.Generator().manual_seed(0))
+        with pytest.warns(build.KernelUnavailableWarning) as told:
+            out = translate(lf, SMALL, DST)
+            guided = depth_translate(lf, SMALL, DST, torch.zeros(1, 1, *reversed(SMALL.hogels)))
+            doors = [fused._library(), fused._tables_library(), depth._library(), maps._library(),
+                     bench._probe_library()]
+        assert len(told) == 1 and str(tmp_path / "cache") in str(told[0].message)
+        assert doors == [None] * 5
+        torch.testing.assert_close(out, translate(lf, SMALL, DST, kernel="grid_sample"), atol=0, rtol=0)
+        torch.testing.assert_close(guided, out, atol=1e-5, rtol=0)  # zero disparity: the planar translation
+    finally:
+        build.load.cache_clear()
+        PLANS.clear()

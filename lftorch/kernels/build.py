@@ -21,11 +21,19 @@ says so on stderr.
 
 Where there is no compiler or every build fails, :func:`load` warns once and returns ``None``: the callers then use
 the ``grid_sample`` path, which gives the same results. Set ``LFTORCH_KERNEL=torch`` to skip the C++ kernels.
+
+**A cache that cannot be written** (a file where the folder should be, a full disk or quota, a read-only or
+forbidden folder: ``ENOTDIR``/``EEXIST``, ``ENOSPC``, ``EDQUOT``, ``EROFS``, ``EACCES``, from the build's own file
+operations or in the compiler's report) is no reason to try the next vector path, which would fail the same way
+after as long a build: it stops the build at once and is reported once per process and cache folder, naming the
+folder, the reason and the fix (``LFTORCH_CACHE=...``); every kernel then takes its torch path without building
+(libraries already in the cache still load).
 """
 
 from __future__ import annotations
 
 import ctypes
+import errno
 import functools
 import hashlib
 import os
@@ -59,6 +67,43 @@ _PROGRESS_SECONDS = 2.0
 
 class KernelUnavailableWarning(RuntimeWarning):
     """The C++ kernel could not be built or loaded; lftorch falls back to its ``grid_sample`` path."""
+
+
+# The file system's refusals: the cache folder cannot take a build, whichever vector path is tried.
+_CACHE_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.ENOTDIR, errno.EEXIST)
+
+
+class _CacheUnwritable(OSError):
+    """The cache folder refused a build (one of :data:`_CACHE_ERRNOS`); the message says where, why and the fix."""
+
+
+_unwritable: dict[Path, str] = {}  # cache folder -> the fault already reported in this process
+
+
+def _cache_fault(folder: Path, reason: str) -> _CacheUnwritable:
+    full = reason.startswith((os.strerror(errno.ENOSPC), os.strerror(errno.EDQUOT)))
+    return _CacheUnwritable(f"the kernel cache {folder} cannot be written: {reason}; "
+                            f"{'free space there or ' if full else ''}point LFTORCH_CACHE at a writable folder "
+                            f"(LFTORCH_CACHE=/path/to/folder)")
+
+
+def _check_cache(folder: Path) -> None:
+    """``_CacheUnwritable`` where ``folder`` (or a folder above it) is a file, or it cannot be made."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        if exc.errno in _CACHE_ERRNOS:
+            what = "a file, not a folder" if os.path.lexists(folder) and not folder.is_dir() else exc.strerror
+            raise _cache_fault(folder, what) from None
+        raise
+
+
+def _file_system_refusal(exc: OSError | str) -> str | None:
+    """The reason (the OS's words) where ``exc`` (an OSError, or a compiler's report) is the file system refusing a
+    write, else ``None``."""
+    if isinstance(exc, OSError):
+        return exc.strerror if exc.errno in _CACHE_ERRNOS else None
+    return next((os.strerror(code) for code in _CACHE_ERRNOS[:4] if os.strerror(code) in exc), None)
 
 
 def cache_dir() -> Path:
@@ -172,9 +217,11 @@ def _intact(target: Path) -> bool:
 def _compile(source: Path, compiler: str, flags: tuple[str, ...], target: Path, label: str) -> None:
     """Compile ``source`` into the shared library ``target`` atomically: a temporary file, synced, renamed over it;
     then its sidecar. A build that takes over 2 s says so on stderr."""
-    target.parent.mkdir(parents=True, exist_ok=True)
     _remove_stale(target.parent, target.name.split("-")[0])
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}-", suffix=".tmp", dir=target.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}-", suffix=".tmp", dir=target.parent)
+    except OSError as exc:
+        raise (_cache_fault(target.parent, exc.strerror) if _file_system_refusal(exc) else exc) from None
     os.close(fd)
     started = time.monotonic()
     said = threading.Event()
@@ -190,13 +237,18 @@ def _compile(source: Path, compiler: str, flags: tuple[str, ...], target: Path, 
     try:
         proc = subprocess.run([compiler, *flags, str(source), "-o", tmp], capture_output=True, text=True, timeout=300)
         if proc.returncode != 0:
+            if reason := _file_system_refusal(proc.stderr):  # the linker's "No space left on device"
+                raise _cache_fault(target.parent, f"{reason} ({compiler} on {source.name})")
             raise RuntimeError(f"{compiler} failed on {source.name}:\n{proc.stderr.strip()[-2000:]}")
-        _write_synced(Path(tmp), None, os.open(tmp, os.O_RDONLY))
-        size, digest = _digest(Path(tmp))
-        os.replace(tmp, target)
-        sidecar_tmp = Path(tmp).with_suffix(".sum.tmp")
-        _write_synced(sidecar_tmp, f"{size} {digest}\n".encode())
-        os.replace(sidecar_tmp, _sidecar(target))
+        try:
+            _write_synced(Path(tmp), None, os.open(tmp, os.O_RDONLY))
+            size, digest = _digest(Path(tmp))
+            os.replace(tmp, target)
+            sidecar_tmp = Path(tmp).with_suffix(".sum.tmp")
+            _write_synced(sidecar_tmp, f"{size} {digest}\n".encode())
+            os.replace(sidecar_tmp, _sidecar(target))
+        except OSError as exc:
+            raise (_cache_fault(target.parent, exc.strerror) if _file_system_refusal(exc) else exc) from None
         _fsync_dir(target.parent)
     finally:
         timer.cancel()
@@ -239,6 +291,9 @@ def load(name: str, path: str | None = None) -> ctypes.CDLL | None:
         return None
     source = Path(__file__).with_name(f"{name}.cpp")
     compiler = _compiler()
+    cache = cache_dir()
+    if cache in _unwritable:  # told once already: the torch paths, without another build that would fail
+        return None
     try:
         wanted = path or vector_path()
         if wanted not in runnable_paths():
@@ -246,6 +301,7 @@ def load(name: str, path: str | None = None) -> ctypes.CDLL | None:
         if compiler is None:
             raise RuntimeError("no C++ compiler found (tried $CXX, c++, g++, clang++)")
         version = subprocess.run([compiler, "--version"], capture_output=True, text=True, timeout=60).stdout
+        _check_cache(cache)
         # the path asked for, then (where it does not build, as with an assembler that lacks AVX-512) those below
         tries = [wanted] if path else list(PATHS)[list(PATHS).index(wanted):]
         for attempt in tries:
@@ -254,9 +310,17 @@ def load(name: str, path: str | None = None) -> ctypes.CDLL | None:
                                                     attempt)))
                 lib._lftorch_path = attempt
                 return lib
+            except _CacheUnwritable:
+                raise  # the next path down would fail the same way, after as long a build
             except (RuntimeError, OSError, subprocess.SubprocessError) as exc:
                 error = exc
         raise error
+    except _CacheUnwritable as exc:
+        _unwritable[cache] = str(exc)
+        warnings.warn(KernelUnavailableWarning(
+            f"lftorch's C++ kernels are unavailable: {exc}. Using the torch paths meanwhile (same results, "
+            f"slower); set LFTORCH_KERNEL=torch to skip the kernels."), stacklevel=3)
+        return None
     except (RuntimeError, OSError, ValueError, subprocess.SubprocessError) as exc:
         warnings.warn(KernelUnavailableWarning(
             f"lftorch's C++ kernel {name!r} is unavailable ({exc}); using the grid_sample path instead "
