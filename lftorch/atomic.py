@@ -107,8 +107,8 @@ def atomic_path(path: str | os.PathLike) -> Iterator[str]:
     The temporary file is created (empty, with the usual permissions) before the caller writes, so that an
     unwritable folder or a read-only target fails at once with the reason. On any exception, Ctrl-C included, it
     is removed and ``path`` is left as it was; an ``OSError`` is restated with ``path`` and the OS reason, and a
-    :class:`WriteError` that names the temporary (one of a writer that wrote into it atomically itself) with ``path``
-    in its place.
+    :class:`WriteError` or ``ValueError`` that names the temporary (one of a writer that wrote into it atomically
+    itself, or refused what it was to write there) with ``path`` in its place.
     """
     path = Path(path)
     try:
@@ -126,9 +126,11 @@ def atomic_path(path: str | os.PathLike) -> Iterator[str]:
             os.unlink(tmp)
         if isinstance(exc, OSError) and not isinstance(exc, WriteError):  # e.g. a JSON write onto a full disk
             raise _os_error(exc, path, tmp=tmp) from None
-        if isinstance(exc, WriteError) and os.path.basename(tmp) in str(exc):
-            # a writer that writes atomically itself (an image, a frame) named its target, this temporary
-            raise WriteError(user_message(str(exc), tmp, path), exc.errno) from None
+        if isinstance(exc, (WriteError, ValueError)) and os.path.basename(tmp) in str(exc):
+            # a writer that writes atomically itself (an image, a frame) or checks what it writes (values a pixel
+            # format cannot hold, channel names) named its target, this temporary
+            message = user_message(str(exc), tmp, path)
+            raise (WriteError(message, exc.errno) if isinstance(exc, WriteError) else ValueError(message)) from None
         raise
     with contextlib.suppress(OSError):  # the rename is durable once its folder is synced; not all systems can
         _fsync(path.parent, directory=True)

@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import hashlib
 import json
 import os
 import signal
@@ -62,6 +61,7 @@ from torch.utils.data.distributed import DistributedSampler
 from . import io
 from .data import LightFieldFolder
 from .io import IMAGE_EXTENSIONS
+from .io import file_sha256 as _sha256
 from .frame import Frame
 from .translation import NoSourceRayWarning, translate
 
@@ -323,14 +323,6 @@ def _record(source: Path, src: Frame, dst: Frame, mode: str, fmt: str, clip: boo
                        "ctime_ns": st.st_ctime_ns, "frame": src.to_dict()},
             "destination": dst.to_dict(), "mode": mode, "format": fmt, "clip": clip,
             "channels": list(io.channel_names(source))}
-
-
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _state(target: Path, expected: dict[str, Any], dst: Frame, source_digest: Callable[[], str]) -> str:

@@ -82,6 +82,18 @@ def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _check_images(images: Any, where: str) -> None:
+    """A :class:`FrameError` unless ``images`` is ``{file name: {"size": int >= 0, "sha256": 64 hex digits}}``."""
+    def entry_ok(entry: Any) -> bool:
+        return (isinstance(entry, Mapping) and set(entry) == {"size", "sha256"} and isinstance(entry["size"], int)
+                and not isinstance(entry["size"], bool) and entry["size"] >= 0 and isinstance(entry["sha256"], str)
+                and len(entry["sha256"]) == 64 and all(c in "0123456789abcdef" for c in entry["sha256"]))
+
+    if not (isinstance(images, Mapping) and all(isinstance(k, str) and entry_ok(v) for k, v in images.items())):
+        raise FrameError(f"{where}key 'images': expected {{file name: {{\"size\": bytes, \"sha256\": hex}}}} (what "
+                         f"lftorch writes beside the frame of its images), got {json.dumps(images)[:80]}")
+
+
 def read_json(path: str | os.PathLike, what: str) -> Any:
     """The JSON value in ``path``; a :class:`FrameError` naming the file (and ``what`` it is) if it cannot be read.
 
@@ -271,19 +283,28 @@ class Frame:
     _GENERAL = {"slope_center": (0.0, 0.0), "hogel_depth": (0.0, 0.0), "flip_hogels": (False, False),
                 "flip_directions": (False, False)}
 
+    # not the frame's: what lftorch.io.write_light_field records of the images written beside the frame file
+    _IMAGES = "images"
+
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], *, source: str | None = None) -> "Frame":
         """A frame from its JSON object. ``source`` (a file name) is quoted in errors.
 
         ``focal_length`` is the seed paper's name for the frame's position; ``z`` wins where both are given.
+        ``images`` (written by :func:`lftorch.io.write_light_field`: each image's file name -> its ``size`` and
+        ``sha256``, which :func:`lftorch.io.read_light_field` checks) is not part of the frame; it is checked for
+        its form here and otherwise left out.
         """
         where = f"{source}: " if source else ""
         if not isinstance(data, Mapping):
             raise FrameError(f"{where}a frame is a JSON object, got {type(data).__name__}")
-        unknown = sorted(set(data) - set(cls._REQUIRED) - set(cls._OPTIONAL))
+        unknown = sorted(set(data) - set(cls._REQUIRED) - set(cls._OPTIONAL) - {cls._IMAGES})
         if unknown:
-            allowed = ", ".join(cls._REQUIRED + cls._OPTIONAL)
+            allowed = ", ".join(cls._REQUIRED + cls._OPTIONAL + (cls._IMAGES,))
             raise FrameError(f"{where}unknown key(s) {unknown}; allowed keys: {allowed}")
+        if cls._IMAGES in data:
+            _check_images(data[cls._IMAGES], where)
+            data = {k: v for k, v in data.items() if k != cls._IMAGES}
         missing = [k for k in cls._REQUIRED if k not in data]
         if missing:
             raise FrameError(f"{where}missing key(s) {missing}")
@@ -326,11 +347,17 @@ class Frame:
         path = os.fspath(path)
         return cls.from_dict(read_json(path, "frame file"), source=path)
 
-    def save(self, path: str | os.PathLike) -> None:
-        """Write the frame as JSON, atomically (a temporary file renamed over ``path``)."""
+    def save(self, path: str | os.PathLike, *, images: Mapping[str, Mapping[str, Any]] | None = None) -> None:
+        """Write the frame as JSON, atomically (a temporary file renamed over ``path``).
+
+        Args:
+            images: the images this frame file travels with, by file name: ``{"size": bytes, "sha256": hex}`` each
+                (:func:`lftorch.io.write_light_field` passes them; a reader tells a pair cut short by them).
+        """
         from .atomic import atomic_path
 
-        lines = [f"  {json.dumps(key)}: {json.dumps(value)}" for key, value in self.to_dict().items()]
+        entries = {**self.to_dict(), **({self._IMAGES: images} if images else {})}
+        lines = [f"  {json.dumps(key)}: {json.dumps(value)}" for key, value in entries.items()]
         with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as fh:
             fh.write("{\n" + ",\n".join(lines) + "\n}\n")
 

@@ -19,9 +19,10 @@ channel names (an EXR's ``R, G, B, Z``) are kept, or refused where the file type
 
 from __future__ import annotations
 
+import hashlib
 import os
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Any, Iterable, Sequence
 
 import numpy as np
 import torch
@@ -29,7 +30,7 @@ import torch
 from . import imagefile
 from .atomic import (TEMPORARY_MARK, InputGuard, WriteError, atomic_path, check_target, check_writable,
                      remove_stale_temporaries, user_message)
-from .frame import Frame, FrameError
+from .frame import Frame, FrameError, read_json
 from .imagefile import (IMAGE_EXTENSIONS, LOSSY, PIXEL_FORMATS, channel_names, check_lossless, file_extension,
                         image_format, output_format, write_pfm)
 
@@ -37,7 +38,7 @@ __all__ = ["read_image", "write_image", "write_animation", "read_light_field", "
            "frame_path", "atomic_path", "image_format", "channel_names", "output_format", "remove_stale_temporaries",
            "check_writable", "check_target", "InputGuard", "file_extension", "check_shared_frame", "images_framed_by",
            "check_lossless", "read_pfm", "write_pfm", "LOSSY", "IMAGE_EXTENSIONS", "WriteError", "PIXEL_FORMATS",
-           "TEMPORARY_MARK"]
+           "TEMPORARY_MARK", "file_sha256"]
 
 
 def read_image(path: str | os.PathLike) -> torch.Tensor:
@@ -176,11 +177,24 @@ def read_light_field(path: str | os.PathLike, frame: Frame | None = None) -> tup
     """Read an integral image and its frame (``NAME.json`` beside it unless ``frame`` is given).
 
     Returns ``(lf, frame)`` with ``lf`` of shape ``(C, Ny*Ay, Nx*Ax)``; a shape that does not fit the
-    frame is an error naming both files.
+    frame is an error naming both files, and so is an image that is not the one its frame file says it was written
+    with (:func:`write_light_field` records it there: a write cut short between the two files, or an image
+    replaced on its own), wherever the frame read is that file's. A frame file without that record (written
+    otherwise, or by an earlier lftorch) is taken as it is.
     """
     imagefile._check_image_file(path)
-    if frame is None:
-        frame = Frame.load(frame_path(path))
+    beside = frame_path(path)
+    if frame is None or beside.is_file():
+        try:
+            data = read_json(beside, "frame file")
+            found = Frame.from_dict(data, source=os.fspath(beside))
+        except FrameError:
+            if frame is None:
+                raise
+            found = None  # a frame was given: a broken file beside the image is not read
+        if frame is None or found == frame:
+            frame = found
+            _check_pair(path, beside, data.get(Frame._IMAGES, {}))
     lf = read_image(path)
     _check_fits(path, lf, frame)
     return lf, frame
@@ -199,16 +213,58 @@ def write_light_field(path: str | os.PathLike, lf: torch.Tensor, frame: Frame, *
     :func:`write_image`), refusing a ``NAME.json`` that is the frame of another image (:func:`check_shared_frame`;
     ``also_written``: images written with ``frame`` too).
 
-    The frame is written to its temporary file first and renamed right after the image, so a failure of either
-    leaves the previous pair as it was, never a new image with an old frame. An image of another size than the
-    frame's :attr:`~lftorch.Frame.image_shape` is refused (a pair that :func:`read_light_field` could not read).
+    The image is written (verified) to its temporary file first; the frame file, which records the image's size
+    and SHA-256 under ``"images"`` (kept for the other images that share it), is renamed into place next, then the
+    image. A failure before the frame's rename leaves the previous pair as it was; a kill (or a failed rename)
+    between the two renames leaves the new frame with the old image, which :func:`read_light_field` refuses,
+    naming both files, rather than read as a pair. An image of another size than the frame's
+    :attr:`~lftorch.Frame.image_shape` is refused (a pair that :func:`read_light_field` could not read).
     """
     _check_fits(path, lf, frame)
     check_shared_frame(path, frame, also_written=also_written)
     target = frame_path(path)
-    with atomic_path(target) as frame_tmp:
-        frame.save(frame_tmp)
-        write_image(path, lf, **kwargs)
+    with atomic_path(path) as image_tmp:  # renamed last, once its frame file is in place
+        write_image(image_tmp, lf, **kwargs)
+        frame.save(target, images={**_images_beside(target), Path(path).name: _stamp(image_tmp)})
+
+
+def _stamp(image_file: str | os.PathLike) -> dict[str, Any]:
+    """What a frame file records of an image file: its size and SHA-256."""
+    return {"size": os.path.getsize(image_file), "sha256": file_sha256(image_file)}
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """The SHA-256 of a file's bytes (hex), read 1 MiB at a time."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _images_beside(frame_file: Path) -> dict[str, Any]:
+    """The records of the images ``frame_file`` holds that are still beside it (another image sharing the frame:
+    ``NAME.exr`` beside ``NAME.png``); none where it holds none or cannot be read."""
+    try:
+        images = read_json(frame_file, "frame file").get(Frame._IMAGES, {}) if frame_file.is_file() else {}
+    except (FrameError, AttributeError):
+        return {}
+    return {name: entry for name, entry in images.items() if (frame_file.parent / name).is_file()}
+
+
+def _check_pair(path: str | os.PathLike, frame_file: Path, images: dict[str, Any]) -> None:
+    """A ``ValueError`` naming both files where ``frame_file`` records another image than ``path`` (by name)."""
+    recorded = images.get(Path(path).name)
+    if recorded is None:
+        return
+    found = _stamp(path)
+    if found != recorded:
+        raise ValueError(f"{os.fspath(path)}: not the image its frame file {frame_file} was written with "
+                         f"({found['size']} bytes, SHA-256 {found['sha256'][:12]}…; it records {recorded['size']} "
+                         f"bytes, {recorded['sha256'][:12]}…): a write of the pair was cut short between the two "
+                         f"files, or the image was replaced on its own. Write the pair again (lftorch translate, "
+                         f"write_light_field), or remove {Path(path).name!r} from {frame_file.name}'s \"images\" to "
+                         f"take this image with that frame")
 
 
 def write_frame(path: str | os.PathLike, frame: Frame) -> None:

@@ -352,7 +352,7 @@ def _edit_output(work):
 
 
 def _rewrite_source(work):
-    io.write_image(work / "in" / "lf01.exr", torch.rand(3, *SMALL.image_shape))
+    io.write_light_field(work / "in" / "lf01.exr", torch.rand(3, *SMALL.image_shape), SMALL)
 
 
 def _edit_source_frame(work):
@@ -406,7 +406,7 @@ def test_resume_knows_a_source_by_its_content_not_its_mtime(tmp_path, capsys, mo
     assert "in" not in hashed  # the cheap key decided
 
     before = os.stat(sources[1])
-    io.write_image(sources[1], torch.rand(3, *SMALL.image_shape))
+    io.write_light_field(sources[1], torch.rand(3, *SMALL.image_shape), SMALL)
     os.utime(sources[1], ns=(before.st_atime_ns, before.st_mtime_ns))
     after = os.stat(sources[1])
     assert (after.st_size, after.st_mtime_ns) == (before.st_size, before.st_mtime_ns)  # what the old key saw
@@ -624,7 +624,7 @@ def test_ctrl_c_prints_one_line_and_leaves_no_temporary(tmp_path, monkeypatch, c
 
     def interrupted(path, directory=False):
         calls.extend([path] if str(path).endswith(".exr") else [])
-        if len(calls) == 3:  # inside the third output's write: its image and frame temporaries exist
+        if len(calls) == 5:  # inside the third output's write (each image is synced twice): its temporaries exist
             raise KeyboardInterrupt
         return real(path, directory)
 
@@ -656,6 +656,51 @@ def _signal_after_first_record(proc, out: Path, sig, already: int = 0, timeout=6
         time.sleep(0.002)
     os.killpg(proc.pid, sig)
     return proc.communicate(timeout=timeout)
+
+
+_KILL_AT_RENAME = """
+import os, signal, sys
+real, renamed = os.replace, []
+def replace(a, b):
+    real(a, b)
+    renamed.append(b)
+    if len(renamed) == int(sys.argv[1]):
+        os.kill(os.getpid(), signal.SIGKILL)
+os.replace = replace
+from lftorch.cli import main
+main(sys.argv[2:])
+"""
+
+
+@pytest.mark.slow  # a process per rename
+def test_translate_killed_at_any_rename_leaves_a_pair_or_a_clear_error(tmp_path):
+    """Was: a SIGKILL between the image's rename and the frame's left the new image with the old frame, read as a
+    pair. Killed after each rename in turn, the output reads as the old pair or the new one, or fails naming both
+    files; the torn case is among them."""
+    _light_fields(tmp_path, 1)
+    DST.save(tmp_path / "dst.json")
+    DST.replace(z=0.6, name="next").save(tmp_path / "next.json")
+    lf, src = io.read_light_field(tmp_path / "lf00.exr")
+    pairs = {"old": (translate(lf, src, DST), DST), "new": (translate(lf, src, DST.replace(z=0.6, name="next")),
+                                                           DST.replace(z=0.6, name="next"))}
+    outcomes = []
+    for kill_at in range(1, 10):
+        out = tmp_path / f"kill{kill_at}" / "out.exr"
+        assert _cli("translate", tmp_path / "lf00.exr", "--dst", tmp_path / "dst.json", "-o", out) == 0
+        proc = subprocess.run([sys.executable, "-c", _KILL_AT_RENAME, str(kill_at), "translate", tmp_path / "lf00.exr",
+                               "--dst", tmp_path / "next.json", "-o", out], cwd=REPO, capture_output=True, text=True)
+        try:
+            image, frame = io.read_light_field(out)
+            outcomes.append(next(name for name, (want, want_frame) in pairs.items()
+                                 if frame == want_frame and torch.equal(image, want)))
+        except ValueError as exc:
+            assert str(exc).startswith(f"{out}: not the image its frame file {out.with_suffix('.json')} was written")
+            outcomes.append("refused")
+        if proc.returncode == 0:  # fewer renames than kill_at: the whole write ran
+            break
+        assert proc.returncode == -signal.SIGKILL, proc.stderr
+    assert outcomes[0] == "old" and outcomes[-1] == "new" and "refused" in outcomes, outcomes
+    assert set(outcomes) == {"old", "new", "refused"}, outcomes
 
 
 @pytest.mark.slow
@@ -695,6 +740,7 @@ def test_a_cut_png_is_one_clean_line_not_libpngs_too(tmp_path, capfd):
     _light_fields(tmp_path, 1, ext=".png")
     data = (tmp_path / "lf00.png").read_bytes()
     (tmp_path / "lf00.png").write_bytes(data[:len(data) // 2])
+    SMALL.save(tmp_path / "lf00.json")  # a frame written otherwise, recording no image: the decoder finds the cut
     capfd.readouterr()
     assert _cli("translate", tmp_path / "lf00.png", "--dst", tmp_path / "lf00.json", "-o", tmp_path / "o.png") == 2
     err = capfd.readouterr().err

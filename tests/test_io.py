@@ -1,5 +1,7 @@
 """OpenImageIO reading and writing: formats, scaling, atomic writes and errors that name the file."""
 
+import hashlib
+import json
 import os
 import re
 
@@ -9,6 +11,7 @@ import torch
 
 from lftorch import Frame
 from lftorch import io
+from lftorch.frame import FrameError
 
 
 def _image(channels=3, h=5, w=7):
@@ -142,3 +145,48 @@ def test_light_field_travels_with_its_frame(tmp_path):
     assert back_frame == frame and torch.equal(back, lf)
     with pytest.raises(ValueError, match=r"lf\.exr: image is 8×6 pixels, but its frame .* needs 8×8"):
         io.read_light_field(tmp_path / "lf.exr", frame.replace(hogels=(4, 2)))
+
+
+PAIR = Frame(hogels=(3, 2), directions=(2, 2), fov_deg=40, size=(1.5, 1.0), name="pair")
+
+
+def test_a_frame_file_records_its_image_and_a_pair_cut_short_is_refused(tmp_path):
+    """The torn pair a kill between the two renames leaves (the new frame file, the old image) is an error naming
+    both files, never read as a pair; the record is not part of the frame."""
+    old, new = torch.rand(3, *PAIR.image_shape), torch.rand(3, *PAIR.image_shape)
+    io.write_light_field(tmp_path / "a.exr", old, PAIR)
+    io.write_light_field(tmp_path / "next" / "a.exr", new, PAIR.replace(z=0.5))
+    recorded = json.loads((tmp_path / "next" / "a.json").read_text())["images"]
+    data = (tmp_path / "next" / "a.exr").read_bytes()
+    assert recorded == {"a.exr": {"size": len(data), "sha256": hashlib.sha256(data).hexdigest()}}
+    assert Frame.load(tmp_path / "next" / "a.json") == PAIR.replace(z=0.5)  # the record is not the frame's
+    os.replace(tmp_path / "next" / "a.json", tmp_path / "a.json")  # the frame renamed, the image not yet
+    for frame in (None, PAIR.replace(z=0.5)):  # read beside, or given as the frame beside (a folder's loader)
+        with pytest.raises(ValueError, match=re.escape(f"{tmp_path / 'a.exr'}: not the image its frame file "
+                                                       f"{tmp_path / 'a.json'} was written with")):
+            io.read_light_field(tmp_path / "a.exr", frame)
+    lf, frame = io.read_light_field(tmp_path / "a.exr", PAIR)  # another frame, given: the file beside is not read
+    assert frame == PAIR and torch.equal(lf, old)
+    io.write_image(tmp_path / "a.exr", new)  # now the image it records: a whole pair again
+    lf, frame = io.read_light_field(tmp_path / "a.exr")
+    assert frame == PAIR.replace(z=0.5) and torch.equal(lf, new)
+
+
+def test_frame_files_without_a_record_and_shared_frames_still_read(tmp_path):
+    PAIR.save(tmp_path / "old.json")  # as written before, or by hand: taken as it is
+    io.write_image(tmp_path / "old.exr", torch.rand(3, *PAIR.image_shape))
+    assert io.read_light_field(tmp_path / "old.exr")[1] == PAIR
+    png, exr = torch.rand(3, *PAIR.image_shape), torch.rand(3, *PAIR.image_shape)
+    io.write_light_field(tmp_path / "b.png", png, PAIR)
+    io.write_light_field(tmp_path / "b.exr", exr, PAIR)  # b.json is both images' frame: it records both
+    assert sorted(json.loads((tmp_path / "b.json").read_text())["images"]) == ["b.exr", "b.png"]
+    torch.testing.assert_close(io.read_light_field(tmp_path / "b.png")[0], png, atol=0.5 / 255, rtol=0)
+    assert torch.equal(io.read_light_field(tmp_path / "b.exr")[0], exr)
+
+
+@pytest.mark.parametrize("images", [[], {"a.exr": {"size": -1, "sha256": "0" * 64}}, {"a.exr": {"size": 3}},
+                                    {"a.exr": {"size": 3, "sha256": "xyz"}}])
+def test_a_malformed_image_record_is_an_error_naming_the_key_and_file(tmp_path, images):
+    (tmp_path / "a.json").write_text(json.dumps({**PAIR.to_dict(), "images": images}))
+    with pytest.raises(FrameError, match=re.escape(f"{tmp_path / 'a.json'}: key 'images': expected")):
+        Frame.load(tmp_path / "a.json")
