@@ -244,11 +244,15 @@ def file_sha256(path: str | os.PathLike) -> str:
 
 def _images_beside(frame_file: Path) -> dict[str, Any]:
     """The records of the images ``frame_file`` holds that are still beside it (another image sharing the frame:
-    ``NAME.exr`` beside ``NAME.png``); none where it holds none or cannot be read."""
-    try:
-        images = read_json(frame_file, "frame file").get(Frame._IMAGES, {}) if frame_file.is_file() else {}
-    except (FrameError, AttributeError):
+    ``NAME.exr`` beside ``NAME.png``); none where it holds none or is not a frame file."""
+    if not frame_file.is_file():
         return {}
+    try:
+        data = read_json(frame_file, "frame file")
+        Frame.from_dict(data)  # checks the records' form too
+    except FrameError:
+        return {}
+    images = data.get(Frame._IMAGES, {})
     return {name: entry for name, entry in images.items() if (frame_file.parent / name).is_file()}
 
 

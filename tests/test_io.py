@@ -190,3 +190,10 @@ def test_a_malformed_image_record_is_an_error_naming_the_key_and_file(tmp_path, 
     (tmp_path / "a.json").write_text(json.dumps({**PAIR.to_dict(), "images": images}))
     with pytest.raises(FrameError, match=re.escape(f"{tmp_path / 'a.json'}: key 'images': expected")):
         Frame.load(tmp_path / "a.json")
+
+
+def test_a_broken_frame_file_beside_is_replaced_without_its_records(tmp_path):
+    (tmp_path / "c.json").write_text('{"hogels": [3, 2], "images": []}')  # not a frame: nothing of it is kept
+    io.write_light_field(tmp_path / "c.exr", torch.rand(3, *PAIR.image_shape), PAIR)
+    assert sorted(json.loads((tmp_path / "c.json").read_text())["images"]) == ["c.exr"]
+    assert io.read_light_field(tmp_path / "c.exr")[1] == PAIR
