@@ -720,16 +720,18 @@ def test_sigkill_then_sigterm_then_resume_is_byte_identical(tmp_path, capsys):
 
     proc = _start(args)
     _, err = _signal_after_first_record(proc, tmp_path / "out", signal.SIGTERM, already=done)
-    assert proc.returncode == 130 and err.count("\n") == 1 and "Traceback" not in err, err
-    assert err.startswith("lftorch translate-folder: interrupted: translated ")
-    assert not _temporaries(tmp_path / "out")
+    took_over, summary = err.splitlines()  # the killed run's lock, taken over; the one-line summary
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert took_over.startswith(f"{tmp_path / 'out'}: taking over the lock of a run that was killed (pid ")
+    assert summary.startswith("lftorch translate-folder: interrupted: translated ")
+    assert not _temporaries(tmp_path / "out") and not _lock_files(tmp_path / "out")
 
     proc = _start(args)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     assert "failed 0" in out and "skipped 0 " not in out
     assert _digests(tmp_path / "out") == _digests(tmp_path / "reference")  # byte for byte, records included
-    assert not _temporaries(tmp_path / "out")
+    assert not _temporaries(tmp_path / "out") and "taking over" not in err  # the SIGTERM'd run released it
 
 
 # ------------------------------------------------------------------------------ formats that change values
@@ -1359,6 +1361,21 @@ def test_an_unwritable_kernel_cache_stops_the_build_and_is_told_once(tiny_kernel
             warnings.simplefilter("error")  # told once: later loads take the torch path quietly, building nothing
             assert build.load("tiny") is None
         assert len(compiled) <= 1
+
+
+def test_a_full_cache_still_loads_the_libraries_it_holds(tiny_kernel, tmp_path, monkeypatch):
+    build = tiny_kernel
+    (tmp_path / "kernels" / "held.cpp").write_text('extern "C" int lftorch_answer() { return 7; }\n')
+    with _tmpfs(tmp_path / "disk", size="256k") as disk:
+        monkeypatch.setenv("LFTORCH_CACHE", str(disk))
+        assert build.load("held").lftorch_answer() == 7  # built while there was room
+        _fill(disk, leave=0)
+        with pytest.warns(build.KernelUnavailableWarning, match="No space left on device"):
+            assert build.load("tiny") is None
+        build.load.cache_clear()
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert build.load("held").lftorch_answer() == 7 and build.load("tiny") is None
 
 
 def test_every_kernel_door_takes_its_torch_path_under_an_unwritable_cache(tmp_path, monkeypatch):

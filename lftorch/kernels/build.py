@@ -27,7 +27,7 @@ forbidden folder: ``ENOTDIR``/``EEXIST``, ``ENOSPC``, ``EDQUOT``, ``EROFS``, ``E
 operations or in the compiler's report) is no reason to try the next vector path, which would fail the same way
 after as long a build: it stops the build at once and is reported once per process and cache folder, naming the
 folder, the reason and the fix (``LFTORCH_CACHE=...``); every kernel then takes its torch path without building
-(libraries already in the cache still load).
+(libraries already intact in the cache still load).
 """
 
 from __future__ import annotations
@@ -268,13 +268,16 @@ def _key(source: Path, version: str, flags: tuple[str, ...]) -> str:
 
 def _library_file(name: str, source: Path, compiler: str, version: str, flags: tuple[str, ...], path: str) -> Path:
     """The verified library of ``source`` for these flags: the cached one where intact, else a fresh build (into a
-    name of this user's own where the shared one belongs to someone else)."""
+    name of this user's own where the shared one belongs to someone else; none where the cache was found
+    unwritable before: :class:`_CacheUnwritable` again)."""
     key = _key(source, version, flags)
     shared = cache_dir() / f"{name}-{path}-{key}.so"
     private = shared.with_name(f"{name}-{path}-{key}-u{os.getuid()}.so")
     for target in (shared, private):
         if _intact(target):
             return target
+    if shared.parent in _unwritable:
+        raise _CacheUnwritable(_unwritable[shared.parent])
     target = private if (shared.exists() and not _ours(shared)) else shared
     _compile(source, compiler, flags, target, f"{name}, {path}")
     if not _intact(target):
@@ -292,8 +295,6 @@ def load(name: str, path: str | None = None) -> ctypes.CDLL | None:
     source = Path(__file__).with_name(f"{name}.cpp")
     compiler = _compiler()
     cache = cache_dir()
-    if cache in _unwritable:  # told once already: the torch paths, without another build that would fail
-        return None
     try:
         wanted = path or vector_path()
         if wanted not in runnable_paths():
@@ -301,7 +302,8 @@ def load(name: str, path: str | None = None) -> ctypes.CDLL | None:
         if compiler is None:
             raise RuntimeError("no C++ compiler found (tried $CXX, c++, g++, clang++)")
         version = subprocess.run([compiler, "--version"], capture_output=True, text=True, timeout=60).stdout
-        _check_cache(cache)
+        if cache not in _unwritable:
+            _check_cache(cache)
         # the path asked for, then (where it does not build, as with an assembler that lacks AVX-512) those below
         tries = [wanted] if path else list(PATHS)[list(PATHS).index(wanted):]
         for attempt in tries:
@@ -316,6 +318,8 @@ def load(name: str, path: str | None = None) -> ctypes.CDLL | None:
                 error = exc
         raise error
     except _CacheUnwritable as exc:
+        if cache in _unwritable:  # told once already: the torch paths, without another build that would fail
+            return None
         _unwritable[cache] = str(exc)
         warnings.warn(KernelUnavailableWarning(
             f"lftorch's C++ kernels are unavailable: {exc}. Using the torch paths meanwhile (same results, "
