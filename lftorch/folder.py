@@ -9,8 +9,8 @@ the rest through a :class:`~torch.utils.data.DataLoader` (``workers`` processes)
 - **Nothing lost**: every write is verified and atomic (:mod:`lftorch.io`); a failed one leaves the previous
   file as it was. Temporary files of a killed run are removed by the next run into the same folder.
 - **One run per output folder**: while a run writes ``out_dir`` it holds a lock there (:func:`folder_lock`,
-  ``out_dir/.lftorch-lock``); a second run into it stops saying so, or waits (``wait``); the ranks of one
-  torchrun launch share it.
+  ``out_dir/.lftorch-lock``, removed when the run ends however it ends; a killed run's is taken over, saying
+  whose); a second run into it stops saying so, or waits (``wait``); the ranks of one torchrun launch share it.
 - **Inputs are sacred**: ``out_dir`` may not be ``in_dir``; an output folder inside ``in_dir`` is never read
   from, nor is any image under ``in_dir`` with a record beside it (an earlier run's output); an output, frame or
   record that would replace an input image or frame file (by name after resolving links, or by inode) fails that
