@@ -27,8 +27,8 @@ the rest through a :class:`~torch.utils.data.DataLoader` (``workers`` processes)
   moved, the source is hashed and compared with the SHA-256 recorded, so a chmod or a move costs one read of
   that file, never a translation, and a changed source is always redone. Hashing every source on every resume
   instead would read the whole input folder each time (on 181 real PNGs, 38 MB: 33 ms hashed from the page
-  cache against 0.7 ms of stats, a disk's read time cold); a record's hash is taken as its source is queued,
-  just before the load reads the same file (3% of the PNG decode).
+  cache against 0.7 ms of stats, a disk's read time cold); a record's hash is taken by the loader just before
+  it reads the same file (2 to 6% of the decode, on real integral images in PNG and EXR).
 - **Precision**: the output's pixel format follows the input's (:func:`lftorch.io.output_format`) unless
   ``format`` is given; values it cannot hold fail that file unless ``clip``.
 - **One bad file never stops the others**: it is reported, with its reason, and the others finish. A file whose
@@ -42,7 +42,6 @@ belongs to exactly one rank.
 from __future__ import annotations
 
 import contextlib
-import functools
 import json
 import os
 import signal
@@ -314,7 +313,8 @@ def _output_for(path: Path, in_dir: Path, out_dir: Path, ext: str | None) -> Pat
 
 
 def _record(source: Path, src: Frame, dst: Frame, mode: str, fmt: str, clip: bool) -> dict[str, Any]:
-    """What makes an output (its record without the output's own size and hash)."""
+    """What makes an output: its record without the output's own size and hash, nor (added where it is written) the
+    source's hash."""
     from . import __version__
 
     st = os.stat(source)
@@ -365,8 +365,9 @@ def _write(target: Path, lf: torch.Tensor, dst: Frame, record: dict[str, Any], l
 
 
 class _Loading(Dataset):
-    """Items ``indices`` of a :class:`LightFieldFolder`; any failure to load one is an error item, never an
-    exception that stops the loader (a worker's exception would end the whole pass)."""
+    """Items ``indices`` of a :class:`LightFieldFolder`, each with its source file's ``sha256``; any failure to load
+    one is an error item, never an exception that stops the loader (a worker's exception would end the whole
+    pass)."""
 
     def __init__(self, folder: LightFieldFolder, indices: list[int]):
         self.folder, self.indices = folder, indices
@@ -377,7 +378,10 @@ class _Loading(Dataset):
     def __getitem__(self, k: int) -> dict[str, Any]:
         index = self.indices[k]
         try:
-            return self.folder[index]
+            # the source's hash for its record, taken before the load reads it: a change after it shows on the next
+            # resume (in the loader's workers, right before the read, which then finds the file in the page cache)
+            digest = _sha256(self.folder.files[index])
+            return {**self.folder[index], "sha256": digest}
         except Exception as exc:  # noqa: BLE001 - reported per file, the others go on
             return {"path": str(self.folder.files[index]), "error": f"{type(exc).__name__}: {exc}"}
 
@@ -492,10 +496,7 @@ def _run(dataset: LightFieldFolder, mine: list[int], in_dir: Path, out_dir: Path
             io.check_lossless(target, lossy)
             fmt = format or io.output_format(target, like=io.image_format(source))
             record = _record(source, src, dst, mode, fmt, clip)
-            digest = functools.cache(lambda source=source: _sha256(source))
-            state = _state(target, record, dst, digest)
-            if state != "done":  # hashed before the load reads it: a change after this shows on the next resume
-                record["source"]["sha256"] = digest()
+            state = _state(target, record, dst, lambda source=source: _sha256(source))
         except Exception as exc:  # noqa: BLE001 - reported per file, the others go on
             report.failed[str(source)] = str(exc)
             continue
@@ -546,7 +547,8 @@ def _translate_group(group: list[dict], src: Frame, dst: Frame, mode: str,
                                            f"the output would be all zeros, not written")
             continue
         try:
-            _write(target, lf, dst, record, lossy, targets)
+            _write(target, lf, dst, {**record, "source": {**record["source"], "sha256": item["sha256"]}}, lossy,
+                   targets)
         except Exception as exc:  # noqa: BLE001 - reported per file, the others go on
             report.failed[item["path"]] = str(exc)
             continue

@@ -414,7 +414,7 @@ def test_resume_knows_a_source_by_its_content_not_its_mtime(tmp_path, capsys, mo
     hashed.clear()
     assert _cli(*args) == 0
     assert "translated 1, skipped 2 (already done), failed 0; 1 of the translated replaced" in capsys.readouterr().out
-    assert hashed.count("in") == 2  # the two whose ctime moved, each once
+    assert hashed.count("in") == 3  # the two whose ctime moved, to compare; the changed one for its new record
     lf, src = io.read_light_field(sources[1])
     torch.testing.assert_close(io.read_image(tmp_path / "out" / "lf01.pfm"), translate(lf, src, DST), atol=0,
                                rtol=0)
