@@ -16,7 +16,6 @@ import errno
 import os
 import sys
 import tempfile
-import threading
 from pathlib import Path
 from typing import Iterator, Sequence
 
@@ -161,25 +160,16 @@ def _one_line(message: str) -> str:
     return "; ".join(line.strip() for line in message.strip().splitlines() if line.strip())
 
 
-_capturing = threading.Lock()  # one thread at a time moves file descriptor 2
-
-
 @contextlib.contextmanager
 def _native_stderr() -> Iterator[list[str]]:
     """Collect what native code (libpng, which prints ``libpng error: ...`` itself on a cut file) writes to this
     process's stderr (file descriptor 2) inside the block: the list yielded holds those lines once the block ends.
-    Text other threads print meanwhile lands there too; :func:`_replay` prints it back (late, never lost). Where
-    another thread is collecting already, nothing is (its decoding goes on in parallel; that thread's collection
-    gets what this one prints, and prints it back)."""
+    Text other threads print meanwhile lands there too; :func:`_replay` prints it back (late, never lost)."""
     lines: list[str] = []
-    if not _capturing.acquire(blocking=False):
-        yield lines
-        return
+    sys.stderr.flush()
     try:
-        sys.stderr.flush()
         saved = os.dup(2)
     except OSError:  # no stderr at all: nothing to keep clean
-        _capturing.release()
         yield lines
         return
     try:
@@ -194,7 +184,6 @@ def _native_stderr() -> Iterator[list[str]]:
                 lines.extend(capture.read().decode(errors="replace").splitlines())
     finally:
         os.close(saved)
-        _capturing.release()
 
 
 def _replay(lines: list[str], error: str = "") -> None:

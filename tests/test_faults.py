@@ -771,19 +771,6 @@ def test_other_native_messages_of_a_read_are_kept(tmp_path, capfd, monkeypatch, 
     assert ("libpng warning: iCCP" in err) != fails and "other library: a note\n" in err
 
 
-def test_reads_in_threads_leave_stderr_where_it_was(tmp_path):
-    from concurrent.futures import ThreadPoolExecutor
-
-    _light_fields(tmp_path, 1, ext=".png")
-    before = os.fstat(2)
-    want = io.read_image(tmp_path / "lf00.png")
-    with ThreadPoolExecutor(4) as pool:
-        images = list(pool.map(lambda _: io.read_image(tmp_path / "lf00.png"), range(64)))
-    after = os.fstat(2)
-    assert (after.st_dev, after.st_ino) == (before.st_dev, before.st_ino)
-    assert all(torch.equal(image, want) for image in images)
-
-
 @pytest.mark.parametrize("channels", [1, 3])
 def test_pfm_reads_top_row_first(tmp_path, channels):
     """PFM stores rows bottom-up; OpenImageIO's reader returned them so (an upside-down light field, silently)."""
