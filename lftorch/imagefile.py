@@ -14,7 +14,6 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
-import sys
 import tempfile
 from pathlib import Path
 from typing import Iterator, Sequence
@@ -160,42 +159,6 @@ def _one_line(message: str) -> str:
     return "; ".join(line.strip() for line in message.strip().splitlines() if line.strip())
 
 
-@contextlib.contextmanager
-def _native_stderr() -> Iterator[list[str]]:
-    """Collect what native code (libpng, which prints ``libpng error: ...`` itself on a cut file) writes to this
-    process's stderr (file descriptor 2) inside the block: the list yielded holds those lines once the block ends.
-    Text other threads print meanwhile lands there too; :func:`_replay` prints it back (late, never lost)."""
-    lines: list[str] = []
-    sys.stderr.flush()
-    try:
-        saved = os.dup(2)
-    except OSError:  # no stderr at all: nothing to keep clean
-        yield lines
-        return
-    try:
-        with tempfile.TemporaryFile() as capture:
-            os.dup2(capture.fileno(), 2)
-            try:
-                yield lines
-            finally:
-                sys.stderr.flush()
-                os.dup2(saved, 2)
-                capture.seek(0)
-                lines.extend(capture.read().decode(errors="replace").splitlines())
-    finally:
-        os.close(saved)
-
-
-def _replay(lines: list[str], error: str = "") -> None:
-    """Print back the lines :func:`_native_stderr` collected, except those that only repeat ``error`` (the reason a
-    read failed, which lftorch's own error gives): a warning of a good read is shown, never hidden."""
-    said = _one_line(error)
-    kept = [line for line in lines if not (said and line.strip() and
-                                          line.split(": ", 1)[-1].strip() in said and line.startswith("libpng "))]
-    if kept:
-        os.write(2, ("\n".join(kept) + "\n").encode(errors="replace"))
-
-
 def _open(name: str):
     """OpenImageIO's reader of ``name`` (or ``None``), alpha kept as stored: by default OpenImageIO multiplies a PNG's
     or TIFF's fourth channel into the colours on reading (and divides on writing), which changes the values."""
@@ -211,33 +174,24 @@ def read_pixels(path: str | os.PathLike) -> np.ndarray:
     Raises:
         OSError: the file is missing or OpenImageIO cannot decode it; the message names the file.
     """
+    oiio = _oiio()
     _check_image_file(path)
     if _is_pfm(path):  # OpenImageIO's PFM reader returns the rows bottom-up and ignores the scale
         image = read_pfm(path)
         return image[:, :, None] if image.ndim == 2 else np.ascontiguousarray(image.transpose(1, 2, 0))
-    with _utf8_name(path) as name, _native_stderr() as printed:
-        pixels, error = _decode(name)
-    _replay(printed, error)  # (after the block: printed is filled once it ends)
-    if error:
-        raise OSError(f"{os.fspath(path)}: {error}")
+    with _utf8_name(path) as name:
+        image = _open(name)
+        if image is None:
+            raise OSError(f"{os.fspath(path)}: cannot open image: {_one_line(oiio.geterror())}")
+        try:
+            pixels = image.read_image(format="float")
+            error = image.geterror()
+        finally:
+            image.close()
+    if pixels is None or error:
+        raise OSError(f"{os.fspath(path)}: cannot read image: {_one_line(error) or 'no pixels'}")
     pixels = np.asarray(pixels, dtype=np.float32)
     return pixels[:, :, None] if pixels.ndim == 2 else pixels
-
-
-def _decode(name: str) -> tuple[np.ndarray | None, str]:
-    """``(pixels, "")`` of the image file ``name`` as float, or ``(None, what went wrong)``."""
-    oiio = _oiio()
-    image = _open(name)
-    if image is None:
-        return None, f"cannot open image: {_one_line(oiio.geterror())}"
-    try:
-        pixels = image.read_image(format="float")
-        error = image.geterror()
-    finally:
-        image.close()
-    if pixels is None or error:
-        return None, f"cannot read image: {_one_line(error) or 'no pixels'}"
-    return pixels, ""
 
 
 def _is_pfm(path: str | os.PathLike) -> bool:
@@ -326,9 +280,7 @@ def write_pixels(path: str | os.PathLike, pixels: np.ndarray, *, format: str | N
         # and some report an error after a good write (TIFF: "failed TIFFWriteCustomDirectory() of the Exif data",
         # every time): a file is kept only if it reads back as exactly the pixels written.
         exact = Path(path).suffix.lower() not in LOSSY  # lossy=True accepts changed values (and GIF's alpha)
-        with _native_stderr() as printed:  # libpng prints its reason for a cut file: the error below gives it
-            back = _read_back(name, pixels, fmt, exact=exact) if ok else "not written"
-        _replay(printed, back or "")
+        back = _read_back(name, pixels, fmt, exact=exact) if ok else "not written"
         if back is not None:
             raise _write_failure(path, tmp, error or back)
         if exact and channels is not None and (kept := channel_names(name)) != tuple(channels):
@@ -355,8 +307,7 @@ def _read_back(name: str, pixels: np.ndarray, fmt: str, exact: bool = True) -> s
         image.close()
     oiio.geterror()
     if back is None or error:
-        reason = f": {_one_line(error)}" if error else ""
-        return f"the written file does not read back ({os.path.getsize(name)} bytes{reason})"
+        return f"the written file does not read back ({os.path.getsize(name)} bytes)"
     back = np.asarray(back)
     if back.shape[:2] != pixels.shape[:2] or (exact and (back.size != pixels.size or not np.array_equal(
             back.reshape(pixels.shape), pixels, equal_nan=pixels.dtype.kind == "f"))):

@@ -737,38 +737,19 @@ def test_sigkill_then_sigterm_then_resume_is_byte_identical(tmp_path, capsys):
 # ------------------------------------------------------------------------------ formats that change values
 
 
-def test_a_cut_png_is_one_clean_line_not_libpngs_too(tmp_path, capfd):
-    """Was: libpng's own "libpng error: IDAT: ..." on stderr before lftorch's error (it prints it itself)."""
+def test_a_cut_png_is_a_clean_error_naming_it(tmp_path, capfd):
+    """A cut PNG: lftorch's error names the file (libpng may print its own line before it: native code's stderr is
+    left alone, since collecting file descriptor 2 would also hold back other threads' output, progress bars among
+    it, and lose it on a crash)."""
     _light_fields(tmp_path, 1, ext=".png")
     data = (tmp_path / "lf00.png").read_bytes()
     (tmp_path / "lf00.png").write_bytes(data[:len(data) // 2])
     SMALL.save(tmp_path / "lf00.json")  # a frame written otherwise, recording no image: the decoder finds the cut
     capfd.readouterr()
     assert _cli("translate", tmp_path / "lf00.png", "--dst", tmp_path / "lf00.json", "-o", tmp_path / "o.png") == 2
-    err = capfd.readouterr().err
-    assert err.count("\n") == 1 and err.startswith(f"lftorch translate: error: {tmp_path / 'lf00.png'}: cannot read")
-    assert "hit end of file" in err  # libpng's reason, as the error's detail
-
-
-@pytest.mark.parametrize("fails", [False, True])
-def test_other_native_messages_of_a_read_are_kept(tmp_path, capfd, monkeypatch, fails):
-    """Only libpng's repeat of the reason the read failed is held back: anything else printed is shown."""
-    _light_fields(tmp_path, 1, ext=".png")
-    real = imagefile._decode
-
-    def noisy(name):
-        os.write(2, b"libpng warning: iCCP: known incorrect sRGB profile\nother library: a note\n")
-        return (None, "cannot read image: PNG read error: iCCP: known incorrect sRGB profile") if fails else real(name)
-
-    monkeypatch.setattr(imagefile, "_decode", noisy)
-    capfd.readouterr()
-    if fails:
-        with pytest.raises(OSError, match="known incorrect sRGB profile"):
-            io.read_image(tmp_path / "lf00.png")
-    else:
-        assert io.read_image(tmp_path / "lf00.png").shape == (3, *SMALL.image_shape)
-    err = capfd.readouterr().err
-    assert ("libpng warning: iCCP" in err) != fails and "other library: a note\n" in err
+    err = capfd.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(f"lftorch translate: error: {tmp_path / 'lf00.png'}: cannot read")
+    assert not (tmp_path / "o.png").exists()
 
 
 @pytest.mark.parametrize("channels", [1, 3])
