@@ -1,6 +1,7 @@
 """The gather's tables built in C++ from each step's affine terms (maps.built_offsets, gather.cpp's
 lftorch_gather_tables) are the numpy walk's (maps.table_offsets over IndexMap.tables) bit for bit: every kind of
-step before and after a refocus of each mode, strides 1-3, odd sizes, square and not, batches of 5, 1 and 0."""
+step before and after a refocus of each mode, on integral images of column strides 1-3 and on sources of other
+(hogel, direction) strides (hogel-major, and arbitrary), odd sizes, square and not, batches of 5, 1 and 0."""
 
 import itertools
 
@@ -58,6 +59,16 @@ def _chain(batch, before, mode, after, square, seed=0):
     return index
 
 
+def _integral(directions, col, row):
+    """The (hogel, direction) strides per axis of an integral image of ``directions`` whose columns and rows lie
+    ``col`` and ``row`` elements apart."""
+    return (directions[0] * col, col), (directions[1] * row, row)
+
+
+# an integral image of 6 × 6 hogels of 3 × 3 directions (the small maps below)
+SMALL = _integral((3, 3), 1, 18)
+
+
 def _same(built, walked):
     for name in ("offset", "weight", "label", "axis"):
         for mine, theirs in zip(getattr(built, name), getattr(walked, name)):
@@ -72,8 +83,11 @@ def _same(built, walked):
 
 @pytest.mark.parametrize("before, mode, after", list(itertools.product(BEFORE, MODES, AFTER)))
 def test_tables_built_from_the_affine_terms_are_the_walk_s_bit_for_bit(before, mode, after):
-    for square, batch, strides in ((True, 5, (1, 75)), (False, 5, (3, 7 * 75)), (True, 1, (2, 150)),
-                                   (False, 0, (1, 75))):
+    hogel_major = {True: ((25, 1), (15 * 25, 5)), False: ((15, 1), (15 * 15, 5))}  # (C, Ny, Nx, Ay, Ax) memory
+    for square, batch, strides in ((True, 5, _integral((5, 5), 1, 75)), (False, 5, _integral((5, 3), 3, 7 * 75)),
+                                   (True, 1, _integral((5, 5), 2, 150)), (False, 0, _integral((5, 3), 1, 75)),
+                                   (True, 5, hogel_major[True]), (False, 5, hogel_major[False]),
+                                   (False, 5, ((7, 2), (1000, 3)))):
         index = _chain(batch, before, mode, after, square)
         built = maps.built_offsets(index, strides)
         assert built is not None
@@ -87,26 +101,26 @@ def test_the_built_tables_prune_taps_that_weigh_nothing_as_the_walk_does():
     the lines shifted in from outside)."""
     whole = maps.IndexMap.identity(3, (6, 6), (3, 3)).then(maps.Shift((6, 6), (3, 3), np.array([0.0, 1.0, -2.0]),
                                                                       "bilinear"))
-    built = maps.built_offsets(whole, (1, 18))
+    built = maps.built_offsets(whole, SMALL)
     assert built.offset[0].shape[-1] == 1 and set(np.unique(built.weight[0])) == {0.0, 1.0}
-    _same(built, maps.table_offsets(whole, (1, 18)))
+    _same(built, maps.table_offsets(whole, SMALL))
 
 
 def test_the_builder_refuses_what_it_cannot_read_naming_it():
     index = maps.IndexMap.identity(2, (6, 6), (3, 3))
     with pytest.raises(ValueError, match="2 finite shifts"):
-        maps.built_offsets(index.then(maps.Shift((6, 6), (3, 3), np.array([0.5, np.nan]), "bilinear")), (1, 18))
+        maps.built_offsets(index.then(maps.Shift((6, 6), (3, 3), np.array([0.5, np.nan]), "bilinear")), SMALL)
     step = FN.d4_step(2, (6, 6), (3, 3), np.zeros(2, bool), np.ones((2, 2), bool))
     bad = maps.Step(step.hogels, step.directions, step.swap, step.p0, step.p1, step.q0, step.q1, step.taps[:1],
                     step.weights[:1], step.label)
     with pytest.raises(ValueError, match="taps and weights"):
-        maps.built_offsets(index.then(bad), (1, 18))
+        maps.built_offsets(index.then(bad), SMALL)
     with pytest.raises(ValueError, match="refocus's mode must be one of .* got 'Bilinear'"):  # (a KeyError before)
         maps.Shift((6, 6), (3, 3), np.array([0.5, 0.5]), "Bilinear")
     past = maps.Step(step.hogels, step.directions, step.swap, step.p0 + 1, step.p1, step.q0, step.q1, step.taps,
                      step.weights, step.label)  # hogel 6 of 6
     with pytest.raises(ValueError, match="reads outside the source"):
-        maps.built_offsets(index.then(past), (1, 18))
+        maps.built_offsets(index.then(past), SMALL)
 
 
 def test_chains_the_builder_does_not_take_are_walked_in_numpy():
@@ -114,7 +128,7 @@ def test_chains_the_builder_does_not_take_are_walked_in_numpy():
     once = maps.IndexMap.identity(2, (6, 6), (3, 3)).then(maps.Shift((6, 6), (3, 3), np.array([0.5, -0.7]),
                                                                      "bilinear"))
     twice = once.then(once.steps[0])
-    assert maps.built_offsets(twice, (1, 18)) is None and maps.built_offsets(once, (1, 18)) is not None
+    assert maps.built_offsets(twice, SMALL) is None and maps.built_offsets(once, SMALL) is not None
     source = torch.rand(2, 1, 18, 18, dtype=torch.float64)
     torch.testing.assert_close(maps.gather(source, twice), maps.gather(maps.gather(source, once), once),
                                atol=1e-12, rtol=0)
@@ -137,4 +151,5 @@ def test_a_run_of_mirrors_transposes_and_turns_composed_as_integers_gives_the_st
         pending = pending.turned(frame, swap, reverse, [None] * batch)
     composed = pending.then(frame, FN.views_step(batch, hogels, directions, directions, 0, 0), [None] * batch).index
     index = index.then(FN.views_step(batch, hogels, directions, directions, 0, 0))
-    _same(maps.table_offsets(composed, (1, 15)), maps.table_offsets(index, (1, 15)))
+    strides = _integral(directions, 1, 15)
+    _same(maps.table_offsets(composed, strides), maps.table_offsets(index, strides))

@@ -56,6 +56,7 @@ from ..translation import translate as _translate_lf
 from . import functional as FN
 from .functional import Frames, _mirrored, _transposed, rot90_ops
 from .maps import IndexMap, Shift, Step, gather, gather_maps, gather_valid
+from .source import check_split, hogel_major
 
 __all__ = [
     "LightFieldAugmentation",
@@ -70,6 +71,7 @@ __all__ = [
     "RandomAngularCrop",
     "AngularStride",
     "RandomGreyMix",
+    "hogel_major",
     "disparity",
     "disparity_shift",
     "translated_disparity",
@@ -108,7 +110,7 @@ class _Batch:
     through ``index`` (the ops composed so far, ``None``: nothing pending), the affine change of the disparities
     still to apply (times ``scale``, then plus ``offset``, per sample), and the output's frames."""
 
-    source: Tensor  # (B, C, H, W)
+    source: Tensor  # (B, C, H, W); or (B, C, Ny, Ay, Nx, Ax), read only through a pending ``index``
     valid: Optional[Tensor]  # (B, 1, H, W): 1 where a ray has data; None: everywhere
     disparity: Optional[Tensor]  # (B, 1, Ny, Nx)
     mask: Optional[Tensor]  # (B, 1, Ny, Nx); None: all ones
@@ -962,7 +964,11 @@ class LightFieldAugmentation(nn.Module):
 
     Call it as ``aug(lf, disparity=None, mask=None, params=None)``:
 
-    - ``lf``: integral images ``(B, C, Ny·Ay, Nx·Ax)`` of the first op's frame;
+    - ``lf``: integral images ``(B, C, Ny·Ay, Nx·Ax)`` of the first op's frame, or the same light fields as
+      ``(B, C, Ny, Ay, Nx, Ax)`` with any strides (:mod:`lftorch.augment.source`): :func:`hogel_major`'s view of
+      hogel-major memory is read fastest by the gather (a scale by stride reads only the hogels it keeps). Every
+      pipeline takes it; where the first op is not one the gather applies (a translation, a kornia intensity op)
+      the source is first gathered into integral images (one copy, as that op's own output would be);
     - ``disparity``: the centre view's disparity ``(B, 1, Ny, Nx)`` (see the module docstring), optional;
     - ``mask``: ``(B, 1, Ny, Nx)``, 1 where the disparity is valid; all ones if not given;
     - ``params``: the list ``aug.params`` of an earlier call on a batch of the same size, to replay it exactly.
@@ -1021,16 +1027,22 @@ class LightFieldAugmentation(nn.Module):
 
     def forward(self, lf: Tensor, *, disparity: Optional[Tensor] = None, mask: Optional[Tensor] = None,
                 params: Optional[List[Dict[str, Tensor]]] = None) -> Dict[str, Any]:
-        if lf.ndim != 4:
-            raise ValueError(f"LightFieldAugmentation: lf must be (B, C, H, W), got shape {tuple(lf.shape)}")
-        _check_shape("LightFieldAugmentation", lf, self.frame)
+        if lf.ndim == 6:
+            check_split("LightFieldAugmentation", lf, self.frame)
+        elif lf.ndim == 4:
+            _check_shape("LightFieldAugmentation", lf, self.frame)
+        else:
+            raise ValueError(f"LightFieldAugmentation: lf must be (B, C, H, W) or (B, C, Ny, Ay, Nx, Ax), got shape "
+                             f"{tuple(lf.shape)}")
         batch_size = lf.shape[0]
         for name, value in (("disparity", disparity), ("mask", mask)):
             if value is not None:
                 self._check_map(name, value, batch_size)
         if params is not None and len(params) != len(self.ops):
             raise ValueError(f"LightFieldAugmentation: params holds {len(params)} entries for {len(self.ops)} ops")
-        batch = _Batch(lf, None, disparity, mask, Frames(self.frame, batch_size))
+        # a 6-D source is only ever read through a map (the identity until an op re-indexes it)
+        pending = IndexMap.identity(batch_size, self.frame.hogels, self.frame.directions) if lf.ndim == 6 else None
+        batch = _Batch(lf, None, disparity, mask, Frames(self.frame, batch_size), pending)
         used = []
         for k, op in enumerate(self.ops):
             given = None if params is None else params[k]

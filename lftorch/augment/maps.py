@@ -19,7 +19,9 @@ found by walking the chain backwards from the output (:meth:`IndexMap.tables`): 
 line ``i·A + j`` as a few source lines with weights, a table of the output's size, never the source's. Where the C++
 kernel is built, the same tables (:class:`Offsets`, in elements of the source) come from its table builder instead,
 computed from each step's affine terms and the refocus's shifts (:func:`built_offsets`, bit for bit the walk's, see
-the tests; a chain of more than one refocus is walked). :func:`gather` applies them to a batch in one pass: the C++
+the tests; a chain of more than one refocus is walked), on a source of any strides: a hogel stride and a direction
+stride per axis (an integral image's, or any ``(B, C, Ny, Ay, Nx, Ax)`` view's: :mod:`lftorch.augment.source`,
+whose hogel-major layout a scale by stride reads fastest). :func:`gather` applies them to a batch in one pass: the C++
 kernel ``lftorch/kernels/gather.cpp`` where it is built, else ``torch.take`` over the same offsets (the
 straightforward path; the two agree, see the tests). Memory: the output and per-sample tables ``(B, H, T)`` and
 ``(B, W, T)``; nothing the size of the source.
@@ -46,6 +48,8 @@ __all__ = ["IndexMap", "Step", "Shift", "Lines", "Offsets", "table_offsets", "bu
            "gather_maps"]
 
 Pair = Tuple[int, int]
+# a source's element strides per axis (x, then y): (between hogels, between directions)
+Strides = Tuple[Pair, Pair]
 
 
 class Lines(NamedTuple):
@@ -325,13 +329,15 @@ class IndexMap:
         return ValueError(f"index map reads outside the source ({self.source_hogels} hogels, "
                           f"{self.source_directions} directions) along output axis {axis}")
 
-    def offsets(self, strides: Pair) -> "Offsets":
-        """The gather's tables on a source whose columns and rows lie ``strides = (x, y)`` elements apart: built in
-        C++ from the steps' affine terms (:func:`built_offsets`) where the kernel is built and takes the chain,
-        else from :attr:`tables` (:func:`table_offsets`, the straightforward path; the two agree bit for bit, see
-        the tests). Kept per ``strides``."""
+    def offsets(self, strides: Strides) -> "Offsets":
+        """The gather's tables on a source whose hogels and directions lie ``strides = ((hogel, direction) along
+        x, (hogel, direction) along y)`` elements apart (an integral image's ``((Ax·s, s), (Ay·r, r))`` for
+        columns ``s`` and rows ``r`` apart; a hogel-major source's, :func:`lftorch.augment.hogel_major`, any
+        other): built in C++ from the steps' affine terms (:func:`built_offsets`) where the kernel is built and
+        takes the chain, else from :attr:`tables` (:func:`table_offsets`, the straightforward path; the two agree
+        bit for bit, see the tests). Kept per ``strides``."""
         kept = self.__dict__.setdefault("_offsets", {})  # (a frozen dataclass: its fields stay as they are)
-        strides = (int(strides[0]), int(strides[1]))
+        strides = _checked_strides(strides)
         if strides not in kept:
             built = built_offsets(self, strides)
             kept[strides] = built if built is not None else table_offsets(self, strides)
@@ -341,8 +347,8 @@ class IndexMap:
         """Offsets of some strides (weights, validity and labels are those of any): of a contiguous source, where
         none are kept yet."""
         kept = self.__dict__.get("_offsets")
-        return next(iter(kept.values())) if kept else self.offsets((1, self.source_hogels[0] *
-                                                                   self.source_directions[0]))
+        (nx, _), (ax, ay) = self.source_hogels, self.source_directions
+        return next(iter(kept.values())) if kept else self.offsets(((ax, 1), (ay * nx * ax, nx * ax)))
 
     @property
     def weighted(self) -> bool:
@@ -359,8 +365,18 @@ class IndexMap:
         return torch.mul(vy[:, None, :, None], vx[:, None, None, :])
 
 
+def _checked_strides(strides: Strides) -> Strides:
+    """``strides`` as ints, ``((hogel, direction) of x, (hogel, direction) of y)``, or a ValueError naming them."""
+    try:
+        (hx, dx), (hy, dy) = strides
+        return (int(hx), int(dx)), (int(hy), int(dy))
+    except (TypeError, ValueError):
+        raise ValueError(f"a source's strides must be ((hogel, direction) along x, (hogel, direction) along y), "
+                         f"got {strides!r}") from None
+
+
 class Offsets(NamedTuple):
-    """A map's gather tables on a source whose columns and rows lie ``strides = (x, y)`` elements apart, per output
+    """A map's gather tables on a source of ``strides`` (:meth:`IndexMap.offsets`), per output
     axis (0: the columns, 1: the rows; ``N`` hogels and ``A`` directions on it): output line ``l = i·A + j`` of
     sample ``b`` is the sum over ``t`` of ``weight[b, l, t]`` times the source ``offset[b, l, t]`` elements from
     the sample's first; ``valid[b, l]``: whether it has data (``None``: no refocus, all do); output label ``i``
@@ -379,17 +395,23 @@ class Offsets(NamedTuple):
         return tuple((label * stride[axis][:, None])[..., None] for label, axis in zip(self.label, self.axis))
 
 
-def table_offsets(index: IndexMap, strides: Pair) -> Offsets:
-    """:class:`Offsets` from the walked :attr:`IndexMap.tables` (numpy)."""
-    stride = np.asarray(strides, dtype=np.int64)
+def table_offsets(index: IndexMap, strides: Strides) -> Offsets:
+    """:class:`Offsets` from the walked :attr:`IndexMap.tables` (numpy): each source line ``hogel·A + direction``
+    at ``hogel·(hogel stride) + direction·(direction stride)`` of its axis's ``strides``."""
+    stride = np.asarray(_checked_strides(strides), dtype=np.int64)  # (axis, hogel or direction)
+    directions = np.asarray(index.source_directions, dtype=np.int64)
     tables = index.tables
     valid = None if any(t.valid is None for t in tables) else tuple(t.valid for t in tables)
     weighted = any(t.weight.shape[-1] > 1 or bool((t.weight != 1).any()) for t in tables)
-    return Offsets(tuple(t.hogel * stride[t.axis][:, None, None] for t in tables), tuple(t.weight for t in tables),
-                   valid, tuple(t.label for t in tables), tuple(t.axis for t in tables), weighted)
+    offsets = []
+    for t in tables:
+        hogel, direction = np.divmod(t.hogel, directions[t.axis][:, None, None])
+        offsets.append(hogel * stride[t.axis, 0][:, None, None] + direction * stride[t.axis, 1][:, None, None])
+    return Offsets(tuple(offsets), tuple(t.weight for t in tables), valid, tuple(t.label for t in tables),
+                   tuple(t.axis for t in tables), weighted)
 
 
-def built_offsets(index: IndexMap, strides: Pair) -> Optional[Offsets]:
+def built_offsets(index: IndexMap, strides: Strides) -> Optional[Offsets]:
     """:class:`Offsets` built by the C++ kernel (gather.cpp's ``lftorch_gather_tables``) from the affine terms of
     a chain of at most a step, a refocus and a step (as :meth:`IndexMap.then` composes them); ``None`` where the
     kernel is not built or the chain is another (more than one refocus, steps left uncomposed)."""
@@ -415,7 +437,9 @@ def built_offsets(index: IndexMap, strides: Pair) -> Optional[Offsets]:
         call.shift_hogels[:], call.shift_directions[:] = shift.hogels, shift.directions
     call.band_slack, call.cubic_a = BAND_SLACK, CUBIC_A
     call.source_hogels[:], call.source_directions[:] = index.source_hogels, index.source_directions
-    call.hogels[:], call.directions[:], call.stride[:] = index.hogels, index.directions, strides
+    (hx, dx), (hy, dy) = _checked_strides(strides)
+    call.hogels[:], call.directions[:] = index.hogels, index.directions
+    call.hogel_stride[:], call.direction_stride[:] = (hx, hy), (dx, dy)
     call.taps = terms[0].taps * terms[1].taps * (TAPS_PER_AXIS[shift.mode] if shift is not None else 1)
     lines = [n * a for n, a in zip(index.hogels, index.directions)]  # per sample and output axis
     (*offset, label_x, label_y, axis_x, axis_y), ints = _carved(
@@ -466,22 +490,29 @@ def _step_terms(step: Optional[Step], batch: int, keep: list) -> "_StepTerms":
 
 def _offsets(t: Tensor, index: IndexMap, per_direction: bool = True):
     """``(base (B,), row offsets (B, R, Tr), row weights, column offsets (B, Q, Tc), column weights, valid)`` of
-    ``index`` on ``t``, in elements of ``t``'s storage from its first element (numpy, int64 and float64; label
-    tables have one tap and no weights: ``None``); ``valid``: :attr:`Offsets.valid` (``None`` for labels)."""
-    strides = (t.stride(3), t.stride(2))
+    ``index`` on ``t`` (a source :func:`gather` takes), in elements of ``t``'s storage from its first element
+    (numpy, int64 and float64; label tables have one tap and no weights: ``None``); ``valid``:
+    :attr:`Offsets.valid` (``None`` for labels)."""
     base = np.arange(index.batch, dtype=np.int64) * t.stride(0)
     if not per_direction:
-        col, row = index._any_offsets().labels(strides)
+        col, row = index._any_offsets().labels((t.stride(3), t.stride(2)))
         return base, row, None, col, None, None
+    if t.ndim == 6:  # (B, C, Ny, Ay, Nx, Ax)
+        strides = ((t.stride(4), t.stride(5)), (t.stride(2), t.stride(3)))
+    else:  # (B, C, Ny·Ay, Nx·Ax): a hogel is Ax columns, Ay rows
+        (ax, ay) = index.source_directions
+        strides = ((ax * t.stride(3), t.stride(3)), (ay * t.stride(2), t.stride(2)))
     tables = index.offsets(strides)
     return base, tables.offset[1], tables.weight[1], tables.offset[0], tables.weight[0], tables.valid
 
 
 def gather(t: Tensor, index: IndexMap, per_direction: bool = True) -> Tensor:
-    """Apply ``index`` to ``t``: integral images ``(B, C, Ny·Ay, Nx·Ax)`` of the source (``per_direction``) or
-    hogel-indexed maps ``(B, C, Ny, Nx)`` (labels: their one tap, no weights). Returns a new contiguous tensor
-    ``(B, C, h·ay, w·ax)`` (or ``(B, C, h, w)``) of ``t``'s dtype. ``t`` may be any strided view (an expanded
-    batch of one scene costs nothing)."""
+    """Apply ``index`` to ``t``: the source light fields (``per_direction``), as integral images ``(B, C, Ny·Ay,
+    Nx·Ax)`` or ``(B, C, Ny, Ay, Nx, Ax)`` (hogel y, direction y, hogel x, direction x: the integral image is its
+    ``view``; a hogel-major source, :func:`lftorch.augment.hogel_major`, a permuted one), or hogel-indexed maps
+    ``(B, C, Ny, Nx)`` (labels: their one tap, no weights). Returns a new contiguous tensor ``(B, C, h·ay, w·ax)``
+    (or ``(B, C, h, w)``) of ``t``'s dtype, the same whatever the source's layout. ``t`` may be any strided view
+    (an expanded batch of one scene costs nothing)."""
     return _gather(t, index, per_direction, False)[0]
 
 
@@ -495,9 +526,10 @@ def gather_valid(t: Tensor, index: IndexMap) -> Tuple[Tensor, Optional[Tensor]]:
 def _gather(t: Tensor, index: IndexMap, per_direction: bool, with_valid: bool) -> Tuple[Tensor, Optional[Tensor]]:
     """:func:`gather`, and the map's validity image where ``with_valid`` (else ``None``)."""
     (nx, ny), (ax, ay) = index.source_hogels, index.source_directions
-    shape = (ny * ay, nx * ax) if per_direction else (ny, nx)
-    if t.ndim != 4 or t.shape[0] != index.batch or tuple(t.shape[-2:]) != shape:
-        raise ValueError(f"gather: expected ({index.batch}, C, {shape[0]}, {shape[1]}), got {tuple(t.shape)}")
+    shapes = [(ny * ay, nx * ax), (ny, ay, nx, ax)] if per_direction else [(ny, nx)]
+    if t.ndim < 2 or t.shape[0] != index.batch or tuple(t.shape[2:]) not in shapes:
+        wanted = " or ".join(f"({index.batch}, C, {', '.join(map(str, s))})" for s in shapes)
+        raise ValueError(f"gather: expected {wanted}, got {tuple(t.shape)}")
     base, row, row_w, col, col_w, valid = _offsets(t, index, per_direction)
     valid = valid if with_valid else None
     weighted = per_direction and index.weighted
@@ -515,11 +547,12 @@ def _gather(t: Tensor, index: IndexMap, per_direction: bool, with_valid: bool) -
             arrays = [np.ascontiguousarray(a) for a in needed]
             base_at, row_at, col_at, *weights_at = (a.ctypes.data for a in arrays)
             row_w_at, col_w_at = weights_at or (None, None)
+            col_axis = np.ascontiguousarray(index._any_offsets().axis[0], dtype=np.int64)
             valid_rows, valid_cols = (None, None) if image is None else \
                 (np.ascontiguousarray(v, dtype=np.uint8) for v in (valid[1], valid[0]))
             call = _GatherCall(0, kind, t.element_size(), torch.get_num_threads(), int(fresh or image_fresh),
                                t.data_ptr(), out.data_ptr(), *out.shape, base_at, t.stride(1), row_at, row_w_at,
-                               row.shape[2], col_at, col_w_at, col.shape[2],
+                               row.shape[2], col_at, col_w_at, col.shape[2], col_axis.ctypes.data,
                                *((None, None, None) if image is None else
                                  (image.data_ptr(), valid_rows.ctypes.data, valid_cols.ctypes.data)))
             if invoke(lib.lftorch_gather, call, "lftorch's gather kernel") == 0:
@@ -579,7 +612,8 @@ class _GatherCall(ctypes.Structure):
                 *((n, ctypes.c_int64) for n in ("batch", "channels", "rows", "cols")), ("base", ctypes.c_void_p),
                 ("channel_stride", ctypes.c_int64), ("row_offset", ctypes.c_void_p), ("row_weight", ctypes.c_void_p),
                 ("row_taps", ctypes.c_int64), ("col_offset", ctypes.c_void_p), ("col_weight", ctypes.c_void_p),
-                ("col_taps", ctypes.c_int64), ("valid", ctypes.c_void_p), ("valid_rows", ctypes.c_void_p),
+                ("col_taps", ctypes.c_int64), ("col_axis", ctypes.c_void_p), ("valid", ctypes.c_void_p),
+                ("valid_rows", ctypes.c_void_p),
                 ("valid_cols", ctypes.c_void_p)]
 
 
@@ -597,7 +631,8 @@ class _TablesCall(ctypes.Structure):
                 ("shift", ctypes.c_void_p), ("mode", ctypes.c_int32), ("band_slack", ctypes.c_double),
                 ("cubic_a", ctypes.c_double),
                 *((n, ctypes.c_int64 * 2) for n in ("shift_hogels", "shift_directions", "source_hogels",
-                                                   "source_directions", "hogels", "directions", "stride")),
+                                                   "source_directions", "hogels", "directions", "hogel_stride",
+                                                   "direction_stride")),
                 ("taps", ctypes.c_int64),
                 *((n, ctypes.c_void_p * 2) for n in ("offset", "weight", "valid", "label", "axis")),
                 ("kept", ctypes.c_int64 * 2), ("weighted", ctypes.c_int32), ("outside", ctypes.c_int32)]

@@ -8,16 +8,23 @@
 // one lies inside src. With one tap per axis and no weights it is a plain copy of elements of any size (uint8,
 // float16, float32, float64, ...); with weights (a box filter, a refocus) float32 or float64, accumulated in their
 // own type, as lftorch/kernels/fused.cpp does: each output row first sums its source rows (the row taps) over the
-// source columns the sample reads into a buffer that stays in L1, then takes its column taps from that buffer (four
-// rows at a time, so that each tap's offset and weight are loaded once for the four).
+// source columns the sample reads (its segments, packed) into a buffer that stays in L1, then takes its column taps
+// from that buffer (four rows at a time, so that each tap's offset and weight are loaded once for the four).
+//
+// The source is any strided light field: an integral image, or the (B, C, Ny, Ay, Nx, Ax) view of other memory
+// (lftorch/augment/source.py; the tables carry a hogel and a direction stride per axis). A line's segments are the
+// stretches of it that its samples read, gaps shorter than a cache line read with them (segments_of): one for a
+// window of an integral image; one per hogel read (a hogel's row of directions) on a hogel-major source, so that a
+// scale by stride never reads the hogels it skips.
 //
 // A row of the output is made from one source line per row tap: fast where the columns of a sample lie close
 // together in a source row (a window, a mirror). Where they do not (a transposed or quarter-turned sample, whose
-// output columns are source rows), the kernel makes the transposed rows instead — 16 at a time, into a strip that
+// output columns are source rows: the map says which, col_axis, whatever the source's memory), the kernel makes
+// the transposed rows instead — 16 at a time, into a strip that
 // stays in L1 — and writes them into the output transposed, in 8 × 8 tiles (AVX2 registers for 4-byte elements on
 // the avx2 and avx512 paths of build.py, plain C++ otherwise; streamed past the caches into a large output, a whole
-// 64-byte line of each output row at a time, see stream_bytes). Every line's source segment is prefetched (into L2)
-// four lines ahead. Threads: the output planes (b, c) and the validity planes, taken one at a time by each of the
+// 64-byte line of each output row at a time, see stream_bytes). Every line's source segments are prefetched (into
+// L2) four lines ahead. Threads: the output planes (b, c) and the validity planes, taken one at a time by each of the
 // kept threads (lftorch/kernels/pool.h, see parallel()), a fresh output mapped by all of them first.
 //
 // lftorch_gather_tables builds those tables (offsets and weights per output row and column) from each step's affine
@@ -66,6 +73,10 @@ struct GatherCall {
     const int64_t* col_offset;  // (batch, cols, col_taps)
     const double* col_weight;   // (batch, cols, col_taps), null for a copy
     int64_t col_taps;
+    // (batch,): the source axis each sample's output columns read (1: a transposed or turned sample, made column by
+    // column). From the map, not from the offsets' spans: every memory layout of one source then gets the same
+    // arithmetic, in the same order, and the same output bit for bit
+    const int64_t* col_axis;
     void* valid;                // (batch, 1, rows, cols) of the weighted output's type, or null: not asked for
     const uint8_t* valid_rows;  // (batch, rows): whether an output row has data
     const uint8_t* valid_cols;  // (batch, cols)
@@ -80,9 +91,17 @@ struct Oriented {
     int64_t lines, width, line_taps, taps;
     const int64_t* line_offset;
     std::vector<T> line_weight;  // empty for a copy
-    std::vector<int64_t> sample_offset;  // relative to `lo`, the least of the sample offsets
+    // relative to `lo`, the least of the sample offsets; weighted: positions in the packed segments instead
+    std::vector<int64_t> sample_offset;
     std::vector<T> sample_weight;
     int64_t lo, span;  // the sample offsets lie in [lo, lo + span)
+    // the stretches of [0, span) the samples read (see segments_of): all that is prefetched, and, weighted, summed
+    // into a line's buffer, packed one after the other (`packed` elements in all)
+    struct Segment {
+        int64_t start, length, packed_at;
+    };
+    std::vector<Segment> segments;
+    int64_t packed, segment_length;  // segment_length: of every segment where all have the same, else 0
     // runs of consecutive source elements along a line (step +1: a window, -1: a mirrored one), for a copy
     struct Run {
         int64_t start, length, step;
@@ -90,6 +109,41 @@ struct Oriented {
     std::vector<Run> runs;
     int64_t run_length, run_step;  // of every run where all have the same, else 0
 };
+
+// Gaps between the samples a line reads shorter than this many bytes are read with them (a cache line: skipping less
+// saves no memory traffic). An integral image's samples lie close together, one segment, or a few where a scale by
+// stride skips whole lines of it; a hogel-major source's (lftorch/augment/source.py) are a hogel's row of
+// directions, a hogel (324 bytes for 9 × 9 float32) apart: one segment each, the rest of the hogel never read.
+constexpr int64_t segment_gap_bytes = 64;
+
+// The segments of `o` from its sample offsets (relative to o.lo), and, where `pack`, those offsets moved to their
+// positions in the packed segments.
+template <typename T>
+void segments_of(Oriented<T>& o, bool pack) {
+    std::vector<int64_t> at(o.sample_offset);
+    std::sort(at.begin(), at.end());
+    const int64_t gap = std::max<int64_t>(1, segment_gap_bytes / int64_t(sizeof(T)));
+    o.segments.clear();
+    o.packed = 0;
+    for (size_t k = 0; k < at.size();) {
+        size_t end = k + 1;
+        while (end < at.size() && at[end] - at[end - 1] <= gap) ++end;
+        const int64_t length = at[end - 1] - at[k] + 1;
+        o.segments.push_back({at[k], length, o.packed});
+        o.packed += length;
+        k = end;
+    }
+    o.segment_length = o.segments.empty() ? 0 : o.segments[0].length;
+    for (const auto& seg : o.segments)
+        if (seg.length != o.segment_length) o.segment_length = 0;
+    if (!pack) return;
+    for (auto& v : o.sample_offset) {
+        const auto seg = std::upper_bound(
+            o.segments.begin(), o.segments.end(), v,
+            [](int64_t x, const typename Oriented<T>::Segment& s) { return x < s.start; });
+        v = v - (seg - 1)->start + (seg - 1)->packed_at;
+    }
+}
 
 int64_t range_of(const int64_t* v, int64_t n, int64_t& lo) {
     int64_t hi = v[0];
@@ -105,7 +159,7 @@ void orient(const GatherCall& job, int64_t b, bool weighted, Oriented<T>& o) {
     int64_t row_lo, col_lo;
     const int64_t row_span = range_of(ro, job.rows * job.row_taps, row_lo);
     const int64_t col_span = range_of(co, job.cols * job.col_taps, col_lo);
-    o.transposed = col_span > row_span;
+    o.transposed = job.col_axis[b] != 0;
     const double* rw = weighted ? job.row_weight + b * job.rows * job.row_taps : nullptr;
     const double* cw = weighted ? job.col_weight + b * job.cols * job.col_taps : nullptr;
     const int64_t* along = o.transposed ? ro : co;
@@ -120,6 +174,7 @@ void orient(const GatherCall& job, int64_t b, bool weighted, Oriented<T>& o) {
     const int64_t n = o.width * o.taps;
     o.sample_offset.resize(n);
     for (int64_t k = 0; k < n; ++k) o.sample_offset[k] = along[k] - o.lo;
+    segments_of(o, weighted);
     o.line_weight.clear();
     o.sample_weight.clear();
     if (weighted) {  // (float32 and float64 only)
@@ -145,8 +200,14 @@ void orient(const GatherCall& job, int64_t b, bool weighted, Oriented<T>& o) {
         if (run.length != o.run_length || run.step != o.run_step) o.run_length = o.run_step = 0;
 }
 
-inline void prefetch_segment(const char* from, int64_t bytes) {
-    for (int64_t k = 0; k < bytes; k += 64) __builtin_prefetch(from + k, 0, 1);
+// Prefetches (into L2) every 64-byte line of the segments of `o` on the source line at `line`.
+template <typename E>
+inline void prefetch_segments(const E* line, const Oriented<E>& o) {
+    for (const auto& seg : o.segments) {
+        const uintptr_t first = reinterpret_cast<uintptr_t>(line + seg.start) & ~uintptr_t(63);
+        const uintptr_t last = reinterpret_cast<uintptr_t>(line + seg.start + seg.length);
+        for (uintptr_t at = first; at < last; at += 64) __builtin_prefetch(reinterpret_cast<const void*>(at), 0, 1);
+    }
 }
 
 // Line l of a copy: the runs of the sample, forwards or backwards, into `to` (fresh memory, never the source:
@@ -192,33 +253,52 @@ inline void copy_line(const E* __restrict__ line, E* __restrict__ to, const Orie
 }
 
 // Lines l0 … l0 + count - 1 of a weighted gather (count <= 4), into `to`, `pitch` apart: each line's source lines
-// summed with their weights over the sample's segment into its buffer, then each output sample the weighted sum of
-// its taps in the buffer, four lines at a time (each tap's offset and weight loaded once for the four).
+// summed with their weights over the sample's segments into its buffer (packed), then each output sample the
+// weighted sum of its taps in the buffer, four lines at a time (each tap's offset and weight loaded once for the
+// four).
 constexpr int64_t weighed_together = 4;
+
+// sum[packed] = w · line[segment] (`first`) or += it, over the segments; n: their one length known at compile time
+// (0: each its own)
+template <typename T, int64_t n>
+inline void add_segments(const T* line, T* __restrict__ sum, T w, bool first,
+                         const std::vector<typename Oriented<T>::Segment>& segments) {
+    for (const auto& seg : segments) {
+        const int64_t length = n != 0 ? n : seg.length;
+        const T* __restrict__ in = line + seg.start;
+        T* __restrict__ to = sum + seg.packed_at;
+        if (first)
+            for (int64_t x = 0; x < length; ++x) to[x] = w * in[x];
+        else
+            for (int64_t x = 0; x < length; ++x) to[x] += w * in[x];
+    }
+}
 
 template <typename T>
 inline void weigh_lines(const T* from, int64_t l0, int64_t count, T* __restrict__ to, int64_t pitch,
                         T* __restrict__ buffer, const Oriented<T>& o) {
     for (int64_t g = 0; g < count; ++g) {
-        T* __restrict__ sum = buffer + g * o.span;
+        T* __restrict__ sum = buffer + g * o.packed;
         bool empty = true;
         for (int64_t u = 0; u < o.line_taps; ++u) {
             const T w = o.line_weight[(l0 + g) * o.line_taps + u];
             if (w == T(0)) continue;
-            const T* __restrict__ in = from + o.line_offset[(l0 + g) * o.line_taps + u] + o.lo;
-            if (empty)
-                for (int64_t x = 0; x < o.span; ++x) sum[x] = w * in[x];
-            else
-                for (int64_t x = 0; x < o.span; ++x) sum[x] += w * in[x];
+            const T* line = from + o.line_offset[(l0 + g) * o.line_taps + u] + o.lo;
+            switch (o.segment_length) {  // (a hogel-major source's: a hogel's row of 5, 7 or 9 directions)
+                case 5: add_segments<T, 5>(line, sum, w, empty, o.segments); break;
+                case 7: add_segments<T, 7>(line, sum, w, empty, o.segments); break;
+                case 9: add_segments<T, 9>(line, sum, w, empty, o.segments); break;
+                default: add_segments<T, 0>(line, sum, w, empty, o.segments);
+            }
             empty = false;
         }
         if (empty)  // a line without data (a refocus shifted it in from outside)
-            for (int64_t x = 0; x < o.span; ++x) sum[x] = T(0);
+            for (int64_t x = 0; x < o.packed; ++x) sum[x] = T(0);
     }
     const int64_t* __restrict__ at = o.sample_offset.data();
     const T* __restrict__ weight = o.sample_weight.data();
     if (o.taps == 2 && count == weighed_together) {  // the common refocus: two taps per sample
-        const T *b0 = buffer, *b1 = buffer + o.span, *b2 = buffer + 2 * o.span, *b3 = buffer + 3 * o.span;
+        const T *b0 = buffer, *b1 = buffer + o.packed, *b2 = buffer + 2 * o.packed, *b3 = buffer + 3 * o.packed;
         for (int64_t q = 0; q < o.width; ++q) {
             const int64_t a = at[2 * q], c = at[2 * q + 1];
             const T w = weight[2 * q], v = weight[2 * q + 1];
@@ -230,7 +310,7 @@ inline void weigh_lines(const T* from, int64_t l0, int64_t count, T* __restrict_
         return;
     }
     for (int64_t g = 0; g < count; ++g) {
-        const T* sum = buffer + g * o.span;
+        const T* sum = buffer + g * o.packed;
         for (int64_t q = 0; q < o.width; ++q) {
             T acc = 0;
             for (int64_t v = 0; v < o.taps; ++v) acc += weight[q * o.taps + v] * sum[at[q * o.taps + v]];
@@ -318,7 +398,7 @@ void run_planes(const GatherCall& job, int64_t first, int64_t last) {
         const int64_t c = plane % job.channels, b = plane / job.channels;
         if (b != loaded) {
             orient(job, b, weighted, o);
-            if (weighted) buffer.resize(weighed_together * o.span);
+            if (weighted) buffer.resize(weighed_together * o.packed);
             if (o.transposed) strip.resize(strip_lines * o.width);
             loaded = b;
         }
@@ -327,8 +407,7 @@ void run_planes(const GatherCall& job, int64_t first, int64_t last) {
         auto lines = [&](int64_t l0, int64_t count, E* to, int64_t pitch) {  // lines l0.., `pitch` apart
             for (int64_t l = l0 + ahead; l < std::min(o.lines, l0 + count + ahead); ++l)
                 for (int64_t u = 0; u < o.line_taps; ++u)
-                    prefetch_segment(reinterpret_cast<const char*>(from + o.line_offset[l * o.line_taps + u] + o.lo),
-                                     o.span * sizeof(E));
+                    prefetch_segments(from + o.line_offset[l * o.line_taps + u] + o.lo, o);
             if constexpr (weighted) weigh_lines(from, l0, count, to, pitch, buffer.data(), o);
             else
                 for (int64_t k = 0; k < count; ++k) copy_line(from + o.line_offset[l0 + k], to + k * pitch, o);
@@ -458,7 +537,9 @@ struct TablesCall {
     int64_t shift_hogels[2], shift_directions[2];  // the refocused image's counts (x, y)
     int64_t source_hogels[2], source_directions[2];
     int64_t hogels[2], directions[2];  // the output's
-    int64_t stride[2];  // elements of the source between columns (x) and between rows (y)
+    // elements of the source between hogels and between directions along x and y: an integral image's
+    // (A·s, s) for samples s apart, a hogel-major source's (its hogels' size, s)
+    int64_t hogel_stride[2], direction_stride[2];
     int64_t taps;       // taps per line before pruning: after.taps · the refocus's · before.taps
     int64_t* offset[2];  // per output axis (0: the columns, 1: the rows): (batch, N·A, taps) in elements
     double* weight[2];   // (batch, N·A, taps)
@@ -519,7 +600,7 @@ bool build_lines(const TablesCall& c, int64_t alpha, int64_t b) {
     const Affine after(c.after, b, alpha);
     const int64_t s = alpha ^ after.swap;  // the axis of the refocused image (or of `before`'s output)
     const Affine before(c.before, b, s);
-    const int64_t src = s ^ before.swap, stride = c.stride[src];
+    const int64_t src = s ^ before.swap, hogel_stride = c.hogel_stride[src];
     c.axis[alpha][b] = src;
     const int64_t hogels = c.source_hogels[src], directions = c.source_directions[src];
     for (int64_t i = 0; i < n; ++i) {
@@ -536,6 +617,7 @@ bool build_lines(const TablesCall& c, int64_t alpha, int64_t b) {
         const int64_t d = after.q0 + after.q1 * j, direction = before.q0 + before.q1 * d;
         if (direction < 0 || direction >= directions || (shifted && (d < 0 || d >= c.shift_directions[s])))
             return false;
+        const int64_t direction_offset = direction * c.direction_stride[src];
         const double moved = shifted ? c.shift[b] * (double(d) - centre) : 0.0;  // line_taps of i - shift·(j - c)
         for (int64_t i = 0; i < n; ++i) {
             const int64_t line = (b * n + i) * a + j;
@@ -557,7 +639,7 @@ bool build_lines(const TablesCall& c, int64_t alpha, int64_t b) {
                     for (int64_t t = 0; t < before.count; ++t) {
                         const int64_t hogel = before.p0 + before.p1 * hs[v] + before.tap(t);
                         if (hogel < 0 || hogel >= hogels) return false;
-                        *offset++ = (hogel * directions + direction) * stride;
+                        *offset++ = hogel * hogel_stride + direction_offset;
                         *weight++ = before.weighted ? wv * before.weights[t] : wv;
                     }
                 }
