@@ -14,7 +14,10 @@ hogels per view step (labels ``+ s``).
   each view with linear interpolation along hogels, axis by axis. One thread, as numpy is.
 - **lftorch**: :class:`~lftorch.augment.LightFieldAugmentation` of the same ops (one gather for the batch), with
   :class:`~lftorch.augment.RandomRefocus` for the refocus (folded into the same gather: two taps per axis), on
-  torch's threads.
+  torch's threads; once on the capture's integral image as it is read (``expand``-ed to the batch), once on the
+  capture in hogel-major memory (:func:`~lftorch.augment.hogel_major`, made once per capture: its time is printed
+  and reported as ``prepare_ms``, not counted per batch), which a scale by stride reads without the cache lines of
+  the hogels it skips. Both rows are reported; the outputs are the same bit for bit.
 """
 
 from __future__ import annotations
@@ -33,6 +36,9 @@ from .data import captures_folder
 from .frame import Frame
 
 __all__ = ["AugmentWorkload", "augment_workload", "augment_pipeline", "numpy_augment", "augment_rows"]
+
+# lftorch's sources: the capture as it is read, and in hogel-major memory (made once)
+SOURCES = ("integral image", "hogel-major")
 
 BATCH, PATCH, FACTORS, SHIFT = 16, 32, (1, 2, 3), (-1.0, 1.0)
 
@@ -136,22 +142,31 @@ def augment_pipeline(frame: Frame, refocus: bool):
     return LightFieldAugmentation(*ops)
 
 
-def _lftorch_run(work: AugmentWorkload, refocus: bool) -> Callable[[], object]:
+def _lftorch_run(work: AugmentWorkload, refocus: bool, source: torch.Tensor) -> Callable[[], object]:
+    """One batch of lftorch's pipeline on ``source``, the capture (a batch of one, in either layout)."""
     aug = augment_pipeline(work.frame, refocus)
-    lf = work.lf[None].expand(BATCH, -1, -1, -1)  # the capture shared by the batch, no copy
+    lf = source.expand(BATCH, *source.shape[1:])  # the capture shared by the batch, no copy
     disp = work.disparity[None].expand(BATCH, -1, -1, -1)
     return lambda: aug(lf, disparity=disp)
 
 
 def augment_rows(work: AugmentWorkload | None = None, rounds: int = 7, echo=print) -> list[dict]:
-    """Samples/s of each pipeline, with and without refocus, the best of ``rounds`` interleaved rounds (each call
-    twice in a row, the faster kept); prints the table with the CPU, threads and load average."""
+    """Samples/s of each pipeline, with and without refocus, lftorch on each of :data:`SOURCES`, the best of
+    ``rounds`` interleaved rounds (each call twice in a row, the faster kept); prints the table with the CPU,
+    threads, load average and the hogel-major capture's one-off preparation time. One row per (pipeline, source);
+    numpy's figure is the same in both rows of a pipeline."""
+    from .augment import hogel_major
+
     work = augment_workload(captures_folder()) if work is None else work
     rng = np.random.default_rng(0)
     array, labels = work.lf.numpy(), work.disparity.numpy()
+    start = time.perf_counter()
+    sources = {"integral image": work.lf[None], "hogel-major": hogel_major(work.lf[None], work.frame)}
+    prepare_ms = (time.perf_counter() - start) * 1e3
     runs: dict[tuple[str, bool], Callable[[], object]] = {}
     for refocus in (False, True):
-        runs["lftorch", refocus] = _lftorch_run(work, refocus)
+        for name in SOURCES:
+            runs[name, refocus] = _lftorch_run(work, refocus, sources[name])
         runs["numpy", refocus] = lambda refocus=refocus: numpy_augment(array, labels, work.frame,
                                                                        _draw(rng, work.frame.hogels), refocus)
     best = {key: math.inf for key in runs}
@@ -168,17 +183,21 @@ def augment_rows(work: AugmentWorkload | None = None, rounds: int = 7, echo=prin
     echo(f"\naugmentation, {work.source}: batch {BATCH} of {PATCH}×{PATCH} hogels × {work.frame.directions[0]}×"
          f"{work.frame.directions[1]} views, RGB; scale by stride {FACTORS}, mirrors, transpose, quarter turns, labels; "
          f"best of {rounds} interleaved rounds on {_cpu()}, lftorch on {threads} threads, numpy on 1; load average "
-         f"{load:.2f}")
-    echo(f"  {'pipeline':<30} {'numpy samples/s':>16} {'lftorch samples/s':>18} {'lftorch / numpy':>16}")
+         f"{load:.2f}; lftorch's hogel-major capture (augment.hogel_major) made once: {prepare_ms:.0f} ms")
+    echo(f"  {'pipeline':<18} {'lftorch source':<16} {'numpy samples/s':>16} {'lftorch samples/s':>18} "
+         f"{'lftorch / numpy':>16}")
     for refocus in (False, True):
-        rate = {impl: BATCH / best[impl, refocus] for impl in ("numpy", "lftorch")}
-        name = "with refocus" if refocus else "without refocus"
-        rows.append(dict(pipeline=name, numpy_samples_per_s=rate["numpy"], lftorch_samples_per_s=rate["lftorch"],
-                         ratio=rate["lftorch"] / rate["numpy"], threads=threads, load_average=load,
-                         source=work.source))
-        echo(f"  {name:<30} {rate['numpy']:16.0f} {rate['lftorch']:18.0f} {rate['lftorch'] / rate['numpy']:15.2f}×")
-    plain = rows[0]["numpy_samples_per_s"]
-    echo(f"  lftorch with refocus against numpy without: {rows[1]['lftorch_samples_per_s'] / plain:.2f}×")
+        pipeline = "with refocus" if refocus else "without refocus"
+        numpy_rate = BATCH / best["numpy", refocus]
+        for name in SOURCES:
+            rate = BATCH / best[name, refocus]
+            rows.append(dict(pipeline=pipeline, lftorch_source=name, numpy_samples_per_s=numpy_rate,
+                             lftorch_samples_per_s=rate, ratio=rate / numpy_rate, threads=threads, load_average=load,
+                             prepare_ms=prepare_ms if name == "hogel-major" else 0.0, source=work.source))
+            echo(f"  {pipeline:<18} {name:<16} {numpy_rate:16.0f} {rate:18.0f} {rate / numpy_rate:15.2f}×")
+    plain = BATCH / best["numpy", False]
+    echo("  lftorch with refocus against numpy without: " + ", ".join(
+        f"{BATCH / best[name, True] / plain:.2f}× ({name})" for name in SOURCES))
     return rows
 
 

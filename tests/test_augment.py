@@ -846,6 +846,7 @@ def test_the_benchmarks_numpy_peer_does_the_same_ops_as_the_pipeline():
     import numpy as np
 
     from lftorch import bench_augment as BA
+    from lftorch.augment import hogel_major as hogel_major_source
 
     frame = Frame(hogels=100, directions=9, fov_deg=2.0, size=100.0, z=10.0, convergence=0.0)
     g = torch.Generator().manual_seed(0)
@@ -861,9 +862,12 @@ def test_the_benchmarks_numpy_peer_does_the_same_ops_as_the_pipeline():
                   {"batch_prob": prob(vf)}, {"batch_prob": prob(tr)}, {"batch_prob": torch.ones(16), "k": turns}]
         if refocus:
             params.append({"batch_prob": torch.ones(16), "shift": shift.double()})
-        out = module(work.lf[None].expand(16, -1, -1, -1), disparity=work.disparity[None].expand(16, -1, -1, -1),
-                     params=params)
+        disparity = work.disparity[None].expand(16, -1, -1, -1)
+        out = module(work.lf[None].expand(16, -1, -1, -1), disparity=disparity, params=params)
         got = out["lf"].numpy()
+        hogel_major = module(hogel_major_source(work.lf[None], frame).expand(16, -1, -1, -1, -1, -1),
+                             disparity=disparity, params=params)  # the bench's other lftorch row: the same batch
+        assert torch.equal(hogel_major["lf"], out["lf"]) and torch.equal(hogel_major["disparity"], out["disparity"])
         if refocus:  # 5 hogels in from each edge no ray has shifted in from outside
             inner = (slice(None), slice(None), slice(5 * 9, 27 * 9), slice(5 * 9, 27 * 9))
             np.testing.assert_allclose(got[inner], want[inner], atol=1e-5, rtol=0)
@@ -879,11 +883,14 @@ def test_the_augmentation_row_reports_both_pipelines_side_by_side():
     work = BA.AugmentWorkload("small test scene", torch.rand(3, *frame.image_shape), frame, torch.rand(1, 100, 100))
     lines = []
     rows = BA.augment_rows(work, rounds=1, echo=lines.append)
-    assert [r["pipeline"] for r in rows] == ["without refocus", "with refocus"]
+    assert [(r["pipeline"], r["lftorch_source"]) for r in rows] == [
+        (pipeline, source) for pipeline in ("without refocus", "with refocus") for source in BA.SOURCES]
     for r in rows:
         assert r["numpy_samples_per_s"] > 0 and r["lftorch_samples_per_s"] > 0
         assert r["ratio"] == pytest.approx(r["lftorch_samples_per_s"] / r["numpy_samples_per_s"])
-    assert any("small test scene" in line and "load average" in line for line in lines)
+        assert (r["prepare_ms"] > 0) == (r["lftorch_source"] == "hogel-major")
+    assert rows[0]["numpy_samples_per_s"] == rows[1]["numpy_samples_per_s"]  # one numpy run per pipeline
+    assert any("small test scene" in line and "load average" in line and "hogel-major" in line for line in lines)
     assert BA.augment_workload(None).source.startswith("synthetic")
 
 
