@@ -31,7 +31,7 @@ def hogel_major(lf: Tensor, frame: Frame) -> Tensor:
     :class:`~lftorch.augment.LightFieldAugmentation` and :func:`~lftorch.augment.maps.gather` read fastest.
 
     Cost: one copy of ``lf``, made once per capture, not per batch (HCI antinous, 3 × 4608² float32, 254 MB:
-    about 0.2 s on one core). An expanded batch of one capture (``lf[None].expand(B, ...)``, stride 0) is copied
+    about 0.25 s on one core). An expanded batch of one capture (``lf[None].expand(B, ...)``, stride 0) is copied
     once and comes back expanded the same way. Differentiable (a permuted copy)."""
     if lf.ndim != 4 or tuple(lf.shape[-2:]) != frame.image_shape:
         raise ValueError(f"hogel_major: lf must be integral images (B, C, Ny·Ay, Nx·Ax) = (B, C, "
