@@ -11,6 +11,7 @@
   a file owned by another user never loaded, a line on stderr for a slow first build.
 """
 
+import math
 import os
 import shutil
 import subprocess
@@ -23,7 +24,7 @@ import torch.nn.functional as F
 
 from lftorch import translate
 from lftorch.augment import functional as FN
-from lftorch.augment import maps
+from lftorch.augment import hogel_major, maps
 from lftorch.depth_translation import _fast_path, depth_translate
 from lftorch.frame import Frame
 from lftorch.kernels import build, depth, fused
@@ -157,6 +158,9 @@ def _other_kernels(monkeypatch, path: str) -> list[torch.Tensor]:
         straightforward = maps._gather_torch(source, *maps._offsets(source, index)[:1], source.stride(1),
                                              *maps._offsets(source, index)[1:5], False)
         assert torch.equal(out, straightforward), f"{path}: a batch of {hogels}² hogels"
+        # the same batch from a hogel-major source (a segment per hogel read): the same output
+        frame = Frame(hogels=index.source_hogels, directions=index.source_directions, fov_deg=30, size=2.0)
+        assert torch.equal(maps.gather(hogel_major(source[:1], frame).expand(len(source), *[-1] * 5), index), out)
         outs.append(out)
     skewed = Frame(hogels=(12, 10), directions=(3, 5), fov_deg=(30, 20), size=(4.0, 3.0), z=5.0, convergence=0.0)
     gen = torch.Generator().manual_seed(5)
@@ -179,18 +183,21 @@ def _other_kernels(monkeypatch, path: str) -> list[torch.Tensor]:
 
 def _large_batch(hogels: int):
     """A float32 source of 96² hogels, 9² directions, its rows 4 elements longer than its samples (a strided
-    view), and a map of 6 samples of ``hogels``² at scale 1, 2, 3: plain and transposed, mirrored or not, an output
-    past gather.cpp's stream_bytes (4 MiB: its transposed samples' tiles are streamed on AVX2)."""
+    view), and a map of samples of ``hogels``² at scale 1, 2, 3: plain and transposed, mirrored or not, as many
+    (a multiple of 6) as make an output past gather.cpp's stream_bytes (read from the kernel: its transposed
+    samples' tiles are streamed on AVX2)."""
     g = torch.Generator().manual_seed(3)
-    n, a, batch = 96, 9, 6
+    n, a = 96, 9
+    sample_bytes = 3 * (hogels * a) ** 2 * 4
+    batch = 6 * math.ceil(maps.kernel_limits().stream_bytes / (6 * sample_bytes))
     source = torch.rand(1, 3, n * a, n * a + 4, generator=g)[..., 2:-2].expand(batch, -1, -1, -1)
-    k = torch.tensor([1, 2, 3, 1, 2, 3])
+    k = torch.tensor([1, 2, 3] * (batch // 3))
     x0, y0 = ((torch.rand(batch, generator=g) * (n - k * hogels + 1)).long() for _ in range(2))
     index = maps.IndexMap.identity(batch, (n, n), (a, a)).then(
         FN.window_step(batch, (n, n), (a, a), (hogels, hogels), x0, y0, k))
     index = index.then(FN.d4_step(batch, (hogels, hogels), (a, a), torch.arange(batch) % 2 == 1,
                                   torch.rand(batch, 2, generator=g) > 0.5))
-    assert 3 * (hogels * a) ** 2 * batch * 4 >= 4 << 20
+    assert sample_bytes * batch >= maps.kernel_limits().stream_bytes
     assert {bool(s) for s in index.tables[0].axis} == {False, True}  # transposed samples and plain ones
     return source, index
 

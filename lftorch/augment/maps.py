@@ -561,15 +561,29 @@ def _gather(t: Tensor, index: IndexMap, per_direction: bool, with_valid: bool) -
             None if valid is None else index.valid(t.dtype))
 
 
-# gather.cpp maps a fresh output up front from 2 MiB on (its populate_bytes)
-_POPULATE_BYTES = 2 << 20
+class KernelLimits(NamedTuple):
+    """gather.cpp's size thresholds, in bytes of output: a fresh output is mapped up front from ``populate_bytes``
+    on; transposed samples' tiles are streamed past the caches (AVX2, 4-byte elements) from ``stream_bytes`` on."""
+
+    populate_bytes: int
+    stream_bytes: int
+
+
+def kernel_limits() -> Optional[KernelLimits]:
+    """The built kernel's :class:`KernelLimits` (``None`` where it is not built)."""
+    lib = _library()
+    if lib is None:
+        return None
+    out = (ctypes.c_int64 * 2)()
+    lib.lftorch_gather_limits(out)
+    return KernelLimits(*out)
 
 
 def _output(shape: Tuple[int, ...], dtype: torch.dtype) -> Tuple[Tensor, bool]:
-    """An output for the kernel and whether it is fresh: :func:`~lftorch.kernels.output.new_output` from
-    ``_POPULATE_BYTES`` on, a plain ``torch.empty`` (not fresh) below, where asking which of its pages are mapped
-    costs more than mapping them as they are written (a batch of labels)."""
-    if math.prod(shape) * dtype.itemsize < _POPULATE_BYTES:
+    """An output for the kernel and whether it is fresh: :func:`~lftorch.kernels.output.new_output` from the
+    kernel's ``populate_bytes`` on, a plain ``torch.empty`` (not fresh) below, where asking which of its pages are
+    mapped costs more than mapping them as they are written (a batch of labels)."""
+    if math.prod(shape) * dtype.itemsize < kernel_limits().populate_bytes:
         return torch.empty(shape, dtype=dtype), False
     return new_output(shape, dtype)
 
@@ -640,4 +654,5 @@ class _TablesCall(ctypes.Structure):
 
 # The gather kernel for the vector path in use, built at first use (``lftorch.kernels.build``); ``None`` where it
 # cannot be.
-_library = library("gather", {"lftorch_gather": takes(_GatherCall), "lftorch_gather_tables": takes(_TablesCall)})
+_library = library("gather", {"lftorch_gather": takes(_GatherCall), "lftorch_gather_tables": takes(_TablesCall),
+                              "lftorch_gather_limits": ([ctypes.POINTER(ctypes.c_int64)], None)})

@@ -697,6 +697,13 @@ void build_tables(TablesCall& c) {
 
 extern "C" {
 
+// The kernel's size thresholds, for maps.py (which output is fresh) and the tests (a batch past stream_bytes):
+// out[0] populate_bytes, out[1] stream_bytes.
+void lftorch_gather_limits(int64_t* out) {
+    out[0] = populate_bytes;
+    out[1] = stream_bytes;
+}
+
 // Builds one map's tables (see build_tables). Returns 0 (`outside` says whether the map reads outside the
 // source); 3 out of memory; 4 another C++ error; 5 a TablesCall of another size. The caller (maps.py) has checked
 // the arrays' shapes and that the shifts are finite.
