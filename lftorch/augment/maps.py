@@ -45,7 +45,7 @@ from ..kernels.output import new_output
 from ..kernels.taps import BAND_SLACK, CUBIC_A, TAPS_PER_AXIS, line_taps
 
 __all__ = ["IndexMap", "Step", "Shift", "Lines", "Offsets", "table_offsets", "built_offsets", "gather", "gather_valid",
-           "gather_maps"]
+           "gather_maps", "KernelLimits", "kernel_limits"]
 
 Pair = Tuple[int, int]
 # a source's element strides per axis (x, then y): (between hogels, between directions)
