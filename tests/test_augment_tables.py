@@ -121,6 +121,9 @@ def test_the_builder_refuses_what_it_cannot_read_naming_it():
                      step.weights, step.label)  # hogel 6 of 6
     with pytest.raises(ValueError, match="reads outside the source"):
         maps.built_offsets(index.then(past), SMALL)
+    for builder in (maps.built_offsets, maps.table_offsets):  # one stride per axis, as the tables took before
+        with pytest.raises(ValueError, match=r"\(hogel, direction\) along x.*got \(1, 18\)"):
+            builder(index, (1, 18))
 
 
 def test_chains_the_builder_does_not_take_are_walked_in_numpy():
