@@ -20,10 +20,10 @@
 // A row of the output is made from one source line per row tap: fast where the columns of a sample lie close
 // together in a source row (a window, a mirror). Where they do not (a transposed or quarter-turned sample, whose
 // output columns are source rows: the map says which, col_axis, whatever the source's memory), the kernel makes
-// the transposed rows instead — 16 at a time, into a strip that
-// stays in L1 — and writes them into the output transposed, in 8 × 8 tiles (AVX2 registers for 4-byte elements on
-// the avx2 and avx512 paths of build.py, plain C++ otherwise; streamed past the caches into a large output, a whole
-// 64-byte line of each output row at a time, see stream_bytes). Every line's source segments are prefetched (into
+// the transposed rows instead — 16 at a time, into a strip that stays in L1 — and writes them into the output
+// transposed, in 8 × 8 tiles (AVX2 registers for 4-byte elements on the avx2 and avx512 paths of build.py, plain
+// C++ otherwise; streamed past the caches into a large output, a whole 64-byte line of each output row at a time,
+// see stream_bytes). Every line's source segments are prefetched (into
 // L2) four lines ahead. Threads: the output planes (b, c) and the validity planes, taken one at a time by each of the
 // kept threads (lftorch/kernels/pool.h, see parallel()), a fresh output mapped by all of them first.
 //
@@ -101,6 +101,7 @@ struct Oriented {
         int64_t start, length, packed_at;
     };
     std::vector<Segment> segments;
+    std::vector<int64_t> sorted;  // segments_of's scratch: the sample offsets in order
     int64_t packed, segment_length;  // segment_length: of every segment where all have the same, else 0
     // runs of consecutive source elements along a line (step +1: a window, -1: a mirrored one), for a copy
     struct Run {
@@ -120,8 +121,14 @@ constexpr int64_t segment_gap_bytes = 64;
 // positions in the packed segments.
 template <typename T>
 void segments_of(Oriented<T>& o, bool pack) {
-    std::vector<int64_t> at(o.sample_offset);
-    std::sort(at.begin(), at.end());
+    std::vector<int64_t>& at = o.sorted;
+    at.assign(o.sample_offset.begin(), o.sample_offset.end());
+    // (a copy's offsets run one way, a window's forwards, a mirror's backwards: sorted in O(n); the taps of a box
+    // filter or a refocus interleave, and are sorted)
+    if (!std::is_sorted(at.begin(), at.end())) {
+        if (std::is_sorted(at.rbegin(), at.rend())) std::reverse(at.begin(), at.end());
+        else std::sort(at.begin(), at.end());
+    }
     const int64_t gap = std::max<int64_t>(1, segment_gap_bytes / int64_t(sizeof(T)));
     o.segments.clear();
     o.packed = 0;
