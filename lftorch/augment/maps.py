@@ -444,6 +444,7 @@ def built_offsets(index: IndexMap, strides: Strides) -> Optional[Offsets]:
         call.shift, call.mode = amount.ctypes.data, _MODES[shift.mode]
         call.shift_hogels[:], call.shift_directions[:] = shift.hogels, shift.directions
     call.band_slack, call.cubic_a = BAND_SLACK, CUBIC_A
+    call.taps_per_axis[:] = [TAPS_PER_AXIS[m] for m in _MODES]  # (in the codes' order, as fused.py's rules)
     call.source_hogels[:], call.source_directions[:] = index.source_hogels, index.source_directions
     (hx, dx), (hy, dy) = _checked_strides(strides)
     call.hogels[:], call.directions[:] = index.hogels, index.directions
@@ -651,7 +652,7 @@ class _TablesCall(ctypes.Structure):
 
     _fields_ = [("size", ctypes.c_int64), ("batch", ctypes.c_int64), ("before", _StepTerms), ("after", _StepTerms),
                 ("shift", ctypes.c_void_p), ("mode", ctypes.c_int32), ("band_slack", ctypes.c_double),
-                ("cubic_a", ctypes.c_double),
+                ("cubic_a", ctypes.c_double), ("taps_per_axis", ctypes.c_int64 * 3),
                 *((n, ctypes.c_int64 * 2) for n in ("shift_hogels", "shift_directions", "source_hogels",
                                                    "source_directions", "hogels", "directions", "hogel_stride",
                                                    "direction_stride")),

@@ -44,6 +44,7 @@
 #include <cstring>
 #include <exception>
 #include <new>
+#include <stdexcept>
 #include <thread>
 #include <type_traits>
 #include <vector>
@@ -541,6 +542,7 @@ struct TablesCall {
     const double* shift;  // (batch,) hogels per direction step; null: no refocus (then no `after`)
     int32_t mode;         // the refocus's interpolation: 0 nearest, 1 bilinear, 2 bicubic
     double band_slack, cubic_a;  // taps.py's BAND_SLACK and CUBIC_A
+    int64_t taps_per_axis[3];    // taps.py's TAPS_PER_AXIS of nearest, bilinear, bicubic
     int64_t shift_hogels[2], shift_directions[2];  // the refocused image's counts (x, y)
     int64_t source_hogels[2], source_directions[2];
     int64_t hogels[2], directions[2];  // the output's
@@ -558,27 +560,13 @@ struct TablesCall {
     int32_t outside;     // written: 1 + the output axis along which the map reads outside the source; 0: none
 };
 
-constexpr int64_t refocus_taps[3] = {1, 2, 4};
-
 // taps.py's line_taps of position `pos` on an axis of n hogels: its taps' hogels and weights (0 outside the band);
 // returns whether the position has data.
 bool line_taps(double pos, int64_t n, const TablesCall& c, int64_t* hogel, double* weight) {
-    const bool inside = pos >= -0.5 - c.band_slack && pos <= double(n) - 0.5 + c.band_slack;
-    double k = lftorch_taps::clamp(pos, n);
-    if (c.mode == 0) {
-        hogel[0] = std::min<int64_t>(static_cast<int64_t>(std::floor(k + (0.5 + c.band_slack))), n - 1);
-        weight[0] = inside ? 1.0 : 0.0;
-        return inside;
-    }
-    const double near = std::nearbyint(k);
-    if (std::fabs(k - near) <= c.band_slack) k = near;
-    const double base = std::floor(k);
-    for (int64_t o = 0; o < refocus_taps[c.mode]; ++o) {
-        const double at = base + (c.mode == 1 ? double(o) : o - 1.0);
-        hogel[o] = static_cast<int64_t>(lftorch_taps::clamp(at, n));
-        const double w = c.mode == 1 ? (o == 0 ? 1 - (k - base) : k - base) : lftorch_taps::cubic(k - at, c.cubic_a);
-        weight[o] = inside ? w : 0.0;
-    }
+    const bool inside = lftorch_taps::in_band(pos, n, c.band_slack);
+    const int64_t count = c.taps_per_axis[c.mode];
+    lftorch_taps::taps_1d(lftorch_taps::clamp(pos, n), n, c.mode, count, c.band_slack, c.cubic_a, hogel, weight);
+    if (!inside) std::fill(weight, weight + count, 0.0);
     return inside;
 }
 
@@ -616,7 +604,7 @@ bool build_lines(const TablesCall& c, int64_t alpha, int64_t b) {
         c.label[alpha][b * n + i] = label;
     }
     const bool shifted = c.shift != nullptr;
-    const int64_t shift_taps = shifted ? refocus_taps[c.mode] : 1, shift_hogels = c.shift_hogels[s];
+    const int64_t shift_taps = shifted ? c.taps_per_axis[c.mode] : 1, shift_hogels = c.shift_hogels[s];
     const double centre = shifted ? (c.shift_directions[s] - 1) / 2.0 : 0.0;
     int64_t hs[4];
     double ws[4];
@@ -679,6 +667,9 @@ void prune(TablesCall& c, const std::vector<int64_t>& axes) {
 }
 
 void build_tables(TablesCall& c) {
+    for (int64_t m = 0; m < 3; ++m)  // (build_lines' tap buffers hold 4)
+        if (c.taps_per_axis[m] < 1 || c.taps_per_axis[m] > 4)
+            throw std::invalid_argument("taps per axis must be 1 to 4 (taps.py's TAPS_PER_AXIS)");
     c.outside = 0;
     for (int64_t alpha = 0; alpha < 2; ++alpha)
         for (int64_t b = 0; b < c.batch; ++b)

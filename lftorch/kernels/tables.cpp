@@ -50,28 +50,16 @@ struct AxisTaps {  // the 2D taps of every position of one axis, (B, L, T) row-m
     std::vector<double> weight;
 };
 
+// taps.py's in_band: a ray (i, j) has data where both its hogel and its direction lie in their bands.
 inline bool in_band(double i, double j, int64_t n, int64_t a, double slack) {
-    return i >= -0.5 - slack && i <= n - 0.5 + slack && j >= -0.5 - slack && j <= a - 0.5 + slack;
+    return lftorch_taps::in_band(i, n, slack) && lftorch_taps::in_band(j, a, slack);
 }
 
 using lftorch_taps::clamp;
-using lftorch_taps::cubic;
 
-// The 1D taps of a clamped position k on an axis of `size` samples (taps.py's _taps_1d); mode 0/1/2.
+// taps.py's _taps_1d with the rules' constants (lftorch_taps::taps_1d).
 inline void taps_1d(double k, int64_t size, int mode, const Rules& rules, int64_t* index, double* weight) {
-    if (mode == 0) {
-        index[0] = std::min<int64_t>(static_cast<int64_t>(std::floor(k + (0.5 + rules.band_slack))), size - 1);
-        weight[0] = 1.0;
-        return;
-    }
-    const double near = std::nearbyint(k);
-    if (std::fabs(k - near) <= rules.band_slack) k = near;
-    const double base = std::floor(k);
-    for (int o = 0; o < rules.taps_per_axis[mode]; ++o) {
-        const double at = base + (mode == 1 ? o : o - 1.0);
-        index[o] = static_cast<int64_t>(clamp(at, size));
-        weight[o] = mode == 1 ? (o == 0 ? 1 - (k - base) : k - base) : cubic(k - at, rules.cubic_a);
-    }
+    lftorch_taps::taps_1d(k, size, mode, rules.taps_per_axis[mode], rules.band_slack, rules.cubic_a, index, weight);
 }
 
 AxisTaps axis_taps(const double* i, const double* j, int64_t positions, int64_t n, int64_t a, int mode,
