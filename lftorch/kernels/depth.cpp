@@ -77,6 +77,57 @@ inline float to_y(const March& s, float u) { return s.has_y ? (s.ya * u + s.yb) 
 // v clamped to [0, hi]; NaN (a ray through the pole of a degenerate y-disparity) to 0, so that no read strays
 inline float clamp(float v, float hi) { return v > 0.0f ? (v < hi ? v : hi) : 0.0f; }
 
+// RAYS rays of a row, one per lane: the taps' positions and weights, and the seeded rays' clamps, y positions and
+// reads (seeded8: a Floats is an __m256 there). 8 in the AVX2 and AVX-512 builds' ymm registers, 4 in the scalar
+// build's SSE2 ones. GCC/clang vector types are element-wise, each lane rounded as the scalar operation rounds it,
+// and no ray's operations depend on the others': every build gives the same bits.
+#ifdef __AVX2__
+constexpr int RAYS = 8;
+#else
+constexpr int RAYS = 4;
+#endif
+typedef float Floats __attribute__((vector_size(4 * RAYS)));
+typedef int32_t Ints __attribute__((vector_size(4 * RAYS)));  // also a lane mask: -1 true, 0 false
+
+inline Floats select(Ints mask, Floats yes, Floats no) { return (Floats)((mask & (Ints)yes) | (~mask & (Ints)no)); }
+
+// n ≤ RAYS values from `from`, the lanes beyond them 0 (a whole block in one load).
+template <typename V, typename T>
+inline V load_rays(const T* from, int n) {
+    V v = {};
+    if (n == RAYS)
+        std::memcpy(&v, from, sizeof v);
+    else
+        std::memcpy(&v, from, sizeof(T) * n);
+    return v;
+}
+
+inline void store_rays(float* to, Floats v, int n) {
+    if (n == RAYS)
+        std::memcpy(to, &v, sizeof v);
+    else
+        std::memcpy(to, &v, sizeof(float) * n);
+}
+
+// clamp() per lane: v clamped to [0, hi], NaN to 0.
+inline Floats clamp(Floats v, float hi) { return select(v > 0.0f, select(v < hi, v, Floats{} + hi), Floats{}); }
+
+// std::min(v, hi) per lane.
+inline Floats minimum(Floats v, float hi) { return select(hi < v, Floats{} + hi, v); }
+
+// floor(v) of v in [0, 2²⁴) (truncation), as a float and as an index.
+inline Ints floor_index(Floats v) { return __builtin_convertvector(v, Ints); }
+inline Floats floor_nonnegative(Floats v) { return __builtin_convertvector(floor_index(v), Floats); }
+
+inline Floats to_y(const March& s, Floats u) { return s.has_y ? (s.ya * u + s.yb) / (s.yc * u + s.yd) : u; }
+
+// A value of each ray's stack at `offset` (floats), ray by ray.
+inline Floats gather(const float* from, Ints offset) {
+    Floats v;
+    for (int l = 0; l < RAYS; ++l) v[l] = from[offset[l]];
+    return v;
+}
+
 // The map read at hogel (hx, hy), the position clamped to the view: the nearest hogel (ties to even, as
 // torch.round), or bilinear.
 inline float read_nearest(const float* map, int64_t ny, int64_t nx, float hx, float hy) {
@@ -241,29 +292,8 @@ float seeded_surface(const Surface& s, int64_t b, float px, float qx, float py, 
 #if defined(__AVX2__)
 // Eight rays of one row at a time (AVX2, also on the AVX-512 path): the functions above lane by lane, each operation
 // the scalar one in float32 (-ffp-contract=off: no fused multiply-add), so every lane is the scalar code's bit for
-// bit. The map's reads go through an index array (no hardware gathers: see fused.cpp's load8).
-
-// clamp: v > 0 ? (v < hi ? v : hi) : 0, NaN to 0
-inline __m256 clamp8(__m256 v, float hi) {
-    const __m256 top = _mm256_set1_ps(hi);
-    return _mm256_and_ps(_mm256_blendv_ps(top, v, _mm256_cmp_ps(v, top, _CMP_LT_OQ)),
-                         _mm256_cmp_ps(v, _mm256_setzero_ps(), _CMP_GT_OQ));
-}
-
-inline __m256 to_y8(const Surface& s, __m256 u) {
-    if (!s.has_y) return u;
-    return _mm256_div_ps(_mm256_add_ps(_mm256_mul_ps(_mm256_set1_ps(s.ya), u), _mm256_set1_ps(s.yb)),
-                         _mm256_add_ps(_mm256_mul_ps(_mm256_set1_ps(s.yc), u), _mm256_set1_ps(s.yd)));
-}
-
-// map[index[k]] for the eight lanes
-inline __m256 read8(const float* map, __m256i index) {
-    alignas(32) int32_t at[8];
-    alignas(32) float v[8];
-    _mm256_store_si256(reinterpret_cast<__m256i*>(at), index);
-    for (int k = 0; k < 8; ++k) v[k] = map[at[k]];
-    return _mm256_load_ps(v);
-}
+// bit. The clamps, the y positions and the seed's read are the Floats helpers' (clamp, to_y, gather: an __m256 is a
+// Floats here); the map's reads go lane by lane (no hardware gathers: see fused.cpp's load8).
 
 // the index y·nx + x of the nearest hogel of the clamped positions (ties to even, as std::nearbyint)
 inline __m256i nearest8(const Surface& s, __m256 cx, __m256 cy) {
@@ -288,7 +318,7 @@ inline void transpose_quads(const __m128* quad, __m256* element) {
 // of them.
 inline __m256 smooth8(const Surface& s, const float* corners, __m256 hx, __m256 hy) {
     constexpr int even = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
-    const __m256 x = clamp8(hx, static_cast<float>(s.nx - 1)), y = clamp8(hy, static_cast<float>(s.ny - 1));
+    const __m256 x = clamp(hx, static_cast<float>(s.nx - 1)), y = clamp(hy, static_cast<float>(s.ny - 1));
     const __m256 x0 = _mm256_floor_ps(x), y0 = _mm256_floor_ps(y);
     // the nearest hogel is (x0 + 1, ·) where x rounds up (then x0 + 1 ≤ nx − 1: it is the corner's own), as y
     const __m256 up_x = _mm256_cmp_ps(_mm256_round_ps(x, even), x0, _CMP_GT_OQ);
@@ -335,10 +365,10 @@ inline __m256 seeded8(const Surface& s, int64_t b, __m256 px, __m256 qx, float p
     }
     const __m256 nearer = _mm256_set1_ps(s.nearer), tolerance = _mm256_set1_ps(s.tolerance);
     const __m256 seed = _mm256_mul_ps(nearer, w);
-    const __m256 x = clamp8(_mm256_add_ps(px, _mm256_mul_ps(qx, seed)), static_cast<float>(s.nx - 1));
-    const __m256 hy = _mm256_add_ps(_mm256_set1_ps(py), _mm256_mul_ps(_mm256_set1_ps(qy), to_y8(s, seed)));
-    const __m256 y = clamp8(hy, last_y);
-    const __m256 value = read8(disp, nearest8(s, x, y));
+    const __m256 x = clamp(_mm256_add_ps(px, _mm256_mul_ps(qx, seed)), static_cast<float>(s.nx - 1));
+    const __m256 hy = _mm256_add_ps(_mm256_set1_ps(py), _mm256_mul_ps(_mm256_set1_ps(qy), to_y(s, seed)));
+    const __m256 y = clamp(hy, last_y);
+    const __m256 value = gather(disp, (Ints)nearest8(s, x, y));
     ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_andnot_ps(sign, _mm256_sub_ps(value, seed)), tolerance, _CMP_LE_OQ));
     // settle from lo = hi = value
     const __m256 below = _mm256_xor_ps(sign, tolerance);  // -tolerance
@@ -346,7 +376,7 @@ inline __m256 seeded8(const Surface& s, int64_t b, __m256 px, __m256 qx, float p
     held = ok;
     for (int64_t step = 0; step < s.steps && _mm256_movemask_ps(held); ++step) {
         const __m256 ahead = smooth8(s, corners, _mm256_add_ps(px, _mm256_mul_ps(qx, u)),
-                                     _mm256_add_ps(_mm256_set1_ps(py), _mm256_mul_ps(_mm256_set1_ps(qy), to_y8(s, u))));
+                                     _mm256_add_ps(_mm256_set1_ps(py), _mm256_mul_ps(_mm256_set1_ps(qy), to_y(s, u))));
         const __m256 in = _mm256_and_ps(
             _mm256_cmp_ps(_mm256_mul_ps(nearer, _mm256_sub_ps(ahead, value)), below, _CMP_GE_OQ),
             _mm256_cmp_ps(_mm256_mul_ps(nearer, _mm256_sub_ps(value, ahead)), below, _CMP_GE_OQ));
@@ -429,7 +459,7 @@ void splat(const Surface& s, int64_t b, const float* cx, const float* cy, int64_
         const __m256i width = _mm256_set1_epi32(static_cast<int32_t>(hogels_x)), none = _mm256_set1_epi32(-1);
         // eight points at a time, each lane put's operations: the hogel index (−1 outside) and the value in vectors
         for (; hogels_y * hogels_x <= INT32_MAX && x + 8 <= s.nx; x += 8) {
-            const __m256 u = _mm256_loadu_ps(row + x), u_y = to_y8(s, u);
+            const __m256 u = _mm256_loadu_ps(row + x), u_y = to_y(s, u);
             const __m256 hx = _mm256_add_ps(_mm256_set1_ps(static_cast<float>(x)), lanes);  // (exact below 2^24)
             const __m256 ix = hogel_of8(hx, cx, u), iy = hogel_of8(hy, cy, u_y);
             const __m256 inside = _mm256_and_ps(
@@ -512,47 +542,6 @@ inline Lanes load_lanes(const float* from) {
     return v;
 }
 
-// RAYS rays of a row, one per lane, for the taps' positions and weights: 8 in the AVX2 and AVX-512 builds' ymm
-// registers, 4 in the scalar build's SSE2 ones. GCC/clang vector types are element-wise, each lane rounded as the
-// scalar operation rounds it, and no ray's operations depend on the others': every build gives the same bits.
-#ifdef __AVX2__
-constexpr int RAYS = 8;
-#else
-constexpr int RAYS = 4;
-#endif
-typedef float Floats __attribute__((vector_size(4 * RAYS)));
-typedef int32_t Ints __attribute__((vector_size(4 * RAYS)));  // also a lane mask: -1 true, 0 false
-
-inline Floats select(Ints mask, Floats yes, Floats no) { return (Floats)((mask & (Ints)yes) | (~mask & (Ints)no)); }
-
-// n ≤ RAYS values from `from`, the lanes beyond them 0 (a whole block in one load).
-template <typename V, typename T>
-inline V load_rays(const T* from, int n) {
-    V v = {};
-    if (n == RAYS)
-        std::memcpy(&v, from, sizeof v);
-    else
-        std::memcpy(&v, from, sizeof(T) * n);
-    return v;
-}
-
-inline void store_rays(float* to, Floats v, int n) {
-    if (n == RAYS)
-        std::memcpy(to, &v, sizeof v);
-    else
-        std::memcpy(to, &v, sizeof(float) * n);
-}
-
-// clamp() per lane: v clamped to [0, hi], NaN to 0.
-inline Floats clamp(Floats v, float hi) { return select(v > 0.0f, select(v < hi, v, Floats{} + hi), Floats{}); }
-
-// std::min(v, hi) per lane.
-inline Floats minimum(Floats v, float hi) { return select(hi < v, Floats{} + hi, v); }
-
-// floor(v) of v in [0, 2²⁴) (truncation), as a float and as an index.
-inline Ints floor_index(Floats v) { return __builtin_convertvector(v, Ints); }
-inline Floats floor_nonnegative(Floats v) { return __builtin_convertvector(floor_index(v), Floats); }
-
 // e^x per lane, Cephes' expf (x − n·ln 2 with n = ⌊x·log₂e + ½⌋ in two parts, a degree-5 polynomial, n in the
 // exponent bits): within 1 ulp of std::exp on [−87, 0] (every float checked); 0 below −87.3 (where e^x is
 // subnormal), inf above 88, NaN for NaN.
@@ -575,8 +564,6 @@ inline Floats exp_rays(Floats x) {
     const Floats scale = (Floats)((__builtin_convertvector(n, Ints) + 127) << 23);  // 2ⁿ
     return select(nan, x, select(low, Floats{}, select(high, Floats{} + INFINITY, y * scale)));
 }
-
-inline Floats to_y(const March& s, Floats u) { return s.has_y ? (s.ya * u + s.yb) / (s.yc * u + s.yd) : u; }
 
 // The source and the taps of the way back (_guided's arguments), as depth.py's _Guided lays them out.
 struct Guided {
@@ -670,13 +657,6 @@ struct Hogels {
         }
     }
 };
-
-// A value of each ray's stack at `offset` (floats), ray by ray.
-inline Floats gather(const float* from, Ints offset) {
-    Floats v;
-    for (int l = 0; l < RAYS; ++l) v[l] = from[offset[l]];
-    return v;
-}
 
 // The weights of a tap's CORNERS source rays: theirs, and in bicubic (16) also the bilinear ones of the inner 2×2
 // (INNER), which read the rays' own surface and the light field across an occluding edge.
