@@ -263,14 +263,19 @@ float surface(const Surface& s, int64_t b, float px, float qx, float py, float q
     return m.found ? settle(s, b, px, qx, py, qy, m.lo, m.hi, held) : m.hidden;
 }
 
-// Whether the ray h = p + q·u stays on the view between the map's ends (else it meets the map's edge continued).
-bool on_view(const Surface& s, int64_t b, float px, float qx, float py, float qy) {
-    const float last_x = static_cast<float>(s.nx - 1), last_y = static_cast<float>(s.ny - 1);
+// Whether the line h = p + q·u of one axis (of the y-disparity where `y`) stays in [0, last] between the map's ends.
+bool stays(const Surface& s, int64_t b, float p, float q, float last, bool y) {
     for (const float end : {s.nearest[b], s.farthest[b]}) {
-        const float hx = px + qx * end, hy = py + qy * to_y(s, end);
-        if (!(hx >= 0 && hx <= last_x && hy >= 0 && hy <= last_y)) return false;
+        const float h = p + q * (y ? to_y(s, end) : end);
+        if (!(h >= 0 && h <= last)) return false;
     }
     return true;
+}
+
+// Whether the ray h = p + q·u stays on the view between the map's ends (else it meets the map's edge continued).
+bool on_view(const Surface& s, int64_t b, float px, float qx, float py, float qy) {
+    return stays(s, b, px, qx, static_cast<float>(s.nx - 1), false) &&
+           stays(s, b, py, qy, static_cast<float>(s.ny - 1), true);
 }
 
 // The same from the splat's seed `w` (its disparity times `nearer`; -inf: none): where the ray stays on the view,
@@ -292,16 +297,8 @@ float seeded_surface(const Surface& s, int64_t b, float px, float qx, float py, 
 #if defined(__AVX2__)
 // Eight rays of one row at a time (AVX2, also on the AVX-512 path): the functions above lane by lane, each operation
 // the scalar one in float32 (-ffp-contract=off: no fused multiply-add), so every lane is the scalar code's bit for
-// bit. The clamps, the y positions and the seed's read are the Floats helpers' (clamp, to_y, gather: an __m256 is a
-// Floats here); the map's reads go lane by lane (no hardware gathers: see fused.cpp's load8).
-
-// the index y·nx + x of the nearest hogel of the clamped positions (ties to even, as std::nearbyint)
-inline __m256i nearest8(const Surface& s, __m256 cx, __m256 cy) {
-    constexpr int even = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
-    const __m256i x = _mm256_cvttps_epi32(_mm256_round_ps(cx, even));
-    const __m256i y = _mm256_cvttps_epi32(_mm256_round_ps(cy, even));
-    return _mm256_add_epi32(_mm256_mullo_epi32(y, _mm256_set1_epi32(static_cast<int32_t>(s.nx))), x);
-}
+// bit. The clamps and the y positions are the Floats helpers' (clamp, to_y: an __m256 is a Floats here); the map's
+// reads go lane by lane (no hardware gathers: see fused.cpp's load8).
 
 // Eight lanes' quads (four floats each) as four vectors: element c of every lane's quad in vector c.
 inline void transpose_quads(const __m128* quad, __m256* element) {
@@ -313,70 +310,84 @@ inline void transpose_quads(const __m128* quad, __m256* element) {
     element[2] = _mm256_shuffle_ps(hi01, hi23, 0x44), element[3] = _mm256_shuffle_ps(hi01, hi23, 0xee);
 }
 
-// smooth: U read bilinearly, at the nearest hogel across an occluding edge. A lane's four hogels and their edge
-// flags come in two loads of its hogel's entry of SmoothCorners; the nearest hogel (the rounded position) is one
-// of them.
-inline __m256 smooth8(const Surface& s, const float* corners, __m256 hx, __m256 hy) {
-    constexpr int even = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
-    const __m256 x = clamp(hx, static_cast<float>(s.nx - 1)), y = clamp(hy, static_cast<float>(s.ny - 1));
-    const __m256 x0 = _mm256_floor_ps(x), y0 = _mm256_floor_ps(y);
-    // the nearest hogel is (x0 + 1, ·) where x rounds up (then x0 + 1 ≤ nx − 1: it is the corner's own), as y
-    const __m256 up_x = _mm256_cmp_ps(_mm256_round_ps(x, even), x0, _CMP_GT_OQ);
-    const __m256 up_y = _mm256_cmp_ps(_mm256_round_ps(y, even), y0, _CMP_GT_OQ);
-    const __m256i base = _mm256_add_epi32(
-        _mm256_mullo_epi32(_mm256_cvttps_epi32(y0), _mm256_set1_epi32(static_cast<int32_t>(s.nx))),
-        _mm256_cvttps_epi32(x0));
-    alignas(32) int32_t at[8];
-    _mm256_store_si256(reinterpret_cast<__m256i*>(at), base);
-    __m128 quad[8], flag[8];
-    for (int k = 0; k < 8; ++k) {
-        const float* entry = corners + 8 * static_cast<int64_t>(at[k]);
-        quad[k] = _mm_load_ps(entry), flag[k] = _mm_load_ps(entry + 4);
-    }
+// What the map has around eight positions (hx, hy), clamped to the view: each lane's four hogels of a bilinear read
+// and their edge flags, in two loads of its hogel's entry of SmoothCorners, and where in them the position lies.
+struct Around8 {
     __m256 c[4], e[4];  // top left, top right, bottom left, bottom right: values and edge flags
-    transpose_quads(quad, c);
-    transpose_quads(flag, e);
-    const __m256 fx = _mm256_sub_ps(x, x0), fy = _mm256_sub_ps(y, y0), one = _mm256_set1_ps(1.0f);
-    const __m256 gx = _mm256_sub_ps(one, fx), gy = _mm256_sub_ps(one, fy);
-    const __m256 top = _mm256_add_ps(_mm256_mul_ps(c[0], gx), _mm256_mul_ps(c[1], fx));
-    const __m256 bottom = _mm256_add_ps(_mm256_mul_ps(c[2], gx), _mm256_mul_ps(c[3], fx));
-    const __m256 bilinear = _mm256_add_ps(_mm256_mul_ps(top, gy), _mm256_mul_ps(bottom, fy));
-    const auto nearest = [&](const __m256* v) {
-        return _mm256_blendv_ps(_mm256_blendv_ps(v[0], v[1], up_x), _mm256_blendv_ps(v[2], v[3], up_x), up_y);
-    };
-    return _mm256_blendv_ps(bilinear, nearest(c), nearest(e));
-}
+    __m256 fx, fy;      // the position's fractions past the top left hogel
+    __m256 up_x, up_y;  // lanes whose nearest hogel is right of (below) the top left one
 
-// seeded_surface's seed, check and fixed point for the eight rays (px, qx; py, qy: the row's) from the seeds w: the
-// settled disparities, and in `held` the lanes whose seed holds (the others are marched by the caller).
-inline __m256 seeded8(const Surface& s, int64_t b, __m256 px, __m256 qx, float py, float qy, __m256 w, __m256& held) {
-    const float* disp = s.disp + b * s.ny * s.nx;
+    Around8(const Surface& s, const float* corners, __m256 hx, __m256 hy) {
+        constexpr int even = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
+        const __m256 x = clamp(hx, static_cast<float>(s.nx - 1)), y = clamp(hy, static_cast<float>(s.ny - 1));
+        const __m256 x0 = _mm256_floor_ps(x), y0 = _mm256_floor_ps(y);
+        // the nearest hogel is (x0 + 1, ·) where x rounds up (then x0 + 1 ≤ nx − 1: it is the corner's own), as y
+        up_x = _mm256_cmp_ps(_mm256_round_ps(x, even), x0, _CMP_GT_OQ);
+        up_y = _mm256_cmp_ps(_mm256_round_ps(y, even), y0, _CMP_GT_OQ);
+        const __m256i base = _mm256_add_epi32(
+            _mm256_mullo_epi32(_mm256_cvttps_epi32(y0), _mm256_set1_epi32(static_cast<int32_t>(s.nx))),
+            _mm256_cvttps_epi32(x0));
+        alignas(32) int32_t at[8];
+        _mm256_store_si256(reinterpret_cast<__m256i*>(at), base);
+        __m128 quad[8], flag[8];
+        for (int k = 0; k < 8; ++k) {
+            const float* entry = corners + 8 * static_cast<int64_t>(at[k]);
+            quad[k] = _mm_load_ps(entry), flag[k] = _mm_load_ps(entry + 4);
+        }
+        transpose_quads(quad, c);
+        transpose_quads(flag, e);
+        fx = _mm256_sub_ps(x, x0), fy = _mm256_sub_ps(y, y0);
+    }
+
+    // of the four: the nearest hogel's (read_nearest: ties to even)
+    __m256 nearest(const __m256* v) const {
+        return _mm256_blendv_ps(_mm256_blendv_ps(v[0], v[1], up_x), _mm256_blendv_ps(v[2], v[3], up_x), up_y);
+    }
+
+    // smooth: U read bilinearly, at the nearest hogel across an occluding edge
+    __m256 smooth() const {
+        const __m256 one = _mm256_set1_ps(1.0f), gx = _mm256_sub_ps(one, fx), gy = _mm256_sub_ps(one, fy);
+        const __m256 top = _mm256_add_ps(_mm256_mul_ps(c[0], gx), _mm256_mul_ps(c[1], fx));
+        const __m256 bottom = _mm256_add_ps(_mm256_mul_ps(c[2], gx), _mm256_mul_ps(c[3], fx));
+        const __m256 bilinear = _mm256_add_ps(_mm256_mul_ps(top, gy), _mm256_mul_ps(bottom, fy));
+        return _mm256_blendv_ps(bilinear, nearest(c), nearest(e));
+    }
+};
+
+// seeded_surface's seed, check and fixed point for the eight rays (px, qx; py, qy: the row's, `row_on_view`: whether
+// the row stays on the view along y between the map's ends) from the seeds w: the settled disparities, and in
+// `held` the lanes whose seed holds (the others are marched by the caller). The seed's check reads the map at the
+// seed's nearest hogel, one of the four around it: where every lane finds its seed there (value = seed, as on
+// smooth surfaces), the first step reads around the same position, the hogels already loaded.
+inline __m256 seeded8(const Surface& s, int64_t b, __m256 px, __m256 qx, float py, float qy, bool row_on_view,
+                      __m256 w, __m256& held) {
     const float* corners = s.corners + 8 * b * s.ny * s.nx;
     const __m256 sign = _mm256_set1_ps(-0.0f), infinite = _mm256_set1_ps(INFINITY);
     const __m256 zero = _mm256_setzero_ps(), last_x = _mm256_set1_ps(static_cast<float>(s.nx - 1));
-    const float last_y = static_cast<float>(s.ny - 1);
-    __m256 ok = _mm256_cmp_ps(_mm256_andnot_ps(sign, w), infinite, _CMP_LT_OQ);  // std::isfinite
-    for (const float end : {s.nearest[b], s.farthest[b]}) {  // on_view
+    __m256 ok = row_on_view ? _mm256_cmp_ps(_mm256_andnot_ps(sign, w), infinite, _CMP_LT_OQ) : zero;  // isfinite
+    for (const float end : {s.nearest[b], s.farthest[b]}) {  // on_view along x
         const __m256 hx = _mm256_add_ps(px, _mm256_mul_ps(qx, _mm256_set1_ps(end)));
-        const float hy = py + qy * to_y(s, end);
         ok = _mm256_and_ps(ok, _mm256_cmp_ps(hx, zero, _CMP_GE_OQ));
         ok = _mm256_and_ps(ok, _mm256_cmp_ps(hx, last_x, _CMP_LE_OQ));
-        if (!(hy >= 0 && hy <= last_y)) ok = zero;
     }
     const __m256 nearer = _mm256_set1_ps(s.nearer), tolerance = _mm256_set1_ps(s.tolerance);
+    const __m256 row = _mm256_set1_ps(py), along = _mm256_set1_ps(qy);
+    const auto around = [&](__m256 u) {  // the map around the rays' points of disparity u
+        return Around8(s, corners, _mm256_add_ps(px, _mm256_mul_ps(qx, u)),
+                       _mm256_add_ps(row, _mm256_mul_ps(along, to_y(s, u))));
+    };
     const __m256 seed = _mm256_mul_ps(nearer, w);
-    const __m256 x = clamp(_mm256_add_ps(px, _mm256_mul_ps(qx, seed)), static_cast<float>(s.nx - 1));
-    const __m256 hy = _mm256_add_ps(_mm256_set1_ps(py), _mm256_mul_ps(_mm256_set1_ps(qy), to_y(s, seed)));
-    const __m256 y = clamp(hy, last_y);
-    const __m256 value = gather(disp, (Ints)nearest8(s, x, y));
+    const Around8 at_seed = around(seed);
+    const __m256 value = at_seed.nearest(at_seed.c);
     ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_andnot_ps(sign, _mm256_sub_ps(value, seed)), tolerance, _CMP_LE_OQ));
+    const bool value_is_seed = _mm256_movemask_ps(_mm256_castsi256_ps(
+        _mm256_cmpeq_epi32(_mm256_castps_si256(value), _mm256_castps_si256(seed)))) == 0xff;  // (bit for bit)
     // settle from lo = hi = value
     const __m256 below = _mm256_xor_ps(sign, tolerance);  // -tolerance
     __m256 u = value;
     held = ok;
     for (int64_t step = 0; step < s.steps && _mm256_movemask_ps(held); ++step) {
-        const __m256 ahead = smooth8(s, corners, _mm256_add_ps(px, _mm256_mul_ps(qx, u)),
-                                     _mm256_add_ps(_mm256_set1_ps(py), _mm256_mul_ps(_mm256_set1_ps(qy), to_y(s, u))));
+        const __m256 ahead = step == 0 && value_is_seed ? at_seed.smooth() : around(u).smooth();
         const __m256 in = _mm256_and_ps(
             _mm256_cmp_ps(_mm256_mul_ps(nearer, _mm256_sub_ps(ahead, value)), below, _CMP_GE_OQ),
             _mm256_cmp_ps(_mm256_mul_ps(nearer, _mm256_sub_ps(value, ahead)), below, _CMP_GE_OQ));
@@ -399,10 +410,11 @@ void seeded_row(const Surface& s, int64_t b, const float* px, const float* qx, f
                 int64_t cols, float* out) {
     int64_t k = 0;
 #if defined(__AVX2__)
+    const bool row_on_view = stays(s, b, py, qy, static_cast<float>(s.ny - 1), true);
     if (s.ny * s.nx <= INT32_MAX)  // (the lanes index the map in 32 bits)
         for (; k + 8 <= cols; k += 8) {
             __m256 held;
-            const __m256 u = seeded8(s, b, _mm256_loadu_ps(px + k), _mm256_loadu_ps(qx + k), py, qy,
+            const __m256 u = seeded8(s, b, _mm256_loadu_ps(px + k), _mm256_loadu_ps(qx + k), py, qy, row_on_view,
                                      _mm256_loadu_ps(w + k), held);
             _mm256_storeu_ps(out + k, u);
             for (int mask = ~_mm256_movemask_ps(held) & 0xff; mask; mask &= mask - 1) {
