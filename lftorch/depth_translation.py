@@ -15,15 +15,15 @@ view at hogel ``h``; derived in :func:`ray_lines`); on ``D``'s own centre view `
 
 **The surface a ray meets** (:func:`surface_disparity`): the first solution of ``u = U(p + q·u)``, ``U`` the
 disparity map. The ray is marched from the map's nearest disparity to its farthest in samples about a hogel apart
-(the map read at the nearest hogel): it meets a surface where ``U(h) − u`` changes sign with ``U`` continuous, or
-where it clips or enters an occluder's edge between two samples; a sign change across a jump of ``U`` is the ray
-passing behind an occluding edge into what the centre view cannot see, whose hidden surface is taken to be the far
-side's continued. A few steps of the fixed point ``u ← U(p + q·u)`` (read bilinearly, at the nearest hogel across an
-occluding edge) then settle it on that surface. Where the rays come as whole directions of a frame, a direction's
-rays are lines whose ``p`` and ``q`` are affine in the hogel index, so the centre view forward-warped (splatted,
-the nearer point winning) onto that direction's hogels gives each ray a seed in O(points) (:func:`_splat`); where
-the map confirms the seed, the fixed point starts from it and only the other rays (occluding edges, holes, the
-view's border) are marched.
+(the map read at the nearest hogel; at most :data:`MARCH_LIMIT` samples): it meets a surface where ``U(h) − u``
+changes sign with ``U`` continuous, or where it clips or enters an occluder's edge between two samples; a sign change
+across a jump of ``U`` is the ray passing behind an occluding edge into what the centre view cannot see, whose hidden
+surface is taken to be the far side's continued. A few steps of the fixed point ``u ← U(p + q·u)`` (read
+bilinearly, at the nearest hogel across an occluding edge) then settle it on that surface. Where the rays come as
+whole directions of a frame, a direction's rays are lines whose ``p`` and ``q`` are affine in the hogel index, so
+the centre view forward-warped (splatted, the nearer point winning) onto that direction's hogels gives each ray a
+seed in O(points) (:func:`_splat`); where the map confirms the seed, the fixed point starts from it and only the
+other rays (occluding edges, holes, the view's border) are marched.
 
 **The way back.** For each destination ray the planar direction taps (the source direction index of the same ray,
 :func:`lftorch.translation.source_coordinates`, two per axis in bilinear mode, one in nearest) each give the source
@@ -62,7 +62,7 @@ from .frame import Frame
 from .translation import ray_mask, source_coordinates, translate
 
 __all__ = ["depth_translate", "DepthTranslation", "ray_lines", "y_disparity", "surface_disparity",
-           "VISIBILITY_TOLERANCE", "MARCH_SPACING", "REFINE_STEPS"]
+           "VISIBILITY_TOLERANCE", "MARCH_SPACING", "MARCH_LIMIT", "REFINE_STEPS"]
 
 # A source ray sees a surface point when the surface it meets itself lies within this disparity of the point:
 # the fixed point's error on smooth surfaces is far below it, an occluder in front differs by more.
@@ -70,6 +70,11 @@ VISIBILITY_TOLERANCE = 0.25
 # A ray is marched through the disparity range in samples this many centre-view hogels apart, then refined by a few
 # steps of the fixed point u <- U(p + q·u).
 MARCH_SPACING = 1.0
+# At most this many samples: a march whose positions would move more than MARCH_LIMIT·MARCH_SPACING hogels along a
+# ray (a disparity range of hundreds of hogels per direction, such as a map with a few wild values) spreads its
+# samples evenly at a wider spacing instead, so that its time and the torch path's memory stay bounded (a ray may then
+# step over an occluder thinner than the spacing; the seeded rays, most of a frame's, do not march).
+MARCH_LIMIT = 1024
 REFINE_STEPS = 2
 # Weight of the planar result in every ray's blend: negligible where a source ray sees the point, all of it where
 # none does.
@@ -177,18 +182,19 @@ def _box_maximum(values: Tensor) -> Tensor:
 
 def _ends(disparity: Tensor, nearer: float) -> tuple[Tensor, Tensor]:
     """The map's nearest and farthest disparity, each ``(B, 1, 1)``: where a march starts and ends."""
-    flat = disparity.flatten(1)
-    ends = [flat.amax(1).view(-1, 1, 1), flat.amin(1).view(-1, 1, 1)]
-    return (ends[0], ends[1]) if nearer > 0 else (ends[1], ends[0])
+    low, high = (e.view(-1, 1, 1) for e in torch.aminmax(disparity.flatten(1), dim=1))  # (one pass)
+    return (high, low) if nearer > 0 else (low, high)
 
 
 def _march_count(lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor], ends: tuple[Tensor, Tensor],
                  to_y: tuple[float, float, float, float] | None, spacing: float) -> int:
     """Samples of a march from one end to the other whose centre-view positions lie at most ``spacing`` hogels
-    apart on every ray: ``h`` moves ``|q|·du`` along x, and along y the y-disparity's rate times that."""
+    apart on every ray (``h`` moves ``|q|·du`` along x, and along y the y-disparity's rate times that), at most
+    :data:`MARCH_LIMIT`."""
     ends = tuple(e.detach() for e in ends)
     rate = max(float(lines_x[1].abs().amax()), float(lines_y[1].abs().amax()) * _y_rate(ends, to_y))
-    return 1 + int(math.ceil(float((ends[0] - ends[1]).abs().amax()) * rate / spacing))
+    steps = float((ends[0] - ends[1]).abs().amax()) * rate / spacing
+    return 1 + math.ceil(min(steps, MARCH_LIMIT - 1))
 
 
 def _splat(disparity: Tensor, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor],
@@ -454,12 +460,12 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
     taps = [_tap_coefficients(src, z_src, frame_d, axis) for axis in (0, 1)]
     planar_j, valid = _planar_directions(src, dst, dz)
     # one march for the source's rays and the destination's, so that a ray of both meets the same surface
-    count = max(_march_count(*both, _ends(disp, nearer), to_y, MARCH_SPACING) for both in (own_lines, lines)) \
+    ends = _ends(disp, nearer)
+    count = max(_march_count(*both, ends, to_y, MARCH_SPACING) for both in (own_lines, lines)) \
         if batch else 1  # (an empty batch has no rays to march)
     kernel = _fast_path(x, disp)
     if kernel:  # the surfaces (which carry no gradient here) from the C++ kernel
-        state = depth_kernel.Surface(disp, _edges(disp), _ends(disp, nearer), REFINE_STEPS, VISIBILITY_TOLERANCE,
-                                     nearer, to_y)
+        state = depth_kernel.Surface(disp, _edges(disp), ends, REFINE_STEPS, VISIBILITY_TOLERANCE, nearer, to_y)
 
     def meets(lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor], directions: tuple[int, int],
               seed: Tensor | None = None) -> Tensor:  # every ray seeded by its direction's splat (seed: of a block)

@@ -16,7 +16,7 @@ from torch import Tensor
 import lftorch
 from lftorch import depth_translation
 from lftorch.augment import disparity as disparity_at
-from lftorch.depth_translation import (MARCH_SPACING, REFINE_STEPS, VISIBILITY_TOLERANCE, DepthTranslation, _edges,
+from lftorch.depth_translation import (MARCH_LIMIT, MARCH_SPACING, REFINE_STEPS, VISIBILITY_TOLERANCE, DepthTranslation, _edges,
                                       _ends, _fast_path, _flat, _march_count, depth_translate, ray_lines,
                                       surface_disparity, y_disparity)
 from lftorch.kernels import depth as depth_kernel
@@ -335,6 +335,27 @@ def test_the_kernels_splat_seed_agrees_with_the_torch_path():
     for bad in ((5, 3), (3, 0), (0, 3), (3.0, 3)):
         with pytest.raises(ValueError, match="directions must be None or two positive integers dividing"):
             depth_kernel.surface(state, lines, lines, 4, bad)
+
+
+@pytest.mark.skipif(not depth_kernel.available(), reason="the C++ depth kernel is not built here")
+def test_a_wild_disparity_range_is_marched_in_at_most_march_limit_samples():
+    """A map with one wild value (4000 hogels per direction) would need a march of some 8000 samples a hogel apart;
+    it takes MARCH_LIMIT, wider apart, and the kernel's marched surfaces are still the torch path's. Below the limit
+    the count is the spacing's (the card's)."""
+    frame = Frame(hogels=8, directions=3, fov_deg=20, size=2.0)
+    d = F.avg_pool2d(torch.randn(1, 1, 8, 8, generator=torch.Generator().manual_seed(3)), 3, 1, 1)
+    d[0, 0, 5, 2] = 4000.0
+    z = torch.tensor([frame.z], dtype=torch.float64)
+    lines = [_flat(ray_lines(frame, z, frame, axis)) for axis in (0, 1)]
+    near, far = _ends(d, 1.0)
+    assert float((near - far).amax()) * float(lines[0][1].abs().amax()) / MARCH_SPACING > MARCH_LIMIT
+    assert _march_count(*lines, (near, far), None, MARCH_SPACING) == MARCH_LIMIT
+    slow = surfaces(d, frame, frame, seeded=False, fast=False)
+    assert torch.allclose(surfaces(d, frame, frame, seeded=False, fast=True), slow, atol=1e-6)
+    card = centre_disparity(SCENE, SMALL)
+    lines = [_flat(ray_lines(SMALL, torch.tensor([0.0], dtype=torch.float64), SMALL, axis)) for axis in (0, 1)]
+    span = float((card.amax() - card.amin()) * lines[0][1].abs().amax())
+    assert _march_count(*lines, _ends(card, 1.0), None, MARCH_SPACING) == 1 + math.ceil(span / MARCH_SPACING)
 
 
 @pytest.mark.skipif(not depth_kernel.available(), reason="the C++ depth kernel is not built here")
