@@ -57,6 +57,7 @@ from torch import Tensor, nn
 
 from .checks import MODES, check_light_field
 from .kernels import depth as depth_kernel
+from .kernels.output import new_output
 from .kernels.taps import cubic, in_band, tap_offsets
 from .frame import Frame
 from .translation import ray_mask, source_coordinates, translate
@@ -463,32 +464,28 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
     ends = _ends(disp, nearer)
     count = max(_march_count(*both, ends, to_y, MARCH_SPACING) for both in (own_lines, lines)) \
         if batch else 1  # (an empty batch has no rays to march)
-    kernel = _fast_path(x, disp)
-    if kernel:  # the surfaces (which carry no gradient here) from the C++ kernel
+    if _fast_path(x, disp):  # the surfaces (which carry no gradient here) and the way back from the C++ kernel
         state = depth_kernel.Surface(disp, _edges(disp), ends, REFINE_STEPS, VISIBILITY_TOLERANCE, nearer, to_y)
-
-    def meets(lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor], directions: tuple[int, int],
-              seed: Tensor | None = None) -> Tensor:  # every ray seeded by its direction's splat (seed: of a block)
-        if kernel:
-            return depth_kernel.surface(state, lines_x, lines_y, count, directions)
-        return surface_disparity(disp, lines_x, lines_y, to_y, nearer, count=count, directions=directions, seed=seed)
-
-    # the surface each source ray meets itself, one more channel of the light field: its visibility test
-    own = meets(*own_lines, src.directions)
-    stack = torch.cat([x.to(disp.dtype), own[:, None]], dim=1).flatten(2)  # (B, C + 1, H·W)
-    if kernel:
-        u = meets(*lines, dst.directions)  # the surface each destination ray meets
+        # the surface each source ray meets itself, written into one more channel of the light field (its visibility
+        # test: (B, C + 1, H·W), no copy of the two together), then the one each destination ray meets
+        stack = new_output((batch, channels + 1, x.shape[-2] * x.shape[-1]), torch.float32)[0]
+        stack[:, :channels] = x.flatten(2)
+        depth_kernel.surface(state, *own_lines, count, src.directions,
+                             out=stack[:, channels].view(batch, *x.shape[-2:]))
+        u = depth_kernel.surface(state, *lines, count, dst.directions)
         image, mask = depth_kernel.guided(state, *lines, u, stack, src.hogels, src.directions, taps, planar_j, mode,
                                           planar, valid, _PLANAR_WEIGHT, in_place=True,  # (planar's own memory)
                                           confidence=return_mask)
     else:
+        own = surface_disparity(disp, *own_lines, to_y, nearer, count=count, directions=src.directions)
+        stack = torch.cat([x.to(disp.dtype), own[:, None]], dim=1).flatten(2)  # (B, C + 1, H·W)
         chunk = max(1, _RAYS_PER_CHUNK // dst.image_shape[1])
         # blocks of rows, each ray seeded as in the whole frame's splat (whose 3×3 neighbourhoods cross the blocks)
         seeds = _splat(disp, *lines, dst.directions, to_y, nearer)
         sums = []
         for r0 in range(0, dst.image_shape[0], chunk):
             rows = tuple(v[:, r0:r0 + chunk] for v in lines[1])
-            u = meets(lines[0], rows, dst.directions, seeds[:, r0:r0 + chunk])
+            u = surface_disparity(disp, lines[0], rows, to_y, nearer, count=count, seed=seeds[:, r0:r0 + chunk])
             sums.append(_guided(stack, src, u, lines[0], rows, to_y, taps[0], taps[1], planar_j[0],
                                 planar_j[1][:, r0:r0 + chunk], mode))
         value, weight = (torch.cat(parts, dim=2) for parts in zip(*sums))

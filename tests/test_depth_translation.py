@@ -323,7 +323,8 @@ def test_the_splat_seed_finds_the_surface_the_march_finds():
 @pytest.mark.skipif(not depth_kernel.available(), reason="the C++ depth kernel is not built here")
 def test_the_kernels_splat_seed_agrees_with_the_torch_path():
     """The C++ kernel's seeded surface (the splat, the seed's check, the fixed point, the march where it fails) is
-    the torch path's, on every case and an empty batch; the door refuses directions that do not divide the rays."""
+    the torch path's, on every case and an empty batch; the door refuses directions that do not divide the rays, and
+    writes into a given output (a channel of a stack) as into a fresh one."""
     for d, rays, frame_d in _surface_cases():
         for seeded in (False, True):
             fast, slow = (surfaces(d, rays, frame_d, seeded=seeded, fast=f) for f in (True, False))
@@ -335,6 +336,22 @@ def test_the_kernels_splat_seed_agrees_with_the_torch_path():
     for bad in ((5, 3), (3, 0), (0, 3), (3.0, 3)):
         with pytest.raises(ValueError, match="directions must be None or two positive integers dividing"):
             depth_kernel.surface(state, lines, lines, 4, bad)
+    # written into a channel of a stack (each sample contiguous, samples apart), as into a fresh output, seeded or
+    # marched; the channels around it untouched; an output of another dtype or not contiguous per sample refused
+    d, rays, frame_d = _surface_cases()[-1]  # a batch of two
+    state = depth_kernel.Surface(d, _edges(d), _ends(d, 1.0), REFINE_STEPS, VISIBILITY_TOLERANCE, 1.0,
+                                 y_disparity(frame_d))
+    z = torch.full((2,), rays.z, dtype=torch.float64)
+    lines = [_flat(ray_lines(rays, z, frame_d, axis)) for axis in (0, 1)]
+    for directions in (rays.directions, None):
+        stack = torch.full((2, 3, *rays.image_shape), 7.0)
+        out = depth_kernel.surface(state, *lines, 9, directions, out=stack[:, 1])
+        assert out.data_ptr() == stack[:, 1].data_ptr() and (stack[:, ::2] == 7).all()
+        assert torch.equal(stack[:, 1], depth_kernel.surface(state, *lines, 9, directions))
+    rows, cols = rays.image_shape
+    for bad in (torch.zeros(2, rows, cols, dtype=torch.float64), torch.zeros(2, cols, rows).transpose(1, 2)):
+        with pytest.raises(ValueError, match="out must be float32 with each sample contiguous"):
+            depth_kernel.surface(state, *lines, 9, rays.directions, out=bad)
 
 
 @pytest.mark.skipif(not depth_kernel.available(), reason="the C++ depth kernel is not built here")

@@ -902,7 +902,8 @@ struct SurfaceCall {
     Rays rays;
     int64_t dirs_x, dirs_y;  // > 0: the rays are whole directions, column h·dirs_x + a and row h·dirs_y + a, each
                              // seeded by the splat; 0: every ray marched
-    float* out;              // (batch, rows, cols)
+    float* out;              // (batch, rows, cols), rows contiguous; sample b's at out + b·out_batch
+    int64_t out_batch;
     int32_t threads;
 };
 
@@ -948,7 +949,7 @@ void run_seeded(const SurfaceCall& c, const Surface& s) {
                         for (int64_t x = 0; x < hogels_x; ++x) w[x * c.dirs_x + a_x] = from[x];
                     }
                     seeded_row(s, b, r.px + b * r.cols, r.qx + b * r.cols, r.py[b * r.rows + row],
-                               r.qy[b * r.rows + row], w.data(), r.cols, c.out + (b * r.rows + row) * r.cols);
+                               r.qy[b * r.rows + row], w.data(), r.cols, c.out + b * c.out_batch + row * r.cols);
                 }
             });
         }
@@ -963,7 +964,7 @@ void run_surface(const SurfaceCall& c) {
         for (int64_t item = first; item < last; ++item) {
             const int64_t b = item / r.rows, row = item % r.rows;
             for (int64_t k = 0; k < r.cols; ++k)
-                c.out[item * r.cols + k] = surface(m.s, b, r.px[b * r.cols + k], r.qx[b * r.cols + k],
+                c.out[b * c.out_batch + row * r.cols + k] = surface(m.s, b, r.px[b * r.cols + k], r.qx[b * r.cols + k],
                                                    r.py[b * r.rows + row], r.qy[b * r.rows + row]);
         }
     });

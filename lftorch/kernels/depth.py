@@ -57,7 +57,7 @@ class _SurfaceCall(ctypes.Structure):
     """depth.cpp's SurfaceCall, field for field."""
 
     _fields_ = [("size", ctypes.c_int64), ("rays", _Rays), ("dirs_x", ctypes.c_int64), ("dirs_y", ctypes.c_int64),
-                ("out", ctypes.c_void_p), ("threads", ctypes.c_int32)]
+                ("out", ctypes.c_void_p), ("out_batch", ctypes.c_int64), ("threads", ctypes.c_int32)]
 
 
 class _GuidedCall(ctypes.Structure):
@@ -147,20 +147,29 @@ class Surface:
 
 
 def surface(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor, Tensor], count: int,
-            directions: tuple[int, int] | None = None) -> Tensor:
+            directions: tuple[int, int] | None = None, out: Tensor | None = None) -> Tensor:
     """The disparity of the surface each ray meets (marched in ``count`` samples), ``(B, R, K)`` float32.
 
     ``directions`` ``(Ax, Ay)``: the rays are whole directions (columns ``h·Ax + a``, rows ``h·Ay + a``), each seeded
-    by its direction's splat and marched only where the seed fails (``surface_disparity``'s ``directions``)."""
+    by its direction's splat and marched only where the seed fails (``surface_disparity``'s ``directions``).
+    ``out``: where to write them (returned), a float32 ``(B, R, K)`` whose samples each lie contiguous (such as one
+    channel of a ``(B, C, R, K)`` stack); by default a new tensor."""
     rays, keep = state.rays(lines_x, lines_y, count)
     dirs = (0, 0) if directions is None else directions
     if not (all(isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in dirs) and (min(dirs) > 0) ==
             (max(dirs) > 0) and (directions is None or (rays.cols % dirs[0] == 0 and rays.rows % dirs[1] == 0))):
         raise ValueError(f"the depth kernel's directions must be None or two positive integers dividing the rays' "
                          f"{rays.cols} columns and {rays.rows} rows, got {directions!r}")
-    out = new_output((rays.march.batch, rays.rows, rays.cols), torch.float32)[0]  # (huge pages: fewer faults)
-    invoke(_entry("lftorch_depth_surface"), _SurfaceCall(0, rays, *dirs, out.data_ptr(), torch.get_num_threads()),
-           "lftorch's depth kernel")
+    shape = (rays.march.batch, rays.rows, rays.cols)
+    if out is None:
+        out = new_output(shape, torch.float32)[0]  # (huge pages: fewer faults)
+    else:
+        _check("out", out, shape)
+        if out.dtype != torch.float32 or (len(out) and not out[0].is_contiguous()):
+            raise ValueError(f"the depth kernel's out must be float32 with each sample contiguous, got {out.dtype} "
+                             f"of strides {out.stride()}")
+    invoke(_entry("lftorch_depth_surface"), _SurfaceCall(0, rays, *dirs, out.data_ptr(), out.stride(0),
+                                                         torch.get_num_threads()), "lftorch's depth kernel")
     return out
 
 
