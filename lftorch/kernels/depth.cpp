@@ -9,8 +9,9 @@
 // directions, in blocks from a shared counter (parallel()). The taps' positions and weights go RAYS rays at a time,
 // a tap's channels four at a time (GCC/clang vector types: element-wise, so each value is rounded as in the scalar
 // order, in every build). Seeded rays go eight of a row at a time where the build has AVX2 (the seed's check and
-// the fixed point, a lane's four bilinear hogels and their edge flags in two loads; each lane's operations the
-// scalar ones, so every path gives the same bits: tests/test_kernel_paths.py).
+// the fixed point, a lane's four bilinear hogels and their edge flags in two loads), and so does the fixed point of
+// the row's marched rays once the march (one ray at a time) is done; each lane's operations the scalar ones, so
+// every path gives the same bits: tests/test_kernel_paths.py.
 // Errors never cross the C ABI: the entry points catch every C++ exception and return a status with a message.
 #include "c_abi.h"
 #include "pool.h"
@@ -294,6 +295,14 @@ float seeded_surface(const Surface& s, int64_t b, float px, float qx, float py, 
 }
 
 
+// The rays of one row that the march found a surface for (their columns and steps [lo, hi], up to a row's), to
+// settle eight at a time once the row's march is done.
+struct Found {
+    std::vector<int64_t> column;
+    std::vector<float> lo, hi;
+    explicit Found(int64_t cols) : column(cols), lo(cols), hi(cols) {}
+};
+
 #if defined(__AVX2__)
 // Eight rays of one row at a time (AVX2, also on the AVX-512 path): the functions above lane by lane, each operation
 // the scalar one in float32 (-ffp-contract=off: no fused multiply-add), so every lane is the scalar code's bit for
@@ -354,6 +363,30 @@ struct Around8 {
     }
 };
 
+// The map around the eight rays' points of disparity u (px, qx; py, qy: the row's).
+inline Around8 around8(const Surface& s, const float* corners, __m256 px, __m256 qx, float py, float qy, __m256 u) {
+    return Around8(s, corners, _mm256_add_ps(px, _mm256_mul_ps(qx, u)),
+                   _mm256_add_ps(_mm256_set1_ps(py), _mm256_mul_ps(_mm256_set1_ps(qy), to_y(s, u))));
+}
+
+// settle for eight rays (px, qx; py, qy: the row's): the fixed point from lo, in the lanes of `held` while it stays
+// within the tolerance of the step [lo, hi] (the other lanes stay at lo); `held` then the lanes whose every step
+// stayed. `first`: the map around the rays' points of disparity lo, where the caller has it loaded already.
+inline __m256 settle8(const Surface& s, const float* corners, __m256 px, __m256 qx, float py, float qy, __m256 lo,
+                      __m256 hi, __m256& held, const Around8* first = nullptr) {
+    const __m256 nearer = _mm256_set1_ps(s.nearer), below = _mm256_set1_ps(-s.tolerance);
+    __m256 u = lo;
+    for (int64_t step = 0; step < s.steps && _mm256_movemask_ps(held); ++step) {
+        const __m256 ahead = step == 0 && first ? first->smooth() : around8(s, corners, px, qx, py, qy, u).smooth();
+        const __m256 in = _mm256_and_ps(
+            _mm256_cmp_ps(_mm256_mul_ps(nearer, _mm256_sub_ps(ahead, lo)), below, _CMP_GE_OQ),
+            _mm256_cmp_ps(_mm256_mul_ps(nearer, _mm256_sub_ps(hi, ahead)), below, _CMP_GE_OQ));
+        held = _mm256_and_ps(held, in);
+        u = _mm256_blendv_ps(u, ahead, held);
+    }
+    return u;
+}
+
 // seeded_surface's seed, check and fixed point for the eight rays (px, qx; py, qy: the row's, `row_on_view`: whether
 // the row stays on the view along y between the map's ends) from the seeds w: the settled disparities, and in
 // `held` the lanes whose seed holds (the others are marched by the caller). The seed's check reads the map at the
@@ -370,31 +403,33 @@ inline __m256 seeded8(const Surface& s, int64_t b, __m256 px, __m256 qx, float p
         ok = _mm256_and_ps(ok, _mm256_cmp_ps(hx, zero, _CMP_GE_OQ));
         ok = _mm256_and_ps(ok, _mm256_cmp_ps(hx, last_x, _CMP_LE_OQ));
     }
-    const __m256 nearer = _mm256_set1_ps(s.nearer), tolerance = _mm256_set1_ps(s.tolerance);
-    const __m256 row = _mm256_set1_ps(py), along = _mm256_set1_ps(qy);
-    const auto around = [&](__m256 u) {  // the map around the rays' points of disparity u
-        return Around8(s, corners, _mm256_add_ps(px, _mm256_mul_ps(qx, u)),
-                       _mm256_add_ps(row, _mm256_mul_ps(along, to_y(s, u))));
-    };
-    const __m256 seed = _mm256_mul_ps(nearer, w);
-    const Around8 at_seed = around(seed);
+    const __m256 seed = _mm256_mul_ps(_mm256_set1_ps(s.nearer), w);
+    const Around8 at_seed = around8(s, corners, px, qx, py, qy, seed);
     const __m256 value = at_seed.nearest(at_seed.c);
-    ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_andnot_ps(sign, _mm256_sub_ps(value, seed)), tolerance, _CMP_LE_OQ));
+    ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_andnot_ps(sign, _mm256_sub_ps(value, seed)),
+                                         _mm256_set1_ps(s.tolerance), _CMP_LE_OQ));
     const bool value_is_seed = _mm256_movemask_ps(_mm256_castsi256_ps(
         _mm256_cmpeq_epi32(_mm256_castps_si256(value), _mm256_castps_si256(seed)))) == 0xff;  // (bit for bit)
-    // settle from lo = hi = value
-    const __m256 below = _mm256_xor_ps(sign, tolerance);  // -tolerance
-    __m256 u = value;
     held = ok;
-    for (int64_t step = 0; step < s.steps && _mm256_movemask_ps(held); ++step) {
-        const __m256 ahead = step == 0 && value_is_seed ? at_seed.smooth() : around(u).smooth();
-        const __m256 in = _mm256_and_ps(
-            _mm256_cmp_ps(_mm256_mul_ps(nearer, _mm256_sub_ps(ahead, value)), below, _CMP_GE_OQ),
-            _mm256_cmp_ps(_mm256_mul_ps(nearer, _mm256_sub_ps(value, ahead)), below, _CMP_GE_OQ));
-        held = _mm256_and_ps(held, in);
-        u = _mm256_blendv_ps(u, ahead, held);
+    return settle8(s, corners, px, qx, py, qy, value, value, held, value_is_seed ? &at_seed : nullptr);
+}
+
+// settle of the first n rays of `found` (px, qx: the row's columns; py, qy: the row's), into out at their columns,
+// eight at a time (the last group's spare lanes repeat its last ray).
+void settle_found(const Surface& s, int64_t b, const float* px, const float* qx, float py, float qy,
+                  const Found& found, int64_t n, float* out) {
+    const float* corners = s.corners + 8 * b * s.ny * s.nx;
+    for (int64_t i = 0; i < n; i += 8) {
+        alignas(32) float lane_px[8], lane_qx[8], lo[8], hi[8], u[8];
+        for (int l = 0; l < 8; ++l) {
+            const int64_t at = std::min<int64_t>(i + l, n - 1), k = found.column[at];
+            lane_px[l] = px[k], lane_qx[l] = qx[k], lo[l] = found.lo[at], hi[l] = found.hi[at];
+        }
+        __m256 held = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
+        _mm256_store_ps(u, settle8(s, corners, _mm256_load_ps(lane_px), _mm256_load_ps(lane_qx), py, qy,
+                                   _mm256_load_ps(lo), _mm256_load_ps(hi), held));
+        for (int l = 0; l < 8 && i + l < n; ++l) out[found.column[i + l]] = u[l];
     }
-    return u;
 }
 #endif
 
@@ -404,13 +439,15 @@ constexpr bool VECTOR_SEEDS = true;  // seeded_row's rays eight at a time (seede
 constexpr bool VECTOR_SEEDS = false;
 #endif
 
-// One row of rays (px, qx: its columns; py, qy: the row's) from the seeds w, into out:
-// seeded_surface of each, eight at a time where the CPU has AVX2.
+// One row of rays (px, qx: its columns; py, qy: the row's) from the seeds w, into out: seeded_surface of each;
+// where the CPU has AVX2, eight at a time, and the rays whose seeds fail marched one by one, then those that meet a
+// surface settled eight at a time (`found`: room for a row).
 void seeded_row(const Surface& s, int64_t b, const float* px, const float* qx, float py, float qy, const float* w,
-                int64_t cols, float* out) {
+                int64_t cols, float* out, Found& found) {
     int64_t k = 0;
 #if defined(__AVX2__)
     const bool row_on_view = stays(s, b, py, qy, static_cast<float>(s.ny - 1), true);
+    int64_t n = 0;
     if (s.ny * s.nx <= INT32_MAX)  // (the lanes index the map in 32 bits)
         for (; k + 8 <= cols; k += 8) {
             __m256 held;
@@ -418,10 +455,17 @@ void seeded_row(const Surface& s, int64_t b, const float* px, const float* qx, f
                                      _mm256_loadu_ps(w + k), held);
             _mm256_storeu_ps(out + k, u);
             for (int mask = ~_mm256_movemask_ps(held) & 0xff; mask; mask &= mask - 1) {
-                const int lane = __builtin_ctz(mask);
-                out[k + lane] = surface(s, b, px[k + lane], qx[k + lane], py, qy);
+                const int64_t at = k + __builtin_ctz(mask);
+                const Bracket m = march(s, b, px[at], qx[at], py, qy);
+                if (m.found)
+                    found.column[n] = at, found.lo[n] = m.lo, found.hi[n] = m.hi, ++n;
+                else
+                    out[at] = m.hidden;
             }
         }
+    settle_found(s, b, px, qx, py, qy, found, n, out);
+#else
+    (void)found;
 #endif
     for (; k < cols; ++k) out[k] = seeded_surface(s, b, px[k], qx[k], py, qy, w[k]);
 }
@@ -941,6 +985,7 @@ void run_seeded(const SurfaceCall& c, const Surface& s) {
             });
             parallel(rows * hogels_y, c.threads, [&](Blocks& blocks) {
                 std::vector<float> w(r.cols);
+                Found found(VECTOR_SEEDS ? r.cols : 0);
                 for (int64_t first, last; blocks.take(first, last);)
                 for (int64_t item = first; item < last; ++item) {
                     const int64_t y = item / rows, a_y = a0 + item % rows, row = y * c.dirs_y + a_y;
@@ -949,7 +994,8 @@ void run_seeded(const SurfaceCall& c, const Surface& s) {
                         for (int64_t x = 0; x < hogels_x; ++x) w[x * c.dirs_x + a_x] = from[x];
                     }
                     seeded_row(s, b, r.px + b * r.cols, r.qx + b * r.cols, r.py[b * r.rows + row],
-                               r.qy[b * r.rows + row], w.data(), r.cols, c.out + b * c.out_batch + row * r.cols);
+                               r.qy[b * r.rows + row], w.data(), r.cols, c.out + b * c.out_batch + row * r.cols,
+                               found);
                 }
             });
         }
