@@ -9,8 +9,9 @@
 // directions, in blocks from a shared counter (parallel()). The taps' positions and weights go RAYS rays at a time,
 // a tap's channels four at a time (GCC/clang vector types: element-wise, so each value is rounded as in the scalar
 // order, in every build). Seeded rays go eight of a row at a time where the build has AVX2 (the seed's check and
-// the fixed point, a lane's four bilinear hogels and their edge flags in two loads; each lane's operations the
-// scalar ones, so every path gives the same bits: tests/test_kernel_paths.py).
+// the fixed point, a lane's four bilinear hogels and their edge flags in two loads), and so does the fixed point of
+// the row's marched rays once the march (one ray at a time) is done; each lane's operations the scalar ones, so
+// every path gives the same bits: tests/test_kernel_paths.py.
 // Errors never cross the C ABI: the entry points catch every C++ exception and return a status with a message.
 #include "c_abi.h"
 #include "pool.h"
@@ -76,6 +77,57 @@ inline float to_y(const March& s, float u) { return s.has_y ? (s.ya * u + s.yb) 
 
 // v clamped to [0, hi]; NaN (a ray through the pole of a degenerate y-disparity) to 0, so that no read strays
 inline float clamp(float v, float hi) { return v > 0.0f ? (v < hi ? v : hi) : 0.0f; }
+
+// RAYS rays of a row, one per lane: the taps' positions and weights, and the seeded rays' clamps, y positions and
+// reads (seeded8: a Floats is an __m256 there). 8 in the AVX2 and AVX-512 builds' ymm registers, 4 in the scalar
+// build's SSE2 ones. GCC/clang vector types are element-wise, each lane rounded as the scalar operation rounds it,
+// and no ray's operations depend on the others': every build gives the same bits.
+#ifdef __AVX2__
+constexpr int RAYS = 8;
+#else
+constexpr int RAYS = 4;
+#endif
+typedef float Floats __attribute__((vector_size(4 * RAYS)));
+typedef int32_t Ints __attribute__((vector_size(4 * RAYS)));  // also a lane mask: -1 true, 0 false
+
+inline Floats select(Ints mask, Floats yes, Floats no) { return (Floats)((mask & (Ints)yes) | (~mask & (Ints)no)); }
+
+// n ≤ RAYS values from `from`, the lanes beyond them 0 (a whole block in one load).
+template <typename V, typename T>
+inline V load_rays(const T* from, int n) {
+    V v = {};
+    if (n == RAYS)
+        std::memcpy(&v, from, sizeof v);
+    else
+        std::memcpy(&v, from, sizeof(T) * n);
+    return v;
+}
+
+inline void store_rays(float* to, Floats v, int n) {
+    if (n == RAYS)
+        std::memcpy(to, &v, sizeof v);
+    else
+        std::memcpy(to, &v, sizeof(float) * n);
+}
+
+// clamp() per lane: v clamped to [0, hi], NaN to 0.
+inline Floats clamp(Floats v, float hi) { return select(v > 0.0f, select(v < hi, v, Floats{} + hi), Floats{}); }
+
+// std::min(v, hi) per lane.
+inline Floats minimum(Floats v, float hi) { return select(hi < v, Floats{} + hi, v); }
+
+// floor(v) of v in [0, 2²⁴) (truncation), as a float and as an index.
+inline Ints floor_index(Floats v) { return __builtin_convertvector(v, Ints); }
+inline Floats floor_nonnegative(Floats v) { return __builtin_convertvector(floor_index(v), Floats); }
+
+inline Floats to_y(const March& s, Floats u) { return s.has_y ? (s.ya * u + s.yb) / (s.yc * u + s.yd) : u; }
+
+// A value of each ray's stack at `offset` (floats), ray by ray.
+inline Floats gather(const float* from, Ints offset) {
+    Floats v;
+    for (int l = 0; l < RAYS; ++l) v[l] = from[offset[l]];
+    return v;
+}
 
 // The map read at hogel (hx, hy), the position clamped to the view: the nearest hogel (ties to even, as
 // torch.round), or bilinear.
@@ -212,14 +264,19 @@ float surface(const Surface& s, int64_t b, float px, float qx, float py, float q
     return m.found ? settle(s, b, px, qx, py, qy, m.lo, m.hi, held) : m.hidden;
 }
 
-// Whether the ray h = p + q·u stays on the view between the map's ends (else it meets the map's edge continued).
-bool on_view(const Surface& s, int64_t b, float px, float qx, float py, float qy) {
-    const float last_x = static_cast<float>(s.nx - 1), last_y = static_cast<float>(s.ny - 1);
+// Whether the line h = p + q·u of one axis (of the y-disparity where `y`) stays in [0, last] between the map's ends.
+bool stays(const Surface& s, int64_t b, float p, float q, float last, bool y) {
     for (const float end : {s.nearest[b], s.farthest[b]}) {
-        const float hx = px + qx * end, hy = py + qy * to_y(s, end);
-        if (!(hx >= 0 && hx <= last_x && hy >= 0 && hy <= last_y)) return false;
+        const float h = p + q * (y ? to_y(s, end) : end);
+        if (!(h >= 0 && h <= last)) return false;
     }
     return true;
+}
+
+// Whether the ray h = p + q·u stays on the view between the map's ends (else it meets the map's edge continued).
+bool on_view(const Surface& s, int64_t b, float px, float qx, float py, float qy) {
+    return stays(s, b, px, qx, static_cast<float>(s.nx - 1), false) &&
+           stays(s, b, py, qy, static_cast<float>(s.ny - 1), true);
 }
 
 // The same from the splat's seed `w` (its disparity times `nearer`; -inf: none): where the ray stays on the view,
@@ -238,40 +295,19 @@ float seeded_surface(const Surface& s, int64_t b, float px, float qx, float py, 
 }
 
 
+// The rays of one row that the march found a surface for (their columns and steps [lo, hi], up to a row's), to
+// settle eight at a time once the row's march is done.
+struct Found {
+    std::vector<int64_t> column;
+    std::vector<float> lo, hi;
+    explicit Found(int64_t cols) : column(cols), lo(cols), hi(cols) {}
+};
+
 #if defined(__AVX2__)
 // Eight rays of one row at a time (AVX2, also on the AVX-512 path): the functions above lane by lane, each operation
 // the scalar one in float32 (-ffp-contract=off: no fused multiply-add), so every lane is the scalar code's bit for
-// bit. The map's reads go through an index array (no hardware gathers: see fused.cpp's load8).
-
-// clamp: v > 0 ? (v < hi ? v : hi) : 0, NaN to 0
-inline __m256 clamp8(__m256 v, float hi) {
-    const __m256 top = _mm256_set1_ps(hi);
-    return _mm256_and_ps(_mm256_blendv_ps(top, v, _mm256_cmp_ps(v, top, _CMP_LT_OQ)),
-                         _mm256_cmp_ps(v, _mm256_setzero_ps(), _CMP_GT_OQ));
-}
-
-inline __m256 to_y8(const Surface& s, __m256 u) {
-    if (!s.has_y) return u;
-    return _mm256_div_ps(_mm256_add_ps(_mm256_mul_ps(_mm256_set1_ps(s.ya), u), _mm256_set1_ps(s.yb)),
-                         _mm256_add_ps(_mm256_mul_ps(_mm256_set1_ps(s.yc), u), _mm256_set1_ps(s.yd)));
-}
-
-// map[index[k]] for the eight lanes
-inline __m256 read8(const float* map, __m256i index) {
-    alignas(32) int32_t at[8];
-    alignas(32) float v[8];
-    _mm256_store_si256(reinterpret_cast<__m256i*>(at), index);
-    for (int k = 0; k < 8; ++k) v[k] = map[at[k]];
-    return _mm256_load_ps(v);
-}
-
-// the index y·nx + x of the nearest hogel of the clamped positions (ties to even, as std::nearbyint)
-inline __m256i nearest8(const Surface& s, __m256 cx, __m256 cy) {
-    constexpr int even = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
-    const __m256i x = _mm256_cvttps_epi32(_mm256_round_ps(cx, even));
-    const __m256i y = _mm256_cvttps_epi32(_mm256_round_ps(cy, even));
-    return _mm256_add_epi32(_mm256_mullo_epi32(y, _mm256_set1_epi32(static_cast<int32_t>(s.nx))), x);
-}
+// bit. The clamps and the y positions are the Floats helpers' (clamp, to_y: an __m256 is a Floats here); the map's
+// reads go lane by lane (no hardware gathers: see fused.cpp's load8).
 
 // Eight lanes' quads (four floats each) as four vectors: element c of every lane's quad in vector c.
 inline void transpose_quads(const __m128* quad, __m256* element) {
@@ -283,77 +319,117 @@ inline void transpose_quads(const __m128* quad, __m256* element) {
     element[2] = _mm256_shuffle_ps(hi01, hi23, 0x44), element[3] = _mm256_shuffle_ps(hi01, hi23, 0xee);
 }
 
-// smooth: U read bilinearly, at the nearest hogel across an occluding edge. A lane's four hogels and their edge
-// flags come in two loads of its hogel's entry of SmoothCorners; the nearest hogel (the rounded position) is one
-// of them.
-inline __m256 smooth8(const Surface& s, const float* corners, __m256 hx, __m256 hy) {
-    constexpr int even = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
-    const __m256 x = clamp8(hx, static_cast<float>(s.nx - 1)), y = clamp8(hy, static_cast<float>(s.ny - 1));
-    const __m256 x0 = _mm256_floor_ps(x), y0 = _mm256_floor_ps(y);
-    // the nearest hogel is (x0 + 1, ·) where x rounds up (then x0 + 1 ≤ nx − 1: it is the corner's own), as y
-    const __m256 up_x = _mm256_cmp_ps(_mm256_round_ps(x, even), x0, _CMP_GT_OQ);
-    const __m256 up_y = _mm256_cmp_ps(_mm256_round_ps(y, even), y0, _CMP_GT_OQ);
-    const __m256i base = _mm256_add_epi32(
-        _mm256_mullo_epi32(_mm256_cvttps_epi32(y0), _mm256_set1_epi32(static_cast<int32_t>(s.nx))),
-        _mm256_cvttps_epi32(x0));
-    alignas(32) int32_t at[8];
-    _mm256_store_si256(reinterpret_cast<__m256i*>(at), base);
-    __m128 quad[8], flag[8];
-    for (int k = 0; k < 8; ++k) {
-        const float* entry = corners + 8 * static_cast<int64_t>(at[k]);
-        quad[k] = _mm_load_ps(entry), flag[k] = _mm_load_ps(entry + 4);
-    }
+// What the map has around eight positions (hx, hy), clamped to the view: each lane's four hogels of a bilinear read
+// and their edge flags, in two loads of its hogel's entry of SmoothCorners, and where in them the position lies.
+struct Around8 {
     __m256 c[4], e[4];  // top left, top right, bottom left, bottom right: values and edge flags
-    transpose_quads(quad, c);
-    transpose_quads(flag, e);
-    const __m256 fx = _mm256_sub_ps(x, x0), fy = _mm256_sub_ps(y, y0), one = _mm256_set1_ps(1.0f);
-    const __m256 gx = _mm256_sub_ps(one, fx), gy = _mm256_sub_ps(one, fy);
-    const __m256 top = _mm256_add_ps(_mm256_mul_ps(c[0], gx), _mm256_mul_ps(c[1], fx));
-    const __m256 bottom = _mm256_add_ps(_mm256_mul_ps(c[2], gx), _mm256_mul_ps(c[3], fx));
-    const __m256 bilinear = _mm256_add_ps(_mm256_mul_ps(top, gy), _mm256_mul_ps(bottom, fy));
-    const auto nearest = [&](const __m256* v) {
+    __m256 fx, fy;      // the position's fractions past the top left hogel
+    __m256 up_x, up_y;  // lanes whose nearest hogel is right of (below) the top left one
+
+    Around8(const Surface& s, const float* corners, __m256 hx, __m256 hy) {
+        constexpr int even = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
+        const __m256 x = clamp(hx, static_cast<float>(s.nx - 1)), y = clamp(hy, static_cast<float>(s.ny - 1));
+        const __m256 x0 = _mm256_floor_ps(x), y0 = _mm256_floor_ps(y);
+        // the nearest hogel is (x0 + 1, ·) where x rounds up (then x0 + 1 ≤ nx − 1: it is the corner's own), as y
+        up_x = _mm256_cmp_ps(_mm256_round_ps(x, even), x0, _CMP_GT_OQ);
+        up_y = _mm256_cmp_ps(_mm256_round_ps(y, even), y0, _CMP_GT_OQ);
+        const __m256i base = _mm256_add_epi32(
+            _mm256_mullo_epi32(_mm256_cvttps_epi32(y0), _mm256_set1_epi32(static_cast<int32_t>(s.nx))),
+            _mm256_cvttps_epi32(x0));
+        alignas(32) int32_t at[8];
+        _mm256_store_si256(reinterpret_cast<__m256i*>(at), base);
+        __m128 quad[8], flag[8];
+        for (int k = 0; k < 8; ++k) {
+            const float* entry = corners + 8 * static_cast<int64_t>(at[k]);
+            quad[k] = _mm_load_ps(entry), flag[k] = _mm_load_ps(entry + 4);
+        }
+        transpose_quads(quad, c);
+        transpose_quads(flag, e);
+        fx = _mm256_sub_ps(x, x0), fy = _mm256_sub_ps(y, y0);
+    }
+
+    // of the four: the nearest hogel's (read_nearest: ties to even)
+    __m256 nearest(const __m256* v) const {
         return _mm256_blendv_ps(_mm256_blendv_ps(v[0], v[1], up_x), _mm256_blendv_ps(v[2], v[3], up_x), up_y);
-    };
-    return _mm256_blendv_ps(bilinear, nearest(c), nearest(e));
+    }
+
+    // smooth: U read bilinearly, at the nearest hogel across an occluding edge
+    __m256 smooth() const {
+        const __m256 one = _mm256_set1_ps(1.0f), gx = _mm256_sub_ps(one, fx), gy = _mm256_sub_ps(one, fy);
+        const __m256 top = _mm256_add_ps(_mm256_mul_ps(c[0], gx), _mm256_mul_ps(c[1], fx));
+        const __m256 bottom = _mm256_add_ps(_mm256_mul_ps(c[2], gx), _mm256_mul_ps(c[3], fx));
+        const __m256 bilinear = _mm256_add_ps(_mm256_mul_ps(top, gy), _mm256_mul_ps(bottom, fy));
+        return _mm256_blendv_ps(bilinear, nearest(c), nearest(e));
+    }
+};
+
+// The map around the eight rays' points of disparity u (px, qx; py, qy: the row's).
+inline Around8 around8(const Surface& s, const float* corners, __m256 px, __m256 qx, float py, float qy, __m256 u) {
+    return Around8(s, corners, _mm256_add_ps(px, _mm256_mul_ps(qx, u)),
+                   _mm256_add_ps(_mm256_set1_ps(py), _mm256_mul_ps(_mm256_set1_ps(qy), to_y(s, u))));
 }
 
-// seeded_surface's seed, check and fixed point for the eight rays (px, qx; py, qy: the row's) from the seeds w: the
-// settled disparities, and in `held` the lanes whose seed holds (the others are marched by the caller).
-inline __m256 seeded8(const Surface& s, int64_t b, __m256 px, __m256 qx, float py, float qy, __m256 w, __m256& held) {
-    const float* disp = s.disp + b * s.ny * s.nx;
-    const float* corners = s.corners + 8 * b * s.ny * s.nx;
-    const __m256 sign = _mm256_set1_ps(-0.0f), infinite = _mm256_set1_ps(INFINITY);
-    const __m256 zero = _mm256_setzero_ps(), last_x = _mm256_set1_ps(static_cast<float>(s.nx - 1));
-    const float last_y = static_cast<float>(s.ny - 1);
-    __m256 ok = _mm256_cmp_ps(_mm256_andnot_ps(sign, w), infinite, _CMP_LT_OQ);  // std::isfinite
-    for (const float end : {s.nearest[b], s.farthest[b]}) {  // on_view
-        const __m256 hx = _mm256_add_ps(px, _mm256_mul_ps(qx, _mm256_set1_ps(end)));
-        const float hy = py + qy * to_y(s, end);
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(hx, zero, _CMP_GE_OQ));
-        ok = _mm256_and_ps(ok, _mm256_cmp_ps(hx, last_x, _CMP_LE_OQ));
-        if (!(hy >= 0 && hy <= last_y)) ok = zero;
-    }
-    const __m256 nearer = _mm256_set1_ps(s.nearer), tolerance = _mm256_set1_ps(s.tolerance);
-    const __m256 seed = _mm256_mul_ps(nearer, w);
-    const __m256 x = clamp8(_mm256_add_ps(px, _mm256_mul_ps(qx, seed)), static_cast<float>(s.nx - 1));
-    const __m256 hy = _mm256_add_ps(_mm256_set1_ps(py), _mm256_mul_ps(_mm256_set1_ps(qy), to_y8(s, seed)));
-    const __m256 y = clamp8(hy, last_y);
-    const __m256 value = read8(disp, nearest8(s, x, y));
-    ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_andnot_ps(sign, _mm256_sub_ps(value, seed)), tolerance, _CMP_LE_OQ));
-    // settle from lo = hi = value
-    const __m256 below = _mm256_xor_ps(sign, tolerance);  // -tolerance
-    __m256 u = value;
-    held = ok;
+// settle for eight rays (px, qx; py, qy: the row's): the fixed point from lo, in the lanes of `held` while it stays
+// within the tolerance of the step [lo, hi] (the other lanes stay at lo); `held` then the lanes whose every step
+// stayed. `first`: the map around the rays' points of disparity lo, where the caller has it loaded already.
+inline __m256 settle8(const Surface& s, const float* corners, __m256 px, __m256 qx, float py, float qy, __m256 lo,
+                      __m256 hi, __m256& held, const Around8* first = nullptr) {
+    const __m256 nearer = _mm256_set1_ps(s.nearer), below = _mm256_set1_ps(-s.tolerance);
+    __m256 u = lo;
     for (int64_t step = 0; step < s.steps && _mm256_movemask_ps(held); ++step) {
-        const __m256 ahead = smooth8(s, corners, _mm256_add_ps(px, _mm256_mul_ps(qx, u)),
-                                     _mm256_add_ps(_mm256_set1_ps(py), _mm256_mul_ps(_mm256_set1_ps(qy), to_y8(s, u))));
+        const __m256 ahead = step == 0 && first ? first->smooth() : around8(s, corners, px, qx, py, qy, u).smooth();
         const __m256 in = _mm256_and_ps(
-            _mm256_cmp_ps(_mm256_mul_ps(nearer, _mm256_sub_ps(ahead, value)), below, _CMP_GE_OQ),
-            _mm256_cmp_ps(_mm256_mul_ps(nearer, _mm256_sub_ps(value, ahead)), below, _CMP_GE_OQ));
+            _mm256_cmp_ps(_mm256_mul_ps(nearer, _mm256_sub_ps(ahead, lo)), below, _CMP_GE_OQ),
+            _mm256_cmp_ps(_mm256_mul_ps(nearer, _mm256_sub_ps(hi, ahead)), below, _CMP_GE_OQ));
         held = _mm256_and_ps(held, in);
         u = _mm256_blendv_ps(u, ahead, held);
     }
     return u;
+}
+
+// seeded_surface's seed, check and fixed point for the eight rays (px, qx; py, qy: the row's, `row_on_view`: whether
+// the row stays on the view along y between the map's ends) from the seeds w: the settled disparities, and in
+// `held` the lanes whose seed holds (the others are marched by the caller). The seed's check reads the map at the
+// seed's nearest hogel, one of the four around it: where every lane finds its seed there (value = seed, as on
+// smooth surfaces), the first step reads around the same position, the hogels already loaded.
+inline __m256 seeded8(const Surface& s, int64_t b, __m256 px, __m256 qx, float py, float qy, bool row_on_view,
+                      __m256 w, __m256& held) {
+    const float* corners = s.corners + 8 * b * s.ny * s.nx;
+    const __m256 sign = _mm256_set1_ps(-0.0f), infinite = _mm256_set1_ps(INFINITY);
+    const __m256 zero = _mm256_setzero_ps(), last_x = _mm256_set1_ps(static_cast<float>(s.nx - 1));
+    __m256 ok = row_on_view ? _mm256_cmp_ps(_mm256_andnot_ps(sign, w), infinite, _CMP_LT_OQ) : zero;  // isfinite
+    for (const float end : {s.nearest[b], s.farthest[b]}) {  // on_view along x
+        const __m256 hx = _mm256_add_ps(px, _mm256_mul_ps(qx, _mm256_set1_ps(end)));
+        ok = _mm256_and_ps(ok, _mm256_cmp_ps(hx, zero, _CMP_GE_OQ));
+        ok = _mm256_and_ps(ok, _mm256_cmp_ps(hx, last_x, _CMP_LE_OQ));
+    }
+    const __m256 seed = _mm256_mul_ps(_mm256_set1_ps(s.nearer), w);
+    const Around8 at_seed = around8(s, corners, px, qx, py, qy, seed);
+    const __m256 value = at_seed.nearest(at_seed.c);
+    ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_andnot_ps(sign, _mm256_sub_ps(value, seed)),
+                                         _mm256_set1_ps(s.tolerance), _CMP_LE_OQ));
+    const bool value_is_seed = _mm256_movemask_ps(_mm256_castsi256_ps(
+        _mm256_cmpeq_epi32(_mm256_castps_si256(value), _mm256_castps_si256(seed)))) == 0xff;  // (bit for bit)
+    held = ok;
+    return settle8(s, corners, px, qx, py, qy, value, value, held, value_is_seed ? &at_seed : nullptr);
+}
+
+// settle of the first n rays of `found` (px, qx: the row's columns; py, qy: the row's), into out at their columns,
+// eight at a time (the last group's spare lanes repeat its last ray).
+void settle_found(const Surface& s, int64_t b, const float* px, const float* qx, float py, float qy,
+                  const Found& found, int64_t n, float* out) {
+    const float* corners = s.corners + 8 * b * s.ny * s.nx;
+    for (int64_t i = 0; i < n; i += 8) {
+        alignas(32) float lane_px[8], lane_qx[8], lo[8], hi[8], u[8];
+        for (int l = 0; l < 8; ++l) {
+            const int64_t at = std::min<int64_t>(i + l, n - 1), k = found.column[at];
+            lane_px[l] = px[k], lane_qx[l] = qx[k], lo[l] = found.lo[at], hi[l] = found.hi[at];
+        }
+        __m256 held = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
+        _mm256_store_ps(u, settle8(s, corners, _mm256_load_ps(lane_px), _mm256_load_ps(lane_qx), py, qy,
+                                   _mm256_load_ps(lo), _mm256_load_ps(hi), held));
+        for (int l = 0; l < 8 && i + l < n; ++l) out[found.column[i + l]] = u[l];
+    }
 }
 #endif
 
@@ -363,23 +439,33 @@ constexpr bool VECTOR_SEEDS = true;  // seeded_row's rays eight at a time (seede
 constexpr bool VECTOR_SEEDS = false;
 #endif
 
-// One row of rays (px, qx: its columns; py, qy: the row's) from the seeds w, into out:
-// seeded_surface of each, eight at a time where the CPU has AVX2.
+// One row of rays (px, qx: its columns; py, qy: the row's) from the seeds w, into out: seeded_surface of each;
+// where the CPU has AVX2, eight at a time, and the rays whose seeds fail marched one by one, then those that meet a
+// surface settled eight at a time (`found`: room for a row).
 void seeded_row(const Surface& s, int64_t b, const float* px, const float* qx, float py, float qy, const float* w,
-                int64_t cols, float* out) {
+                int64_t cols, float* out, Found& found) {
     int64_t k = 0;
 #if defined(__AVX2__)
+    const bool row_on_view = stays(s, b, py, qy, static_cast<float>(s.ny - 1), true);
+    int64_t n = 0;
     if (s.ny * s.nx <= INT32_MAX)  // (the lanes index the map in 32 bits)
         for (; k + 8 <= cols; k += 8) {
             __m256 held;
-            const __m256 u = seeded8(s, b, _mm256_loadu_ps(px + k), _mm256_loadu_ps(qx + k), py, qy,
+            const __m256 u = seeded8(s, b, _mm256_loadu_ps(px + k), _mm256_loadu_ps(qx + k), py, qy, row_on_view,
                                      _mm256_loadu_ps(w + k), held);
             _mm256_storeu_ps(out + k, u);
             for (int mask = ~_mm256_movemask_ps(held) & 0xff; mask; mask &= mask - 1) {
-                const int lane = __builtin_ctz(mask);
-                out[k + lane] = surface(s, b, px[k + lane], qx[k + lane], py, qy);
+                const int64_t at = k + __builtin_ctz(mask);
+                const Bracket m = march(s, b, px[at], qx[at], py, qy);
+                if (m.found)
+                    found.column[n] = at, found.lo[n] = m.lo, found.hi[n] = m.hi, ++n;
+                else
+                    out[at] = m.hidden;
             }
         }
+    settle_found(s, b, px, qx, py, qy, found, n, out);
+#else
+    (void)found;
 #endif
     for (; k < cols; ++k) out[k] = seeded_surface(s, b, px[k], qx[k], py, qy, w[k]);
 }
@@ -429,7 +515,7 @@ void splat(const Surface& s, int64_t b, const float* cx, const float* cy, int64_
         const __m256i width = _mm256_set1_epi32(static_cast<int32_t>(hogels_x)), none = _mm256_set1_epi32(-1);
         // eight points at a time, each lane put's operations: the hogel index (−1 outside) and the value in vectors
         for (; hogels_y * hogels_x <= INT32_MAX && x + 8 <= s.nx; x += 8) {
-            const __m256 u = _mm256_loadu_ps(row + x), u_y = to_y8(s, u);
+            const __m256 u = _mm256_loadu_ps(row + x), u_y = to_y(s, u);
             const __m256 hx = _mm256_add_ps(_mm256_set1_ps(static_cast<float>(x)), lanes);  // (exact below 2^24)
             const __m256 ix = hogel_of8(hx, cx, u), iy = hogel_of8(hy, cy, u_y);
             const __m256 inside = _mm256_and_ps(
@@ -512,47 +598,6 @@ inline Lanes load_lanes(const float* from) {
     return v;
 }
 
-// RAYS rays of a row, one per lane, for the taps' positions and weights: 8 in the AVX2 and AVX-512 builds' ymm
-// registers, 4 in the scalar build's SSE2 ones. GCC/clang vector types are element-wise, each lane rounded as the
-// scalar operation rounds it, and no ray's operations depend on the others': every build gives the same bits.
-#ifdef __AVX2__
-constexpr int RAYS = 8;
-#else
-constexpr int RAYS = 4;
-#endif
-typedef float Floats __attribute__((vector_size(4 * RAYS)));
-typedef int32_t Ints __attribute__((vector_size(4 * RAYS)));  // also a lane mask: -1 true, 0 false
-
-inline Floats select(Ints mask, Floats yes, Floats no) { return (Floats)((mask & (Ints)yes) | (~mask & (Ints)no)); }
-
-// n ≤ RAYS values from `from`, the lanes beyond them 0 (a whole block in one load).
-template <typename V, typename T>
-inline V load_rays(const T* from, int n) {
-    V v = {};
-    if (n == RAYS)
-        std::memcpy(&v, from, sizeof v);
-    else
-        std::memcpy(&v, from, sizeof(T) * n);
-    return v;
-}
-
-inline void store_rays(float* to, Floats v, int n) {
-    if (n == RAYS)
-        std::memcpy(to, &v, sizeof v);
-    else
-        std::memcpy(to, &v, sizeof(float) * n);
-}
-
-// clamp() per lane: v clamped to [0, hi], NaN to 0.
-inline Floats clamp(Floats v, float hi) { return select(v > 0.0f, select(v < hi, v, Floats{} + hi), Floats{}); }
-
-// std::min(v, hi) per lane.
-inline Floats minimum(Floats v, float hi) { return select(hi < v, Floats{} + hi, v); }
-
-// floor(v) of v in [0, 2²⁴) (truncation), as a float and as an index.
-inline Ints floor_index(Floats v) { return __builtin_convertvector(v, Ints); }
-inline Floats floor_nonnegative(Floats v) { return __builtin_convertvector(floor_index(v), Floats); }
-
 // e^x per lane, Cephes' expf (x − n·ln 2 with n = ⌊x·log₂e + ½⌋ in two parts, a degree-5 polynomial, n in the
 // exponent bits): within 1 ulp of std::exp on [−87, 0] (every float checked); 0 below −87.3 (where e^x is
 // subnormal), inf above 88, NaN for NaN.
@@ -575,8 +620,6 @@ inline Floats exp_rays(Floats x) {
     const Floats scale = (Floats)((__builtin_convertvector(n, Ints) + 127) << 23);  // 2ⁿ
     return select(nan, x, select(low, Floats{}, select(high, Floats{} + INFINITY, y * scale)));
 }
-
-inline Floats to_y(const March& s, Floats u) { return s.has_y ? (s.ya * u + s.yb) / (s.yc * u + s.yd) : u; }
 
 // The source and the taps of the way back (_guided's arguments), as depth.py's _Guided lays them out.
 struct Guided {
@@ -670,13 +713,6 @@ struct Hogels {
         }
     }
 };
-
-// A value of each ray's stack at `offset` (floats), ray by ray.
-inline Floats gather(const float* from, Ints offset) {
-    Floats v;
-    for (int l = 0; l < RAYS; ++l) v[l] = from[offset[l]];
-    return v;
-}
 
 // The weights of a tap's CORNERS source rays: theirs, and in bicubic (16) also the bilinear ones of the inner 2×2
 // (INNER), which read the rays' own surface and the light field across an occluding edge.
@@ -910,7 +946,8 @@ struct SurfaceCall {
     Rays rays;
     int64_t dirs_x, dirs_y;  // > 0: the rays are whole directions, column h·dirs_x + a and row h·dirs_y + a, each
                              // seeded by the splat; 0: every ray marched
-    float* out;              // (batch, rows, cols)
+    float* out;              // (batch, rows, cols), rows contiguous; sample b's at out + b·out_batch
+    int64_t out_batch;
     int32_t threads;
 };
 
@@ -948,6 +985,7 @@ void run_seeded(const SurfaceCall& c, const Surface& s) {
             });
             parallel(rows * hogels_y, c.threads, [&](Blocks& blocks) {
                 std::vector<float> w(r.cols);
+                Found found(VECTOR_SEEDS ? r.cols : 0);
                 for (int64_t first, last; blocks.take(first, last);)
                 for (int64_t item = first; item < last; ++item) {
                     const int64_t y = item / rows, a_y = a0 + item % rows, row = y * c.dirs_y + a_y;
@@ -956,7 +994,8 @@ void run_seeded(const SurfaceCall& c, const Surface& s) {
                         for (int64_t x = 0; x < hogels_x; ++x) w[x * c.dirs_x + a_x] = from[x];
                     }
                     seeded_row(s, b, r.px + b * r.cols, r.qx + b * r.cols, r.py[b * r.rows + row],
-                               r.qy[b * r.rows + row], w.data(), r.cols, c.out + (b * r.rows + row) * r.cols);
+                               r.qy[b * r.rows + row], w.data(), r.cols, c.out + b * c.out_batch + row * r.cols,
+                               found);
                 }
             });
         }
@@ -971,7 +1010,7 @@ void run_surface(const SurfaceCall& c) {
         for (int64_t item = first; item < last; ++item) {
             const int64_t b = item / r.rows, row = item % r.rows;
             for (int64_t k = 0; k < r.cols; ++k)
-                c.out[item * r.cols + k] = surface(m.s, b, r.px[b * r.cols + k], r.qx[b * r.cols + k],
+                c.out[b * c.out_batch + row * r.cols + k] = surface(m.s, b, r.px[b * r.cols + k], r.qx[b * r.cols + k],
                                                    r.py[b * r.rows + row], r.qy[b * r.rows + row]);
         }
     });
