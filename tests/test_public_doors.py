@@ -300,15 +300,16 @@ def test_depth_kernel_checks_what_the_cpp_code_reads(monkeypatch):
         depth_kernel.surface(state, lines_x, lines_y, 0)
     with pytest.raises(ValueError, match=r"count .* up to 9223372036854775807"):  # ctypes wrapped it to 1 (of
         depth_kernel.surface(state, lines_x, lines_y, 2**64 + 1)  # 2⁶⁴ + 1) and marched once, silently
-    with pytest.raises(ValueError, match=r"count .* up to"):  # a map's range of 2e30 hogels: a march of 2e30
-        depth_translate(lf, src, dst, torch.tensor([1e30, -1e30]).repeat(16, 8)[None, None])
+    # a map's range of 2e12 or 2e30 hogels: marched in MARCH_LIMIT samples (was: the march's count refused, or its
+    # memory), finite rays
+    for value in (1e12, 1e30):
+        wild = depth_translate(lf, src, dst, torch.tensor([value, -value]).repeat(16, 8)[None, None])
+        assert wild.shape == (lf.shape[0], lf.shape[1], *dst.image_shape) and torch.isfinite(wild).all()
     with pytest.raises(ValueError, match="steps must be"):
         depth_kernel.Surface(state.disparity, state.edge, state.ends, 2**64, 0.25, 1.0, None)
     with pytest.raises(ValueError, match="edge must be"):
         depth_kernel.Surface(state.disparity, state.edge[..., 1:], state.ends, 2, 0.25, 1.0, None)
     with pytest.raises(MemoryError, match="out of memory"):
         depth_kernel.surface(state, lines_x, lines_y, 2**42)  # a march of 16 TiB: bad_alloc, an abort before
-    with pytest.raises(MemoryError, match="out of memory"):  # the same through the public function: a map's range
-        depth_translate(lf, src, dst, torch.tensor([1e12, -1e12]).repeat(16, 8)[None, None])  # of 2e12 hogels
     image, mask = guided(state, lines_x, lines_y, count, stack, *rest)
     assert torch.equal(image.reshape(expected[0].shape), expected[0])
