@@ -456,7 +456,7 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
     # one march for the source's rays and the destination's, so that a ray of both meets the same surface
     count = max(_march_count(*both, _ends(disp, nearer), to_y, MARCH_SPACING) for both in (own_lines, lines)) \
         if batch else 1  # (an empty batch has no rays to march)
-    kernel = _fast_path(x, disp)
+    kernel = _fast_path(x, disp, src)
     if kernel:  # the surfaces (which carry no gradient here) from the C++ kernel
         state = depth_kernel.Surface(disp, _edges(disp), _ends(disp, nearer), REFINE_STEPS, VISIBILITY_TOLERANCE,
                                      nearer, to_y)
@@ -507,12 +507,12 @@ def _planar_directions(src: Frame, dst: Frame, dz: Tensor) -> tuple[list[Tensor]
     return directions, valid
 
 
-def _fast_path(lf: Tensor, disparity: Tensor) -> bool:
-    """Whether the C++ kernel runs: float32 on the CPU, no gradient needed, a source the kernel takes
+def _fast_path(lf: Tensor, disparity: Tensor, src: Frame) -> bool:
+    """Whether the C++ kernel runs: float32 on the CPU, no gradient needed, a source frame the kernel takes
     (:func:`lftorch.kernels.depth.takes`) and the kernel built. It then finds the surfaces and runs the way back."""
     needs_grad = torch.is_grad_enabled() and (lf.requires_grad or disparity.requires_grad)
     return (not needs_grad and lf.device.type == "cpu" and lf.dtype == disparity.dtype == torch.float32
-            and depth_kernel.takes(lf.shape[1], lf.shape[-2] * lf.shape[-1]) and depth_kernel.available())
+            and depth_kernel.takes(src.hogels, src.directions) and depth_kernel.available())
 
 
 def _flat(lines: tuple[Tensor, Tensor]) -> tuple[Tensor, Tensor]:

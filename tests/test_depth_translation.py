@@ -215,7 +215,7 @@ def test_fast_path_agrees_with_the_torch_path():
              *((skewed_lf, skewed, skewed.replace(directions=(4, 6), z=5.2), skewed_disp, skewed, mode)
                for mode in ("bilinear", "bicubic"))]
     for lf, src, dst, d, frame_d, mode in cases:
-        assert _fast_path(lf, d)
+        assert _fast_path(lf, d, src)
         fast, seen = depth_translate(lf, src, dst, d, frame_d, mode=mode, return_mask=True)
         slow, slow_seen = depth_translate(lf.clone().requires_grad_(), src, dst, d, frame_d, mode=mode,
                                           return_mask=True)
@@ -405,13 +405,17 @@ def test_the_planar_fill_s_validity_is_translate_s_mask(card):
 
 
 def test_a_source_beyond_the_kernel_s_32_bit_offsets_takes_the_torch_path():
-    """The kernel's offsets into a sample's source are int32: rays × floats per ray (its channels, its own surface,
-    zero padding to whole groups of four) up to 2³¹ − 1; beyond, depth_translate does not take the fast path."""
-    assert depth_kernel.takes(3, 2**29 - 1) and not depth_kernel.takes(3, 2**29)  # 4 floats a ray
-    assert depth_kernel.takes(4, 2**28 - 1) and not depth_kernel.takes(4, 2**28)  # 8
+    """The kernel's offsets into a group of four channels of a sample's laid-out source are int32: 4 floats per ray,
+    each row of a view 3 hogels longer (its padding), up to 2³¹ − 1 whatever the channels; beyond, depth_translate
+    does not take the fast path."""
+    assert depth_kernel.takes((2**14 - 3, 2**15 - 1), (1, 1)) and not depth_kernel.takes((2**14 - 3, 2**15), (1, 1))
+    assert not depth_kernel.takes((2**14 - 2, 2**15 - 1), (1, 1))  # (which would fit without the padding)
+    assert depth_kernel.takes((2**13 - 3, 2**14 - 1), (2, 2)) and not depth_kernel.takes((2**13 - 3, 2**14), (2, 2))
     disp = torch.zeros(1, 1, 4, 4)
-    assert _fast_path(torch.zeros(()).expand(1, 3, 2**15, 2**14 - 1), disp) == depth_kernel.available()
-    assert not _fast_path(torch.zeros(()).expand(1, 3, 2**15, 2**14), disp)
+    for hogels, fast in (((2**14 - 3, 2**15 - 1), depth_kernel.available()), ((2**14 - 3, 2**15), False)):
+        src = Frame(hogels=hogels, directions=1, fov_deg=20, size=(1.0, 1.0))
+        for channels in (3, 4):
+            assert _fast_path(torch.zeros(()).expand(1, channels, hogels[1], hogels[0]), disp, src) == fast
 
 
 @pytest.mark.skipif(not depth_kernel.available(), reason="the C++ depth kernel is not built here")

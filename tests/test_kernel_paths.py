@@ -162,7 +162,7 @@ def _other_kernels(monkeypatch, path: str) -> list[torch.Tensor]:
     gen = torch.Generator().manual_seed(5)
     lf = torch.rand(2, 4, *skewed.image_shape, generator=gen)
     disparity = F.avg_pool2d(torch.randn(2, 1, 10, 12, generator=gen), 3, 1, 1) * 2
-    assert _fast_path(lf, disparity)  # the C++ kernel, not the torch path
+    assert _fast_path(lf, disparity, skewed)  # the C++ kernel, not the torch path
     # 48 and 60 columns: whole blocks of 8 (or 4) rays, and a partial one
     for mode, directions in (("bilinear", (4, 6)), ("nearest", (4, 6)), ("bilinear", (5, 6)), ("bicubic", (4, 6)),
                              ("bicubic", (5, 6))):

@@ -6,11 +6,12 @@
 // torch path is the autograd path, this one the fast path where no gradient is needed. A ray stops marching at the
 // first surface it meets (the torch path marches every ray to the end and keeps the first).
 // Threads: the calling thread and threads kept for the process (pool.h) take the rays' rows (b, r), or the splat's
-// directions, in blocks from a shared counter (parallel()). The taps' positions and weights go RAYS rays at a time,
-// a tap's channels four at a time (GCC/clang vector types: element-wise, so each value is rounded as in the scalar
-// order, in every build). Seeded rays go eight of a row at a time where the build has AVX2 (the seed's check and
-// the fixed point, a lane's four bilinear hogels and their edge flags in two loads; each lane's operations the
-// scalar ones, so every path gives the same bits: tests/test_kernel_paths.py).
+// directions, in blocks from a shared counter (parallel()). The way back goes RAYS rays at a time (GCC/clang vector
+// types: element-wise, so each value is rounded as in the scalar order, in every build): the taps' positions and
+// weights, and their reads of a source laid out view by view (depth.py's _layout), a row's corners side by side in
+// one load, transposed into channels. Seeded rays go eight of a row at a time where the build has AVX2 (the seed's
+// check and the fixed point, a lane's four bilinear hogels and their edge flags in two loads; each lane's operations
+// the scalar ones, so every path gives the same bits: tests/test_kernel_paths.py).
 // Errors never cross the C ABI: the entry points catch every C++ exception and return a status with a message.
 #include "c_abi.h"
 #include "pool.h"
@@ -503,15 +504,6 @@ void parallel(int64_t items, int threads, Body body) {
     lftorch_pool::run_shared(n - 1, work);
 }
 
-// Four channels of one sample.
-typedef float Lanes __attribute__((vector_size(16)));
-
-inline Lanes load_lanes(const float* from) {
-    Lanes v;
-    std::memcpy(&v, from, sizeof v);
-    return v;
-}
-
 // RAYS rays of a row, one per lane, for the taps' positions and weights: 8 in the AVX2 and AVX-512 builds' ymm
 // registers, 4 in the scalar build's SSE2 ones. GCC/clang vector types are element-wise, each lane rounded as the
 // scalar operation rounds it, and no ray's operations depend on the others': every build gives the same bits.
@@ -580,8 +572,11 @@ inline Floats to_y(const March& s, Floats u) { return s.has_y ? (s.ya * u + s.yb
 
 // The source and the taps of the way back (_guided's arguments), as depth.py's _Guided lays them out.
 struct Guided {
-    const float* stack;  // (batch, rows·cols, groups·4): the light field and its rays' own surface as channel
-                         // `channels`, channels last, zero-padded to whole groups of four
+    const float* stack;  // (batch, groups, dirs_y, dirs_x, hogels_y, hogels_x + 3, 4): the light field and its
+                         // rays' own surface as channel `channels`, in groups of four channels (zero-padded), each
+                         // group's views one after the other, a view's hogels contiguous (channels last), each row
+                         // padded with copies of its edge hogels, one before and two after (PADDING): a row's
+                         // corners side by side, clamped to the edge as _hogel_taps clamps them
     int64_t channels, hogels_y, hogels_x, dirs_y, dirs_x;
     const float* taps_x;  // (batch, dirs_x, 4): (p0, p1, q0, q1) per source direction
     const float* taps_y;  // (batch, dirs_y, 4)
@@ -596,10 +591,11 @@ struct Guided {
     float planar_weight;    // (_PLANAR_WEIGHT): blend = planar_weight where the ray has data, else 0
     float* out;             // (batch, channels, R, K): (sum + blend·planar) / max(weight + blend, 1e-30)
     float* confidence;      // (batch, R, K): min(weight, 1); null where not wanted
+    static constexpr int64_t PADDING = 3;                // hogels added to each row of a view (1 before, 2 after)
     int64_t groups() const { return channels / 4 + 1; }  // of four channels each, in `stack`
-    int64_t depth() const { return groups() * 4; }       // floats per source ray in `stack`
-    int64_t width() const { return hogels_x * dirs_x; }  // source rays per row of the integral image
-    int64_t plane() const { return hogels_y * dirs_y * width(); }
+    int64_t row() const { return (hogels_x + PADDING) * 4; }  // floats per padded row of a view
+    int64_t view() const { return hogels_y * row(); }         // floats per view of a group
+    int64_t plane() const { return dirs_y * dirs_x * view(); }  // floats per group (the offsets' range)
 };
 
 struct Tap {
@@ -671,25 +667,47 @@ struct Hogels {
     }
 };
 
-// A value of each ray's stack at `offset` (floats), ray by ray.
-inline Floats gather(const float* from, Ints offset) {
-    Floats v;
-    for (int l = 0; l < RAYS; ++l) v[l] = from[offset[l]];
-    return v;
+// Eight floats: the four channels of two source rays side by side (a row's corners x and x + 1: one load).
+typedef float Pair __attribute__((vector_size(32)));
+
+// The pairs at `group + offset[l]` of the RAYS rays, transposed: value[k][l] is float k of ray l's pair (channel
+// k % 4 of its corner k / 4). Loads and shuffles only: the same bits in every build.
+inline void read_pairs(const float* group, Ints offset, Floats* value) {
+#ifdef __AVX2__  // (RAYS 8: an 8 × 8 transpose)
+    __m256 r[8], t[8], s[8];
+    for (int l = 0; l < 8; ++l) r[l] = _mm256_loadu_ps(group + offset[l]);
+    for (int l = 0; l < 8; l += 2)
+        t[l] = _mm256_unpacklo_ps(r[l], r[l + 1]), t[l + 1] = _mm256_unpackhi_ps(r[l], r[l + 1]);
+    for (int l = 0; l < 8; l += 4) {
+        s[l] = _mm256_shuffle_ps(t[l], t[l + 2], 0x44), s[l + 1] = _mm256_shuffle_ps(t[l], t[l + 2], 0xEE);
+        s[l + 2] = _mm256_shuffle_ps(t[l + 1], t[l + 3], 0x44), s[l + 3] = _mm256_shuffle_ps(t[l + 1], t[l + 3], 0xEE);
+    }
+    for (int k = 0; k < 4; ++k) {
+        value[k] = (Floats)_mm256_permute2f128_ps(s[k], s[k + 4], 0x20);
+        value[k + 4] = (Floats)_mm256_permute2f128_ps(s[k], s[k + 4], 0x31);
+    }
+#else
+    for (int l = 0; l < RAYS; ++l) {
+        Pair p;
+        std::memcpy(&p, group + offset[l], sizeof p);
+        for (int k = 0; k < 8; ++k) value[k][l] = p[k];
+    }
+#endif
 }
 
-// The weights of a tap's CORNERS source rays: theirs, and in bicubic (16) also the bilinear ones of the inner 2×2
-// (INNER), which read the rays' own surface and the light field across an occluding edge.
+// The 16 weights of a bicubic tap and the 4 bilinear ones of its inner 2×2 (which read the rays' own surface, and
+// the light field across an occluding edge).
 constexpr int corner_weights(int corners) { return corners == 16 ? 20 : corners; }
-constexpr int INNER[4] = {5, 6, 9, 10};  // the 4×4's inner 2×2 (row-major), in the bilinear order
+// The rows of corners a tap reads: their first corners' offsets (CORNERS 4: one pair a row; 16: two).
+constexpr int rows_read(int corners) { return corners == 16 ? 4 : corners == 4 ? 2 : 1; }
 
-// Where the taps of RAYS rays read the source: per tap, CORNERS source rays (offsets into a sample's stack, in
-// floats, and weights), whether the tap reads at all (inside the source, of a direction weight other than 0), its
-// weight (direction times visibility) where it does, and in bicubic whether its 4×4 source rays see one surface
-// (else it reads the light field bilinearly).
+// Where the taps of RAYS rays read the source: per tap, the offset (floats, in a group of the stack) of the first
+// corner of each row it reads and the corners' weights, whether the tap reads at all (inside the source, of a
+// direction weight other than 0), its weight (direction times visibility) where it does, and in bicubic whether
+// its 4×4 source rays see one surface (else it reads the light field bilinearly).
 template <int TAPS, int CORNERS>
 struct Reads {
-    Ints offset[TAPS * TAPS][CORNERS];
+    Ints row[TAPS * TAPS][rows_read(CORNERS)];
     Floats corner[TAPS * TAPS][corner_weights(CORNERS)];
     Ints reads[TAPS * TAPS];
     Floats weight[TAPS * TAPS];
@@ -704,15 +722,16 @@ inline Floats cubic(Floats t, float a) {
 }
 
 // _sample's corners of the source hogels (sx, sy), inside the hogel range, at the direction offsets (jx, jy): the
-// nearest (CORNERS 1), the four of a bilinear read or the 4×4 of a bicubic one (_hogel_taps: floor + {−1 … 2}
-// clamped to the edge, Keys' weights; then the inner 2×2's bilinear weights), in the torch path's order.
+// nearest (CORNERS 1), the 2×2 of a bilinear read or the 4×4 of a bicubic one (_hogel_taps: floor + {−1 … 2}
+// clamped to the edge, Keys' weights; then the inner 2×2's bilinear weights), in the torch path's order; `row` the
+// offset of each row's first corner (its others follow it: the padded rows clamp x; y is clamped here).
 template <int CORNERS>
-void corners(const Guided& g, Floats sx, Floats sy, Ints jx, Ints jy, Ints* offset, Floats* weight) {
+void corners(const Guided& g, Floats sx, Floats sy, Ints jx, Ints jy, Ints* row, Floats* weight) {
     static_assert(CORNERS == 1 || CORNERS == 4 || CORNERS == 16, "nearest, bilinear or bicubic");
-    const int32_t column = static_cast<int32_t>(g.dirs_x * g.depth());
-    const int32_t row = static_cast<int32_t>(g.dirs_y * g.width() * g.depth());
+    const int32_t stride = static_cast<int32_t>(g.row());
+    const float last_y = static_cast<float>(g.hogels_y - 1);
     if constexpr (CORNERS == 1) {
-        offset[0] = floor_index(sy + 0.5f) * row + jy + floor_index(sx + 0.5f) * column + jx;
+        row[0] = floor_index(sy + 0.5f) * stride + jy + (floor_index(sx + 0.5f) + 1) * 4 + jx;
         weight[0] = Floats{} + 1.0f;
         return;
     }
@@ -722,46 +741,103 @@ void corners(const Guided& g, Floats sx, Floats sy, Ints jx, Ints jy, Ints* offs
     linear[0] = (1.0f - fx) * (1.0f - fy), linear[1] = fx * (1.0f - fy), linear[2] = (1.0f - fx) * fy;
     linear[3] = fx * fy;
     if constexpr (CORNERS == 4) {
-        const Floats x1 = minimum(x0 + 1.0f, static_cast<float>(g.hogels_x - 1));
-        const Floats y1 = minimum(y0 + 1.0f, static_cast<float>(g.hogels_y - 1));
-        const Ints left = floor_index(x0) * column + jx, right = floor_index(x1) * column + jx;
-        const Ints top = floor_index(y0) * row + jy, bottom = floor_index(y1) * row + jy;
-        offset[0] = top + left, offset[1] = top + right, offset[2] = bottom + left, offset[3] = bottom + right;
+        const Ints left = (floor_index(x0) + 1) * 4 + jx;  // (padded: hogel x at x + 1, and x + 1 after the edge)
+        row[0] = floor_index(y0) * stride + jy + left;
+        row[1] = floor_index(minimum(y0 + 1.0f, last_y)) * stride + jy + left;
     } else {
-        Ints left[4], top[4];
+        const Ints left = floor_index(x0) * 4 + jx;  // hogel x0 − 1 (padded: x0 − 1 … x0 + 2 clamped to the edge)
         Floats wx[4], wy[4];
         for (int o = 0; o < 4; ++o) {  // offsets −1 … 2 (taps.py's tap_offsets)
             const float at = static_cast<float>(o - 1);
-            left[o] = floor_index(clamp(x0 + at, static_cast<float>(g.hogels_x - 1))) * column + jx;
-            top[o] = floor_index(clamp(y0 + at, static_cast<float>(g.hogels_y - 1))) * row + jy;
+            row[o] = floor_index(clamp(y0 + at, last_y)) * stride + jy + left;
             wx[o] = cubic(fx - at, g.cubic_a), wy[o] = cubic(fy - at, g.cubic_a);
         }
         for (int ty = 0; ty < 4; ++ty)
-            for (int tx = 0; tx < 4; ++tx)
-                offset[4 * ty + tx] = top[ty] + left[tx], weight[4 * ty + tx] = wx[tx] * wy[ty];
+            for (int tx = 0; tx < 4; ++tx) weight[4 * ty + tx] = wx[tx] * wy[ty];
     }
 }
 
-// One thread's totals of a block of rays, channel by channel: (groups·4, RAYS).
-struct Totals {
-    std::vector<float> channel;
-    explicit Totals(int64_t groups) : channel(groups * 4 * RAYS) {}
+// The source a tap reads in one group of four channels, `value[i]` channel i of each ray, in _sample's order: the
+// nearest ray, the bilinear 2×2, or in bicubic the 4×4 where `one_surface` (for the rays whose 4×4 sees one surface,
+// `cubic` if any does) and the inner 2×2 bilinearly otherwise; `linear` the bilinear read (the own surface's).
+template <int CORNERS>
+void tap_values(const float* group, const Ints* row, const Floats* w, Ints one_surface, bool cubic, Floats* value,
+                Floats* linear) {
+    Floats a[8], c[8];
+    if constexpr (CORNERS == 1) {
+        read_pairs(group, row[0], a);
+        for (int i = 0; i < 4; ++i) linear[i] = value[i] = a[i];
+    } else if constexpr (CORNERS == 4) {
+        read_pairs(group, row[0], a), read_pairs(group, row[1], c);
+        for (int i = 0; i < 4; ++i)
+            linear[i] = value[i] = a[i] * w[0] + a[4 + i] * w[1] + c[i] * w[2] + c[4 + i] * w[3];
+    } else if (!cubic) {  // the inner 2×2 alone: hogels x0, x0 + 1 of rows y0, y0 + 1
+        read_pairs(group, row[1] + 4, a), read_pairs(group, row[2] + 4, c);
+        for (int i = 0; i < 4; ++i)
+            linear[i] = value[i] = a[i] * w[16] + a[4 + i] * w[17] + c[i] * w[18] + c[4 + i] * w[19];
+    } else {
+        Floats sum[4];
+        for (int ty = 0; ty < 4; ++ty) {
+            read_pairs(group, row[ty], a), read_pairs(group, row[ty] + 8, c);  // hogels x0 − 1, x0 and x0 + 1, x0 + 2
+            for (int i = 0; i < 4; ++i) {
+                const Floats first = a[i] * w[4 * ty];
+                sum[i] = (ty == 0 ? first : sum[i] + first) + a[4 + i] * w[4 * ty + 1] + c[i] * w[4 * ty + 2] +
+                         c[4 + i] * w[4 * ty + 3];
+                if (ty == 1) linear[i] = a[4 + i] * w[16] + c[i] * w[17];
+                if (ty == 2) linear[i] = linear[i] + a[4 + i] * w[18] + c[i] * w[19];
+            }
+        }
+        for (int i = 0; i < 4; ++i) value[i] = select(one_surface, sum[i], linear[i]);
+    }
+}
+
+// Per source ray of a group plane (the padded layout's index, offset / 4), 1 where the 4×4 own surfaces a bicubic
+// tap at its hogel reads (rows and columns from −1 to 2, clamped to the edge) span at most 2·tolerance: _sample's
+// one-surface test, which depends on the tap's hogel and direction alone (NaN: not one surface, as torch.maximum).
+// Rows (b, view, y) of [first, last).
+void one_surface_rows(const Guided& g, float tolerance, uint8_t* flags, int64_t first, int64_t last) {
+    const int64_t rows = g.hogels_y, views = g.dirs_y * g.dirs_x, lane = g.channels % 4;
+    for (int64_t item = first; item < last; ++item) {
+        const int64_t b = item / (views * rows), v = item / rows % views, y = item % rows;
+        const float* own = g.stack + (b * g.groups() + g.groups() - 1) * g.plane() + v * g.view() + lane;
+        uint8_t* flag = flags + (b * g.plane() + v * g.view() + y * g.row()) / 4;
+        for (int64_t x = 0; x < g.hogels_x; ++x) {
+            float high = -INFINITY, low = INFINITY;
+            bool nan = false;
+            for (int64_t o = -1; o <= 2; ++o) {
+                const float* from = own + std::min(std::max(y + o, int64_t{0}), rows - 1) * g.row() + x * 4;
+                for (int q = 0; q < 4; ++q) {  // hogels x − 1 … x + 2: padded x … x + 3
+                    const float value = from[4 * q];
+                    nan |= value != value, high = std::max(high, value), low = std::min(low, value);
+                }
+            }
+            flag[x + 1] = !nan && high - low <= 2 * tolerance;
+        }
+    }
+}
+
+// One thread's scratch for a block of rays: each tap's values, channel by channel, (taps, groups·4) of RAYS rays.
+struct Scratch {
+    std::vector<Floats> value;
+    Scratch(int taps, int64_t groups) : value(taps * groups * 4) {}
 };
 
 // The visibility-weighted sums over the direction taps of the rays (b, r, k0 … k0 + n − 1), n ≤ RAYS, that meet the
 // surface at `surface` (b, r, k0), the planar translation blended in: per ray the operations of the torch path in its
-// order. The positions, the corners, the visibility (the own surface's corners gathered) and the weights go RAYS
-// rays at a time; then each ray's corner reads and sums of its channels in Lanes.
+// order, RAYS rays at a time: the positions, the corners, their reads (a row's corners in pairs, transposed into
+// channels; the last group's own-surface channel gives the visibility), the weights and the sums; in bicubic the
+// taps' one-surface test is a flag of the tap's source ray (`one_surface`, of the call: one_surface_rows).
 template <int TAPS, int CORNERS>
 void guided_rays(const March& s, const Guided& g, const AxisTaps<TAPS>& columns, const AxisTaps<TAPS>& rows,
-                 const Lines& x, const Lines& y, const float* surface, int64_t b, int64_t r, int64_t k0, int n,
-                 Totals& totals) {
+                 const Lines& x, const Lines& y, const float* surface, const uint8_t* one_surface, int64_t b,
+                 int64_t r, int64_t k0, int n, Scratch& scratch) {
     const int64_t groups = g.groups(), rays = y.n * x.n, first = b * rays + r * x.n + k0;
     const Floats u = load_rays<Floats>(surface + first, n);
     const Floats u_y = to_y(s, u);
     const Floats h_x = load_rays<Floats>(x.p + b * x.n + k0, n) + load_rays<Floats>(x.q + b * x.n + k0, n) * u;
     const Hogels<TAPS> hx(columns, b, k0, h_x, u, false), hy(rows, b, r, y.p[b * y.n + r] + y.q[b * y.n + r] * u_y, u_y, true);
-    const float* stack = g.stack + b * g.depth() * g.plane();
+    const float* stack = g.stack + b * groups * g.plane();
+    const uint8_t* flags = one_surface + b * g.plane() / 4;
     const float last_x = static_cast<float>(g.hogels_x - 1), last_y = static_cast<float>(g.hogels_y - 1);
     const float end_x = g.hogels_x - 0.5f, end_y = g.hogels_y - 0.5f;
     // stage by stage over the taps, whose chains are independent (a tap's alone is a long one of latencies: the
@@ -775,35 +851,29 @@ void guided_rays(const March& s, const Guided& g, const AxisTaps<TAPS>& columns,
     Reads<TAPS, CORNERS> at;
     Floats direction_weight[T], miss[T];
     for (int t = 0; t < T; ++t) {
-        at.reads[t] = Ints{};
+        at.reads[t] = at.one_surface[t] = Ints{};
         if (!active[t]) continue;
         const int tx = t / TAPS, ty = t % TAPS;
         const Floats i_x = hx.i[tx], i_y = hy.i[ty];
         direction_weight[t] = hx.weight[tx] * hy.weight[ty];
         // a tap outside or of weight 0 adds nothing (the torch path adds 0: the same sums)
         at.reads[t] = (i_x >= -0.5f) & (i_x <= end_x) & (i_y >= -0.5f) & (i_y <= end_y) & (direction_weight[t] != 0.0f);
-        corners<CORNERS>(g, clamp(i_x, last_x), clamp(i_y, last_y), hx.offset[tx], hy.offset[ty], at.offset[t],
+        corners<CORNERS>(g, clamp(i_x, last_x), clamp(i_y, last_y), hx.offset[tx], hy.offset[ty], at.row[t],
                          at.corner[t]);
+        if constexpr (CORNERS == 16)  // the flag of the tap's hogel (x0, y0): row y0's second corner
+            for (int l = 0; l < RAYS; ++l) at.one_surface[t][l] = flags[(at.row[t][1][l] + 4) / 4] ? -1 : 0;
     }
-    const float* own = stack + g.channels;  // the source rays' own surface
+    const int64_t own = g.channels % 4;  // the own surface's channel in the last group
     for (int t = 0; t < T; ++t) {
         if (!active[t]) continue;
-        Floats seen;
-        if constexpr (CORNERS == 16) {  // read bilinearly from the inner 2×2; the 4×4's range: one surface or two
-            Floats value[16];
-            for (int q = 0; q < 16; ++q) value[q] = gather(own, at.offset[t][q]);
-            Floats high = value[0], low = value[0];
-            for (int q = 1; q < 16; ++q)
-                high = select(high < value[q], value[q], high), low = select(value[q] < low, value[q], low);
-            at.one_surface[t] = (high - low) <= 2 * s.tolerance;
-            seen = value[INNER[0]] * at.corner[t][16];
-            for (int q = 1; q < 4; ++q) seen = seen + value[INNER[q]] * at.corner[t][16 + q];
-        } else {
-            seen = gather(own, at.offset[t][0]);
-            if (CORNERS > 1) seen = seen * at.corner[t][0];
-            for (int q = 1; q < CORNERS; ++q) seen = seen + gather(own, at.offset[t][q]) * at.corner[t][q];
-        }
-        miss[t] = (seen - u) / s.tolerance;
+        bool cubic = false;  // (whether a ray that reads this tap reads it cubic)
+        if constexpr (CORNERS == 16)
+            for (int l = 0; l < RAYS; ++l) cubic |= (at.reads[t][l] & at.one_surface[t][l]) != 0;
+        Floats linear[4];
+        for (int64_t c = 0; c < groups; ++c)
+            tap_values<CORNERS>(stack + c * g.plane(), at.row[t], at.corner[t], at.one_surface[t], cubic,
+                                scratch.value.data() + (t * groups + c) * 4, linear);
+        miss[t] = (linear[own] - u) / s.tolerance;
     }
     Floats weight = {};
     for (int t = 0; t < T; ++t) {
@@ -811,27 +881,6 @@ void guided_rays(const March& s, const Guided& g, const AxisTaps<TAPS>& columns,
         at.weight[t] = select(at.reads[t], direction_weight[t] * exp_rays(-(miss[t] * miss[t])), Floats{});
         weight = weight + at.weight[t];
     }
-    for (int l = 0; l < n; ++l)
-        for (int64_t c = 0; c < groups; ++c) {
-            Lanes total = {0.0f, 0.0f, 0.0f, 0.0f};
-            for (int t = 0; t < T; ++t) {
-                if (!at.reads[t][l]) continue;  // (a skipped tap reads nothing)
-                const float* from = stack + 4 * c;
-                Lanes value;
-                if (CORNERS == 16 && !at.one_surface[t][l]) {  // across an occluding edge: the inner 2×2, bilinear
-                    value = load_lanes(from + at.offset[t][INNER[0]][l]) * at.corner[t][16][l];
-                    for (int q = 1; q < 4; ++q)
-                        value = value + load_lanes(from + at.offset[t][INNER[q]][l]) * at.corner[t][16 + q][l];
-                } else {
-                    value = load_lanes(from + at.offset[t][0][l]);
-                    if (CORNERS > 1) value = value * at.corner[t][0][l];
-                    for (int q = 1; q < CORNERS; ++q)
-                        value = value + load_lanes(from + at.offset[t][q][l]) * at.corner[t][q][l];
-                }
-                total = total + at.weight[t][l] * value;
-            }
-            for (int i = 0; i < 4; ++i) totals.channel[(4 * c + i) * RAYS + l] = total[i];
-        }
     Ints has_data = {};  // ray_mask: the row's validity and each column's
     if (g.valid_y[b * y.n + r])
         for (int l = 0; l < n; ++l) has_data[l] = g.valid_x[b * x.n + k0 + l] ? -1 : 0;
@@ -843,7 +892,10 @@ void guided_rays(const March& s, const Guided& g, const AxisTaps<TAPS>& columns,
     // (planar read before out is written: they may be the same memory)
     const int64_t out = b * g.channels * rays + r * x.n + k0;
     for (int64_t c = 0; c < g.channels; ++c) {
-        const Floats total = load_rays<Floats>(totals.channel.data() + c * RAYS, RAYS);
+        Floats total = {};
+        for (int t = 0; t < T; ++t)  // (a tap that does not read adds nothing)
+            if (active[t])
+                total = select(at.reads[t], total + at.weight[t] * scratch.value[t * groups * 4 + c], total);
         store_rays(g.out + out + c * rays,
                    (total + blend * load_rays<Floats>(g.planar + out + c * rays, n)) / denominator, n);
     }
@@ -987,7 +1039,8 @@ struct GuidedCall {
     int32_t threads;
 };
 
-// The rays of every row, block by block, TAPS direction taps per axis, CORNERS source rays per tap.
+// The rays of every row, block by block, TAPS direction taps per axis, CORNERS source rays per tap (in bicubic,
+// the source rays' one-surface flags first).
 template <int TAPS, int CORNERS>
 void guided_rows(const GuidedCall& c) {
     const Rays& r = c.rays;
@@ -995,16 +1048,23 @@ void guided_rows(const GuidedCall& c) {
     const Lines x{r.px, r.qx, r.cols}, y{r.py, r.qy, r.rows};
     const int64_t batch = r.march.batch;
     const int nearest = g.mode == 0;
-    const AxisTaps<TAPS> columns(g.j_x, g.taps_x, batch, r.cols, g.dirs_x, g.depth(), nearest);
-    const AxisTaps<TAPS> rows(g.j_y, g.taps_y, batch, r.rows, g.dirs_y, g.width() * g.depth(), nearest);
+    const AxisTaps<TAPS> columns(g.j_x, g.taps_x, batch, r.cols, g.dirs_x, g.view(), nearest);
+    const AxisTaps<TAPS> rows(g.j_y, g.taps_y, batch, r.rows, g.dirs_y, g.dirs_x * g.view(), nearest);
+    std::vector<uint8_t> one_surface(CORNERS == 16 ? batch * g.plane() / 4 : 0);
+    if (CORNERS == 16)
+        parallel(batch * g.dirs_y * g.dirs_x * g.hogels_y, c.threads, [&](Blocks& blocks) {
+            for (int64_t first, last; blocks.take(first, last);)
+                one_surface_rows(g, r.march.tolerance, one_surface.data(), first, last);
+        });
     parallel(batch * r.rows, c.threads, [&](Blocks& blocks) {
-        Totals totals(g.groups());
+        Scratch scratch(TAPS * TAPS, g.groups());
         for (int64_t first, last; blocks.take(first, last);)
         for (int64_t item = first; item < last; ++item) {
             const int64_t b = item / r.rows, row = item % r.rows;
             for (int64_t k0 = 0; k0 < r.cols; k0 += RAYS) {
                 const int n = static_cast<int>(std::min<int64_t>(RAYS, r.cols - k0));
-                guided_rays<TAPS, CORNERS>(r.march, g, columns, rows, x, y, c.surface, b, row, k0, n, totals);
+                guided_rays<TAPS, CORNERS>(r.march, g, columns, rows, x, y, c.surface, one_surface.data(), b, row,
+                                           k0, n, scratch);
             }
         }
     });
@@ -1047,7 +1107,7 @@ int lftorch_depth_surface(const SurfaceCall* call, char* message, int64_t messag
 int lftorch_depth_guided(const GuidedCall* call, char* message, int64_t message_size) {
     const Guided& g = call->guided;
     if (call->size == static_cast<int64_t>(sizeof(GuidedCall)) &&
-        (g.dirs_x < 1 || g.dirs_y < 1 || g.hogels_x < 1 || g.hogels_y < 1 || g.plane() * g.depth() > INT32_MAX ||
+        (g.dirs_x < 1 || g.dirs_y < 1 || g.hogels_x < 1 || g.hogels_y < 1 || g.plane() > INT32_MAX ||
          g.mode < 0 || g.mode > 2))
         return 1;
     return guarded(run_guided, call, message, message_size);

@@ -21,7 +21,8 @@ from .taps import CUBIC_A
 
 __all__ = ["available", "takes", "surface", "guided", "Surface"]
 
-_MAX_OFFSET = 2**31 - 1  # the kernel's offsets into a sample's source are int32
+_MAX_OFFSET = 2**31 - 1  # the kernel's offsets into a group of a sample's source are int32
+_PADDING = 3  # hogels added to each row of a view in the kernel's layout (depth.cpp's Guided::PADDING)
 _MAX_COUNT = 2**63 - 1  # the march's samples and steps are int64 (ctypes would wrap a larger int silently)
 
 
@@ -77,10 +78,29 @@ def available() -> bool:
     return _library() is not None
 
 
-def takes(channels: int, rays: int) -> bool:
-    """Whether :func:`guided` takes a source of ``rays`` rays (hogels × directions) of ``channels`` channels per
-    sample: its offsets (floats, its rays' own surface and zero padding included) fit in 32 bits."""
-    return rays * (channels // 4 + 1) * 4 <= _MAX_OFFSET
+def takes(hogels: tuple[int, int], directions: tuple[int, int]) -> bool:
+    """Whether :func:`guided` takes a source of ``hogels`` × ``directions`` (each ``(x, y)``): its offsets into a
+    group of four channels of the laid-out source (:func:`_layout`: four floats per ray, each row of a view padded
+    by three hogels) fit in 32 bits, whatever the channels."""
+    (nx, ny), (ax, ay) = hogels, directions
+    return (nx + _PADDING) * ny * ax * ay * 4 <= _MAX_OFFSET
+
+
+def _layout(stack: Tensor, hogels: tuple[int, int], directions: tuple[int, int]) -> Tensor:
+    """``stack`` ``(B, C + 1, H·W)`` (integral-image order) as the kernel reads it: ``(B, G, A_y, A_x, N_y, N_x + 3,
+    4)`` float32, ``G = C // 4 + 1`` groups of four channels (zero-padded), each group's views one after the other,
+    a view's hogels channels last, each row with copies of its edge hogels (one before, two after): a row's 2 or 4
+    corners of a read side by side, clamped to the edge as the torch path clamps them."""
+    (nx, ny), (ax, ay) = hogels, directions
+    batch, depth = stack.shape[:2]
+    views = stack.detach().view(batch, depth, ny, ay, nx, ax).permute(0, 3, 5, 2, 4, 1)  # (B, Ay, Ax, Ny, Nx, C + 1)
+    out = torch.zeros(batch, (depth - 1) // 4 + 1, ay, ax, ny, nx + _PADDING, 4, dtype=torch.float32)
+    for group in range(out.shape[1]):
+        part = views[..., 4 * group:4 * group + 4]
+        out[:, group, ..., 1:nx + 1, :part.shape[-1]] = part
+    out[..., 0, :] = out[..., 1, :]
+    out[..., nx + 1:, :] = out[..., nx:nx + 1, :]
+    return out
 
 
 def _check(name: str, t: Tensor, shape: tuple[int, ...]) -> None:
@@ -214,22 +234,19 @@ def guided(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tensor
     _check("planar", planar, (batch, channels, rows, cols))
     _check("valid", valid[0], (batch, cols))
     _check("valid", valid[1], (batch, rows))
-    depth = (channels // 4 + 1) * 4  # floats per source ray in the kernel's stack
-    if not takes(channels, stack.shape[2]):
-        raise ValueError(f"the depth kernel indexes a sample's source in 32 bits: {stack.shape[2]} rays × {depth} "
-                         f"floats exceed {_MAX_OFFSET} (takes() says which sources it takes)")
-    # channels last, zero-padded to whole groups of four (the kernel's vector lanes): a tap's values together
-    padded = torch.zeros(batch, stack.shape[2], depth, dtype=torch.float32)
-    padded[..., :channels + 1] = stack.detach().transpose(1, 2)
+    if not takes(hogels, directions):
+        raise ValueError(f"the depth kernel indexes a group of four channels of a sample's source in 32 bits: "
+                         f"{hogels} hogels × {directions} directions exceed it (takes() says which sources it takes)")
+    laid_out = _layout(stack, hogels, directions)
     taps_x, taps_y = (t.to(torch.float32).contiguous() for t in taps)
     j_x, j_y = (j.to(torch.float64).contiguous() for j in planar_j)
     planar = planar.detach().to(torch.float32).contiguous()
     valid_x, valid_y = (v.to(torch.bool).contiguous() for v in valid)
     out = planar if in_place else new_output((batch, channels, rows, cols), torch.float32)[0]
     weight = new_output((batch, 1, rows, cols), torch.float32)[0] if confidence else None
-    source = _Guided(padded.data_ptr(), channels, ny, nx, ay, ax, taps_x.data_ptr(), taps_y.data_ptr(), j_x.data_ptr(),
-                     j_y.data_ptr(), _MODES[mode], CUBIC_A, planar.data_ptr(), valid_x.data_ptr(), valid_y.data_ptr(),
-                     planar_weight, out.data_ptr(), None if weight is None else weight.data_ptr())
+    source = _Guided(laid_out.data_ptr(), channels, ny, nx, ay, ax, taps_x.data_ptr(), taps_y.data_ptr(),
+                     j_x.data_ptr(), j_y.data_ptr(), _MODES[mode], CUBIC_A, planar.data_ptr(), valid_x.data_ptr(),
+                     valid_y.data_ptr(), planar_weight, out.data_ptr(), None if weight is None else weight.data_ptr())
     call = _GuidedCall(0, rays, surface_u.data_ptr(), source, torch.get_num_threads())
     status = invoke(_entry("lftorch_depth_guided"), call, "lftorch's depth kernel")
     if status != 0:
