@@ -687,10 +687,12 @@ inline void read_pairs(const float* group, Ints offset, Floats* value) {
         value[k + 4] = (Floats)_mm256_permute2f128_ps(s[k], s[k + 4], 0x31);
     }
 #else
-    for (int l = 0; l < RAYS; ++l) {
-        Pair p;
-        std::memcpy(&p, group + offset[l], sizeof p);
-        for (int k = 0; k < 8; ++k) value[k][l] = p[k];
+    Pair pairs[RAYS];
+    for (int l = 0; l < RAYS; ++l) std::memcpy(&pairs[l], group + offset[l], sizeof(Pair));
+    for (int k = 0; k < 8; ++k) {
+        Floats v = {};
+        for (int l = 0; l < RAYS; ++l) v[l] = pairs[l][k];
+        value[k] = v;
     }
 #endif
 }
@@ -776,7 +778,7 @@ void tap_values(const float* group, const Ints* row, const Floats* w, Ints one_s
         for (int i = 0; i < 4; ++i)
             linear[i] = value[i] = a[i] * w[16] + a[4 + i] * w[17] + c[i] * w[18] + c[4 + i] * w[19];
     } else {
-        Floats sum[4];
+        Floats sum[4] = {};  // (row 0 sets it)
         for (int ty = 0; ty < 4; ++ty) {
             read_pairs(group, row[ty], a), read_pairs(group, row[ty] + 8, c);  // hogels x0 − 1, x0 and x0 + 1, x0 + 2
             for (int i = 0; i < 4; ++i) {
