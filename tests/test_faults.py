@@ -14,6 +14,7 @@ import subprocess
 import sys
 import time
 import types
+import warnings
 from pathlib import Path
 
 import pytest
@@ -22,7 +23,7 @@ import torch
 import lftorch
 from lftorch import Frame, atomic, imagefile, io, translate
 from lftorch.cli import main
-from lftorch.folder import record_path
+from lftorch.folder import LOCK_NAME, folder_lock, record_path
 
 SMALL = Frame(hogels=(6, 5), directions=(4, 3), fov_deg=40, size=(2.0, 1.6), name="small")
 DST = SMALL.replace(z=0.3, hogels=(5, 4), name="dst")
@@ -351,7 +352,7 @@ def _edit_output(work):
 
 
 def _rewrite_source(work):
-    io.write_image(work / "in" / "lf01.exr", torch.rand(3, *SMALL.image_shape))
+    io.write_light_field(work / "in" / "lf01.exr", torch.rand(3, *SMALL.image_shape), SMALL)
 
 
 def _edit_source_frame(work):
@@ -384,6 +385,39 @@ def test_resume_redoes_exactly_what_changed(tmp_path, change, expect_redone, cap
         out, frame = io.read_light_field(tmp_path / "out" / f"lf{k:02d}.exr")
         assert frame == dst
         torch.testing.assert_close(out, translate(lf, src, dst), atol=0, rtol=0)
+
+
+def test_resume_knows_a_source_by_its_content_not_its_mtime(tmp_path, capsys, monkeypatch):
+    """Was: a source rewritten with its size kept and its mtime put back (os.utime) was skipped as done. Now the
+    ctime that moved makes the source hashed: that one is redone, a chmod'ed one skipped; an untouched folder's
+    resume hashes no source at all (its stats decide)."""
+    from lftorch import folder
+
+    sources = _light_fields(tmp_path / "in", 3, ext=".pfm")  # uncompressed: a rewrite keeps the size
+    DST.save(tmp_path / "dst.json")
+    args = ["translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json", "--workers", "0",
+            "--no-progress"]
+    assert _cli(*args) == 0
+    hashed = []
+    real_sha256 = folder._sha256
+    monkeypatch.setattr(folder, "_sha256", lambda path: hashed.append(Path(path).parent.name) or real_sha256(path))
+    capsys.readouterr()
+    assert _cli(*args) == 0 and "translated 0, skipped 3" in capsys.readouterr().out
+    assert "in" not in hashed  # the cheap key decided
+
+    before = os.stat(sources[1])
+    io.write_light_field(sources[1], torch.rand(3, *SMALL.image_shape), SMALL)
+    os.utime(sources[1], ns=(before.st_atime_ns, before.st_mtime_ns))
+    after = os.stat(sources[1])
+    assert (after.st_size, after.st_mtime_ns) == (before.st_size, before.st_mtime_ns)  # what the old key saw
+    os.chmod(sources[2], 0o640)
+    hashed.clear()
+    assert _cli(*args) == 0
+    assert "translated 1, skipped 2 (already done), failed 0; 1 of the translated replaced" in capsys.readouterr().out
+    assert hashed.count("in") == 3  # the two whose ctime moved, to compare; the changed one for its new record
+    lf, src = io.read_light_field(sources[1])
+    torch.testing.assert_close(io.read_image(tmp_path / "out" / "lf01.pfm"), translate(lf, src, DST), atol=0,
+                               rtol=0)
 
 
 @pytest.mark.parametrize("flags", [["--mode", "nearest"], ["--format", "half"], ["--clip"]])
@@ -590,7 +624,7 @@ def test_ctrl_c_prints_one_line_and_leaves_no_temporary(tmp_path, monkeypatch, c
 
     def interrupted(path, directory=False):
         calls.extend([path] if str(path).endswith(".exr") else [])
-        if len(calls) == 3:  # inside the third output's write: its image and frame temporaries exist
+        if len(calls) == 5:  # inside the third output's write (each image is synced twice): its temporaries exist
             raise KeyboardInterrupt
         return real(path, directory)
 
@@ -624,6 +658,51 @@ def _signal_after_first_record(proc, out: Path, sig, already: int = 0, timeout=6
     return proc.communicate(timeout=timeout)
 
 
+_KILL_AT_RENAME = """
+import os, signal, sys
+real, renamed = os.replace, []
+def replace(a, b):
+    real(a, b)
+    renamed.append(b)
+    if len(renamed) == int(sys.argv[1]):
+        os.kill(os.getpid(), signal.SIGKILL)
+os.replace = replace
+from lftorch.cli import main
+main(sys.argv[2:])
+"""
+
+
+@pytest.mark.slow  # a process per rename
+def test_translate_killed_at_any_rename_leaves_a_pair_or_a_clear_error(tmp_path):
+    """Was: a SIGKILL between the image's rename and the frame's left the new image with the old frame, read as a
+    pair. Killed after each rename in turn, the output reads as the old pair or the new one, or fails naming both
+    files; the torn case is among them."""
+    _light_fields(tmp_path, 1)
+    DST.save(tmp_path / "dst.json")
+    DST.replace(z=0.6, name="next").save(tmp_path / "next.json")
+    lf, src = io.read_light_field(tmp_path / "lf00.exr")
+    pairs = {"old": (translate(lf, src, DST), DST), "new": (translate(lf, src, DST.replace(z=0.6, name="next")),
+                                                           DST.replace(z=0.6, name="next"))}
+    outcomes = []
+    for kill_at in range(1, 10):
+        out = tmp_path / f"kill{kill_at}" / "out.exr"
+        assert _cli("translate", tmp_path / "lf00.exr", "--dst", tmp_path / "dst.json", "-o", out) == 0
+        proc = subprocess.run([sys.executable, "-c", _KILL_AT_RENAME, str(kill_at), "translate", tmp_path / "lf00.exr",
+                               "--dst", tmp_path / "next.json", "-o", out], cwd=REPO, capture_output=True, text=True)
+        try:
+            image, frame = io.read_light_field(out)
+            outcomes.append(next(name for name, (want, want_frame) in pairs.items()
+                                 if frame == want_frame and torch.equal(image, want)))
+        except ValueError as exc:
+            assert str(exc).startswith(f"{out}: not the image its frame file {out.with_suffix('.json')} was written")
+            outcomes.append("refused")
+        if proc.returncode == 0:  # fewer renames than kill_at: the whole write ran
+            break
+        assert proc.returncode == -signal.SIGKILL, proc.stderr
+    assert outcomes[0] == "old" and outcomes[-1] == "new" and "refused" in outcomes, outcomes
+    assert set(outcomes) == {"old", "new", "refused"}, outcomes
+
+
 @pytest.mark.slow
 def test_sigkill_then_sigterm_then_resume_is_byte_identical(tmp_path, capsys):
     frame = Frame(hogels=(24, 24), directions=(8, 8), fov_deg=40, size=(3.0, 3.0))
@@ -641,19 +720,36 @@ def test_sigkill_then_sigterm_then_resume_is_byte_identical(tmp_path, capsys):
 
     proc = _start(args)
     _, err = _signal_after_first_record(proc, tmp_path / "out", signal.SIGTERM, already=done)
-    assert proc.returncode == 130 and err.count("\n") == 1 and "Traceback" not in err, err
-    assert err.startswith("lftorch translate-folder: interrupted: translated ")
-    assert not _temporaries(tmp_path / "out")
+    took_over, summary = err.splitlines()  # the killed run's lock, taken over; the one-line summary
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert took_over.startswith(f"{tmp_path / 'out'}: taking over the lock of a run that was killed (pid ")
+    assert summary.startswith("lftorch translate-folder: interrupted: translated ")
+    assert not _temporaries(tmp_path / "out") and not _lock_files(tmp_path / "out")
 
     proc = _start(args)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     assert "failed 0" in out and "skipped 0 " not in out
     assert _digests(tmp_path / "out") == _digests(tmp_path / "reference")  # byte for byte, records included
-    assert not _temporaries(tmp_path / "out")
+    assert not _temporaries(tmp_path / "out") and "taking over" not in err  # the SIGTERM'd run released it
 
 
 # ------------------------------------------------------------------------------ formats that change values
+
+
+def test_a_cut_png_is_a_clean_error_naming_it(tmp_path, capfd):
+    """A cut PNG: lftorch's error names the file (libpng may print its own line before it: native code's stderr is
+    left alone, since collecting file descriptor 2 would also hold back other threads' output, progress bars among
+    it, and lose it on a crash)."""
+    _light_fields(tmp_path, 1, ext=".png")
+    data = (tmp_path / "lf00.png").read_bytes()
+    (tmp_path / "lf00.png").write_bytes(data[:len(data) // 2])
+    SMALL.save(tmp_path / "lf00.json")  # a frame written otherwise, recording no image: the decoder finds the cut
+    capfd.readouterr()
+    assert _cli("translate", tmp_path / "lf00.png", "--dst", tmp_path / "lf00.json", "-o", tmp_path / "o.png") == 2
+    err = capfd.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(f"lftorch translate: error: {tmp_path / 'lf00.png'}: cannot read")
+    assert not (tmp_path / "o.png").exists()
 
 
 @pytest.mark.parametrize("channels", [1, 3])
@@ -846,8 +942,6 @@ def test_mask_and_sheet_on_a_full_disk_are_errors(tmp_path, capsys):
 
 def test_two_folder_runs_into_one_output_folder_exclude_each_other(tmp_path, capsys):
     """Was: two runs with different --dst both exited 0 saying they had translated everything."""
-    from lftorch.folder import folder_lock
-
     _light_fields(tmp_path / "in", 2)
     DST.save(tmp_path / "dst.json")
     args = ["translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json", "--workers", "0",
@@ -857,6 +951,7 @@ def test_two_folder_runs_into_one_output_folder_exclude_each_other(tmp_path, cap
         assert f"{tmp_path / 'out'}: in use by another translate-folder run (pid 1 on another run)" in \
             capsys.readouterr().err
         assert not list((tmp_path / "out").glob("*.exr"))
+        assert (tmp_path / "out" / LOCK_NAME).read_text() == "pid 1 on another run"  # its lock left as it was
     assert _cli(*args) == 0 and "translated 2" in capsys.readouterr().out  # free again once that run ends
     assert _cli(*args) == 0 and "skipped 2" in capsys.readouterr().out  # a run's own lock never stops its rerun
 
@@ -883,6 +978,62 @@ def test_wait_starts_when_the_other_run_ends(tmp_path):
     finally:
         (tmp_path / "release").touch()
         other.wait()
+
+
+def _lock_files(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.glob(LOCK_NAME + "*"))
+
+
+def test_a_run_removes_its_lock_files_on_every_way_out(tmp_path, capsys, monkeypatch):
+    """Was: .lftorch-lock and .lftorch-lock-mutex stayed in every output folder. Now they go when the run ends:
+    done, with a failed file, stopped by an error, or by Ctrl-C."""
+    _light_fields(tmp_path / "in", 2)
+    DST.save(tmp_path / "dst.json")
+    args = ["translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json", "--workers", "0",
+            "--no-progress"]
+    assert _cli(*args) == 0 and not _lock_files(tmp_path / "out")
+    (tmp_path / "in" / "lf01.exr").write_bytes(b"not an image")
+    assert _cli(*args) == 1 and not _lock_files(tmp_path / "out")
+
+    def stop(kind):
+        def raising(*_args, **_kwargs):
+            raise kind("stopped mid-run")
+        return raising
+
+    for kind, code in ((OSError, 2), (KeyboardInterrupt, 130)):
+        with monkeypatch.context() as patch:
+            patch.setattr(lftorch.folder, "_run", stop(kind))
+            assert _cli(*args) == code and not _lock_files(tmp_path / "out")
+
+
+def test_the_last_process_of_a_run_removes_the_lock_and_never_another_runs(tmp_path):
+    """Ranks of one run share the lock: the first to end leaves it to the others; the last removes it."""
+    with folder_lock(tmp_path, "torchrun r x2"):
+        with folder_lock(tmp_path, "torchrun r x2"):
+            pass
+        assert _lock_files(tmp_path) == [LOCK_NAME, LOCK_NAME + "-mutex"]
+        assert (tmp_path / LOCK_NAME).read_text() == "torchrun r x2"
+    assert not _lock_files(tmp_path)
+
+
+def test_the_lock_of_a_killed_run_is_taken_over_saying_whose(tmp_path):
+    _light_fields(tmp_path / "in", 1)
+    DST.save(tmp_path / "dst.json")
+    code = ("import sys; from pathlib import Path; from lftorch.folder import folder_lock\n"
+            "with folder_lock(Path(sys.argv[1]), 'pid 4242 on elsewhere'):\n    print('held', flush=True)\n"
+            "    sys.stdin.read()")
+    other = subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "out")], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, text=True, cwd=REPO)
+    assert other.stdout.readline().strip() == "held"
+    other.kill()
+    other.wait()
+    assert (tmp_path / "out" / LOCK_NAME).read_text() == "pid 4242 on elsewhere"  # left behind by the kill
+    proc = _start(["translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json",
+                   "--workers", "0", "--no-progress"])
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0 and "translated 1" in out, err
+    assert f"{tmp_path / 'out'}: taking over the lock of a run that was killed (pid 4242 on elsewhere" in err
+    assert not _lock_files(tmp_path / "out")
 
 
 def test_earlier_outputs_inside_the_input_are_never_inputs(tmp_path, capsys):
@@ -1049,7 +1200,7 @@ def test_a_folder_run_onto_a_full_disk_names_the_file(tmp_path, capsys):
                     "--no-progress") == 2
         err = capsys.readouterr().err
         assert f"{disk / 'out' / '.lftorch-lock'}: cannot write which run holds the folder: No space left" in err, err
-        assert not _temporaries(disk) and not list((disk / "out").glob("lf*"))
+        assert not _temporaries(disk) and not list((disk / "out").glob("lf*")) and not _lock_files(disk / "out")
 
 
 @pytest.mark.parametrize("case", ["a bad frame file", "the model path is a folder"])
@@ -1141,3 +1292,95 @@ def test_a_mask_that_fails_on_a_full_disk_leaves_the_previous_output(tmp_path, c
         assert f"{disk / 'mask.png'}: cannot write" in err and io.TEMPORARY_MARK not in err, err
         assert _digests(work) == before and (disk / "mask.png").read_bytes() == mask
         assert not _temporaries(tmp_path)
+
+
+# ------------------------------------------------------------------------------ the kernel cache on a bad disk
+
+
+@pytest.fixture
+def tiny_kernel(monkeypatch, tmp_path):
+    """build.py's machinery on a one-line library (fast to compile); no cache fault told yet, nothing loaded."""
+    from lftorch.kernels import build
+
+    (tmp_path / "kernels").mkdir()
+    (tmp_path / "kernels" / "tiny.cpp").write_text('extern "C" int lftorch_answer() { return 42; }\n')
+    monkeypatch.setattr(build, "__file__", str(tmp_path / "kernels" / "build.py"))
+    monkeypatch.setattr(build, "_unwritable", {})
+    build.load.cache_clear()
+    yield build
+    build.load.cache_clear()
+
+
+@pytest.mark.parametrize("case,reason", [("a file", "a file, not a folder"), ("full", "No space left on device"),
+                                         ("read-only", "Read-only file system")])
+def test_an_unwritable_kernel_cache_stops_the_build_and_is_told_once(tiny_kernel, tmp_path, monkeypatch, case,
+                                                                     reason):
+    """Was: "[Errno 17] File exists: ..." naming no cache; on a full disk the avx2 build failed and the scalar one
+    was tried after it (as long, failing the same way)."""
+    build = tiny_kernel
+    with contextlib.ExitStack() as stack:
+        if case == "a file":
+            cache = tmp_path / "cache"
+            cache.write_text("not a folder")
+        else:
+            disk = stack.enter_context(_tmpfs(tmp_path / "disk", size="64k", read_only=case == "read-only"))
+            cache = disk if case == "read-only" else disk / "cache"
+            if case == "full":
+                _fill(disk, leave=0)
+        monkeypatch.setenv("LFTORCH_CACHE", str(cache))
+        compiled = []
+        real = build._compile
+        monkeypatch.setattr(build, "_compile", lambda *args: compiled.append(args[-1]) or real(*args))
+        with pytest.warns(build.KernelUnavailableWarning) as told:
+            assert build.load("tiny") is None
+        assert len(told) == 1
+        message = str(told[0].message)
+        assert f"the kernel cache {cache} cannot be written: {reason}" in message and "LFTORCH_CACHE=" in message
+        assert len(compiled) <= 1  # no next vector path tried
+        build.load.cache_clear()
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # told once: later loads take the torch path quietly, building nothing
+            assert build.load("tiny") is None
+        assert len(compiled) <= 1
+
+
+def test_a_full_cache_still_loads_the_libraries_it_holds(tiny_kernel, tmp_path, monkeypatch):
+    build = tiny_kernel
+    (tmp_path / "kernels" / "held.cpp").write_text('extern "C" int lftorch_answer() { return 7; }\n')
+    with _tmpfs(tmp_path / "disk", size="256k") as disk:
+        monkeypatch.setenv("LFTORCH_CACHE", str(disk))
+        assert build.load("held").lftorch_answer() == 7  # built while there was room
+        _fill(disk, leave=0)
+        with pytest.warns(build.KernelUnavailableWarning, match="No space left on device"):
+            assert build.load("tiny") is None
+        build.load.cache_clear()
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert build.load("held").lftorch_answer() == 7 and build.load("tiny") is None
+
+
+def test_every_kernel_door_takes_its_torch_path_under_an_unwritable_cache(tmp_path, monkeypatch):
+    from lftorch import bench, depth_translate
+    from lftorch.augment import maps
+    from lftorch.kernels import build, depth, fused
+    from lftorch.translation import PLANS
+
+    (tmp_path / "cache").write_text("not a folder")
+    monkeypatch.setenv("LFTORCH_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(build, "_unwritable", {})
+    build.load.cache_clear()
+    PLANS.clear()  # plans made with the libraries loaded before
+    try:
+        lf = torch.rand(1, 3, *SMALL.image_shape, generator=torch.Generator().manual_seed(0))
+        with pytest.warns(build.KernelUnavailableWarning) as told:
+            out = translate(lf, SMALL, DST)
+            guided = depth_translate(lf, SMALL, DST, torch.zeros(1, 1, *reversed(SMALL.hogels)))
+            doors = [fused._library(), fused._tables_library(), depth._library(), maps._library(),
+                     bench._probe_library()]
+        assert len(told) == 1 and str(tmp_path / "cache") in str(told[0].message)
+        assert doors == [None] * 5
+        torch.testing.assert_close(out, translate(lf, SMALL, DST, kernel="grid_sample"), atol=0, rtol=0)
+        torch.testing.assert_close(guided, out, atol=1e-5, rtol=0)  # zero disparity: the planar translation
+    finally:
+        build.load.cache_clear()
+        PLANS.clear()

@@ -56,6 +56,7 @@ from ..translation import translate as _translate_lf
 from . import functional as FN
 from .functional import Frames, _mirrored, _transposed, rot90_ops
 from .maps import IndexMap, Shift, Step, gather, gather_maps, gather_valid
+from .source import check_split, hogel_major
 
 __all__ = [
     "LightFieldAugmentation",
@@ -70,6 +71,7 @@ __all__ = [
     "RandomAngularCrop",
     "AngularStride",
     "RandomGreyMix",
+    "hogel_major",
     "disparity",
     "disparity_shift",
     "translated_disparity",
@@ -108,7 +110,7 @@ class _Batch:
     through ``index`` (the ops composed so far, ``None``: nothing pending), the affine change of the disparities
     still to apply (times ``scale``, then plus ``offset``, per sample), and the output's frames."""
 
-    source: Tensor  # (B, C, H, W)
+    source: Tensor  # (B, C, H, W); or (B, C, Ny, Ay, Nx, Ax), read only through a pending ``index``
     valid: Optional[Tensor]  # (B, 1, H, W): 1 where a ray has data; None: everywhere
     disparity: Optional[Tensor]  # (B, 1, Ny, Nx)
     mask: Optional[Tensor]  # (B, 1, Ny, Nx); None: all ones
@@ -117,21 +119,19 @@ class _Batch:
     scale: Optional[Tensor] = None  # (B,) float64
     offset: Optional[Tensor] = None  # (B,) float64
     # the mirrors, transposes and turns after ``index``, composed per sample into one element of the square's
-    # symmetry group (FN.d4_step's swap (B,) and reverse (B, 2)) on a batch of these counts; None: none
-    turn: Optional[Tuple[Tuple[int, int], Tuple[int, int], np.ndarray, np.ndarray]] = None
+    # symmetry group (its code ``(B,)``, FN.D4_SWAP and FN.D4_REVERSE) on a batch of these counts; None: none
+    turn: Optional[Tuple[Tuple[int, int], Tuple[int, int], np.ndarray]] = None
 
-    def turned(self, start: Frame, swap: np.ndarray, reverse: np.ndarray,
-               ops: List[Optional[Tuple[Any, ...]]]) -> "_Batch":
-        """This batch (of ``start``'s counts) mirrored, transposed or turned per sample (``swap``, ``reverse`` of
-        :func:`~lftorch.augment.functional.d4_step`), composed with the pending ones as integers (output axis
-        ``α`` reads the pending result's axis ``α ^ swap``, reversed where ``reverse[α]``): one step for the
-        whole run, built when the next step comes."""
+    def turned(self, start: Frame, code: np.ndarray, ops: FN.OpRecords) -> "_Batch":
+        """This batch (of ``start``'s counts) mirrored, transposed or turned per sample (``code`` ``(B,)``, of
+        :func:`~lftorch.augment.functional.d4_code`), composed with the pending ones as integers
+        (:data:`~lftorch.augment.functional.D4_THEN`): one step for the whole run, built when the next step
+        comes."""
         if self.turn is None:
-            turn = (start.hogels, start.directions, swap, reverse)
+            turn = (start.hogels, start.directions, code)
         else:
-            hogels, directions, before, reversed_before = self.turn
-            turn = (hogels, directions, before ^ swap,
-                    reverse ^ np.where(swap[:, None], reversed_before[:, ::-1], reversed_before))
+            hogels, directions, before = self.turn
+            turn = (hogels, directions, FN.D4_THEN[before, code])
         return _Batch(self.source, self.valid, self.disparity, self.mask, self.frames.then(ops), self.index,
                       self.scale, self.offset, turn)
 
@@ -139,13 +139,13 @@ class _Batch:
         """The pending turn as a step of the map."""
         if self.turn is None:
             return self
-        hogels, directions, swap, reverse = self.turn
-        step = FN.d4_step(self.source.shape[0], hogels, directions, swap, reverse)
+        hogels, directions, code = self.turn
+        step = FN.d4_code_step(self.source.shape[0], hogels, directions, code)
         index = self.index if self.index is not None else IndexMap.identity(self.source.shape[0], hogels, directions)
         return _Batch(self.source, self.valid, self.disparity, self.mask, self.frames, index.then(step), self.scale,
                       self.offset)
 
-    def then(self, start: Frame, step: Union[Step, Shift], ops: List[Optional[Tuple[Any, ...]]],
+    def then(self, start: Frame, step: Union[Step, Shift], ops: FN.OpRecords,
              scale: Optional[Tensor] = None, offset: Optional[Tensor] = None) -> "_Batch":
         """This batch (of ``start``'s counts) re-indexed by ``step``, its disparities then times ``scale`` and plus
         ``offset``; nothing moved yet."""
@@ -176,10 +176,12 @@ class _Batch:
                 valid = (valid >= 1 - 1e-6).to(self.valid.dtype)
         disp, mask = gather_maps((self.disparity, self.mask), self.index)
         if disp is not None and (self.scale is not None or self.offset is not None):
-            disp = FN.float_labels(disp)
+            disp = FN.float_labels(disp)  # (a new tensor, gathered or converted: changed in place)
             change = lambda t: t.to(disp.device, disp.dtype).view(-1, 1, 1, 1)  # noqa: E731
-            disp = disp if self.scale is None else disp * change(self.scale)
-            disp = disp if self.offset is None else disp + change(self.offset)
+            if self.scale is not None:
+                disp.mul_(change(self.scale))
+            if self.offset is not None:
+                disp.add_(change(self.offset))
         return _Batch(source, valid, disp, mask, self.frames)
 
 
@@ -195,7 +197,7 @@ def _all_applied(op: AugmentationBase2D) -> bool:
 
 def _applied_to(params: Dict[str, Tensor], batch: int) -> np.ndarray:
     """``(batch,)`` bool: the samples an augmentation applies to (one flag for all where drawn once)."""
-    on = np.atleast_1d(params["batch_prob"].numpy() > 0.5)
+    on = params["batch_prob"].numpy().reshape(-1) > 0.5
     return np.broadcast_to(on, (batch,)) if on.size == 1 else on
 
 
@@ -208,7 +210,8 @@ def _gate(p: float, same_on_batch: bool, batch: int, device: torch.device, dtype
     if rand_dtype == torch.float64 and device.type == "mps":  # (as kornia: MPS has no float64)
         rand_dtype = torch.float32
     # (lt_ in place: the 1s and 0s in the uniforms' dtype, without a bool tensor between)
-    drawn = torch.rand(1 if same_on_batch else batch, device=device, dtype=rand_dtype).lt_(p).to(dtype)
+    drawn = torch.rand(1 if same_on_batch else batch, device=device, dtype=rand_dtype).lt_(p)
+    drawn = drawn if drawn.dtype == dtype else drawn.to(dtype)
     return drawn.expand(batch).contiguous() if same_on_batch else drawn
 
 
@@ -255,10 +258,10 @@ class _Labelled:
         return input  # kornia's mask path: skipped samples keep their masks
 
 
-def _check_pending(op: _Labelled, batch: _Batch, params: Dict[str, Tensor]) -> None:
-    """``params`` are of ``batch``'s size, and what the ops so far return has the counts of ``op.frame``."""
+def _check_pending(op: _Labelled, batch: _Batch) -> None:
+    """What the ops so far return has the counts of ``op.frame`` (replayed parameters are checked by
+    :meth:`LightFieldAugmentation.forward`, the only caller of ``apply_batch``)."""
     name, frame = type(op).__name__, op.frame
-    _check_params(name, params, batch.source.shape[0])
     if batch.index is None:
         _check_shape(name, batch.source, frame)
     elif (batch.index.hogels, batch.index.directions) != (frame.hogels, frame.directions):
@@ -276,7 +279,7 @@ class _Geometric(_Labelled):
         raise NotImplementedError
 
     def apply_batch(self, batch: _Batch, params: Dict[str, Tensor]) -> _Batch:
-        _check_pending(self, batch, params)
+        _check_pending(self, batch)
         frame = self.frame
         return batch.then(frame, *self.step(params, batch.source.shape[0], frame.hogels, frame.directions))
 
@@ -403,7 +406,6 @@ class RandomFrameTranslation(_Resampled, _Labelled, AugmentationBase2D):
     def apply_batch(self, batch: _Batch, params: Dict[str, Tensor]) -> _Batch:
         batch = batch.materialized()
         _check_shape(type(self).__name__, batch.source, self.frame)
-        _check_params(type(self).__name__, params, batch.source.shape[0])
         out = FN.translate(batch.source, batch.frames, batch.disparity, batch.mask, dz=params["dz"],
                            keep=self.flags["keep"], mode=self.flags["mode"], label_mode=self.flags["label_mode"],
                            valid=batch.valid)
@@ -466,14 +468,14 @@ class RandomRefocus(_Resampled, _Labelled, AugmentationBase2D):
         the whole pipeline), unless some rays already lack data (after a translation or another refocus): then
         the straightforward :func:`lftorch.augment.functional.refocus` of the batch so far."""
         if batch.valid is None and not (batch.index is not None and batch.index.shifted):
-            _check_pending(self, batch, params)
+            _check_pending(self, batch)
             shift = params["shift"].to(torch.float64).reshape(-1).expand(batch.source.shape[0])
-            step = Shift(self.frame.hogels, self.frame.directions, shift.numpy().copy(), self.flags["mode"])
-            return batch.then(self.frame, step, [None if s == 0 else ("refocus", s) for s in shift.tolist()],
+            amount = shift.numpy().copy()
+            step = Shift(self.frame.hogels, self.frame.directions, amount, self.flags["mode"])
+            return batch.then(self.frame, step, lambda: [None if s == 0 else ("refocus", s) for s in amount.tolist()],
                               offset=shift)
         batch = batch.materialized()
         _check_shape(type(self).__name__, batch.source, self.frame)
-        _check_params(type(self).__name__, params, batch.source.shape[0])
         out = FN.refocus(batch.source, batch.frames, batch.disparity, batch.mask, shift=params["shift"],
                          mode=self.flags["mode"])
         valid = out.valid if batch.valid is None else out.valid * self._kornia(batch.valid, params, "nearest")
@@ -508,20 +510,20 @@ class _FrameChecked:
 
 
 class _Turning(_Geometric):
-    """A mirror, transpose or quarter turn: ``turn`` gives each sample's ``swap`` and ``reverse``
-    (:func:`~lftorch.augment.functional.d4_step`) and the frame ops; :class:`LightFieldAugmentation` composes a
+    """A mirror, transpose or quarter turn: ``turn`` gives each sample's symmetry code
+    (:func:`~lftorch.augment.functional.d4_code`) and the frame ops; :class:`LightFieldAugmentation` composes a
     run of them as integers (:meth:`_Batch.turned`), the kornia path applies the step alone."""
 
-    def turn(self, params: Dict[str, Tensor], batch: int) -> Tuple[np.ndarray, np.ndarray,
-                                                                  List[Optional[Tuple[Any, ...]]]]:
+    def turn(self, params: Dict[str, Tensor], batch: int) -> Tuple[np.ndarray, FN.OpRecords]:
+        """Each sample's symmetry code ``(batch,)`` (:func:`~lftorch.augment.functional.d4_code`) and frame ops."""
         raise NotImplementedError
 
     def step(self, params, batch, hogels, directions):
-        swap, reverse, ops = self.turn(params, batch)
-        return FN.d4_step(batch, hogels, directions, swap, reverse), ops, None
+        code, ops = self.turn(params, batch)
+        return FN.d4_code_step(batch, hogels, directions, code), ops, None
 
     def apply_batch(self, batch: _Batch, params: Dict[str, Tensor]) -> _Batch:
-        _check_pending(self, batch, params)
+        _check_pending(self, batch)
         return batch.turned(self.frame, *self.turn(params, batch.source.shape[0]))
 
 
@@ -535,9 +537,7 @@ class _Flip(_Turning, _FrameChecked):
 
     def turn(self, params, batch):
         on, axis = _applied_to(params, batch), 0 if self._dim == -1 else 1
-        reverse = np.zeros((batch, 2), dtype=bool)
-        reverse[:, axis] = on
-        return np.zeros(batch, dtype=bool), reverse, [("mirror", axis) if a else None for a in on.tolist()]
+        return on * (2 if axis == 0 else 1), lambda: [("mirror", axis) if a else None for a in on.tolist()]
 
 
 class RandomLightFieldHorizontalFlip(_Flip, RandomHorizontalFlip):
@@ -620,7 +620,7 @@ class RandomLightFieldTranspose(_Turning, _FrameChecked, GeometricAugmentationBa
 
     def turn(self, params, batch):
         on = _applied_to(params, batch)
-        return on, np.zeros((batch, 2), dtype=bool), [("transpose",) if a else None for a in on.tolist()]
+        return on * 4, lambda: [("transpose",) if a else None for a in on.tolist()]
 
 
 class RandomLightFieldRot90(_Turning, _Reindexed, _FrameChecked, AugmentationBase2D):
@@ -669,9 +669,8 @@ class RandomLightFieldRot90(_Turning, _Reindexed, _FrameChecked, AugmentationBas
         return _mirrored(_transposed(frame), 1)
 
     def turn(self, params, batch):
-        k = params["k"].reshape(-1).expand(batch) if params["k"].numel() == 1 else params["k"]
-        swap, reverse = FN.rot90_turn(k, batch)
-        return swap, reverse, rot90_ops(k.tolist())
+        k = FN._np(params["k"], batch, name="k")
+        return FN.rot90_code(k, batch), lambda: rot90_ops(k.tolist())
 
 
 # ------------------------------------------------------------------------------------------- crop and scale
@@ -696,6 +695,9 @@ class _Window(_Geometric, _Reindexed, AugmentationBase2D):
         if max(factors) * w > frame.hogels[0] or max(factors) * h > frame.hogels[1]:
             raise ValueError(f"{name}: a window of {max(factors)}×{w}×{h} hogels does not fit the {frame.describe()}")
         self.frame, self.hogels, self.factors, self.method = frame, (w, h), factors, method
+        # the factors, and along x and y the number of window positions of each, N - k·w + 1: int64 (2, len(factors))
+        self._factors = np.array(factors, dtype=np.int64)
+        self._positions = np.array([[n - k * v + 1 for k in factors] for n, v in zip(frame.hogels, (w, h))])
 
     @property
     def output_frame(self) -> Frame:
@@ -710,18 +712,22 @@ class _Window(_Geometric, _Reindexed, AugmentationBase2D):
         ``floor(u · (N - k·w + 1))`` of a ``torch.rand`` ``u``, in its dtype): the random numbers drawn by torch, the
         arithmetic on them in numpy (the same float operations, without a dispatch each)."""
         count = 1 if self.same_on_batch else batch_shape[0]
-        factor = np.asarray(self.factors, dtype=np.int64)[torch.randint(len(self.factors), (count,)).numpy()]
-        out = {"factor": factor}
-        for key, n, w in (("x0", self.frame.hogels[0], self.hogels[0]), ("y0", self.frame.hogels[1], self.hogels[1])):
-            u = torch.rand(count).numpy()
-            out[key] = (u * (n - factor * w + 1).astype(u.dtype)).astype(np.int64)
-        return {key: torch.from_numpy(v).expand(batch_shape[0]) for key, v in out.items()}
+        pick = torch.randint(len(self.factors), (count,)).numpy()
+        # x0's uniforms, then y0's, in one call (torch's CPU generator gives the same stream either way)
+        u = torch.rand(2 * count).numpy().reshape(2, count)
+        x0, y0 = (u * self._positions[:, pick].astype(u.dtype)).astype(np.int64)
+        out = {"factor": torch.from_numpy(self._factors[pick]), "x0": torch.from_numpy(x0), "y0": torch.from_numpy(y0)}
+        return out if count == batch_shape[0] else {key: v.expand(batch_shape[0]) for key, v in out.items()}
 
     def step(self, params, batch, hogels, directions):
-        k, x0, y0 = (FN._np(params[key], batch, name=key) for key in ("factor", "x0", "y0"))
-        step = FN.window_step(batch, hogels, directions, self.hogels, x0, y0, k, self.method)
-        ops = [("window", a, b, n, self.hogels[0], self.hogels[1], self.method)
-               for a, b, n in zip(x0.tolist(), y0.tolist(), k.tolist())]
+        step = FN.window_step(batch, hogels, directions, self.hogels, params["x0"], params["y0"], params["factor"],
+                              self.method)
+        x0, y0, k = step.p0[:, 0], step.p0[:, 1], step.p1[:, 0]  # (the step's own copies of the parameters)
+        (w, h), method = self.hogels, self.method
+
+        def ops():
+            return [("window", a, b, n, w, h, method) for a, b, n in zip(x0.tolist(), y0.tolist(), k.tolist())]
+
         return step, ops, None if bool((k == 1).all()) else torch.from_numpy(1.0 / k)
 
 
@@ -962,7 +968,11 @@ class LightFieldAugmentation(nn.Module):
 
     Call it as ``aug(lf, disparity=None, mask=None, params=None)``:
 
-    - ``lf``: integral images ``(B, C, Ny·Ay, Nx·Ax)`` of the first op's frame;
+    - ``lf``: integral images ``(B, C, Ny·Ay, Nx·Ax)`` of the first op's frame, or the same light fields as
+      ``(B, C, Ny, Ay, Nx, Ax)`` with any strides (:mod:`lftorch.augment.source`): :func:`hogel_major`'s view of
+      hogel-major memory is read fastest by the gather (a scale by stride reads only the hogels it keeps). Every
+      pipeline takes it; where the first op is not one the gather applies (a translation, a kornia intensity op)
+      the source is first gathered into integral images (one copy, as that op's own output would be);
     - ``disparity``: the centre view's disparity ``(B, 1, Ny, Nx)`` (see the module docstring), optional;
     - ``mask``: ``(B, 1, Ny, Nx)``, 1 where the disparity is valid; all ones if not given;
     - ``params``: the list ``aug.params`` of an earlier call on a batch of the same size, to replay it exactly.
@@ -1011,6 +1021,8 @@ class LightFieldAugmentation(nn.Module):
         self._counts = [self.frame]
         for op in ops:
             self._counts.append(op.output_frame if isinstance(op, _Labelled) else self._counts[-1])
+        # each light-field op's input image shape (None: a photometric op)
+        self._shapes = [op.frame.image_shape if isinstance(op, _Labelled) else None for op in ops]
         self.params: List[Dict[str, Tensor]] = []
 
     def _check_map(self, name: str, value: Tensor, batch: int) -> None:
@@ -1021,30 +1033,35 @@ class LightFieldAugmentation(nn.Module):
 
     def forward(self, lf: Tensor, *, disparity: Optional[Tensor] = None, mask: Optional[Tensor] = None,
                 params: Optional[List[Dict[str, Tensor]]] = None) -> Dict[str, Any]:
-        if lf.ndim != 4:
-            raise ValueError(f"LightFieldAugmentation: lf must be (B, C, H, W), got shape {tuple(lf.shape)}")
-        _check_shape("LightFieldAugmentation", lf, self.frame)
+        if lf.ndim == 6:
+            check_split("LightFieldAugmentation", lf, self.frame)
+        elif lf.ndim == 4:
+            _check_shape("LightFieldAugmentation", lf, self.frame)
+        else:
+            raise ValueError(f"LightFieldAugmentation: lf must be (B, C, H, W) or (B, C, Ny, Ay, Nx, Ax), got shape "
+                             f"{tuple(lf.shape)}")
         batch_size = lf.shape[0]
         for name, value in (("disparity", disparity), ("mask", mask)):
             if value is not None:
                 self._check_map(name, value, batch_size)
         if params is not None and len(params) != len(self.ops):
             raise ValueError(f"LightFieldAugmentation: params holds {len(params)} entries for {len(self.ops)} ops")
-        batch = _Batch(lf, None, disparity, mask, Frames(self.frame, batch_size))
+        # a 6-D source is only ever read through a map (the identity until an op re-indexes it)
+        pending = IndexMap.identity(batch_size, self.frame.hogels, self.frame.directions) if lf.ndim == 6 else None
+        batch = _Batch(lf, None, disparity, mask, Frames(self.frame, batch_size), pending)
         used = []
-        for k, op in enumerate(self.ops):
+        for k, (op, shape) in enumerate(zip(self.ops, self._shapes)):
             given = None if params is None else params[k]
-            if isinstance(op, IntensityAugmentationBase2D):
+            if shape is None:
                 batch, p = _photometric(op, batch, self._counts[k], given)
             else:
                 if given is not None:
                     _check_params(f"LightFieldAugmentation op {k} ({type(op).__name__})", given, batch_size)
-                p = op.forward_parameters(torch.Size((batch_size, lf.shape[1], *op.frame.image_shape))) \
-                    if given is None else given
+                p = op.forward_parameters(torch.Size((batch_size, lf.shape[1], *shape))) if given is None else given
                 batch = op.apply_batch(batch, p)
             used.append(p)
         batch = batch.materialized()
-        self.params = used
+        self.__dict__["params"] = used  # (a plain attribute: without nn.Module's look-ups for modules and tensors)
         mask = batch.mask if batch.mask is not None else \
             lf.new_ones(batch_size, 1, self._counts[-1].hogels[1], self._counts[-1].hogels[0])
         valid = batch.valid if batch.valid is not None else \
