@@ -79,8 +79,8 @@ inline float to_y(const March& s, float u) { return s.has_y ? (s.ya * u + s.yb) 
 // v clamped to [0, hi]; NaN (a ray through the pole of a degenerate y-disparity) to 0, so that no read strays
 inline float clamp(float v, float hi) { return v > 0.0f ? (v < hi ? v : hi) : 0.0f; }
 
-// RAYS rays of a row, one per lane: the taps' positions and weights, and the seeded rays' clamps, y positions and
-// reads (seeded8: a Floats is an __m256 there). 8 in the AVX2 and AVX-512 builds' ymm registers, 4 in the scalar
+// RAYS rays of a row, one per lane: the taps' positions and weights, and the seeded rays' clamps and y positions
+// (seeded8: a Floats is an __m256 there). 8 in the AVX2 and AVX-512 builds' ymm registers, 4 in the scalar
 // build's SSE2 ones. GCC/clang vector types are element-wise, each lane rounded as the scalar operation rounds it,
 // and no ray's operations depend on the others': every build gives the same bits.
 #ifdef __AVX2__
@@ -122,13 +122,6 @@ inline Ints floor_index(Floats v) { return __builtin_convertvector(v, Ints); }
 inline Floats floor_nonnegative(Floats v) { return __builtin_convertvector(floor_index(v), Floats); }
 
 inline Floats to_y(const March& s, Floats u) { return s.has_y ? (s.ya * u + s.yb) / (s.yc * u + s.yd) : u; }
-
-// A value of each ray's stack at `offset` (floats), ray by ray.
-inline Floats gather(const float* from, Ints offset) {
-    Floats v;
-    for (int l = 0; l < RAYS; ++l) v[l] = from[offset[l]];
-    return v;
-}
 
 // The map read at hogel (hx, hy), the position clamped to the view: the nearest hogel (ties to even, as
 // torch.round), or bilinear.
