@@ -464,7 +464,7 @@ def depth_translate(lf: Tensor, src: Frame, dst: Frame, disparity: Tensor, dispa
     ends = _ends(disp, nearer)
     count = max(_march_count(*both, ends, to_y, MARCH_SPACING) for both in (own_lines, lines)) \
         if batch else 1  # (an empty batch has no rays to march)
-    if _fast_path(x, disp):  # the surfaces (which carry no gradient here) and the way back from the C++ kernel
+    if _fast_path(x, disp, src):  # the surfaces (which carry no gradient here) and the way back from the C++ kernel
         state = depth_kernel.Surface(disp, _edges(disp), ends, REFINE_STEPS, VISIBILITY_TOLERANCE, nearer, to_y)
         # the surface each source ray meets itself, written into one more channel of the light field (its visibility
         # test: (B, C + 1, H·W), no copy of the two together), then the one each destination ray meets
@@ -510,12 +510,12 @@ def _planar_directions(src: Frame, dst: Frame, dz: Tensor) -> tuple[list[Tensor]
     return directions, valid
 
 
-def _fast_path(lf: Tensor, disparity: Tensor) -> bool:
-    """Whether the C++ kernel runs: float32 on the CPU, no gradient needed, a source the kernel takes
+def _fast_path(lf: Tensor, disparity: Tensor, src: Frame) -> bool:
+    """Whether the C++ kernel runs: float32 on the CPU, no gradient needed, a source frame the kernel takes
     (:func:`lftorch.kernels.depth.takes`) and the kernel built. It then finds the surfaces and runs the way back."""
     needs_grad = torch.is_grad_enabled() and (lf.requires_grad or disparity.requires_grad)
     return (not needs_grad and lf.device.type == "cpu" and lf.dtype == disparity.dtype == torch.float32
-            and depth_kernel.takes(lf.shape[1], lf.shape[-2] * lf.shape[-1]) and depth_kernel.available())
+            and depth_kernel.takes(src.hogels, src.directions) and depth_kernel.available())
 
 
 def _flat(lines: tuple[Tensor, Tensor]) -> tuple[Tensor, Tensor]:
