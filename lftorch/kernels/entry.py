@@ -14,6 +14,7 @@ get it declared, the flag that says so set only once every entry point is.
 from __future__ import annotations
 
 import ctypes
+import threading
 from typing import Callable, Mapping, Sequence
 
 from .build import load
@@ -23,6 +24,10 @@ __all__ = ["Signature", "library", "takes", "invoke"]
 Signature = tuple[Sequence[type], type | None]  # an entry point's argtypes and restype
 
 _MESSAGE_BYTES = 512
+
+# each thread's message buffer, made at its first invoke and kept (a ctypes.create_string_buffer per call costs an
+# allocation and an audit event); an entry point writes it only on an error, and invoke empties it again once read
+_messages = threading.local()
 
 
 def takes(call: type[ctypes.Structure]) -> Signature:
@@ -55,12 +60,13 @@ def invoke(function, call: ctypes.Structure, what: str) -> int:
     the status, its C++ errors raised as Python ones (never an abort): ``MemoryError`` for an allocation that failed,
     ``RuntimeError`` for another error or a library built for other structs. ``what`` names the kernel in them."""
     call.size = ctypes.sizeof(call)
-    message = ctypes.create_string_buffer(_MESSAGE_BYTES)
+    message = getattr(_messages, "buffer", None)
+    if message is None:
+        message = _messages.buffer = ctypes.create_string_buffer(_MESSAGE_BYTES)
     status = function(ctypes.byref(call), message, _MESSAGE_BYTES)
-    if status == 3:
-        raise MemoryError(f"{what}: {message.value.decode(errors='replace')}")
-    if status == 4:
-        raise RuntimeError(f"{what} failed: {message.value.decode(errors='replace')}")
+    if status in (3, 4):
+        text, message[0] = message.value.decode(errors="replace"), b"\0"  # (no message left for the next call)
+        raise MemoryError(f"{what}: {text}") if status == 3 else RuntimeError(f"{what} failed: {text}")
     if status == 5:
         raise RuntimeError(f"{what}: the compiled library does not match the Python that calls it (rebuild it: "
                            f"remove {load.__module__} cache files)")

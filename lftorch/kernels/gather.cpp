@@ -25,7 +25,8 @@
 // C++ otherwise; streamed past the caches into a large output, a whole 64-byte line of each output row at a time,
 // see stream_bytes). Every line's source segments are prefetched (into
 // L2) four lines ahead. Threads: the output planes (b, c) and the validity planes, taken one at a time by each of the
-// kept threads (lftorch/kernels/pool.h, see parallel()), a fresh output mapped by all of them first.
+// kept threads (lftorch/kernels/pool.h, see run_planes()), each sample's tables prepared once (Prepared), a
+// fresh output mapped by all of them first.
 //
 // lftorch_gather_tables builds those tables (offsets and weights per output row and column) from each step's affine
 // terms and a refocus's shifts, as maps.py's numpy walk does, bit for bit (see "the tables" below).
@@ -43,6 +44,8 @@
 #include <cstdio>
 #include <cstring>
 #include <exception>
+#include <memory>
+#include <mutex>
 #include <new>
 #include <stdexcept>
 #include <thread>
@@ -393,55 +396,70 @@ inline void end_streams() {
 #endif
 }
 
-template <typename E, bool weighted>
-void run_planes(const GatherCall& job, int64_t first, int64_t last) {
-    const E* src = static_cast<const E*>(job.src);
-    E* out = static_cast<E*>(job.out);
-    Oriented<E> o;
-    std::vector<E> buffer, strip;
-    constexpr int64_t strip_lines = 16, ahead = 4, group = weighted ? weighed_together : 1;  // lines made at once
-    int64_t loaded = -1;  // the sample whose tables `o` holds
-    const bool stream = streams<E>(job);
-    for (int64_t plane = first; plane < last; ++plane) {
-        const int64_t c = plane % job.channels, b = plane / job.channels;
-        if (b != loaded) {
-            orient(job, b, weighted, o);
-            if (weighted) buffer.resize(weighed_together * o.packed);
-            if (o.transposed) strip.resize(strip_lines * o.width);
-            loaded = b;
-        }
-        const E* from = src + job.base[b] + c * job.channel_stride;
-        E* dst = out + plane * job.rows * job.cols;
-        auto lines = [&](int64_t l0, int64_t count, E* to, int64_t pitch) {  // lines l0.., `pitch` apart
-            for (int64_t l = l0 + ahead; l < std::min(o.lines, l0 + count + ahead); ++l)
-                for (int64_t u = 0; u < o.line_taps; ++u)
-                    prefetch_segments(from + o.line_offset[l * o.line_taps + u] + o.lo, o);
-            if constexpr (weighted) weigh_lines(from, l0, count, to, pitch, buffer.data(), o);
-            else
-                for (int64_t k = 0; k < count; ++k) copy_line(from + o.line_offset[l0 + k], to + k * pitch, o);
-        };
-        if (!o.transposed) {
-            for (int64_t r = 0; r < o.lines; r += group)
-                lines(r, std::min(group, o.lines - r), dst + r * job.cols, job.cols);
-            continue;
-        }
-        for (int64_t q0 = 0; q0 < o.lines; q0 += strip_lines) {  // output columns q0.. as transposed lines
-            const int64_t n = std::min(strip_lines, o.lines - q0);
-            for (int64_t k = 0; k < n; k += group)
-                lines(q0 + k, std::min(group, n - k), strip.data() + k * o.width, o.width);
-            auto tile = [&](int64_t k, int64_t r0) {
-                transpose_tile(strip.data() + k * o.width + r0, o.width, dst + r0 * job.cols + q0 + k, job.cols,
-                               std::min<int64_t>(8, n - k), std::min<int64_t>(8, o.width - r0), stream);
-            };
-            if (stream)  // both halves of each output row's line one after the other: streamed as a whole line
-                for (int64_t r0 = 0; r0 < o.width; r0 += 8)
-                    for (int64_t k = 0; k < n; k += 8) tile(k, r0);
-            else  // (through the caches this order is the faster: ~20% at 16 MB)
-                for (int64_t k = 0; k < n; k += 8)
-                    for (int64_t r0 = 0; r0 < o.width; r0 += 8) tile(k, r0);
-        }
-        if (stream) end_streams();
+// Each sample's Oriented tables, made once per call by the first thread that needs them (any other waits for them
+// there): a sample's planes (its channels) and the threads that take them share one preparation, its sort included.
+template <typename E>
+class Prepared {
+   public:
+    Prepared(const GatherCall& job, bool weighted)
+        : job_(job), weighted_(weighted), samples_(job.batch), once_(new std::once_flag[job.batch]) {}
+    const Oriented<E>& operator[](int64_t b) {
+        std::call_once(once_[b], [&] { orient(job_, b, weighted_, samples_[b]); });
+        return samples_[b];
     }
+
+   private:
+    const GatherCall& job_;
+    bool weighted_;
+    std::vector<Oriented<E>> samples_;
+    std::unique_ptr<std::once_flag[]> once_;
+};
+
+// A thread's scratch: a weighted line group's sums, a transposed sample's strip (grown as needed, kept across planes).
+template <typename E>
+struct Scratch {
+    std::vector<E> buffer, strip;
+};
+
+// Output plane `plane` (b, c) from sample b's tables `o`.
+template <typename E, bool weighted>
+void run_plane(const GatherCall& job, int64_t plane, const Oriented<E>& o, Scratch<E>& scratch, bool stream) {
+    constexpr int64_t strip_lines = 16, ahead = 4, group = weighted ? weighed_together : 1;  // lines made at once
+    const int64_t c = plane % job.channels, b = plane / job.channels;
+    if (weighted && int64_t(scratch.buffer.size()) < weighed_together * o.packed)
+        scratch.buffer.resize(weighed_together * o.packed);
+    if (o.transposed && int64_t(scratch.strip.size()) < strip_lines * o.width) scratch.strip.resize(strip_lines * o.width);
+    E* const buffer = scratch.buffer.data();
+    E* const strip = scratch.strip.data();
+    const E* from = static_cast<const E*>(job.src) + job.base[b] + c * job.channel_stride;
+    E* dst = static_cast<E*>(job.out) + plane * job.rows * job.cols;
+    auto lines = [&](int64_t l0, int64_t count, E* to, int64_t pitch) {  // lines l0.., `pitch` apart
+        for (int64_t l = l0 + ahead; l < std::min(o.lines, l0 + count + ahead); ++l)
+            for (int64_t u = 0; u < o.line_taps; ++u)
+                prefetch_segments(from + o.line_offset[l * o.line_taps + u] + o.lo, o);
+        if constexpr (weighted) weigh_lines(from, l0, count, to, pitch, buffer, o);
+        else
+            for (int64_t k = 0; k < count; ++k) copy_line(from + o.line_offset[l0 + k], to + k * pitch, o);
+    };
+    if (!o.transposed) {
+        for (int64_t r = 0; r < o.lines; r += group) lines(r, std::min(group, o.lines - r), dst + r * job.cols, job.cols);
+        return;
+    }
+    for (int64_t q0 = 0; q0 < o.lines; q0 += strip_lines) {  // output columns q0.. as transposed lines
+        const int64_t n = std::min(strip_lines, o.lines - q0);
+        for (int64_t k = 0; k < n; k += group) lines(q0 + k, std::min(group, n - k), strip + k * o.width, o.width);
+        auto tile = [&](int64_t k, int64_t r0) {
+            transpose_tile(strip + k * o.width + r0, o.width, dst + r0 * job.cols + q0 + k, job.cols,
+                           std::min<int64_t>(8, n - k), std::min<int64_t>(8, o.width - r0), stream);
+        };
+        if (stream)  // both halves of each output row's line one after the other: streamed as a whole line
+            for (int64_t r0 = 0; r0 < o.width; r0 += 8)
+                for (int64_t k = 0; k < n; k += 8) tile(k, r0);
+        else  // (through the caches this order is the faster: ~20% at 16 MB)
+            for (int64_t k = 0; k < n; k += 8)
+                for (int64_t r0 = 0; r0 < o.width; r0 += 8) tile(k, r0);
+    }
+    if (stream) end_streams();
 }
 
 // The validity image of sample b (`valid`, of the weighted output's type T): valid[b, 0, r, q] = valid_rows[b, r] *
@@ -468,12 +486,15 @@ void valid_plane(const GatherCall& job, int64_t b) {
 // Fresh outputs from this size on are mapped up front (a huge page: below it there is little to map).
 constexpr int64_t populate_bytes = 2 << 20;
 
-// The work items are the output planes (b, c), then (where asked) the batch's validity planes, handed out one at a
-// time from a shared counter to the caller and up to threads - 1 kept threads (lftorch/kernels/pool.h): a thread
-// the system refuses, or one not yet scheduled on a busy machine, leaves its items to the others. A fresh output is
+using Valid = void (*)(const GatherCall&, int64_t);
+
+// The work items are the output planes (b, c), then (where asked, `valid`) the batch's validity planes, handed out
+// one at a time from a shared counter to the caller and up to threads - 1 kept threads (lftorch/kernels/pool.h): a
+// thread the system refuses, or one not yet scheduled on a busy machine, leaves its items to the others. Each
+// sample's tables are prepared once (Prepared), by whichever thread first takes one of its planes. A fresh output is
 // first mapped by all of them, in shares taken from a counter too.
-void parallel(const GatherCall& job, void (*body)(const GatherCall&, int64_t, int64_t),
-              void (*valid)(const GatherCall&, int64_t)) {
+template <typename E, bool weighted>
+void run_planes(const GatherCall& job, Valid valid) {
     const int64_t planes = job.batch * job.channels, items = planes + (valid != nullptr ? job.batch : 0);
     const int64_t plane_bytes = job.rows * job.cols * job.element_size;
     const int64_t out_bytes = planes * plane_bytes, valid_bytes = valid != nullptr ? job.batch * plane_bytes : 0;
@@ -481,14 +502,17 @@ void parallel(const GatherCall& job, void (*body)(const GatherCall&, int64_t, in
     const int64_t useful = std::max<int64_t>(1, items * job.rows * job.cols / 65536);
     const int64_t n = std::max<int64_t>(1, std::min<int64_t>({job.threads, useful, items}));
     const bool populate = job.fresh != 0 && out_bytes + valid_bytes >= populate_bytes;
+    const bool stream = streams<E>(job);
     void* const data[] = {job.out, job.valid};
     const int64_t bytes[] = {out_bytes, valid_bytes};
     lftorch_pages::Together pages{data, bytes, valid != nullptr ? 2 : 1, n};
+    Prepared<E> prepared(job, weighted);
     std::atomic<int64_t> next{0};
     auto work = [&] {
         if (populate) pages.map();  // every share of both outputs mapped before any plane is written
+        Scratch<E> scratch;
         for (int64_t item; (item = next.fetch_add(1)) < items;) {
-            if (item < planes) body(job, item, item + 1);
+            if (item < planes) run_plane<E, weighted>(job, item, prepared[item / job.channels], scratch, stream);
             else valid(job, item - planes);
         }
     };
@@ -496,7 +520,7 @@ void parallel(const GatherCall& job, void (*body)(const GatherCall&, int64_t, in
 }
 
 // The instance of run_planes for this call, or null for arguments it does not take.
-void (*body_of(const GatherCall& c))(const GatherCall&, int64_t, int64_t) {
+void (*body_of(const GatherCall& c))(const GatherCall&, Valid) {
     if (c.kind == 0) {
         if (c.row_taps != 1 || c.col_taps != 1) return nullptr;
         switch (c.element_size) {
@@ -719,12 +743,12 @@ int lftorch_gather(const GatherCall* call, char* message, int64_t message_size) 
     if (c.batch * c.channels * c.rows * c.cols == 0) return 0;
     const auto body = body_of(c);
     if (body == nullptr) return 1;
-    void (*valid)(const GatherCall&, int64_t) = nullptr;
+    Valid valid = nullptr;
     if (c.valid != nullptr) {
         if (c.kind == 0) return 1;  // a validity image comes with a refocus, which is weighted
         valid = c.kind == 1 ? valid_plane<float> : valid_plane<double>;
     }
-    return guard_c_abi([&] { parallel(c, body, valid); }, "the gather's line buffers", message, message_size);
+    return guard_c_abi([&] { body(c, valid); }, "the gather's line buffers", message, message_size);
 }
 
 }  // extern "C"
