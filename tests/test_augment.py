@@ -545,6 +545,28 @@ def test_gather_kernel_agrees_with_the_straightforward_path(dtype, boxed, shifte
     torch.testing.assert_close(fast, slow, atol=tol * 200, rtol=tol)
 
 
+@pytest.mark.parametrize("dtype, grad", [(torch.uint8, False), (torch.bool, False), (torch.float32, False),
+                                         (torch.float32, True), (torch.bfloat16, False)])
+def test_labels_are_each_sample_s_strided_window_by_numpy_or_torch_take(dtype, grad):
+    """Hogel-indexed maps (labels) skip the kernel: their elements are taken by numpy's indexing (a CPU tensor of a
+    numpy type, no gradient asked) or torch.take (bfloat16, a map that needs a gradient); either way each sample's
+    map is its window's slice, every k-th hogel, of a map of several channels and of a batch expanded from one."""
+    batch, hogels, size = 6, (20, 17), (4, 3)
+    g = torch.Generator().manual_seed(3)
+    k = torch.randint(1, 4, (batch,), generator=g)
+    x0 = (torch.rand(batch, generator=g) * (hogels[0] - k * size[0] + 1)).long()
+    y0 = (torch.rand(batch, generator=g) * (hogels[1] - k * size[1] + 1)).long()
+    index = maps.IndexMap.identity(batch, hogels, (5, 5)).then(
+        FN.window_step(batch, hogels, (5, 5), size, x0, y0, k, "subsample"))
+    labels = (torch.rand(1, 2, hogels[1], hogels[0], generator=g) * 9).to(dtype).expand(batch, -1, -1, -1)
+    labels = labels.detach().requires_grad_(grad)
+    out = maps.gather(labels, index, per_direction=False)
+    expected = torch.stack([labels[b, :, y0[b]:y0[b] + k[b] * size[1]:k[b], x0[b]:x0[b] + k[b] * size[0]:k[b]]
+                            for b in range(batch)])
+    assert out.dtype == dtype and out.is_contiguous() and out.requires_grad == grad
+    assert torch.equal(out.detach(), expected.detach())
+
+
 @pytest.mark.parametrize("dtype, still", [(torch.float32, False), (torch.float64, False), (torch.float32, True),
                                           (torch.uint8, False)])
 def test_the_validity_image_made_with_the_data_is_the_map_s_own(dtype, still):

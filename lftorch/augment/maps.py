@@ -543,7 +543,10 @@ def _gather(t: Tensor, index: IndexMap, per_direction: bool, with_valid: bool) -
     valid = valid if with_valid else None
     weighted = per_direction and index.weighted
     lib = _library()
-    if lib is not None and t.device.type == "cpu" and not (t.requires_grad and torch.is_grad_enabled()):
+    # (a batch of labels, a few thousand elements, is taken faster by _gather_torch's numpy indexing than the
+    # kernel's call costs: ~80 against ~140 µs for 16 × 32 × 32 under load)
+    if lib is not None and per_direction and t.device.type == "cpu" and \
+            not (t.requires_grad and torch.is_grad_enabled()):
         kind = (1 if t.dtype == torch.float32 else 2 if t.dtype == torch.float64 else -1) if weighted else 0
         if kind >= 0 and not t.dtype.is_complex:
             out, fresh = _output((t.shape[0], t.shape[1], row.shape[1], col.shape[1]), t.dtype)
@@ -583,9 +586,12 @@ def kernel_limits() -> Optional[KernelLimits]:
     lib = _library()
     if lib is None:
         return None
-    out = (ctypes.c_int64 * 2)()
-    lib.lftorch_gather_limits(out)
-    return KernelLimits(*out)
+    limits = getattr(lib, "_lftorch_limits", None)  # (asked once per loaded library: every output asks)
+    if limits is None:
+        out = (ctypes.c_int64 * 2)()
+        lib.lftorch_gather_limits(out)
+        limits = lib._lftorch_limits = KernelLimits(*out)
+    return limits
 
 
 def _output(shape: Tuple[int, ...], dtype: torch.dtype) -> Tuple[Tensor, bool]:
@@ -599,26 +605,34 @@ def _output(shape: Tuple[int, ...], dtype: torch.dtype) -> Tuple[Tensor, bool]:
 
 def _gather_torch(t: Tensor, base: np.ndarray, stride_c: int, row: np.ndarray, row_w: np.ndarray, col: np.ndarray,
                   col_w: np.ndarray, weighted: bool) -> Tensor:
-    """The straightforward path: every tap pair's elements by ``torch.take`` over the storage ``t`` spans, summed
-    with their weights (differentiable; integer data summed in float64 and rounded back)."""
-    device = t.device
+    """The straightforward path: every tap pair's elements taken from the storage ``t`` spans, summed with their
+    weights (differentiable; integer data summed in float64 and rounded back). The indices and weights of each pair
+    are formed in numpy (int64 and float64, as the tables are); the elements are taken by numpy's indexing where
+    ``t`` is a CPU tensor of a numpy type that needs no gradient (the cheaper for a batch of labels: ~45 against
+    ~60 µs for 16 × 32 × 32), else by ``torch.take``."""
     compute = t.dtype if t.is_floating_point() or not weighted else torch.float64
     span = 1 + sum((n - 1) * s for n, s in zip(t.shape, t.stride()))
     flat = t.as_strided((span,), (1,))
-    base, row, row_w, col, col_w = (None if a is None else torch.from_numpy(np.ascontiguousarray(a))
-                                    for a in (base, row, row_w, col, col_w))
-    channel = torch.arange(t.shape[1], dtype=torch.int64) * stride_c
-    lead = (base[:, None] + channel[None, :])[:, :, None, None]  # (B, C, 1, 1)
+    if t.device.type == "cpu" and t.dtype in _NUMPY_TYPES and not (t.requires_grad and torch.is_grad_enabled()):
+        array = flat.numpy()
+        take = lambda index: torch.from_numpy(array[index])  # noqa: E731
+    else:
+        take = lambda index: flat.take(torch.from_numpy(index).to(t.device))  # noqa: E731
+    lead = (base[:, None] + np.arange(t.shape[1], dtype=np.int64)[None, :] * stride_c)[:, :, None, None]  # (B, C, 1, 1)
     out = None
     for u in range(row.shape[2]):
         for v in range(col.shape[2]):
-            index = lead + row[:, None, :, u, None] + col[:, None, None, :, v]
-            part = flat.take(index.to(device)).to(compute)
+            part = take(lead + row[:, None, :, u, None] + col[:, None, None, :, v]).to(compute)
             if weighted:
-                weight = (row_w[:, None, :, u, None] * col_w[:, None, None, :, v]).to(device, compute)
-                part = part * weight
+                weight = row_w[:, None, :, u, None] * col_w[:, None, None, :, v]
+                part = part * torch.from_numpy(weight).to(t.device, compute)
             out = part if out is None else out + part
     return (out if compute == t.dtype else out.round().to(t.dtype)).contiguous()
+
+
+# the dtypes whose storage numpy can view (Tensor.numpy)
+_NUMPY_TYPES = frozenset({torch.bool, torch.uint8, torch.int8, torch.int16, torch.int32, torch.int64, torch.float16,
+                          torch.float32, torch.float64, torch.complex64, torch.complex128})
 
 
 def gather_maps(maps: Tuple[Optional[Tensor], ...], index: IndexMap) -> Tuple[Optional[Tensor], ...]:
