@@ -428,7 +428,8 @@ void run_plane(const GatherCall& job, int64_t plane, const Oriented<E>& o, Scrat
     const int64_t c = plane % job.channels, b = plane / job.channels;
     if (weighted && int64_t(scratch.buffer.size()) < weighed_together * o.packed)
         scratch.buffer.resize(weighed_together * o.packed);
-    if (o.transposed && int64_t(scratch.strip.size()) < strip_lines * o.width) scratch.strip.resize(strip_lines * o.width);
+    if (o.transposed && int64_t(scratch.strip.size()) < strip_lines * o.width)
+        scratch.strip.resize(strip_lines * o.width);
     E* const buffer = scratch.buffer.data();
     E* const strip = scratch.strip.data();
     const E* from = static_cast<const E*>(job.src) + job.base[b] + c * job.channel_stride;
@@ -442,7 +443,8 @@ void run_plane(const GatherCall& job, int64_t plane, const Oriented<E>& o, Scrat
             for (int64_t k = 0; k < count; ++k) copy_line(from + o.line_offset[l0 + k], to + k * pitch, o);
     };
     if (!o.transposed) {
-        for (int64_t r = 0; r < o.lines; r += group) lines(r, std::min(group, o.lines - r), dst + r * job.cols, job.cols);
+        for (int64_t r = 0; r < o.lines; r += group)
+            lines(r, std::min(group, o.lines - r), dst + r * job.cols, job.cols);
         return;
     }
     for (int64_t q0 = 0; q0 < o.lines; q0 += strip_lines) {  // output columns q0.. as transposed lines
