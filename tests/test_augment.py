@@ -587,6 +587,16 @@ def test_the_validity_image_made_with_the_data_is_the_map_s_own(dtype, still):
     assert torch.equal(data, maps.gather(source, index))
 
 
+def test_a_source_without_channels_still_gets_its_validity_image():
+    """gather_valid of a (B, 0, H, W) source: no data planes, but the validity image is the map's own (the kernel
+    once returned before writing it, leaving a fresh output's pages as they were)."""
+    index = _random_map(5, shifted=True)[0]
+    assert index.weighted
+    data, valid = maps.gather_valid(torch.rand(5, 0, 60, 60), index)
+    assert data.shape == (5, 0, 15, 15) and torch.equal(valid, index.valid(torch.float32))
+    assert 0 < float(valid.mean()) < 1
+
+
 def test_the_gather_s_threads_map_a_fresh_output_and_agree_with_one_thread():
     """A batch of 12 MB of data and 4 MB of validity (about the bench's refocus size): mapped up front by the
     kernel's threads where fresh, each thread's planes as one thread makes them, bit for bit; the validity the map's

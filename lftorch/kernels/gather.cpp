@@ -742,7 +742,8 @@ int lftorch_gather_tables(TablesCall* call, char* message, int64_t message_size)
 int lftorch_gather(const GatherCall* call, char* message, int64_t message_size) {
     if (call->size != static_cast<int64_t>(sizeof(GatherCall))) return 5;
     const GatherCall& c = *call;
-    if (c.batch * c.channels * c.rows * c.cols == 0) return 0;
+    // (no channels: no planes, but an asked-for validity image is still written)
+    if (c.batch * c.rows * c.cols == 0 || (c.channels == 0 && c.valid == nullptr)) return 0;
     const auto body = body_of(c);
     if (body == nullptr) return 1;
     Valid valid = nullptr;
