@@ -337,7 +337,8 @@ def test_the_kernels_splat_seed_agrees_with_the_torch_path():
         with pytest.raises(ValueError, match="directions must be None or two positive integers dividing"):
             depth_kernel.surface(state, lines, lines, 4, bad)
     # written into a channel of a stack (each sample contiguous, samples apart), as into a fresh output, seeded or
-    # marched; the channels around it untouched; an output of another dtype or not contiguous per sample refused
+    # marched; the channels around it untouched; an output of another dtype, not contiguous per sample or whose samples
+    # overlap refused
     d, rays, frame_d = _surface_cases()[-1]  # a batch of two
     state = depth_kernel.Surface(d, _edges(d), _ends(d, 1.0), REFINE_STEPS, VISIBILITY_TOLERANCE, 1.0,
                                  y_disparity(frame_d))
@@ -349,7 +350,8 @@ def test_the_kernels_splat_seed_agrees_with_the_torch_path():
         assert out.data_ptr() == stack[:, 1].data_ptr() and (stack[:, ::2] == 7).all()
         assert torch.equal(stack[:, 1], depth_kernel.surface(state, *lines, 9, directions))
     rows, cols = rays.image_shape
-    for bad in (torch.zeros(2, rows, cols, dtype=torch.float64), torch.zeros(2, cols, rows).transpose(1, 2)):
+    for bad in (torch.zeros(2, rows, cols, dtype=torch.float64), torch.zeros(2, cols, rows).transpose(1, 2),
+                torch.zeros(1, rows, cols).expand(2, -1, -1)):  # (the last: both samples in the same memory)
         with pytest.raises(ValueError, match="out must be float32 with each sample contiguous"):
             depth_kernel.surface(state, *lines, 9, rays.directions, out=bad)
 

@@ -185,9 +185,10 @@ def surface(state: Surface, lines_x: tuple[Tensor, Tensor], lines_y: tuple[Tenso
         out = new_output(shape, torch.float32)[0]  # (huge pages: fewer faults)
     else:
         _check("out", out, shape)
-        if out.dtype != torch.float32 or (len(out) and not out[0].is_contiguous()):
-            raise ValueError(f"the depth kernel's out must be float32 with each sample contiguous, got {out.dtype} "
-                             f"of strides {out.stride()}")
+        if out.dtype != torch.float32 or (len(out) and not out[0].is_contiguous()) or \
+                (len(out) > 1 and out.stride(0) < out[0].numel()):  # (samples overlapping: an expanded out)
+            raise ValueError(f"the depth kernel's out must be float32 with each sample contiguous, the samples apart, "
+                             f"got {out.dtype} of strides {out.stride()}")
     invoke(_entry("lftorch_depth_surface"), _SurfaceCall(0, rays, *dirs, out.data_ptr(), out.stride(0),
                                                          torch.get_num_threads()), "lftorch's depth kernel")
     return out
