@@ -91,7 +91,7 @@ def _check_images(images: Any, where: str) -> None:
 
     if not (isinstance(images, Mapping) and all(isinstance(k, str) and entry_ok(v) for k, v in images.items())):
         raise FrameError(f"{where}key 'images': expected {{file name: {{\"size\": bytes, \"sha256\": hex}}}} (what "
-                         f"lftorch writes beside the frame of its images), got {json.dumps(images)[:80]}")
+                         f"lftorch writes beside the frame of its images), got {json.dumps(images, default=repr)[:80]}")
 
 
 def read_json(path: str | os.PathLike, what: str) -> Any:

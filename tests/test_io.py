@@ -192,6 +192,13 @@ def test_a_malformed_image_record_is_an_error_naming_the_key_and_file(tmp_path, 
         Frame.load(tmp_path / "a.json")
 
 
+def test_a_record_of_no_json_value_given_to_from_dict_is_the_same_error():
+    """Frame.from_dict takes any mapping: a record holding what JSON cannot write (a set) is quoted, not a
+    TypeError from quoting it."""
+    with pytest.raises(FrameError, match=r"key 'images': expected .*got \{\"a.exr\": \"\{1\}\"\}"):
+        Frame.from_dict({**PAIR.to_dict(), "images": {"a.exr": {1}}})
+
+
 def test_a_broken_frame_file_beside_is_replaced_without_its_records(tmp_path):
     (tmp_path / "c.json").write_text('{"hogels": [3, 2], "images": []}')  # not a frame: nothing of it is kept
     io.write_light_field(tmp_path / "c.exr", torch.rand(3, *PAIR.image_shape), PAIR)
