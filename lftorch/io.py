@@ -19,6 +19,9 @@ channel names (an EXR's ``R, G, B, Z``) are kept, or refused where the file type
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import fcntl
 import hashlib
 import os
 from pathlib import Path
@@ -223,9 +226,29 @@ def write_light_field(path: str | os.PathLike, lf: torch.Tensor, frame: Frame, *
     _check_fits(path, lf, frame)
     check_shared_frame(path, frame, also_written=also_written)
     target = frame_path(path)
-    with atomic_path(path) as image_tmp:  # renamed last, once its frame file is in place
-        write_image(image_tmp, lf, **kwargs)
-        frame.save(target, images={**_images_beside(target), Path(path).name: _stamp(image_tmp)})
+    with contextlib.ExitStack() as held:
+        with atomic_path(path) as image_tmp:  # renamed last, once its frame file is in place
+            write_image(image_tmp, lf, **kwargs)
+            # the records read, the frame file saved and the image renamed under the folder's lock: another writer
+            # of an image sharing this frame file (a.png and a.exr) would otherwise save over this one's record
+            held.enter_context(_folder_lock(target.parent))
+            frame.save(target, images={**_images_beside(target), Path(path).name: _stamp(image_tmp)})
+
+
+@contextlib.contextmanager
+def _folder_lock(folder: Path):
+    """An exclusive ``flock`` on ``folder`` itself (no lock file is made), held until the block's caller lets go;
+    where the file system cannot lock (``ENOLCK``, ``EOPNOTSUPP``: some network mounts), the block runs unlocked."""
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        except OSError as exc:
+            if exc.errno not in (errno.ENOLCK, errno.EOPNOTSUPP):
+                raise
+        yield
+    finally:
+        os.close(fd)  # (closing the last descriptor releases the lock)
 
 
 def _stamp(image_file: str | os.PathLike) -> dict[str, Any]:

@@ -204,3 +204,23 @@ def test_a_broken_frame_file_beside_is_replaced_without_its_records(tmp_path):
     io.write_light_field(tmp_path / "c.exr", torch.rand(3, *PAIR.image_shape), PAIR)
     assert sorted(json.loads((tmp_path / "c.json").read_text())["images"]) == ["c.exr"]
     assert io.read_light_field(tmp_path / "c.exr")[1] == PAIR
+
+
+def test_two_writers_of_images_sharing_a_frame_file_keep_both_records(tmp_path):
+    """a.png and a.exr share a.json: two writers at once each read its records, added their own and saved, so one
+    could save over the other's new record and a correct pair then read as cut short (7 of 60 reads before)."""
+    import threading
+
+    frame = Frame(hogels=(8, 8), directions=(3, 3), fov_deg=(20, 20), size=(1, 1), z=0.0)
+    paths = [tmp_path / "a.png", tmp_path / "a.exr"]
+    for path, other in (paths, paths[::-1]):
+        io.write_light_field(path, torch.rand(3, 24, 24), frame, also_written=[other])
+    for _ in range(20):
+        writers = [threading.Thread(target=io.write_light_field, args=(path, torch.rand(3, 24, 24), frame),
+                                    kwargs=dict(also_written=[other])) for path, other in (paths, paths[::-1])]
+        for w in writers:
+            w.start()
+        for w in writers:
+            w.join()
+        for path in paths:
+            io.read_light_field(path)  # (refused, naming both files, where a record was lost)
