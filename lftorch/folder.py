@@ -356,9 +356,9 @@ def _same_source(record: dict[str, Any], expected: dict[str, Any], source_digest
 def _write(target: Path, lf: torch.Tensor, dst: Frame, record: dict[str, Any], lossy: bool,
            also_written: Sequence[Path]) -> None:
     """The output, its frame, then its record (last: a record always describes a whole output)."""
-    io.write_light_field(target, lf, dst, format=record["format"], clip=record["clip"], lossy=lossy,
-                         channels=record["channels"], also_written=also_written)
-    record = {**record, "output": {"size": target.stat().st_size, "sha256": _sha256(target)}}
+    written = io.write_light_field(target, lf, dst, format=record["format"], clip=record["clip"], lossy=lossy,
+                                   channels=record["channels"], also_written=also_written)
+    record = {**record, "output": written}  # (the output's size and SHA-256, as its frame file records them)
     with io.atomic_path(record_path(target)) as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump(record, fh, indent=1)
         fh.write("\n")

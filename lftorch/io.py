@@ -211,7 +211,7 @@ def _check_fits(path: str | os.PathLike, lf: torch.Tensor, frame: Frame) -> None
 
 
 def write_light_field(path: str | os.PathLike, lf: torch.Tensor, frame: Frame, *,
-                      also_written: Iterable[str | os.PathLike] = (), **kwargs) -> None:
+                      also_written: Iterable[str | os.PathLike] = (), **kwargs) -> dict[str, Any]:
     """Write an integral image ``(C, H, W)`` and its frame as ``NAME.json`` beside it (``kwargs``: as
     :func:`write_image`), refusing a ``NAME.json`` that is the frame of another image (:func:`check_shared_frame`;
     ``also_written``: images written with ``frame`` too).
@@ -222,6 +222,9 @@ def write_light_field(path: str | os.PathLike, lf: torch.Tensor, frame: Frame, *
     between the two renames leaves the new frame with the old image, which :func:`read_light_field` refuses,
     naming both files, rather than read as a pair. An image of another size than the frame's
     :attr:`~lftorch.Frame.image_shape` is refused (a pair that :func:`read_light_field` could not read).
+
+    Returns:
+        what the frame file records of the image written: ``{"size": bytes, "sha256": hex}``.
     """
     _check_fits(path, lf, frame)
     check_shared_frame(path, frame, also_written=also_written)
@@ -232,7 +235,9 @@ def write_light_field(path: str | os.PathLike, lf: torch.Tensor, frame: Frame, *
             # the records read, the frame file saved and the image renamed under the folder's lock: another writer
             # of an image sharing this frame file (a.png and a.exr) would otherwise save over this one's record
             held.enter_context(_folder_lock(target.parent))
-            frame.save(target, images={**_images_beside(target), Path(path).name: _stamp(image_tmp)})
+            stamp = _stamp(image_tmp)
+            frame.save(target, images={**_images_beside(target), Path(path).name: stamp})
+    return stamp
 
 
 @contextlib.contextmanager
