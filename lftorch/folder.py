@@ -42,6 +42,7 @@ belongs to exactly one rank.
 from __future__ import annotations
 
 import contextlib
+import ipaddress
 import json
 import os
 import signal
@@ -128,9 +129,29 @@ LOCK_NAME = ".lftorch-lock"
 
 
 def _run_key(world_size: int) -> str:
-    """Who may share an output folder: the ranks of one torchrun launch (its run id), else this process alone."""
-    run = os.environ.get("TORCHELASTIC_RUN_ID") if world_size > 1 else None
-    return f"torchrun {run} x{world_size}" if run else f"pid {os.getpid()} on {os.uname().nodename}"
+    """Who may share an output folder: the ranks of one torchrun launch, else this process alone.
+
+    A launch is known by its run id and the address of its rendezvous, ``MASTER_ADDR:MASTER_PORT``, which torchrun
+    gives every rank: the run id alone is ``"none"`` unless ``--rdzv-id`` is given or torchrun picks one (a launch
+    on one machine without ``--master-port``): two launches with ``--master-port`` or ``--rdzv-endpoint`` would take
+    each other for one run. While a launch holds its address no other can listen on it (torchrun stops with "address
+    already in use"). A loopback address (a launch on one machine) is the same on every machine: the machine's name
+    is added, for an output folder on a network share written from two machines."""
+    env = os.environ
+    if world_size > 1 and all(env.get(name) for name in ("TORCHELASTIC_RUN_ID", "MASTER_ADDR", "MASTER_PORT")):
+        at = f"{env['MASTER_ADDR']}:{env['MASTER_PORT']}"
+        if _loopback(env["MASTER_ADDR"]):
+            at += f" on {os.uname().nodename}"
+        return f"torchrun {env['TORCHELASTIC_RUN_ID']} x{world_size} at {at}"
+    return f"pid {os.getpid()} on {os.uname().nodename}"
+
+
+def _loopback(host: str) -> bool:
+    """Whether ``host`` (a name or an IP address, as torchrun's ``MASTER_ADDR``) is this machine's own loopback."""
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host.lower() in ("localhost", "localhost.localdomain")
 
 
 @contextmanager

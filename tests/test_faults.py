@@ -1016,6 +1016,37 @@ def test_the_last_process_of_a_run_removes_the_lock_and_never_another_runs(tmp_p
     assert not _lock_files(tmp_path)
 
 
+def test_two_torchrun_launches_with_the_default_run_id_never_share_a_folder(tmp_path, capsys, monkeypatch):
+    """Was: a launch without --rdzv-id has the run id "none" (torchrun --master-port, or --rdzv-endpoint), so the
+    ranks of a second launch into the same folder took the first's lock for their own and wrote beside it. Now a
+    launch is also known by its rendezvous address; the ranks of one launch still share the folder."""
+    _light_fields(tmp_path / "in", 2)
+    DST.save(tmp_path / "dst.json")
+    args = ["translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json", "--workers", "0",
+            "--no-progress"]
+    launch = {"TORCHELASTIC_RUN_ID": "none", "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": "29500", "WORLD_SIZE": "2"}
+    for name, value in {**launch, "RANK": "0"}.items():
+        monkeypatch.setenv(name, value)
+    with folder_lock(tmp_path / "out", lftorch.folder._run_key(2)):  # rank 0 of the first launch, at work
+        monkeypatch.setenv("RANK", "1")
+        monkeypatch.setenv("MASTER_PORT", "29501")  # rank 1 of a second launch
+        assert _cli(*args) == 2
+        assert (f"{tmp_path / 'out'}: in use by another translate-folder run (torchrun none x2 at 127.0.0.1:29500 on "
+                f"{os.uname().nodename})") in capsys.readouterr().err
+        assert not list((tmp_path / "out").glob("*.exr"))
+        monkeypatch.setenv("MASTER_PORT", "29500")  # rank 1 of the first launch
+        assert _cli(*args) == 0 and "translated 1" in capsys.readouterr().out
+    # two machines: each its own launch at its loopback address, or two ranks of one launch at the first's address
+    keys = {}
+    for address in ("127.0.0.1", "node0.cluster"):
+        monkeypatch.setenv("MASTER_ADDR", address)
+        for machine in ("node0", "node1"):
+            monkeypatch.setattr(os, "uname", lambda machine=machine: types.SimpleNamespace(nodename=machine))
+            keys[address, machine] = lftorch.folder._run_key(2)
+    assert keys["127.0.0.1", "node0"] != keys["127.0.0.1", "node1"]
+    assert keys["node0.cluster", "node0"] == keys["node0.cluster", "node1"]
+
+
 def test_the_lock_of_a_killed_run_is_taken_over_saying_whose(tmp_path):
     _light_fields(tmp_path / "in", 1)
     DST.save(tmp_path / "dst.json")
