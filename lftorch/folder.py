@@ -27,8 +27,9 @@ the rest through a :class:`~torch.utils.data.DataLoader` (``workers`` processes)
   moved, the source is hashed and compared with the SHA-256 recorded, so a chmod or a move costs one read of
   that file, never a translation, and a changed source is always redone. Hashing every source on every resume
   instead would read the whole input folder each time (on 181 real PNGs, 38 MB: 33 ms hashed from the page
-  cache against 0.7 ms of stats, a disk's read time cold); a record's hash is taken by the loader just before
-  it reads the same file (2 to 6% of the decode, on real integral images in PNG and EXR).
+  cache against 0.7 ms of stats, a disk's read time cold); a record's hash is the one the loader's read takes
+  to check the image against its frame file's record (:func:`lftorch.io.read_light_field`: one hash a file, 2 to 6%
+  of the decode on real integral images in PNG and EXR), and a source that changes before it is decoded fails.
 - **Precision**: the output's pixel format follows the input's (:func:`lftorch.io.output_format`) unless
   ``format`` is given; values it cannot hold fail that file unless ``clip``.
 - **One bad file never stops the others**: it is reported, with its reason, and the others finish. A file whose
@@ -386,9 +387,9 @@ def _write(target: Path, lf: torch.Tensor, dst: Frame, record: dict[str, Any], l
 
 
 class _Loading(Dataset):
-    """Items ``indices`` of a :class:`LightFieldFolder`, each with its source file's ``sha256``; any failure to load
-    one is an error item, never an exception that stops the loader (a worker's exception would end the whole
-    pass)."""
+    """Items ``indices`` of a :class:`LightFieldFolder` (files whose frame was found), each with its source file's
+    ``sha256``; any failure to load one is an error item, never an exception that stops the loader (a worker's
+    exception would end the whole pass)."""
 
     def __init__(self, folder: LightFieldFolder, indices: list[int]):
         self.folder, self.indices = folder, indices
@@ -397,14 +398,16 @@ class _Loading(Dataset):
         return len(self.indices)
 
     def __getitem__(self, k: int) -> dict[str, Any]:
-        index = self.indices[k]
+        path, frame = self.folder.files[self.indices[k]], self.folder.frames[self.indices[k]]
         try:
-            # the source's hash for its record, taken before the load reads it: a change after it shows on the next
-            # resume (in the loader's workers, right before the read, which then finds the file in the page cache)
-            digest = _sha256(self.folder.files[index])
-            return {**self.folder[index], "sha256": digest}
+            # the source's hash for its record: the one the read checks against the frame file's record, taken before
+            # it decodes the file, which must still be the file hashed once decoded (io.read_light_field)
+            lf, _, digest = io.read_light_field(path, frame, return_sha256=True)
+            return {"lf": lf, "frame": frame, "path": str(path), "sha256": digest}
+        except (OSError, ValueError) as exc:  # the reason names the file, as LightFieldFolder's error items do
+            return {"path": str(path), "error": str(exc)}
         except Exception as exc:  # noqa: BLE001 - reported per file, the others go on
-            return {"path": str(self.folder.files[index]), "error": f"{type(exc).__name__}: {exc}"}
+            return {"path": str(path), "error": f"{type(exc).__name__}: {exc}"}
 
 
 def _quiet_worker(_: int) -> None:

@@ -176,7 +176,8 @@ def images_framed_by(frame_file: str | os.PathLike) -> list[Path]:
             if other.is_file()]
 
 
-def read_light_field(path: str | os.PathLike, frame: Frame | None = None) -> tuple[torch.Tensor, Frame]:
+def read_light_field(path: str | os.PathLike, frame: Frame | None = None, *,
+                     return_sha256: bool = False) -> tuple[torch.Tensor, Frame] | tuple[torch.Tensor, Frame, str]:
     """Read an integral image and its frame (``NAME.json`` beside it unless ``frame`` is given).
 
     Returns ``(lf, frame)`` with ``lf`` of shape ``(C, Ny*Ay, Nx*Ax)``; a shape that does not fit the
@@ -184,9 +185,15 @@ def read_light_field(path: str | os.PathLike, frame: Frame | None = None) -> tup
     with (:func:`write_light_field` records it there: a write cut short between the two files, or an image
     replaced on its own), wherever the frame read is that file's. A frame file without that record (written
     otherwise, or by an earlier lftorch) is taken as it is.
+
+    With ``return_sha256``, ``(lf, frame, sha256)``: also the SHA-256 (hex) of the image file, the one checked
+    against the frame file's record where it has one (the file is hashed once). Wherever a hash is taken, the file
+    must still be the one hashed once its pixels are decoded (the same inode, size, mtime and ctime; a write or a
+    replacement in between moves them), else an ``OSError`` naming it: the hash always describes the pixels returned.
     """
     imagefile._check_image_file(path)
     beside = frame_path(path)
+    recorded = None  # what the frame file records of this image, where the frame read is that file's
     if frame is None or beside.is_file():
         try:
             data = read_json(beside, "frame file")
@@ -197,10 +204,27 @@ def read_light_field(path: str | os.PathLike, frame: Frame | None = None) -> tup
             found = None  # a frame was given: a broken file beside the image is not read
         if frame is None or found == frame:
             frame = found
-            _check_pair(path, beside, data.get(Frame._IMAGES, {}))
+            recorded = data.get(Frame._IMAGES, {}).get(Path(path).name)
+    stamp = None
+    if recorded is not None or return_sha256:  # one hash, for the check and for the caller
+        hashed = _identity(path)
+        stamp = _stamp(path)
+        if recorded is not None:
+            _check_pair(path, beside, stamp, recorded)
     lf = read_image(path)
+    if stamp is not None and _identity(path) != hashed:
+        raise OSError(f"{os.fspath(path)}: changed while it was read (its inode, size, mtime or ctime moved "
+                      f"between hashing it and decoding it); read it again once nothing writes it")
     _check_fits(path, lf, frame)
-    return lf, frame
+    return (lf, frame, stamp["sha256"]) if return_sha256 else (lf, frame)
+
+
+def _identity(path: str | os.PathLike) -> tuple[int, ...]:
+    """What any write to the file ``path`` or its replacement changes: its device, inode, size, mtime and ctime (no
+    program can set the ctime back; a Linux before 6.13 stamps it by a clock tick of a few ms, so a write within the
+    tick of this stat may keep them all)."""
+    st = os.stat(path)
+    return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns
 
 
 def _check_fits(path: str | os.PathLike, lf: torch.Tensor, frame: Frame) -> None:
@@ -284,12 +308,9 @@ def _images_beside(frame_file: Path) -> dict[str, Any]:
     return {name: entry for name, entry in images.items() if (frame_file.parent / name).is_file()}
 
 
-def _check_pair(path: str | os.PathLike, frame_file: Path, images: dict[str, Any]) -> None:
-    """A ``ValueError`` naming both files where ``frame_file`` records another image than ``path`` (by name)."""
-    recorded = images.get(Path(path).name)
-    if recorded is None:
-        return
-    found = _stamp(path)
+def _check_pair(path: str | os.PathLike, frame_file: Path, found: dict[str, Any], recorded: Any) -> None:
+    """A ``ValueError`` naming both files where the image ``path`` (its :func:`_stamp`, ``found``) is not the one
+    ``frame_file`` records under its name (``recorded``)."""
     if found != recorded:
         raise ValueError(f"{os.fspath(path)}: not the image its frame file {frame_file} was written with "
                          f"({found['size']} bytes, SHA-256 {found['sha256'][:12]}…; it records {recorded['size']} "

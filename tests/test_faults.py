@@ -390,7 +390,7 @@ def test_resume_redoes_exactly_what_changed(tmp_path, change, expect_redone, cap
 def test_resume_knows_a_source_by_its_content_not_its_mtime(tmp_path, capsys, monkeypatch):
     """Was: a source rewritten with its size kept and its mtime put back (os.utime) was skipped as done. Now the
     ctime that moved makes the source hashed: that one is redone, a chmod'ed one skipped; an untouched folder's
-    resume hashes no source at all (its stats decide)."""
+    resume hashes no source at all (its stats decide), and a source read is hashed once."""
     from lftorch import folder
 
     sources = _light_fields(tmp_path / "in", 3, ext=".pfm")  # uncompressed: a rewrite keeps the size
@@ -399,8 +399,14 @@ def test_resume_knows_a_source_by_its_content_not_its_mtime(tmp_path, capsys, mo
             "--no-progress"]
     assert _cli(*args) == 0
     hashed = []
-    real_sha256 = folder._sha256
-    monkeypatch.setattr(folder, "_sha256", lambda path: hashed.append(Path(path).parent.name) or real_sha256(path))
+    real_sha256 = io.file_sha256
+
+    def counted(path):
+        hashed.append(Path(path).parent.name)
+        return real_sha256(path)
+
+    monkeypatch.setattr(folder, "_sha256", counted)  # the resume's comparisons
+    monkeypatch.setattr(io, "file_sha256", counted)  # the reads' (io._stamp)
     capsys.readouterr()
     assert _cli(*args) == 0 and "translated 0, skipped 3" in capsys.readouterr().out
     assert "in" not in hashed  # the cheap key decided
@@ -414,10 +420,43 @@ def test_resume_knows_a_source_by_its_content_not_its_mtime(tmp_path, capsys, mo
     hashed.clear()
     assert _cli(*args) == 0
     assert "translated 1, skipped 2 (already done), failed 0; 1 of the translated replaced" in capsys.readouterr().out
-    assert hashed.count("in") == 3  # the two whose ctime moved, to compare; the changed one for its new record
+    # the two whose ctime moved, to compare; the changed one once more, read: one hash for its new record and the
+    # check against its frame file's record (was two)
+    assert hashed.count("in") == 3
     lf, src = io.read_light_field(sources[1])
     torch.testing.assert_close(io.read_image(tmp_path / "out" / "lf01.pfm"), translate(lf, src, DST), atol=0,
                                rtol=0)
+
+
+def test_a_source_changed_while_it_is_read_fails_and_the_next_run_translates_it(tmp_path, capsys, monkeypatch):
+    """Was: a source's record took a hash taken before its read (which hashed it again for its frame file's record),
+    so a source another program rewrote before it was decoded got a record claiming its old content. Now the read's
+    one hash is the record's, and a source that changed before its decode fails, written nowhere; the next run
+    translates it."""
+    sources = _light_fields(tmp_path / "in", 2)
+    DST.save(tmp_path / "dst.json")
+    args = ["translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json", "--workers", "0",
+            "--no-progress"]
+    new = torch.rand(3, *SMALL.image_shape)
+    read_image, rewrites = io.read_image, []
+
+    def rewritten_first(path):  # the other program, once, between the hash and the decode of the second source
+        if Path(path) == sources[1] and not rewrites:
+            rewrites.append(path)
+            io.write_light_field(sources[1], new, SMALL)
+        return read_image(path)
+
+    monkeypatch.setattr(io, "read_image", rewritten_first)
+    assert _cli(*args) == 1
+    captured = capsys.readouterr()
+    assert "translated 1, skipped 0 (already done), failed 1" in captured.out
+    assert f"failed: {sources[1]}: changed while it was read" in captured.err
+    assert not (tmp_path / "out" / "lf01.exr").exists() and not record_path(tmp_path / "out" / "lf01.exr").exists()
+    assert _cli(*args) == 0 and "translated 1, skipped 1 (already done), failed 0" in capsys.readouterr().out
+    torch.testing.assert_close(io.read_image(tmp_path / "out" / "lf01.exr"), translate(new, SMALL, DST), atol=0,
+                               rtol=0)
+    assert json.loads(record_path(tmp_path / "out" / "lf01.exr").read_text())["source"]["sha256"] == \
+        hashlib.sha256(sources[1].read_bytes()).hexdigest()
 
 
 @pytest.mark.parametrize("flags", [["--mode", "nearest"], ["--format", "half"], ["--clip"]])

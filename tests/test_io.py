@@ -172,6 +172,37 @@ def test_a_frame_file_records_its_image_and_a_pair_cut_short_is_refused(tmp_path
     assert frame == PAIR.replace(z=0.5) and torch.equal(lf, new)
 
 
+@pytest.mark.parametrize("recorded", [True, False])
+@pytest.mark.parametrize("change", ["replaced", "rewritten in place"])
+def test_the_hash_a_read_returns_is_of_the_pixels_it_returns(tmp_path, monkeypatch, recorded, change):
+    """read_light_field(..., return_sha256=True) gives the file's SHA-256, hashed once for the caller and the check
+    against its frame file's record (where it has one); a file another program changes between the hash and the
+    decode is an error naming it, never pixels of one content with the hash of another."""
+    old, new = torch.rand(3, *PAIR.image_shape), torch.rand(3, *PAIR.image_shape)
+    path = tmp_path / "a.png"
+    if recorded:
+        io.write_light_field(path, old, PAIR)
+    else:  # a frame file written otherwise: no record to check, the hash still taken
+        PAIR.save(tmp_path / "a.json")
+        io.write_image(path, old)
+    io.write_image(tmp_path / "new.png", new, format="uint16")  # (another size than the uint8 a.png)
+    lf, frame, digest = io.read_light_field(path, return_sha256=True)
+    assert frame == PAIR and torch.equal(lf, io.read_image(path))
+    assert digest == hashlib.sha256(path.read_bytes()).hexdigest()
+    read_image = io.read_image
+
+    def changed_first(name):  # the other program, between the hash and the decode
+        if change == "replaced":
+            os.replace(tmp_path / "new.png", name)
+        else:
+            (tmp_path / "a.png").write_bytes((tmp_path / "new.png").read_bytes())
+        return read_image(name)
+
+    monkeypatch.setattr(io, "read_image", changed_first)
+    with pytest.raises(OSError, match=re.escape(f"{path}: changed while it was read")):
+        io.read_light_field(path, return_sha256=True)
+
+
 def test_frame_files_without_a_record_and_shared_frames_still_read(tmp_path):
     PAIR.save(tmp_path / "old.json")  # as written before, or by hand: taken as it is
     io.write_image(tmp_path / "old.exr", torch.rand(3, *PAIR.image_shape))
