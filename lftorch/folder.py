@@ -43,6 +43,7 @@ belongs to exactly one rank.
 from __future__ import annotations
 
 import contextlib
+import functools
 import ipaddress
 import json
 import os
@@ -156,7 +157,7 @@ def _loopback(host: str) -> bool:
 
 
 @contextmanager
-def folder_lock(out_dir: Path, key: str, *, wait: bool = False, poll: float = 0.5) -> Iterator[None]:
+def folder_lock(out_dir: Path, key: str, *, wait: bool = False, poll: float = 0.5) -> Iterator[int]:
     """Hold ``out_dir`` for this run while it writes: another run into the same folder stops with an error (or,
     with ``wait``, waits until it is free); the ranks of one torchrun launch (the same ``key``) share it.
 
@@ -166,6 +167,9 @@ def folder_lock(out_dir: Path, key: str, *, wait: bool = False, poll: float = 0.
     last process of the run removes both files on its way out (done, failed or interrupted), under the mutex and
     holding the lock alone, so a live run's lock is never removed; a run that was killed leaves them, and the next
     run takes its lock over, saying whose it was.
+
+    Yields the lock file's descriptor: a process forked while the lock is held (a loader's worker) holds the lock
+    with it until it closes that descriptor (:func:`_quiet_worker`), even once this process is gone.
 
     Raises:
         BlockingIOError: the folder is in use by another run (and not ``wait``); the message names it and the
@@ -202,7 +206,7 @@ def folder_lock(out_dir: Path, key: str, *, wait: bool = False, poll: float = 0.
             told = True
         time.sleep(poll)
     try:
-        yield
+        yield holder
     finally:
         _release(out_dir, holder)
 
@@ -410,13 +414,22 @@ class _Loading(Dataset):
             return {"path": str(path), "error": f"{type(exc).__name__}: {exc}"}
 
 
-def _quiet_worker(_: int) -> None:
+def _quiet_worker(lock: int, lock_file: os.stat_result, _: int) -> None:
     """Loader workers leave Ctrl-C and SIGTERM (sent to the whole process group) to the main process, which
     stops them, reports and cleans up once; a worker whose main process is gone exits by itself.
+
+    A forked worker closes its copy of the run's lock (the descriptor ``lock``, of the file ``lock_file``): an
+    ``flock`` is held until every descriptor of it is closed, so a run killed alone (``kill -9`` of its pid, the OOM
+    killer) left its workers holding the folder until they saw it gone (up to 5 s), and a run started meanwhile
+    stopped as "in use by another run". A spawned worker inherits no descriptor: the number is another file there,
+    or none, and is left alone.
 
     A worker hands its tensors over by file descriptor from multiprocessing's resource-sharer thread; when the main
     process stops mid-handover that thread reports the broken connection with a traceback after the main process's
     one-line summary. Only that report is silenced: any other exception is reported as before."""
+    with contextlib.suppress(OSError):
+        if os.path.samestat(os.fstat(lock), lock_file):
+            os.close(lock)  # (the main process's lock stays: its own descriptor still holds it)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     report = sys.excepthook
@@ -488,9 +501,9 @@ def translate_folder(in_dir: str | os.PathLike, out_dir: str | os.PathLike, dst:
     mine = [index for k, index in enumerate(mine) if rank + k * world_size < len(dataset)]
     report = FolderReport(not_followed=loops, left_out=[str(p) for p in earlier])
     try:
-        with folder_lock(out_dir, _run_key(world_size), wait=wait):
+        with folder_lock(out_dir, _run_key(world_size), wait=wait) as lock:
             io.remove_stale_temporaries(out_dir, recursive=True)  # inside the lock: no other run is writing
-            _run(dataset, mine, in_dir, out_dir, dst, guard, report, mode=mode, batch=batch, workers=workers,
+            _run(dataset, mine, in_dir, out_dir, dst, guard, report, lock, mode=mode, batch=batch, workers=workers,
                  ext=ext, format=format, clip=clip, lossy=lossy, progress=progress,
                  label=f"translate-folder [{rank}/{world_size}]" if world_size > 1 else "translate-folder")
     except KeyboardInterrupt:
@@ -499,9 +512,10 @@ def translate_folder(in_dir: str | os.PathLike, out_dir: str | os.PathLike, dst:
 
 
 def _run(dataset: LightFieldFolder, mine: list[int], in_dir: Path, out_dir: Path, dst: Frame, guard: io.InputGuard,
-         report: FolderReport, *, mode: str, batch: int, workers: int, ext: str | None, format: str | None,
-         clip: bool, lossy: bool, progress: bool, label: str) -> None:
-    """Decide what each of ``mine`` needs, then translate and write the pending ones, filling ``report``."""
+         report: FolderReport, lock: int, *, mode: str, batch: int, workers: int, ext: str | None,
+         format: str | None, clip: bool, lossy: bool, progress: bool, label: str) -> None:
+    """Decide what each of ``mine`` needs, then translate and write the pending ones, filling ``report``; ``lock``:
+    the descriptor of the folder's lock (:func:`folder_lock`), for the loader's workers to close."""
     pending: list[int] = []
     plans: dict[str, tuple[Path, dict[str, Any], bool]] = {}  # path -> (target, record, redo)
     targets = [_output_for(source, in_dir, out_dir, ext) for source in dataset.files]  # every rank's
@@ -530,7 +544,7 @@ def _run(dataset: LightFieldFolder, mine: list[int], in_dir: Path, out_dir: Path
             plans[str(source)] = (target, record, state == "stale")
             pending.append(index)
     loader = DataLoader(_Loading(dataset, pending), batch_size=batch, num_workers=workers, collate_fn=list,
-                        worker_init_fn=_quiet_worker if workers else None)
+                        worker_init_fn=functools.partial(_quiet_worker, lock, os.fstat(lock)) if workers else None)
     bar = None
     if progress:
         from tqdm.auto import tqdm

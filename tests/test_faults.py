@@ -1106,6 +1106,36 @@ def test_the_lock_of_a_killed_run_is_taken_over_saying_whose(tmp_path):
     assert not _lock_files(tmp_path / "out")
 
 
+def test_a_run_killed_alone_leaves_no_lock_with_its_loader_workers(tmp_path):
+    """Was: the loader's workers, forked while the run held the folder, held its lock with it: a run killed alone
+    (kill -9 of its pid, the OOM killer) left them holding it until they saw their parent gone (up to 5 s), and a
+    run started meanwhile stopped as "in use by another run", naming the dead one. Now the workers let go of it."""
+    import fcntl
+
+    frame = Frame(hogels=(24, 24), directions=(8, 8), fov_deg=40, size=(3.0, 3.0))
+    _light_fields(tmp_path / "in", 30, frame=frame)
+    frame.replace(z=0.2, hogels=(20, 20)).save(tmp_path / "dst.json")
+    proc = _start(["translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json",
+                   "--workers", "2", "--batch", "1", "--no-progress"])
+    try:
+        deadline = time.monotonic() + 60
+        while not list((tmp_path / "out").glob("*.lftorch.json")):
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.002)
+        os.kill(proc.pid, signal.SIGKILL)  # the run's own process only
+        assert proc.wait() == -signal.SIGKILL
+        os.killpg(proc.pid, 0)  # its workers are still there (a process group without members raises)
+        lock = os.open(tmp_path / "out" / LOCK_NAME, os.O_RDWR)
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)  # free at once
+        finally:
+            os.close(lock)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+
+
 def test_earlier_outputs_inside_the_input_are_never_inputs(tmp_path, capsys):
     """Was: outputs an earlier run wrote inside IN (IN/out1) were read as inputs by a run into IN/out2."""
     _light_fields(tmp_path / "in", 2)
