@@ -196,8 +196,10 @@ def test_gradients(mode):
 def test_fast_path_agrees_with_the_torch_path():
     """The C++ kernel (no gradient needed) and the torch path (a gradient needed) give the same way back: exact and
     noisy depth, another plane, fov and directions, nearest and bicubic mode (with noisy depth the 4×4 hogels of
-    many taps span an occluding edge, where the light field is read bilinearly), and a frame whose axes differ (a
-    y-disparity of its own) with random content in four channels (the kernel's second group of vector lanes)."""
+    many taps span an occluding edge, where the light field is read bilinearly), a frame whose axes differ (a
+    y-disparity of its own) with random content in four channels (the kernel's second group of vector lanes), and
+    rows of 98 and 91 rays (the kernel takes two blocks of 8 at once: a row's last pair has one block of 2 rays and
+    none, or one of 8 and one of 3)."""
     frame = FRAME.replace(hogels=16, size=2.0)  # the card's middle
     kept = reduced_frame(frame, frame.z, 3)
     small = lftorch.translate(render(SCENE, frame), frame, kept)
@@ -209,7 +211,9 @@ def test_fast_path_agrees_with_the_torch_path():
     gen = torch.Generator().manual_seed(5)
     skewed_lf = torch.rand(2, 4, *skewed.image_shape, generator=gen)
     skewed_disp = F.avg_pool2d(torch.randn(2, 1, 10, 12, generator=gen), 3, 1, 1) * 2
+    assert (moved.image_shape[1], moved.replace(hogels=13).image_shape[1]) == (98, 91)
     cases = [(small, kept, frame, disp, frame, "bilinear"), (small, kept, moved, noisy, frame, "bilinear"),
+             (small, kept, moved.replace(hogels=13), noisy, frame, "bilinear"),
              (small, kept, frame, noisy, frame, "nearest"),
              (small, kept, frame, disp, frame, "bicubic"), (small, kept, moved, noisy, frame, "bicubic"),
              *((skewed_lf, skewed, skewed.replace(directions=(4, 6), z=5.2), skewed_disp, skewed, mode)

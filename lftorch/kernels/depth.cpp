@@ -654,9 +654,14 @@ int direction_taps(double j, int64_t count, int nearest, Tap* taps) {
     return 2;
 }
 
+// The blocks of RAYS rays guided_rays takes at once: stage by stage over the taps of both, whose chains are
+// independent (a block's alone is a long one of latencies, from its surfaces to its sums: two blocks' overlap is
+// what keeps the vector units busy).
+constexpr int BLOCKS = 2;
+
 // Where the taps of one axis lie in a sample's stack: per tap, the offset (floats) of its source direction, its
 // weight and its source rays' lines (p0, p1, q0, q1) — for every column (b, k) in loads of RAYS columns, padded to
-// whole blocks with taps of weight 0 (which no ray reads), or for one row.
+// whole groups of BLOCKS blocks with taps of weight 0 (which no ray reads), or for one row.
 template <int TAPS>
 struct AxisTaps {
     int64_t cols;                // columns, padded to whole blocks (1 for a row)
@@ -667,7 +672,8 @@ struct AxisTaps {
     // j: (batch, count) fractional directions; coefficients: (batch, dirs, 4); stride: floats per direction.
     AxisTaps(const double* j, const float* coefficients, int64_t batch, int64_t count, int64_t dirs, int64_t stride,
              int nearest)
-        : cols((count + RAYS - 1) / RAYS * RAYS), offset(batch * TAPS * cols), weight(batch * TAPS * cols),
+        : cols((count + BLOCKS * RAYS - 1) / (BLOCKS * RAYS) * BLOCKS * RAYS), offset(batch * TAPS * cols),
+          weight(batch * TAPS * cols),
           line(batch * TAPS * 4 * cols) {
         for (int64_t b = 0; b < batch; ++b)
             for (int64_t k = 0; k < count; ++k) {
@@ -689,6 +695,7 @@ template <int TAPS>
 struct Hogels {
     Floats i[TAPS], weight[TAPS];
     Ints offset[TAPS];
+    Hogels() = default;
     Hogels(const AxisTaps<TAPS>& taps, int64_t b, int64_t k0, Floats h, Floats u, bool broadcast) {
         for (int t = 0; t < TAPS; ++t) {
             const int64_t at = (b * TAPS + t) * taps.cols + k0;
@@ -739,17 +746,17 @@ constexpr int corner_weights(int corners) { return corners == 16 ? 20 : corners;
 // The rows of corners a tap reads: their first corners' offsets (CORNERS 4: one pair a row; 16: two).
 constexpr int rows_read(int corners) { return corners == 16 ? 4 : corners == 4 ? 2 : 1; }
 
-// Where the taps of RAYS rays read the source: per tap, the offset (floats, in a group of the stack) of the first
+// Where the N taps of RAYS rays read the source: per tap, the offset (floats, in a group of the stack) of the first
 // corner of each row it reads and the corners' weights, whether the tap reads at all (inside the source, of a
 // direction weight other than 0), its weight (direction times visibility) where it does, and in bicubic whether
 // its 4×4 source rays see one surface (else it reads the light field bilinearly).
-template <int TAPS, int CORNERS>
+template <int N, int CORNERS>
 struct Reads {
-    Ints row[TAPS * TAPS][rows_read(CORNERS)];
-    Floats corner[TAPS * TAPS][corner_weights(CORNERS)];
-    Ints reads[TAPS * TAPS];
-    Floats weight[TAPS * TAPS];
-    Ints one_surface[TAPS * TAPS];
+    Ints row[N][rows_read(CORNERS)];
+    Floats corner[N][corner_weights(CORNERS)];
+    Ints reads[N];
+    Floats weight[N];
+    Ints one_surface[N];
 };
 
 // Keys' cubic weight at distance |t| per lane (taps.py's cubic, the pieces of taps.h).
@@ -860,82 +867,95 @@ struct Scratch {
     Scratch(int taps, int64_t groups) : value(taps * groups * 4) {}
 };
 
-// The visibility-weighted sums over the direction taps of the rays (b, r, k0 … k0 + n − 1), n ≤ RAYS, that meet the
-// surface at `surface` (b, r, k0), the planar translation blended in: per ray the operations of the torch path in its
-// order, RAYS rays at a time: the positions, the corners, their reads (a row's corners in pairs, transposed into
-// channels; the last group's own-surface channel gives the visibility), the weights and the sums; in bicubic the
-// taps' one-surface test is a flag of the tap's source ray (`one_surface`, of the call: one_surface_rows).
+// The visibility-weighted sums over the direction taps of the rays (b, r, k0 … k0 + n − 1), n ≤ BLOCKS·RAYS, that
+// meet the surface at `surface` (b, r, k0), the planar translation blended in: per ray the operations of the torch
+// path in its order, BLOCKS blocks of RAYS rays at a time: the positions, the corners, their reads (a row's corners in
+// pairs, transposed into channels; the last group's own-surface channel gives the visibility), the weights and the
+// sums; in bicubic the taps' one-surface test is a flag of the tap's source ray (`one_surface`, of the call:
+// one_surface_rows).
 template <int TAPS, int CORNERS>
 void guided_rays(const March& s, const Guided& g, const AxisTaps<TAPS>& columns, const AxisTaps<TAPS>& rows,
                  const Lines& x, const Lines& y, const float* surface, const uint8_t* one_surface, int64_t b,
                  int64_t r, int64_t k0, int n, Scratch& scratch) {
+    constexpr int T = TAPS * TAPS, E = BLOCKS * T;  // taps of a block; of all (tap e: block e / T, tap e % T)
     const int64_t groups = g.groups(), rays = y.n * x.n, first = b * rays + r * x.n + k0;
-    const Floats u = load_rays<Floats>(surface + first, n);
-    const Floats u_y = to_y(s, u);
-    const Floats h_x = load_rays<Floats>(x.p + b * x.n + k0, n) + load_rays<Floats>(x.q + b * x.n + k0, n) * u;
-    const Hogels<TAPS> hx(columns, b, k0, h_x, u, false), hy(rows, b, r, y.p[b * y.n + r] + y.q[b * y.n + r] * u_y, u_y, true);
     const float* stack = g.stack + b * groups * g.plane();
     const uint8_t* flags = one_surface + b * g.plane() / 4;
     const float last_x = static_cast<float>(g.hogels_x - 1), last_y = static_cast<float>(g.hogels_y - 1);
     const float end_x = g.hogels_x - 0.5f, end_y = g.hogels_y - 0.5f;
-    // stage by stage over the taps, whose chains are independent (a tap's alone is a long one of latencies: the
-    // taps' overlap is what keeps the vector units busy)
-    constexpr int T = TAPS * TAPS;
+    int lanes[BLOCKS];  // each block's rays (0: none, its loads and stores skipped)
+    Floats u[BLOCKS];
+    Hogels<TAPS> hx[BLOCKS], hy[BLOCKS];
+    for (int k = 0; k < BLOCKS; ++k) {
+        lanes[k] = std::max(0, std::min(RAYS, n - k * RAYS));
+        u[k] = load_rays<Floats>(surface + first + k * RAYS, lanes[k]);
+        const Floats u_y = to_y(s, u[k]);
+        const Floats h_x = load_rays<Floats>(x.p + b * x.n + k0 + k * RAYS, lanes[k]) +
+                           load_rays<Floats>(x.q + b * x.n + k0 + k * RAYS, lanes[k]) * u[k];
+        hx[k] = Hogels<TAPS>(columns, b, k0 + k * RAYS, h_x, u[k], false);
+        hy[k] = Hogels<TAPS>(rows, b, r, y.p[b * y.n + r] + y.q[b * y.n + r] * u_y, u_y, true);
+    }
     // the taps this row reads: a y tap is the row's (broadcast), and one of direction weight 0 (a destination
     // direction on a source one) adds exactly 0 to every ray's sums, so its positions, corners and reads are skipped
     // (a test per tap in loops of constant trips, which keep every array's index a constant)
-    bool active[T];
-    for (int t = 0; t < T; ++t) active[t] = hy.weight[t % TAPS][0] != 0.0f;
-    Reads<TAPS, CORNERS> at;
-    Floats direction_weight[T], miss[T];
-    for (int t = 0; t < T; ++t) {
-        at.reads[t] = at.one_surface[t] = Ints{};
-        if (!active[t]) continue;
-        const int tx = t / TAPS, ty = t % TAPS;
-        const Floats i_x = hx.i[tx], i_y = hy.i[ty];
-        direction_weight[t] = hx.weight[tx] * hy.weight[ty];
+    bool active[E];
+    for (int e = 0; e < E; ++e) active[e] = hy[e / T].weight[e % TAPS][0] != 0.0f;
+    Reads<E, CORNERS> at;
+    Floats direction_weight[E], miss[E];
+    for (int e = 0; e < E; ++e) {
+        if (!active[e]) continue;  // (its reads and flags are never read)
+        const int k = e / T, tx = e % T / TAPS, ty = e % TAPS;
+        const Floats i_x = hx[k].i[tx], i_y = hy[k].i[ty];
+        direction_weight[e] = hx[k].weight[tx] * hy[k].weight[ty];
         // a tap outside or of weight 0 adds nothing (the torch path adds 0: the same sums)
-        at.reads[t] = (i_x >= -0.5f) & (i_x <= end_x) & (i_y >= -0.5f) & (i_y <= end_y) & (direction_weight[t] != 0.0f);
-        corners<CORNERS>(g, clamp(i_x, last_x), clamp(i_y, last_y), hx.offset[tx], hy.offset[ty], at.row[t],
-                         at.corner[t]);
+        at.reads[e] = (i_x >= -0.5f) & (i_x <= end_x) & (i_y >= -0.5f) & (i_y <= end_y) & (direction_weight[e] != 0.0f);
+        corners<CORNERS>(g, clamp(i_x, last_x), clamp(i_y, last_y), hx[k].offset[tx], hy[k].offset[ty], at.row[e],
+                         at.corner[e]);
         if constexpr (CORNERS == 16)  // the flag of the tap's hogel (x0, y0): row y0's second corner
-            for (int l = 0; l < RAYS; ++l) at.one_surface[t][l] = flags[(at.row[t][1][l] + 4) / 4] ? -1 : 0;
+            for (int l = 0; l < RAYS; ++l) at.one_surface[e][l] = flags[(at.row[e][1][l] + 4) / 4] ? -1 : 0;
+        else
+            at.one_surface[e] = Ints{};  // (not read in these modes)
     }
     const int64_t own = g.channels % 4;  // the own surface's channel in the last group
-    for (int t = 0; t < T; ++t) {
-        if (!active[t]) continue;
+    for (int e = 0; e < E; ++e) {
+        if (!active[e]) continue;
         bool cubic = false;  // (whether a ray that reads this tap reads it cubic)
         if constexpr (CORNERS == 16)
-            for (int l = 0; l < RAYS; ++l) cubic |= (at.reads[t][l] & at.one_surface[t][l]) != 0;
+            for (int l = 0; l < RAYS; ++l) cubic |= (at.reads[e][l] & at.one_surface[e][l]) != 0;
         Floats linear[4];
         for (int64_t c = 0; c < groups; ++c)
-            tap_values<CORNERS>(stack + c * g.plane(), at.row[t], at.corner[t], at.one_surface[t], cubic,
-                                scratch.value.data() + (t * groups + c) * 4, linear);
-        miss[t] = (linear[own] - u) / s.tolerance;
+            tap_values<CORNERS>(stack + c * g.plane(), at.row[e], at.corner[e], at.one_surface[e], cubic,
+                                scratch.value.data() + (e * groups + c) * 4, linear);
+        miss[e] = (linear[own] - u[e / T]) / s.tolerance;
     }
-    Floats weight = {};
-    for (int t = 0; t < T; ++t) {
-        if (!active[t]) continue;
-        at.weight[t] = select(at.reads[t], direction_weight[t] * exp_rays(-(miss[t] * miss[t])), Floats{});
-        weight = weight + at.weight[t];
+    Floats weight[BLOCKS] = {};
+    for (int e = 0; e < E; ++e) {
+        if (!active[e]) continue;
+        at.weight[e] = select(at.reads[e], direction_weight[e] * exp_rays(-(miss[e] * miss[e])), Floats{});
+        weight[e / T] = weight[e / T] + at.weight[e];
     }
-    Ints has_data = {};  // ray_mask: the row's validity and each column's
-    if (g.valid_y[b * y.n + r])
-        for (int l = 0; l < n; ++l) has_data[l] = g.valid_x[b * x.n + k0 + l] ? -1 : 0;
-    const Floats blend = select(has_data, Floats{} + g.planar_weight, Floats{});  // (has_data 0 or 1 times the weight)
-    if (g.confidence)
-        store_rays(g.confidence + first, select(1.0f < weight, Floats{} + 1.0f, weight), n);  // std::min(weight, 1)
-    const Floats sum = weight + blend;
-    const Floats denominator = select(sum < 1e-30f, Floats{} + 1e-30f, sum);  // std::max(sum, 1e-30)
-    // (planar read before out is written: they may be the same memory)
     const int64_t out = b * g.channels * rays + r * x.n + k0;
-    for (int64_t c = 0; c < g.channels; ++c) {
-        Floats total = {};
-        for (int t = 0; t < T; ++t)  // (a tap that does not read adds nothing)
-            if (active[t])
-                total = select(at.reads[t], total + at.weight[t] * scratch.value[t * groups * 4 + c], total);
-        store_rays(g.out + out + c * rays,
-                   (total + blend * load_rays<Floats>(g.planar + out + c * rays, n)) / denominator, n);
+    for (int k = 0; k < BLOCKS; ++k) {
+        if (lanes[k] == 0) continue;
+        const int64_t at_k = k * RAYS;  // (the block's first column, from k0)
+        Ints has_data = {};  // ray_mask: the row's validity and each column's
+        if (g.valid_y[b * y.n + r])
+            for (int l = 0; l < lanes[k]; ++l) has_data[l] = g.valid_x[b * x.n + k0 + at_k + l] ? -1 : 0;
+        const Floats blend = select(has_data, Floats{} + g.planar_weight, Floats{});  // (has_data 0 or 1 times the weight)
+        if (g.confidence)  // std::min(weight, 1)
+            store_rays(g.confidence + first + at_k, select(1.0f < weight[k], Floats{} + 1.0f, weight[k]), lanes[k]);
+        const Floats sum = weight[k] + blend;
+        const Floats denominator = select(sum < 1e-30f, Floats{} + 1e-30f, sum);  // std::max(sum, 1e-30)
+        // (planar read before out is written: they may be the same memory)
+        for (int64_t c = 0; c < g.channels; ++c) {
+            Floats total = {};
+            for (int t = k * T; t < (k + 1) * T; ++t)  // (a tap that does not read adds nothing)
+                if (active[t])
+                    total = select(at.reads[t], total + at.weight[t] * scratch.value[t * groups * 4 + c], total);
+            const int64_t ray = out + c * rays + at_k;
+            store_rays(g.out + ray, (total + blend * load_rays<Floats>(g.planar + ray, lanes[k])) / denominator,
+                       lanes[k]);
+        }
     }
 }
 
@@ -1098,12 +1118,12 @@ void guided_rows(const GuidedCall& c) {
                 one_surface_rows(g, r.march.tolerance, one_surface.data(), first, last);
         });
     parallel(batch * r.rows, c.threads, [&](Blocks& blocks) {
-        Scratch scratch(TAPS * TAPS, g.groups());
+        Scratch scratch(BLOCKS * TAPS * TAPS, g.groups());
         for (int64_t first, last; blocks.take(first, last);)
         for (int64_t item = first; item < last; ++item) {
             const int64_t b = item / r.rows, row = item % r.rows;
-            for (int64_t k0 = 0; k0 < r.cols; k0 += RAYS) {
-                const int n = static_cast<int>(std::min<int64_t>(RAYS, r.cols - k0));
+            for (int64_t k0 = 0; k0 < r.cols; k0 += BLOCKS * RAYS) {
+                const int n = static_cast<int>(std::min<int64_t>(BLOCKS * RAYS, r.cols - k0));
                 guided_rays<TAPS, CORNERS>(r.march, g, columns, rows, x, y, c.surface, one_surface.data(), b, row,
                                            k0, n, scratch);
             }
