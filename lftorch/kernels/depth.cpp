@@ -313,33 +313,29 @@ inline void transpose_quads(const __m128* quad, __m256* element) {
     element[2] = _mm256_shuffle_ps(hi01, hi23, 0x44), element[3] = _mm256_shuffle_ps(hi01, hi23, 0xee);
 }
 
-// What the map has around eight positions (hx, hy), clamped to the view: each lane's four hogels of a bilinear read
-// and their edge flags, in two loads of its hogel's entry of SmoothCorners, and where in them the position lies.
+// What the map has around eight rays' points of disparity u (px, qx; py, qy: the row's), clamped to the view: each
+// lane's four hogels of a bilinear read and their edge flags, in two loads of its hogel's entry of SmoothCorners, and
+// where in them the point lies.
 struct Around8 {
     __m256 c[4], e[4];  // top left, top right, bottom left, bottom right: values and edge flags
     __m256 fx, fy;      // the position's fractions past the top left hogel
     __m256 up_x, up_y;  // lanes whose nearest hogel is right of (below) the top left one
+    __m256i base;       // each lane's top left hogel, y0·nx + x0: the entry c and e were loaded from
 
-    Around8(const Surface& s, const float* corners, __m256 hx, __m256 hy) {
-        constexpr int even = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
-        const __m256 x = clamp(hx, static_cast<float>(s.nx - 1)), y = clamp(hy, static_cast<float>(s.ny - 1));
-        const __m256 x0 = _mm256_floor_ps(x), y0 = _mm256_floor_ps(y);
-        // the nearest hogel is (x0 + 1, ·) where x rounds up (then x0 + 1 ≤ nx − 1: it is the corner's own), as y
-        up_x = _mm256_cmp_ps(_mm256_round_ps(x, even), x0, _CMP_GT_OQ);
-        up_y = _mm256_cmp_ps(_mm256_round_ps(y, even), y0, _CMP_GT_OQ);
-        const __m256i base = _mm256_add_epi32(
-            _mm256_mullo_epi32(_mm256_cvttps_epi32(y0), _mm256_set1_epi32(static_cast<int32_t>(s.nx))),
-            _mm256_cvttps_epi32(x0));
-        alignas(32) int32_t at[8];
-        _mm256_store_si256(reinterpret_cast<__m256i*>(at), base);
-        __m128 quad[8], flag[8];
-        for (int k = 0; k < 8; ++k) {
-            const float* entry = corners + 8 * static_cast<int64_t>(at[k]);
-            quad[k] = _mm_load_ps(entry), flag[k] = _mm_load_ps(entry + 4);
+    Around8(const Surface& s, const float* corners, __m256 px, __m256 qx, float py, float qy, __m256 u) {
+        base = locate(s, px, qx, py, qy, u);
+        load(corners);
+    }
+
+    // The same at the rays' points of disparity u, the entries loaded again only where some lane's top left hogel
+    // changed (the values depend on that alone): a fixed-point step from a seed the map has moves the rays a small
+    // part of a hogel, and on antinous 98% of such steps of eight rays read the hogels their seed's check read.
+    void move(const Surface& s, const float* corners, __m256 px, __m256 qx, float py, float qy, __m256 u) {
+        const __m256i to = locate(s, px, qx, py, qy, u);
+        if (_mm256_movemask_epi8(_mm256_cmpeq_epi32(to, base)) != -1) {
+            base = to;
+            load(corners);
         }
-        transpose_quads(quad, c);
-        transpose_quads(flag, e);
-        fx = _mm256_sub_ps(x, x0), fy = _mm256_sub_ps(y, y0);
     }
 
     // of the four: the nearest hogel's (read_nearest: ties to even)
@@ -355,23 +351,48 @@ struct Around8 {
         const __m256 bilinear = _mm256_add_ps(_mm256_mul_ps(top, gy), _mm256_mul_ps(bottom, fy));
         return _mm256_blendv_ps(bilinear, nearest(c), nearest(e));
     }
-};
 
-// The map around the eight rays' points of disparity u (px, qx; py, qy: the row's).
-inline Around8 around8(const Surface& s, const float* corners, __m256 px, __m256 qx, float py, float qy, __m256 u) {
-    return Around8(s, corners, _mm256_add_ps(px, _mm256_mul_ps(qx, u)),
-                   _mm256_add_ps(_mm256_set1_ps(py), _mm256_mul_ps(_mm256_set1_ps(qy), to_y(s, u))));
-}
+  private:
+    // The points' fractions and nearest hogels (fx, fy, up_x, up_y), and their top left hogels (returned).
+    __m256i locate(const Surface& s, __m256 px, __m256 qx, float py, float qy, __m256 u) {
+        constexpr int even = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
+        const __m256 hx = _mm256_add_ps(px, _mm256_mul_ps(qx, u));
+        const __m256 hy = _mm256_add_ps(_mm256_set1_ps(py), _mm256_mul_ps(_mm256_set1_ps(qy), to_y(s, u)));
+        const __m256 x = clamp(hx, static_cast<float>(s.nx - 1)), y = clamp(hy, static_cast<float>(s.ny - 1));
+        const __m256 x0 = _mm256_floor_ps(x), y0 = _mm256_floor_ps(y);
+        // the nearest hogel is (x0 + 1, ·) where x rounds up (then x0 + 1 ≤ nx − 1: it is the corner's own), as y
+        up_x = _mm256_cmp_ps(_mm256_round_ps(x, even), x0, _CMP_GT_OQ);
+        up_y = _mm256_cmp_ps(_mm256_round_ps(y, even), y0, _CMP_GT_OQ);
+        fx = _mm256_sub_ps(x, x0), fy = _mm256_sub_ps(y, y0);
+        return _mm256_add_epi32(
+            _mm256_mullo_epi32(_mm256_cvttps_epi32(y0), _mm256_set1_epi32(static_cast<int32_t>(s.nx))),
+            _mm256_cvttps_epi32(x0));
+    }
+
+    // c and e from each lane's entry at `base`
+    void load(const float* corners) {
+        alignas(32) int32_t at[8];
+        _mm256_store_si256(reinterpret_cast<__m256i*>(at), base);
+        __m128 quad[8], flag[8];
+        for (int k = 0; k < 8; ++k) {
+            const float* entry = corners + 8 * static_cast<int64_t>(at[k]);
+            quad[k] = _mm_load_ps(entry), flag[k] = _mm_load_ps(entry + 4);
+        }
+        transpose_quads(quad, c);
+        transpose_quads(flag, e);
+    }
+};
 
 // settle for eight rays (px, qx; py, qy: the row's): the fixed point from lo, in the lanes of `held` while it stays
 // within the tolerance of the step [lo, hi] (the other lanes stay at lo); `held` then the lanes whose every step
-// stayed. `first`: the map around the rays' points of disparity lo, where the caller has it loaded already.
+// stayed. `at`: the map around the rays' points of some disparity near lo, loaded already; it follows the steps.
 inline __m256 settle8(const Surface& s, const float* corners, __m256 px, __m256 qx, float py, float qy, __m256 lo,
-                      __m256 hi, __m256& held, const Around8* first = nullptr) {
+                      __m256 hi, __m256& held, Around8& at) {
     const __m256 nearer = _mm256_set1_ps(s.nearer), below = _mm256_set1_ps(-s.tolerance);
     __m256 u = lo;
     for (int64_t step = 0; step < s.steps && _mm256_movemask_ps(held); ++step) {
-        const __m256 ahead = step == 0 && first ? first->smooth() : around8(s, corners, px, qx, py, qy, u).smooth();
+        at.move(s, corners, px, qx, py, qy, u);
+        const __m256 ahead = at.smooth();
         const __m256 in = _mm256_and_ps(
             _mm256_cmp_ps(_mm256_mul_ps(nearer, _mm256_sub_ps(ahead, lo)), below, _CMP_GE_OQ),
             _mm256_cmp_ps(_mm256_mul_ps(nearer, _mm256_sub_ps(hi, ahead)), below, _CMP_GE_OQ));
@@ -384,8 +405,7 @@ inline __m256 settle8(const Surface& s, const float* corners, __m256 px, __m256 
 // seeded_surface's seed, check and fixed point for the eight rays (px, qx; py, qy: the row's, `row_on_view`: whether
 // the row stays on the view along y between the map's ends) from the seeds w: the settled disparities, and in
 // `held` the lanes whose seed holds (the others are marched by the caller). The seed's check reads the map at the
-// seed's nearest hogel, one of the four around it: where every lane finds its seed there (value = seed, as on
-// smooth surfaces), the first step reads around the same position, the hogels already loaded.
+// seed's nearest hogel, one of the four around it, and the fixed point starts from the hogels loaded for it.
 inline __m256 seeded8(const Surface& s, int64_t b, __m256 px, __m256 qx, float py, float qy, bool row_on_view,
                       __m256 w, __m256& held) {
     const float* corners = s.corners + 8 * b * s.ny * s.nx;
@@ -398,14 +418,12 @@ inline __m256 seeded8(const Surface& s, int64_t b, __m256 px, __m256 qx, float p
         ok = _mm256_and_ps(ok, _mm256_cmp_ps(hx, last_x, _CMP_LE_OQ));
     }
     const __m256 seed = _mm256_mul_ps(_mm256_set1_ps(s.nearer), w);
-    const Around8 at_seed = around8(s, corners, px, qx, py, qy, seed);
-    const __m256 value = at_seed.nearest(at_seed.c);
+    Around8 at(s, corners, px, qx, py, qy, seed);
+    const __m256 value = at.nearest(at.c);
     ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_andnot_ps(sign, _mm256_sub_ps(value, seed)),
                                          _mm256_set1_ps(s.tolerance), _CMP_LE_OQ));
-    const bool value_is_seed = _mm256_movemask_ps(_mm256_castsi256_ps(
-        _mm256_cmpeq_epi32(_mm256_castps_si256(value), _mm256_castps_si256(seed)))) == 0xff;  // (bit for bit)
     held = ok;
-    return settle8(s, corners, px, qx, py, qy, value, value, held, value_is_seed ? &at_seed : nullptr);
+    return settle8(s, corners, px, qx, py, qy, value, value, held, at);
 }
 
 // settle of the first n rays of `found` (px, qx: the row's columns; py, qy: the row's), into out at their columns,
@@ -419,9 +437,10 @@ void settle_found(const Surface& s, int64_t b, const float* px, const float* qx,
             const int64_t at = std::min<int64_t>(i + l, n - 1), k = found.column[at];
             lane_px[l] = px[k], lane_qx[l] = qx[k], lo[l] = found.lo[at], hi[l] = found.hi[at];
         }
+        const __m256 x = _mm256_load_ps(lane_px), slope = _mm256_load_ps(lane_qx), from = _mm256_load_ps(lo);
         __m256 held = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
-        _mm256_store_ps(u, settle8(s, corners, _mm256_load_ps(lane_px), _mm256_load_ps(lane_qx), py, qy,
-                                   _mm256_load_ps(lo), _mm256_load_ps(hi), held));
+        Around8 at(s, corners, x, slope, py, qy, from);
+        _mm256_store_ps(u, settle8(s, corners, x, slope, py, qy, from, _mm256_load_ps(hi), held, at));
         for (int l = 0; l < 8 && i + l < n; ++l) out[found.column[i + l]] = u[l];
     }
 }
