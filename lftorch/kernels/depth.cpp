@@ -417,6 +417,10 @@ inline __m256 seeded8(const Surface& s, int64_t b, __m256 px, __m256 qx, float p
         ok = _mm256_and_ps(ok, _mm256_cmp_ps(hx, zero, _CMP_GE_OQ));
         ok = _mm256_and_ps(ok, _mm256_cmp_ps(hx, last_x, _CMP_LE_OQ));
     }
+    if (!_mm256_movemask_ps(ok)) {  // no lane's seed can hold (a row or columns off the view, no seeds): all marched
+        held = ok;
+        return zero;
+    }
     const __m256 seed = _mm256_mul_ps(_mm256_set1_ps(s.nearer), w);
     Around8 at(s, corners, px, qx, py, qy, seed);
     const __m256 value = at.nearest(at.c);
