@@ -378,6 +378,22 @@ def test_a_wild_disparity_range_is_marched_in_at_most_march_limit_samples():
 
 
 @pytest.mark.skipif(not depth_kernel.available(), reason="the C++ depth kernel is not built here")
+def test_the_kernels_march_bound_over_many_tiles_is_the_torch_path_s():
+    """The kernel starts each march after the samples nearer than the nearest disparity under the ray's box of
+    16×16-hogel tiles, read from runs of 2^j × 2^i tiles (four per box): on a map of 5 × 4 tiles (the last ones cut
+    short), its range wide enough that the boxes span two or three tiles, its marched and seeded surfaces are the
+    torch path's (tile runs that missed a tile would start marches past their surface)."""
+    frame = Frame(hogels=(72, 52), directions=3, fov_deg=30, size=(7.2, 5.2))
+    d = F.avg_pool2d(torch.randn(1, 1, 52, 72, generator=torch.Generator().manual_seed(11)), 5, 1, 2) * 24
+    lines = [_flat(ray_lines(frame, torch.tensor([frame.z], dtype=torch.float64), frame, a))[1] for a in (0, 1)]
+    # the widest boxes (the segment and a hogel each side) wider than two tiles: they span three in x
+    assert float(d.amax() - d.amin()) * float(lines[0].abs().amax()) + 2 > 2 * 16
+    for seeded in (False, True):
+        fast, slow = (surfaces(d, frame, frame, seeded=seeded, fast=f) for f in (True, False))
+        assert torch.allclose(fast, slow, atol=1e-6), seeded
+
+
+@pytest.mark.skipif(not depth_kernel.available(), reason="the C++ depth kernel is not built here")
 def test_the_kernels_surfaces_are_the_same_bits_on_any_number_of_threads():
     """The kernel's threads take rows and the splat's directions in blocks (in groups of direction rows sized to the
     threads: from one row to all of them, a last group shorter): every count gives one thread's bits, on a batch of

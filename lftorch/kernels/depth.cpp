@@ -54,23 +54,45 @@ struct March {
 // A march and what one call derives from it for every ray.
 struct Surface : March {
     const float* shares;  // (count,): sample m lies at nearest + (farthest - nearest)·shares[m]
-    const float* tiles;   // (batch, tiles_y, tiles_x): the nearest disparity (times `nearer`) of each TILE² block
-    int64_t tiles_y, tiles_x;
+    const float* tiles;   // (levels_y, levels_x, batch, tiles_y, tiles_x): tile_maxima
+    int64_t tiles_y, tiles_x, levels_x;
     const float* corners;  // (batch, ny, nx, 8): SmoothCorners, where the seeded rays go eight at a time (AVX2)
 };
 
 constexpr int64_t TILE = 16;
 
-// The nearest disparity of each TILE×TILE block of every map, times `nearer` (the largest such value).
+// floor(log2(n)) of n ≥ 1
+inline int64_t floor_log2(int64_t n) { return 63 - __builtin_clzll(static_cast<uint64_t>(n)); }
+
+// The nearest disparity of each TILE×TILE block of every map, times `nearer` (the largest such value), and of each
+// run of 2^j × 2^i blocks, (levels_y, levels_x, batch, tiles_y, tiles_x): level (j, i) holds the runs [y, y + 2^j)
+// × [x, x + 2^i) (cut at the map's end), level (0, 0) the blocks' own. Any box of blocks is then covered by four
+// runs of one level (nearest_under): four reads, where a loop over the box's blocks (its trip counts varying from
+// ray to ray) cost a mispredicted branch or two per marched ray.
 std::vector<float> tile_maxima(const float* disp, int64_t batch, int64_t ny, int64_t nx, float nearer,
                                int64_t tiles_y, int64_t tiles_x) {
-    std::vector<float> tiles(batch * tiles_y * tiles_x, -INFINITY);
+    const int64_t levels_y = floor_log2(tiles_y) + 1, levels_x = floor_log2(tiles_x) + 1;
+    const int64_t level = batch * tiles_y * tiles_x;
+    std::vector<float> tiles(levels_y * levels_x * level, -INFINITY);
     for (int64_t b = 0; b < batch; ++b)
         for (int64_t y = 0; y < ny; ++y)
             for (int64_t x = 0; x < nx; ++x) {
                 float& tile = tiles[(b * tiles_y + y / TILE) * tiles_x + x / TILE];
                 tile = std::max(tile, nearer * disp[(b * ny + y) * nx + x]);
             }
+    for (int64_t j = 0; j < levels_y; ++j)
+        for (int64_t i = j ? 0 : 1; i < levels_x; ++i) {  // from the level below in y (else in x): two runs of half
+            const float* from = tiles.data() + (j ? (j - 1) * levels_x + i : i - 1) * level;
+            const int64_t step = j ? (int64_t{1} << (j - 1)) * tiles_x : int64_t{1} << (i - 1);
+            float* to = tiles.data() + (j * levels_x + i) * level;
+            for (int64_t b = 0; b < batch; ++b)
+                for (int64_t y = 0; y < tiles_y; ++y)
+                    for (int64_t x = 0; x < tiles_x; ++x) {
+                        const int64_t at = (b * tiles_y + y) * tiles_x + x;
+                        const bool inside = j ? y + (int64_t{1} << (j - 1)) < tiles_y : x + step < tiles_x;
+                        to[at] = inside ? std::max(from[at], from[at + step]) : from[at];
+                    }
+        }
     return tiles;
 }
 
@@ -174,10 +196,11 @@ float nearest_under(const Surface& s, int64_t b, float px, float qx, float py, f
     const int64_t xb = static_cast<int64_t>(clamp(std::ceil(std::max(x0, x1)) + 1, last_x)) / TILE;
     const int64_t ya = static_cast<int64_t>(clamp(std::floor(std::min(y0, y1)) - 1, last_y)) / TILE;
     const int64_t yb = static_cast<int64_t>(clamp(std::ceil(std::max(y0, y1)) + 1, last_y)) / TILE;
-    float bound = -INFINITY;
-    for (int64_t y = ya; y <= yb; ++y)
-        for (int64_t x = xa; x <= xb; ++x) bound = std::max(bound, s.tiles[(b * s.tiles_y + y) * s.tiles_x + x]);
-    return bound;
+    const int64_t i = floor_log2(xb - xa + 1), j = floor_log2(yb - ya + 1);  // runs of 2^j × 2^i blocks
+    const float* runs = s.tiles + ((j * s.levels_x + i) * s.batch + b) * s.tiles_y * s.tiles_x;
+    const int64_t xc = xb + 1 - (int64_t{1} << i), yc = yb + 1 - (int64_t{1} << j);  // the last runs' first blocks
+    return std::max(std::max(runs[ya * s.tiles_x + xa], runs[ya * s.tiles_x + xc]),
+                    std::max(runs[yc * s.tiles_x + xa], runs[yc * s.tiles_x + xc]));
 }
 
 // What the march finds on one ray: the step [lo, hi] it met a surface in, or the far side `hidden` where none.
@@ -1012,7 +1035,7 @@ struct Marched {
         : tiles_y((m.ny + TILE - 1) / TILE), tiles_x((m.nx + TILE - 1) / TILE), shares(march_shares(m.count)),
           tiles(tile_maxima(m.disp, m.batch, m.ny, m.nx, m.nearer, tiles_y, tiles_x)),
           corners(m.disp, m.edge, with_corners ? m.batch : 0, m.ny, m.nx, threads),
-          s{m, shares.data(), tiles.data(), tiles_y, tiles_x, corners.aligned} {}
+          s{m, shares.data(), tiles.data(), tiles_y, tiles_x, floor_log2(tiles_x) + 1, corners.aligned} {}
     Marched(const Marched&) = delete;
 };
 
