@@ -409,12 +409,13 @@ struct Around8 {
 // settle for eight rays (px, qx; py, qy: the row's): the fixed point from lo, in the lanes of `held` while it stays
 // within the tolerance of the step [lo, hi] (the other lanes stay at lo); `held` then the lanes whose every step
 // stayed. `at`: the map around the rays' points of some disparity near lo, loaded already; it follows the steps.
+// `at_lo`: it is located at lo itself (the first step's position: not located again).
 inline __m256 settle8(const Surface& s, const float* corners, __m256 px, __m256 qx, float py, float qy, __m256 lo,
-                      __m256 hi, __m256& held, Around8& at) {
+                      __m256 hi, __m256& held, Around8& at, bool at_lo) {
     const __m256 nearer = _mm256_set1_ps(s.nearer), below = _mm256_set1_ps(-s.tolerance);
     __m256 u = lo;
     for (int64_t step = 0; step < s.steps && _mm256_movemask_ps(held); ++step) {
-        at.move(s, corners, px, qx, py, qy, u);
+        if (step || !at_lo) at.move(s, corners, px, qx, py, qy, u);
         const __m256 ahead = at.smooth();
         const __m256 in = _mm256_and_ps(
             _mm256_cmp_ps(_mm256_mul_ps(nearer, _mm256_sub_ps(ahead, lo)), below, _CMP_GE_OQ),
@@ -428,7 +429,9 @@ inline __m256 settle8(const Surface& s, const float* corners, __m256 px, __m256 
 // seeded_surface's seed, check and fixed point for the eight rays (px, qx; py, qy: the row's, `row_on_view`: whether
 // the row stays on the view along y between the map's ends) from the seeds w: the settled disparities, and in
 // `held` the lanes whose seed holds (the others are marched by the caller). The seed's check reads the map at the
-// seed's nearest hogel, one of the four around it, and the fixed point starts from the hogels loaded for it.
+// seed's nearest hogel, one of the four around it, and the fixed point starts from the hogels loaded for it: at the
+// same position where every lane finds its seed there (value = seed, as on smooth surfaces: 83% of the blocks on
+// antinous).
 inline __m256 seeded8(const Surface& s, int64_t b, __m256 px, __m256 qx, float py, float qy, bool row_on_view,
                       __m256 w, __m256& held) {
     const float* corners = s.corners + 8 * b * s.ny * s.nx;
@@ -450,7 +453,9 @@ inline __m256 seeded8(const Surface& s, int64_t b, __m256 px, __m256 qx, float p
     ok = _mm256_and_ps(ok, _mm256_cmp_ps(_mm256_andnot_ps(sign, _mm256_sub_ps(value, seed)),
                                          _mm256_set1_ps(s.tolerance), _CMP_LE_OQ));
     held = ok;
-    return settle8(s, corners, px, qx, py, qy, value, value, held, at);
+    const bool value_is_seed = _mm256_movemask_ps(_mm256_castsi256_ps(
+        _mm256_cmpeq_epi32(_mm256_castps_si256(value), _mm256_castps_si256(seed)))) == 0xff;  // (bit for bit)
+    return settle8(s, corners, px, qx, py, qy, value, value, held, at, value_is_seed);
 }
 
 // settle of the first n rays of `found` (px, qx: the row's columns; py, qy: the row's), into out at their columns,
@@ -467,7 +472,7 @@ void settle_found(const Surface& s, int64_t b, const float* px, const float* qx,
         const __m256 x = _mm256_load_ps(lane_px), slope = _mm256_load_ps(lane_qx), from = _mm256_load_ps(lo);
         __m256 held = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
         Around8 at(s, corners, x, slope, py, qy, from);
-        _mm256_store_ps(u, settle8(s, corners, x, slope, py, qy, from, _mm256_load_ps(hi), held, at));
+        _mm256_store_ps(u, settle8(s, corners, x, slope, py, qy, from, _mm256_load_ps(hi), held, at, true));
         for (int l = 0; l < 8 && i + l < n; ++l) out[found.column[i + l]] = u[l];
     }
 }
