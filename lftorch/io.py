@@ -188,10 +188,15 @@ def read_light_field(path: str | os.PathLike, frame: Frame | None = None, *,
 
     With ``return_sha256``, ``(lf, frame, sha256)``: also the SHA-256 (hex) of the image file, the one checked
     against the frame file's record where it has one (the file is hashed once). Wherever a hash is taken, the file
-    must still be the one hashed once its pixels are decoded (the same inode, size, mtime and ctime; a write or a
-    replacement in between moves them), else an ``OSError`` naming it: the hash always describes the pixels returned.
+    must stay the same from before its frame file is read until its pixels are decoded (the same inode, size, mtime
+    and ctime; a write or a replacement in between moves them), else an ``OSError`` naming it: the hash always
+    describes the pixels returned, and a pair another program rewrites during the read is never taken for a pair cut
+    short.
     """
     imagefile._check_image_file(path)
+    # before the frame file is read: a pair rewritten from here on (write_light_field renames the frame file, then
+    # the image) moves the image, so its new hash is never compared with the old frame file's record unnoticed
+    before = _identity(path)
     beside = frame_path(path)
     recorded = None  # what the frame file records of this image, where the frame read is that file's
     if frame is None or beside.is_file():
@@ -207,14 +212,12 @@ def read_light_field(path: str | os.PathLike, frame: Frame | None = None, *,
             recorded = data.get(Frame._IMAGES, {}).get(Path(path).name)
     stamp = None
     if recorded is not None or return_sha256:  # one hash, for the check and for the caller
-        hashed = _identity(path)
         stamp = _stamp(path)
         if recorded is not None:
-            _check_pair(path, beside, stamp, recorded)
+            _check_pair(path, beside, stamp, recorded, before)
     lf = read_image(path)
-    if stamp is not None and _identity(path) != hashed:
-        raise OSError(f"{os.fspath(path)}: changed while it was read (its inode, size, mtime or ctime moved "
-                      f"between hashing it and decoding it); read it again once nothing writes it")
+    if stamp is not None:
+        _check_unchanged(path, before)
     _check_fits(path, lf, frame)
     return (lf, frame, stamp["sha256"]) if return_sha256 else (lf, frame)
 
@@ -225,6 +228,13 @@ def _identity(path: str | os.PathLike) -> tuple[int, ...]:
     tick of this stat may keep them all)."""
     st = os.stat(path)
     return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns
+
+
+def _check_unchanged(path: str | os.PathLike, before: tuple[int, ...]) -> None:
+    """An ``OSError`` naming ``path`` where it is no longer the file it was (its :func:`_identity`, ``before``)."""
+    if _identity(path) != before:
+        raise OSError(f"{os.fspath(path)}: changed while it was read (its inode, size, mtime or ctime moved "
+                      f"during the read); read it again once nothing writes it")
 
 
 def _check_fits(path: str | os.PathLike, lf: torch.Tensor, frame: Frame) -> None:
@@ -308,10 +318,14 @@ def _images_beside(frame_file: Path) -> dict[str, Any]:
     return {name: entry for name, entry in images.items() if (frame_file.parent / name).is_file()}
 
 
-def _check_pair(path: str | os.PathLike, frame_file: Path, found: dict[str, Any], recorded: Any) -> None:
+def _check_pair(path: str | os.PathLike, frame_file: Path, found: dict[str, Any], recorded: Any,
+                before: tuple[int, ...]) -> None:
     """A ``ValueError`` naming both files where the image ``path`` (its :func:`_stamp`, ``found``) is not the one
-    ``frame_file`` records under its name (``recorded``)."""
+    ``frame_file`` records under its name (``recorded``), and is still the file it was before ``frame_file`` was
+    read (its :func:`_identity`, ``before``): one that moved since is being written (:func:`_check_unchanged`), and
+    the advice to write the pair again or drop its record would be wrong."""
     if found != recorded:
+        _check_unchanged(path, before)
         raise ValueError(f"{os.fspath(path)}: not the image its frame file {frame_file} was written with "
                          f"({found['size']} bytes, SHA-256 {found['sha256'][:12]}…; it records {recorded['size']} "
                          f"bytes, {recorded['sha256'][:12]}…): a write of the pair was cut short between the two "

@@ -203,6 +203,28 @@ def test_the_hash_a_read_returns_is_of_the_pixels_it_returns(tmp_path, monkeypat
         io.read_light_field(path, return_sha256=True)
 
 
+@pytest.mark.parametrize("when", ["read_json", "file_sha256"])
+def test_a_pair_rewritten_while_it_is_read_is_not_taken_for_a_pair_cut_short(tmp_path, monkeypatch, when):
+    """Was: a pair another program rewrote (write_light_field) once its frame file was read, or while its image was
+    hashed, was an error saying the pair's write was cut short and to write it again or drop its record. Now it is
+    the read's "changed while it was read"; read again, it is the new pair."""
+    path, new = tmp_path / "a.png", torch.rand(3, *PAIR.image_shape)
+    io.write_light_field(path, torch.rand(3, *PAIR.image_shape), PAIR)
+    real = getattr(io, when)
+
+    def rewritten_first(*args):  # the other program, once: after the frame file's read, or before the hash
+        value = real(*args) if when == "read_json" else None
+        monkeypatch.setattr(io, when, real)
+        io.write_light_field(path, new, PAIR.replace(z=0.5))
+        return value if when == "read_json" else real(*args)
+
+    monkeypatch.setattr(io, when, rewritten_first)
+    with pytest.raises(OSError, match=re.escape(f"{path}: changed while it was read")):
+        io.read_light_field(path)
+    lf, frame = io.read_light_field(path)
+    assert frame == PAIR.replace(z=0.5) and torch.equal(lf, io.read_image(path))
+
+
 def test_frame_files_without_a_record_and_shared_frames_still_read(tmp_path):
     PAIR.save(tmp_path / "old.json")  # as written before, or by hand: taken as it is
     io.write_image(tmp_path / "old.exr", torch.rand(3, *PAIR.image_shape))
