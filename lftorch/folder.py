@@ -550,8 +550,9 @@ def _run(dataset: LightFieldFolder, mine: list[int], in_dir: Path, out_dir: Path
         from tqdm.auto import tqdm
 
         bar = tqdm(total=len(pending), desc=label, unit="lf")
+    batches = iter(loader)
     try:
-        for items in loader:
+        for items in batches:
             groups: dict[tuple, list[dict]] = {}
             for item in items:
                 if "error" in item:
@@ -563,6 +564,11 @@ def _run(dataset: LightFieldFolder, mine: list[int], in_dir: Path, out_dir: Path
             if bar is not None:
                 bar.update(len(items))
     finally:
+        if workers:
+            # stopped now, not when the loader is freed: a worker that died (the OOM killer) raises here, and the
+            # exception's traceback keeps the loader until the interpreter exits, where multiprocessing stops the
+            # other workers by a SIGTERM they ignore (_quiet_worker), then waits for them: it waited forever
+            batches._shutdown_workers()
         if bar is not None:
             bar.close()
 

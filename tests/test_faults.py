@@ -1106,12 +1106,10 @@ def test_the_lock_of_a_killed_run_is_taken_over_saying_whose(tmp_path):
     assert not _lock_files(tmp_path / "out")
 
 
-def test_a_run_killed_alone_leaves_no_lock_with_its_loader_workers(tmp_path):
-    """Was: the loader's workers, forked while the run held the folder, held its lock with it: a run killed alone
-    (kill -9 of its pid, the OOM killer) left them holding it until they saw their parent gone (up to 5 s), and a
-    run started meanwhile stopped as "in use by another run", naming the dead one. Now the workers let go of it."""
-    import fcntl
-
+@contextlib.contextmanager
+def _run_with_workers(tmp_path: Path):
+    """A translate-folder run of 30 light fields with 2 loader workers, once it has written its first output; its
+    process group is killed on the way out."""
     frame = Frame(hogels=(24, 24), directions=(8, 8), fov_deg=40, size=(3.0, 3.0))
     _light_fields(tmp_path / "in", 30, frame=frame)
     frame.replace(z=0.2, hogels=(20, 20)).save(tmp_path / "dst.json")
@@ -1122,6 +1120,20 @@ def test_a_run_killed_alone_leaves_no_lock_with_its_loader_workers(tmp_path):
         while not list((tmp_path / "out").glob("*.lftorch.json")):
             assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
             time.sleep(0.002)
+        yield proc
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+
+
+def test_a_run_killed_alone_leaves_no_lock_with_its_loader_workers(tmp_path):
+    """Was: the loader's workers, forked while the run held the folder, held its lock with it: a run killed alone
+    (kill -9 of its pid, the OOM killer) left them holding it until they saw their parent gone (up to 5 s), and a
+    run started meanwhile stopped as "in use by another run", naming the dead one. Now the workers let go of it."""
+    import fcntl
+
+    with _run_with_workers(tmp_path) as proc:
         os.kill(proc.pid, signal.SIGKILL)  # the run's own process only
         assert proc.wait() == -signal.SIGKILL
         os.killpg(proc.pid, 0)  # its workers are still there (a process group without members raises)
@@ -1130,10 +1142,18 @@ def test_a_run_killed_alone_leaves_no_lock_with_its_loader_workers(tmp_path):
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)  # free at once
         finally:
             os.close(lock)
-    finally:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGKILL)
-        proc.communicate()
+
+
+def test_a_run_whose_loader_worker_is_killed_ends(tmp_path):
+    """Was: a loader worker killed (kill -9, the OOM killer's choice) made the run raise, and its exit then waited
+    forever for the other workers, which ignore the SIGTERM multiprocessing stops them with. Now they are stopped
+    before the error leaves the run: it ends, saying so, and the folder is free."""
+    with _run_with_workers(tmp_path) as proc:
+        workers = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
+        os.kill(int(workers[0]), signal.SIGKILL)
+        _, err = proc.communicate(timeout=30)
+        assert proc.returncode == 1 and "RuntimeError: DataLoader worker (pid" in err and workers[0] in err
+        assert not _lock_files(tmp_path / "out")
 
 
 def test_earlier_outputs_inside_the_input_are_never_inputs(tmp_path, capsys):
