@@ -405,8 +405,14 @@ class _Loading(Dataset):
         path, frame = self.folder.files[self.indices[k]], self.folder.frames[self.indices[k]]
         try:
             # the source's hash for its record: the one the read checks against the frame file's record, taken before
-            # it decodes the file, which must still be the file hashed once decoded (io.read_light_field)
-            lf, _, digest = io.read_light_field(path, frame, return_sha256=True)
+            # it decodes the file, which must still be the file hashed once decoded (io.read_light_field). A frame
+            # file beside it (the folder's choice) is read again, not given: a pair rewritten since the run found its
+            # frame would otherwise be read with the old frame, the file beside taken for another one
+            beside = io.frame_path(path).is_file()
+            lf, found, digest = io.read_light_field(path, None if beside else frame, return_sha256=True)
+            if found != frame:
+                raise ValueError(f"{path}: its frame file {io.frame_path(path).name} changed during the run (now the "
+                                 f"{found.describe()}, was the {frame.describe()}); run again")
             return {"lf": lf, "frame": frame, "path": str(path), "sha256": digest}
         except (OSError, ValueError) as exc:  # the reason names the file, as LightFieldFolder's error items do
             return {"path": str(path), "error": str(exc)}

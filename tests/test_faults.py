@@ -459,6 +459,35 @@ def test_a_source_changed_while_it_is_read_fails_and_the_next_run_translates_it(
         hashlib.sha256(sources[1].read_bytes()).hexdigest()
 
 
+def test_a_pair_rewritten_with_another_frame_during_a_run_fails_and_the_next_run_translates_it(tmp_path, capsys,
+                                                                                              monkeypatch):
+    """Was: a source pair another program rewrote with another frame after the run had found its frame was read
+    with the old frame (given to the read, which then took the frame file beside for another one): its output was
+    the new pixels translated as if on the old frame. Now it fails, written nowhere; the next run translates it."""
+    sources = _light_fields(tmp_path / "in", 2)
+    DST.save(tmp_path / "dst.json")
+    args = ["translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json", "--workers", "0",
+            "--no-progress"]
+    new, frame = torch.rand(3, *SMALL.image_shape), SMALL.replace(z=0.7)
+    read_light_field = io.read_light_field
+
+    def rewritten_first(path, *args, **kwargs):  # the other program, once, before the second source is loaded
+        if Path(path) == sources[1]:
+            monkeypatch.setattr(io, "read_light_field", read_light_field)
+            io.write_light_field(sources[1], new, frame)
+        return read_light_field(path, *args, **kwargs)
+
+    monkeypatch.setattr(io, "read_light_field", rewritten_first)
+    assert _cli(*args) == 1
+    captured = capsys.readouterr()
+    assert "translated 1, skipped 0 (already done), failed 1" in captured.out
+    assert f"failed: {sources[1]}: its frame file lf01.json changed during the run" in captured.err
+    assert not (tmp_path / "out" / "lf01.exr").exists()
+    assert _cli(*args) == 0 and "translated 1, skipped 1 (already done), failed 0" in capsys.readouterr().out
+    torch.testing.assert_close(io.read_image(tmp_path / "out" / "lf01.exr"), translate(new, frame, DST), atol=0,
+                               rtol=0)
+
+
 @pytest.mark.parametrize("flags", [["--mode", "nearest"], ["--format", "half"], ["--clip"]])
 def test_resume_with_other_settings_redoes_all(tmp_path, flags, capsys):
     _light_fields(tmp_path / "in", 2)
