@@ -405,8 +405,14 @@ class _Loading(Dataset):
         path, frame = self.folder.files[self.indices[k]], self.folder.frames[self.indices[k]]
         try:
             # the source's hash for its record: the one the read checks against the frame file's record, taken before
-            # it decodes the file, which must still be the file hashed once decoded (io.read_light_field)
-            lf, _, digest = io.read_light_field(path, frame, return_sha256=True)
+            # it decodes the file, which must still be the file hashed once decoded (io.read_light_field). A frame
+            # file beside it (the folder's choice) is read again, not given: a pair rewritten since the run found its
+            # frame would otherwise be read with the old frame, the file beside taken for another one
+            beside = io.frame_path(path).is_file()
+            lf, found, digest = io.read_light_field(path, None if beside else frame, return_sha256=True)
+            if found != frame:
+                raise ValueError(f"{path}: its frame file {io.frame_path(path).name} changed during the run (now the "
+                                 f"{found.describe()}, was the {frame.describe()}); run again")
             return {"lf": lf, "frame": frame, "path": str(path), "sha256": digest}
         except (OSError, ValueError) as exc:  # the reason names the file, as LightFieldFolder's error items do
             return {"path": str(path), "error": str(exc)}
@@ -550,8 +556,9 @@ def _run(dataset: LightFieldFolder, mine: list[int], in_dir: Path, out_dir: Path
         from tqdm.auto import tqdm
 
         bar = tqdm(total=len(pending), desc=label, unit="lf")
+    batches = iter(loader)
     try:
-        for items in loader:
+        for items in batches:
             groups: dict[tuple, list[dict]] = {}
             for item in items:
                 if "error" in item:
@@ -563,6 +570,11 @@ def _run(dataset: LightFieldFolder, mine: list[int], in_dir: Path, out_dir: Path
             if bar is not None:
                 bar.update(len(items))
     finally:
+        if workers:
+            # stopped now, not when the loader is freed: a worker that died (the OOM killer) raises here, and the
+            # exception's traceback keeps the loader until the interpreter exits, where multiprocessing stops the
+            # other workers by a SIGTERM they ignore (_quiet_worker), then waits for them: it waited forever
+            batches._shutdown_workers()
         if bar is not None:
             bar.close()
 

@@ -459,6 +459,35 @@ def test_a_source_changed_while_it_is_read_fails_and_the_next_run_translates_it(
         hashlib.sha256(sources[1].read_bytes()).hexdigest()
 
 
+def test_a_pair_rewritten_with_another_frame_during_a_run_fails_and_the_next_run_translates_it(tmp_path, capsys,
+                                                                                              monkeypatch):
+    """Was: a source pair another program rewrote with another frame after the run had found its frame was read
+    with the old frame (given to the read, which then took the frame file beside for another one): its output was
+    the new pixels translated as if on the old frame. Now it fails, written nowhere; the next run translates it."""
+    sources = _light_fields(tmp_path / "in", 2)
+    DST.save(tmp_path / "dst.json")
+    args = ["translate-folder", tmp_path / "in", tmp_path / "out", "--dst", tmp_path / "dst.json", "--workers", "0",
+            "--no-progress"]
+    new, frame = torch.rand(3, *SMALL.image_shape), SMALL.replace(z=0.7)
+    read_light_field = io.read_light_field
+
+    def rewritten_first(path, *args, **kwargs):  # the other program, once, before the second source is loaded
+        if Path(path) == sources[1]:
+            monkeypatch.setattr(io, "read_light_field", read_light_field)
+            io.write_light_field(sources[1], new, frame)
+        return read_light_field(path, *args, **kwargs)
+
+    monkeypatch.setattr(io, "read_light_field", rewritten_first)
+    assert _cli(*args) == 1
+    captured = capsys.readouterr()
+    assert "translated 1, skipped 0 (already done), failed 1" in captured.out
+    assert f"failed: {sources[1]}: its frame file lf01.json changed during the run" in captured.err
+    assert not (tmp_path / "out" / "lf01.exr").exists()
+    assert _cli(*args) == 0 and "translated 1, skipped 1 (already done), failed 0" in capsys.readouterr().out
+    torch.testing.assert_close(io.read_image(tmp_path / "out" / "lf01.exr"), translate(new, frame, DST), atol=0,
+                               rtol=0)
+
+
 @pytest.mark.parametrize("flags", [["--mode", "nearest"], ["--format", "half"], ["--clip"]])
 def test_resume_with_other_settings_redoes_all(tmp_path, flags, capsys):
     _light_fields(tmp_path / "in", 2)
@@ -1106,12 +1135,10 @@ def test_the_lock_of_a_killed_run_is_taken_over_saying_whose(tmp_path):
     assert not _lock_files(tmp_path / "out")
 
 
-def test_a_run_killed_alone_leaves_no_lock_with_its_loader_workers(tmp_path):
-    """Was: the loader's workers, forked while the run held the folder, held its lock with it: a run killed alone
-    (kill -9 of its pid, the OOM killer) left them holding it until they saw their parent gone (up to 5 s), and a
-    run started meanwhile stopped as "in use by another run", naming the dead one. Now the workers let go of it."""
-    import fcntl
-
+@contextlib.contextmanager
+def _run_with_workers(tmp_path: Path):
+    """A translate-folder run of 30 light fields with 2 loader workers, once it has written its first output; its
+    process group is killed on the way out."""
     frame = Frame(hogels=(24, 24), directions=(8, 8), fov_deg=40, size=(3.0, 3.0))
     _light_fields(tmp_path / "in", 30, frame=frame)
     frame.replace(z=0.2, hogels=(20, 20)).save(tmp_path / "dst.json")
@@ -1122,6 +1149,20 @@ def test_a_run_killed_alone_leaves_no_lock_with_its_loader_workers(tmp_path):
         while not list((tmp_path / "out").glob("*.lftorch.json")):
             assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
             time.sleep(0.002)
+        yield proc
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+
+
+def test_a_run_killed_alone_leaves_no_lock_with_its_loader_workers(tmp_path):
+    """Was: the loader's workers, forked while the run held the folder, held its lock with it: a run killed alone
+    (kill -9 of its pid, the OOM killer) left them holding it until they saw their parent gone (up to 5 s), and a
+    run started meanwhile stopped as "in use by another run", naming the dead one. Now the workers let go of it."""
+    import fcntl
+
+    with _run_with_workers(tmp_path) as proc:
         os.kill(proc.pid, signal.SIGKILL)  # the run's own process only
         assert proc.wait() == -signal.SIGKILL
         os.killpg(proc.pid, 0)  # its workers are still there (a process group without members raises)
@@ -1130,10 +1171,18 @@ def test_a_run_killed_alone_leaves_no_lock_with_its_loader_workers(tmp_path):
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)  # free at once
         finally:
             os.close(lock)
-    finally:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGKILL)
-        proc.communicate()
+
+
+def test_a_run_whose_loader_worker_is_killed_ends(tmp_path):
+    """Was: a loader worker killed (kill -9, the OOM killer's choice) made the run raise, and its exit then waited
+    forever for the other workers, which ignore the SIGTERM multiprocessing stops them with. Now they are stopped
+    before the error leaves the run: it ends, saying so, and the folder is free."""
+    with _run_with_workers(tmp_path) as proc:
+        workers = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
+        os.kill(int(workers[0]), signal.SIGKILL)
+        _, err = proc.communicate(timeout=30)
+        assert proc.returncode == 1 and "RuntimeError: DataLoader worker (pid" in err and workers[0] in err
+        assert not _lock_files(tmp_path / "out")
 
 
 def test_earlier_outputs_inside_the_input_are_never_inputs(tmp_path, capsys):
